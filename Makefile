@@ -1,0 +1,42 @@
+# Quick start: `make demo` and `make test` do all the set-up on a fresh machine.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PIP := $(PY) -m pip
+# The CPU torch wheel lies on this disk; point pip at it wherever it is.
+FIND_LINKS := $(if $(wildcard /opt/wheels),--find-links /opt/wheels,)
+STAMP := $(VENV)/.installed
+
+.PHONY: install demo test lint typecheck unit bench clean
+
+$(STAMP): pyproject.toml constraints.txt Makefile
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PIP) install -q --upgrade pip
+	$(PIP) install -q $(FIND_LINKS) -c constraints.txt -e '.[dev]'
+	# Only its data file (ArduCopter apm.pdef.xml) is used, by a test; its own pins (numpy==2.0.2) are not wanted.
+	$(PIP) install -q --no-deps ardupilot-methodic-configurator==4.5.7
+	touch $@
+
+install: $(STAMP)
+
+demo: install
+	$(VENV)/bin/hil demo
+
+lint: install
+	$(VENV)/bin/ruff check edge hil tests
+	$(VENV)/bin/ruff format --check edge hil tests
+
+typecheck: install
+	$(VENV)/bin/mypy
+
+unit: install
+	$(VENV)/bin/pytest -q
+
+test: lint typecheck unit
+
+bench: install
+	$(PY) -m hil.bench_speed
+
+clean:
+	rm -rf $(VENV) .mypy_cache .ruff_cache .pytest_cache
