@@ -1,0 +1,704 @@
+"""A multicopter autopilot that behaves like ArduPilot Copter: modes, arming, takeoff, landing, failsafes.
+
+It owns the cascaded controller and decides, every physics step, what the cascade should track. It knows
+nothing about MAVLink: the server calls `AutopilotApi` methods and reads `status()`.
+
+Behaviour anchors (ArduPilot Copter 4.5):
+- GUIDED velocity setpoints older than GUID_TIMEOUT stop the vehicle (hold position), mode stays GUIDED.
+- Heartbeats lost from the controlling companion/GCS for FS_GCS_TIMEOUT trigger FS_GCS_ENABLE's action
+  (1 RTL, 5 LAND, 7 BRAKE then LAND) once armed and flying; a returning heartbeat does not undo the action.
+- LAND descends at LAND_SPEED_HIGH (or WPNAV_SPEED_DN) above LAND_ALT_LOW and LAND_SPEED below, detects
+  touchdown (descent stalled while spooling down) and disarms.
+- An armed vehicle left on the ground disarms itself after DISARM_DELAY.
+- The "controller" is whoever last put the vehicle in GUIDED or AUTO, armed it, or took off; setpoints
+  from anybody else are refused while it is in charge (a GCS can still change mode at any time).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+from hil.sim.autopilot_api import (
+    ACCEPTED,
+    AutopilotStatus,
+    Battery,
+    FlightMode,
+    GuidedTarget,
+    Home,
+    LandedState,
+    MavResult,
+    MissionCommand,
+    MissionItem,
+    NavEstimate,
+    Outcome,
+    Source,
+)
+from hil.sim.control import CascadedController, ControlGains, ControlTarget
+from hil.sim.nav import NavFilter
+from hil.sim.samples import PositionFix
+from hil.sim.state import Vec3, VehicleTruth
+
+log = logging.getLogger(__name__)
+
+FORCE_MAGIC = 21196.0  # MAV_CMD_COMPONENT_ARM_DISARM param2 that skips checks
+MAV_SEVERITY_EMERGENCY = 0
+MAV_SEVERITY_CRITICAL = 2
+MAV_SEVERITY_WARNING = 4
+MAV_SEVERITY_NOTICE = 5
+MAV_SEVERITY_INFO = 6
+MAV_TYPE_GCS = 6
+MAV_FRAME_GLOBAL = 0
+MAV_FRAME_LOCAL_NED = 1
+MAV_FRAME_MISSION = 2
+MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
+MAV_FRAME_GLOBAL_INT = 5
+MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
+
+ARMABLE_MODES = frozenset({FlightMode.STABILIZE, FlightMode.GUIDED, FlightMode.LOITER, FlightMode.AUTO})
+SPIN_ARMED = 0.08  # MOT_SPIN_ARM-like idle of armed motors on the ground
+
+
+class ParamSource(Protocol):
+    """What the autopilot needs of the parameter store (hil.mavlink.params.ParameterStore)."""
+
+    def get_or(self, name: str, default: float) -> float: ...
+
+
+@dataclass(slots=True)
+class _Settings:
+    """Parameters in SI units, re-read whenever a parameter changes."""
+
+    guided_timeout_s: float = 3.0
+    fs_gcs_enable: int = 5
+    fs_gcs_timeout_s: float = 5.0
+    wp_speed_mps: float = 5.0
+    wp_speed_up_mps: float = 2.5
+    wp_speed_dn_mps: float = 1.5
+    wp_radius_m: float = 0.5
+    land_speed_mps: float = 0.5
+    land_speed_high_mps: float = 1.5
+    land_alt_low_m: float = 10.0
+    rtl_alt_m: float = 15.0
+    rtl_alt_final_m: float = 0.0
+    disarm_delay_s: float = 10.0
+    arming_check: int = 1
+    angle_max_rad: float = math.radians(30.0)
+    batt_capacity_mah: float = 5000.0
+    batt_low_volt: float = 14.0
+
+
+@dataclass(slots=True)
+class _Phase:
+    """Sub-state of the current mode (takeoff climb, RTL leg, land spool-down...)."""
+
+    name: str = "idle"
+    target_pos_ned: Vec3 = (0.0, 0.0, 0.0)
+    started_t_s: float = 0.0
+    extra: dict[str, float] = field(default_factory=dict)
+
+
+class Autopilot:
+    """Implements `AutopilotApi`; `update` runs once per physics step and returns motor commands."""
+
+    def __init__(
+        self,
+        *,
+        sysid: int,
+        params: ParamSource,
+        nav: NavFilter,
+        home_geodetic: Callable[[Vec3], tuple[float, float, float]],
+        gains: ControlGains | None = None,
+    ) -> None:
+        self.sysid = sysid
+        self._params = params
+        self.nav = nav
+        self._to_geodetic = home_geodetic
+        self._base_gains = gains or ControlGains()
+        self.s = _Settings()
+        self.reload_params()
+        self.controller = CascadedController(self._gains())
+        self.mode = FlightMode.STABILIZE
+        self.armed = False
+        self.landed_state = LandedState.ON_GROUND
+        self.crashed = False
+        self._home: Home | None = None
+        self._t_s = 0.0
+        self._phase = _Phase()
+        self._guided: GuidedTarget | None = None
+        self._guided_t_s = -math.inf
+        self._guided_timed_out = False
+        self._hold_pos: Vec3 = (0.0, 0.0, 0.0)
+        self._hold_yaw = 0.0
+        self._controller_src: Source | None = None
+        self._heartbeats: dict[Source, float] = {}
+        self._gcs_failsafe = False
+        self._armed_t_s = 0.0
+        self._mission: list[MissionItem] = []
+        self._mission_seq = 0
+        self._mission_reached: list[int] = []
+        self._statustext: list[tuple[int, str]] = []
+        self._thrust_scale = 1.0
+        self._landed_timer_s = 0.0
+        self._consumed_mah = 0.0
+        self._last_fix: PositionFix | None = None
+        self._truth: VehicleTruth | None = None
+
+    # ----------------------------------------------------------------- parameters
+    def reload_params(self) -> None:
+        p = self._params
+        s = self.s
+        s.guided_timeout_s = p.get_or("GUID_TIMEOUT", 3.0)
+        s.fs_gcs_enable = int(p.get_or("FS_GCS_ENABLE", 5))
+        s.fs_gcs_timeout_s = p.get_or("FS_GCS_TIMEOUT", 5.0)
+        s.wp_speed_mps = p.get_or("WPNAV_SPEED", 500.0) / 100.0
+        s.wp_speed_up_mps = p.get_or("WPNAV_SPEED_UP", 250.0) / 100.0
+        s.wp_speed_dn_mps = p.get_or("WPNAV_SPEED_DN", 150.0) / 100.0
+        s.wp_radius_m = p.get_or("WPNAV_RADIUS", 50.0) / 100.0
+        s.land_speed_mps = p.get_or("LAND_SPEED", 50.0) / 100.0
+        high = p.get_or("LAND_SPEED_HIGH", 0.0) / 100.0
+        s.land_speed_high_mps = high if high > 0.0 else s.wp_speed_dn_mps
+        s.land_alt_low_m = p.get_or("LAND_ALT_LOW", 1000.0) / 100.0
+        s.rtl_alt_m = p.get_or("RTL_ALT", 1500.0) / 100.0
+        s.rtl_alt_final_m = p.get_or("RTL_ALT_FINAL", 0.0) / 100.0
+        s.disarm_delay_s = p.get_or("DISARM_DELAY", 10.0)
+        s.arming_check = int(p.get_or("ARMING_CHECK", 1))
+        s.angle_max_rad = math.radians(p.get_or("ANGLE_MAX", 3000.0) / 100.0)
+        s.batt_capacity_mah = p.get_or("BATT_CAPACITY", 5000.0)
+        s.batt_low_volt = p.get_or("BATT_LOW_VOLT", 14.0)
+        if hasattr(self, "controller"):
+            self.controller.gains = self._gains()
+
+    def _gains(self) -> ControlGains:
+        g = self._base_gains
+        p = self._params
+        s = self.s
+        return ControlGains(
+            mass_kg=g.mass_kg,
+            pos_xy_p=p.get_or("PSC_POSXY_P", g.pos_xy_p),
+            vel_xy_p=p.get_or("PSC_VELXY_P", g.vel_xy_p),
+            vel_xy_i=p.get_or("PSC_VELXY_I", g.vel_xy_i),
+            vel_xy_d=p.get_or("PSC_VELXY_D", g.vel_xy_d),
+            vel_xy_imax_mps2=g.vel_xy_imax_mps2,
+            pos_z_p=p.get_or("PSC_POSZ_P", g.pos_z_p),
+            vel_z_p=p.get_or("PSC_VELZ_P", g.vel_z_p),
+            acc_z_i=g.acc_z_i,
+            acc_z_imax=g.acc_z_imax,
+            max_speed_xy_mps=s.wp_speed_mps,
+            max_speed_up_mps=s.wp_speed_up_mps,
+            max_speed_down_mps=max(s.wp_speed_dn_mps, s.land_speed_high_mps),
+            max_accel_xy_mps2=g.max_accel_xy_mps2,
+            angle_max_rad=s.angle_max_rad,
+            ang_rp_p=g.ang_rp_p,
+            ang_yaw_p=g.ang_yaw_p,
+            max_rate_rp_rps=g.max_rate_rp_rps,
+            max_rate_yaw_rps=g.max_rate_yaw_rps,
+            rat_rp_p=g.rat_rp_p,
+            rat_rp_i=g.rat_rp_i,
+            rat_rp_d=g.rat_rp_d,
+            rat_yaw_p=g.rat_yaw_p,
+            rat_yaw_i=g.rat_yaw_i,
+            rat_imax=g.rat_imax,
+        )
+
+    # ----------------------------------------------------------------- helpers
+    def _say(self, severity: int, text: str) -> None:
+        log.info("sysid %d: %s", self.sysid, text)
+        self._statustext.append((severity, text[:50]))
+
+    def _refuse(self, result: MavResult, text: str) -> Outcome:
+        self._say(MAV_SEVERITY_WARNING, text)
+        return Outcome(result, text)
+
+    @property
+    def flying(self) -> bool:
+        return self.armed and self.landed_state != LandedState.ON_GROUND
+
+    def _nav(self) -> NavEstimate:
+        return self.nav.estimate
+
+    def _pos(self) -> Vec3:
+        return self._nav().pos_ned_m
+
+    def _yaw(self) -> float:
+        return self._nav().euler_rad[2]
+
+    def _take_control(self, src: Source) -> None:
+        if self._controller_src != src:
+            log.info("sysid %d: controller is now %d/%d", self.sysid, src.sysid, src.compid)
+        self._controller_src = src
+
+    def _foreign(self, src: Source) -> bool:
+        return self._controller_src is not None and src != self._controller_src
+
+    def _hold_here(self) -> None:
+        self._hold_pos = self._pos()
+        self._hold_yaw = self._yaw()
+
+    # ----------------------------------------------------------------- AutopilotApi
+    def status(self) -> AutopilotStatus:
+        vbatt, current = self._battery_now()
+        remaining = max(0, min(100, round(100.0 * (1.0 - self._consumed_mah / self.s.batt_capacity_mah))))
+        return AutopilotStatus(
+            t_s=self._t_s,
+            mode=self.mode,
+            armed=self.armed,
+            landed_state=self.landed_state,
+            nav=self._nav(),
+            home=self._home,
+            battery=Battery(vbatt, current, remaining, self._consumed_mah),
+            mission_current_seq=self._mission_seq,
+            crashed=self.crashed,
+            health={"gps": self._last_fix is not None and self._last_fix.fix_type >= 3,
+                    "nav": self.nav.healthy(self._t_s)},
+        )
+
+    def arm(self, src: Source, t_s: float, force: bool = False) -> Outcome:
+        if self.armed:
+            return ACCEPTED
+        if self.crashed:
+            return self._refuse(MavResult.FAILED, "Arm: vehicle has crashed")
+        if not force and self.s.arming_check != 0:
+            reason = self._prearm_failure(t_s)
+            if reason:
+                return self._refuse(MavResult.FAILED, f"PreArm: {reason}")
+        if self.mode not in ARMABLE_MODES:
+            return self._refuse(MavResult.FAILED, f"Arm: mode {self.mode.name} not armable")
+        self.armed = True
+        self._armed_t_s = t_s
+        self.landed_state = LandedState.ON_GROUND
+        self.controller.reset()
+        self._take_control(src)
+        self._hold_here()
+        if self._home is None:
+            self._set_home_here()
+        self._gcs_failsafe = False
+        self._say(MAV_SEVERITY_INFO, "Arming motors")
+        return ACCEPTED
+
+    def _prearm_failure(self, t_s: float) -> str:
+        if self._last_fix is None or self._last_fix.fix_type < 3:
+            return "Need 3D Fix"
+        if not self.nav.healthy(t_s):
+            return "EKF position estimate not ready"
+        vbatt, _ = self._battery_now()
+        if vbatt < self.s.batt_low_volt:
+            return f"Battery below minimum arming voltage ({vbatt:.1f} V)"
+        return ""
+
+    def disarm(self, src: Source, t_s: float, force: bool = False) -> Outcome:
+        if not self.armed:
+            return ACCEPTED
+        if self.flying and not force:
+            return self._refuse(MavResult.FAILED, "Disarm: vehicle is flying (use force)")
+        self._disarm("commanded")
+        return ACCEPTED
+
+    def _disarm(self, why: str) -> None:
+        self.armed = False
+        self.landed_state = LandedState.ON_GROUND
+        self._phase = _Phase()
+        self._guided = None
+        self._say(MAV_SEVERITY_INFO, f"Disarming motors ({why})")
+
+    def set_mode(self, src: Source, t_s: float, mode: int) -> Outcome:
+        try:
+            new = FlightMode(mode)
+        except ValueError:
+            return self._refuse(MavResult.UNSUPPORTED, f"Mode {mode} not supported")
+        if new == FlightMode.AUTO and self.armed and not self._mission:
+            return self._refuse(MavResult.FAILED, "Mode AUTO: no mission")
+        if new in (FlightMode.GUIDED, FlightMode.AUTO):
+            self._take_control(src)
+        self._enter(new, t_s)
+        return ACCEPTED
+
+    def _enter(self, new: FlightMode, t_s: float) -> None:
+        if new != self.mode:
+            self._say(MAV_SEVERITY_INFO, f"Mode {new.name}")
+        self.mode = new
+        self._phase = _Phase(started_t_s=t_s)
+        self._thrust_scale = 1.0
+        self._landed_timer_s = 0.0
+        self._hold_here()
+        if new == FlightMode.GUIDED:
+            self._guided = None
+        elif new == FlightMode.RTL:
+            self._phase = _Phase("climb", started_t_s=t_s)
+        elif new == FlightMode.AUTO:
+            self._mission_phase_start(t_s)
+
+    def takeoff(self, src: Source, t_s: float, alt_m: float) -> Outcome:
+        if not math.isfinite(alt_m) or alt_m <= 0.0 or alt_m > 1000.0:
+            return self._refuse(MavResult.DENIED, f"Takeoff: bad altitude {alt_m}")
+        if self.mode != FlightMode.GUIDED:
+            return self._refuse(MavResult.FAILED, f"Takeoff: needs GUIDED, mode is {self.mode.name}")
+        if not self.armed:
+            return self._refuse(MavResult.FAILED, "Takeoff: not armed")
+        if self.flying:
+            return self._refuse(MavResult.FAILED, "Takeoff: already flying")
+        if self._foreign(src):
+            return self._refuse(MavResult.DENIED, "Takeoff: another client is in control")
+        self._take_control(src)
+        self._start_takeoff(alt_m, t_s)
+        return ACCEPTED
+
+    def _start_takeoff(self, alt_m: float, t_s: float) -> None:
+        home_d = self._home.pos_ned_m[2] if self._home else 0.0
+        n, e, _ = self._pos()
+        self._phase = _Phase("takeoff", (n, e, home_d - alt_m), t_s)
+        self.landed_state = LandedState.TAKEOFF
+        self.controller.reset()
+        self._say(MAV_SEVERITY_INFO, f"Takeoff to {alt_m:.1f} m")
+
+    def land(self, src: Source, t_s: float) -> Outcome:
+        if not self.armed:
+            return self._refuse(MavResult.FAILED, "Land: not armed")
+        self._enter(FlightMode.LAND, t_s)
+        return ACCEPTED
+
+    def return_to_launch(self, src: Source, t_s: float) -> Outcome:
+        if self._home is None:
+            return self._refuse(MavResult.FAILED, "RTL: no home position")
+        self._enter(FlightMode.RTL, t_s)
+        return ACCEPTED
+
+    def set_guided_target(self, src: Source, t_s: float, target: GuidedTarget) -> Outcome:
+        if self.mode != FlightMode.GUIDED:
+            return self._refuse(MavResult.DENIED, f"Setpoint ignored: mode is {self.mode.name}")
+        if not self.flying or self._phase.name == "takeoff":
+            return self._refuse(MavResult.TEMPORARILY_REJECTED, "Setpoint ignored: not flying yet")
+        if self._foreign(src):
+            owner = self._controller_src
+            return self._refuse(
+                MavResult.DENIED,
+                f"Setpoint from {src.sysid}/{src.compid} ignored: {owner} in control",
+            )
+        for value in (*(target.pos_ned_m or ()), *(target.vel_ned_mps or ())):
+            if not math.isfinite(value):
+                return self._refuse(MavResult.DENIED, "Setpoint ignored: not a finite number")
+        if target.pos_ned_m is None and target.vel_ned_mps is None:
+            if target.yaw_rad is None and target.yaw_rate_rps is None:
+                return self._refuse(MavResult.DENIED, "Setpoint ignored: nothing commanded")
+            # Yaw only: keep the position we are at.
+            target = GuidedTarget(self._hold_pos, None, target.yaw_rad, target.yaw_rate_rps)
+        self._guided = target
+        self._guided_t_s = t_s
+        if self._guided_timed_out:
+            self._guided_timed_out = False
+        return ACCEPTED
+
+    def heartbeat_from(self, src: Source, t_s: float, mav_type: int) -> None:
+        self._heartbeats[src] = t_s
+
+    def set_mission(self, items: list[MissionItem]) -> Outcome:
+        for it in items:
+            if it.command not in tuple(MissionCommand):
+                return Outcome(MavResult.UNSUPPORTED, f"mission item {it.seq}: command {it.command}")
+        self._mission = list(items)
+        self._mission_seq = 0
+        return ACCEPTED
+
+    def mission(self) -> list[MissionItem]:
+        return list(self._mission)
+
+    def set_mission_current(self, seq: int) -> Outcome:
+        if not 0 <= seq < max(len(self._mission), 1):
+            return Outcome(MavResult.DENIED, f"mission seq {seq} out of range")
+        self._mission_seq = seq
+        if self.mode == FlightMode.AUTO:
+            self._mission_phase_start(self._t_s)
+        return ACCEPTED
+
+    def drain_statustext(self) -> list[tuple[int, str]]:
+        out, self._statustext = self._statustext, []
+        return out
+
+    def drain_mission_reached(self) -> list[int]:
+        """Mission items reached since the last call (for MISSION_ITEM_REACHED)."""
+        out, self._mission_reached = self._mission_reached, []
+        return out
+
+    # ----------------------------------------------------------------- sensors
+    def on_position_fix(self, fix: PositionFix) -> None:
+        self._last_fix = fix
+        self.nav.correct(fix)
+
+    def _set_home_here(self) -> None:
+        pos = self._pos()
+        lat, lon, alt = self._to_geodetic(pos)
+        self._home = Home(lat, lon, alt, pos)
+
+    # ----------------------------------------------------------------- the step
+    def update(self, truth: VehicleTruth, dt_s: float) -> tuple[float, float, float, float]:
+        """One physics step: estimate, failsafes, mode logic, cascade. Returns motor commands."""
+        self._t_s = truth.t_s
+        self._truth = truth
+        self.nav.predict(truth, dt_s)
+        if self._home is None and self.nav.initialised:
+            self._set_home_here()
+        self._battery_step(truth, dt_s)
+        if self.crashed or not self.armed:
+            return (0.0, 0.0, 0.0, 0.0)
+        self._failsafes(truth.t_s)
+        if self.landed_state == LandedState.ON_GROUND and self._phase.name != "takeoff":
+            return self._on_ground(truth)
+        target = self._mode_target(truth.t_s)
+        nav = self._nav()
+        motors = self.controller.update(
+            target, nav.pos_ned_m, nav.vel_ned_mps, truth, dt_s, thrust_scale=self._thrust_scale
+        )
+        self._land_detector(dt_s)
+        return motors
+
+    def _on_ground(self, truth: VehicleTruth) -> tuple[float, float, float, float]:
+        """Armed on the ground: idle spin, wait for a takeoff; disarm after DISARM_DELAY."""
+        if self.mode == FlightMode.AUTO and self._phase.name == "mission" and self._mission:
+            self._mission_phase_start(truth.t_s)
+            if self._phase.name == "takeoff":
+                return (SPIN_ARMED,) * 4
+        if self.s.disarm_delay_s > 0 and truth.t_s - self._armed_t_s > self.s.disarm_delay_s:
+            self._disarm("auto-disarm: no takeoff")
+            return (0.0, 0.0, 0.0, 0.0)
+        self.controller.reset()
+        return (SPIN_ARMED,) * 4
+
+    def notify_crash(self, reason: str) -> None:
+        self.crashed = True
+        if self.armed:
+            self.armed = False
+        self.landed_state = LandedState.ON_GROUND
+        self._say(MAV_SEVERITY_EMERGENCY, f"Crash: {reason}")
+
+    # ----------------------------------------------------------------- failsafes
+    def _failsafes(self, t_s: float) -> None:
+        if (
+            self.mode == FlightMode.GUIDED
+            and self._guided is not None
+            and (self._guided.vel_ned_mps is not None or self._guided.yaw_rate_rps is not None)
+            and not self._guided_timed_out
+            and t_s - self._guided_t_s > self.s.guided_timeout_s
+        ):
+            self._guided_timed_out = True
+            self._hold_here()
+            self._guided = None
+            self._say(MAV_SEVERITY_WARNING, "Guided setpoint timeout: holding")
+        src = self._controller_src
+        if (
+            self.s.fs_gcs_enable
+            and not self._gcs_failsafe
+            and src is not None
+            and src in self._heartbeats
+            and self.flying
+            and t_s - self._heartbeats[src] > self.s.fs_gcs_timeout_s
+        ):
+            self._gcs_failsafe = True
+            action = self.s.fs_gcs_enable
+            if action in (1, 3, 6) and self._home is not None:
+                self._say(MAV_SEVERITY_CRITICAL, "GCS Failsafe: RTL")
+                self._enter(FlightMode.RTL, t_s)
+            elif action == 7:
+                self._say(MAV_SEVERITY_CRITICAL, "GCS Failsafe: Brake then Land")
+                self._enter(FlightMode.LAND, t_s)
+            else:
+                self._say(MAV_SEVERITY_CRITICAL, "GCS Failsafe: Land")
+                self._enter(FlightMode.LAND, t_s)
+        if self._gcs_failsafe and src is not None and t_s - self._heartbeats.get(src, -math.inf) < 1.0:
+            self._gcs_failsafe = False
+            self._say(MAV_SEVERITY_NOTICE, "GCS Failsafe Cleared")
+
+    # ----------------------------------------------------------------- modes
+    def _mode_target(self, t_s: float) -> ControlTarget:
+        ph = self._phase
+        if ph.name == "takeoff":
+            return self._takeoff_target(t_s)
+        mode = self.mode
+        if mode == FlightMode.GUIDED:
+            return self._guided_target()
+        if mode in (FlightMode.LOITER, FlightMode.BRAKE):
+            return self._hold_target()
+        if mode == FlightMode.LAND:
+            return self._land_target(self._hold_pos[:2])
+        if mode == FlightMode.RTL:
+            return self._rtl_target(t_s)
+        if mode == FlightMode.AUTO:
+            return self._auto_target(t_s)
+        # STABILIZE with no pilot: level, heading held, climb rate zero (mid-stick).
+        return ControlTarget(None, (0.0, 0.0), None, 0.0, self._hold_yaw)
+
+    def _hold_target(self) -> ControlTarget:
+        h = self._hold_pos
+        return ControlTarget((h[0], h[1]), (0.0, 0.0), h[2], 0.0, self._hold_yaw)
+
+    def _takeoff_target(self, t_s: float) -> ControlTarget:
+        ph = self._phase
+        goal = ph.target_pos_ned
+        d = self._pos()[2]
+        if d <= goal[2] + 0.1:
+            ph.name = "hover"
+            self.landed_state = LandedState.IN_AIR
+            self._hold_pos = (goal[0], goal[1], goal[2])
+            self._say(MAV_SEVERITY_INFO, "Takeoff complete")
+            if self.mode == FlightMode.AUTO:
+                self._mission_advance(t_s)
+            return self._hold_target()
+        if d < -0.5:
+            self.landed_state = LandedState.IN_AIR if self.mode != FlightMode.AUTO else LandedState.IN_AIR
+        return ControlTarget((goal[0], goal[1]), (0.0, 0.0), goal[2], 0.0, self._hold_yaw)
+
+    def _guided_target(self) -> ControlTarget:
+        gt = self._guided
+        if gt is None:
+            return self._hold_target()
+        yaw = gt.yaw_rad if gt.yaw_rad is not None else (None if gt.yaw_rate_rps is not None else self._hold_yaw)
+        if gt.yaw_rate_rps is not None:
+            self._hold_yaw = self._yaw()
+        elif gt.yaw_rad is not None:
+            self._hold_yaw = gt.yaw_rad
+        vel = gt.vel_ned_mps or (0.0, 0.0, 0.0)
+        if gt.pos_ned_m is not None:
+            p = gt.pos_ned_m
+            return ControlTarget((p[0], p[1]), (vel[0], vel[1]), p[2], vel[2], yaw, gt.yaw_rate_rps or 0.0)
+        # Velocity control: hold the current height when no vertical speed is asked for is not
+        # ArduPilot's behaviour; it tracks the commanded vz, so do we.
+        return ControlTarget(None, (vel[0], vel[1]), None, vel[2], yaw, gt.yaw_rate_rps or 0.0)
+
+    def _land_target(self, ne: tuple[float, float]) -> ControlTarget:
+        s = self.s
+        home_d = self._home.pos_ned_m[2] if self._home else 0.0
+        height = home_d - self._pos()[2]
+        speed = s.land_speed_mps if height < s.land_alt_low_m else s.land_speed_high_mps
+        if self.landed_state != LandedState.ON_GROUND:
+            self.landed_state = LandedState.LANDING
+        return ControlTarget((ne[0], ne[1]), (0.0, 0.0), None, speed, self._hold_yaw)
+
+    def _land_detector(self, dt_s: float) -> None:
+        """Touchdown: asked to descend, not descending; spool down, and disarm once settled."""
+        if self.landed_state != LandedState.LANDING:
+            self._thrust_scale = 1.0
+            self._landed_timer_s = 0.0
+            return
+        vd = self._nav().vel_ned_mps[2]
+        if abs(vd) < 0.15:
+            self._landed_timer_s += dt_s
+        elif vd > 0.3:
+            # Still falling freely: it was not on the ground.
+            self._landed_timer_s = 0.0
+            self._thrust_scale = 1.0
+        if self._landed_timer_s > 0.3:
+            self._thrust_scale = max(0.0, self._thrust_scale - dt_s / 1.0)
+        if self._thrust_scale <= 0.05 and self._landed_timer_s > 1.0:
+            self._thrust_scale = 1.0
+            self._landed_timer_s = 0.0
+            if self.mode == FlightMode.AUTO:
+                self._mission_reached.append(self._mission_seq)
+            self._say(MAV_SEVERITY_INFO, "Landed")
+            self._disarm("landed")
+
+    def _rtl_target(self, t_s: float) -> ControlTarget:
+        ph = self._phase
+        home = self._home
+        if home is None:
+            return self._land_target(self._hold_pos[:2])
+        pos = self._pos()
+        rtl_d = home.pos_ned_m[2] - self.s.rtl_alt_m
+        if ph.name == "climb":
+            d = min(pos[2], rtl_d)
+            if pos[2] <= rtl_d + 0.2 or pos[2] < rtl_d:
+                ph.name = "return"
+            self._hold_pos = (pos[0], pos[1], d)
+            return ControlTarget((self._hold_pos[0], self._hold_pos[1]), (0.0, 0.0), d, 0.0, self._hold_yaw)
+        if ph.name == "return":
+            cruise_d = min(self._hold_pos[2], rtl_d)
+            hn, he = home.pos_ned_m[0], home.pos_ned_m[1]
+            if math.hypot(hn - pos[0], he - pos[1]) < self.s.wp_radius_m:
+                ph.name = "land"
+                self._hold_pos = (hn, he, cruise_d)
+            return ControlTarget((hn, he), (0.0, 0.0), cruise_d, 0.0, self._hold_yaw)
+        return self._land_target((home.pos_ned_m[0], home.pos_ned_m[1]))
+
+    # ----------------------------------------------------------------- missions
+    def _mission_phase_start(self, t_s: float) -> None:
+        """Begin executing mission item `_mission_seq`."""
+        if not self._mission or self._mission_seq >= len(self._mission):
+            self._phase = _Phase("done", self._pos(), t_s)
+            return
+        it = self._mission[self._mission_seq]
+        if it.command == MissionCommand.NAV_TAKEOFF:
+            if self.armed and not self.flying:
+                self._start_takeoff(max(it.z, 1.0), t_s)
+                return
+            self._mission_advance(t_s)
+            return
+        self._phase = _Phase("mission", self._item_ned(it), t_s)
+
+    def _mission_advance(self, t_s: float) -> None:
+        self._mission_reached.append(self._mission_seq)
+        self._mission_seq += 1
+        self._mission_phase_start(t_s)
+
+    def _item_ned(self, it: MissionItem) -> Vec3:
+        """A mission item's position in the local frame (global frames via the home's geodetic origin)."""
+        home_d = self._home.pos_ned_m[2] if self._home else 0.0
+        if it.frame == MAV_FRAME_LOCAL_NED:
+            return (it.x / 1e4, it.y / 1e4, it.z)
+        if it.x == 0 and it.y == 0:
+            n, e, _ = self._pos()
+        else:
+            n, e = self._geodetic_to_ne(it.x / 1e7, it.y / 1e7)
+        return (n, e, home_d - it.z)
+
+    def _geodetic_to_ne(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+        home = self._home
+        if home is None:
+            return (0.0, 0.0)
+        # Small-area conversion around home; the bench's arena is 2 km across.
+        dn = math.radians(lat_deg - home.lat_deg) * 6378137.0
+        de = math.radians(lon_deg - home.lon_deg) * 6378137.0 * math.cos(math.radians(home.lat_deg))
+        return (home.pos_ned_m[0] + dn, home.pos_ned_m[1] + de)
+
+    def _auto_target(self, t_s: float) -> ControlTarget:
+        ph = self._phase
+        if ph.name == "done":
+            return self._hold_target()
+        if ph.name in ("hover",):
+            return self._hold_target()
+        it = self._mission[self._mission_seq] if self._mission_seq < len(self._mission) else None
+        if it is None:
+            return self._hold_target()
+        if it.command == MissionCommand.NAV_LAND:
+            n, e, _ = ph.target_pos_ned
+            if it.x == 0 and it.y == 0:
+                n, e = self._hold_pos[0], self._hold_pos[1]
+            return self._land_target((n, e))
+        if it.command == MissionCommand.NAV_RETURN_TO_LAUNCH:
+            self._enter(FlightMode.RTL, t_s)
+            return self._rtl_target(t_s)
+        goal = ph.target_pos_ned
+        pos = self._pos()
+        if math.dist(goal, pos) < max(self.s.wp_radius_m, 0.2):
+            hold_s = it.param1 if math.isfinite(it.param1) else 0.0
+            if "arrived" not in ph.extra:
+                ph.extra["arrived"] = t_s
+            if t_s - ph.extra["arrived"] >= hold_s:
+                self._hold_pos = goal
+                self._mission_advance(t_s)
+        self._hold_pos = goal
+        yaw = self._hold_yaw
+        return ControlTarget((goal[0], goal[1]), (0.0, 0.0), goal[2], 0.0, yaw)
+
+    # ----------------------------------------------------------------- battery
+    def _battery_now(self) -> tuple[float, float]:
+        """A 4S LiPo: 16.8 V full, linear sag with charge used and with current."""
+        t = self._truth
+        current = 0.5 + (sum(c * c for c in t.motor_cmd) * 12.0 if t is not None else 0.0)
+        frac = min(self._consumed_mah / self.s.batt_capacity_mah, 1.0)
+        return (16.8 - 2.6 * frac - 0.01 * current, current)
+
+    def _battery_step(self, truth: VehicleTruth, dt_s: float) -> None:
+        _, current = self._battery_now()
+        self._consumed_mah += current * dt_s / 3.6
+

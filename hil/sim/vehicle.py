@@ -1,0 +1,139 @@
+"""One virtual vehicle: JSBSim physics, seeded sensors, the autopilot and its MAVLink server on a sim clock.
+
+`VirtualVehicle.step()` advances exactly one physics step. Nothing in it reads the wall clock, so the
+same seed, world and inputs give the same trajectory bit for bit, however fast it is driven.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pymap3d
+
+from hil.mavlink.params import ParameterStore
+from hil.mavlink.server import MavlinkServer
+from hil.sim.autopilot import Autopilot
+from hil.sim.nav import NAV_IDEAL, NAV_PAPER, NavFilter
+from hil.sim.physics import MAX_DT_S, F450Physics
+from hil.sim.samples import PositionFix
+from hil.sim.sensors import SensorSuite, sensor_profile
+from hil.sim.state import CrashReport, Vec3, VehicleTruth
+from hil.sim.world import GustGenerator, World
+
+log = logging.getLogger(__name__)
+
+FIRMWARE_DIR = Path(__file__).resolve().parents[2] / "firmware_configs"
+DEFAULT_PARAMS = FIRMWARE_DIR / "ardupilot" / "f450_bench.parm"
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleConfig:
+    """Everything that makes one vehicle's run reproducible."""
+
+    sysid: int = 1
+    start_ned_m: Vec3 = (0.0, 0.0, 0.0)
+    heading_rad: float = 0.0
+    sensor_profile: str = "ideal"
+    seed: int = 0
+    params_path: Path = DEFAULT_PARAMS
+    dt_s: float = MAX_DT_S
+    signing_key: bytes | None = None
+    require_signing: bool = False
+
+
+class VirtualVehicle:
+    """Physics + sensors + autopilot + MAVLink server, stepped together."""
+
+    def __init__(self, world: World, config: VehicleConfig | None = None) -> None:
+        cfg = config or VehicleConfig()
+        self.config = cfg
+        self.world = world
+        seeds = np.random.SeedSequence([cfg.seed, cfg.sysid]).spawn(3)
+        lat, lon, _ = pymap3d.ned2geodetic(
+            cfg.start_ned_m[0], cfg.start_ned_m[1], 0.0,
+            world.origin_lat_deg, world.origin_lon_deg, world.origin_alt_msl_m,
+        )
+        self.physics = F450Physics(
+            start_ned_m=cfg.start_ned_m,
+            start_lat_deg=float(lat),
+            start_lon_deg=float(lon),
+            ground_msl_m=world.origin_alt_msl_m,
+            heading_rad=cfg.heading_rad,
+            dt_s=cfg.dt_s,
+        )
+        profile = sensor_profile(cfg.sensor_profile)
+        self.sensors = SensorSuite(world, profile, seed=int(seeds[0].generate_state(1)[0]))
+        self.gusts = GustGenerator(world.wind, seed=int(seeds[1].generate_state(1)[0]))
+        self.params = ParameterStore.from_parm_file(cfg.params_path)
+        self.params.set_local("SYSID_THISMAV", float(cfg.sysid))
+        nav_params = NAV_IDEAL if cfg.sensor_profile == "ideal" else NAV_PAPER
+        self.autopilot = Autopilot(
+            sysid=cfg.sysid,
+            params=self.params,
+            nav=NavFilter(nav_params, np.random.default_rng(seeds[2])),
+            home_geodetic=self.ned_to_geodetic,
+        )
+        self.params.on_change(lambda _name, _value: self.autopilot.reload_params())
+        self.server = MavlinkServer(
+            self.autopilot,
+            self.params,
+            sysid=cfg.sysid,
+            signing_key=cfg.signing_key,
+            require_signing=cfg.require_signing,
+        )
+        self.crash: CrashReport | None = None
+
+    @property
+    def t_s(self) -> float:
+        return self.physics.t_s
+
+    @property
+    def truth(self) -> VehicleTruth:
+        return self.physics.truth
+
+    def ned_to_geodetic(self, pos_ned_m: Vec3) -> tuple[float, float, float]:
+        w = self.world
+        lat, lon, alt = pymap3d.ned2geodetic(
+            pos_ned_m[0], pos_ned_m[1], pos_ned_m[2], w.origin_lat_deg, w.origin_lon_deg, w.origin_alt_msl_m
+        )
+        return float(lat), float(lon), float(alt)
+
+    def step(self) -> VehicleTruth:
+        """Advance one physics step: control on the state at t, physics to t + dt, sensors, MAVLink."""
+        dt = self.physics.dt_s
+        truth = self.physics.truth
+        motors = self.autopilot.update(truth, dt)
+        self.physics.set_motors(motors)
+        self.physics.set_wind(self.gusts.step(dt))
+        truth = self.physics.step()
+        self._check_crash(truth)
+        for sample in self.sensors.step(truth):
+            if isinstance(sample, PositionFix):
+                self.autopilot.on_position_fix(sample)
+            self.server.publish(sample)
+        self.server.tick(truth.t_s)
+        return truth
+
+    def run_for(self, seconds: float) -> VehicleTruth:
+        """Step for a span of sim time (tests and scripted runs)."""
+        n = round(seconds / self.physics.dt_s)
+        truth = self.physics.truth
+        for _ in range(n):
+            truth = self.step()
+        return truth
+
+    def _check_crash(self, truth: VehicleTruth) -> None:
+        if self.crash is not None:
+            return
+        report = self.physics.check_ground_crash()
+        if report is None and not truth.on_ground:
+            hit = self.world.contact(truth.pos_ned_m, self.physics.limits.body_radius_m)
+            if hit is not None:
+                report = self.physics.declare_crash(f"hit obstacle {hit}")
+        if report is not None:
+            self.crash = report
+            log.warning("sysid %d crashed at t=%.2f s: %s", self.config.sysid, report.t_s, report.reason)
+            self.autopilot.notify_crash(report.reason)
