@@ -45,7 +45,7 @@ class ControlGains:
 
     mass_kg: float = 1.4
     pos_xy_p: float = 1.0  # PSC_POSXY_P, 1/s
-    vel_xy_p: float = 2.0  # PSC_VELXY_P, 1/s
+    vel_xy_p: float = 3.0  # PSC_VELXY_P, 1/s
     vel_xy_i: float = 1.0  # PSC_VELXY_I
     vel_xy_d: float = 0.25  # PSC_VELXY_D
     vel_xy_imax_mps2: float = 2.0
@@ -57,6 +57,8 @@ class ControlGains:
     max_speed_up_mps: float = 2.5  # WPNAV_SPEED_UP / PILOT_SPEED_UP
     max_speed_down_mps: float = 1.5  # WPNAV_SPEED_DN
     max_accel_xy_mps2: float = 5.0
+    # Share of max_accel_xy the position loop plans its braking with (the rest is margin for the PID).
+    pos_accel_frac: float = 0.3
     angle_max_rad: float = math.radians(30.0)  # ANGLE_MAX
     ang_rp_p: float = 6.0  # ATC_ANG_RLL_P / ATC_ANG_PIT_P, 1/s
     ang_yaw_p: float = 3.0  # ATC_ANG_YAW_P
@@ -123,8 +125,8 @@ class CascadedController:
         if target.pos_ne_m is not None:
             en = target.pos_ne_m[0] - pos_ned_m[0]
             ee = target.pos_ne_m[1] - pos_ned_m[1]
-            vn_sp += _sqrt_controller(en, g.pos_xy_p, g.max_accel_xy_mps2 * 0.5)
-            ve_sp += _sqrt_controller(ee, g.pos_xy_p, g.max_accel_xy_mps2 * 0.5)
+            vn_sp += _sqrt_controller(en, g.pos_xy_p, g.max_accel_xy_mps2 * g.pos_accel_frac)
+            ve_sp += _sqrt_controller(ee, g.pos_xy_p, g.max_accel_xy_mps2 * g.pos_accel_frac)
         speed = math.hypot(vn_sp, ve_sp)
         if speed > g.max_speed_xy_mps:
             k = g.max_speed_xy_mps / speed

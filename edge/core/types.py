@@ -1,0 +1,141 @@
+"""Domain types of the daemon's pure core: time-stamped inputs, estimates, and the outputs it produces.
+
+Units and frames are in the names. Times are integer nanoseconds on the core's injected clock (`t_ns`):
+the live driver uses CLOCK_MONOTONIC at reception, the bench uses sim time, replay uses the recorded
+times. Positions are in the local NED frame whose origin is the home/arena origin, metres.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+Vec3 = tuple[float, float, float]
+Cov3 = tuple[Vec3, Vec3, Vec3]
+
+
+# ----------------------------------------------------------------------------- inputs
+@dataclass(frozen=True, slots=True)
+class GpsFix:
+    """A positioning fix (GPS_RAW_INT or DroneCAN Fix2). `pos_ned_m` is filled by the core's origin."""
+
+    t_ns: int
+    lat_deg: float
+    lon_deg: float
+    alt_msl_m: float
+    fix_type: int  # GPS_FIX_TYPE; < 3 is not a usable fix
+    satellites: int
+    eph_m: float | None  # None when the sender said "unknown"
+    epv_m: float | None
+    vel_ned_mps: Vec3 | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class RangeReading:
+    """A downward rangefinder reading (DISTANCE_SENSOR or DroneCAN range_sensor.Measurement).
+
+    distance_m is None when the sensor reported no valid reading (out of range, "unknown" sentinel).
+    """
+
+    t_ns: int
+    distance_m: float | None
+    min_m: float
+    max_m: float
+    source: str  # "mavlink" or "dronecan"
+    signal_quality: int = 0  # 0 unknown, 1..100
+
+
+@dataclass(frozen=True, slots=True)
+class BaroReading:
+    t_ns: int
+    pressure_pa: float
+    temperature_c: float
+
+
+@dataclass(frozen=True, slots=True)
+class ImuReading:
+    """Body frame (forward, right, down): specific force and angular rate."""
+
+    t_ns: int
+    accel_body_mps2: Vec3
+    gyro_rps: Vec3
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeReading:
+    t_ns: int
+    euler_rad: Vec3  # roll, pitch, yaw
+    rates_body_rps: Vec3
+
+
+@dataclass(frozen=True, slots=True)
+class AutopilotPosition:
+    """The flight controller's own estimate (LOCAL_POSITION_NED): velocity is what the core fuses."""
+
+    t_ns: int
+    pos_ned_m: Vec3
+    vel_ned_mps: Vec3
+
+
+@dataclass(frozen=True, slots=True)
+class ObstacleScan:
+    """Horizontal ranges (OBSTACLE_DISTANCE): angles in the body frame, clockwise from forward."""
+
+    t_ns: int
+    angles_rad: tuple[float, ...]
+    distances_m: tuple[float | None, ...]
+    max_m: float
+
+
+# ----------------------------------------------------------------------------- estimates
+@dataclass(frozen=True, slots=True)
+class AltitudeEstimate:
+    """Height above the home ground (up positive), vertical speed (up positive), GPS altitude bias."""
+
+    t_ns: int
+    height_m: float
+    climb_mps: float
+    gps_bias_m: float
+    covariance: Cov3
+    healthy: bool
+    range_used: bool  # the last update included an accepted rangefinder reading
+
+
+@dataclass(frozen=True, slots=True)
+class HorizontalEstimate:
+    """North/east position and velocity in the local frame."""
+
+    t_ns: int
+    pos_ne_m: tuple[float, float]
+    vel_ne_mps: tuple[float, float]
+    # 4x4 covariance of (n, e, vn, ve), row-major.
+    covariance: tuple[float, ...]
+    healthy: bool
+
+
+# ----------------------------------------------------------------------------- outputs
+class CommandKind(enum.Enum):
+    ARM = "arm"
+    DISARM = "disarm"
+    SET_MODE = "set_mode"
+    TAKEOFF = "takeoff"
+    LAND = "land"
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """A command the core wants sent (COMMAND_LONG with ACK, retry and timeout in the driver)."""
+
+    t_ns: int
+    kind: CommandKind
+    value: float = 0.0  # takeoff altitude (m) or mode number
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """A GUIDED setpoint for SET_POSITION_TARGET_LOCAL_NED; None fields are masked out."""
+
+    t_ns: int
+    vel_ned_mps: Vec3 | None
+    pos_ned_m: Vec3 | None = None
+    yaw_rad: float | None = None

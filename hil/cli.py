@@ -1,0 +1,132 @@
+"""The `hil` command: virtual autopilots, the demo flight, and (later) scenarios, replay and training."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from hil.errors import HilError
+
+if TYPE_CHECKING:
+    from hil.sim.world import World
+
+log = logging.getLogger("hil")
+
+EXIT_OK = 0
+EXIT_FAIL = 1
+EXIT_USAGE = 2
+
+
+def _add_vehicle_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--world", default="arena", help="built-in world name or a world .toml file (default arena)")
+    p.add_argument("--profile", default="ideal", help="sensor profile: ideal or paper (default ideal)")
+    p.add_argument("--seed", type=int, default=0, help="seed of every random source (default 0)")
+    p.add_argument("--params", type=Path, default=None, help="ArduCopter .parm file (default the bench F450's)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hil", description=__doc__)
+    parser.add_argument("-v", "--verbose", action="store_true", help="log at debug level")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    ap = sub.add_parser("autopilot", help="serve virtual autopilots over UDP (PX4 SITL port layout)")
+    ap.add_argument("--count", type=int, default=1, help="number of vehicles, sysids 1..N (default 1)")
+    ap.add_argument("--speedup", type=float, default=1.0, help="sim time per wall time (default 1)")
+    ap.add_argument("--bind", default="127.0.0.1", help="address to bind the vehicles' ports to")
+    ap.add_argument("--target", default="127.0.0.1", help="host the vehicles send to (MAVSDK, QGC)")
+    ap.add_argument("--duration", type=float, default=None, help="stop after this much sim time (s)")
+    ap.add_argument("--signing-key", type=Path, default=None, help="MAVLink 2 signing key file")
+    ap.add_argument("--require-signing", action="store_true", help="refuse unsigned messages")
+    ap.add_argument("--spacing", type=float, default=3.0, help="metres between vehicles' start points")
+    _add_vehicle_args(ap)
+
+    demo = sub.add_parser("demo", help="fly a short landing mission on the lockstep bench and report it")
+    _add_vehicle_args(demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    try:
+        if args.command == "autopilot":
+            return _cmd_autopilot(args)
+        if args.command == "demo":
+            from hil.demo import run_demo
+
+            return run_demo(world=args.world, profile=args.profile, seed=args.seed, params=args.params)
+    except HilError as exc:
+        print(f"hil: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    parser.error(f"unknown command {args.command}")
+    return EXIT_USAGE
+
+
+def load_world_arg(arg: str) -> World:
+    """A world named on the command line: a .toml path, or the name of a built-in world."""
+    from hil.sim.world import builtin_world, load_world
+
+    if arg.endswith(".toml") or "/" in arg:
+        return load_world(Path(arg))
+    return builtin_world(arg)
+
+
+def _cmd_autopilot(args: argparse.Namespace) -> int:
+    from hil.errors import ConfigError
+    from hil.lockstep import LockstepWorld
+    from hil.mavlink.signing import load_signing_key
+    from hil.realtime import PortLayout, RealtimeServer
+    from hil.sim.vehicle import DEFAULT_PARAMS, VehicleConfig
+
+    if not 1 <= args.count <= 250:
+        raise ConfigError(f"--count {args.count}: must be 1..250 (one sysid each)")
+    world = load_world_arg(args.world)
+    key = load_signing_key(args.signing_key) if args.signing_key else None
+    configs = [
+        VehicleConfig(
+            sysid=i,
+            start_ned_m=(0.0, (i - 1) * args.spacing, 0.0),
+            sensor_profile=args.profile,
+            seed=args.seed,
+            params_path=args.params or DEFAULT_PARAMS,
+            signing_key=key,
+            require_signing=args.require_signing,
+        )
+        for i in range(1, args.count + 1)
+    ]
+    bench = LockstepWorld(world, configs)
+    server = RealtimeServer(bench, speedup=args.speedup, bind_host=args.bind, target_host=args.target)
+    lay = PortLayout()
+    for sysid in bench.vehicles:
+        log.info(
+            "sysid %d: API udp %s:%d -> %s:%d, GCS udp %s:%d -> %s:%d",
+            sysid, args.bind, lay.api_bind(sysid), args.target, lay.api_remote(sysid),
+            args.bind, lay.gcs_bind(sysid), args.target, lay.gcs_remote,
+        )
+    stop = {"now": False}
+
+    def _stop(signum: int, _frame: object) -> None:
+        log.info("signal %d: stopping", signum)
+        stop["now"] = True
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    try:
+        server.run(duration_s=args.duration, should_stop=lambda: stop["now"])
+    finally:
+        server.close()
+    log.info("stopped at sim t=%.1f s, worst lag behind real time %.3f s", bench.t_s, server.max_lag_s)
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())
