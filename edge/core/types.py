@@ -139,3 +139,34 @@ class Setpoint:
     vel_ned_mps: Vec3 | None
     pos_ned_m: Vec3 | None = None
     yaw_rad: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleStatus:
+    """The autopilot's HEARTBEAT (and EXTENDED_SYS_STATE's landed state when known)."""
+
+    t_ns: int
+    sysid: int
+    mode: int  # custom_mode: ArduPilot Copter's mode number
+    armed: bool
+    system_status: int
+
+
+@dataclass(frozen=True, slots=True)
+class LandedStateReading:
+    t_ns: int
+    landed_state: int  # MAV_LANDED_STATE: 1 on ground, 2 in air, 3 takeoff, 4 landing
+
+
+@dataclass(frozen=True, slots=True)
+class CommandAck:
+    t_ns: int
+    mav_cmd: int
+    result: int
+
+
+@dataclass(frozen=True, slots=True)
+class StatusText:
+    t_ns: int
+    severity: int
+    text: str

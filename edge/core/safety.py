@@ -1,0 +1,118 @@
+"""The last stage before the wire: limits, geofence and estimator health, applied to what the mission wants.
+
+The safety layer never invents motion: it clips a setpoint (speed and climb limits, no velocity that
+leaves the fence), replaces it with a hold (zero velocity), or stops streaming and commands the
+autopilot's LAND, whose own estimator and land detector then take over.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+from edge.core.types import Command, CommandKind, Setpoint
+
+log = logging.getLogger(__name__)
+
+NS = 1_000_000_000
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyParams:
+    """Limits in the local NED frame (north/east bounds of the fence, heights above home)."""
+
+    max_speed_mps: float = 3.0
+    max_climb_mps: float = 1.5
+    max_descent_mps: float = 1.0
+    fence_n_min_m: float = -50.0
+    fence_n_max_m: float = 50.0
+    fence_e_min_m: float = -50.0
+    fence_e_max_m: float = 50.0
+    fence_max_height_m: float = 20.0
+    # How long the horizontal estimate may be unhealthy (holding) before landing.
+    unhealthy_hold_s: float = 3.0
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyView:
+    t_ns: int
+    flying: bool
+    pos_ne_m: tuple[float, float] | None
+    height_m: float | None
+    altitude_healthy: bool
+    horizontal_healthy: bool
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyDecision:
+    setpoint: Setpoint | None
+    commands: tuple[Command, ...]
+    reason: str  # empty when the mission's output went through unchanged (clipping aside)
+    land: bool = False  # safety has taken over: the mission is over
+
+
+class SafetyLayer:
+    def __init__(self, params: SafetyParams) -> None:
+        self.p = params
+        self._unhealthy_since_ns: int | None = None
+        self._landing_commanded = False
+        self.reason = ""
+
+    def apply(self, view: SafetyView, setpoint: Setpoint | None) -> SafetyDecision:
+        if self._landing_commanded:
+            return SafetyDecision(None, (), self.reason, land=True)
+        if not view.flying:
+            return SafetyDecision(setpoint, (), "")
+        if not view.altitude_healthy:
+            return self._land(view.t_ns, "altitude estimate unhealthy")
+        if not view.horizontal_healthy:
+            if self._unhealthy_since_ns is None:
+                self._unhealthy_since_ns = view.t_ns
+                log.warning("horizontal estimate unhealthy: holding")
+            if view.t_ns - self._unhealthy_since_ns > self.p.unhealthy_hold_s * NS:
+                return self._land(view.t_ns, "horizontal estimate unhealthy for too long")
+            return SafetyDecision(Setpoint(view.t_ns, (0.0, 0.0, 0.0)), (), "horizontal estimate unhealthy: hold")
+        self._unhealthy_since_ns = None
+        if view.pos_ne_m is not None and view.height_m is not None:
+            breach = self._fence_breach(view.pos_ne_m, view.height_m)
+            if breach:
+                return self._land(view.t_ns, f"geofence breach: {breach}")
+        if setpoint is None or setpoint.vel_ned_mps is None:
+            return SafetyDecision(setpoint, (), "")
+        return SafetyDecision(self._clip(setpoint, view), (), "")
+
+    def _fence_breach(self, ne: tuple[float, float], height_m: float) -> str:
+        p = self.p
+        n, e = ne
+        if not p.fence_n_min_m <= n <= p.fence_n_max_m or not p.fence_e_min_m <= e <= p.fence_e_max_m:
+            return f"position ({n:.1f}, {e:.1f}) outside the fence"
+        if height_m > p.fence_max_height_m:
+            return f"height {height_m:.1f} m above {p.fence_max_height_m} m"
+        return ""
+
+    def _clip(self, sp: Setpoint, view: SafetyView) -> Setpoint:
+        p = self.p
+        vn, ve, vd = sp.vel_ned_mps if sp.vel_ned_mps is not None else (0.0, 0.0, 0.0)
+        if not all(math.isfinite(v) for v in (vn, ve, vd)):
+            return Setpoint(sp.t_ns, (0.0, 0.0, 0.0))
+        speed = math.hypot(vn, ve)
+        if speed > p.max_speed_mps:
+            vn, ve = vn * p.max_speed_mps / speed, ve * p.max_speed_mps / speed
+        vd = min(max(vd, -p.max_climb_mps), p.max_descent_mps)
+        # Do not fly towards a fence we are within a second of.
+        if view.pos_ne_m is not None:
+            n, e = view.pos_ne_m
+            if (n + vn > p.fence_n_max_m and vn > 0) or (n + vn < p.fence_n_min_m and vn < 0):
+                vn = 0.0
+            if (e + ve > p.fence_e_max_m and ve > 0) or (e + ve < p.fence_e_min_m and ve < 0):
+                ve = 0.0
+        if view.height_m is not None and view.height_m - vd > p.fence_max_height_m and vd < 0:
+            vd = 0.0
+        return Setpoint(sp.t_ns, (vn, ve, vd), sp.pos_ned_m, sp.yaw_rad)
+
+    def _land(self, t_ns: int, why: str) -> SafetyDecision:
+        log.error("safety: %s -> LAND", why)
+        self._landing_commanded = True
+        self.reason = why
+        return SafetyDecision(None, (Command(t_ns, CommandKind.LAND),), why, land=True)

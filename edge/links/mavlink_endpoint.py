@@ -1,0 +1,317 @@
+"""The companion computer's end of a MAVLink 2 link: bytes in -> core inputs, core outputs -> bytes.
+
+No sockets here: the asyncio daemon and the lockstep bench both feed it datagrams and send what it
+builds, so the same encode/decode runs everywhere. pymavlink does the packing, CRC and signing.
+MAVLink "unknown" sentinels (UINT16_MAX ranges and accuracies, INT16_MAX temperatures) become None.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from dataclasses import dataclass
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
+
+from edge.core.types import (  # noqa: E402
+    AttitudeReading,
+    AutopilotPosition,
+    BaroReading,
+    Command,
+    CommandAck,
+    CommandKind,
+    GpsFix,
+    ImuReading,
+    LandedStateReading,
+    ObstacleScan,
+    RangeReading,
+    Setpoint,
+    StatusText,
+    VehicleStatus,
+)
+
+log = logging.getLogger(__name__)
+
+UINT16_MAX = 65535
+COMPANION_COMPID = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+MAV_CMD_FOR = {
+    CommandKind.ARM: mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
+    CommandKind.DISARM: mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
+    CommandKind.SET_MODE: mavlink2.MAV_CMD_DO_SET_MODE,
+    CommandKind.TAKEOFF: mavlink2.MAV_CMD_NAV_TAKEOFF,
+    CommandKind.LAND: mavlink2.MAV_CMD_NAV_LAND,
+}
+# type_mask bits of SET_POSITION_TARGET_LOCAL_NED: 1 = ignore that field.
+_IGNORE_POS = 0b0000_0000_0111
+_IGNORE_VEL = 0b0000_0011_1000
+_IGNORE_ACC = 0b0001_1100_0000
+_IGNORE_YAW = 0b0100_0000_0000
+_IGNORE_YAW_RATE = 0b1000_0000_0000
+
+# Messages the core needs, with the rates it asks for (Hz).
+WANTED_RATES_HZ = {
+    mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT: 10.0,
+    mavlink2.MAVLINK_MSG_ID_DISTANCE_SENSOR: 20.0,
+    mavlink2.MAVLINK_MSG_ID_SCALED_PRESSURE: 20.0,
+    mavlink2.MAVLINK_MSG_ID_SCALED_IMU: 50.0,
+    mavlink2.MAVLINK_MSG_ID_ATTITUDE: 50.0,
+    mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
+    mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
+    mavlink2.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: 10.0,
+}
+
+Input = (
+    GpsFix
+    | RangeReading
+    | BaroReading
+    | ImuReading
+    | AttitudeReading
+    | AutopilotPosition
+    | ObstacleScan
+    | VehicleStatus
+    | LandedStateReading
+    | CommandAck
+    | StatusText
+)
+
+
+@dataclass(slots=True)
+class EndpointCounters:
+    messages: int = 0
+    bad_data: int = 0
+    other_system: int = 0
+    duplicate_autopilot: int = 0
+
+
+class MavlinkEndpoint:
+    """One link to one autopilot (`target_sysid`, or the first autopilot heard when None)."""
+
+    def __init__(
+        self,
+        *,
+        sysid: int = 1,
+        compid: int = COMPANION_COMPID,
+        target_sysid: int | None = None,
+        signing_key: bytes | None = None,
+        link_id: int = 0,
+    ) -> None:
+        self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav.robust_parsing = True
+        if signing_key is not None:
+            self.mav.signing.secret_key = signing_key
+            self.mav.signing.link_id = link_id
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.allow_unsigned_callback = None
+        self.target_sysid = target_sysid
+        self.target_compid = 1
+        self.counters = EndpointCounters()
+        self._autopilot_source: str | None = None
+        self._boot_ms = 0
+
+    # ------------------------------------------------------------------ receive
+    def feed(self, data: bytes, t_ns: int, source: str = "") -> list[Input]:
+        """Parse a datagram or stream chunk; returns the inputs for the core, in arrival order."""
+        out: list[Input] = []
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except mavlink2.MAVError as exc:
+            self.counters.bad_data += 1
+            log.warning("MAVLink from %s refused: %s", source or "link", exc)
+            return out
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                self.counters.bad_data += 1
+                continue
+            self.counters.messages += 1
+            x = self._decode(msg, t_ns, source)
+            if x is not None:
+                out.append(x)
+        return out
+
+    def _decode(self, msg: mavlink2.MAVLink_message, t_ns: int, source: str) -> Input | None:
+        mtype = msg.get_type()
+        src_sys = msg.get_srcSystem()
+        if mtype == "HEARTBEAT":
+            if msg.type in (mavlink2.MAV_TYPE_GCS, mavlink2.MAV_TYPE_ONBOARD_CONTROLLER):
+                return None
+            if msg.autopilot == mavlink2.MAV_AUTOPILOT_INVALID:
+                return None
+            if self.target_sysid is None:
+                self.target_sysid = src_sys
+                self.target_compid = msg.get_srcComponent()
+                log.info("autopilot found: sysid %d compid %d", src_sys, self.target_compid)
+            if src_sys != self.target_sysid:
+                self.counters.other_system += 1
+                return None
+            if source:
+                if self._autopilot_source is None:
+                    self._autopilot_source = source
+                elif source != self._autopilot_source:
+                    self.counters.duplicate_autopilot += 1
+                    log.error(
+                        "a second autopilot with sysid %d at %s (first at %s): ignored",
+                        src_sys, source, self._autopilot_source,
+                    )
+                    return None
+            armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+            return VehicleStatus(t_ns, src_sys, int(msg.custom_mode), armed, int(msg.system_status))
+        if self.target_sysid is None or src_sys != self.target_sysid:
+            self.counters.other_system += 1
+            return None
+        if source and self._autopilot_source is not None and source != self._autopilot_source:
+            self.counters.duplicate_autopilot += 1
+            return None
+        if mtype == "GPS_RAW_INT":
+            vel = None
+            if msg.vel != UINT16_MAX and msg.cog != UINT16_MAX:
+                v = msg.vel / 100.0
+                cog = math.radians(msg.cog / 100.0)
+                vel = (v * math.cos(cog), v * math.sin(cog), 0.0)
+            return GpsFix(
+                t_ns,
+                msg.lat / 1e7,
+                msg.lon / 1e7,
+                msg.alt / 1000.0,
+                int(msg.fix_type),
+                int(msg.satellites_visible),
+                None if msg.eph == UINT16_MAX else msg.eph / 100.0,
+                None if msg.epv == UINT16_MAX else msg.epv / 100.0,
+                vel,
+            )
+        if mtype == "DISTANCE_SENSOR":
+            if msg.orientation != mavlink2.MAV_SENSOR_ROTATION_PITCH_270:
+                return None
+            d = None if msg.current_distance == UINT16_MAX else msg.current_distance / 100.0
+            return RangeReading(
+                t_ns, d, msg.min_distance / 100.0, msg.max_distance / 100.0, "mavlink", int(msg.signal_quality)
+            )
+        if mtype == "SCALED_PRESSURE":
+            return BaroReading(t_ns, msg.press_abs * 100.0, msg.temperature / 100.0)
+        if mtype == "SCALED_IMU":
+            g = 9.80665 / 1000.0
+            return ImuReading(
+                t_ns,
+                (msg.xacc * g, msg.yacc * g, msg.zacc * g),
+                (msg.xgyro / 1000.0, msg.ygyro / 1000.0, msg.zgyro / 1000.0),
+            )
+        if mtype == "HIGHRES_IMU":
+            return ImuReading(t_ns, (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro))
+        if mtype == "ATTITUDE":
+            return AttitudeReading(
+                t_ns, (msg.roll, msg.pitch, msg.yaw), (msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+            )
+        if mtype == "LOCAL_POSITION_NED":
+            return AutopilotPosition(t_ns, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
+        if mtype == "EXTENDED_SYS_STATE":
+            return LandedStateReading(t_ns, int(msg.landed_state))
+        if mtype == "COMMAND_ACK":
+            return CommandAck(t_ns, int(msg.command), int(msg.result))
+        if mtype == "STATUSTEXT":
+            return StatusText(t_ns, int(msg.severity), str(msg.text))
+        if mtype == "OBSTACLE_DISTANCE":
+            return _decode_obstacles(msg, t_ns)
+        return None
+
+    # ------------------------------------------------------------------ send
+    def _pack(self, msg: mavlink2.MAVLink_message) -> bytes:
+        return bytes(msg.pack(self.mav))
+
+    def heartbeat(self) -> bytes:
+        return self._pack(
+            self.mav.heartbeat_encode(
+                mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
+                mavlink2.MAV_AUTOPILOT_INVALID,
+                0,
+                0,
+                mavlink2.MAV_STATE_ACTIVE,
+            )
+        )
+
+    def command(self, cmd: Command, confirmation: int) -> bytes:
+        """COMMAND_LONG for a core command (confirmation counts retransmissions, as the spec asks)."""
+        p = [0.0] * 7
+        mav_cmd = MAV_CMD_FOR[cmd.kind]
+        if cmd.kind == CommandKind.ARM:
+            p[0] = 1.0
+        elif cmd.kind == CommandKind.SET_MODE:
+            p[0] = float(mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+            p[1] = cmd.value
+        elif cmd.kind == CommandKind.TAKEOFF:
+            p[6] = cmd.value
+        return self._pack(
+            self.mav.command_long_encode(
+                self.target_sysid or 0, self.target_compid, mav_cmd, min(confirmation, 255), *p
+            )
+        )
+
+    def setpoint(self, sp: Setpoint, time_boot_ms: int) -> bytes:
+        mask = _IGNORE_ACC | _IGNORE_YAW_RATE
+        pos = sp.pos_ned_m or (0.0, 0.0, 0.0)
+        vel = sp.vel_ned_mps or (0.0, 0.0, 0.0)
+        if sp.pos_ned_m is None:
+            mask |= _IGNORE_POS
+        if sp.vel_ned_mps is None:
+            mask |= _IGNORE_VEL
+        if sp.yaw_rad is None:
+            mask |= _IGNORE_YAW
+        return self._pack(
+            self.mav.set_position_target_local_ned_encode(
+                time_boot_ms & 0xFFFFFFFF,
+                self.target_sysid or 0,
+                self.target_compid,
+                mavlink2.MAV_FRAME_LOCAL_NED,
+                mask,
+                *pos,
+                *vel,
+                0.0,
+                0.0,
+                0.0,
+                sp.yaw_rad or 0.0,
+                0.0,
+            )
+        )
+
+    def request_rates(self) -> list[bytes]:
+        """SET_MESSAGE_INTERVAL for every message the core needs (sent at connect, and after a reconnect)."""
+        return [
+            self._pack(
+                self.mav.command_long_encode(
+                    self.target_sysid or 0,
+                    self.target_compid,
+                    mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+                    0,
+                    float(msg_id),
+                    1e6 / hz,
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                )
+            )
+            for msg_id, hz in WANTED_RATES_HZ.items()
+        ]
+
+
+def _decode_obstacles(msg: mavlink2.MAVLink_message, t_ns: int) -> ObstacleScan | None:
+    inc = msg.increment_f if msg.increment_f > 0.0 else float(msg.increment)
+    if inc <= 0.0:
+        return None
+    angles: list[float] = []
+    dists: list[float | None] = []
+    max_m = msg.max_distance / 100.0
+    for i, d in enumerate(msg.distances):
+        if d == UINT16_MAX:
+            continue  # "no sensor in this direction"
+        angles.append(math.radians(msg.angle_offset + i * inc))
+        # max_distance + 1 means "nothing in reach" per the spec; below min is invalid.
+        if d > msg.max_distance:
+            dists.append(max_m)
+        elif d < msg.min_distance:
+            dists.append(None)
+        else:
+            dists.append(d / 100.0)
+    return ObstacleScan(t_ns, tuple(angles), tuple(dists), max_m)
