@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pymap3d
 
+from hil.errors import ConfigError
 from hil.mavlink.params import ParameterStore
 from hil.mavlink.server import MavlinkServer
 from hil.sim.autopilot import Autopilot
@@ -68,7 +69,9 @@ class VirtualVehicle:
         self.sensors = SensorSuite(world, profile, seed=int(seeds[0].generate_state(1)[0]))
         self.gusts = GustGenerator(world.wind, seed=int(seeds[1].generate_state(1)[0]))
         self.params = ParameterStore.from_parm_file(cfg.params_path)
-        self.params.set_local("SYSID_THISMAV", float(cfg.sysid))
+        outcome = self.params.set("SYSID_THISMAV", float(cfg.sysid))
+        if not outcome.accepted:
+            raise ConfigError(f"{cfg.params_path}: SYSID_THISMAV={cfg.sysid} refused: {outcome.reason}")
         nav_params = NAV_IDEAL if cfg.sensor_profile == "ideal" else NAV_PAPER
         self.autopilot = Autopilot(
             sysid=cfg.sysid,
