@@ -1,0 +1,635 @@
+"""The static world of a bench run (arena, obstacles, targets, wind) and the TOML files describing it."""
+
+from __future__ import annotations
+
+import difflib
+import importlib.resources
+import math
+import tomllib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Final, TypeVar
+
+import numpy as np
+
+from hil.errors import WorldError
+from hil.sim.state import Vec3
+
+_T = TypeVar("_T")
+
+#: What each target kind stands for; a world file's `kind` must be one of these names.
+TARGET_KINDS: Final[Mapping[str, str]] = {
+    "uav": "a parked or hovering vehicle that is not simulated (a peer for the camera to see)",
+    "landing_pad": "a flat pad on the ground where a landing should end (pos is its centre, down = 0)",
+    "target": "a point a mission or the swarm allocation must reach (pos is its centre)",
+    "obstacle_marker": "a visual marker fixed on an obstacle, for detector training and evaluation",
+}
+
+
+def _fmt(value: object) -> str:
+    if isinstance(value, float):
+        return f"{value:g}"
+    return repr(value)
+
+
+def _require(ok: bool, where: str, expected: str, value: object) -> None:
+    if not ok:
+        raise WorldError(f"{where}: expected {expected}, got {_fmt(value)}")
+
+
+def _finite(value: float) -> bool:
+    return math.isfinite(value)
+
+
+@dataclass(frozen=True, slots=True)
+class Cylinder:
+    """A vertical cylinder standing on the ground (down = 0) up to height_m."""
+
+    center_n_m: float
+    center_e_m: float
+    radius_m: float
+    height_m: float
+
+    def __post_init__(self) -> None:
+        _require(_finite(self.center_n_m), "center_n_m", "a finite number", self.center_n_m)
+        _require(_finite(self.center_e_m), "center_e_m", "a finite number", self.center_e_m)
+        _require(self.radius_m > 0 and _finite(self.radius_m), "radius_m", "a positive number", self.radius_m)
+        _require(self.height_m > 0 and _finite(self.height_m), "height_m", "a positive number", self.height_m)
+
+
+@dataclass(frozen=True, slots=True)
+class Box:
+    """A box standing on the ground up to height_m; yaw_rad turns its size_n_m side from north to east."""
+
+    center_n_m: float
+    center_e_m: float
+    size_n_m: float
+    size_e_m: float
+    height_m: float
+    yaw_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        _require(_finite(self.center_n_m), "center_n_m", "a finite number", self.center_n_m)
+        _require(_finite(self.center_e_m), "center_e_m", "a finite number", self.center_e_m)
+        _require(self.size_n_m > 0 and _finite(self.size_n_m), "size_n_m", "a positive number", self.size_n_m)
+        _require(self.size_e_m > 0 and _finite(self.size_e_m), "size_e_m", "a positive number", self.size_e_m)
+        _require(self.height_m > 0 and _finite(self.height_m), "height_m", "a positive number", self.height_m)
+        _require(_finite(self.yaw_rad), "yaw_rad", "a finite number", self.yaw_rad)
+
+
+Obstacle = Cylinder | Box
+
+
+@dataclass(frozen=True, slots=True)
+class Target:
+    """Something to see or reach: kind is one of TARGET_KINDS, size_m its largest dimension."""
+
+    name: str
+    kind: str
+    pos_ned_m: Vec3
+    size_m: float
+
+    def __post_init__(self) -> None:
+        _require(bool(self.name), "name", "a non-empty string", self.name)
+        if self.kind not in TARGET_KINDS:
+            raise WorldError(
+                f"kind: unknown target kind {self.kind!r}{_did_you_mean(self.kind, TARGET_KINDS)}"
+            )
+        _require(all(_finite(x) for x in self.pos_ned_m), "pos_ned_m", "finite numbers", self.pos_ned_m)
+        _require(self.size_m > 0 and _finite(self.size_m), "size_m", "a positive number", self.size_m)
+
+
+@dataclass(frozen=True, slots=True)
+class Arena:
+    """The rectangle in the local frame the vehicles must stay in, and the ceiling above ground."""
+
+    n_min_m: float
+    n_max_m: float
+    e_min_m: float
+    e_max_m: float
+    ceiling_m: float
+
+    def __post_init__(self) -> None:
+        for name in ("n_min_m", "n_max_m", "e_min_m", "e_max_m"):
+            value = getattr(self, name)
+            _require(_finite(value), name, "a finite number", value)
+        _require(
+            self.n_max_m > self.n_min_m, "n_max_m", f"more than n_min_m ({self.n_min_m:g})", self.n_max_m
+        )
+        _require(
+            self.e_max_m > self.e_min_m, "e_max_m", f"more than e_min_m ({self.e_min_m:g})", self.e_max_m
+        )
+        _require(
+            self.ceiling_m > 0 and _finite(self.ceiling_m), "ceiling_m", "a positive number", self.ceiling_m
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class WindModel:
+    """Mean wind plus first-order Gauss-Markov gusts of stationary std gust_sigma_mps per axis."""
+
+    mean_ned_mps: Vec3 = (0.0, 0.0, 0.0)
+    gust_sigma_mps: float = 0.0
+    gust_tau_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        _require(
+            all(_finite(x) for x in self.mean_ned_mps), "mean_ned_mps", "finite numbers", self.mean_ned_mps
+        )
+        _require(
+            self.gust_sigma_mps >= 0 and _finite(self.gust_sigma_mps),
+            "gust_sigma_mps",
+            "a number >= 0",
+            self.gust_sigma_mps,
+        )
+        _require(
+            self.gust_tau_s > 0 and _finite(self.gust_tau_s),
+            "gust_tau_s",
+            "a positive number",
+            self.gust_tau_s,
+        )
+
+
+# Obstacles flattened into tuples of floats once, so the per-scan loops touch no attributes. Cylinder:
+# n, e, radius, radius^2, top, index. Box: n, e, half sizes, bounding radius, cos/sin yaw, top, index.
+_CylRow = tuple[float, float, float, float, float, int]
+_BoxRow = tuple[float, float, float, float, float, float, float, float, int]
+
+
+def _cyl_rows(obstacles: Sequence[Obstacle]) -> tuple[_CylRow, ...]:
+    return tuple(
+        (o.center_n_m, o.center_e_m, o.radius_m, o.radius_m * o.radius_m, o.height_m, i)
+        for i, o in enumerate(obstacles)
+        if isinstance(o, Cylinder)
+    )
+
+
+def _box_rows(obstacles: Sequence[Obstacle]) -> tuple[_BoxRow, ...]:
+    rows: list[_BoxRow] = []
+    for i, o in enumerate(obstacles):
+        if isinstance(o, Box):
+            hn, he = o.size_n_m / 2, o.size_e_m / 2
+            rows.append(
+                (
+                    o.center_n_m,
+                    o.center_e_m,
+                    hn,
+                    he,
+                    math.hypot(hn, he),
+                    math.cos(o.yaw_rad),
+                    math.sin(o.yaw_rad),
+                    o.height_m,
+                    i,
+                )
+            )
+    return tuple(rows)
+
+
+@dataclass(frozen=True, slots=True)
+class World:
+    """Everything static about a run; its local NED frame starts at (origin_lat_deg, origin_lon_deg).
+
+    Geodetic conversions (pymap3d) take origin_alt_msl_m as the origin's height: across an arena a few km
+    wide the geoid-ellipsoid offset is nearly constant, so heights stay MSL to within centimetres.
+    """
+
+    name: str
+    origin_lat_deg: float
+    origin_lon_deg: float
+    origin_alt_msl_m: float
+    arena: Arena
+    obstacles: tuple[Obstacle, ...] = ()
+    targets: tuple[Target, ...] = ()
+    wind: WindModel = field(default_factory=WindModel)
+    _cyls: tuple[_CylRow, ...] = field(init=False, repr=False, compare=False, hash=False)
+    _boxes: tuple[_BoxRow, ...] = field(init=False, repr=False, compare=False, hash=False)
+
+    def __post_init__(self) -> None:
+        _require(bool(self.name), "name", "a non-empty string", self.name)
+        _require(
+            -90 <= self.origin_lat_deg <= 90, "origin_lat_deg", "a latitude in [-90, 90]", self.origin_lat_deg
+        )
+        _require(
+            -180 <= self.origin_lon_deg <= 180,
+            "origin_lon_deg",
+            "a longitude in [-180, 180]",
+            self.origin_lon_deg,
+        )
+        _require(_finite(self.origin_alt_msl_m), "origin_alt_msl_m", "a finite number", self.origin_alt_msl_m)
+        seen: set[str] = set()
+        for i, target in enumerate(self.targets):
+            if target.name in seen:
+                raise WorldError(f"targets[{i}].name: duplicate target name {target.name!r}")
+            seen.add(target.name)
+        object.__setattr__(self, "_cyls", _cyl_rows(self.obstacles))
+        object.__setattr__(self, "_boxes", _box_rows(self.obstacles))
+
+    def target(self, name: str) -> Target:
+        """The target called name; an unknown name raises WorldError with the closest names."""
+        for target in self.targets:
+            if target.name == name:
+                return target
+        names = [t.name for t in self.targets]
+        raise WorldError(f"world {self.name!r}: no target {name!r}{_did_you_mean(name, names)}")
+
+    def inside_arena(self, pos_ned_m: Vec3) -> bool:
+        """Whether a point is in the arena rectangle and below its ceiling (ground contact is physics)."""
+        n, e, d = pos_ned_m
+        a = self.arena
+        return a.n_min_m <= n <= a.n_max_m and a.e_min_m <= e <= a.e_max_m and -d <= a.ceiling_m
+
+    def ray_distance(
+        self, n_m: float, e_m: float, d_m: float, bearing_rad: float, max_range_m: float
+    ) -> float:
+        """Distance along a horizontal ray at height -d_m to the first obstacle (max_range_m if none nearer).
+
+        bearing 0 is north, pi/2 east. Obstacles lower than the ray's height are not seen; a ray that starts
+        inside an obstacle returns 0.
+        """
+        return self.ray_distances(n_m, e_m, d_m, (bearing_rad,), max_range_m)[0]
+
+    def ray_distances(
+        self, n_m: float, e_m: float, d_m: float, bearings_rad: Sequence[float], max_range_m: float
+    ) -> list[float]:
+        """ray_distance for several bearings from one point at once (what a ranging scan needs).
+
+        Exact ray-circle and ray-rectangle (slab) intersections in plain Python: with an obstacle culled by
+        its bounding circle before any ray is tried, this beats numpy for the tens of obstacles a world has.
+        """
+        height_m = -d_m
+        dirs = [(math.cos(b), math.sin(b)) for b in bearings_rad]
+        best = [max_range_m] * len(dirs)
+        for cn, ce, r, r2, top, _ in self._cyls:
+            if top < height_m:
+                continue
+            fn, fe = n_m - cn, e_m - ce
+            f2 = fn * fn + fe * fe
+            reach = max_range_m + r
+            if f2 > reach * reach:
+                continue
+            c = f2 - r2
+            if c <= 0.0:
+                return [0.0] * len(dirs)
+            # |f + t u|^2 = r^2 with |u| = 1: t^2 + 2 b t + c = 0, nearest root -b - sqrt(b^2 - c).
+            for k, (un, ue) in enumerate(dirs):
+                b = fn * un + fe * ue
+                if b >= 0.0:
+                    continue  # pointing away from the centre while outside: no hit ahead
+                disc = b * b - c
+                if disc < 0.0:
+                    continue
+                t = -b - math.sqrt(disc)
+                best[k] = t if t < best[k] else best[k]
+        for cn, ce, hn, he, r_bound, cos_y, sin_y, top, _ in self._boxes:
+            if top < height_m:
+                continue
+            fn, fe = n_m - cn, e_m - ce
+            reach = max_range_m + r_bound
+            if fn * fn + fe * fe > reach * reach:
+                continue
+            # Ray origin in the box's own axes (its size_n side along x).
+            x = fn * cos_y + fe * sin_y
+            y = -fn * sin_y + fe * cos_y
+            if abs(x) <= hn and abs(y) <= he:
+                return [0.0] * len(dirs)
+            # Slab method: the ray is inside the x slab for t in [tx1, tx2] and the y slab for [ty1, ty2];
+            # it enters the box where both hold, if that happens ahead (t >= 0) and before the best so far.
+            for k, (un, ue) in enumerate(dirs):
+                ux = un * cos_y + ue * sin_y
+                uy = -un * sin_y + ue * cos_y
+                t_near, t_far = 0.0, best[k]
+                # Conditional expressions, not min()/max(): this loop runs per ray and obstacle.
+                if ux != 0.0:
+                    t1, t2 = (-hn - x) / ux, (hn - x) / ux
+                    if t1 > t2:
+                        t1, t2 = t2, t1
+                    t_near = t1 if t1 > t_near else t_near
+                    t_far = t2 if t2 < t_far else t_far
+                elif abs(x) > hn:
+                    continue
+                if uy != 0.0:
+                    t1, t2 = (-he - y) / uy, (he - y) / uy
+                    if t1 > t2:
+                        t1, t2 = t2, t1
+                    t_near = t1 if t1 > t_near else t_near
+                    t_far = t2 if t2 < t_far else t_far
+                elif abs(y) > he:
+                    continue
+                if t_near <= t_far:
+                    best[k] = t_near
+        return best
+
+    def contact(self, pos_ned_m: Vec3, radius_m: float) -> Obstacle | None:
+        """The obstacle a sphere of radius_m at pos_ned_m touches (the nearest one if several), else None."""
+        n, e, d = pos_ned_m
+        height_m = -d
+        best_gap = math.inf
+        best_idx = -1
+        for cn, ce, r, _, top, i in self._cyls:
+            fn, fe = n - cn, e - ce
+            reach = r + radius_m
+            f2 = fn * fn + fe * fe
+            if f2 > reach * reach:
+                continue
+            gap = math.hypot(max(math.sqrt(f2) - r, 0.0), _vertical_gap(height_m, top))
+            if gap < best_gap:
+                best_gap, best_idx = gap, i
+        for cn, ce, hn, he, r_bound, cos_y, sin_y, top, i in self._boxes:
+            fn, fe = n - cn, e - ce
+            reach = r_bound + radius_m
+            if fn * fn + fe * fe > reach * reach:
+                continue
+            dx = max(abs(fn * cos_y + fe * sin_y) - hn, 0.0)
+            dy = max(abs(-fn * sin_y + fe * cos_y) - he, 0.0)
+            gap = math.sqrt(dx * dx + dy * dy + _vertical_gap(height_m, top) ** 2)
+            if gap < best_gap:
+                best_gap, best_idx = gap, i
+        if best_idx >= 0 and best_gap <= radius_m:
+            return self.obstacles[best_idx]
+        return None
+
+
+def _vertical_gap(height_m: float, top_m: float) -> float:
+    # Obstacles span heights [0, top]; a point below ground is as far from them as it is below ground.
+    return max(height_m - top_m, -height_m, 0.0)
+
+
+class GustGenerator:
+    """Total wind (mean + gusts) in NED, reproducible for a seed.
+
+    Each axis's gust is a first-order Gauss-Markov process with stationary std gust_sigma_mps and correlation
+    time gust_tau_s, discretised exactly: g' = a g + sigma sqrt(1 - a^2) w, a = exp(-dt/tau), w ~ N(0, 1).
+    The gust starts from the stationary distribution, so statistics hold from the first step.
+    """
+
+    # Normals are drawn in blocks: one numpy call per block instead of one per physics step.
+    _BLOCK: Final = 256
+
+    __slots__ = (
+        "_a",
+        "_dt_s",
+        "_gd",
+        "_ge",
+        "_gn",
+        "_mean",
+        "_noise",
+        "_noise_gain",
+        "_rng",
+        "_sigma",
+        "_tau_s",
+    )
+
+    def __init__(self, wind: WindModel, seed: int) -> None:
+        self._mean = wind.mean_ned_mps
+        self._sigma = wind.gust_sigma_mps
+        self._tau_s = wind.gust_tau_s
+        self._rng = np.random.default_rng(seed)
+        w0 = self._rng.standard_normal(3).tolist()
+        self._gn, self._ge, self._gd = (self._sigma * w for w in w0)
+        self._noise: list[list[float]] = []
+        # a and its noise gain are cached for the last dt: the physics steps at one fixed dt.
+        self._dt_s = math.nan
+        self._a = 0.0
+        self._noise_gain = 0.0
+
+    def step(self, dt_s: float) -> Vec3:
+        """Advance the gusts by dt_s seconds and return the total wind NED in m/s."""
+        if not dt_s > 0:
+            raise ValueError(f"GustGenerator.step: dt_s must be positive, got {dt_s!r}")
+        if self._sigma == 0.0:
+            return self._mean
+        if dt_s != self._dt_s:
+            self._dt_s = dt_s
+            self._a = math.exp(-dt_s / self._tau_s)
+            self._noise_gain = self._sigma * math.sqrt(1.0 - self._a * self._a)
+        if not self._noise:
+            self._noise = self._rng.standard_normal((self._BLOCK, 3)).tolist()[::-1]
+        wn, we, wd = self._noise.pop()
+        a, k = self._a, self._noise_gain
+        self._gn = a * self._gn + k * wn
+        self._ge = a * self._ge + k * we
+        self._gd = a * self._gd + k * wd
+        mn, me, md = self._mean
+        return (mn + self._gn, me + self._ge, md + self._gd)
+
+
+# --- world files -------------------------------------------------------------------------------------------
+
+
+def _did_you_mean(word: str, choices: Sequence[str] | Mapping[str, Any]) -> str:
+    close = difflib.get_close_matches(word, list(choices), n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+class _Table:
+    """One TOML table being read, with the file and the path to the table for error messages."""
+
+    def __init__(self, source: str, where: str, data: Mapping[str, Any]) -> None:
+        self.source = source
+        self.where = where
+        self.data = data
+
+    def _path(self, key: str) -> str:
+        return f"{self.where}.{key}" if self.where else key
+
+    def fail(self, key: str, message: str) -> WorldError:
+        return WorldError(f"{self.source}: {self._path(key)}: {message}")
+
+    def allow(self, keys: Sequence[str]) -> None:
+        """Refuse any key not in keys, before reading values, so a misspelt key is named as such."""
+        for key in self.data:
+            if key not in keys:
+                raise self.fail(key, f"unknown key{_did_you_mean(key, keys)}")
+
+    def _get(self, key: str, required: bool) -> Any:
+        if key not in self.data:
+            if required:
+                raise self.fail(key, "missing required key")
+            return None
+        return self.data[key]
+
+    def number(self, key: str, default: float | None = None) -> float:
+        value = self._get(key, default is None)
+        if value is None and default is not None:
+            return default
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise self.fail(key, f"expected a number, got {_fmt(value)} ({type(value).__name__})")
+        return float(value)
+
+    def string(self, key: str, default: str | None = None) -> str:
+        value = self._get(key, default is None)
+        if value is None and default is not None:
+            return default
+        if not isinstance(value, str):
+            raise self.fail(key, f"expected a string, got {_fmt(value)} ({type(value).__name__})")
+        return value
+
+    def vec3(self, key: str, default: Vec3 | None = None) -> Vec3:
+        value = self._get(key, default is None)
+        if value is None and default is not None:
+            return default
+        if (
+            not isinstance(value, list)
+            or len(value) != 3
+            or any(isinstance(x, bool) or not isinstance(x, int | float) for x in value)
+        ):
+            raise self.fail(key, f"expected an array of 3 numbers, got {_fmt(value)}")
+        return (float(value[0]), float(value[1]), float(value[2]))
+
+    def table(self, key: str) -> _Table | None:
+        value = self._get(key, False)
+        if value is None:
+            return None
+        if not isinstance(value, dict):
+            raise self.fail(key, f"expected a table, got {_fmt(value)} ({type(value).__name__})")
+        return _Table(self.source, self._path(key), value)
+
+    def tables(self, key: str) -> list[_Table]:
+        value = self._get(key, False)
+        if value is None:
+            return []
+        if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+            raise self.fail(key, f"expected an array of tables ([[{key}]]), got {_fmt(value)}")
+        return [_Table(self.source, f"{self._path(key)}[{i}]", v) for i, v in enumerate(value)]
+
+    def build(self, cls: Callable[..., _T], **kwargs: Any) -> _T:
+        """cls(**kwargs) with the constructor's complaint prefixed by this file and table."""
+        try:
+            return cls(**kwargs)
+        except WorldError as exc:
+            raise WorldError(f"{self.source}: {self._path(str(exc))}") from None
+
+
+def _keys(cls: Any) -> tuple[str, ...]:
+    return tuple(f.name for f in fields(cls) if f.init)
+
+
+_OBSTACLE_TYPES: Final = {"cylinder": Cylinder, "box": Box}
+
+
+def _read_obstacle(t: _Table) -> Obstacle:
+    t.allow(("type", *sorted({k for cls in _OBSTACLE_TYPES.values() for k in _keys(cls)})))
+    kind = t.string("type")
+    if kind not in _OBSTACLE_TYPES:
+        raise t.fail("type", f"unknown obstacle type {kind!r}{_did_you_mean(kind, list(_OBSTACLE_TYPES))}")
+    t.allow(("type", *_keys(_OBSTACLE_TYPES[kind])))
+    if kind == "cylinder":
+        return t.build(
+            Cylinder,
+            center_n_m=t.number("center_n_m"),
+            center_e_m=t.number("center_e_m"),
+            radius_m=t.number("radius_m"),
+            height_m=t.number("height_m"),
+        )
+    return t.build(
+        Box,
+        center_n_m=t.number("center_n_m"),
+        center_e_m=t.number("center_e_m"),
+        size_n_m=t.number("size_n_m"),
+        size_e_m=t.number("size_e_m"),
+        height_m=t.number("height_m"),
+        yaw_rad=t.number("yaw_rad", 0.0),
+    )
+
+
+def _read_target(t: _Table) -> Target:
+    t.allow(_keys(Target))
+    return t.build(
+        Target,
+        name=t.string("name"),
+        kind=t.string("kind"),
+        pos_ned_m=t.vec3("pos_ned_m"),
+        size_m=t.number("size_m"),
+    )
+
+
+def parse_world(data: Mapping[str, Any], source: str, default_name: str) -> World:
+    """Build a World from parsed TOML; source names the file in error messages."""
+    top = _Table(source, "", data)
+    top.allow(_keys(World))
+    name = top.string("name", default_name)
+    lat = top.number("origin_lat_deg")
+    lon = top.number("origin_lon_deg")
+    alt = top.number("origin_alt_msl_m")
+    arena_t = top.table("arena")
+    if arena_t is None:
+        raise top.fail("arena", "missing required table [arena]")
+    arena_t.allow(_keys(Arena))
+    arena = arena_t.build(
+        Arena,
+        n_min_m=arena_t.number("n_min_m"),
+        n_max_m=arena_t.number("n_max_m"),
+        e_min_m=arena_t.number("e_min_m"),
+        e_max_m=arena_t.number("e_max_m"),
+        ceiling_m=arena_t.number("ceiling_m"),
+    )
+    wind_t = top.table("wind")
+    wind = WindModel()
+    if wind_t is not None:
+        wind_t.allow(_keys(WindModel))
+        wind = wind_t.build(
+            WindModel,
+            mean_ned_mps=wind_t.vec3("mean_ned_mps", (0.0, 0.0, 0.0)),
+            gust_sigma_mps=wind_t.number("gust_sigma_mps", 0.0),
+            gust_tau_s=wind_t.number("gust_tau_s", 1.0),
+        )
+    obstacles = tuple(_read_obstacle(t) for t in top.tables("obstacles"))
+    targets = tuple(_read_target(t) for t in top.tables("targets"))
+    try:
+        return World(
+            name=name,
+            origin_lat_deg=lat,
+            origin_lon_deg=lon,
+            origin_alt_msl_m=alt,
+            arena=arena,
+            obstacles=obstacles,
+            targets=targets,
+            wind=wind,
+        )
+    except WorldError as exc:
+        raise WorldError(f"{source}: {exc}") from None
+
+
+def load_world(path: str | Path) -> World:
+    """Read a world TOML file; every problem raises WorldError naming the file and the field."""
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        raise WorldError(f"{path}: no such world file") from None
+    except OSError as exc:
+        raise WorldError(f"{path}: cannot read world file: {exc.strerror}") from None
+    return _parse_bytes(raw, str(path), p.stem)
+
+
+def _parse_bytes(raw: bytes, source: str, default_name: str) -> World:
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise WorldError(f"{source}: not UTF-8 text: {exc.reason} at byte {exc.start}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise WorldError(f"{source}: not valid TOML: {exc}") from None
+    return parse_world(data, source, default_name)
+
+
+def builtin_world_names() -> list[str]:
+    """Names of the world files shipped in hil/worlds/, sorted."""
+    folder = importlib.resources.files("hil.worlds")
+    return sorted(p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def builtin_world_path(name: str) -> Path:
+    """Path of a shipped world file, e.g. builtin_world_path("arena"); an unknown name suggests close ones."""
+    names = builtin_world_names()
+    if name not in names:
+        raise WorldError(
+            f"no built-in world {name!r}{_did_you_mean(name, names)}; built-in: {', '.join(names)}"
+        )
+    # The package is installed as plain files (setuptools package data), so the resource is a real path.
+    return Path(str(importlib.resources.files("hil.worlds").joinpath(f"{name}.toml")))
+
+
+def builtin_world(name: str) -> World:
+    """A shipped world by name ("arena", "empty", "obstacles")."""
+    return load_world(builtin_world_path(name))

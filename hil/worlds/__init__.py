@@ -1,0 +1,1 @@
+"""World files shipped with the bench (TOML), found through importlib.resources by hil.sim.world."""
