@@ -48,7 +48,7 @@ class LockstepWorld:
         """A new link to a vehicle; returns the client's end of the pipe."""
         v = self.vehicle(sysid)
         pipe = MemoryPipe(f"{name}<->{sysid}")
-        channel = v.server.add_channel(pipe.b.send)
+        channel = v.server.add_channel(pipe.b.send, datagrams=True)
         self._links.append((v, channel, pipe.b))
         return pipe.a
 
