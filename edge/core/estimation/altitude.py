@@ -1,0 +1,572 @@
+"""Height above the home ground from GPS, barometer and the downward ultrasonic, on filterpy's KalmanFilter.
+
+Model (linear, so filterpy's `KalmanFilter` does all the Kalman maths):
+
+    x = [h, v, b_gps, b_baro]      height above home ground (up, m), climb rate (up, m/s),
+                                   GPS altitude bias (m), barometer offset (m)
+    predict:  x = F x + B u,  P = F P F' + Q,  u = vertical acceleration (up, m/s^2)
+              F = [[1, dt, 0, 0], [0, 1, 0, 0], [0, 0, phi, 0], [0, 0, 0, 1]],  B = [dt^2/2, dt, 0, 0]'
+              phi = exp(-dt / tau_gps): the GPS bias is a first-order Gauss-Markov process, so far from the
+              ground (no range) the estimate returns slowly to the GPS mean rather than keeping a stale bias
+              for ever; the baro offset is a random walk.
+    GPS:      z = alt_msl - home_alt_msl = h + b_gps          H = [1, 0, 1, 0]
+    baro:     z = isa(p) - isa(p_ref)    = h + b_baro         H = [1, 0, 0, 1]
+    range:    z = d cos(roll) cos(pitch) - clearance = h      H = [1, 0, 0, 0]
+
+u is the IMU's specific force rotated to the earth frame by the attitude, plus gravity. Without a recent
+IMU sample the predict has u = 0 (constant velocity) and a larger Q.
+
+The update is filterpy's `KalmanFilter.update`, which is the Joseph form (filterpy 2.0.0
+`kalman_filter.py`: `P = (I-KH)P(I-KH)' + KRK'`, stable for any gain). It forms K with
+`self.inv(S)`; every measurement here is a scalar, so that inverse is one exact division.
+
+The baro offset is the 4th state rather than a fixed calibration: the reference pressure `p_ref` is the
+first reading after the filter starts (on the ground in a normal start, in the air after a daemon
+restart), and the offset state absorbs both where that reference was and its slow drift (weather,
+temperature). It is started from the filter's own height, so the baro first adds relative information
+only; its offset is learned whenever the ultrasonic or the GPS pin the height. Only this 3x3 of
+(h, v, b_gps) is published in `AltitudeEstimate`.
+
+Near the ground the range's R (1.5 cm) is far below the GPS's (0.22 m), so below the sensor's 7.65 m
+the fused height follows the ultrasonic, and the GPS bias is learned from it.
+
+Every input returns a `Verdict` and is counted; nothing raises on bad data. Time stamps are checked by
+`InputClock` (monotonic per source, at most `max_lag_s` behind the state). A forward gap longer than
+`max_predict_dt_s` is predicted with that capped dt (a stale climb rate is not extrapolated across the
+gap), the covariance still grows by the constant-velocity Q of the whole gap, and `uncertain` stays set
+until a height measurement is accepted.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from filterpy.kalman import KalmanFilter
+
+from edge.core.estimation.common import (
+    NS_PER_S,
+    EstimationError,
+    InputClock,
+    Source,
+    Verdict,
+    VerdictCounts,
+    is_finite,
+    validate_params,
+)
+from edge.core.estimation.rangefinder import StuckDetector, in_valid_range, tilt_cosine
+from edge.core.types import (
+    AltitudeEstimate,
+    AttitudeReading,
+    BaroReading,
+    GpsFix,
+    ImuReading,
+    RangeReading,
+)
+
+log = logging.getLogger(__name__)
+
+FloatArray = npt.NDArray[np.float64]
+
+G_MPS2 = 9.80665
+# ICAO standard atmosphere, troposphere.
+ISA_T0_K = 288.15
+ISA_P0_PA = 101_325.0
+ISA_LAPSE_K_PER_M = 0.0065
+ISA_EXPONENT = 8.3144598 * ISA_LAPSE_K_PER_M / (G_MPS2 * 0.0289644)  # R L / (g M) = 0.190263
+# A pressure outside this cannot come from a working sensor below 9 km.
+BARO_PLAUSIBLE_PA = (30_000.0, 110_000.0)
+
+IH, IV, IBG, IBB = 0, 1, 2, 3  # state indices
+_H_GPS = np.array([[1.0, 0.0, 1.0, 0.0]])
+_H_BARO = np.array([[1.0, 0.0, 0.0, 1.0]])
+_H_RANGE = np.array([[1.0, 0.0, 0.0, 0.0]])
+
+
+def isa_altitude_m(pressure_pa: float) -> float:
+    """Pressure altitude in the ICAO standard atmosphere, metres."""
+    # h = T0/L * (1 - (p/P0)^(R L / (g M)))
+    return ISA_T0_K / ISA_LAPSE_K_PER_M * (1.0 - math.pow(pressure_pa / ISA_P0_PA, ISA_EXPONENT))
+
+
+def isa_pressure_pa(altitude_m: float) -> float:
+    """The inverse of `isa_altitude_m`: static pressure at a standard-atmosphere altitude, pascals."""
+    # p = P0 * (1 - L h / T0)^(1 / exponent)
+    return ISA_P0_PA * math.pow(1.0 - ISA_LAPSE_K_PER_M * altitude_m / ISA_T0_K, 1.0 / ISA_EXPONENT)
+
+
+def vertical_accel_up_mps2(
+    accel_body_mps2: tuple[float, float, float], roll_rad: float, pitch_rad: float
+) -> float:
+    """Earth-frame vertical acceleration (up) from a body-frame (FRD) specific force and the attitude."""
+    fx, fy, fz = accel_body_mps2
+    sr, cr = math.sin(roll_rad), math.cos(roll_rad)
+    sp, cp = math.sin(pitch_rad), math.cos(pitch_rad)
+    # f_down = third row of R_body_to_ned (ZYX Euler; yaw drops out) times f_body
+    f_down = -sp * fx + sr * cp * fy + cr * cp * fz
+    # a = f + g with g = [0, 0, +g] in NED; up is minus down
+    return -(f_down + G_MPS2)
+
+
+@dataclass(frozen=True, slots=True)
+class AltitudeFilterParams:
+    """Every tuning number of `AltitudeFilter`, with units in the names."""
+
+    accel_sigma_imu_mps2: float = 0.5
+    """White vertical-acceleration noise of the IMU-driven predict: accelerometer noise, vibration, the
+    unestimated accelerometer bias and attitude error."""
+    accel_sigma_no_imu_mps2: float = 3.0
+    """The same for the constant-velocity predict used without a recent IMU sample: it must cover the
+    vehicle's own vertical manoeuvres."""
+    imu_timeout_s: float = 0.1
+    """An IMU sample older than this is no longer used as the control input."""
+    attitude_timeout_s: float = 0.2
+    """An attitude older than this cannot rotate the IMU or tilt-compensate a range."""
+    gps_sigma_m: float = 0.22
+    """GPS vertical noise when the fix reports no epv (the bench's GPS: 0.22 m vertical)."""
+    gps_sigma_floor_m: float = 0.05
+    """Smallest GPS vertical sigma believed from a reported epv (receivers are optimistic)."""
+    use_reported_epv: bool = True
+    """Use the fix's epv as its sigma when known; else `gps_sigma_m` always."""
+    gps_bias_sigma_m: float = 1.0
+    """Steady-state (and initial) sigma of the GPS altitude bias relative to the home altitude."""
+    gps_bias_tau_s: float = 300.0
+    """Correlation time of the GPS bias: minutes, like the satellite-geometry errors that cause it."""
+    baro_sigma_m: float = 0.3
+    """Barometer altitude noise (sensor noise plus prop-wash pressure changes)."""
+    baro_offset_walk_m_per_sqrt_s: float = 0.01
+    """Random-walk density of the baro offset (weather and temperature drift, ~0.6 m per hour)."""
+    range_sigma_m: float = 0.015
+    """Ultrasonic noise (MB1242-like: 1 cm resolution and about 1 cm noise)."""
+    range_margin_m: float = 0.02
+    """Readings within this of the sensor's own min/max are refused (it clamps at its limits)."""
+    range_max_tilt_rad: float = math.radians(45.0)
+    """Largest tilt for which a downward range is used (PX4 EKF2 `range_cos_max_tilt` 0.7071)."""
+    range_ground_clearance_m: float = 0.0
+    """Tilt-compensated range when standing on flat ground; subtracted so the height is 0 on the ground,
+    as for the GPS and home altitude. 0 puts the height reference at the sensor."""
+    range_stuck_band_m: float = 0.005
+    """Readings within this of a run's first value count as "the same value" (below the 1 cm step)."""
+    range_stuck_min_readings: int = 5
+    """A run must have this many readings before the sensor can be judged stuck (0.5 s at 10 Hz)."""
+    range_stuck_min_duration_s: float = 0.5
+    """... and last this long."""
+    range_stuck_min_motion_m: float = 0.15
+    """... while the vehicle moved at least this far vertically (10x the range noise, well above the
+    dead-reckoning drift over half a second)."""
+    range_recent_s: float = 0.5
+    """`range_used` is set while a range was accepted within this (5 periods of a 10 Hz ultrasonic)."""
+    gate_sigma: float = 5.0
+    """Innovation gate for every measurement: rejected when y^2 > gate^2 (H P H' + R) (PX4 ekf2_rng_gate:
+    5)."""
+    reanchor_after_rejections: int = 10
+    """After this many consecutive gate rejections a GPS fix or baro reading moves its bias to itself
+    (the height is kept: IMU, baro or range agreed that it did not jump). 1 s of GPS at 10 Hz."""
+    init_climb_sigma_mps: float = 1.0
+    """Climb-rate sigma at start (the filter may start in the air after a daemon restart)."""
+    height_timeout_s: float = 1.0
+    """Unhealthy when no height measurement has been accepted for this long."""
+    max_height_sigma_m: float = 2.0
+    """Unhealthy when the height's sigma grows past this."""
+    max_predict_dt_s: float = 0.5
+    """A forward gap longer than this is predicted with this dt and marks the estimate uncertain."""
+    max_lag_s: float = 0.5
+    """An input up to this far behind the state time is fused at the state time; older ones are refused."""
+
+    def __post_init__(self) -> None:
+        validate_params(self, non_negative=frozenset({"range_margin_m", "range_ground_clearance_m"}))
+        if not self.range_max_tilt_rad < math.pi / 2:
+            raise EstimationError(
+                f"AltitudeFilterParams.range_max_tilt_rad must be < pi/2, got {self.range_max_tilt_rad!r}"
+            )
+
+
+class AltitudeFilter:
+    """The altitude Kalman filter of the pure core: time-stamped readings in, `AltitudeEstimate` out.
+
+    Call the `update_*` methods as readings arrive and `estimate(t_ns)` on the core's tick. The filter
+    starts on the first usable GPS fix or valid range; the baro reference is the first reading after
+    that. `AltitudeEstimate.range_used` means a range was accepted within `range_recent_s`; `healthy`
+    means started, a height source accepted within `height_timeout_s` and a height sigma under
+    `max_height_sigma_m`. A range that keeps disagreeing with the other sources (a table under the
+    vehicle, a raised landing pad) stays rejected by the gate: the state is height above the home ground.
+    """
+
+    def __init__(self, params: AltitudeFilterParams, home_alt_msl_m: float) -> None:
+        if not math.isfinite(home_alt_msl_m):
+            raise EstimationError(f"AltitudeFilter: home_alt_msl_m must be finite, got {home_alt_msl_m!r}")
+        self.p = params
+        self.home_alt_msl_m = home_alt_msl_m
+        self._kf: Any = KalmanFilter(dim_x=4, dim_z=1, dim_u=1)
+        self._clock = InputClock(round(params.max_lag_s * NS_PER_S))
+        self._counts = VerdictCounts()
+        self._stuck = StuckDetector(
+            params.range_stuck_band_m,
+            params.range_stuck_min_readings,
+            round(params.range_stuck_min_duration_s * NS_PER_S),
+            params.range_stuck_min_motion_m,
+        )
+        self._cos_max_tilt = math.cos(params.range_max_tilt_rad)
+        self._initialised = False
+        self._baro_ref_pa: float | None = None
+        # (t_ns, vertical acceleration up) of the last IMU sample: the control input, held
+        self._accel_up: tuple[int, float] | None = None
+        self._attitude: AttitudeReading | None = None
+        self._last_height_ns: int | None = None
+        self._last_range_ns: int | None = None
+        self._rejections = {Source.GPS: 0, Source.BARO: 0}
+        # Height and (h, v) covariance when the current run of equal ranges began (for the stuck reset).
+        self._run_start: tuple[float, FloatArray] | None = None
+        self.uncertain = False
+        self.time_jumps = 0
+
+    # ------------------------------------------------------------------------------------------ inputs
+    def predict_to(self, t_ns: int) -> Verdict:
+        """Advance the state to `t_ns` (the core's tick) without a measurement."""
+        if not self._clock.admit(Source.CLOCK, t_ns):
+            return self._refuse(Source.CLOCK, t_ns)
+        self._advance(t_ns)
+        return self._counts.add(Source.CLOCK, Verdict.ACCEPTED)
+
+    def update_attitude(self, reading: AttitudeReading) -> Verdict:
+        if not self._clock.admit(Source.ATTITUDE, reading.t_ns):
+            return self._refuse(Source.ATTITUDE, reading.t_ns)
+        if not is_finite(reading.euler_rad[0], reading.euler_rad[1]):
+            return self._counts.add(Source.ATTITUDE, Verdict.INVALID)
+        self._attitude = reading
+        return self._counts.add(Source.ATTITUDE, Verdict.STORED)
+
+    def update_imu(self, reading: ImuReading) -> Verdict:
+        """Predict up to the sample with the previous one held, then hold this one as the control input."""
+        if not self._clock.admit(Source.IMU, reading.t_ns):
+            return self._refuse(Source.IMU, reading.t_ns)
+        if not is_finite(*reading.accel_body_mps2):
+            return self._counts.add(Source.IMU, Verdict.INVALID)
+        att = self._fresh_attitude(reading.t_ns)
+        if att is None:
+            return self._counts.add(Source.IMU, Verdict.NO_ATTITUDE)
+        self._advance(reading.t_ns)
+        a_up = vertical_accel_up_mps2(reading.accel_body_mps2, att.euler_rad[0], att.euler_rad[1])
+        self._accel_up = (reading.t_ns, a_up)
+        return self._counts.add(Source.IMU, Verdict.STORED)
+
+    def update_gps(self, fix: GpsFix) -> Verdict:
+        if not self._clock.admit(Source.GPS, fix.t_ns):
+            return self._refuse(Source.GPS, fix.t_ns)
+        if fix.fix_type < 3:
+            return self._counts.add(Source.GPS, Verdict.NO_FIX)
+        if not math.isfinite(fix.alt_msl_m):
+            return self._counts.add(Source.GPS, Verdict.INVALID)
+        self._advance(fix.t_ns)
+        z = fix.alt_msl_m - self.home_alt_msl_m
+        sigma = self.p.gps_sigma_m
+        epv = fix.epv_m
+        if self.p.use_reported_epv and epv is not None and math.isfinite(epv) and epv > 0.0:
+            sigma = max(epv, self.p.gps_sigma_floor_m)
+        R = sigma * sigma
+        if not self._initialised:
+            self._start(z, R, from_gps=True)
+            self._height_accepted(fix.t_ns)
+            return self._counts.add(Source.GPS, Verdict.INITIALISED)
+        verdict = self._fuse(Source.GPS, z, _H_GPS, R, bias_index=IBG)
+        if verdict is Verdict.ACCEPTED:
+            self._height_accepted(fix.t_ns)
+        return self._counts.add(Source.GPS, verdict)
+
+    def update_baro(self, reading: BaroReading) -> Verdict:
+        if not self._clock.admit(Source.BARO, reading.t_ns):
+            return self._refuse(Source.BARO, reading.t_ns)
+        p_pa = reading.pressure_pa
+        if not (math.isfinite(p_pa) and BARO_PLAUSIBLE_PA[0] <= p_pa <= BARO_PLAUSIBLE_PA[1]):
+            return self._counts.add(Source.BARO, Verdict.INVALID)
+        self._advance(reading.t_ns)
+        if not self._initialised:
+            return self._counts.add(Source.BARO, Verdict.NOT_INITIALISED)
+        R = self.p.baro_sigma_m**2
+        if self._baro_ref_pa is None:
+            # The reference reads 0 m; the offset state starts at (0 - h), correlated with h.
+            self._baro_ref_pa = p_pa
+            self._reanchor(IBB, 0.0, _H_BARO, R)
+            return self._counts.add(Source.BARO, Verdict.INITIALISED)
+        z = isa_altitude_m(p_pa) - isa_altitude_m(self._baro_ref_pa)
+        verdict = self._fuse(Source.BARO, z, _H_BARO, R, bias_index=IBB)
+        if verdict is Verdict.ACCEPTED:
+            self._height_accepted(reading.t_ns)
+        return self._counts.add(Source.BARO, verdict)
+
+    def update_range(self, reading: RangeReading) -> Verdict:
+        if not self._clock.admit(Source.RANGE, reading.t_ns):
+            return self._refuse(Source.RANGE, reading.t_ns)
+        d = reading.distance_m
+        if (
+            d is None
+            or not is_finite(d, reading.min_m, reading.max_m)
+            or d < 0.0
+            or reading.min_m >= reading.max_m
+        ):
+            return self._counts.add(Source.RANGE, Verdict.INVALID)
+        if not in_valid_range(d, reading.min_m, reading.max_m, self.p.range_margin_m):
+            return self._counts.add(Source.RANGE, Verdict.OUT_OF_RANGE)
+        self._advance(reading.t_ns)
+        att = self._fresh_attitude(reading.t_ns)
+        if att is None:
+            return self._counts.add(Source.RANGE, Verdict.NO_ATTITUDE)
+        cos_tilt = tilt_cosine(att.euler_rad[0], att.euler_rad[1])
+        if not cos_tilt > self._cos_max_tilt:
+            return self._counts.add(Source.RANGE, Verdict.TILT)
+        climb = float(self._kf.x[IV, 0]) if self._initialised else 0.0
+        stuck = self._stuck.observe(d, reading.t_ns, climb)
+        if self._stuck.run_started and self._initialised:
+            self._run_start = (float(self._kf.x[IH, 0]), self._kf.P[0:2, 0:2].copy())
+        if stuck:
+            if self._stuck.newly_stuck:
+                self._reset_to_dead_reckoning(reading.t_ns)
+            return self._counts.add(Source.RANGE, Verdict.STUCK)
+        z = d * cos_tilt - self.p.range_ground_clearance_m
+        R = self.p.range_sigma_m**2
+        if not self._initialised:
+            self._start(z, R, from_gps=False)
+            verdict = Verdict.INITIALISED
+        else:
+            verdict = self._fuse(Source.RANGE, z, _H_RANGE, R, bias_index=None)
+        if verdict is not Verdict.GATE:
+            self._height_accepted(reading.t_ns)
+            self._last_range_ns = reading.t_ns
+        return self._counts.add(Source.RANGE, verdict)
+
+    # ------------------------------------------------------------------------------------------ output
+    def estimate(self, t_ns: int) -> AltitudeEstimate:
+        """Advance to `t_ns` (refused and counted if it is in the past) and return the estimate."""
+        self.predict_to(t_ns)
+        t = self._clock.state_t_ns if self._clock.state_t_ns is not None else t_ns
+        x = self._kf.x
+        P = self._kf.P
+        cov = (
+            (float(P[0, 0]), float(P[0, 1]), float(P[0, 2])),
+            (float(P[1, 0]), float(P[1, 1]), float(P[1, 2])),
+            (float(P[2, 0]), float(P[2, 1]), float(P[2, 2])),
+        )
+        range_used = self._last_range_ns is not None and t - self._last_range_ns <= round(
+            self.p.range_recent_s * NS_PER_S
+        )
+        return AltitudeEstimate(
+            t_ns=t,
+            height_m=float(x[IH, 0]),
+            climb_mps=float(x[IV, 0]),
+            gps_bias_m=float(x[IBG, 0]),
+            covariance=cov,
+            healthy=self._healthy(t),
+            range_used=range_used,
+        )
+
+    @property
+    def initialised(self) -> bool:
+        return self._initialised
+
+    @property
+    def state_t_ns(self) -> int | None:
+        return self._clock.state_t_ns
+
+    @property
+    def baro_offset_m(self) -> float:
+        return float(self._kf.x[IBB, 0])
+
+    @property
+    def baro_ref_pa(self) -> float | None:
+        return self._baro_ref_pa
+
+    def count(self, source: Source, verdict: Verdict) -> int:
+        return self._counts.get(source, verdict)
+
+    def counts(self) -> dict[tuple[Source, Verdict], int]:
+        return dict(self._counts.snapshot())
+
+    def state_vector(self) -> FloatArray:
+        """A copy of x = [h, v, b_gps, b_baro] (for logs and the differential test)."""
+        return np.array(self._kf.x[:, 0], dtype=np.float64)
+
+    def state_covariance(self) -> FloatArray:
+        """A copy of the 4x4 P."""
+        return np.array(self._kf.P, dtype=np.float64)
+
+    # ------------------------------------------------------------------------------------------ internals
+    def _refuse(self, source: Source, t_ns: int) -> Verdict:
+        # The counter is the record; the log says it once per source so a disordered replay cannot flood it.
+        if self._counts.get(source, Verdict.OUT_OF_ORDER) == 0:
+            log.warning(
+                "altitude: %s time stamp %d refused (state at %s)", source.value, t_ns, self._clock.state_t_ns
+            )
+        return self._counts.add(source, Verdict.OUT_OF_ORDER)
+
+    def _fresh_attitude(self, t_ns: int) -> AttitudeReading | None:
+        att = self._attitude
+        if att is None or abs(t_ns - att.t_ns) > self.p.attitude_timeout_s * NS_PER_S:
+            return None
+        return att
+
+    def _height_accepted(self, t_ns: int) -> None:
+        self._last_height_ns = t_ns if self._last_height_ns is None else max(self._last_height_ns, t_ns)
+        self.uncertain = False
+
+    def _healthy(self, t_ns: int) -> bool:
+        if not self._initialised or self._last_height_ns is None:
+            return False
+        if t_ns - self._last_height_ns > self.p.height_timeout_s * NS_PER_S:
+            return False
+        var_h = float(self._kf.P[IH, IH])
+        h = float(self._kf.x[IH, 0])
+        return math.isfinite(h) and math.isfinite(var_h) and var_h <= self.p.max_height_sigma_m**2
+
+    def _start(self, z: float, R: float, *, from_gps: bool) -> None:
+        kf = self._kf
+        p = self.p
+        sb2 = p.gps_bias_sigma_m**2
+        kf.x = np.array([[z], [0.0], [0.0], [0.0]])
+        P = np.zeros((4, 4))
+        P[IV, IV] = p.init_climb_sigma_mps**2
+        P[IBG, IBG] = sb2
+        # The baro offset is inert (no H uses it) until the first baro reading re-anchors it.
+        P[IBB, IBB] = 1.0
+        if from_gps:
+            # h = z assumes b_gps = 0, so the height error is minus the bias error plus the fix noise.
+            P[IH, IH] = R + sb2
+            P[IH, IBG] = P[IBG, IH] = -sb2
+        else:
+            P[IH, IH] = R
+        kf.P = P
+        self._initialised = True
+        log.info("altitude: started at %.2f m from %s", z, "GPS" if from_gps else "range")
+
+    def _advance(self, t_ns: int) -> None:
+        state_t = self._clock.state_t_ns
+        if state_t is None:
+            self._clock.state_t_ns = t_ns
+            return
+        if t_ns <= state_t:
+            return
+        if self._initialised:
+            self._predict(state_t, t_ns - state_t)
+        self._clock.state_t_ns = t_ns
+
+    def _process_noise(self, dt: float, imu: bool) -> FloatArray:
+        p = self.p
+        sigma_a = p.accel_sigma_imu_mps2 if imu else p.accel_sigma_no_imu_mps2
+        q = sigma_a * sigma_a
+        Q = np.zeros((4, 4))
+        # piecewise-constant white acceleration, as filterpy's Q_discrete_white_noise(dim=2) (whose scipy
+        # block_diag costs 70 us a call): sigma_a^2 [[dt^4/4, dt^3/2], [dt^3/2, dt^2]]
+        Q[0, 0] = 0.25 * dt**4 * q
+        Q[0, 1] = Q[1, 0] = 0.5 * dt**3 * q
+        Q[1, 1] = dt * dt * q
+        # Gauss-Markov bias: var(w) = sigma_b^2 (1 - phi^2) keeps the steady-state sigma at sigma_b
+        phi = math.exp(-dt / p.gps_bias_tau_s)
+        Q[IBG, IBG] = p.gps_bias_sigma_m**2 * (1.0 - phi * phi)
+        Q[IBB, IBB] = p.baro_offset_walk_m_per_sqrt_s**2 * dt
+        return Q
+
+    def _predict(self, state_t_ns: int, dt_ns: int) -> None:
+        p = self.p
+        dt = dt_ns / NS_PER_S
+        excess = 0.0
+        if dt > p.max_predict_dt_s:
+            excess = dt - p.max_predict_dt_s
+            dt = p.max_predict_dt_s
+            self.time_jumps += 1
+            self.uncertain = True
+            log.warning("altitude: %.3f s gap, predicted with %.3f s", dt + excess, dt)
+        a_up: float | None = None
+        if self._accel_up is not None and state_t_ns - self._accel_up[0] <= p.imu_timeout_s * NS_PER_S:
+            a_up = self._accel_up[1]
+        phi = math.exp(-dt / p.gps_bias_tau_s)
+        F = np.array(
+            [
+                [1.0, dt, 0.0, 0.0],
+                [0.0, 1.0, 0.0, 0.0],
+                [0.0, 0.0, phi, 0.0],
+                [0.0, 0.0, 0.0, 1.0],
+            ]
+        )
+        Q = self._process_noise(dt, imu=a_up is not None)
+        kf = self._kf
+        if a_up is None:
+            # x = F x ; P = F P F' + Q
+            kf.predict(F=F, Q=Q)
+        else:
+            B = np.array([[0.5 * dt * dt], [dt], [0.0], [0.0]])
+            # x = F x + B u ; P = F P F' + Q
+            kf.predict(u=np.array([[a_up]]), B=B, F=F, Q=Q)
+        if excess > 0.0:
+            # The covariance still owns the whole gap: P += Q_cv(excess).
+            kf.P = kf.P + self._process_noise(excess, imu=False)
+        self._stuck.advance(dt, 0.0 if a_up is None else a_up)
+
+    def _fuse(self, source: Source, z: float, H: FloatArray, R: float, *, bias_index: int | None) -> Verdict:
+        kf = self._kf
+        # y = z - H x
+        y = z - float((H @ kf.x)[0, 0])
+        # S = H P H' + R
+        S = float((H @ kf.P @ H.T)[0, 0]) + R
+        # normalised innovation squared y S^-1 y against the gate
+        if y * y > self.p.gate_sigma**2 * S:
+            if bias_index is None:
+                return Verdict.GATE
+            self._rejections[source] += 1
+            if self._rejections[source] < self.p.reanchor_after_rejections:
+                return Verdict.GATE
+            self._rejections[source] = 0
+            log.warning(
+                "altitude: %s re-anchored after repeated rejections (innovation %.2f m)", source.value, y
+            )
+            self._reanchor(bias_index, z, H, R)
+            return Verdict.REANCHORED
+        if bias_index is not None:
+            self._rejections[source] = 0
+        # filterpy, Joseph form: K = P H' S^-1 ; x = x + K y ; P = (I - K H) P (I - K H)' + K R K'
+        kf.update(np.array([[z]]), R=R, H=H)
+        return Verdict.ACCEPTED
+
+    def _reset_to_dead_reckoning(self, t_ns: int) -> None:
+        """Undo what a stuck run's readings did to height and climb: restart them from the run's start."""
+        if self._run_start is None:
+            return
+        h0, P0 = self._run_start
+        T = (t_ns - self._stuck.run_t0_ns) / NS_PER_S
+        F = np.array([[1.0, T], [0.0, 1.0]])
+        kf = self._kf
+        x = kf.x.copy()
+        x[IH, 0] = h0 + self._stuck.motion_m
+        x[IV, 0] = self._stuck.climb_mps
+        P = kf.P.copy()
+        # The dead reckoning owes nothing to the biases: no cross terms; P = F P0 F' + Q over the run.
+        P[0:2, :] = 0.0
+        P[:, 0:2] = 0.0
+        imu = self._accel_up is not None and t_ns - self._accel_up[0] <= self.p.imu_timeout_s * NS_PER_S
+        P[0:2, 0:2] = F @ P0 @ F.T + self._process_noise(T, imu=imu)[0:2, 0:2]
+        log.warning(
+            "altitude: rangefinder stuck at %.2f m, height reset by %.2f m to dead reckoning",
+            self._stuck.run_value_m,
+            x[IH, 0] - kf.x[IH, 0],
+        )
+        kf.x = x
+        kf.P = P
+
+    def _reanchor(self, b: int, z: float, H: FloatArray, R: float) -> None:
+        """Restart bias state b as b = z - (H without b) x, with its exact covariance with the others."""
+        kf = self._kf
+        Hb = H.copy()
+        Hb[0, b] = 0.0
+        P = kf.P
+        # cov(b, x_i) = -(Hb P)_i ; var(b) = Hb P Hb' + R
+        row = -(Hb @ P)[0]
+        row[b] = float((Hb @ P @ Hb.T)[0, 0]) + R
+        x = kf.x.copy()
+        x[b, 0] = z - float((Hb @ kf.x)[0, 0])
+        P = P.copy()
+        P[b, :] = row
+        P[:, b] = row
+        kf.x = x
+        kf.P = P
