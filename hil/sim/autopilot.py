@@ -369,7 +369,7 @@ class Autopilot:
     def set_guided_target(self, src: Source, t_s: float, target: GuidedTarget) -> Outcome:
         if self.mode != FlightMode.GUIDED:
             return self._refuse(MavResult.DENIED, f"Setpoint ignored: mode is {self.mode.name}")
-        if not self.flying or self._phase.name == "takeoff":
+        if not self.flying:
             return self._refuse(MavResult.TEMPORARILY_REJECTED, "Setpoint ignored: not flying yet")
         if self._foreign(src):
             owner = self._controller_src
@@ -385,6 +385,10 @@ class Autopilot:
                 return self._refuse(MavResult.DENIED, "Setpoint ignored: nothing commanded")
             # Yaw only: keep the position we are at.
             target = GuidedTarget(self._hold_pos, None, target.yaw_rad, target.yaw_rate_rps)
+        if self._phase.name == "takeoff":
+            # As in ArduPilot, a new GUIDED target ends the takeoff climb.
+            self._phase = _Phase("hover", started_t_s=t_s)
+            self.landed_state = LandedState.IN_AIR
         self._guided = target
         self._guided_t_s = t_s
         if self._guided_timed_out:
