@@ -23,10 +23,14 @@ EXIT_USAGE = 2
 
 
 def _add_vehicle_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--world", default="arena", help="built-in world name or a world .toml file (default arena)")
+    p.add_argument(
+        "--world", default="arena", help="built-in world name or a world .toml file (default arena)"
+    )
     p.add_argument("--profile", default="ideal", help="sensor profile: ideal or paper (default ideal)")
     p.add_argument("--seed", type=int, default=0, help="seed of every random source (default 0)")
-    p.add_argument("--params", type=Path, default=None, help="ArduCopter .parm file (default the bench F450's)")
+    p.add_argument(
+        "--params", type=Path, default=None, help="ArduCopter .parm file (default the bench F450's)"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -42,6 +46,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--duration", type=float, default=None, help="stop after this much sim time (s)")
     ap.add_argument("--signing-key", type=Path, default=None, help="MAVLink 2 signing key file")
     ap.add_argument("--require-signing", action="store_true", help="refuse unsigned messages")
+    ap.add_argument(
+        "--port-offset",
+        type=int,
+        default=0,
+        help="shift every port of the layout by this much (tests, 2 benches)",
+    )
     ap.add_argument("--spacing", type=float, default=3.0, help="metres between vehicles' start points")
     _add_vehicle_args(ap)
 
@@ -53,8 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    quiet = args.command == "demo"  # the demo prints its own story; library INFO lines would drown it
     logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO,
+        level=logging.DEBUG if args.verbose else (logging.WARNING if quiet else logging.INFO),
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
     try:
@@ -104,13 +115,23 @@ def _cmd_autopilot(args: argparse.Namespace) -> int:
         for i in range(1, args.count + 1)
     ]
     bench = LockstepWorld(world, configs)
-    server = RealtimeServer(bench, speedup=args.speedup, bind_host=args.bind, target_host=args.target)
-    lay = PortLayout()
+    off = args.port_offset
+    lay = PortLayout(14580 + off, 14540 + off, 18570 + off, 14550 + off)
+    server = RealtimeServer(
+        bench, speedup=args.speedup, bind_host=args.bind, target_host=args.target, layout=lay
+    )
     for sysid in bench.vehicles:
         log.info(
             "sysid %d: API udp %s:%d -> %s:%d, GCS udp %s:%d -> %s:%d",
-            sysid, args.bind, lay.api_bind(sysid), args.target, lay.api_remote(sysid),
-            args.bind, lay.gcs_bind(sysid), args.target, lay.gcs_remote,
+            sysid,
+            args.bind,
+            lay.api_bind(sysid),
+            args.target,
+            lay.api_remote(sysid),
+            args.bind,
+            lay.gcs_bind(sysid),
+            args.target,
+            lay.gcs_remote,
         )
     stop = {"now": False}
 

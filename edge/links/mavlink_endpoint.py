@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from edge.core.types import (  # noqa: E402
+from edge.core.types import (
     AttitudeReading,
     AutopilotPosition,
     BaroReading,
@@ -153,7 +153,9 @@ class MavlinkEndpoint:
                     self.counters.duplicate_autopilot += 1
                     log.error(
                         "a second autopilot with sysid %d at %s (first at %s): ignored",
-                        src_sys, source, self._autopilot_source,
+                        src_sys,
+                        source,
+                        self._autopilot_source,
                     )
                     return None
             armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -166,7 +168,7 @@ class MavlinkEndpoint:
             return None
         if mtype == "GPS_RAW_INT":
             vel = None
-            if msg.vel != UINT16_MAX and msg.cog != UINT16_MAX:
+            if UINT16_MAX not in (msg.vel, msg.cog):
                 v = msg.vel / 100.0
                 cog = math.radians(msg.cog / 100.0)
                 vel = (v * math.cos(cog), v * math.sin(cog), 0.0)
@@ -186,7 +188,12 @@ class MavlinkEndpoint:
                 return None
             d = None if msg.current_distance == UINT16_MAX else msg.current_distance / 100.0
             return RangeReading(
-                t_ns, d, msg.min_distance / 100.0, msg.max_distance / 100.0, "mavlink", int(msg.signal_quality)
+                t_ns,
+                d,
+                msg.min_distance / 100.0,
+                msg.max_distance / 100.0,
+                "mavlink",
+                int(msg.signal_quality),
             )
         if mtype == "SCALED_PRESSURE":
             return BaroReading(t_ns, msg.press_abs * 100.0, msg.temperature / 100.0)

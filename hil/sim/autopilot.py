@@ -252,8 +252,10 @@ class Autopilot:
             battery=Battery(vbatt, current, remaining, self._consumed_mah),
             mission_current_seq=self._mission_seq,
             crashed=self.crashed,
-            health={"gps": self._last_fix is not None and self._last_fix.fix_type >= 3,
-                    "nav": self.nav.healthy(self._t_s)},
+            health={
+                "gps": self._last_fix is not None and self._last_fix.fix_type >= 3,
+                "nav": self.nav.healthy(self._t_s),
+            },
         )
 
     def arm(self, src: Source, t_s: float, force: bool = False) -> Outcome:
@@ -549,15 +551,17 @@ class Autopilot:
             if self.mode == FlightMode.AUTO:
                 self._mission_advance(t_s)
             return self._hold_target()
-        if d < -0.5:
-            self.landed_state = LandedState.IN_AIR if self.mode != FlightMode.AUTO else LandedState.IN_AIR
         return ControlTarget((goal[0], goal[1]), (0.0, 0.0), goal[2], 0.0, self._hold_yaw)
 
     def _guided_target(self) -> ControlTarget:
         gt = self._guided
         if gt is None:
             return self._hold_target()
-        yaw = gt.yaw_rad if gt.yaw_rad is not None else (None if gt.yaw_rate_rps is not None else self._hold_yaw)
+        yaw = (
+            gt.yaw_rad
+            if gt.yaw_rad is not None
+            else (None if gt.yaw_rate_rps is not None else self._hold_yaw)
+        )
         if gt.yaw_rate_rps is not None:
             self._hold_yaw = self._yaw()
         elif gt.yaw_rad is not None:
@@ -705,4 +709,3 @@ class Autopilot:
     def _battery_step(self, truth: VehicleTruth, dt_s: float) -> None:
         _, current = self._battery_now()
         self._consumed_mah += current * dt_s / 3.6
-

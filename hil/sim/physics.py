@@ -15,7 +15,7 @@ FT = 0.3048
 MAX_DT_S = 1.0 / 250.0
 
 
-class _QuietLogger(jsbsim.FGLogger):  # type: ignore[misc]
+class _QuietLogger(jsbsim.FGLogger):
     """Swallows JSBSim's console output (banner, 'INCOMPATIBLE CFG FILE', tie failures)."""
 
     def set_level(self, level: object) -> None:
@@ -82,7 +82,9 @@ class F450Physics:
         crash_limits: CrashLimits | None = None,
     ) -> None:
         if not 0.0 < dt_s <= MAX_DT_S:
-            raise SimulationError(f"physics dt_s={dt_s}: must be in (0, {MAX_DT_S}] (the gear chatters above)")
+            raise SimulationError(
+                f"physics dt_s={dt_s}: must be in (0, {MAX_DT_S}] (the gear chatters above)"
+            )
         _silence_jsbsim()
         self.dt_s = dt_s
         self.limits = crash_limits or CrashLimits()
@@ -103,7 +105,6 @@ class F450Physics:
             raise SimulationError("JSBSim run_ic() failed for the F450")
         fdm["fcs/throttle-cmd-norm"] = 0.0
         self._fdm = fdm
-        self._motor_nodes = [fdm.get_property_manager().get_node(p, False) for p in self._MOTOR_PROPS]
         pm = fdm.get_property_manager()
 
         def node(name: str) -> jsbsim.FGPropertyNode:
@@ -133,8 +134,10 @@ class F450Physics:
                 "gear/wow",
             )
         ]
+        self._motor_nodes = [node(p) for p in self._MOTOR_PROPS]
         self._wind_nodes = [
-            node(p) for p in ("atmosphere/wind-north-fps", "atmosphere/wind-east-fps", "atmosphere/wind-down-fps")
+            node(p)
+            for p in ("atmosphere/wind-north-fps", "atmosphere/wind-east-fps", "atmosphere/wind-down-fps")
         ]
         self._h0_ft = self._n[2].get_double_value()
         self._t_s = 0.0

@@ -1,0 +1,231 @@
+"""The daemon's pure core: time-stamped inputs in, setpoints and commands out, on an injected clock.
+
+    inputs -> estimation (altitude KF, horizontal KF) -> mission -> safety -> command delivery -> outputs
+
+`handle(x)` takes one decoded input; `tick(t_ns)` runs the decision chain once and returns what to send.
+No I/O, no sleeps, no wall clock: the live daemon, the lockstep bench and log replay all drive this same
+object, so a recorded flight replays to the same outputs.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+from edge.core.commands import CommandOutcome, CommandTracker
+from edge.core.estimation import (
+    AltitudeFilter,
+    AltitudeFilterParams,
+    GeodeticOrigin,
+    HorizontalFilter,
+    HorizontalFilterParams,
+    fix_to_ne,
+)
+from edge.core.mission import Mission, MissionView
+from edge.core.safety import SafetyLayer, SafetyParams, SafetyView
+from edge.core.types import (
+    AltitudeEstimate,
+    AttitudeReading,
+    AutopilotPosition,
+    BaroReading,
+    Command,
+    CommandAck,
+    CommandKind,
+    GpsFix,
+    HorizontalEstimate,
+    ImuReading,
+    LandedStateReading,
+    ObstacleScan,
+    RangeReading,
+    Setpoint,
+    StatusText,
+    VehicleStatus,
+)
+
+log = logging.getLogger(__name__)
+
+NS = 1_000_000_000
+# MAV_CMD numbers are MAVLink's, and the ACK names only the number; ARM and DISARM share one.
+MAV_CMD_BY_KIND = {
+    CommandKind.ARM: 400,
+    CommandKind.DISARM: 400,
+    CommandKind.SET_MODE: 176,
+    CommandKind.TAKEOFF: 22,
+    CommandKind.LAND: 21,
+}
+MAV_LANDED_ON_GROUND = 1
+
+CoreInput = (
+    GpsFix
+    | RangeReading
+    | BaroReading
+    | ImuReading
+    | AttitudeReading
+    | AutopilotPosition
+    | ObstacleScan
+    | VehicleStatus
+    | LandedStateReading
+    | CommandAck
+    | StatusText
+)
+
+
+@dataclass(frozen=True, slots=True)
+class CoreConfig:
+    """What the core needs to know about the world it flies in."""
+
+    origin: GeodeticOrigin
+    # MSL altitude of the ground the vehicle takes off from (the altitude filter's zero).
+    ground_alt_msl_m: float
+    # "fused" flies on the Kalman estimates; "raw" on the last positioning fix alone (a baseline).
+    position_source: str = "fused"
+    link_timeout_s: float = 3.0
+    altitude: AltitudeFilterParams = field(default_factory=AltitudeFilterParams)
+    horizontal: HorizontalFilterParams = field(default_factory=HorizontalFilterParams)
+    safety: SafetyParams = field(default_factory=SafetyParams)
+
+
+@dataclass(frozen=True, slots=True)
+class CommandSend:
+    """One transmission of a command (confirmation = how many times it was sent before)."""
+
+    command: Command
+    confirmation: int
+
+
+@dataclass(frozen=True, slots=True)
+class TickOutput:
+    t_ns: int
+    setpoint: Setpoint | None
+    sends: tuple[CommandSend, ...]
+    altitude: AltitudeEstimate
+    horizontal: HorizontalEstimate
+    phase: str
+    outcomes: tuple[CommandOutcome, ...]
+    safety_reason: str
+    done: bool
+    failed: str
+
+
+class Core:
+    """Estimation, mission, safety and command delivery for one vehicle."""
+
+    def __init__(self, config: CoreConfig, mission: Mission) -> None:
+        if config.position_source not in ("fused", "raw"):
+            raise ValueError(f"position_source {config.position_source!r}: expected 'fused' or 'raw'")
+        self.config = config
+        self.mission = mission
+        self.altitude = AltitudeFilter(config.altitude, config.ground_alt_msl_m)
+        self.horizontal = HorizontalFilter(config.horizontal)
+        self.safety = SafetyLayer(config.safety)
+        self.commands = CommandTracker()
+        self.status: VehicleStatus | None = None
+        self.landed_state: int | None = None
+        self._last_heartbeat_ns: int | None = None
+        self._last_fix: GpsFix | None = None
+        self._last_fix_ne: tuple[float, float] | None = None
+        self._outcomes: list[CommandOutcome] = []
+        self.statustext: list[StatusText] = []
+        self.last_scan: ObstacleScan | None = None
+        self.rejected_inputs = 0
+
+    # ------------------------------------------------------------------ inputs
+    def handle(self, x: CoreInput) -> None:
+        """Take one input. Bad values are refused inside the filters (counted), never raised."""
+        if isinstance(x, ImuReading):
+            self.altitude.update_imu(x)
+        elif isinstance(x, AttitudeReading):
+            self.altitude.update_attitude(x)
+        elif isinstance(x, AutopilotPosition):
+            self.horizontal.update_velocity(x)
+        elif isinstance(x, GpsFix):
+            self.altitude.update_gps(x)
+            self.horizontal.update_gps(x, self.config.origin)
+            if x.fix_type >= 3 and math.isfinite(x.lat_deg) and math.isfinite(x.lon_deg):
+                self._last_fix = x
+                self._last_fix_ne = fix_to_ne(x, self.config.origin)
+        elif isinstance(x, BaroReading):
+            self.altitude.update_baro(x)
+        elif isinstance(x, RangeReading):
+            self.altitude.update_range(x)
+        elif isinstance(x, VehicleStatus):
+            if self.status is not None and self.status.mode != x.mode:
+                log.info("autopilot mode %d -> %d", self.status.mode, x.mode)
+            self.status = x
+            self._last_heartbeat_ns = x.t_ns
+        elif isinstance(x, LandedStateReading):
+            self.landed_state = x.landed_state
+        elif isinstance(x, CommandAck):
+            outcome = self.commands.on_ack(x.mav_cmd, x.result, x.t_ns)
+            if outcome is not None:
+                self._outcomes.append(outcome)
+        elif isinstance(x, StatusText):
+            self.statustext.append(x)
+            del self.statustext[:-50]
+        elif isinstance(x, ObstacleScan):
+            self.last_scan = x
+
+    def connected(self, t_ns: int) -> bool:
+        hb = self._last_heartbeat_ns
+        return hb is not None and t_ns - hb <= self.config.link_timeout_s * NS
+
+    # ------------------------------------------------------------------ decisions
+    def tick(self, t_ns: int) -> TickOutput:
+        alt = self.altitude.estimate(t_ns)
+        hor = self.horizontal.estimate(t_ns)
+        pos_ne, vel_ne, height, climb, healthy_h, healthy_a = self._position(t_ns, alt, hor)
+        self._outcomes.extend(self.commands.expire(t_ns))
+        outcomes = tuple(self._outcomes)
+        self._outcomes.clear()
+        status = self.status
+        armed = status.armed if status is not None else False
+        view = MissionView(
+            t_ns=t_ns,
+            connected=self.connected(t_ns),
+            mode=status.mode if status is not None else None,
+            armed=armed,
+            landed_state=self.landed_state,
+            pos_ne_m=pos_ne,
+            vel_ne_mps=vel_ne,
+            height_m=height,
+            climb_mps=climb,
+            estimate_healthy=healthy_a and healthy_h,
+            outcomes=outcomes,
+        )
+        out = self.mission.step(view)
+        flying = armed and self.landed_state not in (None, MAV_LANDED_ON_GROUND)
+        decision = self.safety.apply(
+            SafetyView(t_ns, flying, pos_ne, height, healthy_a, healthy_h),
+            None if out.done or out.failed else out.setpoint,
+        )
+        for cmd in (*out.commands, *decision.commands):
+            self.commands.submit(cmd, MAV_CMD_BY_KIND[cmd.kind])
+        sends = tuple(CommandSend(c, n) for c, _, n in self.commands.due(t_ns))
+        return TickOutput(
+            t_ns=t_ns,
+            setpoint=decision.setpoint,
+            sends=sends,
+            altitude=alt,
+            horizontal=hor,
+            phase=out.phase if not decision.land else f"safety_land ({decision.reason})",
+            outcomes=outcomes,
+            safety_reason=decision.reason,
+            done=out.done,
+            failed=out.failed,
+        )
+
+    def _position(
+        self, t_ns: int, alt: AltitudeEstimate, hor: HorizontalEstimate
+    ) -> tuple[
+        tuple[float, float] | None, tuple[float, float] | None, float | None, float | None, bool, bool
+    ]:
+        """The position the mission flies on: the fused estimates, or the raw fix as a baseline."""
+        if self.config.position_source == "raw":
+            fix = self._last_fix
+            if fix is None or self._last_fix_ne is None:
+                return None, None, None, None, False, False
+            fresh = t_ns - fix.t_ns <= NS
+            height = fix.alt_msl_m - self.config.ground_alt_msl_m
+            return self._last_fix_ne, hor.vel_ne_mps, height, alt.climb_mps, fresh, fresh
+        return hor.pos_ne_m, hor.vel_ne_mps, alt.height_m, alt.climb_mps, hor.healthy, alt.healthy

@@ -1,0 +1,1 @@
+"""Scenarios, runners and drivers that fly the edge core against virtual vehicles."""

@@ -1,0 +1,77 @@
+"""The edge core flown against a virtual vehicle on the lockstep clock, through an in-memory MAVLink link.
+
+This is the daemon's lockstep driver (DESIGN.md section 2): the same `MavlinkEndpoint` encode/decode and
+the same `Core` as the live daemon, clocked by sim time instead of CLOCK_MONOTONIC, so a run is exactly
+repeatable and many times faster than real time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from edge.core.pipeline import Core, TickOutput
+from edge.links.mavlink_endpoint import MavlinkEndpoint
+from edge.links.memory import PipeEnd
+from hil.lockstep import LockstepWorld
+
+NS = 1_000_000_000
+
+
+class LockstepDaemon:
+    """Connects a Core to one vehicle of a LockstepWorld and drives it at `tick_hz` of sim time."""
+
+    def __init__(
+        self,
+        world: LockstepWorld,
+        sysid: int,
+        core: Core,
+        *,
+        tick_hz: float = 50.0,
+        companion_sysid: int | None = None,
+        on_tick: Callable[[TickOutput], None] | None = None,
+    ) -> None:
+        self.world = world
+        self.core = core
+        self.link: PipeEnd = world.connect(sysid, name="edge")
+        self.endpoint = MavlinkEndpoint(sysid=companion_sysid or sysid, target_sysid=sysid)
+        self.tick_ns = round(NS / tick_hz)
+        self._next_tick_ns = 0
+        self._next_hb_ns = 0
+        self._rates_requested = False
+        self.on_tick = on_tick
+        self.last: TickOutput | None = None
+        self.alive = True
+
+    def t_ns(self) -> int:
+        return round(self.world.t_s * NS)
+
+    def step(self) -> None:
+        """Called after every world step: take what arrived, and tick when a tick is due."""
+        if not self.alive:
+            return
+        t = self.t_ns()
+        for datagram in self.link.drain():
+            for x in self.endpoint.feed(datagram, t):
+                self.core.handle(x)
+        if t >= self._next_hb_ns:
+            self.link.send(self.endpoint.heartbeat())
+            self._next_hb_ns = t + NS
+        if not self._rates_requested and self.core.connected(t):
+            for msg in self.endpoint.request_rates():
+                self.link.send(msg)
+            self._rates_requested = True
+        if t >= self._next_tick_ns:
+            self._next_tick_ns += self.tick_ns
+            out = self.core.tick(t)
+            for send in out.sends:
+                self.link.send(self.endpoint.command(send.command, send.confirmation))
+            if out.setpoint is not None:
+                self.link.send(self.endpoint.setpoint(out.setpoint, t // 1_000_000))
+            self.last = out
+            if self.on_tick is not None:
+                self.on_tick(out)
+
+    def kill(self) -> None:
+        """The daemon dies: nothing more is sent, the autopilot's own failsafes must take over."""
+        self.alive = False
+        self.link.close()
