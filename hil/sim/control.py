@@ -49,6 +49,7 @@ class ControlGains:
     vel_xy_i: float = 1.0  # PSC_VELXY_I
     vel_xy_d: float = 0.25  # PSC_VELXY_D
     vel_xy_imax_mps2: float = 2.0
+    vel_xy_d_filter_hz: float = 5.0  # PSC_VELXY_FLTD: the D term is low-passed, as in AC_PID
     pos_z_p: float = 1.5  # PSC_POSZ_P
     vel_z_p: float = 5.0  # PSC_VELZ_P
     acc_z_i: float = 4.0  # integrates vertical speed error into thrust (N per m/s s, normalised)
@@ -96,6 +97,7 @@ class CascadedController:
         self._i_vel_n = self._i_vel_e = 0.0
         self._i_vel_d = 0.0
         self._prev_vel_err_ne = (0.0, 0.0)
+        self._d_vel_ne = (0.0, 0.0)
         self._i_rate = [0.0, 0.0, 0.0]
         self._prev_rate_err = [0.0, 0.0, 0.0]
         self.last_vel_sp_ned: Vec3 = (0.0, 0.0, 0.0)
@@ -144,8 +146,14 @@ class CascadedController:
         if integrate:
             self._i_vel_n = _clamp(self._i_vel_n + g.vel_xy_i * evn * dt_s, g.vel_xy_imax_mps2)
             self._i_vel_e = _clamp(self._i_vel_e + g.vel_xy_i * eve * dt_s, g.vel_xy_imax_mps2)
-        dn = (evn - self._prev_vel_err_ne[0]) / dt_s
-        de = (eve - self._prev_vel_err_ne[1]) / dt_s
+        # Derivative of the error, low-passed (first order at vel_xy_d_filter_hz) so estimate noise is not
+        # amplified into attitude commands.
+        alpha = dt_s / (dt_s + 1.0 / (2.0 * math.pi * g.vel_xy_d_filter_hz))
+        raw_dn = (evn - self._prev_vel_err_ne[0]) / dt_s
+        raw_de = (eve - self._prev_vel_err_ne[1]) / dt_s
+        dn = self._d_vel_ne[0] + alpha * (raw_dn - self._d_vel_ne[0])
+        de = self._d_vel_ne[1] + alpha * (raw_de - self._d_vel_ne[1])
+        self._d_vel_ne = (dn, de)
         self._prev_vel_err_ne = (evn, eve)
         an = g.vel_xy_p * evn + self._i_vel_n + g.vel_xy_d * dn
         ae = g.vel_xy_p * eve + self._i_vel_e + g.vel_xy_d * de

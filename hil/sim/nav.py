@@ -1,8 +1,9 @@
 """The virtual autopilot's navigation estimate, standing in for ArduPilot's EKF3.
 
 Model (documented because every LOCAL_POSITION_NED the bench sends comes from it):
-- velocity: the truth plus white noise of `vel_sigma_mps` (an IMU-aided EKF's velocity is good to a few
-  cm/s; the noise is seeded);
+- velocity: the truth plus a first-order Gauss-Markov error of standard deviation `vel_sigma_mps` and
+  correlation time `vel_tau_s` (an IMU-aided EKF's velocity error is a few cm/s and smooth, not white:
+  the IMU integrates between fixes); the noise is seeded;
 - position: a complementary filter that integrates that velocity every physics step and pulls towards
   each positioning fix with time constant `pos_tau_s` (so the positioning noise is averaged, its bias is
   not, as in a real EKF);
@@ -19,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil.sim.autopilot_api import NavEstimate
+from hil.sim.control import wrap_pi
 from hil.sim.samples import PositionFix
 from hil.sim.state import Vec3, VehicleTruth
 
@@ -26,6 +28,7 @@ from hil.sim.state import Vec3, VehicleTruth
 @dataclass(frozen=True, slots=True)
 class NavParams:
     vel_sigma_mps: float = 0.0
+    vel_tau_s: float = 1.0
     pos_tau_s: float = 2.0
     # A fix further than this from the prediction is rejected, as EKF3's innovation gate would.
     pos_gate_m: float = 10.0
@@ -45,6 +48,7 @@ class NavFilter:
         self._rng = rng
         self._pos: list[float] = [0.0, 0.0, 0.0]
         self._vel: Vec3 = (0.0, 0.0, 0.0)
+        self._vel_err = [0.0, 0.0, 0.0]
         self.initialised = False
         self.last_fix_t_s = -math.inf
         self.rejected_fixes = 0
@@ -53,21 +57,25 @@ class NavFilter:
     def predict(self, truth: VehicleTruth, dt_s: float) -> None:
         s = self.params.vel_sigma_mps
         if s > 0.0:
+            # Exact discretisation of a Gauss-Markov process: stationary std s whatever dt is.
+            a = math.exp(-dt_s / self.params.vel_tau_s)
+            b = s * math.sqrt(1.0 - a * a)
             n = self._rng.standard_normal(3)
-            self._vel = (
-                truth.vel_ned_mps[0] + s * float(n[0]),
-                truth.vel_ned_mps[1] + s * float(n[1]),
-                truth.vel_ned_mps[2] + s * float(n[2]),
-            )
+            e = self._vel_err
+            for i in range(3):
+                e[i] = a * e[i] + b * float(n[i])
+            v = truth.vel_ned_mps
+            self._vel = (v[0] + e[0], v[1] + e[1], v[2] + e[2])
         else:
             self._vel = truth.vel_ned_mps
         p = self._pos
         p[0] += self._vel[0] * dt_s
         p[1] += self._vel[1] * dt_s
         p[2] += self._vel[2] * dt_s
-        self._estimate = NavEstimate(
-            (p[0], p[1], p[2]), self._vel, truth.euler_rad, truth.rates_body_rps
-        )
+        roll, pitch, yaw = truth.euler_rad
+        # JSBSim's psi runs 0..2pi; MAVLink's ATTITUDE.yaw is -pi..pi.
+        euler = (roll, pitch, wrap_pi(yaw))
+        self._estimate = NavEstimate((p[0], p[1], p[2]), self._vel, euler, truth.rates_body_rps)
 
     def correct(self, fix: PositionFix) -> None:
         if fix.fix_type < 3:
