@@ -13,13 +13,13 @@ from typing import Any
 import pytest
 
 os.environ["MAVLINK20"] = "1"
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from edge.links.memory import PipeEnd  # noqa: E402
-from hil.lockstep import LockstepWorld  # noqa: E402
-from hil.sim.autopilot_api import FlightMode, LandedState  # noqa: E402
-from hil.sim.vehicle import VehicleConfig  # noqa: E402
-from hil.sim.world import Cylinder, World, builtin_world  # noqa: E402
+from edge.links.memory import PipeEnd
+from hil.lockstep import LockstepWorld
+from hil.sim.autopilot_api import FlightMode, LandedState
+from hil.sim.vehicle import VehicleConfig
+from hil.sim.world import Cylinder, World, builtin_world
 
 GUIDED, LOITER, LAND = 4, 5, 9
 
