@@ -114,7 +114,9 @@ class RealtimeServer:
                 self.channels.append(
                     UdpChannel(v, (bind_host, lay.api_bind(sysid)), (target_host, lay.api_remote(sysid)))
                 )
-                self.channels.append(UdpChannel(v, (bind_host, lay.gcs_bind(sysid)), (target_host, lay.gcs_remote)))
+                self.channels.append(
+                    UdpChannel(v, (bind_host, lay.gcs_bind(sysid)), (target_host, lay.gcs_remote))
+                )
         except ConfigError:
             self.close()
             raise

@@ -141,6 +141,7 @@ class Autopilot:
         self._mission_seq = 0
         self._mission_reached: list[int] = []
         self._statustext: list[tuple[int, str]] = []
+        self._refused_said: dict[str, float] = {}
         self._thrust_scale = 1.0
         self._landed_timer_s = 0.0
         self._consumed_mah = 0.0
@@ -210,7 +211,11 @@ class Autopilot:
         self._statustext.append((severity, text[:50]))
 
     def _refuse(self, result: MavResult, text: str) -> Outcome:
-        self._say(MAV_SEVERITY_WARNING, text)
+        # A client streaming refused setpoints at 20 Hz must not flood the link: one line per second each.
+        last = self._refused_said.get(text)
+        if last is None or self._t_s - last >= 1.0:
+            self._refused_said[text] = self._t_s
+            self._say(MAV_SEVERITY_WARNING, text)
         return Outcome(result, text)
 
     @property
@@ -462,7 +467,7 @@ class Autopilot:
 
     def _on_ground(self, truth: VehicleTruth) -> tuple[float, float, float, float]:
         """Armed on the ground: idle spin, wait for a takeoff; disarm after DISARM_DELAY."""
-        if self.mode == FlightMode.AUTO and self._phase.name == "mission" and self._mission:
+        if self.mode == FlightMode.AUTO and self._phase.name in ("mission", "wait_arm") and self._mission:
             self._mission_phase_start(truth.t_s)
             if self._phase.name == "takeoff":
                 return (SPIN_ARMED,) * 4
@@ -636,7 +641,11 @@ class Autopilot:
             return
         it = self._mission[self._mission_seq]
         if it.command == MissionCommand.NAV_TAKEOFF:
-            if self.armed and not self.flying:
+            if not self.armed:
+                # Stay on the takeoff item: arming in AUTO starts the climb (ArduPilot's AUTO_OPTIONS 1).
+                self._phase = _Phase("wait_arm", self._pos(), t_s)
+                return
+            if not self.flying:
                 self._start_takeoff(max(it.z, 1.0), t_s)
                 return
             self._mission_advance(t_s)
@@ -650,14 +659,19 @@ class Autopilot:
 
     def _item_ned(self, it: MissionItem) -> Vec3:
         """A mission item's position in the local frame (global frames via the home's geodetic origin)."""
-        home_d = self._home.pos_ned_m[2] if self._home else 0.0
+        home = self._home
+        home_d = home.pos_ned_m[2] if home else 0.0
         if it.frame == MAV_FRAME_LOCAL_NED:
+            # Local frames carry x/y as metres * 1e4 (MAVLink mission protocol, "Frames").
             return (it.x / 1e4, it.y / 1e4, it.z)
         if it.x == 0 and it.y == 0:
             n, e, _ = self._pos()
         else:
             n, e = self._geodetic_to_ne(it.x / 1e7, it.y / 1e7)
-        return (n, e, home_d - it.z)
+        if it.frame in (MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_INT) and home is not None:
+            # Altitude above mean sea level.
+            return (n, e, home_d - (it.z - home.alt_msl_m))
+        return (n, e, home_d - it.z)  # relative to home
 
     def _geodetic_to_ne(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
         home = self._home

@@ -94,7 +94,7 @@ class MissionCommand(enum.IntEnum):
 
 @dataclass(frozen=True, slots=True)
 class MissionItem:
-    """One mission item as MISSION_ITEM_INT carries it (x, y in degE7 for global frames, metres for local)."""
+    """One mission item as MISSION_ITEM_INT carries it (x, y in degE7 for global frames, metres*1e4 local)."""
 
     seq: int
     frame: int
@@ -185,4 +185,8 @@ class AutopilotApi(Protocol):
 
     def drain_statustext(self) -> list[tuple[int, str]]:
         """STATUSTEXT lines (severity MAV_SEVERITY_*, text) queued since the last call."""
+        ...
+
+    def drain_mission_reached(self) -> list[int]:
+        """Mission items reached since the last call (for MISSION_ITEM_REACHED)."""
         ...

@@ -14,6 +14,7 @@ import numpy as np
 import pymap3d
 
 from hil.errors import ConfigError
+from hil.mavlink.geodesy import LocalOrigin
 from hil.mavlink.params import ParameterStore
 from hil.mavlink.server import MavlinkServer
 from hil.sim.autopilot import Autopilot
@@ -54,8 +55,12 @@ class VirtualVehicle:
         self.world = world
         seeds = np.random.SeedSequence([cfg.seed, cfg.sysid]).spawn(3)
         lat, lon, _ = pymap3d.ned2geodetic(
-            cfg.start_ned_m[0], cfg.start_ned_m[1], 0.0,
-            world.origin_lat_deg, world.origin_lon_deg, world.origin_alt_msl_m,
+            cfg.start_ned_m[0],
+            cfg.start_ned_m[1],
+            0.0,
+            world.origin_lat_deg,
+            world.origin_lon_deg,
+            world.origin_alt_msl_m,
         )
         self.physics = F450Physics(
             start_ned_m=cfg.start_ned_m,
@@ -86,6 +91,7 @@ class VirtualVehicle:
             sysid=cfg.sysid,
             signing_key=cfg.signing_key,
             require_signing=cfg.require_signing,
+            origin=LocalOrigin(world.origin_lat_deg, world.origin_lon_deg, world.origin_alt_msl_m),
         )
         self.crash: CrashReport | None = None
 

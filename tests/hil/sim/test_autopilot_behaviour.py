@@ -234,3 +234,41 @@ def test_the_same_seed_and_inputs_give_the_same_trajectory_bit_for_bit():
         return trace
 
     assert fly() == fly()
+
+
+def test_auto_flies_an_uploaded_mission_takeoff_waypoint_land_after_arming_in_auto():
+    w, c = make_world()
+    w.run_for(1.0)
+    home = w.vehicle(1).ned_to_geodetic((0.0, 0.0, 0.0))
+    wp = w.vehicle(1).ned_to_geodetic((6.0, 4.0, 0.0))
+    frame = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    items = [
+        (mavlink.MAV_CMD_NAV_TAKEOFF, home, 3.0),
+        (mavlink.MAV_CMD_NAV_WAYPOINT, wp, 3.0),
+        (mavlink.MAV_CMD_NAV_LAND, wp, 0.0),
+    ]
+    c.send(c.mav.mission_count_encode(1, 1, len(items), 0))
+    for seq, (cmd, (lat, lon, _), alt) in enumerate(items):
+        w.run_for(0.05)
+        c.send(
+            c.mav.mission_item_int_encode(
+                1, 1, seq, frame, cmd, 0, 1, 0, 0, 0, 0, round(lat * 1e7), round(lon * 1e7), alt, 0
+            )
+        )
+    w.run_for(0.2)
+    c.pump()
+    assert [m.type for m in c.inbox if m.get_type() == "MISSION_ACK"] == [mavlink.MAV_MISSION_ACCEPTED]
+    assert c.command(176, 1, 3) == 0  # AUTO while disarmed: waits on the takeoff item
+    assert c.command(400, 1) == 0
+    ap = w.vehicle(1).autopilot
+    for _ in range(120):
+        c.heartbeat()
+        w.run_for(0.5)
+        if not ap.armed:
+            break
+    n, e, d = w.vehicle(1).truth.pos_ned_m
+    assert not ap.armed and w.vehicle(1).crash is None
+    assert n == pytest.approx(6.0, abs=0.3) and e == pytest.approx(4.0, abs=0.3) and abs(d) < 0.05
+    c.pump()
+    reached = [m.seq for m in c.inbox if m.get_type() == "MISSION_ITEM_REACHED"]
+    assert reached == [0, 1, 2]
