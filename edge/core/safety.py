@@ -72,7 +72,9 @@ class SafetyLayer:
                 log.warning("horizontal estimate unhealthy: holding")
             if view.t_ns - self._unhealthy_since_ns > self.p.unhealthy_hold_s * NS:
                 return self._land(view.t_ns, "horizontal estimate unhealthy for too long")
-            return SafetyDecision(Setpoint(view.t_ns, (0.0, 0.0, 0.0)), (), "horizontal estimate unhealthy: hold")
+            return SafetyDecision(
+                Setpoint(view.t_ns, (0.0, 0.0, 0.0)), (), "horizontal estimate unhealthy: hold"
+            )
         self._unhealthy_since_ns = None
         if view.pos_ne_m is not None and view.height_m is not None:
             breach = self._fence_breach(view.pos_ne_m, view.height_m)

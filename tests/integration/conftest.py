@@ -48,7 +48,15 @@ class Autopilots:
 def start_autopilots(*extra: str, count: int = 1) -> Autopilots:
     off = _free_udp_block()
     cmd = [
-        sys.executable, "-m", "hil.cli", "autopilot", "--count", str(count), "--port-offset", str(off), *extra,
+        sys.executable,
+        "-m",
+        "hil.cli",
+        "autopilot",
+        "--count",
+        str(count),
+        "--port-offset",
+        str(off),
+        *extra,
     ]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)

@@ -88,7 +88,9 @@ def test_mavsdk_discovers_arms_takes_off_flies_offboard_lands_and_disarms(autopi
     asyncio.run(asyncio.wait_for(scenario(), 90))
 
 
-def test_mavsdk_uploads_and_downloads_a_mission_and_reads_and_writes_parameters(autopilot: Autopilots) -> None:
+def test_mavsdk_uploads_and_downloads_a_mission_and_reads_and_writes_parameters(
+    autopilot: Autopilots,
+) -> None:
     async def scenario() -> None:
         m, s = await connect(autopilot.api_port())
         try:
@@ -101,7 +103,9 @@ def test_mavsdk_uploads_and_downloads_a_mission_and_reads_and_writes_parameters(
             ]
             await mission.upload_mission(items)
             back = await mission.download_mission()
-            assert [(i.seq, i.command, i.x, i.y) for i in back] == [(i.seq, i.command, i.x, i.y) for i in items]
+            assert [(i.seq, i.command, i.x, i.y) for i in back] == [
+                (i.seq, i.command, i.x, i.y) for i in items
+            ]
             await mission.clear_mission()
             # The server answers MISSION_COUNT 0 after a clear (checked byte for byte in the server's tests);
             # MAVSDK 4.1 shows an empty ArduPilot mission as one placeholder waypoint (seq 0, lat/lon 0).

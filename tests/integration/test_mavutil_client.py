@@ -9,9 +9,9 @@ from typing import Any
 import pytest
 
 os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
-from tests.integration.conftest import Autopilots  # noqa: E402
+from tests.integration.conftest import Autopilots
 
 pytestmark = pytest.mark.slow
 
@@ -72,7 +72,9 @@ def test_mavutil_flies_takeoff_guided_velocity_and_land(conn: Any) -> None:
     recv(conn, "LOCAL_POSITION_NED", 2.0, lambda m: abs(m.vx + 1.0) < 0.2 and abs(m.vy - 0.5) < 0.2)
 
     assert command(conn, 21) == 0
-    recv(conn, "EXTENDED_SYS_STATE", 20, lambda m: m.landed_state == mavutil.mavlink.MAV_LANDED_STATE_ON_GROUND)
+    recv(
+        conn, "EXTENDED_SYS_STATE", 20, lambda m: m.landed_state == mavutil.mavlink.MAV_LANDED_STATE_ON_GROUND
+    )
     recv(conn, "HEARTBEAT", 10, lambda m: m.get_srcComponent() == 1 and not m.base_mode & 128)
 
 
@@ -109,9 +111,13 @@ def test_mavutil_uploads_downloads_missions_and_uses_the_parameter_protocol(conn
     assert got == [(c, la, lo, pytest.approx(al)) for c, la, lo, al in items]
 
     m.param_request_read_send(1, 1, b"WPNAV_SPEED", -1)
-    assert recv(conn, "PARAM_VALUE", cond=lambda p: p.param_id == "WPNAV_SPEED").param_value == pytest.approx(500)
+    assert recv(conn, "PARAM_VALUE", cond=lambda p: p.param_id == "WPNAV_SPEED").param_value == pytest.approx(
+        500
+    )
     m.param_set_send(1, 1, b"WPNAV_SPEED", 400.0, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
-    assert recv(conn, "PARAM_VALUE", cond=lambda p: p.param_id == "WPNAV_SPEED").param_value == pytest.approx(400)
+    assert recv(conn, "PARAM_VALUE", cond=lambda p: p.param_id == "WPNAV_SPEED").param_value == pytest.approx(
+        400
+    )
     m.param_request_list_send(1, 1)
     first = recv(conn, "PARAM_VALUE")
     seen = {first.param_id}
