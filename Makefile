@@ -36,7 +36,7 @@ unit: install
 test: lint typecheck unit
 
 bench: install
-	$(PY) -m hil.bench_speed
+	$(PY) -m hil.benchmarks
 
 clean:
 	rm -rf $(VENV) .mypy_cache .ruff_cache .pytest_cache

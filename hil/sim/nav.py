@@ -49,6 +49,8 @@ class NavFilter:
         self._pos: list[float] = [0.0, 0.0, 0.0]
         self._vel: Vec3 = (0.0, 0.0, 0.0)
         self._vel_err = [0.0, 0.0, 0.0]
+        self._noise: list[float] = []
+        self._noise_i = 0
         self.initialised = False
         self.last_fix_t_s = -math.inf
         self.rejected_fixes = 0
@@ -60,10 +62,9 @@ class NavFilter:
             # Exact discretisation of a Gauss-Markov process: stationary std s whatever dt is.
             a = math.exp(-dt_s / self.params.vel_tau_s)
             b = s * math.sqrt(1.0 - a * a)
-            n = self._rng.standard_normal(3)
             e = self._vel_err
             for i in range(3):
-                e[i] = a * e[i] + b * float(n[i])
+                e[i] = a * e[i] + b * self._normal()
             v = truth.vel_ned_mps
             self._vel = (v[0] + e[0], v[1] + e[1], v[2] + e[2])
         else:
@@ -76,6 +77,14 @@ class NavFilter:
         # JSBSim's psi runs 0..2pi; MAVLink's ATTITUDE.yaw is -pi..pi.
         euler = (roll, pitch, wrap_pi(yaw))
         self._estimate = NavEstimate((p[0], p[1], p[2]), self._vel, euler, truth.rates_body_rps)
+
+    def _normal(self) -> float:
+        # Drawn in blocks: one numpy call per step costs more than the filter itself.
+        if self._noise_i >= len(self._noise):
+            self._noise = self._rng.standard_normal(3000).tolist()
+            self._noise_i = 0
+        self._noise_i += 1
+        return self._noise[self._noise_i - 1]
 
     def correct(self, fix: PositionFix) -> None:
         if fix.fix_type < 3:

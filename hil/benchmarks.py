@@ -1,0 +1,137 @@
+"""`make bench`: speed figures measured on this machine, each printed next to what it is compared with.
+
+Writes BENCHMARKS.md. Benchmarks never run in CI and never assert: they report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import os
+import platform
+import statistics
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from hil.lockstep import LockstepWorld
+from hil.sim.physics import F450Physics
+from hil.sim.vehicle import VehicleConfig
+from hil.sim.world import builtin_world
+
+
+@dataclass(frozen=True)
+class Row:
+    what: str
+    measured: str
+    compared_with: str
+    aim: str
+
+
+def _hover_world(count: int) -> LockstepWorld:
+    """N vehicles armed and hovering at 3 m in GUIDED, the steady state of a bench run."""
+    w = LockstepWorld(
+        builtin_world("arena"),
+        [
+            VehicleConfig(sysid=i, start_ned_m=(20.0, 3.0 * i, 0.0), sensor_profile="paper", seed=1)
+            for i in range(1, count + 1)
+        ],
+    )
+    w.run_for(1.0)
+    from hil.sim.autopilot_api import Source
+
+    src = Source(255, 190)
+    for v in w.vehicles.values():
+        ap = v.autopilot
+        ap.set_mode(src, v.t_s, 4)
+        ap.arm(src, v.t_s)
+        ap.takeoff(src, v.t_s, 3.0)
+    w.run_for(5.0)
+    return w
+
+
+def real_time_factor(count: int, sim_s: float) -> float:
+    w = _hover_world(count)
+    t0 = time.perf_counter()
+    w.run_for(sim_s)
+    return sim_s / (time.perf_counter() - t0)
+
+
+def bare_jsbsim_factor(sim_s: float) -> float:
+    p = F450Physics()
+    n = round(sim_s / p.dt_s)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        p.step()
+    return sim_s / (time.perf_counter() - t0)
+
+
+def best_of(fn: Callable[[], float], repeats: int) -> tuple[float, float]:
+    vals = [fn() for _ in range(repeats)]
+    return max(vals), statistics.median(vals)
+
+
+def bench_simulation(quick: bool) -> list[Row]:
+    sim_s = 10.0 if quick else 30.0
+    reps = 1 if quick else 3
+    bare, bare_med = best_of(lambda: bare_jsbsim_factor(sim_s), reps)
+    one, one_med = best_of(lambda: real_time_factor(1, sim_s), reps)
+    eight, eight_med = best_of(lambda: real_time_factor(8, sim_s / 2), reps)
+    return [
+        Row(
+            "real-time factor, 1 vehicle (JSBSim F450 at 250 Hz + autopilot + sensors + MAVLink telemetry)",
+            f"{one:.0f}x (median {one_med:.0f}x)",
+            f"bare JSBSim F450 run() alone {bare:.0f}x (median {bare_med:.0f}x), same run; "
+            "gym-pybullet-drones reports 15.5x for one drone",
+            ">= 50x",
+        ),
+        Row(
+            "real-time factor, 8 vehicles in one process (same stack each)",
+            f"{eight:.1f}x (median {eight_med:.1f}x)",
+            f"1 vehicle {one:.0f}x / 8 = {one / 8:.1f}x; gym-pybullet-drones reports 2.1x for ten drones; "
+            "ArduPilot autotest runs copter at speed-up 8",
+            ">= 5x",
+        ),
+    ]
+
+
+SUITES: dict[str, Callable[[bool], list[Row]]] = {"simulation": bench_simulation}
+
+
+def render(results: dict[str, list[Row]]) -> str:
+    now = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    lines = [
+        "# Benchmarks",
+        "",
+        f"Measured {now} on {platform.node() or 'this machine'}: {platform.processor() or platform.machine()}, "
+        f"{os.cpu_count()} cores, Python {platform.python_version()}. Written by `make bench` "
+        "(`python -m hil.benchmarks`); numbers vary +-30% between runs on a shared machine.",
+        "",
+    ]
+    for suite, rows in results.items():
+        lines += [f"## {suite}", "", "| what | measured | compared with (same run) | aim |", "|---|---|---|---|"]
+        lines += [f"| {r.what} | {r.measured} | {r.compared_with} | {r.aim} |" for r in rows]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m hil.benchmarks", description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="shorter runs, one repeat")
+    ap.add_argument("--out", type=Path, default=Path("BENCHMARKS.md"))
+    ap.add_argument("--only", choices=sorted(SUITES), action="append", help="run only these suites")
+    args = ap.parse_args(argv)
+    results = {}
+    for name in args.only or SUITES:
+        rows = SUITES[name](args.quick)
+        for r in rows:
+            print(f"{r.what}: {r.measured}  [vs {r.compared_with}]  aim {r.aim}")
+        results[name] = rows
+    args.out.write_text(render(results))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
