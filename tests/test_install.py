@@ -15,8 +15,13 @@ def test_torch_is_the_pinned_cpu_build_never_a_cuda_one():
 
 def test_the_edge_runtime_imports_without_torch():
     code = (
-        "import sys; sys.modules['torch'] = None\n"
+        "import sys\n"
+        "class NoTorch:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name.split('.')[0] == 'torch': raise ImportError('torch is not for the edge runtime')\n"
+        "sys.meta_path.insert(0, NoTorch())\n"
         "import edge.core.pipeline, edge.links.mavlink_endpoint, edge.links.dronecan_driver\n"
+        "assert 'torch' not in sys.modules\n"
         "print('ok')"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
