@@ -98,9 +98,9 @@ class DroneCanLink:
     def _on_range(self, event: Any) -> None:
         m = event.message
         t = self._clock_ns()
-        distance: float | None = float(m.range)
-        if m.reading_type != READING_VALID or not math.isfinite(distance) or distance < 0.0:
-            distance = None
+        raw = float(m.range)
+        valid = m.reading_type == READING_VALID and math.isfinite(raw) and raw >= 0.0
+        distance = raw if valid else None
         self._out.append(
             RangeReading(
                 t, distance, self.limits.min_m, self.limits.max_m, "dronecan", 100 if distance else 0
