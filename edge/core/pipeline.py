@@ -32,6 +32,7 @@ from edge.core.types import (
     Command,
     CommandAck,
     CommandKind,
+    CoreInput,
     GpsFix,
     HorizontalEstimate,
     ImuReading,
@@ -55,20 +56,6 @@ MAV_CMD_BY_KIND = {
     CommandKind.LAND: 21,
 }
 MAV_LANDED_ON_GROUND = 1
-
-CoreInput = (
-    GpsFix
-    | RangeReading
-    | BaroReading
-    | ImuReading
-    | AttitudeReading
-    | AutopilotPosition
-    | ObstacleScan
-    | VehicleStatus
-    | LandedStateReading
-    | CommandAck
-    | StatusText
-)
 
 
 @dataclass(frozen=True, slots=True)

@@ -170,3 +170,19 @@ class StatusText:
     t_ns: int
     severity: int
     text: str
+
+
+# Everything a driver may hand to the core's `handle`.
+CoreInput = (
+    GpsFix
+    | RangeReading
+    | BaroReading
+    | ImuReading
+    | AttitudeReading
+    | AutopilotPosition
+    | ObstacleScan
+    | VehicleStatus
+    | LandedStateReading
+    | CommandAck
+    | StatusText
+)

@@ -23,6 +23,7 @@ from edge.core.types import (
     Command,
     CommandAck,
     CommandKind,
+    CoreInput,
     GpsFix,
     ImuReading,
     LandedStateReading,
@@ -63,19 +64,7 @@ WANTED_RATES_HZ = {
     mavlink2.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: 10.0,
 }
 
-Input = (
-    GpsFix
-    | RangeReading
-    | BaroReading
-    | ImuReading
-    | AttitudeReading
-    | AutopilotPosition
-    | ObstacleScan
-    | VehicleStatus
-    | LandedStateReading
-    | CommandAck
-    | StatusText
-)
+Input = CoreInput
 
 
 @dataclass(slots=True)
