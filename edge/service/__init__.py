@@ -1,0 +1,1 @@
+"""The daemon's service layer around the pure core: flight recorder, MAVLink tlog, drivers' plumbing."""
