@@ -1,0 +1,1 @@
+"""The navigation policy at the edge: the observation/action conversion, the runtime and the mission."""
