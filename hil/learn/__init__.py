@@ -1,0 +1,1 @@
+"""Learning on the bench: navigation environments and policies, detector data and training."""
