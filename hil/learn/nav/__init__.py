@@ -1,0 +1,1 @@
+"""Navigation learning: the paper's environment, Layered-RSAC and its baselines, evaluation and export."""

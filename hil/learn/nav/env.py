@@ -1,0 +1,302 @@
+"""The navigation environment: one numpy core stepping N episodes at once, as a vector env and a Gymnasium env.
+
+Each step (edge.policy.observation for the model and the arrays):
+
+1. the action moves the vehicle from p to p' (kinematic_step);
+2. collision if the segment p -> p' comes within collision_margin_m of a cylinder's surface or p' within
+   collision_margin_m of a wall: terminated, failure (checked first, so a step that also passes the goal
+   is a collision);
+3. success if the segment passes within C of the goal: terminated; the path ends at the closest approach;
+4. truncation at max_steps.
+
+Rewards (presets.RewardParams) come as three arrays: approach, evade and total. The Gymnasium env returns
+the total as its reward and the other two in info. `VecNavEnv` resets finished episodes in the same step
+(the returned observation is the new episode's; the last one of the old is in `StepResult.final_obs`),
+or, given a fixed list of episode seeds (evaluation), plays each once and then leaves it finished.
+Env i of a VecNavEnv seeded s draws its episodes exactly as a NavEnv reset with seed s + i.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import numpy.typing as npt
+
+from edge.policy.observation import ACT_DIM, N_RAYS, OBS_DIM, RAY_OFFSETS_RAD, features, kinematic_step
+from hil.errors import ConfigError
+from hil.learn.nav.maps import TRAIN_SEED_LIMIT, Episode, generate_episode
+from hil.learn.nav.presets import NavPreset
+
+F32 = npt.NDArray[np.float32]
+F64 = npt.NDArray[np.float64]
+B = npt.NDArray[np.bool_]
+
+_OFFSETS = np.asarray(RAY_OFFSETS_RAD, dtype=np.float64)
+OBS_LOW = np.array([0.0] * N_RAYS + [0.0, -1.0, -1.0, 0.0], dtype=np.float32)
+OBS_HIGH = np.ones(OBS_DIM, dtype=np.float32)
+
+
+def cast_rays(
+    pos: F64, heading: F64, centers: F64, radii: F64, present: B, arena_half_m: float, reach_m: float
+) -> F64:
+    """Ranges [N, 9] along heading + RAY_OFFSETS to the first cylinder or wall, at most reach_m.
+
+    Ray p + t u against circle |x - c| = r: t^2 + 2 b t + c0 = 0 with b = (p - c).u, c0 = |p - c|^2 - r^2;
+    nearest root t = -b - sqrt(b^2 - c0) when b < 0 and b^2 >= c0. Inside a cylinder (c0 <= 0) reads 0.
+    """
+    ang = heading[:, None] + _OFFSETS[None, :]
+    u = np.stack([np.cos(ang), np.sin(ang)], axis=-1)  # [N, R, 2]
+    f = pos[:, None, :] - centers  # [N, K, 2]
+    b = np.einsum("nrd,nkd->nrk", u, f)
+    c0 = np.einsum("nkd,nkd->nk", f, f) - radii**2
+    disc = b * b - c0[:, None, :]
+    hit = present[:, None, :] & (b < 0.0) & (disc >= 0.0)
+    t = np.where(hit, -b - np.sqrt(np.maximum(disc, 0.0)), np.inf)
+    inside = present & (c0 <= 0.0)
+    t = np.where(inside[:, None, :], 0.0, t)
+    obstacle = t.min(axis=2) if t.shape[2] else np.full(ang.shape, np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tw = np.where(
+            u > 0.0,
+            (arena_half_m - pos[:, None, :]) / u,
+            np.where(u < 0.0, (-arena_half_m - pos[:, None, :]) / u, np.inf),
+        )
+    wall = np.maximum(tw.min(axis=2), 0.0)
+    return np.asarray(np.minimum(np.minimum(obstacle, wall), reach_m), dtype=np.float64)
+
+
+def segment_closest(p0: F64, p1: F64, points: F64) -> tuple[F64, F64]:
+    """For segments p0 -> p1 [N, 2] and points [N, K, 2]: closest distance [N, K] and segment fraction [N, K]."""
+    d = p1 - p0
+    dd = np.einsum("nd,nd->n", d, d)
+    w = points - p0[:, None, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac = np.where(dd[:, None] > 0.0, np.einsum("nkd,nd->nk", w, d) / dd[:, None], 0.0)
+    frac = np.clip(frac, 0.0, 1.0)
+    closest = p0[:, None, :] + frac[..., None] * d[:, None, :]
+    return np.asarray(np.linalg.norm(points - closest, axis=-1), dtype=np.float64), frac
+
+
+@dataclass
+class StepResult:
+    obs: F32
+    reward_total: F64
+    reward_approach: F64
+    reward_evade: F64
+    terminated: B
+    truncated: B
+    final_obs: F32
+    """For finished envs, the last observation of the finished episode (else equal to obs)."""
+    success: B
+    collision: B
+    path_length_m: F64
+    """Flown path of the finished episodes (to the closest approach on success)."""
+    straight_m: F64
+    """Shortest distance to the success circle: |goal - start| - C."""
+    episode_seed: npt.NDArray[np.int64]
+    steps: npt.NDArray[np.int64]
+
+
+class NavBatch:
+    """The state of N episodes and the one step function every environment here uses."""
+
+    def __init__(self, preset: NavPreset, num_envs: int) -> None:
+        if num_envs < 1:
+            raise ConfigError(f"num_envs {num_envs!r}: expected >= 1")
+        p = self.preset = preset
+        self.spec = preset.obs_spec
+        k = p.grid_n * p.grid_n
+        n = self.n = num_envs
+        self.centers = np.zeros((n, k, 2))
+        self.radii = np.zeros((n, k))
+        self.present = np.zeros((n, k), dtype=bool)
+        self.pos = np.zeros((n, 2))
+        self.start = np.zeros((n, 2))
+        self.goal = np.zeros((n, 2))
+        self.heading = np.zeros(n)
+        self.speed = np.zeros(n)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.path = np.zeros(n)
+        self.seed = np.zeros(n, dtype=np.int64)
+        self.ranges = np.zeros((n, N_RAYS))
+
+    def load(self, i: int, ep: Episode) -> None:
+        self.centers[i] = ep.centers_ne_m
+        self.radii[i] = ep.radii_m
+        self.present[i] = ep.present
+        self.pos[i] = ep.start_ne_m
+        self.start[i] = ep.start_ne_m
+        self.goal[i] = ep.goal_ne_m
+        self.heading[i] = ep.heading_rad
+        self.speed[i] = 0.0
+        self.steps[i] = 0
+        self.path[i] = 0.0
+        self.seed[i] = ep.seed
+        self.ranges[i] = self._rays(np.array([i]))[0]
+
+    def _rays(self, idx: npt.NDArray[np.int64]) -> F64:
+        p = self.preset
+        return cast_rays(
+            self.pos[idx],
+            self.heading[idx],
+            self.centers[idx],
+            self.radii[idx],
+            self.present[idx],
+            p.arena_half_m,
+            p.reach_m,
+        )
+
+    def observe(self, idx: npt.NDArray[np.int64] | None = None) -> F32:
+        sel = np.arange(self.n) if idx is None else idx
+        return features(
+            self.ranges[sel], self.speed[sel], self.heading[sel], self.pos[sel], self.goal[sel], self.spec
+        )
+
+    def advance(self, actions: F32 | F64) -> StepResult:
+        """One step of every episode (module docstring); finished episodes keep their final state."""
+        p, r = self.preset, self.preset.reward
+        a = np.asarray(actions, dtype=np.float64).reshape(self.n, ACT_DIM)
+        if not np.all(np.isfinite(a)):
+            raise ConfigError(f"actions {a.tolist()!r}: not finite")
+        p0 = self.pos.copy()
+        d0 = np.hypot(*(self.goal - p0).T)
+        w, v, p1 = kinematic_step(self.heading, self.speed, p0, a, self.spec)
+        dist, _ = segment_closest(p0, p1, self.centers)
+        surface = np.where(self.present, dist - self.radii, np.inf)
+        collision = np.any(surface < p.collision_margin_m, axis=1)
+        collision |= np.max(np.abs(p1), axis=1) > p.arena_half_m - p.collision_margin_m
+        gdist, gfrac = segment_closest(p0, p1, self.goal[:, None, :])
+        success = (gdist[:, 0] <= p.success_radius_m) & ~collision
+        seg = np.hypot(*(p1 - p0).T)
+        self.path += np.where(success, gfrac[:, 0] * seg, seg)
+        self.pos, self.heading, self.speed = p1, w, v
+        self.steps += 1
+        self.ranges = self._rays(np.arange(self.n))
+        d1 = np.where(success, gdist[:, 0], np.hypot(*(self.goal - p1).T))
+        approach = r.progress_weight * (d0 - d1) / (p.max_speed_mps * p.step_s) - r.step_cost
+        approach = approach + np.where(success, r.success_reward, 0.0)
+        safe = r.safe_distance_frac * p.reach_m
+        near = np.clip(1.0 - self.ranges.min(axis=1) / safe, 0.0, 1.0)
+        evade = -r.proximity_weight * near**2 - np.where(collision, r.collision_penalty, 0.0)
+        terminated = collision | success
+        truncated = ~terminated & (self.steps >= p.max_steps)
+        obs = self.observe()
+        straight = np.maximum(np.hypot(*(self.goal - self.start).T) - p.success_radius_m, 1e-6)
+        return StepResult(
+            obs=obs,
+            reward_total=approach + evade,
+            reward_approach=approach,
+            reward_evade=evade,
+            terminated=terminated,
+            truncated=truncated,
+            final_obs=obs.copy(),
+            success=success,
+            collision=collision,
+            path_length_m=self.path.copy(),
+            straight_m=straight,
+            episode_seed=self.seed.copy(),
+            steps=self.steps.copy(),
+        )
+
+
+def _rng(seed: int) -> np.random.Generator:
+    """What gymnasium's `reset(seed=s)` makes (gymnasium.utils.seeding.np_random)."""
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed)))
+
+
+class VecNavEnv:
+    """N navigation episodes stepped together in numpy (the training workers and the evaluator)."""
+
+    def __init__(
+        self, preset: NavPreset, num_envs: int, seed: int | None = 0, episode_seeds: list[int] | None = None
+    ) -> None:
+        self.preset = preset
+        self.fixed = episode_seeds is not None
+        n = len(episode_seeds) if episode_seeds is not None else num_envs
+        self.batch = NavBatch(preset, n)
+        self.num_envs = n
+        self.episode_seeds = list(episode_seeds or [])
+        self.rngs = [_rng((seed or 0) + i) for i in range(n)]
+        self.active = np.ones(n, dtype=bool)
+        self.episodes_done = 0
+
+    def _next_episode(self, i: int) -> Episode:
+        if self.fixed:
+            return generate_episode(self.preset, self.episode_seeds[i])
+        return generate_episode(self.preset, int(self.rngs[i].integers(0, TRAIN_SEED_LIMIT)))
+
+    def reset(self) -> F32:
+        for i in range(self.num_envs):
+            self.batch.load(i, self._next_episode(i))
+        self.active[:] = True
+        return self.batch.observe()
+
+    def step(self, actions: F32 | F64) -> StepResult:
+        a = np.where(self.active[:, None], actions, 0.0)
+        res = self.batch.advance(a)
+        done = (res.terminated | res.truncated) & self.active
+        # Finished fixed episodes stay finished: no reward, no further outcome.
+        for name in ("terminated", "truncated", "success", "collision"):
+            setattr(res, name, getattr(res, name) & self.active)
+        for name in ("reward_total", "reward_approach", "reward_evade"):
+            setattr(res, name, np.where(self.active, getattr(res, name), 0.0))
+        for i in np.flatnonzero(done):
+            self.episodes_done += 1
+            if self.fixed:
+                self.active[i] = False
+            else:
+                self.batch.load(int(i), self._next_episode(int(i)))
+        if not self.fixed and np.any(done):
+            res.obs = self.batch.observe()
+        return res
+
+    @property
+    def all_done(self) -> bool:
+        return not bool(np.any(self.active))
+
+    def get_state(self) -> dict[str, Any]:
+        """What resuming a run needs: each worker's generator (episodes in flight are restarted)."""
+        return {"rngs": [r.bit_generator.state for r in self.rngs], "episodes_done": self.episodes_done}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        for r, s in zip(self.rngs, state["rngs"], strict=True):
+            r.bit_generator.state = s
+        self.episodes_done = int(state["episodes_done"])
+
+
+class NavEnv(gym.Env[F32, F32]):
+    """The Gymnasium env: one episode of the preset; `reset(options={"episode_seed": s})` plays map s."""
+
+    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012 - gymnasium's class attribute
+
+    def __init__(self, preset: NavPreset) -> None:
+        self.preset = preset
+        self.batch = NavBatch(preset, 1)
+        self.observation_space = gym.spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(ACT_DIM,), dtype=np.float32)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[F32, dict[str, Any]]:
+        super().reset(seed=seed)
+        if options and "episode_seed" in options:
+            ep_seed = int(options["episode_seed"])
+        else:
+            ep_seed = int(self.np_random.integers(0, TRAIN_SEED_LIMIT))
+        self.batch.load(0, generate_episode(self.preset, ep_seed))
+        return self.batch.observe()[0], {"episode_seed": ep_seed}
+
+    def step(self, action: F32) -> tuple[F32, float, bool, bool, dict[str, Any]]:
+        res = self.batch.advance(np.asarray(action, dtype=np.float64)[None, :])
+        info: dict[str, Any] = {
+            "reward_approach": float(res.reward_approach[0]),
+            "reward_evade": float(res.reward_evade[0]),
+            "success": bool(res.success[0]),
+            "collision": bool(res.collision[0]),
+            "path_length_m": float(res.path_length_m[0]),
+            "straight_m": float(res.straight_m[0]),
+        }
+        return res.obs[0], float(res.reward_total[0]), bool(res.terminated[0]), bool(res.truncated[0]), info

@@ -1,0 +1,92 @@
+"""Deterministic evaluation of a batch policy on a fixed list of maps: success rate and extra distance ratio.
+
+Extra distance ratio (DESIGN.md section 5) = (flown path - straight) / straight on successful episodes,
+with straight = |goal - start| - C, the shortest way into the success circle (so a perfect flight is 0,
+not a negative number).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from hil.learn.nav.env import VecNavEnv
+from hil.learn.nav.presets import NavPreset
+
+F32 = npt.NDArray[np.float32]
+
+
+class BatchPolicy(Protocol):
+    """A deterministic controller over N envs at once; `reset(n)` starts N fresh episodes (a_{-1} = 0)."""
+
+    def reset(self, n: int) -> None: ...
+
+    def act(self, obs: F32) -> F32: ...
+
+
+@dataclass
+class EvalResult:
+    """Outcome of every map, in the order of the seeds."""
+
+    seeds: list[int]
+    success: list[bool] = field(default_factory=list)
+    collision: list[bool] = field(default_factory=list)
+    steps: list[int] = field(default_factory=list)
+    extra_ratio: list[float] = field(default_factory=list)
+    """Per episode; NaN where it did not succeed."""
+
+    @property
+    def n(self) -> int:
+        return len(self.seeds)
+
+    @property
+    def success_rate(self) -> float:
+        return float(np.mean(self.success)) if self.success else 0.0
+
+    @property
+    def collision_rate(self) -> float:
+        return float(np.mean(self.collision)) if self.collision else 0.0
+
+    @property
+    def mean_extra_ratio(self) -> float:
+        """Mean over successful episodes; NaN when none succeeded."""
+        vals = [x for x in self.extra_ratio if np.isfinite(x)]
+        return float(np.mean(vals)) if vals else float("nan")
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "episodes": self.n,
+            "success_rate": self.success_rate,
+            "collision_rate": self.collision_rate,
+            "timeout_rate": 1.0 - self.success_rate - self.collision_rate,
+            "extra_distance_ratio": self.mean_extra_ratio,
+            "mean_steps": float(np.mean(self.steps)) if self.steps else float("nan"),
+        }
+
+
+def evaluate(policy: BatchPolicy, preset: NavPreset, seeds: list[int]) -> EvalResult:
+    """Play each map once with the policy's deterministic action; every env steps until all are done."""
+    env = VecNavEnv(preset, len(seeds), episode_seeds=seeds)
+    obs = env.reset()
+    policy.reset(len(seeds))
+    n = len(seeds)
+    success = np.zeros(n, dtype=bool)
+    collision = np.zeros(n, dtype=bool)
+    steps = np.zeros(n, dtype=np.int64)
+    ratio = np.full(n, np.nan)
+    while not env.all_done:
+        was_active = env.active.copy()
+        res = env.step(policy.act(obs))
+        done = was_active & (res.terminated | res.truncated)
+        success[done] = res.success[done]
+        collision[done] = res.collision[done]
+        steps[done] = res.steps[done]
+        ok = done & res.success
+        ratio[ok] = (res.path_length_m[ok] - res.straight_m[ok]) / res.straight_m[ok]
+        obs = res.obs
+    return EvalResult(
+        list(seeds), success.tolist(), collision.tolist(), steps.tolist(), [float(x) for x in ratio]
+    )

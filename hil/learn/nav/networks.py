@@ -1,0 +1,122 @@
+"""The recurrent networks of Layered-RSAC and plain RSAC, shared by every training entry point.
+
+All read the history as the sequence x_t = [observation_t, action_{t-1}] (a_{-1} = 0) through one LSTM
+layer; an MLP head follows. The actor's head gives the mean and log-std of a Gaussian over u, and the
+action is tanh(u) (eq. 11's "sampling after adding noise"). A critic's head reads the LSTM output at
+step t with the action a_t. The selector (Integrated network) gives two logits (0 evade, 1 approach) and
+its critic two Q values.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+LOG_STD_MIN = -5.0
+LOG_STD_MAX = 2.0
+
+
+def mlp(sizes: list[int]) -> nn.Sequential:
+    """Linear layers with ReLU between them (none after the last)."""
+    layers: list[nn.Module] = []
+    for k in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[k], sizes[k + 1]))
+        if k < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+State = tuple[torch.Tensor, torch.Tensor]
+
+
+class RecurrentBody(nn.Module):
+    """LSTM over [B, T, in_dim] then an MLP to out_dim; carries (h, c) of shape [1, B, hidden]."""
+
+    def __init__(
+        self, in_dim: int, hidden: int, head: list[int], out_dim: int, head_in_extra: int = 0
+    ) -> None:
+        super().__init__()
+        self.hidden = hidden
+        self.lstm = nn.LSTM(in_dim, hidden, batch_first=True)
+        self.head = mlp([hidden + head_in_extra, *head, out_dim])
+        self.head_sizes = list(head)
+
+    def features(self, x: torch.Tensor, state: State | None = None) -> tuple[torch.Tensor, State]:
+        out, (h, c) = self.lstm(x, state)
+        return out, (h, c)
+
+    def zero_state(self, batch: int) -> State:
+        z = torch.zeros(1, batch, self.hidden)
+        return z, z.clone()
+
+
+class Actor(RecurrentBody):
+    """pi_theta(a | h_t): Gaussian over u, a = tanh(u)."""
+
+    def __init__(self, in_dim: int, act_dim: int, hidden: int, head: list[int]) -> None:
+        super().__init__(in_dim, hidden, head, 2 * act_dim)
+        self.act_dim = act_dim
+
+    def dist(self, x: torch.Tensor, state: State | None = None) -> tuple[torch.Tensor, torch.Tensor, State]:
+        """Mean and log-std of u over the sequence [B, T, act_dim], and the final state."""
+        feats, st = self.features(x, state)
+        out = self.head(feats)
+        mean, log_std = out[..., : self.act_dim], out[..., self.act_dim :]
+        return mean, torch.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX), st
+
+
+def squashed_sample(mean: torch.Tensor, log_std: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Reparameterised a = tanh(u), u ~ N(mean, std^2), and log pi(a) with the tanh correction."""
+    std = log_std.exp()
+    u = mean + std * torch.randn_like(mean)
+    return squash_log_prob(u, mean, log_std)
+
+
+def squash_log_prob(
+    u: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """a = tanh(u) and log pi(a) = sum log N(u; mean, std) - log(1 - tanh(u)^2) (stable form)."""
+    logp = (-0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+    logp = logp - (2.0 * (math.log(2.0) - u - nn.functional.softplus(-2.0 * u))).sum(-1)
+    return torch.tanh(u), logp
+
+
+class Critic(RecurrentBody):
+    """Q_phi(h_t, a_t): the LSTM reads the history, the head reads [lstm_t, a_t]."""
+
+    def __init__(self, in_dim: int, act_dim: int, hidden: int, head: list[int]) -> None:
+        super().__init__(in_dim, hidden, head, 1, head_in_extra=act_dim)
+
+    def q(self, feats: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.head(torch.cat([feats, action], dim=-1)).squeeze(-1)
+
+
+class Selector(RecurrentBody):
+    """The Integrated network's policy: logits over {0 evade, 1 approach} from h_t."""
+
+    def __init__(self, in_dim: int, hidden: int, head: list[int]) -> None:
+        super().__init__(in_dim, hidden, head, 2)
+
+    def logits(self, x: torch.Tensor, state: State | None = None) -> tuple[torch.Tensor, State]:
+        feats, st = self.features(x, state)
+        return self.head(feats), st
+
+
+class ChoiceCritic(RecurrentBody):
+    """Q(h_t, k) for both choices k at once."""
+
+    def __init__(self, in_dim: int, hidden: int, head: list[int]) -> None:
+        super().__init__(in_dim, hidden, head, 2)
+
+    def qs(self, x: torch.Tensor) -> torch.Tensor:
+        feats, _ = self.features(x)
+        return self.head(feats)
+
+
+def polyak(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """phi' <- (1 - tau) phi' + tau phi: the slowly updated target networks."""
+    with torch.no_grad():
+        for tp, sp in zip(target.parameters(), source.parameters(), strict=True):
+            tp.mul_(1.0 - tau).add_(sp, alpha=tau)

@@ -1,0 +1,200 @@
+"""The navigation environment's two presets, `paper` and `quad`, every parameter documented with its unit.
+
+Both are the paper's model (edge.policy.observation): fixed altitude, state [w, v, x, y], actions heading
+change and acceleration, nine rangers at w + i pi/8, success within C of the goal, termination on a
+collision, truncation at a step limit. Maps are cylinders on an n x n layout with random jitter and
+random gaps, inside square walls that the rangers see and that end an episode like an obstacle.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+from edge.policy.observation import ObservationSpec
+from hil.errors import ConfigError
+
+
+@dataclass(frozen=True, slots=True)
+class RewardParams:
+    """The three rewards (the paper gives their purpose, eqs. 12-14, not their form).
+
+    Approach (goal progress): progress_weight * (d_t - d_{t+1}) / (max_speed_mps * step_s)
+      + success_reward on success - step_cost every step.
+    Evade (obstacle avoidance): -proximity_weight * (1 - min ray / safe_distance)^2 when the nearest ray
+      is within safe_distance, - collision_penalty on a collision.
+    Total (the Integrated network and every single-network baseline): approach + evade.
+    """
+
+    progress_weight: float = 1.0
+    """Reward for closing on the goal by one full-speed step."""
+    success_reward: float = 10.0
+    """Bonus when the goal is reached."""
+    step_cost: float = 0.01
+    """Paid every step: dawdling costs."""
+    proximity_weight: float = 0.5
+    """Scale of the near-obstacle penalty."""
+    safe_distance_frac: float = 0.3
+    """safe_distance = this fraction of the ranger reach."""
+    collision_penalty: float = 10.0
+    """Paid on a collision (obstacle or wall)."""
+
+
+@dataclass(frozen=True, slots=True)
+class NavPreset:
+    """One environment configuration. Lengths in metres, times in seconds, angles in radians."""
+
+    name: str
+    grid_n: int
+    """Obstacle layout is grid_n x grid_n cylinders, centred on the origin."""
+    grid_spacing_m: float
+    """Distance between neighbouring layout points."""
+    obstacle_radius_m: float
+    """Cylinder radius."""
+    jitter_m: float
+    """Each cylinder moves by uniform(-jitter_m, jitter_m) along north and east."""
+    gap_probability: float
+    """Each cylinder is left out with this probability (random gaps)."""
+    arena_half_m: float
+    """Walls at north and east = +-arena_half_m (seen by the rangers; touching one is a collision)."""
+    spawn_half_m: float
+    """Start and goal are drawn in the square +-spawn_half_m."""
+    reach_m: float
+    """Ranger reach."""
+    success_radius_m: float
+    """C: success when the flown segment passes within C of the goal."""
+    collision_margin_m: float
+    """Collision when the flown segment comes within this of an obstacle's surface or a wall."""
+    max_heading_change_rad: float
+    """Largest heading change per step."""
+    max_accel_mps2: float
+    """Largest acceleration (either sign)."""
+    step_s: float
+    """Duration of one step."""
+    max_speed_mps: float
+    """Speed limit (speed is in [0, max_speed_mps]; the vehicle starts at rest)."""
+    min_start_goal_m: float
+    """Start-goal distance at least this."""
+    max_start_goal_m: float
+    """Start-goal distance at most this."""
+    start_clearance_m: float
+    """The start is at least this far from every obstacle surface and wall."""
+    goal_clearance_m: float
+    """The goal is at least this far from every obstacle surface and wall."""
+    max_steps: int
+    """Truncation: an episode ends unfinished after this many steps."""
+    goal_scale_m: float
+    """Goal distance d enters the observation as d / (d + goal_scale_m)."""
+    reward: RewardParams = RewardParams()
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, float) and not math.isfinite(v):
+                raise ConfigError(f"preset {self.name!r}: {f.name} = {v!r}: expected a finite number")
+        checks = [
+            ("grid_n", self.grid_n >= 1, ">= 1"),
+            ("gap_probability", 0.0 <= self.gap_probability < 1.0, "in [0, 1)"),
+            ("jitter_m", self.jitter_m >= 0.0, ">= 0"),
+            ("max_steps", self.max_steps >= 1, ">= 1"),
+            (
+                "min_start_goal_m",
+                0.0 < self.min_start_goal_m <= self.max_start_goal_m,
+                "in (0, max_start_goal_m]",
+            ),
+            ("spawn_half_m", 0.0 < self.spawn_half_m < self.arena_half_m, "in (0, arena_half_m)"),
+            ("max_start_goal_m", self.max_start_goal_m < 2.0 * self.spawn_half_m, "< 2 spawn_half_m"),
+        ]
+        for name, ok, expected in checks:
+            if not ok:
+                raise ConfigError(
+                    f"preset {self.name!r}: {name} = {getattr(self, name)!r}: expected {expected}"
+                )
+        for name in ("grid_spacing_m", "obstacle_radius_m", "reach_m", "success_radius_m", "step_s"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"preset {self.name!r}: {name} = {getattr(self, name)!r}: expected > 0")
+
+    @property
+    def obs_spec(self) -> ObservationSpec:
+        return ObservationSpec(
+            reach_m=self.reach_m,
+            max_speed_mps=self.max_speed_mps,
+            goal_scale_m=self.goal_scale_m,
+            step_s=self.step_s,
+            max_heading_change_rad=self.max_heading_change_rad,
+            max_accel_mps2=self.max_accel_mps2,
+            success_radius_m=self.success_radius_m,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def with_overrides(self, **changes: Any) -> NavPreset:
+        return replace(self, **changes)
+
+
+#: The scale of the paper's line of work: 120 m wide cylinders 180 m apart, a 2 km x 2 km (4 km^2) arena.
+PAPER = NavPreset(
+    name="paper",
+    grid_n=8,
+    grid_spacing_m=180.0,
+    obstacle_radius_m=60.0,
+    jitter_m=15.0,
+    gap_probability=0.15,
+    arena_half_m=1000.0,
+    spawn_half_m=720.0,
+    reach_m=100.0,
+    success_radius_m=15.0,
+    collision_margin_m=1.0,
+    max_heading_change_rad=0.25 * math.pi,
+    max_accel_mps2=2.0,
+    step_s=1.0,
+    max_speed_mps=50.0,
+    min_start_goal_m=130.0,
+    max_start_goal_m=600.0,
+    start_clearance_m=10.0,
+    goal_clearance_m=5.0,
+    max_steps=300,
+    goal_scale_m=100.0,
+)
+
+#: The F450 on the bench: 1.5 m wide poles 5 m apart, 3 m/s, 0.2 s steps (5 Hz policy), heading change
+#: 0.1 pi per step = 90 deg/s (the bench autopilot's yaw rate limit), rangers clipped to 8 m (the bench's
+#: reach 20 m), C = 1 m, collision within 0.4 m of a surface (the F450's radius with props is 0.35 m).
+QUAD = NavPreset(
+    name="quad",
+    grid_n=8,
+    grid_spacing_m=5.0,
+    obstacle_radius_m=0.75,
+    jitter_m=0.5,
+    gap_probability=0.15,
+    arena_half_m=25.0,
+    spawn_half_m=20.0,
+    reach_m=8.0,
+    success_radius_m=1.0,
+    collision_margin_m=0.4,
+    max_heading_change_rad=0.1 * math.pi,
+    max_accel_mps2=2.0,
+    step_s=0.2,
+    max_speed_mps=3.0,
+    min_start_goal_m=6.0,
+    max_start_goal_m=25.0,
+    start_clearance_m=1.0,
+    goal_clearance_m=0.6,
+    max_steps=400,
+    goal_scale_m=8.0,
+)
+
+PRESETS: dict[str, NavPreset] = {"paper": PAPER, "quad": QUAD}
+
+
+def preset(name: str) -> NavPreset:
+    """The preset called name; an unknown name gets "did you mean ...?"."""
+    try:
+        return PRESETS[name]
+    except KeyError:
+        close = difflib.get_close_matches(name, PRESETS, n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise ConfigError(f"unknown navigation preset {name!r}{hint} (known: {', '.join(PRESETS)})") from None

@@ -1,0 +1,289 @@
+"""Recurrent SAC learners (a continuous sub-network, the discrete Integrated network) and their acting side.
+
+Updates follow the paper's eqs. 12-15 on replayed windows (replay.SequenceBatch), masked to the trained
+steps:
+
+    critic (12)   J_Q = 1/2 (Q_phi_i(h_t, a_t) - y_t)^2,  y_t = r_t + gamma (1 - d_t) V_phi'(h_{t+1})
+    value  (13)   V_phi'(h) = min_i Q_phi'_i(h, a') - alpha log pi(a' | h),  a' ~ pi(. | h)
+    actor  (14)   J_pi = alpha log pi(a | h_t) - min_i Q_phi_i(h_t, a),  a ~ pi(. | h_t) (reparameterised)
+    alpha  (15)   J(alpha) = -alpha (log pi(a | h_t) + H_target),  learnt as log alpha
+    targets       phi' <- (1 - tau) phi' + tau phi after every update
+
+The Integrated network is the discrete form: its policy is a softmax over {evade, approach}, its twin
+critics give Q(h, k) for both k, V(h) = sum_k pi(k | h) (min_i Q'_i(h, k) - alpha log pi(k | h)).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import torch
+from torch import nn
+
+from hil.learn.nav.networks import Actor, ChoiceCritic, Critic, Selector, State, polyak, squashed_sample
+from hil.learn.nav.replay import SequenceBatch
+
+F32 = npt.NDArray[np.float32]
+
+
+@dataclass(frozen=True)
+class SacHyper:
+    lr: float
+    gamma: float
+    tau: float
+    hidden: int
+    head: tuple[int, ...]
+    target_entropy: float
+    init_alpha: float
+
+
+def _masked_mean(v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    return (v * mask).sum() / mask.sum().clamp(min=1.0)
+
+
+class ContinuousSac(nn.Module):
+    """One sub-network (Evade, Approach, or plain RSAC): LSTM actor, twin LSTM critics, their targets, alpha."""
+
+    def __init__(self, in_dim: int, act_dim: int, hp: SacHyper) -> None:
+        super().__init__()
+        self.hp = hp
+        head = list(hp.head)
+        self.actor = Actor(in_dim, act_dim, hp.hidden, head)
+        self.q1 = Critic(in_dim, act_dim, hp.hidden, head)
+        self.q2 = Critic(in_dim, act_dim, hp.hidden, head)
+        self.q1_t = copy.deepcopy(self.q1).requires_grad_(False)
+        self.q2_t = copy.deepcopy(self.q2).requires_grad_(False)
+        self.log_alpha = nn.Parameter(torch.tensor(float(np.log(hp.init_alpha))))
+        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=hp.lr)
+        self.opt_critic = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=hp.lr)
+        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=hp.lr)
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"actor": self.opt_actor, "critic": self.opt_critic, "alpha": self.opt_alpha}
+
+    def update(self, b: dict[str, torch.Tensor], reward: torch.Tensor) -> dict[str, float]:
+        hp = self.hp
+        x, act, term, mask = b["x"], b["act"], b["term"], b["mask"]
+        L = act.shape[1]
+        alpha = self.log_alpha.exp().detach()
+        with torch.no_grad():
+            mean, log_std, _ = self.actor.dist(x)
+            a_next, logp_next = squashed_sample(mean[:, 1:], log_std[:, 1:])
+            f1t, _ = self.q1_t.features(x)
+            f2t, _ = self.q2_t.features(x)
+            q_next = torch.min(self.q1_t.q(f1t[:, 1:], a_next), self.q2_t.q(f2t[:, 1:], a_next))
+            y = reward + hp.gamma * (1.0 - term) * (q_next - alpha * logp_next)
+        f1, _ = self.q1.features(x[:, :L])
+        f2, _ = self.q2.features(x[:, :L])
+        loss_q = 0.5 * _masked_mean((self.q1.q(f1, act) - y) ** 2 + (self.q2.q(f2, act) - y) ** 2, mask)
+        self.opt_critic.zero_grad(set_to_none=True)
+        loss_q.backward()
+        self.opt_critic.step()
+
+        mean, log_std, _ = self.actor.dist(x[:, :L])
+        a_new, logp = squashed_sample(mean, log_std)
+        f1d, f2d = f1.detach(), f2.detach()
+        q_new = torch.min(self.q1.q(f1d, a_new), self.q2.q(f2d, a_new))
+        loss_pi = _masked_mean(alpha * logp - q_new, mask)
+        self.opt_actor.zero_grad(set_to_none=True)
+        loss_pi.backward()
+        self.opt_actor.step()
+
+        loss_alpha = _masked_mean(-self.log_alpha.exp() * (logp.detach() + hp.target_entropy), mask)
+        self.opt_alpha.zero_grad(set_to_none=True)
+        loss_alpha.backward()
+        self.opt_alpha.step()
+        polyak(self.q1_t, self.q1, hp.tau)
+        polyak(self.q2_t, self.q2, hp.tau)
+        return {
+            "loss_q": float(loss_q),
+            "loss_pi": float(loss_pi),
+            "alpha": float(alpha),
+            "entropy": float(-_masked_mean(logp.detach(), mask)),
+        }
+
+
+class DiscreteSac(nn.Module):
+    """The Integrated network: picks the Evade (0) or Approach (1) sub-action, trained on the total reward."""
+
+    def __init__(self, in_dim: int, hp: SacHyper) -> None:
+        super().__init__()
+        self.hp = hp
+        head = list(hp.head)
+        self.actor = Selector(in_dim, hp.hidden, head)
+        self.q1 = ChoiceCritic(in_dim, hp.hidden, head)
+        self.q2 = ChoiceCritic(in_dim, hp.hidden, head)
+        self.q1_t = copy.deepcopy(self.q1).requires_grad_(False)
+        self.q2_t = copy.deepcopy(self.q2).requires_grad_(False)
+        self.log_alpha = nn.Parameter(torch.tensor(float(np.log(hp.init_alpha))))
+        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=hp.lr)
+        self.opt_critic = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=hp.lr)
+        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=hp.lr)
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"actor": self.opt_actor, "critic": self.opt_critic, "alpha": self.opt_alpha}
+
+    def update(self, b: dict[str, torch.Tensor], reward: torch.Tensor) -> dict[str, float]:
+        hp = self.hp
+        x, choice, term, mask = b["x"], b["choice"], b["term"], b["mask"]
+        L = choice.shape[1]
+        alpha = self.log_alpha.exp().detach()
+        with torch.no_grad():
+            logits, _ = self.actor.logits(x)
+            p_next = torch.softmax(logits[:, 1:], -1)
+            logp_next = torch.log_softmax(logits[:, 1:], -1)
+            q_next = torch.min(self.q1_t.qs(x), self.q2_t.qs(x))[:, 1:]
+            v_next = (p_next * (q_next - alpha * logp_next)).sum(-1)
+            y = reward + hp.gamma * (1.0 - term) * v_next
+        q1s, q2s = self.q1.qs(x[:, :L]), self.q2.qs(x[:, :L])
+        idx = choice.unsqueeze(-1)
+        q1a, q2a = q1s.gather(-1, idx).squeeze(-1), q2s.gather(-1, idx).squeeze(-1)
+        loss_q = 0.5 * _masked_mean((q1a - y) ** 2 + (q2a - y) ** 2, mask)
+        self.opt_critic.zero_grad(set_to_none=True)
+        loss_q.backward()
+        self.opt_critic.step()
+
+        logits, _ = self.actor.logits(x[:, :L])
+        p, logp = torch.softmax(logits, -1), torch.log_softmax(logits, -1)
+        q_min = torch.min(q1s, q2s).detach()
+        loss_pi = _masked_mean((p * (alpha * logp - q_min)).sum(-1), mask)
+        self.opt_actor.zero_grad(set_to_none=True)
+        loss_pi.backward()
+        self.opt_actor.step()
+
+        neg_entropy = (p * logp).sum(-1).detach()
+        loss_alpha = _masked_mean(-self.log_alpha.exp() * (neg_entropy + hp.target_entropy), mask)
+        self.opt_alpha.zero_grad(set_to_none=True)
+        loss_alpha.backward()
+        self.opt_alpha.step()
+        polyak(self.q1_t, self.q1, hp.tau)
+        polyak(self.q2_t, self.q2, hp.tau)
+        return {"loss_q": float(loss_q), "loss_pi": float(loss_pi), "alpha": float(alpha)}
+
+
+def batch_tensors(b: SequenceBatch) -> dict[str, torch.Tensor]:
+    return {
+        "x": torch.from_numpy(b.x),
+        "act": torch.from_numpy(b.act),
+        "rew": torch.from_numpy(b.rew),
+        "term": torch.from_numpy(b.term),
+        "mask": torch.from_numpy(b.mask),
+        "choice": torch.from_numpy(b.choice),
+    }
+
+
+class StepState:
+    """One LSTM's (h, c) for N workers, stepped one time step at a time, rows zeroed at episode starts."""
+
+    def __init__(self, hidden: int, n: int) -> None:
+        self.h = torch.zeros(1, n, hidden)
+        self.c = torch.zeros(1, n, hidden)
+
+    @property
+    def state(self) -> State:
+        return self.h, self.c
+
+    def set(self, st: State) -> None:
+        self.h, self.c = st
+
+    def reset_rows(self, rows: npt.NDArray[np.bool_]) -> None:
+        if np.any(rows):
+            keep = torch.from_numpy(~rows).float().view(1, -1, 1)
+            self.h = self.h * keep
+            self.c = self.c * keep
+
+
+def rule_choice(obs: F32, evade_below_frac: float) -> npt.NDArray[np.int64]:
+    """The ablation's rule-based selector: Evade (0) when any ray reads under this fraction of reach."""
+    return np.where(obs[:, :9].min(axis=1) < evade_below_frac, 0, 1).astype(np.int64)
+
+
+class LayeredPolicy:
+    """Deterministic Layered-RSAC over N envs (BatchPolicy): argmax choice, tanh of the chosen mean."""
+
+    def __init__(
+        self, evade: Actor, approach: Actor, selector: Selector | None, rule_below_frac: float | None = None
+    ) -> None:
+        self.evade, self.approach, self.selector = evade, approach, selector
+        self.rule_below_frac = rule_below_frac
+        self.n = 0
+
+    def reset(self, n: int) -> None:
+        self.n = n
+        hid = self.evade.hidden
+        self.se, self.sa = StepState(hid, n), StepState(hid, n)
+        self.ss = StepState(self.selector.hidden if self.selector else hid, n)
+        self.prev = np.zeros((n, 2), np.float32)
+
+    @torch.no_grad()
+    def act(self, obs: F32) -> F32:
+        x = torch.from_numpy(np.concatenate([obs, self.prev], axis=1)).unsqueeze(1)
+        me, _, st_e = self.evade.dist(x, self.se.state)
+        ma, _, st_a = self.approach.dist(x, self.sa.state)
+        self.se.set(st_e)
+        self.sa.set(st_a)
+        if self.selector is not None:
+            logits, st_s = self.selector.logits(x, self.ss.state)
+            self.ss.set(st_s)
+            choice = logits[:, 0].argmax(-1).numpy()
+        else:
+            choice = rule_choice(obs, self.rule_below_frac or 0.3)
+        mean = torch.where(torch.from_numpy(choice == 0).view(-1, 1), me[:, 0], ma[:, 0])
+        a = torch.tanh(mean).numpy().astype(np.float32)
+        self.prev = a
+        return a
+
+
+class SinglePolicy:
+    """Deterministic plain RSAC over N envs (BatchPolicy)."""
+
+    def __init__(self, actor: Actor) -> None:
+        self.actor = actor
+
+    def reset(self, n: int) -> None:
+        self.s = StepState(self.actor.hidden, n)
+        self.prev = np.zeros((n, 2), np.float32)
+
+    @torch.no_grad()
+    def act(self, obs: F32) -> F32:
+        x = torch.from_numpy(np.concatenate([obs, self.prev], axis=1)).unsqueeze(1)
+        mean, _, st = self.actor.dist(x, self.s.state)
+        self.s.set(st)
+        a = torch.tanh(mean[:, 0]).numpy().astype(np.float32)
+        self.prev = a
+        return a
+
+
+def module_tensors(prefix: str, module: nn.Module) -> dict[str, torch.Tensor]:
+    return {f"{prefix}.{k}": v.detach().clone().contiguous() for k, v in module.state_dict().items()}
+
+
+def load_module_tensors(prefix: str, module: nn.Module, tensors: dict[str, torch.Tensor]) -> None:
+    sd = {k[len(prefix) + 1 :]: v for k, v in tensors.items() if k.startswith(prefix + ".")}
+    module.load_state_dict(sd)
+
+
+def optimizer_tensors(
+    prefix: str, opt: torch.optim.Optimizer
+) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """An optimizer's state as flat tensors plus its JSON-able rest (param groups), for safetensors."""
+    sd = opt.state_dict()
+    tensors: dict[str, torch.Tensor] = {}
+    for pid, st in sd["state"].items():
+        for key, value in st.items():
+            tensors[f"{prefix}.{pid}.{key}"] = torch.as_tensor(value).detach().clone().contiguous()
+    return tensors, {"param_groups": sd["param_groups"], "state_ids": list(sd["state"].keys())}
+
+
+def load_optimizer(
+    prefix: str, opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], meta: dict[str, Any]
+) -> None:
+    state: dict[int, dict[str, torch.Tensor]] = {}
+    for pid in meta["state_ids"]:
+        pre = f"{prefix}.{pid}."
+        state[int(pid)] = {k[len(pre) :]: v for k, v in tensors.items() if k.startswith(pre)}
+    opt.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
