@@ -8,7 +8,12 @@ PIP := $(PY) -m pip
 FIND_LINKS := $(if $(wildcard /opt/wheels),--find-links /opt/wheels,)
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test lint typecheck unit bench clean
+.PHONY: install system-deps demo test lint typecheck unit bench clean
+
+# Debian packages the tests need: systemd-analyze verifies the edge daemon's unit file.
+system-deps:
+	@command -v systemd-analyze >/dev/null || { apt-get update -qq && \
+		DEBIAN_FRONTEND=noninteractive apt-get install -y -qq systemd >/dev/null; }
 
 $(STAMP): pyproject.toml constraints.txt Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -18,7 +23,7 @@ $(STAMP): pyproject.toml constraints.txt Makefile
 	$(PIP) install -q --no-deps ardupilot-methodic-configurator==4.5.7
 	touch $@
 
-install: $(STAMP)
+install: system-deps $(STAMP)
 
 demo: install
 	$(VENV)/bin/hil demo
