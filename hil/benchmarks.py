@@ -96,7 +96,74 @@ def bench_simulation(quick: bool) -> list[Row]:
     ]
 
 
-SUITES: dict[str, Callable[[bool], list[Row]]] = {"simulation": bench_simulation}
+def _percentile(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
+
+
+def bench_control_tick(quick: bool) -> list[Row]:
+    """The edge core's work per 50 Hz tick (inputs of the tick + estimation + mission + safety), timed
+    while it flies the fixed-point landing against the lockstep vehicle."""
+    from edge.core.estimation import GeodeticOrigin
+    from edge.core.mission import FixedPointLanding
+    from edge.core.pipeline import Core, CoreConfig
+    from hil.bench.lockstep_daemon import LockstepDaemon
+
+    w = builtin_world("arena")
+    bench = LockstepWorld(w, [VehicleConfig(sensor_profile="paper", seed=2)])
+    mission = FixedPointLanding()
+    core = Core(
+        CoreConfig(
+            GeodeticOrigin(w.origin_lat_deg, w.origin_lon_deg, w.origin_alt_msl_m), w.origin_alt_msl_m
+        ),
+        mission,
+    )
+    daemon = LockstepDaemon(bench, 1, core)
+    handle, tick = core.handle, core.tick
+    per_tick: list[float] = []
+    acc = [0.0]
+
+    def timed_handle(x: object) -> None:
+        t0 = time.perf_counter()
+        handle(x)  # type: ignore[arg-type]
+        acc[0] += time.perf_counter() - t0
+
+    def timed_tick(t_ns: int) -> object:
+        t0 = time.perf_counter()
+        out = tick(t_ns)
+        per_tick.append(acc[0] + time.perf_counter() - t0)
+        acc[0] = 0.0
+        return out
+
+    core.handle = timed_handle  # type: ignore[method-assign]
+    core.tick = timed_tick  # type: ignore[method-assign,assignment]
+    limit = 20.0 if quick else 60.0
+    while bench.t_s < limit and mission.phase not in ("done", "failed"):
+        bench.step()
+        daemon.step()
+    us = [x * 1e6 for x in per_tick]
+    p50, p99 = _percentile(us, 0.5), _percentile(us, 0.99)
+    share = sum(per_tick) / (len(per_tick) / 50.0)
+    return [
+        Row(
+            f"edge core per 50 Hz tick (its inputs + estimation + mission + safety), {len(us)} ticks of a landing",
+            f"p50 {p50:.0f} us, p99 {p99:.0f} us, max {max(us):.0f} us",
+            "budget p99 2000 us (a 50 Hz tick is 20000 us)",
+            "p99 < 2 ms",
+        ),
+        Row(
+            "edge core CPU share at 50 Hz (core work only; the live daemon's I/O comes on top)",
+            f"{100 * share:.1f} % of one core",
+            "MAVProxy idles at about 10 % of a Raspberry Pi 3 core",
+            "< 10 % of one core",
+        ),
+    ]
+
+
+SUITES: dict[str, Callable[[bool], list[Row]]] = {
+    "simulation": bench_simulation,
+    "control tick": bench_control_tick,
+}
 
 
 def render(results: dict[str, list[Row]]) -> str:
@@ -110,7 +177,12 @@ def render(results: dict[str, list[Row]]) -> str:
         "",
     ]
     for suite, rows in results.items():
-        lines += [f"## {suite}", "", "| what | measured | compared with (same run) | aim |", "|---|---|---|---|"]
+        lines += [
+            f"## {suite}",
+            "",
+            "| what | measured | compared with (same run) | aim |",
+            "|---|---|---|---|",
+        ]
         lines += [f"| {r.what} | {r.measured} | {r.compared_with} | {r.aim} |" for r in rows]
         lines.append("")
     return "\n".join(lines)
