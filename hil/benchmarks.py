@@ -146,7 +146,7 @@ def bench_control_tick(quick: bool) -> list[Row]:
     share = sum(per_tick) / (len(per_tick) / 50.0)
     return [
         Row(
-            f"edge core per 50 Hz tick (its inputs + estimation + mission + safety), {len(us)} ticks of a landing",
+            f"edge core per 50 Hz tick (its inputs, estimation, mission, safety), {len(us)} ticks of a landing",
             f"p50 {p50:.0f} us, p99 {p99:.0f} us, max {max(us):.0f} us",
             "budget p99 2000 us (a 50 Hz tick is 20000 us)",
             "p99 < 2 ms",
@@ -171,7 +171,7 @@ def render(results: dict[str, list[Row]]) -> str:
     lines = [
         "# Benchmarks",
         "",
-        f"Measured {now} on {platform.node() or 'this machine'}: {platform.processor() or platform.machine()}, "
+        f"Measured {now} on {platform.node() or 'this machine'}: {platform.machine()}, "
         f"{os.cpu_count()} cores, Python {platform.python_version()}. Written by `make bench` "
         "(`python -m hil.benchmarks`); numbers vary +-30% between runs on a shared machine.",
         "",
