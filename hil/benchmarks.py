@@ -146,7 +146,7 @@ def bench_control_tick(quick: bool) -> list[Row]:
     share = sum(per_tick) / (len(per_tick) / 50.0)
     return [
         Row(
-            f"edge core per 50 Hz tick (its inputs, estimation, mission, safety), {len(us)} ticks of a landing",
+            f"edge core per 50 Hz tick (inputs, estimation, mission, safety), {len(us)} ticks of a landing",
             f"p50 {p50:.0f} us, p99 {p99:.0f} us, max {max(us):.0f} us",
             "budget p99 2000 us (a 50 Hz tick is 20000 us)",
             "p99 < 2 ms",
