@@ -1,0 +1,574 @@
+"""The daemon's one config file (`edge run --config FILE.toml`): TOML parsed into frozen dataclasses at start.
+
+Sections (the keys of each are the fields of the dataclass named, so the schema cannot drift from the
+code; `edge check-config` validates a file without flying):
+
+    [link]        LinkConfig                   required
+    [origin]      OriginConfig                 required
+    [mission]     kind + that mission's params required (MISSIONS: kind -> params dataclass)
+    [safety]      SafetyParams + on_sigterm, handover_timeout_s
+    [estimation]  position_source, [estimation.altitude] AltitudeFilterParams,
+                  [estimation.horizontal] HorizontalFilterParams (overrides of the defaults)
+    [log]         LogConfig                    required
+    [can]         CanConfig                    optional: only when a DroneCAN rangefinder is wired
+    [service]     ServiceConfig                tick and heartbeat rates, tick budget
+
+Every problem in the file is reported at once, one line each, naming the file, the key path and what
+was expected; an unknown key or value gets "did you mean ...?". Relative paths are taken relative to
+the config file's directory, so a config and its key file travel together. The verbatim text and its
+sha256 go into every flight log.
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import math
+import tomllib
+import types
+import typing
+from collections.abc import Callable, Mapping
+from dataclasses import MISSING, dataclass, field, fields
+from pathlib import Path
+from typing import Any, Final
+
+from edge.core.estimation import AltitudeFilterParams, GeodeticOrigin, HorizontalFilterParams
+from edge.core.mission import FixedPointLanding, FixedPointLandingParams, Mission
+from edge.core.pipeline import CoreConfig
+from edge.core.safety import SafetyParams
+from edge.links.transport import TransportError, parse_url
+
+# ArduPilot Copter's mode numbers for the SIGTERM handover (DO_SET_MODE custom mode).
+HANDOVER_MODES: Final[Mapping[str, int]] = {"LOITER": 5, "LAND": 9}
+POSITION_SOURCES: Final = ("fused", "raw")
+
+
+class ConfigError(Exception):
+    """The config file cannot be used; the message has one line per problem, each naming file and key."""
+
+
+# ----------------------------------------------------------------------------- sections
+@dataclass(frozen=True, slots=True)
+class LinkConfig:
+    """The MAVLink link to the flight controller."""
+
+    url: str
+    """udpin://HOST:PORT, udpout://HOST:PORT, tcpout://HOST:PORT or serial:///dev/ttyX:BAUD."""
+    signing_key_file: Path | None = None
+    """MAVLink 2 signing key (32 raw bytes, 64 hex digits or a passphrase line); absent: unsigned."""
+    target_sysid: int | None = None
+    """The autopilot's sysid; absent: the first autopilot heard."""
+    companion_sysid: int = 1
+    """This computer's sysid (MAVLink convention: the vehicle's own; compid is 191)."""
+    link_timeout_s: float = 3.0
+    """The link is lost after this long without an autopilot HEARTBEAT (MAVSDK: 3 s)."""
+    reconnect_min_s: float = 0.25
+    """First back-off of a stream link (tcpout, serial) that went away; doubles up to reconnect_max_s."""
+    reconnect_max_s: float = 5.0
+
+
+@dataclass(frozen=True, slots=True)
+class OriginConfig:
+    """The local NED frame's origin (the arena's localisation point 1) and the take-off ground's altitude."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_msl_m: float
+    ground_alt_msl_m: float | None = None
+    """MSL altitude of the ground the vehicle takes off from; absent: alt_msl_m."""
+
+    def geodetic(self) -> GeodeticOrigin:
+        return GeodeticOrigin(self.lat_deg, self.lon_deg, self.alt_msl_m)
+
+    @property
+    def ground_m(self) -> float:
+        return self.alt_msl_m if self.ground_alt_msl_m is None else self.ground_alt_msl_m
+
+
+@dataclass(frozen=True, slots=True)
+class MissionKind:
+    """A mission the config can name: its parameter dataclass and how to build it."""
+
+    params_type: type[Any]
+    build: Callable[[Any], Mission]
+
+
+MISSIONS: Final[Mapping[str, MissionKind]] = {
+    "fixed_point_landing": MissionKind(FixedPointLandingParams, FixedPointLanding),
+}
+
+
+@dataclass(frozen=True, slots=True)
+class MissionConfig:
+    kind: str
+    params: Any  # MISSIONS[kind].params_type
+
+    def build(self) -> Mission:
+        return MISSIONS[self.kind].build(self.params)
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyConfig:
+    """The core's SafetyParams, and what the daemon does with the vehicle when it is told to stop."""
+
+    params: SafetyParams = field(default_factory=SafetyParams)
+    on_sigterm: str = "LOITER"
+    """Mode the vehicle is handed over in on SIGTERM: LOITER or LAND."""
+    handover_timeout_s: float = 5.0
+    """How long to wait for the autopilot's ACK of the handover mode."""
+
+    @property
+    def handover_mode(self) -> int:
+        return HANDOVER_MODES[self.on_sigterm]
+
+
+@dataclass(frozen=True, slots=True)
+class EstimationConfig:
+    position_source: str = "fused"
+    """"fused" flies on the Kalman estimates; "raw" on the last positioning fix alone (a baseline)."""
+    altitude: AltitudeFilterParams = field(default_factory=AltitudeFilterParams)
+    horizontal: HorizontalFilterParams = field(default_factory=HorizontalFilterParams)
+
+
+@dataclass(frozen=True, slots=True)
+class LogConfig:
+    directory: Path
+    """Each flight writes `<UTC time>/` (the MCAP bag) and `<UTC time>.tlog` here."""
+    flush_interval_s: float = 1.0
+    """What was recorded is handed to the OS at least this often (what a kill -9 can lose)."""
+
+
+@dataclass(frozen=True, slots=True)
+class CanConfig:
+    """A python-can bus for the DroneCAN rangefinder path."""
+
+    interface: str
+    """A python-can interface `edge.links.can_link` supports: socketcan, slcan, virtual, udp_multicast."""
+    channel: str
+    bitrate: int | None = None
+    """Set by socketcan and slcan; absent: the interface's own (`ip link set can0 type can bitrate ...`)."""
+
+
+@dataclass(frozen=True, slots=True)
+class ServiceConfig:
+    tick_hz: float = 50.0
+    heartbeat_hz: float = 1.0
+    tick_budget_s: float = 0.05
+    """A core tick that takes longer overran: its setpoint is stale and is not sent."""
+
+
+@dataclass(frozen=True, slots=True)
+class EdgeConfig:
+    path: Path
+    text: str
+    sha256: str
+    link: LinkConfig
+    origin: OriginConfig
+    mission: MissionConfig
+    log: LogConfig
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    estimation: EstimationConfig = field(default_factory=EstimationConfig)
+    service: ServiceConfig = field(default_factory=ServiceConfig)
+    can: CanConfig | None = None
+
+    def core_config(self) -> CoreConfig:
+        return CoreConfig(
+            origin=self.origin.geodetic(),
+            ground_alt_msl_m=self.origin.ground_m,
+            position_source=self.estimation.position_source,
+            link_timeout_s=self.link.link_timeout_s,
+            altitude=self.estimation.altitude,
+            horizontal=self.estimation.horizontal,
+            safety=self.safety.params,
+        )
+
+
+SECTIONS: Final = ("link", "origin", "mission", "safety", "estimation", "log", "can", "service")
+REQUIRED_SECTIONS: Final = ("link", "origin", "mission", "log")
+
+
+# ----------------------------------------------------------------------------- value rules
+def _positive(v: float) -> str | None:
+    return None if v > 0 else "a value > 0"
+
+
+def _non_negative(v: float) -> str | None:
+    return None if v >= 0 else "a value >= 0"
+
+
+def _between(lo: float, hi: float) -> Callable[[float], str | None]:
+    def check(v: float) -> str | None:
+        return None if lo <= v <= hi else f"a value in [{lo:g}, {hi:g}]"
+
+    return check
+
+
+def _choice(names: Any) -> Callable[[str], str | None]:
+    allowed = tuple(names)
+
+    def check(v: str) -> str | None:
+        if v in allowed:
+            return None
+        return " or ".join(repr(a) for a in allowed) + _did_you_mean(v, allowed)
+
+    return check
+
+
+_SYSID = _between(1, 255)
+# Checks beyond the type, per (dataclass, field). Numbers are always required to be finite.
+_RULES: Final[Mapping[tuple[type[Any], str], Callable[[Any], str | None]]] = {
+    (LinkConfig, "target_sysid"): _SYSID,
+    (LinkConfig, "companion_sysid"): _SYSID,
+    (LinkConfig, "link_timeout_s"): _positive,
+    (LinkConfig, "reconnect_min_s"): _positive,
+    (LinkConfig, "reconnect_max_s"): _positive,
+    (OriginConfig, "lat_deg"): _between(-90.0, 90.0),
+    (OriginConfig, "lon_deg"): _between(-180.0, 180.0),
+    (OriginConfig, "alt_msl_m"): _between(-500.0, 9000.0),
+    (OriginConfig, "ground_alt_msl_m"): _between(-500.0, 9000.0),
+    (FixedPointLandingParams, "climb_alt_m"): _positive,
+    (FixedPointLandingParams, "cruise_speed_mps"): _positive,
+    (FixedPointLandingParams, "position_gain_per_s"): _positive,
+    (FixedPointLandingParams, "arrive_radius_m"): _positive,
+    (FixedPointLandingParams, "settle_s"): _non_negative,
+    (FixedPointLandingParams, "descent_speed_mps"): _positive,
+    (FixedPointLandingParams, "slow_descent_speed_mps"): _positive,
+    (FixedPointLandingParams, "slow_below_m"): _non_negative,
+    (FixedPointLandingParams, "handover_height_m"): _non_negative,
+    (FixedPointLandingParams, "height_gain_per_s"): _positive,
+    (FixedPointLandingParams, "command_attempts"): _between(1, 100),
+    (SafetyParams, "max_speed_mps"): _positive,
+    (SafetyParams, "max_climb_mps"): _positive,
+    (SafetyParams, "max_descent_mps"): _positive,
+    (SafetyParams, "fence_max_height_m"): _positive,
+    (SafetyParams, "unhealthy_hold_s"): _non_negative,
+    (SafetyConfig, "on_sigterm"): _choice(HANDOVER_MODES),
+    (SafetyConfig, "handover_timeout_s"): _positive,
+    (EstimationConfig, "position_source"): _choice(POSITION_SOURCES),
+    (LogConfig, "flush_interval_s"): _positive,
+    (CanConfig, "bitrate"): _between(10_000, 8_000_000),
+    (ServiceConfig, "tick_hz"): _between(1.0, 1000.0),
+    (ServiceConfig, "heartbeat_hz"): _between(0.2, 50.0),
+    (ServiceConfig, "tick_budget_s"): _positive,
+}
+
+
+def _did_you_mean(name: str, known: Any) -> str:
+    close = difflib.get_close_matches(name, list(known), n=3, cutoff=0.6)
+    if not close:
+        upper = [k for k in known if isinstance(k, str) and k.lower() == name.lower()]
+        close = upper
+    return f" (did you mean {' or '.join(repr(c) for c in close)}?)" if close else ""
+
+
+_TOML_TYPE_NAMES: Final = {
+    bool: "a boolean",
+    int: "an integer",
+    float: "a float",
+    str: "a string",
+    dict: "a table",
+    list: "an array",
+}
+
+
+def _toml_type(v: object) -> str:
+    return _TOML_TYPE_NAMES.get(type(v), type(v).__name__)
+
+
+# ----------------------------------------------------------------------------- the parser
+class _Bad:
+    """A value that failed its check (already reported)."""
+
+
+_BAD: Final = _Bad()
+
+
+class _Parser:
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.base_dir = path.parent
+        self.errors: list[str] = []
+
+    def error(self, key_path: str, problem: str) -> None:
+        self.errors.append(f"{self.path}: {key_path}: {problem}")
+
+    def table(self, doc: Mapping[str, Any], key: str, where: str) -> Mapping[str, Any] | None:
+        """The sub-table `key` of `doc`, None when absent; a non-table is reported."""
+        if key not in doc:
+            return None
+        value = doc[key]
+        if not isinstance(value, dict):
+            self.error(f"{where}{key}", f"expected a table [{where}{key}], got {_toml_type(value)}")
+            return None
+        return value
+
+    def check_keys(self, table: Mapping[str, Any], known: Any, where: str, what: str = "key") -> None:
+        known = list(known)
+        for key in table:
+            if key not in known:
+                self.error(
+                    f"{where}.{key}" if where else key,
+                    f"unknown {what}{_did_you_mean(key, known)}; expected one of: {', '.join(known)}",
+                )
+
+    def fill(
+        self, cls: type[Any], table: Mapping[str, Any], where: str, *, skip: tuple[str, ...] = ()
+    ) -> dict[str, Any] | None:
+        """Convert and check the keys of `table` that are fields of `cls`; None when any was bad."""
+        hints = typing.get_type_hints(cls)
+        out: dict[str, Any] = {}
+        ok = True
+        for f in fields(cls):
+            if f.name in skip:
+                continue
+            key_path = f"{where}.{f.name}"
+            if f.name not in table:
+                if f.default is MISSING and f.default_factory is MISSING:
+                    self.error(key_path, f"missing; expected {_describe(hints[f.name])}")
+                    ok = False
+                continue
+            value = self.convert(table[f.name], hints[f.name], key_path)
+            if value is not _BAD:
+                rule = _RULES.get((cls, f.name))
+                expected = rule(value) if rule is not None and value is not None else None
+                if expected is not None:
+                    self.error(key_path, f"expected {expected}, got {table[f.name]!r}")
+                    value = _BAD
+            if value is _BAD:
+                ok = False
+            else:
+                out[f.name] = value
+        return out if ok else None
+
+    def convert(self, raw: object, hint: Any, key_path: str) -> Any:
+        args = typing.get_args(hint)
+        if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
+            # `X | None`: None is the absent key (TOML has no null), so only X can be written.
+            (inner,) = (a for a in args if a is not type(None))
+            return self.convert(raw, inner, key_path)
+        if hint is bool:
+            ok = isinstance(raw, bool)
+        elif hint is int:
+            ok = isinstance(raw, int) and not isinstance(raw, bool)
+        elif hint is float:
+            ok = isinstance(raw, int | float) and not isinstance(raw, bool)
+            if ok and not math.isfinite(float(raw)):  # type: ignore[arg-type]
+                self.error(key_path, f"expected a finite number, got {raw!r}")
+                return _BAD
+        elif hint is str:
+            ok = isinstance(raw, str)
+        elif hint is Path:
+            if isinstance(raw, str) and raw.strip():
+                p = Path(raw).expanduser()
+                return p if p.is_absolute() else (self.base_dir / p).resolve()
+            ok = False
+        else:  # pragma: no cover - a field type this parser does not know is a programming error
+            raise TypeError(f"config field {key_path} has unsupported type {hint!r}")
+        if not ok:
+            self.error(key_path, f"expected {_describe(hint)}, got {_toml_type(raw)} {raw!r}")
+            return _BAD
+        return float(raw) if hint is float else raw  # type: ignore[arg-type]
+
+    def construct(self, cls: type[Any], values: dict[str, Any] | None, where: str) -> Any:
+        """`cls(**values)`, turning a constructor's own ValueError into a config error at `where`."""
+        if values is None:
+            return None
+        try:
+            return cls(**values)
+        except ValueError as exc:
+            self.error(where, str(exc))
+            return None
+
+
+def _describe(hint: Any) -> str:
+    if isinstance(hint, types.UnionType):
+        return " or ".join(_describe(a) for a in typing.get_args(hint) if a is not type(None))
+    if hint is Path:
+        return "a path (string)"
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string"}.get(
+        hint, getattr(hint, "__name__", str(hint))
+    )
+
+
+def _section(p: _Parser, doc: Mapping[str, Any], name: str, cls: type[Any]) -> Any:
+    table = p.table(doc, name, "")
+    if table is None:
+        return None
+    p.check_keys(table, [f.name for f in fields(cls)], name)
+    return p.construct(cls, p.fill(cls, table, name), name)
+
+
+def _link(p: _Parser, doc: Mapping[str, Any]) -> LinkConfig | None:
+    link: LinkConfig | None = _section(p, doc, "link", LinkConfig)
+    if link is None:
+        return None
+    try:
+        parse_url(link.url)
+    except TransportError as exc:
+        p.error("link.url", str(exc))
+    if link.reconnect_min_s > link.reconnect_max_s:
+        p.error(
+            "link.reconnect_min_s",
+            f"{link.reconnect_min_s} is above link.reconnect_max_s {link.reconnect_max_s}",
+        )
+    if link.signing_key_file is not None and not link.signing_key_file.is_file():
+        p.error("link.signing_key_file", f"no such file: {link.signing_key_file}")
+    return link
+
+
+def _mission(p: _Parser, doc: Mapping[str, Any]) -> MissionConfig | None:
+    table = p.table(doc, "mission", "")
+    if table is None:
+        return None
+    kind = table.get("kind")
+    if not isinstance(kind, str):
+        got = "missing" if kind is None else f"got {_toml_type(kind)} {kind!r}"
+        p.error("mission.kind", f"expected one of {', '.join(map(repr, MISSIONS))}; {got}")
+        return None
+    spec = MISSIONS.get(kind)
+    if spec is None:
+        p.error(
+            "mission.kind",
+            f"unknown mission {kind!r}{_did_you_mean(kind, MISSIONS)}; known: {', '.join(MISSIONS)}",
+        )
+        return None
+    p.check_keys(table, ["kind", *(f.name for f in fields(spec.params_type))], "mission")
+    params = p.construct(spec.params_type, p.fill(spec.params_type, table, "mission"), "mission")
+    if params is None:
+        return None
+    if isinstance(params, FixedPointLandingParams) and params.handover_height_m >= params.climb_alt_m:
+        p.error(
+            "mission.handover_height_m",
+            f"{params.handover_height_m} must be below mission.climb_alt_m {params.climb_alt_m}",
+        )
+    return MissionConfig(kind, params)
+
+
+def _safety(p: _Parser, doc: Mapping[str, Any]) -> SafetyConfig | None:
+    table = p.table(doc, "safety", "")
+    if table is None:
+        return SafetyConfig()
+    own = [f.name for f in fields(SafetyConfig) if f.name != "params"]
+    p.check_keys(table, [*(f.name for f in fields(SafetyParams)), *own], "safety")
+    params: SafetyParams | None = p.construct(SafetyParams, p.fill(SafetyParams, table, "safety"), "safety")
+    rest = p.fill(SafetyConfig, table, "safety", skip=("params",))
+    if params is None or rest is None:
+        return None
+    for axis in ("n", "e"):
+        lo, hi = getattr(params, f"fence_{axis}_min_m"), getattr(params, f"fence_{axis}_max_m")
+        if lo >= hi:
+            p.error(f"safety.fence_{axis}_min_m", f"{lo} must be below safety.fence_{axis}_max_m {hi}")
+    return SafetyConfig(params, **rest)
+
+
+def _estimation(p: _Parser, doc: Mapping[str, Any]) -> EstimationConfig | None:
+    table = p.table(doc, "estimation", "")
+    if table is None:
+        return EstimationConfig()
+    p.check_keys(table, [f.name for f in fields(EstimationConfig)], "estimation")
+    rest = p.fill(EstimationConfig, table, "estimation", skip=("altitude", "horizontal"))
+    parts: dict[str, Any] = {}
+    for name, cls in (("altitude", AltitudeFilterParams), ("horizontal", HorizontalFilterParams)):
+        sub = p.table(table, name, "estimation.")
+        if sub is None:
+            continue
+        where = f"estimation.{name}"
+        p.check_keys(sub, [f.name for f in fields(cls)], where)
+        parts[name] = p.construct(cls, p.fill(cls, sub, where), where)
+    if rest is None or any(v is None for v in parts.values()):
+        return None
+    return EstimationConfig(**rest, **parts)
+
+
+def _can(p: _Parser, doc: Mapping[str, Any]) -> CanConfig | None:
+    can: CanConfig | None = _section(p, doc, "can", CanConfig)
+    if can is None:
+        return None
+    from edge.links.can_link import INTERFACES
+
+    if can.interface not in INTERFACES:
+        p.error(
+            "can.interface",
+            f"unsupported python-can interface {can.interface!r}{_did_you_mean(can.interface, INTERFACES)}; "
+            f"expected one of: {', '.join(INTERFACES)}",
+        )
+    if not can.channel.strip():
+        p.error("can.channel", "expected a channel name (e.g. 'can0'), got an empty string")
+    return can
+
+
+def _cross_checks(p: _Parser, mission: MissionConfig, safety: SafetyConfig) -> None:
+    params, fence = mission.params, safety.params
+    if not isinstance(params, FixedPointLandingParams):
+        return
+    if not (
+        fence.fence_n_min_m <= params.target_n_m <= fence.fence_n_max_m
+        and fence.fence_e_min_m <= params.target_e_m <= fence.fence_e_max_m
+    ):
+        p.error(
+            "mission.target_n_m",
+            f"the target ({params.target_n_m}, {params.target_e_m}) is outside the [safety] fence "
+            f"n [{fence.fence_n_min_m}, {fence.fence_n_max_m}], "
+            f"e [{fence.fence_e_min_m}, {fence.fence_e_max_m}]",
+        )
+    if params.climb_alt_m >= fence.fence_max_height_m:
+        p.error(
+            "mission.climb_alt_m",
+            f"{params.climb_alt_m} is not below safety.fence_max_height_m {fence.fence_max_height_m}",
+        )
+
+
+def parse_config(text: str, path: Path | str = "<config>") -> EdgeConfig:
+    """Parse and validate config text; `path` names it in errors and anchors relative paths."""
+    path = Path(path)
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    p = _Parser(path)
+    p.check_keys(doc, SECTIONS, "", "section")
+    for name in REQUIRED_SECTIONS:
+        if name not in doc:
+            p.error(name, f"missing section [{name}]")
+    link = _link(p, doc)
+    origin: OriginConfig | None = _section(p, doc, "origin", OriginConfig)
+    mission = _mission(p, doc)
+    log: LogConfig | None = _section(p, doc, "log", LogConfig)
+    safety = _safety(p, doc)
+    estimation = _estimation(p, doc)
+    service: ServiceConfig | None = _section(p, doc, "service", ServiceConfig) if "service" in doc else None
+    can = _can(p, doc)
+    if mission is not None and safety is not None:
+        _cross_checks(p, mission, safety)
+    if p.errors:
+        raise ConfigError("\n".join(p.errors))
+    # No errors means every required part was built.
+    if link is None or origin is None or mission is None or log is None or safety is None:
+        raise ConfigError(f"{path}: incomplete config")  # pragma: no cover - reported above
+    return EdgeConfig(
+        path=path,
+        text=text,
+        sha256=hashlib.sha256(text.encode("utf-8")).hexdigest(),
+        link=link,
+        origin=origin,
+        mission=mission,
+        log=log,
+        safety=safety,
+        estimation=estimation or EstimationConfig(),
+        service=service or ServiceConfig(),
+        can=can,
+    )
+
+
+def load_config(path: Path | str) -> EdgeConfig:
+    """Read and validate the config file at `path`; ConfigError names every problem."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read config file: {exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start}): TOML files are UTF-8") from None
+    return parse_config(text, path.resolve())

@@ -1,0 +1,508 @@
+"""The live daemon: the pure core driven over a real MAVLink link on the monotonic clock, under systemd.
+
+It does what the lockstep driver (`hil/bench/lockstep_daemon.py`) does, with real I/O:
+
+- announces itself as an onboard computer (HEARTBEAT at `service.heartbeat_hz`, compid 191), finds the
+  autopilot, and asks for the message rates the core needs, again after every reconnect;
+- feeds every decoded message to the core, stamped with the clock at reception, and ticks the core at
+  `service.tick_hz`, sending the commands it asks for (ACK, retry and timeout live in the core);
+- sends a setpoint only in a tick where the core produced one. Nothing here ever repeats an old one
+  (MAVSDK issue 2346: a stack that resends the last setpoint keeps a vehicle flying after its app died).
+  When the core stops producing, raises, or overruns its tick budget, the stream stops and the
+  autopilot's own GUID_TIMEOUT takes over;
+- watches the link (no autopilot HEARTBEAT for `link.link_timeout_s` is a loss), logs it, and keeps
+  listening; stream transports reconnect by themselves in `Transport.maintain`;
+- on SIGTERM hands the vehicle over in `safety.on_sigterm` (DO_SET_MODE LOITER or LAND, waiting up to
+  `safety.handover_timeout_s` for the ACK), closes the flight log and exits 0;
+- tells systemd READY=1 once the autopilot is found and the log is open, WATCHDOG=1 from healthy ticks
+  only (a hung or overrunning core gets the service restarted), STATUS= with the mission phase.
+
+One task owns the core: it waits for a datagram until the next tick or heartbeat is due, so every wait
+has a deadline and no lock is needed. A core that hangs for ever blocks that task, and with it every
+send and every watchdog ping: the vehicle's GUID_TIMEOUT and systemd's WatchdogSec take over.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Final, Protocol
+
+from edge.core.commands import CommandOutcome, CommandTracker
+from edge.core.pipeline import Core, TickOutput
+from edge.core.types import Command, CommandAck, CommandKind, CoreInput, StatusText, VehicleStatus
+from edge.links.mavlink_endpoint import MAV_CMD_FOR, MavlinkEndpoint
+from edge.links.signing import SigningKeyError, load_signing_key, signing_timestamp
+from edge.links.transport import Transport, TransportError, create_transport
+from edge.service.config import HANDOVER_MODES, EdgeConfig
+from edge.service.logsink import COPTER_MODE_NAMES, FlightLogSink, FlightLogStartError, start_flight_log
+from edge.service.notify import SystemdNotifier
+
+log = logging.getLogger(__name__)
+
+NS: Final = 1_000_000_000
+EXIT_OK: Final = 0
+EXIT_FAILURE: Final = 1
+MAV_CMD_DO_SET_MODE: Final = 176
+MAV_RESULT_ACCEPTED: Final = 0
+# How long after an accepted handover to wait for a HEARTBEAT that shows the new mode (logged only).
+_CONFIRM_S: Final = 1.5
+_HANDOVER_RETRY_S: Final = 0.5
+# pymavlink's idle expectation: a MAVLink 1 header and CRC (HEADER_LEN_V1 + 2).
+_MIN_FRAME: Final = 8
+
+
+class DaemonError(Exception):
+    """The daemon cannot start (signing key, link, flight log); the message names what and where."""
+
+
+class CoreLike(Protocol):
+    """What the daemon needs of the core (`edge.core.pipeline.Core`; tests pass instrumented ones)."""
+
+    def handle(self, x: CoreInput) -> None: ...
+
+    def tick(self, t_ns: int) -> TickOutput: ...
+
+    def connected(self, t_ns: int) -> bool: ...
+
+
+@dataclass(slots=True)
+class DaemonStats:
+    ticks: int = 0
+    overruns: int = 0
+    setpoints_sent: int = 0
+    stale_setpoints_dropped: int = 0
+    commands_sent: int = 0
+    rate_requests: int = 0
+    link_losses: int = 0
+    watchdog_pings: int = 0
+    endpoint_errors: int = 0
+    truncated_frames: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class HandoverResult:
+    mode: str
+    outcome: CommandOutcome | None  # None: nothing was sent (no link, or the vehicle was disarmed)
+    confirmed: bool  # a HEARTBEAT showed the mode afterwards
+    reason: str
+
+
+class EdgeDaemon:
+    """One vehicle's live daemon: `await run()` flies until SIGTERM or `request_stop`, gives the exit code."""
+
+    def __init__(
+        self,
+        config: EdgeConfig,
+        *,
+        transport: Transport | None = None,
+        core: CoreLike | None = None,
+        clock: Callable[[], int] = time.monotonic_ns,
+        wall_clock_ns: Callable[[], int] = time.time_ns,
+        notifier: SystemdNotifier | None = None,
+        flight_log: Callable[[EdgeConfig], FlightLogSink] | None = None,
+        install_signal_handlers: bool = False,
+    ) -> None:
+        self.config = config
+        self.clock = clock
+        self.wall_clock_ns = wall_clock_ns
+        key: bytes | None = None
+        if config.link.signing_key_file is not None:
+            try:
+                key = load_signing_key(config.link.signing_key_file)
+            except SigningKeyError as exc:
+                raise DaemonError(f"link.signing_key_file: {exc}") from None
+        try:
+            self.transport = transport or create_transport(
+                config.link.url,
+                reconnect_min_s=config.link.reconnect_min_s,
+                reconnect_max_s=config.link.reconnect_max_s,
+            )
+        except TransportError as exc:
+            raise DaemonError(f"link.url: {exc}") from None
+        self.endpoint = MavlinkEndpoint(
+            sysid=config.link.companion_sysid, target_sysid=config.link.target_sysid, signing_key=key
+        )
+        if key is not None:
+            # The signing timestamp is wall-clock time: a peer refuses a new stream 60 s behind its own.
+            self.endpoint.mav.signing.timestamp = signing_timestamp(wall_clock_ns() / NS)
+        self.endpoint.mav.set_callback(self._on_packet)
+        self.core: CoreLike = core or Core(config.core_config(), config.mission.build())
+        self.notifier = notifier or SystemdNotifier()
+        self._open_log = flight_log or (lambda c: start_flight_log(c, wall_clock_ns=wall_clock_ns))
+        self.flight_log: FlightLogSink | None = None
+        self.install_signal_handlers = install_signal_handlers
+        self.stats = DaemonStats()
+        self.phase = ""
+        self.link_up = False
+        self.ready = False
+        self.handover: HandoverResult | None = None
+        self._stop = asyncio.Event()
+        self._stop_reason = ""
+        self._exit_code = EXIT_OK
+        self._core_failed = False
+        self._t0_ns = clock()
+        self._tick_ns = round(NS / config.service.tick_hz)
+        self._hb_ns = round(NS / config.service.heartbeat_hz)
+        self._budget_ns = round(config.service.tick_budget_s * NS)
+        interval = self.notifier.watchdog_interval_s
+        # systemd's advice: ping at half the watchdog period.
+        self._watchdog_ns = round(interval * NS / 2) if interval else NS
+        self._last_ping_ns: int | None = None
+        self._pinned_source: str | None = None
+        self._lost_at_ns: int | None = None
+        self._ever_connected = False
+        self._last_status: VehicleStatus | None = None
+        self._sent_commands: dict[int, Command] = {}
+        self._handover_tracker: CommandTracker | None = None
+        self._handover_outcome: CommandOutcome | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+    def request_stop(self, reason: str = "stop requested") -> None:
+        """What SIGTERM does: stop ticking, hand the vehicle over, close the log, exit 0."""
+        if self._stop.is_set():
+            log.info("%s: already stopping", reason)
+            return
+        log.info("%s: stopping; the vehicle is handed over in %s", reason, self.config.safety.on_sigterm)
+        self._stop_reason = reason
+        self.notifier.stopping(f"{reason}: handing over in {self.config.safety.on_sigterm}")
+        self._stop.set()
+
+    async def run(self) -> int:
+        loop = asyncio.get_running_loop()
+        signals = (signal.SIGTERM, signal.SIGINT) if self.install_signal_handlers else ()
+        for sig in signals:
+            loop.add_signal_handler(sig, self.request_stop, sig.name)
+        try:
+            try:
+                await self.transport.open()
+            except TransportError as exc:
+                log.error("cannot open the link: %s", exc)
+                return EXIT_FAILURE
+            try:
+                self.flight_log = self._open_log(self.config)
+            except FlightLogStartError as exc:
+                log.error("cannot open the flight log: %s", exc)
+                return EXIT_FAILURE
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self.transport.maintain(), name="edge-link")
+                tg.create_task(self._main(), name="edge-core")
+            return self._exit_code
+        finally:
+            self.transport.close()
+            if self.flight_log is not None:
+                self.flight_log.close()
+                log.info("flight log closed: %s", self.flight_log.path)
+            for sig in signals:
+                loop.remove_signal_handler(sig)
+            log.info("daemon stopped: %s", self.stats)
+            self.notifier.close()
+
+    async def _main(self) -> None:
+        try:
+            await self._fly()
+            if self._stop.is_set():
+                self.handover = await self._handover()
+        finally:
+            # maintain() returns once the transport is closed: that ends the task group.
+            self.transport.close()
+
+    # ------------------------------------------------------------------ the loop
+    async def _fly(self) -> None:
+        period = self._tick_ns
+        now = self.clock()
+        next_tick, next_hb = now, now
+        while not self._stop.is_set():
+            now = self.clock()
+            wait_ns = min(next_tick, next_hb) - now
+            try:
+                data, source = await self.transport.recv(min(max(wait_ns, 0), period) / NS)
+            except TimeoutError:
+                pass
+            else:
+                self._receive(data, source, self.clock())
+                if self._core_failed:
+                    return
+            now = self.clock()
+            # A clock that jumped back is met by re-arming the schedules from now, never by waiting it out.
+            if now >= next_hb or next_hb - now > self._hb_ns:
+                self._send(self.endpoint.heartbeat())
+                next_hb = now + self._hb_ns
+            self._watch_link(now)
+            if now >= next_tick or next_tick - now > period:
+                if not self._tick(now):
+                    return
+                next_tick = next_tick + period if 0 <= now - next_tick < period else now + period
+
+    def _send(self, packet: bytes) -> None:
+        self.transport.send(packet)
+        if self.flight_log is not None:
+            self.flight_log.mavlink_sent(packet)
+
+    def _on_packet(self, msg: object) -> None:
+        """pymavlink's callback for every parsed packet: the tlog gets each good one verbatim."""
+        get_type = getattr(msg, "get_type", None)
+        if self.flight_log is not None and get_type is not None and get_type() != "BAD_DATA":
+            self.flight_log.mavlink_received(bytes(msg.get_msgbuf()))  # type: ignore[attr-defined]
+
+    def _feed(self, data: bytes, t_ns: int, source: str) -> list[CoreInput]:
+        inputs = self.endpoint.feed(data, t_ns, source)
+        if not self.transport.datagrams:
+            return inputs
+        mav = self.endpoint.mav
+        # Over UDP a frame never continues into the next datagram: a frame cut short here (or a stray
+        # magic byte claiming a long one) must not swallow the next datagrams' packets. Drop one byte
+        # of what pymavlink holds and parse the rest again, until it holds nothing.
+        while mav.buf_len() > 0:
+            rest = bytes(mav.buf[mav.buf_index + 1 :])
+            mav.buf, mav.buf_index, mav.expected_length = bytearray(), 0, _MIN_FRAME
+            self.stats.truncated_frames += 1
+            inputs += self.endpoint.feed(rest, t_ns, source)
+        return inputs
+
+    def _receive(self, data: bytes, source: str, t_ns: int) -> None:
+        try:
+            inputs = self._feed(data, t_ns, source)
+        except Exception:
+            # The endpoint answers garbage with BAD_DATA counts; anything it raises on is still garbage.
+            self.stats.endpoint_errors += 1
+            if self.stats.endpoint_errors == 1:
+                log.exception("datagram from %s could not be decoded (further ones are counted)", source)
+            return
+        for x in inputs:
+            if isinstance(x, VehicleStatus):
+                self._on_status(x, source)
+            elif isinstance(x, CommandAck):
+                self._on_ack(x)
+            elif isinstance(x, StatusText):
+                log.info("autopilot says [%d]: %s", x.severity, x.text)
+            if self.flight_log is not None:
+                self.flight_log.core_input(x)
+            try:
+                self.core.handle(x)
+            except Exception:
+                # The core promises never to raise on data; if it does, it is broken like a raising tick.
+                log.exception("the core raised on %r: stopping the setpoint stream; exiting with failure", x)
+                self._core_failed = True
+                self._exit_code = EXIT_FAILURE
+                return
+
+    def _on_status(self, x: VehicleStatus, source: str) -> None:
+        if self._pinned_source is None:
+            try:
+                self.transport.pin_peer(source)
+            except TransportError as exc:
+                log.warning("%s", exc)
+            else:
+                self._pinned_source = source
+        last = self._last_status
+        if last is None or last.mode != x.mode or last.armed != x.armed:
+            log.info(
+                "autopilot sysid %d: %s, %s",
+                x.sysid,
+                COPTER_MODE_NAMES.get(x.mode, f"mode {x.mode}"),
+                "armed" if x.armed else "disarmed",
+            )
+            if self.flight_log is not None:
+                self.flight_log.mode(x.t_ns, x.mode, x.armed)
+        self._last_status = x
+
+    def _on_ack(self, x: CommandAck) -> None:
+        cmd = self._sent_commands.get(x.mav_cmd)
+        if cmd is not None and self.flight_log is not None:
+            self.flight_log.command_ack(x.t_ns, cmd, x.result)
+        if self._handover_tracker is not None and x.mav_cmd == MAV_CMD_DO_SET_MODE:
+            outcome = self._handover_tracker.on_ack(x.mav_cmd, x.result, x.t_ns)
+            if outcome is not None:
+                self._handover_outcome = outcome
+
+    def _watch_link(self, now: int) -> None:
+        up = self.core.connected(now)
+        if up and not self.link_up:
+            sysid = self._last_status.sysid if self._last_status is not None else self.endpoint.target_sysid
+            if self._ever_connected:
+                down_s = (now - self._lost_at_ns) / NS if self._lost_at_ns is not None else 0.0
+                log.warning(
+                    "link back after %.1f s (sysid %s): requesting message rates again", down_s, sysid
+                )
+            else:
+                log.info(
+                    "autopilot sysid %s found at %s: requesting message rates", sysid, self._pinned_source
+                )
+            for packet in self.endpoint.request_rates():
+                self._send(packet)
+            self.stats.rate_requests += 1
+            self.link_up = True
+            self._ever_connected = True
+            if not self.ready and self.flight_log is not None:
+                self.ready = True
+                self.notifier.ready(self._status_line())
+            else:
+                self.notifier.status(self._status_line())
+        elif not up and self.link_up:
+            self.link_up = False
+            self._lost_at_ns = now
+            self.stats.link_losses += 1
+            log.warning(
+                "link lost: no HEARTBEAT from the autopilot for %.1f s; listening for it to come back",
+                self.config.link.link_timeout_s,
+            )
+            self.notifier.status(self._status_line())
+
+    def _status_line(self) -> str:
+        link = "up" if self.link_up else "down"
+        return f"phase {self.phase or 'starting'}; link {link}; {self.config.mission.kind}"
+
+    def _tick(self, now: int) -> bool:
+        """Tick the core once; False when it raised (the daemon then exits for systemd to restart it)."""
+        started = self.clock()
+        try:
+            out = self.core.tick(now)
+        except Exception:
+            log.exception(
+                "the core raised in its tick: setpoint stream stopped (the autopilot's GUID_TIMEOUT takes "
+                "over); exiting with failure"
+            )
+            self._core_failed = True
+            self._exit_code = EXIT_FAILURE
+            return False
+        elapsed = self.clock() - started
+        overrun = elapsed > self._budget_ns
+        self.stats.ticks += 1
+        for send in out.sends:
+            self._sent_commands[MAV_CMD_FOR[send.command.kind]] = send.command
+            self._send(self.endpoint.command(send.command, send.confirmation))
+            self.stats.commands_sent += 1
+            if self.flight_log is not None:
+                self.flight_log.command_sent(send.command, send.confirmation)
+        sent = False
+        if out.setpoint is not None:
+            if overrun:
+                # Computed on inputs that are now `elapsed` old: stale, so it is not sent.
+                self.stats.stale_setpoints_dropped += 1
+            else:
+                boot_ms = (now - self._t0_ns) // 1_000_000
+                self._send(self.endpoint.setpoint(out.setpoint, boot_ms))
+                self.stats.setpoints_sent += 1
+                sent = True
+        if self.flight_log is not None:
+            self.flight_log.tick(out, sent)
+        if out.phase != self.phase:
+            detail = out.failed or out.safety_reason
+            log.info(
+                "mission phase %s -> %s%s", self.phase or "start", out.phase, f" ({detail})" if detail else ""
+            )
+            self.phase = out.phase
+            if self.flight_log is not None:
+                self.flight_log.phase(now, out.phase, detail)
+            self.notifier.status(self._status_line())
+        if overrun:
+            self.stats.overruns += 1
+            if self.stats.overruns == 1 or self.stats.overruns % 100 == 0:
+                log.warning(
+                    "core tick took %.1f ms (budget %.1f ms): its setpoint was not sent, no watchdog ping "
+                    "(%d overruns so far)",
+                    elapsed / 1e6,
+                    self._budget_ns / 1e6,
+                    self.stats.overruns,
+                )
+            return True
+        last = self._last_ping_ns
+        if last is None or now - last >= self._watchdog_ns or now < last:
+            if self.notifier.watchdog():
+                self.stats.watchdog_pings += 1
+            self._last_ping_ns = now
+        return True
+
+    # ------------------------------------------------------------------ SIGTERM
+    async def _handover(self) -> HandoverResult:
+        name = self.config.safety.on_sigterm
+        now = self.clock()
+        status = self._last_status
+        if not self.core.connected(now) or status is None:
+            log.error("%s: no link to the autopilot: cannot hand the vehicle over", self._stop_reason)
+            return HandoverResult(name, None, False, "no link")
+        if not status.armed:
+            log.info("%s: the vehicle is disarmed: nothing to hand over", self._stop_reason)
+            return HandoverResult(name, None, False, "disarmed")
+        result = await self._set_mode(name)
+        if (
+            result.outcome is not None
+            and result.outcome.result not in (None, MAV_RESULT_ACCEPTED)
+            and name != "LAND"
+        ):
+            # Refused (no position estimate for LOITER, say): LAND needs nothing but a working autopilot.
+            log.error("handover in %s refused (MAV_RESULT %s): trying LAND", name, result.outcome.result)
+            result = await self._set_mode("LAND")
+        return result
+
+    async def _set_mode(self, name: str) -> HandoverResult:
+        mode = HANDOVER_MODES[name]
+        timeout_s = self.config.safety.handover_timeout_s
+        tracker = CommandTracker(
+            retries=max(1, int(timeout_s / _HANDOVER_RETRY_S)),
+            retry_interval_s=_HANDOVER_RETRY_S,
+            timeout_s=timeout_s,
+        )
+        now = self.clock()
+        tracker.submit(Command(now, CommandKind.SET_MODE, float(mode)), MAV_CMD_DO_SET_MODE)
+        self._handover_tracker, self._handover_outcome = tracker, None
+        outcome: CommandOutcome | None = None
+        confirm_until: int | None = None
+        next_hb = now
+        try:
+            while True:
+                now = self.clock()
+                if now >= next_hb or next_hb - now > self._hb_ns:
+                    self._send(self.endpoint.heartbeat())
+                    next_hb = now + self._hb_ns
+                for cmd, mav_cmd, confirmation in tracker.due(now):
+                    self._sent_commands[mav_cmd] = cmd
+                    self._send(self.endpoint.command(cmd, confirmation))
+                    self.stats.commands_sent += 1
+                    if self.flight_log is not None:
+                        self.flight_log.command_sent(cmd, confirmation)
+                if outcome is None:
+                    expired = tracker.expire(now)
+                    outcome = self._handover_outcome or (expired[0] if expired else None)
+                    if outcome is not None:
+                        if not outcome.accepted:
+                            break
+                        confirm_until = now + round(_CONFIRM_S * NS)
+                last = self._last_status
+                if (
+                    outcome is not None
+                    and last is not None
+                    and last.mode == mode
+                    and last.t_ns >= outcome.t_ns
+                ):
+                    log.info("handed over: the autopilot is in %s (ACK accepted, HEARTBEAT shows it)", name)
+                    return HandoverResult(name, outcome, True, "accepted")
+                if confirm_until is not None and now >= confirm_until:
+                    break
+                with contextlib.suppress(TimeoutError):
+                    data, source = await self.transport.recv(0.05)
+                    self._receive(data, source, self.clock())
+        finally:
+            self._handover_tracker = None
+        if outcome is not None and outcome.accepted:
+            log.warning("handover to %s accepted, but no HEARTBEAT showed it within %.1f s", name, _CONFIRM_S)
+            return HandoverResult(name, outcome, False, "accepted, unconfirmed")
+        why = "no ACK" if outcome is None or outcome.result is None else f"MAV_RESULT {outcome.result}"
+        log.error("handover to %s failed: %s within %.1f s", name, why, timeout_s)
+        return HandoverResult(name, outcome, False, why)
+
+
+async def run_daemon(config: EdgeConfig) -> int:
+    """`edge run`: the daemon with real signals, systemd notification and the flight log."""
+    try:
+        daemon = EdgeDaemon(config, install_signal_handlers=True)
+    except DaemonError as exc:
+        log.error("%s: %s", config.path, exc)
+        return EXIT_FAILURE
+    return await daemon.run()
