@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 import signal
+import time
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -94,7 +95,7 @@ def load_world_arg(arg: str) -> World:
 def _cmd_autopilot(args: argparse.Namespace) -> int:
     from hil.errors import ConfigError
     from hil.lockstep import LockstepWorld
-    from hil.mavlink.signing import load_signing_key
+    from hil.mavlink.signing import load_signing_key, signing_timestamp
     from hil.realtime import PortLayout, RealtimeServer
     from hil.sim.vehicle import DEFAULT_PARAMS, VehicleConfig
 
@@ -111,6 +112,8 @@ def _cmd_autopilot(args: argparse.Namespace) -> int:
             params_path=args.params or DEFAULT_PARAMS,
             signing_key=key,
             require_signing=args.require_signing,
+            # Real-time peers sign with the wall clock and refuse a stream more than 60 s behind theirs.
+            signing_initial_timestamp=signing_timestamp(time.time()),
         )
         for i in range(1, args.count + 1)
     ]

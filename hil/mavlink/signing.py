@@ -34,71 +34,40 @@ How a bare pymavlink 2.4.50 `MAVLink` parser (not mavutil) treats incoming packe
 from __future__ import annotations
 
 import collections
-import hashlib
 import logging
 import os
-import string
 from collections.abc import Iterable
-from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from edge.links import signing as edge_signing
+from edge.links.signing import SIGNING_KEY_LEN, passphrase_to_key, signing_timestamp
 from hil.errors import ConfigError
 
-log = logging.getLogger(__name__)
+__all__ = [
+    "SIGNING_KEY_LEN",
+    "SigningGuard",
+    "SigningKeyError",
+    "apply_signing",
+    "load_signing_key",
+    "passphrase_to_key",
+    "signing_timestamp",
+]
 
-SIGNING_KEY_LEN = 32
-_HEX_KEY_LEN = 2 * SIGNING_KEY_LEN
-_PRINTABLE = frozenset(string.printable.encode("ascii"))
-# 2015-01-01T00:00:00Z, the signing timestamp's epoch.
-_SIGNING_EPOCH_UNIX_S = 1420070400
+log = logging.getLogger(__name__)
 
 
 class SigningKeyError(ConfigError):
     """A signing key file is missing or does not hold a usable key."""
 
 
-def passphrase_to_key(passphrase: str) -> bytes:
-    """The 32-byte key MAVProxy, Mission Planner and QGroundControl derive from a passphrase."""
-    return hashlib.sha256(passphrase.encode("utf-8")).digest()
-
-
 def load_signing_key(path: str | os.PathLike[str]) -> bytes:
-    """Read a key file (raw 32 bytes, 64 hex digits or a passphrase line); SigningKeyError says why not."""
-    p = Path(path)
+    """Read a key file with the daemon's rules (one file keys both ends); SigningKeyError says why not."""
     try:
-        raw = p.read_bytes()
-    except FileNotFoundError:
-        raise SigningKeyError(f"{p}: signing key file not found") from None
-    except OSError as exc:
-        raise SigningKeyError(f"{p}: cannot read signing key file: {exc.strerror or exc}") from None
-    if len(raw) == SIGNING_KEY_LEN and not set(raw) <= _PRINTABLE:
-        return raw
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError:
-        raise SigningKeyError(
-            f"{p}: {len(raw)} bytes of binary data; a raw key must be exactly {SIGNING_KEY_LEN} bytes"
-        ) from None
-    lines = [line.strip() for line in text.splitlines() if line.strip()]
-    if not lines:
-        raise SigningKeyError(f"{p}: empty signing key file")
-    if len(lines) > 1:
-        raise SigningKeyError(f"{p}: {len(lines)} lines; a key or passphrase file holds one line")
-    line = lines[0]
-    if all(c in string.hexdigits for c in line) and len(line) >= SIGNING_KEY_LEN:
-        # A long run of hex digits is a hex key, even when mistyped: hashing it as a passphrase would
-        # give a key no other tool derives from the same file.
-        if len(line) != _HEX_KEY_LEN:
-            raise SigningKeyError(f"{p}: hex key has {len(line)} digits, expected {_HEX_KEY_LEN}")
-        return bytes.fromhex(line)
-    return passphrase_to_key(line)
-
-
-def signing_timestamp(unix_time_s: float) -> int:
-    """The signing timestamp (10 us units since 2015-01-01) of a Unix time, as mavutil and ArduPilot count."""
-    return max(0, int((unix_time_s - _SIGNING_EPOCH_UNIX_S) * 100_000))
+        return edge_signing.load_signing_key(path)
+    except edge_signing.SigningKeyError as exc:
+        raise SigningKeyError(str(exc)) from None
 
 
 class SigningGuard:

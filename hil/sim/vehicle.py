@@ -44,6 +44,8 @@ class VehicleConfig:
     dt_s: float = MAX_DT_S
     signing_key: bytes | None = None
     require_signing: bool = False
+    # Signing timestamp to start from: 0 keeps lockstep runs repeatable; live peers need the wall clock's.
+    signing_initial_timestamp: int = 0
 
 
 class VirtualVehicle:
@@ -91,6 +93,7 @@ class VirtualVehicle:
             sysid=cfg.sysid,
             signing_key=cfg.signing_key,
             require_signing=cfg.require_signing,
+            signing_initial_timestamp=cfg.signing_initial_timestamp,
             origin=LocalOrigin(world.origin_lat_deg, world.origin_lon_deg, world.origin_alt_msl_m),
         )
         self.crash: CrashReport | None = None

@@ -15,7 +15,7 @@ from tests.integration.conftest import Autopilots
 
 pytestmark = pytest.mark.slow
 
-GUIDED, LAND = 4, 9
+GUIDED, LAND, LOITER_MODE = 4, 9, 5
 
 
 def recv(conn: Any, mtype: str | list[str], timeout_s: float = 5.0, cond: Any = None) -> Any:
@@ -127,3 +127,32 @@ def test_mavutil_uploads_downloads_missions_and_uses_the_parameter_protocol(conn
         if p is not None:
             seen.add(p.param_id)
     assert len(seen) == first.param_count
+
+
+def test_a_signing_vehicle_answers_signed_clients_and_refuses_unsigned_ones(tmp_path: Any) -> None:
+    from edge.links.signing import load_signing_key, signing_timestamp
+    from tests.integration.conftest import start_autopilots, stop
+
+    keyfile = tmp_path / "bench.key"
+    keyfile.write_text("bench passphrase\n")
+    ap = start_autopilots("--signing-key", str(keyfile), "--require-signing")
+    try:
+        signed = mavutil.mavlink_connection(f"udpin:127.0.0.1:{ap.api_port()}", source_system=255)
+        signed.setup_signing(load_signing_key(keyfile), sign_outgoing=True)
+        signed.mav.signing.timestamp = signing_timestamp(time.time())
+        assert signed.wait_heartbeat(timeout=10) is not None
+        hb = recv(signed, "HEARTBEAT", cond=lambda m: m.get_srcComponent() == 1)
+        assert hb.get_signed()
+        assert command(signed, 176, 1, GUIDED) == 0
+        signed.close()
+
+        unsigned = mavutil.mavlink_connection(f"udpout:127.0.0.1:{ap.bound_port()}", source_system=254)
+        unsigned.mav.command_long_send(1, 1, 176, 0, 1, LOITER_MODE, 0, 0, 0, 0, 0)
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:
+            m = unsigned.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
+            assert m is None, "an unsigned command was answered"
+        unsigned.close()
+    finally:
+        out = stop(ap)
+    assert "unsigned" in out.lower() or "refused" in out.lower()
