@@ -48,14 +48,17 @@ def letterbox(image_bgr: NDArray[np.uint8], size: int) -> tuple[NDArray[np.uint8
     )
     pad_x, pad_y = (size - nw) / 2, (size - nh) / 2
     top, left = round(pad_y - 0.1), round(pad_x - 0.1)
-    canvas = cv2.copyMakeBorder(
-        resized,
-        top,
-        size - nh - top,
-        left,
-        size - nw - left,
-        cv2.BORDER_CONSTANT,
-        value=(PAD_VALUE, PAD_VALUE, PAD_VALUE),
+    canvas = np.asarray(
+        cv2.copyMakeBorder(
+            resized,
+            top,
+            size - nh - top,
+            left,
+            size - nw - left,
+            cv2.BORDER_CONSTANT,
+            value=(PAD_VALUE, PAD_VALUE, PAD_VALUE),
+        ),
+        dtype=np.uint8,
     )
     return canvas, Letterbox(scale, float(left), float(top), w, h)
 
@@ -92,8 +95,8 @@ def postprocess(
     xywh[:, 0] = rows[:, 0] - rows[:, 2] / 2 + cls * _CLASS_OFFSET_PX
     xywh[:, 1] = rows[:, 1] - rows[:, 3] / 2
     xywh[:, 2:] = rows[:, 2:4]
-    idx = cv2.dnn.NMSBoxes(xywh.tolist(), score.astype(float).tolist(), conf_threshold, iou_threshold)
-    idx = np.asarray(idx, dtype=np.int64).reshape(-1)[:max_detections]
+    kept = cv2.dnn.NMSBoxes(xywh.tolist(), score.astype(float).tolist(), conf_threshold, iou_threshold)
+    idx = np.asarray(kept, dtype=np.int64).reshape(-1)[:max_detections]
     out = []
     for i in idx:
         cx, cy, bw, bh = (float(v) for v in rows[i, :4])

@@ -389,7 +389,8 @@ def _sphere_outline(center: FloatArray, radius: float, cam: FloatArray, n: int =
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(w, e1)
     t = np.arange(n) * (2 * math.pi / n)
-    return ring_c + ring_r * (np.outer(np.cos(t), e1) + np.outer(np.sin(t), e2))
+    pts: FloatArray = ring_c + ring_r * (np.outer(np.cos(t), e1) + np.outer(np.sin(t), e2))
+    return pts
 
 
 # ----------------------------------------------------------------------------- ground textures
@@ -438,7 +439,8 @@ def ground_texture(kind: str, seed: int) -> NDArray[np.uint8]:
         rows = (0.5 + 0.5 * np.sin(y * (2 * math.pi * 16 / n)))[..., None]
         base = np.array([50, 140, 110]) * jitter
         img = base * (0.6 + 0.4 * rows) * (0.7 + 0.5 * coarse) * (0.85 + 0.3 * fine)
-    return np.clip(img, 0, 255).astype(np.uint8)
+    tex: NDArray[np.uint8] = np.clip(img, 0, 255).astype(np.uint8)
+    return tex
 
 
 # ----------------------------------------------------------------------------- the camera
@@ -570,7 +572,7 @@ class BenchCamera:
         # Sky: elevation of the ray above the horizon picks a zenith/horizon blend, through a lookup table.
         elev = np.clip(-down / self._ray_len * np.float32(255 / 0.6), 0, 255).astype(np.uint8)
         sky = self._sky_lut()[elev].reshape(*shape, 3)
-        img = np.clip(out, 0, 255).astype(np.uint8)
+        img: NDArray[np.uint8] = np.clip(out, 0, 255).astype(np.uint8)
         mask = ~hits.reshape(shape)
         img[mask] = sky[mask]
         return img
@@ -661,9 +663,9 @@ class BenchCamera:
             extent.append(uv)
             kf = lt.ambient + lt.diffuse * lambert
             shaded = np.asarray(_shade(face.color, kf), dtype=float)
-            col = shaded * (1 - haze) + np.asarray(lt.haze_bgr, dtype=float) * haze
+            hazed = shaded * (1 - haze) + np.asarray(lt.haze_bgr, dtype=float) * haze
             pts = np.round(np.clip(uv - 0.5, -_MAX_PX, _MAX_PX) * _SCALE).astype(np.int32)
-            polys.append((depth, pts, (int(col[0]), int(col[1]), int(col[2]))))
+            polys.append((depth, pts, (int(hazed[0]), int(hazed[1]), int(hazed[2]))))
         if not extent:
             return None, 0, 0.0
         allpts = np.concatenate(extent)

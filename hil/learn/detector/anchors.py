@@ -84,7 +84,8 @@ def kmeans_anchors(
         fg = _fitness(wh, kg, thr)
         if fg > f:
             f, k = fg, kg
-    return k[np.argsort(k.prod(1))]
+    out: NDArray[np.float64] = k[np.argsort(k.prod(1))]
+    return out
 
 
 def label_wh(root: Path, split: str, imgsz: int) -> NDArray[np.float64]:

@@ -60,7 +60,7 @@ class SplitImages:
         img = cv2.imread(str(self.files[i]), cv2.IMREAD_COLOR)
         if img is None:
             raise ConfigError(f"{self.files[i]}: OpenCV cannot read this image")
-        return img, read_labels(self.label_dir / (self.files[i].stem + ".txt"))
+        return np.asarray(img, dtype=np.uint8), read_labels(self.label_dir / (self.files[i].stem + ".txt"))
 
 
 def _hsv_jitter(img: NDArray[np.uint8], gains: tuple[float, float, float], rng: np.random.Generator) -> None:
@@ -91,8 +91,11 @@ def prepare(
     ty = (size - h * s) / 2 + rng.uniform(-aug.translate, aug.translate) * size
     flip = rng.random() < aug.flip_lr
     m = np.array([[-s if flip else s, 0.0, (tx + w * s) if flip else tx], [0.0, s, ty]])
-    canvas = cv2.warpAffine(
-        img, m, (size, size), flags=cv2.INTER_LINEAR, borderValue=(PAD_VALUE, PAD_VALUE, PAD_VALUE)
+    canvas = np.asarray(
+        cv2.warpAffine(
+            img, m, (size, size), flags=cv2.INTER_LINEAR, borderValue=(PAD_VALUE, PAD_VALUE, PAD_VALUE)
+        ),
+        dtype=np.uint8,
     )
     if any(aug.hsv):
         _hsv_jitter(canvas, aug.hsv, rng)

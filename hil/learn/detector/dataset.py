@@ -61,6 +61,7 @@ from hil.sim.world import Arena, Box, Cylinder, Obstacle, Target, World
 log = logging.getLogger(__name__)
 
 Bgr = tuple[int, int, int]
+FloatArray = NDArray[np.float64]
 MIN_VISIBLE_PX: Final = 10
 MIN_BOX_SIDE_PX: Final = 2.5
 MAX_OCCLUSION: Final = 0.75
@@ -170,7 +171,7 @@ class _SceneBuilder:
         self.peers: list[Peer] = []
         self.distractors: list[Distractor] = []
 
-    def ray(self, u: float, v: float) -> tuple[np.ndarray, np.ndarray]:
+    def ray(self, u: float, v: float) -> tuple[FloatArray, FloatArray]:
         pose = self.camera.pose(self.pos, self.euler)
         k = self.camera.intrinsics
         d_cv = np.array([(u - k.cx_px) / k.fx_px, (v - k.cy_px) / k.fy_px, 1.0])
@@ -184,16 +185,16 @@ class _SceneBuilder:
             self.rng.uniform(-0.05, 1.05) * k.height_px,
         )
 
-    def ground_point(self) -> np.ndarray | None:
+    def ground_point(self) -> FloatArray | None:
         for _ in range(8):
             cam, d = self.ray(*self.random_pixel())
             if d[2] > 0.03:
-                p = cam + d * (-cam[2] / d[2])
+                p: FloatArray = cam + d * (-cam[2] / d[2])
                 if np.linalg.norm(p - cam) < 300:
                     return p
         return None
 
-    def air_point(self, size_m: float, size_px: float) -> np.ndarray | None:
+    def air_point(self, size_m: float, size_px: float) -> FloatArray | None:
         f = self.camera.intrinsics.fx_px
         dist = f * size_m / size_px
         if dist < 1.0:
@@ -205,7 +206,7 @@ class _SceneBuilder:
                 return p
         return None
 
-    def add(self, cls: str, size_px: float) -> np.ndarray | None:
+    def add(self, cls: str, size_px: float) -> FloatArray | None:
         rng = self.rng
         name = f"{cls}{len(self.targets) + len(self.peers) + len(self.obstacles)}"
         if cls == "uav":
@@ -254,7 +255,7 @@ class _SceneBuilder:
             )
         return np.array([g[0], g[1], -height / 2])
 
-    def _target(self, name: str, kind: str, p: np.ndarray, size: float, color: Bgr) -> None:
+    def _target(self, name: str, kind: str, p: FloatArray, size: float, color: Bgr) -> None:
         self.targets.append(Target(name, kind, (float(p[0]), float(p[1]), float(p[2])), size))
         self.target_colors.append(color)
 
@@ -262,7 +263,7 @@ class _SceneBuilder:
         self.obstacles.append(o)
         self.obstacle_colors.append(_pick(self.rng, _OBSTACLE_COLORS))
 
-    def _wall_behind(self, p: np.ndarray, size: float) -> None:
+    def _wall_behind(self, p: FloatArray, size: float) -> None:
         """A box whose camera-facing side carries the marker (the marker plate also faces the camera)."""
         cam = self.camera.pose(self.pos, self.euler).pos_ned_m
         away = p[:2] - cam[:2]
@@ -276,7 +277,7 @@ class _SceneBuilder:
         yaw = math.atan2(away[1], away[0])
         self._obstacle(Box(c[0], c[1], depth, width, -p[2] + size * self.rng.uniform(0.6, 3.0), yaw))
 
-    def occluder(self, obj: np.ndarray, size_m: float) -> None:
+    def occluder(self, obj: FloatArray, size_m: float) -> None:
         """A pole between the camera and obj covering part of it."""
         cam = self.camera.pose(self.pos, self.euler).pos_ned_m
         frac = self.rng.uniform(0.3, 0.75)
@@ -335,15 +336,15 @@ def _degrade(img: NDArray[np.uint8], rng: np.random.Generator, spec: SplitSpec) 
     r = rng.random()
     if r < 0.45:
         sigma = rng.uniform(0.3, max(0.31, spec.max_blur_sigma_px))
-        x = cv2.GaussianBlur(x, (0, 0), sigma)
+        x = np.asarray(cv2.GaussianBlur(x, (0, 0), sigma), dtype=np.uint8)
     elif r < 0.6:
         length = int(rng.integers(3, 8))
         kernel = np.zeros((length, length), np.float32)
         kernel[length // 2, :] = 1.0 / length
         rot = cv2.getRotationMatrix2D(((length - 1) / 2, (length - 1) / 2), rng.uniform(0, 180), 1.0)
-        kernel = cv2.warpAffine(kernel, rot, (length, length))
+        kernel = np.asarray(cv2.warpAffine(kernel, rot, (length, length)), dtype=np.float32)
         kernel /= max(float(kernel.sum()), 1e-6)
-        x = cv2.filter2D(x, -1, kernel)
+        x = np.asarray(cv2.filter2D(x, -1, kernel), dtype=np.uint8)
     noise = rng.uniform(0, spec.max_noise_sigma)
     if noise > 0.5:
         x = np.clip(x + rng.normal(0, noise, x.shape), 0, 255).astype(np.uint8)
@@ -466,7 +467,7 @@ def write_split(root: Path, spec: SplitSpec, progress: bool = False) -> dict[str
 def write_dataset(root: Path, specs: Sequence[SplitSpec], progress: bool = False) -> dict[str, Any]:
     """Write every split and dataset.json (classes, split specs, counts)."""
     root.mkdir(parents=True, exist_ok=True)
-    summary = {
+    summary: dict[str, Any] = {
         "classes": list(CLASS_NAMES),
         "splits": {s.name: write_split(root, s, progress) for s in specs},
     }

@@ -105,7 +105,7 @@ def evaluate(
         img = cv2.imread(str(root / "images" / im["file_name"]), cv2.IMREAD_COLOR)
         if img is None:
             raise ConfigError(f"{root / 'images' / im['file_name']}: OpenCV cannot read this image")
-        for d in predictor(img):
+        for d in predictor(np.asarray(img, dtype=np.uint8)):
             x1, y1, x2, y2 = d.box_xyxy_px
             results.append(
                 {

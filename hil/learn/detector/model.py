@@ -88,6 +88,9 @@ class SPPF(nn.Module):
 class Detect(nn.Module):
     """Three 1x1 heads, one per scale; anchors are stored in pixels as a buffer (saved with the weights)."""
 
+    anchors: Tensor
+    stride: Tensor
+
     def __init__(self, num_classes: int, anchors: Tensor, channels: Sequence[int]) -> None:
         super().__init__()
         self.nc = num_classes
@@ -102,7 +105,9 @@ class Detect(nn.Module):
     def _init_biases(self) -> None:
         # The reference's prior: about 8 objects per 640x640 image, class scores near 0.6 / nc.
         for conv, s in zip(self.m, STRIDES, strict=True):
-            b = conv.bias.view(self.na, -1)  # type: ignore[union-attr]
+            if not isinstance(conv, nn.Conv2d) or conv.bias is None:
+                continue
+            b = conv.bias.view(self.na, -1)
             with torch.no_grad():
                 b[:, 4] += math.log(8 / (640 / s) ** 2)
                 b[:, 5:] += math.log(0.6 / (self.nc - 0.99))
@@ -200,7 +205,8 @@ class YoloV5(nn.Module):
 
     @property
     def anchors_px(self) -> Tensor:
-        return self.detect.anchors  # type: ignore[return-value]
+        """Anchors (3, 3, 2) in input pixels."""
+        return self.detect.anchors
 
 
 def parameter_count(model: nn.Module) -> int:

@@ -15,6 +15,7 @@ import math
 import random
 import subprocess
 import time
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -123,8 +124,8 @@ def seed_everything(seed: int) -> np.random.Generator:
 class ModelEma:
     """Exponential moving average of a model's weights and buffers (the reference's ModelEMA)."""
 
-    def __init__(self, model: nn.Module, decay: float, tau: float) -> None:
-        self.model = YoloV5(model.num_classes, model.anchors_px.view(3, -1).tolist())  # type: ignore[operator]
+    def __init__(self, model: YoloV5, decay: float, tau: float) -> None:
+        self.model = YoloV5(model.num_classes, model.anchors_px.view(3, -1).tolist())
         self.model.load_state_dict(model.state_dict())
         self.model.eval()
         for p in self.model.parameters():
@@ -144,7 +145,8 @@ class ModelEma:
 
 
 def make_optimizer(model: nn.Module, args: TrainArgs) -> torch.optim.Optimizer:
-    decay, no_decay = [], []
+    decay: list[nn.Parameter] = []
+    no_decay: list[nn.Parameter] = []
     for mod in model.modules():
         for pname, p in mod.named_parameters(recurse=False):
             (decay if pname == "weight" and not isinstance(mod, nn.BatchNorm2d) else no_decay).append(p)
@@ -238,7 +240,7 @@ def train(args: TrainArgs) -> Path:
         curves = meta["curves"]
         log.info("resumed %s at epoch %d, batch %d", run_dir, start_epoch, step)
 
-    def save_checkpoint(epoch: int, epoch_rng_state: dict[str, Any]) -> None:
+    def save_checkpoint(epoch: int, epoch_rng_state: Mapping[str, Any]) -> None:
         opt_t, opt_meta = optimizer_to_flat(opt)
         state = {
             **prefixed("model.", model.state_dict()),
@@ -341,11 +343,11 @@ def _set_lr(opt: torch.optim.Optimizer, args: TrainArgs, step: int, lf: Any) -> 
                 g["momentum"] = args.momentum
 
 
-def _save_model(path: Path, model: nn.Module, args: TrainArgs, info: dict[str, Any]) -> None:
+def _save_model(path: Path, model: YoloV5, args: TrainArgs, info: dict[str, Any]) -> None:
     meta = {
         "classes": list(CLASS_NAMES),
         "imgsz": args.imgsz,
-        "anchors_px": model.anchors_px.view(3, -1).tolist(),  # type: ignore[operator]
+        "anchors_px": model.anchors_px.view(3, -1).tolist(),
         "depth": 0.33,
         "width": 0.25,
         **info,
