@@ -121,8 +121,8 @@ def wrap_pi(angle: F64) -> F64:
     return np.asarray((angle + np.pi) % (2.0 * np.pi) - np.pi, dtype=np.float64)
 
 
-def features(  # noqa: PLR0917 - the five state arrays and the spec, in the docstring's order
-    ranges_m: F64, speed_mps: F64, heading_rad: F64, pos_ne_m: F64, goal_ne_m: F64, spec: ObservationSpec
+def features(
+    ranges_m: F64, speed_mps: F64, heading_rad: F64, pos_ne_m: F64, goal_ne_m: F64, *, spec: ObservationSpec
 ) -> F32:
     """Observation arrays [N, OBS_DIM] from batches (ranges [N, 9], speed [N], heading [N], positions [N, 2]).
 
@@ -181,7 +181,7 @@ def observation_to_array(obs: NavObservation, spec: ObservationSpec, where: str 
         np.asarray([obs.heading_rad], dtype=np.float64),
         np.asarray([obs.pos_ne_m], dtype=np.float64),
         np.asarray([obs.goal_ne_m], dtype=np.float64),
-        spec,
+        spec=spec,
     )
     return np.asarray(arr[0], dtype=np.float32)
 

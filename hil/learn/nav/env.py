@@ -1,4 +1,4 @@
-"""The navigation environment: one numpy core stepping N episodes at once, as a vector env and a Gymnasium env.
+"""The navigation environment: one numpy core stepping N episodes at once, as a vector and a Gymnasium env.
 
 Each step (edge.policy.observation for the model and the arrays):
 
@@ -69,7 +69,7 @@ def cast_rays(
 
 
 def segment_closest(p0: F64, p1: F64, points: F64) -> tuple[F64, F64]:
-    """For segments p0 -> p1 [N, 2] and points [N, K, 2]: closest distance [N, K] and segment fraction [N, K]."""
+    """Segments p0 -> p1 [N, 2] against points [N, K, 2]: closest distances and segment fractions [N, K]."""
     d = p1 - p0
     dd = np.einsum("nd,nd->n", d, d)
     w = points - p0[:, None, :]
@@ -152,7 +152,12 @@ class NavBatch:
     def observe(self, idx: npt.NDArray[np.int64] | None = None) -> F32:
         sel = np.arange(self.n) if idx is None else idx
         return features(
-            self.ranges[sel], self.speed[sel], self.heading[sel], self.pos[sel], self.goal[sel], self.spec
+            self.ranges[sel],
+            self.speed[sel],
+            self.heading[sel],
+            self.pos[sel],
+            self.goal[sel],
+            spec=self.spec,
         )
 
     def advance(self, actions: F32 | F64) -> StepResult:

@@ -30,11 +30,11 @@ IR_VERSION = 8
 
 def block_tensors(name: str, body: RecurrentBody, out_rows: int) -> dict[str, F32]:
     """One block's tensors: LSTM weights (biases summed), head layers, the first out_rows outputs."""
-    lstm = body.lstm
+    lstm = dict(body.lstm.named_parameters())
     t: dict[str, F32] = {
-        f"{name}.w_ih": lstm.weight_ih_l0.detach().numpy().astype(np.float32),
-        f"{name}.w_hh": lstm.weight_hh_l0.detach().numpy().astype(np.float32),
-        f"{name}.b": (lstm.bias_ih_l0 + lstm.bias_hh_l0).detach().numpy().astype(np.float32),
+        f"{name}.w_ih": lstm["weight_ih_l0"].detach().numpy().astype(np.float32),
+        f"{name}.w_hh": lstm["weight_hh_l0"].detach().numpy().astype(np.float32),
+        f"{name}.b": (lstm["bias_ih_l0"] + lstm["bias_hh_l0"]).detach().numpy().astype(np.float32),
     }
     linears = [m for m in body.head if isinstance(m, nn.Linear)]
     for k, lin in enumerate(linears[:-1]):

@@ -90,7 +90,8 @@ class Critic(RecurrentBody):
         super().__init__(in_dim, hidden, head, 1, head_in_extra=act_dim)
 
     def q(self, feats: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return self.head(torch.cat([feats, action], dim=-1)).squeeze(-1)
+        out: torch.Tensor = self.head(torch.cat([feats, action], dim=-1))
+        return out.squeeze(-1)
 
 
 class Selector(RecurrentBody):
@@ -112,7 +113,8 @@ class ChoiceCritic(RecurrentBody):
 
     def qs(self, x: torch.Tensor) -> torch.Tensor:
         feats, _ = self.features(x)
-        return self.head(feats)
+        out: torch.Tensor = self.head(feats)
+        return out
 
 
 def polyak(target: nn.Module, source: nn.Module, tau: float) -> None:

@@ -124,7 +124,7 @@ class SequenceReplay:
         mask = np.zeros((batch, L), np.float32)
         choice = np.zeros((batch, L), np.int64)
         workers = self.rng.choice(self.num_envs, size=batch, p=kept / kept.sum())
-        o, a = self.obs_dim, self.act_dim
+        o = self.obs_dim
         for j, w in enumerate(workers):
             oldest = self.written[w] - kept[w]
             k = int(self.rng.integers(oldest, self.written[w]))

@@ -16,6 +16,7 @@ critics give Q(h, k) for both k, V(h) = sum_k pi(k | h) (min_i Q'_i(h, k) - alph
 from __future__ import annotations
 
 import copy
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -41,12 +42,19 @@ class SacHyper:
     init_alpha: float
 
 
+def _descend(opt: torch.optim.Optimizer, loss: torch.Tensor) -> None:
+    """One gradient step of opt on loss."""
+    opt.zero_grad(set_to_none=True)
+    loss.backward()  # type: ignore[no-untyped-call]
+    opt.step()
+
+
 def _masked_mean(v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return (v * mask).sum() / mask.sum().clamp(min=1.0)
 
 
 class ContinuousSac(nn.Module):
-    """One sub-network (Evade, Approach, or plain RSAC): LSTM actor, twin LSTM critics, their targets, alpha."""
+    """One sub-network (Evade, Approach or plain RSAC): LSTM actor, twin LSTM critics, targets, alpha."""
 
     def __init__(self, in_dim: int, act_dim: int, hp: SacHyper) -> None:
         super().__init__()
@@ -80,28 +88,22 @@ class ContinuousSac(nn.Module):
         f1, _ = self.q1.features(x[:, :L])
         f2, _ = self.q2.features(x[:, :L])
         loss_q = 0.5 * _masked_mean((self.q1.q(f1, act) - y) ** 2 + (self.q2.q(f2, act) - y) ** 2, mask)
-        self.opt_critic.zero_grad(set_to_none=True)
-        loss_q.backward()
-        self.opt_critic.step()
+        _descend(self.opt_critic, loss_q)
 
         mean, log_std, _ = self.actor.dist(x[:, :L])
         a_new, logp = squashed_sample(mean, log_std)
         f1d, f2d = f1.detach(), f2.detach()
         q_new = torch.min(self.q1.q(f1d, a_new), self.q2.q(f2d, a_new))
         loss_pi = _masked_mean(alpha * logp - q_new, mask)
-        self.opt_actor.zero_grad(set_to_none=True)
-        loss_pi.backward()
-        self.opt_actor.step()
+        _descend(self.opt_actor, loss_pi)
 
         loss_alpha = _masked_mean(-self.log_alpha.exp() * (logp.detach() + hp.target_entropy), mask)
-        self.opt_alpha.zero_grad(set_to_none=True)
-        loss_alpha.backward()
-        self.opt_alpha.step()
+        _descend(self.opt_alpha, loss_alpha)
         polyak(self.q1_t, self.q1, hp.tau)
         polyak(self.q2_t, self.q2, hp.tau)
         return {
-            "loss_q": float(loss_q),
-            "loss_pi": float(loss_pi),
+            "loss_q": float(loss_q.detach()),
+            "loss_pi": float(loss_pi.detach()),
             "alpha": float(alpha),
             "entropy": float(-_masked_mean(logp.detach(), mask)),
         }
@@ -143,26 +145,20 @@ class DiscreteSac(nn.Module):
         idx = choice.unsqueeze(-1)
         q1a, q2a = q1s.gather(-1, idx).squeeze(-1), q2s.gather(-1, idx).squeeze(-1)
         loss_q = 0.5 * _masked_mean((q1a - y) ** 2 + (q2a - y) ** 2, mask)
-        self.opt_critic.zero_grad(set_to_none=True)
-        loss_q.backward()
-        self.opt_critic.step()
+        _descend(self.opt_critic, loss_q)
 
         logits, _ = self.actor.logits(x[:, :L])
         p, logp = torch.softmax(logits, -1), torch.log_softmax(logits, -1)
         q_min = torch.min(q1s, q2s).detach()
         loss_pi = _masked_mean((p * (alpha * logp - q_min)).sum(-1), mask)
-        self.opt_actor.zero_grad(set_to_none=True)
-        loss_pi.backward()
-        self.opt_actor.step()
+        _descend(self.opt_actor, loss_pi)
 
         neg_entropy = (p * logp).sum(-1).detach()
         loss_alpha = _masked_mean(-self.log_alpha.exp() * (neg_entropy + hp.target_entropy), mask)
-        self.opt_alpha.zero_grad(set_to_none=True)
-        loss_alpha.backward()
-        self.opt_alpha.step()
+        _descend(self.opt_alpha, loss_alpha)
         polyak(self.q1_t, self.q1, hp.tau)
         polyak(self.q2_t, self.q2, hp.tau)
-        return {"loss_q": float(loss_q), "loss_pi": float(loss_pi), "alpha": float(alpha)}
+        return {"loss_q": float(loss_q.detach()), "loss_pi": float(loss_pi.detach()), "alpha": float(alpha)}
 
 
 def batch_tensors(b: SequenceBatch) -> dict[str, torch.Tensor]:
@@ -267,11 +263,8 @@ def load_module_tensors(prefix: str, module: nn.Module, tensors: dict[str, torch
     module.load_state_dict(sd)
 
 
-def optimizer_tensors(
-    prefix: str, opt: torch.optim.Optimizer
-) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-    """An optimizer's state as flat tensors plus its JSON-able rest (param groups), for safetensors."""
-    sd = opt.state_dict()
+def state_dict_tensors(prefix: str, sd: dict[str, Any]) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """An optimiser's state dict as flat tensors plus its JSON-able rest (param groups), for safetensors."""
     tensors: dict[str, torch.Tensor] = {}
     for pid, st in sd["state"].items():
         for key, value in st.items():
@@ -279,11 +272,43 @@ def optimizer_tensors(
     return tensors, {"param_groups": sd["param_groups"], "state_ids": list(sd["state"].keys())}
 
 
-def load_optimizer(
-    prefix: str, opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], meta: dict[str, Any]
-) -> None:
+def tensors_state_dict(prefix: str, tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> dict[str, Any]:
+    """The inverse of state_dict_tensors."""
     state: dict[int, dict[str, torch.Tensor]] = {}
     for pid in meta["state_ids"]:
         pre = f"{prefix}.{pid}."
         state[int(pid)] = {k[len(pre) :]: v for k, v in tensors.items() if k.startswith(pre)}
-    opt.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+    return {"state": state, "param_groups": meta["param_groups"]}
+
+
+def learners_checkpoint(learners: Mapping[str, nn.Module]) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """Every learner's networks (targets and log alpha included) and optimiser states, as flat tensors."""
+    tensors: dict[str, torch.Tensor] = {}
+    meta: dict[str, Any] = {}
+    for name, mod in learners.items():
+        tensors.update(module_tensors(name, mod))
+        opts = mod.optimizers() if isinstance(mod, ContinuousSac | DiscreteSac) else {}
+        for oname, opt in opts.items():
+            t, m = state_dict_tensors(f"opt.{name}.{oname}", opt.state_dict())
+            tensors.update(t)
+            meta[f"{name}.{oname}"] = m
+    return tensors, meta
+
+
+def restore_learners(
+    learners: Mapping[str, nn.Module], tensors: dict[str, torch.Tensor], meta: dict[str, Any]
+) -> None:
+    for name, mod in learners.items():
+        load_module_tensors(name, mod, tensors)
+        opts = mod.optimizers() if isinstance(mod, ContinuousSac | DiscreteSac) else {}
+        for oname, opt in opts.items():
+            opt.load_state_dict(tensors_state_dict(f"opt.{name}.{oname}", tensors, meta[f"{name}.{oname}"]))
+
+
+def rng_tensors(generator: torch.Generator) -> dict[str, torch.Tensor]:
+    return {"rng.torch": torch.get_rng_state(), "rng.generator": generator.get_state()}
+
+
+def restore_rng(generator: torch.Generator, tensors: dict[str, torch.Tensor]) -> None:
+    torch.set_rng_state(tensors["rng.torch"])
+    generator.set_state(tensors["rng.generator"])

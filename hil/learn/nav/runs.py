@@ -137,7 +137,7 @@ class RunDir:
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir()
         save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp / "tensors.safetensors"))
-        np.savez(tmp / "replay.npz", **arrays)  # type: ignore[arg-type]
+        np.savez(tmp / "replay.npz", **arrays)
         (tmp / "state.json").write_text(json.dumps(_jsonable(state)))
         old = self.path / "checkpoint.old"
         shutil.rmtree(old, ignore_errors=True)

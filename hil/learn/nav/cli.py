@@ -1,0 +1,181 @@
+"""`hil train`, `hil nav-eval` and `hil nav-report`: the navigation experiments from the command line.
+
+`register(subparsers)` adds the three commands; each sets `nav_handler` (a function of the parsed
+arguments returning the exit code) for hil/cli.py to call.
+
+    hil train ALGO --preset P --seed S --steps N     ALGO: layered-rsac, layered-rsac-rule, rsac, sac,
+                                                     ddpg, prior, planner
+    hil nav-eval --policy FILE --sha256 HEX          a policy file through the edge runtime
+    hil nav-eval --algo prior|planner                the classical controllers
+    hil nav-report --runs runs/nav --out REPORT_DIR  Fig. 4 / Fig. 5 style plots, report.md, metrics.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Callable
+from dataclasses import fields, replace
+from pathlib import Path
+from typing import Any
+
+from hil.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+TRAINED = ("layered-rsac", "layered-rsac-rule", "rsac", "sac", "ddpg")
+CLASSICAL = ("prior", "planner")
+ALGOS = (*TRAINED, *CLASSICAL)
+
+
+def _overrides(args: argparse.Namespace, cls: type[Any]) -> dict[str, Any]:
+    """--set name=value pairs for the algorithm's Args dataclass, converted to the field's type."""
+    known = {f.name: f for f in fields(cls)}
+    out: dict[str, Any] = {}
+    for item in args.set or []:
+        name, sep, raw = item.partition("=")
+        name = name.strip().replace("-", "_")
+        if not sep or name not in known:
+            raise ConfigError(f"--set {item!r}: expected NAME=VALUE with NAME one of {sorted(known)}")
+        default = getattr(cls(), name)
+        if isinstance(default, bool):
+            out[name] = raw.lower() in ("1", "true", "yes", "on")
+        elif isinstance(default, tuple):
+            out[name] = tuple(int(v) for v in raw.split(",") if v)
+        elif isinstance(default, Path):
+            out[name] = Path(raw)
+        else:
+            out[name] = type(default)(raw)
+    return out
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    import torch
+
+    torch.set_num_threads(1)
+    common = {"preset": args.preset, "seed": args.seed, "progress": not args.no_progress, "tag": args.tag}
+    if args.run_root is not None:
+        common["run_root"] = args.run_root
+    if args.steps is not None:
+        common["steps"] = args.steps
+    if args.algo in ("layered-rsac", "layered-rsac-rule"):
+        from hil.learn.nav import train_layered_rsac as m
+
+        a = m.Args(**common)
+        if args.algo == "layered-rsac-rule":
+            a = replace(a, selector="rule", tag=a.tag or "rule")
+        if args.prior_std0 is not None:
+            a = replace(a, prior_std0=args.prior_std0)
+        path = m.main(replace(a, **_overrides(args, m.Args)))
+    elif args.algo == "rsac":
+        from hil.learn.nav import train_rsac as r
+
+        path = r.main(replace(r.Args(**common), **_overrides(args, r.Args)))
+    elif args.algo in ("sac", "ddpg"):
+        from hil.learn.nav import train_sb3 as s
+
+        path = s.main(replace(s.Args(algo=args.algo, **common), **_overrides(args, s.Args)))
+    else:
+        from hil.learn.nav.classical import run_classical
+
+        path = run_classical(
+            args.algo,
+            args.preset,
+            seed=args.seed,
+            run_root=args.run_root,
+            eval_maps=args.eval_maps,
+            tune_maps=args.tune_maps,
+            candidates=args.candidates,
+        )
+    print(f"run directory: {path}")
+    return 0
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from hil.learn.nav.classical import classical_policy
+    from hil.learn.nav.evaluate import evaluate
+    from hil.learn.nav.maps import eval_seeds
+    from hil.learn.nav.presets import preset
+    from hil.learn.nav.runtime_policy import RuntimeBatchPolicy
+
+    p = preset(args.preset)
+    if args.policy is not None:
+        if args.sha256 is None:
+            raise ConfigError("nav-eval --policy needs --sha256 (the file's digest, as the daemon checks it)")
+        pol: Any = RuntimeBatchPolicy.load(args.policy, args.sha256)
+        what = str(args.policy)
+    elif args.algo is not None:
+        pol = classical_policy(args.algo, p, args.planner_params)
+        what = args.algo
+    else:
+        raise ConfigError("nav-eval: give --policy FILE --sha256 HEX or --algo prior|planner")
+    res = evaluate(pol, p, eval_seeds(args.maps))
+    print(json.dumps({"policy": what, "preset": p.name, **res.summary()}, indent=2))
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from hil.learn.nav.report import write_report
+
+    path = write_report(args.runs, args.out, aim_success=args.aim)
+    print(f"report: {path}")
+    return 0
+
+
+def register(subparsers: Any) -> None:
+    """Add `train`, `nav-eval` and `nav-report` to the hil command's subparsers."""
+    t = subparsers.add_parser("train", help="train (or tune and evaluate) a navigation algorithm")
+    t.add_argument("algo", choices=ALGOS, help="algorithm")
+    t.add_argument("--preset", default="paper", help="environment preset: paper or quad (default paper)")
+    t.add_argument("--seed", type=int, default=1, help="seed of the run (default 1)")
+    t.add_argument("--steps", type=int, default=None, help="environment steps (default 186,000, the paper's)")
+    t.add_argument("--tag", default="", help="suffix of the run name (sweeps)")
+    t.add_argument("--run-root", type=Path, default=None, help="where run directories go (default runs/nav)")
+    t.add_argument("--prior-std0", type=float, default=None, help="layered-rsac: sigma_0 of the prior")
+    t.add_argument(
+        "--set", action="append", metavar="NAME=VALUE", help="any other field of the algorithm's Args"
+    )
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.add_argument("--eval-maps", type=int, default=200, help="prior/planner: held-out maps (default 200)")
+    t.add_argument("--tune-maps", type=int, default=200, help="planner: tuning maps (default 200)")
+    t.add_argument(
+        "--candidates", type=int, default=60, help="planner: random-search candidates (default 60)"
+    )
+    t.set_defaults(nav_handler=_cmd_train)
+
+    e = subparsers.add_parser("nav-eval", help="evaluate a navigation policy on the held-out maps")
+    e.add_argument("--policy", type=Path, default=None, help="ONNX or safetensors policy file")
+    e.add_argument("--sha256", default=None, help="the policy file's sha256")
+    e.add_argument("--algo", choices=CLASSICAL, default=None, help="or a classical controller")
+    e.add_argument(
+        "--planner-params", type=Path, default=None, help="planner gains JSON (default: committed)"
+    )
+    e.add_argument("--preset", default="paper", help="environment preset (default paper)")
+    e.add_argument("--maps", type=int, default=200, help="held-out maps (default 200)")
+    e.set_defaults(nav_handler=_cmd_eval)
+
+    r = subparsers.add_parser("nav-report", help="plots and tables from navigation run directories")
+    r.add_argument("--runs", type=Path, default=Path("runs/nav"), help="root of the run directories")
+    r.add_argument("--out", type=Path, default=Path("runs/nav-report"), help="output directory")
+    r.add_argument("--aim", type=float, default=0.9, help="success rate for 'steps to' (default 0.9)")
+    r.set_defaults(nav_handler=_cmd_report)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry (`python -m hil.learn.nav.cli ...`) until hil/cli.py wires `register` in."""
+    parser = argparse.ArgumentParser(prog="python -m hil.learn.nav.cli", description=__doc__)
+    register(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    handler: Callable[[argparse.Namespace], int] = args.nav_handler
+    try:
+        return handler(args)
+    except ConfigError as exc:
+        print(f"hil: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

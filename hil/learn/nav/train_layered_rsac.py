@@ -1,0 +1,273 @@
+"""Layered-RSAC training, top to bottom: Evade and Approach recurrent SAC, the Integrated selector, the prior.
+
+Each vector step every worker acts from its own history h_t (x_t = [obs_t, a_{t-1}], a_{-1} = 0):
+Evade and Approach actors each propose a Gaussian over u, the Integrated network samples which one to
+use (or the rule-based selector does, the ablation), the Prior-Policy's action is multiplied in as a
+Gaussian whose std grows each step (prior.py has the exact rule), and a = tanh(u) is flown. The
+transition goes to the sequence replay with all three rewards and the choice. Then, layer by layer,
+each gradient step updates Evade on the evade reward, Approach on the approach reward, and the
+Integrated network on the total reward after them, all from the same replayed windows.
+
+Every `eval_every` env steps: deterministic evaluation (argmax choice, tanh of the chosen mean, no
+prior) on the fixed held-out maps, a row in curves.csv and a checkpoint. The end: policy.onnx and
+policy.safetensors in the run directory.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from edge.policy.observation import ACT_DIM, INPUT_DIM, OBS_DIM
+from hil.learn.nav.env import VecNavEnv
+from hil.learn.nav.evaluate import evaluate
+from hil.learn.nav.export import export_policy, layered_tensors
+from hil.learn.nav.maps import eval_seeds
+from hil.learn.nav.planner import PRIOR, field_actions
+from hil.learn.nav.presets import preset as get_preset
+from hil.learn.nav.prior import behaviour_action, prior_std
+from hil.learn.nav.replay import SequenceReplay
+from hil.learn.nav.rsac import (
+    ContinuousSac,
+    DiscreteSac,
+    LayeredPolicy,
+    SacHyper,
+    StepState,
+    batch_tensors,
+    learners_checkpoint,
+    restore_learners,
+    restore_rng,
+    rng_tensors,
+    rule_choice,
+)
+from hil.learn.nav.runs import ROOT, RunDir
+
+
+@dataclass
+class Args:
+    preset: str = "paper"
+    """Environment preset (hil.learn.nav.presets.PRESETS)."""
+    seed: int = 1
+    """Seeds torch, the workers' episodes (worker i: seed * 1000 + i) and the replay sampler."""
+    steps: int = 186_000
+    """Environment steps over all workers (the paper's maximum training steps)."""
+    workers: int = 15
+    """Parallel environment workers, stepped together in numpy (the paper's multithread scale)."""
+    lr: float = 1e-4
+    """Adam learning rate of every network and of log alpha (paper)."""
+    batch: int = 22
+    """Replayed windows per gradient step (paper's batch learning scale)."""
+    gamma: float = 0.99
+    """Discount factor (paper)."""
+    tau: float = 0.005
+    """Target networks: phi' <- (1 - tau) phi' + tau phi after every gradient step."""
+    hidden: int = 64
+    """LSTM width of every actor and critic."""
+    head: tuple[int, ...] = (64,)
+    """Hidden layers of the MLP after each LSTM."""
+    burn_in: int = 8
+    """Replay window: steps that rebuild the LSTM state before the trained steps (replay.py)."""
+    train_len: int = 12
+    """Replay window: steps the losses use."""
+    updates_per_step: int = 2
+    """Gradient steps per vector step of all workers (each over batch * train_len transitions)."""
+    learning_starts: int = 2_000
+    """Env steps collected before the first gradient step."""
+    init_alpha: float = 0.1
+    """Initial entropy temperature of every learner."""
+    selector_entropy_frac: float = 0.3
+    """Integrated network's target entropy as a fraction of log 2 (eq. 15's H-bar)."""
+    use_prior: bool = True
+    """Combine the Prior-Policy with the behaviour (False: the no-prior ablation)."""
+    prior_std0: float = 0.15
+    """sigma_0: the prior's initial standard deviation (paper Table 2: 0.15; its Fig. 5 uses 0.45)."""
+    prior_rate: float = 0.00005
+    """kappa: growth of the prior's std per env step (paper: attenuation 0.00005)."""
+    selector: str = "learned"
+    """'learned' (the Integrated network) or 'rule' (ablation: evade when a ray < rule_evade_below)."""
+    rule_evade_below: float = 0.3
+    """Rule selector: the fraction of reach under which it picks Evade."""
+    eval_every: int = 5_000
+    """Env steps between evaluations and checkpoints (the paper's "training step")."""
+    eval_maps: int = 200
+    """Held-out maps of every evaluation (maps.EVAL_SEED_BASE + i)."""
+    run_root: Path = ROOT
+    """Where run directories go."""
+    tag: str = ""
+    """Appended to the run name (sweeps: e.g. sigma0.45)."""
+    threads: int = 1
+    """torch threads (1 leaves the other core to the rest of the machine)."""
+    progress: bool = True
+    """Show a progress bar."""
+
+
+ALGO = "layered-rsac"
+
+
+def main(args: Args) -> Path:
+    torch.set_num_threads(args.threads)
+    preset = get_preset(args.preset)
+    spec = preset.obs_spec
+    config = {"algo": ALGO, "args": asdict(args), "preset": preset.to_dict()}
+    run, resume = RunDir.find_or_create(args.run_root, ALGO, args.preset, args.seed, args.tag, config)
+
+    # Seeding: every random source derives from args.seed.
+    torch.manual_seed(args.seed)
+    gen = torch.Generator().manual_seed(args.seed)
+    env = VecNavEnv(preset, args.workers, seed=args.seed * 1000)
+    sub = SacHyper(args.lr, args.gamma, args.tau, args.hidden, args.head, -float(ACT_DIM), args.init_alpha)
+    sel = SacHyper(
+        args.lr,
+        args.gamma,
+        args.tau,
+        args.hidden,
+        args.head,
+        args.selector_entropy_frac * math.log(2.0),
+        args.init_alpha,
+    )
+    evade = ContinuousSac(INPUT_DIM, ACT_DIM, sub)
+    approach = ContinuousSac(INPUT_DIM, ACT_DIM, sub)
+    integrated = DiscreteSac(INPUT_DIM, sel)
+    learners = {"evade": evade, "approach": approach, "integrated": integrated}
+    capacity = math.ceil(args.steps / args.workers) + args.burn_in + args.train_len + 1
+    replay = SequenceReplay(
+        args.workers,
+        capacity,
+        OBS_DIM,
+        ACT_DIM,
+        3,
+        burn_in=args.burn_in,
+        train_len=args.train_len,
+        seed=args.seed,
+    )
+    maps = eval_seeds(args.eval_maps)
+    env_steps, updates, next_eval, wall0 = 0, 0, 0, 0.0
+
+    if resume:
+        tensors, state, arrays = run.load_checkpoint()
+        restore_learners(learners, tensors, state["optimizers"])
+        restore_rng(gen, tensors)
+        replay.load_arrays(arrays)
+        replay.rng.bit_generator.state = state["replay_rng"]
+        env.set_state(state["env"])
+        env_steps, updates, next_eval, wall0 = (
+            state["env_steps"],
+            state["updates"],
+            state["next_eval"],
+            state["wall_s"],
+        )
+        run.truncate_curves(env_steps - 1)
+
+    def checkpoint() -> None:
+        tensors, opt_meta = learners_checkpoint(learners)
+        tensors.update(rng_tensors(gen))
+        state = {
+            "env_steps": env_steps,
+            "updates": updates,
+            "next_eval": next_eval,
+            "wall_s": wall0 + time.perf_counter() - t0,
+            "optimizers": opt_meta,
+            "env": env.get_state(),
+            "replay_rng": replay.rng.bit_generator.state,
+        }
+        run.save_checkpoint(tensors, state, replay.state_arrays())
+
+    def deterministic() -> LayeredPolicy:
+        selector = integrated.actor if args.selector == "learned" else None
+        return LayeredPolicy(evade.actor, approach.actor, selector, args.rule_evade_below)
+
+    # Episodes in flight at a checkpoint are not saved: a resumed run starts fresh episodes.
+    obs = env.reset()
+    prev = np.zeros((args.workers, ACT_DIM), np.float32)
+    st_e, st_a, st_s = (StepState(args.hidden, args.workers) for _ in range(3))
+    t0 = time.perf_counter()
+    bar = tqdm(
+        total=args.steps,
+        initial=env_steps,
+        disable=not args.progress,
+        desc=f"{ALGO} {args.preset} s{args.seed}",
+    )
+    while True:
+        if env_steps >= next_eval or env_steps >= args.steps:
+            res = evaluate(deterministic(), preset, maps)
+            row = {
+                **res.summary(),
+                "env_steps": env_steps,
+                "wall_s": wall0 + time.perf_counter() - t0,
+                "updates": updates,
+                "prior_std": prior_std(args.prior_std0, args.prior_rate, env_steps)
+                if args.use_prior
+                else float("nan"),
+            }
+            run.append_curve(row)
+            bar.set_postfix(success=f"{res.success_rate:.2f}", extra=f"{res.mean_extra_ratio:.2f}")
+            next_eval += args.eval_every
+            checkpoint()
+            if env_steps >= args.steps:
+                break
+
+        # Act: one LSTM step per network from each worker's history.
+        with torch.no_grad():
+            x = torch.from_numpy(np.concatenate([obs, prev], axis=1)).unsqueeze(1)
+            me, lse, s = evade.actor.dist(x, st_e.state)
+            st_e.set(s)
+            ma, lsa, s = approach.actor.dist(x, st_a.state)
+            st_a.set(s)
+            logits, s = integrated.actor.logits(x, st_s.state)
+            st_s.set(s)
+            if args.selector == "learned":
+                choice = (
+                    torch.multinomial(torch.softmax(logits[:, 0], -1), 1, generator=gen).squeeze(-1).numpy()
+                )
+            else:
+                choice = rule_choice(obs, args.rule_evade_below)
+            pick_e = torch.from_numpy(choice == 0).view(-1, 1)
+            mean = torch.where(pick_e, me[:, 0], ma[:, 0])
+            log_std = torch.where(pick_e, lse[:, 0], lsa[:, 0])
+            prior_a = torch.from_numpy(field_actions(obs, spec, PRIOR)) if args.use_prior else None
+            sigma_p = prior_std(args.prior_std0, args.prior_rate, env_steps)
+            action = behaviour_action(mean, log_std, prior_a, sigma_p, gen).numpy().astype(np.float32)
+
+        step = env.step(action)
+        rewards = np.stack([step.reward_evade, step.reward_approach, step.reward_total], axis=1).astype(
+            np.float32
+        )
+        done = step.terminated | step.truncated
+        replay.add(obs, prev, action, step.final_obs, rewards, step.terminated, done, choice.astype(np.int64))
+        prev = np.where(done[:, None], 0.0, action).astype(np.float32)
+        for st in (st_e, st_a, st_s):
+            st.reset_rows(done)
+        obs = step.obs
+        env_steps += args.workers
+        bar.update(args.workers)
+
+        # Learn, layer by layer: the sub-networks on their own rewards, then the Integrated network.
+        if env_steps >= args.learning_starts:
+            for _ in range(args.updates_per_step):
+                b = batch_tensors(replay.sample(args.batch))
+                evade.update(b, b["rew"][..., 0])
+                approach.update(b, b["rew"][..., 1])
+                if args.selector == "learned":
+                    integrated.update(b, b["rew"][..., 2])
+                updates += 1
+    bar.close()
+
+    info = {
+        "algo": ALGO,
+        "preset": args.preset,
+        "seed": args.seed,
+        "env_steps": env_steps,
+        "commit": run.config()["commits"][-1],
+    }
+    weights = layered_tensors(evade.actor, approach.actor, integrated.actor)
+    if args.selector != "learned":
+        info["note"] = "trained with the rule selector; the exported selector is untrained"
+    hashes = export_policy(run.path, "policy", "layered", weights, args.hidden, args.head, spec, info)
+    (run.path / "policy.sha256").write_text("".join(f"{h}  {n}\n" for n, h in hashes.items()))
+    return run.path
