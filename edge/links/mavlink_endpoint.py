@@ -37,6 +37,7 @@ from edge.core.types import (
 log = logging.getLogger(__name__)
 
 UINT16_MAX = 65535
+_MIN_FRAME = 8  # pymavlink's expected_length when it waits for a new frame
 COMPANION_COMPID = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 MAV_CMD_FOR = {
     CommandKind.ARM: mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
@@ -73,6 +74,8 @@ class EndpointCounters:
     bad_data: int = 0
     other_system: int = 0
     duplicate_autopilot: int = 0
+    truncated_frames: int = 0
+    autopilot_moved: int = 0
 
 
 class MavlinkEndpoint:
@@ -86,6 +89,7 @@ class MavlinkEndpoint:
         target_sysid: int | None = None,
         signing_key: bytes | None = None,
         link_id: int = 0,
+        repin_after_s: float = 3.0,
     ) -> None:
         self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
@@ -98,11 +102,28 @@ class MavlinkEndpoint:
         self.target_compid = 1
         self.counters = EndpointCounters()
         self._autopilot_source: str | None = None
+        self._autopilot_heard_ns = 0
+        self.repin_after_ns = int(repin_after_s * 1e9)
         self._boot_ms = 0
 
     # ------------------------------------------------------------------ receive
-    def feed(self, data: bytes, t_ns: int, source: str = "") -> list[Input]:
-        """Parse a datagram or stream chunk; returns the inputs for the core, in arrival order."""
+    def feed(self, data: bytes, t_ns: int, source: str = "", *, datagram: bool = False) -> list[Input]:
+        """Parse a datagram or stream chunk; returns the inputs for the core, in arrival order.
+
+        datagram=True for UDP and in-memory links: a frame never continues into the next datagram, so a
+        frame cut short (or a stray start byte claiming a long one) must not swallow the next datagrams'
+        packets. What pymavlink still holds after the datagram is re-parsed one byte on, until empty.
+        """
+        out = self._feed_once(data, t_ns, source)
+        mav = self.mav
+        while datagram and mav.buf_len() > 0:
+            rest = bytes(mav.buf[mav.buf_index + 1 :])
+            mav.buf, mav.buf_index, mav.expected_length = bytearray(), 0, _MIN_FRAME
+            self.counters.truncated_frames += 1
+            out += self._feed_once(rest, t_ns, source)
+        return out
+
+    def _feed_once(self, data: bytes, t_ns: int, source: str) -> list[Input]:
         out: list[Input] = []
         try:
             msgs = self.mav.parse_buffer(data) or []
@@ -136,6 +157,15 @@ class MavlinkEndpoint:
                 self.counters.other_system += 1
                 return None
             if source:
+                silent = t_ns - self._autopilot_heard_ns > self.repin_after_ns
+                if self._autopilot_source is not None and source != self._autopilot_source and silent:
+                    # The autopilot rebooted or its link came back on another port: follow it, since
+                    # the old address has been silent for longer than a link timeout.
+                    log.warning(
+                        "autopilot sysid %d moved from %s to %s", src_sys, self._autopilot_source, source
+                    )
+                    self.counters.autopilot_moved += 1
+                    self._autopilot_source = None
                 if self._autopilot_source is None:
                     self._autopilot_source = source
                 elif source != self._autopilot_source:
@@ -147,6 +177,7 @@ class MavlinkEndpoint:
                         self._autopilot_source,
                     )
                     return None
+            self._autopilot_heard_ns = t_ns
             armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
             return VehicleStatus(t_ns, src_sys, int(msg.custom_mode), armed, int(msg.system_status))
         if self.target_sysid is None or src_sys != self.target_sysid:

@@ -54,7 +54,6 @@ MAV_RESULT_ACCEPTED: Final = 0
 _CONFIRM_S: Final = 1.5
 _HANDOVER_RETRY_S: Final = 0.5
 # pymavlink's idle expectation: a MAVLink 1 header and CRC (HEADER_LEN_V1 + 2).
-_MIN_FRAME: Final = 8
 
 
 class DaemonError(Exception):
@@ -251,18 +250,9 @@ class EdgeDaemon:
             self.flight_log.mavlink_received(bytes(msg.get_msgbuf()))  # type: ignore[attr-defined]
 
     def _feed(self, data: bytes, t_ns: int, source: str) -> list[CoreInput]:
-        inputs = self.endpoint.feed(data, t_ns, source)
-        if not self.transport.datagrams:
-            return inputs
-        mav = self.endpoint.mav
-        # Over UDP a frame never continues into the next datagram: a frame cut short here (or a stray
-        # magic byte claiming a long one) must not swallow the next datagrams' packets. Drop one byte
-        # of what pymavlink holds and parse the rest again, until it holds nothing.
-        while mav.buf_len() > 0:
-            rest = bytes(mav.buf[mav.buf_index + 1 :])
-            mav.buf, mav.buf_index, mav.expected_length = bytearray(), 0, _MIN_FRAME
-            self.stats.truncated_frames += 1
-            inputs += self.endpoint.feed(rest, t_ns, source)
+        before = self.endpoint.counters.truncated_frames
+        inputs = self.endpoint.feed(data, t_ns, source, datagram=self.transport.datagrams)
+        self.stats.truncated_frames += self.endpoint.counters.truncated_frames - before
         return inputs
 
     def _receive(self, data: bytes, source: str, t_ns: int) -> None:

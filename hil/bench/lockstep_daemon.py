@@ -51,7 +51,7 @@ class LockstepDaemon:
             return
         t = self.t_ns()
         for datagram in self.link.drain():
-            for x in self.endpoint.feed(datagram, t):
+            for x in self.endpoint.feed(datagram, t, datagram=True):
                 self.core.handle(x)
         if t >= self._next_hb_ns:
             self.link.send(self.endpoint.heartbeat())

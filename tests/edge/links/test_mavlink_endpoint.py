@@ -136,3 +136,23 @@ def test_heartbeats_of_ground_stations_and_companions_do_not_make_an_autopilot()
     hb = gcs.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
     assert ep.feed(bytes(hb.pack(gcs)), 1) == []
     assert ep.target_sysid is None
+
+
+def test_an_autopilot_silent_for_a_link_timeout_is_followed_to_its_new_address() -> None:
+    ep, _ = found("udp:127.0.0.1:14580")
+    rebooted = autopilot(1)
+    late = 4_000_000_000  # 4 s after the last heartbeat from the first address (timeout 3 s)
+    (status,) = ep.feed(heartbeat(rebooted, mode=5), late, "udp:127.0.0.1:14999")
+    assert isinstance(status, VehicleStatus) and status.mode == 5
+    assert ep.counters.autopilot_moved == 1
+    # And now the old address is the stranger.
+    assert ep.feed(heartbeat(autopilot(1)), late + 1, "udp:127.0.0.1:14580") == []
+
+
+def test_a_frame_cut_short_at_the_end_of_a_datagram_does_not_swallow_the_next_datagram() -> None:
+    ep, ap = found()
+    whole = heartbeat(ap, mode=9)
+    assert ep.feed(whole[:7], 2, "udp:127.0.0.1:14580", datagram=True) == []
+    assert ep.counters.truncated_frames >= 1
+    (status,) = ep.feed(heartbeat(ap, mode=3), 3, "udp:127.0.0.1:14580", datagram=True)
+    assert isinstance(status, VehicleStatus) and status.mode == 3
