@@ -1,0 +1,132 @@
+"""`hil bench`: list the scenarios, run one and report its verdict (exit 0 pass, 1 fail, 2 usage/config).
+
+`register(subparsers)` adds the commands to the `hil` parser; `main(argv)` runs them alone
+(`python -m hil.bench.cli run landing`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import logging
+import shlex
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Final
+
+from hil.errors import HilError
+
+EXIT_OK: Final = 0
+EXIT_FAIL: Final = 1
+EXIT_USAGE: Final = 2
+DEFAULT_OUT_ROOT: Final = Path("runs") / "bench"
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add `bench list` and `bench run` to a parser's subcommands; the handler is args.bench_handler."""
+    bench = subparsers.add_parser("bench", help="run the paper's experiments and the fault scenarios")
+    sub = bench.add_subparsers(dest="bench_command", required=True)
+    ls = sub.add_parser("list", help="list the shipped scenarios")
+    ls.set_defaults(bench_handler=cmd_list)
+    run = sub.add_parser("run", help="run a scenario; exit 0 when every threshold passes, 1 when one fails")
+    run.add_argument("scenario", help="a shipped scenario's name (see `hil bench list`) or a scenario .toml")
+    run.add_argument("--runs", type=int, default=None, help="number of runs (default: the scenario's)")
+    run.add_argument("--seed", type=int, default=None, help="scenario seed (default: the scenario's)")
+    run.add_argument(
+        "--mode",
+        choices=("lockstep", "process"),
+        default="lockstep",
+        help="lockstep: one process, one sim clock; process: autopilot and `edge run` as processes on UDP",
+    )
+    run.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
+    run.add_argument("--ray", default=None, metavar="ADDRESS", help="run on this Ray cluster (HOST:PORT)")
+    run.add_argument(
+        "--out", type=Path, default=None, help="output directory (default runs/bench/<scenario>-<UTC time>)"
+    )
+    run.add_argument(
+        "--only", default=None, metavar="N[,M...]", help="fly only these runs (1-based): re-run one run alone"
+    )
+    run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    run.set_defaults(bench_handler=cmd_run)
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    from hil.bench.scenario import builtin_scenario_names, load_scenario
+
+    for name in builtin_scenario_names():
+        sc = load_scenario(name)
+        first = sc.description.strip().split("\n")[0] if sc.description else ""
+        print(f"{name:24s} {sc.kind:12s} {sc.runs:3d} runs x {len(sc.variants)}  {first}")
+    return EXIT_OK
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from hil.bench.progress import RunProgress
+    from hil.bench.runner import check_only, run_scenario
+    from hil.bench.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario).with_runs(args.runs, args.seed)
+    only = check_only(args.only) if args.only else None
+    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%SZ")
+    out = args.out or DEFAULT_OUT_ROOT / f"{scenario.name}-{args.mode}-{stamp}"
+    argv = getattr(args, "argv", None) or sys.argv[1:]
+    command = "hil " + " ".join(shlex.quote(a) for a in argv)
+    with RunProgress(f"{scenario.name} ({args.mode})", enabled=not args.no_progress) as progress:
+        outcome = run_scenario(
+            scenario,
+            mode=args.mode,
+            out_dir=out,
+            workers=args.workers,
+            ray_address=args.ray,
+            only=only,
+            command=command.strip(),
+            on_start=progress.start,
+            on_result=progress.update,
+        )
+    m = outcome.metrics
+    print(f"{scenario.name}: {m['verdict'].upper()}  ({m['runs']['ok']}/{m['runs']['total']} runs ok)")
+    for t in m["thresholds"]:
+        mark = "ok  " if t["passed"] else "FAIL"
+        limit = " ".join(
+            x
+            for x in (
+                f"<= {t['max']}" if t["max"] is not None else "",
+                f">= {t['min']}" if t["min"] is not None else "",
+            )
+            if x
+        )
+        print(f"  {mark} {t['metric']} = {t['value']} ({limit}){' ' + t['note'] if t['note'] else ''}")
+    for r in m["per_run"]:
+        if r["status"] != "ok":
+            print(f"  run {r['run_id']} {r['status']}: {r['reason']}")
+    print(f"  report: {outcome.out_dir / 'report.md'}")
+    return EXIT_OK if outcome.passed else EXIT_FAIL
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="hil", description=__doc__)
+    parser.add_argument("-v", "--verbose", action="store_true", help="log at debug level")
+    sub = parser.add_subparsers(dest="command", required=True)
+    register(sub)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(argv)
+    args.argv = argv
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.WARNING,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    return run_command(args)
+
+
+def run_command(args: argparse.Namespace) -> int:
+    """Dispatch a parsed `bench` command; a HilError is a usage or config error (exit 2)."""
+    try:
+        return int(args.bench_handler(args))
+    except HilError as exc:
+        print(f"hil: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

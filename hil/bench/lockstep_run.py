@@ -1,0 +1,298 @@
+"""One bench run in lockstep: the edge core, the virtual vehicle and the faults on one simulated clock.
+
+The core is flown by `LockstepDaemon` (the same endpoint and core as the live daemon) through a
+`BenchLink` that applies the link faults and taps both directions into the run's `.tlog`. The run's
+flight log is written with the live daemon's own recorder (`RecorderFlightLog`: MCAP bag + tlog), on the
+simulated clock, so replay reads bench and live logs alike; the tlog's timestamps are sim microseconds.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import time
+from pathlib import Path
+from typing import Final
+
+from edge.core.estimation import fix_to_ne
+from edge.core.mission import FixedPointLanding, Mission
+from edge.core.pipeline import Core, CoreConfig, TickOutput
+from edge.core.types import Command, CommandAck, CoreInput, GpsFix, VehicleStatus
+from edge.links.mavlink_endpoint import MAV_CMD_FOR
+from edge.links.memory import PipeEnd
+from edge.service.flightlog import FlightLogError, open_flight_log
+from edge.service.logsink import RecorderFlightLog
+from edge.service.recorder import FlightRecorder
+from edge.service.tlog import TlogWriter, mavlink_packet_length
+from hil.bench.faults import FAULT_KINDS, FaultSchedule, LinkShaper, apply_sensor_fault
+from hil.bench.lockstep_daemon import LockstepDaemon
+from hil.bench.runconfig import RunSpec, core_config, mission_params, run_config_text
+from hil.bench.scenario import Scenario
+from hil.bench.trace import Estimates, LocalizationSample, RunTrace, VehicleTracer
+from hil.lockstep import LockstepWorld
+from hil.sim.vehicle import VehicleConfig
+
+NS: Final = 1_000_000_000
+FLIGHT_DIR: Final = "flight"
+FLIGHT_TLOG: Final = "flight.tlog"
+KILL_SNAPSHOT: Final = "flight-at-kill"
+FLUSH_INTERVAL_S: Final = 1.0  # as the live daemon's default: what a kill -9 can lose
+
+
+def split_packets(datagram: bytes) -> list[bytes]:
+    """The MAVLink packets in one datagram (the tlog holds one packet per record)."""
+    out = []
+    i = 0
+    while i < len(datagram):
+        try:
+            n = mavlink_packet_length(datagram[i:])
+        except ValueError:
+            break  # garbage tail: not a packet, nothing a tlog could hold
+        out.append(datagram[i : i + n])
+        i += n
+    return out
+
+
+class BenchLink(PipeEnd):
+    """The edge's end of the in-memory link, with the link faults applied and both directions logged."""
+
+    def __init__(
+        self,
+        inner: PipeEnd,
+        clock_s: LockstepWorld,
+        shaper: LinkShaper | None,
+        log: RecorderFlightLog | None,
+    ) -> None:
+        super().__init__(inner.name)
+        self.inner = inner
+        self.world = clock_s
+        self.shaper = shaper
+        self.log = log
+
+    def send(self, data: bytes) -> None:
+        if self.log is not None:
+            for packet in split_packets(data):
+                self.log.mavlink_sent(packet)
+        if self.shaper is not None:
+            passed = self.shaper.offer("up", data, self.world.t_s)
+            if passed is None:
+                return
+        self.inner.send(data)
+
+    def drain(self) -> list[bytes]:
+        t = self.world.t_s
+        raw = self.inner.drain()
+        if self.shaper is None:
+            out = raw
+        else:
+            for held in self.shaper.release("up", t):
+                self.inner.send(held)
+            out = [x for d in raw if (x := self.shaper.offer("down", d, t)) is not None]
+            out += self.shaper.release("down", t)
+        if self.log is not None:
+            for datagram in out:
+                for packet in split_packets(datagram):
+                    self.log.mavlink_received(packet)
+        return out
+
+    def close(self) -> None:
+        self.closed = True
+        self.inner.close()
+
+
+class RecordingCore(Core):
+    """The core, with every input it takes written to the flight log first (as the live daemon does)."""
+
+    def __init__(self, config: CoreConfig, mission: Mission, log: RecorderFlightLog | None) -> None:
+        super().__init__(config, mission)
+        self.log = log
+        self.sent_commands: dict[int, Command] = {}
+        self.last_fix: GpsFix | None = None
+        self._last_status: VehicleStatus | None = None
+
+    def handle(self, x: CoreInput) -> None:
+        log = self.log
+        if isinstance(x, VehicleStatus):
+            last = self._last_status
+            if log is not None and (last is None or last.mode != x.mode or last.armed != x.armed):
+                log.mode(x.t_ns, x.mode, x.armed)
+            self._last_status = x
+        elif isinstance(x, CommandAck):
+            cmd = self.sent_commands.get(x.mav_cmd)
+            if cmd is not None and log is not None:
+                log.command_ack(x.t_ns, cmd, x.result)
+        elif isinstance(x, GpsFix) and x.fix_type >= 3 and math.isfinite(x.lat_deg):
+            self.last_fix = x
+        if log is not None:
+            log.core_input(x)
+        super().handle(x)
+
+    def raw_position(self) -> tuple[tuple[float, float], float]:
+        """The last fix as the raw-positioning baseline flies on it: north/east and height."""
+        fix = self.last_fix
+        if fix is None:
+            return (math.nan, math.nan), math.nan
+        return fix_to_ne(fix, self.config.origin), fix.alt_msl_m - self.config.ground_alt_msl_m
+
+
+def new_trace(spec: RunSpec, scenario: Scenario) -> RunTrace:
+    return RunTrace(
+        run_id=spec.run_id,
+        variant=spec.variant,
+        seed=spec.seed,
+        mode=spec.mode,
+        start_ned_m=spec.start_ned_m,
+        target_ne_m=spec.target_ne_m,
+        climb_alt_m=scenario.mission.climb_alt_m,
+    )
+
+
+def read_back(bag: Path, kill_t_s: float) -> dict[str, object]:
+    """Open (recovering it) the flight log as a kill left it; when was its last record?"""
+    try:
+        with open_flight_log(bag) as flight:
+            last_ns = -1
+            records = 0
+            for rec in flight.records():
+                records += 1
+                last_ns = max(last_ns, rec.t_ns)
+            recovered = flight.recovered
+    except FlightLogError as exc:
+        return {"kill_t_s": kill_t_s, "error": str(exc)}
+    if records == 0:
+        return {"kill_t_s": kill_t_s, "error": "no records", "records": 0}
+    return {
+        "kill_t_s": kill_t_s,
+        "last_record_t_s": last_ns / NS,
+        "records": records,
+        "recovered": recovered,
+    }
+
+
+def fly_lockstep(scenario: Scenario, spec: RunSpec) -> RunTrace:
+    """Fly one run in lockstep; its files go to spec.out_dir (which must not exist yet)."""
+    wall0 = time.perf_counter()
+    run_dir = Path(spec.out_dir)
+    run_dir.mkdir(parents=True)
+    text = run_config_text(scenario, spec)
+    (run_dir / "run.toml").write_text(text, encoding="utf-8")
+    bench = LockstepWorld(
+        scenario.world,
+        [
+            VehicleConfig(
+                sysid=1, start_ned_m=spec.start_ned_m, sensor_profile=scenario.sensor_profile, seed=spec.seed
+            )
+        ],
+    )
+    recorder = FlightRecorder.open(run_dir / FLIGHT_DIR, text, flush_interval_s=FLUSH_INTERVAL_S)
+    tlog = TlogWriter.open(
+        run_dir / FLIGHT_TLOG, wall_clock_ns=lambda: round(bench.t_s * NS), flush_interval_s=FLUSH_INTERVAL_S
+    )
+    log = RecorderFlightLog(recorder, tlog)
+    trace = new_trace(spec, scenario)
+    try:
+        _fly(scenario, spec, bench, log, trace, run_dir)
+    finally:
+        log.close()
+    if trace.kill_t_s is not None:
+        trace.log_readback = read_back(run_dir / KILL_SNAPSHOT, trace.kill_t_s)
+    trace.wall_s = time.perf_counter() - wall0
+    return trace
+
+
+def _fly(
+    scenario: Scenario,
+    spec: RunSpec,
+    bench: LockstepWorld,
+    log: RecorderFlightLog,
+    trace: RunTrace,
+    run_dir: Path,
+) -> None:
+    vehicle = bench.vehicle(1)
+    mission = FixedPointLanding(mission_params(scenario, spec))
+    core = RecordingCore(core_config(scenario, spec), mission, log)
+    schedule = FaultSchedule(scenario.faults, spec.target_ne_m, scenario.mission.climb_alt_m)
+    link_faults = any(FAULT_KINDS[f.kind].link for f in scenario.faults)
+    shaper = LinkShaper(schedule, spec.seed) if link_faults else None
+    tracer = VehicleTracer(trace, scenario.record_every_s)
+    state: dict[str, str | float] = {"phase": "", "safety": "", "failed": "", "next_loc_s": 0.0}
+
+    def on_tick(out: TickOutput) -> None:
+        t_s = out.t_ns / NS
+        for send in out.sends:
+            core.sent_commands[MAV_CMD_FOR[send.command.kind]] = send.command
+            log.command_sent(send.command, send.confirmation)
+        log.tick(out, out.setpoint is not None)
+        if out.setpoint is not None:
+            trace.setpoints_sent += 1
+        if out.phase != state["phase"]:
+            log.phase(out.t_ns, out.phase, out.failed or out.safety_reason)
+            trace.phases.append((t_s, out.phase))
+            state["phase"] = out.phase
+        if out.failed:
+            state["failed"] = out.failed
+        if out.safety_reason != state["safety"]:
+            if out.safety_reason:
+                trace.safety.append((t_s, out.safety_reason))
+            state["safety"] = out.safety_reason
+        if out.phase == "settle" and t_s + 1e-9 >= float(state["next_loc_s"]):
+            state["next_loc_s"] = t_s + scenario.sample_every_s
+            truth = vehicle.truth.pos_ned_m
+            (rn, re), rh = core.raw_position()
+            fn, fe = out.horizontal.pos_ne_m
+            trace.localization.append(
+                LocalizationSample(
+                    t_s,
+                    (fn - truth[0], fe - truth[1], out.altitude.height_m + truth[2]),
+                    (rn - truth[0], re - truth[1], rh + truth[2]),
+                )
+            )
+
+    daemon = LockstepDaemon(bench, 1, core, tick_hz=scenario.tick_hz, on_tick=on_tick)
+    daemon.link = BenchLink(daemon.link, bench, shaper, log)
+    seen_text = 0
+    while bench.t_s < scenario.max_sim_s:
+        bench.step()
+        truth = vehicle.truth
+        for _, fault, what in schedule.step(truth):
+            if what != "start":
+                continue
+            if fault.kind == "edge_kill":
+                # What a kill -9 leaves: the bag file as the writer thread last flushed it.
+                snap = run_dir / KILL_SNAPSHOT
+                snap.mkdir()
+                shutil.copyfile(recorder_mcap(run_dir), snap / f"{KILL_SNAPSHOT}.mcap")
+                daemon.kill()
+                trace.kill_t_s = truth.t_s
+            elif not FAULT_KINDS[fault.kind].link:
+                apply_sensor_fault(vehicle, fault, truth.t_s)
+        daemon.step()
+        for x in core.statustext[seen_text:]:
+            trace.statustext.append((x.t_ns / NS, x.text))
+        seen_text = len(core.statustext)
+        est: Estimates | None = None
+        if daemon.last is not None:
+            raw_ne, raw_h = core.raw_position()
+            est = (daemon.last.horizontal.pos_ne_m, daemon.last.altitude.height_m, raw_ne, raw_h)
+        ap = vehicle.autopilot
+        over = tracer.step(
+            truth.t_s, truth.pos_ned_m, truth.vel_ned_mps, truth.on_ground, ap.armed, ap.mode.name, est
+        )
+        if over or vehicle.crash is not None:
+            break
+    trace.faults = [(e.t_s, e.kind, e.what, e.pos_ned_m) for e in schedule.events]
+    if vehicle.crash is not None:
+        trace.crash = f"{vehicle.crash.reason} at t={vehicle.crash.t_s:.2f} s"
+    trace.mission_phase = mission.phase
+    trace.mission_failure = str(state["failed"])
+    if bench.t_s >= scenario.max_sim_s:
+        trace.notes.append(f"stopped at max_sim_s {scenario.max_sim_s} s in mission phase {mission.phase!r}")
+    truth = vehicle.truth
+    tracer.finish(truth.on_ground, vehicle.autopilot.armed, truth.pos_ned_m)
+    if shaper is not None:
+        trace.notes.append(f"link shaper: lost {shaper.lost}, delayed {shaper.delayed} datagrams")
+
+
+def recorder_mcap(run_dir: Path) -> Path:
+    bag = run_dir / FLIGHT_DIR
+    return bag / f"{bag.name}.mcap"

@@ -1,0 +1,266 @@
+"""From run results to `metrics.json`: per-run rows, the paper's aggregate metrics, thresholds, verdict.
+
+Keys (README "Bench metrics" documents each): `landing_deviation_mean_abs_m.{fused,raw}.{x,y}`,
+`landing_table.{fused,raw}[]`, `localization_mean_abs_error_m.{fused,raw}.{x,y,z}`,
+`localization_points[]`, `ratio_raw_over_fused.*`, `expectations.*`, `runs.*`, `per_run[]`,
+`thresholds[]`, `verdict`. x is north and y east (the paper's x towards point 2, y towards point 3).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Final
+
+import numpy as np
+
+from hil.bench.checks import CheckResult
+from hil.bench.runconfig import RunSpec, rerun_command
+from hil.bench.scenario import Scenario, ThresholdSpec
+from hil.bench.trace import RunTrace
+
+METRICS_SCHEMA: Final = "hil.bench.metrics/1"
+# The paper's own figures (section "Experimental results and analysis"), for the report and the ratios.
+PAPER: Final = {
+    "landing_deviation_mean_abs_m": {"x": 0.1226, "y": 0.0972},
+    "localization_mean_abs_error_m": {"x": 0.0935, "y": 0.0923, "z": 0.1759},
+}
+
+
+@dataclass(slots=True)
+class RunResult:
+    """What a worker sends back: the spec it ran, its trace (None on an error) and its checks."""
+
+    spec: RunSpec
+    status: str  # "ok" | "failed" | "error"
+    reason: str = ""
+    trace: RunTrace | None = None
+    checks: list[CheckResult] = field(default_factory=list)
+
+
+def run_status(scenario: Scenario, trace: RunTrace, checks: Sequence[CheckResult]) -> tuple[str, str]:
+    """A run fails when a check fails or, for the paper's experiments, when it does not land its mission."""
+    bad = [c for c in checks if not c.passed]
+    if bad:
+        return "failed", "; ".join(f"{c.check}: {c.detail}" for c in bad)
+    if scenario.kind in ("landing", "localization"):
+        if trace.crash:
+            return "failed", f"crash: {trace.crash}"
+        if trace.mission_phase != "done" or not trace.landed:
+            why = trace.mission_failure or "; ".join(trace.notes) or "did not land"
+            return "failed", f"mission ended in {trace.mission_phase!r}: {why}"
+        if scenario.kind == "localization" and not trace.localization:
+            return "failed", "no hover samples (the mission never settled)"
+    return "ok", ""
+
+
+def _mean_abs(values: Sequence[float]) -> float | None:
+    return float(np.mean(np.abs(values))) if values else None
+
+
+def _landing(results: Sequence[RunResult], variants: Sequence[str]) -> tuple[dict[str, Any], dict[str, Any]]:
+    means: dict[str, Any] = {}
+    tables: dict[str, Any] = {}
+    for v in variants:
+        rows: list[dict[str, Any]] = []
+        for r in results:
+            if r.spec.variant != v or r.trace is None or r.status == "error":
+                continue
+            dev = r.trace.deviation_ne_m()
+            td = r.trace.touchdown_ned_m
+            if dev is None or td is None or not r.trace.landed or r.trace.crash:
+                continue
+            rows.append(
+                {
+                    "run": r.spec.index + 1,
+                    "run_id": r.spec.run_id,
+                    "start_ne_m": list(r.spec.start_ned_m[:2]),
+                    "landing_position_m": [td[0], td[1]],
+                    "deviation_m": [abs(dev[0]), abs(dev[1])],
+                    "signed_deviation_m": [dev[0], dev[1]],
+                }
+            )
+        tables[v] = rows
+        xs = [row["signed_deviation_m"][0] for row in rows]
+        ys = [row["signed_deviation_m"][1] for row in rows]
+        if rows:
+            means[v] = {
+                "x": _mean_abs(xs),
+                "y": _mean_abs(ys),
+                "n": len(rows),
+                "mean_signed_x": float(np.mean(xs)),
+                "mean_signed_y": float(np.mean(ys)),
+                "radial_rms": float(np.sqrt(np.mean(np.square(xs) + np.square(ys)))),
+            }
+    return means, tables
+
+
+def _localization(results: Sequence[RunResult]) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    points = []
+    fused: list[tuple[float, float, float]] = []
+    raw: list[tuple[float, float, float]] = []
+    for r in results:
+        if r.trace is None or not r.trace.localization:
+            continue
+        f = np.array([s.fused_err_m for s in r.trace.localization])
+        w = np.array([s.raw_err_m for s in r.trace.localization])
+        fused.extend(tuple(row) for row in f.tolist())
+        raw.extend(tuple(row) for row in w.tolist())
+        points.append(
+            {
+                "run": r.spec.index + 1,
+                "run_id": r.spec.run_id,
+                "point_ne_m": list(r.spec.target_ne_m),
+                "samples": len(f),
+                "fused_mean_err_m": f.mean(0).tolist(),
+                "fused_mean_abs_err_m": np.abs(f).mean(0).tolist(),
+                "raw_mean_err_m": w.mean(0).tolist(),
+                "raw_mean_abs_err_m": np.abs(w).mean(0).tolist(),
+                "fused_err_m": f.tolist(),
+                "raw_err_m": w.tolist(),
+            }
+        )
+    out: dict[str, Any] = {}
+    for name, errs in (("fused", fused), ("raw", raw)):
+        if errs:
+            a = np.abs(np.array(errs))
+            out[name] = {"x": float(a[:, 0].mean()), "y": float(a[:, 1].mean()), "z": float(a[:, 2].mean())}
+            out[name]["n"] = len(errs)
+    return out, points
+
+
+def _ratios(metrics: Mapping[str, Any]) -> dict[str, Any]:
+    ratios: dict[str, Any] = {}
+    for key in ("landing_deviation_mean_abs_m", "localization_mean_abs_error_m"):
+        m = metrics.get(key, {})
+        if "fused" in m and "raw" in m:
+            ratios[key] = {
+                axis: (m["raw"][axis] / m["fused"][axis] if m["fused"][axis] > 0 else None)
+                for axis in ("x", "y", "z")
+                if axis in m["fused"]
+            }
+    return ratios
+
+
+def lookup(metrics: Mapping[str, Any], path: str) -> Any:
+    node: Any = metrics
+    for part in path.split("."):
+        if not isinstance(node, Mapping) or part not in node:
+            return None
+        node = node[part]
+    return node
+
+
+def evaluate_thresholds(metrics: Mapping[str, Any], specs: Sequence[ThresholdSpec]) -> list[dict[str, Any]]:
+    out = []
+    for t in specs:
+        value = lookup(metrics, t.metric)
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            passed = False
+            note = "metric not available in this run" if value is None else f"not a number: {value!r}"
+        else:
+            passed = (t.max is None or value <= t.max) and (t.min is None or value >= t.min)
+            note = ""
+        out.append(
+            {
+                "metric": t.metric,
+                "value": value if isinstance(value, int | float) else None,
+                "max": t.max,
+                "min": t.min,
+                "passed": passed,
+                "why": t.why,
+                "note": note,
+            }
+        )
+    return out
+
+
+def per_run_row(r: RunResult) -> dict[str, Any]:
+    tr = r.trace
+    row: dict[str, Any] = {
+        "run_id": r.spec.run_id,
+        "run": r.spec.index + 1,
+        "variant": r.spec.variant,
+        "seed": r.spec.seed,
+        "status": r.status,
+        "reason": r.reason,
+        "start_ned_m": list(r.spec.start_ned_m),
+        "target_ne_m": list(r.spec.target_ne_m),
+        "dir": f"runs/{r.spec.run_id}",
+        "rerun": rerun_command(r.spec),
+        "checks": [{"check": c.check, "passed": c.passed, "detail": c.detail} for c in r.checks],
+    }
+    if tr is not None:
+        dev = tr.deviation_ne_m()
+        row.update(
+            {
+                "touchdown_ned_m": list(tr.touchdown_ned_m) if tr.touchdown_ned_m else None,
+                "deviation_m": {"x": dev[0], "y": dev[1]} if dev else None,
+                "mission_phase": tr.mission_phase,
+                "mission_failure": tr.mission_failure,
+                "crash": tr.crash,
+                "landed": tr.landed,
+                "sim_s": tr.t_end_s,
+                "wall_s": tr.wall_s,
+                "setpoint_rate_hz": tr.setpoints_sent / tr.guided_s if tr.guided_s > 0 else None,
+                "notes": tr.notes,
+            }
+        )
+    return row
+
+
+def compute_metrics(
+    scenario: Scenario, mode: str, results: Sequence[RunResult], wall_s: float
+) -> dict[str, Any]:
+    results = sorted(results, key=lambda r: (r.spec.index, r.spec.variant))
+    metrics: dict[str, Any] = {
+        "schema": METRICS_SCHEMA,
+        "complete": True,
+        "scenario": scenario.name,
+        "kind": scenario.kind,
+        "scenario_file": str(scenario.path),
+        "scenario_sha256": scenario.sha256,
+        "mode": mode,
+        "seed": scenario.seed,
+        "variants": list(scenario.variants),
+        "runs": {
+            "total": len(results),
+            "ok": sum(r.status == "ok" for r in results),
+            "failed": sum(r.status != "ok" for r in results),
+            "errors": sum(r.status == "error" for r in results),
+        },
+        "paper": PAPER,
+    }
+    landing, tables = _landing(results, scenario.variants)
+    if landing:
+        metrics["landing_deviation_mean_abs_m"] = landing
+        metrics["landing_table"] = tables
+    loc, points = _localization(results)
+    if loc:
+        metrics["localization_mean_abs_error_m"] = loc
+        metrics["localization_points"] = points
+    metrics["ratio_raw_over_fused"] = _ratios(metrics)
+    checks = [c for r in results for c in r.checks]
+    by_check: dict[str, dict[str, int]] = {}
+    for c in checks:
+        entry = by_check.setdefault(c.check, {"passed": 0, "failed": 0})
+        entry["passed" if c.passed else "failed"] += 1
+    metrics["expectations"] = {
+        "checks": len(checks),
+        "checks_failed": sum(not c.passed for c in checks),
+        "runs_failed": sum(any(not c.passed for c in r.checks) for r in results),
+        "by_check": by_check,
+    }
+    sim_s = sum(r.trace.t_end_s for r in results if r.trace is not None)
+    metrics["timing"] = {
+        "wall_s": wall_s,
+        "sim_s": sim_s,
+        "runs_per_minute": len(results) / wall_s * 60.0 if wall_s > 0 else None,
+    }
+    metrics["per_run"] = [per_run_row(r) for r in results]
+    metrics["thresholds"] = evaluate_thresholds(metrics, scenario.thresholds)
+    # A run the harness could not fly is never a pass, whatever the thresholds say.
+    passed = all(t["passed"] for t in metrics["thresholds"]) and metrics["runs"]["errors"] == 0
+    metrics["verdict"] = "pass" if passed else "fail"
+    return metrics

@@ -1,0 +1,270 @@
+"""`report.md` and its PNG plots (matplotlib, Agg) from a scenario's metrics and run traces.
+
+Plots: the touchdown scatter (landing, fused and raw, with the paper's mean deviation drawn as a box),
+the Fig. 2-like per-point localization error in x, y and z, and a fault timeline (distance from where
+the fault began, height, autopilot mode changes) for each fault run that failed, or the first one.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: no display on a bench machine or in CI
+
+import matplotlib.pyplot as plt
+from matplotlib.patches import Rectangle
+
+from hil.bench.metrics import PAPER, RunResult
+from hil.bench.scenario import Scenario
+
+_COLOURS = {"fused": "tab:blue", "raw": "tab:orange"}
+
+
+def _cm(v: float | None) -> str:
+    return "n/a" if v is None or not math.isfinite(v) else f"{v * 100:.2f}"
+
+
+def _num(v: Any) -> str:
+    if v is None:
+        return "n/a"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def touchdown_plot(metrics: Mapping[str, Any], path: Path) -> None:
+    tables = metrics["landing_table"]
+    fig, ax = plt.subplots(figsize=(5.5, 5.5))
+    for variant, rows in tables.items():
+        xs = [r["signed_deviation_m"][1] * 100 for r in rows]  # east on the horizontal axis, as a map
+        ys = [r["signed_deviation_m"][0] * 100 for r in rows]
+        ax.scatter(xs, ys, s=28, label=f"{variant} ({len(rows)} runs)", color=_COLOURS.get(variant))
+    px, py = (PAPER["landing_deviation_mean_abs_m"][k] * 100 for k in ("x", "y"))
+    ax.add_patch(
+        Rectangle((-py, -px), 2 * py, 2 * px, fill=False, ls="--", color="grey", label="paper mean |dev|")
+    )
+    ax.plot([0], [0], "k+", ms=14, label="pad (8, 8)")
+    ax.set_xlabel("east deviation y (cm)")
+    ax.set_ylabel("north deviation x (cm)")
+    ax.set_title("Touchdown points relative to the pad")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def localization_plot(metrics: Mapping[str, Any], path: Path) -> None:
+    points = metrics["localization_points"]
+    fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
+    idx = list(range(1, len(points) + 1))
+    for k, (ax, axis) in enumerate(zip(axes, ("x", "y", "z"), strict=True)):
+        for variant in ("fused", "raw"):
+            mean = [p[f"{variant}_mean_err_m"][k] * 100 for p in points]
+            lo = [min(e[k] for e in p[f"{variant}_err_m"]) * 100 for p in points]
+            hi = [max(e[k] for e in p[f"{variant}_err_m"]) * 100 for p in points]
+            yerr = [
+                [m - a for m, a in zip(mean, lo, strict=True)],
+                [b - m for m, b in zip(mean, hi, strict=True)],
+            ]
+            ax.errorbar(idx, mean, yerr=yerr, fmt="o-", capsize=3, color=_COLOURS[variant], label=variant)
+        paper = PAPER["localization_mean_abs_error_m"][axis] * 100
+        ax.axhline(paper, ls="--", color="grey", lw=1)
+        ax.axhline(-paper, ls="--", color="grey", lw=1, label="paper mean |error|")
+        ax.axhline(0, color="black", lw=0.5)
+        ax.set_ylabel(f"{axis} error (cm)")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[0].set_title("Positioning error at nine random points (mean, min-max over the hover)")
+    axes[-1].set_xlabel("point")
+    axes[-1].set_xticks(idx)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def fault_plot(result: RunResult, path: Path) -> None:
+    tr = result.trace
+    if tr is None:
+        return
+    start = tr.fault_start(0)
+    n0, e0 = (start[1][0], start[1][1]) if start else tr.target_ne_m
+    t = [s.t_s for s in tr.samples]
+    dist = [math.hypot(s.truth_ned_m[0] - n0, s.truth_ned_m[1] - e0) for s in tr.samples]
+    height = [-s.truth_ned_m[2] for s in tr.samples]
+    fused_h = [s.fused_h_m for s in tr.samples]
+    speed = [math.hypot(*s.truth_vel_ned_mps[:2]) for s in tr.samples]
+    fig, axes = plt.subplots(3, 1, figsize=(8, 6.5), sharex=True)
+    axes[0].plot(t, dist, label="truth distance from fault point")
+    axes[0].set_ylabel("distance (m)")
+    axes[1].plot(t, height, label="true height")
+    axes[1].plot(t, fused_h, label="fused height", lw=0.8)
+    axes[1].set_ylabel("height (m)")
+    axes[2].plot(t, speed, label="horizontal speed")
+    axes[2].set_ylabel("speed (m/s)")
+    axes[2].set_xlabel("sim time (s)")
+    for ft, _kind, what, _ in tr.faults:
+        for ax in axes:
+            ax.axvline(ft, color="red" if what == "start" else "green", ls="--", lw=1)
+    for mt, mode, armed in tr.modes:
+        axes[0].annotate(
+            f"{mode}{'' if armed else ' (disarmed)'}", (mt, 0), rotation=90, fontsize=7, va="bottom"
+        )
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)
+    axes[0].set_title(f"{tr.run_id}: {', '.join(sorted({k for _, k, _, _ in tr.faults}))}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def write_report(
+    out_dir: Path,
+    scenario: Scenario,
+    metrics: Mapping[str, Any],
+    results: Sequence[RunResult],
+    command: str,
+) -> None:
+    lines: list[str] = [f"# Bench report: {scenario.name}", ""]
+    lines += [scenario.description.strip(), ""] if scenario.description else []
+    runs = metrics["runs"]
+    lines += [
+        f"- verdict: **{metrics['verdict'].upper()}**",
+        f"- command: `{command}`",
+        f"- mode: {metrics['mode']}; seed {metrics['seed']}; sensor profile {scenario.sensor_profile!r}; "
+        f"world {scenario.world_ref!r}",
+        f"- runs: {runs['total']} ({runs['ok']} ok, {runs['failed']} failed, {runs['errors']} errors); "
+        f"{metrics['timing']['sim_s']:.0f} s of flight in {metrics['timing']['wall_s']:.0f} s",
+        f"- scenario file: `{scenario.path}` (sha256 {scenario.sha256[:16]}...), copied as `scenario.toml`",
+        "",
+        "## Thresholds",
+        "",
+        "| metric | value | limit | passed | why |",
+        "|---|---|---|---|---|",
+    ]
+    for t in metrics["thresholds"]:
+        limit = " and ".join(
+            x
+            for x in (
+                f"<= {t['max']}" if t["max"] is not None else "",
+                f">= {t['min']}" if t["min"] is not None else "",
+            )
+            if x
+        )
+        value = _num(t["value"]) + (f" ({t['note']})" if t["note"] else "")
+        lines.append(
+            f"| `{t['metric']}` | {value} | {limit} | {'yes' if t['passed'] else '**no**'} | {t['why']} |"
+        )
+    lines.append("")
+    if "landing_deviation_mean_abs_m" in metrics:
+        lines += _landing_section(metrics, out_dir)
+    if "localization_mean_abs_error_m" in metrics:
+        lines += _localization_section(metrics, out_dir)
+    if scenario.kind == "fault" or metrics["expectations"]["checks"]:
+        lines += _fault_section(scenario, metrics, results, out_dir)
+    lines += _runs_section(metrics)
+    (out_dir / "report.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def _landing_section(metrics: Mapping[str, Any], out_dir: Path) -> list[str]:
+    touchdown_plot(metrics, out_dir / "touchdown.png")
+    means = metrics["landing_deviation_mean_abs_m"]
+    paper = PAPER["landing_deviation_mean_abs_m"]
+    lines = [
+        "## Landing deviation",
+        "",
+        "| | mean \\|dx\\| (cm) | mean \\|dy\\| (cm) | runs landed |",
+        "|---|---|---|---|",
+        f"| paper (Table 1) | {paper['x'] * 100:.2f} | {paper['y'] * 100:.2f} | 18 |",
+    ]
+    for variant, m in means.items():
+        lines.append(f"| {variant} | {_cm(m['x'])} | {_cm(m['y'])} | {m['n']} |")
+    ratio = metrics["ratio_raw_over_fused"].get("landing_deviation_mean_abs_m")
+    if ratio:
+        lines += ["", f"raw / fused: x {_num(ratio.get('x'))}, y {_num(ratio.get('y'))}"]
+    lines += ["", "![touchdown points](touchdown.png)", ""]
+    for variant, rows in metrics["landing_table"].items():
+        lines += [
+            f"### Per run, {variant} (like the paper's Table 1)",
+            "",
+            "| experiment | landing position / m | landing deviation / m |",
+            "|---|---|---|",
+        ]
+        for r in rows:
+            (px, py), (dx, dy) = r["landing_position_m"], r["deviation_m"]
+            lines.append(f"| {r['run']} | ({px:.3f}, {py:.3f}) | ({dx:.3f}, {dy:.3f}) |")
+        lines.append("")
+    return lines
+
+
+def _localization_section(metrics: Mapping[str, Any], out_dir: Path) -> list[str]:
+    localization_plot(metrics, out_dir / "localization.png")
+    m = metrics["localization_mean_abs_error_m"]
+    paper = PAPER["localization_mean_abs_error_m"]
+    lines = [
+        "## Localization error (estimate minus truth during the hover)",
+        "",
+        "| | x (cm) | y (cm) | z (cm) | samples |",
+        "|---|---|---|---|---|",
+        f"| paper (Fig. 2) | {paper['x'] * 100:.2f} | {paper['y'] * 100:.2f} | {paper['z'] * 100:.2f} | 9 |",
+    ]
+    for variant in ("fused", "raw"):
+        if variant in m:
+            v = m[variant]
+            lines.append(f"| {variant} | {_cm(v['x'])} | {_cm(v['y'])} | {_cm(v['z'])} | {v['n']} |")
+    lines += [
+        "",
+        "![localization error](localization.png)",
+        "",
+        "| point | at (n, e) m | fused mean error x, y, z (cm) | raw mean error (cm) |",
+        "|---|---|---|---|",
+    ]
+    for i, p in enumerate(metrics["localization_points"], 1):
+        f = ", ".join(f"{v * 100:.1f}" for v in p["fused_mean_err_m"])
+        w = ", ".join(f"{v * 100:.1f}" for v in p["raw_mean_err_m"])
+        n, e = p["point_ne_m"]
+        lines.append(f"| {i} | ({n:.1f}, {e:.1f}) | {f} | {w} |")
+    lines.append("")
+    return lines
+
+
+def _fault_section(
+    scenario: Scenario, metrics: Mapping[str, Any], results: Sequence[RunResult], out_dir: Path
+) -> list[str]:
+    lines = ["## Faults and what must happen", ""]
+    for f in scenario.faults:
+        lines.append(f"- inject `{f.kind}`: trigger {f.trigger} + {f.after_s} s, duration {f.duration_s} s")
+    for e in scenario.expect:
+        params = ", ".join(f"{k}={v}" for k, v in e.params.items())
+        lines.append(f"- expect `{e.check}`({params}){': ' + e.why if e.why else ''}")
+    lines.append("")
+    plotted = [r for r in results if r.status != "ok"][:3] or list(results[:1])
+    for r in plotted:
+        if r.trace is None:
+            continue
+        name = f"fault-{r.spec.run_id}.png"
+        fault_plot(r, out_dir / name)
+        lines += [f"![{r.spec.run_id}]({name})", ""]
+    return lines
+
+
+def _runs_section(metrics: Mapping[str, Any]) -> list[str]:
+    lines = ["## Runs", "", "| run | status | seed | outcome | re-run alone |", "|---|---|---|---|---|"]
+    for r in metrics["per_run"]:
+        outcome = r.get("reason") or r.get("mission_phase", "")
+        if r.get("deviation_m"):
+            d = r["deviation_m"]
+            outcome = f"touchdown dev ({d['x'] * 100:.1f}, {d['y'] * 100:.1f}) cm" + (
+                f"; {outcome}" if r.get("reason") else ""
+            )
+        lines.append(
+            f"| [{r['run_id']}]({r['dir']}) | {r['status']} | {r['seed']} | {outcome} | `{r['rerun']}` |"
+        )
+    return [*lines, ""]

@@ -1,0 +1,208 @@
+"""Runs a scenario: plans its runs, fans them out, and writes the output directory atomically.
+
+Fan-out (DESIGN.md section 9): in this process for --workers 1, a local process pool for more, a Ray
+cluster when an address is given; no scheduler of our own. Each run is `execute_run(spec)`, a plain
+function of a picklable `RunSpec`, so all three call the same code.
+
+Output: everything is written into a sibling staging directory `.<name>.incomplete-<pid>` (with an
+`INCOMPLETE` marker file) and renamed to the requested name only once metrics.json and report.md are
+written, so a directory under the requested name is always complete; a crash or Ctrl-C leaves only the
+staging directory, which says what it is.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import logging
+import multiprocessing
+import os
+import shutil
+import socket
+import time
+import tomllib
+import traceback
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Final
+from urllib.parse import urlsplit
+
+from hil.bench.checks import run_checks
+from hil.bench.metrics import RunResult, compute_metrics, run_status
+from hil.bench.runconfig import RunSpec, plan_runs
+from hil.bench.scenario import MODES, Scenario, ScenarioError, parse_scenario
+from hil.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+INCOMPLETE_MARKER: Final = "INCOMPLETE"
+RAY_PROBE_TIMEOUT_S: Final = 3.0
+
+
+class BenchError(ConfigError):
+    """A bench run cannot start (bad output directory, unreachable Ray address, bad option)."""
+
+
+# ----------------------------------------------------------------------------- one run
+def execute_run(spec: RunSpec) -> RunResult:
+    """Fly one run in its mode and check it; never raises (an error becomes the result)."""
+    try:
+        scenario = parse_scenario(
+            tomllib.loads(spec.scenario_text), Path(spec.scenario_path), spec.scenario_text
+        )
+        if spec.mode == "lockstep":
+            from hil.bench.lockstep_run import fly_lockstep
+
+            trace = fly_lockstep(scenario, spec)
+        else:
+            from hil.bench.process_run import fly_process
+
+            trace = fly_process(scenario, spec)
+        trace.write(Path(spec.out_dir) / "trace.json")
+        checks = run_checks(trace, tuple((e.check, e.params, e.why) for e in scenario.expect))
+        status, reason = run_status(scenario, trace, checks)
+        return RunResult(spec, status, reason, trace, checks)
+    except Exception as exc:
+        # One broken run must not take the others with it; the report shows the traceback's end.
+        tb = traceback.format_exc(limit=6)
+        log.error("run %s raised: %s", spec.run_id, tb)
+        return RunResult(spec, "error", f"{type(exc).__name__}: {exc}")
+
+
+# ----------------------------------------------------------------------------- fan-out
+def _serial(specs: Sequence[RunSpec]) -> Iterator[RunResult]:
+    for spec in specs:
+        yield execute_run(spec)
+
+
+def _pool(specs: Sequence[RunSpec], workers: int) -> Iterator[RunResult]:
+    # spawn, not fork: a forked child would inherit the parent's threads (progress bar, loggers) mid-state.
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        futures = [pool.submit(execute_run, s) for s in specs]
+        for fut in concurrent.futures.as_completed(futures):
+            yield fut.result()
+
+
+def parse_ray_address(address: str) -> tuple[str, int]:
+    """host and port of "HOST:PORT" or "ray://HOST:PORT"; BenchError names the bad value."""
+    url = urlsplit(address if "://" in address else f"gcs://{address}")
+    if url.scheme not in ("gcs", "ray") or not url.hostname or url.port is None:
+        raise BenchError(f"--ray {address!r}: expected HOST:PORT (a Ray head's GCS) or ray://HOST:PORT")
+    return url.hostname, url.port
+
+
+def probe_ray(address: str) -> None:
+    """Fail fast and clearly when nothing listens at the address (ray.init would retry for a minute)."""
+    host, port = parse_ray_address(address)
+    try:
+        with socket.create_connection((host, port), timeout=RAY_PROBE_TIMEOUT_S):
+            pass
+    except OSError as exc:
+        raise BenchError(
+            f"--ray {address}: no Ray cluster answers at {host}:{port} "
+            f"({exc.strerror or exc}); start one with `ray start --head` or drop --ray"
+        ) from None
+
+
+def _ray(specs: Sequence[RunSpec], address: str) -> Iterator[RunResult]:
+    import ray
+
+    probe_ray(address)
+    try:
+        ray.init(address=address, logging_level=logging.WARNING, log_to_driver=False)
+    except Exception as exc:
+        raise BenchError(f"--ray {address}: cannot connect: {type(exc).__name__}: {exc}") from None
+    try:
+        remote = ray.remote(num_cpus=1)(execute_run)
+        pending = [remote.remote(s) for s in specs]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(done[0])
+    finally:
+        ray.shutdown()
+
+
+@dataclass(frozen=True, slots=True)
+class BenchOutcome:
+    out_dir: Path
+    metrics: dict[str, Any]
+    results: list[RunResult]
+
+    @property
+    def passed(self) -> bool:
+        return bool(self.metrics["verdict"] == "pass")
+
+
+Progress = Callable[[RunResult], None]
+
+
+def run_scenario(
+    scenario: Scenario,
+    *,
+    mode: str = "lockstep",
+    out_dir: Path,
+    workers: int = 1,
+    ray_address: str | None = None,
+    only: tuple[int, ...] | None = None,
+    command: str = "",
+    on_start: Callable[[int], None] | None = None,
+    on_result: Progress | None = None,
+) -> BenchOutcome:
+    """Run every planned run of the scenario and write out_dir (which must not exist)."""
+    if mode not in MODES:
+        raise BenchError(f"--mode {mode!r}: expected one of {', '.join(MODES)}")
+    if workers < 1:
+        raise BenchError(f"--workers {workers}: must be at least 1")
+    if ray_address is not None:
+        probe_ray(ray_address)
+    out_dir = out_dir.resolve()
+    if out_dir.exists():
+        raise BenchError(f"--out {out_dir}: already exists; a report is never overwritten")
+    staging = out_dir.parent / f".{out_dir.name}.incomplete-{os.getpid()}"
+    if staging.exists():
+        shutil.rmtree(staging)
+    staging.mkdir(parents=True)
+    (staging / INCOMPLETE_MARKER).write_text(
+        "This run of the bench did not finish: its metrics and report are missing or partial.\n",
+        encoding="utf-8",
+    )
+    (staging / "scenario.toml").write_text(scenario.text, encoding="utf-8")
+    specs = plan_runs(scenario, mode, staging, only)
+    if mode == "process":
+        from hil.bench.process_run import assign_ports
+
+        specs = assign_ports(specs)
+    if on_start is not None:
+        on_start(len(specs))
+    t0 = time.perf_counter()
+    if ray_address is not None:
+        source = _ray(specs, ray_address)
+    elif workers > 1 and len(specs) > 1:
+        source = _pool(specs, min(workers, len(specs)))
+    else:
+        source = _serial(specs)
+    results = []
+    for result in source:
+        results.append(result)
+        if on_result is not None:
+            on_result(result)
+    wall = time.perf_counter() - t0
+    metrics = compute_metrics(scenario, mode, results, wall)
+    metrics["command"] = command
+    from hil.bench.report import write_report
+
+    write_report(staging, scenario, metrics, results, command)
+    import json
+
+    (staging / "metrics.json").write_text(json.dumps(metrics, indent=1), encoding="utf-8")
+    (staging / INCOMPLETE_MARKER).unlink()
+    staging.rename(out_dir)
+    return BenchOutcome(out_dir, metrics, results)
+
+
+def check_only(value: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(x) for x in value.split(",") if x.strip())
+    except ValueError:
+        raise ScenarioError(f"--only {value!r}: expected run numbers like 3 or 1,4,7") from None

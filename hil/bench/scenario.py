@@ -1,0 +1,495 @@
+"""Scenario files (`hil/scenarios/*.toml`): one of the paper's experiments or a fault, parsed and validated.
+
+A scenario says what world and sensors to fly in, how many runs from which random starts, which position
+sources to compare, what the core's parameters are, which faults to inject, what each run must show and
+which aggregate thresholds decide the verdict. Every key is listed in `SCENARIO_KEYS` and the dataclasses
+below; an unknown key, a value of the wrong type or a missing world file raises `ScenarioError` naming the
+file and the key path, with "did you mean ...?" for a misspelt name. All problems are reported at once.
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import importlib.resources
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import MISSING, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any, Final
+
+from edge.core.estimation import AltitudeFilterParams, HorizontalFilterParams
+from edge.core.estimation.common import EstimationError
+from edge.core.mission import FixedPointLandingParams
+from edge.core.safety import SafetyParams
+from hil.errors import ConfigError, WorldError
+from hil.sim.sensors import SENSOR_PROFILES
+from hil.sim.world import World, builtin_world, builtin_world_names, load_world
+
+KINDS: Final = ("landing", "localization", "fault")
+VARIANTS: Final = ("fused", "raw")
+MODES: Final = ("lockstep", "process")
+
+
+class ScenarioError(ConfigError):
+    """A scenario file is wrong; the message has one line per problem, each naming the file and key."""
+
+
+def did_you_mean(word: str, choices: Sequence[str]) -> str:
+    close = difflib.get_close_matches(word, list(choices), n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+# ----------------------------------------------------------------------------- the scenario
+@dataclass(frozen=True, slots=True)
+class StartSpec:
+    """Where each run's vehicle starts: uniform in [n_m] x [e_m], on the ground, resampled while closer
+    than `min_target_distance_m` to the mission target or within `obstacle_clearance_m` of an obstacle."""
+
+    n_m: tuple[float, float] = (0.0, 16.0)
+    e_m: tuple[float, float] = (0.0, 16.0)
+    min_target_distance_m: float = 0.0
+    obstacle_clearance_m: float = 3.0
+
+
+@dataclass(frozen=True, slots=True)
+class FaultSpec:
+    """One injected fault: what, when (a truth-based trigger plus a delay) and for how long.
+
+    Triggers are evaluated on the simulator's truth, so they fire at the same point of the flight in
+    lockstep and in process mode: "airborne" (1 m up), "moving" (airborne and faster than 0.5 m/s
+    horizontally), "at_target" (within 0.3 m of the target at the climb height), "descending" (after
+    "at_target", sinking faster than 0.2 m/s), "time" (at `after_s` of sim time).
+    """
+
+    kind: str
+    trigger: str = "at_target"
+    after_s: float = 0.0
+    duration_s: float = 0.0  # 0: until the end of the run (edge_kill has no duration)
+    probability: float = 0.0  # packet_loss, sonar_dropouts
+    latency_s: float = 0.0  # latency (each way)
+    offset_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # gps_glitch
+    value_m: float = 0.0  # sonar_stuck
+
+
+@dataclass(frozen=True, slots=True)
+class ExpectSpec:
+    """One check every run of the scenario must pass (`hil.bench.checks.CHECKS` names them)."""
+
+    check: str
+    params: Mapping[str, float | str]
+    why: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class ThresholdSpec:
+    """An aggregate metric (a dotted path into metrics.json) that must be <= max and/or >= min."""
+
+    metric: str
+    max: float | None = None
+    min: float | None = None
+    why: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class CoreOverrides:
+    """The core's parameters for this scenario: the edge defaults with the file's overrides applied."""
+
+    link_timeout_s: float = 3.0
+    altitude: AltitudeFilterParams = field(default_factory=AltitudeFilterParams)
+    horizontal: HorizontalFilterParams = field(default_factory=HorizontalFilterParams)
+    safety: SafetyParams = field(default_factory=SafetyParams)
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    name: str
+    kind: str
+    path: Path
+    text: str
+    world_ref: str
+    world: World
+    description: str = ""
+    sensor_profile: str = "paper"
+    runs: int = 1
+    seed: int = 0
+    variants: tuple[str, ...] = ("fused",)
+    max_sim_s: float = 150.0
+    tick_hz: float = 50.0
+    speedup: float = 1.0
+    record_every_s: float = 0.1
+    sample_every_s: float = 1.0
+    target_at_start: bool = False
+    start: StartSpec = field(default_factory=StartSpec)
+    mission: FixedPointLandingParams = field(default_factory=FixedPointLandingParams)
+    core: CoreOverrides = field(default_factory=CoreOverrides)
+    faults: tuple[FaultSpec, ...] = ()
+    expect: tuple[ExpectSpec, ...] = ()
+    thresholds: tuple[ThresholdSpec, ...] = ()
+
+    @property
+    def sha256(self) -> str:
+        return hashlib.sha256(self.text.encode()).hexdigest()
+
+    def with_runs(self, runs: int | None, seed: int | None) -> Scenario:
+        """The same scenario with --runs / --seed from the command line."""
+        if runs is not None and runs < 1:
+            raise ScenarioError(f"--runs {runs}: must be at least 1")
+        return replace(
+            self, runs=self.runs if runs is None else runs, seed=self.seed if seed is None else seed
+        )
+
+
+# Every top-level key of a scenario file and what it holds (the README lists these).
+SCENARIO_KEYS: Final[Mapping[str, str]] = {
+    "name": "string; defaults to the file's stem",
+    "description": "string: what the scenario shows and what must happen",
+    "kind": "landing | localization | fault",
+    "world": "built-in world name, or a world .toml path relative to the scenario file",
+    "sensor_profile": "ideal | paper",
+    "runs": "integer >= 1 (--runs overrides)",
+    "seed": "integer (--seed overrides); run i's seed is SeedSequence([seed, i])",
+    "variants": "array of fused | raw: each run is flown once per variant with the same seed",
+    "max_sim_s": "sim seconds after which a run that has not ended is stopped",
+    "tick_hz": "core tick rate",
+    "speedup": "process mode: sim time per wall time of the virtual autopilot",
+    "record_every_s": "truth and estimate samples in the run trace",
+    "sample_every_s": "localization: estimate-minus-truth samples during the hover",
+    "target_at_start": "true: the mission's target is the run's start point (hover where it took off)",
+    "start": "table: StartSpec",
+    "mission": "table: FixedPointLandingParams overrides",
+    "core": "table: link_timeout_s, [core.altitude], [core.horizontal], [core.safety] overrides",
+    "faults": "array of tables: FaultSpec",
+    "expect": "array of tables: check = NAME, its parameters, why",
+    "thresholds": "array of tables: metric, max and/or min, why",
+}
+
+
+# ----------------------------------------------------------------------------- reading
+class _Reader:
+    """Reads one TOML document, collecting every problem with its key path."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+        self.problems: list[str] = []
+
+    def fail(self, where: str, message: str) -> None:
+        self.problems.append(f"{self.source}: {where}: {message}")
+
+    def allow(self, where: str, data: Mapping[str, Any], keys: Sequence[str]) -> None:
+        for key in data:
+            if key not in keys:
+                self.fail(_join(where, key), f"unknown key{did_you_mean(key, keys)}")
+
+    def get(self, where: str, data: Mapping[str, Any], key: str, kind: type, default: Any) -> Any:
+        if key not in data:
+            if default is MISSING:
+                self.fail(_join(where, key), "missing required key")
+            return None if default is MISSING else default
+        return self.coerce(_join(where, key), data[key], kind, default)
+
+    def coerce(self, where: str, value: Any, kind: type, default: Any) -> Any:
+        fallback = None if default is MISSING else default
+        if kind is float:
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+                self.fail(where, f"expected a number, got {value!r} ({type(value).__name__})")
+                return fallback
+            return float(value)
+        if kind is int:
+            if isinstance(value, bool) or not isinstance(value, int):
+                self.fail(where, f"expected an integer, got {value!r} ({type(value).__name__})")
+                return fallback
+            return value
+        if kind is bool:
+            if not isinstance(value, bool):
+                self.fail(where, f"expected true or false, got {value!r} ({type(value).__name__})")
+                return fallback
+            return value
+        if kind is str:
+            if not isinstance(value, str):
+                self.fail(where, f"expected a string, got {value!r} ({type(value).__name__})")
+                return fallback
+            return value
+        raise TypeError(f"no rule for {kind}")
+
+    def pair(self, where: str, value: Any) -> tuple[float, float] | None:
+        if (
+            not isinstance(value, list)
+            or len(value) != 2
+            or any(isinstance(x, bool) or not isinstance(x, int | float) for x in value)
+            or value[0] > value[1]
+        ):
+            self.fail(where, f"expected [low, high] with low <= high, got {value!r}")
+            return None
+        return (float(value[0]), float(value[1]))
+
+    def vec3(self, where: str, value: Any) -> tuple[float, float, float] | None:
+        if (
+            not isinstance(value, list)
+            or len(value) != 3
+            or any(isinstance(x, bool) or not isinstance(x, int | float) for x in value)
+        ):
+            self.fail(where, f"expected an array of 3 numbers, got {value!r}")
+            return None
+        return (float(value[0]), float(value[1]), float(value[2]))
+
+    def table(self, where: str, data: Mapping[str, Any], key: str) -> Mapping[str, Any]:
+        value = data.get(key, {})
+        if not isinstance(value, dict):
+            self.fail(_join(where, key), f"expected a table, got {value!r} ({type(value).__name__})")
+            return {}
+        return value
+
+    def tables(self, data: Mapping[str, Any], key: str) -> list[Mapping[str, Any]]:
+        value = data.get(key, [])
+        if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+            self.fail(key, f"expected an array of tables ([[{key}]]), got {value!r}")
+            return []
+        return value
+
+    def params(self, where: str, data: Mapping[str, Any], cls: type[Any]) -> Any:
+        """cls built from the defaults and the table's overrides; keys and types from cls's fields."""
+        names = [f.name for f in fields(cls)]
+        self.allow(where, data, names)
+        defaults = cls()
+        kwargs: dict[str, Any] = {}
+        for f in fields(cls):
+            if f.name not in data:
+                continue
+            default = getattr(defaults, f.name)
+            value = self.coerce(_join(where, f.name), data[f.name], type(default), default)
+            if value is not None:
+                kwargs[f.name] = value
+        try:
+            return cls(**kwargs)
+        except (EstimationError, ValueError, ConfigError) as exc:
+            self.fail(where, str(exc))
+            return defaults
+
+
+def _join(where: str, key: str) -> str:
+    return f"{where}.{key}" if where else key
+
+
+_FAULT_KEYS: Final = tuple(f.name for f in fields(FaultSpec))
+
+
+def parse_scenario(data: Mapping[str, Any], path: Path, text: str) -> Scenario:
+    """Validate a parsed scenario document; every problem raises one ScenarioError listing them all."""
+    r = _Reader(str(path))
+    r.allow("", data, list(SCENARIO_KEYS))
+    name = r.get("", data, "name", str, path.stem)
+    kind = r.get("", data, "kind", str, MISSING)
+    if kind is not None and kind not in KINDS:
+        r.fail("kind", f"unknown kind {kind!r}{did_you_mean(kind, KINDS)}; known: {', '.join(KINDS)}")
+    world_ref = r.get("", data, "world", str, "arena")
+    world = _world(r, path, world_ref)
+    profile = r.get("", data, "sensor_profile", str, "paper")
+    if profile not in SENSOR_PROFILES:
+        r.fail(
+            "sensor_profile",
+            f"unknown sensor profile {profile!r}{did_you_mean(profile, list(SENSOR_PROFILES))}; "
+            f"known: {', '.join(sorted(SENSOR_PROFILES))}",
+        )
+    runs = r.get("", data, "runs", int, 1)
+    if runs is not None and runs < 1:
+        r.fail("runs", f"expected at least 1, got {runs}")
+    variants_raw = data.get("variants", ["fused"])
+    variants: tuple[str, ...] = ("fused",)
+    if not isinstance(variants_raw, list) or not variants_raw:
+        r.fail("variants", f"expected a non-empty array of 'fused' / 'raw', got {variants_raw!r}")
+    else:
+        for i, v in enumerate(variants_raw):
+            if v not in VARIANTS:
+                r.fail(f"variants[{i}]", f"unknown variant {v!r}{did_you_mean(str(v), VARIANTS)}")
+        variants = tuple(str(v) for v in variants_raw)
+    positive = {}
+    for key, default in (
+        ("max_sim_s", 150.0),
+        ("tick_hz", 50.0),
+        ("speedup", 1.0),
+        ("record_every_s", 0.1),
+        ("sample_every_s", 1.0),
+    ):
+        value = r.get("", data, key, float, default)
+        if value is not None and value <= 0:
+            r.fail(key, f"expected a value > 0, got {value}")
+        positive[key] = default if value is None else value
+    start = _start(r, r.table("", data, "start"))
+    mission = r.params("mission", r.table("", data, "mission"), FixedPointLandingParams)
+    core = _core(r, r.table("", data, "core"))
+    faults = tuple(_fault(r, f"faults[{i}]", t) for i, t in enumerate(r.tables(data, "faults")))
+    expect = tuple(_expect(r, f"expect[{i}]", t) for i, t in enumerate(r.tables(data, "expect")))
+    thresholds = tuple(
+        _threshold(r, f"thresholds[{i}]", t) for i, t in enumerate(r.tables(data, "thresholds"))
+    )
+    if r.problems or world is None:
+        raise ScenarioError("\n".join(r.problems))
+    return Scenario(
+        name=name,
+        kind=kind,
+        path=path,
+        text=text,
+        world_ref=world_ref,
+        world=world,
+        description=r.get("", data, "description", str, ""),
+        sensor_profile=profile,
+        runs=runs,
+        seed=r.get("", data, "seed", int, 0),
+        variants=variants,
+        max_sim_s=positive["max_sim_s"],
+        tick_hz=positive["tick_hz"],
+        speedup=positive["speedup"],
+        record_every_s=positive["record_every_s"],
+        sample_every_s=positive["sample_every_s"],
+        target_at_start=r.get("", data, "target_at_start", bool, False),
+        start=start,
+        mission=mission,
+        core=core,
+        faults=faults,
+        expect=expect,
+        thresholds=thresholds,
+    )
+
+
+def _world(r: _Reader, path: Path, ref: str | None) -> World | None:
+    if ref is None:
+        return None
+    try:
+        if ref.endswith(".toml") or "/" in ref:
+            world_path = Path(ref) if Path(ref).is_absolute() else path.parent / ref
+            if not world_path.is_file():
+                r.fail("world", f"world file {str(world_path)!r} does not exist")
+                return None
+            return load_world(world_path)
+        if ref not in builtin_world_names():
+            r.fail(
+                "world",
+                f"no built-in world {ref!r}{did_you_mean(ref, builtin_world_names())}; "
+                f"built-in: {', '.join(builtin_world_names())}; or give a .toml path",
+            )
+            return None
+        return builtin_world(ref)
+    except WorldError as exc:
+        r.fail("world", str(exc))
+        return None
+
+
+def _start(r: _Reader, t: Mapping[str, Any]) -> StartSpec:
+    keys = [f.name for f in fields(StartSpec)]
+    r.allow("start", t, keys)
+    d = StartSpec()
+    n = r.pair("start.n_m", t["n_m"]) if "n_m" in t else d.n_m
+    e = r.pair("start.e_m", t["e_m"]) if "e_m" in t else d.e_m
+    dist = r.get("start", t, "min_target_distance_m", float, d.min_target_distance_m)
+    clear = r.get("start", t, "obstacle_clearance_m", float, d.obstacle_clearance_m)
+    return StartSpec(n or d.n_m, e or d.e_m, dist or 0.0, d.obstacle_clearance_m if clear is None else clear)
+
+
+def _core(r: _Reader, t: Mapping[str, Any]) -> CoreOverrides:
+    r.allow("core", t, ["link_timeout_s", "altitude", "horizontal", "safety"])
+    d = CoreOverrides()
+    timeout = r.get("core", t, "link_timeout_s", float, d.link_timeout_s)
+    return CoreOverrides(
+        link_timeout_s=d.link_timeout_s if timeout is None else timeout,
+        altitude=r.params("core.altitude", r.table("core", t, "altitude"), AltitudeFilterParams),
+        horizontal=r.params("core.horizontal", r.table("core", t, "horizontal"), HorizontalFilterParams),
+        safety=r.params("core.safety", r.table("core", t, "safety"), SafetyParams),
+    )
+
+
+def _fault(r: _Reader, where: str, t: Mapping[str, Any]) -> FaultSpec:
+    # Imported here: faults.py imports this module for FaultSpec.
+    from hil.bench.faults import FAULT_KINDS, TRIGGERS
+
+    r.allow(where, t, _FAULT_KEYS)
+    d = FaultSpec(kind="")
+    kind = r.get(where, t, "kind", str, MISSING) or ""
+    if kind and kind not in FAULT_KINDS:
+        r.fail(
+            f"{where}.kind",
+            f"unknown fault {kind!r}{did_you_mean(kind, list(FAULT_KINDS))}; known: {', '.join(FAULT_KINDS)}",
+        )
+    trigger = r.get(where, t, "trigger", str, d.trigger) or d.trigger
+    if trigger not in TRIGGERS:
+        r.fail(f"{where}.trigger", f"unknown trigger {trigger!r}{did_you_mean(trigger, TRIGGERS)}")
+    values: dict[str, Any] = {}
+    for key in ("after_s", "duration_s", "probability", "latency_s", "value_m"):
+        value = r.get(where, t, key, float, getattr(d, key))
+        if value is not None and value < 0:
+            r.fail(f"{where}.{key}", f"expected a value >= 0, got {value}")
+        values[key] = getattr(d, key) if value is None else value
+    if values["probability"] > 1.0:
+        r.fail(f"{where}.probability", f"expected a probability in [0, 1], got {values['probability']}")
+    offset = r.vec3(f"{where}.offset_ned_m", t["offset_ned_m"]) if "offset_ned_m" in t else d.offset_ned_m
+    spec = FaultSpec(kind=kind, trigger=trigger, offset_ned_m=offset or d.offset_ned_m, **values)
+    if kind in FAULT_KINDS:
+        for problem in FAULT_KINDS[kind].validate(spec):
+            r.fail(where, problem)
+    return spec
+
+
+def _expect(r: _Reader, where: str, t: Mapping[str, Any]) -> ExpectSpec:
+    from hil.bench.checks import CHECKS
+
+    name = r.get(where, t, "check", str, MISSING) or ""
+    if name and name not in CHECKS:
+        r.fail(f"{where}.check", f"unknown check {name!r}{did_you_mean(name, list(CHECKS))}")
+        return ExpectSpec(name, {})
+    why = r.get(where, t, "why", str, "") or ""
+    params: dict[str, float | str] = {}
+    if name:
+        spec = CHECKS[name].params
+        r.allow(where, t, ["check", "why", *spec])
+        for key, default in spec.items():
+            value = r.get(where, t, key, type(default), default)
+            params[key] = default if value is None else value
+    return ExpectSpec(name, params, why)
+
+
+def _threshold(r: _Reader, where: str, t: Mapping[str, Any]) -> ThresholdSpec:
+    r.allow(where, t, ["metric", "max", "min", "why"])
+    metric = r.get(where, t, "metric", str, MISSING) or ""
+    hi = r.get(where, t, "max", float, None)
+    lo = r.get(where, t, "min", float, None)
+    if hi is None and lo is None and "max" not in t and "min" not in t:
+        r.fail(where, "needs max, min or both")
+    return ThresholdSpec(metric, hi, lo, r.get(where, t, "why", str, "") or "")
+
+
+# ----------------------------------------------------------------------------- files
+def builtin_scenario_names() -> list[str]:
+    folder = importlib.resources.files("hil.scenarios")
+    return sorted(p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def scenario_path(ref: str) -> Path:
+    """A scenario named on the command line: a .toml path, or the name of a shipped scenario."""
+    if ref.endswith(".toml") or "/" in ref:
+        return Path(ref)
+    names = builtin_scenario_names()
+    if ref not in names:
+        raise ScenarioError(
+            f"no scenario {ref!r}{did_you_mean(ref, names)}; known: {', '.join(names)} (or give a .toml path)"
+        )
+    return Path(str(importlib.resources.files("hil.scenarios").joinpath(f"{ref}.toml")))
+
+
+def load_scenario(ref: str | Path) -> Scenario:
+    """Read and validate a scenario by name or path; ScenarioError names the file and every bad key."""
+    path = scenario_path(str(ref))
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: no such scenario file") from None
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read scenario file: {exc.strerror}") from None
+    try:
+        text = raw.decode("utf-8")
+        data = tomllib.loads(text)
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: not UTF-8 text: {exc.reason} at byte {exc.start}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    return parse_scenario(data, path, text)
