@@ -53,6 +53,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=0,
         help="shift every port of the layout by this much (tests, 2 benches)",
     )
+    ap.add_argument(
+        "--can",
+        default=None,
+        metavar="INTERFACE:CHANNEL",
+        help="also publish vehicle 1's sonar as a DroneCAN rangefinder on this python-can bus "
+        "(e.g. udp_multicast:239.74.163.2)",
+    )
     ap.add_argument("--spacing", type=float, default=3.0, help="metres between vehicles' start points")
     _add_vehicle_args(ap)
 
@@ -117,7 +124,20 @@ def _cmd_autopilot(args: argparse.Namespace) -> int:
         )
         for i in range(1, args.count + 1)
     ]
-    bench = LockstepWorld(world, configs)
+    buses = {}
+    if args.can:
+        from edge.links.can_link import CanLinkError, open_bus
+
+        interface, _, channel = args.can.partition(":")
+        if not channel:
+            raise ConfigError(
+                f"--can {args.can!r}: expected INTERFACE:CHANNEL, e.g. udp_multicast:239.74.163.2"
+            )
+        try:
+            buses[1] = open_bus(interface, channel)
+        except CanLinkError as exc:
+            raise ConfigError(f"--can: {exc}") from None
+    bench = LockstepWorld(world, configs, can_buses=buses)
     off = args.port_offset
     lay = PortLayout(14580 + off, 14540 + off, 18570 + off, 14550 + off)
     server = RealtimeServer(
@@ -148,6 +168,8 @@ def _cmd_autopilot(args: argparse.Namespace) -> int:
         server.run(duration_s=args.duration, should_stop=lambda: stop["now"])
     finally:
         server.close()
+        for bus in buses.values():
+            bus.shutdown()
     log.info("stopped at sim t=%.1f s, worst lag behind real time %.3f s", bench.t_s, server.max_lag_s)
     return EXIT_OK
 

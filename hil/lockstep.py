@@ -7,7 +7,9 @@ which is what makes a run repeatable: the same inputs at the same sim times give
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
+
+import can
 
 from edge.links.memory import MemoryPipe, PipeEnd
 from hil.errors import ConfigError
@@ -18,13 +20,20 @@ from hil.sim.world import World
 class LockstepWorld:
     """Vehicles in one world, one clock. Vehicle i is addressed by its sysid."""
 
-    def __init__(self, world: World, configs: Iterable[VehicleConfig]) -> None:
+    def __init__(
+        self,
+        world: World,
+        configs: Iterable[VehicleConfig],
+        *,
+        can_buses: Mapping[int, can.BusABC] | None = None,
+    ) -> None:
         self.world = world
         self.vehicles: dict[int, VirtualVehicle] = {}
         for cfg in configs:
             if cfg.sysid in self.vehicles:
                 raise ConfigError(f"two vehicles with sysid {cfg.sysid}: sysids must be unique")
-            self.vehicles[cfg.sysid] = VirtualVehicle(world, cfg)
+            bus = (can_buses or {}).get(cfg.sysid)
+            self.vehicles[cfg.sysid] = VirtualVehicle(world, cfg, can_bus=bus)
         if not self.vehicles:
             raise ConfigError("a lockstep world needs at least one vehicle")
         dts = {v.physics.dt_s for v in self.vehicles.values()}

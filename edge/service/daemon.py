@@ -29,13 +29,14 @@ import contextlib
 import logging
 import signal
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Final, Protocol
 
 from edge.core.commands import CommandOutcome, CommandTracker
 from edge.core.pipeline import Core, TickOutput
 from edge.core.types import Command, CommandAck, CommandKind, CoreInput, StatusText, VehicleStatus
+from edge.links.can_link import CanLinkError, DroneCanLink, open_bus
 from edge.links.mavlink_endpoint import MAV_CMD_FOR, MavlinkEndpoint
 from edge.links.signing import SigningKeyError, load_signing_key, signing_timestamp
 from edge.links.transport import Transport, TransportError, create_transport
@@ -106,6 +107,7 @@ class EdgeDaemon:
         notifier: SystemdNotifier | None = None,
         flight_log: Callable[[EdgeConfig], FlightLogSink] | None = None,
         install_signal_handlers: bool = False,
+        can: DroneCanLink | None = None,
     ) -> None:
         self.config = config
         self.clock = clock
@@ -132,6 +134,13 @@ class EdgeDaemon:
             self.endpoint.mav.signing.timestamp = signing_timestamp(wall_clock_ns() / NS)
         self.endpoint.mav.set_callback(self._on_packet)
         self.core: CoreLike = core or Core(config.core_config(), config.mission.build())
+        self.can: DroneCanLink | None = can
+        if self.can is None and config.can is not None:
+            try:
+                bus = open_bus(config.can.interface, config.can.channel, config.can.bitrate)
+            except CanLinkError as exc:
+                raise DaemonError(f"can: {exc}") from None
+            self.can = DroneCanLink(bus, clock_ns=clock)
         self.notifier = notifier or SystemdNotifier()
         self._open_log = flight_log or (lambda c: start_flight_log(c, wall_clock_ns=wall_clock_ns))
         self.flight_log: FlightLogSink | None = None
@@ -194,6 +203,8 @@ class EdgeDaemon:
             return self._exit_code
         finally:
             self.transport.close()
+            if self.can is not None:
+                self.can.close()
             if self.flight_log is not None:
                 self.flight_log.close()
                 log.info("flight log closed: %s", self.flight_log.path)
@@ -227,6 +238,9 @@ class EdgeDaemon:
                 self._receive(data, source, self.clock())
                 if self._core_failed:
                     return
+            self._poll_can()
+            if self._core_failed:
+                return
             now = self.clock()
             # A clock that jumped back is met by re-arming the schedules from now, never by waiting it out.
             if now >= next_hb or next_hb - now > self._hb_ns:
@@ -264,6 +278,14 @@ class EdgeDaemon:
             if self.stats.endpoint_errors == 1:
                 log.exception("datagram from %s could not be decoded (further ones are counted)", source)
             return
+        self._deliver(inputs, source)
+
+    def _poll_can(self) -> None:
+        """Take what the DroneCAN rangefinder (and GNSS) put on the bus since the last look."""
+        if self.can is not None:
+            self._deliver(self.can.poll(0.0), "can")
+
+    def _deliver(self, inputs: Sequence[CoreInput], source: str) -> None:
         for x in inputs:
             if isinstance(x, VehicleStatus):
                 self._on_status(x, source)

@@ -10,6 +10,7 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
+import can
 import numpy as np
 import pymap3d
 
@@ -18,9 +19,10 @@ from hil.mavlink.geodesy import LocalOrigin
 from hil.mavlink.params import ParameterStore
 from hil.mavlink.server import MavlinkServer
 from hil.sim.autopilot import Autopilot
+from hil.sim.dronecan_range import DroneCanRangefinder
 from hil.sim.nav import NAV_IDEAL, NAV_PAPER, NavFilter
 from hil.sim.physics import MAX_DT_S, F450Physics
-from hil.sim.samples import PositionFix
+from hil.sim.samples import PositionFix, RangeSample
 from hil.sim.sensors import SensorSuite, sensor_profile
 from hil.sim.state import CrashReport, Vec3, VehicleTruth
 from hil.sim.world import GustGenerator, World
@@ -51,7 +53,9 @@ class VehicleConfig:
 class VirtualVehicle:
     """Physics + sensors + autopilot + MAVLink server, stepped together."""
 
-    def __init__(self, world: World, config: VehicleConfig | None = None) -> None:
+    def __init__(
+        self, world: World, config: VehicleConfig | None = None, *, can_bus: can.BusABC | None = None
+    ) -> None:
         cfg = config or VehicleConfig()
         self.config = cfg
         self.world = world
@@ -97,6 +101,8 @@ class VirtualVehicle:
             origin=LocalOrigin(world.origin_lat_deg, world.origin_lon_deg, world.origin_alt_msl_m),
         )
         self.crash: CrashReport | None = None
+        # The downward sonar is also a DroneCAN node when the vehicle has a CAN bus (the CAN path).
+        self.can_rangefinder = DroneCanRangefinder(can_bus, node_id=42) if can_bus is not None else None
 
     @property
     def t_s(self) -> float:
@@ -125,7 +131,11 @@ class VirtualVehicle:
         for sample in self.sensors.step(truth):
             if isinstance(sample, PositionFix):
                 self.autopilot.on_position_fix(sample)
+            elif isinstance(sample, RangeSample) and self.can_rangefinder is not None:
+                self.can_rangefinder.publish(sample)
             self.server.publish(sample)
+        if self.can_rangefinder is not None:
+            self.can_rangefinder.tick(truth.t_s)
         self.server.tick(truth.t_s)
         return truth
 
