@@ -160,9 +160,66 @@ def bench_control_tick(quick: bool) -> list[Row]:
     ]
 
 
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process, from /proc (Linux)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def bench_live_daemon(quick: bool) -> list[Row]:
+    """`edge run` against `hil autopilot` on real UDP ports in real time: the daemon process's CPU share
+    while it flies the landing (50 Hz ticks, MAVLink I/O, flight log), next to the autopilot's."""
+    import subprocess
+    import sys
+    import tempfile
+
+    off = 7000
+    window_s = 10.0 if quick else 20.0
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = Path(tmp) / "edge.toml"
+        text = (Path(__file__).resolve().parents[1] / "firmware_configs" / "edge" / "bench.toml").read_text()
+        text = text.replace("udpin://0.0.0.0:14540", f"udpin://127.0.0.1:{14540 + off}")
+        text = "\n".join(
+            f'directory = "{tmp}/flights"' if line.startswith("directory") else line
+            for line in text.splitlines()
+        )
+        cfg.write_text(text)
+        ap = subprocess.Popen(
+            [sys.executable, "-m", "hil.cli", "autopilot", "--port-offset", str(off), "--profile", "paper"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        edge = subprocess.Popen(
+            [sys.executable, "-m", "edge.cli", "run", "--config", str(cfg)],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        try:
+            time.sleep(5.0)  # start-up, discovery and takeoff: not the steady state
+            e0, a0, t0 = _cpu_s(edge.pid), _cpu_s(ap.pid), time.monotonic()
+            time.sleep(window_s)
+            e1, a1, t1 = _cpu_s(edge.pid), _cpu_s(ap.pid), time.monotonic()
+        finally:
+            for p in (edge, ap):
+                p.terminate()
+            for p in (edge, ap):
+                p.wait(20)
+    wall = t1 - t0
+    return [
+        Row(
+            f"edge daemon process CPU share in flight (real time, {wall:.0f} s window, paper sensors)",
+            f"{100 * (e1 - e0) / wall:.1f} % of one core",
+            f"the virtual autopilot process in the same window: {100 * (a1 - a0) / wall:.1f} %; "
+            "MAVProxy idles at about 10 % of a Raspberry Pi 3 core",
+            "< 10 % of one core",
+        )
+    ]
+
+
 SUITES: dict[str, Callable[[bool], list[Row]]] = {
     "simulation": bench_simulation,
     "control tick": bench_control_tick,
+    "live daemon": bench_live_daemon,
 }
 
 
