@@ -1,8 +1,9 @@
-"""The `hil` command: virtual autopilots, the demo flight, and (later) scenarios, replay and training."""
+"""The `hil` command: virtual autopilots, the demo flight, scenarios, replay, and training."""
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
 import signal
 import sys
@@ -17,6 +18,8 @@ if TYPE_CHECKING:
     from hil.sim.world import World
 
 log = logging.getLogger("hil")
+
+COMMAND_GROUPS = ("hil.bench.cli", "hil.learn.detector.cli", "hil.learn.nav.cli")
 
 EXIT_OK = 0
 EXIT_FAIL = 1
@@ -65,6 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="fly a short landing mission on the lockstep bench and report it")
     _add_vehicle_args(demo)
+    # Command groups that live with their code; each adds its sub-commands and sets `func`.
+    for module in COMMAND_GROUPS:
+        importlib.import_module(module).register(sub)
     return parser
 
 
@@ -83,6 +89,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             from hil.demo import run_demo
 
             return run_demo(world=args.world, profile=args.profile, seed=args.seed, params=args.params)
+        if hasattr(args, "func"):
+            return int(args.func(args))
     except HilError as exc:
         print(f"hil: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -26,6 +26,7 @@ DEFAULT_OUT_ROOT: Final = Path("runs") / "bench"
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add `bench list` and `bench run` to a parser's subcommands; the handler is args.bench_handler."""
     bench = subparsers.add_parser("bench", help="run the paper's experiments and the fault scenarios")
+    bench.set_defaults(func=run_command)
     sub = bench.add_subparsers(dest="bench_command", required=True)
     ls = sub.add_parser("list", help="list the shipped scenarios")
     ls.set_defaults(bench_handler=cmd_list)
