@@ -15,6 +15,7 @@ import math
 import random
 import subprocess
 import time
+import warnings
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -265,7 +266,8 @@ def train(args: TrainArgs) -> Path:
         from tqdm import tqdm
 
         bar = tqdm(total=total, initial=step, desc=run_dir.name, unit="batch")
-    lf = _cosine(args.lrf, total)
+    # The schedule spans the full epochs: max_batches only stops early, so a stopped run resumes exactly.
+    lf = _cosine(args.lrf, args.epochs * batches_per_epoch)
     aug = Augment()
     epoch = start_epoch
     t_start = time.monotonic()
@@ -376,10 +378,13 @@ def _write_curves(run_dir: Path, curves: list[dict[str, float]]) -> None:
         w.writeheader()
         w.writerows(curves)
     try:
-        import matplotlib
+        with warnings.catch_warnings():
+            # matplotlib's font set-up trips pyparsing deprecation warnings: not ours to fix.
+            warnings.simplefilter("ignore", DeprecationWarning)
+            import matplotlib
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+            matplotlib.use("Agg")
+            import matplotlib.pyplot as plt
     except ImportError:
         return
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))

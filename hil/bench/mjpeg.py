@@ -1,0 +1,185 @@
+"""Virtual cameras served as MJPEG over HTTP (multipart/x-mixed-replace), the way many IP cameras stream.
+
+`MjpegServer(port)` serves `/stream.mjpg` (every published frame, as JPEG parts) and `/snapshot.jpg` (the
+latest frame) on 127.0.0.1. The daemon reads it exactly like a real camera:
+`cv2.VideoCapture("http://127.0.0.1:PORT/stream.mjpg")` (OpenCV's FFMPEG backend, mpjpeg demuxer). A
+stream is stalled by just not publishing; `drop_clients()` cuts every connection, as a camera reboot does.
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import threading
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from hil.errors import ConfigError
+
+log = logging.getLogger(__name__)
+BOUNDARY = "hilframe"
+
+
+class _Handler(BaseHTTPRequestHandler):
+    server: _Server
+
+    def log_message(self, format: str, *args: Any) -> None:
+        log.debug("mjpeg %s: " + format, self.address_string(), *args)
+
+    def do_GET(self) -> None:
+        hub = self.server.hub
+        path = self.path.split("?", 1)[0]
+        if path == "/snapshot.jpg":
+            jpeg, _ = hub.latest()
+            if jpeg is None:
+                self.send_error(503, "no frame yet")
+                return
+            self._headers("image/jpeg", len(jpeg))
+            self.wfile.write(jpeg)
+            return
+        if path != "/stream.mjpg":
+            self.send_error(404, "try /stream.mjpg or /snapshot.jpg")
+            return
+        self.send_response(200)
+        self.send_header("Content-Type", f"multipart/x-mixed-replace; boundary={BOUNDARY}")
+        self.send_header("Cache-Control", "no-cache, private")
+        self.send_header("Pragma", "no-cache")
+        self.end_headers()
+        hub.register(self.connection)
+        seq = -1
+        try:
+            while not hub.closed:
+                jpeg, seq = hub.wait_newer(seq, timeout_s=0.5)
+                if jpeg is None:
+                    continue
+                head = f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n\r\n"
+                self.wfile.write(head.encode())
+                self.wfile.write(jpeg)
+                self.wfile.write(b"\r\n")
+                self.wfile.flush()
+        except (BrokenPipeError, ConnectionResetError, OSError):
+            return  # the client went away, or drop_clients() cut it
+        finally:
+            hub.unregister(self.connection)
+
+    def _headers(self, ctype: str, length: int) -> None:
+        self.send_response(200)
+        self.send_header("Content-Type", ctype)
+        self.send_header("Content-Length", str(length))
+        self.end_headers()
+
+
+class _Hub:
+    """The latest JPEG and a condition the stream handlers wait on."""
+
+    def __init__(self) -> None:
+        self.cond = threading.Condition()
+        self.jpeg: bytes | None = None
+        self.seq = 0
+        self.closed = False
+        self.conns: set[socket.socket] = set()
+
+    def publish(self, jpeg: bytes) -> None:
+        with self.cond:
+            self.jpeg = jpeg
+            self.seq += 1
+            self.cond.notify_all()
+
+    def latest(self) -> tuple[bytes | None, int]:
+        with self.cond:
+            return self.jpeg, self.seq
+
+    def wait_newer(self, seq: int, timeout_s: float) -> tuple[bytes | None, int]:
+        with self.cond:
+            if self.seq == seq or self.jpeg is None:
+                self.cond.wait(timeout_s)
+            if self.seq == seq or self.jpeg is None:
+                return None, seq
+            return self.jpeg, self.seq
+
+    def register(self, conn: socket.socket) -> None:
+        with self.cond:
+            self.conns.add(conn)
+
+    def unregister(self, conn: socket.socket) -> None:
+        with self.cond:
+            self.conns.discard(conn)
+
+
+class _Server(ThreadingHTTPServer):
+    daemon_threads = True
+    allow_reuse_address = True
+    hub: _Hub
+
+
+class MjpegServer:
+    """One virtual camera's MJPEG stream on 127.0.0.1:port (port 0 picks a free one)."""
+
+    def __init__(self, port: int = 0, host: str = "127.0.0.1", jpeg_quality: int = 85) -> None:
+        if not 0 <= port <= 65535:
+            raise ConfigError(f"mjpeg port {port}: expected 0..65535")
+        if not 1 <= jpeg_quality <= 100:
+            raise ConfigError(f"mjpeg jpeg_quality {jpeg_quality}: expected 1..100")
+        try:
+            self._server = _Server((host, port), _Handler)
+        except OSError as exc:
+            raise ConfigError(f"mjpeg {host}:{port}: cannot listen ({exc.strerror})") from None
+        self._server.hub = _Hub()
+        self.quality = jpeg_quality
+        self._thread = threading.Thread(target=self._server.serve_forever, name=f"mjpeg-{port}", daemon=True)
+        self._thread.start()
+
+    @property
+    def port(self) -> int:
+        return int(self._server.server_address[1])
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}/stream.mjpg"
+
+    @property
+    def clients(self) -> int:
+        hub = self._server.hub
+        with hub.cond:
+            return len(hub.conns)
+
+    def publish(self, frame_bgr: NDArray[np.uint8]) -> None:
+        """Encode a BGR frame and hand it to every connected client."""
+        ok, buf = cv2.imencode(".jpg", frame_bgr, [cv2.IMWRITE_JPEG_QUALITY, self.quality])
+        if not ok:
+            raise ConfigError(f"mjpeg: cannot encode a frame of shape {frame_bgr.shape}")
+        self._server.hub.publish(buf.tobytes())
+
+    def drop_clients(self) -> None:
+        """Cut every open stream (a camera reboot, a cable pulled); new connections are still accepted."""
+        hub = self._server.hub
+        with hub.cond:
+            conns = list(hub.conns)
+        for c in conns:
+            try:
+                c.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                continue
+
+    def close(self) -> None:
+        """Stop serving and cut clients (idempotent)."""
+        hub = self._server.hub
+        if hub.closed:
+            return
+        hub.closed = True
+        with hub.cond:
+            hub.cond.notify_all()
+        self.drop_clients()
+        self._server.shutdown()
+        self._server.server_close()
+        self._thread.join(5.0)
+
+    def __enter__(self) -> MjpegServer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,84 @@
+"""Dataset writing: YOLO txt matching the COCO json, which pycocotools reads; renders repeat by seed."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pycocotools.coco import COCO
+
+from hil.errors import ConfigError
+from hil.learn.detector.dataset import SPLITS, SplitSpec, render_sample, split_with_count, write_dataset
+from hil.sim.camera import CLASS_NAMES
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("data")
+    write_dataset(root, [split_with_count("train", 6), split_with_count("test", 3)])
+    return root
+
+
+def test_each_image_has_a_yolo_label_file_matching_its_coco_annotations(tiny_dataset: Path):
+    with contextlib.redirect_stdout(io.StringIO()):
+        coco = COCO(str(tiny_dataset / "annotations" / "train.json"))
+    assert [c["name"] for c in coco.loadCats(coco.getCatIds())] == list(CLASS_NAMES)
+    assert len(coco.getImgIds()) == 6
+    total = 0
+    for img in coco.loadImgs(coco.getImgIds()):
+        stem = Path(img["file_name"]).stem
+        assert (tiny_dataset / "images" / img["file_name"]).is_file()
+        rows = [
+            r.split() for r in (tiny_dataset / "labels" / "train" / f"{stem}.txt").read_text().splitlines()
+        ]
+        anns = coco.loadAnns(coco.getAnnIds(imgIds=img["id"]))
+        assert len(rows) == len(anns)
+        for r, a in zip(rows, anns, strict=True):
+            x, y, w, h = a["bbox"]
+            cls, cx, cy, nw, nh = int(r[0]), *map(float, r[1:])
+            assert cls == a["category_id"] - 1
+            assert cx * img["width"] == pytest.approx(x + w / 2, abs=0.01)
+            assert cy * img["height"] == pytest.approx(y + h / 2, abs=0.01)
+            assert nw * img["width"] == pytest.approx(w, abs=0.01)
+            assert nh * img["height"] == pytest.approx(h, abs=0.01)
+            assert 0 <= a["occlusion"] <= 0.75
+        total += len(anns)
+    assert total > 0
+    summary = json.loads((tiny_dataset / "dataset.json").read_text())
+    assert summary["classes"] == list(CLASS_NAMES)
+    assert summary["splits"]["train"]["objects"] == total
+
+
+def test_the_same_split_and_index_render_the_same_image_and_another_split_does_not():
+    a = render_sample(SPLITS["train"], 3)
+    b = render_sample(SPLITS["train"], 3)
+    c = render_sample(SPLITS["test"], 3)
+    assert np.array_equal(a.image_bgr, b.image_bgr)
+    assert a.boxes == b.boxes
+    assert a.image_bgr.shape != c.image_bgr.shape or not np.array_equal(a.image_bgr, c.image_bgr)
+
+
+def test_the_hard_split_has_smaller_objects_and_more_of_them_than_train():
+    def stats(spec: SplitSpec) -> tuple[float, float]:
+        sides, counts = [], []
+        for i in range(6):
+            s = render_sample(spec, i)
+            counts.append(len(s.boxes))
+            sides += [
+                min(b.box_xyxy_px[2] - b.box_xyxy_px[0], b.box_xyxy_px[3] - b.box_xyxy_px[1]) for b in s.boxes
+            ]
+        return float(np.median(sides)), float(np.mean(counts))
+
+    hard_side, hard_count = stats(SPLITS["hard"])
+    train_side, train_count = stats(SPLITS["train"])
+    assert hard_side < train_side
+    assert hard_count > train_count
+
+
+def test_an_unknown_split_name_lists_the_known_ones():
+    with pytest.raises(ConfigError, match="train, test, hard"):
+        split_with_count("validation", 3)
