@@ -66,6 +66,8 @@ class Args:
     """Replay window trained steps."""
     updates_per_step: int = 2
     """Gradient steps per vector step of all workers."""
+    replay_size: int = 300_000
+    """Replay capacity in transitions over all workers (the whole run up to 300,000 steps is kept)."""
     learning_starts: int = 2_000
     """Env steps collected before the first gradient step."""
     init_alpha: float = 0.1
@@ -100,7 +102,7 @@ def main(args: Args) -> Path:
     hp = SacHyper(args.lr, args.gamma, args.tau, args.hidden, args.head, -float(ACT_DIM), args.init_alpha)
     agent = ContinuousSac(INPUT_DIM, ACT_DIM, hp)
     learners = {"agent": agent}
-    capacity = math.ceil(args.steps / args.workers) + args.burn_in + args.train_len + 1
+    capacity = math.ceil(args.replay_size / args.workers) + args.burn_in + args.train_len + 1
     replay = SequenceReplay(
         args.workers,
         capacity,
@@ -127,7 +129,7 @@ def main(args: Args) -> Path:
             state["next_eval"],
             state["wall_s"],
         )
-        run.truncate_curves(env_steps - 1)
+        run.truncate_curves(env_steps)
 
     def checkpoint() -> None:
         tensors, opt_meta = learners_checkpoint(learners)

@@ -65,6 +65,8 @@ class Args:
     """Stacked inputs: the recurrent window's burn_in + train_len."""
     updates_per_step: int = 2
     """Gradient steps per vector step of all workers."""
+    replay_size: int = 300_000
+    """Replay capacity in transitions (as the recurrent learners')."""
     learning_starts: int = 2_000
     """Env steps before the first gradient step."""
     init_alpha: float = 0.1
@@ -107,6 +109,7 @@ class StackedNavVecEnv(VecEnv):
     def __init__(self, env: VecNavEnv, history: int) -> None:
         self.env = env
         self.history = history
+        self.render_mode: str | None = None  # SB3 asks every env for it; this one does not render
         space = gym.spaces.Box(-1.0, 1.0, shape=(history * INPUT_DIM,), dtype=np.float32)
         super().__init__(env.num_envs, space, gym.spaces.Box(-1.0, 1.0, shape=(ACT_DIM,), dtype=np.float32))
         self.stack = HistoryStack(env.num_envs, history)
@@ -182,7 +185,7 @@ class Sb3Policy:
 def _build(args: Args, venv: StackedNavVecEnv) -> SAC | DDPG:
     common: dict[str, Any] = {
         "learning_rate": args.lr,
-        "buffer_size": args.steps + args.workers,
+        "buffer_size": args.replay_size,
         "learning_starts": args.learning_starts,
         "batch_size": args.batch,
         "tau": args.tau,
@@ -266,7 +269,7 @@ def main(args: Args) -> Path:
         _restore(model, tensors, state["sb3"], arrays)
         venv.env.set_state(state["env"])
         wall0 = state["wall_s"]
-        run.truncate_curves(model.num_timesteps - 1)
+        run.truncate_curves(model.num_timesteps)
     t0 = time.perf_counter()
     bar = tqdm(
         total=args.steps,

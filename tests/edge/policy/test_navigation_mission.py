@@ -1,0 +1,174 @@
+"""The navigation mission flies the policy from the scan, holds position on bad input, and lands at the goal."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import pytest
+
+from edge.core.mission import MissionView
+from edge.core.types import CommandKind, ObstacleScan
+from edge.policy.errors import PolicyLoadError
+from edge.policy.navigation_mission import NavigationMission, NavigationMissionParams
+from tests.edge.policy.policy_files import constant_policy
+
+S = 1_000_000_000
+ANGLES = tuple(math.radians(-90.0 + 22.5 * i) for i in range(9))
+
+
+@dataclass(frozen=True, slots=True)
+class ScanView(MissionView):
+    """MissionView with the requested `obstacle_scan` field (edge/core/mission.py will carry it)."""
+
+    obstacle_scan: ObstacleScan | None = None
+
+
+def scan(t_s: float, dists: tuple[float | None, ...] = (20.0,) * 9) -> ObstacleScan:
+    return ObstacleScan(int(t_s * S), ANGLES, dists, 20.0)
+
+
+def view(t_s: float, **kw: object) -> ScanView:
+    base = ScanView(
+        t_ns=int(t_s * S),
+        connected=True,
+        mode=4,
+        armed=True,
+        landed_state=2,
+        pos_ne_m=(0.0, 0.0),
+        vel_ne_mps=(0.0, 0.0),
+        height_m=3.0,
+        climb_mps=0.0,
+        estimate_healthy=True,
+        obstacle_scan=scan(t_s),
+    )
+    return replace(base, **kw)  # type: ignore[arg-type]
+
+
+@pytest.fixture
+def mission(tmp_path: Path) -> NavigationMission:
+    path = tmp_path / "straight.safetensors"
+    sha = constant_policy(path, (0.0, 0.5))
+    return NavigationMission(NavigationMissionParams(path, sha, goal_n_m=0.0, goal_e_m=10.0, align_s=1.0))
+
+
+def navigating(m: NavigationMission) -> float:
+    """Walk the mission to its first policy step; returns the time of it."""
+    m.step(view(0.0, mode=0, armed=False, landed_state=1, height_m=0.0))
+    m.step(view(0.1, mode=0, armed=False))
+    m.step(view(0.2, mode=4, armed=False))
+    m.step(view(0.3, mode=4, armed=True, height_m=0.0))
+    m.step(view(0.4, height_m=0.5))
+    m.step(view(3.0, height_m=3.0))
+    assert m.phase == "align"
+    m.step(view(3.5))
+    m.step(view(4.0))
+    assert m.phase == "navigate"
+    return 4.0
+
+
+def test_it_takes_off_aligns_to_the_goal_then_flies_the_policy(mission: NavigationMission):
+    m = mission
+    out = m.step(view(0.0, mode=0, armed=False, landed_state=1, height_m=0.0))
+    out = m.step(view(0.1, mode=0, armed=False))
+    assert [c.kind for c in out.commands] == [CommandKind.SET_MODE]
+    m.step(view(0.2, mode=4, armed=False))
+    out = m.step(view(0.3, mode=4, armed=False))
+    assert [c.kind for c in out.commands] == [CommandKind.ARM]
+    m.step(view(0.4, height_m=0.0))
+    out = m.step(view(0.5, height_m=0.2))
+    assert [(c.kind, c.value) for c in out.commands] == [(CommandKind.TAKEOFF, 3.0)]
+    out = m.step(view(3.0))
+    out = m.step(view(3.2))
+    assert out.phase == "align" and out.setpoint is not None
+    assert out.setpoint.vel_ned_mps == pytest.approx((0.0, 0.0, 0.0))
+    assert out.setpoint.yaw_rad == pytest.approx(math.pi / 2)  # facing the goal, due east
+    out = m.step(view(4.1))
+    assert out.phase == "navigate" and m.policy_steps == 1
+    vn, ve, vd = out.setpoint.vel_ned_mps  # type: ignore[union-attr, misc]
+    # a1 = 0.5: 1 m/s^2 for 0.2 s from rest, straight along the heading.
+    assert (
+        vn == pytest.approx(0.0, abs=1e-6) and ve == pytest.approx(0.2, abs=1e-6) and vd == pytest.approx(0.0)
+    )
+    # Between policy steps the setpoint is repeated; the next step comes 0.2 s later.
+    m.step(view(4.2))
+    assert m.policy_steps == 1
+    out = m.step(view(4.31))
+    assert m.policy_steps == 2 and out.setpoint.vel_ned_mps[1] == pytest.approx(0.4, abs=1e-6)  # type: ignore[union-attr, index]
+
+
+def test_the_policy_state_is_reset_at_the_start_of_navigation(mission: NavigationMission):
+    m = mission
+    m.policy.step_array(m.policy.state[:13] * 0 + 0.5)
+    assert m.policy.prev_action.any()
+    navigating(m)
+    assert m.policy.steps == 1  # reset at align, then the first step
+
+
+@pytest.mark.parametrize(
+    ("change", "reason"),
+    [
+        ({"obstacle_scan": None}, "no OBSTACLE_DISTANCE"),
+        ({"obstacle_scan": scan(1.0)}, "s old"),
+        (
+            {"obstacle_scan": ObstacleScan(int(4.3 * S), ANGLES, (20.0, None) + (20.0,) * 7, 20.0)},
+            r"rangers \[1\]",
+        ),
+        ({"obstacle_scan": ObstacleScan(int(4.3 * S), ANGLES[:8], (20.0,) * 8, 20.0)}, r"rangers \[8\]"),
+        (
+            {"obstacle_scan": ObstacleScan(int(4.3 * S), ANGLES, (math.nan,) + (20.0,) * 8, 20.0)},
+            "not finite",
+        ),
+        ({"pos_ne_m": (math.nan, 0.0)}, "no usable position"),
+        ({"pos_ne_m": None}, "no usable position"),
+    ],
+)
+def test_bad_input_at_run_time_holds_position_and_logs_why(
+    mission: NavigationMission, change: dict[str, object], reason: str, caplog: pytest.LogCaptureFixture
+):
+    m = mission
+    navigating(m)
+    steps, state = m.policy_steps, m.policy.state.copy()
+    out = m.step(view(4.3, **change))
+    assert "hold" in out.phase and out.setpoint is not None
+    assert out.setpoint.vel_ned_mps[:2] == (0.0, 0.0)  # type: ignore[index]
+    assert m.policy_steps == steps and (m.policy.state == state).all()
+    assert any(
+        "holding position" in r.message and __import__("re").search(reason, r.message) for r in caplog.records
+    )
+    # Good input again: flying resumes from rest.
+    out = m.step(view(4.5))
+    assert out.phase == "navigate" and m.policy_steps == steps + 1 and m.hold_reason == ""
+
+
+def test_holding_too_long_fails_the_mission(mission: NavigationMission):
+    m = mission
+    navigating(m)
+    for k in range(60):
+        out = m.step(view(4.2 + 0.1 * k, obstacle_scan=None))
+        if out.failed:
+            break
+    assert out.failed.startswith("held position for more than 5.0 s") and m.phase == "failed"
+
+
+def test_at_the_goal_it_lands_and_finishes_at_the_disarm(mission: NavigationMission):
+    m = mission
+    navigating(m)
+    out = m.step(view(9.0, pos_ne_m=(0.2, 9.3)))
+    assert m.phase == "landing" and [c.kind for c in out.commands] == [CommandKind.LAND]
+    assert m.step(view(12.0, pos_ne_m=(0.2, 9.3), armed=False)).done
+
+
+def test_leaving_guided_or_disarming_in_flight_fails(mission: NavigationMission):
+    navigating(mission)
+    assert "left GUIDED" in mission.step(view(4.5, mode=5)).failed
+
+
+def test_a_bad_policy_file_fails_at_construction(tmp_path: Path):
+    with pytest.raises(PolicyLoadError, match="no such file"):
+        NavigationMission(NavigationMissionParams(tmp_path / "none.onnx", "0" * 64, 0.0, 1.0))
+    path = tmp_path / "p.safetensors"
+    constant_policy(path, (0.0, 0.0))
+    with pytest.raises(PolicyLoadError, match="does not match"):
+        NavigationMission(NavigationMissionParams(path, "1" * 64, 0.0, 1.0))

@@ -1,0 +1,188 @@
+"""The navigation environment keeps Gymnasium's contract, the paper's model, and one behaviour in all its forms."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from hil.learn.nav.env import NavBatch, NavEnv, VecNavEnv, cast_rays
+from hil.learn.nav.maps import (
+    EVAL_SEED_BASE,
+    TRAIN_SEED_LIMIT,
+    TUNE_SEED_BASE,
+    Episode,
+    episode_world,
+    eval_seeds,
+    generate_episode,
+    tune_seeds,
+)
+from hil.learn.nav.presets import PAPER, PRESETS, QUAD
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_the_env_passes_gymnasiums_env_checker(name: str):
+    check_env(NavEnv(PRESETS[name]), skip_render_check=True)
+
+
+def rollout_single(seed: int, actions: np.ndarray) -> list[tuple]:
+    env = NavEnv(PAPER)
+    obs, info = env.reset(seed=seed)
+    out = []
+    for a in actions:
+        obs2, r, term, trunc, info = env.step(a)
+        out.append((obs2.copy(), r, term, trunc, info["success"], info["collision"]))
+        if term or trunc:
+            obs2, info = env.reset()
+            out[-1] = (*out[-1], obs2.copy())
+        else:
+            out[-1] = (*out[-1], obs2.copy())
+    return out
+
+
+def test_the_vector_env_steps_exactly_like_single_envs_seeded_alike():
+    n, steps, seed = 4, 120, 7
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (steps, n, 2)).astype(np.float32)
+    actions[:, :, 1] = np.abs(actions[:, :, 1])  # keep moving, so episodes end and reset
+    vec = VecNavEnv(PAPER, n, seed=seed)
+    vec.reset()
+    singles = [rollout_single(seed + i, actions[:, i]) for i in range(n)]
+    resets = 0
+    for t in range(steps):
+        res = vec.step(actions[t])
+        for i in range(n):
+            final_obs, r, term, trunc, succ, coll, next_obs = singles[i][t]
+            assert res.final_obs[i] == pytest.approx(final_obs, abs=1e-6)
+            assert res.reward_total[i] == pytest.approx(r)
+            assert (res.terminated[i], res.truncated[i], res.success[i], res.collision[i]) == (
+                term,
+                trunc,
+                succ,
+                coll,
+            )
+            assert res.obs[i] == pytest.approx(next_obs, abs=1e-6)
+            resets += term or trunc
+    assert resets >= n  # the comparison went through automatic resets
+
+
+def straight_episode(**kw: object) -> Episode:
+    """A hand-made map: one cylinder of radius 60 at (300, 0), start at the origin heading north."""
+    k = PAPER.grid_n**2
+    centers = np.full((k, 2), 1e6)
+    centers[0] = (300.0, 0.0)
+    present = np.zeros(k, bool)
+    present[0] = True
+    args: dict[str, object] = {
+        "seed": 0,
+        "centers_ne_m": centers,
+        "radii_m": np.full(k, 60.0),
+        "present": present,
+        "start_ne_m": np.zeros(2),
+        "goal_ne_m": np.array([0.0, 400.0]),
+        "heading_rad": 0.0,
+    }
+    args.update(kw)
+    return Episode(**args)  # type: ignore[arg-type]
+
+
+def test_rangers_see_the_cylinder_ahead_and_nothing_beyond_reach():
+    b = NavBatch(PAPER, 1)
+    b.load(0, straight_episode(start_ne_m=np.array([200.0, 0.0])))
+    # Straight ahead: the surface at 240 m is 40 m away; the rays at +-90 deg see nothing in 100 m.
+    assert b.ranges[0, 4] == pytest.approx(40.0)
+    assert b.ranges[0, 0] == pytest.approx(100.0) and b.ranges[0, 8] == pytest.approx(100.0)
+
+
+def test_flying_into_a_cylinder_is_a_terminal_collision_with_the_penalty():
+    b = NavBatch(PAPER, 1)
+    b.load(0, straight_episode(start_ne_m=np.array([200.0, 0.0])))
+    b.speed[0] = 40.0
+    res = b.advance(np.array([[0.0, 0.0]]))
+    assert res.collision[0] and res.terminated[0] and not res.success[0]
+    assert res.reward_evade[0] <= -PAPER.reward.collision_penalty
+
+
+def test_passing_within_C_of_the_goal_during_a_step_succeeds():
+    b = NavBatch(PAPER, 1)
+    goal = np.array([-100.0, 0.0])
+    b.load(0, straight_episode(goal_ne_m=goal, heading_rad=math.pi))
+    b.speed[0] = 50.0
+    b.advance(np.array([[0.0, 0.0]]))  # to -50
+    res = b.advance(np.array([[0.0, 0.0]]))  # -50 -> -100: passes the goal within the step
+    assert res.success[0] and res.terminated[0] and not res.collision[0]
+    assert res.reward_approach[0] > PAPER.reward.success_reward
+    # The path ends where the segment enters the C circle's closest point (the goal itself here).
+    assert res.path_length_m[0] == pytest.approx(100.0)
+    assert res.straight_m[0] == pytest.approx(100.0 - PAPER.success_radius_m)
+
+
+def test_a_wall_counts_as_a_collision_and_the_rangers_see_it():
+    b = NavBatch(PAPER, 1)
+    b.load(0, straight_episode(start_ne_m=np.array([-950.0, 0.0]), heading_rad=math.pi))
+    assert b.ranges[0, 4] == pytest.approx(50.0)
+    b.speed[0] = 50.0
+    assert b.advance(np.array([[0.0, 0.0]])).collision[0]
+
+
+def test_episodes_are_truncated_at_the_step_limit():
+    env = NavEnv(QUAD.with_overrides(max_steps=5))
+    env.reset(seed=3)
+    flags = [env.step(np.array([0.0, -1.0], np.float32))[2:4] for _ in range(5)]
+    assert flags[-1] == (False, True) and all(f == (False, False) for f in flags[:-1])
+
+
+def test_an_episode_is_a_pure_function_of_its_seed_and_the_seed_sets_are_disjoint():
+    a, b = generate_episode(PAPER, 123), generate_episode(PAPER, 123)
+    assert np.array_equal(a.centers_ne_m, b.centers_ne_m) and np.array_equal(a.goal_ne_m, b.goal_ne_m)
+    assert not np.array_equal(a.centers_ne_m, generate_episode(PAPER, 124).centers_ne_m)
+    assert TRAIN_SEED_LIMIT <= EVAL_SEED_BASE and EVAL_SEED_BASE + 10**6 < TUNE_SEED_BASE
+    assert not set(eval_seeds(1000)) & set(tune_seeds(1000))
+    env = NavEnv(PAPER)
+    assert all(env.reset(seed=s)[1]["episode_seed"] < TRAIN_SEED_LIMIT for s in range(20))
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_generated_maps_follow_the_preset(name: str):
+    p = PRESETS[name]
+    for s in range(30):
+        ep = generate_episode(p, EVAL_SEED_BASE + s)
+        d = ep.straight_m
+        assert p.min_start_goal_m <= d <= p.max_start_goal_m
+        surf = np.hypot(*(ep.centers_ne_m - ep.start_ne_m).T) - ep.radii_m
+        assert surf[ep.present].min() >= p.start_clearance_m
+        assert np.max(np.abs(ep.centers_ne_m)) <= (p.grid_n - 1) / 2 * p.grid_spacing_m + p.jitter_m
+
+
+def test_rays_agree_with_the_bench_worlds_ray_casting():
+    p = QUAD
+    ep = generate_episode(p, EVAL_SEED_BASE + 4)
+    world = episode_world(p, ep)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        pos = rng.uniform(-p.spawn_half_m, p.spawn_half_m, 2)
+        heading = rng.uniform(-math.pi, math.pi)
+        ours = cast_rays(
+            pos[None],
+            np.array([heading]),
+            ep.centers_ne_m[None],
+            ep.radii_m[None],
+            ep.present[None],
+            p.arena_half_m,
+            p.reach_m,
+        )[0]
+        offsets = [(i - 4) * 0.125 * math.pi for i in range(9)]
+        bench = world.ray_distances(pos[0], pos[1], -3.0, [heading + o for o in offsets], p.reach_m)
+        assert ours == pytest.approx(bench, abs=1e-6)
+
+
+def test_fixed_maps_are_each_played_once():
+    env = VecNavEnv(QUAD, 0, episode_seeds=[EVAL_SEED_BASE, EVAL_SEED_BASE + 1])
+    env.reset()
+    finished = 0
+    for _ in range(QUAD.max_steps + 1):
+        res = env.step(np.array([[0.0, 1.0], [0.0, 1.0]], np.float32))
+        finished += int((res.terminated | res.truncated).sum())
+    assert env.all_done and finished == 2 and env.episodes_done == 2

@@ -1,0 +1,98 @@
+"""Tiny-budget runs of every algorithm: they train, evaluate, checkpoint, resume and export (seconds each)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from edge.policy.runtime import load_policy
+from hil.learn.nav import train_layered_rsac, train_rsac, train_sb3
+from hil.learn.nav.classical import run_classical
+from hil.learn.nav.runs import read_curves
+
+TINY = {
+    "steps": 240,
+    "workers": 4,
+    "eval_every": 120,
+    "eval_maps": 4,
+    "learning_starts": 80,
+    "progress": False,
+    "replay_size": 600,
+}
+NET = {"hidden": 8, "head": (8,), "burn_in": 2, "train_len": 3, "batch": 4, "updates_per_step": 1}
+
+
+def check_run(path: Path, steps: int) -> list[dict[str, float]]:
+    rows = read_curves(path / "curves.csv")
+    assert [r["env_steps"] for r in rows][0] == 0 and rows[-1]["env_steps"] >= steps
+    assert all(0.0 <= r["success_rate"] <= 1.0 and r["episodes"] == 4 for r in rows)
+    cfg = json.loads((path / "config.json").read_text())
+    assert cfg["seed"] == 3 and cfg["commits"] and "preset" in cfg
+    assert (path / "checkpoint" / "tensors.safetensors").is_file()
+    return rows
+
+
+def check_policy(path: Path) -> None:
+    for line in (path / "policy.sha256").read_text().splitlines():
+        sha, name = line.split()
+        rt = load_policy(path / name, sha)
+        assert rt.step_array(np.zeros(13, np.float32)).shape == (2,)
+
+
+@pytest.mark.parametrize(("selector", "prior"), [("learned", True), ("rule", False)])
+def test_layered_rsac_trains_resumes_and_exports(tmp_path: Path, selector: str, prior: bool):
+    a = train_layered_rsac.Args(
+        preset="quad",
+        seed=3,
+        run_root=tmp_path,
+        selector=selector,
+        use_prior=prior,
+        **TINY,
+        **NET,  # type: ignore[arg-type]
+    )
+    half = train_layered_rsac.main(train_layered_rsac.Args(**{**a.__dict__, "steps": 120}))
+    path = train_layered_rsac.main(a)
+    assert path == half  # the second call resumed the first run
+    rows = check_run(path, 240)
+    assert [r["env_steps"] for r in rows] == [0, 120, 240]
+    assert rows[-1]["updates"] > 0
+    check_policy(path)
+
+
+def test_plain_rsac_trains_and_exports(tmp_path: Path):
+    path = train_rsac.main(train_rsac.Args(preset="paper", seed=3, run_root=tmp_path, **TINY, **NET))  # type: ignore[arg-type]
+    check_run(path, 240)
+    check_policy(path)
+
+
+@pytest.mark.parametrize("algo", ["sac", "ddpg"])
+def test_sb3_baselines_train_resume_and_evaluate(tmp_path: Path, algo: str):
+    args = {
+        "algo": algo,
+        "preset": "quad",
+        "seed": 3,
+        "run_root": tmp_path,
+        "history": 3,
+        "batch": 8,
+        "updates_per_step": 1,
+        **TINY,
+    }
+    first = train_sb3.main(train_sb3.Args(**{**args, "steps": 120}))  # type: ignore[arg-type]
+    path = train_sb3.main(train_sb3.Args(**args))  # type: ignore[arg-type]
+    assert path == first
+    rows = check_run(path, 240)
+    steps = [r["env_steps"] for r in rows]
+    assert steps == sorted(set(steps))
+
+
+@pytest.mark.parametrize("algo", ["prior", "planner"])
+def test_the_classical_baselines_evaluate_once(tmp_path: Path, algo: str):
+    path = run_classical(algo, "quad", seed=3, run_root=tmp_path, eval_maps=4, tune_maps=4, candidates=2)
+    rows = read_curves(path / "curves.csv")
+    assert len(rows) == 1 and rows[0]["episodes"] == 4
+    if algo == "planner":
+        assert json.loads((path / "planner.json").read_text())["field_params"]
+        assert len(json.loads((path / "tuning.json").read_text())) == 2
