@@ -111,10 +111,12 @@ def _mode_never(trace: RunTrace, p: Params) -> tuple[bool, str]:
     mode = str(p["mode"])
     fault = _fault(trace)
     t0 = fault[0] if fault is not None else 0.0
+    # The mission's own LAND at its handover is the plan, not a failsafe.
+    t1 = min((t for t, phase in trace.phases if phase == "landing"), default=math.inf)
     for t, name, _ in trace.modes:
-        if t >= t0 and name == mode:
+        if t0 <= t < t1 and name == mode:
             return False, f"autopilot went to {mode} {t - t0:.2f} s after the fault"
-    return True, f"autopilot never in {mode}"
+    return True, f"autopilot never in {mode} before the mission's own landing"
 
 
 def _window(trace: RunTrace, window_s: float) -> tuple[float, float] | None:
@@ -208,7 +210,11 @@ CHECKS: Final[dict[str, Check]] = {
         {"mode": "LAND", "within_s": 6.0},
         _mode_within,
     ),
-    "mode_never": Check("the autopilot never entered `mode` after the fault", {"mode": "LAND"}, _mode_never),
+    "mode_never": Check(
+        "the autopilot never entered `mode` after the fault and before the mission's own landing phase",
+        {"mode": "LAND"},
+        _mode_never,
+    ),
     "max_excursion": Check(
         "truth stayed within max_m of where the fault began, until window_s after it ended",
         {"max_m": 0.5, "window_s": 3.0},

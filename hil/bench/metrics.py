@@ -1,7 +1,8 @@
 """From run results to `metrics.json`: per-run rows, the paper's aggregate metrics, thresholds, verdict.
 
 Keys (README "Bench metrics" documents each): `landing_deviation_mean_abs_m.{fused,raw}.{x,y}`,
-`landing_table.{fused,raw}[]`, `localization_mean_abs_error_m.{fused,raw}.{x,y,z}`,
+`landing_table.{fused,raw}[]`, `descent_height_error_mean_abs_m.{fused,raw}.z`,
+`localization_mean_abs_error_m.{fused,raw}.{x,y,z}`,
 `localization_points[]`, `ratio_raw_over_fused.*`, `expectations.*`, `runs.*`, `per_run[]`,
 `thresholds[]`, `verdict`. x is north and y east (the paper's x towards point 2, y towards point 3).
 """
@@ -130,9 +131,39 @@ def _localization(results: Sequence[RunResult]) -> tuple[dict[str, Any], list[di
     return out, points
 
 
+def _descent_height(results: Sequence[RunResult], variants: Sequence[str]) -> dict[str, Any]:
+    """Mean |height flown on - true height| during the core's descent, per variant.
+
+    The height flown on is the fused estimate for "fused" runs and the raw fix's height for "raw" runs:
+    this is what fusing the ultrasonic near the ground buys (the paper's reason for fusing it).
+    """
+    out: dict[str, Any] = {}
+    for v in variants:
+        errs: list[float] = []
+        for r in results:
+            tr = r.trace
+            if r.spec.variant != v or tr is None:
+                continue
+            starts = {phase: t for t, phase in reversed(tr.phases)}
+            t0, t1 = starts.get("descend"), starts.get("landing")
+            if t0 is None or t1 is None:
+                continue
+            for s in tr.samples:
+                h = s.fused_h_m if v == "fused" else s.raw_h_m
+                if t0 <= s.t_s < t1 and math.isfinite(h):
+                    errs.append(abs(h + s.truth_ned_m[2]))
+        if errs:
+            out[v] = {"z": float(np.mean(errs)), "n": len(errs)}
+    return out
+
+
 def _ratios(metrics: Mapping[str, Any]) -> dict[str, Any]:
     ratios: dict[str, Any] = {}
-    for key in ("landing_deviation_mean_abs_m", "localization_mean_abs_error_m"):
+    for key in (
+        "landing_deviation_mean_abs_m",
+        "localization_mean_abs_error_m",
+        "descent_height_error_mean_abs_m",
+    ):
         m = metrics.get(key, {})
         if "fused" in m and "raw" in m:
             ratios[key] = {
@@ -236,6 +267,9 @@ def compute_metrics(
     if landing:
         metrics["landing_deviation_mean_abs_m"] = landing
         metrics["landing_table"] = tables
+    descent = _descent_height(results, scenario.variants)
+    if descent:
+        metrics["descent_height_error_mean_abs_m"] = descent
     loc, points = _localization(results)
     if loc:
         metrics["localization_mean_abs_error_m"] = loc

@@ -189,6 +189,15 @@ def _landing_section(metrics: Mapping[str, Any], out_dir: Path) -> list[str]:
     ratio = metrics["ratio_raw_over_fused"].get("landing_deviation_mean_abs_m")
     if ratio:
         lines += ["", f"raw / fused: x {_num(ratio.get('x'))}, y {_num(ratio.get('y'))}"]
+    descent = metrics.get("descent_height_error_mean_abs_m", {})
+    if descent:
+        parts = ", ".join(f"{v} {_cm(d['z'])} cm" for v, d in descent.items())
+        dr = metrics["ratio_raw_over_fused"].get("descent_height_error_mean_abs_m", {}).get("z")
+        lines += [
+            "",
+            f"Height flown on during the descent, mean |error| against the truth: {parts}"
+            + (f" (raw / fused {_num(dr)})" if dr else ""),
+        ]
     lines += ["", "![touchdown points](touchdown.png)", ""]
     for variant, rows in metrics["landing_table"].items():
         lines += [
