@@ -13,6 +13,7 @@ import hashlib
 import json
 import warnings
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -84,6 +85,7 @@ def export_onnx(weights: Path, out: Path, imgsz: int = 320, fp16_weights: bool =
     proto.ir_version = min(proto.ir_version, 8)
     proto.metadata_props.add(key="classes", value=json.dumps(meta["classes"]))
     proto.metadata_props.add(key="imgsz", value=str(imgsz))
+    proto.metadata_props.add(key="anchors_px", value=json.dumps(meta["anchors_px"]))
     onnx.checker.check_model(proto)
     onnx.save(proto, str(out))
     digest = file_sha256(out)
@@ -91,3 +93,64 @@ def export_onnx(weights: Path, out: Path, imgsz: int = 320, fp16_weights: bool =
     info = {"classes": meta["classes"], "imgsz": imgsz, "anchors_px": meta["anchors_px"], "sha256": digest}
     out.with_name(out.stem + ".json").write_text(json.dumps(info, indent=2) + "\n")
     return digest
+
+
+def torch_from_onnx(path: Path) -> Any:
+    """A YoloV5 (torch, eval mode) holding an exported file's weights, for same-model comparisons.
+
+    The exporter folds each BatchNorm into its convolution; the rebuilt model keeps the folded kernel and
+    moves the folded bias into a BatchNorm set to the identity (mean 0, variance 1 - eps, scale 1).
+    """
+    import onnx
+    import torch
+    from onnx import numpy_helper
+
+    from hil.learn.detector.model import YoloV5
+
+    proto = onnx.load(str(path))
+    meta = {p.key: p.value for p in proto.metadata_props}
+    if "classes" not in meta or "anchors_px" not in meta:
+        raise ConfigError(f"{path}: no classes/anchors_px metadata (not exported by hil detector export)")
+    inits = {i.name: numpy_helper.to_array(i).astype(np.float32) for i in proto.graph.initializer}
+
+    def tensor(name: str) -> Any:
+        arr = inits.get(name, inits.get(name + "_fp16"))
+        if arr is None:
+            raise ConfigError(f"{path}: initializer {name!r} not found")
+        return torch.from_numpy(arr.copy())
+
+    model = YoloV5(len(json.loads(meta["classes"])), json.loads(meta["anchors_px"]))
+    modules = dict(model.named_modules())
+    seen = 0
+    with torch.no_grad():
+        for node in proto.graph.node:
+            if node.op_type != "Conv":
+                continue
+            # Scope "/b2/m/m.0/cv1/conv/Conv" is module b2.m.0.cv1.conv: a container's child repeats its name.
+            parts: list[str] = []
+            for part in node.name.strip("/").split("/")[:-1]:
+                if parts and part.startswith(parts[-1] + "."):
+                    parts[-1] = part
+                else:
+                    parts.append(part)
+            name = ".".join(parts)
+            conv = modules.get(name)
+            if not isinstance(conv, torch.nn.Conv2d):
+                raise ConfigError(f"{path}: Conv node {node.name!r} has no matching module {name!r}")
+            conv.weight.copy_(tensor(node.input[1]))
+            bias = tensor(node.input[2])
+            if conv.bias is not None:
+                conv.bias.copy_(bias)
+            else:
+                bn = modules[name.rsplit(".", 1)[0] + ".bn"]
+                if not isinstance(bn, torch.nn.BatchNorm2d):
+                    raise ConfigError(f"{path}: {name} is not followed by a BatchNorm")
+                bn.weight.fill_(1.0)
+                bn.bias.copy_(bias)
+                bn.running_mean.zero_()  # type: ignore[union-attr]
+                bn.running_var.fill_(1.0 - bn.eps)  # type: ignore[union-attr]
+            seen += 1
+    n_convs = sum(isinstance(m, torch.nn.Conv2d) for m in model.modules())
+    if seen != n_convs:
+        raise ConfigError(f"{path}: {seen} Conv nodes for a model with {n_convs} convolutions")
+    return model.eval()

@@ -1,0 +1,182 @@
+"""Detector benchmark rows: end-to-end FPS with onnxruntime vs torch eager vs OpenCV DNN, renderer speed, mAP.
+
+End to end means what the daemon does per camera frame: JPEG decode (frames arrive as MJPEG), letterbox
+to 320 x 320, inference (batch 1), decoding (inside the graph) and NMS. The three backends run the same
+committed model on the same frames in the same run: torch eager holds the ONNX file's own weights
+(`torch_from_onnx`). The mAP rows are read from the committed model's evaluation (models/detector/
+metrics.json, written by `hil detector eval --json`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from edge.perception.postprocess import letterbox, postprocess, to_blob
+from hil.benchmarks import Row
+
+MODEL_DIR = Path(__file__).resolve().parents[3] / "models" / "detector"
+MODEL = MODEL_DIR / "yolov5n_bench.onnx"
+METRICS = MODEL_DIR / "metrics.json"
+IMGSZ = 320
+
+
+def _frames(count: int) -> list[bytes]:
+    """Bench camera frames (640 x 480, JPEG) of a scene with a peer, a pad, a target and obstacles."""
+    from hil.sim.camera import BenchCamera, CameraMount, Intrinsics, Peer, Scene
+    from hil.sim.world import Arena, Box, Cylinder, Target, World
+
+    world = World(
+        "bench",
+        0.0,
+        0.0,
+        0.0,
+        Arena(-100, 100, -100, 100, 100),
+        obstacles=(Cylinder(14.0, -4.0, 0.5, 8.0), Box(25.0, 6.0, 4.0, 6.0, 5.0, 0.4)),
+        targets=(
+            Target("pad", "landing_pad", (7.0, 1.0, 0.0), 1.5),
+            Target("goal", "target", (12.0, 2.0, -3.0), 0.5),
+        ),
+    )
+    cam = BenchCamera(
+        Intrinsics.from_hfov(640, 480, math.radians(80)), CameraMount(euler_rad=(0.0, -0.3, 0.0))
+    )
+    out = []
+    for i in range(count):
+        scene = Scene(world, peers=(Peer("uav2", (9.0, -2.0 + 0.1 * i, -3.5), (0.0, 0.0, 0.2 * i)),))
+        frame = cam.render(scene, (0.0, 0.0, -3.0), (0.0, 0.0, 0.02 * i))
+        ok, buf = cv2.imencode(".jpg", frame.image_bgr, [cv2.IMWRITE_JPEG_QUALITY, 85])
+        if ok:
+            out.append(buf.tobytes())
+    return out
+
+
+def _end_to_end(
+    infer: Callable[[NDArray[np.float32]], NDArray[np.float32]], jpegs: list[bytes], reps: int
+) -> tuple[float, float]:
+    """(frames per second, median ms per frame) over reps passes of the frames, after one warm-up frame."""
+
+    def one(jpeg: bytes) -> None:
+        img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+        canvas, lb = letterbox(np.asarray(img, dtype=np.uint8), IMGSZ)
+        postprocess(infer(to_blob(canvas)), lb)
+
+    one(jpegs[0])
+    times = []
+    t_all = time.perf_counter()
+    for _ in range(reps):
+        for j in jpegs:
+            t0 = time.perf_counter()
+            one(j)
+            times.append(time.perf_counter() - t0)
+    total = time.perf_counter() - t_all
+    return len(times) / total, statistics.median(times) * 1e3
+
+
+def _backends(threads: int) -> dict[str, Callable[[NDArray[np.float32]], NDArray[np.float32]]]:
+    import onnxruntime as ort
+    import torch
+
+    from hil.learn.detector.export import torch_from_onnx
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    sess = ort.InferenceSession(str(MODEL), opts, providers=["CPUExecutionProvider"])
+    torch.set_num_threads(threads)
+    tmodel = torch_from_onnx(MODEL)
+    net = cv2.dnn.readNetFromONNX(str(MODEL))
+    cv2.setNumThreads(threads)
+
+    def run_ort(x: NDArray[np.float32]) -> NDArray[np.float32]:
+        return np.asarray(sess.run(None, {"images": x})[0][0], dtype=np.float32)
+
+    def run_torch(x: NDArray[np.float32]) -> NDArray[np.float32]:
+        with torch.no_grad():
+            return np.asarray(tmodel(torch.from_numpy(x))[0].numpy(), dtype=np.float32)
+
+    def run_cv(x: NDArray[np.float32]) -> NDArray[np.float32]:
+        net.setInput(x)
+        return np.asarray(net.forward()[0], dtype=np.float32)
+
+    return {"onnxruntime": run_ort, "torch eager": run_torch, "OpenCV DNN": run_cv}
+
+
+def _render_ms(width: int, height: int, count: int) -> float:
+    from hil.sim.camera import BenchCamera, CameraMount, Intrinsics, Peer, Scene
+    from hil.sim.world import builtin_world
+
+    cam = BenchCamera(Intrinsics.from_hfov(width, height, math.radians(80)), CameraMount())
+    scene = Scene(builtin_world("arena"), peers=(Peer("uav2", (12.0, 9.0, -3.0)),))
+    times = []
+    for i in range(count):
+        t0 = time.perf_counter()
+        cam.render(scene, (0.0, 6.0, -3.0), (0.0, 0.0, 0.3 + 0.01 * i))
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times) * 1e3
+
+
+def _map_rows() -> list[Row]:
+    if not METRICS.is_file():
+        return [
+            Row("detector mAP", "no models/detector/metrics.json", "-", "mAP50 >= 0.90, mAP50-95 >= 0.60")
+        ]
+    m: dict[str, Any] = json.loads(METRICS.read_text())
+    rows = []
+    for split, aim in (("test", "mAP50 >= 0.90, mAP50-95 >= 0.60"), ("hard", "reported")):
+        if split not in m:
+            continue
+        s = m[split]
+        per = ", ".join(f"{k} {v[0]:.2f}/{v[1]:.2f}" for k, v in s["per_class"].items() if v[0] >= 0)
+        rows.append(
+            Row(
+                f"detector mAP50 / mAP50-95, {split} split ({s['images']} images, {s['objects']} objects)",
+                f"{s['map50']:.3f} / {s['map50_95']:.3f} (per class {per})",
+                "reference YOLOv5n on COCO: 0.457 / 0.280 (a far harder set)",
+                aim,
+            )
+        )
+    return rows
+
+
+def bench_detector(quick: bool) -> list[Row]:
+    """The detector suite for `make bench` (hil.benchmarks.SUITES)."""
+    jpegs = _frames(8 if quick else 20)
+    reps = 2 if quick else 5
+    rows: list[Row] = []
+    for threads in (2, 1):
+        results = {name: _end_to_end(fn, jpegs, reps) for name, fn in _backends(threads).items()}
+        ort_fps, ort_ms = results["onnxruntime"]
+        others = "; ".join(
+            f"{name} {fps:.1f} fps ({ms:.1f} ms, onnxruntime x{ort_fps / fps:.2f})"
+            for name, (fps, ms) in results.items()
+            if name != "onnxruntime"
+        )
+        rows.append(
+            Row(
+                f"detector end to end (JPEG decode, letterbox, YOLOv5n 320x320 batch 1, NMS), "
+                f"{threads} thread(s)",
+                f"onnxruntime {ort_fps:.1f} fps (median {ort_ms:.1f} ms)",
+                f"{others}; same model and frames. Reference: YOLOv5n 45 ms per 640x640 on a server CPU",
+                ">= 30 fps" if threads == 2 else "reported",
+            )
+        )
+    n = 10 if quick else 30
+    rows.append(
+        Row(
+            "bench camera render (ground, sky, obstacles, pad, target, peer) with ground-truth boxes",
+            f"640x480 {_render_ms(640, 480, n):.1f} ms, 320x320 {_render_ms(320, 320, n):.1f} ms (median)",
+            "a 10-30 Hz camera stream needs 33-100 ms per frame",
+            "<= 33 ms at 640x480",
+        )
+    )
+    return rows + _map_rows()
