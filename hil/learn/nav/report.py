@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -59,8 +60,14 @@ def _curve(runs: list[dict[str, Any]], key: str) -> tuple[F64, F64, F64, F64]:
     vals = np.array(
         [[next(r[key] for r in run["rows"] if r["env_steps"] == s) for s in steps] for run in runs]
     )
-    with np.errstate(all="ignore"):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a step where no seed succeeded has no ratio
         return np.array(steps), np.nanmean(vals, 0), np.nanmin(vals, 0), np.nanmax(vals, 0)
+
+
+def _nanmean(values: list[float]) -> float:
+    finite = [v for v in values if math.isfinite(v)]
+    return float(np.mean(finite)) if finite else float("nan")
 
 
 def _label(algo: str, tag: str) -> str:
@@ -81,9 +88,7 @@ def summarise(groups: dict[tuple[str, str, str], list[dict[str, Any]]], aim: flo
                 "final_env_steps": [f["env_steps"] for f in finals],
                 "final_success": float(np.mean([f["success_rate"] for f in finals])),
                 "final_success_per_seed": [f["success_rate"] for f in finals],
-                "final_extra_ratio": float(np.nanmean([f["extra_distance_ratio"] for f in finals]))
-                if any(math.isfinite(f["extra_distance_ratio"]) for f in finals)
-                else float("nan"),
+                "final_extra_ratio": _nanmean([f["extra_distance_ratio"] for f in finals]),
                 "best_success": float(np.mean([max(r["success_rate"] for r in run["rows"]) for run in runs])),
                 f"steps_to_{aim:g}": to_aim,
                 "episodes_per_eval": int(finals[0]["episodes"]),

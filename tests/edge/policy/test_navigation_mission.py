@@ -1,4 +1,4 @@
-"""The navigation mission flies the policy from the scan, holds position on bad input, and lands at the goal."""
+"""The navigation mission flies the policy from the scan, holds position on bad input, lands at the goal."""
 
 from __future__ import annotations
 

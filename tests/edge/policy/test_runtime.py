@@ -52,7 +52,7 @@ def test_a_missing_file_is_a_clear_load_error(tmp_path: Path):
 
 
 def test_a_file_that_is_not_the_configured_one_is_refused(policy: tuple[Path, str]):
-    path, sha = policy
+    path, _ = policy
     with pytest.raises(PolicyLoadError, match=f"does not match the configured {'f' * 64}"):
         load_policy(path, "f" * 64)
     with pytest.raises(PolicyLoadError, match="not 64 hex digits"):
@@ -166,5 +166,7 @@ def test_the_runtime_imports_without_torch():
         "assert 'torch' not in sys.modules and 'hil' not in sys.modules\n"
         "print('ok')"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=False
+    )
     assert out.returncode == 0, out.stderr

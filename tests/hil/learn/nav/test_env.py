@@ -1,4 +1,4 @@
-"""The navigation environment keeps Gymnasium's contract, the paper's model, and one behaviour in all its forms."""
+"""The navigation environment keeps Gymnasium's contract and the paper's model, alike in all its forms."""
 
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ def test_the_env_passes_gymnasiums_env_checker(name: str):
 
 def rollout_single(seed: int, actions: np.ndarray) -> list[tuple]:
     env = NavEnv(PAPER)
-    obs, info = env.reset(seed=seed)
+    env.reset(seed=seed)
     out = []
     for a in actions:
         obs2, r, term, trunc, info = env.step(a)

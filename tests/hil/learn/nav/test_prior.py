@@ -1,4 +1,4 @@
-"""The Prior-Policy's rule: sigma_p = sigma_0 + kappa t, and the behaviour is the product of the two Gaussians."""
+"""The Prior-Policy's rule: sigma_p = sigma_0 + kappa t, the behaviour the product of the two Gaussians."""
 
 from __future__ import annotations
 

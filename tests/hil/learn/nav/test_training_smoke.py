@@ -27,7 +27,7 @@ NET = {"hidden": 8, "head": (8,), "burn_in": 2, "train_len": 3, "batch": 4, "upd
 
 def check_run(path: Path, steps: int) -> list[dict[str, float]]:
     rows = read_curves(path / "curves.csv")
-    assert [r["env_steps"] for r in rows][0] == 0 and rows[-1]["env_steps"] >= steps
+    assert rows[0]["env_steps"] == 0 and rows[-1]["env_steps"] >= steps
     assert all(0.0 <= r["success_rate"] <= 1.0 and r["episodes"] == 4 for r in rows)
     cfg = json.loads((path / "config.json").read_text())
     assert cfg["seed"] == 3 and cfg["commits"] and "preset" in cfg

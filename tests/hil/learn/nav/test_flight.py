@@ -1,0 +1,27 @@
+"""A policy file flies a JSBSim F450 through the edge core in lockstep, fed by OBSTACLE_DISTANCE."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from hil.learn.nav.flight import fly_episode
+from hil.learn.nav.presets import QUAD
+from tests.edge.policy.policy_files import constant_policy
+
+
+def test_a_straight_policy_flies_to_the_goal_and_lands_in_an_open_field(tmp_path: Path):
+    open_field = QUAD.with_overrides(gap_probability=0.999, max_start_goal_m=10.0)
+    sha = constant_policy(tmp_path / "straight.safetensors", (0.0, 0.5), open_field.obs_spec)
+    r = fly_episode(open_field, 5, tmp_path / "straight.safetensors", sha)
+    assert r.success and not r.crashed and r.phase == "landing"
+    assert r.policy_steps > 10
+    assert 0.0 <= r.extra_ratio < 0.05 and math.isfinite(r.path_length_m)
+
+
+def test_flying_into_a_pole_is_a_crash_not_a_success(tmp_path: Path):
+    # Straight ahead, fast, on a dense map: the constant policy does not avoid anything.
+    sha = constant_policy(tmp_path / "straight.safetensors", (0.0, 0.99), QUAD.obs_spec)
+    results = [fly_episode(QUAD, s, tmp_path / "straight.safetensors", sha) for s in (11, 12, 13)]
+    crashed = [r for r in results if r.crashed]
+    assert crashed and all(not r.success and "obstacle" in r.crashed for r in crashed)

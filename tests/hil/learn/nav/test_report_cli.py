@@ -1,0 +1,104 @@
+"""The CLI trains through `register`'s commands, and nav-report draws the figures from run directories."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import pytest
+
+from hil.errors import ConfigError
+from hil.learn.nav.cli import main, register
+from hil.learn.nav.report import write_report
+
+
+def test_register_adds_train_nav_eval_and_nav_report():
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["train", "layered-rsac", "--preset", "quad", "--seed", "4", "--steps", "100"])
+    assert (args.algo, args.preset, args.seed, args.steps) == ("layered-rsac", "quad", 4, 100)
+    assert callable(args.nav_handler)
+    assert callable(parser.parse_args(["nav-report"]).nav_handler)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["train", "ppo"])
+
+
+def test_a_tiny_cli_run_then_a_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]):
+    root = tmp_path / "runs"
+    tiny = [
+        "--set",
+        "workers=3",
+        "--set",
+        "eval_every=90",
+        "--set",
+        "eval_maps=3",
+        "--set",
+        "learning_starts=60",
+    ]
+    tiny += ["--set", "hidden=8", "--set", "head=8", "--set", "batch=2", "--set", "replay_size=300"]
+    tiny += ["--set", "burn_in=2", "--set", "train_len=2", "--set", "updates_per_step=1"]
+    for seed in ("1", "2"):
+        rc = main(
+            [
+                "train",
+                "layered-rsac",
+                "--preset",
+                "quad",
+                "--seed",
+                seed,
+                "--steps",
+                "180",
+                "--run-root",
+                str(root),
+                "--no-progress",
+                *tiny,
+            ]
+        )
+        assert rc == 0
+    rc = main(
+        [
+            "train",
+            "layered-rsac",
+            "--preset",
+            "quad",
+            "--seed",
+            "1",
+            "--steps",
+            "90",
+            "--run-root",
+            str(root),
+            "--no-progress",
+            "--prior-std0",
+            "0.45",
+            "--tag",
+            "sigma0.45",
+            *tiny,
+        ]
+    )
+    assert rc == 0
+    assert main(["train", "prior", "--preset", "quad", "--run-root", str(root), "--eval-maps", "3"]) == 0
+    assert main(["nav-eval", "--algo", "prior", "--preset", "quad", "--maps", "3"]) == 0
+    out = capsys.readouterr().out
+    assert '"success_rate"' in out
+    run = next(root.glob("layered-rsac_quad_s1_*"))
+    sha, name = (run / "policy.sha256").read_text().splitlines()[0].split()
+    assert (
+        main(["nav-eval", "--policy", str(run / name), "--sha256", sha, "--preset", "quad", "--maps", "3"])
+        == 0
+    )
+    report = write_report(root, tmp_path / "report")
+    text = report.read_text()
+    assert "layered-rsac" in text and "prior" in text and "sigma0.45" in text
+    assert (tmp_path / "report" / "quad_success.png").stat().st_size > 1000
+    assert (tmp_path / "report" / "quad_prior_sweep.png").is_file()
+    metrics = json.loads((tmp_path / "report" / "metrics.json").read_text())
+    group = next(m for m in metrics if m["algo"] == "layered-rsac" and m["tag"] == "")
+    assert group["seeds"] == 2
+
+
+def test_bad_arguments_are_config_errors(tmp_path: Path):
+    assert main(["train", "rsac", "--set", "nonsense=1", "--run-root", str(tmp_path)]) == 2
+    assert main(["nav-eval", "--preset", "quad"]) == 2
+    with pytest.raises(ConfigError, match="no such directory"):
+        write_report(tmp_path / "absent", tmp_path / "out")
