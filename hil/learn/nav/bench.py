@@ -1,0 +1,175 @@
+"""Navigation speed figures, each next to what it is compared with in the same run (`bench_nav`).
+
+Environment steps per second (one Gymnasium env, Gymnasium's SyncVectorEnv, the numpy vector env),
+training throughput (env steps per second of a whole training loop with its gradient updates, against
+collection alone and SB3 SAC on the same budget), and the policy's inference time per control tick
+through the edge runtime (ONNX and numpy over safetensors, against torch), p50 and p99.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import statistics
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import numpy.typing as npt
+import torch
+
+from edge.policy.runtime import PolicyRuntime, load_policy
+from hil.benchmarks import Row
+from hil.learn.nav import train_layered_rsac, train_sb3
+from hil.learn.nav.env import NavEnv, VecNavEnv
+from hil.learn.nav.export import export_policy, layered_tensors
+from hil.learn.nav.networks import Actor, Selector
+from hil.learn.nav.presets import PAPER
+from hil.learn.nav.rsac import LayeredPolicy
+
+F32 = npt.NDArray[np.float32]
+
+
+def _actions(n: int, k: int) -> F32:
+    rng = np.random.default_rng(0)
+    a = rng.uniform(-1, 1, (k, n, 2)).astype(np.float32)
+    a[..., 1] = np.abs(a[..., 1])
+    return a
+
+
+def single_env_rate(steps: int) -> float:
+    env = NavEnv(PAPER)
+    env.reset(seed=0)
+    acts = _actions(1, steps)
+    t0 = time.perf_counter()
+    for k in range(steps):
+        _, _, term, trunc, _ = env.step(acts[k, 0])
+        if term or trunc:
+            env.reset()
+    return steps / (time.perf_counter() - t0)
+
+
+def sync_vector_rate(n: int, steps: int) -> float:
+    env = gym.vector.SyncVectorEnv([lambda: NavEnv(PAPER) for _ in range(n)])
+    env.reset(seed=0)
+    acts = _actions(n, steps)
+    t0 = time.perf_counter()
+    for k in range(steps):
+        env.step(acts[k])
+    return n * steps / (time.perf_counter() - t0)
+
+
+def numpy_vector_rate(n: int, steps: int) -> float:
+    env = VecNavEnv(PAPER, n, seed=0)
+    env.reset()
+    acts = _actions(n, steps)
+    t0 = time.perf_counter()
+    for k in range(steps):
+        env.step(acts[k])
+    return n * steps / (time.perf_counter() - t0)
+
+
+def training_rate(kind: str, steps: int) -> float:
+    """Env steps per second of a real training run (start and end evaluation on 2 maps included)."""
+    torch.set_num_threads(1)
+    with tempfile.TemporaryDirectory() as tmp:
+        common = {
+            "steps": steps,
+            "eval_maps": 2,
+            "eval_every": 10**9,
+            "progress": False,
+            "run_root": Path(tmp),
+        }
+        t0 = time.perf_counter()
+        if kind == "sb3-sac":
+            train_sb3.main(train_sb3.Args(algo="sac", learning_starts=0, replay_size=steps + 100, **common))  # type: ignore[arg-type]
+        else:
+            updates = 0 if kind == "collect" else 2
+            args = train_layered_rsac.Args(
+                learning_starts=0 if updates else 10**9,
+                replay_size=steps + 100,
+                updates_per_step=max(updates, 1),
+                **common,  # type: ignore[arg-type]
+            )
+            train_layered_rsac.main(args)
+        return steps / (time.perf_counter() - t0)
+
+
+def _policy_file(tmp: Path) -> tuple[Path, str, LayeredPolicy]:
+    """A Layered-RSAC policy of the committed size (inference time does not depend on the weights)."""
+    torch.manual_seed(0)
+    e, a, s = Actor(15, 2, 64, [64]), Actor(15, 2, 64, [64]), Selector(15, 64, [64])
+    hashes = export_policy(tmp, "bench", "layered", layered_tensors(e, a, s), 64, (64,), PAPER.obs_spec, {})
+    return tmp / "bench.onnx", hashes["bench.onnx"], LayeredPolicy(e, a, s)
+
+
+def _tick_times(step: Callable[[F32], object], ticks: int) -> tuple[float, float]:
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(0, 1, (ticks, 13)).astype(np.float32)
+    times = []
+    for k in range(ticks):
+        t0 = time.perf_counter()
+        step(obs[k])
+        times.append(time.perf_counter() - t0)
+    q = statistics.quantiles(times, n=100)
+    return statistics.median(times) * 1e3, q[98] * 1e3
+
+
+def inference_times(ticks: int) -> dict[str, tuple[float, float]]:
+    torch.set_num_threads(1)
+    out: dict[str, tuple[float, float]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        onnx_path, sha, torch_policy = _policy_file(Path(tmp))
+        st_path = onnx_path.with_suffix(".safetensors")
+        runtimes: dict[str, PolicyRuntime] = {
+            "onnx": load_policy(onnx_path, sha),
+            "numpy": load_policy(st_path, hashlib.sha256(st_path.read_bytes()).hexdigest()),
+        }
+        for name, rt in runtimes.items():
+            rt.step_array(np.zeros(13, np.float32))  # warm up
+            out[name] = _tick_times(rt.step_array, ticks)
+        torch_policy.reset(1)
+        out["torch"] = _tick_times(lambda o: torch_policy.act(o[None, :]), ticks)
+    return out
+
+
+def bench_nav(quick: bool) -> list[Row]:
+    steps = 300 if quick else 2000
+    single = single_env_rate(steps)
+    sync15 = sync_vector_rate(15, steps // 5)
+    vec15 = numpy_vector_rate(15, steps // 2)
+    vec200 = numpy_vector_rate(200, steps // 10)
+    train_steps = 600 if quick else 3000
+    collect = training_rate("collect", train_steps)
+    layered = training_rate("layered", train_steps)
+    sac = training_rate("sb3-sac", train_steps)
+    inf = inference_times(500 if quick else 5000)
+    return [
+        Row(
+            "nav env steps/s, one Gymnasium NavEnv (paper preset)",
+            f"{single:,.0f}",
+            f"Gymnasium SyncVectorEnv of 15 NavEnvs {sync15:,.0f} env steps/s, same run",
+            "-",
+        ),
+        Row(
+            "nav env steps/s, numpy vector env, 15 workers / 200 envs (evaluation)",
+            f"{vec15:,.0f} / {vec200:,.0f}",
+            f"one NavEnv {single:,.0f}; SyncVectorEnv(15) {sync15:,.0f} (same run)",
+            "faster than SyncVectorEnv",
+        ),
+        Row(
+            "training throughput, Layered-RSAC (15 workers, 2 updates of 3 learners per vector step)",
+            f"{layered:,.0f} env steps/s",
+            f"the same loop collecting only {collect:,.0f}; SB3 SAC on the same budget {sac:,.0f} (same run)",
+            "250k steps in < 1 h",
+        ),
+        Row(
+            "policy inference per tick, Layered-RSAC (3 LSTM-64 blocks), edge runtime ONNX",
+            f"p50 {inf['onnx'][0]:.3f} ms, p99 {inf['onnx'][1]:.3f} ms",
+            f"numpy over safetensors p50 {inf['numpy'][0]:.3f} / p99 {inf['numpy'][1]:.3f} ms; torch "
+            f"p50 {inf['torch'][0]:.3f} / p99 {inf['torch'][1]:.3f} ms (same run)",
+            "p99 < 2 ms",
+        ),
+    ]
