@@ -1,6 +1,6 @@
 """`hil train`, `hil nav-eval` and `hil nav-report`: the navigation experiments from the command line.
 
-`register(subparsers)` adds the three commands; each sets `nav_handler` (a function of the parsed
+`register(subparsers)` adds the four commands; each sets `nav_handler` (a function of the parsed
 arguments returning the exit code) for hil/cli.py to call.
 
     hil train ALGO --preset P --seed S --steps N     ALGO: layered-rsac, layered-rsac-rule, rsac, sac,
@@ -8,6 +8,9 @@ arguments returning the exit code) for hil/cli.py to call.
     hil nav-eval --policy FILE --sha256 HEX          a policy file through the edge runtime
     hil nav-eval --algo prior|planner                the classical controllers
     hil nav-report --runs runs/nav --out REPORT_DIR  Fig. 4 / Fig. 5 style plots, report.md, metrics.json
+    hil nav-fly --policy FILE --sha256 HEX --preset quad --runs 20
+                                                     the policy flying a JSBSim F450 through the core
+                                                     on held-out maps, next to the kinematic figures
 """
 
 from __future__ import annotations
@@ -116,6 +119,21 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_fly(args: argparse.Namespace) -> int:
+    from hil.learn.nav.flight import compare_bench_and_kinematic
+    from hil.learn.nav.maps import eval_seeds
+    from hil.learn.nav.presets import preset
+
+    result = compare_bench_and_kinematic(
+        preset(args.preset), eval_seeds(args.runs), args.policy, args.sha256, sensor_profile=args.profile
+    )
+    text = json.dumps(result, indent=2)
+    if args.out is not None:
+        args.out.write_text(text + "\n")
+    print(text)
+    return 0
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from hil.learn.nav.report import write_report
 
@@ -125,7 +143,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: Any) -> None:
-    """Add `train`, `nav-eval` and `nav-report` to the hil command's subparsers."""
+    """Add `train`, `nav-eval`, `nav-report` and `nav-fly` to the hil command's subparsers."""
     t = subparsers.add_parser("train", help="train (or tune and evaluate) a navigation algorithm")
     t.add_argument("algo", choices=ALGOS, help="algorithm")
     t.add_argument("--preset", default="paper", help="environment preset: paper or quad (default paper)")
@@ -161,6 +179,15 @@ def register(subparsers: Any) -> None:
     r.add_argument("--out", type=Path, default=Path("runs/nav-report"), help="output directory")
     r.add_argument("--aim", type=float, default=0.9, help="success rate for 'steps to' (default 0.9)")
     r.set_defaults(nav_handler=_cmd_report)
+
+    f = subparsers.add_parser("nav-fly", help="fly a navigation policy on the lockstep bench (JSBSim F450)")
+    f.add_argument("--policy", type=Path, required=True, help="ONNX or safetensors policy file")
+    f.add_argument("--sha256", required=True, help="the policy file's sha256")
+    f.add_argument("--preset", default="quad", help="environment preset (default quad)")
+    f.add_argument("--runs", type=int, default=20, help="held-out maps to fly (default 20)")
+    f.add_argument("--profile", default="ideal", help="bench sensor profile: ideal or paper (default ideal)")
+    f.add_argument("--out", type=Path, default=None, help="also write the JSON here")
+    f.set_defaults(nav_handler=_cmd_fly)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -124,3 +124,43 @@ def fly_episode(
         sim_s=bench.t_s,
         policy_steps=mission.policy_steps,
     )
+
+
+def compare_bench_and_kinematic(
+    preset: NavPreset,
+    episode_seeds: list[int],
+    policy_path: Path,
+    policy_sha256: str,
+    *,
+    sensor_profile: str = "ideal",
+) -> dict[str, object]:
+    """The same policy file on the same maps: flown on the bench (JSBSim, MAVLink, core) and in the env."""
+    from hil.learn.nav.evaluate import evaluate
+    from hil.learn.nav.runtime_policy import RuntimeBatchPolicy
+
+    flights = [
+        fly_episode(preset, s, policy_path, policy_sha256, sensor_profile=sensor_profile, seed=k)
+        for k, s in enumerate(episode_seeds)
+    ]
+    kin = evaluate(RuntimeBatchPolicy.load(policy_path, policy_sha256), preset, episode_seeds)
+    ratios = [f.extra_ratio for f in flights if f.success]
+    return {
+        "runs": len(flights),
+        "bench_success_rate": sum(f.success for f in flights) / len(flights),
+        "bench_extra_distance_ratio": sum(ratios) / len(ratios) if ratios else math.nan,
+        "bench_crashes": sum(bool(f.crashed) for f in flights),
+        "kinematic_success_rate": kin.success_rate,
+        "kinematic_extra_distance_ratio": kin.mean_extra_ratio,
+        "episodes": [
+            {
+                "seed": f.episode_seed,
+                "bench_success": f.success,
+                "bench_phase": f.phase,
+                "crash": f.crashed,
+                "bench_extra_ratio": f.extra_ratio,
+                "kinematic_success": kin.success[k],
+                "kinematic_extra_ratio": kin.extra_ratio[k],
+            }
+            for k, f in enumerate(flights)
+        ],
+    }

@@ -25,3 +25,13 @@ def test_flying_into_a_pole_is_a_crash_not_a_success(tmp_path: Path):
     results = [fly_episode(QUAD, s, tmp_path / "straight.safetensors", sha) for s in (11, 12, 13)]
     crashed = [r for r in results if r.crashed]
     assert crashed and all(not r.success and "obstacle" in r.crashed for r in crashed)
+
+
+def test_bench_figures_come_next_to_the_kinematic_ones_on_the_same_maps(tmp_path: Path):
+    from hil.learn.nav.flight import compare_bench_and_kinematic
+
+    open_field = QUAD.with_overrides(gap_probability=0.999, max_start_goal_m=8.0)
+    sha = constant_policy(tmp_path / "straight.safetensors", (0.0, 0.5), open_field.obs_spec)
+    r = compare_bench_and_kinematic(open_field, [5, 6], tmp_path / "straight.safetensors", sha)
+    assert r["runs"] == 2 and r["bench_success_rate"] == 1.0 and r["kinematic_success_rate"] == 1.0
+    assert abs(r["bench_extra_distance_ratio"] - r["kinematic_extra_distance_ratio"]) < 0.05  # type: ignore[operator]
