@@ -48,7 +48,9 @@ class NavigationMissionParams:
     height_gain_per_s: float = 1.0
     """Climb speed per metre of height error."""
     align_s: float = 2.0
-    """Time to turn towards the goal before the first policy step (yaw rate limit 90 deg/s)."""
+    """Time to turn to the initial heading before the first policy step (yaw rate limit 90 deg/s)."""
+    initial_heading_rad: float | None = None
+    """Heading (clockwise from north) the policy starts from; None: facing the goal."""
     arrive_radius_m: float | None = None
     """Goal reached within this distance; None: the policy's success radius C."""
     max_hold_s: float = 5.0
@@ -195,8 +197,11 @@ class NavigationMission:
     def _start_align(self, view: MissionView) -> None:
         self._go("align", view.t_ns)
         pos = view.pos_ne_m or (0.0, 0.0)
-        # Start facing the goal at rest: a state the training episodes start from (heading is random there).
-        self._heading_rad = math.atan2(self.params.goal_e_m - pos[1], self.params.goal_n_m - pos[0])
+        # At rest, facing the goal unless told otherwise: training episodes start at rest, any heading.
+        h = self.params.initial_heading_rad
+        self._heading_rad = (
+            math.atan2(self.params.goal_e_m - pos[1], self.params.goal_n_m - pos[0]) if h is None else h
+        )
         self._speed_mps = 0.0
         self._velocity_ne = (0.0, 0.0)
         self.policy.reset()

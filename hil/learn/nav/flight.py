@@ -81,7 +81,12 @@ def fly_episode(
         world, [VehicleConfig(sysid=1, start_ned_m=(*start, 0.0), sensor_profile=sensor_profile, seed=seed)]
     )
     params = NavigationMissionParams(
-        policy_path, policy_sha256, float(ep.goal_ne_m[0]), float(ep.goal_ne_m[1]), altitude_m=altitude_m
+        policy_path,
+        policy_sha256,
+        float(ep.goal_ne_m[0]),
+        float(ep.goal_ne_m[1]),
+        altitude_m=altitude_m,
+        initial_heading_rad=ep.heading_rad,  # the kinematic episode's start, for a like-for-like comparison
     )
     mission = NavigationMission(params)
     feed = ScanFeed(mission)
