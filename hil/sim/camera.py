@@ -542,8 +542,13 @@ class BenchCamera:
         lt = self.lighting
         g = self.ground
         # float32 throughout: this runs over every pixel and is most of a frame's cost.
-        rays = self._rays_cv @ pose.r_cv_from_ned.astype(np.float32)  # optical -> NED, row vectors
-        down = rays[:, 2]
+        # Optical -> NED for rays (u, v, 1): row j of R^T weighted by u, v, 1. Written out rather than as a
+        # matmul, which goes through BLAS and its thread pool: on a busy machine that is 40x slower.
+        r = pose.r_cv_from_ned.astype(np.float32)
+        u, v = self._rays_cv[:, 0], self._rays_cv[:, 1]
+        ray_n = u * r[0, 0] + v * r[1, 0] + r[2, 0]
+        ray_e = u * r[0, 1] + v * r[1, 1] + r[2, 1]
+        down = u * r[0, 2] + v * r[1, 2] + r[2, 2]
         cam = pose.pos_ned_m.astype(np.float32)
         height = float(-cam[2])
         hits = down > 1e-6 if height > 0 else np.zeros(len(down), dtype=bool)
@@ -554,8 +559,8 @@ class BenchCamera:
         tex = ground_texture(g.kind, g.seed)
         px_per_m = np.float32(_TEX_PX / g.tile_m)
         size = np.float32(_TEX_PX)
-        map_x = (cam[1] + t * rays[:, 1]) * px_per_m
-        map_y = (cam[0] + t * rays[:, 0]) * px_per_m
+        map_x = (cam[1] + t * ray_e) * px_per_m
+        map_y = (cam[0] + t * ray_n) * px_per_m
         # Wrap into one tile here: remap's own wrapping only reaches a tile or so beyond the edge.
         map_x -= np.floor(map_x / size) * size
         map_y -= np.floor(map_y / size) * size

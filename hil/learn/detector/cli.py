@@ -67,7 +67,7 @@ def _add_train_args(p: argparse.ArgumentParser) -> None:
             p.add_argument(
                 flag, action=argparse.BooleanOptionalAction, default=default, help=docs.get(f.name)
             )
-        elif f.name == "resume":
+        elif f.name in ("resume", "init_weights"):
             p.add_argument(flag, type=Path, default=None, help=docs.get(f.name))
         else:
             conv = Path if kind is Path else kind

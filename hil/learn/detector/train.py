@@ -90,6 +90,8 @@ class TrainArgs:
     """Batches between checkpoints (last.safetensors)."""
     threads: int = 1
     """torch intra-op threads: 1 leaves the machine's other core to other work."""
+    init_weights: Path | None = None
+    """Start from these weights (a .safetensors from an earlier run, anchors included) instead of scratch."""
     resume: Path | None = None
     """A run directory to continue from its last.safetensors (all other arguments come from its config)."""
     progress: bool = True
@@ -172,13 +174,14 @@ def _args_from_json(raw: dict[str, Any]) -> TrainArgs:
     raw = dict(raw)
     for k in ("data", "runs"):
         raw[k] = Path(raw[k])
+    raw["init_weights"] = None if raw.get("init_weights") is None else Path(raw["init_weights"])
     raw["resume"] = None
     return TrainArgs(**raw)
 
 
 def _args_to_json(args: TrainArgs) -> dict[str, Any]:
     d = asdict(args)
-    for k in ("data", "runs", "resume"):
+    for k in ("data", "runs", "resume", "init_weights"):
         d[k] = None if d[k] is None else str(d[k])
     return d
 
@@ -204,22 +207,32 @@ def train(args: TrainArgs) -> Path:
         run_dir = args.runs / f"{args.name}-s{args.seed}-{commit.replace('+', '_')}"
         run_dir.mkdir(parents=True, exist_ok=True)
         # -- anchors: the reference's auto-anchor check, k-means when the defaults do not cover the data
-        report = fit_anchors(label_wh(args.data, "train", args.imgsz), seed=args.seed, refit=args.fit_anchors)
-        anchors = report.anchors_px
-        log.info("anchors: %s", report.summary())
+        if args.init_weights is not None:
+            init_model, _ = load_model(args.init_weights)
+            anchors = init_model.anchors_px.view(3, -1).tolist()
+            summary = f"taken from {args.init_weights}"
+        else:
+            report = fit_anchors(
+                label_wh(args.data, "train", args.imgsz), seed=args.seed, refit=args.fit_anchors
+            )
+            anchors = report.anchors_px
+            summary = report.summary()
+        log.info("anchors: %s", summary)
         cfg = {
             "args": _args_to_json(args),
             "seed": args.seed,
             "git_commit": commit,
             "classes": list(CLASS_NAMES),
             "anchors_px": anchors,
-            "anchor_report": report.summary(),
+            "anchor_report": summary,
             "train_images": len(train_split),
         }
         (run_dir / "config.json").write_text(json.dumps(cfg, indent=2))
 
     # -- model, loss, optimizer, EMA
     model = YoloV5(len(CLASS_NAMES), anchors)
+    if args.init_weights is not None and resume_dir is None:
+        model.load_state_dict(load_model(args.init_weights)[0].state_dict())
     loss_fn = YoloLoss(model.anchors_px, len(CLASS_NAMES), args.imgsz, LossGains(), box_loss=args.box_loss)
     opt = make_optimizer(model, args)
     ema = ModelEma(model, args.ema_decay, args.ema_tau)

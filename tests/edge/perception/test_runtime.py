@@ -1,4 +1,4 @@
-"""The perception runtime off the control path: health for each camera failure, back-off, non-blocking poll."""
+"""The perception runtime off the control path: health for camera failures, back-off, non-blocking poll."""
 
 from __future__ import annotations
 
