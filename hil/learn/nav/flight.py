@@ -17,7 +17,7 @@ from edge.core.estimation import GeodeticOrigin
 from edge.core.mission import MissionOutput, MissionView
 from edge.core.pipeline import Core, CoreConfig
 from edge.core.types import ObstacleScan
-from edge.policy.navigation_mission import NavigationMission, NavigationMissionParams
+from edge.policy.navigation_mission import NavigationMission, NavigationMissionParams, view_scan
 from hil.bench.lockstep_daemon import LockstepDaemon
 from hil.learn.nav.maps import episode_world, generate_episode
 from hil.learn.nav.presets import NavPreset
@@ -41,8 +41,10 @@ class ScanFeed:
         self.core: Core | None = None
 
     def step(self, view: MissionView) -> MissionOutput:
-        scan = self.core.last_scan if self.core is not None else None
-        values = {f.name: getattr(view, f.name) for f in fields(MissionView)}
+        scan = view_scan(view)  # once MissionView carries the scan, this is the core's own
+        if scan is None and self.core is not None:
+            scan = self.core.last_scan
+        values = {f.name: getattr(view, f.name) for f in fields(MissionView) if f.name != "obstacle_scan"}
         return self.mission.step(ScanView(**values, obstacle_scan=scan))
 
 
