@@ -1,6 +1,6 @@
 """`hil train`, `hil nav-eval` and `hil nav-report`: the navigation experiments from the command line.
 
-`register(subparsers)` adds the four commands; each sets `nav_handler` (a function of the parsed
+`register(subparsers)` adds the five commands; each sets `nav_handler` (a function of the parsed
 arguments returning the exit code) for hil/cli.py to call.
 
     hil train ALGO --preset P --seed S --steps N     ALGO: layered-rsac, layered-rsac-rule, rsac, sac,
@@ -11,6 +11,8 @@ arguments returning the exit code) for hil/cli.py to call.
     hil nav-fly --policy FILE --sha256 HEX --preset quad --runs 20
                                                      the policy flying a JSBSim F450 through the core
                                                      on held-out maps, next to the kinematic figures
+    hil nav-sweep --algos layered-rsac,sac,rsac,ddpg,prior,planner --seeds 1,2,3 --prior-stds 0.15,...
+                                                     the comparison's grid, a local pool or --ray ADDR
 """
 
 from __future__ import annotations
@@ -134,6 +136,22 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from hil.learn.nav.sweep import grid, run_jobs
+
+    algos = [a for a in args.algos.split(",") if a]
+    bad = [a for a in algos if a not in ALGOS]
+    if bad:
+        raise ConfigError(f"nav-sweep --algos: unknown {bad}; known {list(ALGOS)}")
+    seeds = [int(s) for s in args.seeds.split(",") if s]
+    stds = [float(s) for s in args.prior_stds.split(",") if s]
+    jobs = grid(algos, seeds, args.preset, args.steps, stds)
+    codes = run_jobs(jobs, args.run_root, parallel=args.jobs, ray_address=args.ray)
+    for job, rc in zip(jobs, codes, strict=True):
+        print(f"{'ok' if rc == 0 else f'FAILED ({rc})'}: {' '.join(job.argv(args.run_root)[3:])}")
+    return 0 if all(rc == 0 for rc in codes) else 1
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from hil.learn.nav.report import write_report
 
@@ -143,7 +161,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: Any) -> None:
-    """Add `train`, `nav-eval`, `nav-report` and `nav-fly` to the hil command's subparsers."""
+    """Add `train`, `nav-eval`, `nav-report`, `nav-fly` and `nav-sweep` to the hil command's subparsers."""
     t = subparsers.add_parser("train", help="train (or tune and evaluate) a navigation algorithm")
     t.add_argument("algo", choices=ALGOS, help="algorithm")
     t.add_argument("--preset", default="paper", help="environment preset: paper or quad (default paper)")
@@ -188,6 +206,19 @@ def register(subparsers: Any) -> None:
     f.add_argument("--profile", default="ideal", help="bench sensor profile: ideal or paper (default ideal)")
     f.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     f.set_defaults(nav_handler=_cmd_fly)
+
+    s = subparsers.add_parser("nav-sweep", help="run the algorithm comparison and prior-std sweep grid")
+    s.add_argument("--algos", default="layered-rsac,sac,rsac,ddpg,prior,planner", help="comma-separated")
+    s.add_argument("--seeds", default="1,2,3", help="comma-separated seeds (default 1,2,3)")
+    s.add_argument(
+        "--prior-stds", default="0.15,0.25,0.35,0.45,0.55", help="Layered-RSAC sigma_0 sweep ('' none)"
+    )
+    s.add_argument("--preset", default="paper", help="environment preset (default paper)")
+    s.add_argument("--steps", type=int, default=250_000, help="env steps per trained run (default 250,000)")
+    s.add_argument("--run-root", type=Path, default=Path("runs/nav"), help="where run directories go")
+    s.add_argument("--jobs", type=int, default=1, help="runs at once on this machine (default 1)")
+    s.add_argument("--ray", default=None, metavar="ADDRESS", help="run the jobs on this Ray cluster instead")
+    s.set_defaults(nav_handler=_cmd_sweep)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -102,3 +102,13 @@ def test_bad_arguments_are_config_errors(tmp_path: Path):
     assert main(["nav-eval", "--preset", "quad"]) == 2
     with pytest.raises(ConfigError, match="no such directory"):
         write_report(tmp_path / "absent", tmp_path / "out")
+
+
+def test_the_sweep_grid_covers_algorithms_seeds_and_prior_stds(tmp_path: Path):
+    from hil.learn.nav.sweep import grid, run_jobs
+
+    jobs = grid(["layered-rsac", "sac", "planner"], [1, 2, 3], "paper", 1000, [0.15, 0.45])
+    assert len(jobs) == 3 + 3 + 1 + 2
+    assert jobs[-1].argv(tmp_path)[-4:] == ["--prior-std0", "0.45", "--tag", "sigma0.45"]
+    codes = run_jobs(grid(["prior"], [1], "quad", 0, []), tmp_path, parallel=1)
+    assert codes == [0] and next(tmp_path.glob("prior_quad_s1_*/curves.csv")).is_file()
