@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import shutil
+import tempfile
 import time
 from pathlib import Path
 from typing import Final
@@ -37,6 +38,10 @@ FLIGHT_DIR: Final = "flight"
 FLIGHT_TLOG: Final = "flight.tlog"
 KILL_SNAPSHOT: Final = "flight-at-kill"
 FLUSH_INTERVAL_S: Final = 1.0  # as the live daemon's default: what a kill -9 can lose
+# The recorder's own flushes are on the wall clock; in lockstep they are pushed out of the way and the
+# driver flushes every FLUSH_INTERVAL_S of sim time instead, so chunk boundaries (and what a kill
+# leaves) depend on the flight only, not on how fast the machine ran it.
+_WALL_FLUSH_S: Final = 3600.0
 
 
 def split_packets(datagram: bytes) -> list[bytes]:
@@ -147,8 +152,15 @@ def new_trace(spec: RunSpec, scenario: Scenario) -> RunTrace:
     )
 
 
-def read_back(bag: Path, kill_t_s: float) -> dict[str, object]:
-    """Open (recovering it) the flight log as a kill left it; when was its last record?"""
+def read_back(bag: Path, kill_t_s: float, *, in_place: bool = True) -> dict[str, object]:
+    """Open (recovering it) the flight log as a kill left it; when was its last record?
+
+    `in_place=False` recovers a copy, leaving `bag` exactly as the kill left it (evidence, fixtures)."""
+    if not in_place:
+        with tempfile.TemporaryDirectory(prefix="readback-") as tmp:
+            copy = Path(tmp) / bag.name
+            shutil.copytree(bag, copy)
+            return read_back(copy, kill_t_s)
     try:
         with open_flight_log(bag) as flight:
             last_ns = -1
@@ -184,9 +196,9 @@ def fly_lockstep(scenario: Scenario, spec: RunSpec) -> RunTrace:
             )
         ],
     )
-    recorder = FlightRecorder.open(run_dir / FLIGHT_DIR, text, flush_interval_s=FLUSH_INTERVAL_S)
+    recorder = FlightRecorder.open(run_dir / FLIGHT_DIR, text, flush_interval_s=_WALL_FLUSH_S)
     tlog = TlogWriter.open(
-        run_dir / FLIGHT_TLOG, wall_clock_ns=lambda: round(bench.t_s * NS), flush_interval_s=FLUSH_INTERVAL_S
+        run_dir / FLIGHT_TLOG, wall_clock_ns=lambda: round(bench.t_s * NS), flush_interval_s=_WALL_FLUSH_S
     )
     log = RecorderFlightLog(recorder, tlog)
     trace = new_trace(spec, scenario)
@@ -195,7 +207,7 @@ def fly_lockstep(scenario: Scenario, spec: RunSpec) -> RunTrace:
     finally:
         log.close()
     if trace.kill_t_s is not None:
-        trace.log_readback = read_back(run_dir / KILL_SNAPSHOT, trace.kill_t_s)
+        trace.log_readback = read_back(run_dir / KILL_SNAPSHOT, trace.kill_t_s, in_place=False)
     trace.wall_s = time.perf_counter() - wall0
     return trace
 
@@ -251,8 +263,13 @@ def _fly(
     daemon = LockstepDaemon(bench, 1, core, tick_hz=scenario.tick_hz, on_tick=on_tick)
     daemon.link = BenchLink(daemon.link, bench, shaper, log)
     seen_text = 0
+    next_flush_s = FLUSH_INTERVAL_S
     while bench.t_s < scenario.max_sim_s:
         bench.step()
+        if bench.t_s + 1e-9 >= next_flush_s:
+            next_flush_s += FLUSH_INTERVAL_S
+            log.recorder.flush()
+            log.tlog.flush()
         truth = vehicle.truth
         for _, fault, what in schedule.step(truth):
             if what != "start":
@@ -275,9 +292,13 @@ def _fly(
             raw_ne, raw_h = core.raw_position()
             est = (daemon.last.horizontal.pos_ne_m, daemon.last.altitude.height_m, raw_ne, raw_h)
         ap = vehicle.autopilot
+        samples = len(trace.samples)
         over = tracer.step(
             truth.t_s, truth.pos_ned_m, truth.vel_ned_mps, truth.on_ground, ap.armed, ap.mode.name, est
         )
+        if len(trace.samples) > samples:
+            # The truth beside the estimates in the bag, for replay's threshold checks.
+            log.recorder.record_truth(round(bench.t_s * NS), truth.pos_ned_m)
         if over or vehicle.crash is not None:
             break
     trace.faults = [(e.t_s, e.kind, e.what, e.pos_ned_m) for e in schedule.events]

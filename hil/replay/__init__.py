@@ -1,0 +1,1 @@
+"""Log replay: recorded flights through the current core (bit-exact, thresholds); real logs imported."""

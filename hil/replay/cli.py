@@ -1,0 +1,130 @@
+"""`hil replay LOG [--out DIR]`: replay a recorded flight through the current core, or compare a real
+flight controller's log with the edge altitude filter. Exit 0 when every check passes, 1 when one fails,
+2 when the log cannot be read (missing, truncated beyond use, wrong format).
+
+`register(subparsers)` adds the command to the `hil` parser; `main(argv)` runs it alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+from collections.abc import Sequence
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any, Final
+
+from hil.errors import HilError
+
+EXIT_OK: Final = 0
+EXIT_FAIL: Final = 1
+EXIT_USAGE: Final = 2
+REAL_SUFFIXES: Final = (".ulg", ".tlog", ".bin")
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = subparsers.add_parser("replay", help="replay a flight log through the current core and check it")
+    p.add_argument(
+        "log",
+        type=Path,
+        help="a bench run directory or flight-log bag (MCAP), or a real log (.ulg, .tlog, .bin)",
+    )
+    p.add_argument("--out", type=Path, default=None, help="write replay.json and replay.md here")
+    p.add_argument(
+        "--max-rms", type=float, default=None, help="real logs: fail when the altitude RMS exceeds this (m)"
+    )
+    p.set_defaults(replay_handler=cmd_replay)
+
+
+def _write(out: Path, doc: dict[str, Any], lines: list[str]) -> None:
+    if out.exists():
+        raise HilError(f"--out {out}: already exists")
+    tmp = out.parent / f".{out.name}.incomplete-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    (tmp / "replay.json").write_text(json.dumps(doc, indent=1, default=str), encoding="utf-8")
+    (tmp / "replay.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    tmp.rename(out)
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    log: Path = args.log
+    if log.suffix.lower() in REAL_SUFFIXES and log.is_file() and not (log.parent / "flight").is_dir():
+        return _real(args)
+    from hil.replay.flight import replay_flight
+    from hil.replay.manifest import thresholds_for
+
+    result = replay_flight(log, thresholds_for(log))
+    lines = [
+        f"# Replay of {log}",
+        "",
+        f"source: {result.source}",
+        "",
+        "| check | passed | value | limit | detail |",
+    ]
+    lines.append("|---|---|---|---|---|")
+    print(f"replay {log}: {'PASS' if result.passed else 'FAIL'} ({result.source} log)")
+    for c in result.checks:
+        mark = "n/a " if c.passed is None else ("ok  " if c.passed else "FAIL")
+        value = "" if c.value is None else f"{c.value:.4g}"
+        print(f"  {mark} {c.name} {value} ({c.limit}): {c.detail}")
+        lines.append(f"| {c.name} | {mark.strip()} | {value} | {c.limit} | {c.detail} |")
+    if args.out is not None:
+        doc = {
+            "log": str(log),
+            "source": result.source,
+            "passed": result.passed,
+            "checks": [asdict(c) for c in result.checks],
+            "info": result.info,
+        }
+        _write(args.out, doc, lines)
+    return EXIT_OK if result.passed else EXIT_FAIL
+
+
+def _real(args: argparse.Namespace) -> int:
+    from hil.replay.reallogs import compare_altitude, import_log
+
+    res = compare_altitude(import_log(args.log))
+    ok = True
+    if res.compared:
+        print(
+            f"{args.log}: edge altitude filter vs the controller's own estimate over {res.samples} samples "
+            f"({res.duration_s:.1f} s): RMS {res.rms_m:.3f} m, mean offset {res.mean_offset_m:+.3f} m, "
+            f"RMS without the offset {res.rms_debiased_m:.3f} m, worst {res.max_abs_m:.3f} m"
+        )
+        if args.max_rms is not None and res.rms_m is not None and res.rms_m > args.max_rms:
+            print(f"  FAIL: RMS above --max-rms {args.max_rms} m")
+            ok = False
+    else:
+        print(f"{args.log}: not compared")
+    for note in res.notes:
+        print(f"  note: {note}")
+    if args.out is not None:
+        lines = [f"# Altitude comparison: {args.log}", ""]
+        lines += [f"- {k}: {v}" for k, v in asdict(res).items()]
+        _write(args.out, asdict(res), lines)
+    return EXIT_OK if ok else EXIT_FAIL
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="hil", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    register(sub)
+    return run_command(parser.parse_args(argv))
+
+
+def run_command(args: argparse.Namespace) -> int:
+    """Dispatch a parsed `replay` command; a HilError (bad log, bad option) exits 2."""
+    try:
+        return int(args.replay_handler(args))
+    except HilError as exc:
+        print(f"hil: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

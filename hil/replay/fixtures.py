@@ -1,0 +1,80 @@
+"""Re-record the bench fixture flights of `logs/MANIFEST.toml` (when the core changes on purpose).
+
+    python -m hil.replay.fixtures [--logs logs] [NAME ...]
+
+Each bench fixture names the scenario, seed, run and variant that made it; this flies that run again in
+lockstep and replaces the fixture's files (run.toml, the MCAP bag, the tlog, and for a kill the bag as
+the kill left it). The flight is deterministic, so re-recording with an unchanged core gives a flight
+that replays bit-exact against the old one; after a deliberate core change the new recording is the new
+reference. Nothing is replaced unless the run flew and passed its scenario's own checks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+from hil.bench.runconfig import plan_runs
+from hil.bench.runner import execute_run
+from hil.bench.scenario import load_scenario
+from hil.errors import HilError
+from hil.replay.manifest import Fixture, load_manifest
+
+KEEP = ("run.toml", "flight", "flight.tlog", "flight-at-kill")
+
+
+def rerecord(fixture: Fixture) -> str:
+    if fixture.source != "bench":
+        return f"{fixture.name}: not a bench fixture ({fixture.source}): left as it is"
+    scenario = load_scenario(fixture.scenario).with_runs(None, fixture.seed)
+    with tempfile.TemporaryDirectory(prefix="fixture-") as tmp:
+        specs = [
+            s
+            for s in plan_runs(scenario, "lockstep", Path(tmp), only=(fixture.run,))
+            if s.variant == fixture.variant
+        ]
+        if len(specs) != 1:
+            raise HilError(
+                f"{fixture.name}: run {fixture.run} {fixture.variant} is not in {fixture.scenario}"
+            )
+        result = execute_run(specs[0])
+        if result.status != "ok":
+            raise HilError(f"{fixture.name}: the run did not pass its checks ({result.reason}): not replaced")
+        run_dir = Path(specs[0].out_dir)
+        shutil.rmtree(fixture.path, ignore_errors=True)
+        fixture.path.mkdir(parents=True)
+        for name in KEEP:
+            src = run_dir / name
+            if src.is_dir():
+                shutil.copytree(src, fixture.path / name)
+            elif src.is_file():
+                shutil.copy2(src, fixture.path / name)
+    size = sum(p.stat().st_size for p in fixture.path.rglob("*") if p.is_file())
+    return f"{fixture.name}: re-recorded ({size / 1e6:.2f} MB)"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m hil.replay.fixtures", description=__doc__)
+    parser.add_argument("--logs", type=Path, default=Path("logs"), help="the fixture folder (default logs)")
+    parser.add_argument("names", nargs="*", help="fixtures to re-record (default: every bench fixture)")
+    args = parser.parse_args(argv)
+    try:
+        fixtures = load_manifest(args.logs, require_files=False)
+        unknown = set(args.names) - {f.name for f in fixtures}
+        if unknown:
+            raise HilError(f"{args.logs}/MANIFEST.toml has no fixture {sorted(unknown)}")
+        for f in fixtures:
+            if not args.names or f.name in args.names:
+                print(rerecord(f))
+    except HilError as exc:
+        print(f"fixtures: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Tests of log replay and log import."""

@@ -1,0 +1,90 @@
+"""Replay acceptance tests over every fixture in logs/MANIFEST.toml, and replay's handling of bad logs."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from hil.replay.cli import main
+from hil.replay.flight import ReplayError, read_bag, read_tlog, replay_flight
+from hil.replay.manifest import load_manifest
+
+LOGS = Path(__file__).parents[3] / "logs"
+FIXTURES = load_manifest(LOGS)
+
+
+def test_the_fixture_folder_is_small_and_every_fixture_is_described() -> None:
+    size = sum(p.stat().st_size for p in LOGS.rglob("*") if p.is_file())
+    assert size < 20e6
+    assert {f.name for f in FIXTURES} >= {"landing", "edge_kill"}
+    for f in FIXTURES:
+        assert f.what and f.made_by and f.fixture_for
+
+
+@pytest.mark.parametrize("fixture", FIXTURES, ids=[f.name for f in FIXTURES])
+def test_every_fixture_replays_bit_exact_and_passes_its_thresholds(fixture) -> None:  # type: ignore[no-untyped-def]
+    result = replay_flight(fixture.path, fixture.thresholds)
+    by_name = {c.name: c for c in result.checks}
+    assert by_name["bit_exact"].passed, by_name["bit_exact"].detail
+    assert result.passed, [(c.name, c.detail) for c in result.checks if c.passed is False]
+    assert by_name["setpoint_rate"].passed and by_name["geofence"].passed
+
+
+def test_the_landing_fixture_lands_on_the_pad() -> None:
+    result = replay_flight(LOGS / "landing", None)
+    dev = next(c for c in result.checks if c.name == "landing_deviation")
+    assert dev.passed and dev.value is not None and dev.value < 0.15
+
+
+def test_a_bag_cut_off_by_the_kill_reads_back_and_replays_up_to_it(tmp_path: Path) -> None:
+    cut = tmp_path / "flight-at-kill"
+    shutil.copytree(LOGS / "edge_kill" / "flight-at-kill", cut)
+    assert not (cut / "metadata.yaml").exists()
+    rec = read_bag(cut)  # recovers it
+    assert rec.recovered and rec.altitude and rec.config_text
+    whole = read_bag(LOGS / "edge_kill" / "flight")
+    # Everything up to the last flush before the kill: at most one flush interval (1 s) of ticks lost.
+    assert whole.altitude[: len(rec.altitude)] == rec.altitude
+    assert (whole.altitude[-1].t_ns - rec.altitude[-1].t_ns) / 1e9 <= 1.5
+
+
+def test_a_truncated_tlog_is_read_to_its_last_whole_record(tmp_path: Path) -> None:
+    data = (LOGS / "landing" / "flight.tlog").read_bytes()
+    cut = tmp_path / "cut.tlog"
+    cut.write_bytes(data[: len(data) // 2 + 7])
+    records, torn = read_tlog(cut)
+    assert records and 0 < torn < 300
+
+
+def test_a_wrong_format_or_missing_log_exits_2_naming_the_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    text = tmp_path / "notes.ulg"
+    text.write_text("this is not a ULog file\n" * 20)
+    assert main(["replay", str(text)]) == 2
+    assert f"{text}: not a readable ULog file" in capsys.readouterr().err
+    assert main(["replay", str(tmp_path / "absent")]) == 2
+    assert "no such flight log" in capsys.readouterr().err
+    empty = tmp_path / "bag"
+    empty.mkdir()
+    (empty / "bag.mcap").write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 5)
+    assert main(["replay", str(empty)]) == 2
+    assert "no /edge/config" in capsys.readouterr().err or "cannot read" in capsys.readouterr().err
+
+
+def test_a_bag_with_a_damaged_file_is_a_replay_error(tmp_path: Path) -> None:
+    bag = tmp_path / "flight"
+    shutil.copytree(LOGS / "landing" / "flight", bag)
+    mcap = bag / "flight.mcap"
+    mcap.write_bytes(b"not an mcap file at all" * 10)
+    with pytest.raises(ReplayError, match=str(bag)):
+        read_bag(bag)
+
+
+def test_replay_writes_its_report_only_when_complete(tmp_path: Path) -> None:
+    out = tmp_path / "r"
+    assert main(["replay", str(LOGS / "landing"), "--out", str(out)]) == 0
+    assert (out / "replay.json").is_file() and (out / "replay.md").is_file()
+    assert main(["replay", str(LOGS / "landing"), "--out", str(out)]) == 2
