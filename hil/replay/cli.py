@@ -36,7 +36,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument(
         "--max-rms", type=float, default=None, help="real logs: fail when the altitude RMS exceeds this (m)"
     )
-    p.set_defaults(replay_handler=cmd_replay)
+    p.set_defaults(replay_handler=cmd_replay, func=run_command)
 
 
 def _write(out: Path, doc: dict[str, Any], lines: list[str]) -> None:
