@@ -48,7 +48,7 @@ def test_packet_loss_loses_about_the_given_share_each_way_and_repeats_with_the_s
 
 
 def test_latency_delays_every_datagram_by_its_value_and_keeps_their_order() -> None:
-    sched, s = shaper_with(FaultSpec("latency", trigger="time", latency_s=0.2, duration_s=1.0))
+    _, s = shaper_with(FaultSpec("latency", trigger="time", latency_s=0.2, duration_s=1.0))
     for i in range(10):
         assert s.offer("up", bytes([i]), i * 0.01) is None
     assert s.release("up", 0.19) == []

@@ -1,4 +1,4 @@
-"""Real flight-controller logs: ULog (PX4) and tlog / DataFlash (ArduPilot) through the edge altitude filter."""
+"""Real flight-controller logs: ULog (PX4), tlog and DataFlash (ArduPilot) through the altitude filter."""
 
 from __future__ import annotations
 

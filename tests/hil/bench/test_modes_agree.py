@@ -1,0 +1,52 @@
+"""Lockstep and process mode reach the same verdict, and their metrics agree within stated tolerances.
+
+Process mode runs the virtual autopilot and the real `edge run` daemon as two processes on UDP in real
+time, so the two trajectories are not bit-identical (the daemon ticks on the wall clock and datagrams
+cross the kernel): the tolerances below are what that timing jitter allows.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from hil.bench.runner import run_scenario
+from hil.bench.scenario import load_scenario
+
+# Stated tolerances (README "Lockstep vs process").
+TOUCHDOWN_M = 0.10  # each axis, same run in both modes
+DURATION_FRACTION = 0.2  # flight time from start to settled on the ground
+FAULT_TIMING_S = 1.0  # the autopilot's failsafe LAND after the kill
+
+
+@pytest.mark.slow
+def test_a_landing_gives_the_same_verdict_and_touchdown_in_both_modes(
+    tiny_scenario: Path, tmp_path: Path
+) -> None:
+    scenario = load_scenario(tiny_scenario)
+    lock = run_scenario(scenario, mode="lockstep", out_dir=tmp_path / "lockstep")
+    proc = run_scenario(scenario, mode="process", out_dir=tmp_path / "process")
+    assert lock.metrics["verdict"] == proc.metrics["verdict"] == "pass"
+    a, b = lock.metrics["per_run"][0], proc.metrics["per_run"][0]
+    assert a["mission_phase"] == b["mission_phase"] == "done"
+    for axis in (0, 1):
+        assert abs(a["touchdown_ned_m"][axis] - b["touchdown_ned_m"][axis]) <= TOUCHDOWN_M
+    assert abs(a["sim_s"] - b["sim_s"]) <= DURATION_FRACTION * a["sim_s"]
+    for m in (lock.metrics, proc.metrics):
+        assert m["localization_mean_abs_error_m"]["fused"]["z"] < 0.03
+    assert (tmp_path / "process" / "runs" / "001-fused" / "edge.toml").is_file()
+
+
+@pytest.mark.slow
+def test_an_edge_sigkill_is_survived_alike_in_both_modes_and_its_log_reads_back(tmp_path: Path) -> None:
+    scenario = load_scenario("fault_edge_kill").with_runs(1, None)
+    lock = run_scenario(scenario, mode="lockstep", out_dir=tmp_path / "lockstep")
+    proc = run_scenario(scenario, mode="process", out_dir=tmp_path / "process")
+    assert lock.metrics["verdict"] == proc.metrics["verdict"] == "pass", proc.metrics["per_run"][0]["reason"]
+    land = []
+    for m in (lock.metrics, proc.metrics):
+        checks = {c["check"]: c["detail"] for c in m["per_run"][0]["checks"]}
+        assert "recovered: True" in checks["log_reads_back"] or m is lock.metrics
+        land.append(float(checks["mode_within"].split(" ")[3]))
+    assert abs(land[0] - land[1]) <= FAULT_TIMING_S

@@ -1,0 +1,58 @@
+"""Fan-out over Ray: a bench run against a local Ray instance the test starts (and stops) itself."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+
+@pytest.fixture
+def ray_address() -> Iterator[str]:
+    import ray
+
+    # Its own short session folder: Ray's socket paths must stay under 108 bytes.
+    tmp = tempfile.mkdtemp(prefix="ray-", dir="/tmp")
+    ray.init(num_cpus=1, include_dashboard=False, logging_level="WARNING", _temp_dir=tmp)
+    try:
+        yield str(ray.get_runtime_context().gcs_address)
+    finally:
+        ray.shutdown()
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+@pytest.mark.slow
+def test_a_scenario_runs_on_a_ray_cluster_and_writes_the_same_report(
+    ray_address: str, tiny_scenario: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "out"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hil.bench.cli",
+            "bench",
+            "run",
+            str(tiny_scenario),
+            "--ray",
+            ray_address,
+            "--out",
+            str(out),
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=240,
+        env=dict(os.environ, RAY_ADDRESS=""),
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["verdict"] == "pass" and m["runs"]["ok"] == 1
+    assert (out / "runs" / "001-fused" / "flight" / "metadata.yaml").is_file()
