@@ -47,6 +47,7 @@ def test_a_scenario_runs_on_a_ray_cluster_and_writes_the_same_report(
             str(out),
             "--no-progress",
         ],
+        check=False,
         capture_output=True,
         text=True,
         timeout=240,
