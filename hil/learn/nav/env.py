@@ -9,9 +9,10 @@ Each step (edge.policy.observation for the model and the arrays):
 3. success if the segment passes within C of the goal: terminated; the path ends at the closest approach;
 4. truncation at max_steps.
 
-Rewards (presets.RewardParams) come as three arrays: approach, evade and total. The Gymnasium env returns
-the total as its reward and the other two in info. `VecNavEnv` resets finished episodes in the same step
-(the returned observation is the new episode's; the last one of the old is in `StepResult.final_obs`),
+Rewards (presets.RewardParams: goal progress less path flown; proximity and collision) come as three
+arrays: approach, evade and total. The Gymnasium env returns the total as its reward, the others in info.
+`VecNavEnv` resets finished episodes in the same step (the returned observation is the new episode's;
+the last one of the old is in `StepResult.final_obs`),
 or, given a fixed list of episode seeds (evaluation), plays each once and then leaves it finished.
 Env i of a VecNavEnv seeded s draws its episodes exactly as a NavEnv reset with seed s + i.
 """
@@ -176,12 +177,15 @@ class NavBatch:
         gdist, gfrac = segment_closest(p0, p1, self.goal[:, None, :])
         success = (gdist[:, 0] <= p.success_radius_m) & ~collision
         seg = np.hypot(*(p1 - p0).T)
-        self.path += np.where(success, gfrac[:, 0] * seg, seg)
+        flown = np.where(success, gfrac[:, 0] * seg, seg)  # to the closest approach on success
+        self.path += flown
         self.pos, self.heading, self.speed = p1, w, v
         self.steps += 1
         self.ranges = self._rays(np.arange(self.n))
         d1 = np.where(success, gdist[:, 0], np.hypot(*(self.goal - p1).T))
-        approach = r.progress_weight * (d0 - d1) / (p.max_speed_mps * p.step_s) - r.step_cost
+        approach = (r.progress_weight * (d0 - d1) - r.path_weight * flown) / (
+            p.max_speed_mps * p.step_s
+        ) - r.step_cost
         approach = approach + np.where(success, r.success_reward, 0.0)
         safe = r.safe_distance_frac * p.reach_m
         near = np.clip(1.0 - self.ranges.min(axis=1) / safe, 0.0, 1.0)

@@ -21,22 +21,30 @@ from hil.errors import ConfigError
 class RewardParams:
     """The three rewards (the paper gives their purpose, eqs. 12-14, not their form).
 
-    Approach (goal progress): progress_weight * (d_t - d_{t+1}) / (max_speed_mps * step_s)
-      + success_reward on success - step_cost every step.
+    Approach (goal progress): (progress_weight * (d_t - d_{t+1}) - path_weight * |p_{t+1} - p_t|)
+      / (max_speed_mps * step_s) + success_reward on success - step_cost every step.
     Evade (obstacle avoidance): -proximity_weight * (1 - min ray / safe_distance)^2 when the nearest ray
       is within safe_distance, - collision_penalty on a collision.
     Total (the Integrated network and every single-network baseline): approach + evade.
+
+    Why the path term (measured): progress alone sums to d_0 - d_T whatever the path, so a detour costs
+    only discounting and the step cost. With it absent and safe_distance_frac 0.3 (reward v1), Layered-
+    RSAC on `paper` seed 1 reached 99.5% success at 105,000 steps but flew extra distance ratios of
+    0.43-0.68 (runs kept in runs/nav-v1). The path term charges every metre flown, and the narrower
+    proximity band (0.15 of reach) stops the penalty from filling the 60 m corridors.
     """
 
     progress_weight: float = 1.0
     """Reward for closing on the goal by one full-speed step."""
+    path_weight: float = 0.5
+    """Cost of flying one full-speed step, whatever its direction (straight on nets progress - path)."""
     success_reward: float = 10.0
     """Bonus when the goal is reached."""
     step_cost: float = 0.01
     """Paid every step: dawdling costs."""
     proximity_weight: float = 0.5
     """Scale of the near-obstacle penalty."""
-    safe_distance_frac: float = 0.3
+    safe_distance_frac: float = 0.15
     """safe_distance = this fraction of the ranger reach."""
     collision_penalty: float = 10.0
     """Paid on a collision (obstacle or wall)."""
