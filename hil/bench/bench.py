@@ -15,7 +15,6 @@ from hil.bench.runner import run_scenario
 from hil.bench.scenario import load_scenario
 from hil.benchmarks import Row
 
-
 # Landing runs (seed 2024) whose flights complete with the current mission: runs 1 and 5 hang in its
 # takeoff phase (see the README), which would time a 150 s timeout instead of a flight.
 _RUNS = (2, 3, 4, 6, 7, 8)
