@@ -169,6 +169,7 @@ def write_report(
         lines += _localization_section(metrics, out_dir)
     if scenario.kind == "fault" or metrics["expectations"]["checks"]:
         lines += _fault_section(scenario, metrics, results, out_dir)
+    lines += _profile_section(scenario)
     lines += _runs_section(metrics)
     (out_dir / "report.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
 
@@ -261,6 +262,35 @@ def _fault_section(
         name = f"fault-{r.spec.run_id}.png"
         fault_plot(r, out_dir / name)
         lines += [f"![{r.spec.run_id}]({name})", ""]
+    return lines
+
+
+def _profile_section(scenario: Scenario) -> list[str]:
+    """Every parameter the runs were flown with that the paper does not fix: sensors, autopilot
+    navigation estimate, wind (the code's values, so the report cannot drift from them)."""
+    from dataclasses import asdict
+
+    from hil.sim.nav import NAV_IDEAL, NAV_PAPER
+    from hil.sim.sensors import sensor_profile
+
+    profile = sensor_profile(scenario.sensor_profile)
+    nav = NAV_IDEAL if scenario.sensor_profile == "ideal" else NAV_PAPER
+    groups: list[tuple[str, Mapping[str, Any]]] = [
+        (name, asdict(getattr(profile, name)))
+        for name in ("positioning", "ultrasonic", "ranging", "baro", "imu")
+    ]
+    groups += [("autopilot navigation estimate", asdict(nav)), ("wind", asdict(scenario.world.wind))]
+    lines = [f"## Sensor profile {scenario.sensor_profile!r}, autopilot estimate and wind", ""]
+    for name, values in groups:
+        lines.append(f"- {name}: " + ", ".join(f"{k} {_num(v)}" for k, v in values.items()))
+    core = scenario.core
+    lines += [
+        f"- core horizontal filter: vel_sigma_mps {core.horizontal.vel_sigma_mps}, "
+        f"accel_sigma_mps2 {core.horizontal.accel_sigma_mps2}, fix_sigma_m {core.horizontal.fix_sigma_m}",
+        f"- core altitude filter: range_sigma_m {core.altitude.range_sigma_m}, "
+        f"height_timeout_s {core.altitude.height_timeout_s}",
+        "",
+    ]
     return lines
 
 

@@ -89,3 +89,20 @@ def test_an_existing_output_directory_is_never_overwritten(tiny_scenario: Path, 
     (tmp_path / "o").mkdir()
     assert main(["bench", "run", str(tiny_scenario), "--out", str(tmp_path / "o")]) == 2
     assert main(["bench", "run", str(tiny_scenario), "--only", "5", "--out", str(tmp_path / "p")]) == 2
+
+
+def test_a_bench_run_that_dies_midway_leaves_only_a_directory_marked_incomplete(
+    tiny_scenario: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import hil.bench.runner as runner
+
+    def dies(spec: object) -> object:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(runner, "execute_run", dies)
+    out = tmp_path / "o"
+    with pytest.raises(KeyboardInterrupt):
+        main(["bench", "run", str(tiny_scenario), "--out", str(out), "--no-progress"])
+    assert not out.exists()
+    (staging,) = tmp_path.glob(".o.incomplete-*")
+    assert (staging / "INCOMPLETE").is_file() and not (staging / "metrics.json").exists()
