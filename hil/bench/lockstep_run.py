@@ -64,13 +64,13 @@ class BenchLink(PipeEnd):
     def __init__(
         self,
         inner: PipeEnd,
-        clock_s: LockstepWorld,
+        world: LockstepWorld,
         shaper: LinkShaper | None,
         log: RecorderFlightLog | None,
     ) -> None:
         super().__init__(inner.name)
         self.inner = inner
-        self.world = clock_s
+        self.world = world  # its clock stamps the shaper's decisions
         self.shaper = shaper
         self.log = log
 

@@ -13,6 +13,7 @@ staging directory, which says what it is.
 from __future__ import annotations
 
 import concurrent.futures
+import json
 import logging
 import multiprocessing
 import os
@@ -193,8 +194,6 @@ def run_scenario(
     from hil.bench.report import write_report
 
     write_report(staging, scenario, metrics, results, command)
-    import json
-
     (staging / "metrics.json").write_text(json.dumps(metrics, indent=1), encoding="utf-8")
     (staging / INCOMPLETE_MARKER).unlink()
     staging.rename(out_dir)

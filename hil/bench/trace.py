@@ -16,7 +16,6 @@ from typing import Any, Final
 from hil.errors import ConfigError
 
 TRACE_SCHEMA: Final = "hil.bench.trace/1"
-NAN3: Final = (math.nan, math.nan, math.nan)
 Estimates = tuple[tuple[float, float], float, tuple[float, float], float]
 NO_ESTIMATES: Final[Estimates] = ((math.nan, math.nan), math.nan, (math.nan, math.nan), math.nan)
 
