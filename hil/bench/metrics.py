@@ -207,6 +207,15 @@ def evaluate_thresholds(metrics: Mapping[str, Any], specs: Sequence[ThresholdSpe
     return out
 
 
+def _flight_s(tr: RunTrace) -> float | None:
+    """From arming to the disarm that ended the flight (the modes as the autopilot had them)."""
+    armed = next((t for t, _, a in tr.modes if a), None)
+    if armed is None:
+        return None
+    disarmed = next((t for t, _, a in tr.modes if not a and t > armed), None)
+    return (disarmed if disarmed is not None else tr.t_end_s) - armed
+
+
 def per_run_row(r: RunResult) -> dict[str, Any]:
     tr = r.trace
     row: dict[str, Any] = {
@@ -233,6 +242,7 @@ def per_run_row(r: RunResult) -> dict[str, Any]:
                 "crash": tr.crash,
                 "landed": tr.landed,
                 "sim_s": tr.t_end_s,
+                "flight_s": _flight_s(tr),
                 "wall_s": tr.wall_s,
                 "setpoint_rate_hz": tr.setpoints_sent / tr.guided_s if tr.guided_s > 0 else None,
                 "notes": tr.notes,

@@ -16,7 +16,7 @@ from hil.bench.scenario import load_scenario
 
 # Stated tolerances (README "Lockstep vs process").
 TOUCHDOWN_M = 0.10  # each axis, same run in both modes
-DURATION_FRACTION = 0.2  # flight time from start to settled on the ground
+DURATION_FRACTION = 0.2  # flight time, from arming to the disarm on the ground
 FAULT_TIMING_S = 1.0  # the autopilot's failsafe LAND after the kill
 
 
@@ -32,7 +32,7 @@ def test_a_landing_gives_the_same_verdict_and_touchdown_in_both_modes(
     assert a["mission_phase"] == b["mission_phase"] == "done"
     for axis in (0, 1):
         assert abs(a["touchdown_ned_m"][axis] - b["touchdown_ned_m"][axis]) <= TOUCHDOWN_M
-    assert abs(a["sim_s"] - b["sim_s"]) <= DURATION_FRACTION * a["sim_s"]
+    assert abs(a["flight_s"] - b["flight_s"]) <= DURATION_FRACTION * a["flight_s"]
     for m in (lock.metrics, proc.metrics):
         assert m["localization_mean_abs_error_m"]["fused"]["z"] < 0.03
     assert (tmp_path / "process" / "runs" / "001-fused" / "edge.toml").is_file()
