@@ -53,7 +53,7 @@ def _write(out: Path, doc: dict[str, Any], lines: list[str]) -> None:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     log: Path = args.log
-    if log.suffix.lower() in REAL_SUFFIXES and log.is_file() and not (log.parent / "flight").is_dir():
+    if log.suffix.lower() in REAL_SUFFIXES and log.is_file():
         return _real(args)
     from hil.replay.flight import replay_flight
     from hil.replay.manifest import thresholds_for
