@@ -64,6 +64,8 @@ def export_onnx(weights: Path, out: Path, imgsz: int = 320, fp16_weights: bool =
     if imgsz % 32:
         raise ConfigError(f"--imgsz {imgsz}: expected a multiple of 32")
     model, meta = load_model(weights)
+    # The EMA averages the constant anchor buffer too, leaving float noise (10.000001): round it off.
+    meta["anchors_px"] = [[round(float(a), 3) for a in row] for row in meta["anchors_px"]]
     out.parent.mkdir(parents=True, exist_ok=True)
     dummy = torch.zeros(1, 3, imgsz, imgsz)
     with warnings.catch_warnings():

@@ -21,6 +21,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import torch
 from torch import nn
@@ -200,6 +201,8 @@ def train(args: TrainArgs) -> Path:
         run_dir = resume_dir
     _validate(args)
     torch.set_num_threads(args.threads)
+    # OpenCV's own pool (augmentation, decoding) would otherwise take every core.
+    cv2.setNumThreads(args.threads)
     rng = seed_everything(args.seed)
     train_split = SplitImages(args.data, "train")
     if resume_dir is None:

@@ -34,8 +34,9 @@ def test_the_committed_model_matches_its_sha256_file_and_is_small():
     assert MODEL.stat().st_size < 4_000_000
 
 
-def test_the_committed_model_finds_a_peer_and_a_landing_pad_in_a_bench_camera_frame(detector: OnnxDetector):
-    from hil.sim.camera import BenchCamera, CameraMount, Intrinsics, Peer, Scene
+def bench_frame() -> tuple[np.ndarray, tuple]:
+    """A bench camera view (640x480, 20 degrees down, 3 m up) of a pad, a target ball and a marker."""
+    from hil.sim.camera import BenchCamera, CameraMount, Intrinsics, Scene
     from hil.sim.world import Arena, Target, World
 
     world = World(
@@ -44,20 +45,75 @@ def test_the_committed_model_finds_a_peer_and_a_landing_pad_in_a_bench_camera_fr
         0.0,
         0.0,
         Arena(-50, 50, -50, 50, 50),
-        targets=(Target("pad", "landing_pad", (6.0, 0.0, 0.0), 1.5),),
+        targets=(
+            Target("pad", "landing_pad", (6.0, 0.0, 0.0), 1.5),
+            Target("goal", "target", (9.0, -2.5, -2.5), 0.6),
+            Target("mark", "obstacle_marker", (10.0, 3.0, -2.0), 0.6),
+        ),
     )
-    scene = Scene(world, peers=(Peer("uav2", (8.0, 2.5, -3.5), (0.0, 0.0, 0.4)),))
     cam = BenchCamera(
         Intrinsics.from_hfov(640, 480, math.radians(80)), CameraMount(euler_rad=(0.0, -0.35, 0.0))
     )
-    frame = cam.render(scene, (0.0, 0.0, -3.0), (0.0, 0.0, 0.0))
-    dets = detector.detect(frame.image_bgr, 123)
-    for gt in frame.boxes:
+    frame = cam.render(Scene(world), (0.0, 0.0, -3.0), (0.0, 0.0, 0.0))
+    return frame.image_bgr, frame.boxes
+
+
+def test_the_committed_model_finds_a_pad_a_target_and_a_marker_in_a_bench_camera_frame(
+    detector: OnnxDetector,
+):
+    image, truth = bench_frame()
+    dets = detector.detect(image, 123)
+    assert {gt.class_name for gt in truth} == {"landing_pad", "target", "obstacle_marker"}
+    for gt in truth:
         best = max(
             (iou(d.box_xyxy_px, gt.box_xyxy_px) for d in dets if d.class_name == gt.class_name), default=0.0
         )
         assert best > 0.5, (gt, dets)
     assert all(d.t_ns == 123 for d in dets)
+
+
+def test_the_runtime_reads_the_bench_mjpeg_stream_and_reports_the_pad_s_bearing_and_range():
+    import threading
+    import time
+
+    from hil.bench.mjpeg import MjpegServer
+
+    image, _ = bench_frame()
+    with MjpegServer() as server:
+        done = threading.Event()
+
+        def publish() -> None:
+            while not done.is_set():
+                server.publish(image)
+                time.sleep(0.05)
+
+        t = threading.Thread(target=publish, daemon=True)
+        t.start()
+        cfg = PerceptionConfig(
+            MODEL, SHA, server.url, known_size_m={"landing_pad": 1.5}, mount_euler_rad=(0.0, -0.35, 0.0)
+        )
+        rt = start_perception(cfg)
+        try:
+            deadline = time.monotonic() + 20
+            while time.monotonic() < deadline:
+                out = rt.poll()
+                pads = [o for o in out.observations if o.class_name == "landing_pad"]
+                if pads and out.health.healthy:
+                    break
+                time.sleep(0.02)
+        finally:
+            rt.close()
+            done.set()
+            t.join(2)
+    assert out.health.healthy, out.health
+    (pad,) = pads
+    # The pad's centre is 6 m ahead and 3 m below: bearing 0, elevation -atan(3 / 6) = -0.46 rad, range
+    # sqrt(6^2 + 3^2) = 6.7 m. A flat pad seen obliquely looks as wide as its near edge, which is closer:
+    # the estimate runs short, and its reported sigma must cover the truth.
+    assert pad.bearing_rad == pytest.approx(0.0, abs=0.03)
+    assert pad.elevation_rad == pytest.approx(-math.atan2(3.0, 6.0), abs=0.05)
+    assert pad.range_m is not None and pad.range_sigma_m is not None
+    assert abs(pad.range_m - math.hypot(6.0, 3.0)) < 3 * pad.range_sigma_m
 
 
 def test_a_missing_model_file_is_refused_with_its_path(tmp_path: Path):
