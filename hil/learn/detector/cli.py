@@ -53,7 +53,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def _add_train_args(p: argparse.ArgumentParser) -> None:
-    from hil.learn.detector.train import TrainArgs
+    from hil.learn.detector.args import TrainArgs
 
     hints = typing.get_type_hints(TrainArgs)
     docs = _field_docs(TrainArgs)
@@ -108,7 +108,8 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from hil.learn.detector.train import TrainArgs, train
+    from hil.learn.detector.args import TrainArgs
+    from hil.learn.detector.train import train
 
     kwargs = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainArgs) if f.name != "extra"}
     run_dir = train(TrainArgs(**kwargs))

@@ -1,4 +1,4 @@
-"""The committed model: onnxruntime and OpenCV DNN agree with torch holding the same weights, on bench frames."""
+"""The committed model: onnxruntime and OpenCV DNN agree with torch (same weights) on bench frames."""
 
 from __future__ import annotations
 
