@@ -4,6 +4,7 @@
 latest frame) on 127.0.0.1. The daemon reads it exactly like a real camera:
 `cv2.VideoCapture("http://127.0.0.1:PORT/stream.mjpg")` (OpenCV's FFMPEG backend, mpjpeg demuxer). A
 stream is stalled by just not publishing; `drop_clients()` cuts every connection, as a camera reboot does.
+`VehicleCameraStreams` serves every vehicle of a lockstep bench this way, rendered by its bench camera.
 """
 
 from __future__ import annotations
@@ -12,13 +13,17 @@ import logging
 import socket
 import threading
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from hil.errors import ConfigError
+
+if TYPE_CHECKING:
+    from hil.lockstep import LockstepWorld
+    from hil.sim.camera import BenchCamera
 
 log = logging.getLogger(__name__)
 BOUNDARY = "hilframe"
@@ -183,3 +188,49 @@ class MjpegServer:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class VehicleCameraStreams:
+    """One MJPEG stream per vehicle of a lockstep bench, rendered from its camera at rate_hz of sim time.
+
+    Call `tick()` after bench steps (cheap when no frame is due); each vehicle's stream URL is in `urls`.
+    """
+
+    def __init__(
+        self,
+        bench: LockstepWorld,
+        camera: BenchCamera,
+        rate_hz: float = 15.0,
+        base_port: int = 0,
+    ) -> None:
+        if not 0 < rate_hz <= 120:
+            raise ConfigError(f"camera rate_hz {rate_hz}: expected 0 < rate <= 120")
+        self.bench = bench
+        self.camera = camera
+        self.period_s = 1.0 / rate_hz
+        self.servers = {
+            sysid: MjpegServer(base_port + i if base_port else 0)
+            for i, sysid in enumerate(sorted(bench.vehicles))
+        }
+        self._next_s = 0.0
+        self.frames = 0
+
+    @property
+    def urls(self) -> dict[int, str]:
+        return {sysid: s.url for sysid, s in self.servers.items()}
+
+    def tick(self) -> bool:
+        """Render and publish every vehicle's view if a frame is due at the bench's sim time."""
+        if self.bench.t_s + 1e-9 < self._next_s:
+            return False
+        from hil.sim.camera import render_vehicle_view
+
+        for sysid, server in self.servers.items():
+            server.publish(render_vehicle_view(self.bench, sysid, self.camera).image_bgr)
+        self.frames += 1
+        self._next_s += self.period_s
+        return True
+
+    def close(self) -> None:
+        for s in self.servers.values():
+            s.close()

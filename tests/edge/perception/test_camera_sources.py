@@ -148,3 +148,48 @@ def test_a_stalled_then_dropped_stream_goes_unhealthy_and_is_reopened(
         server.drop_clients()  # a camera reboot: the connection is cut
         wait_for(lambda: rt.health().reopen_attempts >= 1 and rt.health().frames > frames + 3)
         assert rt.health().status is HealthStatus.OK
+
+
+def test_each_lockstep_vehicle_gets_a_stream_of_its_own_view_at_the_camera_rate():
+    from hil.bench.mjpeg import VehicleCameraStreams
+    from hil.lockstep import LockstepWorld
+    from hil.sim.camera import BenchCamera, CameraMount, Intrinsics
+    from hil.sim.vehicle import VehicleConfig
+    from hil.sim.world import builtin_world
+
+    bench = LockstepWorld(
+        builtin_world("empty"),
+        [
+            VehicleConfig(sysid=1, start_ned_m=(0.0, 0.0, 0.0)),
+            VehicleConfig(sysid=2, start_ned_m=(5.0, 0.0, 0.0)),
+        ],
+    )
+    cam = BenchCamera(Intrinsics.from_hfov(160, 120, 1.4), CameraMount(euler_rad=(0.0, 0.0, 0.0)))
+    streams = VehicleCameraStreams(bench, cam, rate_hz=10.0)
+    try:
+        assert set(streams.urls) == {1, 2}
+        assert streams.tick()
+        assert not streams.tick()  # no new frame until 0.1 s of sim time has passed
+        bench.run_for(0.1)
+        assert streams.tick()
+        # FFMPEG probes the stream while opening, so frames must keep coming: the bench runs in a thread.
+        stop = threading.Event()
+
+        def run() -> None:
+            while not stop.is_set():
+                bench.run_for(0.02)
+                streams.tick()
+
+        t = threading.Thread(target=run, daemon=True)
+        t.start()
+        cap = cv2.VideoCapture(streams.urls[1], cv2.CAP_FFMPEG)
+        try:
+            assert cap.isOpened()
+            ok, frame = cap.read()
+        finally:
+            cap.release()
+            stop.set()
+            t.join(5)
+        assert ok and frame.shape == (120, 160, 3)
+    finally:
+        streams.close()
