@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import os
 import shutil
 import subprocess
@@ -20,7 +21,7 @@ def ray_address() -> Iterator[str]:
 
     # Its own short session folder: Ray's socket paths must stay under 108 bytes.
     tmp = tempfile.mkdtemp(prefix="ray-", dir="/tmp")
-    ray.init(num_cpus=1, include_dashboard=False, logging_level="WARNING", _temp_dir=tmp)
+    ray.init(num_cpus=1, include_dashboard=False, logging_level=logging.WARNING, _temp_dir=tmp)
     try:
         yield str(ray.get_runtime_context().gcs_address)
     finally:

@@ -54,7 +54,7 @@ def test_an_ardupilot_tlog_is_compared_with_its_own_estimate() -> None:
 def _dataflash(path: Path, rows: list[tuple[str, str, str, tuple[float | int, ...]]]) -> None:
     """A minimal ArduPilot DataFlash log: FMT records, then the rows (name, format, labels, values)."""
     out = bytearray()
-    ids = {}
+    ids: dict[str, int] = {}
     fmt_struct = {"Q": "Q", "i": "i", "f": "f", "B": "B", "L": "i"}
     for name, fmt, labels, _ in rows:
         if name in ids:

@@ -9,7 +9,7 @@ import pytest
 
 from hil.replay.cli import main
 from hil.replay.flight import ReplayError, read_bag, read_tlog, replay_flight
-from hil.replay.manifest import load_manifest
+from hil.replay.manifest import Fixture, load_manifest
 
 LOGS = Path(__file__).parents[3] / "logs"
 FIXTURES = load_manifest(LOGS)
@@ -24,7 +24,7 @@ def test_the_fixture_folder_is_small_and_every_fixture_is_described() -> None:
 
 
 @pytest.mark.parametrize("fixture", FIXTURES, ids=[f.name for f in FIXTURES])
-def test_every_fixture_replays_bit_exact_and_passes_its_thresholds(fixture) -> None:  # type: ignore[no-untyped-def]
+def test_every_fixture_replays_bit_exact_and_passes_its_thresholds(fixture: Fixture) -> None:
     result = replay_flight(fixture.path, fixture.thresholds)
     by_name = {c.name: c for c in result.checks}
     assert by_name["bit_exact"].passed, by_name["bit_exact"].detail
