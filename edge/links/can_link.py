@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import logging
 import math
+import socket
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -59,9 +61,24 @@ def open_bus(interface: str, channel: str, bitrate: int | None = None) -> can.Bu
     if bitrate is not None and interface in ("socketcan", "slcan"):
         kwargs["bitrate"] = bitrate
     try:
-        return can.Bus(**kwargs)
+        bus = can.Bus(**kwargs)
     except (can.CanError, OSError, ValueError) as exc:
         raise CanLinkError(f"CAN bus {interface}:{channel} did not open: {exc}") from exc
+    if interface == "udp_multicast":
+        _only_own_group(bus)
+    return bus
+
+
+# Linux's IP_MULTICAST_ALL (linux/in.h); Python's socket module does not name it.
+_IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)
+
+
+def _only_own_group(bus: can.BusABC) -> None:
+    """python-can binds udp_multicast to ("", port): Linux then delivers every group joined on that port
+    to it, so two benches on one machine would hear each other's CAN. Keep to the bus's own group."""
+    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
+    if sock is not None and sys.platform.startswith("linux") and sock.family == socket.AF_INET:
+        sock.setsockopt(socket.IPPROTO_IP, _IP_MULTICAST_ALL, 0)
 
 
 class DroneCanLink:

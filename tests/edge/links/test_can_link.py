@@ -95,3 +95,20 @@ def test_garbage_frames_on_the_bus_do_not_stop_the_link():
     finally:
         link.close()
         tx.shutdown()
+
+
+def test_two_udp_multicast_buses_on_one_port_do_not_hear_each_others_groups():
+    a_tx, a_rx = open_bus("udp_multicast", "239.74.1.1"), open_bus("udp_multicast", "239.74.1.1")
+    b_tx = open_bus("udp_multicast", "239.74.1.2")
+    link = DroneCanLink(a_rx)
+    try:
+        DroneCanRangefinder(b_tx, node_id=7).publish(sample(2.5))
+        DroneCanRangefinder(a_tx, node_id=8).publish(sample(1.0))
+        got = read_until(link, 1)
+        time.sleep(0.2)
+        got += link.poll(0.1)
+        assert [r.distance_m for r in got] == [pytest.approx(1.0, abs=2e-3)]
+    finally:
+        link.close()
+        a_tx.shutdown()
+        b_tx.shutdown()
