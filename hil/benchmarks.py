@@ -216,10 +216,25 @@ def bench_live_daemon(quick: bool) -> list[Row]:
     ]
 
 
+def _suite(module: str, function: str) -> Callable[[bool], list[Row]]:
+    """A suite that lives with its code, imported only when it runs (torch, onnxruntime...)."""
+
+    def run(quick: bool) -> list[Row]:
+        import importlib
+
+        fn: Callable[[bool], list[Row]] = getattr(importlib.import_module(module), function)
+        return fn(quick)
+
+    return run
+
+
 SUITES: dict[str, Callable[[bool], list[Row]]] = {
     "simulation": bench_simulation,
     "control tick": bench_control_tick,
     "live daemon": bench_live_daemon,
+    "bench runner": _suite("hil.bench.bench", "bench_runner"),
+    "detector": _suite("hil.learn.detector.bench", "bench_detector"),
+    "navigation": _suite("hil.learn.nav.bench", "bench_nav"),
 }
 
 
