@@ -77,7 +77,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    quiet = args.command == "demo"  # the demo prints its own story; library INFO lines would drown it
+    # These print their own story or a progress bar; the library's INFO lines would drown it.
+    quiet = args.command in ("demo", "bench", "replay")
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else (logging.WARNING if quiet else logging.INFO),
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",

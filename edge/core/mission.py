@@ -20,6 +20,7 @@ log = logging.getLogger(__name__)
 NS = 1_000_000_000
 MODE_GUIDED = 4
 MODE_LAND = 9
+MAV_LANDED_IN_AIR = 2
 
 
 @dataclass(frozen=True, slots=True)
@@ -137,7 +138,14 @@ class FixedPointLanding:
         if self.phase == "takeoff":
             if not view.armed:
                 return self._fail("disarmed during takeoff")
-            if view.height_m is not None and view.height_m >= p.climb_alt_m - 0.15:
+            # The autopilot's takeoff height is measured from its own home, which can be off by the GPS's
+            # vertical noise: once it says it is in the air and halfway up, transit corrects the height
+            # on the fused estimate instead of waiting for a height it may never reach.
+            in_air = view.landed_state == MAV_LANDED_IN_AIR
+            high_enough = view.height_m is not None and (
+                view.height_m >= p.climb_alt_m - 0.15 or (in_air and view.height_m >= 0.5 * p.climb_alt_m)
+            )
+            if high_enough:
                 self._go("transit", t)
             else:
                 err = self._retry_after_failure(view, CommandKind.TAKEOFF, "takeoff")

@@ -1,8 +1,9 @@
 """The last stage before the wire: limits, geofence and estimator health, applied to what the mission wants.
 
 The safety layer never invents motion: it clips a setpoint (speed and climb limits, no velocity that
-leaves the fence), replaces it with a hold (zero velocity), or stops streaming and commands the
-autopilot's LAND, whose own estimator and land detector then take over.
+leaves the fence), replaces it with a hold (zero velocity) while an estimate is unhealthy, or stops
+streaming and commands the autopilot's LAND (fence breach, or an estimate unhealthy for longer than
+`unhealthy_hold_s`), whose own estimator and land detector then take over.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ class SafetyParams:
     fence_e_min_m: float = -50.0
     fence_e_max_m: float = 50.0
     fence_max_height_m: float = 20.0
-    # How long the horizontal estimate may be unhealthy (holding) before landing.
+    # How long an estimate may be unhealthy (holding) before landing.
     unhealthy_hold_s: float = 3.0
 
 
@@ -64,16 +65,16 @@ class SafetyLayer:
             return SafetyDecision(None, (), self.reason, land=True)
         if not view.flying:
             return SafetyDecision(setpoint, (), "")
-        if not view.altitude_healthy:
-            return self._land(view.t_ns, "altitude estimate unhealthy")
-        if not view.horizontal_healthy:
+        if not (view.altitude_healthy and view.horizontal_healthy):
+            # Hold first (a 2 s link loss starves the estimators), land if it lasts.
+            which = "altitude" if not view.altitude_healthy else "horizontal"
             if self._unhealthy_since_ns is None:
                 self._unhealthy_since_ns = view.t_ns
-                log.warning("horizontal estimate unhealthy: holding")
+                log.warning("%s estimate unhealthy: holding", which)
             if view.t_ns - self._unhealthy_since_ns > self.p.unhealthy_hold_s * NS:
-                return self._land(view.t_ns, "horizontal estimate unhealthy for too long")
+                return self._land(view.t_ns, f"{which} estimate unhealthy for too long")
             return SafetyDecision(
-                Setpoint(view.t_ns, (0.0, 0.0, 0.0)), (), "horizontal estimate unhealthy: hold"
+                Setpoint(view.t_ns, (0.0, 0.0, 0.0)), (), f"{which} estimate unhealthy: hold"
             )
         self._unhealthy_since_ns = None
         if view.pos_ne_m is not None and view.height_m is not None:

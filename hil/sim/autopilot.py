@@ -280,8 +280,8 @@ class Autopilot:
         self.controller.reset()
         self._take_control(src)
         self._hold_here()
-        if self._home is None:
-            self._set_home_here()
+        # As ArduPilot does, home is (re)set at arming, from the by-now filtered position estimate.
+        self._set_home_here()
         self._gcs_failsafe = False
         self._say(MAV_SEVERITY_INFO, "Arming motors")
         return ACCEPTED

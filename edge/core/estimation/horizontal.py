@@ -89,9 +89,9 @@ def fix_to_ne(fix: GpsFix, origin: GeodeticOrigin) -> tuple[float, float]:
 class HorizontalFilterParams:
     """Every tuning number of `HorizontalFilter`, with units in the names."""
 
-    accel_sigma_mps2: float = 1.0
+    accel_sigma_mps2: float = 0.5
     """White horizontal acceleration of the constant-velocity predict, per axis (a multicopter's
-    manoeuvres between two velocity samples)."""
+    manoeuvres between two velocity samples; 0.5 measured best on the bench's 18-run landing)."""
     fix_sigma_m: float = 0.117
     """Fix noise per axis when it reports no eph: the paper's 9.35 cm mean absolute error is a 0.117 m
     sigma (mean |x| = sigma sqrt(2/pi))."""
@@ -99,8 +99,11 @@ class HorizontalFilterParams:
     """Smallest fix sigma believed from a reported eph (RTK-like receivers report a few cm)."""
     use_reported_eph: bool = True
     """Use the fix's eph as its sigma when known; else `fix_sigma_m` always."""
-    vel_sigma_mps: float = 0.02
-    """Noise of the autopilot's velocity per axis (an IMU-aided EKF: about 2 cm/s)."""
+    vel_sigma_mps: float = 0.2
+    """Noise of the autopilot's velocity per axis, as white noise at its message rate. An IMU-aided EKF's
+    velocity error is about 2 cm/s but correlated over ~1 s; fused at 50 Hz as if white, its equivalent
+    is 0.02 * sqrt(2 * 1 s * 50 Hz) = 0.2 m/s. Trusting 0.02 made the bench's landing 6.8/6.0 cm instead
+    of 3.6/4.1 cm (hil bench run landing)."""
     max_speed_mps: float = 30.0
     """A reported velocity faster than this is implausible for the airframe and refused."""
     velocity_timeout_s: float = 0.5

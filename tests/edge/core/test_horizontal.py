@@ -91,10 +91,15 @@ def feed(f: HorizontalFilter, event: Event) -> Verdict | HorizontalEstimate:
     return f.estimate(item)
 
 
+# The synthetic velocity here is truth + white 0.02 m/s noise at 10 Hz, so the filter is told exactly
+# that (the defaults are tuned for the bench autopilot's correlated velocity error at 50 Hz).
+SYNTHETIC = HorizontalFilterParams(vel_sigma_mps=0.02, accel_sigma_mps2=1.0)
+
+
 def run(
     events: list[Event], params: HorizontalFilterParams | None = None
 ) -> tuple[HorizontalFilter, list[HorizontalEstimate]]:
-    f = HorizontalFilter(params or HorizontalFilterParams())
+    f = HorizontalFilter(params or SYNTHETIC)
     return f, [out for ev in events if isinstance(out := feed(f, ev), HorizontalEstimate)]
 
 

@@ -57,8 +57,12 @@ def test_an_unhealthy_horizontal_estimate_holds_then_lands_after_the_hold_time()
     assert d.land and [c.kind for c in d.commands] == [CommandKind.LAND]
 
 
-def test_an_unhealthy_altitude_estimate_lands_at_once():
-    d = SafetyLayer(SafetyParams()).apply(view(altitude_healthy=False), Setpoint(0, (0.0, 0.0, 0.0)))
+def test_an_unhealthy_altitude_estimate_holds_then_lands_if_it_lasts():
+    s = SafetyLayer(SafetyParams(unhealthy_hold_s=3.0))
+    d = s.apply(view(altitude_healthy=False), Setpoint(0, (1.0, 0.0, -0.5)))
+    assert not d.land and d.setpoint is not None and d.setpoint.vel_ned_mps == (0.0, 0.0, 0.0)
+    assert "altitude" in d.reason
+    d = s.apply(view(t=4 * S, altitude_healthy=False), Setpoint(4 * S, (0.0, 0.0, 0.0)))
     assert d.land and "altitude" in d.reason
 
 
