@@ -27,24 +27,25 @@ class RewardParams:
       is within safe_distance, - collision_penalty on a collision.
     Total (the Integrated network and every single-network baseline): approach + evade.
 
-    Why the path term (measured): progress alone sums to d_0 - d_T whatever the path, so a detour costs
-    only discounting and the step cost. With it absent and safe_distance_frac 0.3 (reward v1), Layered-
-    RSAC on `paper` seed 1 reached 99.5% success at 105,000 steps but flew extra distance ratios of
-    0.43-0.68 (runs kept in runs/nav-v1). The path term charges every metre flown, and the narrower
-    proximity band (0.15 of reach) stops the penalty from filling the 60 m corridors.
+    The defaults are reward v1 (no path term). Measured on `paper`, seed 1, the same everything else:
+    v1 reached 90% held-out success at 85,005 env steps and 99.5% at 105,000, extra distance ratio
+    0.42 at 125,000. v2 (path_weight 0.5, safe_distance_frac 0.15: charge every metre flown, since
+    progress alone sums to d_0 - d_T whatever the path) learned to stop first (95% timeouts at 40,000),
+    reached 90% only at 145,005, ended at 97% with an extra distance ratio of 0.44: no shorter paths,
+    slower and less stable learning, so v1 stays (models/policy/results keeps both curves).
     """
 
     progress_weight: float = 1.0
     """Reward for closing on the goal by one full-speed step."""
-    path_weight: float = 0.5
-    """Cost of flying one full-speed step, whatever its direction (straight on nets progress - path)."""
+    path_weight: float = 0.0
+    """Cost of flying one full-speed step, whatever its direction (v2 experiment: 0.5)."""
     success_reward: float = 10.0
     """Bonus when the goal is reached."""
     step_cost: float = 0.01
     """Paid every step: dawdling costs."""
     proximity_weight: float = 0.5
     """Scale of the near-obstacle penalty."""
-    safe_distance_frac: float = 0.15
+    safe_distance_frac: float = 0.3
     """safe_distance = this fraction of the ranger reach."""
     collision_penalty: float = 10.0
     """Paid on a collision (obstacle or wall)."""
