@@ -76,7 +76,9 @@ class RangeModel:
 
     known_size_m: Mapping[str, float] = field(default_factory=dict)
     sigma_px: float = 1.5
-    relative_sigma: float = 0.12
+    # The committed model's boxes are 15-25% off in size on the held-out split (mAP50-95 about 0.3):
+    # that, not the pinhole model, dominates the error of a range from size.
+    relative_sigma: float = 0.25
     edge_margin_px: float = 1.0  # a box this close to the border is cut: its size says nothing
 
     def __post_init__(self) -> None:

@@ -23,8 +23,8 @@ def test_a_centred_box_is_straight_ahead_and_its_range_follows_from_its_known_si
     assert obs.bearing_rad == pytest.approx(0.0, abs=1e-12)
     assert obs.elevation_rad == pytest.approx(0.0, abs=1e-12)
     assert obs.range_m == pytest.approx(10.0)
-    # sigma = r * hypot(1.5 px / 10.4 px, 0.12)
-    assert obs.range_sigma_m == pytest.approx(10.0 * math.hypot(1.5 / 10.4, 0.12))
+    # sigma = r * hypot(sigma_px / 10.4 px, relative_sigma)
+    assert obs.range_sigma_m == pytest.approx(10.0 * math.hypot(SIZES.sigma_px / 10.4, SIZES.relative_sigma))
     assert (obs.t_ns, obs.class_name, obs.confidence) == (7, "uav", 0.8)
 
 
