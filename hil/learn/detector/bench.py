@@ -153,7 +153,8 @@ def bench_detector(quick: bool) -> list[Row]:
     jpegs = _frames(8 if quick else 20)
     reps = 2 if quick else 5
     rows: list[Row] = []
-    for threads in (2, 1):
+    # One thread is what the daemon runs with (PerceptionConfig.threads); two show what a free core adds.
+    for threads in (1, 2):
         results = {name: _end_to_end(fn, jpegs, reps) for name, fn in _backends(threads).items()}
         ort_fps, ort_ms = results["onnxruntime"]
         others = "; ".join(
@@ -167,7 +168,9 @@ def bench_detector(quick: bool) -> list[Row]:
                 f"{threads} thread(s)",
                 f"onnxruntime {ort_fps:.1f} fps (median {ort_ms:.1f} ms)",
                 f"{others}; same model and frames. Reference: YOLOv5n 45 ms per 640x640 on a server CPU",
-                ">= 30 fps" if threads == 2 else "reported",
+                ">= 30 fps"
+                if threads == 1
+                else "reported (both cores: other work on them slows every backend)",
             )
         )
     n = 10 if quick else 30
