@@ -36,6 +36,10 @@ def test_the_daemon_reads_the_dronecan_rangefinder_into_the_core_and_logs_it(tmp
     assert "dronecan" in sources, f"range sources in the log: {sources}"
     can_ranges = [r for r in ranges if r.source == "dronecan"]
     assert len(can_ranges) >= 20  # 10 Hz for a few seconds
-    # On the ground the MB1242-like sonar is in or near its dead zone (0.20 m).
-    readings = [r.distance_m for r in can_ranges if r.distance_m is not None]
-    assert all(d < 0.3 for d in readings), f"on the ground the sonar read {max(readings)} m"
+    # The same sonar reaches the core twice (DroneCAN and MAVLink DISTANCE_SENSOR): every valid CAN
+    # reading has a MAVLink twin within a sample period and a few cm (float16 on CAN, cm on MAVLink).
+    mavlink = [r for r in ranges if r.source == "mavlink" and r.distance_m is not None]
+    valid = [r for r in can_ranges if r.distance_m is not None]
+    for r in valid:
+        near = [m for m in mavlink if abs(m.t_ns - r.t_ns) <= 150_000_000]
+        assert any(abs(m.distance_m - r.distance_m) <= 0.03 for m in near), (r, near[:3])  # type: ignore[operator]
