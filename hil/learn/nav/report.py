@@ -115,15 +115,16 @@ def _plot(
         return False
     xmax = max(max(r["env_steps"] for r in run["rows"]) for runs in chosen.values() for run in runs) or 1.0
     fig, ax = plt.subplots(figsize=(7, 4.2))
-    for (_, algo, tag), runs in sorted(chosen.items()):
+    for k, ((_, algo, tag), runs) in enumerate(sorted(chosen.items())):
         steps, mean, lo, hi = _curve(runs, key)
         label = f"{_label(algo, tag)} (n={len(runs)})"
+        color = f"C{k % 10}"
         if algo in CLASSICAL or len(steps) == 1:
-            ax.hlines(mean[0], 0, xmax, linestyles="--", label=label)
+            ax.hlines(mean[0], 0, xmax, linestyles="--", label=label, colors=color)
             continue
-        (line,) = ax.plot(steps, mean, label=label)
+        ax.plot(steps, mean, label=label, color=color)
         if len(runs) > 1:
-            ax.fill_between(steps, lo, hi, alpha=0.2, color=line.get_color())
+            ax.fill_between(steps, lo, hi, alpha=0.2, color=color)
     ax.set_xlabel("environment steps")
     ax.set_ylabel(key.replace("_", " "))
     ax.set_title(title)
