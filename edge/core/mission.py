@@ -1,8 +1,8 @@
 """The mission layer: what the vehicle should do next, from the fused state. Missions plug in here.
 
-A mission sees a `MissionView` (the fused estimate and the autopilot's state) and returns a
-`MissionOutput` (at most one setpoint, any commands, and its phase for the flight log). It keeps its own
-state and reads no clock but the view's `t_ns`.
+A mission sees a `MissionView` (the fused estimate, the autopilot's state and the last horizontal
+ranging scan) and returns a `MissionOutput` (at most one setpoint, any commands, and its phase for the
+flight log). It keeps its own state and reads no clock but the view's `t_ns`.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from edge.core.commands import CommandOutcome
-from edge.core.types import Command, CommandKind, Setpoint
+from edge.core.types import Command, CommandKind, ObstacleScan, Setpoint
 
 log = logging.getLogger(__name__)
 
@@ -36,6 +36,8 @@ class MissionView:
     climb_mps: float | None
     estimate_healthy: bool
     outcomes: tuple[CommandOutcome, ...] = ()
+    # The last OBSTACLE_DISTANCE the core received (None before the first); missions check its age.
+    obstacle_scan: ObstacleScan | None = None
 
 
 @dataclass(frozen=True, slots=True)

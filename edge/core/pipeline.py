@@ -179,6 +179,7 @@ class Core:
             climb_mps=climb,
             estimate_healthy=healthy_a and healthy_h,
             outcomes=outcomes,
+            obstacle_scan=self.last_scan,
         )
         out = self.mission.step(view)
         flying = armed and self.landed_state not in (None, MAV_LANDED_ON_GROUND)

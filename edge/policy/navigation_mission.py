@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from edge.core.mission import MODE_GUIDED, MissionOutput, MissionView
-from edge.core.types import Command, CommandKind, ObstacleScan, Setpoint
+from edge.core.types import Command, CommandKind, Setpoint
 from edge.policy.errors import PolicyError
 from edge.policy.observation import NavObservation, kinematic_step, observation_to_array, ranges_from_scan
 from edge.policy.runtime import PolicyRuntime, load_policy
@@ -60,12 +60,6 @@ class NavigationMissionParams:
     land_at_goal: bool = True
     """Command LAND at the goal and finish at the disarm; False: finish when the goal is reached."""
     command_attempts: int = 3
-
-
-def view_scan(view: MissionView) -> ObstacleScan | None:
-    """The core's last OBSTACLE_DISTANCE scan, carried by the view's `obstacle_scan` field."""
-    scan = getattr(view, "obstacle_scan", None)
-    return scan if isinstance(scan, ObstacleScan) else None
 
 
 @dataclass
@@ -259,7 +253,7 @@ class NavigationMission:
 
     def _policy_step(self, view: MissionView, pos: tuple[float, float]) -> MissionOutput | None:
         """Run the policy once; on bad input return the hold output, else None with the new command set."""
-        scan = view_scan(view)
+        scan = view.obstacle_scan
         if scan is None:
             return self._hold(view, "no OBSTACLE_DISTANCE scan received")
         age_s = (view.t_ns - scan.t_ns) / NS

@@ -10,42 +10,17 @@ extra distance ratio against the same straight distance as the kinematic environ
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 
 from edge.core.estimation import GeodeticOrigin
-from edge.core.mission import MissionOutput, MissionView
 from edge.core.pipeline import Core, CoreConfig
-from edge.core.types import ObstacleScan
-from edge.policy.navigation_mission import NavigationMission, NavigationMissionParams, view_scan
+from edge.policy.navigation_mission import NavigationMission, NavigationMissionParams
 from hil.bench.lockstep_daemon import LockstepDaemon
 from hil.learn.nav.maps import episode_world, generate_episode
 from hil.learn.nav.presets import NavPreset
 from hil.lockstep import LockstepWorld
 from hil.sim.vehicle import VehicleConfig
-
-
-@dataclass(frozen=True, slots=True)
-class ScanView(MissionView):
-    """MissionView plus the core's last scan: the field requested for edge/core/mission.py's MissionView."""
-
-    obstacle_scan: ObstacleScan | None = None
-
-
-class ScanFeed:
-    """Hands the core's last OBSTACLE_DISTANCE to the mission until the core's MissionView carries it."""
-
-    def __init__(self, mission: NavigationMission) -> None:
-        self.mission = mission
-        self.name = mission.name
-        self.core: Core | None = None
-
-    def step(self, view: MissionView) -> MissionOutput:
-        scan = view_scan(view)  # once MissionView carries the scan, this is the core's own
-        if scan is None and self.core is not None:
-            scan = self.core.last_scan
-        values = {f.name: getattr(view, f.name) for f in fields(MissionView) if f.name != "obstacle_scan"}
-        return self.mission.step(ScanView(**values, obstacle_scan=scan))
 
 
 @dataclass(frozen=True, slots=True)
@@ -91,15 +66,13 @@ def fly_episode(
         initial_heading_rad=ep.heading_rad,  # the kinematic episode's start, for a like-for-like comparison
     )
     mission = NavigationMission(params)
-    feed = ScanFeed(mission)
     core = Core(
         CoreConfig(
             origin=GeodeticOrigin(world.origin_lat_deg, world.origin_lon_deg, world.origin_alt_msl_m),
             ground_alt_msl_m=world.origin_alt_msl_m,
         ),
-        feed,
+        mission,
     )
-    feed.core = core
     daemon = LockstepDaemon(bench, 1, core)
     vehicle = bench.vehicle(1)
     limit = max_sim_s if max_sim_s is not None else 30.0 + 1.5 * preset.max_steps * preset.step_s

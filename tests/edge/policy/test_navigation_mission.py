@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -18,19 +18,12 @@ S = 1_000_000_000
 ANGLES = tuple(math.radians(-90.0 + 22.5 * i) for i in range(9))
 
 
-@dataclass(frozen=True, slots=True)
-class ScanView(MissionView):
-    """MissionView with the requested `obstacle_scan` field (edge/core/mission.py will carry it)."""
-
-    obstacle_scan: ObstacleScan | None = None
-
-
 def scan(t_s: float, dists: tuple[float | None, ...] = (20.0,) * 9) -> ObstacleScan:
     return ObstacleScan(int(t_s * S), ANGLES, dists, 20.0)
 
 
-def view(t_s: float, **kw: object) -> ScanView:
-    base = ScanView(
+def view(t_s: float, **kw: object) -> MissionView:
+    base = MissionView(
         t_ns=int(t_s * S),
         connected=True,
         mode=4,
