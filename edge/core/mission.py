@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from edge.core.commands import CommandOutcome
-from edge.core.types import Command, CommandKind, ObstacleScan, Setpoint
+from edge.core.types import Command, CommandKind, ObstacleScan, Setpoint, VisionFrame
 
 log = logging.getLogger(__name__)
 
@@ -38,6 +38,8 @@ class MissionView:
     outcomes: tuple[CommandOutcome, ...] = ()
     # The last OBSTACLE_DISTANCE the core received (None before the first); missions check its age.
     obstacle_scan: ObstacleScan | None = None
+    # The detector's latest result and health (None: no [perception], or nothing from it yet).
+    vision: VisionFrame | None = None
 
 
 @dataclass(frozen=True, slots=True)

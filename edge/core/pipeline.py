@@ -42,6 +42,7 @@ from edge.core.types import (
     Setpoint,
     StatusText,
     VehicleStatus,
+    VisionFrame,
 )
 
 log = logging.getLogger(__name__)
@@ -115,6 +116,7 @@ class Core:
         self._outcomes: list[CommandOutcome] = []
         self.statustext: list[StatusText] = []
         self.last_scan: ObstacleScan | None = None
+        self.vision: VisionFrame | None = None
         self.rejected_inputs = 0
 
     # ------------------------------------------------------------------ inputs
@@ -152,6 +154,8 @@ class Core:
             del self.statustext[:-50]
         elif isinstance(x, ObstacleScan):
             self.last_scan = x
+        elif isinstance(x, VisionFrame):
+            self.vision = x
 
     def connected(self, t_ns: int) -> bool:
         hb = self._last_heartbeat_ns
@@ -180,6 +184,7 @@ class Core:
             estimate_healthy=healthy_a and healthy_h,
             outcomes=outcomes,
             obstacle_scan=self.last_scan,
+            vision=self.vision,
         )
         out = self.mission.step(view)
         flying = armed and self.landed_state not in (None, MAV_LANDED_ON_GROUND)

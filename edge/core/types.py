@@ -87,6 +87,55 @@ class ObstacleScan:
     max_m: float
 
 
+@dataclass(frozen=True, slots=True)
+class Detection:
+    """One detected object in one frame: box (x1, y1, x2, y2) in the frame's pixels."""
+
+    t_ns: int  # capture time of the frame, on the daemon's clock
+    class_name: str
+    confidence: float
+    box_xyxy_px: tuple[float, float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class TargetObservation:
+    """Where a detection lies from the vehicle, in the body frame (forward-right-down).
+
+    bearing_rad: clockwise from forward (right positive); elevation_rad: above the body's horizontal plane.
+    range_m is estimated from the box size and the class's known size; None when the box is cut by the
+    image edge or the class has no known size. range_sigma_m is its one-sigma uncertainty, ready for a
+    fusion with inter-UAV ranges.
+    """
+
+    t_ns: int
+    class_name: str
+    confidence: float
+    bearing_rad: float
+    elevation_rad: float
+    range_m: float | None
+    range_sigma_m: float | None
+
+
+@dataclass(frozen=True, slots=True)
+class VisionFrame:
+    """The detector's result as the driver handed it to the core: the newest frame's detections and health.
+
+    `t_ns` is when the driver took it (its tick clock), `frame_t_ns` the capture time of the frame the
+    detections come from (0 before the first frame). The driver hands one over when a new frame was
+    processed or the health changed. An unhealthy frame carries no detections: the camera or the
+    detector is not working (`status` and `detail` say why, e.g. "camera_stalled") and what it last saw
+    is stale; control goes on without vision.
+    """
+
+    t_ns: int
+    frame_t_ns: int
+    healthy: bool
+    status: str  # edge.perception.types.HealthStatus value: ok, starting, camera_disconnected, ...
+    detail: str
+    detections: tuple[Detection, ...] = ()
+    observations: tuple[TargetObservation, ...] = ()  # one per detection, in the same order
+
+
 # ----------------------------------------------------------------------------- estimates
 @dataclass(frozen=True, slots=True)
 class AltitudeEstimate:
@@ -181,6 +230,7 @@ CoreInput = (
     | AttitudeReading
     | AutopilotPosition
     | ObstacleScan
+    | VisionFrame
     | VehicleStatus
     | LandedStateReading
     | CommandAck

@@ -5,6 +5,21 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
+# The detections and observations are core domain types (the core sees them in a VisionFrame).
+from edge.core.types import Detection, TargetObservation, VisionFrame
+
+__all__ = [
+    "Detection",
+    "FrameError",
+    "HealthStatus",
+    "ModelFileError",
+    "PerceptionConfigError",
+    "PerceptionError",
+    "PerceptionHealth",
+    "PerceptionOutput",
+    "TargetObservation",
+]
+
 
 class PerceptionError(Exception):
     """Base of perception errors; messages name the bad value and where it came from."""
@@ -20,35 +35,6 @@ class ModelFileError(PerceptionConfigError):
 
 class FrameError(PerceptionError):
     """A frame cannot be used (empty, wrong type, or not the configured size)."""
-
-
-@dataclass(frozen=True, slots=True)
-class Detection:
-    """One detected object in one frame: box (x1, y1, x2, y2) in the frame's pixels."""
-
-    t_ns: int  # capture time of the frame, on the daemon's clock
-    class_name: str
-    confidence: float
-    box_xyxy_px: tuple[float, float, float, float]
-
-
-@dataclass(frozen=True, slots=True)
-class TargetObservation:
-    """Where a detection lies from the vehicle, in the body frame (forward-right-down).
-
-    bearing_rad: clockwise from forward (right positive); elevation_rad: above the body's horizontal plane.
-    range_m is estimated from the box size and the class's known size; None when the box is cut by the
-    image edge or the class has no known size. range_sigma_m is its one-sigma uncertainty, ready for a
-    fusion with inter-UAV ranges.
-    """
-
-    t_ns: int
-    class_name: str
-    confidence: float
-    bearing_rad: float
-    elevation_rad: float
-    range_m: float | None
-    range_sigma_m: float | None
 
 
 class HealthStatus(enum.Enum):
@@ -87,3 +73,12 @@ class PerceptionOutput:
     detections: tuple[Detection, ...]
     observations: tuple[TargetObservation, ...]
     health: PerceptionHealth
+
+    def vision_frame(self, t_ns: int) -> VisionFrame:
+        """What the core is handed of this poll at `t_ns`: the detections only while healthy (else stale)."""
+        h = self.health
+        if not h.healthy:
+            return VisionFrame(t_ns, self.t_ns, False, h.status.value, h.detail)
+        return VisionFrame(
+            t_ns, self.t_ns, True, h.status.value, h.detail, self.detections, self.observations
+        )

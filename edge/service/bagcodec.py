@@ -34,13 +34,16 @@ from edge.core.types import (
     BaroReading,
     Command,
     CommandKind,
+    Detection,
     GpsFix,
     HorizontalEstimate,
     ImuReading,
     ObstacleScan,
     RangeReading,
     Setpoint,
+    TargetObservation,
     Vec3,
+    VisionFrame,
 )
 
 EDGE_MSGS_PACKAGE: Final = "edge_msgs"
@@ -56,6 +59,7 @@ TOPIC_IMU: Final = "/edge/input/imu"
 TOPIC_ATTITUDE: Final = "/edge/input/attitude"
 TOPIC_LOCAL_POSITION: Final = "/edge/input/local_position"
 TOPIC_OBSTACLES: Final = "/edge/input/obstacles"
+TOPIC_VISION: Final = "/edge/input/vision"
 TOPIC_ALTITUDE: Final = "/edge/estimate/altitude"
 TOPIC_HORIZONTAL: Final = "/edge/estimate/horizontal"
 TOPIC_HORIZONTAL_EXT: Final = "/edge/estimate/horizontal/ext"
@@ -79,6 +83,8 @@ TOPIC_TYPES: Final[Mapping[str, str]] = {
     # Odometry with child_frame_id local_ned: the velocity is in the local NED frame, not the body.
     TOPIC_LOCAL_POSITION: "nav_msgs/msg/Odometry",
     TOPIC_OBSTACLES: "edge_msgs/msg/ObstacleScan",
+    # Detections with their bearings and ranges, and the detector's health (edge.perception).
+    TOPIC_VISION: "edge_msgs/msg/VisionFrame",
     TOPIC_ALTITUDE: "edge_msgs/msg/AltitudeEstimate",
     TOPIC_HORIZONTAL: "geometry_msgs/msg/PoseWithCovarianceStamped",
     TOPIC_HORIZONTAL_EXT: "edge_msgs/msg/HorizontalEstimateExt",
@@ -93,6 +99,7 @@ TOPIC_TYPES: Final[Mapping[str, str]] = {
 
 FRAME_LOCAL_NED: Final = "local_ned"
 FRAME_BODY: Final = "base_link_frd"
+FRAME_CAMERA: Final = "camera"
 
 COMMAND_SENT: Final = 0
 COMMAND_ACK: Final = 1
@@ -142,7 +149,14 @@ class TruthSample:
 
 
 InputReading = (
-    GpsFix | RangeReading | BaroReading | ImuReading | AttitudeReading | AutopilotPosition | ObstacleScan
+    GpsFix
+    | RangeReading
+    | BaroReading
+    | ImuReading
+    | AttitudeReading
+    | AutopilotPosition
+    | ObstacleScan
+    | VisionFrame
 )
 Record = (
     InputReading
@@ -163,6 +177,7 @@ INPUT_TYPES: Final = (
     AttitudeReading,
     AutopilotPosition,
     ObstacleScan,
+    VisionFrame,
 )
 
 
@@ -269,6 +284,25 @@ def validate(x: Record, where: str) -> None:
         case ObstacleScan():
             if len(x.angles_rad) != len(x.distances_m):
                 raise ValueError(f"{where}: {len(x.angles_rad)} angles but {len(x.distances_m)} distances")
+        case VisionFrame():
+            _t_ns(x.frame_t_ns, f"{where}.frame_t_ns")
+            _str(x.status, f"{where}.status")
+            _str(x.detail, f"{where}.detail")
+            if len(x.detections) != len(x.observations):
+                raise ValueError(
+                    f"{where}: {len(x.detections)} detections but {len(x.observations)} observations"
+                )
+            for k, (d, o) in enumerate(zip(x.detections, x.observations, strict=True)):
+                if not isinstance(d, Detection) or not isinstance(o, TargetObservation):
+                    raise TypeError(
+                        f"{where}.detections[{k}]: expected a Detection and a TargetObservation, "
+                        f"got {type(d).__name__} and {type(o).__name__}"
+                    )
+                _t_ns(d.t_ns, f"{where}.detections[{k}].t_ns")
+                _t_ns(o.t_ns, f"{where}.observations[{k}].t_ns")
+                _str(d.class_name, f"{where}.detections[{k}].class_name")
+                _str(o.class_name, f"{where}.observations[{k}].class_name")
+                _n(d.box_xyxy_px, 4, f"{where}.detections[{k}].box_xyxy_px")
         case AltitudeEstimate():
             if len(x.covariance) != 3 or any(len(row) != 3 for row in x.covariance):
                 raise ValueError(f"{where}.covariance: must be 3x3, got {x.covariance!r}")
@@ -325,6 +359,8 @@ class Encoder:
         self._twist = t("geometry_msgs/msg/Twist")
         self._twist_cov = t("geometry_msgs/msg/TwistWithCovariance")
         self._navsat_status = t("sensor_msgs/msg/NavSatStatus")
+        self._detection = t("edge_msgs/msg/VisionDetection")
+        self._observation = t("edge_msgs/msg/TargetObservation")
         self._msg = {topic: t(msgtype) for topic, msgtype in TOPIC_TYPES.items()}
 
     def _stamp(self, t_ns: int, frame_id: str = "") -> Any:
@@ -450,6 +486,37 @@ class Encoder:
                         TOPIC_OBSTACLES,
                         m[TOPIC_OBSTACLES](
                             s(x.t_ns, FRAME_BODY), _f64(x.angles_rad), _f64(x.distances_m), float(x.max_m)
+                        ),
+                    )
+                ]
+            case VisionFrame():
+                return [
+                    (
+                        TOPIC_VISION,
+                        m[TOPIC_VISION](
+                            s(x.t_ns, FRAME_CAMERA),
+                            x.frame_t_ns,
+                            bool(x.healthy),
+                            x.status,
+                            x.detail,
+                            [
+                                self._detection(
+                                    d.t_ns, d.class_name, float(d.confidence), _f64(d.box_xyxy_px)
+                                )
+                                for d in x.detections
+                            ],
+                            [
+                                self._observation(
+                                    o.t_ns,
+                                    o.class_name,
+                                    float(o.confidence),
+                                    float(o.bearing_rad),
+                                    float(o.elevation_rad),
+                                    _nan_if_none(o.range_m),
+                                    _nan_if_none(o.range_sigma_m),
+                                )
+                                for o in x.observations
+                            ],
                         ),
                     )
                 ]
@@ -618,6 +685,42 @@ def _obstacles(t_ns: int, m: Any) -> ObstacleScan:
     )
 
 
+def _vision(t_ns: int, m: Any) -> VisionFrame:
+    return VisionFrame(
+        t_ns=t_ns,
+        frame_t_ns=int(m.frame_t_ns),
+        healthy=bool(m.healthy),
+        status=str(m.status),
+        detail=str(m.detail),
+        detections=tuple(
+            Detection(
+                int(d.t_ns),
+                str(d.class_name),
+                float(d.confidence),
+                (
+                    float(d.box_xyxy_px[0]),
+                    float(d.box_xyxy_px[1]),
+                    float(d.box_xyxy_px[2]),
+                    float(d.box_xyxy_px[3]),
+                ),
+            )
+            for d in m.detections
+        ),
+        observations=tuple(
+            TargetObservation(
+                int(o.t_ns),
+                str(o.class_name),
+                float(o.confidence),
+                float(o.bearing_rad),
+                float(o.elevation_rad),
+                _none_if_nan(o.range_m),
+                _none_if_nan(o.range_sigma_m),
+            )
+            for o in m.observations
+        ),
+    )
+
+
 def _altitude(t_ns: int, m: Any) -> AltitudeEstimate:
     c = [float(x) for x in m.covariance]
     return AltitudeEstimate(
@@ -649,6 +752,7 @@ SINGLES: Final[Mapping[str, Callable[[int, Any], Record]]] = {
         t, _xyz(m.pose.pose.position), _xyz(m.twist.twist.linear)
     ),
     TOPIC_OBSTACLES: _obstacles,
+    TOPIC_VISION: _vision,
     TOPIC_ALTITUDE: _altitude,
     TOPIC_COMMAND: _command,
     TOPIC_MISSION_STATE: lambda t, m: MissionStateChange(t, str(m.phase), str(m.detail)),

@@ -34,6 +34,7 @@ from edge.core.types import (
     ImuReading,
     ObstacleScan,
     RangeReading,
+    VisionFrame,
 )
 from edge.service.config import EdgeConfig
 from edge.service.recorder import FlightRecorder, RecorderError
@@ -50,6 +51,7 @@ _RECORDED_INPUTS = (
     AttitudeReading,
     AutopilotPosition,
     ObstacleScan,
+    VisionFrame,
 )
 
 

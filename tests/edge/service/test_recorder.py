@@ -23,12 +23,15 @@ from edge.core.types import (
     BaroReading,
     Command,
     CommandKind,
+    Detection,
     GpsFix,
     HorizontalEstimate,
     ImuReading,
     ObstacleScan,
     RangeReading,
     Setpoint,
+    TargetObservation,
+    VisionFrame,
 )
 from edge.service.bagcodec import (
     TOPIC_TYPES,
@@ -61,6 +64,22 @@ def every_record(t0: int = T0) -> list[Any]:
         ObstacleScan(
             t0 + 70, tuple(i * 0.125 * math.pi for i in range(-4, 5)), (1.1, None, 3.3, *[None] * 6), 12.0
         ),
+        VisionFrame(
+            t0 + 75,
+            t0 + 74,
+            True,
+            "ok",
+            "",
+            (
+                Detection(t0 + 74, "landing_pad", 0.8125, (101.25, 88.5, 163.0, 120.75)),
+                Detection(t0 + 74, "uav", 0.3, (0.0, 10.1, 12.7, 30.3)),
+            ),
+            (
+                TargetObservation(t0 + 74, "landing_pad", 0.8125, -0.4636476090008061, -0.3, 6.7, 1.7),
+                TargetObservation(t0 + 74, "uav", 0.3, 0.61, 0.05, None, None),  # cut by the edge
+            ),
+        ),
+        VisionFrame(t0 + 76, t0 + 74, False, "camera_stalled", "no frame for 1.2 s"),
         AltitudeEstimate(
             t0 + 80,
             3.01,
@@ -223,6 +242,11 @@ def test_bad_records_are_refused_with_the_value_and_where_it_came_from(tmp_path:
             rec.record_horizontal(HorizontalEstimate(T0, (0.0, 0.0), (0.0, 0.0), (1.0, 0.0, 0.0, 1.0), True))
         with pytest.raises(ValueError, match=r"record_input\(ObstacleScan\): 2 angles but 1 distances"):
             rec.record_input(ObstacleScan(T0, (0.0, 1.0), (2.0,), 10.0))
+        with pytest.raises(ValueError, match=r"record_input\(VisionFrame\): 1 detections but 0 observations"):
+            det = Detection(T0, "uav", 0.5, (1.0, 2.0, 3.0, 4.0))
+            rec.record_input(VisionFrame(T0, T0, True, "ok", "", (det,), ()))
+        with pytest.raises(ValueError, match=r"record_input\(VisionFrame\).frame_t_ns: t_ns must be an int"):
+            rec.record_input(VisionFrame(T0, -1, False, "starting", ""))
         with pytest.raises(ValueError, match=r"record_ack: result must be a MAV_RESULT int, got 'ok'"):
             rec.record_ack(T0, Command(T0, CommandKind.ARM), "ok")  # type: ignore[arg-type]
     with pytest.raises(RecorderError, match="is closed; cannot record_mode"):
