@@ -44,6 +44,14 @@ def _cmd_check_config(args: argparse.Namespace) -> int:
         config.link.url,
         config.mission.kind,
     )
+    if config.perception is not None:
+        log.info(
+            "%s: perception: camera %s, model %s (sha256 %s, checked and loaded)",
+            config.path,
+            config.perception.source,
+            config.perception.model_path,
+            config.perception.model_sha256,
+        )
     return EXIT_OK
 
 

@@ -12,6 +12,8 @@ code; `edge check-config` validates a file without flying):
     [log]         LogConfig                    required
     [can]         CanConfig                    optional: only when a DroneCAN rangefinder is wired
     [service]     ServiceConfig                tick and heartbeat rates, tick budget
+    [perception]  edge.perception.runtime.PerceptionConfig   optional: absent, the daemon flies without
+                  vision. The model file is checked against model_sha256 and loaded at start.
 
 Every problem in the file is reported at once, one line each, naming the file, the key path and what
 was expected; an unknown key or value gets "did you mean ...?". Relative paths are taken relative to
@@ -21,6 +23,7 @@ sha256 go into every flight log.
 
 from __future__ import annotations
 
+import collections.abc
 import difflib
 import hashlib
 import math
@@ -30,13 +33,17 @@ import typing
 from collections.abc import Callable, Mapping
 from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
-from typing import Any, Final
+from typing import TYPE_CHECKING, Any, Final
 
 from edge.core.estimation import AltitudeFilterParams, GeodeticOrigin, HorizontalFilterParams
 from edge.core.mission import FixedPointLanding, FixedPointLandingParams, Mission
 from edge.core.pipeline import CoreConfig
 from edge.core.safety import SafetyParams
 from edge.links.transport import TransportError, parse_url
+
+if TYPE_CHECKING:
+    # Imported when a [perception] section is parsed: cv2 and onnxruntime load only for a daemon that sees.
+    from edge.perception.runtime import PerceptionConfig
 
 # ArduPilot Copter's mode numbers for the SIGTERM handover (DO_SET_MODE custom mode).
 HANDOVER_MODES: Final[Mapping[str, int]] = {"LOITER": 5, "LAND": 9}
@@ -170,6 +177,7 @@ class EdgeConfig:
     estimation: EstimationConfig = field(default_factory=EstimationConfig)
     service: ServiceConfig = field(default_factory=ServiceConfig)
     can: CanConfig | None = None
+    perception: PerceptionConfig | None = None
 
     def core_config(self) -> CoreConfig:
         return CoreConfig(
@@ -183,7 +191,17 @@ class EdgeConfig:
         )
 
 
-SECTIONS: Final = ("link", "origin", "mission", "safety", "estimation", "log", "can", "service")
+SECTIONS: Final = (
+    "link",
+    "origin",
+    "mission",
+    "safety",
+    "estimation",
+    "log",
+    "can",
+    "service",
+    "perception",
+)
 REQUIRED_SECTIONS: Final = ("link", "origin", "mission", "log")
 
 
@@ -312,9 +330,18 @@ class _Parser:
                 )
 
     def fill(
-        self, cls: type[Any], table: Mapping[str, Any], where: str, *, skip: tuple[str, ...] = ()
+        self,
+        cls: type[Any],
+        table: Mapping[str, Any],
+        where: str,
+        *,
+        skip: tuple[str, ...] = (),
+        rules: Mapping[str, Callable[[Any], str | None]] | None = None,
     ) -> dict[str, Any] | None:
-        """Convert and check the keys of `table` that are fields of `cls`; None when any was bad."""
+        """Convert and check the keys of `table` that are fields of `cls`; None when any was bad.
+
+        `rules` (field -> check) add to `_RULES`, for a dataclass this module does not import at load.
+        """
         hints = typing.get_type_hints(cls)
         out: dict[str, Any] = {}
         ok = True
@@ -329,7 +356,7 @@ class _Parser:
                 continue
             value = self.convert(table[f.name], hints[f.name], key_path)
             if value is not _BAD:
-                rule = _RULES.get((cls, f.name))
+                rule = (rules or {}).get(f.name) or _RULES.get((cls, f.name))
                 expected = rule(value) if rule is not None and value is not None else None
                 if expected is not None:
                     self.error(key_path, f"expected {expected}, got {table[f.name]!r}")
@@ -346,6 +373,11 @@ class _Parser:
             # `X | None`: None is the absent key (TOML has no null), so only X can be written.
             (inner,) = (a for a in args if a is not type(None))
             return self.convert(raw, inner, key_path)
+        origin = typing.get_origin(hint)
+        if origin is tuple:
+            return self._array(raw, hint, key_path)
+        if origin is collections.abc.Mapping:
+            return self._map(raw, hint, key_path)
         if hint is bool:
             ok = isinstance(raw, bool)
         elif hint is int:
@@ -369,6 +401,34 @@ class _Parser:
             return _BAD
         return float(raw) if hint is float else raw  # type: ignore[arg-type]
 
+    def _array(self, raw: object, hint: Any, key_path: str) -> Any:
+        """A TOML array as `tuple[X, ...]` (any length) or `tuple[X, Y, Z]` (that many)."""
+        args = typing.get_args(hint)
+        if not isinstance(raw, list):
+            self.error(key_path, f"expected {_describe(hint)}, got {_toml_type(raw)} {raw!r}")
+            return _BAD
+        if len(args) == 2 and args[1] is Ellipsis:
+            item_hints = [args[0]] * len(raw)
+        elif len(raw) != len(args):
+            self.error(key_path, f"expected {_describe(hint)}, got {len(raw)} values {raw!r}")
+            return _BAD
+        else:
+            item_hints = list(args)
+        items = [
+            self.convert(v, h, f"{key_path}[{i}]")
+            for i, (v, h) in enumerate(zip(raw, item_hints, strict=True))
+        ]
+        return _BAD if any(v is _BAD for v in items) else tuple(items)
+
+    def _map(self, raw: object, hint: Any, key_path: str) -> Any:
+        """A TOML table as `Mapping[str, X]` (a dict)."""
+        _, value_hint = typing.get_args(hint)
+        if not isinstance(raw, dict):
+            self.error(key_path, f"expected {_describe(hint)}, got {_toml_type(raw)} {raw!r}")
+            return _BAD
+        items = {k: self.convert(v, value_hint, f"{key_path}.{k}") for k, v in raw.items()}
+        return _BAD if any(v is _BAD for v in items.values()) else items
+
     def construct(self, cls: type[Any], values: dict[str, Any] | None, where: str) -> Any:
         """`cls(**values)`, turning a constructor's own ValueError into a config error at `where`."""
         if values is None:
@@ -385,9 +445,22 @@ def _describe(hint: Any) -> str:
         return " or ".join(_describe(a) for a in typing.get_args(hint) if a is not type(None))
     if hint is Path:
         return "a path (string)"
+    args = typing.get_args(hint)
+    if typing.get_origin(hint) is tuple:
+        if len(args) == 2 and args[1] is Ellipsis:
+            return f"an array of {_plural(args[0])}"
+        if len(set(args)) == 1:
+            return f"an array of {len(args)} {_plural(args[0])}"
+        return f"an array of {', '.join(_describe(a) for a in args)}"
+    if typing.get_origin(hint) is collections.abc.Mapping:
+        return f"a table of {_plural(args[1])}"
     return {bool: "a boolean", int: "an integer", float: "a number", str: "a string"}.get(
         hint, getattr(hint, "__name__", str(hint))
     )
+
+
+def _plural(hint: Any) -> str:
+    return {bool: "booleans", int: "integers", float: "numbers", str: "strings"}.get(hint, _describe(hint))
 
 
 def _section(p: _Parser, doc: Mapping[str, Any], name: str, cls: type[Any]) -> Any:
@@ -497,6 +570,153 @@ def _can(p: _Parser, doc: Mapping[str, Any]) -> CanConfig | None:
     return can
 
 
+# ----------------------------------------------------------------------------- [perception]
+def _open_interval(lo: float, hi: float) -> Callable[[float], str | None]:
+    def check(v: float) -> str | None:
+        return None if lo < v < hi else f"a value in ({lo:g}, {hi:g})"
+
+    return check
+
+
+def _sha256_hex(v: str) -> str | None:
+    s = v.strip().lower()
+    return None if len(s) == 64 and all(c in "0123456789abcdef" for c in s) else "64 hex digits (a sha256)"
+
+
+def _class_names(v: tuple[str, ...]) -> str | None:
+    if not v or any(not n.strip() for n in v):
+        return "a non-empty array of non-empty class names, in the model's output order"
+    if len(set(v)) != len(v):
+        dup = sorted({n for n in v if v.count(n) > 1})
+        return f"unique class names (repeated: {', '.join(dup)})"
+    return None
+
+
+_PERCEPTION_RULES: Final[Mapping[str, Callable[[Any], str | None]]] = {
+    "model_sha256": _sha256_hex,
+    "class_names": _class_names,
+    "conf_threshold": _open_interval(0.0, 1.0),
+    "iou_threshold": _open_interval(0.0, 1.0),
+    "frame_size": lambda v: None if min(v) >= 8 else "[width, height], each >= 8 pixels",
+    "hfov_rad": _open_interval(0.05, 3.0),
+    "known_size_m": lambda v: (
+        None if all(x > 0 for x in v.values()) else "a table of positive sizes in metres, by class"
+    ),
+    "stall_timeout_s": _positive,
+    "read_timeout_s": _positive,
+    "open_timeout_s": _positive,
+    "reopen_min_s": _positive,
+    "reopen_max_s": _positive,
+    "threads": _between(1, 64),
+}
+
+
+def _camera_source(p: _Parser, raw: object, check_files: bool) -> str | None:
+    """The source as the runtime takes it: an index or URL as written, a file relative to the config."""
+    from edge.perception.camera import parse_source
+    from edge.perception.types import PerceptionConfigError
+
+    where = "perception.source"
+    if isinstance(raw, int) and not isinstance(raw, bool):
+        raw = str(raw)  # `source = 0`: a device index
+    if not isinstance(raw, str):
+        p.error(
+            where, f"expected a device index, a device path, a file or a URL; got {_toml_type(raw)} {raw!r}"
+        )
+        return None
+    s = raw.strip()
+    try:
+        if not s or "://" in s or s.lstrip("-").isdigit():
+            parse_source(s)  # index and URL checks touch nothing outside
+        elif not s.startswith("/dev/"):
+            path = Path(s).expanduser()
+            s = str(path if path.is_absolute() else (p.base_dir / path).resolve())
+            if check_files:
+                parse_source(s)
+    except PerceptionConfigError as exc:
+        p.error(where, str(exc))
+        return None
+    return s
+
+
+def _check_model(p: _Parser, config: PerceptionConfig) -> None:
+    """The model file is there, has the configured sha256, and loads with the configured classes."""
+    from edge.perception.detector import OnnxDetector
+    from edge.perception.types import ModelFileError
+
+    path, want = config.model_path, config.model_sha256.strip().lower()
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        p.error("perception.model_path", f"no such file: {path}")
+        return
+    except OSError as exc:
+        p.error("perception.model_path", f"cannot read {path}: {exc.strerror or exc}")
+        return
+    got = hashlib.sha256(data).hexdigest()
+    if got != want:
+        p.error(
+            "perception.model_sha256",
+            f"{path} has sha256 {got}, not the configured {want}: a corrupt or different model file",
+        )
+        return
+    try:
+        OnnxDetector(path, want, config.class_names, threads=1)
+    except ModelFileError as exc:
+        p.error("perception.model_path", str(exc))
+
+
+def _perception(p: _Parser, doc: Mapping[str, Any], check_files: bool) -> PerceptionConfig | None:
+    table = p.table(doc, "perception", "")
+    if table is None:
+        return None
+    from edge.perception.runtime import PerceptionConfig
+    from edge.perception.types import PerceptionConfigError
+
+    p.check_keys(table, [f.name for f in fields(PerceptionConfig)], "perception")
+    values = p.fill(PerceptionConfig, table, "perception", skip=("source",), rules=_PERCEPTION_RULES)
+    source = _camera_source(p, table["source"], check_files) if "source" in table else None
+    if "source" not in table:
+        p.error("perception.source", "missing; expected a device index, a device path, a file or a URL")
+    if values is None or source is None:
+        return None
+    values["source"] = source
+    values["model_sha256"] = values["model_sha256"].strip().lower()
+    ok = True
+    classes = values.get("class_names", _field_default(PerceptionConfig, "class_names"))
+    sizes = values.get("known_size_m", _field_default(PerceptionConfig, "known_size_m"))
+    unknown = sorted(set(sizes) - set(classes))
+    if unknown:
+        p.error(
+            "perception.known_size_m",
+            f"classes {', '.join(map(repr, unknown))} are not in perception.class_names "
+            f"({', '.join(classes)})",
+        )
+        ok = False
+    lo = values.get("reopen_min_s", _field_default(PerceptionConfig, "reopen_min_s"))
+    hi = values.get("reopen_max_s", _field_default(PerceptionConfig, "reopen_max_s"))
+    if lo > hi:
+        p.error("perception.reopen_min_s", f"{lo} is above perception.reopen_max_s {hi}")
+        ok = False
+    if not ok:
+        return None
+    try:
+        config = PerceptionConfig(**values)
+    except PerceptionConfigError as exc:
+        p.error("perception", str(exc))
+        return None
+    if check_files:
+        _check_model(p, config)
+    return config
+
+
+def _field_default(cls: type[Any], name: str) -> Any:
+    (f,) = (f for f in fields(cls) if f.name == name)
+    if f.default is MISSING and f.default_factory is not MISSING:
+        return f.default_factory()
+    return f.default
+
+
 def _cross_checks(p: _Parser, mission: MissionConfig, safety: SafetyConfig) -> None:
     params, fence = mission.params, safety.params
     if not isinstance(params, FixedPointLandingParams):
@@ -518,8 +738,12 @@ def _cross_checks(p: _Parser, mission: MissionConfig, safety: SafetyConfig) -> N
         )
 
 
-def parse_config(text: str, path: Path | str = "<config>") -> EdgeConfig:
-    """Parse and validate config text; `path` names it in errors and anchors relative paths."""
+def parse_config(text: str, path: Path | str = "<config>", *, check_files: bool = True) -> EdgeConfig:
+    """Parse and validate config text; `path` names it in errors and anchors relative paths.
+
+    `check_files=False` skips what needs the files a config names to be there (the model file and its
+    hash, a video file source): for reading back the config recorded in a flight log on another machine.
+    """
     path = Path(path)
     try:
         doc = tomllib.loads(text)
@@ -538,6 +762,7 @@ def parse_config(text: str, path: Path | str = "<config>") -> EdgeConfig:
     estimation = _estimation(p, doc)
     service: ServiceConfig | None = _section(p, doc, "service", ServiceConfig) if "service" in doc else None
     can = _can(p, doc)
+    perception = _perception(p, doc, check_files)
     if mission is not None and safety is not None:
         _cross_checks(p, mission, safety)
     if p.errors:
@@ -557,6 +782,7 @@ def parse_config(text: str, path: Path | str = "<config>") -> EdgeConfig:
         estimation=estimation or EstimationConfig(),
         service=service or ServiceConfig(),
         can=can,
+        perception=perception,
     )
 
 

@@ -1,8 +1,9 @@
 """Replay of a recorded flight (MCAP bag + tlog) through the current core, and its acceptance checks.
 
 Inputs: the raw MAVLink the edge received, from the flight's `.tlog`, decoded by the same
-`MavlinkEndpoint` and handed to a fresh `Core` built from the config stored in the bag; the core is
-ticked at the recorded tick times (the altitude estimate is recorded every tick). Outputs compared with
+`MavlinkEndpoint` and handed to a fresh `Core` built from the config stored in the bag, plus the
+detector's results (`VisionFrame`s, not MAVLink) from the bag; the core is ticked at the recorded tick
+times (the altitude estimate is recorded every tick). Outputs compared with
 the recorded ones, bit for bit: altitude and horizontal estimates, setpoints, commands.
 
 Bit-exact replay needs the tlog on the core's clock: bench logs stamp their tlog with sim microseconds,
@@ -26,7 +27,7 @@ from typing import Any, Final
 
 from edge.core.mission import FixedPointLanding, FixedPointLandingParams
 from edge.core.pipeline import Core, CoreConfig
-from edge.core.types import AltitudeEstimate, Command, GpsFix, HorizontalEstimate, Setpoint
+from edge.core.types import AltitudeEstimate, Command, GpsFix, HorizontalEstimate, Setpoint, VisionFrame
 from edge.links.mavlink_endpoint import MavlinkEndpoint
 from edge.service.bagcodec import MissionStateChange, ModeChange, TruthSample
 from edge.service.flightlog import FlightLogError, open_flight_log
@@ -90,6 +91,7 @@ class Recorded:
     truth: list[TruthSample] = field(default_factory=list)
     modes: list[ModeChange] = field(default_factory=list)
     phases: list[MissionStateChange] = field(default_factory=list)
+    vision: list[VisionFrame] = field(default_factory=list)
     recovered: bool = False
 
 
@@ -116,6 +118,8 @@ def read_bag(bag: Path) -> Recorded:
                     rec.modes.append(r)
                 elif isinstance(r, MissionStateChange):
                     rec.phases.append(r)
+                elif isinstance(r, VisionFrame):
+                    rec.vision.append(r)
     except FlightLogError as exc:
         raise ReplayError(f"{bag}: {exc}") from None
     except Exception as exc:
@@ -143,7 +147,8 @@ def build_core(text: str, source: str) -> tuple[Core, FixedPointLanding, str, Ma
     from edge.service.config import parse_config
 
     try:
-        edge = parse_config(text, source)
+        # The model and video files it names need not be here: replay feeds the recorded detections.
+        edge = parse_config(text, source, check_files=False)
     except EdgeConfigError as exc:
         raise ReplayError(f"{source}: the recorded edge config does not parse: {exc}") from None
     built = edge.mission.build()
@@ -161,19 +166,28 @@ class ReplayOutputs:
 
 
 def replay_core(
-    core: Core, tick_ns: list[int], received: list[tuple[int, bytes]], companion: int
+    core: Core,
+    tick_ns: list[int],
+    received: list[tuple[int, bytes]],
+    companion: int,
+    vision: list[VisionFrame] | None = None,
 ) -> ReplayOutputs:
     """Feed the received packets and tick at the recorded times, as the lockstep driver does:
-    everything received up to and including a tick's time is handled before that tick."""
+    everything received up to and including a tick's time is handled before that tick. The live
+    daemon hands a VisionFrame over just before the tick it is stamped with, after that tick's packets."""
     endpoint = MavlinkEndpoint(sysid=companion, target_sysid=1)
     out = ReplayOutputs()
-    i = 0
+    frames = vision or []
+    i = j = 0
     for t in tick_ns:
         while i < len(received) and received[i][0] <= t:
             t_rx, packet = received[i]
             for x in endpoint.feed(packet, t_rx):
                 core.handle(x)
             i += 1
+        while j < len(frames) and frames[j].t_ns <= t:
+            core.handle(frames[j])
+            j += 1
         tick = core.tick(t)
         out.altitude.append(tick.altitude)
         out.horizontal.append(tick.horizontal)
@@ -291,7 +305,7 @@ def _bit_exact(
     # A recovered (killed) log ends at its last flush; replay as far as both the bag and the tlog reach.
     last_rx = received[-1][0] if received else 0
     tick_ns = [t for t in tick_ns if t <= last_rx]
-    out = replay_core(core, tick_ns, received, int(bench.get("companion_sysid", 1)))
+    out = replay_core(core, tick_ns, received, int(bench.get("companion_sysid", 1)), rec.vision)
     n = len(tick_ns)
     t_end = tick_ns[-1] if tick_ns else 0
     diffs = [
