@@ -11,6 +11,10 @@ class PolicyLoadError(PolicyError):
     """A policy file is missing, corrupt, of the wrong shape, or not the file the config named (sha256)."""
 
 
+class PolicyHashError(PolicyLoadError):
+    """The configured sha256 is not 64 hex digits, or the file's digest is not the configured one."""
+
+
 class ObservationError(PolicyError):
     """An observation cannot be fed to the policy: a NaN or infinite value, missing rays, a bad length."""
 

@@ -34,7 +34,7 @@ from typing import Any, Final, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from edge.policy.errors import ObservationError, PolicyLoadError, PolicyOutputError
+from edge.policy.errors import ObservationError, PolicyHashError, PolicyLoadError, PolicyOutputError
 from edge.policy.observation import (
     ACT_DIM,
     INPUT_DIM,
@@ -326,7 +326,7 @@ def load_policy(path: Path | str, sha256: str) -> PolicyRuntime:
     where = f"policy file {path}"
     want = sha256.strip().lower()
     if len(want) != 64 or any(ch not in "0123456789abcdef" for ch in want):
-        raise PolicyLoadError(f"{where}: sha256 {sha256!r} is not 64 hex digits")
+        raise PolicyHashError(f"{where}: sha256 {sha256!r} is not 64 hex digits")
     if path.suffix not in SUFFIXES:
         raise PolicyLoadError(f"{where}: suffix {path.suffix!r}: expected one of {SUFFIXES} (never a pickle)")
     try:
@@ -337,7 +337,7 @@ def load_policy(path: Path | str, sha256: str) -> PolicyRuntime:
         raise PolicyLoadError(f"{where}: cannot read: {exc}") from None
     got = file_sha256(data)
     if got != want:
-        raise PolicyLoadError(f"{where}: sha256 {got} does not match the configured {want}")
+        raise PolicyHashError(f"{where}: sha256 {got} does not match the configured {want}")
     spec, backend = _load_onnx(data, where) if path.suffix == ".onnx" else _load_safetensors(data, where)
     runtime = PolicyRuntime(spec, backend, where, got)
     try:

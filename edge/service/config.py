@@ -5,7 +5,9 @@ code; `edge check-config` validates a file without flying):
 
     [link]        LinkConfig                   required
     [origin]      OriginConfig                 required
-    [mission]     kind + that mission's params required (MISSIONS: kind -> params dataclass)
+    [mission]     kind + that mission's params required (MISSIONS: kind -> params dataclass):
+                  "fixed_point_landing" (FixedPointLandingParams) or "navigation" (NavigationMissionParams;
+                  the policy file is loaded and checked against policy_sha256 at start)
     [safety]      SafetyParams + on_sigterm, handover_timeout_s
     [estimation]  position_source, [estimation.altitude] AltitudeFilterParams,
                   [estimation.horizontal] HorizontalFilterParams (overrides of the defaults)
@@ -40,6 +42,8 @@ from edge.core.mission import FixedPointLanding, FixedPointLandingParams, Missio
 from edge.core.pipeline import CoreConfig
 from edge.core.safety import SafetyParams
 from edge.links.transport import TransportError, parse_url
+from edge.policy.errors import PolicyHashError, PolicyLoadError
+from edge.policy.navigation_mission import NavigationMission, NavigationMissionParams
 
 if TYPE_CHECKING:
     # Imported when a [perception] section is parsed: cv2 and onnxruntime load only for a daemon that sees.
@@ -100,8 +104,23 @@ class MissionKind:
     build: Callable[[Any], Mission]
 
 
+def _navigation(params: NavigationMissionParams) -> Mission:
+    """The navigation mission; its policy was checked at parse time, so a failure now is a changed file."""
+    try:
+        return NavigationMission(params)
+    except PolicyHashError as exc:
+        raise ConfigError(
+            f"mission.policy_sha256: {exc} (the file changed after the config was read)"
+        ) from None
+    except PolicyLoadError as exc:
+        raise ConfigError(
+            f"mission.policy_path: {exc} (the file changed after the config was read)"
+        ) from None
+
+
 MISSIONS: Final[Mapping[str, MissionKind]] = {
     "fixed_point_landing": MissionKind(FixedPointLandingParams, FixedPointLanding),
+    "navigation": MissionKind(NavigationMissionParams, _navigation),
 }
 
 
@@ -268,6 +287,14 @@ _RULES: Final[Mapping[tuple[type[Any], str], Callable[[Any], str | None]]] = {
     (ServiceConfig, "tick_hz"): _between(1.0, 1000.0),
     (ServiceConfig, "heartbeat_hz"): _between(0.2, 50.0),
     (ServiceConfig, "tick_budget_s"): _positive,
+    (NavigationMissionParams, "altitude_m"): _positive,
+    (NavigationMissionParams, "height_gain_per_s"): _positive,
+    (NavigationMissionParams, "align_s"): _non_negative,
+    (NavigationMissionParams, "initial_heading_rad"): _between(-2.0 * math.pi, 2.0 * math.pi),
+    (NavigationMissionParams, "arrive_radius_m"): _positive,
+    (NavigationMissionParams, "max_hold_s"): _positive,
+    (NavigationMissionParams, "scan_max_age_s"): _positive,
+    (NavigationMissionParams, "command_attempts"): _between(1, 100),
 }
 
 
@@ -489,7 +516,7 @@ def _link(p: _Parser, doc: Mapping[str, Any]) -> LinkConfig | None:
     return link
 
 
-def _mission(p: _Parser, doc: Mapping[str, Any]) -> MissionConfig | None:
+def _mission(p: _Parser, doc: Mapping[str, Any], check_files: bool = True) -> MissionConfig | None:
     table = p.table(doc, "mission", "")
     if table is None:
         return None
@@ -506,9 +533,13 @@ def _mission(p: _Parser, doc: Mapping[str, Any]) -> MissionConfig | None:
         )
         return None
     p.check_keys(table, ["kind", *(f.name for f in fields(spec.params_type))], "mission")
-    params = p.construct(spec.params_type, p.fill(spec.params_type, table, "mission"), "mission")
+    rules = {"policy_sha256": _sha256_hex} if spec.params_type is NavigationMissionParams else None
+    values = p.fill(spec.params_type, table, "mission", rules=rules)
+    params = p.construct(spec.params_type, values, "mission")
     if params is None:
         return None
+    if isinstance(params, NavigationMissionParams) and check_files:
+        _check_policy(p, params)
     if isinstance(params, FixedPointLandingParams) and params.handover_height_m >= params.climb_alt_m:
         p.error(
             "mission.handover_height_m",
@@ -717,8 +748,41 @@ def _field_default(cls: type[Any], name: str) -> Any:
     return f.default
 
 
+def _check_policy(p: _Parser, params: NavigationMissionParams) -> None:
+    """The policy file is there, hashes to policy_sha256, and loads (shapes, metadata, a probe step)."""
+    from edge.policy.runtime import load_policy
+
+    try:
+        load_policy(params.policy_path, params.policy_sha256)
+    except PolicyHashError as exc:
+        p.error("mission.policy_sha256", str(exc))
+    except PolicyLoadError as exc:
+        p.error("mission.policy_path", str(exc))
+
+
+def _navigation_cross_checks(p: _Parser, params: NavigationMissionParams, fence: SafetyParams) -> None:
+    if not (
+        fence.fence_n_min_m <= params.goal_n_m <= fence.fence_n_max_m
+        and fence.fence_e_min_m <= params.goal_e_m <= fence.fence_e_max_m
+    ):
+        p.error(
+            "mission.goal_n_m",
+            f"the goal ({params.goal_n_m}, {params.goal_e_m}) is outside the [safety] fence "
+            f"n [{fence.fence_n_min_m}, {fence.fence_n_max_m}], "
+            f"e [{fence.fence_e_min_m}, {fence.fence_e_max_m}]",
+        )
+    if params.altitude_m >= fence.fence_max_height_m:
+        p.error(
+            "mission.altitude_m",
+            f"{params.altitude_m} is not below safety.fence_max_height_m {fence.fence_max_height_m}",
+        )
+
+
 def _cross_checks(p: _Parser, mission: MissionConfig, safety: SafetyConfig) -> None:
     params, fence = mission.params, safety.params
+    if isinstance(params, NavigationMissionParams):
+        _navigation_cross_checks(p, params, fence)
+        return
     if not isinstance(params, FixedPointLandingParams):
         return
     if not (
@@ -756,7 +820,7 @@ def parse_config(text: str, path: Path | str = "<config>", *, check_files: bool 
             p.error(name, f"missing section [{name}]")
     link = _link(p, doc)
     origin: OriginConfig | None = _section(p, doc, "origin", OriginConfig)
-    mission = _mission(p, doc)
+    mission = _mission(p, doc, check_files)
     log: LogConfig | None = _section(p, doc, "log", LogConfig)
     safety = _safety(p, doc)
     estimation = _estimation(p, doc)
