@@ -15,7 +15,12 @@ It does what the lockstep driver (`hil/bench/lockstep_daemon.py`) does, with rea
 - on SIGTERM hands the vehicle over in `safety.on_sigterm` (DO_SET_MODE LOITER or LAND, waiting up to
   `safety.handover_timeout_s` for the ACK), closes the flight log and exits 0;
 - tells systemd READY=1 once the autopilot is found and the log is open, WATCHDOG=1 from healthy ticks
-  only (a hung or overrunning core gets the service restarted), STATUS= with the mission phase.
+  only (a hung or overrunning core gets the service restarted), STATUS= with the mission phase;
+- with a `[perception]` section, starts the detector (`edge.perception.runtime`: its own capture and
+  inference threads, off the control path) and polls it at every tick without waiting: a new result or
+  a change of health goes to the core, and into the flight log, as a `VisionFrame`. Health changes are
+  logged (unhealthy with the reason, and back); while vision is unhealthy the core gets no detections
+  and control goes on without them. The camera reopens itself with back-off; closed at shutdown.
 
 One task owns the core: it waits for a datagram until the next tick or heartbeat is due, so every wait
 has a deadline and no lock is needed. A core that hangs for ever blocks that task, and with it every
@@ -40,6 +45,7 @@ from edge.links.can_link import CanLinkError, DroneCanLink, open_bus
 from edge.links.mavlink_endpoint import MAV_CMD_FOR, MavlinkEndpoint
 from edge.links.signing import SigningKeyError, load_signing_key, signing_timestamp
 from edge.links.transport import Transport, TransportError, create_transport
+from edge.perception.types import PerceptionConfigError, PerceptionHealth, PerceptionOutput
 from edge.service.config import HANDOVER_MODES, EdgeConfig
 from edge.service.logsink import COPTER_MODE_NAMES, FlightLogSink, FlightLogStartError, start_flight_log
 from edge.service.notify import SystemdNotifier
@@ -59,6 +65,14 @@ _HANDOVER_RETRY_S: Final = 0.5
 
 class DaemonError(Exception):
     """The daemon cannot start (signing key, link, flight log); the message names what and where."""
+
+
+class PerceptionLike(Protocol):
+    """What the daemon needs of the detector (`edge.perception.runtime.PerceptionRuntime`)."""
+
+    def poll(self) -> PerceptionOutput: ...
+
+    def close(self) -> None: ...
 
 
 class CoreLike(Protocol):
@@ -83,6 +97,8 @@ class DaemonStats:
     watchdog_pings: int = 0
     endpoint_errors: int = 0
     truncated_frames: int = 0
+    vision_frames: int = 0  # VisionFrames handed to the core (new results and health changes)
+    vision_health_changes: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -108,6 +124,7 @@ class EdgeDaemon:
         flight_log: Callable[[EdgeConfig], FlightLogSink] | None = None,
         install_signal_handlers: bool = False,
         can: DroneCanLink | None = None,
+        perception: PerceptionLike | None = None,
     ) -> None:
         self.config = config
         self.clock = clock
@@ -142,6 +159,13 @@ class EdgeDaemon:
                 raise DaemonError(f"can: {exc}") from None
             self.can = DroneCanLink(bus, clock_ns=clock)
         self.notifier = notifier or SystemdNotifier()
+        # Started in run(), after the flight log, unless a test hands one in.
+        self.perception: PerceptionLike | None = perception
+        self._vision_status: str | None = None
+        self._vision_frame_t_ns = -1
+        self._vision_unhealthy_since_ns: int | None = None
+        self._vision_was_healthy = False
+        self._vision_poll_failed = False
         self._open_log = flight_log or (lambda c: start_flight_log(c, wall_clock_ns=wall_clock_ns))
         self.flight_log: FlightLogSink | None = None
         self.install_signal_handlers = install_signal_handlers
@@ -197,6 +221,16 @@ class EdgeDaemon:
             except FlightLogStartError as exc:
                 log.error("cannot open the flight log: %s", exc)
                 return EXIT_FAILURE
+            if self.perception is None and self.config.perception is not None:
+                from edge.perception.runtime import start_perception
+
+                try:
+                    self.perception = start_perception(self.config.perception, clock_ns=self.clock)
+                except PerceptionConfigError as exc:
+                    # check-config passed; the file changed since (or onnxruntime refuses it now).
+                    log.error("perception: %s", exc)
+                    return EXIT_FAILURE
+                log.info("perception started: camera %s", self.config.perception.source)
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self.transport.maintain(), name="edge-link")
                 tg.create_task(self._main(), name="edge-core")
@@ -205,6 +239,8 @@ class EdgeDaemon:
             self.transport.close()
             if self.can is not None:
                 self.can.close()
+            if self.perception is not None:
+                self.perception.close()
             if self.flight_log is not None:
                 self.flight_log.close()
                 log.info("flight log closed: %s", self.flight_log.path)
@@ -248,6 +284,9 @@ class EdgeDaemon:
                 next_hb = now + self._hb_ns
             self._watch_link(now)
             if now >= next_tick or next_tick - now > period:
+                self._poll_vision(now)
+                if self._core_failed:
+                    return
                 if not self._tick(now):
                     return
                 next_tick = next_tick + period if 0 <= now - next_tick < period else now + period
@@ -284,6 +323,60 @@ class EdgeDaemon:
         """Take what the DroneCAN rangefinder (and GNSS) put on the bus since the last look."""
         if self.can is not None:
             self._deliver(self.can.poll(0.0), "can")
+
+    def _poll_vision(self, now: int) -> None:
+        """Take the detector's latest result without waiting; hand it on when it is new or health changed."""
+        rt = self.perception
+        if rt is None or self._vision_poll_failed:
+            return
+        try:
+            out = rt.poll()
+        except Exception:
+            # poll() only reads what the threads left; a raise is a bug there: fly on without vision.
+            log.exception("perception: poll raised; flying on without vision")
+            self._vision_poll_failed = True
+            return
+        status = out.health.status.value
+        changed = status != self._vision_status
+        if changed:
+            self._on_vision_health(now, out.health)
+        if changed or out.t_ns != self._vision_frame_t_ns:
+            self._vision_status, self._vision_frame_t_ns = status, out.t_ns
+            self.stats.vision_frames += 1
+            self._deliver([out.vision_frame(now)], "camera")
+
+    def _on_vision_health(self, now: int, h: PerceptionHealth) -> None:
+        before = self._vision_status
+        if before is not None:
+            self.stats.vision_health_changes += 1
+        since = self._vision_unhealthy_since_ns
+        since = now if since is None else since
+        detail = f" ({h.detail})" if h.detail else ""
+        if h.healthy:
+            if self._vision_was_healthy:
+                log.info(
+                    "vision healthy again after %.1f s unhealthy (last %s; %d camera reopen attempts so far)",
+                    (now - since) / NS,
+                    before,
+                    h.reopen_attempts,
+                )
+            else:
+                log.info(
+                    "vision healthy: frames from %s after %.1f s", self._camera_name(), (now - since) / NS
+                )
+            self._vision_was_healthy = True
+            self._vision_unhealthy_since_ns = None
+        else:
+            self._vision_unhealthy_since_ns = since
+            if h.status.value == "starting":
+                log.info("vision starting%s", detail)
+            else:
+                log.warning("vision unhealthy: %s%s; control goes on without vision", h.status.value, detail)
+        self._vision_status = h.status.value
+        self.notifier.status(self._status_line())
+
+    def _camera_name(self) -> str:
+        return self.config.perception.source if self.config.perception is not None else "the camera"
 
     def _deliver(self, inputs: Sequence[CoreInput], source: str) -> None:
         for x in inputs:
@@ -368,7 +461,10 @@ class EdgeDaemon:
 
     def _status_line(self) -> str:
         link = "up" if self.link_up else "down"
-        return f"phase {self.phase or 'starting'}; link {link}; {self.config.mission.kind}"
+        line = f"phase {self.phase or 'starting'}; link {link}; {self.config.mission.kind}"
+        if self.perception is not None:
+            line += f"; vision {self._vision_status or 'starting'}"
+        return line
 
     def _tick(self, now: int) -> bool:
         """Tick the core once; False when it raised (the daemon then exits for systemd to restart it)."""

@@ -143,6 +143,7 @@ def fly(
     clock: Callable[[], int] = time.monotonic_ns,
     fake: dict[str, Any] | None = None,
     stop: bool = True,
+    perception: Any = None,
 ) -> tuple[int, EdgeDaemon, FakeAutopilot]:
     """Run the daemon and a scripted autopilot together through `scenario`, then stop the daemon."""
 
@@ -155,6 +156,7 @@ def fly(
             clock=clock,
             notifier=notifier or SystemdNotifier({}),
             flight_log=flight_log or (lambda c: NullFlightLog()),
+            perception=perception,
         )
         async with started(FakeAutopilot(transport.local_port, **(fake or {}))) as ap:
             async with asyncio.TaskGroup() as tg:
