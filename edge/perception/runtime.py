@@ -166,6 +166,8 @@ class PerceptionRuntime:
         self._started_ns = clock_ns()
         self._opened = False
         self._open_attempts = 0
+        self._open_failures = 0
+        self._ever_opened = False
         self._frames = 0
         self._bad_frames = 0
         self._last_frame_ns: int | None = None
@@ -225,7 +227,8 @@ class PerceptionRuntime:
             elif self._detector_error is not None:
                 status, detail = HealthStatus.DETECTOR_ERROR, self._detector_error
             elif not self._opened:
-                if self._open_attempts == 0:
+                if not self._ever_opened and self._open_failures == 0:
+                    # The first open is still under way (FFMPEG probes a stream first): not a failure yet.
                     status, detail = HealthStatus.STARTING, "opening the camera"
                 else:
                     status, detail = (
@@ -265,10 +268,13 @@ class PerceptionRuntime:
                     log.warning("camera %s: open raised %s", self.config.source, exc)
                     ok = False
                 if not ok:
+                    with self._lock:
+                        self._open_failures += 1
                     self._wait_backoff("could not open")
                     continue
                 with self._lock:
                     self._opened = True
+                    self._ever_opened = True
                     self._started_ns = self._clock()
                 log.info("camera %s: open", self.config.source)
             try:

@@ -92,6 +92,26 @@ def test_a_camera_that_never_opens_is_reported_disconnected_and_retried_with_gro
         assert gap >= nominal * 0.95
 
 
+def test_a_first_open_still_under_way_is_starting_not_disconnected():
+    """FFMPEG probes a stream before open() returns: that is not a camera failure yet."""
+    opening, release = threading.Event(), threading.Event()
+
+    def opens(n: int) -> bool:
+        opening.set()
+        release.wait(5.0)
+        return n > 1  # the first attempt fails once it returns
+
+    src = FakeSource(opens, lambda n: FRAME)
+    with PerceptionRuntime(config(), FakeDetector(), src) as rt:
+        assert opening.wait(5.0)
+        h = rt.poll().health
+        assert (h.status, h.detail) == (HealthStatus.STARTING, "opening the camera")
+        release.set()
+        wait_for(lambda: rt.health().status is not HealthStatus.STARTING)
+        assert rt.health().status in (HealthStatus.CAMERA_DISCONNECTED, HealthStatus.OK)
+        wait_for(lambda: rt.health().status is HealthStatus.OK)
+
+
 def test_frames_flow_and_detections_come_with_bearings_when_the_camera_works():
     src = FakeSource(lambda n: True, lambda n: FRAME)
     with PerceptionRuntime(config(), FakeDetector(), src) as rt:
