@@ -15,6 +15,8 @@ from typing import TYPE_CHECKING
 from hil.errors import HilError
 
 if TYPE_CHECKING:
+    from hil.bench.mjpeg import VehicleCameraStreams
+    from hil.lockstep import LockstepWorld
     from hil.sim.world import World
 
 log = logging.getLogger("hil")
@@ -64,6 +66,23 @@ def build_parser() -> argparse.ArgumentParser:
         "(e.g. udp_multicast:239.74.163.2)",
     )
     ap.add_argument("--spacing", type=float, default=3.0, help="metres between vehicles' start points")
+    ap.add_argument(
+        "--camera-port",
+        type=int,
+        default=None,
+        metavar="PORT",
+        help="serve each vehicle's bench camera as MJPEG over HTTP: sysid i at "
+        "http://BIND:PORT+i-1/stream.mjpg (what [perception] source reads)",
+    )
+    ap.add_argument(
+        "--camera-rate", type=float, default=10.0, help="camera frames per sim second (default 10)"
+    )
+    ap.add_argument(
+        "--camera-size", default="640x480", metavar="WxH", help="camera image size (default 640x480)"
+    )
+    ap.add_argument(
+        "--camera-hfov-deg", type=float, default=80.0, help="camera horizontal field of view (default 80)"
+    )
     _add_vehicle_args(ap)
 
     demo = sub.add_parser("demo", help="fly a short landing mission on the lockstep bench and report it")
@@ -152,6 +171,13 @@ def _cmd_autopilot(args: argparse.Namespace) -> int:
     server = RealtimeServer(
         bench, speedup=args.speedup, bind_host=args.bind, target_host=args.target, layout=lay
     )
+    try:
+        cameras = _camera_streams(args, bench)
+    except ConfigError:
+        server.close()
+        for bus in buses.values():
+            bus.shutdown()
+        raise
     for sysid in bench.vehicles:
         log.info(
             "sysid %d: API udp %s:%d -> %s:%d, GCS udp %s:%d -> %s:%d",
@@ -174,13 +200,54 @@ def _cmd_autopilot(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     try:
+        if cameras is not None:
+            cameras.start(args.speedup)
         server.run(duration_s=args.duration, should_stop=lambda: stop["now"])
     finally:
+        if cameras is not None:
+            cameras.close()
         server.close()
         for bus in buses.values():
             bus.shutdown()
     log.info("stopped at sim t=%.1f s, worst lag behind real time %.3f s", bench.t_s, server.max_lag_s)
     return EXIT_OK
+
+
+def _camera_streams(args: argparse.Namespace, bench: LockstepWorld) -> VehicleCameraStreams | None:
+    """`--camera-port`: each vehicle's bench camera (hil.sim.camera) as an MJPEG stream of its own."""
+    import math
+
+    from hil.bench.mjpeg import VehicleCameraStreams
+    from hil.errors import ConfigError
+    from hil.sim.camera import BenchCamera, CameraMount, Intrinsics
+
+    if args.camera_port is None:
+        return None
+    last = args.camera_port + len(bench.vehicles) - 1
+    if args.camera_port < 1 or last > 65535:
+        raise ConfigError(
+            f"--camera-port {args.camera_port}: ports {args.camera_port}..{last} must be 1..65535"
+        )
+    width, sep, height = args.camera_size.lower().partition("x")
+    if not (sep and width.isdigit() and height.isdigit()):
+        raise ConfigError(f"--camera-size {args.camera_size!r}: expected WIDTHxHEIGHT, e.g. 640x480")
+    if not 1.0 <= args.camera_hfov_deg <= 170.0:
+        raise ConfigError(f"--camera-hfov-deg {args.camera_hfov_deg}: expected 1..170")
+    intrinsics = Intrinsics.from_hfov(int(width), int(height), math.radians(args.camera_hfov_deg))
+    streams = VehicleCameraStreams(
+        bench, BenchCamera(intrinsics, CameraMount()), args.camera_rate, args.camera_port, host=args.bind
+    )
+    for sysid, url in streams.urls.items():
+        log.info(
+            "sysid %d: camera %s (%dx%d, hfov %.0f deg, %.0f Hz of sim time)",
+            sysid,
+            url,
+            intrinsics.width_px,
+            intrinsics.height_px,
+            args.camera_hfov_deg,
+            args.camera_rate,
+        )
+    return streams
 
 
 if __name__ == "__main__":

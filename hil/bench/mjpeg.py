@@ -4,7 +4,9 @@
 latest frame) on 127.0.0.1. The daemon reads it exactly like a real camera:
 `cv2.VideoCapture("http://127.0.0.1:PORT/stream.mjpg")` (OpenCV's FFMPEG backend, mpjpeg demuxer). A
 stream is stalled by just not publishing; `drop_clients()` cuts every connection, as a camera reboot does.
-`VehicleCameraStreams` serves every vehicle of a lockstep bench this way, rendered by its bench camera.
+`VehicleCameraStreams` serves every vehicle of a lockstep bench this way, rendered by its bench camera,
+either from the bench loop (`tick()`) or from a thread of its own beside a real-time bench (`start()`,
+what `hil autopilot --camera-port` does), so that rendering never holds up the physics.
 """
 
 from __future__ import annotations
@@ -134,6 +136,7 @@ class MjpegServer:
         except OSError as exc:
             raise ConfigError(f"mjpeg {host}:{port}: cannot listen ({exc.strerror})") from None
         self._server.hub = _Hub()
+        self.host = host
         self.quality = jpeg_quality
         self._thread = threading.Thread(target=self._server.serve_forever, name=f"mjpeg-{port}", daemon=True)
         self._thread.start()
@@ -144,7 +147,8 @@ class MjpegServer:
 
     @property
     def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}/stream.mjpg"
+        host = "127.0.0.1" if self.host in ("", "0.0.0.0") else self.host
+        return f"http://{host}:{self.port}/stream.mjpg"
 
     @property
     def clients(self) -> int:
@@ -202,16 +206,23 @@ class VehicleCameraStreams:
         camera: BenchCamera,
         rate_hz: float = 15.0,
         base_port: int = 0,
+        host: str = "127.0.0.1",
     ) -> None:
         if not 0 < rate_hz <= 120:
             raise ConfigError(f"camera rate_hz {rate_hz}: expected 0 < rate <= 120")
         self.bench = bench
         self.camera = camera
         self.period_s = 1.0 / rate_hz
-        self.servers = {
-            sysid: MjpegServer(base_port + i if base_port else 0)
-            for i, sysid in enumerate(sorted(bench.vehicles))
-        }
+        self.render_errors = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.servers: dict[int, MjpegServer] = {}
+        try:
+            for i, sysid in enumerate(sorted(bench.vehicles)):
+                self.servers[sysid] = MjpegServer(base_port + i if base_port else 0, host)
+        except ConfigError:
+            self.close()
+            raise
         self._next_s = 0.0
         self.frames = 0
 
@@ -229,8 +240,44 @@ class VehicleCameraStreams:
             server.publish(render_vehicle_view(self.bench, sysid, self.camera).image_bgr)
         self.frames += 1
         self._next_s += self.period_s
+        if self._next_s <= self.bench.t_s:
+            # Rendering fell behind (a busy machine): skip the missed frames rather than burst them.
+            self._next_s = self.bench.t_s + self.period_s
         return True
 
+    def start(self, speedup: float = 1.0) -> VehicleCameraStreams:
+        """Render from a thread of its own while another thread steps the bench at `speedup` x real time.
+
+        The renderer reads each vehicle's truth, a frozen snapshot the physics replaces every step, so it
+        needs no lock and never delays a physics step.
+        """
+        if not speedup > 0:
+            raise ConfigError(f"camera speedup {speedup}: must be > 0")
+        if self._thread is not None:
+            return self
+
+        def run() -> None:
+            errors = 0
+            while not self._stop.is_set():
+                try:
+                    rendered = self.tick()
+                except Exception:
+                    errors += 1
+                    if errors == 1:
+                        log.exception("camera: rendering failed (further failures are counted)")
+                    self.render_errors = errors
+                    rendered = False
+                if not rendered:
+                    due_s = (self._next_s - self.bench.t_s) / speedup
+                    self._stop.wait(min(max(due_s, 0.001), self.period_s))
+
+        self._thread = threading.Thread(target=run, name="camera-render", daemon=True)
+        self._thread.start()
+        return self
+
     def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5.0)
         for s in self.servers.values():
             s.close()
