@@ -1,4 +1,5 @@
-"""The navigation mission: take off, fly a learned policy from the ranging scan to a goal, land there.
+"""The navigation mission: take off, fly a learned policy from the ranging scan to a goal, land (or stop)
+there.
 
 Each policy step (the step_s the policy was trained at) it builds the policy's observation from the last
 OBSTACLE_DISTANCE scan, the fused position and its own commanded heading and speed, runs the policy,
@@ -22,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from edge.core.mission import MODE_GUIDED, MissionOutput, MissionView
+from edge.core.mission import MAV_LANDED_IN_AIR, MODE_GUIDED, MissionOutput, MissionView
 from edge.core.types import Command, CommandKind, Setpoint
 from edge.policy.errors import PolicyError
 from edge.policy.observation import NavObservation, kinematic_step, observation_to_array, ranges_from_scan
@@ -31,6 +32,8 @@ from edge.policy.runtime import PolicyRuntime, load_policy
 log = logging.getLogger(__name__)
 
 NS = 1_000_000_000
+#: Without land_at_goal, the mission finishes once the vehicle is this slow (its last setpoint is a stop).
+STOPPED_MPS = 0.2
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,7 +61,8 @@ class NavigationMissionParams:
     scan_max_age_s: float = 0.5
     """An OBSTACLE_DISTANCE older than this counts as missing."""
     land_at_goal: bool = True
-    """Command LAND at the goal and finish at the disarm; False: finish when the goal is reached."""
+    """Command LAND at the goal and finish at the disarm; False: stop at the goal (zero velocity until
+    slower than STOPPED_MPS) and finish there, the autopilot's guided timeout then holding it."""
     command_attempts: int = 3
 
 
@@ -166,7 +170,14 @@ class NavigationMission:
         if self.phase == "takeoff":
             if not view.armed:
                 return self._fail("disarmed during takeoff")
-            if view.height_m is not None and view.height_m >= p.altitude_m - 0.15:
+            # The autopilot's takeoff height is measured from its own home, which can be off by the GPS's
+            # vertical noise (as FixedPointLanding): once it says it is in the air and halfway up, the
+            # align phase corrects the height on the fused estimate instead of waiting for a height the
+            # autopilot's takeoff may never reach.
+            in_air = view.landed_state == MAV_LANDED_IN_AIR
+            if view.height_m is not None and (
+                view.height_m >= p.altitude_m - 0.15 or (in_air and view.height_m >= 0.5 * p.altitude_m)
+            ):
                 self._start_align(view)
                 return MissionOutput(self.phase)
             return self._command(view, CommandKind.TAKEOFF, "takeoff", p.altitude_m)
@@ -176,6 +187,10 @@ class NavigationMission:
             if view.mode != MODE_GUIDED:
                 return self._fail(f"autopilot left GUIDED (mode {view.mode}) in {self.phase}")
             return self._fly(view)
+        if self.phase == "stopping":
+            if not view.armed:
+                return self._fail("disarmed in stopping")
+            return self._stop(view)
         if self.phase == "landing":
             if not view.armed:
                 self._go("done", t)
@@ -199,6 +214,16 @@ class NavigationMission:
         self._speed_mps = 0.0
         self._velocity_ne = (0.0, 0.0)
         self.policy.reset()
+
+    def _stop(self, view: MissionView) -> MissionOutput:
+        """Zero horizontal velocity at the fixed height until the vehicle is slower than STOPPED_MPS."""
+        t = view.t_ns
+        sp = Setpoint(t, (0.0, 0.0, -self._climb(view)), yaw_rad=self._heading_rad)
+        vel = view.vel_ne_mps
+        if vel is not None and math.hypot(*vel) < STOPPED_MPS:
+            self._go("done", t)
+            return MissionOutput(self.phase, setpoint=sp, done=True)
+        return MissionOutput(self.phase, setpoint=sp)
 
     def _hold(self, view: MissionView, why: str) -> MissionOutput:
         """Safety response: zero horizontal velocity at the fixed height, and say why (once per reason)."""
@@ -236,8 +261,10 @@ class NavigationMission:
         if math.hypot(p.goal_n_m - pos[0], p.goal_e_m - pos[1]) <= self.arrive_radius_m:
             log.info("mission %s: goal reached after %d policy steps", self.name, self.policy_steps)
             if not p.land_at_goal:
-                self._go("done", t)
-                return MissionOutput(self.phase, setpoint=Setpoint(t, (0.0, 0.0, 0.0)), done=True)
+                # Finishing at once would leave the autopilot on the last (moving) setpoint until its
+                # guided timeout: stop first, then finish.
+                self._go("stopping", t)
+                return self._stop(view)
             self._go("landing", t)
             return MissionOutput(self.phase, commands=self._once("land", Command(t, CommandKind.LAND)))
         if t >= self._next_policy_ns:

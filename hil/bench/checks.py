@@ -177,6 +177,17 @@ def _safety_reason(trace: RunTrace, p: Params) -> tuple[bool, str]:
     return False, f"no safety reason containing {want!r} (saw {seen})"
 
 
+def _mission_hold(trace: RunTrace, p: Params) -> tuple[bool, str]:
+    fault = _fault(trace)
+    t0 = fault[0] if fault is not None else 0.0
+    want = str(p["contains"])
+    for t, phase in trace.phases:
+        if t >= t0 and "(hold:" in phase and want in phase:
+            return True, f"mission phase {phase!r} {t - t0:.2f} s after the fault"
+    seen = sorted({ph for _, ph in trace.phases if "(hold:" in ph})
+    return False, f"no mission hold with a reason containing {want!r} (holds seen: {seen})"
+
+
 def _log_reads_back(trace: RunTrace, p: Params) -> tuple[bool, str]:
     info = trace.log_readback
     if not info:
@@ -229,6 +240,12 @@ CHECKS: Final[dict[str, Check]] = {
         "the core's safety layer gave a reason containing `contains` after the fault",
         {"contains": "unhealthy"},
         _safety_reason,
+    ),
+    "mission_hold": Check(
+        "the mission held position (its response to bad input) with a reason containing `contains`, "
+        "after the fault",
+        {"contains": "no valid reading"},
+        _mission_hold,
     ),
     "log_reads_back": Check(
         "the flight log written up to the kill reads back, its last record within max_gap_s of the kill",

@@ -77,6 +77,11 @@ FAULT_KINDS: Final[dict[str, FaultKind]] = {
         "the ultrasonic reads value_m for duration_s (value_m 0: the reading at the trigger)",
         _needs_duration,
     ),
+    "ranger_dropouts": FaultKind(
+        "each horizontal ranger's reading is lost with `probability` for duration_s (0: to the end); "
+        "OBSTACLE_DISTANCE says UINT16_MAX ('unknown') for it",
+        _needs_probability,
+    ),
 }
 
 
@@ -168,6 +173,8 @@ def apply_sensor_fault(vehicle: VirtualVehicle, fault: FaultSpec, t_s: float) ->
         sensors.positioning.outage(until)
     elif fault.kind == "sonar_dropouts":
         sensors.ultrasonic.dropouts(fault.probability, until)
+    elif fault.kind == "ranger_dropouts":
+        sensors.ranging.dropouts(fault.probability, until)
     elif fault.kind == "sonar_stuck":
         # 0 freezes the reading the sonar gives now (to its 1 cm step): a driver that stopped updating.
         value = fault.value_m or round(vehicle.truth.alt_agl_m, 2)

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Final
 
 from edge.core.estimation import fix_to_ne
-from edge.core.mission import FixedPointLanding, Mission
+from edge.core.mission import Mission
 from edge.core.pipeline import Core, CoreConfig, TickOutput
 from edge.core.types import Command, CommandAck, CoreInput, GpsFix, VehicleStatus
 from edge.links.mavlink_endpoint import MAV_CMD_FOR
@@ -27,7 +27,7 @@ from edge.service.recorder import FlightRecorder
 from edge.service.tlog import TlogWriter, mavlink_packet_length
 from hil.bench.faults import FAULT_KINDS, FaultSchedule, LinkShaper, apply_sensor_fault
 from hil.bench.lockstep_daemon import LockstepDaemon
-from hil.bench.runconfig import RunSpec, core_config, mission_params, run_config_text
+from hil.bench.runconfig import RunSpec, build_mission, core_config, run_config_text, run_world
 from hil.bench.scenario import Scenario
 from hil.bench.trace import Estimates, LocalizationSample, RunTrace, VehicleTracer
 from hil.lockstep import LockstepWorld
@@ -148,7 +148,8 @@ def new_trace(spec: RunSpec, scenario: Scenario) -> RunTrace:
         mode=spec.mode,
         start_ned_m=spec.start_ned_m,
         target_ne_m=spec.target_ne_m,
-        climb_alt_m=scenario.mission.climb_alt_m,
+        climb_alt_m=scenario.climb_alt_m,
+        map_seed=spec.map_seed,
     )
 
 
@@ -189,7 +190,7 @@ def fly_lockstep(scenario: Scenario, spec: RunSpec) -> RunTrace:
     text = run_config_text(scenario, spec)
     (run_dir / "run.toml").write_text(text, encoding="utf-8")
     bench = LockstepWorld(
-        scenario.world,
+        run_world(scenario, spec),
         [
             VehicleConfig(
                 sysid=1, start_ned_m=spec.start_ned_m, sensor_profile=scenario.sensor_profile, seed=spec.seed
@@ -221,9 +222,9 @@ def _fly(
     run_dir: Path,
 ) -> None:
     vehicle = bench.vehicle(1)
-    mission = FixedPointLanding(mission_params(scenario, spec))
+    mission = build_mission(scenario, spec)
     core = RecordingCore(core_config(scenario, spec), mission, log)
-    schedule = FaultSchedule(scenario.faults, spec.target_ne_m, scenario.mission.climb_alt_m)
+    schedule = FaultSchedule(scenario.faults, spec.target_ne_m, scenario.climb_alt_m)
     link_faults = any(FAULT_KINDS[f.kind].link for f in scenario.faults)
     shaper = LinkShaper(schedule, spec.seed) if link_faults else None
     tracer = VehicleTracer(trace, scenario.record_every_s)

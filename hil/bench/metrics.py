@@ -3,8 +3,10 @@
 Keys (README "Bench metrics" documents each): `landing_deviation_mean_abs_m.{fused,raw}.{x,y}`,
 `landing_table.{fused,raw}[]`, `descent_height_error_mean_abs_m.{fused,raw}.z`,
 `localization_mean_abs_error_m.{fused,raw}.{x,y,z}`,
-`localization_points[]`, `ratio_raw_over_fused.*`, `expectations.*`, `runs.*`, `per_run[]`,
-`thresholds[]`, `verdict`. x is north and y east (the paper's x towards point 2, y towards point 3).
+`localization_points[]`, `ratio_raw_over_fused.*`, `navigation_*`, `kinematic.*`,
+`navigation_minus_kinematic.*`, `navigation_table[]` (hil.bench.navigation), `expectations.*`,
+`runs.*`, `per_run[]`, `thresholds[]`, `verdict`. x is north and y east (the paper's x towards point 2,
+y towards point 3).
 """
 
 from __future__ import annotations
@@ -45,6 +47,12 @@ def run_status(scenario: Scenario, trace: RunTrace, checks: Sequence[CheckResult
     bad = [c for c in checks if not c.passed]
     if bad:
         return "failed", "; ".join(f"{c.check}: {c.detail}" for c in bad)
+    if scenario.kind == "navigation":
+        from hil.bench.navigation import run_status as navigation_status
+
+        if trace.map_seed is None:
+            return "failed", "navigation run without a map seed in its trace"
+        return navigation_status(scenario, trace, trace.map_seed)
     if scenario.kind in ("landing", "localization"):
         if trace.crash:
             return "failed", f"crash: {trace.crash}"
@@ -231,6 +239,8 @@ def per_run_row(r: RunResult) -> dict[str, Any]:
         "rerun": rerun_command(r.spec),
         "checks": [{"check": c.check, "passed": c.passed, "detail": c.detail} for c in r.checks],
     }
+    if r.spec.map_seed is not None:
+        row["map_seed"] = r.spec.map_seed
     if tr is not None:
         dev = tr.deviation_ne_m()
         row.update(
@@ -274,7 +284,7 @@ def compute_metrics(
         "paper": PAPER,
     }
     landing, tables = _landing(results, scenario.variants)
-    if landing:
+    if landing and scenario.kind != "navigation":  # a navigation run lands within C, not on a pad
         metrics["landing_deviation_mean_abs_m"] = landing
         metrics["landing_table"] = tables
     descent = _descent_height(results, scenario.variants)
@@ -285,6 +295,14 @@ def compute_metrics(
         metrics["localization_mean_abs_error_m"] = loc
         metrics["localization_points"] = points
     metrics["ratio_raw_over_fused"] = _ratios(metrics)
+    if scenario.navigation is not None:
+        from hil.bench.navigation import navigation_metrics
+
+        metrics.update(
+            navigation_metrics(
+                scenario, [(r.spec, r.trace if r.status != "error" else None) for r in results]
+            )
+        )
     checks = [c for r in results for c in r.checks]
     by_check: dict[str, dict[str, int]] = {}
     for c in checks:

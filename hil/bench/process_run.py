@@ -30,7 +30,7 @@ from edge.core.types import AltitudeEstimate, GpsFix, HorizontalEstimate, Setpoi
 from edge.service.bagcodec import MissionStateChange
 from edge.service.flightlog import FlightLogError, open_flight_log
 from hil.bench.lockstep_run import read_back
-from hil.bench.runconfig import RunSpec, core_config, dump_toml, mission_params, run_config_text
+from hil.bench.runconfig import RunSpec, core_config, dump_toml, mission_table, run_config_text
 from hil.bench.scenario import Scenario
 from hil.bench.trace import LocalizationSample, RunTrace
 from hil.bench.vehicle_proc import ports
@@ -79,7 +79,7 @@ def edge_config_text(scenario: Scenario, spec: RunSpec, log_dir: Path) -> str:
     """The `edge run` config for this run: the same core parameters as the lockstep run uses."""
     cfg = core_config(scenario, spec)
     p = ports(spec.port_offset)
-    mission = {"kind": "fixed_point_landing", **asdict(mission_params(scenario, spec))}
+    mission = mission_table(scenario, spec)
     return dump_toml(
         {
             "link": {

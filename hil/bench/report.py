@@ -1,8 +1,10 @@
 """`report.md` and its PNG plots (matplotlib, Agg) from a scenario's metrics and run traces.
 
 Plots: the touchdown scatter (landing, fused and raw, with the paper's mean deviation drawn as a box),
-the Fig. 2-like per-point localization error in x, y and z, and a fault timeline (distance from where
-the fault began, height, autopilot mode changes) for each fault run that failed, or the first one.
+the Fig. 2-like per-point localization error in x, y and z, a fault timeline (distance from where
+the fault began, height, autopilot mode changes) for each fault run that failed, or the first one, and
+(navigation) every run's flown path over its map beside the kinematic environment's
+(`hil.bench.navigation.paths_plot`).
 """
 
 from __future__ import annotations
@@ -167,6 +169,10 @@ def write_report(
         lines += _landing_section(metrics, out_dir)
     if "localization_mean_abs_error_m" in metrics:
         lines += _localization_section(metrics, out_dir)
+    if scenario.navigation is not None:
+        from hil.bench.navigation import report_section
+
+        lines += report_section(scenario, metrics, out_dir)
     if scenario.kind == "fault" or metrics["expectations"]["checks"]:
         lines += _fault_section(scenario, metrics, results, out_dir)
     lines += _profile_section(scenario)

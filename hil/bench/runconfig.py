@@ -1,9 +1,11 @@
 """One bench run, fully pinned: its seed, start, target and the core's config, and the files that hold them.
 
 `plan_runs` turns a scenario into `RunSpec`s (run i's seed is SeedSequence([scenario seed, i]), its start
-drawn from that seed, each variant flown with the same seed). `run_config_text` is the TOML written as
-`run.toml` and as the flight log's config message: it holds everything needed to rebuild the same core
-(`parse_run_config`, used by replay) and the command that re-runs this run alone.
+drawn from that seed, each variant flown with the same seed; a navigation run's start, goal and world
+are its map's, `hil.bench.navigation`). `run_world` and `build_mission` give a run's world and mission.
+`run_config_text` is the TOML written as `run.toml` and as the flight log's config message: it holds
+everything needed to rebuild the same core (`parse_run_config`, used by replay) and the command that
+re-runs this run alone.
 """
 
 from __future__ import annotations
@@ -18,10 +20,12 @@ from typing import Any, Final
 import numpy as np
 
 from edge.core.estimation import AltitudeFilterParams, GeodeticOrigin, HorizontalFilterParams
-from edge.core.mission import FixedPointLandingParams
+from edge.core.mission import FixedPointLanding, FixedPointLandingParams
 from edge.core.pipeline import CoreConfig
 from edge.core.safety import SafetyParams
+from edge.policy.navigation_mission import NavigationMission, NavigationMissionParams
 from hil.bench.scenario import Scenario, ScenarioError
+from hil.sim.world import World
 
 RUN_CONFIG_SCHEMA: Final = "hil.bench.run/1"
 _MAX_DRAWS: Final = 10_000
@@ -42,6 +46,7 @@ class RunSpec:
     out_dir: str
     scenario_seed: int
     port_offset: int = 0
+    map_seed: int | None = None  # navigation: the map this run flies (hil.learn.nav.maps)
 
     @property
     def run_id(self) -> str:
@@ -69,7 +74,7 @@ def draw_start(scenario: Scenario, seed: int) -> tuple[tuple[float, float, float
         clear = s.obstacle_clearance_m
         # Clear both on the ground and at the climb height, where the vehicle hovers.
         if clear > 0 and any(
-            scenario.world.contact((n, e, z), clear) is not None for z in (0.0, -scenario.mission.climb_alt_m)
+            scenario.world.contact((n, e, z), clear) is not None for z in (0.0, -scenario.climb_alt_m)
         ):
             continue
         return (n, e, 0.0), target
@@ -92,7 +97,14 @@ def plan_runs(
         if only and index + 1 not in only:
             continue
         seed = run_seed(scenario.seed, index)
-        start, target = draw_start(scenario, seed)
+        map_seed: int | None = None
+        if scenario.navigation is not None:
+            from hil.bench.navigation import map_start_goal
+
+            map_seed = scenario.navigation.first_map_seed + index
+            start, target = map_start_goal(scenario.navigation, map_seed)
+        else:
+            start, target = draw_start(scenario, seed)
         for variant in scenario.variants:
             specs.append(
                 RunSpec(
@@ -106,9 +118,56 @@ def plan_runs(
                     mode=mode,
                     out_dir=str(out_dir / "runs" / f"{index + 1:03d}-{variant}"),
                     scenario_seed=scenario.seed,
+                    map_seed=map_seed,
                 )
             )
     return specs
+
+
+def run_world(scenario: Scenario, spec: RunSpec) -> World:
+    """The world this run flies in: the scenario's, or (navigation) its map's at the scenario's site."""
+    if scenario.navigation is None:
+        return scenario.world
+    from hil.bench.navigation import map_world
+
+    return map_world(scenario, _map_seed(spec))
+
+
+def _map_seed(spec: RunSpec) -> int:
+    if spec.map_seed is None:
+        raise ScenarioError(f"{spec.scenario_path}: run {spec.run_id} of a navigation scenario has no map")
+    return spec.map_seed
+
+
+def navigation_params(scenario: Scenario, spec: RunSpec) -> NavigationMissionParams:
+    """The navigation mission of this run: the scenario's, aimed at its map's goal from its heading."""
+    nav = scenario.navigation
+    if nav is None:
+        raise ScenarioError(f"{scenario.path}: kind {scenario.kind!r} has no navigation mission")
+    from hil.bench.navigation import map_heading
+
+    return replace(
+        nav.mission,
+        goal_n_m=spec.target_ne_m[0],
+        goal_e_m=spec.target_ne_m[1],
+        initial_heading_rad=map_heading(nav, _map_seed(spec)),
+    )
+
+
+def build_mission(scenario: Scenario, spec: RunSpec) -> FixedPointLanding | NavigationMission:
+    """The mission the core flies in this run."""
+    if scenario.navigation is not None:
+        return NavigationMission(navigation_params(scenario, spec))
+    return FixedPointLanding(mission_params(scenario, spec))
+
+
+def mission_table(scenario: Scenario, spec: RunSpec) -> dict[str, Any]:
+    """The run's mission as a config [mission] table (kind + parameters; None values left out)."""
+    if scenario.navigation is not None:
+        values = asdict(navigation_params(scenario, spec))
+        values["policy_path"] = str(values["policy_path"])
+        return {"kind": "navigation", **{k: v for k, v in values.items() if v is not None}}
+    return {"kind": "fixed_point_landing", **asdict(mission_params(scenario, spec))}
 
 
 def mission_params(scenario: Scenario, spec: RunSpec) -> FixedPointLandingParams:
@@ -116,7 +175,7 @@ def mission_params(scenario: Scenario, spec: RunSpec) -> FixedPointLandingParams
 
 
 def core_config(scenario: Scenario, spec: RunSpec) -> CoreConfig:
-    w = scenario.world
+    w = run_world(scenario, spec)
     return CoreConfig(
         origin=GeodeticOrigin(w.origin_lat_deg, w.origin_lon_deg, w.origin_alt_msl_m),
         ground_alt_msl_m=w.origin_alt_msl_m,
@@ -182,6 +241,7 @@ def run_config_text(scenario: Scenario, spec: RunSpec) -> str:
         "sensor_profile": scenario.sensor_profile,
         "start_ned_m": list(spec.start_ned_m),
         "target_ne_m": list(spec.target_ne_m),
+        **({"map_seed": spec.map_seed} if spec.map_seed is not None else {}),
         "tick_hz": scenario.tick_hz,
         "rerun": rerun_command(spec),
     }
@@ -193,7 +253,7 @@ def run_config_text(scenario: Scenario, spec: RunSpec) -> str:
         "position_source": cfg.position_source,
         "link_timeout_s": cfg.link_timeout_s,
     }
-    mission = {"kind": "fixed_point_landing", **asdict(mission_params(scenario, spec))}
+    mission = mission_table(scenario, spec)
     return dump_toml(
         {
             "bench": bench,

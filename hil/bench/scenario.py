@@ -23,13 +23,18 @@ from edge.core.estimation import AltitudeFilterParams, HorizontalFilterParams
 from edge.core.estimation.common import EstimationError
 from edge.core.mission import FixedPointLandingParams
 from edge.core.safety import SafetyParams
+from edge.policy.errors import PolicyHashError, PolicyLoadError
+from edge.policy.navigation_mission import NavigationMissionParams
 from hil.errors import ConfigError, WorldError
 from hil.sim.sensors import SENSOR_PROFILES
 from hil.sim.world import World, builtin_world, builtin_world_names, load_world
 
-KINDS: Final = ("landing", "localization", "fault")
+KINDS: Final = ("landing", "localization", "fault", "navigation")
 VARIANTS: Final = ("fused", "raw")
 MODES: Final = ("lockstep", "process")
+HEADINGS: Final = ("map", "goal")
+# NavigationMissionParams fields each run's map sets; a navigation scenario's [mission] may not.
+_PER_MAP: Final = ("goal_n_m", "goal_e_m", "initial_heading_rad")
 
 
 class ScenarioError(ConfigError):
@@ -103,6 +108,24 @@ class CoreOverrides:
 
 
 @dataclass(frozen=True, slots=True)
+class NavigationSpec:
+    """Kind "navigation": which maps the runs fly and with which mission (`hil.bench.navigation`).
+
+    Run i (0-based) flies map `first_map_seed + i` of `preset` (hil.learn.nav.maps; 1e9 + i are the
+    held-out evaluation maps). `mission` is the scenario's [mission] table as NavigationMissionParams,
+    its goal and initial heading filled in per run from the map; its policy file was loaded and checked
+    against its sha256 and the preset's observation scales when the scenario was read.
+    """
+
+    mission: NavigationMissionParams
+    preset: str = "quad"
+    first_map_seed: int = 1_000_000_000
+    obstacle_height_m: float = 10.0
+    heading: str = "map"
+    """"map": start from the map's initial heading, like the kinematic episode; "goal": face the goal."""
+
+
+@dataclass(frozen=True, slots=True)
 class Scenario:
     name: str
     kind: str
@@ -127,6 +150,12 @@ class Scenario:
     faults: tuple[FaultSpec, ...] = ()
     expect: tuple[ExpectSpec, ...] = ()
     thresholds: tuple[ThresholdSpec, ...] = ()
+    navigation: NavigationSpec | None = None
+
+    @property
+    def climb_alt_m(self) -> float:
+        """The height the mission flies at (fault triggers, start clearances)."""
+        return self.navigation.mission.altitude_m if self.navigation else self.mission.climb_alt_m
 
     @property
     def sha256(self) -> str:
@@ -145,8 +174,9 @@ class Scenario:
 SCENARIO_KEYS: Final[Mapping[str, str]] = {
     "name": "string; defaults to the file's stem",
     "description": "string: what the scenario shows and what must happen",
-    "kind": "landing | localization | fault",
-    "world": "built-in world name, or a world .toml path relative to the scenario file",
+    "kind": "landing | localization | fault | navigation",
+    "world": "built-in world name, or a world .toml path relative to the scenario file (navigation: the "
+    "site, its origin and wind; the obstacles are each run's map)",
     "sensor_profile": "ideal | paper",
     "runs": "integer >= 1 (--runs overrides)",
     "seed": "integer (--seed overrides); run i's seed is SeedSequence([seed, i])",
@@ -157,8 +187,10 @@ SCENARIO_KEYS: Final[Mapping[str, str]] = {
     "record_every_s": "truth and estimate samples in the run trace",
     "sample_every_s": "localization: estimate-minus-truth samples during the hover",
     "target_at_start": "true: the mission's target is the run's start point (hover where it took off)",
-    "start": "table: StartSpec",
-    "mission": "table: FixedPointLandingParams overrides",
+    "start": "table: StartSpec (not for navigation: each map has its start)",
+    "mission": "table: FixedPointLandingParams overrides; navigation: NavigationMissionParams (policy_path "
+    "relative to the scenario file, policy_sha256, altitude_m, ...; not the goal or heading)",
+    "navigation": "table (kind navigation): preset, first_map_seed, obstacle_height_m, heading",
     "core": "table: link_timeout_s, [core.altitude], [core.horizontal], [core.safety] overrides",
     "faults": "array of tables: FaultSpec",
     "expect": "array of tables: check = NAME, its parameters, why",
@@ -317,7 +349,14 @@ def parse_scenario(data: Mapping[str, Any], path: Path, text: str) -> Scenario:
             r.fail(key, f"expected a value > 0, got {value}")
         positive[key] = default if value is None else value
     start = _start(r, r.table("", data, "start"))
-    mission = r.params("mission", r.table("", data, "mission"), FixedPointLandingParams)
+    navigation: NavigationSpec | None = None
+    if kind == "navigation":
+        mission = FixedPointLandingParams()
+        navigation = _navigation(r, path, data, world, variants)
+    else:
+        mission = r.params("mission", r.table("", data, "mission"), FixedPointLandingParams)
+        if "navigation" in data:
+            r.fail("navigation", f"only a navigation scenario has a [navigation] table (kind is {kind!r})")
     core = _core(r, r.table("", data, "core"))
     faults = tuple(_fault(r, f"faults[{i}]", t) for i, t in enumerate(r.tables(data, "faults")))
     expect = tuple(_expect(r, f"expect[{i}]", t) for i, t in enumerate(r.tables(data, "expect")))
@@ -350,7 +389,106 @@ def parse_scenario(data: Mapping[str, Any], path: Path, text: str) -> Scenario:
         faults=faults,
         expect=expect,
         thresholds=thresholds,
+        navigation=navigation,
     )
+
+
+def _navigation(
+    r: _Reader, path: Path, data: Mapping[str, Any], world: World | None, variants: tuple[str, ...]
+) -> NavigationSpec | None:
+    """The [navigation] and [mission] tables of a navigation scenario, and its policy file, checked."""
+    from hil.learn.nav.presets import PRESETS
+
+    for key, why in (
+        ("start", "each run starts where its map says"),
+        ("target_at_start", "each run's goal is its map's"),
+    ):
+        if key in data:
+            r.fail(key, f"not used by a navigation scenario: {why}")
+    if len(variants) != 1:
+        r.fail("variants", f"a navigation scenario flies one variant, got {list(variants)}")
+    if world is not None and (world.obstacles or world.targets):
+        r.fail(
+            "world",
+            f"a navigation scenario's world is the site (origin, wind) and each run's map brings the "
+            f"obstacles; {world.name!r} has {len(world.obstacles)} obstacles and {len(world.targets)} "
+            "targets of its own (use 'empty' or a world file without obstacles)",
+        )
+    t = r.table("", data, "navigation")
+    names = [f.name for f in fields(NavigationSpec) if f.name != "mission"]
+    r.allow("navigation", t, names)
+    preset = r.get("navigation", t, "preset", str, "quad")
+    if preset is not None and preset not in PRESETS:
+        r.fail("navigation.preset", f"unknown preset {preset!r}{did_you_mean(preset, list(PRESETS))}")
+        preset = None
+    first = r.get("navigation", t, "first_map_seed", int, 1_000_000_000)
+    if first is not None and not 0 <= first < 2**62:
+        r.fail("navigation.first_map_seed", f"expected an integer in [0, 2**62), got {first}")
+    height = r.get("navigation", t, "obstacle_height_m", float, 10.0)
+    if height is not None and height <= 0:
+        r.fail("navigation.obstacle_height_m", f"expected a value > 0, got {height}")
+    heading = r.get("navigation", t, "heading", str, "map")
+    if heading is not None and heading not in HEADINGS:
+        r.fail(
+            "navigation.heading",
+            f"unknown heading {heading!r}{did_you_mean(heading, HEADINGS)}; known: {', '.join(HEADINGS)}",
+        )
+    mission = _navigation_mission(r, path, r.table("", data, "mission"))
+    if mission is None or preset is None or first is None or height is None or heading is None:
+        return None
+    _check_policy(r, mission, PRESETS[preset])
+    return NavigationSpec(mission, preset, first, height, heading)
+
+
+def _navigation_mission(r: _Reader, path: Path, t: Mapping[str, Any]) -> NavigationMissionParams | None:
+    names = [f.name for f in fields(NavigationMissionParams)]
+    for key in t:
+        if key in _PER_MAP:
+            r.fail(f"mission.{key}", "set by each run's map in a navigation scenario")
+    r.allow("mission", t, [n for n in names if n not in _PER_MAP])
+    policy = r.get("mission", t, "policy_path", str, MISSING)
+    sha = r.get("mission", t, "policy_sha256", str, MISSING)
+    kwargs: dict[str, Any] = {}
+    ok = True
+    for f in fields(NavigationMissionParams):
+        if f.name in (*_PER_MAP, "policy_path", "policy_sha256") or f.name not in t:
+            continue
+        kind: type = {"float | None": float}.get(str(f.type), type(f.default))
+        value = r.coerce(f"mission.{f.name}", t[f.name], kind, MISSING)
+        if value is None:
+            ok = False
+            continue
+        if kind in (float, int) and not isinstance(value, bool) and value <= 0 and f.name != "align_s":
+            r.fail(f"mission.{f.name}", f"expected a value > 0, got {value}")
+            ok = False
+        elif f.name == "align_s" and value < 0:
+            r.fail(f"mission.{f.name}", f"expected a value >= 0, got {value}")
+            ok = False
+        kwargs[f.name] = value
+    if policy is None or sha is None or not ok:
+        return None
+    policy_path = Path(policy) if Path(policy).is_absolute() else (path.parent / policy).resolve()
+    return NavigationMissionParams(policy_path, sha, 0.0, 0.0, **kwargs)
+
+
+def _check_policy(r: _Reader, mission: NavigationMissionParams, preset: Any) -> None:
+    """The policy file loads, hashes to policy_sha256, and was trained at the preset's scales."""
+    from edge.policy.runtime import load_policy
+
+    try:
+        runtime = load_policy(mission.policy_path, mission.policy_sha256)
+    except PolicyHashError as exc:
+        r.fail("mission.policy_sha256", str(exc))
+        return
+    except PolicyLoadError as exc:
+        r.fail("mission.policy_path", str(exc))
+        return
+    if runtime.spec.obs != preset.obs_spec:
+        r.fail(
+            "mission.policy_path",
+            f"{mission.policy_path} was trained with {runtime.spec.obs.to_dict()}, but preset "
+            f"{preset.name!r} flies {preset.obs_spec.to_dict()}: the kinematic comparison would not hold",
+        )
 
 
 def _world(r: _Reader, path: Path, ref: str | None) -> World | None:

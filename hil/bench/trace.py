@@ -73,6 +73,7 @@ class RunTrace:
     setpoints_sent: int = 0
     guided_s: float = 0.0
     notes: list[str] = field(default_factory=list)
+    map_seed: int | None = None  # navigation: the map the run flew
 
     # ------------------------------------------------------------------ derived
     def fault_start(self, index: int = 0) -> tuple[float, tuple[float, float, float]] | None:

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from hil.bench.faults import FAULT_KINDS, FaultSchedule, LinkShaper, apply_sensor_fault
-from hil.bench.runconfig import RunSpec
+from hil.bench.runconfig import RunSpec, run_world
 from hil.bench.scenario import parse_scenario
 from hil.bench.trace import RunTrace, VehicleTracer
 from hil.lockstep import LockstepWorld
@@ -99,7 +99,7 @@ def serve(spec: RunSpec, out: Path) -> int:
     scenario = parse_scenario(tomllib.loads(spec.scenario_text), Path(spec.scenario_path), spec.scenario_text)
     p = ports(spec.port_offset)
     bench = LockstepWorld(
-        scenario.world,
+        run_world(scenario, spec),
         [
             VehicleConfig(
                 sysid=1, start_ned_m=spec.start_ned_m, sensor_profile=scenario.sensor_profile, seed=spec.seed
@@ -107,7 +107,7 @@ def serve(spec: RunSpec, out: Path) -> int:
         ],
     )
     vehicle = bench.vehicle(1)
-    schedule = FaultSchedule(scenario.faults, spec.target_ne_m, scenario.mission.climb_alt_m)
+    schedule = FaultSchedule(scenario.faults, spec.target_ne_m, scenario.climb_alt_m)
     link_faults = any(FAULT_KINDS[f.kind].link for f in scenario.faults)
     api_remote = p["relay"] if link_faults else p["edge"]
     layout = PortLayout(p["vehicle_api"], api_remote, p["gcs_bind"], p["gcs_remote"])
@@ -130,7 +130,8 @@ def serve(spec: RunSpec, out: Path) -> int:
         mode="process",
         start_ned_m=spec.start_ned_m,
         target_ne_m=spec.target_ne_m,
-        climb_alt_m=scenario.mission.climb_alt_m,
+        climb_alt_m=scenario.climb_alt_m,
+        map_seed=spec.map_seed,
     )
     tracer = VehicleTracer(trace, scenario.record_every_s)
     clock: list[tuple[float, int]] = []

@@ -516,18 +516,28 @@ class UltrasonicSensor(_Sensor[RangeSample]):
 class RangingArray(_Sensor[RangingScan]):
     """Nine horizontal rangers at yaw + i pi/8 (i = -4..4), ray-cast against the world's obstacles."""
 
-    __slots__ = ("_rng", "_world", "p")
+    __slots__ = ("_dropout_p", "_dropout_until_s", "_rng", "_world", "p")
 
     def __init__(self, params: RangingParams, world: World, rng: np.random.Generator) -> None:
         super().__init__(params.rate_hz, params.latency_s)
         self.p = params
         self._world = world
         self._rng = rng
+        self._dropout_p = 0.0
+        self._dropout_until_s = -math.inf
+
+    def dropouts(self, probability: float, until_t_s: float) -> None:
+        """Lose each ray's reading with this probability (instead of the profile's) until until_t_s."""
+        if not 0.0 <= probability <= 1.0:
+            raise ConfigError(f"RangingArray.dropouts: probability must be in [0, 1], got {probability!r}")
+        self._dropout_p = probability
+        self._dropout_until_s = until_t_s
 
     def _measure(self, truth: VehicleTruth) -> RangingScan:
         p = self.p
         noise = self._rng.standard_normal(len(RANGING_OFFSETS_RAD)).tolist()
-        lost = (self._rng.random(len(RANGING_OFFSETS_RAD)) < p.dropout_probability).tolist()
+        drop_p = self._dropout_p if truth.t_s < self._dropout_until_s else p.dropout_probability
+        lost = (self._rng.random(len(RANGING_OFFSETS_RAD)) < drop_p).tolist()
         n, e, d = truth.pos_ned_m
         yaw = truth.euler_rad[2]
         true_m = self._world.ray_distances(n, e, d, [yaw + o for o in RANGING_OFFSETS_RAD], p.max_m)

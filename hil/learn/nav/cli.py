@@ -9,8 +9,10 @@ arguments returning the exit code) for hil/cli.py to call.
     hil nav-eval --algo prior|planner                the classical controllers
     hil nav-report --runs runs/nav --out REPORT_DIR  Fig. 4 / Fig. 5 style plots, report.md, metrics.json
     hil nav-fly --policy FILE --sha256 HEX --preset quad --runs 20
-                                                     the policy flying a JSBSim F450 through the core
-                                                     on held-out maps, next to the kinematic figures
+                                                     the bench's `navigation` scenario for this file:
+                                                     a JSBSim F450 flown by the core on held-out maps,
+                                                     next to the kinematic figures (exit 1: a threshold
+                                                     failed)
     hil nav-sweep --algos layered-rsac,sac,rsac,ddpg,prior,planner --seeds 1,2,3 --prior-stds 0.15,...
                                                      the comparison's grid, a local pool or --ray ADDR
 """
@@ -122,18 +124,67 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _cmd_fly(args: argparse.Namespace) -> int:
-    from hil.learn.nav.flight import compare_bench_and_kinematic
-    from hil.learn.nav.maps import eval_seeds
+    """The bench's `navigation` scenario for this policy file (hil.bench.navigation.scenario_text)."""
+    import datetime
+
+    from hil.bench.navigation import scenario_text
+    from hil.bench.runner import run_scenario
+    from hil.bench.scenario import load_scenario
     from hil.learn.nav.presets import preset
 
-    result = compare_bench_and_kinematic(
-        preset(args.preset), eval_seeds(args.runs), args.policy, args.sha256, sensor_profile=args.profile
+    preset(args.preset)  # an unknown preset is a usage error before anything is written
+    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%SZ")
+    bench_out: Path = args.bench_out or Path("runs") / "bench" / f"nav-fly-{args.preset}-{stamp}"
+    bench_out = bench_out.resolve()
+    bench_out.parent.mkdir(parents=True, exist_ok=True)
+    scenario_file = bench_out.with_name(bench_out.name + ".toml")
+    scenario_file.write_text(
+        scenario_text(
+            args.policy,
+            args.sha256,
+            preset_name=args.preset,
+            runs=args.runs,
+            sensor_profile=args.profile,
+            first_map_seed=args.first_map,
+            name=f"nav-fly-{args.preset}",
+        ),
+        encoding="utf-8",
     )
+    outcome = run_scenario(
+        load_scenario(scenario_file),
+        out_dir=bench_out,
+        workers=args.workers,
+        command=f"hil bench run {scenario_file}",
+    )
+    m = outcome.metrics
+    rows = m["navigation_table"]
+    result = {
+        "runs": m["navigation_runs"],
+        "bench_success_rate": m["navigation_success_rate"],
+        "bench_extra_distance_ratio": m["navigation_extra_distance_ratio"],
+        "bench_crashes": m["navigation_crashes"],
+        "bench_collisions": m["navigation_collisions"],
+        "kinematic_success_rate": m["kinematic"]["success_rate"],
+        "kinematic_extra_distance_ratio": m["kinematic"]["extra_distance_ratio"],
+        "verdict": m["verdict"],
+        "bench_report": str(outcome.out_dir / "report.md"),
+        "episodes": [
+            {
+                "seed": r["map_seed"],
+                "bench_success": r.get("success", False),
+                "crash": r.get("crash", ""),
+                "bench_extra_ratio": r.get("extra_ratio"),
+                "kinematic_success": r["kinematic_success"],
+                "kinematic_extra_ratio": r["kinematic_extra_ratio"],
+            }
+            for r in rows
+        ],
+    }
     text = json.dumps(result, indent=2)
     if args.out is not None:
         args.out.write_text(text + "\n")
     print(text)
-    return 0
+    return 0 if outcome.passed else 1
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
@@ -198,13 +249,25 @@ def register(subparsers: Any) -> None:
     r.add_argument("--aim", type=float, default=0.9, help="success rate for 'steps to' (default 0.9)")
     r.set_defaults(nav_handler=_cmd_report)
 
-    f = subparsers.add_parser("nav-fly", help="fly a navigation policy on the lockstep bench (JSBSim F450)")
+    f = subparsers.add_parser(
+        "nav-fly", help="fly a navigation policy on the lockstep bench (the `navigation` scenario)"
+    )
     f.add_argument("--policy", type=Path, required=True, help="ONNX or safetensors policy file")
     f.add_argument("--sha256", required=True, help="the policy file's sha256")
     f.add_argument("--preset", default="quad", help="environment preset (default quad)")
     f.add_argument("--runs", type=int, default=20, help="held-out maps to fly (default 20)")
+    f.add_argument(
+        "--first-map", type=int, default=1_000_000_000, help="seed of the first map (default 1e9, held out)"
+    )
     f.add_argument("--profile", default="ideal", help="bench sensor profile: ideal or paper (default ideal)")
-    f.add_argument("--out", type=Path, default=None, help="also write the JSON here")
+    f.add_argument("--out", type=Path, default=None, help="also write the JSON summary here")
+    f.add_argument(
+        "--bench-out",
+        type=Path,
+        default=None,
+        help="bench output directory (default runs/bench/nav-fly-PRESET-UTC; its scenario file beside it)",
+    )
+    f.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
     f.set_defaults(nav_handler=_cmd_fly)
 
     s = subparsers.add_parser("nav-sweep", help="run the algorithm comparison and prior-std sweep grid")

@@ -7,13 +7,15 @@ not a negative number).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
 
 from hil.learn.nav.env import VecNavEnv
+from hil.learn.nav.maps import generate_episode
 from hil.learn.nav.presets import NavPreset
 
 F32 = npt.NDArray[np.float32]
@@ -37,6 +39,8 @@ class EvalResult:
     steps: list[int] = field(default_factory=list)
     extra_ratio: list[float] = field(default_factory=list)
     """Per episode; NaN where it did not succeed."""
+    paths: list[list[tuple[float, float]]] = field(default_factory=list)
+    """Per episode, the positions (north, east) from the start to the last step (`record_paths`)."""
 
     @property
     def n(self) -> int:
@@ -67,12 +71,31 @@ class EvalResult:
         }
 
 
-def evaluate(policy: BatchPolicy, preset: NavPreset, seeds: list[int]) -> EvalResult:
-    """Play each map once with the policy's deterministic action; every env steps until all are done."""
+def evaluate(
+    policy: BatchPolicy,
+    preset: NavPreset,
+    seeds: list[int],
+    *,
+    record_paths: bool = False,
+    start_headings: Sequence[float | None] | None = None,
+) -> EvalResult:
+    """Play each map once with the policy's deterministic action; every env steps until all are done.
+
+    `start_headings[i]`, when given and not None, replaces map i's initial heading (the bench's
+    navigation scenario can start facing the goal instead)."""
     env = VecNavEnv(preset, len(seeds), episode_seeds=seeds)
     obs = env.reset()
+    if start_headings is not None:
+        for i, h in enumerate(start_headings):
+            if h is not None:
+                env.batch.load(i, replace(generate_episode(preset, seeds[i]), heading_rad=float(h)))
+        obs = env.batch.observe()
     policy.reset(len(seeds))
     n = len(seeds)
+    paths: list[list[tuple[float, float]]] = [[] for _ in range(n)] if record_paths else []
+    if record_paths:
+        for i in range(n):
+            paths[i].append((float(env.batch.pos[i, 0]), float(env.batch.pos[i, 1])))
     success = np.zeros(n, dtype=bool)
     collision = np.zeros(n, dtype=bool)
     steps = np.zeros(n, dtype=np.int64)
@@ -80,6 +103,9 @@ def evaluate(policy: BatchPolicy, preset: NavPreset, seeds: list[int]) -> EvalRe
     while not env.all_done:
         was_active = env.active.copy()
         res = env.step(policy.act(obs))
+        if record_paths:
+            for i in np.flatnonzero(was_active):
+                paths[i].append((float(env.batch.pos[i, 0]), float(env.batch.pos[i, 1])))
         done = was_active & (res.terminated | res.truncated)
         success[done] = res.success[done]
         collision[done] = res.collision[done]
@@ -88,5 +114,5 @@ def evaluate(policy: BatchPolicy, preset: NavPreset, seeds: list[int]) -> EvalRe
         ratio[ok] = (res.path_length_m[ok] - res.straight_m[ok]) / res.straight_m[ok]
         obs = res.obs
     return EvalResult(
-        list(seeds), success.tolist(), collision.tolist(), steps.tolist(), [float(x) for x in ratio]
+        list(seeds), success.tolist(), collision.tolist(), steps.tolist(), [float(x) for x in ratio], paths
     )

@@ -18,7 +18,7 @@ import numpy.typing as npt
 
 from hil.errors import ConfigError
 from hil.learn.nav.presets import NavPreset
-from hil.sim.world import Arena, Box, Cylinder, World
+from hil.sim.world import Arena, Box, Cylinder, WindModel, World
 
 F64 = npt.NDArray[np.float64]
 
@@ -91,12 +91,18 @@ def generate_episode(p: NavPreset, seed: int) -> Episode:
 
 
 def episode_world(
-    p: NavPreset, episode: Episode, *, obstacle_height_m: float = 10.0, name: str = ""
+    p: NavPreset,
+    episode: Episode,
+    *,
+    obstacle_height_m: float = 10.0,
+    name: str = "",
+    site: World | None = None,
 ) -> World:
     """The episode's obstacle field as a bench World: cylinders up to obstacle_height_m, and the walls.
 
     The kinematic environment's walls become four 1 m thick boxes just outside +-arena_half_m (the bench
-    rangers see them, touching one is a crash); the bench arena is 1 m wider. Origin: the bench's site.
+    rangers see them, touching one is a crash); the bench arena is 1 m wider. Origin and wind: those of
+    `site` (its obstacles, targets and arena are not used), by default the bench's site without wind.
     """
     a = p.arena_half_m
     walls = (
@@ -112,9 +118,10 @@ def episode_world(
     )
     return World(
         name=name or f"nav-{p.name}-{episode.seed}",
-        origin_lat_deg=44.725801,
-        origin_lon_deg=-93.075866,
-        origin_alt_msl_m=285.2111,
+        origin_lat_deg=site.origin_lat_deg if site is not None else 44.725801,
+        origin_lon_deg=site.origin_lon_deg if site is not None else -93.075866,
+        origin_alt_msl_m=site.origin_alt_msl_m if site is not None else 285.2111,
         arena=Arena(-a - 1.0, a + 1.0, -a - 1.0, a + 1.0, 4.0 * obstacle_height_m),
         obstacles=(*cyl, *walls),
+        wind=site.wind if site is not None else WindModel(),
     )

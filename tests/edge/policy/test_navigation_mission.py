@@ -91,6 +91,20 @@ def test_it_takes_off_aligns_to_the_goal_then_flies_the_policy(mission: Navigati
     assert m.policy_steps == 2 and out.setpoint.vel_ned_mps[1] == pytest.approx(0.4, abs=1e-6)  # type: ignore[union-attr, index]
 
 
+def test_an_autopilot_whose_takeoff_stops_short_of_the_fused_height_still_starts_the_flight(
+    mission: NavigationMission,
+):
+    # The autopilot's home is off by the GPS's vertical noise: its takeoff ends at a true 2.55 m.
+    m = mission
+    m.step(view(0.0, mode=4, armed=True, landed_state=1, height_m=0.0))
+    m.phase = "takeoff"
+    assert m.step(view(5.0, landed_state=3, height_m=2.55)).phase == "takeoff"  # still taking off
+    m.step(view(5.1, landed_state=2, height_m=2.55))
+    assert m.phase == "align"
+    out = m.step(view(5.2, landed_state=2, height_m=2.55))
+    assert out.setpoint is not None and out.setpoint.vel_ned_mps[2] == pytest.approx(-0.45)  # type: ignore[index]
+
+
 def test_the_policy_state_is_reset_at_the_start_of_navigation(mission: NavigationMission):
     m = mission
     m.policy.step_array(m.policy.state[:13] * 0 + 0.5)
@@ -151,6 +165,20 @@ def test_at_the_goal_it_lands_and_finishes_at_the_disarm(mission: NavigationMiss
     out = m.step(view(9.0, pos_ne_m=(0.2, 9.3)))
     assert m.phase == "landing" and [c.kind for c in out.commands] == [CommandKind.LAND]
     assert m.step(view(12.0, pos_ne_m=(0.2, 9.3), armed=False)).done
+
+
+def test_without_landing_it_stops_at_the_goal_before_it_finishes(tmp_path: Path):
+    path = tmp_path / "straight.safetensors"
+    sha = constant_policy(path, (0.0, 0.5))
+    params = NavigationMissionParams(path, sha, 0.0, 10.0, align_s=1.0, land_at_goal=False)
+    m = NavigationMission(params)
+    navigating(m)
+    out = m.step(view(9.0, pos_ne_m=(0.2, 9.3), vel_ne_mps=(0.0, 2.5)))
+    assert m.phase == "stopping" and not out.done and out.commands == ()
+    assert out.setpoint is not None and out.setpoint.vel_ned_mps == (0.0, 0.0, -0.0)
+    assert not m.step(view(9.5, pos_ne_m=(0.2, 9.8), vel_ne_mps=(0.0, 0.5))).done
+    out = m.step(view(10.0, pos_ne_m=(0.2, 9.9), vel_ne_mps=(0.0, 0.1)))
+    assert out.done and m.phase == "done" and out.setpoint is not None
 
 
 def test_leaving_guided_or_disarming_in_flight_fails(mission: NavigationMission):

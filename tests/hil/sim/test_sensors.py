@@ -480,6 +480,20 @@ def test_paper_ranging_is_noisy_quantised_and_sometimes_drops_a_beam() -> None:
     assert c.std() == pytest.approx(0.02, rel=0.15)
 
 
+def test_injected_ranger_dropouts_lose_beams_at_their_rate_until_the_fault_ends() -> None:
+    array = RangingArray(RangingParams(), WORLD, rng(9))
+    array.dropouts(0.4, until_t_s=100.0)
+    scans = [array.sample(truth(k * 0.1, pos=(0.0, 0.0, -1.0))) for k in range(2000)]
+    during = [d for s in scans if s is not None and s.t_s < 100.0 for d in s.distances_m]
+    after = [d for s in scans if s is not None and s.t_s >= 100.0 for d in s.distances_m]
+    assert sum(d is None for d in during) / len(during) == pytest.approx(0.4, abs=0.03)
+    assert None not in after
+    with pytest.raises(
+        ConfigError, match=r"RangingArray.dropouts: probability must be in \[0, 1\], got -0.1"
+    ):
+        array.dropouts(-0.1, until_t_s=1.0)
+
+
 # --- barometer and IMU -------------------------------------------------------------------------------------
 
 

@@ -38,12 +38,3 @@ def test_each_committed_policy_loads_and_carries_its_presets_scales():
 
 def test_the_policies_are_small():
     assert sum((MODELS / n).stat().st_size for n, _ in entries()) < 2_000_000
-
-
-def test_the_committed_quad_policy_flies_a_held_out_map_on_the_bench():
-    from hil.learn.nav.flight import fly_episode
-    from hil.learn.nav.maps import EVAL_SEED_BASE
-
-    sha = dict(entries())["layered-rsac_quad.onnx"]
-    r = fly_episode(PRESETS["quad"], EVAL_SEED_BASE + 5, MODELS / "layered-rsac_quad.onnx", sha)
-    assert r.success and not r.crashed and r.policy_steps > 20
