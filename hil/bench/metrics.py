@@ -1,7 +1,8 @@
 """From run results to `metrics.json`: per-run rows, the paper's aggregate metrics, thresholds, verdict.
 
 Keys (README "Bench metrics" documents each): `landing_deviation_mean_abs_m.{fused,raw}.{x,y}`,
-`landing_table.{fused,raw}[]`, `descent_height_error_mean_abs_m.{fused,raw}.z`,
+`landing_table.{fused,raw}[]`, `landing_error_budget_m.{fused,raw}.{steering,estimate_error,handover_drift}`,
+`descent_height_error_mean_abs_m.{fused,raw}.z`,
 `localization_mean_abs_error_m.{fused,raw}.{x,y,z}`,
 `localization_points[]`, `ratio_raw_over_fused.*`, `navigation_*`, `kinematic.*`,
 `navigation_minus_kinematic.*`, `navigation_table[]` (hil.bench.navigation), `expectations.*`,
@@ -103,6 +104,55 @@ def _landing(results: Sequence[RunResult], variants: Sequence[str]) -> tuple[dic
                 "radial_rms": float(np.sqrt(np.mean(np.square(xs) + np.square(ys)))),
             }
     return means, tables
+
+
+BUDGET_TERMS: Final = ("steering", "estimate_error", "handover_drift")
+
+
+def _landing_budget(results: Sequence[RunResult], variants: Sequence[str]) -> dict[str, Any]:
+    """Where each touchdown error comes from, split exactly at the instant the core hands over to LAND.
+
+    With e the estimate the run flew on (fused or raw fix), x the truth and T the target, all at the
+    handover, and D the touchdown point:  D - T = (e - T) - (e - x) + (D - x), i.e.
+    steering (where the core was holding the vehicle by its own estimate) - estimate_error (estimate
+    minus truth) + handover_drift (how far the autopilot's LAND moved it). Per variant and axis: the mean
+    |term| and its rms over the landed runs, and the same for the total.
+    """
+    out: dict[str, Any] = {}
+    for v in variants:
+        terms: dict[str, list[tuple[float, float]]] = {k: [] for k in (*BUDGET_TERMS, "total")}
+        for r in results:
+            tr = r.trace
+            if r.spec.variant != v or tr is None or r.status == "error" or not tr.landed or tr.crash:
+                continue
+            t_hand = next((t for t, phase in tr.phases if phase == "landing"), None)
+            td = tr.touchdown_ned_m
+            if t_hand is None or td is None or not tr.samples:
+                continue
+            s = min(tr.samples, key=lambda x: abs(x.t_s - t_hand))
+            est = s.fused_ne_m if v == "fused" else s.raw_ne_m
+            if not all(math.isfinite(c) for c in est):
+                continue
+            tgt, tru = r.spec.target_ne_m, s.truth_ned_m
+            for name, a, b in (
+                ("steering", est, tgt),
+                ("estimate_error", est, tru),
+                ("handover_drift", td, tru),
+                ("total", td, tgt),
+            ):
+                terms[name].append((a[0] - b[0], a[1] - b[1]))
+        if terms["total"]:
+            out[v] = {"n": len(terms["total"])}
+            for name, rows in terms.items():
+                arr = np.array(rows)
+                out[v][name] = {
+                    axis: {
+                        "mean_abs": float(np.abs(arr[:, i]).mean()),
+                        "rms": float(np.sqrt((arr[:, i] ** 2).mean())),
+                    }
+                    for i, axis in enumerate(("x", "y"))
+                }
+    return out
 
 
 def _localization(results: Sequence[RunResult]) -> tuple[dict[str, Any], list[dict[str, Any]]]:
@@ -287,6 +337,7 @@ def compute_metrics(
     if landing and scenario.kind != "navigation":  # a navigation run lands within C, not on a pad
         metrics["landing_deviation_mean_abs_m"] = landing
         metrics["landing_table"] = tables
+        metrics["landing_error_budget_m"] = _landing_budget(results, scenario.variants)
     descent = _descent_height(results, scenario.variants)
     if descent:
         metrics["descent_height_error_mean_abs_m"] = descent

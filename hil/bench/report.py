@@ -21,7 +21,7 @@ matplotlib.use("Agg")  # files only: no display on a bench machine or in CI
 import matplotlib.pyplot as plt
 from matplotlib.patches import Rectangle
 
-from hil.bench.metrics import PAPER, RunResult
+from hil.bench.metrics import BUDGET_TERMS, PAPER, RunResult
 from hil.bench.scenario import Scenario
 
 _COLOURS = {"fused": "tab:blue", "raw": "tab:orange"}
@@ -206,6 +206,7 @@ def _landing_section(metrics: Mapping[str, Any], out_dir: Path) -> list[str]:
             + (f" (raw / fused {_num(dr)})" if dr else ""),
         ]
     lines += ["", "![touchdown points](touchdown.png)", ""]
+    lines += _budget_lines(metrics.get("landing_error_budget_m", {}))
     for variant, rows in metrics["landing_table"].items():
         lines += [
             f"### Per run, {variant} (like the paper's Table 1)",
@@ -218,6 +219,26 @@ def _landing_section(metrics: Mapping[str, Any], out_dir: Path) -> list[str]:
             lines.append(f"| {r['run']} | ({px:.3f}, {py:.3f}) | ({dx:.3f}, {dy:.3f}) |")
         lines.append("")
     return lines
+
+
+def _budget_lines(budget: Mapping[str, Any]) -> list[str]:
+    if not budget:
+        return []
+    lines = [
+        "### Where the touchdown error comes from (rms over the runs, cm, x / y)",
+        "",
+        "touchdown - target = steering - estimate error + handover drift, each taken at the instant the",
+        "core hands over to the autopilot's LAND (metrics.json `landing_error_budget_m`). For raw the",
+        "estimate is one fix: the vehicle does not follow one fix's noise, so its first two terms cancel.",
+        "",
+        "| variant | steering (estimate - target) | estimate error (estimate - truth) "
+        "| handover drift (touchdown - truth) | total |",
+        "|---|---|---|---|---|",
+    ]
+    for variant, b in budget.items():
+        cells = [f"{_cm(b[k]['x']['rms'])} / {_cm(b[k]['y']['rms'])}" for k in (*BUDGET_TERMS, "total")]
+        lines.append(f"| {variant} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
 
 
 def _localization_section(metrics: Mapping[str, Any], out_dir: Path) -> list[str]:

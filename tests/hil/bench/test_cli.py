@@ -27,8 +27,17 @@ def test_a_passing_run_writes_a_complete_output_directory_and_exits_0(
     assert m["complete"] and m["verdict"] == "pass" and m["schema"] == "hil.bench.metrics/1"
     for key in ("landing_deviation_mean_abs_m", "landing_table", "runs", "per_run", "thresholds", "paper"):
         assert key in m
+    # The error budget's three terms add up to the landing deviation, run by run and so in the rms.
+    budget = m["landing_error_budget_m"]["fused"]
+    row = m["landing_table"]["fused"][0]
+    for i, axis in enumerate(("x", "y")):
+        total = budget["total"][axis]["rms"]
+        assert total == pytest.approx(abs(row["signed_deviation_m"][i]), abs=1e-9)
+        parts = [budget[k][axis]["rms"] for k in ("steering", "estimate_error", "handover_drift")]
+        assert max(parts) <= sum(parts) and total <= sum(parts) + 1e-9
     report = (out / "report.md").read_text()
     assert "touchdown.png" in report and (out / "touchdown.png").stat().st_size > 1000
+    assert "Where the touchdown error comes from" in report
     run = out / "runs" / "001-fused"
     for name in ("run.toml", "trace.json", "flight.tlog", "flight/metadata.yaml", "flight/flight.mcap"):
         assert (run / name).is_file(), name
