@@ -57,6 +57,100 @@ class Mission(Protocol):
     def step(self, view: MissionView) -> MissionOutput: ...
 
 
+LAUNCH_PHASES = ("wait_vehicle", "set_guided", "arm", "takeoff")
+
+
+class PhasedMission:
+    """The phase machine every mission shares: commands, the launch and the hand-over to LAND.
+
+    A mission (a dataclass) declares the attributes below and calls `_launch` while `phase` is one of
+    LAUNCH_PHASES (wait for the vehicle, GUIDED, arm, take off) and `_land` in its "landing" phase. Each
+    command is issued once per phase entry (the command tracker does the low-level retries); a refused or
+    timed-out one is tried again `command_attempts` times, then the mission fails.
+    """
+
+    name: str
+    phase: str
+    _phase_t_ns: int
+    _sent: dict[str, int]
+    _attempts: dict[str, int]
+    _failure: str
+
+    @property
+    def command_attempts(self) -> int:
+        raise NotImplementedError
+
+    def _go(self, phase: str, t_ns: int) -> None:
+        log.info("mission %s: %s -> %s", self.name, self.phase, phase)
+        self.phase = phase
+        self._phase_t_ns = t_ns
+
+    def _once(self, key: str, cmd: Command) -> tuple[Command, ...]:
+        """Issue a command once per phase entry."""
+        if key in self._sent:
+            return ()
+        self._sent[key] = cmd.t_ns
+        self._attempts[key] = self._attempts.get(key, 0) + 1
+        return (cmd,)
+
+    def _refused(self, view: MissionView, kind: CommandKind, key: str) -> str:
+        """Why to give up on `key` (after too many refusals), or "" (and a refusal re-arms `_once`)."""
+        for o in view.outcomes:
+            if o.command.kind == kind and not o.accepted:
+                if self._attempts.get(key, 0) >= self.command_attempts:
+                    return f"{kind.value} failed {self._attempts[key]} times (last result {o.result})"
+                self._sent.pop(key, None)
+        return ""
+
+    def _command(self, view: MissionView, kind: CommandKind, key: str, value: float = 0.0) -> MissionOutput:
+        err = self._refused(view, kind, key)
+        if err:
+            return self._fail(err)
+        return MissionOutput(self.phase, commands=self._once(key, Command(view.t_ns, kind, value)))
+
+    def _fail(self, why: str) -> MissionOutput:
+        log.warning("mission %s failed: %s", self.name, why)
+        self.phase = "failed"
+        self._failure = why
+        return MissionOutput(self.phase, failed=why)
+
+    def _launch(self, view: MissionView, climb_alt_m: float) -> MissionOutput | None:
+        """This tick's output while launching; None once in the air and high enough to go on."""
+        t = view.t_ns
+        if self.phase == "wait_vehicle":
+            if view.connected and view.estimate_healthy and view.mode is not None:
+                self._go("set_guided", t)
+            return MissionOutput(self.phase)
+        if self.phase == "set_guided":
+            if view.mode == MODE_GUIDED:
+                self._go("arm", t)
+                return MissionOutput(self.phase)
+            return self._command(view, CommandKind.SET_MODE, "mode", float(MODE_GUIDED))
+        if self.phase == "arm":
+            if view.armed:
+                self._go("takeoff", t)
+                return MissionOutput(self.phase)
+            return self._command(view, CommandKind.ARM, "arm")
+        if not view.armed:
+            return self._fail("disarmed during takeoff")
+        # The autopilot's takeoff height is measured from its own home, which can be off by the GPS's
+        # vertical noise: once it says it is in the air and halfway up, the mission corrects the height on
+        # the fused estimate instead of waiting for a height the autopilot's takeoff may never reach.
+        in_air = view.landed_state == MAV_LANDED_IN_AIR
+        if view.height_m is not None and (
+            view.height_m >= climb_alt_m - 0.15 or (in_air and view.height_m >= 0.5 * climb_alt_m)
+        ):
+            return None
+        return self._command(view, CommandKind.TAKEOFF, "takeoff", climb_alt_m)
+
+    def _land(self, view: MissionView) -> MissionOutput:
+        """The "landing" phase: LAND until the autopilot disarms, then done."""
+        if not view.armed:
+            self._go("done", view.t_ns)
+            return MissionOutput(self.phase, done=True)
+        return self._command(view, CommandKind.LAND, "land")
+
+
 @dataclass(frozen=True, slots=True)
 class FixedPointLandingParams:
     """The paper's fixed-point takeoff and landing, every number configurable.
@@ -82,7 +176,7 @@ class FixedPointLandingParams:
 
 
 @dataclass
-class FixedPointLanding:
+class FixedPointLanding(PhasedMission):
     """Arm, take off, climb, fly to the point, settle, descend on the fused height, land, disarm."""
 
     params: FixedPointLandingParams = field(default_factory=FixedPointLandingParams)
@@ -94,69 +188,16 @@ class FixedPointLanding:
     _settled_since_ns: int | None = None
     _failure: str = ""
 
-    def _go(self, phase: str, t_ns: int) -> None:
-        log.info("mission %s: %s -> %s", self.name, self.phase, phase)
-        self.phase = phase
-        self._phase_t_ns = t_ns
-
-    def _once(self, key: str, cmd: Command) -> tuple[Command, ...]:
-        """Issue a command once per phase entry; the tracker does the low-level retries."""
-        if key in self._sent:
-            return ()
-        self._sent[key] = cmd.t_ns
-        self._attempts[key] = self._attempts.get(key, 0) + 1
-        return (cmd,)
-
-    def _retry_after_failure(self, view: MissionView, kind: CommandKind, key: str) -> str:
-        """A refused or timed-out command is tried again a few times, then the mission fails."""
-        for o in view.outcomes:
-            if o.command.kind == kind and not o.accepted:
-                if self._attempts.get(key, 0) >= self.params.command_attempts:
-                    return f"{kind.value} failed {self._attempts[key]} times (last result {o.result})"
-                self._sent.pop(key, None)
-        return ""
+    @property
+    def command_attempts(self) -> int:
+        return self.params.command_attempts
 
     def step(self, view: MissionView) -> MissionOutput:
-        p = self.params
-        t = view.t_ns
-        if self.phase == "wait_vehicle":
-            if view.connected and view.estimate_healthy and view.mode is not None:
-                self._go("set_guided", t)
-            return MissionOutput(self.phase)
-        if self.phase == "set_guided":
-            if view.mode == MODE_GUIDED:
-                self._go("arm", t)
-                return MissionOutput(self.phase)
-            err = self._retry_after_failure(view, CommandKind.SET_MODE, "mode")
-            if err:
-                return self._fail(err)
-            return MissionOutput(self.phase, commands=self._once("mode", Command(t, CommandKind.SET_MODE, 4)))
-        if self.phase == "arm":
-            if view.armed:
-                self._go("takeoff", t)
-                return MissionOutput(self.phase)
-            err = self._retry_after_failure(view, CommandKind.ARM, "arm")
-            if err:
-                return self._fail(err)
-            return MissionOutput(self.phase, commands=self._once("arm", Command(t, CommandKind.ARM)))
-        if self.phase == "takeoff":
-            if not view.armed:
-                return self._fail("disarmed during takeoff")
-            # The autopilot's takeoff height is measured from its own home, which can be off by the GPS's
-            # vertical noise: once it says it is in the air and halfway up, transit corrects the height
-            # on the fused estimate instead of waiting for a height it may never reach.
-            in_air = view.landed_state == MAV_LANDED_IN_AIR
-            high_enough = view.height_m is not None and (
-                view.height_m >= p.climb_alt_m - 0.15 or (in_air and view.height_m >= 0.5 * p.climb_alt_m)
-            )
-            if high_enough:
-                self._go("transit", t)
-            else:
-                err = self._retry_after_failure(view, CommandKind.TAKEOFF, "takeoff")
-                if err:
-                    return self._fail(err)
-                cmd = Command(t, CommandKind.TAKEOFF, p.climb_alt_m)
-                return MissionOutput(self.phase, commands=self._once("takeoff", cmd))
+        if self.phase in LAUNCH_PHASES:
+            launching = self._launch(view, self.params.climb_alt_m)
+            if launching is not None:
+                return launching
+            self._go("transit", view.t_ns)
         if self.phase in ("transit", "settle", "descend"):
             if not view.armed:
                 return self._fail(f"disarmed in {self.phase}")
@@ -164,13 +205,7 @@ class FixedPointLanding:
                 return self._fail(f"autopilot left GUIDED (mode {view.mode}) in {self.phase}")
             return self._fly(view)
         if self.phase == "landing":
-            if not view.armed:
-                self._go("done", t)
-                return MissionOutput(self.phase, done=True)
-            err = self._retry_after_failure(view, CommandKind.LAND, "land")
-            if err:
-                return self._fail(err)
-            return MissionOutput(self.phase, commands=self._once("land", Command(t, CommandKind.LAND)))
+            return self._land(view)
         return MissionOutput(self.phase, done=self.phase == "done", failed=self._failure)
 
     def _fly(self, view: MissionView) -> MissionOutput:
@@ -203,9 +238,3 @@ class FixedPointLanding:
                 return MissionOutput(self.phase, commands=self._once("land", Command(t, CommandKind.LAND)))
         sp = Setpoint(t, (vn, ve, -climb))
         return MissionOutput(self.phase, setpoint=sp)
-
-    def _fail(self, why: str) -> MissionOutput:
-        log.warning("mission %s failed: %s", self.name, why)
-        self.phase = "failed"
-        self._failure = why
-        return MissionOutput(self.phase, failed=why)

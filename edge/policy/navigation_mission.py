@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from edge.core.mission import MAV_LANDED_IN_AIR, MODE_GUIDED, MissionOutput, MissionView
+from edge.core.mission import LAUNCH_PHASES, MODE_GUIDED, MissionOutput, MissionView, PhasedMission
 from edge.core.types import Command, CommandKind, Setpoint
 from edge.policy.errors import PolicyError
 from edge.policy.observation import NavObservation, kinematic_step, observation_to_array, ranges_from_scan
@@ -67,7 +67,7 @@ class NavigationMissionParams:
 
 
 @dataclass
-class NavigationMission:
+class NavigationMission(PhasedMission):
     """Arm, take off to the fixed height, align, fly the policy to the goal, land (or stop) there."""
 
     params: NavigationMissionParams
@@ -117,70 +117,17 @@ class NavigationMission:
         """Where the policy took over (for the extra distance ratio)."""
         return self._start_ne_m
 
-    # ------------------------------------------------------------------ phases
-    def _go(self, phase: str, t_ns: int) -> None:
-        log.info("mission %s: %s -> %s", self.name, self.phase, phase)
-        self.phase = phase
-        self._phase_t_ns = t_ns
-
-    def _once(self, key: str, cmd: Command) -> tuple[Command, ...]:
-        if key in self._sent:
-            return ()
-        self._sent[key] = cmd.t_ns
-        self._attempts[key] = self._attempts.get(key, 0) + 1
-        return (cmd,)
-
-    def _refused(self, view: MissionView, kind: CommandKind, key: str) -> str:
-        for o in view.outcomes:
-            if o.command.kind == kind and not o.accepted:
-                if self._attempts.get(key, 0) >= self.params.command_attempts:
-                    return f"{kind.value} failed {self._attempts[key]} times (last result {o.result})"
-                self._sent.pop(key, None)
-        return ""
-
-    def _fail(self, why: str) -> MissionOutput:
-        log.warning("mission %s failed: %s", self.name, why)
-        self.phase = "failed"
-        self._failure = why
-        return MissionOutput(self.phase, failed=why)
-
-    def _command(self, view: MissionView, kind: CommandKind, key: str, value: float = 0.0) -> MissionOutput:
-        err = self._refused(view, kind, key)
-        if err:
-            return self._fail(err)
-        return MissionOutput(self.phase, commands=self._once(key, Command(view.t_ns, kind, value)))
+    @property
+    def command_attempts(self) -> int:
+        return self.params.command_attempts
 
     def step(self, view: MissionView) -> MissionOutput:
-        p = self.params
-        t = view.t_ns
-        if self.phase == "wait_vehicle":
-            if view.connected and view.estimate_healthy and view.mode is not None:
-                self._go("set_guided", t)
+        if self.phase in LAUNCH_PHASES:
+            launching = self._launch(view, self.params.altitude_m)
+            if launching is not None:
+                return launching
+            self._start_align(view)
             return MissionOutput(self.phase)
-        if self.phase == "set_guided":
-            if view.mode == MODE_GUIDED:
-                self._go("arm", t)
-                return MissionOutput(self.phase)
-            return self._command(view, CommandKind.SET_MODE, "mode", float(MODE_GUIDED))
-        if self.phase == "arm":
-            if view.armed:
-                self._go("takeoff", t)
-                return MissionOutput(self.phase)
-            return self._command(view, CommandKind.ARM, "arm")
-        if self.phase == "takeoff":
-            if not view.armed:
-                return self._fail("disarmed during takeoff")
-            # The autopilot's takeoff height is measured from its own home, which can be off by the GPS's
-            # vertical noise (as FixedPointLanding): once it says it is in the air and halfway up, the
-            # align phase corrects the height on the fused estimate instead of waiting for a height the
-            # autopilot's takeoff may never reach.
-            in_air = view.landed_state == MAV_LANDED_IN_AIR
-            if view.height_m is not None and (
-                view.height_m >= p.altitude_m - 0.15 or (in_air and view.height_m >= 0.5 * p.altitude_m)
-            ):
-                self._start_align(view)
-                return MissionOutput(self.phase)
-            return self._command(view, CommandKind.TAKEOFF, "takeoff", p.altitude_m)
         if self.phase in ("align", "navigate"):
             if not view.armed:
                 return self._fail(f"disarmed in {self.phase}")
@@ -192,10 +139,7 @@ class NavigationMission:
                 return self._fail("disarmed in stopping")
             return self._stop(view)
         if self.phase == "landing":
-            if not view.armed:
-                self._go("done", t)
-                return MissionOutput(self.phase, done=True)
-            return self._command(view, CommandKind.LAND, "land")
+            return self._land(view)
         return MissionOutput(self.phase, done=self.phase == "done", failed=self._failure)
 
     # ------------------------------------------------------------------ flight
