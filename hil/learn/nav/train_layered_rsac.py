@@ -16,23 +16,19 @@ policy.safetensors in the run directory.
 from __future__ import annotations
 
 import math
-import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
-from edge.policy.observation import ACT_DIM, INPUT_DIM, OBS_DIM
-from hil.learn.nav.env import VecNavEnv
-from hil.learn.nav.evaluate import evaluate
-from hil.learn.nav.export import export_policy, layered_tensors
-from hil.learn.nav.maps import eval_seeds
+from edge.policy.observation import ACT_DIM, INPUT_DIM
+from hil.learn.nav.export import layered_tensors
 from hil.learn.nav.planner import PRIOR, field_actions
 from hil.learn.nav.presets import preset as get_preset
 from hil.learn.nav.prior import behaviour_action, prior_std
-from hil.learn.nav.replay import SequenceReplay
+from hil.learn.nav.recurrent_run import RecurrentRun
 from hil.learn.nav.rsac import (
     ContinuousSac,
     DiscreteSac,
@@ -40,13 +36,9 @@ from hil.learn.nav.rsac import (
     SacHyper,
     StepState,
     batch_tensors,
-    learners_checkpoint,
-    restore_learners,
-    restore_rng,
-    rng_tensors,
     rule_choice,
 )
-from hil.learn.nav.runs import ROOT, RunDir
+from hil.learn.nav.runs import ROOT
 
 
 @dataclass
@@ -113,72 +105,34 @@ ALGO = "layered-rsac"
 
 
 def main(args: Args) -> Path:
-    torch.set_num_threads(args.threads)
-    preset = get_preset(args.preset)
-    spec = preset.obs_spec
-    config = {"algo": ALGO, "args": asdict(args), "preset": preset.to_dict()}
-    run, resume = RunDir.find_or_create(args.run_root, ALGO, args.preset, args.seed, args.tag, config)
+    spec = get_preset(args.preset).obs_spec
+    nets: dict[str, Any] = {}
 
-    # Seeding: every random source derives from args.seed.
-    torch.manual_seed(args.seed)
-    gen = torch.Generator().manual_seed(args.seed)
-    env = VecNavEnv(preset, args.workers, seed=args.seed * 1000)
-    sub = SacHyper(args.lr, args.gamma, args.tau, args.hidden, args.head, -float(ACT_DIM), args.init_alpha)
-    sel = SacHyper(
-        args.lr,
-        args.gamma,
-        args.tau,
-        args.hidden,
-        args.head,
-        args.selector_entropy_frac * math.log(2.0),
-        args.init_alpha,
-    )
-    evade = ContinuousSac(INPUT_DIM, ACT_DIM, sub)
-    approach = ContinuousSac(INPUT_DIM, ACT_DIM, sub)
-    integrated = DiscreteSac(INPUT_DIM, sel)
-    learners = {"evade": evade, "approach": approach, "integrated": integrated}
-    capacity = math.ceil(args.replay_size / args.workers) + args.burn_in + args.train_len + 1
-    replay = SequenceReplay(
-        args.workers,
-        capacity,
-        OBS_DIM,
-        ACT_DIM,
-        3,
-        burn_in=args.burn_in,
-        train_len=args.train_len,
-        seed=args.seed,
-    )
-    maps = eval_seeds(args.eval_maps)
-    env_steps, updates, next_eval, wall0 = 0, 0, 0, 0.0
-
-    if resume:
-        tensors, state, arrays = run.load_checkpoint()
-        restore_learners(learners, tensors, state["optimizers"])
-        restore_rng(gen, tensors)
-        replay.load_arrays(arrays)
-        replay.rng.bit_generator.state = state["replay_rng"]
-        env.set_state(state["env"])
-        env_steps, updates, next_eval, wall0 = (
-            state["env_steps"],
-            state["updates"],
-            state["next_eval"],
-            state["wall_s"],
+    def build() -> dict[str, Any]:
+        sub = SacHyper(
+            args.lr, args.gamma, args.tau, args.hidden, args.head, -float(ACT_DIM), args.init_alpha
         )
-        run.truncate_curves(env_steps)
+        sel = SacHyper(
+            args.lr,
+            args.gamma,
+            args.tau,
+            args.hidden,
+            args.head,
+            args.selector_entropy_frac * math.log(2.0),
+            args.init_alpha,
+        )
+        nets.update(
+            evade=ContinuousSac(INPUT_DIM, ACT_DIM, sub),
+            approach=ContinuousSac(INPUT_DIM, ACT_DIM, sub),
+            integrated=DiscreteSac(INPUT_DIM, sel),
+        )
+        return nets
 
-    def checkpoint() -> None:
-        tensors, opt_meta = learners_checkpoint(learners)
-        tensors.update(rng_tensors(gen))
-        state = {
-            "env_steps": env_steps,
-            "updates": updates,
-            "next_eval": next_eval,
-            "wall_s": wall0 + time.perf_counter() - t0,
-            "optimizers": opt_meta,
-            "env": env.get_state(),
-            "replay_rng": replay.rng.bit_generator.state,
-        }
-        run.save_checkpoint(tensors, state, replay.state_arrays())
+    r = RecurrentRun(ALGO, args, 3, build)
+    evade: ContinuousSac = nets["evade"]
+    approach: ContinuousSac = nets["approach"]
+    integrated: DiscreteSac = nets["integrated"]
+    env, replay, gen = r.env, r.replay, r.gen
 
     def deterministic() -> LayeredPolicy:
         selector = integrated.actor if args.selector == "learned" else None
@@ -188,30 +142,14 @@ def main(args: Args) -> Path:
     obs = env.reset()
     prev = np.zeros((args.workers, ACT_DIM), np.float32)
     st_e, st_a, st_s = (StepState(args.hidden, args.workers) for _ in range(3))
-    t0 = time.perf_counter()
-    bar = tqdm(
-        total=args.steps,
-        initial=env_steps,
-        disable=not args.progress,
-        desc=f"{ALGO} {args.preset} s{args.seed}",
-    )
+    bar = r.progress_bar()
     while True:
-        if env_steps >= next_eval or env_steps >= args.steps:
-            res = evaluate(deterministic(), preset, maps)
-            row = {
-                **res.summary(),
-                "env_steps": env_steps,
-                "wall_s": wall0 + time.perf_counter() - t0,
-                "updates": updates,
-                "prior_std": prior_std(args.prior_std0, args.prior_rate, env_steps)
-                if args.use_prior
-                else float("nan"),
-            }
-            run.append_curve(row)
-            bar.set_postfix(success=f"{res.success_rate:.2f}", extra=f"{res.mean_extra_ratio:.2f}")
-            next_eval += args.eval_every
-            checkpoint()
-            if env_steps >= args.steps:
+        if r.eval_due():
+            sigma = (
+                prior_std(args.prior_std0, args.prior_rate, r.env_steps) if args.use_prior else float("nan")
+            )
+            r.evaluate_and_checkpoint(deterministic(), bar, prior_std=sigma)
+            if r.finished:
                 break
 
         # Act: one LSTM step per network from each worker's history.
@@ -233,7 +171,7 @@ def main(args: Args) -> Path:
             mean = torch.where(pick_e, me[:, 0], ma[:, 0])
             log_std = torch.where(pick_e, lse[:, 0], lsa[:, 0])
             prior_a = torch.from_numpy(field_actions(obs, spec, PRIOR)) if args.use_prior else None
-            sigma_p = prior_std(args.prior_std0, args.prior_rate, env_steps)
+            sigma_p = prior_std(args.prior_std0, args.prior_rate, r.env_steps)
             action = behaviour_action(mean, log_std, prior_a, sigma_p, gen).numpy().astype(np.float32)
 
         step = env.step(action)
@@ -246,30 +184,23 @@ def main(args: Args) -> Path:
         for st in (st_e, st_a, st_s):
             st.reset_rows(done)
         obs = step.obs
-        env_steps += args.workers
+        r.env_steps += args.workers
         bar.update(args.workers)
 
         # Learn, layer by layer: the sub-networks on their own rewards, then the Integrated network.
-        if env_steps >= args.learning_starts:
+        if r.env_steps >= args.learning_starts:
             for _ in range(args.updates_per_step):
                 b = batch_tensors(replay.sample(args.batch))
                 evade.update(b, b["rew"][..., 0])
                 approach.update(b, b["rew"][..., 1])
                 if args.selector == "learned":
                     integrated.update(b, b["rew"][..., 2])
-                updates += 1
+                r.updates += 1
     bar.close()
-
-    info = {
-        "algo": ALGO,
-        "preset": args.preset,
-        "seed": args.seed,
-        "env_steps": env_steps,
-        "commit": run.config()["commits"][-1],
-    }
     weights = layered_tensors(evade.actor, approach.actor, integrated.actor)
-    if args.selector != "learned":
-        info["note"] = "trained with the rule selector; the exported selector is untrained"
-    hashes = export_policy(run.path, "policy", "layered", weights, args.hidden, args.head, spec, info)
-    (run.path / "policy.sha256").write_text("".join(f"{h}  {n}\n" for n, h in hashes.items()))
-    return run.path
+    note = (
+        ""
+        if args.selector == "learned"
+        else "trained with the rule selector; the exported selector is untrained"
+    )
+    return r.export("layered", weights, note)

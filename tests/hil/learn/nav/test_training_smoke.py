@@ -66,6 +66,15 @@ def test_plain_rsac_trains_and_exports(tmp_path: Path):
     path = train_rsac.main(train_rsac.Args(preset="paper", seed=3, run_root=tmp_path, **TINY, **NET))  # type: ignore[arg-type]
     check_run(path, 240)
     check_policy(path)
+    # The same seed gives the same run: the same curves and bit-identical weights.
+    again = train_rsac.main(
+        train_rsac.Args(preset="paper", seed=3, run_root=tmp_path / "again", **TINY, **NET)  # type: ignore[arg-type]
+    )
+    assert (again / "policy.sha256").read_text() == (path / "policy.sha256").read_text()
+    rows = [[v for k, v in r.items() if k != "wall_s"] for r in read_curves(path / "curves.csv")]
+    np.testing.assert_equal(
+        rows, [[v for k, v in r.items() if k != "wall_s"] for r in read_curves(again / "curves.csv")]
+    )
 
 
 @pytest.mark.parametrize("algo", ["sac", "ddpg"])

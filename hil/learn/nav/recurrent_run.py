@@ -1,0 +1,172 @@
+"""The run scaffolding of the recurrent trainers (train_rsac, train_layered_rsac), written once.
+
+`RecurrentRun` owns what does not depend on the algorithm: torch threads and seeds, the vectorised
+environment, the sequence replay, the run directory with its resumable pickle-free checkpoint (learners,
+optimizers, the torch generator, the replay and the environments' state, the step counters), the
+deterministic evaluation rows every `eval_every` env steps, the progress bar and the export. The trainer
+builds its learners, acts and learns. The same seed gives the same weights; a resumed run restores every
+random state, but starts fresh episodes (episodes in flight at a checkpoint are not saved).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any, Protocol
+
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from edge.policy.observation import ACT_DIM, OBS_DIM
+from hil.learn.nav.env import VecNavEnv
+from hil.learn.nav.evaluate import EvalResult, evaluate
+from hil.learn.nav.export import F32, export_policy
+from hil.learn.nav.maps import eval_seeds
+from hil.learn.nav.presets import NavPreset
+from hil.learn.nav.presets import preset as get_preset
+from hil.learn.nav.replay import SequenceReplay
+from hil.learn.nav.rsac import learners_checkpoint, restore_learners, restore_rng, rng_tensors
+from hil.learn.nav.runs import RunDir
+
+
+class RunArgs(Protocol):
+    """The arguments every recurrent trainer has (its Args dataclass has these and its own)."""
+
+    preset: str
+    seed: int
+    steps: int
+    workers: int
+    burn_in: int
+    train_len: int
+    replay_size: int
+    hidden: int
+    head: tuple[int, ...]
+    eval_every: int
+    eval_maps: int
+    run_root: Path
+    tag: str
+    threads: int
+    progress: bool
+
+
+class RecurrentRun:
+    """Seeds, environment, replay, checkpoints, evaluation rows and export of one recurrent training run."""
+
+    def __init__(
+        self,
+        algo: str,
+        args: RunArgs,
+        reward_channels: int,
+        build_learners: Callable[[], Mapping[str, nn.Module]],
+    ) -> None:
+        torch.set_num_threads(args.threads)
+        self.algo = algo
+        self.args = args
+        self.preset: NavPreset = get_preset(args.preset)
+        config = {"algo": algo, "args": asdict(args), "preset": self.preset.to_dict()}  # type: ignore[call-overload]
+        self.run, resume = RunDir.find_or_create(
+            args.run_root, algo, args.preset, args.seed, args.tag, config
+        )
+        # Seeding: every random source derives from args.seed (the learners' initial weights included).
+        torch.manual_seed(args.seed)
+        self.gen = torch.Generator().manual_seed(args.seed)
+        self.env = VecNavEnv(self.preset, args.workers, seed=args.seed * 1000)
+        self.learners = build_learners()
+        capacity = math.ceil(args.replay_size / args.workers) + args.burn_in + args.train_len + 1
+        self.replay = SequenceReplay(
+            args.workers,
+            capacity,
+            OBS_DIM,
+            ACT_DIM,
+            reward_channels,
+            burn_in=args.burn_in,
+            train_len=args.train_len,
+            seed=args.seed,
+        )
+        self.maps = eval_seeds(args.eval_maps)
+        self.env_steps, self.updates, self.next_eval, self._wall0 = 0, 0, 0, 0.0
+        if resume:
+            self._restore()
+        self._t0 = time.perf_counter()
+
+    def _restore(self) -> None:
+        tensors, state, arrays = self.run.load_checkpoint()
+        restore_learners(self.learners, tensors, state["optimizers"])
+        restore_rng(self.gen, tensors)
+        self.replay.load_arrays(arrays)
+        self.replay.rng.bit_generator.state = state["replay_rng"]
+        self.env.set_state(state["env"])
+        self.env_steps, self.updates, self.next_eval, self._wall0 = (
+            state["env_steps"],
+            state["updates"],
+            state["next_eval"],
+            state["wall_s"],
+        )
+        self.run.truncate_curves(self.env_steps)
+
+    @property
+    def wall_s(self) -> float:
+        """Training wall time over every session of this run."""
+        return self._wall0 + time.perf_counter() - self._t0
+
+    def progress_bar(self) -> tqdm[Any]:
+        a = self.args
+        return tqdm(
+            total=a.steps,
+            initial=self.env_steps,
+            disable=not a.progress,
+            desc=f"{self.algo} {a.preset} s{a.seed}",
+        )
+
+    def eval_due(self) -> bool:
+        return self.env_steps >= self.next_eval or self.finished
+
+    @property
+    def finished(self) -> bool:
+        return self.env_steps >= self.args.steps
+
+    def evaluate_and_checkpoint(self, policy: Any, bar: tqdm[Any], **extra: float) -> EvalResult:
+        """The deterministic evaluation on the held-out maps, its curve row, then a checkpoint."""
+        res = evaluate(policy, self.preset, self.maps)
+        row = {**res.summary(), "env_steps": self.env_steps, "wall_s": self.wall_s, "updates": self.updates}
+        self.run.append_curve({**row, **extra})
+        bar.set_postfix(success=f"{res.success_rate:.2f}", extra=f"{res.mean_extra_ratio:.2f}")
+        self.next_eval += self.args.eval_every
+        self.checkpoint()
+        return res
+
+    def checkpoint(self) -> None:
+        tensors, opt_meta = learners_checkpoint(self.learners)
+        tensors.update(rng_tensors(self.gen))
+        state = {
+            "env_steps": self.env_steps,
+            "updates": self.updates,
+            "next_eval": self.next_eval,
+            "wall_s": self.wall_s,
+            "optimizers": opt_meta,
+            "env": self.env.get_state(),
+            "replay_rng": self.replay.rng.bit_generator.state,
+        }
+        self.run.save_checkpoint(tensors, state, self.replay.state_arrays())
+
+    def export(self, kind: str, weights: dict[str, F32], note: str = "") -> Path:
+        """policy.onnx + policy.safetensors (+ policy.sha256) in the run directory."""
+        a = self.args
+        info: dict[str, Any] = {
+            "algo": self.algo,
+            "preset": a.preset,
+            "seed": a.seed,
+            "env_steps": self.env_steps,
+            "commit": self.run.config()["commits"][-1],
+        }
+        if note:
+            info["note"] = note
+        hashes = export_policy(
+            self.run.path, "policy", kind, weights, a.hidden, a.head, self.preset.obs_spec, info
+        )
+        (self.run.path / "policy.sha256").write_text("".join(f"{h}  {n}\n" for n, h in hashes.items()))
+        return self.run.path
