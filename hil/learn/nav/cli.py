@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 from collections.abc import Callable
 from dataclasses import fields, replace
@@ -58,6 +59,17 @@ def _overrides(args: argparse.Namespace, cls: type[Any]) -> dict[str, Any]:
     return out
 
 
+def _reward_pair(item: str) -> tuple[str, float]:
+    name, sep, raw = item.partition("=")
+    try:
+        value = float(raw)
+    except ValueError:
+        value = math.nan
+    if not sep or not math.isfinite(value):
+        raise ConfigError(f"--reward {item!r}: expected NAME=NUMBER, e.g. step_cost=0.05")
+    return name.strip().replace("-", "_"), value
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     import torch
 
@@ -67,6 +79,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
         common["run_root"] = args.run_root
     if args.steps is not None:
         common["steps"] = args.steps
+    if args.reward and args.algo in CLASSICAL:
+        raise ConfigError(f"--reward: {args.algo} is not trained on a reward")
+    if args.reward:
+        common["reward"] = tuple(_reward_pair(item) for item in args.reward)
     if args.algo in ("layered-rsac", "layered-rsac-rule"):
         from hil.learn.nav import train_layered_rsac as m
 
@@ -223,6 +239,12 @@ def register(subparsers: Any) -> None:
     t.add_argument("--prior-std0", type=float, default=None, help="layered-rsac: sigma_0 of the prior")
     t.add_argument(
         "--set", action="append", metavar="NAME=VALUE", help="any other field of the algorithm's Args"
+    )
+    t.add_argument(
+        "--reward",
+        action="append",
+        metavar="NAME=VALUE",
+        help="change a reward parameter (hil.learn.nav.presets.RewardParams), recorded in config.json",
     )
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("--eval-maps", type=int, default=200, help="prior/planner: held-out maps (default 200)")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import difflib
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
@@ -207,3 +208,21 @@ def preset(name: str) -> NavPreset:
         close = difflib.get_close_matches(name, PRESETS, n=1)
         hint = f"; did you mean {close[0]!r}?" if close else ""
         raise ConfigError(f"unknown navigation preset {name!r}{hint} (known: {', '.join(PRESETS)})") from None
+
+
+def with_reward(base: NavPreset, overrides: Sequence[tuple[str, float]]) -> NavPreset:
+    """`base` with some RewardParams fields changed (`train --reward NAME=VALUE`), for reward experiments.
+
+    The changed preset is what the run's config.json records, so the experiment is written down with it.
+    """
+    known = [f.name for f in fields(RewardParams)]
+    for name, value in overrides:
+        if name not in known:
+            close = difflib.get_close_matches(name, known, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise ConfigError(
+                f"--reward {name}={value}: unknown reward parameter{hint} (known: {', '.join(known)})"
+            )
+        if not math.isfinite(value):
+            raise ConfigError(f"--reward {name}={value}: expected a finite number")
+    return replace(base, reward=replace(base.reward, **dict(overrides))) if overrides else base

@@ -26,7 +26,7 @@ from hil.learn.nav.env import VecNavEnv
 from hil.learn.nav.evaluate import EvalResult, evaluate
 from hil.learn.nav.export import F32, export_policy
 from hil.learn.nav.maps import eval_seeds
-from hil.learn.nav.presets import NavPreset
+from hil.learn.nav.presets import NavPreset, with_reward
 from hil.learn.nav.presets import preset as get_preset
 from hil.learn.nav.replay import SequenceReplay
 from hil.learn.nav.rsac import learners_checkpoint, restore_learners, restore_rng, rng_tensors
@@ -51,6 +51,7 @@ class RunArgs(Protocol):
     tag: str
     threads: int
     progress: bool
+    reward: tuple[tuple[str, float], ...]
 
 
 class RecurrentRun:
@@ -66,7 +67,7 @@ class RecurrentRun:
         torch.set_num_threads(args.threads)
         self.algo = algo
         self.args = args
-        self.preset: NavPreset = get_preset(args.preset)
+        self.preset: NavPreset = with_reward(get_preset(args.preset), args.reward)
         config = {"algo": algo, "args": asdict(args), "preset": self.preset.to_dict()}  # type: ignore[call-overload]
         self.run, resume = RunDir.find_or_create(
             args.run_root, algo, args.preset, args.seed, args.tag, config

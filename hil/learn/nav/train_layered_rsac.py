@@ -99,6 +99,8 @@ class Args:
     """torch threads (1 leaves the other core to the rest of the machine)."""
     progress: bool = True
     """Show a progress bar."""
+    reward: tuple[tuple[str, float], ...] = ()
+    """Reward parameters changed from the preset's (NAME, VALUE) pairs: `train --reward NAME=VALUE`."""
 
 
 ALGO = "layered-rsac"

@@ -73,6 +73,8 @@ class Args:
     """torch threads."""
     progress: bool = True
     """Show a progress bar."""
+    reward: tuple[tuple[str, float], ...] = ()
+    """Reward parameters changed from the preset's (NAME, VALUE) pairs: `train --reward NAME=VALUE`."""
 
 
 ALGO = "rsac"

@@ -34,6 +34,7 @@ from hil.learn.nav.env import VecNavEnv
 from hil.learn.nav.evaluate import evaluate
 from hil.learn.nav.maps import eval_seeds
 from hil.learn.nav.presets import preset as get_preset
+from hil.learn.nav.presets import with_reward
 from hil.learn.nav.rsac import state_dict_tensors, tensors_state_dict
 from hil.learn.nav.runs import ROOT, RunDir
 
@@ -85,6 +86,8 @@ class Args:
     """torch threads."""
     progress: bool = True
     """Show a progress bar."""
+    reward: tuple[tuple[str, float], ...] = ()
+    """Reward parameters changed from the preset's (NAME, VALUE) pairs: `train --reward NAME=VALUE`."""
 
 
 class HistoryStack:
@@ -257,7 +260,7 @@ def main(args: Args) -> Path:
     if args.algo not in ALGOS:
         raise ConfigError(f"SB3 algorithm {args.algo!r}: expected one of {ALGOS}")
     torch.set_num_threads(args.threads)
-    preset = get_preset(args.preset)
+    preset = with_reward(get_preset(args.preset), args.reward)
     config = {"algo": args.algo, "args": asdict(args), "preset": preset.to_dict()}
     run, resume = RunDir.find_or_create(args.run_root, args.algo, args.preset, args.seed, args.tag, config)
     venv = StackedNavVecEnv(VecNavEnv(preset, args.workers, seed=args.seed * 1000), args.history)

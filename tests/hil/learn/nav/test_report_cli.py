@@ -112,3 +112,68 @@ def test_the_sweep_grid_covers_algorithms_seeds_and_prior_stds(tmp_path: Path):
     assert jobs[-1].argv(tmp_path)[-4:] == ["--prior-std0", "0.45", "--tag", "sigma0.45"]
     codes = run_jobs(grid(["prior"], [1], "quad", 0, []), tmp_path, parallel=1)
     assert codes == [0] and next(tmp_path.glob("prior_quad_s1_*/curves.csv")).is_file()
+
+
+def test_a_reward_experiment_is_trained_on_the_changed_reward_and_recorded(tmp_path: Path) -> None:
+    tiny = [
+        "--set",
+        "workers=2",
+        "--set",
+        "eval_every=40",
+        "--set",
+        "eval_maps=2",
+        "--set",
+        "learning_starts=20",
+    ]
+    tiny += ["--set", "hidden=4", "--set", "head=4", "--set", "batch=2", "--set", "replay_size=100"]
+    tiny += ["--set", "burn_in=1", "--set", "train_len=2", "--set", "updates_per_step=1"]
+    argv = [
+        "train",
+        "rsac",
+        "--preset",
+        "quad",
+        "--steps",
+        "40",
+        "--run-root",
+        str(tmp_path),
+        "--no-progress",
+    ]
+    assert main([*argv, *tiny, "--reward", "step_cost=0.05", "--reward", "safe-distance-frac=0.15"]) == 0
+    (run,) = tmp_path.iterdir()
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["preset"]["reward"]["step_cost"] == 0.05
+    assert cfg["preset"]["reward"]["safe_distance_frac"] == 0.15
+    assert cfg["args"]["reward"] == [["step_cost", 0.05], ["safe_distance_frac", 0.15]]
+
+
+@pytest.mark.parametrize(
+    ("reward", "message"),
+    [
+        ("step_cots=0.05", "unknown reward parameter; did you mean 'step_cost'?"),
+        ("step_cost", "expected NAME=NUMBER"),
+        ("step_cost=fast", "expected NAME=NUMBER"),
+        ("step_cost=nan", "expected NAME=NUMBER"),
+    ],
+)
+def test_a_bad_reward_override_exits_2_naming_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], reward: str, message: str
+) -> None:
+    argv = [
+        "train",
+        "rsac",
+        "--steps",
+        "10",
+        "--run-root",
+        str(tmp_path),
+        "--reward",
+        reward,
+        "--no-progress",
+    ]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and reward.split("=", maxsplit=1)[0] in err
+    assert not any(tmp_path.iterdir())  # nothing written
+
+
+def test_a_classical_baseline_refuses_a_reward_override(tmp_path: Path) -> None:
+    assert main(["train", "planner", "--run-root", str(tmp_path), "--reward", "step_cost=0.1"]) == 2
