@@ -49,6 +49,9 @@ class MissionOutput:
     commands: tuple[Command, ...] = ()
     done: bool = False
     failed: str = ""
+    hold: str = ""
+    """Non-empty: the mission cannot fly on its input (a bad scan, no position) and asks the safety layer
+    to hold position, for this reason; the core's TickOutput.safety_reason then says so."""
 
 
 class Mission(Protocol):

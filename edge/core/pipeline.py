@@ -191,6 +191,7 @@ class Core:
         decision = self.safety.apply(
             SafetyView(t_ns, flying, pos_ne, height, healthy_a, healthy_h),
             None if out.done or out.failed else out.setpoint,
+            out.hold,
         )
         for cmd in (*out.commands, *decision.commands):
             self.commands.submit(cmd, MAV_CMD_BY_KIND[cmd.kind])

@@ -58,9 +58,10 @@ class SafetyLayer:
         self.p = params
         self._unhealthy_since_ns: int | None = None
         self._landing_commanded = False
+        self._mission_hold = ""
         self.reason = ""
 
-    def apply(self, view: SafetyView, setpoint: Setpoint | None) -> SafetyDecision:
+    def apply(self, view: SafetyView, setpoint: Setpoint | None, mission_hold: str = "") -> SafetyDecision:
         if self._landing_commanded:
             return SafetyDecision(None, (), self.reason, land=True)
         if not view.flying:
@@ -81,6 +82,17 @@ class SafetyLayer:
             breach = self._fence_breach(view.pos_ne_m, view.height_m)
             if breach:
                 return self._land(view.t_ns, f"geofence breach: {breach}")
+        if mission_hold:
+            # The mission cannot fly on its input: no horizontal motion, whatever its setpoint says; its
+            # height correction and heading are kept.
+            if mission_hold != self._mission_hold:
+                log.warning("safety: mission holds position: %s", mission_hold)
+            self._mission_hold = mission_hold
+            vd = setpoint.vel_ned_mps[2] if setpoint is not None and setpoint.vel_ned_mps is not None else 0.0
+            yaw = setpoint.yaw_rad if setpoint is not None else None
+            hold = Setpoint(view.t_ns, (0.0, 0.0, vd), yaw_rad=yaw)
+            return SafetyDecision(self._clip(hold, view), (), f"mission hold: {mission_hold}")
+        self._mission_hold = ""
         if setpoint is None or setpoint.vel_ned_mps is None:
             return SafetyDecision(setpoint, (), "")
         return SafetyDecision(self._clip(setpoint, view), (), "")

@@ -183,7 +183,7 @@ class NavigationMission(PhasedMission):
         self._speed_mps = 0.0
         self._velocity_ne = (0.0, 0.0)
         sp = Setpoint(t, (0.0, 0.0, -self._climb(view)), yaw_rad=self._heading_rad)
-        return MissionOutput(f"{self.phase} (hold: {why})", setpoint=sp)
+        return MissionOutput(f"{self.phase} (hold: {why})", setpoint=sp, hold=why)
 
     def _fly(self, view: MissionView) -> MissionOutput:
         p = self.params

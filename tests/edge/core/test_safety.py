@@ -70,3 +70,19 @@ def test_on_the_ground_the_layer_passes_setpoints_through():
     sp = Setpoint(0, (9.0, 0.0, 0.0))
     d = SafetyLayer(SafetyParams()).apply(view(flying=False, altitude_healthy=False), sp)
     assert d.setpoint is sp and not d.land
+
+
+def test_a_mission_hold_stops_horizontal_motion_and_says_why(caplog: pytest.LogCaptureFixture) -> None:
+    s = SafetyLayer(SafetyParams(max_climb_mps=1.0))
+    why = "OBSTACLE_DISTANCE rangers [1] missing"
+    for t in (0, S // 10):  # logged once however long it lasts
+        d = s.apply(view(t), Setpoint(t, (2.0, -1.0, -3.0), yaw_rad=0.5), mission_hold=why)
+        assert d.setpoint is not None and d.setpoint.vel_ned_mps == (0.0, 0.0, -1.0)  # climb still clipped
+        assert d.setpoint.yaw_rad == 0.5 and d.reason == f"mission hold: {why}" and not d.land
+    assert sum("mission holds position" in r.message for r in caplog.records) == 1
+    d = s.apply(view(2 * S), Setpoint(2 * S, (2.0, 0.0, 0.0)))
+    assert d.reason == "" and d.setpoint is not None and d.setpoint.vel_ned_mps == (2.0, 0.0, 0.0)
+    # Without a setpoint the hold is a zero-velocity one; an unhealthy estimate takes precedence.
+    assert s.apply(view(), None, mission_hold=why).setpoint.vel_ned_mps == (0.0, 0.0, 0.0)  # type: ignore[union-attr]
+    d = s.apply(view(horizontal_healthy=False), None, mission_hold=why)
+    assert d.reason == "horizontal estimate unhealthy: hold"

@@ -138,7 +138,7 @@ def test_bad_input_at_run_time_holds_position_and_logs_why(
     navigating(m)
     steps, state = m.policy_steps, m.policy.state.copy()
     out = m.step(view(4.3, **change))
-    assert "hold" in out.phase and out.setpoint is not None
+    assert "hold" in out.phase and out.setpoint is not None and __import__("re").search(reason, out.hold)
     assert out.setpoint.vel_ned_mps[:2] == (0.0, 0.0)  # type: ignore[index]
     assert m.policy_steps == steps and (m.policy.state == state).all()
     assert any(
@@ -146,7 +146,7 @@ def test_bad_input_at_run_time_holds_position_and_logs_why(
     )
     # Good input again: flying resumes from rest.
     out = m.step(view(4.5))
-    assert out.phase == "navigate" and m.policy_steps == steps + 1 and m.hold_reason == ""
+    assert out.phase == "navigate" and m.policy_steps == steps + 1 and m.hold_reason == "" and out.hold == ""
 
 
 def test_holding_too_long_fails_the_mission(mission: NavigationMission):
