@@ -238,25 +238,47 @@ SUITES: dict[str, Callable[[bool], list[Row]]] = {
 }
 
 
-def render(results: dict[str, list[Row]]) -> str:
+def _sections(text: str) -> dict[str, str]:
+    """The `## suite` sections of an existing BENCHMARKS.md, by suite name, each with its own lines."""
+    out: dict[str, str] = {}
+    name = ""
+    for line in text.splitlines(keepends=True):
+        if line.startswith("## "):
+            name = line[3:].strip()
+            out[name] = ""
+        if name:
+            out[name] += line
+    return out
+
+
+def render(results: dict[str, list[Row]], previous: str = "") -> str:
+    """BENCHMARKS.md: the suites just run, and the sections of the suites not run kept from `previous`
+    (each section says when and where it was measured)."""
     now = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    where = f"{platform.node() or 'this machine'}: {platform.machine()}, {os.cpu_count()} cores, "
+    where += f"Python {platform.python_version()}"
+    kept = _sections(previous)
     lines = [
         "# Benchmarks",
         "",
-        f"Measured {now} on {platform.node() or 'this machine'}: {platform.machine()}, "
-        f"{os.cpu_count()} cores, Python {platform.python_version()}. Written by `make bench` "
-        "(`python -m hil.benchmarks`); numbers vary +-30% between runs on a shared machine.",
+        "Written by `make bench` (`python -m hil.benchmarks`; `--only SUITE` re-measures one suite and keeps",
+        "the others' sections); numbers vary +-30% between runs on a shared machine.",
         "",
     ]
-    for suite, rows in results.items():
-        lines += [
-            f"## {suite}",
-            "",
-            "| what | measured | compared with (same run) | aim |",
-            "|---|---|---|---|",
-        ]
-        lines += [f"| {r.what} | {r.measured} | {r.compared_with} | {r.aim} |" for r in rows]
-        lines.append("")
+    for suite in SUITES:
+        if suite in results:
+            lines += [
+                f"## {suite}",
+                "",
+                f"Measured {now} on {where}.",
+                "",
+                "| what | measured | compared with (same run) | aim |",
+                "|---|---|---|---|",
+            ]
+            lines += [f"| {r.what} | {r.measured} | {r.compared_with} | {r.aim} |" for r in results[suite]]
+            lines.append("")
+        elif suite in kept:
+            lines.append(kept[suite].rstrip("\n") + "\n")
     return "\n".join(lines)
 
 
@@ -272,7 +294,8 @@ def main(argv: list[str] | None = None) -> int:
         for r in rows:
             print(f"{r.what}: {r.measured}  [vs {r.compared_with}]  aim {r.aim}")
         results[name] = rows
-    args.out.write_text(render(results))
+    previous = args.out.read_text() if args.out.is_file() else ""
+    args.out.write_text(render(results, previous))
     print(f"wrote {args.out}")
     return 0
 
