@@ -79,6 +79,9 @@ def summarise(groups: dict[tuple[str, str, str], list[dict[str, Any]]], aim: flo
     for (preset, algo, tag), runs in sorted(groups.items()):
         finals = [run["rows"][-1] for run in runs]
         to_aim = [steps_to(run["rows"], aim) for run in runs]
+        # Seeds may have run to different budgets: compare them at the last step they all reached.
+        common = max(set.intersection(*(set(r["env_steps"] for r in run["rows"]) for run in runs)))
+        at = [next(r for r in run["rows"] if r["env_steps"] == common) for run in runs]
         out.append(
             {
                 "preset": preset,
@@ -91,6 +94,9 @@ def summarise(groups: dict[tuple[str, str, str], list[dict[str, Any]]], aim: flo
                 "final_extra_ratio": _nanmean([f["extra_distance_ratio"] for f in finals]),
                 "best_success": float(np.mean([max(r["success_rate"] for r in run["rows"]) for run in runs])),
                 f"steps_to_{aim:g}": to_aim,
+                "common_env_steps": common,
+                "success_at_common_per_seed": [r["success_rate"] for r in at],
+                "extra_ratio_at_common_per_seed": [r["extra_distance_ratio"] for r in at],
                 "episodes_per_eval": int(finals[0]["episodes"]),
             }
         )
@@ -152,19 +158,30 @@ def write_report(root: Path, out: Path, *, aim_success: float = 0.9) -> Path:
         "",
     ]
     lines += [
-        "| preset | algorithm | seeds | final success | final extra distance ratio | best success | "
-        f"env steps to {aim_success:.0%} | final env steps |",
-        "|---|---|---|---|---|---|---|---|",
+        "Success and extra distance ratio at the last evaluation every seed of a group reached (mean, then",
+        "each seed); the last column is where each seed's run ended.",
+        "",
+        "| preset | algorithm | seeds | at env steps | success (mean; per seed) | extra distance ratio "
+        f"(mean; per seed) | best success | env steps to {aim_success:.0%} | final env steps |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for t in table:
         to = ", ".join(
             "never" if not math.isfinite(s) else f"{s:,.0f}" for s in t[f"steps_to_{aim_success:g}"]
         )
-        lines.append(
-            f"| {t['preset']} | {_label(t['algo'], t['tag'])} | {t['seeds']} | {t['final_success']:.3f} | "
-            f"{t['final_extra_ratio']:.3f} | {t['best_success']:.3f} | {to} | "
-            f"{', '.join(f'{s:,.0f}' for s in t['final_env_steps'])} |"
-        )
+        succ, extra = t["success_at_common_per_seed"], t["extra_ratio_at_common_per_seed"]
+        cells = [
+            t["preset"],
+            _label(t["algo"], t["tag"]),
+            str(t["seeds"]),
+            f"{t['common_env_steps']:,.0f}",
+            f"{np.mean(succ):.3f}; {', '.join(f'{v:.3f}' for v in succ)}",
+            f"{_nanmean(extra):.3f}; {', '.join(f'{v:.3f}' for v in extra)}",
+            f"{t['best_success']:.3f}",
+            to,
+            ", ".join(f"{s:,.0f}" for s in t["final_env_steps"]),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
     for preset in sorted({k[0] for k in groups}):
 
