@@ -270,7 +270,13 @@ def run_config_text(scenario: Scenario, spec: RunSpec) -> str:
 class RunConfig:
     bench: Mapping[str, Any]
     core: CoreConfig
-    mission: FixedPointLandingParams
+    mission: FixedPointLandingParams | NavigationMissionParams
+
+    def build_mission(self) -> FixedPointLanding | NavigationMission:
+        """The mission object the run flew (a navigation run loads and checks its policy file)."""
+        if isinstance(self.mission, NavigationMissionParams):
+            return NavigationMission(self.mission)
+        return FixedPointLanding(self.mission)
 
 
 def _build(cls: type[Any], data: Mapping[str, Any], where: str, source: str) -> Any:
@@ -309,6 +315,12 @@ def parse_run_config(text: str, source: str) -> RunConfig:
         kind = m.pop("kind")
     except KeyError as exc:
         raise ScenarioError(f"{source}: run config lacks {exc}") from None
+    if kind == "navigation":
+        if "policy_path" in m:
+            m["policy_path"] = Path(m["policy_path"])
+        return RunConfig(bench, cfg, _build(NavigationMissionParams, m, "mission", source))
     if kind != "fixed_point_landing":
-        raise ScenarioError(f"{source}: [mission] kind {kind!r}: replay knows fixed_point_landing only")
+        raise ScenarioError(
+            f"{source}: [mission] kind {kind!r}: expected 'fixed_point_landing' or 'navigation'"
+        )
     return RunConfig(bench, cfg, _build(FixedPointLandingParams, m, "mission", source))

@@ -25,10 +25,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
 
-from edge.core.mission import FixedPointLanding, FixedPointLandingParams
+from edge.core.mission import FixedPointLanding
 from edge.core.pipeline import Core, CoreConfig
 from edge.core.types import AltitudeEstimate, Command, GpsFix, HorizontalEstimate, Setpoint, VisionFrame
 from edge.links.mavlink_endpoint import MavlinkEndpoint
+from edge.policy.errors import PolicyError
+from edge.policy.navigation_mission import NavigationMission
 from edge.service.bagcodec import MissionStateChange, ModeChange, TruthSample
 from edge.service.flightlog import FlightLogError, open_flight_log
 from edge.service.tlog import LINK_RECEIVED, mavlink_packet_length
@@ -130,7 +132,19 @@ def read_bag(bag: Path) -> Recorded:
     return rec
 
 
-def build_core(text: str, source: str) -> tuple[Core, FixedPointLanding, str, Mapping[str, Any]]:
+ReplayMission = FixedPointLanding | NavigationMission
+
+
+def landing_target(mission: ReplayMission) -> tuple[float, float, float]:
+    """Where the mission lands (north, east) and the slack its own arrival rule allows: the pad and 0
+    for the fixed-point landing, the goal and the arrival radius (C) for a navigation flight."""
+    if isinstance(mission, NavigationMission):
+        p = mission.params
+        return p.goal_n_m, p.goal_e_m, mission.arrive_radius_m
+    return mission.params.target_n_m, mission.params.target_e_m, 0.0
+
+
+def build_core(text: str, source: str) -> tuple[Core, ReplayMission, str, Mapping[str, Any]]:
     """The core a log was flown with, from its config text: a bench run config or an `edge run` config."""
     try:
         doc = tomllib.loads(text)
@@ -141,7 +155,10 @@ def build_core(text: str, source: str) -> tuple[Core, FixedPointLanding, str, Ma
             cfg = parse_run_config(text, source)
         except ConfigError as exc:
             raise ReplayError(str(exc)) from None
-        mission = FixedPointLanding(cfg.mission)
+        try:
+            mission = cfg.build_mission()
+        except PolicyError as exc:
+            raise ReplayError(f"{source}: the recorded navigation policy cannot be loaded: {exc}") from None
         return Core(cfg.core, mission), mission, "bench", cfg.bench
     from edge.service.config import ConfigError as EdgeConfigError
     from edge.service.config import parse_config
@@ -151,9 +168,14 @@ def build_core(text: str, source: str) -> tuple[Core, FixedPointLanding, str, Ma
         edge = parse_config(text, source, check_files=False)
     except EdgeConfigError as exc:
         raise ReplayError(f"{source}: the recorded edge config does not parse: {exc}") from None
-    built = edge.mission.build()
-    if not isinstance(built, FixedPointLanding):
-        raise ReplayError(f"{source}: mission {edge.mission.kind!r}: replay knows fixed_point_landing only")
+    try:
+        built = edge.mission.build()
+    except (EdgeConfigError, PolicyError) as exc:
+        raise ReplayError(f"{source}: the recorded mission cannot be built: {exc}") from None
+    if not isinstance(built, FixedPointLanding | NavigationMission):
+        raise ReplayError(
+            f"{source}: mission {edge.mission.kind!r}: replay knows fixed_point_landing and navigation"
+        )
     return Core(edge.core_config(), built), built, "edge", {}
 
 
@@ -271,7 +293,7 @@ def replay_flight(log: Path, thresholds: Mapping[str, float] | None = None) -> R
         "bench": dict(bench),
     }
     checks.append(_bit_exact(core, rec, tlog, source, bench, info))
-    for c in _threshold_checks(core.config, mission.params, rec, limits):
+    for c in _threshold_checks(core.config, landing_target(mission), rec, limits):
         if limits.get(_LIMIT_OF[c.name], 0.0) < 0:
             # The manifest says this check does not apply to this flight (a fault flight's landing).
             c.passed, c.detail = None, f"not applicable to this flight (manifest); measured: {c.detail}"
@@ -331,12 +353,13 @@ def _nearest(ts: list[int], t: int) -> int:
 
 
 def _threshold_checks(
-    config: CoreConfig, params: FixedPointLandingParams, rec: Recorded, limits: Mapping[str, float]
+    config: CoreConfig, target: tuple[float, float, float], rec: Recorded, limits: Mapping[str, float]
 ) -> list[Check]:
+    target_n, target_e, slack = target
     checks: list[Check] = []
     # Landing deviation: the truth where the vehicle disarmed after its flight (bench logs only).
     truth = rec.truth
-    lim = limits["landing_deviation_max_m"]
+    lim = limits["landing_deviation_max_m"] + slack
     if not truth:
         checks.append(Check("landing_deviation", None, None, f"<= {lim} m", "no /bench/truth in this log"))
     else:
@@ -344,7 +367,7 @@ def _threshold_checks(
         disarm = next((m for m in rec.modes if not m.armed and flew and m.t_ns > flew[0].t_ns), None)
         t_td = disarm.t_ns if disarm is not None else truth[-1].t_ns
         td = truth[_nearest([s.t_ns for s in truth], t_td)].pos_ned_m
-        dev = math.hypot(td[0] - params.target_n_m, td[1] - params.target_e_m)
+        dev = math.hypot(td[0] - target_n, td[1] - target_e)
         landed = disarm is not None and -td[2] < 0.2
         checks.append(
             Check(
@@ -352,8 +375,9 @@ def _threshold_checks(
                 landed and dev <= lim,
                 dev,
                 f"<= {lim} m",
-                f"touchdown ({td[0]:.3f}, {td[1]:.3f}), {dev:.3f} m from ({params.target_n_m}, "
-                f"{params.target_e_m})" + ("" if landed else "; the vehicle did not land and disarm"),
+                f"touchdown ({td[0]:.3f}, {td[1]:.3f}), {dev:.3f} m from ({target_n}, {target_e})"
+                + (f" (arrival radius {slack} m included)" if slack else "")
+                + ("" if landed else "; the vehicle did not land and disarm"),
             )
         )
     # Altitude error: the recorded fused height against the truth at the truth's instants, airborne.

@@ -17,6 +17,8 @@ from hil.bench.cli import main
 from hil.bench.runner import run_scenario
 from hil.bench.scenario import ScenarioError, load_scenario
 from hil.learn.nav.presets import QUAD
+from hil.replay.cli import main as replay_main
+from hil.replay.flight import ReplayError, build_core
 from tests.edge.policy.policy_files import constant_policy
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -72,6 +74,18 @@ def test_hil_bench_run_navigation_flies_the_committed_policy_and_reports_it_besi
     assert (out / "paths.png").stat().st_size > 5000
     run_toml = (out / "runs" / "020-fused" / "run.toml").read_text()
     assert 'kind = "navigation"' in run_toml and f"map_seed = {SHORT_MAP}" in run_toml
+    # The flight log replays through the current core: the policy's recurrent state, the scans and the
+    # setpoints come out bit for bit, and it lands within C of the goal.
+    capsys.readouterr()
+    assert replay_main(["replay", str(out / "runs" / "020-fused"), "--out", str(tmp_path / "replay")]) == 0
+    checks = {c["name"]: c for c in json.loads((tmp_path / "replay" / "replay.json").read_text())["checks"]}
+    assert checks["bit_exact"]["passed"] is True and checks["landing_deviation"]["passed"] is True
+    assert "arrival radius" in checks["landing_deviation"]["detail"]
+    # A recorded navigation config whose policy file is gone is a clear replay error, not a crash.
+    policy = re.search(r'policy_path = "([^"]+)"', run_toml)
+    assert policy is not None
+    with pytest.raises(ReplayError, match="policy"):
+        build_core(run_toml.replace(policy.group(1), str(tmp_path / "gone.onnx")), "run.toml")
 
 
 def test_a_straight_policy_on_a_clear_map_flies_the_straight_line_in_both_worlds(
