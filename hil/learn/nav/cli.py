@@ -1,6 +1,6 @@
 """`hil train`, `hil nav-eval` and `hil nav-report`: the navigation experiments from the command line.
 
-`register(subparsers)` adds the five commands; each sets `nav_handler` (a function of the parsed
+`register(subparsers)` adds the five commands to `hil`; each sets `func` (a function of the parsed
 arguments returning the exit code) for hil/cli.py to call.
 
     hil train ALGO --preset P --seed S --steps N     ALGO: layered-rsac, layered-rsac-rule, rsac, sac,
@@ -252,7 +252,7 @@ def register(subparsers: Any) -> None:
     t.add_argument(
         "--candidates", type=int, default=60, help="planner: random-search candidates (default 60)"
     )
-    t.set_defaults(nav_handler=_cmd_train)
+    t.set_defaults(func=_cmd_train)
 
     e = subparsers.add_parser("nav-eval", help="evaluate a navigation policy on the held-out maps")
     e.add_argument("--policy", type=Path, default=None, help="ONNX or safetensors policy file")
@@ -263,13 +263,13 @@ def register(subparsers: Any) -> None:
     )
     e.add_argument("--preset", default="paper", help="environment preset (default paper)")
     e.add_argument("--maps", type=int, default=200, help="held-out maps (default 200)")
-    e.set_defaults(nav_handler=_cmd_eval)
+    e.set_defaults(func=_cmd_eval)
 
     r = subparsers.add_parser("nav-report", help="plots and tables from navigation run directories")
     r.add_argument("--runs", type=Path, default=Path("runs/nav"), help="root of the run directories")
     r.add_argument("--out", type=Path, default=Path("runs/nav-report"), help="output directory")
     r.add_argument("--aim", type=float, default=0.9, help="success rate for 'steps to' (default 0.9)")
-    r.set_defaults(nav_handler=_cmd_report)
+    r.set_defaults(func=_cmd_report)
 
     f = subparsers.add_parser(
         "nav-fly", help="fly a navigation policy on the lockstep bench (the `navigation` scenario)"
@@ -290,7 +290,7 @@ def register(subparsers: Any) -> None:
         help="bench output directory (default runs/bench/nav-fly-PRESET-UTC; its scenario file beside it)",
     )
     f.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
-    f.set_defaults(nav_handler=_cmd_fly)
+    f.set_defaults(func=_cmd_fly)
 
     s = subparsers.add_parser("nav-sweep", help="run the algorithm comparison and prior-std sweep grid")
     s.add_argument("--algos", default="layered-rsac,sac,rsac,ddpg,prior,planner", help="comma-separated")
@@ -303,16 +303,16 @@ def register(subparsers: Any) -> None:
     s.add_argument("--run-root", type=Path, default=Path("runs/nav"), help="where run directories go")
     s.add_argument("--jobs", type=int, default=1, help="runs at once on this machine (default 1)")
     s.add_argument("--ray", default=None, metavar="ADDRESS", help="run the jobs on this Ray cluster instead")
-    s.set_defaults(nav_handler=_cmd_sweep)
+    s.set_defaults(func=_cmd_sweep)
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Stand-alone entry (`python -m hil.learn.nav.cli ...`) until hil/cli.py wires `register` in."""
+    """Stand-alone entry, `python -m hil.learn.nav.cli ...`: the same commands as `hil ...`."""
     parser = argparse.ArgumentParser(prog="python -m hil.learn.nav.cli", description=__doc__)
     register(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    handler: Callable[[argparse.Namespace], int] = args.nav_handler
+    handler: Callable[[argparse.Namespace], int] = args.func
     try:
         return handler(args)
     except ConfigError as exc:

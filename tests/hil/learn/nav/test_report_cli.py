@@ -18,8 +18,8 @@ def test_register_adds_train_nav_eval_and_nav_report():
     register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["train", "layered-rsac", "--preset", "quad", "--seed", "4", "--steps", "100"])
     assert (args.algo, args.preset, args.seed, args.steps) == ("layered-rsac", "quad", 4, 100)
-    assert callable(args.nav_handler)
-    assert callable(parser.parse_args(["nav-report"]).nav_handler)
+    assert callable(args.func)
+    assert callable(parser.parse_args(["nav-report"]).func)
     with pytest.raises(SystemExit):
         parser.parse_args(["train", "ppo"])
 
@@ -177,3 +177,13 @@ def test_a_bad_reward_override_exits_2_naming_it(
 
 def test_a_classical_baseline_refuses_a_reward_override(tmp_path: Path) -> None:
     assert main(["train", "planner", "--run-root", str(tmp_path), "--reward", "step_cost=0.1"]) == 2
+
+
+def test_the_navigation_commands_run_through_the_hil_command(tmp_path: Path) -> None:
+    from hil.cli import main as hil_main
+
+    root = tmp_path / "runs"
+    assert hil_main(["train", "prior", "--preset", "quad", "--run-root", str(root), "--eval-maps", "2"]) == 0
+    assert hil_main(["nav-report", "--runs", str(root), "--out", str(tmp_path / "report")]) == 0
+    assert (tmp_path / "report" / "report.md").is_file()
+    assert hil_main(["nav-report", "--runs", str(tmp_path / "absent")]) == 2
