@@ -110,6 +110,7 @@ def _plot(
     pick: Any,
     title: str,
     path: Path,
+    by_prior: bool = False,
 ) -> bool:
     import matplotlib
 
@@ -123,7 +124,12 @@ def _plot(
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for k, ((_, algo, tag), runs) in enumerate(sorted(chosen.items())):
         steps, mean, lo, hi = _curve(runs, key)
-        label = f"{_label(algo, tag)} (n={len(runs)})"
+        if by_prior:  # the sweep's lines are told apart by their prior std
+            std = runs[0]["config"].get("args", {}).get("prior_std0")
+            name = f"sigma_0 {std:g}" if isinstance(std, int | float) else _label(algo, tag)
+        else:
+            name = _label(algo, tag)
+        label = f"{name} (n={len(runs)})"
         color = f"C{k % 10}"
         if algo in CLASSICAL or len(steps) == 1:
             ax.hlines(mean[0], 0, xmax, linestyles="--", label=label, colors=color)
@@ -212,7 +218,7 @@ def write_report(root: Path, out: Path, *, aim_success: float = 0.9) -> Path:
             ),
         ]
         for key, pick, title, name in figs:
-            if _plot(groups, preset, key, pick, title, out / name):
+            if _plot(groups, preset, key, pick, title, out / name, by_prior=pick is sweep):
                 lines += [f"![{title}]({name})", ""]
     (out / "report.md").write_text("\n".join(lines))
     return out / "report.md"
