@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -63,7 +64,7 @@ class Mission(Protocol):
 LAUNCH_PHASES = ("wait_vehicle", "set_guided", "arm", "takeoff")
 
 
-class PhasedMission:
+class PhasedMission(ABC):
     """The phase machine every mission shares: commands, the launch and the hand-over to LAND.
 
     A mission (a dataclass) declares the attributes below and calls `_launch` while `phase` is one of
@@ -80,8 +81,9 @@ class PhasedMission:
     _failure: str
 
     @property
+    @abstractmethod
     def command_attempts(self) -> int:
-        raise NotImplementedError
+        """How often a refused or timed-out command is tried before the mission fails."""
 
     def _go(self, phase: str, t_ns: int) -> None:
         log.info("mission %s: %s -> %s", self.name, self.phase, phase)

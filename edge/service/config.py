@@ -760,46 +760,27 @@ def _check_policy(p: _Parser, params: NavigationMissionParams) -> None:
         p.error("mission.policy_path", str(exc))
 
 
-def _navigation_cross_checks(p: _Parser, params: NavigationMissionParams, fence: SafetyParams) -> None:
-    if not (
-        fence.fence_n_min_m <= params.goal_n_m <= fence.fence_n_max_m
-        and fence.fence_e_min_m <= params.goal_e_m <= fence.fence_e_max_m
-    ):
-        p.error(
-            "mission.goal_n_m",
-            f"the goal ({params.goal_n_m}, {params.goal_e_m}) is outside the [safety] fence "
-            f"n [{fence.fence_n_min_m}, {fence.fence_n_max_m}], "
-            f"e [{fence.fence_e_min_m}, {fence.fence_e_max_m}]",
-        )
-    if params.altitude_m >= fence.fence_max_height_m:
-        p.error(
-            "mission.altitude_m",
-            f"{params.altitude_m} is not below safety.fence_max_height_m {fence.fence_max_height_m}",
-        )
-
-
 def _cross_checks(p: _Parser, mission: MissionConfig, safety: SafetyConfig) -> None:
+    """The mission's point (landing target or navigation goal) inside the fence, its height below it."""
     params, fence = mission.params, safety.params
     if isinstance(params, NavigationMissionParams):
-        _navigation_cross_checks(p, params, fence)
+        point, (n, e), height = "goal", ("goal_n_m", "goal_e_m"), "altitude_m"
+    elif isinstance(params, FixedPointLandingParams):
+        point, (n, e), height = "target", ("target_n_m", "target_e_m"), "climb_alt_m"
+    else:
         return
-    if not isinstance(params, FixedPointLandingParams):
-        return
+    pn, pe, h = getattr(params, n), getattr(params, e), getattr(params, height)
     if not (
-        fence.fence_n_min_m <= params.target_n_m <= fence.fence_n_max_m
-        and fence.fence_e_min_m <= params.target_e_m <= fence.fence_e_max_m
+        fence.fence_n_min_m <= pn <= fence.fence_n_max_m and fence.fence_e_min_m <= pe <= fence.fence_e_max_m
     ):
         p.error(
-            "mission.target_n_m",
-            f"the target ({params.target_n_m}, {params.target_e_m}) is outside the [safety] fence "
+            f"mission.{n}",
+            f"the {point} ({pn}, {pe}) is outside the [safety] fence "
             f"n [{fence.fence_n_min_m}, {fence.fence_n_max_m}], "
             f"e [{fence.fence_e_min_m}, {fence.fence_e_max_m}]",
         )
-    if params.climb_alt_m >= fence.fence_max_height_m:
-        p.error(
-            "mission.climb_alt_m",
-            f"{params.climb_alt_m} is not below safety.fence_max_height_m {fence.fence_max_height_m}",
-        )
+    if h >= fence.fence_max_height_m:
+        p.error(f"mission.{height}", f"{h} is not below safety.fence_max_height_m {fence.fence_max_height_m}")
 
 
 def parse_config(text: str, path: Path | str = "<config>", *, check_files: bool = True) -> EdgeConfig:

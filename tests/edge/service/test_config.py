@@ -22,25 +22,10 @@ from edge.service.config import (
     load_config,
     parse_config,
 )
+from tests.edge.service.configs import MINIMAL
 
 ROOT = Path(__file__).resolve().parents[3]
 BENCH = ROOT / "firmware_configs" / "edge" / "bench.toml"
-
-MINIMAL = """\
-[link]
-url = "udpin://0.0.0.0:14540"
-
-[origin]
-lat_deg = 44.725801
-lon_deg = -93.075866
-alt_msl_m = 285.2111
-
-[mission]
-kind = "fixed_point_landing"
-
-[log]
-directory = "flights"
-"""
 
 
 def write(tmp_path: Path, text: str, name: str = "edge.toml") -> Path:

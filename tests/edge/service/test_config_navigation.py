@@ -12,29 +12,23 @@ from edge.policy.navigation_mission import NavigationMission, NavigationMissionP
 from edge.policy.runtime import PolicySpec
 from edge.service.config import MISSIONS, ConfigError, load_config
 from tests.edge.policy.policy_files import SPEC, constant_policy, write
+from tests.edge.service.configs import LINK_ORIGIN, LOG
 
 ROOT = Path(__file__).resolve().parents[3]
 EXAMPLE = ROOT / "firmware_configs" / "edge" / "bench_navigation.toml"
 
-BASE = """\
-[link]
-url = "udpin://0.0.0.0:14540"
-
-[origin]
-lat_deg = 44.725801
-lon_deg = -93.075866
-alt_msl_m = 285.2111
-
+BASE = (
+    LINK_ORIGIN
+    + """
 [mission]
 kind = "navigation"
 policy_path = "{policy}"
 policy_sha256 = "{sha}"
 goal_n_m = 12.0
 goal_e_m = 4.0
-
-[log]
-directory = "flights"
 """
+    + LOG
+)
 
 
 @pytest.fixture

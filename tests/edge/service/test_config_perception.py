@@ -13,32 +13,17 @@ from edge.cli import EXIT_OK, EXIT_USAGE, main
 from edge.perception.detector import read_sha256_file
 from edge.perception.runtime import DEFAULT_CLASSES, DEFAULT_KNOWN_SIZES
 from edge.service.config import ConfigError, load_config, parse_config
+from tests.edge.service.configs import MINIMAL
 
 ROOT = Path(__file__).resolve().parents[3]
 MODEL = ROOT / "models" / "detector" / "yolov5n_bench.onnx"
 SHA = read_sha256_file(MODEL.with_name(MODEL.name + ".sha256"))
 VISION_EXAMPLE = ROOT / "firmware_configs" / "edge" / "bench_vision.toml"
 
-BASE = """\
-[link]
-url = "udpin://0.0.0.0:14540"
-
-[origin]
-lat_deg = 44.725801
-lon_deg = -93.075866
-alt_msl_m = 285.2111
-
-[mission]
-kind = "fixed_point_landing"
-
-[log]
-directory = "flights"
-"""
-
 
 def perception(model: str = "models/yolov5n_bench.onnx", sha: str = SHA, extra: str = "") -> str:
     src = 'source = "http://127.0.0.1:8090/stream.mjpg"\n' if "source" not in extra else ""
-    return f'{BASE}\n[perception]\nmodel_path = "{model}"\nmodel_sha256 = "{sha}"\n{src}{extra}'
+    return f'{MINIMAL}\n[perception]\nmodel_path = "{model}"\nmodel_sha256 = "{sha}"\n{src}{extra}'
 
 
 @pytest.fixture
@@ -66,7 +51,7 @@ def error_of(d: Path, text: str) -> str:
 
 # ----------------------------------------------------------------------------- good configs
 def test_without_a_perception_section_the_daemon_flies_without_vision(tmp_path: Path) -> None:
-    assert load_config(write(tmp_path, BASE)).perception is None
+    assert load_config(write(tmp_path, MINIMAL)).perception is None
 
 
 def test_a_perception_section_gives_the_runtime_config_with_paths_relative_to_the_config_file(
@@ -243,7 +228,7 @@ def test_a_sha256_that_is_not_one_is_named(config_dir: Path, sha: str, expected:
 
 
 def test_missing_required_perception_keys_are_each_named(tmp_path: Path) -> None:
-    msg = error_of(tmp_path, BASE + "\n[perception]\nthreads = 1\n")
+    msg = error_of(tmp_path, MINIMAL + "\n[perception]\nthreads = 1\n")
     assert "perception.model_path: missing; expected a path (string)" in msg
     assert "perception.model_sha256: missing; expected a string" in msg
     assert "perception.source: missing; expected a device index, a device path, a file or a URL" in msg
@@ -251,13 +236,13 @@ def test_missing_required_perception_keys_are_each_named(tmp_path: Path) -> None
 
 def test_a_perception_key_that_is_not_a_table_is_named(tmp_path: Path) -> None:
     assert "perception: expected a table [perception], got a string" in error_of(
-        tmp_path, 'perception = "on"\n' + BASE
+        tmp_path, 'perception = "on"\n' + MINIMAL
     )
 
 
 def test_a_misspelt_perception_section_gets_a_did_you_mean(tmp_path: Path) -> None:
     assert "perseption: unknown section (did you mean 'perception'" in error_of(
-        tmp_path, BASE + "[perseption]\n"
+        tmp_path, MINIMAL + "[perseption]\n"
     )
 
 

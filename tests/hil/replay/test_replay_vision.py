@@ -9,29 +9,20 @@ from edge.core.mission import MissionOutput, MissionView
 from edge.core.pipeline import Core
 from edge.core.types import Detection, TargetObservation, VisionFrame
 from hil.replay.flight import build_core, replay_core
+from tests.edge.service.configs import MINIMAL
 
 NS = 1_000_000_000
 
-EDGE_CONFIG = """\
-[link]
-url = "udpin://0.0.0.0:14540"
-
-[origin]
-lat_deg = 44.725801
-lon_deg = -93.075866
-alt_msl_m = 285.2111
-
-[mission]
-kind = "fixed_point_landing"
-
-[log]
-directory = "flights"
+EDGE_CONFIG = (
+    MINIMAL
+    + """
 
 [perception]
 model_path = "/the/companion/board/models/yolov5n_bench.onnx"
 model_sha256 = "f0546e796c78ae8c90a182721cfc9df450ef97f022ba627a2e7f8ce64db5bbe3"
 source = "/dev/video0"
 """
+)
 
 
 @dataclass
