@@ -341,7 +341,7 @@ class EdgeDaemon:
         if changed:
             self._on_vision_health(now, out.health)
         if changed or out.t_ns != self._vision_frame_t_ns:
-            self._vision_status, self._vision_frame_t_ns = status, out.t_ns
+            self._vision_frame_t_ns = out.t_ns
             self.stats.vision_frames += 1
             self._deliver([out.vision_frame(now)], "camera")
 
