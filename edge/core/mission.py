@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from edge.core.commands import CommandOutcome
-from edge.core.types import Command, CommandKind, ObstacleScan, Setpoint, VisionFrame
+from edge.core.estimation.landing_target import LandingTargetFilter, LandingTargetParams
+from edge.core.types import AttitudeReading, Command, CommandKind, ObstacleScan, Setpoint, VisionFrame
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +42,8 @@ class MissionView:
     obstacle_scan: ObstacleScan | None = None
     # The detector's latest result and health (None: no [perception], or nothing from it yet).
     vision: VisionFrame | None = None
+    # The autopilot's latest attitude (None before the first).
+    attitude: AttitudeReading | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -163,6 +166,12 @@ class FixedPointLandingParams:
     Take off to `climb_alt_m`, fly to the pre-landing point `(target_n_m, target_e_m)` at that height,
     settle, descend on the fused altitude (ultrasonic near the ground), hand over to the autopilot's LAND
     for the last `handover_height_m`, and wait for the disarm.
+
+    Precision landing (`precision_landing = true`, needs [perception] with a downward camera): once the
+    landing pad has been seen `LandingTargetParams.min_measurements` times between `pad_min_height_m` and
+    20 m, within `pad_max_offset_m` of the configured point, the mission settles and descends onto the pad
+    as the camera sees it instead of onto the configured point (`edge.core.estimation.landing_target`).
+    A pad never seen leaves the configured point, as PX4's opportunistic precision landing does.
     """
 
     target_n_m: float = 8.0
@@ -178,6 +187,10 @@ class FixedPointLandingParams:
     handover_height_m: float = 0.25
     height_gain_per_s: float = 1.0
     command_attempts: int = 3
+    precision_landing: bool = False
+    pad_min_height_m: float = 1.8
+    pad_max_offset_m: float = 2.0
+    camera_offset_body_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 @dataclass
@@ -192,6 +205,19 @@ class FixedPointLanding(PhasedMission):
     _attempts: dict[str, int] = field(default_factory=dict)
     _settled_since_ns: int | None = None
     _failure: str = ""
+    pad: LandingTargetFilter | None = None
+
+    def __post_init__(self) -> None:
+        p = self.params
+        if p.precision_landing:
+            self.pad = LandingTargetFilter(
+                LandingTargetParams(
+                    min_height_m=p.pad_min_height_m,
+                    max_offset_m=p.pad_max_offset_m,
+                    camera_offset_body_m=p.camera_offset_body_m,
+                ),
+                (p.target_n_m, p.target_e_m),
+            )
 
     @property
     def command_attempts(self) -> int:
@@ -219,8 +245,9 @@ class FixedPointLanding(PhasedMission):
         if view.pos_ne_m is None or view.height_m is None:
             # No estimate: ask for nothing, the safety layer and the autopilot's timeout take over.
             return MissionOutput(self.phase)
-        en = p.target_n_m - view.pos_ne_m[0]
-        ee = p.target_e_m - view.pos_ne_m[1]
+        target_n, target_e = self._target(view)
+        en = target_n - view.pos_ne_m[0]
+        ee = target_e - view.pos_ne_m[1]
         dist = math.hypot(en, ee)
         speed = min(p.position_gain_per_s * dist, p.cruise_speed_mps)
         vn, ve = (en / dist * speed, ee / dist * speed) if dist > 1e-9 else (0.0, 0.0)
@@ -243,3 +270,27 @@ class FixedPointLanding(PhasedMission):
                 return MissionOutput(self.phase, commands=self._once("land", Command(t, CommandKind.LAND)))
         sp = Setpoint(t, (vn, ve, -climb))
         return MissionOutput(self.phase, setpoint=sp)
+
+    def _target(self, view: MissionView) -> tuple[float, float]:
+        """Where to land: the pad as the camera sees it once it has been seen enough, else the point."""
+        p = self.params
+        pad = self.pad
+        if pad is None:
+            return p.target_n_m, p.target_e_m
+        pad.note_pose(view.t_ns, view.pos_ne_m, view.height_m)
+        if view.attitude is not None:
+            pad.note_attitude(view.attitude)
+        was_ready = pad.ready
+        pad.update(view.vision)
+        est = pad.estimate
+        if not pad.ready or est is None:
+            return p.target_n_m, p.target_e_m
+        if not was_ready:
+            log.info(
+                "mission %s: landing pad seen at (%.3f, %.3f) m, %.3f m from the configured point; "
+                "landing on it",
+                self.name,
+                *est.pos_ne_m,
+                math.hypot(est.pos_ne_m[0] - p.target_n_m, est.pos_ne_m[1] - p.target_e_m),
+            )
+        return est.pos_ne_m

@@ -117,6 +117,7 @@ class Core:
         self.statustext: list[StatusText] = []
         self.last_scan: ObstacleScan | None = None
         self.vision: VisionFrame | None = None
+        self.attitude: AttitudeReading | None = None
         self.rejected_inputs = 0
 
     # ------------------------------------------------------------------ inputs
@@ -126,6 +127,7 @@ class Core:
             self.altitude.update_imu(x)
         elif isinstance(x, AttitudeReading):
             self.altitude.update_attitude(x)
+            self.attitude = x
         elif isinstance(x, AutopilotPosition):
             self.horizontal.update_velocity(x)
         elif isinstance(x, GpsFix):
@@ -185,6 +187,7 @@ class Core:
             outcomes=outcomes,
             obstacle_scan=self.last_scan,
             vision=self.vision,
+            attitude=self.attitude,
         )
         out = self.mission.step(view)
         flying = armed and self.landed_state not in (None, MAV_LANDED_ON_GROUND)

@@ -30,6 +30,7 @@ from hil.bench.lockstep_daemon import LockstepDaemon
 from hil.bench.runconfig import RunSpec, build_mission, core_config, run_config_text, run_world
 from hil.bench.scenario import Scenario
 from hil.bench.trace import Estimates, LocalizationSample, RunTrace, VehicleTracer
+from hil.bench.vision import LockstepVision
 from hil.lockstep import LockstepWorld
 from hil.sim.vehicle import VehicleConfig
 
@@ -263,6 +264,9 @@ def _fly(
 
     daemon = LockstepDaemon(bench, 1, core, tick_hz=scenario.tick_hz, on_tick=on_tick)
     daemon.link = BenchLink(daemon.link, bench, shaper, log)
+    camera = (
+        LockstepVision(bench, 1, scenario.vision) if spec.variant == "vision" and scenario.vision else None
+    )
     seen_text = 0
     next_flush_s = FLUSH_INTERVAL_S
     while bench.t_s < scenario.max_sim_s:
@@ -284,6 +288,9 @@ def _fly(
                 trace.kill_t_s = truth.t_s
             elif not FAULT_KINDS[fault.kind].link:
                 apply_sensor_fault(vehicle, fault, truth.t_s)
+        if camera is not None and daemon.alive:
+            for frame in camera.step(round(bench.t_s * NS)):
+                core.handle(frame)
         daemon.step()
         for x in core.statustext[seen_text:]:
             trace.statustext.append((x.t_ns / NS, x.text))

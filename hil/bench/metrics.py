@@ -1,10 +1,11 @@
 """From run results to `metrics.json`: per-run rows, the paper's aggregate metrics, thresholds, verdict.
 
-Keys (README "Bench metrics" documents each): `landing_deviation_mean_abs_m.{fused,raw}.{x,y}`,
-`landing_table.{fused,raw}[]`, `landing_error_budget_m.{fused,raw}.{steering,estimate_error,handover_drift}`,
-`descent_height_error_mean_abs_m.{fused,raw}.z`,
+Keys (README "Bench metrics" documents each): `landing_deviation_mean_abs_m.{fused,raw,vision}.{x,y}`,
+`landing_table.{fused,raw,vision}[]`,
+`landing_error_budget_m.{fused,raw,vision}.{steering,estimate_error,handover_drift}`,
+`descent_height_error_mean_abs_m.{fused,raw,vision}.z`,
 `localization_mean_abs_error_m.{fused,raw}.{x,y,z}`,
-`localization_points[]`, `ratio_raw_over_fused.*`, `navigation_*`, `kinematic.*`,
+`localization_points[]`, `ratio_raw_over_fused.*`, `ratio_raw_over_vision.*`, `navigation_*`, `kinematic.*`,
 `navigation_minus_kinematic.*`, `navigation_table[]` (hil.bench.navigation), `expectations.*`,
 `runs.*`, `per_run[]`, `thresholds[]`, `verdict`. x is north and y east (the paper's x towards point 2,
 y towards point 3).
@@ -130,7 +131,7 @@ def _landing_budget(results: Sequence[RunResult], variants: Sequence[str]) -> di
             if t_hand is None or td is None or not tr.samples:
                 continue
             s = min(tr.samples, key=lambda x: abs(x.t_s - t_hand))
-            est = s.fused_ne_m if v == "fused" else s.raw_ne_m
+            est = s.raw_ne_m if v == "raw" else s.fused_ne_m
             if not all(math.isfinite(c) for c in est):
                 continue
             tgt, tru = r.spec.target_ne_m, s.truth_ned_m
@@ -192,7 +193,7 @@ def _localization(results: Sequence[RunResult]) -> tuple[dict[str, Any], list[di
 def _descent_height(results: Sequence[RunResult], variants: Sequence[str]) -> dict[str, Any]:
     """Mean |height flown on - true height| during the core's descent, per variant.
 
-    The height flown on is the fused estimate for "fused" runs and the raw fix's height for "raw" runs:
+    The height flown on is the raw fix's height for "raw" runs and the fused estimate for the others:
     this is what fusing the ultrasonic near the ground buys (the paper's reason for fusing it).
     """
     out: dict[str, Any] = {}
@@ -207,7 +208,7 @@ def _descent_height(results: Sequence[RunResult], variants: Sequence[str]) -> di
             if t0 is None or t1 is None:
                 continue
             for s in tr.samples:
-                h = s.fused_h_m if v == "fused" else s.raw_h_m
+                h = s.raw_h_m if v == "raw" else s.fused_h_m
                 if t0 <= s.t_s < t1 and math.isfinite(h):
                     errs.append(abs(h + s.truth_ned_m[2]))
         if errs:
@@ -215,7 +216,8 @@ def _descent_height(results: Sequence[RunResult], variants: Sequence[str]) -> di
     return out
 
 
-def _ratios(metrics: Mapping[str, Any]) -> dict[str, Any]:
+def _ratios(metrics: Mapping[str, Any], over: str) -> dict[str, Any]:
+    """raw / `over` for every metric both variants have, per axis (> 1: `over` is the better)."""
     ratios: dict[str, Any] = {}
     for key in (
         "landing_deviation_mean_abs_m",
@@ -223,11 +225,11 @@ def _ratios(metrics: Mapping[str, Any]) -> dict[str, Any]:
         "descent_height_error_mean_abs_m",
     ):
         m = metrics.get(key, {})
-        if "fused" in m and "raw" in m:
+        if over in m and "raw" in m:
             ratios[key] = {
-                axis: (m["raw"][axis] / m["fused"][axis] if m["fused"][axis] > 0 else None)
+                axis: (m["raw"][axis] / m[over][axis] if m[over][axis] > 0 else None)
                 for axis in ("x", "y", "z")
-                if axis in m["fused"]
+                if axis in m[over]
             }
     return ratios
 
@@ -345,7 +347,9 @@ def compute_metrics(
     if loc:
         metrics["localization_mean_abs_error_m"] = loc
         metrics["localization_points"] = points
-    metrics["ratio_raw_over_fused"] = _ratios(metrics)
+    metrics["ratio_raw_over_fused"] = _ratios(metrics, "fused")
+    if "vision" in scenario.variants:
+        metrics["ratio_raw_over_vision"] = _ratios(metrics, "vision")
     if scenario.navigation is not None:
         from hil.bench.navigation import navigation_metrics
 

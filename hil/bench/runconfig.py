@@ -171,7 +171,12 @@ def mission_table(scenario: Scenario, spec: RunSpec) -> dict[str, Any]:
 
 
 def mission_params(scenario: Scenario, spec: RunSpec) -> FixedPointLandingParams:
-    return replace(scenario.mission, target_n_m=spec.target_ne_m[0], target_e_m=spec.target_ne_m[1])
+    params = replace(scenario.mission, target_n_m=spec.target_ne_m[0], target_e_m=spec.target_ne_m[1])
+    if spec.variant == "vision" and scenario.vision is not None:
+        params = replace(
+            params, precision_landing=True, camera_offset_body_m=scenario.vision.camera_offset_body_m
+        )
+    return params
 
 
 def core_config(scenario: Scenario, spec: RunSpec) -> CoreConfig:
@@ -179,7 +184,7 @@ def core_config(scenario: Scenario, spec: RunSpec) -> CoreConfig:
     return CoreConfig(
         origin=GeodeticOrigin(w.origin_lat_deg, w.origin_lon_deg, w.origin_alt_msl_m),
         ground_alt_msl_m=w.origin_alt_msl_m,
-        position_source=spec.variant,
+        position_source="raw" if spec.variant == "raw" else "fused",
         link_timeout_s=scenario.core.link_timeout_s,
         altitude=scenario.core.altitude,
         horizontal=scenario.core.horizontal,

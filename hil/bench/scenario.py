@@ -23,14 +23,17 @@ from edge.core.estimation import AltitudeFilterParams, HorizontalFilterParams
 from edge.core.estimation.common import EstimationError
 from edge.core.mission import FixedPointLandingParams
 from edge.core.safety import SafetyParams
+from edge.perception.detector import read_verified
+from edge.perception.types import ModelFileError
 from edge.policy.errors import PolicyHashError, PolicyLoadError
 from edge.policy.navigation_mission import NavigationMissionParams
+from hil.bench.vision import VisionSpec
 from hil.errors import ConfigError, WorldError
 from hil.sim.sensors import SENSOR_PROFILES
 from hil.sim.world import World, builtin_world, builtin_world_names, load_world
 
 KINDS: Final = ("landing", "localization", "fault", "navigation")
-VARIANTS: Final = ("fused", "raw")
+VARIANTS: Final = ("fused", "raw", "vision")
 MODES: Final = ("lockstep", "process")
 HEADINGS: Final = ("map", "goal")
 # NavigationMissionParams fields each run's map sets; a navigation scenario's [mission] may not.
@@ -151,6 +154,7 @@ class Scenario:
     expect: tuple[ExpectSpec, ...] = ()
     thresholds: tuple[ThresholdSpec, ...] = ()
     navigation: NavigationSpec | None = None
+    vision: VisionSpec | None = None
 
     @property
     def climb_alt_m(self) -> float:
@@ -180,7 +184,8 @@ SCENARIO_KEYS: Final[Mapping[str, str]] = {
     "sensor_profile": "ideal | paper",
     "runs": "integer >= 1 (--runs overrides)",
     "seed": "integer (--seed overrides); run i's seed is SeedSequence([seed, i])",
-    "variants": "array of fused | raw: each run is flown once per variant with the same seed",
+    "variants": "array of fused | raw | vision: each run is flown once per variant with the same seed "
+    "(vision: fused with precision landing on the pad a downward camera sees; needs [vision])",
     "max_sim_s": "sim seconds after which a run that has not ended is stopped",
     "tick_hz": "core tick rate",
     "speedup": "process mode: sim time per wall time of the virtual autopilot",
@@ -191,6 +196,8 @@ SCENARIO_KEYS: Final[Mapping[str, str]] = {
     "mission": "table: FixedPointLandingParams overrides; navigation: NavigationMissionParams (policy_path "
     "relative to the scenario file, policy_sha256, altitude_m, ...; not the goal or heading)",
     "navigation": "table (kind navigation): preset, first_map_seed, obstacle_height_m, heading",
+    "vision": "table: VisionSpec (model_path relative to the scenario file, model_sha256, rate_hz, "
+    "latency_s, hfov_deg, width_px, height_px, conf_threshold, iou_threshold)",
     "core": "table: link_timeout_s, [core.altitude], [core.horizontal], [core.safety] overrides",
     "faults": "array of tables: FaultSpec",
     "expect": "array of tables: check = NAME, its parameters, why",
@@ -330,7 +337,7 @@ def parse_scenario(data: Mapping[str, Any], path: Path, text: str) -> Scenario:
     variants_raw = data.get("variants", ["fused"])
     variants: tuple[str, ...] = ("fused",)
     if not isinstance(variants_raw, list) or not variants_raw:
-        r.fail("variants", f"expected a non-empty array of 'fused' / 'raw', got {variants_raw!r}")
+        r.fail("variants", f"expected a non-empty array of {' / '.join(VARIANTS)}, got {variants_raw!r}")
     else:
         for i, v in enumerate(variants_raw):
             if v not in VARIANTS:
@@ -357,6 +364,7 @@ def parse_scenario(data: Mapping[str, Any], path: Path, text: str) -> Scenario:
         mission = r.params("mission", r.table("", data, "mission"), FixedPointLandingParams)
         if "navigation" in data:
             r.fail("navigation", f"only a navigation scenario has a [navigation] table (kind is {kind!r})")
+    vision = _vision(r, path, data, kind, variants)
     core = _core(r, r.table("", data, "core"))
     faults = tuple(_fault(r, f"faults[{i}]", t) for i, t in enumerate(r.tables(data, "faults")))
     expect = tuple(_expect(r, f"expect[{i}]", t) for i, t in enumerate(r.tables(data, "expect")))
@@ -390,7 +398,33 @@ def parse_scenario(data: Mapping[str, Any], path: Path, text: str) -> Scenario:
         expect=expect,
         thresholds=thresholds,
         navigation=navigation,
+        vision=vision,
     )
+
+
+def _vision(
+    r: _Reader, path: Path, data: Mapping[str, Any], kind: str | None, variants: tuple[str, ...]
+) -> VisionSpec | None:
+    """The [vision] table, its model file checked against its sha256; required by the vision variant."""
+    if "vision" not in data:
+        if "vision" in variants:
+            r.fail("vision", "the 'vision' variant needs a [vision] table (model_path, model_sha256)")
+        return None
+    if kind == "navigation":
+        r.fail("vision", "a navigation scenario has no [vision] table (the vision variant lands on a pad)")
+        return None
+    spec: VisionSpec = r.params("vision", r.table("", data, "vision"), VisionSpec)
+    if not spec.model_path:
+        r.fail("vision.model_path", "missing: the ONNX detector, relative to the scenario file")
+        return None
+    model = Path(spec.model_path)
+    model = model if model.is_absolute() else (path.parent / model).resolve()
+    try:
+        read_verified(model, spec.model_sha256)
+    except ModelFileError as exc:
+        r.fail("vision.model_sha256" if model.is_file() else "vision.model_path", str(exc))
+        return None
+    return replace(spec, model_path=str(model))
 
 
 def _navigation(

@@ -29,6 +29,7 @@ class Source(enum.Enum):
     BARO = "baro"
     RANGE = "range"
     VELOCITY = "velocity"  # the autopilot's LOCAL_POSITION_NED velocity
+    VISION = "vision"  # a detection of the landing pad in a camera frame
 
 
 class Verdict(enum.Enum):
@@ -94,15 +95,18 @@ def is_finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
-def validate_params(params: Any, *, non_negative: frozenset[str] = frozenset()) -> None:
+def validate_params(
+    params: Any, *, non_negative: frozenset[str] = frozenset(), skip: frozenset[str] = frozenset()
+) -> None:
     """Check that every numeric field of a parameter dataclass is finite and > 0 (>= 0 when listed).
 
-    Booleans are skipped; the error names the class, the field and the value.
+    Booleans and the fields in `skip` (checked by the caller) are skipped; the error names the class, the
+    field and the value.
     """
     cls = type(params).__name__
     for f in fields(params):
         value = getattr(params, f.name)
-        if isinstance(value, bool):
+        if isinstance(value, bool) or f.name in skip:
             continue
         if not isinstance(value, int | float):
             raise EstimationError(f"{cls}.{f.name} must be a number, got {value!r}")

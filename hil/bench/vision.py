@@ -1,0 +1,113 @@
+"""The vision variant's downward camera in lockstep: rendered, detected and handed to the core late.
+
+A run of the `vision` variant flies the fused core with precision landing on
+(`FixedPointLandingParams.precision_landing`, `edge.core.estimation.landing_target`). Its vehicle carries
+a downward bench camera (`DOWNWARD_MOUNT`, 5 cm below the reference point, looking straight down) that is
+rendered from the vehicle's true pose every 1 / rate_hz of sim time; the scenario's detector (the
+committed ONNX model, checked against its sha256) runs on each frame through the same `OnnxDetector` and
+`observe` the live daemon's perception uses, and the result reaches the core `latency_s` after the capture,
+as a `VisionFrame` stamped with the capture time, the way the daemon's perception hands it over.
+
+The scenario's `[vision]` table (`VisionSpec`) names the model and the camera. Nothing here draws random
+numbers: the renderer and onnxruntime on one thread are deterministic, so a run re-flies identically.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Final
+
+from edge.core.types import VisionFrame
+from edge.perception.detector import OnnxDetector
+from edge.perception.geometry import CameraGeometry, RangeModel, observe
+from edge.perception.runtime import DEFAULT_CLASSES, DEFAULT_KNOWN_SIZES
+from hil.errors import ConfigError
+from hil.sim.camera import BenchCamera, CameraMount, Intrinsics, render_vehicle_view
+
+if TYPE_CHECKING:
+    from hil.lockstep import LockstepWorld
+
+NS: Final = 1_000_000_000
+#: The vision variant's camera: 5 cm below the vehicle's reference point, optical axis straight down.
+DOWNWARD_MOUNT: Final = CameraMount(offset_body_m=(0.0, 0.0, 0.05), euler_rad=(0.0, -math.pi / 2, 0.0))
+
+
+@dataclass(frozen=True, slots=True)
+class VisionSpec:
+    """A scenario's [vision] table: the detector and the downward camera of the `vision` variant."""
+
+    model_path: str = ""
+    """The ONNX detector, relative to the scenario file (the committed models/detector/yolov5n_bench.onnx)."""
+    model_sha256: str = ""
+    """Its sha256: a file that differs is refused when the scenario is loaded."""
+    rate_hz: float = 10.0
+    """Frames per second of sim time."""
+    latency_s: float = 0.05
+    """Capture to core: what the live daemon measured on this machine (26-70 ms, README)."""
+    hfov_deg: float = 80.0
+    width_px: int = 320
+    height_px: int = 240
+    conf_threshold: float = 0.25
+    iou_threshold: float = 0.45
+
+    def __post_init__(self) -> None:
+        if not 0 < self.rate_hz <= 60:
+            raise ConfigError(f"rate_hz {self.rate_hz}: expected 0 < rate <= 60")
+        if not 0 <= self.latency_s < 1:
+            raise ConfigError(f"latency_s {self.latency_s}: expected 0 <= latency < 1 s")
+        if not 10 <= self.hfov_deg <= 170:
+            raise ConfigError(f"hfov_deg {self.hfov_deg}: expected 10..170 degrees")
+        if min(self.width_px, self.height_px) < 32:
+            raise ConfigError(f"width_px x height_px {self.width_px}x{self.height_px}: expected >= 32")
+        for name in ("conf_threshold", "iou_threshold"):
+            if not 0 < getattr(self, name) < 1:
+                raise ConfigError(f"{name} {getattr(self, name)}: expected 0..1")
+
+    @property
+    def camera_offset_body_m(self) -> tuple[float, float, float]:
+        return DOWNWARD_MOUNT.offset_body_m
+
+
+class LockstepVision:
+    """One vehicle's downward camera and detector on the lockstep clock."""
+
+    def __init__(self, bench: LockstepWorld, sysid: int, spec: VisionSpec) -> None:
+        self.bench = bench
+        self.sysid = sysid
+        self.spec = spec
+        hfov = math.radians(spec.hfov_deg)
+        self.camera = BenchCamera(Intrinsics.from_hfov(spec.width_px, spec.height_px, hfov), DOWNWARD_MOUNT)
+        self.geometry = CameraGeometry.from_hfov(
+            spec.width_px, spec.height_px, hfov, DOWNWARD_MOUNT.euler_rad
+        )
+        self.ranges = RangeModel(DEFAULT_KNOWN_SIZES)
+        self.detector = OnnxDetector(
+            Path(spec.model_path),
+            spec.model_sha256,
+            DEFAULT_CLASSES,
+            conf_threshold=spec.conf_threshold,
+            iou_threshold=spec.iou_threshold,
+            threads=1,
+        )
+        self.period_ns = round(NS / spec.rate_hz)
+        self.latency_ns = round(spec.latency_s * NS)
+        self._next_ns = 0
+        self._pending: deque[VisionFrame] = deque()
+        self.frames = 0
+
+    def step(self, t_ns: int) -> list[VisionFrame]:
+        """Capture a frame when one is due; the frames whose latency has passed, oldest first."""
+        if t_ns >= self._next_ns:
+            self._next_ns += self.period_ns
+            image = render_vehicle_view(self.bench, self.sysid, self.camera).image_bgr
+            dets = tuple(self.detector.detect(image, t_ns))
+            obs = tuple(observe(d, self.geometry, self.ranges) for d in dets)
+            self._pending.append(VisionFrame(t_ns + self.latency_ns, t_ns, True, "ok", "", dets, obs))
+            self.frames += 1
+        out: list[VisionFrame] = []
+        while self._pending and self._pending[0].t_ns <= t_ns:
+            out.append(self._pending.popleft())
+        return out
