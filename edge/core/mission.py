@@ -170,8 +170,10 @@ class FixedPointLandingParams:
     Precision landing (`precision_landing = true`, needs [perception] with a downward camera): once the
     landing pad has been seen `LandingTargetParams.min_measurements` times between `pad_min_height_m` and
     20 m, within `pad_max_offset_m` of the configured point, the mission settles and descends onto the pad
-    as the camera sees it instead of onto the configured point (`edge.core.estimation.landing_target`).
-    A pad never seen leaves the configured point, as PX4's opportunistic precision landing does.
+    as the camera sees it instead of onto the configured point (`edge.core.estimation.landing_target`;
+    `pad_angle_sigma_rad` is the error of one box centre's ray, `pad_drift_sigma_mps` how fast the flight
+    estimate drifts against the ground; the defaults fit the bench's 120 degree downward camera). A pad
+    never seen leaves the configured point, as PX4's opportunistic precision landing does.
     """
 
     target_n_m: float = 8.0
@@ -188,8 +190,10 @@ class FixedPointLandingParams:
     height_gain_per_s: float = 1.0
     command_attempts: int = 3
     precision_landing: bool = False
-    pad_min_height_m: float = 1.8
+    pad_min_height_m: float = 0.9
     pad_max_offset_m: float = 2.0
+    pad_angle_sigma_rad: float = 0.03
+    pad_drift_sigma_mps: float = 0.005
     camera_offset_body_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
@@ -214,6 +218,8 @@ class FixedPointLanding(PhasedMission):
                 LandingTargetParams(
                     min_height_m=p.pad_min_height_m,
                     max_offset_m=p.pad_max_offset_m,
+                    angle_sigma_rad=p.pad_angle_sigma_rad,
+                    drift_sigma_mps=p.pad_drift_sigma_mps,
                     camera_offset_body_m=p.camera_offset_body_m,
                 ),
                 (p.target_n_m, p.target_e_m),

@@ -14,30 +14,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
 
+from edge.core.estimation.common import rotation_ned_from_body
 from edge.perception.types import Detection, PerceptionConfigError, TargetObservation
 
 # Camera FRD axes from OpenCV's optical axes (x right, y down, z forward).
 _FRD_FROM_CV = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-
-
-def _rot_zyx(roll: float, pitch: float, yaw: float) -> NDArray[np.float64]:
-    cr, sr, cp, sp, cy, sy = (
-        math.cos(roll),
-        math.sin(roll),
-        math.cos(pitch),
-        math.sin(pitch),
-        math.cos(yaw),
-        math.sin(yaw),
-    )
-    return np.array(
-        [
-            [cp * cy, sr * sp * cy - cr * sy, cr * sp * cy + sr * sy],
-            [cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy],
-            [-sp, sr * cp, cr * cp],
-        ]
-    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,7 +74,7 @@ def observe(det: Detection, cam: CameraGeometry, ranges: RangeModel) -> TargetOb
     x1, y1, x2, y2 = det.box_xyxy_px
     u, v = (x1 + x2) / 2, (y1 + y2) / 2
     ray_cv = np.array([(u - cam.cx_px) / cam.fx_px, (v - cam.cy_px) / cam.fy_px, 1.0])
-    ray_body = _rot_zyx(*cam.mount_euler_rad) @ (_FRD_FROM_CV @ ray_cv)
+    ray_body = rotation_ned_from_body(cam.mount_euler_rad) @ (_FRD_FROM_CV @ ray_cv)
     fwd, right, down = (float(c) for c in ray_body)
     bearing = math.atan2(right, fwd)
     elevation = math.atan2(-down, math.hypot(fwd, right))

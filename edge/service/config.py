@@ -229,10 +229,6 @@ def _positive(v: float) -> str | None:
     return None if v > 0 else "a value > 0"
 
 
-def _finite_numbers(v: tuple[float, ...]) -> str | None:
-    return None if all(math.isfinite(x) for x in v) else "finite numbers"
-
-
 def _non_negative(v: float) -> str | None:
     return None if v >= 0 else "a value >= 0"
 
@@ -280,7 +276,8 @@ _RULES: Final[Mapping[tuple[type[Any], str], Callable[[Any], str | None]]] = {
     (FixedPointLandingParams, "command_attempts"): _between(1, 100),
     (FixedPointLandingParams, "pad_min_height_m"): _positive,
     (FixedPointLandingParams, "pad_max_offset_m"): _positive,
-    (FixedPointLandingParams, "camera_offset_body_m"): _finite_numbers,
+    (FixedPointLandingParams, "pad_angle_sigma_rad"): _positive,
+    (FixedPointLandingParams, "pad_drift_sigma_mps"): _positive,
     (SafetyParams, "max_speed_mps"): _positive,
     (SafetyParams, "max_climb_mps"): _positive,
     (SafetyParams, "max_descent_mps"): _positive,

@@ -34,6 +34,7 @@ from hil.bench.runconfig import RunSpec, core_config, dump_toml, mission_table, 
 from hil.bench.scenario import Scenario
 from hil.bench.trace import LocalizationSample, RunTrace
 from hil.bench.vehicle_proc import ports
+from hil.bench.vision import perception_table
 from hil.errors import HilError
 
 NS: Final = 1_000_000_000
@@ -80,6 +81,8 @@ def edge_config_text(scenario: Scenario, spec: RunSpec, log_dir: Path) -> str:
     cfg = core_config(scenario, spec)
     p = ports(spec.port_offset)
     mission = mission_table(scenario, spec)
+    vision = scenario.vision if spec.variant == "vision" else None
+    perception = {} if vision is None else {"perception": perception_table(vision, camera_url(spec))}
     return dump_toml(
         {
             "link": {
@@ -101,8 +104,14 @@ def edge_config_text(scenario: Scenario, spec: RunSpec, log_dir: Path) -> str:
             "estimation.horizontal": asdict(cfg.horizontal),
             "log": {"directory": str(log_dir), "flush_interval_s": 1.0},
             "service": {"tick_hz": scenario.tick_hz},
+            **perception,
         }
     )
+
+
+def camera_url(spec: RunSpec) -> str:
+    """Where the vehicle process serves the vision variant's camera."""
+    return f"http://127.0.0.1:{ports(spec.port_offset)['camera']}/stream.mjpg"
 
 
 class _Watcher(threading.Thread):

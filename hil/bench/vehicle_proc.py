@@ -42,6 +42,7 @@ def ports(offset: int) -> dict[str, int]:
         "gcs_bind": 18570 + offset,
         "gcs_remote": 14550 + offset,
         "relay": 14560 + offset,  # the fault relay, when the scenario has link faults
+        "camera": 18600 + offset,  # the vision variant's MJPEG stream (TCP)
     }
 
 
@@ -157,6 +158,15 @@ def serve(spec: RunSpec, out: Path) -> int:
         over = tracer.step(t, truth.pos_ned_m, truth.vel_ned_mps, truth.on_ground, ap.armed, ap.mode.name)
         state["over"] = over or vehicle.crash is not None
 
+    cameras = None
+    if spec.variant == "vision" and scenario.vision is not None:
+        from hil.bench.mjpeg import VehicleCameraStreams
+        from hil.bench.vision import bench_camera
+
+        # Rendered on its own thread at rate_hz of sim time: the edge reads it as an IP camera.
+        cameras = VehicleCameraStreams(
+            bench, bench_camera(scenario.vision), scenario.vision.rate_hz, base_port=p["camera"]
+        ).start(scenario.speedup)
     _say("READY")
     try:
         server.run(duration_s=scenario.max_sim_s, should_stop=lambda: bool(state["over"]), on_step=on_step)
@@ -164,6 +174,9 @@ def serve(spec: RunSpec, out: Path) -> int:
         server.close()
         if relay is not None:
             relay.close()
+        if cameras is not None:
+            cameras.close()
+            trace.notes.append(f"camera: {cameras.frames} frames, {cameras.render_errors} render errors")
     trace.faults = [(e.t_s, e.kind, e.what, e.pos_ned_m) for e in schedule.events]
     if vehicle.crash is not None:
         trace.crash = f"{vehicle.crash.reason} at t={vehicle.crash.t_s:.2f} s"

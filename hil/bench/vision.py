@@ -18,7 +18,7 @@ import math
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Final
+from typing import TYPE_CHECKING, Any, Final
 
 from edge.core.types import VisionFrame
 from edge.perception.detector import OnnxDetector
@@ -47,7 +47,8 @@ class VisionSpec:
     """Frames per second of sim time."""
     latency_s: float = 0.05
     """Capture to core: what the live daemon measured on this machine (26-70 ms, README)."""
-    hfov_deg: float = 80.0
+    hfov_deg: float = 120.0
+    """Wide, so the 1.2 m pad stays whole in the frame down to 0.8 m (80 degrees loses it at 1.2 m)."""
     width_px: int = 320
     height_px: int = 240
     conf_threshold: float = 0.25
@@ -69,6 +70,27 @@ class VisionSpec:
     @property
     def camera_offset_body_m(self) -> tuple[float, float, float]:
         return DOWNWARD_MOUNT.offset_body_m
+
+
+def bench_camera(spec: VisionSpec) -> BenchCamera:
+    """The vision variant's downward camera as the bench renders it."""
+    intrinsics = Intrinsics.from_hfov(spec.width_px, spec.height_px, math.radians(spec.hfov_deg))
+    return BenchCamera(intrinsics, DOWNWARD_MOUNT)
+
+
+def perception_table(spec: VisionSpec, source: str) -> dict[str, Any]:
+    """The `edge run` config's [perception] for this camera (process mode: `source` is its MJPEG URL)."""
+    return {
+        "model_path": spec.model_path,
+        "model_sha256": spec.model_sha256,
+        "source": source,
+        "conf_threshold": spec.conf_threshold,
+        "iou_threshold": spec.iou_threshold,
+        "frame_size": [spec.width_px, spec.height_px],
+        "hfov_rad": math.radians(spec.hfov_deg),
+        "mount_euler_rad": list(DOWNWARD_MOUNT.euler_rad),
+        "threads": 1,
+    }
 
 
 class LockstepVision:

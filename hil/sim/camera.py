@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from edge.core.estimation.common import rotation_ned_from_body  # re-exported: the bench uses the same
 from hil.errors import ConfigError
 from hil.sim.state import Vec3
 from hil.sim.world import Cylinder, Obstacle, Target, World
@@ -48,19 +49,6 @@ _CV_FROM_FRD: Final = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0
 _SHIFT: Final = 4  # fillPoly sub-pixel bits: edges land within 1/16 px of the projected geometry
 _SCALE: Final = float(1 << _SHIFT)
 _MAX_PX: Final = 4.0e6  # keeps near-plane-clipped vertices inside int32 after the sub-pixel shift
-
-
-def rotation_ned_from_body(euler_rad: Vec3) -> FloatArray:
-    """R such that v_ned = R @ v_body, for ZYX Euler angles (roll, pitch, yaw)."""
-    r, p, y = euler_rad
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    return np.array(
-        [
-            [cp * cy, sr * sp * cy - cr * sy, cr * sp * cy + sr * sy],
-            [cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy],
-            [-sp, sr * cp, cr * cp],
-        ]
-    )
 
 
 @dataclass(frozen=True, slots=True)

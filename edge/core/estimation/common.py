@@ -12,6 +12,9 @@ from collections.abc import Mapping
 from dataclasses import fields
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 NS_PER_S = 1_000_000_000
 
 
@@ -117,3 +120,16 @@ def validate_params(
                 raise EstimationError(f"{cls}.{f.name} must be >= 0, got {value!r}")
         elif value <= 0:
             raise EstimationError(f"{cls}.{f.name} must be > 0, got {value!r}")
+
+
+def rotation_ned_from_body(euler_rad: tuple[float, float, float]) -> NDArray[np.float64]:
+    """R with v_ned = R @ v_body for ZYX Euler angles (roll, pitch, yaw), as MAVLink's ATTITUDE gives them."""
+    r, p, y = euler_rad
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return np.array(
+        [
+            [cp * cy, sr * sp * cy - cr * sy, cr * sp * cy + sr * sy],
+            [cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy],
+            [-sp, sr * cp, cr * cp],
+        ]
+    )

@@ -36,6 +36,7 @@ from edge.core.estimation.common import (
     Verdict,
     VerdictCounts,
     is_finite,
+    rotation_ned_from_body,
     validate_params,
 )
 from edge.core.types import AttitudeReading, TargetObservation, Vec3, VisionFrame
@@ -49,16 +50,18 @@ class LandingTargetParams:
     """The detector class of the pad."""
     min_confidence: float = 0.5
     """Weaker detections are not used (the bench detector scores the pad 0.6-0.9 from 1.5-3 m)."""
-    min_height_m: float = 1.8
-    """Below this the bench pad (1.2 m) fills most of an 80 degree frame and its box centre is biased by
-    up to 10 px (measured at 1.5 m); the estimate is held from here down to the touchdown."""
+    min_height_m: float = 0.9
+    """Below this the pad fills so much of the frame that its box is cut or biased: the estimate is held
+    from here down to the touchdown. For the bench's 1.2 m pad under a 120 degree, 320 px camera the box
+    centre is off by a median 3 px down to 0.8 m and the pad is lost at 0.6 m (80 degrees: lost at 1.2 m)."""
     max_height_m: float = 20.0
     """Above this the pad is a few pixels wide: its centre says little."""
     min_ray_down: float = 0.5
     """A ray whose down component is smaller (more than 60 degrees off the vertical) is not cut with the
     ground: its range error grows with the tangent of the angle."""
-    angle_sigma_rad: float = 0.008
-    """Error of the ray through a box centre (1.5 px at the bench camera's 190 px focal length)."""
+    angle_sigma_rad: float = 0.03
+    """Error of the ray through a box centre: the bench detector's pad box centre is off by a median 3 px
+    (92 px focal length of a 120 degree, 320 px wide camera; 0.016 for 80 degrees)."""
     floor_sigma_m: float = 0.01
     """Smallest error of one measurement, whatever the height."""
     drift_sigma_mps: float = 0.005
@@ -116,19 +119,6 @@ class _Pose:
 
 
 _Stamped = TypeVar("_Stamped", _Pose, AttitudeReading)
-
-
-def _rotate_ned_from_body(euler: Vec3, v: Vec3) -> tuple[float, float, float]:
-    """R(roll, pitch, yaw) (ZYX, body to NED) applied to v."""
-    cr, sr = math.cos(euler[0]), math.sin(euler[0])
-    cp, sp = math.cos(euler[1]), math.sin(euler[1])
-    cy, sy = math.cos(euler[2]), math.sin(euler[2])
-    x, y, z = v
-    return (
-        cp * cy * x + (sr * sp * cy - cr * sy) * y + (cr * sp * cy + sr * sy) * z,
-        cp * sy * x + (sr * sp * sy + cr * cy) * y + (cr * sp * sy - sr * cy) * z,
-        -sp * x + sr * cp * y + cr * cp * z,
-    )
 
 
 class LandingTargetFilter:
@@ -212,11 +202,14 @@ class LandingTargetFilter:
         if att is None:
             return add(Source.VISION, Verdict.NO_ATTITUDE)
         ce = math.cos(obs.elevation_rad)
-        ray = _rotate_ned_from_body(
-            att.euler_rad,
-            (ce * math.cos(obs.bearing_rad), ce * math.sin(obs.bearing_rad), -math.sin(obs.elevation_rad)),
+        r_nb = rotation_ned_from_body(att.euler_rad)
+        ray_body = (
+            ce * math.cos(obs.bearing_rad),
+            ce * math.sin(obs.bearing_rad),
+            -math.sin(obs.elevation_rad),
         )
-        off = _rotate_ned_from_body(att.euler_rad, p.camera_offset_body_m)
+        ray = [float(c) for c in r_nb @ ray_body]
+        off = [float(c) for c in r_nb @ p.camera_offset_body_m]
         h_cam = pose.height_m - off[2]
         if not p.min_height_m <= h_cam <= p.max_height_m:
             return add(Source.VISION, Verdict.OUT_OF_RANGE)

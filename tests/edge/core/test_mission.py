@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import pytest
+
 from edge.core.commands import CommandOutcome
 from edge.core.mission import FixedPointLanding, FixedPointLandingParams, MissionView
 from edge.core.types import Command, CommandKind
@@ -89,3 +91,57 @@ def test_without_an_estimate_the_mission_streams_nothing():
     m = FixedPointLanding(phase="transit")
     out = m.step(flying(m, 0, pos_ne_m=None, height_m=None))
     assert out.setpoint is None
+
+
+def _pad_frame(t_s: float, pos_ne: tuple[float, float], height: float, pad_ne: tuple[float, float]) -> object:
+    """A vision frame seeing the pad at pad_ne from a level vehicle at pos_ne, height."""
+    import math
+
+    from edge.core.types import TargetObservation, VisionFrame
+
+    dn, de = pad_ne[0] - pos_ne[0], pad_ne[1] - pos_ne[1]
+    t = int(t_s * S)
+    obs = TargetObservation(
+        t, "landing_pad", 0.8, math.atan2(de, dn), math.atan2(-height, math.hypot(dn, de)), None, None
+    )
+    return VisionFrame(t, t, True, "ok", "", (), (obs,))
+
+
+def test_precision_landing_settles_and_descends_onto_the_pad_the_camera_sees():
+    from edge.core.types import AttitudeReading
+
+    pad = (8.3, 7.9)
+    m = FixedPointLanding(FixedPointLandingParams(precision_landing=True), phase="transit")
+
+    def level(t_s: float) -> AttitudeReading:
+        return AttitudeReading(int(t_s * S), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+
+    out = None
+    for i in range(8):  # hovering over the configured point, the camera sees the pad 0.3 m north
+        t = 0.1 * i
+        out = m.step(
+            flying(
+                m,
+                t,
+                pos_ne_m=(8.0, 8.0),
+                height_m=3.0,
+                attitude=level(t),
+                vision=_pad_frame(t, (8.0, 8.0), 3.0, pad),
+            )
+        )
+    assert m.pad is not None and m.pad.ready
+    assert m.pad.estimate.pos_ne_m == pytest.approx(pad, abs=1e-6)  # type: ignore[union-attr]
+    vn, ve, _ = out.setpoint.vel_ned_mps  # type: ignore[union-attr,misc]
+    assert vn > 0 and ve < 0 and vn == pytest.approx(-3 * ve, rel=1e-6)  # towards the pad, not the point
+    # Below pad_min_height_m the estimate is held: the descent still goes to the pad.
+    m.phase = "descend"
+    out = m.step(flying(m, 2.0, pos_ne_m=(8.3, 7.9), height_m=0.5, attitude=level(2.0)))
+    assert out.setpoint.vel_ned_mps[:2] == pytest.approx((0.0, 0.0), abs=1e-9)  # type: ignore[union-attr]
+
+
+def test_precision_landing_without_a_pad_in_sight_lands_on_the_configured_point():
+    m = FixedPointLanding(FixedPointLandingParams(precision_landing=True), phase="transit")
+    out = m.step(flying(m, 0, pos_ne_m=(7.0, 8.0), height_m=3.0))
+    vn, ve, _ = out.setpoint.vel_ned_mps  # type: ignore[union-attr,misc]
+    assert vn > 0 and ve == pytest.approx(0.0, abs=1e-12)
+    assert m.pad is not None and m.pad.estimate is None

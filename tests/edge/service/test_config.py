@@ -46,6 +46,8 @@ def error_of(tmp_path: Path, text: str) -> str:
 def toml_value(v: object) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
+    if isinstance(v, tuple):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
     return repr(v)
 
 
@@ -173,6 +175,26 @@ def test_an_unknown_estimation_override_gets_a_did_you_mean(tmp_path: Path) -> N
             'kind = "fixed_point_landing"',
             'kind = "fixed_point_landing"\ntarget_n_m = 80.0',
             "mission.target_n_m: the target (80.0, 8.0) is outside the [safety] fence",
+        ),
+        (
+            'kind = "fixed_point_landing"',
+            'kind = "fixed_point_landing"\nprecision_landing = "yes"',
+            "mission.precision_landing: expected a boolean, got a string 'yes'",
+        ),
+        (
+            'kind = "fixed_point_landing"',
+            'kind = "fixed_point_landing"\npad_min_height_m = -0.5',
+            "mission.pad_min_height_m: expected a value > 0, got -0.5",
+        ),
+        (
+            'kind = "fixed_point_landing"',
+            'kind = "fixed_point_landing"\ncamera_offset_body_m = [0.0, nan, 0.0]',
+            "mission.camera_offset_body_m[1]: expected a finite number, got nan",
+        ),
+        (
+            'kind = "fixed_point_landing"',
+            'kind = "fixed_point_landing"\ncamera_offset_body_m = [0.0, 0.0]',
+            "mission.camera_offset_body_m",
         ),
         (
             'kind = "fixed_point_landing"',

@@ -43,7 +43,8 @@ def test_every_shipped_scenario_loads_and_plans() -> None:
 
 def test_the_paper_scenarios_have_the_papers_shape() -> None:
     landing = load_scenario("landing")
-    assert (landing.runs, landing.variants) == (18, ("fused", "raw"))
+    assert (landing.runs, landing.variants) == (18, ("fused", "raw", "vision"))
+    assert landing.vision is not None and Path(landing.vision.model_path).is_file()
     assert (landing.mission.target_n_m, landing.mission.target_e_m, landing.mission.climb_alt_m) == (8, 8, 3)
     assert landing.sensor_profile == "paper"
     loc = load_scenario("localization")

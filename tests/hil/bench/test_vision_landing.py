@@ -1,0 +1,86 @@
+"""The vision landing variant: a downward camera, the committed detector, precision landing on the pad.
+
+Flies through `hil bench run` in lockstep, then checks what a user relies on: the detections are in the
+flight log, the flight replays bit-exact through the current core, it lands on the pad, and a scenario
+that asks for the variant without a usable detector is refused with the file and key named.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from hil.bench.cli import main
+from hil.bench.scenario import ScenarioError, load_scenario
+from hil.replay.flight import read_bag, replay_flight
+
+from .conftest import TINY
+
+ROOT = Path(__file__).resolve().parents[3]
+MODEL = ROOT / "models" / "detector" / "yolov5n_bench.onnx"
+SHA = (ROOT / "models" / "detector" / "yolov5n_bench.onnx.sha256").read_text().split()[0]
+
+
+def vision_table(model: Path = MODEL, sha: str = SHA, extra: str = "") -> str:
+    return f'\n[vision]\nmodel_path = "{model}"\nmodel_sha256 = "{sha}"\n{extra}'
+
+
+def scenario(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "vision_landing.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.slow
+def test_a_vision_landing_sees_the_pad_lands_on_it_and_replays_bit_exact(tmp_path: Path) -> None:
+    text = TINY.replace('variants = ["fused"]', 'variants = ["vision"]').replace(
+        "landing_deviation_mean_abs_m.fused.x", "landing_deviation_mean_abs_m.vision.x"
+    )
+    out = tmp_path / "out"
+    assert main(["bench", "run", str(scenario(tmp_path, text + vision_table())), "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    dev = m["landing_deviation_mean_abs_m"]["vision"]
+    assert dev["n"] == 1 and max(dev["x"], dev["y"]) < 0.08
+    run = out / "runs" / "001-vision"
+    frames = read_bag(run / "flight").vision
+    pads = [o for f in frames for o in f.observations if o.class_name == "landing_pad"]
+    assert len(frames) > 100 and len(pads) > 20
+    assert all(f.frame_t_ns < f.t_ns for f in frames)  # handed over after the capture (latency_s)
+    result = replay_flight(run, None)
+    bit_exact = next(c for c in result.checks if c.name == "bit_exact")
+    assert bit_exact.passed, bit_exact.detail
+
+
+def test_the_vision_variant_without_a_vision_table_is_refused(tmp_path: Path) -> None:
+    text = TINY.replace('variants = ["fused"]', 'variants = ["fused", "vision"]')
+    p = scenario(tmp_path, text)
+    with pytest.raises(ScenarioError, match=r"vision: the 'vision' variant needs a \[vision\] table") as exc:
+        load_scenario(p)
+    assert str(p) in str(exc.value)
+    assert main(["bench", "run", str(p), "--out", str(tmp_path / "o")]) == 2
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        (
+            vision_table(sha="0" * 64),
+            r"vision\.model_sha256: model file .*: sha256 [0-9a-f]{64} does not match",
+        ),
+        (
+            vision_table(model=Path("/nonexistent/det.onnx")),
+            r"vision\.model_path: model file .*: no such file",
+        ),
+        (vision_table(extra="rate_hz = 0.0\n"), r"vision: rate_hz 0.0: expected 0 < rate <= 60"),
+        (vision_table(extra="hfov = 90.0\n"), r"vision\.hfov: unknown key \(did you mean 'hfov_deg'\?\)"),
+        (vision_table(extra='latency_s = "fast"\n'), r"vision\.latency_s: expected"),
+    ],
+    ids=["hash_mismatch", "missing_model", "zero_rate", "unknown_key", "wrong_type"],
+)
+def test_a_bad_vision_table_is_named_with_its_key(tmp_path: Path, table: str, message: str) -> None:
+    text = TINY.replace('variants = ["fused"]', 'variants = ["vision"]')
+    with pytest.raises(ScenarioError, match=message):
+        load_scenario(scenario(tmp_path, text + table))
