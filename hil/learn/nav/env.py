@@ -189,7 +189,8 @@ class NavBatch:
         approach = approach + np.where(success, r.success_reward, 0.0)
         safe = r.safe_distance_frac * p.reach_m
         near = np.clip(1.0 - self.ranges.min(axis=1) / safe, 0.0, 1.0)
-        evade = -r.proximity_weight * near**2 - np.where(collision, r.collision_penalty, 0.0)
+        fade = np.clip(d1 / r.goal_fade_m, 0.0, 1.0) if r.goal_fade_m > 0 else 1.0
+        evade = -r.proximity_weight * near**2 * fade - np.where(collision, r.collision_penalty, 0.0)
         terminated = collision | success
         truncated = ~terminated & (self.steps >= p.max_steps)
         obs = self.observe()

@@ -25,7 +25,8 @@ class RewardParams:
     Approach (goal progress): (progress_weight * (d_t - d_{t+1}) - path_weight * |p_{t+1} - p_t|)
       / (max_speed_mps * step_s) + success_reward on success - step_cost every step.
     Evade (obstacle avoidance): -proximity_weight * (1 - min ray / safe_distance)^2 when the nearest ray
-      is within safe_distance, - collision_penalty on a collision.
+      is within safe_distance, times min(1, goal distance / goal_fade_m) when goal_fade_m > 0 (a goal
+      beside an obstacle is not penalised for being reached), - collision_penalty on a collision.
     Total (the Integrated network and every single-network baseline): approach + evade.
 
     The defaults are reward v1 (no path term). Measured on `paper`, seed 1, the same everything else:
@@ -50,6 +51,10 @@ class RewardParams:
     """safe_distance = this fraction of the ranger reach."""
     collision_penalty: float = 10.0
     """Paid on a collision (obstacle or wall)."""
+    goal_fade_m: float = 0.0
+    """Within this distance of the goal the proximity penalty fades linearly to 0 (0: never). Without it
+    the policy orbits goals that lie within safe_distance of an obstacle: the penalty pushes it out as
+    the progress reward pulls it in (the v1 policy's worst held-out maps)."""
 
 
 @dataclass(frozen=True, slots=True)

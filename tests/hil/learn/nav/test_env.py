@@ -186,3 +186,25 @@ def test_fixed_maps_are_each_played_once():
         res = env.step(np.array([[0.0, 1.0], [0.0, 1.0]], np.float32))
         finished += int((res.terminated | res.truncated).sum())
     assert env.all_done and finished == 2 and env.episodes_done == 2
+
+
+def test_the_proximity_penalty_fades_near_the_goal_only_when_asked():
+    from dataclasses import replace
+
+    # Flying past the cylinder inside its 30 m penalty zone, to 20 m short of a goal beside it.
+    episode = straight_episode(
+        start_ne_m=np.array([220.0, 0.0]), goal_ne_m=np.array([220.0, 40.0]), heading_rad=math.pi / 2
+    )
+    rewards = {}
+    for fade in (0.0, 40.0):
+        preset = replace(PAPER, reward=replace(PAPER.reward, goal_fade_m=fade))
+        b = NavBatch(preset, 1)
+        b.load(0, episode)
+        b.speed[0] = 20.0
+        res = b.advance(np.array([[0.0, 0.0]]))  # 20 m east: 20 m from the goal, 23 m from the surface
+        assert not res.terminated[0]
+        rewards[fade] = float(res.reward_evade[0])
+        near = 1.0 - b.ranges[0].min() / (PAPER.reward.safe_distance_frac * PAPER.reach_m)
+    assert 0.0 < near < 1.0
+    assert rewards[0.0] == pytest.approx(-PAPER.reward.proximity_weight * near**2, rel=1e-6)
+    assert rewards[40.0] == pytest.approx(0.5 * rewards[0.0], rel=1e-6)  # 20 m of a 40 m fade
