@@ -27,7 +27,14 @@ from edge.service.recorder import FlightRecorder
 from edge.service.tlog import TlogWriter, mavlink_packet_length
 from hil.bench.faults import FAULT_KINDS, FaultSchedule, LinkShaper, apply_sensor_fault
 from hil.bench.lockstep_daemon import LockstepDaemon
-from hil.bench.runconfig import RunSpec, build_mission, core_config, run_config_text, run_world
+from hil.bench.runconfig import (
+    RunSpec,
+    build_mission,
+    core_config,
+    run_config_text,
+    run_vision,
+    run_world,
+)
 from hil.bench.scenario import Scenario
 from hil.bench.trace import Estimates, LocalizationSample, RunTrace, VehicleTracer
 from hil.bench.vision import LockstepVision
@@ -264,9 +271,8 @@ def _fly(
 
     daemon = LockstepDaemon(bench, 1, core, tick_hz=scenario.tick_hz, on_tick=on_tick)
     daemon.link = BenchLink(daemon.link, bench, shaper, log)
-    camera = (
-        LockstepVision(bench, 1, scenario.vision) if spec.variant == "vision" and scenario.vision else None
-    )
+    vision = run_vision(scenario, spec)
+    camera = LockstepVision(bench, 1, vision) if vision is not None else None
     seen_text = 0
     next_flush_s = FLUSH_INTERVAL_S
     while bench.t_s < scenario.max_sim_s:

@@ -30,7 +30,7 @@ from edge.core.types import AltitudeEstimate, GpsFix, HorizontalEstimate, Setpoi
 from edge.service.bagcodec import MissionStateChange
 from edge.service.flightlog import FlightLogError, open_flight_log
 from hil.bench.lockstep_run import read_back
-from hil.bench.runconfig import RunSpec, core_config, dump_toml, mission_table, run_config_text
+from hil.bench.runconfig import RunSpec, core_config, dump_toml, mission_table, run_config_text, run_vision
 from hil.bench.scenario import Scenario
 from hil.bench.trace import LocalizationSample, RunTrace
 from hil.bench.vehicle_proc import ports
@@ -81,7 +81,7 @@ def edge_config_text(scenario: Scenario, spec: RunSpec, log_dir: Path) -> str:
     cfg = core_config(scenario, spec)
     p = ports(spec.port_offset)
     mission = mission_table(scenario, spec)
-    vision = scenario.vision if spec.variant == "vision" else None
+    vision = run_vision(scenario, spec)
     perception = {} if vision is None else {"perception": perception_table(vision, camera_url(spec))}
     return dump_toml(
         {

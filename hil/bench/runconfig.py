@@ -25,6 +25,7 @@ from edge.core.pipeline import CoreConfig
 from edge.core.safety import SafetyParams
 from edge.policy.navigation_mission import NavigationMission, NavigationMissionParams
 from hil.bench.scenario import Scenario, ScenarioError
+from hil.bench.vision import VisionSpec
 from hil.sim.world import World
 
 RUN_CONFIG_SCHEMA: Final = "hil.bench.run/1"
@@ -170,12 +171,16 @@ def mission_table(scenario: Scenario, spec: RunSpec) -> dict[str, Any]:
     return {"kind": "fixed_point_landing", **asdict(mission_params(scenario, spec))}
 
 
+def run_vision(scenario: Scenario, spec: RunSpec) -> VisionSpec | None:
+    """The downward camera and detector this run flies with: the vision variant's, else None."""
+    return scenario.vision if spec.variant == "vision" else None
+
+
 def mission_params(scenario: Scenario, spec: RunSpec) -> FixedPointLandingParams:
     params = replace(scenario.mission, target_n_m=spec.target_ne_m[0], target_e_m=spec.target_ne_m[1])
-    if spec.variant == "vision" and scenario.vision is not None:
-        params = replace(
-            params, precision_landing=True, camera_offset_body_m=scenario.vision.camera_offset_body_m
-        )
+    vision = run_vision(scenario, spec)
+    if vision is not None:
+        params = replace(params, precision_landing=True, camera_offset_body_m=vision.camera_offset_body_m)
     return params
 
 

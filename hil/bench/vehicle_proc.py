@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from hil.bench.faults import FAULT_KINDS, FaultSchedule, LinkShaper, apply_sensor_fault
-from hil.bench.runconfig import RunSpec, run_world
+from hil.bench.runconfig import RunSpec, run_vision, run_world
 from hil.bench.scenario import parse_scenario
 from hil.bench.trace import RunTrace, VehicleTracer
 from hil.lockstep import LockstepWorld
@@ -159,14 +159,14 @@ def serve(spec: RunSpec, out: Path) -> int:
         state["over"] = over or vehicle.crash is not None
 
     cameras = None
-    if spec.variant == "vision" and scenario.vision is not None:
+    vision = run_vision(scenario, spec)
+    if vision is not None:
         from hil.bench.mjpeg import VehicleCameraStreams
         from hil.bench.vision import bench_camera
 
         # Rendered on its own thread at rate_hz of sim time: the edge reads it as an IP camera.
-        cameras = VehicleCameraStreams(
-            bench, bench_camera(scenario.vision), scenario.vision.rate_hz, base_port=p["camera"]
-        ).start(scenario.speedup)
+        cameras = VehicleCameraStreams(bench, bench_camera(vision), vision.rate_hz, base_port=p["camera"])
+        cameras.start(scenario.speedup)
     _say("READY")
     try:
         server.run(duration_s=scenario.max_sim_s, should_stop=lambda: bool(state["over"]), on_step=on_step)
