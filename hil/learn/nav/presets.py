@@ -54,7 +54,9 @@ class RewardParams:
     goal_fade_m: float = 0.0
     """Within this distance of the goal the proximity penalty fades linearly to 0 (0: never). Without it
     the policy orbits goals that lie within safe_distance of an obstacle: the penalty pushes it out as
-    the progress reward pulls it in (the v1 policy's worst held-out maps)."""
+    the progress reward pulls it in (the v1 policy's worst held-out maps). Measured with 40 m (`paper`,
+    seed 1, 250,000 steps): 90 % success at the same 85,005 steps as v1, mean extra distance ratio over
+    the last ten evaluations 0.84 against v1's 0.65: no shorter paths, so the default stays 0."""
 
 
 @dataclass(frozen=True, slots=True)
