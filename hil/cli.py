@@ -83,6 +83,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--camera-hfov-deg", type=float, default=80.0, help="camera horizontal field of view (default 80)"
     )
+    ap.add_argument(
+        "--camera-pitch-deg",
+        type=float,
+        default=None,
+        help="camera pitch in the body, negative down (default -20; -90: a downward camera for "
+        "precision landing, firmware_configs/edge/bench_precision_landing.toml)",
+    )
     _add_vehicle_args(ap)
 
     demo = sub.add_parser("demo", help="fly a short landing mission on the lockstep bench and report it")
@@ -233,9 +240,14 @@ def _camera_streams(args: argparse.Namespace, bench: LockstepWorld) -> VehicleCa
         raise ConfigError(f"--camera-size {args.camera_size!r}: expected WIDTHxHEIGHT, e.g. 640x480")
     if not 1.0 <= args.camera_hfov_deg <= 170.0:
         raise ConfigError(f"--camera-hfov-deg {args.camera_hfov_deg}: expected 1..170")
+    mount = CameraMount()
+    if args.camera_pitch_deg is not None:
+        if not -90.0 <= args.camera_pitch_deg <= 90.0:
+            raise ConfigError(f"--camera-pitch-deg {args.camera_pitch_deg}: expected -90..90")
+        mount = CameraMount(euler_rad=(0.0, math.radians(args.camera_pitch_deg), 0.0))
     intrinsics = Intrinsics.from_hfov(int(width), int(height), math.radians(args.camera_hfov_deg))
     streams = VehicleCameraStreams(
-        bench, BenchCamera(intrinsics, CameraMount()), args.camera_rate, args.camera_port, host=args.bind
+        bench, BenchCamera(intrinsics, mount), args.camera_rate, args.camera_port, host=args.bind
     )
     for sysid, url in streams.urls.items():
         log.info(

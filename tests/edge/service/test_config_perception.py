@@ -122,6 +122,19 @@ def test_the_bench_vision_example_is_a_valid_config() -> None:
     assert c.perception.source.startswith("http://127.0.0.1:")
 
 
+def test_the_precision_landing_example_has_a_downward_camera_and_a_pad_estimator() -> None:
+    import math
+
+    from edge.core.mission import FixedPointLanding
+
+    c = load_config(VISION_EXAMPLE.with_name("bench_precision_landing.toml"))
+    assert c.perception is not None and c.perception.mount_euler_rad[1] == pytest.approx(-math.pi / 2)
+    mission = c.mission.build()
+    assert isinstance(mission, FixedPointLanding) and mission.pad is not None
+    assert mission.pad.params.camera_offset_body_m == (0.10, 0.0, 0.05)
+    assert mission.pad.expected_ne_m == (8.0, 8.0)
+
+
 def test_a_recorded_config_reads_back_without_its_model_file_for_replay(tmp_path: Path) -> None:
     text = perception(model="nowhere/model.onnx", extra='source = "clips/gone.mp4"\n')
     with pytest.raises(ConfigError):

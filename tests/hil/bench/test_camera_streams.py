@@ -103,6 +103,10 @@ def test_a_camera_port_that_is_taken_is_a_clear_error_naming_it() -> None:
         (["--camera-port", "8090", "--camera-size", "4x4"], "width_px"),
         (["--camera-port", "8090", "--camera-hfov-deg", "200"], "--camera-hfov-deg 200.0: expected 1..170"),
         (["--camera-port", "8090", "--camera-rate", "0"], "camera rate_hz 0.0: expected 0 < rate <= 120"),
+        (
+            ["--camera-port", "8090", "--camera-pitch-deg", "-120"],
+            "--camera-pitch-deg -120.0: expected -90..90",
+        ),
     ],
 )
 def test_hil_autopilot_refuses_bad_camera_options_naming_them(
@@ -112,3 +116,29 @@ def test_hil_autopilot_refuses_bad_camera_options_naming_them(
     assert main(["autopilot", "--port-offset", str(off), "--duration", "0.1", *args]) == EXIT_USAGE
     err = capsys.readouterr().err
     assert expected in err, err
+
+
+def test_camera_pitch_minus_90_gives_the_downward_camera_precision_landing_needs() -> None:
+    import argparse
+
+    from hil.cli import _camera_streams
+
+    bench, _ = small_bench()
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    args = argparse.Namespace(
+        camera_port=port,
+        camera_size="320x240",
+        camera_hfov_deg=120.0,
+        camera_pitch_deg=-90.0,
+        camera_rate=10.0,
+        bind="127.0.0.1",
+    )
+    streams = _camera_streams(args, bench)
+    assert streams is not None
+    try:
+        assert streams.camera.mount.euler_rad == pytest.approx((0.0, -math.pi / 2, 0.0))
+        assert streams.camera.intrinsics.width_px == 320
+    finally:
+        streams.close()
