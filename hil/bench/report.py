@@ -1,6 +1,6 @@
 """`report.md` and its PNG plots (matplotlib, Agg) from a scenario's metrics and run traces.
 
-Plots: the touchdown scatter (landing, fused and raw, with the paper's mean deviation drawn as a box),
+Plots: the touchdown scatter (landing, each variant, with the paper's mean deviation drawn as a box),
 the Fig. 2-like per-point localization error in x, y and z, a fault timeline (distance from where
 the fault began, height, autopilot mode changes) for each fault run that failed, or the first one, and
 (navigation) every run's flown path over its map beside the kinematic environment's
@@ -24,7 +24,7 @@ from matplotlib.patches import Rectangle
 from hil.bench.metrics import BUDGET_TERMS, PAPER, RunResult
 from hil.bench.scenario import Scenario
 
-_COLOURS = {"fused": "tab:blue", "raw": "tab:orange"}
+_COLOURS = {"fused": "tab:blue", "raw": "tab:orange", "vision": "tab:green"}
 
 
 def _cm(v: float | None) -> str:
@@ -193,9 +193,10 @@ def _landing_section(metrics: Mapping[str, Any], out_dir: Path) -> list[str]:
     ]
     for variant, m in means.items():
         lines.append(f"| {variant} | {_cm(m['x'])} | {_cm(m['y'])} | {m['n']} |")
-    ratio = metrics["ratio_raw_over_fused"].get("landing_deviation_mean_abs_m")
-    if ratio:
-        lines += ["", f"raw / fused: x {_num(ratio.get('x'))}, y {_num(ratio.get('y'))}"]
+    for over in ("fused", "vision"):
+        ratio = metrics.get(f"ratio_raw_over_{over}", {}).get("landing_deviation_mean_abs_m")
+        if ratio:
+            lines += ["", f"raw / {over}: x {_num(ratio.get('x'))}, y {_num(ratio.get('y'))}"]
     descent = metrics.get("descent_height_error_mean_abs_m", {})
     if descent:
         parts = ", ".join(f"{v} {_cm(d['z'])} cm" for v, d in descent.items())

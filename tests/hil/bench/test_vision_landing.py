@@ -35,7 +35,7 @@ def scenario(tmp_path: Path, text: str) -> Path:
 
 @pytest.mark.slow
 def test_a_vision_landing_sees_the_pad_lands_on_it_and_replays_bit_exact(tmp_path: Path) -> None:
-    text = TINY.replace('variants = ["fused"]', 'variants = ["vision"]').replace(
+    text = TINY.replace('variants = ["fused"]', 'variants = ["raw", "vision"]').replace(
         "landing_deviation_mean_abs_m.fused.x", "landing_deviation_mean_abs_m.vision.x"
     )
     out = tmp_path / "out"
@@ -43,6 +43,9 @@ def test_a_vision_landing_sees_the_pad_lands_on_it_and_replays_bit_exact(tmp_pat
     m = json.loads((out / "metrics.json").read_text())
     dev = m["landing_deviation_mean_abs_m"]["vision"]
     assert dev["n"] == 1 and max(dev["x"], dev["y"]) < 0.08
+    assert set(m["ratio_raw_over_vision"]["landing_deviation_mean_abs_m"]) == {"x", "y"}
+    report = (out / "report.md").read_text()
+    assert "| vision |" in report and "raw / vision: x" in report
     run = out / "runs" / "001-vision"
     frames = read_bag(run / "flight").vision
     pads = [o for f in frames for o in f.observations if o.class_name == "landing_pad"]
