@@ -87,3 +87,28 @@ def test_a_bad_vision_table_is_named_with_its_key(tmp_path: Path, table: str, me
     text = TINY.replace('variants = ["fused"]', 'variants = ["vision"]')
     with pytest.raises(ScenarioError, match=message):
         load_scenario(scenario(tmp_path, text + table))
+
+
+@pytest.mark.slow
+def test_in_process_mode_the_real_daemon_reads_the_vehicles_camera_and_lands_on_the_pad(
+    tmp_path: Path,
+) -> None:
+    # The vehicle process serves the downward camera as MJPEG; `edge run` reads it through the
+    # [perception] section the bench generates, runs the detector off the control path and lands.
+    from hil.bench.runner import run_scenario
+
+    text = TINY.replace('variants = ["fused"]', 'variants = ["vision"]').replace(
+        "landing_deviation_mean_abs_m.fused.x", "landing_deviation_mean_abs_m.vision.x"
+    )
+    result = run_scenario(
+        load_scenario(scenario(tmp_path, text + vision_table())), mode="process", out_dir=tmp_path / "p"
+    )
+    assert result.metrics["verdict"] == "pass", result.metrics["per_run"][0]["reason"]
+    run = tmp_path / "p" / "runs" / "001-vision"
+    assert "[perception]" in (run / "edge.toml").read_text()
+    assert "landing pad seen at" in (run / "edge.log").read_text()
+    bag = next(p for p in (run / "edge").iterdir() if p.is_dir())
+    frames = read_bag(bag).vision
+    assert sum(o.class_name == "landing_pad" for f in frames for o in f.observations) > 20
+    dev = result.metrics["landing_deviation_mean_abs_m"]["vision"]
+    assert max(dev["x"], dev["y"]) < 0.08
