@@ -5,7 +5,7 @@ rosbag2_bagfile_information:
     edge.clock: 'core t_ns: CLOCK_MONOTONIC in the live daemon, simulated time on
       the bench'
     edge.config_sha256: 
-      c536dbbcdaa257f967f1b6f41983331cc0b0143e10303453ec1a4f085a0bf6ff
+      b5fcad3204933dd5d96411210b5b65dacb55fe28b4c52c6b71ab5cf8b02a266f
   duration:
     nanoseconds: 19900000000
   files:
