@@ -11,9 +11,10 @@ import logging
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Final, Protocol
 
 from edge.core.commands import CommandOutcome
+from edge.core.estimation.common import EstimationError
 from edge.core.estimation.landing_target import LandingTargetFilter, LandingTargetParams
 from edge.core.types import AttitudeReading, Command, CommandKind, ObstacleScan, Setpoint, VisionFrame
 
@@ -196,6 +197,29 @@ class FixedPointLandingParams:
     pad_drift_sigma_mps: float = 0.005
     camera_offset_body_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
+    def __post_init__(self) -> None:
+        self.landing_target()  # bad pad_* values are refused with the parameters, not at mission start
+
+    def landing_target(self) -> LandingTargetParams:
+        """The pad estimator's parameters; an EstimationError names the mission's own key."""
+        try:
+            return LandingTargetParams(**{name: getattr(self, key) for name, key in _PAD_KEYS.items()})
+        except EstimationError as exc:
+            msg = str(exc)
+            for name, key in _PAD_KEYS.items():
+                msg = msg.replace(f"LandingTargetParams.{name}", key)
+            raise EstimationError(msg) from None
+
+
+#: LandingTargetParams field -> the FixedPointLandingParams key that sets it.
+_PAD_KEYS: Final = {
+    "min_height_m": "pad_min_height_m",
+    "max_offset_m": "pad_max_offset_m",
+    "angle_sigma_rad": "pad_angle_sigma_rad",
+    "drift_sigma_mps": "pad_drift_sigma_mps",
+    "camera_offset_body_m": "camera_offset_body_m",
+}
+
 
 @dataclass
 class FixedPointLanding(PhasedMission):
@@ -214,16 +238,7 @@ class FixedPointLanding(PhasedMission):
     def __post_init__(self) -> None:
         p = self.params
         if p.precision_landing:
-            self.pad = LandingTargetFilter(
-                LandingTargetParams(
-                    min_height_m=p.pad_min_height_m,
-                    max_offset_m=p.pad_max_offset_m,
-                    angle_sigma_rad=p.pad_angle_sigma_rad,
-                    drift_sigma_mps=p.pad_drift_sigma_mps,
-                    camera_offset_body_m=p.camera_offset_body_m,
-                ),
-                (p.target_n_m, p.target_e_m),
-            )
+            self.pad = LandingTargetFilter(p.landing_target(), (p.target_n_m, p.target_e_m))
 
     @property
     def command_attempts(self) -> int:

@@ -326,6 +326,8 @@ def _fly(
     tracer.finish(truth.on_ground, vehicle.autopilot.armed, truth.pos_ned_m)
     if shaper is not None:
         trace.notes.append(f"link shaper: lost {shaper.lost}, delayed {shaper.delayed} datagrams")
+    if camera is not None:
+        trace.notes.append(f"camera: {camera.frames} frames")
 
 
 def recorder_mcap(run_dir: Path) -> Path:

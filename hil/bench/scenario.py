@@ -402,6 +402,12 @@ def parse_scenario(data: Mapping[str, Any], path: Path, text: str) -> Scenario:
     )
 
 
+def _beside(scenario_path: Path, ref: str) -> Path:
+    """A file the scenario names: an absolute path as it is, a relative one from the scenario's folder."""
+    p = Path(ref)
+    return p if p.is_absolute() else (scenario_path.parent / p).resolve()
+
+
 def _vision(
     r: _Reader, path: Path, data: Mapping[str, Any], kind: str | None, variants: tuple[str, ...]
 ) -> VisionSpec | None:
@@ -417,8 +423,7 @@ def _vision(
     if not spec.model_path:
         r.fail("vision.model_path", "missing: the ONNX detector, relative to the scenario file")
         return None
-    model = Path(spec.model_path)
-    model = model if model.is_absolute() else (path.parent / model).resolve()
+    model = _beside(path, spec.model_path)
     try:
         read_verified(model, spec.model_sha256)
     except ModelFileError as exc:
@@ -501,7 +506,7 @@ def _navigation_mission(r: _Reader, path: Path, t: Mapping[str, Any]) -> Navigat
         kwargs[f.name] = value
     if policy is None or sha is None or not ok:
         return None
-    policy_path = Path(policy) if Path(policy).is_absolute() else (path.parent / policy).resolve()
+    policy_path = _beside(path, policy)
     return NavigationMissionParams(policy_path, sha, 0.0, 0.0, **kwargs)
 
 

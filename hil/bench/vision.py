@@ -99,11 +99,9 @@ class LockstepVision:
     def __init__(self, bench: LockstepWorld, sysid: int, spec: VisionSpec) -> None:
         self.bench = bench
         self.sysid = sysid
-        self.spec = spec
-        hfov = math.radians(spec.hfov_deg)
-        self.camera = BenchCamera(Intrinsics.from_hfov(spec.width_px, spec.height_px, hfov), DOWNWARD_MOUNT)
+        self.camera = bench_camera(spec)
         self.geometry = CameraGeometry.from_hfov(
-            spec.width_px, spec.height_px, hfov, DOWNWARD_MOUNT.euler_rad
+            spec.width_px, spec.height_px, math.radians(spec.hfov_deg), DOWNWARD_MOUNT.euler_rad
         )
         self.ranges = RangeModel(DEFAULT_KNOWN_SIZES)
         self.detector = OnnxDetector(

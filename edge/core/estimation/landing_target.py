@@ -177,8 +177,10 @@ class LandingTargetFilter:
         self._last_frame_t_ns = frame.frame_t_ns
         if not frame.healthy:
             return None  # an unhealthy frame carries no detections: nothing seen, nothing to refuse
-        pads = [o for o in frame.observations if o.class_name == self.params.class_name]
-        pads = [o for o in pads if o.confidence >= self.params.min_confidence]
+        p = self.params
+        pads = [
+            o for o in frame.observations if o.class_name == p.class_name and o.confidence >= p.min_confidence
+        ]
         if not pads:
             return None
         return self._measure(max(pads, key=lambda o: o.confidence))

@@ -188,6 +188,11 @@ def test_an_unknown_estimation_override_gets_a_did_you_mean(tmp_path: Path) -> N
         ),
         (
             'kind = "fixed_point_landing"',
+            'kind = "fixed_point_landing"\npad_min_height_m = 30.0',
+            "mission: pad_min_height_m (30.0) must be < max_height_m (20.0)",
+        ),
+        (
+            'kind = "fixed_point_landing"',
             'kind = "fixed_point_landing"\ncamera_offset_body_m = [0.0, nan, 0.0]',
             "mission.camera_offset_body_m[1]: expected a finite number, got nan",
         ),

@@ -51,6 +51,9 @@ def test_a_vision_landing_sees_the_pad_lands_on_it_and_replays_bit_exact(tmp_pat
     pads = [o for f in frames for o in f.observations if o.class_name == "landing_pad"]
     assert len(frames) > 100 and len(pads) > 20
     assert all(f.frame_t_ns < f.t_ns for f in frames)  # handed over after the capture (latency_s)
+    notes = json.loads((run / "trace.json").read_text())["notes"]
+    captured = int(next(n for n in notes if n.startswith("camera: ")).split()[1])
+    assert captured - len(frames) in (0, 1)  # at most the last capture still in flight (latency 50 ms)
     result = replay_flight(run, None)
     bit_exact = next(c for c in result.checks if c.name == "bit_exact")
     assert bit_exact.passed, bit_exact.detail
@@ -112,3 +115,11 @@ def test_in_process_mode_the_real_daemon_reads_the_vehicles_camera_and_lands_on_
     assert sum(o.class_name == "landing_pad" for f in frames for o in f.observations) > 20
     dev = result.metrics["landing_deviation_mean_abs_m"]["vision"]
     assert max(dev["x"], dev["y"]) < 0.08
+
+
+def test_a_pad_parameter_the_estimator_refuses_is_a_scenario_error_naming_the_mission_key(
+    tmp_path: Path,
+) -> None:
+    text = TINY.replace("settle_s = 1.0", "settle_s = 1.0\npad_min_height_m = 30.0")
+    with pytest.raises(ScenarioError, match=r"mission: pad_min_height_m \(30.0\) must be < max_height_m"):
+        load_scenario(scenario(tmp_path, text))
