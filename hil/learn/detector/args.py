@@ -56,7 +56,8 @@ class TrainArgs:
     init_weights: Path | None = None
     """Start from these weights (a .safetensors from an earlier run, anchors included) instead of scratch."""
     resume: Path | None = None
-    """A run directory to continue from its last.safetensors (all other arguments come from its config)."""
+    """A run directory to continue from its last.safetensors (arguments from its config, except threads and
+    progress, which are this command's)."""
     progress: bool = True
     """Show a tqdm progress bar."""
     extra: dict[str, Any] = field(default_factory=dict)

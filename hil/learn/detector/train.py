@@ -2,7 +2,8 @@
 
 A run directory `RUNS/NAME-sSEED-COMMIT` holds config.json (the arguments, seed, git commit, anchors),
 curves.csv and curves.png (losses and held-out mAP per epoch), last.safetensors (a checkpoint written every
-`checkpoint_every` batches and at each epoch end, from which `--resume` goes on bit for bit) and
+`checkpoint_every` batches and at each epoch end, from which `--resume` goes on bit for bit at the same
+`--threads`; a resume takes its threads and progress bar from its own command line, the rest from the run) and
 best.safetensors / final.safetensors (EMA weights only). Nothing is pickled.
 """
 
@@ -17,7 +18,7 @@ import subprocess
 import time
 import warnings
 from collections.abc import Mapping
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -141,7 +142,8 @@ def train(args: TrainArgs) -> Path:
         if not cfg_path.is_file():
             raise ConfigError(f"--resume {resume_dir}: no config.json there")
         cfg = json.loads(cfg_path.read_text())
-        args = _args_from_json(cfg["args"])
+        # How this process runs (threads, progress bar) is the command line's; what it computes is the run's.
+        args = replace(_args_from_json(cfg["args"]), threads=args.threads, progress=args.progress)
         anchors = cfg["anchors_px"]
         run_dir = resume_dir
     _validate(args)

@@ -84,6 +84,28 @@ def test_a_run_stopped_and_resumed_ends_with_the_same_weights_as_one_run(
     assert worst == 0.0
 
 
+def test_a_resume_runs_on_its_own_threads_and_computes_what_the_run_recorded(
+    data: Path, run_dir: Path, tmp_path: Path
+):
+    stopped = train(tiny_args(data, tmp_path, max_batches=1))
+    cfg = json.loads((stopped / "config.json").read_text())
+    cfg["args"]["max_batches"] = 3
+    (stopped / "config.json").write_text(json.dumps(cfg))
+    before = torch.get_num_threads()
+    try:
+        # A learning rate of 50 would wreck the weights: everything but threads comes from the run.
+        train(replace(TrainArgs(), threads=2, lr0=50.0, resume=stopped))
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    assert json.loads((stopped / "config.json").read_text())["args"]["lr0"] == cfg["args"]["lr0"]
+    a, _ = load_weights(run_dir / "final.safetensors")
+    b, meta = load_weights(stopped / "final.safetensors")
+    assert meta["step"] == 3
+    worst = max(float((a[k].float() - b[k].float()).abs().max()) for k in a)
+    assert worst < 1e-3  # another thread count sums in another order: not bit for bit, but the same run
+
+
 def test_resuming_a_directory_without_a_config_is_an_error_naming_it(tmp_path: Path):
     with pytest.raises(ConfigError, match=r"no config\.json"):
         train(replace(TrainArgs(), resume=tmp_path))
