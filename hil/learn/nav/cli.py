@@ -7,6 +7,8 @@ arguments returning the exit code) for hil/cli.py to call.
                                                      ddpg, prior, planner
     hil nav-eval --policy FILE --sha256 HEX          a policy file through the edge runtime
     hil nav-eval --algo prior|planner                the classical controllers
+    hil nav-eval --run RUN_DIR                       a training run: its exported policy (recurrent
+                                                     learners) or its last checkpoint (SB3)
     hil nav-report --runs runs/nav --out REPORT_DIR  Fig. 4 / Fig. 5 style plots, report.md, metrics.json
     hil nav-fly --policy FILE --sha256 HEX --preset quad --runs 20
                                                      the bench's `navigation` scenario for this file:
@@ -124,19 +126,41 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from hil.learn.nav.runtime_policy import RuntimeBatchPolicy
 
     p = preset(args.preset)
-    if args.policy is not None:
+    pol: Any
+    if args.run is not None:
+        pol, what, p = _run_policy(args.run)
+    elif args.policy is not None:
         if args.sha256 is None:
             raise ConfigError("nav-eval --policy needs --sha256 (the file's digest, as the daemon checks it)")
-        pol: Any = RuntimeBatchPolicy.load(args.policy, args.sha256)
+        pol = RuntimeBatchPolicy.load(args.policy, args.sha256)
         what = str(args.policy)
     elif args.algo is not None:
         pol = classical_policy(args.algo, p, args.planner_params)
         what = args.algo
     else:
-        raise ConfigError("nav-eval: give --policy FILE --sha256 HEX or --algo prior|planner")
+        raise ConfigError("nav-eval: give --run DIR, --policy FILE --sha256 HEX or --algo prior|planner")
     res = evaluate(pol, p, eval_seeds(args.maps))
     print(json.dumps({"policy": what, "preset": p.name, **res.summary()}, indent=2))
     return 0
+
+
+def _run_policy(run_dir: Path) -> tuple[Any, str, Any]:
+    """A run directory's policy: its exported policy file (recurrent learners) or last SB3 checkpoint."""
+    from hil.learn.nav.presets import preset
+    from hil.learn.nav.runs import RunDir
+    from hil.learn.nav.runtime_policy import RuntimeBatchPolicy
+    from hil.learn.nav.train_sb3 import policy_from_run
+
+    if not (run_dir / "config.json").is_file():
+        raise ConfigError(f"nav-eval --run {run_dir}: no config.json there (not a run directory)")
+    exported = run_dir / "policy.safetensors"
+    if exported.is_file():
+        lines = (run_dir / "policy.sha256").read_text().splitlines()
+        digests = {name: sha for sha, name in (line.split() for line in lines if line.strip())}
+        name = str(RunDir(run_dir).config()["args"]["preset"])
+        return RuntimeBatchPolicy.load(exported, digests[exported.name]), str(exported), preset(name)
+    pol, name = policy_from_run(run_dir)
+    return pol, f"{run_dir} (last checkpoint)", preset(name)
 
 
 def _cmd_fly(args: argparse.Namespace) -> int:
@@ -255,6 +279,9 @@ def register(subparsers: Any) -> None:
     t.set_defaults(func=_cmd_train)
 
     e = subparsers.add_parser("nav-eval", help="evaluate a navigation policy on the held-out maps")
+    e.add_argument(
+        "--run", type=Path, default=None, help="a run directory: its exported policy or last checkpoint"
+    )
     e.add_argument("--policy", type=Path, default=None, help="ONNX or safetensors policy file")
     e.add_argument("--sha256", default=None, help="the policy file's sha256")
     e.add_argument("--algo", choices=CLASSICAL, default=None, help="or a classical controller")

@@ -6,7 +6,8 @@ Each step (edge.policy.observation for the model and the arrays):
 2. collision if the segment p -> p' comes within collision_margin_m of a cylinder's surface or p' within
    collision_margin_m of a wall: terminated, failure (checked first, so a step that also passes the goal
    is a collision);
-3. success if the segment passes within C of the goal: terminated; the path ends at the closest approach;
+3. success if the segment passes within C of the goal: terminated; the path ends where the segment enters
+   the C circle (so a flight straight at the goal flies exactly the straight distance |goal - start| - C);
 4. truncation at max_steps.
 
 Rewards (presets.RewardParams: goal progress less path flown; proximity and collision) come as three
@@ -81,6 +82,27 @@ def segment_closest(p0: F64, p1: F64, points: F64) -> tuple[F64, F64]:
     return np.asarray(np.linalg.norm(points - closest, axis=-1), dtype=np.float64), frac
 
 
+def circle_entry_fraction(p0: F64, p1: F64, centres: F64, radius: float) -> F64:
+    """Where segments p0 -> p1 [N, 2] first come within radius of centres [N, 2], as a fraction of each.
+
+    The smaller root of |p0 + t (p1 - p0) - c|^2 = radius^2, clipped to [0, 1]; 0 for a segment starting
+    inside, 1 for one that never enters (the caller only asks where it does).
+    """
+    d = p1 - p0
+    w = p0 - centres
+    a = np.einsum("nd,nd->n", d, d)
+    b = np.einsum("nd,nd->n", w, d)
+    c = np.einsum("nd,nd->n", w, w) - radius * radius
+    disc = b * b - a * c
+    root = np.sqrt(np.maximum(disc, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_in = np.where(a > 0.0, (-b - root) / a, np.inf)
+        t_out = np.where(a > 0.0, (-b + root) / a, -np.inf)
+    misses = (disc < 0.0) | (t_out < 0.0) | (t_in > 1.0)
+    t = np.where(c <= 0.0, 0.0, np.where(misses, 1.0, t_in))
+    return np.asarray(np.clip(t, 0.0, 1.0), dtype=np.float64)
+
+
 @dataclass
 class StepResult:
     obs: F32
@@ -94,7 +116,7 @@ class StepResult:
     success: B
     collision: B
     path_length_m: F64
-    """Flown path of the finished episodes (to the closest approach on success)."""
+    """Flown path of the finished episodes (on success, to where the last step entered the C circle)."""
     straight_m: F64
     """Shortest distance to the success circle: |goal - start| - C."""
     episode_seed: npt.NDArray[np.int64]
@@ -174,10 +196,10 @@ class NavBatch:
         surface = np.where(self.present, dist - self.radii, np.inf)
         collision = np.any(surface < p.collision_margin_m, axis=1)
         collision |= np.max(np.abs(p1), axis=1) > p.arena_half_m - p.collision_margin_m
-        gdist, gfrac = segment_closest(p0, p1, self.goal[:, None, :])
+        gdist, _ = segment_closest(p0, p1, self.goal[:, None, :])
         success = (gdist[:, 0] <= p.success_radius_m) & ~collision
         seg = np.hypot(*(p1 - p0).T)
-        flown = np.where(success, gfrac[:, 0] * seg, seg)  # to the closest approach on success
+        flown = np.where(success, circle_entry_fraction(p0, p1, self.goal, p.success_radius_m) * seg, seg)
         self.path += flown
         self.pos, self.heading, self.speed = p1, w, v
         self.steps += 1

@@ -3,6 +3,11 @@
 Extra distance ratio (DESIGN.md section 5) = (flown path - straight) / straight on successful episodes,
 with straight = |goal - start| - C, the shortest way into the success circle (so a perfect flight is 0,
 not a negative number).
+
+Where it goes: the ratio splits exactly into a terminal part, flown after the vehicle first comes within
+TERMINAL_ZONE_C success radii of the success circle (missing the circle and coming round: an orbit), less
+the distance to the circle from that point, and the approach part before it (detours round obstacles,
+weaving). Both are shares of the same straight, so they add up to the ratio.
 """
 
 from __future__ import annotations
@@ -19,6 +24,9 @@ from hil.learn.nav.maps import generate_episode
 from hil.learn.nav.presets import NavPreset
 
 F32 = npt.NDArray[np.float32]
+
+TERMINAL_ZONE_C = 4.0
+"""The terminal zone reaches this many success radii beyond the success circle (paper preset: 60 m)."""
 
 
 class BatchPolicy(Protocol):
@@ -39,6 +47,8 @@ class EvalResult:
     steps: list[int] = field(default_factory=list)
     extra_ratio: list[float] = field(default_factory=list)
     """Per episode; NaN where it did not succeed."""
+    terminal_extra_ratio: list[float] = field(default_factory=list)
+    """Per episode, the part of extra_ratio flown in the terminal zone (module docstring); NaN likewise."""
     paths: list[list[tuple[float, float]]] = field(default_factory=list)
     """Per episode, the positions (north, east) from the start to the last step (`record_paths`)."""
 
@@ -57,8 +67,12 @@ class EvalResult:
     @property
     def mean_extra_ratio(self) -> float:
         """Mean over successful episodes; NaN when none succeeded."""
-        vals = [x for x in self.extra_ratio if np.isfinite(x)]
-        return float(np.mean(vals)) if vals else float("nan")
+        return _finite_mean(self.extra_ratio)
+
+    @property
+    def mean_terminal_extra_ratio(self) -> float:
+        """The terminal part of mean_extra_ratio (the rest is the approach's)."""
+        return _finite_mean(self.terminal_extra_ratio)
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -67,6 +81,7 @@ class EvalResult:
             "collision_rate": self.collision_rate,
             "timeout_rate": 1.0 - self.success_rate - self.collision_rate,
             "extra_distance_ratio": self.mean_extra_ratio,
+            "extra_distance_ratio_terminal": self.mean_terminal_extra_ratio,
             "mean_steps": float(np.mean(self.steps)) if self.steps else float("nan"),
         }
 
@@ -100,9 +115,24 @@ def evaluate(
     collision = np.zeros(n, dtype=bool)
     steps = np.zeros(n, dtype=np.int64)
     ratio = np.full(n, np.nan)
+    terminal = np.full(n, np.nan)
+    b = env.batch
+    zone_m = preset.success_radius_m * (1.0 + TERMINAL_ZONE_C)
+    # Path flown when the terminal zone was entered, and the way left from there into the circle.
+    entry_path = np.full(n, np.nan)
+    entry_left = np.full(n, np.nan)
+
+    def note_entries(path_m: npt.NDArray[np.float64], rows: npt.NDArray[np.bool_]) -> None:
+        d = np.hypot(*(b.goal - b.pos).T)
+        new = rows & np.isnan(entry_path) & (d <= zone_m)
+        entry_path[new] = path_m[new]
+        entry_left[new] = d[new] - preset.success_radius_m
+
+    note_entries(np.zeros(n), np.ones(n, dtype=bool))
     while not env.all_done:
         was_active = env.active.copy()
         res = env.step(policy.act(obs))
+        note_entries(res.path_length_m, was_active & ~res.terminated)
         if record_paths:
             for i in np.flatnonzero(was_active):
                 paths[i].append((float(env.batch.pos[i, 0]), float(env.batch.pos[i, 1])))
@@ -112,7 +142,23 @@ def evaluate(
         steps[done] = res.steps[done]
         ok = done & res.success
         ratio[ok] = (res.path_length_m[ok] - res.straight_m[ok]) / res.straight_m[ok]
+        # A success straight from outside the zone spent nothing in it.
+        inside = np.where(np.isnan(entry_path), res.path_length_m, entry_path)
+        left = np.where(np.isnan(entry_left), 0.0, entry_left)
+        terminal[ok] = (res.path_length_m[ok] - inside[ok] - left[ok]) / res.straight_m[ok]
         obs = res.obs
     return EvalResult(
-        list(seeds), success.tolist(), collision.tolist(), steps.tolist(), [float(x) for x in ratio], paths
+        list(seeds),
+        success.tolist(),
+        collision.tolist(),
+        steps.tolist(),
+        [float(x) for x in ratio],
+        [float(x) for x in terminal],
+        paths,
     )
+
+
+def _finite_mean(values: Sequence[float]) -> float:
+    """Mean of the finite values (the successful episodes'); NaN when there are none."""
+    vals = [x for x in values if np.isfinite(x)]
+    return float(np.mean(vals)) if vals else float("nan")

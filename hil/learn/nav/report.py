@@ -74,6 +74,15 @@ def _label(algo: str, tag: str) -> str:
     return f"{algo} ({tag})" if tag else algo
 
 
+TERMINAL_KEY = "extra_distance_ratio_terminal"
+"""Curves without this column were evaluated before paths ended where they enter the goal circle."""
+OLD_PATHS_NOTE = (
+    "\\* evaluated when a successful path was measured to its closest approach to the goal, not to where it"
+    " enters the C circle: the extra distance ratios are high by up to C / straight (some 0.03 on `paper`);"
+    " `hil nav-eval --run DIR` re-measures a run's final policy."
+)
+
+
 def summarise(groups: dict[tuple[str, str, str], list[dict[str, Any]]], aim: float) -> list[dict[str, Any]]:
     out = []
     for (preset, algo, tag), runs in sorted(groups.items()):
@@ -98,6 +107,7 @@ def summarise(groups: dict[tuple[str, str, str], list[dict[str, Any]]], aim: flo
                 "success_at_common_per_seed": [r["success_rate"] for r in at],
                 "extra_ratio_at_common_per_seed": [r["extra_distance_ratio"] for r in at],
                 "episodes_per_eval": int(finals[0]["episodes"]),
+                "closest_approach_paths": any(TERMINAL_KEY not in f for f in finals),
             }
         )
     return out
@@ -178,7 +188,7 @@ def write_report(root: Path, out: Path, *, aim_success: float = 0.9) -> Path:
         succ, extra = t["success_at_common_per_seed"], t["extra_ratio_at_common_per_seed"]
         cells = [
             t["preset"],
-            _label(t["algo"], t["tag"]),
+            _label(t["algo"], t["tag"]) + (" \\*" if t["closest_approach_paths"] else ""),
             str(t["seeds"]),
             f"{t['common_env_steps']:,.0f}",
             f"{np.mean(succ):.3f}; {', '.join(f'{v:.3f}' for v in succ)}",
@@ -189,6 +199,8 @@ def write_report(root: Path, out: Path, *, aim_success: float = 0.9) -> Path:
         ]
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
+    if any(t["closest_approach_paths"] for t in table):
+        lines += [OLD_PATHS_NOTE, ""]
     for preset in sorted({k[0] for k in groups}):
 
         def algos(k: tuple[str, str, str]) -> bool:

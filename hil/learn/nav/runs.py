@@ -41,6 +41,7 @@ CURVE_FIELDS = (
     "wall_s",
     "updates",
     "prior_std",
+    "extra_distance_ratio_terminal",
 )
 
 
@@ -112,19 +113,26 @@ class RunDir:
 
     def append_curve(self, row: dict[str, float]) -> None:
         new = not self.curves_path.exists()
+        fields: tuple[str, ...] = CURVE_FIELDS
+        if not new:  # a run started by older code goes on in the columns it began with
+            with self.curves_path.open(newline="") as f:
+                fields = tuple(next(csv.reader(f), CURVE_FIELDS))
         with self.curves_path.open("a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=CURVE_FIELDS, extrasaction="ignore")
+            w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
             if new:
                 w.writeheader()
             w.writerow(row)
 
     def truncate_curves(self, env_steps: int) -> None:
         """Drop evaluations after a checkpoint (they are redone after a resume)."""
-        rows = read_curves(self.curves_path) if self.curves_path.exists() else []
-        self.curves_path.unlink(missing_ok=True)
-        for r in rows:
-            if r["env_steps"] <= env_steps:
-                self.append_curve(r)
+        if not self.curves_path.exists():
+            return
+        with self.curves_path.open(newline="") as f:
+            lines = list(csv.reader(f))
+        header, rows = lines[0], lines[1:]
+        step = header.index("env_steps")
+        with self.curves_path.open("w", newline="") as f:
+            csv.writer(f).writerows([header, *(r for r in rows if float(r[step]) <= env_steps)])
 
     def save_checkpoint(
         self,
@@ -146,12 +154,22 @@ class RunDir:
         tmp.rename(final)
         shutil.rmtree(old, ignore_errors=True)
 
-    def load_checkpoint(
-        self,
-    ) -> tuple[dict[str, torch.Tensor], dict[str, Any], dict[str, npt.NDArray[np.generic]]]:
+    def _checkpoint_dir(self) -> Path:
         d = self.path / "checkpoint"
         if not (d / "state.json").is_file() and (self.path / "checkpoint.old" / "state.json").is_file():
             d = self.path / "checkpoint.old"  # killed between the two renames
+        if not (d / "tensors.safetensors").is_file():
+            raise ConfigError(f"{self.path}: no checkpoint (checkpoint/tensors.safetensors) there")
+        return d
+
+    def checkpoint_tensors(self) -> dict[str, torch.Tensor]:
+        """The last checkpoint's networks and optimisers only (no replay): enough to evaluate the run."""
+        return load_file(str(self._checkpoint_dir() / "tensors.safetensors"))
+
+    def load_checkpoint(
+        self,
+    ) -> tuple[dict[str, torch.Tensor], dict[str, Any], dict[str, npt.NDArray[np.generic]]]:
+        d = self._checkpoint_dir()
         tensors = load_file(str(d / "tensors.safetensors"))
         state = json.loads((d / "state.json").read_text())
         with np.load(d / "replay.npz", allow_pickle=False) as z:

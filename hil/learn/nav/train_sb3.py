@@ -14,7 +14,7 @@ counters as JSON. A resumed run restores them into a freshly built model.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -183,6 +183,27 @@ class Sb3Policy:
         a, _ = self.model.predict(x, deterministic=True)
         self.prev = np.asarray(a, np.float32)
         return self.prev
+
+
+def policy_from_run(run_dir: Path) -> tuple[Sb3Policy, str]:
+    """An SB3 run directory's last checkpoint as a deterministic BatchPolicy, and the run's preset name."""
+    cfg = RunDir(run_dir).config()
+    known = {f.name for f in fields(Args)}
+    raw = {k: v for k, v in cfg.get("args", {}).items() if k in known}
+    if raw.get("algo") not in ALGOS:
+        raise ConfigError(f"{run_dir}: algo {raw.get('algo')!r} is not an SB3 run ({', '.join(ALGOS)})")
+    raw["run_root"] = Path(raw.get("run_root", ROOT))
+    raw["reward"] = tuple((str(k), float(v)) for k, v in raw.get("reward", ()))
+    # Evaluation needs the networks only: a one-slot replay instead of the run's hundreds of MB.
+    args = replace(Args(**raw), replay_size=1, learning_starts=0, workers=1)
+    preset = with_reward(get_preset(args.preset), args.reward)
+    model = _build(args, StackedNavVecEnv(VecNavEnv(preset, 1, seed=0), args.history))
+    tensors = RunDir(run_dir).checkpoint_tensors()
+    params: dict[str, Any] = {
+        "policy": {k[len("policy.") :]: v for k, v in tensors.items() if k.startswith("policy.")}
+    }
+    model.set_parameters(params, exact_match=False)  # the optimisers are not needed to evaluate
+    return Sb3Policy(model, args.history), args.preset
 
 
 def _build(args: Args, venv: StackedNavVecEnv) -> SAC | DDPG:

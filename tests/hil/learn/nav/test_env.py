@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from hil.learn.nav.env import NavBatch, NavEnv, VecNavEnv, cast_rays
+from hil.learn.nav.env import NavBatch, NavEnv, VecNavEnv, cast_rays, circle_entry_fraction
 from hil.learn.nav.maps import (
     EVAL_SEED_BASE,
     TRAIN_SEED_LIMIT,
@@ -114,9 +114,21 @@ def test_passing_within_C_of_the_goal_during_a_step_succeeds():
     res = b.advance(np.array([[0.0, 0.0]]))  # -50 -> -100: passes the goal within the step
     assert res.success[0] and res.terminated[0] and not res.collision[0]
     assert res.reward_approach[0] > PAPER.reward.success_reward
-    # The path ends where the segment enters the C circle's closest point (the goal itself here).
-    assert res.path_length_m[0] == pytest.approx(100.0)
+    # The path ends where the segment enters the C circle: a flight straight at the goal is no detour.
+    assert res.path_length_m[0] == pytest.approx(100.0 - PAPER.success_radius_m)
     assert res.straight_m[0] == pytest.approx(100.0 - PAPER.success_radius_m)
+
+
+def test_a_pass_that_grazes_the_success_circle_ends_the_path_where_it_enters():
+    c = PAPER.success_radius_m
+    p0 = np.array([[0.0, -100.0], [0.0, 0.0], [0.0, 20.0]])
+    p1 = np.array([[0.0, 100.0], [0.0, 50.0], [0.0, 80.0]])
+    goal = np.array([[9.0, 0.0], [5.0, 0.0], [0.0, 0.0]])
+    t = circle_entry_fraction(p0, p1, goal, c)
+    # Offset 9 from a chord of a 15 m circle: it enters 12 m before the closest point, at y = -12.
+    assert t[0] == pytest.approx((100.0 - 12.0) / 200.0)
+    assert t[1] == 0.0  # starts inside
+    assert t[2] == 1.0  # moves away from a circle it never enters
 
 
 def test_a_wall_counts_as_a_collision_and_the_rangers_see_it():

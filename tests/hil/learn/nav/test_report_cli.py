@@ -10,7 +10,7 @@ import pytest
 
 from hil.errors import ConfigError
 from hil.learn.nav.cli import main, register
-from hil.learn.nav.report import write_report
+from hil.learn.nav.report import OLD_PATHS_NOTE, write_report
 
 
 def test_register_adds_train_nav_eval_and_nav_report():
@@ -95,6 +95,17 @@ def test_a_tiny_cli_run_then_a_report(tmp_path: Path, capsys: pytest.CaptureFixt
     metrics = json.loads((tmp_path / "report" / "metrics.json").read_text())
     group = next(m for m in metrics if m["algo"] == "layered-rsac" and m["tag"] == "")
     assert group["seeds"] == 2
+    assert not group["closest_approach_paths"] and OLD_PATHS_NOTE not in text
+    # Curves from before paths ended at the goal circle (no terminal column) are marked as such.
+    prior_run = next(root.glob("prior_quad_*"))
+    rows = (prior_run / "curves.csv").read_text().splitlines()
+    header = rows[0].split(",")
+    col = header.index("extra_distance_ratio_terminal")
+    (prior_run / "curves.csv").write_text(
+        "\n".join(",".join(c for i, c in enumerate(r.split(",")) if i != col) for r in rows) + "\n"
+    )
+    text = write_report(root, tmp_path / "report").read_text()
+    assert "| prior \\* |" in text and OLD_PATHS_NOTE in text
 
 
 def test_bad_arguments_are_config_errors(tmp_path: Path):

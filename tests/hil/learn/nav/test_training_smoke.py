@@ -9,8 +9,12 @@ import numpy as np
 import pytest
 
 from edge.policy.runtime import load_policy
+from hil.cli import main
 from hil.learn.nav import train_layered_rsac, train_rsac, train_sb3
 from hil.learn.nav.classical import run_classical
+from hil.learn.nav.evaluate import evaluate
+from hil.learn.nav.maps import eval_seeds
+from hil.learn.nav.presets import preset
 from hil.learn.nav.runs import read_curves
 
 TINY = {
@@ -95,6 +99,23 @@ def test_sb3_baselines_train_resume_and_evaluate(tmp_path: Path, algo: str):
     rows = check_run(path, 240)
     steps = [r["env_steps"] for r in rows]
     assert steps == sorted(set(steps))
+    # The last checkpoint, evaluated again from the run directory, gives the run's last figures.
+    policy, preset_name = train_sb3.policy_from_run(path)
+    res = evaluate(policy, preset(preset_name), eval_seeds(4))
+    assert res.success_rate == rows[-1]["success_rate"]
+    np.testing.assert_equal(res.mean_extra_ratio, rows[-1]["extra_distance_ratio"])
+
+
+def test_nav_eval_reads_a_run_directory_and_refuses_a_folder_that_is_not_one(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+):
+    path = train_rsac.main(train_rsac.Args(preset="quad", seed=3, run_root=tmp_path, **TINY, **NET))  # type: ignore[arg-type]
+    assert main(["nav-eval", "--run", str(path), "--maps", "4"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["preset"] == "quad" and out["episodes"] == 4
+    assert out["policy"] == str(path / "policy.safetensors")
+    assert main(["nav-eval", "--run", str(tmp_path / "nothing")]) == 2
+    assert "not a run directory" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("algo", ["prior", "planner"])
