@@ -213,6 +213,7 @@ class NavBatch:
         near = np.clip(1.0 - self.ranges.min(axis=1) / safe, 0.0, 1.0)
         fade = np.clip(d1 / r.goal_fade_m, 0.0, 1.0) if r.goal_fade_m > 0 else 1.0
         evade = -r.proximity_weight * near**2 * fade - np.where(collision, r.collision_penalty, 0.0)
+        crash_approach = np.where(collision, r.approach_collision_penalty, 0.0)
         terminated = collision | success
         truncated = ~terminated & (self.steps >= p.max_steps)
         obs = self.observe()
@@ -220,7 +221,7 @@ class NavBatch:
         return StepResult(
             obs=obs,
             reward_total=approach + evade,
-            reward_approach=approach,
+            reward_approach=approach - crash_approach,
             reward_evade=evade,
             terminated=terminated,
             truncated=truncated,

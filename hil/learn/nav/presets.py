@@ -23,11 +23,13 @@ class RewardParams:
     """The three rewards (the paper gives their purpose, eqs. 12-14, not their form).
 
     Approach (goal progress): (progress_weight * (d_t - d_{t+1}) - path_weight * |p_{t+1} - p_t|)
-      / (max_speed_mps * step_s) + success_reward on success - step_cost every step.
+      / (max_speed_mps * step_s) + success_reward on success - step_cost every step
+      - approach_collision_penalty on a collision.
     Evade (obstacle avoidance): -proximity_weight * (1 - min ray / safe_distance)^2 when the nearest ray
       is within safe_distance, times min(1, goal distance / goal_fade_m) when goal_fade_m > 0 (a goal
       beside an obstacle is not penalised for being reached), - collision_penalty on a collision.
-    Total (the Integrated network and every single-network baseline): approach + evade.
+    Total (the Integrated network and every single-network baseline): approach + evade, the collision
+      counted once (collision_penalty; approach_collision_penalty is the Approach network's alone).
 
     The defaults are reward v1 (no path term). Measured on `paper`, seed 1, the same everything else:
     v1 reached 90% held-out success at 85,005 env steps and 99.5% at 105,000, extra distance ratio
@@ -51,6 +53,10 @@ class RewardParams:
     """safe_distance = this fraction of the ranger reach."""
     collision_penalty: float = 10.0
     """Paid on a collision (obstacle or wall)."""
+    approach_collision_penalty: float = 0.0
+    """Also charged to the Approach reward on a collision (0: Approach learns only that a crash ends its
+    progress). With it, Approach can learn to reach a goal beside an obstacle without the Integrated
+    network handing over to Evade, which turns away from the goal (the v1 policy near such goals)."""
     goal_fade_m: float = 0.0
     """Within this distance of the goal the proximity penalty fades linearly to 0 (0: never). Without it
     the policy orbits goals that lie within safe_distance of an obstacle: the penalty pushes it out as

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -105,6 +106,21 @@ def test_flying_into_a_cylinder_is_a_terminal_collision_with_the_penalty():
     assert res.reward_evade[0] <= -PAPER.reward.collision_penalty
 
 
+def test_a_collision_can_also_be_charged_to_approach_and_the_total_counts_it_once():
+    results = {}
+    for charge in (0.0, 7.0):
+        preset = replace(PAPER, reward=replace(PAPER.reward, approach_collision_penalty=charge))
+        b = NavBatch(preset, 1)
+        b.load(0, straight_episode(start_ne_m=np.array([200.0, 0.0])))
+        b.speed[0] = 40.0
+        results[charge] = b.advance(np.array([[0.0, 0.0]]))
+        assert results[charge].collision[0]
+    plain, charged = results[0.0], results[7.0]
+    assert charged.reward_approach[0] == pytest.approx(plain.reward_approach[0] - 7.0)
+    assert charged.reward_evade[0] == plain.reward_evade[0]
+    assert charged.reward_total[0] == plain.reward_total[0]
+
+
 def test_passing_within_C_of_the_goal_during_a_step_succeeds():
     b = NavBatch(PAPER, 1)
     goal = np.array([-100.0, 0.0])
@@ -201,8 +217,6 @@ def test_fixed_maps_are_each_played_once():
 
 
 def test_the_proximity_penalty_fades_near_the_goal_only_when_asked():
-    from dataclasses import replace
-
     # Flying past the cylinder inside its 30 m penalty zone, to 20 m short of a goal beside it.
     episode = straight_episode(
         start_ne_m=np.array([220.0, 0.0]), goal_ne_m=np.array([220.0, 40.0]), heading_rad=math.pi / 2
