@@ -57,6 +57,8 @@ class MissionOutput:
     hold: str = ""
     """Non-empty: the mission cannot fly on its input (a bad scan, no position) and asks the safety layer
     to hold position, for this reason; the core's TickOutput.safety_reason then says so."""
+    note: str = ""
+    """What the mission has to say on entering this phase (the flight log's detail of the phase change)."""
 
 
 class Mission(Protocol):
@@ -288,7 +290,11 @@ class FixedPointLanding(PhasedMission):
             climb = -rate
             if view.height_m <= p.handover_height_m:
                 self._go("landing", t)
-                return MissionOutput(self.phase, commands=self._once("land", Command(t, CommandKind.LAND)))
+                return MissionOutput(
+                    self.phase,
+                    commands=self._once("land", Command(t, CommandKind.LAND)),
+                    note="" if self.pad is None else self.pad.tally(),
+                )
         sp = Setpoint(t, (vn, ve, -climb))
         return MissionOutput(self.phase, setpoint=sp)
 

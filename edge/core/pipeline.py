@@ -94,6 +94,13 @@ class TickOutput:
     safety_reason: str
     done: bool
     failed: str
+    note: str = ""
+    """The mission's word on the phase it entered this tick (MissionOutput.note)."""
+
+    @property
+    def phase_detail(self) -> str:
+        """What the flight log says of a phase change: the failure, else the safety reason, else the note."""
+        return self.failed or self.safety_reason or self.note
 
 
 class Core:
@@ -210,6 +217,7 @@ class Core:
             safety_reason=decision.reason,
             done=out.done,
             failed=out.failed,
+            note=out.note,
         )
 
     def _position(

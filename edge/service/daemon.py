@@ -501,7 +501,7 @@ class EdgeDaemon:
         if self.flight_log is not None:
             self.flight_log.tick(out, sent)
         if out.phase != self.phase:
-            detail = out.failed or out.safety_reason
+            detail = out.phase_detail
             log.info(
                 "mission phase %s -> %s%s", self.phase or "start", out.phase, f" ({detail})" if detail else ""
             )

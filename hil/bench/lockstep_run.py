@@ -247,7 +247,7 @@ def _fly(
         if out.setpoint is not None:
             trace.setpoints_sent += 1
         if out.phase != state["phase"]:
-            log.phase(out.t_ns, out.phase, out.failed or out.safety_reason)
+            log.phase(out.t_ns, out.phase, out.phase_detail)
             trace.phases.append((t_s, out.phase))
             state["phase"] = out.phase
         if out.failed:

@@ -166,6 +166,24 @@ class LandingTargetFilter:
             return None
         return LandingTargetEstimate(self._pos, math.sqrt(self._var), self._n, self._t_ns)
 
+    def tally(self) -> str:
+        """One line for the flight log: the estimate and what became of every pad detection."""
+        counts = {v: n for (_, v), n in self.counts.snapshot().items()}
+        used = counts.pop(Verdict.ACCEPTED, 0) + counts.pop(Verdict.INITIALISED, 0)
+        refused = ", ".join(f"{v.value} {n}" for v, n in sorted(counts.items(), key=lambda kv: kv[0].value))
+        est = self.estimate
+        if est is None:
+            seen = "landing pad never located"
+        else:
+            off = math.hypot(est.pos_ne_m[0] - self.expected_ne_m[0], est.pos_ne_m[1] - self.expected_ne_m[1])
+            seen = (
+                f"landing pad at ({est.pos_ne_m[0]:.2f}, {est.pos_ne_m[1]:.2f}) m, {off:.2f} m from the "
+                f"configured point, sigma {est.sigma_m:.3f} m from {est.measurements} measurements"
+            )
+        return f"{seen}; detections used {used}, refused {sum(counts.values())}" + (
+            f" ({refused})" if refused else ""
+        )
+
     @property
     def ready(self) -> bool:
         return self._pos is not None and self._n >= self.params.min_measurements

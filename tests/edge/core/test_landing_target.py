@@ -135,6 +135,20 @@ def test_frames_without_the_pad_unhealthy_frames_and_repeats_change_nothing():
     assert f.estimate.measurements == 1  # type: ignore[union-attr]
 
 
+def test_the_tally_says_where_the_pad_is_and_what_became_of_every_detection():
+    f = filt()
+    assert f.tally() == "landing pad never located; detections used 0, refused 0"
+    pos, h, euler = (8.0, 8.0), 3.0, (0.0, 0.0, 0.0)
+    feed_pose(f, 1.0, pos, h, euler)
+    f.update(frame(1.0, *seen(pos, h, euler)))
+    f.update(frame(1.05, *seen(pos, h, euler)))
+    f.update(frame(1.1, 0.0, 0.2))  # a ray near the horizon
+    f.update(frame(1.2, math.nan, 0.0))
+    text = f.tally()
+    assert text.startswith("landing pad at (8.30, 7.90) m, 0.32 m from the configured point, sigma ")
+    assert text.endswith("from 2 measurements; detections used 2, refused 2 (invalid 1, tilt 1)")
+
+
 def test_an_outlier_is_gated_and_a_moved_pad_restarts_the_estimate_after_repeated_refusals():
     f = filt(reset_after_rejections=3)
     euler = (0.0, 0.0, 0.0)

@@ -137,6 +137,11 @@ def test_precision_landing_settles_and_descends_onto_the_pad_the_camera_sees():
     m.phase = "descend"
     out = m.step(flying(m, 2.0, pos_ne_m=(8.3, 7.9), height_m=0.5, attitude=level(2.0)))
     assert out.setpoint.vel_ned_mps[:2] == pytest.approx((0.0, 0.0), abs=1e-9)  # type: ignore[union-attr]
+    assert out.note == ""
+    # At the hand-over to the autopilot's landing the mission says where the pad was and how it was seen.
+    out = m.step(flying(m, 2.1, pos_ne_m=(8.3, 7.9), height_m=0.1, attitude=level(2.1)))
+    assert out.phase == "landing" and out.note.startswith("landing pad at (8.30, 7.90) m, 0.32 m from")
+    assert out.note.endswith("detections used 8, refused 0")
 
 
 def test_precision_landing_without_a_pad_in_sight_lands_on_the_configured_point():

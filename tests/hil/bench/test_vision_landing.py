@@ -47,7 +47,11 @@ def test_a_vision_landing_sees_the_pad_lands_on_it_and_replays_bit_exact(tmp_pat
     report = (out / "report.md").read_text()
     assert "| vision |" in report and "raw / vision: x" in report
     run = out / "runs" / "001-vision"
-    frames = read_bag(run / "flight").vision
+    bag = read_bag(run / "flight")
+    frames = bag.vision
+    # The flight log says, at the hand-over to the autopilot's landing, where the pad was and how sure.
+    (landing,) = [ph for ph in bag.phases if ph.phase == "landing"]
+    assert landing.detail.startswith("landing pad at (") and "detections used" in landing.detail
     pads = [o for f in frames for o in f.observations if o.class_name == "landing_pad"]
     assert len(frames) > 100 and len(pads) > 20
     assert all(f.frame_t_ns < f.t_ns for f in frames)  # handed over after the capture (latency_s)
