@@ -423,7 +423,10 @@ def test_stop_with_no_link_exits_0_without_a_handover(tmp_path: Path) -> None:
     async def scenario(d: EdgeDaemon, ap: FakeAutopilot) -> None:
         await asyncio.sleep(0.3)
 
-    code, d, _ = fly(make_config(tmp_path), scenario)
+    # Waiting for sysid 77, which no fake autopilot of any test is: a stray heartbeat from another test's
+    # sender on a reused ephemeral port (seen once in a full run: "disarmed") is no link to this vehicle.
+    text = config_text(tmp_path / "flights").replace("target_sysid = 1", "target_sysid = 77")
+    code, d, _ = fly(parse_config(text, tmp_path / "edge.toml"), scenario)
     assert code == EXIT_OK
     assert d.handover is not None and d.handover.reason == "no link"
 
