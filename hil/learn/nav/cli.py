@@ -153,14 +153,23 @@ def _run_policy(run_dir: Path) -> tuple[Any, str, Any]:
 
     if not (run_dir / "config.json").is_file():
         raise ConfigError(f"nav-eval --run {run_dir}: no config.json there (not a run directory)")
+    cfg = RunDir(run_dir).config()
     exported = run_dir / "policy.safetensors"
-    if exported.is_file():
-        lines = (run_dir / "policy.sha256").read_text().splitlines()
-        digests = {name: sha for sha, name in (line.split() for line in lines if line.strip())}
-        name = str(RunDir(run_dir).config()["args"]["preset"])
+    sums = run_dir / "policy.sha256"
+    if exported.is_file() and sums.is_file():
+        lines = sums.read_text().splitlines()
+        digests = {name: sha for sha, name in (line.split() for line in lines if len(line.split()) == 2)}
+        if exported.name not in digests:
+            raise ConfigError(f"nav-eval --run {run_dir}: {sums.name} has no digest for {exported.name}")
+        name = str(cfg["args"]["preset"])
         return RuntimeBatchPolicy.load(exported, digests[exported.name]), str(exported), preset(name)
-    pol, name = policy_from_run(run_dir)
-    return pol, f"{run_dir} (last checkpoint)", preset(name)
+    if cfg.get("algo") in ("sac", "ddpg"):
+        pol, name = policy_from_run(run_dir)
+        return pol, f"{run_dir} (last checkpoint)", preset(name)
+    raise ConfigError(
+        f"nav-eval --run {run_dir}: a {cfg.get('algo')!r} run without policy.safetensors and policy.sha256 "
+        "(recurrent runs export them when they finish; the classical controllers: nav-eval --algo)"
+    )
 
 
 def _cmd_fly(args: argparse.Namespace) -> int:

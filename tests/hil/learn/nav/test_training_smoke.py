@@ -116,6 +116,9 @@ def test_nav_eval_reads_a_run_directory_and_refuses_a_folder_that_is_not_one(
     assert out["policy"] == str(path / "policy.safetensors")
     assert main(["nav-eval", "--run", str(tmp_path / "nothing")]) == 2
     assert "not a run directory" in capsys.readouterr().err
+    (path / "policy.safetensors").unlink()  # as a run stopped before its end has it
+    assert main(["nav-eval", "--run", str(path)]) == 2
+    assert "a 'rsac' run without policy.safetensors" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("algo", ["prior", "planner"])
