@@ -147,28 +147,24 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 def _run_policy(run_dir: Path) -> tuple[Any, str, Any]:
     """A run directory's policy: its exported policy file (recurrent learners) or last SB3 checkpoint."""
     from hil.learn.nav.presets import preset
-    from hil.learn.nav.runs import RunDir
+    from hil.learn.nav.runs import POLICY_SUMS, RunDir
     from hil.learn.nav.runtime_policy import RuntimeBatchPolicy
     from hil.learn.nav.train_sb3 import policy_from_run
 
     if not (run_dir / "config.json").is_file():
         raise ConfigError(f"nav-eval --run {run_dir}: no config.json there (not a run directory)")
-    cfg = RunDir(run_dir).config()
+    run = RunDir(run_dir)
+    cfg = run.config()
     exported = run_dir / "policy.safetensors"
-    sums = run_dir / "policy.sha256"
-    if exported.is_file() and sums.is_file():
-        lines = sums.read_text().splitlines()
-        digests = {name: sha for sha, name in (line.split() for line in lines if len(line.split()) == 2)}
-        if exported.name not in digests:
-            raise ConfigError(f"nav-eval --run {run_dir}: {sums.name} has no digest for {exported.name}")
-        name = str(cfg["args"]["preset"])
-        return RuntimeBatchPolicy.load(exported, digests[exported.name]), str(exported), preset(name)
+    digest = run.policy_digest(exported.name)
+    if exported.is_file() and digest is not None:
+        return RuntimeBatchPolicy.load(exported, digest), str(exported), preset(str(cfg["args"]["preset"]))
     if cfg.get("algo") in ("sac", "ddpg"):
         pol, name = policy_from_run(run_dir)
         return pol, f"{run_dir} (last checkpoint)", preset(name)
     raise ConfigError(
-        f"nav-eval --run {run_dir}: a {cfg.get('algo')!r} run without policy.safetensors and policy.sha256 "
-        "(recurrent runs export them when they finish; the classical controllers: nav-eval --algo)"
+        f"nav-eval --run {run_dir}: a {cfg.get('algo')!r} run without policy.safetensors and its digest in "
+        f"{POLICY_SUMS} (recurrent runs export them when they finish; the classical controllers: --algo)"
     )
 
 

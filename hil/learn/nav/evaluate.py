@@ -27,6 +27,8 @@ F32 = npt.NDArray[np.float32]
 
 TERMINAL_ZONE_C = 4.0
 """The terminal zone reaches this many success radii beyond the success circle (paper preset: 60 m)."""
+TERMINAL_KEY = "extra_distance_ratio_terminal"
+"""The summary's (and the curves') name for the terminal part of the extra distance ratio."""
 
 
 class BatchPolicy(Protocol):
@@ -81,7 +83,7 @@ class EvalResult:
             "collision_rate": self.collision_rate,
             "timeout_rate": 1.0 - self.success_rate - self.collision_rate,
             "extra_distance_ratio": self.mean_extra_ratio,
-            "extra_distance_ratio_terminal": self.mean_terminal_extra_ratio,
+            TERMINAL_KEY: self.mean_terminal_extra_ratio,
             "mean_steps": float(np.mean(self.steps)) if self.steps else float("nan"),
         }
 

@@ -169,5 +169,5 @@ class RecurrentRun:
         hashes = export_policy(
             self.run.path, "policy", kind, weights, a.hidden, a.head, self.preset.obs_spec, info
         )
-        (self.run.path / "policy.sha256").write_text("".join(f"{h}  {n}\n" for n, h in hashes.items()))
+        self.run.write_policy_sums(hashes)
         return self.run.path

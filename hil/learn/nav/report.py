@@ -20,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from hil.errors import ConfigError
+from hil.learn.nav.evaluate import TERMINAL_KEY
 from hil.learn.nav.runs import read_curves
 
 CLASSICAL = ("prior", "planner")
@@ -74,8 +75,7 @@ def _label(algo: str, tag: str) -> str:
     return f"{algo} ({tag})" if tag else algo
 
 
-TERMINAL_KEY = "extra_distance_ratio_terminal"
-"""Curves without this column were evaluated before paths ended where they enter the goal circle."""
+# Curves without the TERMINAL_KEY column were evaluated before paths ended where they enter the goal circle.
 OLD_PATHS_NOTE = (
     "\\* evaluated when a successful path was measured to its closest approach to the goal, not to where it"
     " enters the C circle: the extra distance ratios are high by up to C / straight (some 0.03 on `paper`);"

@@ -28,6 +28,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from hil.errors import ConfigError
+from hil.learn.nav.evaluate import TERMINAL_KEY
 
 ROOT = Path("runs/nav")
 CURVE_FIELDS = (
@@ -41,8 +42,10 @@ CURVE_FIELDS = (
     "wall_s",
     "updates",
     "prior_std",
-    "extra_distance_ratio_terminal",
+    TERMINAL_KEY,
 )
+POLICY_SUMS = "policy.sha256"
+"""The exported policy files' digests, one `sha256  name` line each (as `sha256sum` writes them)."""
 
 
 def git_commit(short: bool = True) -> str:
@@ -111,28 +114,41 @@ class RunDir:
     def curves_path(self) -> Path:
         return self.path / "curves.csv"
 
+    def _curve_rows(self) -> list[list[str]]:
+        """curves.csv as written, header first; a run begun by older code keeps the columns it began with."""
+        if not self.curves_path.exists():
+            return []
+        with self.curves_path.open(newline="") as f:
+            return list(csv.reader(f))
+
     def append_curve(self, row: dict[str, float]) -> None:
-        new = not self.curves_path.exists()
-        fields: tuple[str, ...] = CURVE_FIELDS
-        if not new:  # a run started by older code goes on in the columns it began with
-            with self.curves_path.open(newline="") as f:
-                fields = tuple(next(csv.reader(f), CURVE_FIELDS))
+        rows = self._curve_rows()
         with self.curves_path.open("a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
-            if new:
+            w = csv.DictWriter(f, fieldnames=rows[0] if rows else CURVE_FIELDS, extrasaction="ignore")
+            if not rows:
                 w.writeheader()
             w.writerow(row)
 
     def truncate_curves(self, env_steps: int) -> None:
         """Drop evaluations after a checkpoint (they are redone after a resume)."""
-        if not self.curves_path.exists():
+        rows = self._curve_rows()
+        if not rows:
             return
-        with self.curves_path.open(newline="") as f:
-            lines = list(csv.reader(f))
-        header, rows = lines[0], lines[1:]
-        step = header.index("env_steps")
+        header, step = rows[0], rows[0].index("env_steps")
         with self.curves_path.open("w", newline="") as f:
-            csv.writer(f).writerows([header, *(r for r in rows if float(r[step]) <= env_steps)])
+            csv.writer(f).writerows([header, *(r for r in rows[1:] if float(r[step]) <= env_steps)])
+
+    def write_policy_sums(self, digests: dict[str, str]) -> None:
+        """POLICY_SUMS for the exported files (name -> sha256)."""
+        (self.path / POLICY_SUMS).write_text("".join(f"{h}  {n}\n" for n, h in digests.items()))
+
+    def policy_digest(self, name: str) -> str | None:
+        """The sha256 POLICY_SUMS gives for an exported file; None without the file or the line."""
+        sums = self.path / POLICY_SUMS
+        if not sums.is_file():
+            return None
+        lines = (line.split() for line in sums.read_text().splitlines())
+        return {n: h for h, n in (parts for parts in lines if len(parts) == 2)}.get(name)
 
     def save_checkpoint(
         self,

@@ -7,6 +7,7 @@ import json
 import logging
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import onnxruntime as ort
@@ -69,13 +70,19 @@ def test_a_tiny_run_writes_config_seed_commit_curves_and_weights(run_dir: Path):
     assert meta["step"] == 3
 
 
-def test_a_run_stopped_and_resumed_ends_with_the_same_weights_as_one_run(
-    data: Path, run_dir: Path, tmp_path: Path
-):
-    stopped = train(tiny_args(data, tmp_path, max_batches=1))
+def stopped_run(data: Path, runs: Path) -> tuple[Path, dict[str, Any]]:
+    """A tiny run stopped after its first batch, its config set to go on to the one-run's 3 batches."""
+    stopped = train(tiny_args(data, runs, max_batches=1))
     cfg = json.loads((stopped / "config.json").read_text())
     cfg["args"]["max_batches"] = 3
     (stopped / "config.json").write_text(json.dumps(cfg))
+    return stopped, cfg
+
+
+def test_a_run_stopped_and_resumed_ends_with_the_same_weights_as_one_run(
+    data: Path, run_dir: Path, tmp_path: Path
+):
+    stopped, _ = stopped_run(data, tmp_path)
     resumed = train(replace(tiny_args(data, tmp_path, max_batches=3), resume=stopped))
     a, _ = load_weights(run_dir / "final.safetensors")
     b, _ = load_weights(resumed / "final.safetensors")
@@ -87,10 +94,7 @@ def test_a_run_stopped_and_resumed_ends_with_the_same_weights_as_one_run(
 def test_a_resume_runs_on_its_own_threads_and_computes_what_the_run_recorded(
     data: Path, run_dir: Path, tmp_path: Path
 ):
-    stopped = train(tiny_args(data, tmp_path, max_batches=1))
-    cfg = json.loads((stopped / "config.json").read_text())
-    cfg["args"]["max_batches"] = 3
-    (stopped / "config.json").write_text(json.dumps(cfg))
+    stopped, cfg = stopped_run(data, tmp_path)
     before = torch.get_num_threads()
     try:
         # A learning rate of 50 would wreck the weights: everything but threads comes from the run.
