@@ -21,6 +21,11 @@ light, sky and haze colours and haze distance; field of view, aspect ratio, alti
 object sizes, colours and distances; deliberate occluders in front of objects; unlabelled distractors
 (ground decals, floating jagged shapes); then gamma, Gaussian or motion blur, sensor noise and JPEG quality.
 
+Objects never interpenetrate: each keeps a clear footprint (a circle about its centre, the bounding circle
+of a box) and height range, and one that would touch an object already placed (a pole through a pad, a
+wall or another pole, a quadcopter inside a building) is not placed. The only contact is meant: a marker
+plate on the face of the box behind it.
+
 An object is labelled when at least 10 of its pixels are visible, its box is at least 2.5 px a side, at most
 75% of its in-frame silhouette is occluded and at most 70% of its colour is haze. The box is the projected
 extent clipped to the image, so a pole running out of the frame is labelled by its visible part.
@@ -66,6 +71,7 @@ MIN_VISIBLE_PX: Final = 10
 MIN_BOX_SIDE_PX: Final = 2.5
 MAX_OCCLUSION: Final = 0.75
 MAX_HAZE: Final = 0.7  # beyond this share of haze colour an object is hardly distinguishable from the sky
+CLEARANCE_M: Final = 0.15  # the least gap between two placed objects
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,6 +120,34 @@ _PAD_COLORS: Final = ((60, 60, 60), (120, 60, 30), (40, 100, 40), (40, 40, 140),
 _TARGET_COLORS: Final = ((20, 110, 240), (30, 30, 220), (20, 200, 240), (200, 80, 20), (160, 40, 160))
 _UAV_COLORS: Final = ((30, 30, 30), (220, 220, 220), (40, 40, 170), (150, 70, 20), (70, 70, 70))
 _CLASS_P: Final = np.array([0.26, 0.18, 0.2, 0.14, 0.22])
+
+
+@dataclass(frozen=True, slots=True)
+class _Solid:
+    """The space an object takes: a vertical cylinder at (n, e) of radius r from bottom_m to top_m (up)."""
+
+    n: float
+    e: float
+    r: float
+    bottom_m: float
+    top_m: float
+
+    @staticmethod
+    def around(p: FloatArray, size_m: float) -> _Solid:
+        """A compact object (ball, quadcopter, marker) of size size_m centred on p (NED)."""
+        h = size_m / 2
+        return _Solid(float(p[0]), float(p[1]), h, -float(p[2]) - h, -float(p[2]) + h)
+
+    @staticmethod
+    def standing(o: Obstacle) -> _Solid:
+        if isinstance(o, Cylinder):
+            return _Solid(o.center_n_m, o.center_e_m, o.radius_m, 0.0, o.height_m)
+        return _Solid(o.center_n_m, o.center_e_m, 0.5 * math.hypot(o.size_n_m, o.size_e_m), 0.0, o.height_m)
+
+    def touches(self, other: _Solid) -> bool:
+        apart = math.hypot(self.n - other.n, self.e - other.e) >= self.r + other.r + CLEARANCE_M
+        above = self.bottom_m >= other.top_m + CLEARANCE_M or other.bottom_m >= self.top_m + CLEARANCE_M
+        return not (apart or above)
 
 
 @dataclass(frozen=True)
@@ -170,6 +204,11 @@ class _SceneBuilder:
         self.target_colors: list[Bgr] = []
         self.peers: list[Peer] = []
         self.distractors: list[Distractor] = []
+        self.solids: list[_Solid] = []
+
+    def clear(self, solid: _Solid) -> bool:
+        """True when solid keeps CLEARANCE_M from every object placed so far."""
+        return all(not s.touches(solid) for s in self.solids)
 
     def ray(self, u: float, v: float) -> tuple[FloatArray, FloatArray]:
         pose = self.camera.pose(self.pos, self.euler)
@@ -214,23 +253,27 @@ class _SceneBuilder:
             p = self.air_point(span * 0.8, size_px)
             if p is None:
                 return None
+            if not self._claim(_Solid.around(p, span)):
+                return None
             euler = (rng.uniform(-0.35, 0.35), rng.uniform(-0.35, 0.35), rng.uniform(-math.pi, math.pi))
             self.peers.append(Peer(name, (p[0], p[1], p[2]), euler, span, _pick(rng, _UAV_COLORS)))
             return p
         if cls == "target":
             size = rng.uniform(0.3, 1.2)
             p = self.air_point(size, size_px)
-            if p is None:
+            if p is None or not self._claim(_Solid.around(p, size)):
                 return None
             self._target(name, "target", p, size, _pick(rng, _TARGET_COLORS))
             return p
         if cls == "obstacle_marker":
             size = rng.uniform(0.3, 1.0)
             p = self.air_point(size, size_px)
-            if p is None:
+            marker = None if p is None else _Solid.around(p, size)
+            if p is None or marker is None or not self.clear(marker):
                 return None
             if rng.random() < 0.7:
                 self._wall_behind(p, size)
+            self.solids.append(marker)  # after its wall: the plate is meant to touch it
             self._target(name, "obstacle_marker", p, size, (250, 250, 250))
             return p
         g = self.ground_point()
@@ -240,6 +283,8 @@ class _SceneBuilder:
         f = self.camera.intrinsics.fx_px
         if cls == "landing_pad":
             size = float(np.clip(size_px * dist / f, 0.6, 4.0))
+            if not self._claim(_Solid(float(g[0]), float(g[1]), size / math.sqrt(2.0), 0.0, 0.05)):
+                return None
             self._target(name, "landing_pad", np.array([g[0], g[1], 0.0]), size, _pick(rng, _PAD_COLORS))
             return g
         width = float(np.clip(size_px * dist / f, 0.3, 8.0))
@@ -248,20 +293,33 @@ class _SceneBuilder:
         if math.hypot(g[0] - cam[0], g[1] - cam[1]) < width + 1.0:
             return None
         if rng.random() < 0.5:
-            self._obstacle(Cylinder(g[0], g[1], width / 2, height))
+            placed = self._obstacle(Cylinder(g[0], g[1], width / 2, height))
         else:
-            self._obstacle(
+            placed = self._obstacle(
                 Box(g[0], g[1], width, width * rng.uniform(0.4, 2.0), height, rng.uniform(-math.pi, math.pi))
             )
+        if not placed:
+            return None
         return np.array([g[0], g[1], -height / 2])
 
     def _target(self, name: str, kind: str, p: FloatArray, size: float, color: Bgr) -> None:
         self.targets.append(Target(name, kind, (float(p[0]), float(p[1]), float(p[2])), size))
         self.target_colors.append(color)
 
-    def _obstacle(self, o: Obstacle) -> None:
+    def _claim(self, solid: _Solid) -> bool:
+        """Take solid's space if it is clear (True), else leave the scene as it is (False)."""
+        if not self.clear(solid):
+            return False
+        self.solids.append(solid)
+        return True
+
+    def _obstacle(self, o: Obstacle) -> bool:
+        """Place o unless it would touch an object already placed; True when placed."""
+        if not self._claim(_Solid.standing(o)):
+            return False
         self.obstacles.append(o)
         self.obstacle_colors.append(_pick(self.rng, _OBSTACLE_COLORS))
+        return True
 
     def _wall_behind(self, p: FloatArray, size: float) -> None:
         """A box whose camera-facing side carries the marker (the marker plate also faces the camera)."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,8 @@ from pycocotools.coco import COCO
 
 from hil.errors import ConfigError
 from hil.learn.detector.dataset import SPLITS, SplitSpec, render_sample, split_with_count, write_dataset
-from hil.sim.camera import CLASS_NAMES
+from hil.sim.camera import CLASS_NAMES, BenchCamera, Frame, Scene
+from hil.sim.world import Cylinder, Vec3
 
 
 @pytest.fixture(scope="module")
@@ -82,3 +84,34 @@ def test_the_hard_split_has_smaller_objects_and_more_of_them_than_train():
 def test_an_unknown_split_name_lists_the_known_ones():
     with pytest.raises(ConfigError, match="train, test, hard"):
         split_with_count("validation", 3)
+
+
+def test_placed_objects_never_interpenetrate(monkeypatch: pytest.MonkeyPatch):
+    """Poles never stand through one another, through a pad, or through a quadcopter or ball in the air."""
+    scenes: list[Scene] = []
+    real_render = BenchCamera.render
+
+    def spy(self: BenchCamera, scene: Scene, pos: Vec3, euler: Vec3) -> Frame:
+        scenes.append(scene)
+        return real_render(self, scene, pos, euler)
+
+    monkeypatch.setattr(BenchCamera, "render", spy)
+    for i in range(30):
+        render_sample(SPLITS["train"], i)
+        render_sample(SPLITS["hard"], i)
+    pairs = 0
+    for scene in scenes:
+        poles = [o for o in scene.world.obstacles if isinstance(o, Cylinder)]
+        for k, a in enumerate(poles):
+            for b in poles[k + 1 :]:
+                pairs += 1
+                gap = math.hypot(a.center_n_m - b.center_n_m, a.center_e_m - b.center_e_m)
+                assert gap >= a.radius_m + b.radius_m, (a, b)
+            for t in scene.world.targets:
+                flat = math.hypot(a.center_n_m - t.pos_ned_m[0], a.center_e_m - t.pos_ned_m[1])
+                low_enough = -t.pos_ned_m[2] - t.size_m / 2 < a.height_m
+                assert not (low_enough and flat < a.radius_m + t.size_m / 2), (a, t)
+            for peer in scene.peers:
+                flat = math.hypot(a.center_n_m - peer.pos_ned_m[0], a.center_e_m - peer.pos_ned_m[1])
+                assert not (-peer.pos_ned_m[2] < a.height_m and flat < a.radius_m), (a, peer)
+    assert pairs > 20  # the scenes do hold several poles each
