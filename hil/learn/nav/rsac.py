@@ -7,6 +7,9 @@ steps:
     value  (13)   V_phi'(h) = min_i Q_phi'_i(h, a') - alpha log pi(a' | h),  a' ~ pi(. | h)
     actor  (14)   J_pi = alpha log pi(a | h_t) - min_i Q_phi_i(h_t, a),  a ~ pi(. | h_t) (reparameterised)
     alpha  (15)   J(alpha) = -alpha (log pi(a | h_t) + H_target),  learnt as log alpha
+    smooth        + lambda_T mean |tanh mu(h_{t+1}) - tanh mu(h_t)|^2 over consecutive trained steps, added
+                  to J_pi when SacHyper.smooth_weight > 0 (CAPS' temporal term, Mysore et al. 2021: the
+                  deterministic action of one step should not jump at the next; 0, the paper's form, off)
     targets       phi' <- (1 - tau) phi' + tau phi after every update
 
 The Integrated network is the discrete form: its policy is a softmax over {evade, approach}, its twin
@@ -40,6 +43,8 @@ class SacHyper:
     head: tuple[int, ...]
     target_entropy: float
     init_alpha: float
+    smooth_weight: float = 0.0
+    """lambda_T of the temporal smoothness term (module docstring); 0 leaves J_pi as eq. 14."""
 
 
 def _descend(opt: torch.optim.Optimizer, loss: torch.Tensor) -> None:
@@ -95,6 +100,10 @@ class ContinuousSac(nn.Module):
         f1d, f2d = f1.detach(), f2.detach()
         q_new = torch.min(self.q1.q(f1d, a_new), self.q2.q(f2d, a_new))
         loss_pi = _masked_mean(alpha * logp - q_new, mask)
+        if hp.smooth_weight > 0.0:
+            step = torch.tanh(mean[:, 1:]) - torch.tanh(mean[:, :-1])
+            both = mask[:, 1:] * mask[:, :-1]
+            loss_pi = loss_pi + hp.smooth_weight * _masked_mean((step**2).sum(-1), both)
         _descend(self.opt_actor, loss_pi)
 
         loss_alpha = _masked_mean(-self.log_alpha.exp() * (logp.detach() + hp.target_entropy), mask)

@@ -75,6 +75,9 @@ class Args:
     """Env steps collected before the first gradient step."""
     init_alpha: float = 0.1
     """Initial entropy temperature of every learner."""
+    smooth: float = 0.0
+    """lambda_T: temporal smoothness of the Evade and Approach actors' means (rsac.py; 0: the paper's
+    loss). Measured in the model card."""
     selector_entropy_frac: float = 0.3
     """Integrated network's target entropy as a fraction of log 2 (eq. 15's H-bar)."""
     use_prior: bool = True
@@ -112,7 +115,14 @@ def main(args: Args) -> Path:
 
     def build() -> dict[str, Any]:
         sub = SacHyper(
-            args.lr, args.gamma, args.tau, args.hidden, args.head, -float(ACT_DIM), args.init_alpha
+            args.lr,
+            args.gamma,
+            args.tau,
+            args.hidden,
+            args.head,
+            -float(ACT_DIM),
+            args.init_alpha,
+            smooth_weight=args.smooth,
         )
         sel = SacHyper(
             args.lr,
