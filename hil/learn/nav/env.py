@@ -205,9 +205,10 @@ class NavBatch:
         self.steps += 1
         self.ranges = self._rays(np.arange(self.n))
         d1 = np.where(success, gdist[:, 0], np.hypot(*(self.goal - p1).T))
-        approach = (r.progress_weight * (d0 - d1) - r.path_weight * flown) / (
-            p.max_speed_mps * p.step_s
-        ) - r.step_cost
+        progress = (d0 - d1) / (p.max_speed_mps * p.step_s)
+        approach = (
+            r.progress_weight * progress - r.path_weight * flown / (p.max_speed_mps * p.step_s) - r.step_cost
+        )
         approach = approach + np.where(success, r.success_reward, 0.0)
         safe = r.safe_distance_frac * p.reach_m
         near = np.clip(1.0 - self.ranges.min(axis=1) / safe, 0.0, 1.0)
@@ -222,7 +223,7 @@ class NavBatch:
             obs=obs,
             reward_total=approach + evade,
             reward_approach=approach - crash_approach,
-            reward_evade=evade,
+            reward_evade=evade + r.evade_progress_weight * progress,
             terminated=terminated,
             truncated=truncated,
             final_obs=obs.copy(),

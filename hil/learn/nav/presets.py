@@ -27,7 +27,8 @@ class RewardParams:
       - approach_collision_penalty on a collision.
     Evade (obstacle avoidance): -proximity_weight * (1 - min ray / safe_distance)^2 when the nearest ray
       is within safe_distance, times min(1, goal distance / goal_fade_m) when goal_fade_m > 0 (a goal
-      beside an obstacle is not penalised for being reached), - collision_penalty on a collision.
+      beside an obstacle is not penalised for being reached), - collision_penalty on a collision,
+      + evade_progress_weight * (d_t - d_{t+1}) / (max_speed_mps * step_s) (0 by default: goal-blind).
     Total (the Integrated network and every single-network baseline): approach + evade, the collision
       counted once (collision_penalty; approach_collision_penalty is the Approach network's alone).
 
@@ -57,6 +58,10 @@ class RewardParams:
     """Also charged to the Approach reward on a collision (0: Approach learns only that a crash ends its
     progress). With it, Approach can learn to reach a goal beside an obstacle without the Integrated
     network handing over to Evade, which turns away from the goal (the v1 policy near such goals)."""
+    evade_progress_weight: float = 0.0
+    """Goal progress in the Evade network's own reward (not the total's: that has the Approach part's).
+    0, the paper's split: Evade knows no goal, and where the Integrated network hands it a flight near a
+    goal beside a cylinder it turns away (the v1 policy's orbits)."""
     goal_fade_m: float = 0.0
     """Within this distance of the goal the proximity penalty fades linearly to 0 (0: never). Without it
     the policy orbits goals that lie within safe_distance of an obstacle: the penalty pushes it out as
