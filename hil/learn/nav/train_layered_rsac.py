@@ -16,7 +16,7 @@ policy.safetensors in the run directory.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -75,9 +75,11 @@ class Args:
     """Env steps collected before the first gradient step."""
     init_alpha: float = 0.1
     """Initial entropy temperature of every learner."""
-    smooth: float = 0.0
-    """lambda_T: temporal smoothness of the Evade and Approach actors' means (rsac.py; 0: the paper's
-    loss). Measured in the model card."""
+    smooth_approach: float = 0.0
+    """lambda_T: temporal smoothness of the Approach actor's mean (rsac.py; 0: the paper's loss).
+    Measured in the model card."""
+    smooth_evade: float = 0.0
+    """lambda_T of the Evade actor (0: the paper's loss; smoothing Evade slows its escapes)."""
     selector_entropy_frac: float = 0.3
     """Integrated network's target entropy as a fraction of log 2 (eq. 15's H-bar)."""
     use_prior: bool = True
@@ -115,14 +117,7 @@ def main(args: Args) -> Path:
 
     def build() -> dict[str, Any]:
         sub = SacHyper(
-            args.lr,
-            args.gamma,
-            args.tau,
-            args.hidden,
-            args.head,
-            -float(ACT_DIM),
-            args.init_alpha,
-            smooth_weight=args.smooth,
+            args.lr, args.gamma, args.tau, args.hidden, args.head, -float(ACT_DIM), args.init_alpha
         )
         sel = SacHyper(
             args.lr,
@@ -134,8 +129,8 @@ def main(args: Args) -> Path:
             args.init_alpha,
         )
         nets.update(
-            evade=ContinuousSac(INPUT_DIM, ACT_DIM, sub),
-            approach=ContinuousSac(INPUT_DIM, ACT_DIM, sub),
+            evade=ContinuousSac(INPUT_DIM, ACT_DIM, replace(sub, smooth_weight=args.smooth_evade)),
+            approach=ContinuousSac(INPUT_DIM, ACT_DIM, replace(sub, smooth_weight=args.smooth_approach)),
             integrated=DiscreteSac(INPUT_DIM, sel),
         )
         return nets
