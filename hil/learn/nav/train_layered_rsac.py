@@ -75,11 +75,14 @@ class Args:
     """Env steps collected before the first gradient step."""
     init_alpha: float = 0.1
     """Initial entropy temperature of every learner."""
-    smooth_approach: float = 0.0
-    """lambda_T: temporal smoothness of the Approach actor's mean (rsac.py; 0: the paper's loss).
-    Measured in the model card."""
-    smooth_evade: float = 0.0
-    """lambda_T of the Evade actor (0: the paper's loss; smoothing Evade slows its escapes)."""
+    smooth_approach: float = 0.2
+    """lambda_T: temporal smoothness of the Approach actor's mean (rsac.py; 0: the paper's loss). Not a
+    paper hyper-parameter: 0.2 on both actors, measured against 0 over seeds 1-3 (`paper`, 250,000 steps,
+    models/policy/MODEL_CARD.md), flies mean extra distance ratio 0.495 against 0.779 at the same success
+    (0.995 against 0.997), the orbits round goals cut to a third, 90 % reached 15,000 steps sooner."""
+    smooth_evade: float = 0.2
+    """lambda_T of the Evade actor. Smoothing one actor alone is worse: Approach alone at 0.5 orbited
+    goals (ratio 0.657, seed 1); both at 0.5 crashed more (3.5 % collisions, ratio 0.264)."""
     selector_entropy_frac: float = 0.3
     """Integrated network's target entropy as a fraction of log 2 (eq. 15's H-bar)."""
     use_prior: bool = True
