@@ -205,10 +205,9 @@ class NavBatch:
         self.steps += 1
         self.ranges = self._rays(np.arange(self.n))
         d1 = np.where(success, gdist[:, 0], np.hypot(*(self.goal - p1).T))
-        progress = (d0 - d1) / (p.max_speed_mps * p.step_s)
-        approach = (
-            r.progress_weight * progress - r.path_weight * flown / (p.max_speed_mps * p.step_s) - r.step_cost
-        )
+        full_step_m = p.max_speed_mps * p.step_s
+        progress = (d0 - d1) / full_step_m
+        approach = r.progress_weight * progress - r.path_weight * flown / full_step_m - r.step_cost
         approach = approach + np.where(success, r.success_reward, 0.0)
         safe = r.safe_distance_frac * p.reach_m
         near = np.clip(1.0 - self.ranges.min(axis=1) / safe, 0.0, 1.0)
