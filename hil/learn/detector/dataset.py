@@ -268,8 +268,10 @@ class _SceneBuilder:
         if cls == "obstacle_marker":
             size = rng.uniform(0.3, 1.0)
             p = self.air_point(size, size_px)
-            marker = None if p is None else _Solid.around(p, size)
-            if p is None or marker is None or not self.clear(marker):
+            if p is None:
+                return None
+            marker = _Solid.around(p, size)
+            if not self.clear(marker):
                 return None
             if rng.random() < 0.7:
                 self._wall_behind(p, size)
@@ -292,13 +294,12 @@ class _SceneBuilder:
         height = float(rng.uniform(1.0, 15.0))
         if math.hypot(g[0] - cam[0], g[1] - cam[1]) < width + 1.0:
             return None
-        if rng.random() < 0.5:
-            placed = self._obstacle(Cylinder(g[0], g[1], width / 2, height))
-        else:
-            placed = self._obstacle(
-                Box(g[0], g[1], width, width * rng.uniform(0.4, 2.0), height, rng.uniform(-math.pi, math.pi))
-            )
-        if not placed:
+        o: Obstacle = (
+            Cylinder(g[0], g[1], width / 2, height)
+            if rng.random() < 0.5
+            else Box(g[0], g[1], width, width * rng.uniform(0.4, 2.0), height, rng.uniform(-math.pi, math.pi))
+        )
+        if not self._obstacle(o):
             return None
         return np.array([g[0], g[1], -height / 2])
 
