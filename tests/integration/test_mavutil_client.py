@@ -27,6 +27,11 @@ def recv(conn: Any, mtype: str | list[str], timeout_s: float = 5.0, cond: Any = 
     raise AssertionError(f"no {mtype} within {timeout_s} s")
 
 
+def drain(conn: Any) -> None:
+    while conn.recv_match(blocking=False) is not None:
+        pass
+
+
 def hb_is_v2(conn: Any) -> bool:
     hb = recv(conn, "HEARTBEAT", cond=lambda m: m.get_srcComponent() == 1)
     return bool(hb.get_msgbuf()[0] == 0xFD)  # MAVLink 2 start marker
@@ -67,8 +72,11 @@ def test_mavutil_flies_takeoff_guided_velocity_and_land(conn: Any) -> None:
     t_end = time.monotonic() + 3.0
     while time.monotonic() < t_end:
         conn.mav.set_position_target_local_ned_send(0, 1, 1, 1, mask, 0, 0, 0, -1.0, 0.5, 0, 0, 0, 0, 0, 0)
+        # Keep reading, as MAVProxy does: the vehicle streams about 100 datagrams a second, and a client that
+        # stops reading for 3 s overflows its socket's receive buffer, after which the kernel drops what
+        # arrives next (this test once lost the LAND command's COMMAND_ACK that way).
+        drain(conn)
         time.sleep(0.05)
-    # Messages queue up in the socket while we send: wait for a current one showing the commanded velocity.
     recv(conn, "LOCAL_POSITION_NED", 2.0, lambda m: abs(m.vx + 1.0) < 0.2 and abs(m.vy - 0.5) < 0.2)
 
     assert command(conn, 21) == 0
