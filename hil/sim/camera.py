@@ -577,7 +577,7 @@ class BenchCamera:
             np.asarray(lt.sky_horizon_bgr, np.float32) * (1 - s)
             + np.asarray(lt.sky_zenith_bgr, np.float32) * s
         )
-        return lut.astype(np.uint8)
+        return np.asarray(lut, dtype=np.uint8)
 
     def _items(self, scene: Scene, pose: CameraPose, exclude: set[str]) -> list[_Item]:
         cam = pose.pos_ned_m

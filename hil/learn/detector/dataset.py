@@ -391,7 +391,7 @@ def _degrade(img: NDArray[np.uint8], rng: np.random.Generator, spec: SplitSpec) 
     """Camera and lens effects: gamma, blur (Gaussian or motion), noise."""
     out = img.astype(np.float32) / 255.0
     out = np.power(out, rng.uniform(0.75, 1.3)) * rng.uniform(0.85, 1.15)
-    x = np.clip(out * 255.0, 0, 255).astype(np.uint8)
+    x: NDArray[np.uint8] = np.asarray(np.clip(out * 255.0, 0, 255), dtype=np.uint8)
     r = rng.random()
     if r < 0.45:
         sigma = rng.uniform(0.3, max(0.31, spec.max_blur_sigma_px))
