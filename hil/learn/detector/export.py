@@ -97,22 +97,44 @@ def export_onnx(weights: Path, out: Path, imgsz: int = 320, fp16_weights: bool =
     return digest
 
 
+def onnx_metadata(path: Path) -> dict[str, Any]:
+    """The classes, anchors (pixels) and input size an exported file was written with."""
+    return _read_exported(path)[1]
+
+
+def _read_exported(path: Path) -> tuple[Any, dict[str, Any]]:
+    import onnx
+
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such model file")
+    try:
+        proto = onnx.load(str(path))
+    except Exception as exc:  # protobuf's DecodeError and onnx's own errors
+        raise ConfigError(f"{path}: not a readable ONNX file ({exc})") from None
+    props = {p.key: p.value for p in proto.metadata_props}
+    if "classes" not in props or "anchors_px" not in props:
+        raise ConfigError(f"{path}: no classes/anchors_px metadata (not exported by hil detector export)")
+    dims = proto.graph.input[0].type.tensor_type.shape.dim
+    meta = {
+        "classes": json.loads(props["classes"]),
+        "anchors_px": json.loads(props["anchors_px"]),
+        "imgsz": int(dims[-1].dim_value),
+    }
+    return proto, meta
+
+
 def torch_from_onnx(path: Path) -> Any:
     """A YoloV5 (torch, eval mode) holding an exported file's weights, for same-model comparisons.
 
     The exporter folds each BatchNorm into its convolution; the rebuilt model keeps the folded kernel and
     moves the folded bias into a BatchNorm set to the identity (mean 0, variance 1 - eps, scale 1).
     """
-    import onnx
     import torch
     from onnx import numpy_helper
 
     from hil.learn.detector.model import YoloV5
 
-    proto = onnx.load(str(path))
-    meta = {p.key: p.value for p in proto.metadata_props}
-    if "classes" not in meta or "anchors_px" not in meta:
-        raise ConfigError(f"{path}: no classes/anchors_px metadata (not exported by hil detector export)")
+    proto, meta = _read_exported(path)
     inits = {i.name: numpy_helper.to_array(i).astype(np.float32) for i in proto.graph.initializer}
 
     def tensor(name: str) -> Any:
@@ -121,7 +143,7 @@ def torch_from_onnx(path: Path) -> Any:
             raise ConfigError(f"{path}: initializer {name!r} not found")
         return torch.from_numpy(arr.copy())
 
-    model = YoloV5(len(json.loads(meta["classes"])), json.loads(meta["anchors_px"]))
+    model = YoloV5(len(meta["classes"]), meta["anchors_px"])
     modules = dict(model.named_modules())
     seen = 0
     with torch.no_grad():

@@ -12,7 +12,7 @@ sigmoid):
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Final
 
 import torch
@@ -211,3 +211,51 @@ class YoloV5(nn.Module):
 
 def parameter_count(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
+
+
+def recalibrate_batchnorm(model: nn.Module, images: Iterable[Tensor]) -> int:
+    """Give every BatchNorm the statistics of its input on `images`, keeping the eval-mode function.
+
+    An exported model has each BatchNorm folded into its convolution (`export.torch_from_onnx` rebuilds it
+    with identity BatchNorms), so its running statistics say nothing about the data and a training step,
+    which normalises by the batch's own statistics, would change every layer at once. With the measured
+    mean m' and variance v' of a BatchNorm's input, the scale g' = g * sqrt(v' + eps) / sqrt(v + eps) and
+    shift b' = b + g * (m' - m) / sqrt(v + eps) give the same output in eval mode, and training mode then
+    starts from (nearly) the same function. Returns the number of BatchNorms recalibrated.
+    """
+    bns = [m for m in model.modules() if isinstance(m, nn.BatchNorm2d)]
+    sums: dict[int, list[Tensor]] = {}
+
+    def hook(bn: nn.Module, inputs: tuple[Tensor, ...]) -> None:
+        z = inputs[0].detach().double()
+        batch = [z.sum(dim=(0, 2, 3)), (z * z).sum(dim=(0, 2, 3)), torch.tensor(z.numel() / z.shape[1])]
+        acc = sums.get(id(bn))
+        sums[id(bn)] = batch if acc is None else [a + b for a, b in zip(acc, batch, strict=True)]
+
+    was_training = model.training
+    model.eval()
+    handles = [bn.register_forward_pre_hook(hook) for bn in bns]
+    try:
+        with torch.no_grad():
+            for x in images:
+                model(x)
+    finally:
+        for h in handles:
+            h.remove()
+    if len(sums) != len(bns):
+        raise ValueError(f"recalibrate_batchnorm: {len(bns) - len(sums)} BatchNorms saw no input")
+    with torch.no_grad():
+        for bn in bns:
+            s, sq, n = sums[id(bn)]
+            mean = s / n
+            var = (sq / n - mean * mean).clamp_min(0.0)
+            assert bn.running_mean is not None and bn.running_var is not None and bn.weight is not None
+            old_std = (bn.running_var.double() + bn.eps).sqrt()
+            gain = bn.weight.double() / old_std
+            new_bias = bn.bias.double() + gain * (mean - bn.running_mean.double())
+            bn.weight.copy_(gain * (var + bn.eps).sqrt())
+            bn.bias.copy_(new_bias)
+            bn.running_mean.copy_(mean)
+            bn.running_var.copy_(var)
+    model.train(was_training)
+    return len(bns)

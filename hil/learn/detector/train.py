@@ -10,6 +10,7 @@ best.safetensors / final.safetensors (EMA weights only). Nothing is pickled.
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import logging
 import math
@@ -38,13 +39,17 @@ from hil.learn.detector.checkpoint import (
     save_weights,
     unprefixed,
 )
-from hil.learn.detector.data import Augment, SplitImages, batches
+from hil.learn.detector.data import NO_AUGMENT, Augment, SplitImages, batches
 from hil.learn.detector.evaluate import evaluate, torch_predictor
 from hil.learn.detector.loss import LossGains, YoloLoss
-from hil.learn.detector.model import YoloV5
+from hil.learn.detector.model import YoloV5, recalibrate_batchnorm
 from hil.sim.camera import CLASS_NAMES
 
 log = logging.getLogger(__name__)
+
+#: Batches of un-augmented train images whose statistics an exported model's BatchNorms take (--init-weights
+#: FILE.onnx): 256 images at the default batch size.
+CALIBRATION_BATCHES = 16
 
 
 def git_commit() -> str:
@@ -152,13 +157,19 @@ def train(args: TrainArgs) -> Path:
     cv2.setNumThreads(args.threads)
     rng = seed_everything(args.seed)
     train_split = SplitImages(args.data, "train")
+    init_model: YoloV5 | None = None
     if resume_dir is None:
         commit = git_commit()
         run_dir = args.runs / f"{args.name}-s{args.seed}-{commit.replace('+', '_')}"
         run_dir.mkdir(parents=True, exist_ok=True)
         # -- anchors: the reference's auto-anchor check, k-means when the defaults do not cover the data
         if args.init_weights is not None:
-            init_model, _ = load_model(args.init_weights)
+            init_model, init_meta = load_model(args.init_weights)
+            if list(init_meta["classes"]) != list(CLASS_NAMES):
+                raise ConfigError(
+                    f"--init-weights {args.init_weights}: classes {init_meta['classes']}, this bench's are "
+                    f"{list(CLASS_NAMES)}"
+                )
             anchors = init_model.anchors_px.view(3, -1).tolist()
             summary = f"taken from {args.init_weights}"
         else:
@@ -181,8 +192,14 @@ def train(args: TrainArgs) -> Path:
 
     # -- model, loss, optimizer, EMA
     model = YoloV5(len(CLASS_NAMES), anchors)
-    if args.init_weights is not None and resume_dir is None:
-        model.load_state_dict(load_model(args.init_weights)[0].state_dict())
+    if init_model is not None:
+        model.load_state_dict(init_model.state_dict())
+        if args.init_weights is not None and args.init_weights.suffix == ".onnx":
+            calib = batches(
+                train_split, args.imgsz, args.batch_size, NO_AUGMENT, np.random.default_rng(args.seed)
+            )
+            n = recalibrate_batchnorm(model, (x for x, _ in itertools.islice(calib, CALIBRATION_BATCHES)))
+            log.info("%d BatchNorms recalibrated on %d train batches", n, CALIBRATION_BATCHES)
     loss_fn = YoloLoss(model.anchors_px, len(CLASS_NAMES), args.imgsz, LossGains(), box_loss=args.box_loss)
     opt = make_optimizer(model, args)
     ema = ModelEma(model, args.ema_decay, args.ema_tau)
@@ -321,7 +338,16 @@ def _save_model(path: Path, model: YoloV5, args: TrainArgs, info: dict[str, Any]
 
 
 def load_model(path: Path) -> tuple[YoloV5, dict[str, Any]]:
-    """A YoloV5 built from a weights file written by training (safetensors, never pickle)."""
+    """A YoloV5 built from a weights file written by training (safetensors, never pickle) or exported (.onnx).
+
+    An exported file's BatchNorms are folded (identity statistics); `train` recalibrates them before it
+    fine-tunes such a model (`model.recalibrate_batchnorm`).
+    """
+    if path.suffix == ".onnx":
+        from hil.learn.detector.export import onnx_metadata, torch_from_onnx
+
+        model = torch_from_onnx(path)
+        return model, onnx_metadata(path)
     tensors, meta = load_weights(path)
     if "anchors_px" not in meta or "classes" not in meta:
         raise ConfigError(f"{path}: not detector weights (no anchors_px/classes in its metadata)")
