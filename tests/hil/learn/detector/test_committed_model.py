@@ -15,6 +15,7 @@ from edge.perception.detector import read_sha256_file
 from edge.perception.postprocess import letterbox, to_blob
 from hil.learn.detector.dataset import render_sample, split_with_count
 from hil.learn.detector.export import file_sha256, torch_from_onnx
+from hil.learn.detector.model import recalibrate_batchnorm
 
 log = logging.getLogger(__name__)
 MODEL_DIR = Path(__file__).resolve().parents[4] / "models" / "detector"
@@ -50,3 +51,41 @@ def test_onnxruntime_and_opencv_dnn_match_torch_on_the_same_images(record_proper
     # Boxes are in input pixels (0..320), scores in 0..1: float32 summation order only.
     assert worst_ort < 2e-3
     assert worst_cv < 2e-3
+
+
+def test_recalibrated_batchnorms_keep_the_eval_output_and_make_training_mode_agree():
+    torch.set_num_threads(1)
+    split = split_with_count("test", 2)
+    x = torch.from_numpy(
+        np.concatenate([to_blob(letterbox(render_sample(split, i).image_bgr, 128)[0]) for i in range(2)])
+    )
+
+    def raw_maps(model: torch.nn.Module, bn_training: bool) -> list[torch.Tensor]:
+        model.train(bn_training)
+        model.detect.train()  # the head (no BatchNorm) returns its raw maps in training mode
+        with torch.no_grad():
+            return [t.clone() for t in model(x)]
+
+    folded = torch_from_onnx(MODEL)
+    with torch.no_grad():
+        before = folded(x)
+    # Folded as exported, training mode normalises by the batch and is a different function.
+    gap_folded = max(
+        float((a - b).abs().max())
+        for a, b in zip(raw_maps(folded, True), raw_maps(folded, False), strict=True)
+    )
+
+    model = torch_from_onnx(MODEL)
+    assert recalibrate_batchnorm(model, [x]) == sum(
+        isinstance(m, torch.nn.BatchNorm2d) for m in model.modules()
+    )
+    with torch.no_grad():
+        after = model.eval()(x)
+    assert float((after - before).abs().max()) < 1e-2  # boxes in pixels, scores in 0..1
+    assert torch.allclose(after[..., 4:], before[..., 4:], atol=1e-4)
+    eval_maps = raw_maps(model, False)
+    train_maps = raw_maps(model, True)  # the statistics came from this very batch: the same function
+    gap = max(float((a - b).abs().max()) for a, b in zip(train_maps, eval_maps, strict=True))
+    log.info("train- vs eval-mode raw maps, max abs diff: folded %.2f, recalibrated %.2e", gap_folded, gap)
+    assert gap < 1e-2
+    assert gap_folded > 100 * gap

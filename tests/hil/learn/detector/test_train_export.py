@@ -157,6 +157,45 @@ def test_onnx_export_matches_torch_on_rendered_images(run_dir: Path, tmp_path: P
     assert diffs[True] < 1e-3
 
 
+def test_a_run_fine_tunes_an_exported_model_with_its_anchors(
+    data: Path, run_dir: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
+):
+    exported = tmp_path / "m.onnx"
+    export_onnx(run_dir / "final.safetensors", exported, IMGSZ)
+    with caplog.at_level(logging.INFO):
+        tuned = train(replace(tiny_args(data, tmp_path / "runs", max_batches=1), init_weights=exported))
+    assert "57 BatchNorms recalibrated" in caplog.text
+    cfg = json.loads((tuned / "config.json").read_text())
+    source, _ = load_model(run_dir / "final.safetensors")
+    np.testing.assert_allclose(cfg["anchors_px"], source.anchors_px.view(3, -1).tolist(), atol=1e-3)
+    assert cfg["args"]["init_weights"] == str(exported)
+    model, _ = load_model(tuned / "final.safetensors")
+    assert model.anchors_px.shape == source.anchors_px.shape
+
+
+def test_an_init_model_that_is_missing_corrupt_or_of_other_classes_is_an_error_naming_it(
+    data: Path, run_dir: Path, tmp_path: Path
+):
+    import onnx
+
+    args = tiny_args(data, tmp_path / "runs", max_batches=1)
+    with pytest.raises(ConfigError, match=r"nope\.onnx: no such model file"):
+        train(replace(args, init_weights=tmp_path / "nope.onnx"))
+    corrupt = tmp_path / "corrupt.onnx"
+    corrupt.write_bytes(b"\x08\x07not a protobuf" * 10)
+    with pytest.raises(ConfigError, match=r"corrupt\.onnx: not a readable ONNX file"):
+        train(replace(args, init_weights=corrupt))
+    other = tmp_path / "other.onnx"
+    export_onnx(run_dir / "final.safetensors", other, IMGSZ)
+    proto = onnx.load(str(other))
+    for prop in proto.metadata_props:
+        if prop.key == "classes":
+            prop.value = json.dumps(["car", "person", "dog", "cat", "tree"])
+    onnx.save(proto, str(other))
+    with pytest.raises(ConfigError, match=r"other\.onnx: classes \['car'"):
+        train(replace(args, init_weights=other))
+
+
 def test_the_cli_group_has_dataset_train_eval_and_export_each_with_a_func(
     data: Path, run_dir: Path, tmp_path: Path
 ):
@@ -205,4 +244,7 @@ def test_the_cli_group_has_dataset_train_eval_and_export_each_with_a_func(
     assert set(json.loads(out_json.read_text())) == {"test"}
     args = parser.parse_args(["detector", "eval", str(tmp_path / "missing.onnx"), "--data", str(data)])
     with pytest.raises(ConfigError, match="no such model file"):
+        args.func(args)
+    args = parser.parse_args(["detector", "eval", str(onnx_path), "--data", str(data), "--imgsz", "96"])
+    with pytest.raises(ConfigError, match=rf"m\.onnx: exported for {IMGSZ} x {IMGSZ} input, not --imgsz 96"):
         args.func(args)
