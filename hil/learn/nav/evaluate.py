@@ -8,6 +8,10 @@ Where it goes: the ratio splits exactly into a terminal part, flown after the ve
 TERMINAL_ZONE_C success radii of the success circle (missing the circle and coming round: an orbit), less
 the distance to the circle from that point, and the approach part before it (detours round obstacles,
 weaving). Both are shares of the same straight, so they add up to the ratio.
+
+Weave: the mean |change| of the heading command (action 0, in [-1, 1]) from one flown step to the next,
+over every step of every episode: 0 for a steady command, 2 for one that flips between full left and full
+right each step. The smoothness term of `rsac.py` is aimed at it.
 """
 
 from __future__ import annotations
@@ -53,6 +57,8 @@ class EvalResult:
     """Per episode, the part of extra_ratio flown in the terminal zone (module docstring); NaN likewise."""
     paths: list[list[tuple[float, float]]] = field(default_factory=list)
     """Per episode, the positions (north, east) from the start to the last step (`record_paths`)."""
+    heading_change: list[float] = field(default_factory=list)
+    """Per episode, the sum of |heading command - the previous step's| over its steps after the first."""
 
     @property
     def n(self) -> int:
@@ -76,6 +82,12 @@ class EvalResult:
         """The terminal part of mean_extra_ratio (the rest is the approach's)."""
         return _finite_mean(self.terminal_extra_ratio)
 
+    @property
+    def mean_heading_change(self) -> float:
+        """The weave (module docstring): mean |step-to-step change| of the heading command, all steps."""
+        changes = sum(s - 1 for s in self.steps if s > 1)
+        return float(sum(self.heading_change) / changes) if changes else float("nan")
+
     def summary(self) -> dict[str, Any]:
         return {
             "episodes": self.n,
@@ -85,6 +97,7 @@ class EvalResult:
             "extra_distance_ratio": self.mean_extra_ratio,
             TERMINAL_KEY: self.mean_terminal_extra_ratio,
             "mean_steps": float(np.mean(self.steps)) if self.steps else float("nan"),
+            "mean_heading_change": self.mean_heading_change,
         }
 
 
@@ -131,9 +144,16 @@ def evaluate(
         entry_left[new] = d[new] - preset.success_radius_m
 
     note_entries(np.zeros(n), np.ones(n, dtype=bool))
+    weave = np.zeros(n)
+    last_heading = np.full(n, np.nan)
     while not env.all_done:
         was_active = env.active.copy()
-        res = env.step(policy.act(obs))
+        action = policy.act(obs)
+        heading = np.clip(action[:, 0].astype(np.float64), -1.0, 1.0)
+        stepped = was_active & np.isfinite(last_heading)
+        weave[stepped] += np.abs(heading - last_heading)[stepped]
+        last_heading = np.where(was_active, heading, last_heading)
+        res = env.step(action)
         note_entries(res.path_length_m, was_active & ~res.terminated)
         if record_paths:
             for i in np.flatnonzero(was_active):
@@ -157,6 +177,7 @@ def evaluate(
         [float(x) for x in ratio],
         [float(x) for x in terminal],
         paths,
+        [float(x) for x in weave],
     )
 
 

@@ -82,3 +82,26 @@ def test_episodes_that_fail_have_no_figures():
     assert res.success_rate == 0.0
     assert np.all(np.isnan(res.extra_ratio)) and np.all(np.isnan(res.terminal_extra_ratio))
     assert np.isnan(res.mean_terminal_extra_ratio)
+
+
+def test_the_weave_is_the_mean_step_to_step_change_of_the_heading_command():
+    class Zigzag(Straight):
+        """Full left, full right, ... at a steady speed."""
+
+        def act(self, obs: F32) -> F32:
+            self.k = getattr(self, "k", -1) + 1
+            turn = 1.0 if self.k % 2 == 0 else -1.0
+            return np.tile(np.array([turn, 0.0], np.float32), (obs.shape[0], 1))
+
+    capped = OPEN.with_overrides(max_steps=5)
+    res = evaluate(Zigzag(), capped, eval_seeds(3))
+    assert res.steps == [5, 5, 5]
+    assert res.heading_change == pytest.approx([8.0, 8.0, 8.0])  # 4 changes of 2 each
+    assert res.mean_heading_change == pytest.approx(2.0)
+    assert res.summary()["mean_heading_change"] == pytest.approx(2.0)
+
+    class Steady(Zigzag):
+        def act(self, obs: F32) -> F32:
+            return np.tile(np.array([0.3, 0.0], np.float32), (obs.shape[0], 1))
+
+    assert evaluate(Steady(), capped, eval_seeds(3)).mean_heading_change == pytest.approx(0.0)
