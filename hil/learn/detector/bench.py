@@ -1,10 +1,12 @@
 """Detector benchmark rows: end-to-end FPS with onnxruntime vs torch eager vs OpenCV DNN, renderer speed, mAP.
 
 End to end means what the daemon does per camera frame: JPEG decode (frames arrive as MJPEG), letterbox
-to 320 x 320, inference (batch 1), decoding (inside the graph) and NMS. The three backends run the same
-committed model on the same frames in the same run: torch eager holds the ONNX file's own weights
-(`torch_from_onnx`). The mAP rows are read from the committed model's evaluation (models/detector/
-metrics.json, written by `hil detector eval --json`).
+to the model's input size, inference (batch 1), decoding (inside the graph) and NMS. The three backends run
+the same committed model on the same frames in the same run: torch eager holds the ONNX file's own weights
+(`torch_from_onnx`). The issue's speed aim is at 320 x 320: when the committed file takes another size, the
+same weights are exported again at 320 (`hil detector export FILE.onnx --imgsz 320`) and timed as well.
+The mAP rows are read from the committed model's evaluation (models/detector/metrics.json, written by
+`hil detector eval --json`).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from hil.benchmarks import Row
 MODEL_DIR = Path(__file__).resolve().parents[3] / "models" / "detector"
 MODEL = MODEL_DIR / "yolov5n_bench.onnx"
 METRICS = MODEL_DIR / "metrics.json"
-IMGSZ = 320
+AIM_IMGSZ = 320
 
 
 def _frames(count: int) -> list[bytes]:
@@ -61,13 +63,13 @@ def _frames(count: int) -> list[bytes]:
 
 
 def _end_to_end(
-    infer: Callable[[NDArray[np.float32]], NDArray[np.float32]], jpegs: list[bytes], reps: int
+    infer: Callable[[NDArray[np.float32]], NDArray[np.float32]], imgsz: int, jpegs: list[bytes], reps: int
 ) -> tuple[float, float]:
     """(frames per second, median ms per frame) over reps passes of the frames, after one warm-up frame."""
 
     def one(jpeg: bytes) -> None:
         img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
-        canvas, lb = letterbox(np.asarray(img, dtype=np.uint8), IMGSZ)
+        canvas, lb = letterbox(np.asarray(img, dtype=np.uint8), imgsz)
         postprocess(infer(to_blob(canvas)), lb)
 
     one(jpegs[0])
@@ -82,7 +84,7 @@ def _end_to_end(
     return len(times) / total, statistics.median(times) * 1e3
 
 
-def _backends(threads: int) -> dict[str, Callable[[NDArray[np.float32]], NDArray[np.float32]]]:
+def _backends(model: Path, threads: int) -> dict[str, Callable[[NDArray[np.float32]], NDArray[np.float32]]]:
     import onnxruntime as ort
     import torch
 
@@ -91,10 +93,10 @@ def _backends(threads: int) -> dict[str, Callable[[NDArray[np.float32]], NDArray
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = threads
     opts.inter_op_num_threads = 1
-    sess = ort.InferenceSession(str(MODEL), opts, providers=["CPUExecutionProvider"])
+    sess = ort.InferenceSession(str(model), opts, providers=["CPUExecutionProvider"])
     torch.set_num_threads(threads)
-    tmodel = torch_from_onnx(MODEL)
-    net = cv2.dnn.readNetFromONNX(str(MODEL))
+    tmodel = torch_from_onnx(model)
+    net = cv2.dnn.readNetFromONNX(str(model))
     cv2.setNumThreads(threads)
 
     def run_ort(x: NDArray[np.float32]) -> NDArray[np.float32]:
@@ -150,29 +152,44 @@ def _map_rows() -> list[Row]:
 
 def bench_detector(quick: bool) -> list[Row]:
     """The detector suite for `make bench` (hil.benchmarks.SUITES)."""
+    import tempfile
+
+    from hil.learn.detector.export import export_onnx, onnx_metadata
+
     jpegs = _frames(8 if quick else 20)
     reps = 2 if quick else 5
     rows: list[Row] = []
-    # One thread is what the daemon runs with (PerceptionConfig.threads); two show what a free core adds.
-    for threads in (1, 2):
-        results = {name: _end_to_end(fn, jpegs, reps) for name, fn in _backends(threads).items()}
-        ort_fps, ort_ms = results["onnxruntime"]
-        others = "; ".join(
-            f"{name} {fps:.1f} fps ({ms:.1f} ms, onnxruntime x{ort_fps / fps:.2f})"
-            for name, (fps, ms) in results.items()
-            if name != "onnxruntime"
-        )
-        rows.append(
-            Row(
-                f"detector end to end (JPEG decode, letterbox, YOLOv5n 320x320 batch 1, NMS), "
-                f"{threads} thread(s)",
-                f"onnxruntime {ort_fps:.1f} fps (median {ort_ms:.1f} ms)",
-                f"{others}; same model and frames. Reference: YOLOv5n 45 ms per 640x640 on a server CPU",
-                ">= 30 fps"
-                if threads == 1
-                else "reported (both cores: other work on them slows every backend)",
-            )
-        )
+    committed = int(onnx_metadata(MODEL)["imgsz"])
+    with tempfile.TemporaryDirectory() as tmp:
+        models = {committed: MODEL}
+        if committed != AIM_IMGSZ:
+            models[AIM_IMGSZ] = Path(tmp) / f"yolov5n_bench_{AIM_IMGSZ}.onnx"
+            export_onnx(MODEL, models[AIM_IMGSZ], AIM_IMGSZ)
+        for imgsz, model in sorted(models.items()):
+            what = "the committed file" if model == MODEL else "the committed weights exported again"
+            # One thread is what the daemon runs with (PerceptionConfig.threads); two show a free core's gain.
+            for threads in (1, 2):
+                results = {
+                    n: _end_to_end(fn, imgsz, jpegs, reps) for n, fn in _backends(model, threads).items()
+                }
+                ort_fps, ort_ms = results["onnxruntime"]
+                others = "; ".join(
+                    f"{name} {fps:.1f} fps ({ms:.1f} ms, onnxruntime x{ort_fps / fps:.2f})"
+                    for name, (fps, ms) in results.items()
+                    if name != "onnxruntime"
+                )
+                aim = ">= 30 fps" if imgsz == AIM_IMGSZ else "reported (the aim is at 320x320)"
+                rows.append(
+                    Row(
+                        f"detector end to end (JPEG decode, letterbox, YOLOv5n {imgsz}x{imgsz} batch 1, NMS; "
+                        f"{what}), {threads} thread(s)",
+                        f"onnxruntime {ort_fps:.1f} fps (median {ort_ms:.1f} ms)",
+                        f"{others}; same model and frames. Reference: YOLOv5n 45 ms per 640x640, server CPU",
+                        aim
+                        if threads == 1
+                        else "reported (both cores: other work on them slows every backend)",
+                    )
+                )
     n = 10 if quick else 30
     rows.append(
         Row(
