@@ -14,7 +14,7 @@ import torch
 from edge.perception.detector import read_sha256_file
 from edge.perception.postprocess import letterbox, to_blob
 from hil.learn.detector.dataset import render_sample, split_with_count
-from hil.learn.detector.export import file_sha256, torch_from_onnx
+from hil.learn.detector.export import file_sha256, onnx_metadata, torch_from_onnx
 from hil.learn.detector.model import recalibrate_batchnorm
 
 log = logging.getLogger(__name__)
@@ -35,9 +35,10 @@ def test_onnxruntime_and_opencv_dnn_match_torch_on_the_same_images(record_proper
     sess = ort.InferenceSession(str(MODEL), providers=["CPUExecutionProvider"])
     net = cv2.dnn.readNetFromONNX(str(MODEL))
     split = split_with_count("test", 3)
+    imgsz = onnx_metadata(MODEL)["imgsz"]
     worst_ort = worst_cv = 0.0
     for i in range(3):
-        blob = to_blob(letterbox(render_sample(split, i).image_bgr, 320)[0])
+        blob = to_blob(letterbox(render_sample(split, i).image_bgr, imgsz)[0])
         with torch.no_grad():
             ref = model(torch.from_numpy(blob)).numpy()
         got = sess.run(None, {"images": blob})[0]
@@ -48,7 +49,7 @@ def test_onnxruntime_and_opencv_dnn_match_torch_on_the_same_images(record_proper
     record_property("onnxruntime_vs_torch_max_abs_diff", worst_ort)
     record_property("opencv_dnn_vs_torch_max_abs_diff", worst_cv)
     log.info("max abs diff vs torch: onnxruntime %.2e, OpenCV DNN %.2e", worst_ort, worst_cv)
-    # Boxes are in input pixels (0..320), scores in 0..1: float32 summation order only.
+    # Boxes are in input pixels (0..imgsz), scores in 0..1: float32 summation order only.
     assert worst_ort < 2e-3
     assert worst_cv < 2e-3
 
