@@ -48,7 +48,8 @@ class TrainArgs:
     ema_tau: float = 500.0
     """EMA warm-up: decay = ema_decay * (1 - exp(-updates / ema_tau))."""
     val_images: int = 200
-    """Held-out ('test') images scored after every epoch for the curves; 0 skips it."""
+    """Validation ('val', or 'test' where the data has no val split) images scored after every epoch for the
+    curves and best.safetensors; 0 skips it."""
     checkpoint_every: int = 50
     """Batches between checkpoints (last.safetensors)."""
     threads: int = 1

@@ -23,9 +23,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     det = subparsers.add_parser("detector", help="the YOLOv5 detector: dataset, train, eval, export")
     sub = det.add_subparsers(dest="detector_command", required=True)
 
-    ds = sub.add_parser("dataset", help="render train/test/hard splits (YOLO txt + COCO json)")
+    ds = sub.add_parser("dataset", help="render train/test/val/hard splits (YOLO txt + COCO json)")
     ds.add_argument("--out", type=Path, default=DEFAULT_DATA, help=f"dataset root (default {DEFAULT_DATA})")
-    ds.add_argument("--splits", nargs="+", default=["train", "test", "hard"], help="splits to write")
+    ds.add_argument("--splits", nargs="+", default=["train", "test", "val", "hard"], help="splits to write")
     ds.add_argument("--train-count", type=int, default=None, help="images in train (default the split's)")
     ds.add_argument("--test-count", type=int, default=None, help="images in test (default the split's)")
     ds.add_argument("--hard-count", type=int, default=None, help="images in hard (default the split's)")

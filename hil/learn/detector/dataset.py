@@ -13,6 +13,8 @@ textures seeded from the split's own seed, so no scene or texture is shared betw
 
 - ``train``: 1-6 objects 10-150 px, 0-6 distractors, altitudes 1-20 m, moderate blur and noise.
 - ``test``: the same distribution as train from other seeds (the held-out split the aims are on).
+- ``val``: the same distribution again from its own seeds, for choices made after training (the input
+  size a model is exported at) so that they are not made on the split that is reported.
 - ``hard``: small and distant objects (5-24 px), 6-14 objects, 8-20 distractors (clutter), more occluders,
   stronger blur and noise.
 
@@ -101,6 +103,7 @@ class SplitSpec:
 SPLITS: Final[dict[str, SplitSpec]] = {
     "train": SplitSpec("train", seed=1, count=4000),
     "test": SplitSpec("test", seed=1001, count=500),
+    "val": SplitSpec("val", seed=3001, count=500),
     "hard": SplitSpec(
         "hard",
         seed=2001,

@@ -1,10 +1,10 @@
 """Training entry point for the bench detector (`hil detector train`), top to bottom like a CleanRL file.
 
 A run directory `RUNS/NAME-sSEED-COMMIT` holds config.json (the arguments, seed, git commit, anchors),
-curves.csv and curves.png (losses and held-out mAP per epoch), last.safetensors (a checkpoint written every
-`checkpoint_every` batches and at each epoch end, from which `--resume` goes on bit for bit at the same
-`--threads`; a resume takes its threads and progress bar from its own command line, the rest from the run) and
-best.safetensors / final.safetensors (EMA weights only). Nothing is pickled.
+curves.csv and curves.png (losses and validation mAP per epoch, on `val`), last.safetensors (a checkpoint
+written every `checkpoint_every` batches and at each epoch end, from which `--resume` goes on bit for bit at
+the same `--threads`; a resume takes its threads and progress bar from its own command line, the rest from
+the run) and best.safetensors / final.safetensors (EMA weights only). Nothing is pickled.
 """
 
 from __future__ import annotations
@@ -157,6 +157,8 @@ def train(args: TrainArgs) -> Path:
     cv2.setNumThreads(args.threads)
     rng = seed_everything(args.seed)
     train_split = SplitImages(args.data, "train")
+    # The curves and best.safetensors are chosen on `val`; data written before it existed has only `test`.
+    val_split = "val" if (args.data / "annotations" / "val.json").is_file() else "test"
     init_model: YoloV5 | None = None
     if resume_dir is None:
         commit = git_commit()
@@ -284,13 +286,13 @@ def train(args: TrainArgs) -> Path:
         for k, v in zip(("box", "obj", "cls"), sums / max(n_b, 1), strict=True):
             row[k] = float(v)
         if args.val_images:
-            m = evaluate(torch_predictor(ema.model, args.imgsz), args.data, "test", args.val_images)
+            m = evaluate(torch_predictor(ema.model, args.imgsz), args.data, val_split, args.val_images)
             row["map50"], row["map50_95"] = m.map50, m.map50_95
-            log.info("epoch %d: test mAP50 %.3f mAP50-95 %.3f", epoch, m.map50, m.map50_95)
+            log.info("epoch %d: %s mAP50 %.3f mAP50-95 %.3f", epoch, val_split, m.map50, m.map50_95)
             if m.map50_95 > best:
                 best = m.map50_95
                 _save_model(
-                    run_dir / "best.safetensors", ema.model, args, {"epoch": epoch, "test": m.as_dict()}
+                    run_dir / "best.safetensors", ema.model, args, {"epoch": epoch, val_split: m.as_dict()}
                 )
         curves.append(row)
         _write_curves(run_dir, curves)
@@ -387,7 +389,7 @@ def _write_curves(run_dir: Path, curves: list[dict[str, float]]) -> None:
         a2.plot(ep, [r["map50"] for r in curves], label="mAP50")
         a2.plot(ep, [r["map50_95"] for r in curves], label="mAP50-95")
         a2.set_xlabel("epoch")
-        a2.set_title("held-out test split")
+        a2.set_title("validation split (val, or test in older data)")
         a2.legend()
     fig.tight_layout()
     fig.savefig(run_dir / "curves.png", dpi=80)

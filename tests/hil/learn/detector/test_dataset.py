@@ -62,6 +62,9 @@ def test_the_same_split_and_index_render_the_same_image_and_another_split_does_n
     assert np.array_equal(a.image_bgr, b.image_bgr)
     assert a.boxes == b.boxes
     assert a.image_bgr.shape != c.image_bgr.shape or not np.array_equal(a.image_bgr, c.image_bgr)
+    v = render_sample(SPLITS["val"], 3)
+    assert v.image_bgr.shape != c.image_bgr.shape or not np.array_equal(v.image_bgr, c.image_bgr)
+    assert len({spec.seed for spec in SPLITS.values()}) == len(SPLITS)  # no split shares another's seeds
 
 
 def test_the_hard_split_has_smaller_objects_and_more_of_them_than_train():
@@ -82,7 +85,7 @@ def test_the_hard_split_has_smaller_objects_and_more_of_them_than_train():
 
 
 def test_an_unknown_split_name_lists_the_known_ones():
-    with pytest.raises(ConfigError, match="train, test, hard"):
+    with pytest.raises(ConfigError, match="train, test, val, hard"):
         split_with_count("validation", 3)
 
 

@@ -30,7 +30,9 @@ IMGSZ = 64
 @pytest.fixture(scope="module")
 def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("data")
-    write_dataset(root, [split_with_count("train", 6), split_with_count("test", 2)])
+    write_dataset(
+        root, [split_with_count("train", 6), split_with_count("test", 2), split_with_count("val", 2)]
+    )
     return root
 
 
@@ -68,6 +70,8 @@ def test_a_tiny_run_writes_config_seed_commit_curves_and_weights(run_dir: Path):
     assert len(rows) == 3  # header, epoch 0 (2 batches), epoch 1 (1 batch, stopped by max_batches)
     _, meta = load_weights(run_dir / "last.safetensors")
     assert meta["step"] == 3
+    _, best = load_weights(run_dir / "best.safetensors")
+    assert best["val"]["images"] == 2  # chosen on the val split, not on the reported test split
 
 
 def stopped_run(data: Path, runs: Path) -> tuple[Path, dict[str, Any]]:
