@@ -5,7 +5,7 @@ rosbag2_bagfile_information:
     edge.clock: 'core t_ns: CLOCK_MONOTONIC in the live daemon, simulated time on
       the bench'
     edge.config_sha256: 
-      0836b2aa8ea2cc78a265b12439261a84a82017017c554f9e7737cbc5be4fb057
+      d6ee8658369f6c72e011d22ed22e57db570af8e36346b5bd16f7b754bcd282a7
   duration:
     nanoseconds: 19920000000
   files:
