@@ -142,7 +142,7 @@ def _map_rows() -> list[Row]:
         rows.append(
             Row(
                 f"detector mAP50 / mAP50-95, {split} split ({s['images']} images, {s['objects']} objects)",
-                f"{s['map50']:.3f} / {s['map50_95']:.3f} (per class {per})",
+                f"{s['map50']:.4f} / {s['map50_95']:.4f} (per class {per})",  # 4 digits: 0.8999 is not 0.90
                 "reference YOLOv5n on COCO: 0.457 / 0.280 (a far harder set)",
                 aim,
             )
