@@ -150,6 +150,33 @@ def _map_rows() -> list[Row]:
     return rows
 
 
+def _speed_rows(model: Path, imgsz: int, what: str, jpegs: list[bytes], reps: int) -> list[Row]:
+    """End-to-end rows of one model file: one thread (the daemon's, PerceptionConfig.threads) and two."""
+    rows = []
+    for threads in (1, 2):
+        results = {n: _end_to_end(fn, imgsz, jpegs, reps) for n, fn in _backends(model, threads).items()}
+        ort_fps, ort_ms = results["onnxruntime"]
+        others = "; ".join(
+            f"{name} {fps:.1f} fps ({ms:.1f} ms, onnxruntime x{ort_fps / fps:.2f})"
+            for name, (fps, ms) in results.items()
+            if name != "onnxruntime"
+        )
+        if threads > 1:
+            aim = "reported (both cores: other work on them slows every backend)"
+        else:
+            aim = ">= 30 fps" if imgsz == AIM_IMGSZ else f"reported (the aim is at {AIM_IMGSZ}x{AIM_IMGSZ})"
+        rows.append(
+            Row(
+                f"detector end to end (JPEG decode, letterbox, YOLOv5n {imgsz}x{imgsz} batch 1, NMS; "
+                f"{what}), {threads} thread(s)",
+                f"onnxruntime {ort_fps:.1f} fps (median {ort_ms:.1f} ms)",
+                f"{others}; same model and frames. Reference: YOLOv5n 45 ms per 640x640, server CPU",
+                aim,
+            )
+        )
+    return rows
+
+
 def bench_detector(quick: bool) -> list[Row]:
     """The detector suite for `make bench` (hil.benchmarks.SUITES)."""
     import tempfile
@@ -158,38 +185,14 @@ def bench_detector(quick: bool) -> list[Row]:
 
     jpegs = _frames(8 if quick else 20)
     reps = 2 if quick else 5
-    rows: list[Row] = []
     committed = int(onnx_metadata(MODEL)["imgsz"])
+    rows: list[Row] = []
     with tempfile.TemporaryDirectory() as tmp:
-        models = {committed: MODEL}
         if committed != AIM_IMGSZ:
-            models[AIM_IMGSZ] = Path(tmp) / f"yolov5n_bench_{AIM_IMGSZ}.onnx"
-            export_onnx(MODEL, models[AIM_IMGSZ], AIM_IMGSZ)
-        for imgsz, model in sorted(models.items()):
-            what = "the committed file" if model == MODEL else "the committed weights exported again"
-            # One thread is what the daemon runs with (PerceptionConfig.threads); two show a free core's gain.
-            for threads in (1, 2):
-                results = {
-                    n: _end_to_end(fn, imgsz, jpegs, reps) for n, fn in _backends(model, threads).items()
-                }
-                ort_fps, ort_ms = results["onnxruntime"]
-                others = "; ".join(
-                    f"{name} {fps:.1f} fps ({ms:.1f} ms, onnxruntime x{ort_fps / fps:.2f})"
-                    for name, (fps, ms) in results.items()
-                    if name != "onnxruntime"
-                )
-                aim = ">= 30 fps" if imgsz == AIM_IMGSZ else "reported (the aim is at 320x320)"
-                rows.append(
-                    Row(
-                        f"detector end to end (JPEG decode, letterbox, YOLOv5n {imgsz}x{imgsz} batch 1, NMS; "
-                        f"{what}), {threads} thread(s)",
-                        f"onnxruntime {ort_fps:.1f} fps (median {ort_ms:.1f} ms)",
-                        f"{others}; same model and frames. Reference: YOLOv5n 45 ms per 640x640, server CPU",
-                        aim
-                        if threads == 1
-                        else "reported (both cores: other work on them slows every backend)",
-                    )
-                )
+            again = Path(tmp) / f"yolov5n_bench_{AIM_IMGSZ}.onnx"
+            export_onnx(MODEL, again, AIM_IMGSZ)
+            rows += _speed_rows(again, AIM_IMGSZ, "the committed weights exported again", jpegs, reps)
+        rows += _speed_rows(MODEL, committed, "the committed file", jpegs, reps)
     n = 10 if quick else 30
     rows.append(
         Row(

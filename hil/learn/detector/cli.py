@@ -121,14 +121,6 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from hil.learn.detector.evaluate import evaluate, onnx_predictor, torch_predictor
 
     if args.model.suffix == ".onnx":
-        from hil.learn.detector.export import onnx_metadata
-
-        exported_at = onnx_metadata(args.model)["imgsz"]
-        if exported_at != args.imgsz:
-            raise ConfigError(
-                f"{args.model}: exported for {exported_at} x {exported_at} input, not --imgsz {args.imgsz} "
-                "(export it again at that size, or score its .safetensors)"
-            )
         predictor = onnx_predictor(args.model, args.imgsz)
     else:
         from hil.learn.detector.train import load_model

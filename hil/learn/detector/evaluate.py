@@ -65,8 +65,15 @@ def onnx_predictor(path: Path, imgsz: int, conf: float = VAL_CONF, iou: float = 
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = 1
     opts.inter_op_num_threads = 1
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such model file")
     sess = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
-    name = sess.get_inputs()[0].name
+    name, exported_at = sess.get_inputs()[0].name, sess.get_inputs()[0].shape[-1]
+    if exported_at != imgsz:
+        raise ConfigError(
+            f"{path}: exported for {exported_at} x {exported_at} input, not --imgsz {imgsz} "
+            "(export it again at that size, or score its .safetensors)"
+        )
 
     def run(img: NDArray[np.uint8]) -> list[RawDetection]:
         canvas, lb = letterbox(img, imgsz)
