@@ -474,11 +474,17 @@ def coco_categories() -> list[dict[str, Any]]:
 
 
 def write_split(root: Path, spec: SplitSpec, progress: bool = False) -> dict[str, Any]:
-    """Render and write one split: images/NAME/*.jpg, labels/NAME/*.txt, annotations/NAME.json (COCO)."""
+    """Render and write one split: images/NAME/*.jpg, labels/NAME/*.txt, annotations/NAME.json (COCO).
+
+    The split's earlier images and labels are removed first: training reads every .jpg in the folder, so a
+    split re-written smaller must not keep the old run's extra images.
+    """
     img_dir = root / "images" / spec.name
     lbl_dir = root / "labels" / spec.name
     img_dir.mkdir(parents=True, exist_ok=True)
     lbl_dir.mkdir(parents=True, exist_ok=True)
+    for old in [*img_dir.glob("*.jpg"), *lbl_dir.glob("*.txt")]:
+        old.unlink()
     (root / "annotations").mkdir(parents=True, exist_ok=True)
     images: list[dict[str, Any]] = []
     annotations: list[dict[str, Any]] = []
@@ -527,13 +533,31 @@ def write_split(root: Path, spec: SplitSpec, progress: bool = False) -> dict[str
 
 
 def write_dataset(root: Path, specs: Sequence[SplitSpec], progress: bool = False) -> dict[str, Any]:
-    """Write every split and dataset.json (classes, split specs, counts)."""
+    """Write every split and dataset.json (classes, split specs, counts).
+
+    dataset.json keeps the entries of splits written by an earlier command into the same root (splits are
+    often written one command at a time); an entry is replaced when its split is written again.
+    """
     root.mkdir(parents=True, exist_ok=True)
-    summary: dict[str, Any] = {
-        "classes": list(CLASS_NAMES),
-        "splits": {s.name: write_split(root, s, progress) for s in specs},
-    }
-    (root / "dataset.json").write_text(json.dumps(summary, indent=2))
+    manifest = root / "dataset.json"
+    splits: dict[str, Any] = {}
+    if manifest.exists():
+        try:
+            earlier = json.loads(manifest.read_text())
+        except json.JSONDecodeError as e:
+            raise ConfigError(
+                f"{manifest}: not valid JSON ({e}); remove it or write into another root"
+            ) from None
+        if earlier.get("classes") != list(CLASS_NAMES):
+            raise ConfigError(
+                f"{manifest}: classes {earlier.get('classes')} differ from this generator's"
+                f" {list(CLASS_NAMES)}; write into another root"
+            )
+        splits = dict(earlier.get("splits", {}))
+    for s in specs:
+        splits[s.name] = write_split(root, s, progress)
+    summary: dict[str, Any] = {"classes": list(CLASS_NAMES), "splits": splits}
+    manifest.write_text(json.dumps(summary, indent=2))
     log.info("wrote %s: %s", root, {k: v["objects"] for k, v in summary["splits"].items()})
     return summary
 

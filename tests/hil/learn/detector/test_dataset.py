@@ -55,6 +55,28 @@ def test_each_image_has_a_yolo_label_file_matching_its_coco_annotations(tiny_dat
     assert summary["splits"]["train"]["objects"] == total
 
 
+def test_a_split_written_again_smaller_keeps_no_old_images_and_the_manifest_keeps_the_other_splits(
+    tmp_path: Path,
+):
+    write_dataset(tmp_path, [split_with_count("train", 3), split_with_count("test", 2)])
+    write_dataset(tmp_path, [split_with_count("train", 1)])
+    assert [f.name for f in sorted((tmp_path / "images" / "train").iterdir())] == ["000000.jpg"]
+    assert [f.name for f in sorted((tmp_path / "labels" / "train").iterdir())] == ["000000.txt"]
+    summary = json.loads((tmp_path / "dataset.json").read_text())
+    assert summary["splits"]["train"]["images"] == 1
+    assert summary["splits"]["test"]["images"] == 2  # written by the first command, still listed
+
+
+def test_a_corrupt_or_foreign_manifest_is_refused_by_name(tmp_path: Path):
+    manifest = tmp_path / "dataset.json"
+    manifest.write_text("{not json")
+    with pytest.raises(ConfigError, match=r"dataset\.json: not valid JSON"):
+        write_dataset(tmp_path, [split_with_count("test", 1)])
+    manifest.write_text(json.dumps({"classes": ["cat", "dog"], "splits": {}}))
+    with pytest.raises(ConfigError, match=r"dataset\.json: classes \['cat', 'dog'\] differ"):
+        write_dataset(tmp_path, [split_with_count("test", 1)])
+
+
 def test_the_same_split_and_index_render_the_same_image_and_another_split_does_not():
     a = render_sample(SPLITS["train"], 3)
     b = render_sample(SPLITS["train"], 3)
