@@ -5,8 +5,9 @@ to the model's input size, inference (batch 1), decoding (inside the graph) and 
 the same committed model on the same frames in the same run: torch eager holds the ONNX file's own weights
 (`torch_from_onnx`). The issue's speed aim is at 320 x 320: when the committed file takes another size, the
 same weights are exported again at 320 (`hil detector export FILE.onnx --imgsz 320`) and timed as well.
-The mAP rows are read from the committed model's evaluation (models/detector/metrics.json, written by
-`hil detector eval --json`).
+The mAP rows are their own suite ("detector accuracy"): they are read from the committed model's evaluation
+(models/detector/metrics.json, written by `hil detector eval --json`), a property of the weights and not of
+the machine, so a new model's scores can be written without timing it again.
 """
 
 from __future__ import annotations
@@ -177,8 +178,13 @@ def _speed_rows(model: Path, imgsz: int, what: str, jpegs: list[bytes], reps: in
     return rows
 
 
+def bench_detector_accuracy(quick: bool) -> list[Row]:
+    """The "detector accuracy" suite for `make bench` (hil.benchmarks.SUITES): the committed model's mAP."""
+    return _map_rows()
+
+
 def bench_detector(quick: bool) -> list[Row]:
-    """The detector suite for `make bench` (hil.benchmarks.SUITES)."""
+    """The detector speed suite for `make bench` (hil.benchmarks.SUITES)."""
     import tempfile
 
     from hil.learn.detector.export import export_onnx, onnx_metadata
@@ -202,4 +208,4 @@ def bench_detector(quick: bool) -> list[Row]:
             "<= 33 ms at 640x480",
         )
     )
-    return rows + _map_rows()
+    return rows
