@@ -24,15 +24,7 @@ def test_the_daemon_reads_the_dronecan_rangefinder_into_the_core_and_logs_it(tmp
         cfg = write_config(tmp_path, f"udpin://127.0.0.1:{ap.api_port()}")
         cfg.write_text(cfg.read_text() + f'\n[can]\ninterface = "udp_multicast"\nchannel = "{group}"\n')
         edge = start_edge(cfg)
-        # Count the window from the flight log's opening, not from the spawn: on a loaded machine the
-        # daemon's imports alone took more than 6 s, and a SIGTERM before run() installs its handler
-        # ends the process by the default action (-15) before it has logged anything.
-        flights = tmp_path / "flights"
-        deadline = time.monotonic() + 60.0
-        while not (flights.is_dir() and any(p.is_dir() for p in flights.iterdir())):
-            assert edge.proc.poll() is None, edge.output()[-2000:]
-            assert time.monotonic() < deadline, f"no flight log after 60 s:\n{edge.output()[-2000:]}"
-            time.sleep(0.1)
+        edge.wait_until_logging(tmp_path / "flights")
         time.sleep(5.0)
         edge.proc.send_signal(signal.SIGTERM)
         assert edge.wait(20.0) == 0, edge.output()[-2000:]

@@ -170,6 +170,16 @@ class EdgeProcess:
     def output(self) -> str:
         return self.out.read_text(errors="replace")
 
+    def wait_until_logging(self, flights: Path, timeout_s: float = 60.0) -> None:
+        """Wait until the daemon has opened its flight log under `flights`: it is then in run(), with its
+        SIGTERM handler installed and the link open. Count a test's time window from here, not from the
+        spawn: on a loaded machine the imports alone have taken more than 6 s."""
+        deadline = time.monotonic() + timeout_s
+        while not (flights.is_dir() and any(p.is_dir() for p in flights.iterdir())):
+            assert self.proc.poll() is None, f"edge exited ({self.proc.returncode}):\n{self.output()[-2000:]}"
+            assert time.monotonic() < deadline, f"no flight log after {timeout_s} s:\n{self.output()[-2000:]}"
+            time.sleep(0.1)
+
     def wait(self, timeout_s: float) -> int:
         try:
             return self.proc.wait(timeout_s)

@@ -42,6 +42,7 @@ def test_a_daemon_without_the_key_cannot_command_a_vehicle_that_requires_signing
     try:
         edge = start_edge(write_config(tmp_path, f"udpin://127.0.0.1:{ap.api_port()}"))
         try:
+            edge.wait_until_logging(tmp_path / "flights")  # commanding from here on, unsigned
             with pytest.raises(AssertionError):
                 gcs.vehicle_heartbeat(lambda m: m.custom_mode == 4, 8.0)
         finally:

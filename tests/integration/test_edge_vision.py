@@ -226,7 +226,9 @@ def test_the_daemon_sees_through_the_bench_camera_and_flies_on_when_the_stream_i
         wait_in_log(edge, "vision healthy: frames from", 20.0)
         airborne = gcs.tap.wait_for("LOCAL_POSITION_NED", lambda m: m.z < -1.6, 30.0)
         t_airborne = time.monotonic()
-        time.sleep(2.0)  # hovering near (3, 0) with the pad and the ball in view
+        # Hovering near (3, 0) with the pad and the ball in view: 4 s, so that a machine that detects
+        # at a few frames per second (a slow or loaded one) still logs the 10 pad sightings checked below.
+        time.sleep(4.0)
 
         t_cut = time.monotonic_ns()
         cut_offset = len(edge.output())
