@@ -5,17 +5,17 @@ rosbag2_bagfile_information:
     edge.clock: 'core t_ns: CLOCK_MONOTONIC in the live daemon, simulated time on
       the bench'
     edge.config_sha256: 
-      e25599cf0579a12c88797828fc0bf68f20fa437c92d6f4fec76e51312f7f130e
+      506dca4a892a2c60738ec330d710039d4faa9bd321a869cb0638c0c75cf1a5e9
   duration:
-    nanoseconds: 19900000000
+    nanoseconds: 19920000000
   files:
   - duration:
-      nanoseconds: 19900000000
-    message_count: 9025
+      nanoseconds: 19920000000
+    message_count: 9033
     path: flight.mcap
     starting_time:
       nanoseconds_since_epoch: 4000000
-  message_count: 9025
+  message_count: 9033
   relative_file_paths:
   - flight.mcap
   ros_distro: rosbags
@@ -55,7 +55,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Temperature
       type_description_hash: 
         RIHS01_72514a14126ab9f8a9abec974c78e5610a367b59db5da355ff1fb982d5bad4b8
-  - message_count: 997
+  - message_count: 998
     topic_metadata:
       name: /edge/input/imu
       offered_qos_profiles: []
@@ -71,7 +71,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/ModeChange
       type_description_hash: 
         RIHS01_60472875c5443a348e786bc8b37202262bb7c5bfc0d072bda57f96f32f260bd9
-  - message_count: 997
+  - message_count: 998
     topic_metadata:
       name: /edge/input/attitude
       offered_qos_profiles: []
@@ -79,7 +79,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/Attitude
       type_description_hash: 
         RIHS01_7cfa443b682058d9350d3fafd7a8d98e0e5b5141178e5d5600fd8a0650d29549
-  - message_count: 997
+  - message_count: 998
     topic_metadata:
       name: /edge/input/local_position
       offered_qos_profiles: []
@@ -87,7 +87,7 @@ rosbag2_bagfile_information:
       type: nav_msgs/msg/Odometry
       type_description_hash: 
         RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0
-  - message_count: 996
+  - message_count: 997
     topic_metadata:
       name: /edge/estimate/altitude
       offered_qos_profiles: []
@@ -95,7 +95,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/AltitudeEstimate
       type_description_hash: 
         RIHS01_eaa72765640c71ccc8d81325c017ffc537c2b01200d9794cdb60f2bd41f3aa25
-  - message_count: 996
+  - message_count: 997
     topic_metadata:
       name: /edge/estimate/horizontal
       offered_qos_profiles: []
@@ -103,7 +103,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseWithCovarianceStamped
       type_description_hash: 
         RIHS01_26432f9803e43727d3c8f668d1fdb3c630f548af631e2f4e31382371bfea3b6e
-  - message_count: 996
+  - message_count: 997
     topic_metadata:
       name: /edge/estimate/horizontal/ext
       offered_qos_profiles: []
@@ -175,7 +175,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/RangeExt
       type_description_hash: 
         RIHS01_f7ee463e0608ef68b953ddbef29811dbfff2c72eb55748a6f813be11fecce511
-  - message_count: 614
+  - message_count: 615
     topic_metadata:
       name: /edge/output/setpoint
       offered_qos_profiles: []
@@ -183,7 +183,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/TwistStamped
       type_description_hash: 
         RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64
-  - message_count: 614
+  - message_count: 615
     topic_metadata:
       name: /edge/output/setpoint/ext
       offered_qos_profiles: []
