@@ -128,7 +128,8 @@ def _render_ms(width: int, height: int, count: int) -> float:
     return statistics.median(times) * 1e3
 
 
-def _map_rows() -> list[Row]:
+def bench_detector_accuracy(quick: bool) -> list[Row]:
+    """The "detector accuracy" suite for `make bench` (hil.benchmarks.SUITES): the committed model's mAP."""
     if not METRICS.is_file():
         return [
             Row("detector mAP", "no models/detector/metrics.json", "-", "mAP50 >= 0.90, mAP50-95 >= 0.60")
@@ -176,11 +177,6 @@ def _speed_rows(model: Path, imgsz: int, what: str, jpegs: list[bytes], reps: in
             )
         )
     return rows
-
-
-def bench_detector_accuracy(quick: bool) -> list[Row]:
-    """The "detector accuracy" suite for `make bench` (hil.benchmarks.SUITES): the committed model's mAP."""
-    return _map_rows()
 
 
 def bench_detector(quick: bool) -> list[Row]:
