@@ -8,6 +8,8 @@ that asks for the variant without a usable detector is refused with the file and
 from __future__ import annotations
 
 import json
+import math
+import re
 from pathlib import Path
 
 import pytest
@@ -97,11 +99,18 @@ def test_a_bad_vision_table_is_named_with_its_key(tmp_path: Path, table: str, me
 
 
 @pytest.mark.slow
-def test_in_process_mode_the_real_daemon_reads_the_vehicles_camera_and_lands_on_the_pad(
+def test_in_process_mode_the_real_daemon_locates_the_pad_in_the_vehicles_camera_and_lands_on_it(
     tmp_path: Path,
 ) -> None:
     # The vehicle process serves the downward camera as MJPEG; `edge run` reads it through the
     # [perception] section the bench generates, runs the detector off the control path and lands.
+    # A real-time flight cannot be replayed from its seed, so one flight is one draw of the touchdown's
+    # spread, and most of that spread is the flight estimate's, not the camera's: the pad is located in
+    # the estimate's frame and is no longer measured below pad_min_height_m. Ten flights of this scenario
+    # (2026-12-21): lockstep mean |deviation| 4.1 / 3.8 cm with three of ten beyond 8 cm on one axis,
+    # process mode 3.2 / 2.4 cm, pad located 0.01-0.09 m from (8, 8). The spread is judged on seeded
+    # lockstep runs (above, and the `landing` scenario's 18); this test judges what the process path
+    # adds: the daemon read the frames, located the pad from them and landed on it.
     from hil.bench.runner import run_scenario
 
     text = TINY.replace('variants = ["fused"]', 'variants = ["vision"]').replace(
@@ -114,11 +123,15 @@ def test_in_process_mode_the_real_daemon_reads_the_vehicles_camera_and_lands_on_
     run = tmp_path / "p" / "runs" / "001-vision"
     assert "[perception]" in (run / "edge.toml").read_text()
     assert "landing pad seen at" in (run / "edge.log").read_text()
-    bag = next(p for p in (run / "edge").iterdir() if p.is_dir())
-    frames = read_bag(bag).vision
-    assert sum(o.class_name == "landing_pad" for f in frames for o in f.observations) > 20
+    bag = read_bag(next(p for p in (run / "edge").iterdir() if p.is_dir()))
+    assert sum(o.class_name == "landing_pad" for f in bag.vision for o in f.observations) > 20
+    (landing,) = [ph for ph in bag.phases if ph.phase == "landing"]
+    located = re.match(r"landing pad at \((-?[\d.]+), (-?[\d.]+)\) m", landing.detail)
+    assert located is not None, landing.detail
+    pad_n, pad_e = (float(located[1]), float(located[2]))
+    assert math.hypot(pad_n - 8.0, pad_e - 8.0) < 0.15, landing.detail  # the arena's pad is at (8, 8)
     dev = result.metrics["landing_deviation_mean_abs_m"]["vision"]
-    assert max(dev["x"], dev["y"]) < 0.08
+    assert max(dev["x"], dev["y"]) < 0.25  # on the pad (1.2 m across), within the scenario's threshold
 
 
 def test_a_pad_parameter_the_estimator_refuses_is_a_scenario_error_naming_the_mission_key(
