@@ -35,8 +35,11 @@ lint: install
 typecheck: install
 	$(VENV)/bin/mypy
 
+# Two passes: everything that does not watch the wall clock on both cores, then the real-time tests
+# (`-m realtime`: daemon and vehicle processes, sockets, timing windows) alone, with nothing beside them.
 unit: install
-	$(VENV)/bin/pytest -q
+	$(VENV)/bin/pytest -q -n 2 -m "not realtime"
+	$(VENV)/bin/pytest -q -m realtime
 
 test: lint typecheck unit
 

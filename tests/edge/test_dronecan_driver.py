@@ -16,6 +16,8 @@ from dronecan.node import Node
 
 from edge.links.dronecan_driver import PythonCanDriver
 
+pytestmark = pytest.mark.realtime
+
 _channels = itertools.count()
 MCAST_GROUP = "239.74.163.2"
 

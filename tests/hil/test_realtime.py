@@ -15,6 +15,8 @@ from hil.sim.vehicle import VehicleConfig
 from hil.sim.world import builtin_world
 from tests.integration.conftest import _free_udp_block
 
+pytestmark = pytest.mark.realtime
+
 
 def scripted_world() -> tuple[LockstepWorld, list[tuple[float, bytes]]]:
     """A world and a schedule of (sim time, datagram): GUIDED, arm, take off, fly a velocity."""

@@ -14,7 +14,7 @@ from edge.service.flightlog import open_flight_log
 from tests.integration.conftest import start_autopilots, stop
 from tests.integration.test_edge_process import start_edge, write_config
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
 
 def test_the_daemon_reads_the_dronecan_rangefinder_into_the_core_and_logs_it(tmp_path: Path) -> None:

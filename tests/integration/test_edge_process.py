@@ -30,7 +30,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from tests.integration.conftest import Autopilots, start_autopilots, stop
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 log = logging.getLogger(__name__)
 
 GUIDED, LOITER, LAND = 4, 5, 9

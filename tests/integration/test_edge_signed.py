@@ -9,7 +9,7 @@ import pytest
 from tests.integration.conftest import start_autopilots, stop
 from tests.integration.test_edge_process import ARMED, GcsListener, start_edge, write_config
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
 
 def test_a_daemon_with_the_key_flies_a_vehicle_that_requires_signing(tmp_path: Path) -> None:

@@ -39,7 +39,7 @@ from tests.integration.test_edge_process import (
     write_config,
 )
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 log = logging.getLogger(__name__)
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -20,7 +20,7 @@ from mavsdk.plugins.telemetry import FlightMode
 
 from tests.integration.conftest import Autopilots
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
 
 async def first(gen: AsyncIterator[Any], timeout_s: float = 5.0) -> Any:

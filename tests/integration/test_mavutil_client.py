@@ -13,7 +13,7 @@ from pymavlink import mavutil
 
 from tests.integration.conftest import Autopilots
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
 GUIDED, LAND, LOITER_MODE = 4, 9, 5
 

@@ -15,6 +15,8 @@ from edge.links.dronecan_driver import PythonCanDriver
 from hil.sim.dronecan_range import DroneCanRangefinder
 from hil.sim.samples import RangeSample
 
+pytestmark = pytest.mark.realtime
+
 _channels = itertools.count()
 
 

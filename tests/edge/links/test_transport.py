@@ -24,6 +24,8 @@ from edge.links.transport import (
     parse_url,
 )
 
+pytestmark = pytest.mark.realtime
+
 
 def run(coro: Awaitable[Any]) -> Any:
     return asyncio.run(asyncio.wait_for(coro, 20.0))

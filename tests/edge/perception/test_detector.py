@@ -12,6 +12,8 @@ from edge.perception.detector import OnnxDetector, check_frame, read_sha256_file
 from edge.perception.runtime import DEFAULT_CLASSES, PerceptionConfig, start_perception
 from edge.perception.types import FrameError, HealthStatus, ModelFileError, PerceptionConfigError
 
+pytestmark = pytest.mark.realtime
+
 MODEL_DIR = Path(__file__).resolve().parents[3] / "models" / "detector"
 MODEL = MODEL_DIR / "yolov5n_bench.onnx"
 SHA = read_sha256_file(MODEL_DIR / "yolov5n_bench.onnx.sha256")

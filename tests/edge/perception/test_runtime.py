@@ -13,6 +13,8 @@ import pytest
 from edge.perception.runtime import PerceptionConfig, PerceptionRuntime
 from edge.perception.types import Detection, HealthStatus, PerceptionConfigError
 
+pytestmark = pytest.mark.realtime
+
 FRAME = np.zeros((48, 64, 3), np.uint8)
 
 

@@ -25,6 +25,8 @@ from edge.service.logsink import FlightLogSink, NullFlightLog
 from edge.service.notify import SystemdNotifier
 from tests.edge.service.fake_autopilot import FakeAutopilot, started, until
 
+pytestmark = pytest.mark.realtime
+
 GUIDED, LOITER, LAND = 4, 5, 9
 COMPANION_COMPID = 191
 

@@ -45,6 +45,8 @@ from edge.service.bagcodec import (
 from edge.service.flightlog import FlightLogError, open_flight_log, recover_flight_log
 from edge.service.recorder import FlightRecorder, RecorderError
 
+pytestmark = pytest.mark.realtime
+
 CONFIG = "[vehicle]\nsysid = 1\n[recorder]\nflush_interval_s = 1.0\n"
 T0 = 1_234_000_000_000  # a CLOCK_MONOTONIC-like stamp: 1234 s since boot
 

@@ -20,6 +20,8 @@ from hil.sim.vehicle import VehicleConfig
 from hil.sim.world import builtin_world
 from tests.integration.conftest import _free_udp_block
 
+pytestmark = pytest.mark.realtime
+
 
 def small_bench() -> tuple[LockstepWorld, BenchCamera]:
     bench = LockstepWorld(builtin_world("empty"), [VehicleConfig(sysid=1, start_ned_m=(0.0, 0.0, 0.0))])

@@ -14,6 +14,8 @@ import pytest
 from hil.bench.runner import run_scenario
 from hil.bench.scenario import load_scenario
 
+pytestmark = pytest.mark.realtime
+
 # Stated tolerances (README "Lockstep vs process").
 TOUCHDOWN_M = 0.10  # each axis, same run in both modes
 DURATION_FRACTION = 0.2  # flight time, from arming to the disarm on the ground

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.realtime
+
 
 @pytest.fixture
 def ray_address() -> Iterator[str]:

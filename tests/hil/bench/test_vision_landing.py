@@ -99,6 +99,7 @@ def test_a_bad_vision_table_is_named_with_its_key(tmp_path: Path, table: str, me
 
 
 @pytest.mark.slow
+@pytest.mark.realtime
 def test_in_process_mode_the_real_daemon_locates_the_pad_in_the_vehicles_camera_and_lands_on_it(
     tmp_path: Path,
 ) -> None:

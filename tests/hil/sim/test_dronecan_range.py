@@ -35,6 +35,8 @@ from hil.sim.samples import RangeSample
 from hil.sim.sensors import ULTRASONIC_PAPER, UltrasonicSensor
 from hil.sim.state import VehicleTruth
 
+pytestmark = pytest.mark.realtime
+
 Measurement = dronecan.uavcan.equipment.range_sensor.Measurement
 NodeStatus = dronecan.uavcan.protocol.NodeStatus
 FOV = math.radians(30.0)
