@@ -25,7 +25,7 @@ import torch
 
 from edge.policy.observation import ACT_DIM, INPUT_DIM
 from hil.learn.nav.export import layered_tensors
-from hil.learn.nav.planner import PRIOR, field_actions
+from hil.learn.nav.planner import PRIOR, field_actions, load_field_params
 from hil.learn.nav.presets import preset as get_preset
 from hil.learn.nav.prior import behaviour_action, prior_std
 from hil.learn.nav.recurrent_run import RecurrentRun
@@ -91,6 +91,9 @@ class Args:
     """sigma_0: the prior's initial standard deviation (paper Table 2: 0.15; its Fig. 5 uses 0.45)."""
     prior_rate: float = 0.00005
     """kappa: growth of the prior's std per env step (paper: attenuation 0.00005)."""
+    prior_gains: str = ""
+    """The Prior-Policy's field gains: "" is the hand-set `planner.PRIOR`, weak on purpose as the paper's;
+    a path is a `train planner` file (e.g. models/policy/planner_paper.json) for a stronger guide."""
     selector: str = "learned"
     """'learned' (the Integrated network) or 'rule' (ablation: evade when a ray < rule_evade_below)."""
     rule_evade_below: float = 0.3
@@ -116,6 +119,7 @@ ALGO = "layered-rsac"
 
 def main(args: Args) -> Path:
     spec = get_preset(args.preset).obs_spec
+    prior_field = load_field_params(Path(args.prior_gains)) if args.prior_gains else PRIOR
     nets: dict[str, Any] = {}
 
     def build() -> dict[str, Any]:
@@ -180,7 +184,7 @@ def main(args: Args) -> Path:
             pick_e = torch.from_numpy(choice == 0).view(-1, 1)
             mean = torch.where(pick_e, me[:, 0], ma[:, 0])
             log_std = torch.where(pick_e, lse[:, 0], lsa[:, 0])
-            prior_a = torch.from_numpy(field_actions(obs, spec, PRIOR)) if args.use_prior else None
+            prior_a = torch.from_numpy(field_actions(obs, spec, prior_field)) if args.use_prior else None
             sigma_p = prior_std(args.prior_std0, args.prior_rate, r.env_steps)
             action = behaviour_action(mean, log_std, prior_a, sigma_p, gen).numpy().astype(np.float32)
 

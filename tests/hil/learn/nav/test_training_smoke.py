@@ -10,6 +10,7 @@ import pytest
 
 from edge.policy.runtime import load_policy
 from hil.cli import main
+from hil.errors import ConfigError
 from hil.learn.nav import train_layered_rsac, train_rsac, train_sb3
 from hil.learn.nav.classical import run_classical
 from hil.learn.nav.evaluate import evaluate
@@ -129,3 +130,23 @@ def test_the_classical_baselines_evaluate_once(tmp_path: Path, algo: str):
     if algo == "planner":
         assert json.loads((path / "planner.json").read_text())["field_params"]
         assert len(json.loads((path / "tuning.json").read_text())) == 2
+
+
+def test_a_planner_file_guides_layered_rsac_as_its_prior_and_a_bad_one_is_refused(tmp_path: Path):
+    planner = Path(__file__).parents[4] / "models" / "policy" / "planner_quad.json"
+    common = {"preset": "quad", "seed": 3, "selector": "learned", **TINY, **NET, "steps": 120}
+    hand_set = train_layered_rsac.main(train_layered_rsac.Args(run_root=tmp_path / "a", **common))  # type: ignore[arg-type]
+    guided = train_layered_rsac.main(
+        train_layered_rsac.Args(run_root=tmp_path / "b", prior_gains=str(planner), **common)  # type: ignore[arg-type]
+    )
+    assert json.loads((guided / "config.json").read_text())["args"]["prior_gains"] == str(planner)
+    # Same seed, other prior: other behaviour actions, so other weights.
+    assert (guided / "policy.sha256").read_text() != (hand_set / "policy.sha256").read_text()
+    bad = tmp_path / "planner.json"
+    bad.write_text('{"gains": {}}')
+    for path in (bad, tmp_path / "missing.json"):
+        with pytest.raises(ConfigError, match=rf"planner parameters {path}"):
+            train_layered_rsac.main(
+                train_layered_rsac.Args(run_root=tmp_path / "c", prior_gains=str(path), **common)
+            )  # type: ignore[arg-type]
+    assert not (tmp_path / "c").exists()
