@@ -24,7 +24,7 @@ def planner_params_path(preset_name: str) -> Path:
 def classical_policy(algo: str, p: NavPreset, params_path: Path | None = None) -> FieldPolicy:
     if algo == "prior":
         return FieldPolicy(p.obs_spec, PRIOR)
-    return FieldPolicy(p.obs_spec, load_field_params(params_path or planner_params_path(p.name)))
+    return FieldPolicy(p.obs_spec, load_field_params(params_path or planner_params_path(p.name), p.name))
 
 
 def run_classical(

@@ -141,9 +141,14 @@ def save_field_params(path: Path, params: FieldParams, extra: dict[str, object])
     path.write_text(json.dumps({"field_params": params.to_dict(), **extra}, indent=2, sort_keys=True) + "\n")
 
 
-def load_field_params(path: Path) -> FieldParams:
+def load_field_params(path: Path, preset: str | None = None) -> FieldParams:
+    """The gains in a `train planner` file; with `preset`, refused unless they were tuned for it."""
     try:
         data = json.loads(path.read_text())
-        return FieldParams(**data["field_params"])
+        params = FieldParams(**data["field_params"])
     except (OSError, json.JSONDecodeError, KeyError, TypeError) as exc:
         raise ConfigError(f"planner parameters {path}: {exc}") from None
+    tuned_for = data.get("preset")
+    if preset is not None and tuned_for != preset:
+        raise ConfigError(f"planner parameters {path}: tuned for preset {tuned_for!r}, not {preset!r}")
+    return params

@@ -119,7 +119,7 @@ ALGO = "layered-rsac"
 
 def main(args: Args) -> Path:
     spec = get_preset(args.preset).obs_spec
-    prior_field = load_field_params(Path(args.prior_gains)) if args.prior_gains else PRIOR
+    prior_field = load_field_params(Path(args.prior_gains), args.preset) if args.prior_gains else PRIOR
     nets: dict[str, Any] = {}
 
     def build() -> dict[str, Any]:

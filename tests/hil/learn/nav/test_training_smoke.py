@@ -144,8 +144,14 @@ def test_a_planner_file_guides_layered_rsac_as_its_prior_and_a_bad_one_is_refuse
     assert (guided / "policy.sha256").read_text() != (hand_set / "policy.sha256").read_text()
     bad = tmp_path / "planner.json"
     bad.write_text('{"gains": {}}')
-    for path in (bad, tmp_path / "missing.json"):
-        with pytest.raises(ConfigError, match=rf"planner parameters {path}"):
+    other = tmp_path / "planner_paper.json"
+    other.write_text(planner.with_name("planner_paper.json").read_text())
+    for path, why in (
+        (bad, "'field_params'"),
+        (tmp_path / "missing.json", "No such file"),
+        (other, "tuned for preset 'paper', not 'quad'"),
+    ):
+        with pytest.raises(ConfigError, match=rf"planner parameters {path}: .*{why}"):
             train_layered_rsac.main(
                 train_layered_rsac.Args(run_root=tmp_path / "c", prior_gains=str(path), **common)
             )  # type: ignore[arg-type]
