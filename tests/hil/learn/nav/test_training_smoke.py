@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,7 @@ from edge.policy.runtime import load_policy
 from hil.cli import main
 from hil.errors import ConfigError
 from hil.learn.nav import train_layered_rsac, train_rsac, train_sb3
-from hil.learn.nav.classical import run_classical
+from hil.learn.nav.classical import planner_params_path, run_classical
 from hil.learn.nav.evaluate import evaluate
 from hil.learn.nav.maps import eval_seeds
 from hil.learn.nav.presets import preset
@@ -133,7 +134,7 @@ def test_the_classical_baselines_evaluate_once(tmp_path: Path, algo: str):
 
 
 def test_a_planner_file_guides_layered_rsac_as_its_prior_and_a_bad_one_is_refused(tmp_path: Path):
-    planner = Path(__file__).parents[4] / "models" / "policy" / "planner_quad.json"
+    planner = planner_params_path("quad")
     common = {"preset": "quad", "seed": 3, "selector": "learned", **TINY, **NET, "steps": 120}
     hand_set = train_layered_rsac.main(train_layered_rsac.Args(run_root=tmp_path / "a", **common))  # type: ignore[arg-type]
     guided = train_layered_rsac.main(
@@ -144,15 +145,13 @@ def test_a_planner_file_guides_layered_rsac_as_its_prior_and_a_bad_one_is_refuse
     assert (guided / "policy.sha256").read_text() != (hand_set / "policy.sha256").read_text()
     bad = tmp_path / "planner.json"
     bad.write_text('{"gains": {}}')
-    other = tmp_path / "planner_paper.json"
-    other.write_text(planner.with_name("planner_paper.json").read_text())
     for path, why in (
         (bad, "'field_params'"),
         (tmp_path / "missing.json", "No such file"),
-        (other, "tuned for preset 'paper', not 'quad'"),
+        (planner_params_path("paper"), "tuned for preset 'paper', not 'quad'"),
     ):
-        with pytest.raises(ConfigError, match=rf"planner parameters {path}: .*{why}"):
+        with pytest.raises(ConfigError, match=rf"planner parameters {re.escape(str(path))}: .*{why}"):
             train_layered_rsac.main(
-                train_layered_rsac.Args(run_root=tmp_path / "c", prior_gains=str(path), **common)
-            )  # type: ignore[arg-type]
+                train_layered_rsac.Args(run_root=tmp_path / "c", prior_gains=str(path), **common)  # type: ignore[arg-type]
+            )
     assert not (tmp_path / "c").exists()
