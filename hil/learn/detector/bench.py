@@ -152,12 +152,16 @@ def bench_detector_accuracy(quick: bool) -> list[Row]:
     return rows
 
 
-def _speed_rows(model: Path, imgsz: int, what: str, jpegs: list[bytes], reps: int) -> list[Row]:
-    """End-to-end rows of one model file: one thread (the daemon's, PerceptionConfig.threads) and two."""
+def _speed_rows(model: Path, imgsz: int, what: str, jpegs: list[bytes], reps: int) -> tuple[list[Row], float]:
+    """End-to-end rows of one model file, one thread (the daemon's, PerceptionConfig.threads) and two,
+    and onnxruntime's one-thread fps."""
     rows = []
+    one_thread_fps = math.nan
     for threads in (1, 2):
         results = {n: _end_to_end(fn, imgsz, jpegs, reps) for n, fn in _backends(model, threads).items()}
         ort_fps, ort_ms = results["onnxruntime"]
+        if threads == 1:
+            one_thread_fps = ort_fps
         others = "; ".join(
             f"{name} {fps:.1f} fps ({ms:.1f} ms, onnxruntime x{ort_fps / fps:.2f})"
             for name, (fps, ms) in results.items()
@@ -176,7 +180,76 @@ def _speed_rows(model: Path, imgsz: int, what: str, jpegs: list[bytes], reps: in
                 aim,
             )
         )
-    return rows
+    return rows, one_thread_fps
+
+
+def conv_gflop(model: Path) -> float:
+    """GFLOP (2 x multiply-adds) of the graph's convolutions for one frame, from ONNX shape inference.
+
+    A weight may reach its Conv through a Cast (the committed files keep fp16 initializers)."""
+    import onnx
+    from onnx import shape_inference
+
+    graph = shape_inference.infer_shapes(onnx.load(str(model))).graph
+    dims = {
+        v.name: [d.dim_value for d in v.type.tensor_type.shape.dim]
+        for v in (*graph.value_info, *graph.output, *graph.input)
+    }
+    dims.update({i.name: list(i.dims) for i in graph.initializer})
+    cast_of = {n.output[0]: n.input[0] for n in graph.node if n.op_type == "Cast"}
+    macs = 0
+    for node in graph.node:
+        if node.op_type != "Conv":
+            continue
+        weight = dims[cast_of.get(node.input[1], node.input[1])]
+        out = dims[node.output[0]]
+        macs += math.prod(out[1:]) * math.prod(weight[1:])
+    return 2.0 * macs / 1e9
+
+
+def matmul_gflops(threads: int, n: int = 1024, reps: int = 20) -> float:
+    """This machine's dense float32 throughput through onnxruntime: an n x n MatMul, best of reps."""
+    import onnxruntime as ort
+    from onnx import TensorProto, helper
+
+    spec = [n, n]
+    graph = helper.make_graph(
+        [helper.make_node("MatMul", ["a", "b"], ["c"])],
+        "matmul",
+        [helper.make_tensor_value_info(x, TensorProto.FLOAT, spec) for x in ("a", "b")],
+        [helper.make_tensor_value_info("c", TensorProto.FLOAT, spec)],
+    )
+    proto = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    sess = ort.InferenceSession(proto.SerializeToString(), opts, providers=["CPUExecutionProvider"])
+    a = np.random.default_rng(0).random((n, n), dtype=np.float32)
+    feed = {"a": a, "b": a}
+    sess.run(None, feed)
+    best = math.inf
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        sess.run(None, feed)
+        best = min(best, time.perf_counter() - t0)
+    return 2.0 * n**3 / best / 1e9
+
+
+def _ceiling_row(model: Path, imgsz: int, measured_fps: float) -> Row:
+    """What this machine's arithmetic allows one thread, so a missed fps aim is read against the hardware."""
+    gflop = conv_gflop(model)
+    peak = matmul_gflops(1)
+    ceiling = peak / gflop
+    return Row(
+        f"detector compute ceiling, YOLOv5n {imgsz}x{imgsz}, 1 thread (convolutions alone at dense "
+        "MatMul speed)",
+        f"{gflop:.2f} GFLOP per frame (counted from the graph); onnxruntime MatMul 1024x1024 "
+        f"{peak:.1f} GFLOP/s; at most {ceiling:.1f} fps",
+        f"end to end above: {measured_fps:.1f} fps ({measured_fps / ceiling:.0%} of the ceiling)",
+        "reported; under 30 fps no one-thread float32 build of this model meets the aim here"
+        if ceiling < 30.0
+        else "reported",
+    )
 
 
 def bench_detector(quick: bool) -> list[Row]:
@@ -193,8 +266,13 @@ def bench_detector(quick: bool) -> list[Row]:
         if committed != AIM_IMGSZ:
             again = Path(tmp) / f"yolov5n_bench_{AIM_IMGSZ}.onnx"
             export_onnx(MODEL, again, AIM_IMGSZ)
-            rows += _speed_rows(again, AIM_IMGSZ, "the committed weights exported again", jpegs, reps)
-        rows += _speed_rows(MODEL, committed, "the committed file", jpegs, reps)
+            rows, aim_fps = _speed_rows(again, AIM_IMGSZ, "the committed weights exported again", jpegs, reps)
+            aim_model = again
+        committed_rows, committed_fps = _speed_rows(MODEL, committed, "the committed file", jpegs, reps)
+        rows += committed_rows
+        if committed == AIM_IMGSZ:
+            aim_model, aim_fps = MODEL, committed_fps
+        rows.append(_ceiling_row(aim_model, AIM_IMGSZ, aim_fps))
     n = 10 if quick else 30
     rows.append(
         Row(
