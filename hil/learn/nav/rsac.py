@@ -10,6 +10,11 @@ steps:
     smooth        + lambda_T mean |tanh mu(h_{t+1}) - tanh mu(h_t)|^2 over consecutive trained steps, added
                   to J_pi when SacHyper.smooth_weight > 0 (CAPS' temporal term, Mysore et al. 2021: the
                   deterministic action of one step should not jump at the next; 0, the paper's form, off)
+    prior KL      + alpha E_pi[-log p(u)] = alpha sum_d ((mu - mu_p)^2 + sigma^2) / (2 sigma_p^2) when the
+                  update is given the Prior-Policy's N(mu_p, sigma_p^2) over u (prior.py): with it, J_pi
+                  is alpha KL(pi || prior) - Q, the entropy term's uniform reference replaced by the prior
+                  (KL-regularised RL with a behavioural prior), so the actor itself, not only the
+                  behaviour, starts near the prior and is freed as sigma_p grows
     targets       phi' <- (1 - tau) phi' + tau phi after every update
 
 The Integrated network is the discrete form: its policy is a softmax over {evade, approach}, its twin
@@ -78,7 +83,14 @@ class ContinuousSac(nn.Module):
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"actor": self.opt_actor, "critic": self.opt_critic, "alpha": self.opt_alpha}
 
-    def update(self, b: dict[str, torch.Tensor], reward: torch.Tensor) -> dict[str, float]:
+    def update(
+        self,
+        b: dict[str, torch.Tensor],
+        reward: torch.Tensor,
+        prior: tuple[torch.Tensor, float] | None = None,
+    ) -> dict[str, float]:
+        """One gradient step of critics, actor and alpha; prior = (mu_p [B, L, act], sigma_p) adds the
+        prior KL term (module docstring)."""
         hp = self.hp
         x, act, term, mask = b["x"], b["act"], b["term"], b["mask"]
         L = act.shape[1]
@@ -104,6 +116,10 @@ class ContinuousSac(nn.Module):
             step = torch.tanh(mean[:, 1:]) - torch.tanh(mean[:, :-1])
             both = mask[:, 1:] * mask[:, :-1]
             loss_pi = loss_pi + hp.smooth_weight * _masked_mean((step**2).sum(-1), both)
+        if prior is not None:
+            mu_p, sigma_p = prior
+            cross = ((mean - mu_p) ** 2 + (2.0 * log_std).exp()) / (2.0 * sigma_p**2)
+            loss_pi = loss_pi + alpha * _masked_mean(cross.sum(-1), mask)
         _descend(self.opt_actor, loss_pi)
 
         loss_alpha = _masked_mean(-self.log_alpha.exp() * (logp.detach() + hp.target_entropy), mask)

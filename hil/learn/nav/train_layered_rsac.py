@@ -23,11 +23,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from edge.policy.observation import ACT_DIM, INPUT_DIM
+from edge.policy.observation import ACT_DIM, INPUT_DIM, OBS_DIM, ObservationSpec
 from hil.learn.nav.export import layered_tensors
-from hil.learn.nav.planner import PRIOR, field_actions, load_field_params
+from hil.learn.nav.planner import PRIOR, FieldParams, field_actions, load_field_params
 from hil.learn.nav.presets import preset as get_preset
-from hil.learn.nav.prior import behaviour_action, prior_std
+from hil.learn.nav.prior import behaviour_action, prior_mean_u, prior_std
 from hil.learn.nav.recurrent_run import RecurrentRun
 from hil.learn.nav.rsac import (
     ContinuousSac,
@@ -94,6 +94,10 @@ class Args:
     prior_gains: str = ""
     """The Prior-Policy's field gains: "" is the hand-set `planner.PRIOR`, weak on purpose as the paper's;
     a path is a `train planner` file (e.g. models/policy/planner_paper.json) for a stronger guide."""
+    prior_kl: bool = False
+    """Also pull both sub-actors toward the prior in their own loss (rsac.py, "prior KL": alpha KL(pi ||
+    prior) in place of the entropy term), with the same sigma_p(t); False: the prior shapes only the
+    behaviour, as the paper describes."""
     selector: str = "learned"
     """'learned' (the Integrated network) or 'rule' (ablation: evade when a ray < rule_evade_below)."""
     rule_evade_below: float = 0.3
@@ -115,6 +119,16 @@ class Args:
 
 
 ALGO = "layered-rsac"
+
+
+def prior_target(
+    b: dict[str, torch.Tensor], spec: ObservationSpec, field: FieldParams, sigma_p: float
+) -> tuple[torch.Tensor, float]:
+    """The Prior-Policy's Gaussian over u at every trained step of a replayed batch: (mu_p, sigma_p)."""
+    steps = b["act"].shape[1]
+    obs = b["x"][:, :steps, :OBS_DIM].numpy()
+    actions = field_actions(obs.reshape(-1, OBS_DIM), spec, field).reshape(*obs.shape[:2], ACT_DIM)
+    return prior_mean_u(torch.from_numpy(actions)), sigma_p
 
 
 def main(args: Args) -> Path:
@@ -205,8 +219,9 @@ def main(args: Args) -> Path:
         if r.env_steps >= args.learning_starts:
             for _ in range(args.updates_per_step):
                 b = batch_tensors(replay.sample(args.batch))
-                evade.update(b, b["rew"][..., 0])
-                approach.update(b, b["rew"][..., 1])
+                prior = prior_target(b, spec, prior_field, sigma_p) if args.prior_kl else None
+                evade.update(b, b["rew"][..., 0], prior)
+                approach.update(b, b["rew"][..., 1], prior)
                 if args.selector == "learned":
                     integrated.update(b, b["rew"][..., 2])
                 r.updates += 1
