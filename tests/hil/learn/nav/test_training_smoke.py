@@ -133,7 +133,7 @@ def test_the_classical_baselines_evaluate_once(tmp_path: Path, algo: str):
         assert len(json.loads((path / "tuning.json").read_text())) == 2
 
 
-def test_a_planner_file_guides_layered_rsac_as_its_prior_and_a_bad_one_is_refused(tmp_path: Path):
+def test_a_planner_file_guides_layered_rsac_in_behaviour_or_loss_and_a_bad_one_is_refused(tmp_path: Path):
     planner = planner_params_path("quad")
     common = {"preset": "quad", "seed": 3, "selector": "learned", **TINY, **NET, "steps": 120}
     hand_set = train_layered_rsac.main(train_layered_rsac.Args(run_root=tmp_path / "a", **common))  # type: ignore[arg-type]
@@ -143,6 +143,12 @@ def test_a_planner_file_guides_layered_rsac_as_its_prior_and_a_bad_one_is_refuse
     assert json.loads((guided / "config.json").read_text())["args"]["prior_gains"] == str(planner)
     # Same seed, other prior: other behaviour actions, so other weights.
     assert (guided / "policy.sha256").read_text() != (hand_set / "policy.sha256").read_text()
+    # The prior in the actors' loss as well: same behaviour at the first step, other gradients.
+    pulled = train_layered_rsac.main(
+        train_layered_rsac.Args(run_root=tmp_path / "d", prior_gains=str(planner), prior_kl=True, **common)  # type: ignore[arg-type]
+    )
+    assert json.loads((pulled / "config.json").read_text())["args"]["prior_kl"] is True
+    assert (pulled / "policy.sha256").read_text() != (guided / "policy.sha256").read_text()
     bad = tmp_path / "planner.json"
     bad.write_text('{"gains": {}}')
     for path, why in (
