@@ -27,10 +27,20 @@ CLASSICAL = ("prior", "planner")
 F64 = npt.NDArray[np.float64]
 
 
+PAPER_LOSS = "paper loss"
+"""The tag an untagged Layered-RSAC run gets when it trained without the smoothness term (rsac.py): the
+runs from before the term existed record no smooth_* weights, and the term has been the default since."""
+
+
 def _group_key(run: Path, cfg: dict[str, Any]) -> tuple[str, str, str]:
     args = cfg.get("args", {})
+    args = args if isinstance(args, dict) else {}
     preset = cfg.get("preset", {}).get("name", "?")
-    return preset, str(cfg.get("algo", "?")), str(args.get("tag", "") if isinstance(args, dict) else "")
+    algo, tag = str(cfg.get("algo", "?")), str(args.get("tag", ""))
+    smooth = (float(args.get("smooth_approach", 0.0)), float(args.get("smooth_evade", 0.0)))
+    if algo == "layered-rsac" and not tag and smooth == (0.0, 0.0):
+        tag = PAPER_LOSS
+    return preset, algo, tag
 
 
 def collect(root: Path) -> dict[tuple[str, str, str], list[dict[str, Any]]]:
@@ -207,7 +217,7 @@ def write_report(root: Path, out: Path, *, aim_success: float = 0.9) -> Path:
             return not k[2].startswith("sigma")
 
         def sweep(k: tuple[str, str, str]) -> bool:
-            return k[1] == "layered-rsac" and (k[2].startswith("sigma") or k[2] == "")
+            return k[1] == "layered-rsac" and (k[2].startswith("sigma") or k[2] in ("", PAPER_LOSS))
 
         figs = [
             (

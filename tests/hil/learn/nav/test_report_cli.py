@@ -198,3 +198,25 @@ def test_the_navigation_commands_run_through_the_hil_command(tmp_path: Path) -> 
     assert hil_main(["nav-report", "--runs", str(root), "--out", str(tmp_path / "report")]) == 0
     assert (tmp_path / "report" / "report.md").is_file()
     assert hil_main(["nav-report", "--runs", str(tmp_path / "absent")]) == 2
+
+
+def test_an_untagged_layered_rsac_run_without_smoothing_is_labelled_paper_loss(tmp_path: Path) -> None:
+    from hil.learn.nav.report import PAPER_LOSS, collect
+
+    def run(name: str, args: dict[str, object]) -> None:
+        d = tmp_path / name
+        d.mkdir()
+        cfg = {"algo": "layered-rsac", "preset": {"name": "paper"}, "args": {"tag": "", **args}}
+        (d / "config.json").write_text(json.dumps(cfg))
+        (d / "curves.csv").write_text("env_steps,success_rate,extra_distance_ratio\n0,0.0,nan\n")
+
+    run("old", {})  # from before the term: no smooth_* recorded
+    run("off", {"smooth_approach": 0.0, "smooth_evade": 0.0})
+    run("default", {"smooth_approach": 0.2, "smooth_evade": 0.2})
+    run("tagged", {"tag": "sigma0.25"})
+    keys = {k: len(v) for k, v in collect(tmp_path).items()}
+    assert keys == {
+        ("paper", "layered-rsac", PAPER_LOSS): 2,
+        ("paper", "layered-rsac", ""): 1,
+        ("paper", "layered-rsac", "sigma0.25"): 1,
+    }
