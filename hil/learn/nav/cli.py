@@ -50,15 +50,29 @@ def _overrides(args: argparse.Namespace, cls: type[Any]) -> dict[str, Any]:
         if not sep or name not in known:
             raise ConfigError(f"--set {item!r}: expected NAME=VALUE with NAME one of {sorted(known)}")
         default = getattr(cls(), name)
-        if isinstance(default, bool):
-            out[name] = raw.lower() in ("1", "true", "yes", "on")
-        elif isinstance(default, tuple):
-            out[name] = tuple(int(v) for v in raw.split(",") if v)
-        elif isinstance(default, Path):
-            out[name] = Path(raw)
-        else:
-            out[name] = type(default)(raw)
+        try:
+            out[name] = _convert(raw, default)
+        except ValueError:
+            kind = "true or false" if isinstance(default, bool) else type(default).__name__
+            raise ConfigError(f"--set {item!r}: {raw!r} is not a {kind} (the type of {name})") from None
     return out
+
+
+_TRUE, _FALSE = ("1", "true", "yes", "on"), ("0", "false", "no", "off")
+
+
+def _convert(raw: str, default: Any) -> Any:
+    """raw as the type of a field's default; ValueError when it is not one."""
+    if isinstance(default, bool):
+        word = raw.strip().lower()
+        if word not in _TRUE + _FALSE:
+            raise ValueError(raw)
+        return word in _TRUE
+    if isinstance(default, tuple):
+        return tuple(int(v) for v in raw.split(",") if v)
+    if isinstance(default, Path):
+        return Path(raw)
+    return type(default)(raw)
 
 
 def _reward_pair(item: str) -> tuple[str, float]:

@@ -108,8 +108,15 @@ def test_a_tiny_cli_run_then_a_report(tmp_path: Path, capsys: pytest.CaptureFixt
     assert "| prior \\* |" in text and OLD_PATHS_NOTE in text
 
 
-def test_bad_arguments_are_config_errors(tmp_path: Path):
+def test_bad_arguments_are_config_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]):
     assert main(["train", "rsac", "--set", "nonsense=1", "--run-root", str(tmp_path)]) == 2
+    # A misspelt switch or number is refused, never read as False or a crash.
+    assert main(["train", "layered-rsac", "--set", "prior_kl=tru", "--run-root", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--set 'prior_kl=tru': 'tru' is not a true or false (the type of prior_kl)" in err
+    assert main(["train", "layered-rsac", "--set", "lr=fast", "--run-root", str(tmp_path)]) == 2
+    assert "--set 'lr=fast': 'fast' is not a float (the type of lr)" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
     assert main(["nav-eval", "--preset", "quad"]) == 2
     with pytest.raises(ConfigError, match="no such directory"):
         write_report(tmp_path / "absent", tmp_path / "out")
