@@ -85,16 +85,22 @@ def _end_to_end(
     return len(times) / total, statistics.median(times) * 1e3
 
 
-def _backends(model: Path, threads: int) -> dict[str, Callable[[NDArray[np.float32]], NDArray[np.float32]]]:
+def _ort_session(model: str | bytes, threads: int) -> Any:
+    """An onnxruntime CPU session on `threads` intra-op threads (a path or the model's bytes)."""
     import onnxruntime as ort
-    import torch
-
-    from hil.learn.detector.export import torch_from_onnx
 
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = threads
     opts.inter_op_num_threads = 1
-    sess = ort.InferenceSession(str(model), opts, providers=["CPUExecutionProvider"])
+    return ort.InferenceSession(model, opts, providers=["CPUExecutionProvider"])
+
+
+def _backends(model: Path, threads: int) -> dict[str, Callable[[NDArray[np.float32]], NDArray[np.float32]]]:
+    import torch
+
+    from hil.learn.detector.export import torch_from_onnx
+
+    sess = _ort_session(str(model), threads)
     torch.set_num_threads(threads)
     tmodel = torch_from_onnx(model)
     net = cv2.dnn.readNetFromONNX(str(model))
@@ -209,7 +215,6 @@ def conv_gflop(model: Path) -> float:
 
 def matmul_gflops(threads: int, n: int = 1024, reps: int = 20) -> float:
     """This machine's dense float32 throughput through onnxruntime: an n x n MatMul, best of reps."""
-    import onnxruntime as ort
     from onnx import TensorProto, helper
 
     spec = [n, n]
@@ -220,10 +225,7 @@ def matmul_gflops(threads: int, n: int = 1024, reps: int = 20) -> float:
         [helper.make_tensor_value_info("c", TensorProto.FLOAT, spec)],
     )
     proto = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = threads
-    opts.inter_op_num_threads = 1
-    sess = ort.InferenceSession(proto.SerializeToString(), opts, providers=["CPUExecutionProvider"])
+    sess = _ort_session(proto.SerializeToString(), threads)
     a = np.random.default_rng(0).random((n, n), dtype=np.float32)
     feed = {"a": a, "b": a}
     sess.run(None, feed)
@@ -263,16 +265,18 @@ def bench_detector(quick: bool) -> list[Row]:
     committed = int(onnx_metadata(MODEL)["imgsz"])
     rows: list[Row] = []
     with tempfile.TemporaryDirectory() as tmp:
+        # (file, input size, what): the aim's size first, the committed file's own after when it differs.
+        timed = [(MODEL, committed, "the committed file")]
         if committed != AIM_IMGSZ:
             again = Path(tmp) / f"yolov5n_bench_{AIM_IMGSZ}.onnx"
             export_onnx(MODEL, again, AIM_IMGSZ)
-            rows, aim_fps = _speed_rows(again, AIM_IMGSZ, "the committed weights exported again", jpegs, reps)
-            aim_model = again
-        committed_rows, committed_fps = _speed_rows(MODEL, committed, "the committed file", jpegs, reps)
-        rows += committed_rows
-        if committed == AIM_IMGSZ:
-            aim_model, aim_fps = MODEL, committed_fps
-        rows.append(_ceiling_row(aim_model, AIM_IMGSZ, aim_fps))
+            timed.insert(0, (again, AIM_IMGSZ, "the committed weights exported again"))
+        one_thread_fps = []
+        for model, imgsz, what in timed:
+            model_rows, fps = _speed_rows(model, imgsz, what, jpegs, reps)
+            rows += model_rows
+            one_thread_fps.append(fps)
+        rows.append(_ceiling_row(timed[0][0], AIM_IMGSZ, one_thread_fps[0]))
     n = 10 if quick else 30
     rows.append(
         Row(
