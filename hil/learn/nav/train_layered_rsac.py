@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from edge.policy.observation import ACT_DIM, INPUT_DIM, OBS_DIM, ObservationSpec
+from hil.errors import ConfigError
 from hil.learn.nav.export import layered_tensors
 from hil.learn.nav.planner import PRIOR, FieldParams, field_actions, load_field_params
 from hil.learn.nav.presets import preset as get_preset
@@ -116,6 +117,9 @@ class Args:
     """Show a progress bar."""
     reward: tuple[tuple[str, float], ...] = ()
     """Reward parameters changed from the preset's (NAME, VALUE) pairs: `train --reward NAME=VALUE`."""
+    reward_from: int = 0
+    """Env step from which the `reward` changes apply; before it the workers are paid the preset's own
+    reward (0: from the start). A curriculum: learn to reach goals first, then pay for the path."""
 
 
 ALGO = "layered-rsac"
@@ -132,6 +136,8 @@ def prior_target(
 
 
 def main(args: Args) -> Path:
+    if args.reward_from < 0 or (args.reward_from > 0 and not args.reward):
+        raise ConfigError(f"reward_from {args.reward_from}: expected 0, or > 0 with --reward changes")
     spec = get_preset(args.preset).obs_spec
     prior_field = load_field_params(Path(args.prior_gains), args.preset) if args.prior_gains else PRIOR
     nets: dict[str, Any] = {}
@@ -161,6 +167,7 @@ def main(args: Args) -> Path:
     approach: ContinuousSac = nets["approach"]
     integrated: DiscreteSac = nets["integrated"]
     env, replay, gen = r.env, r.replay, r.gen
+    plain_reward = get_preset(args.preset)
 
     def deterministic() -> LayeredPolicy:
         selector = integrated.actor if args.selector == "learned" else None
@@ -180,6 +187,7 @@ def main(args: Args) -> Path:
             if r.finished:
                 break
 
+        env.batch.preset = r.preset if r.env_steps >= args.reward_from else plain_reward
         # Act: one LSTM step per network from each worker's history.
         with torch.no_grad():
             x = torch.from_numpy(np.concatenate([obs, prev], axis=1)).unsqueeze(1)

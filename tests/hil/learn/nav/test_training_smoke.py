@@ -17,7 +17,7 @@ from hil.learn.nav.classical import planner_params_path, run_classical
 from hil.learn.nav.evaluate import evaluate
 from hil.learn.nav.maps import eval_seeds
 from hil.learn.nav.presets import preset
-from hil.learn.nav.runs import read_curves
+from hil.learn.nav.runs import RunDir, read_curves
 
 TINY = {
     "steps": 240,
@@ -161,3 +161,19 @@ def test_a_planner_file_guides_layered_rsac_in_behaviour_or_loss_and_a_bad_one_i
                 train_layered_rsac.Args(run_root=tmp_path / "c", prior_gains=str(path), **common)  # type: ignore[arg-type]
             )
     assert not (tmp_path / "c").exists()
+
+
+def test_reward_changes_apply_from_the_step_asked_and_a_switch_without_changes_is_refused(tmp_path: Path):
+    common = {"preset": "quad", "seed": 3, "selector": "learned", **TINY, **NET, "run_root": tmp_path}
+    path = train_layered_rsac.main(
+        train_layered_rsac.Args(reward=(("step_cost", 3.0),), reward_from=120, tag="late", **common)  # type: ignore[arg-type]
+    )
+    _, _, replay = RunDir(path).load_checkpoint()
+    approach = replay["rew"][:, : int(replay["written"][0]), 1]  # [workers, vector steps]
+    assert approach.shape[1] == 60  # 240 env steps of 4 workers; the switch after 30 vector steps
+    assert approach[:, 30:].mean() < approach[:, :30].mean() - 2.0  # paid 3 a step from then on, 0.01 before
+    assert json.loads((path / "config.json").read_text())["args"]["reward_from"] == 120
+    for bad, why in (({"reward_from": -5}, "reward_from -5"), ({"reward_from": 100}, "reward_from 100")):
+        with pytest.raises(ConfigError, match=why):
+            train_layered_rsac.main(train_layered_rsac.Args(**{**common, "run_root": tmp_path / "x", **bad}))  # type: ignore[arg-type]
+    assert not (tmp_path / "x").exists()
