@@ -153,9 +153,29 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         what = args.algo
     else:
         raise ConfigError("nav-eval: give --run DIR, --policy FILE --sha256 HEX or --algo prior|planner")
-    res = evaluate(pol, p, eval_seeds(args.maps))
-    print(json.dumps({"policy": what, "preset": p.name, **res.summary()}, indent=2))
+    seeds = eval_seeds(args.maps)
+    res = evaluate(pol, p, seeds)
+    out = {"policy": what, "preset": p.name, **res.summary()}
+    if args.floor:
+        out.update(_floor(p, seeds, res.success))
+    print(json.dumps(out, indent=2))
     return 0
+
+
+def _floor(p: Any, seeds: list[int], success: list[bool]) -> dict[str, float]:
+    """The geometric floor of the extra distance ratio (hil.learn.nav.shortest) on the same maps: over the
+    episodes the policy completed (its own ratio's episodes) and over all of them."""
+    import numpy as np
+
+    from hil.learn.nav.maps import generate_episode
+    from hil.learn.nav.shortest import shortest_path
+
+    lower = np.array([shortest_path(p, generate_episode(p, s)).lower_extra_ratio for s in seeds])
+    ok = np.asarray(success, dtype=bool)
+    return {
+        "extra_distance_ratio_floor": float(lower[ok].mean()) if ok.any() else float("nan"),
+        "extra_distance_ratio_floor_all_maps": float(lower.mean()),
+    }
 
 
 def _run_policy(run_dir: Path) -> tuple[Any, str, Any]:
@@ -309,6 +329,11 @@ def register(subparsers: Any) -> None:
     )
     e.add_argument("--preset", default="paper", help="environment preset (default paper)")
     e.add_argument("--maps", type=int, default=200, help="held-out maps (default 200)")
+    e.add_argument(
+        "--floor",
+        action="store_true",
+        help="also the shortest path's extra distance ratio on the same maps (no flight does better)",
+    )
     e.set_defaults(func=_cmd_eval)
 
     r = subparsers.add_parser("nav-report", help="plots and tables from navigation run directories")
