@@ -79,8 +79,7 @@ def map_heading(nav: NavigationSpec, map_seed: int) -> float | None:
 
 def goal_bearing(nav: NavigationSpec, map_seed: int) -> float:
     """The bearing from the map's start to its goal (clockwise from north), as the mission faces it."""
-    d = map_episode(nav, map_seed).goal_ne_m - map_episode(nav, map_seed).start_ne_m
-    return math.atan2(float(d[1]), float(d[0]))
+    return map_episode(nav, map_seed).goal_bearing_rad
 
 
 def map_world(scenario: Scenario, map_seed: int) -> World:

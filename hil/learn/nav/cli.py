@@ -135,7 +135,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 def _cmd_eval(args: argparse.Namespace) -> int:
     from hil.learn.nav.classical import classical_policy
     from hil.learn.nav.evaluate import evaluate
-    from hil.learn.nav.maps import eval_seeds
+    from hil.learn.nav.maps import eval_seeds, generate_episode
     from hil.learn.nav.presets import preset
     from hil.learn.nav.runtime_policy import RuntimeBatchPolicy
 
@@ -154,8 +154,9 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     else:
         raise ConfigError("nav-eval: give --run DIR, --policy FILE --sha256 HEX or --algo prior|planner")
     seeds = eval_seeds(args.maps)
-    res = evaluate(pol, p, seeds)
-    out = {"policy": what, "preset": p.name, **res.summary()}
+    headings = [generate_episode(p, s).goal_bearing_rad for s in seeds] if args.start == "goal" else None
+    res = evaluate(pol, p, seeds, start_headings=headings)
+    out = {"policy": what, "preset": p.name, "start_heading": args.start, **res.summary()}
     if args.floor:
         out.update(_floor(p, seeds, res.success))
     print(json.dumps(out, indent=2))
@@ -329,6 +330,12 @@ def register(subparsers: Any) -> None:
     )
     e.add_argument("--preset", default="paper", help="environment preset (default paper)")
     e.add_argument("--maps", type=int, default=200, help="held-out maps (default 200)")
+    e.add_argument(
+        "--start",
+        choices=("map", "goal"),
+        default="map",
+        help="initial heading: the map's (default, as in training) or facing the goal",
+    )
     e.add_argument(
         "--floor",
         action="store_true",

@@ -44,6 +44,12 @@ class Episode:
     def straight_m(self) -> float:
         return float(np.hypot(*(self.goal_ne_m - self.start_ne_m)))
 
+    @property
+    def goal_bearing_rad(self) -> float:
+        """The bearing from start to goal (the heading convention: atan2(east, north))."""
+        d = self.goal_ne_m - self.start_ne_m
+        return math.atan2(float(d[1]), float(d[0]))
+
 
 def eval_seeds(count: int) -> list[int]:
     return [EVAL_SEED_BASE + i for i in range(count)]

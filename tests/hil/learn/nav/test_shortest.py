@@ -1,4 +1,4 @@
-"""The shortest-path floor under the extra distance ratio: exact where it can be, never above a flight."""
+"""The shortest-path floor under the extra distance ratio, and the nav-eval options beside it."""
 
 from __future__ import annotations
 
@@ -77,3 +77,15 @@ def test_nav_eval_floor_reports_it_beside_the_policy(capsys: pytest.CaptureFixtu
     out = json.loads(capsys.readouterr().out)
     assert 0.0 <= out["extra_distance_ratio_floor"] <= out["extra_distance_ratio"]
     assert out["extra_distance_ratio_floor_all_maps"] >= 0.0
+
+
+def test_nav_eval_can_start_every_flight_facing_its_goal(capsys: pytest.CaptureFixture[str]):
+    assert field([], (0.0, 0.0), (0.0, 10.0)).goal_bearing_rad == pytest.approx(math.pi / 2)  # due east
+    assert main(["nav-eval", "--algo", "planner", "--maps", "6", "--start", "goal"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    seeds = eval_seeds(6)
+    facing = [generate_episode(PAPER, s).goal_bearing_rad for s in seeds]
+    expected = evaluate(classical_policy("planner", PAPER), PAPER, seeds, start_headings=facing).summary()
+    assert out["start_heading"] == "goal"
+    assert out["extra_distance_ratio"] == expected["extra_distance_ratio"]
+    assert out["mean_steps"] == expected["mean_steps"]
