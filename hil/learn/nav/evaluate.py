@@ -73,6 +73,12 @@ class EvalResult:
         return float(np.mean(self.collision)) if self.collision else 0.0
 
     @property
+    def timeout_rate(self) -> float:
+        """Episodes that ended neither at the goal nor in a crash (counted, so exactly 0 when none did)."""
+        ended_otherwise = [not (s or c) for s, c in zip(self.success, self.collision, strict=True)]
+        return float(np.mean(ended_otherwise)) if ended_otherwise else 0.0
+
+    @property
     def mean_extra_ratio(self) -> float:
         """Mean over successful episodes; NaN when none succeeded."""
         return _finite_mean(self.extra_ratio)
@@ -93,7 +99,7 @@ class EvalResult:
             "episodes": self.n,
             "success_rate": self.success_rate,
             "collision_rate": self.collision_rate,
-            "timeout_rate": 1.0 - self.success_rate - self.collision_rate,
+            "timeout_rate": self.timeout_rate,
             "extra_distance_ratio": self.mean_extra_ratio,
             TERMINAL_KEY: self.mean_terminal_extra_ratio,
             "mean_steps": float(np.mean(self.steps)) if self.steps else float("nan"),

@@ -7,7 +7,7 @@ import numpy.typing as npt
 import pytest
 
 from edge.policy.observation import N_RAYS
-from hil.learn.nav.evaluate import TERMINAL_ZONE_C, evaluate
+from hil.learn.nav.evaluate import TERMINAL_ZONE_C, EvalResult, evaluate
 from hil.learn.nav.maps import eval_seeds
 from hil.learn.nav.presets import PAPER
 
@@ -105,3 +105,12 @@ def test_the_weave_is_the_mean_step_to_step_change_of_the_heading_command():
             return np.tile(np.array([0.3, 0.0], np.float32), (obs.shape[0], 1))
 
     assert evaluate(Steady(), capped, eval_seeds(3)).mean_heading_change == pytest.approx(0.0)
+
+
+def test_the_timeout_rate_is_counted_so_none_reads_exactly_zero():
+    all_reached = EvalResult([1, 2, 3], success=[True] * 3, collision=[False] * 3, steps=[5] * 3)
+    assert all_reached.summary()["timeout_rate"] == 0.0  # not 1 - 0.995 - 0.005 in floating point
+    mixed = EvalResult([1, 2, 3], success=[True, False, False], collision=[False, True, False], steps=[5] * 3)
+    assert mixed.summary()["timeout_rate"] == pytest.approx(1 / 3)
+    many = EvalResult(list(range(200)), success=[True] * 199 + [False], collision=[False] * 199 + [True])
+    assert many.timeout_rate == 0.0 and many.success_rate + many.collision_rate == pytest.approx(1.0)
