@@ -154,24 +154,24 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     else:
         raise ConfigError("nav-eval: give --run DIR, --policy FILE --sha256 HEX or --algo prior|planner")
     seeds = eval_seeds(args.maps)
-    headings = [generate_episode(p, s).goal_bearing_rad for s in seeds] if args.start == "goal" else None
+    maps = [generate_episode(p, s) for s in seeds] if args.start == "goal" or args.floor else []
+    headings = [m.goal_bearing_rad for m in maps] if args.start == "goal" else None
     res = evaluate(pol, p, seeds, start_headings=headings)
     out = {"policy": what, "preset": p.name, "start_heading": args.start, **res.summary()}
     if args.floor:
-        out.update(_floor(p, seeds, res.success))
+        out.update(_floor(p, maps, res.success))
     print(json.dumps(out, indent=2))
     return 0
 
 
-def _floor(p: Any, seeds: list[int], success: list[bool]) -> dict[str, float]:
+def _floor(p: Any, maps: list[Any], success: list[bool]) -> dict[str, float]:
     """The geometric floor of the extra distance ratio (hil.learn.nav.shortest) on the same maps: over the
     episodes the policy completed (its own ratio's episodes) and over all of them."""
     import numpy as np
 
-    from hil.learn.nav.maps import generate_episode
     from hil.learn.nav.shortest import shortest_path
 
-    lower = np.array([shortest_path(p, generate_episode(p, s)).lower_extra_ratio for s in seeds])
+    lower = np.array([shortest_path(p, m).lower_extra_ratio for m in maps])
     ok = np.asarray(success, dtype=bool)
     return {
         "extra_distance_ratio_floor": float(lower[ok].mean()) if ok.any() else float("nan"),

@@ -25,6 +25,7 @@ import numpy as np
 import numpy.typing as npt
 
 from hil.errors import ConfigError
+from hil.learn.nav.env import segment_closest
 from hil.learn.nav.maps import Episode
 from hil.learn.nav.presets import NavPreset
 
@@ -104,28 +105,21 @@ def _search_within(preset: NavPreset, ep: Episode, sides: int, outer: bool, budg
     # Edges node -> node, and node -> the success circle (straight at the goal, stopping C short).
     cost = np.full((n, n + 1), np.inf)
     for i in range(n):
-        free = _free(nodes[i], nodes, centers, block_r)
-        cost[i, :n] = np.where(free, np.hypot(*(nodes - nodes[i]).T), np.inf)
+        later = nodes[i + 1 :]  # an edge is the same both ways: test it once, fill both entries
+        length = np.where(_free(nodes[i], later, centers, block_r), np.hypot(*(later - nodes[i]).T), np.inf)
+        cost[i, i + 1 : n] = length
+        cost[i + 1 : n, i] = length
         to_goal = float(np.hypot(*(g - nodes[i])))
         entry = g + (nodes[i] - g) * (c_m / to_goal) if to_goal > c_m else nodes[i]
         if _free(nodes[i], entry[None, :], centers, block_r)[0]:
             cost[i, n] = max(to_goal - c_m, 0.0)
-    np.fill_diagonal(cost[:, :n], np.inf)
     return _dijkstra(cost)
 
 
 def _free(a: F64, bs: F64, centers: F64, block_r: F64) -> npt.NDArray[np.bool_]:
     """Whether each segment a -> bs[j] keeps clear of every blocking circle."""
-    if len(centers) == 0:
-        return np.ones(len(bs), dtype=bool)
-    d = bs - a  # [M, 2]
-    dd = np.einsum("md,md->m", d, d)
-    w = centers - a  # [K, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(dd[:, None] > 0.0, (d @ w.T) / dd[:, None], 0.0)  # [M, K]
-    t = np.clip(t, 0.0, 1.0)
-    closest = a + t[..., None] * d[:, None, :]  # [M, K, 2]
-    dist = np.hypot(*(closest - centers[None, :, :]).transpose(2, 0, 1))
+    m = len(bs)
+    dist, _ = segment_closest(np.broadcast_to(a, (m, 2)), bs, np.broadcast_to(centers, (m, *centers.shape)))
     return np.asarray(np.all(dist >= block_r[None, :] - _TOL_M, axis=1))
 
 
