@@ -29,9 +29,13 @@ import sys
 from collections.abc import Callable
 from dataclasses import fields, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from hil.errors import ConfigError
+
+if TYPE_CHECKING:
+    from hil.learn.nav.maps import Episode
+    from hil.learn.nav.presets import NavPreset
 
 log = logging.getLogger(__name__)
 
@@ -164,7 +168,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def _floor(p: Any, maps: list[Any], success: list[bool]) -> dict[str, float]:
+def _floor(p: NavPreset, maps: list[Episode], success: list[bool]) -> dict[str, float]:
     """The geometric floor of the extra distance ratio (hil.learn.nav.shortest) on the same maps: over the
     episodes the policy completed (its own ratio's episodes) and over all of them."""
     import numpy as np
