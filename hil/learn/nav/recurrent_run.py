@@ -3,9 +3,11 @@
 `RecurrentRun` owns what does not depend on the algorithm: torch threads and seeds, the vectorised
 environment, the sequence replay, the run directory with its resumable pickle-free checkpoint (learners,
 optimizers, the torch generator, the replay and the environments' state, the step counters), the
-deterministic evaluation rows every `eval_every` env steps, the progress bar and the export. The trainer
-builds its learners, acts and learns. The same seed gives the same weights; a resumed run restores every
-random state, but starts fresh episodes (episodes in flight at a checkpoint are not saved).
+deterministic evaluation rows every `eval_every` env steps (each with a snapshot of the deployable
+weights in `snapshots/`, from which `hil nav-select` picks a file on the tuning maps), the progress bar
+and the export. The trainer builds its learners, acts and learns. The same seed gives the same
+weights; a resumed run restores every random state, but starts fresh episodes (episodes in flight at
+a checkpoint are not saved).
 """
 
 from __future__ import annotations
@@ -22,9 +24,10 @@ from torch import nn
 from tqdm import tqdm
 
 from edge.policy.observation import ACT_DIM, OBS_DIM
+from edge.policy.runtime import PolicySpec
 from hil.learn.nav.env import VecNavEnv
 from hil.learn.nav.evaluate import EvalResult, evaluate
-from hil.learn.nav.export import F32, export_policy
+from hil.learn.nav.export import F32, export_policy, write_safetensors
 from hil.learn.nav.maps import eval_seeds
 from hil.learn.nav.presets import NavPreset, with_reward
 from hil.learn.nav.presets import preset as get_preset
@@ -130,15 +133,28 @@ class RecurrentRun:
     def finished(self) -> bool:
         return self.env_steps >= self.args.steps
 
-    def evaluate_and_checkpoint(self, policy: Any, bar: tqdm[Any], **extra: float) -> EvalResult:
-        """The deterministic evaluation on the held-out maps, its curve row, then a checkpoint."""
+    def evaluate_and_checkpoint(
+        self, policy: Any, bar: tqdm[Any], snapshot: tuple[str, dict[str, F32]], **extra: float
+    ) -> EvalResult:
+        """The deterministic evaluation on the held-out maps, its curve row, a snapshot of the deployable
+        weights (`snapshot`: the export kind and tensors), then a checkpoint."""
         res = evaluate(policy, self.preset, self.maps)
         row = {**res.summary(), "env_steps": self.env_steps, "wall_s": self.wall_s, "updates": self.updates}
         self.run.append_curve({**row, **extra})
         bar.set_postfix(success=f"{res.success_rate:.2f}", extra=f"{res.mean_extra_ratio:.2f}")
+        self.write_snapshot(*snapshot)
         self.next_eval += self.args.eval_every
         self.checkpoint()
         return res
+
+    def write_snapshot(self, kind: str, weights: dict[str, F32]) -> Path:
+        """`snapshots/policy_<env steps>.safetensors`: the policy file as export would write it now."""
+        path = self.run.snapshot_path(self.env_steps)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        a = self.args
+        spec = PolicySpec(kind, a.hidden, a.head, self.preset.obs_spec, self._info(""))
+        write_safetensors(path, spec, weights)
+        return path
 
     def checkpoint(self) -> None:
         tensors, opt_meta = learners_checkpoint(self.learners)
@@ -154,8 +170,8 @@ class RecurrentRun:
         }
         self.run.save_checkpoint(tensors, state, self.replay.state_arrays())
 
-    def export(self, kind: str, weights: dict[str, F32], note: str = "") -> Path:
-        """policy.onnx + policy.safetensors (+ policy.sha256) in the run directory."""
+    def _info(self, note: str) -> dict[str, Any]:
+        """What a policy file written now records about where it came from."""
         a = self.args
         info: dict[str, Any] = {
             "algo": self.algo,
@@ -166,8 +182,13 @@ class RecurrentRun:
         }
         if note:
             info["note"] = note
+        return info
+
+    def export(self, kind: str, weights: dict[str, F32], note: str = "") -> Path:
+        """policy.onnx + policy.safetensors (+ policy.sha256) in the run directory."""
+        a = self.args
         hashes = export_policy(
-            self.run.path, "policy", kind, weights, a.hidden, a.head, self.preset.obs_spec, info
+            self.run.path, "policy", kind, weights, a.hidden, a.head, self.preset.obs_spec, self._info(note)
         )
         self.run.write_policy_sums(hashes)
         return self.run.path

@@ -150,6 +150,15 @@ class RunDir:
         lines = (line.split() for line in sums.read_text().splitlines())
         return {n: h for h, n in (parts for parts in lines if len(parts) == 2)}.get(name)
 
+    def snapshot_path(self, env_steps: int) -> Path:
+        """Where the policy file of the evaluation at env_steps goes (RecurrentRun.write_snapshot)."""
+        return self.path / "snapshots" / f"policy_{env_steps:07d}.safetensors"
+
+    def snapshots(self) -> dict[int, Path]:
+        """The run's policy snapshots by env step, in step order."""
+        found = sorted((self.path / "snapshots").glob("policy_*.safetensors"))
+        return {int(p.stem.removeprefix("policy_")): p for p in found}
+
     def save_checkpoint(
         self,
         tensors: dict[str, torch.Tensor],

@@ -183,7 +183,8 @@ def main(args: Args) -> Path:
             sigma = (
                 prior_std(args.prior_std0, args.prior_rate, r.env_steps) if args.use_prior else float("nan")
             )
-            r.evaluate_and_checkpoint(deterministic(), bar, prior_std=sigma)
+            weights = layered_tensors(evade.actor, approach.actor, integrated.actor)
+            r.evaluate_and_checkpoint(deterministic(), bar, ("layered", weights), prior_std=sigma)
             if r.finished:
                 break
 

@@ -99,7 +99,7 @@ def main(args: Args) -> Path:
     bar = r.progress_bar()
     while True:
         if r.eval_due():
-            r.evaluate_and_checkpoint(SinglePolicy(agent.actor), bar)
+            r.evaluate_and_checkpoint(SinglePolicy(agent.actor), bar, ("single", single_tensors(agent.actor)))
             if r.finished:
                 break
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from safetensors.numpy import load_file
 
 from edge.policy.runtime import load_policy
 from hil.cli import main
@@ -46,6 +47,11 @@ def check_policy(path: Path) -> None:
         sha, name = line.split()
         rt = load_policy(path / name, sha)
         assert rt.step_array(np.zeros(13, np.float32)).shape == (2,)
+    # Every evaluation left a snapshot of the policy file; the last one holds the exported weights.
+    snaps = RunDir(path).snapshots()
+    assert list(snaps) == [int(r["env_steps"]) for r in read_curves(path / "curves.csv")]
+    last, final = load_file(str(snaps[max(snaps)])), load_file(str(path / "policy.safetensors"))
+    assert last.keys() == final.keys() and all(np.array_equal(last[k], final[k]) for k in final)
 
 
 @pytest.mark.parametrize(("selector", "prior"), [("learned", True), ("rule", False)])
