@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from edge.policy.errors import PolicyError
 from hil.errors import HilError
 
 if TYPE_CHECKING:
@@ -118,7 +119,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return run_demo(world=args.world, profile=args.profile, seed=args.seed, params=args.params)
         if hasattr(args, "func"):
             return int(args.func(args))
-    except HilError as exc:
+    except (HilError, PolicyError) as exc:  # a bad setting or a policy file the edge runtime refuses
         print(f"hil: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     parser.error(f"unknown command {args.command}")

@@ -1,6 +1,6 @@
 """`hil train`, `hil nav-eval` and `hil nav-report`: the navigation experiments from the command line.
 
-`register(subparsers)` adds the five commands to `hil`; each sets `func` (a function of the parsed
+`register(subparsers)` adds the six commands to `hil`; each sets `func` (a function of the parsed
 arguments returning the exit code) for hil/cli.py to call.
 
     hil train ALGO --preset P --seed S --steps N     ALGO: layered-rsac, layered-rsac-rule, rsac, sac,
@@ -8,7 +8,10 @@ arguments returning the exit code) for hil/cli.py to call.
     hil nav-eval --policy FILE --sha256 HEX          a policy file through the edge runtime
     hil nav-eval --algo prior|planner                the classical controllers
     hil nav-eval --run RUN_DIR                       a training run: its exported policy (recurrent
-                                                     learners) or its last checkpoint (SB3)
+                                                     learners) or its last checkpoint (SB3);
+                                                     --selected: the file nav-select chose
+    hil nav-select --run RUN_DIR [--last 20]         a recurrent run's snapshots flown on the tuning
+                                                     maps; the rule's choice written as selected.*
     hil nav-report --runs runs/nav --out REPORT_DIR  Fig. 4 / Fig. 5 style plots, report.md, metrics.json
     hil nav-fly --policy FILE --sha256 HEX --preset quad --runs 20
                                                      the bench's `navigation` scenario for this file:
@@ -31,6 +34,7 @@ from dataclasses import fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from edge.policy.errors import PolicyError
 from hil.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -142,11 +146,14 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from hil.learn.nav.maps import eval_seeds, generate_episode
     from hil.learn.nav.presets import preset
     from hil.learn.nav.runtime_policy import RuntimeBatchPolicy
+    from hil.learn.nav.selection import SELECTED
 
     p = preset(args.preset)
     pol: Any
     if args.run is not None:
-        pol, what, p = _run_policy(args.run)
+        pol, what, p = _run_policy(args.run, SELECTED if args.selected else "policy")
+    elif args.selected:
+        raise ConfigError("nav-eval --selected needs --run DIR (the run whose nav-select choice to fly)")
     elif args.policy is not None:
         if args.sha256 is None:
             raise ConfigError("nav-eval --policy needs --sha256 (the file's digest, as the daemon checks it)")
@@ -183,8 +190,9 @@ def _floor(p: NavPreset, maps: list[Episode], success: list[bool]) -> dict[str, 
     }
 
 
-def _run_policy(run_dir: Path) -> tuple[Any, str, Any]:
-    """A run directory's policy: its exported policy file (recurrent learners) or last SB3 checkpoint."""
+def _run_policy(run_dir: Path, stem: str) -> tuple[Any, str, Any]:
+    """A run directory's policy: its exported policy file `stem`.safetensors (recurrent learners) or, for
+    stem "policy" of an SB3 run, its last checkpoint."""
     from hil.learn.nav.presets import preset
     from hil.learn.nav.runs import POLICY_SUMS, RunDir
     from hil.learn.nav.runtime_policy import RuntimeBatchPolicy
@@ -194,17 +202,35 @@ def _run_policy(run_dir: Path) -> tuple[Any, str, Any]:
         raise ConfigError(f"nav-eval --run {run_dir}: no config.json there (not a run directory)")
     run = RunDir(run_dir)
     cfg = run.config()
-    exported = run_dir / "policy.safetensors"
+    exported = run_dir / f"{stem}.safetensors"
     digest = run.policy_digest(exported.name)
     if exported.is_file() and digest is not None:
         return RuntimeBatchPolicy.load(exported, digest), str(exported), preset(str(cfg["args"]["preset"]))
-    if cfg.get("algo") in ("sac", "ddpg"):
+    if stem == "policy" and cfg.get("algo") in ("sac", "ddpg"):
         pol, name = policy_from_run(run_dir)
         return pol, f"{run_dir} (last checkpoint)", preset(name)
+    if stem != "policy":
+        raise ConfigError(
+            f"nav-eval --run {run_dir} --selected: no {exported.name} with its digest in {POLICY_SUMS} "
+            "(run `hil nav-select --run` on it first)"
+        )
     raise ConfigError(
         f"nav-eval --run {run_dir}: a {cfg.get('algo')!r} run without policy.safetensors and its digest in "
         f"{POLICY_SUMS} (recurrent runs export them when they finish; the classical controllers: --algo)"
     )
+
+
+def _cmd_select(args: argparse.Namespace) -> int:
+    from hil.learn.nav.selection import SelectionRule, select
+
+    record = select(args.run, SelectionRule(args.last, args.maps, args.min_success))
+    cols = ("env_steps", "success_rate", "extra_distance_ratio", "collision_rate", "timeout_rate")
+    print("  ".join(cols))
+    for row in record["rows"]:
+        mark = "  <- chosen" if row["env_steps"] == record["env_steps"] else ""
+        print("  ".join(f"{row[c]:.4g}" if isinstance(row[c], float) else str(row[c]) for c in cols) + mark)
+    print(json.dumps({"chosen_env_steps": record["env_steps"], "files": record["files"]}, indent=2))
+    return 0
 
 
 def _cmd_fly(args: argparse.Namespace) -> int:
@@ -296,7 +322,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: Any) -> None:
-    """Add `train`, `nav-eval`, `nav-report`, `nav-fly` and `nav-sweep` to the hil command's subparsers."""
+    """Add `train`, `nav-eval`, `nav-select`, `nav-report`, `nav-fly` and `nav-sweep` to hil's subparsers."""
     t = subparsers.add_parser("train", help="train (or tune and evaluate) a navigation algorithm")
     t.add_argument("algo", choices=ALGOS, help="algorithm")
     t.add_argument("--preset", default="paper", help="environment preset: paper or quad (default paper)")
@@ -345,7 +371,23 @@ def register(subparsers: Any) -> None:
         action="store_true",
         help="also the shortest path's extra distance ratio on the same maps (no flight does better)",
     )
+    e.add_argument(
+        "--selected",
+        action="store_true",
+        help="with --run: fly the file `hil nav-select` chose (selected.safetensors), not the last one",
+    )
     e.set_defaults(func=_cmd_eval)
+
+    n = subparsers.add_parser(
+        "nav-select", help="choose a recurrent run's policy file among its snapshots on the tuning maps"
+    )
+    n.add_argument("--run", type=Path, required=True, help="a recurrent run directory (with snapshots/)")
+    n.add_argument("--last", type=int, default=20, help="candidates: the last N snapshots (default 20)")
+    n.add_argument("--maps", type=int, default=200, help="tuning maps per candidate (default 200)")
+    n.add_argument(
+        "--min-success", type=float, default=0.98, help="success needed before the ratio counts (0.98)"
+    )
+    n.set_defaults(func=_cmd_select)
 
     r = subparsers.add_parser("nav-report", help="plots and tables from navigation run directories")
     r.add_argument("--runs", type=Path, default=Path("runs/nav"), help="root of the run directories")
@@ -397,7 +439,7 @@ def main(argv: list[str] | None = None) -> int:
     handler: Callable[[argparse.Namespace], int] = args.func
     try:
         return handler(args)
-    except ConfigError as exc:
+    except (ConfigError, PolicyError) as exc:
         print(f"hil: error: {exc}", file=sys.stderr)
         return 2
 

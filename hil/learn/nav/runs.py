@@ -139,16 +139,20 @@ class RunDir:
             csv.writer(f).writerows([header, *(r for r in rows[1:] if float(r[step]) <= env_steps)])
 
     def write_policy_sums(self, digests: dict[str, str]) -> None:
-        """POLICY_SUMS for the exported files (name -> sha256)."""
-        (self.path / POLICY_SUMS).write_text("".join(f"{h}  {n}\n" for n, h in digests.items()))
+        """Record the exported files' digests (name -> sha256) in POLICY_SUMS; other files' lines stay."""
+        merged = {**self._policy_sums(), **digests}
+        (self.path / POLICY_SUMS).write_text("".join(f"{h}  {n}\n" for n, h in merged.items()))
+
+    def _policy_sums(self) -> dict[str, str]:
+        sums = self.path / POLICY_SUMS
+        if not sums.is_file():
+            return {}
+        lines = (line.split() for line in sums.read_text().splitlines())
+        return {n: h for h, n in (parts for parts in lines if len(parts) == 2)}
 
     def policy_digest(self, name: str) -> str | None:
         """The sha256 POLICY_SUMS gives for an exported file; None without the file or the line."""
-        sums = self.path / POLICY_SUMS
-        if not sums.is_file():
-            return None
-        lines = (line.split() for line in sums.read_text().splitlines())
-        return {n: h for h, n in (parts for parts in lines if len(parts) == 2)}.get(name)
+        return self._policy_sums().get(name)
 
     def snapshot_path(self, env_steps: int) -> Path:
         """Where the policy file of the evaluation at env_steps goes (RecurrentRun.write_snapshot)."""

@@ -127,6 +127,12 @@ def test_nav_eval_reads_a_run_directory_and_refuses_a_folder_that_is_not_one(
     (path / "policy.safetensors").unlink()  # as a run stopped before its end has it
     assert main(["nav-eval", "--run", str(path)]) == 2
     assert "a 'rsac' run without policy.safetensors" in capsys.readouterr().err
+    # A policy file the edge runtime refuses is an error message, not a traceback.
+    (tmp_path / "bad.safetensors").write_bytes(b"garbage")
+    assert main(["nav-eval", "--policy", str(tmp_path / "bad.safetensors"), "--sha256", "00"]) == 2
+    assert "sha256 '00' is not 64 hex digits" in capsys.readouterr().err
+    assert main(["nav-eval", "--policy", str(tmp_path / "bad.safetensors"), "--sha256", "0" * 64]) == 2
+    assert "bad.safetensors" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("algo", ["prior", "planner"])
