@@ -185,9 +185,14 @@ class NumpyBackend:
             new_state[base + hid : base + 2 * hid] = c2
         if self.spec.kind == "single":
             return np.tanh(outs["actor"]).astype(np.float32), new_state, 0
-        choice = int(np.argmax(outs["selector"]))
+        choice = self.choose(outs["selector"], x)
         action = outs["evade"] if choice == 0 else outs["approach"]
         return np.tanh(action).astype(np.float32), new_state, choice
+
+    def choose(self, selector_logits: F32, x: F32) -> int:
+        """Which block flies this step, 0 evade or 1 approach: the Integrated network's argmax (the bench's
+        ablations override this to fly a file with another selector)."""
+        return int(np.argmax(selector_logits))
 
 
 class OnnxBackend:

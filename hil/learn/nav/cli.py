@@ -151,15 +151,17 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     p = preset(args.preset)
     pol: Any
     if args.run is not None:
-        pol, what, p = _run_policy(args.run, SELECTED if args.selected else "policy")
+        pol, what, p = _run_policy(args.run, SELECTED if args.selected else "policy", args.selector)
     elif args.selected:
         raise ConfigError("nav-eval --selected needs --run DIR (the run whose nav-select choice to fly)")
     elif args.policy is not None:
         if args.sha256 is None:
             raise ConfigError("nav-eval --policy needs --sha256 (the file's digest, as the daemon checks it)")
-        pol = RuntimeBatchPolicy.load(args.policy, args.sha256)
+        pol = RuntimeBatchPolicy.load(args.policy, args.sha256, args.selector)
         what = str(args.policy)
     elif args.algo is not None:
+        if args.selector != "learned":
+            raise ConfigError(f"nav-eval --selector {args.selector}: only a layered policy file has one")
         pol = classical_policy(args.algo, p, args.planner_params)
         what = args.algo
     else:
@@ -169,6 +171,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     headings = [m.goal_bearing_rad for m in maps] if args.start == "goal" else None
     res = evaluate(pol, p, seeds, start_headings=headings)
     out = {"policy": what, "preset": p.name, "start_heading": args.start, **res.summary()}
+    if isinstance(pol, RuntimeBatchPolicy):
+        out.update(selector=args.selector, **pol.choice_summary(res.steps))
     if args.floor:
         out.update(_floor(p, maps, res.success))
     print(json.dumps(out, indent=2))
@@ -190,7 +194,7 @@ def _floor(p: NavPreset, maps: list[Episode], success: list[bool]) -> dict[str, 
     }
 
 
-def _run_policy(run_dir: Path, stem: str) -> tuple[Any, str, Any]:
+def _run_policy(run_dir: Path, stem: str, selector: str) -> tuple[Any, str, Any]:
     """A run directory's policy: its exported policy file `stem`.safetensors (recurrent learners) or, for
     stem "policy" of an SB3 run, its last checkpoint."""
     from hil.learn.nav.presets import preset
@@ -202,10 +206,13 @@ def _run_policy(run_dir: Path, stem: str) -> tuple[Any, str, Any]:
         raise ConfigError(f"nav-eval --run {run_dir}: no config.json there (not a run directory)")
     run = RunDir(run_dir)
     cfg = run.config()
+    if selector != "learned" and cfg.get("algo") != "layered-rsac":
+        raise ConfigError(f"nav-eval --selector {selector}: a {cfg.get('algo')!r} run has no selector")
     exported = run_dir / f"{stem}.safetensors"
     digest = run.policy_digest(exported.name)
     if exported.is_file() and digest is not None:
-        return RuntimeBatchPolicy.load(exported, digest), str(exported), preset(str(cfg["args"]["preset"]))
+        runtime = RuntimeBatchPolicy.load(exported, digest, selector)
+        return runtime, str(exported), preset(str(cfg["args"]["preset"]))
     if stem == "policy" and cfg.get("algo") in ("sac", "ddpg"):
         pol, name = policy_from_run(run_dir)
         return pol, f"{run_dir} (last checkpoint)", preset(name)
@@ -375,6 +382,12 @@ def register(subparsers: Any) -> None:
         "--selected",
         action="store_true",
         help="with --run: fly the file `hil nav-select` chose (selected.safetensors), not the last one",
+    )
+    e.add_argument(
+        "--selector",
+        default="learned",
+        help="layered .safetensors files: fly with the file's Integrated network (learned, default), "
+        "approach or evade on every step, or rule:F (Evade when a ray reads under F of reach)",
     )
     e.set_defaults(func=_cmd_eval)
 
