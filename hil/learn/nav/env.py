@@ -214,6 +214,7 @@ class NavBatch:
         fade = np.clip(d1 / r.goal_fade_m, 0.0, 1.0) if r.goal_fade_m > 0 else 1.0
         evade = -r.proximity_weight * near**2 * fade - np.where(collision, r.collision_penalty, 0.0)
         crash_approach = np.where(collision, r.approach_collision_penalty, 0.0)
+        evade_goal = r.evade_progress_weight * progress - r.evade_path_weight * flown / full_step_m
         terminated = collision | success
         truncated = ~terminated & (self.steps >= p.max_steps)
         obs = self.observe()
@@ -222,7 +223,7 @@ class NavBatch:
             obs=obs,
             reward_total=approach + evade,
             reward_approach=approach - crash_approach,
-            reward_evade=evade + r.evade_progress_weight * progress,
+            reward_evade=evade + evade_goal,
             terminated=terminated,
             truncated=truncated,
             final_obs=obs.copy(),

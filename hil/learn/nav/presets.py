@@ -28,7 +28,8 @@ class RewardParams:
     Evade (obstacle avoidance): -proximity_weight * (1 - min ray / safe_distance)^2 when the nearest ray
       is within safe_distance, times min(1, goal distance / goal_fade_m) when goal_fade_m > 0 (a goal
       beside an obstacle is not penalised for being reached), - collision_penalty on a collision,
-      + evade_progress_weight * (d_t - d_{t+1}) / (max_speed_mps * step_s) (0 by default: goal-blind).
+      + (evade_progress_weight * (d_t - d_{t+1}) - evade_path_weight * |p_{t+1} - p_t|) / (max_speed_mps
+      * step_s) (both 0 by default: goal-blind).
     Total (the Integrated network and every single-network baseline): approach + evade, the collision
       counted once (collision_penalty; approach_collision_penalty is the Approach network's alone).
 
@@ -62,6 +63,11 @@ class RewardParams:
     """Goal progress in the Evade network's own reward (not the total's: that has the Approach part's).
     0, the paper's split: Evade knows no goal, and where the Integrated network hands it a flight near a
     goal beside a cylinder it turns away (the v1 policy's orbits)."""
+    evade_path_weight: float = 0.0
+    """Cost of flying one full-speed step in the Evade network's own reward (not the total's), the
+    Approach reward's path_weight for Evade: with evade_progress_weight it pays Evade for the path as
+    Approach is paid, so that the steps the Integrated network hands to Evade in open air are not flown
+    without regard to the goal (0: the paper's goal-blind Evade)."""
     goal_fade_m: float = 0.0
     """Within this distance of the goal the proximity penalty fades linearly to 0 (0: never). Without it
     the policy orbits goals that lie within safe_distance of an obstacle: the penalty pushes it out as

@@ -121,23 +121,28 @@ def test_a_collision_can_also_be_charged_to_approach_and_the_total_counts_it_onc
     assert charged.reward_total[0] == plain.reward_total[0]
 
 
-def test_evade_can_be_paid_for_goal_progress_and_the_total_is_unchanged():
+@pytest.mark.parametrize(("heading", "progress_m"), [(math.pi / 2, 40.0), (0.0, 400.0 - math.hypot(400, 40))])
+def test_evade_can_be_paid_for_goal_progress_and_charged_for_the_path_and_the_total_is_unchanged(
+    heading: float, progress_m: float
+):
     results = {}
-    for weight in (0.0, 0.5):
-        preset = replace(PAPER, reward=replace(PAPER.reward, evade_progress_weight=weight))
-        b = NavBatch(preset, 1)
+    for weights in ((0.0, 0.0), (0.5, 0.0), (1.5, 0.5)):
+        reward = replace(PAPER.reward, evade_progress_weight=weights[0], evade_path_weight=weights[1])
+        b = NavBatch(replace(PAPER, reward=reward), 1)
         b.load(
             0,
             straight_episode(
-                start_ne_m=np.array([0.0, 0.0]), goal_ne_m=np.array([0.0, 400.0]), heading_rad=math.pi / 2
+                start_ne_m=np.array([0.0, 0.0]), goal_ne_m=np.array([0.0, 400.0]), heading_rad=heading
             ),
         )
         b.speed[0] = 40.0
-        results[weight] = b.advance(np.array([[0.0, 0.0]]))  # 40 m straight at the goal, 50 m/s max
-    plain, paid = results[0.0], results[0.5]
-    assert paid.reward_evade[0] == pytest.approx(plain.reward_evade[0] + 0.5 * 40.0 / 50.0)
-    assert paid.reward_approach[0] == plain.reward_approach[0]
-    assert paid.reward_total[0] == plain.reward_total[0]
+        results[weights] = b.advance(np.array([[0.0, 0.0]]))  # 40 m at the goal or across it, 50 m/s max
+    plain = results[0.0, 0.0]
+    for (wp, wl), paid in results.items():
+        want = plain.reward_evade[0] + (wp * progress_m - wl * 40.0) / 50.0
+        assert paid.reward_evade[0] == pytest.approx(want)
+        assert paid.reward_approach[0] == plain.reward_approach[0]
+        assert paid.reward_total[0] == plain.reward_total[0]
 
 
 def test_passing_within_C_of_the_goal_during_a_step_succeeds():
