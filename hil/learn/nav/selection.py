@@ -106,8 +106,10 @@ def select(run_dir: Path, rule: SelectionRule) -> dict[str, Any]:
     p = get_preset(str(run.config()["args"]["preset"]))
     seeds = tune_seeds(rule.maps)
     rows: list[dict[str, Any]] = []
+    loaded: dict[int, tuple[PolicySpec, dict[str, npt.NDArray[np.float32]]]] = {}
     for step in list(snaps)[-rule.last :]:
-        _, _, digest = _read_snapshot(snaps[step])
+        spec, tensors, digest = _read_snapshot(snaps[step])
+        loaded[step] = (spec, tensors)
         try:
             policy = RuntimeBatchPolicy.load(snaps[step], digest)
         except PolicyLoadError as exc:
@@ -115,7 +117,7 @@ def select(run_dir: Path, rule: SelectionRule) -> dict[str, Any]:
         res = evaluate(policy, p, seeds)
         rows.append({"env_steps": step, "file": snaps[step].name, "sha256": digest, **res.summary()})
     best = choose(rows, rule.min_success)
-    spec, tensors, _ = _read_snapshot(snaps[best["env_steps"]])
+    spec, tensors = loaded[best["env_steps"]]
     why = {
         "env_steps": best["env_steps"],
         "maps": f"tune_seeds({rule.maps}): {TUNE_SEED_BASE} + i",
