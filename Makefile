@@ -30,7 +30,7 @@ demo: install
 
 lint: install
 	$(VENV)/bin/ruff check edge hil tests
-	$(VENV)/bin/ruff format --check edge hil tests
+	$(VENV)/bin/ruff format --check edge hil tests README.md
 
 typecheck: install
 	$(VENV)/bin/mypy
