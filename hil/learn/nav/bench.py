@@ -23,11 +23,14 @@ import torch
 from edge.policy.runtime import PolicyRuntime, load_policy
 from hil.benchmarks import Row
 from hil.learn.nav import train_layered_rsac, train_sb3
+from hil.learn.nav.classical import MODELS
 from hil.learn.nav.env import NavEnv, VecNavEnv
 from hil.learn.nav.export import export_policy, layered_tensors
 from hil.learn.nav.networks import Actor, Selector
 from hil.learn.nav.presets import PAPER
 from hil.learn.nav.rsac import LayeredPolicy
+
+DEFAULT = train_layered_rsac.Args()
 
 F32 = npt.NDArray[np.float32]
 
@@ -97,12 +100,27 @@ def training_rate(kind: str, steps: int) -> float:
         return steps / (time.perf_counter() - t0)
 
 
-def _policy_file(tmp: Path) -> tuple[Path, str, LayeredPolicy]:
-    """A Layered-RSAC policy of the committed size (inference time does not depend on the weights)."""
+def _policy_file(tmp: Path, hidden: int, head: tuple[int, ...]) -> tuple[Path, str, LayeredPolicy]:
+    """A Layered-RSAC policy of these widths (inference time does not depend on the weights)."""
     torch.manual_seed(0)
-    e, a, s = Actor(15, 2, 64, [64]), Actor(15, 2, 64, [64]), Selector(15, 64, [64])
-    hashes = export_policy(tmp, "bench", "layered", layered_tensors(e, a, s), 64, (64,), PAPER.obs_spec, {})
+    e, a = Actor(15, 2, hidden, list(head)), Actor(15, 2, hidden, list(head))
+    s = Selector(15, hidden, list(head))
+    hashes = export_policy(
+        tmp, "bench", "layered", layered_tensors(e, a, s), hidden, head, PAPER.obs_spec, {}
+    )
     return tmp / "bench.onnx", hashes["bench.onnx"], LayeredPolicy(e, a, s)
+
+
+def committed_widths() -> set[tuple[int, tuple[int, ...]]]:
+    """(LSTM width, head) of every committed Layered-RSAC policy file, read from the file itself."""
+    sums = MODELS / "SHA256SUMS"
+    out = set()
+    for line in sums.read_text().splitlines():
+        sha, name = line.split()
+        if name.endswith(".safetensors"):
+            spec = load_policy(MODELS / name, sha).spec
+            out.add((spec.hidden, spec.mlp))
+    return out
 
 
 def _tick_times(step: Callable[[F32], object], ticks: int) -> tuple[float, float]:
@@ -117,11 +135,11 @@ def _tick_times(step: Callable[[F32], object], ticks: int) -> tuple[float, float
     return statistics.median(times) * 1e3, q[98] * 1e3
 
 
-def inference_times(ticks: int) -> dict[str, tuple[float, float]]:
+def inference_times(ticks: int, hidden: int, head: tuple[int, ...]) -> dict[str, tuple[float, float]]:
     torch.set_num_threads(1)
     out: dict[str, tuple[float, float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        onnx_path, sha, torch_policy = _policy_file(Path(tmp))
+        onnx_path, sha, torch_policy = _policy_file(Path(tmp), hidden, head)
         st_path = onnx_path.with_suffix(".safetensors")
         runtimes: dict[str, PolicyRuntime] = {
             "onnx": load_policy(onnx_path, sha),
@@ -145,7 +163,8 @@ def bench_nav(quick: bool) -> list[Row]:
     collect = training_rate("collect", train_steps)
     layered = training_rate("layered", train_steps)
     sac = training_rate("sb3-sac", train_steps)
-    inf = inference_times(500 if quick else 5000)
+    widths = committed_widths() | {(DEFAULT.hidden, DEFAULT.head)}
+    inf = {w: inference_times(500 if quick else 5000, *w) for w in sorted(widths)}
     return [
         Row(
             "nav env steps/s, one Gymnasium NavEnv (paper preset)",
@@ -165,11 +184,13 @@ def bench_nav(quick: bool) -> list[Row]:
             f"the same loop collecting only {collect:,.0f}; SB3 SAC on the same budget {sac:,.0f} (same run)",
             "250k steps in < 1 h",
         ),
+    ] + [
         Row(
-            "policy inference per tick, Layered-RSAC (3 LSTM-64 blocks), edge runtime ONNX",
-            f"p50 {inf['onnx'][0]:.3f} ms, p99 {inf['onnx'][1]:.3f} ms",
-            f"numpy over safetensors p50 {inf['numpy'][0]:.3f} / p99 {inf['numpy'][1]:.3f} ms; torch "
-            f"p50 {inf['torch'][0]:.3f} / p99 {inf['torch'][1]:.3f} ms (same run)",
+            f"policy inference per tick, Layered-RSAC (3 LSTM-{h} blocks, head {list(head)}), edge ONNX",
+            f"p50 {t['onnx'][0]:.3f} ms, p99 {t['onnx'][1]:.3f} ms",
+            f"numpy over safetensors p50 {t['numpy'][0]:.3f} / p99 {t['numpy'][1]:.3f} ms; torch "
+            f"p50 {t['torch'][0]:.3f} / p99 {t['torch'][1]:.3f} ms (same run)",
             "p99 < 2 ms",
-        ),
+        )
+        for (h, head), t in inf.items()
     ]

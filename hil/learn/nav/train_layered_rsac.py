@@ -60,9 +60,12 @@ class Args:
     """Discount factor (paper)."""
     tau: float = 0.005
     """Target networks: phi' <- (1 - tau) phi' + tau phi after every gradient step."""
-    hidden: int = 64
-    """LSTM width of every actor and critic."""
-    head: tuple[int, ...] = (64,)
+    hidden: int = 128
+    """LSTM width of every actor and critic. Not a paper hyper-parameter (the paper gives no widths):
+    128 with a (256, 256) head, SB3 SAC's own MLP widths, against 64 with (64,), measured on `paper`
+    seed 1 (models/policy/MODEL_CARD.md, "Wider networks"): 90 % first at 40,005 env steps against
+    75,000 on reward v1 (seed 2: 45,000 against 80,010), and at 50,000 against 120,000 on excess20."""
+    head: tuple[int, ...] = (256, 256)
     """Hidden layers of the MLP after each LSTM."""
     burn_in: int = 8
     """Replay window: steps that rebuild the LSTM state before the trained steps (replay.py)."""

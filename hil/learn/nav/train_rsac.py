@@ -45,9 +45,9 @@ class Args:
     """Discount factor (paper)."""
     tau: float = 0.005
     """Target network update rate."""
-    hidden: int = 64
-    """LSTM width."""
-    head: tuple[int, ...] = (64,)
+    hidden: int = 128
+    """LSTM width (Layered-RSAC's sub-networks', train_layered_rsac.Args)."""
+    head: tuple[int, ...] = (256, 256)
     """Hidden layers after each LSTM."""
     burn_in: int = 8
     """Replay window burn-in steps (replay.py)."""
