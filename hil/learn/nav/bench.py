@@ -74,8 +74,9 @@ def numpy_vector_rate(n: int, steps: int) -> float:
     return n * steps / (time.perf_counter() - t0)
 
 
-def training_rate(kind: str, steps: int) -> float:
-    """Env steps per second of a real training run (start and end evaluation on 2 maps included)."""
+def training_rate(kind: str, steps: int, widths: tuple[int, tuple[int, ...]] | None = None) -> float:
+    """Env steps per second of a real training run (start and end evaluation on 2 maps included);
+    widths = (LSTM, head) of the Layered-RSAC learners, None: the training default."""
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:
         common = {
@@ -94,6 +95,8 @@ def training_rate(kind: str, steps: int) -> float:
                 learning_starts=0 if updates else 10**9,
                 replay_size=steps + 100,
                 updates_per_step=max(updates, 1),
+                hidden=widths[0] if widths else DEFAULT.hidden,
+                head=widths[1] if widths else DEFAULT.head,
                 **common,  # type: ignore[arg-type]
             )
             train_layered_rsac.main(args)
@@ -162,6 +165,7 @@ def bench_nav(quick: bool) -> list[Row]:
     train_steps = 600 if quick else 3000
     collect = training_rate("collect", train_steps)
     layered = training_rate("layered", train_steps)
+    narrow = training_rate("layered", train_steps, (64, (64,)))
     sac = training_rate("sb3-sac", train_steps)
     widths = committed_widths() | {(DEFAULT.hidden, DEFAULT.head)}
     inf = {w: inference_times(500 if quick else 5000, *w) for w in sorted(widths)}
@@ -179,9 +183,11 @@ def bench_nav(quick: bool) -> list[Row]:
             "faster than SyncVectorEnv",
         ),
         Row(
-            "training throughput, Layered-RSAC (15 workers, 2 updates of 3 learners per vector step)",
+            f"training throughput, Layered-RSAC (15 workers, 2 updates of 3 learners per vector step, "
+            f"LSTM {DEFAULT.hidden}, head {list(DEFAULT.head)})",
             f"{layered:,.0f} env steps/s",
-            f"the same loop collecting only {collect:,.0f}; SB3 SAC on the same budget {sac:,.0f} (same run)",
+            f"LSTM 64, head [64] {narrow:,.0f}; the same loop collecting only {collect:,.0f}; SB3 SAC on "
+            f"the same budget {sac:,.0f} (same run)",
             "250k steps in < 1 h",
         ),
     ] + [
