@@ -63,8 +63,9 @@ class Args:
     hidden: int = 128
     """LSTM width of every actor and critic. Not a paper hyper-parameter (the paper gives no widths):
     128 with a (256, 256) head, SB3 SAC's own MLP widths, against 64 with (64,), measured on `paper`
-    seed 1 (models/policy/MODEL_CARD.md, "Wider networks"): 90 % first at 40,005 env steps against
-    75,000 on reward v1 (seed 2: 45,000 against 80,010), and at 50,000 against 120,000 on excess20."""
+    (models/policy/MODEL_CARD.md, "Wider networks"): 90 % first at 40,005 and 45,000 env steps against
+    75,000 and 80,010 on reward v1 (seeds 1, 2), at 50,010 / 50,010 / 60,000 against 120,000 / 170,010 /
+    145,005 on excess20 (seeds 1-3). Training is about 3x slower per env step (BENCHMARKS.md)."""
     head: tuple[int, ...] = (256, 256)
     """Hidden layers of the MLP after each LSTM."""
     burn_in: int = 8
