@@ -13,6 +13,7 @@ arguments returning the exit code) for hil/cli.py to call.
     hil nav-select --run RUN_DIR [--last 20]         a recurrent run's snapshots flown on the tuning
                                                      maps; the rule's choice written as selected.*
     hil nav-report --runs runs/nav --out REPORT_DIR  Fig. 4 / Fig. 5 style plots, report.md, metrics.json
+                   [--comparisons FILE]              the groups drawn and tabled together
     hil nav-fly --policy FILE --sha256 HEX --preset quad --runs 20
                                                      the bench's `navigation` scenario for this file:
                                                      a JSBSim F450 flown by the core on held-out maps,
@@ -323,7 +324,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from hil.learn.nav.report import write_report
 
-    path = write_report(args.runs, args.out, aim_success=args.aim)
+    path = write_report(args.runs, args.out, aim_success=args.aim, comparisons=args.comparisons)
     print(f"report: {path}")
     return 0
 
@@ -406,6 +407,13 @@ def register(subparsers: Any) -> None:
     r.add_argument("--runs", type=Path, default=Path("runs/nav"), help="root of the run directories")
     r.add_argument("--out", type=Path, default=Path("runs/nav-report"), help="output directory")
     r.add_argument("--aim", type=float, default=0.9, help="success rate for 'steps to' (default 0.9)")
+    r.add_argument(
+        "--comparisons",
+        type=Path,
+        default=None,
+        help="JSON file naming the groups drawn and tabled together (hil/learn/nav/report.py's docstring);"
+        " default: one comparison of every group per preset",
+    )
     r.set_defaults(func=_cmd_report)
 
     f = subparsers.add_parser(

@@ -5,6 +5,17 @@ evaluation step, with the min-max band of the seeds. Classical baselines (one ev
 are flat lines. Figures: success rate vs env steps for the algorithms (Fig. 5), Layered-RSAC's prior
 std sweep (runs tagged sigma<value>, Fig. 4), and the extra distance ratio vs env steps. Tables: final
 success, extra distance ratio, first env step at the aimed success rate (per seed and mean), run count.
+
+Comparisons. A results directory gathers many variants; drawn together they hide the comparison that
+matters. A comparisons file (JSON, `--comparisons FILE`) names the groups that were run on the same
+environment, reward and budget, one figure pair (success, extra distance) and one table each:
+
+    [{"preset": "paper", "name": "excess20", "title": "reward excess20, 250,000 env steps",
+      "groups": ["layered-rsac (excess20wide)", "sac (excess20)", "ddpg (excess20)", "planner"],
+      "about": "optional paragraph printed above the table"}]
+
+A group is named as the report's table names it: `algo` or `algo (tag)`. Without a file, each preset
+gets one comparison of every group but the sigma sweep.
 """
 
 from __future__ import annotations
@@ -13,6 +24,7 @@ import json
 import math
 import warnings
 from collections import defaultdict
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +37,8 @@ from hil.learn.nav.runs import read_curves
 
 CLASSICAL = ("prior", "planner")
 F64 = npt.NDArray[np.float64]
+Groups = dict[tuple[str, str, str], list[dict[str, Any]]]
+"""Runs by (preset, algorithm, tag): each a dict of run directory, config and curve rows."""
 
 
 PAPER_LOSS = "paper loss"
@@ -43,7 +57,7 @@ def _group_key(run: Path, cfg: dict[str, Any]) -> tuple[str, str, str]:
     return preset, algo, tag
 
 
-def collect(root: Path) -> dict[tuple[str, str, str], list[dict[str, Any]]]:
+def collect(root: Path) -> Groups:
     """Every run under root with a curves.csv, grouped by (preset, algo, tag)."""
     groups: dict[tuple[str, str, str], list[dict[str, Any]]] = defaultdict(list)
     for cfg_path in sorted(root.glob("*/config.json")):
@@ -93,7 +107,7 @@ OLD_PATHS_NOTE = (
 )
 
 
-def summarise(groups: dict[tuple[str, str, str], list[dict[str, Any]]], aim: float) -> list[dict[str, Any]]:
+def summarise(groups: Groups, aim: float) -> list[dict[str, Any]]:
     out = []
     for (preset, algo, tag), runs in sorted(groups.items()):
         finals = [run["rows"][-1] for run in runs]
@@ -111,6 +125,7 @@ def summarise(groups: dict[tuple[str, str, str], list[dict[str, Any]]], aim: flo
                 "final_success": float(np.mean([f["success_rate"] for f in finals])),
                 "final_success_per_seed": [f["success_rate"] for f in finals],
                 "final_extra_ratio": _nanmean([f["extra_distance_ratio"] for f in finals]),
+                "final_extra_ratio_per_seed": [f["extra_distance_ratio"] for f in finals],
                 "best_success": float(np.mean([max(r["success_rate"] for r in run["rows"]) for run in runs])),
                 f"steps_to_{aim:g}": to_aim,
                 "common_env_steps": common,
@@ -123,26 +138,102 @@ def summarise(groups: dict[tuple[str, str, str], list[dict[str, Any]]], aim: flo
     return out
 
 
+@dataclass(frozen=True)
+class Comparison:
+    """Groups trained on the same environment, reward and budget, drawn and tabled together."""
+
+    preset: str
+    name: str
+    title: str
+    groups: tuple[str, ...]
+    about: str = ""
+
+
+def read_comparisons(path: Path, groups: Groups) -> list[Comparison]:
+    """The comparisons file, checked against the groups found: every error names the file and entry."""
+    where = f"nav-report --comparisons {path}"
+    try:
+        raw = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{where}: no such file") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{where}: not JSON ({exc})") from None
+    if not isinstance(raw, list) or not raw:
+        raise ConfigError(f"{where}: expected a non-empty list of comparisons")
+    out: list[Comparison] = []
+    names: set[tuple[str, str]] = set()
+    for i, entry in enumerate(raw):
+        at = f"{where}, entry {i}"
+        if not isinstance(entry, dict):
+            raise ConfigError(f"{at}: expected an object, got {type(entry).__name__}")
+        unknown = set(entry) - {"preset", "name", "title", "groups", "about"}
+        if unknown:
+            raise ConfigError(f"{at}: unknown keys {sorted(unknown)}")
+        for key in ("preset", "name", "title"):
+            if not isinstance(entry.get(key), str) or not entry[key]:
+                raise ConfigError(f"{at}: '{key}' must be a non-empty string")
+        preset, name = entry["preset"], entry["name"]
+        if not name.replace("-", "").replace("_", "").isalnum():
+            raise ConfigError(f"{at}: name {name!r} must be letters, digits, '-' or '_' (it names files)")
+        if (preset, name) in names:
+            raise ConfigError(f"{at}: comparison {preset}/{name} given twice")
+        names.add((preset, name))
+        labels = entry.get("groups")
+        if not isinstance(labels, list) or not labels or not all(isinstance(g, str) for g in labels):
+            raise ConfigError(f"{at} ({name}): 'groups' must be a non-empty list of group names")
+        known = {_label(a, t) for (p, a, t) in groups if p == preset}
+        missing = [g for g in labels if g not in known]
+        if missing:
+            raise ConfigError(
+                f"{at} ({name}): no runs for {missing} on preset {preset!r}; groups found: {sorted(known)}"
+            )
+        about = entry.get("about", "")
+        if not isinstance(about, str):
+            raise ConfigError(f"{at} ({name}): 'about' must be a string")
+        out.append(Comparison(preset, name, entry["title"], tuple(labels), about))
+    return out
+
+
+def _default_comparisons(groups: Groups) -> list[Comparison]:
+    out = []
+    for preset in sorted({k[0] for k in groups}):
+        labels = tuple(
+            _label(a, t) for (p, a, t) in sorted(groups) if p == preset and not t.startswith("sigma")
+        )
+        if labels:
+            out.append(Comparison(preset, "", "algorithms", labels))
+    return out
+
+
+def _steps_to_text(seeds: list[float], finals: list[float]) -> str:
+    """Mean env steps to the aim over seeds; a seed that never got there counts as its budget, as a bound."""
+    if all(math.isfinite(s) for s in seeds):
+        return f"{np.mean(seeds):,.0f}"
+    return f"> {np.mean([s if math.isfinite(s) else f for s, f in zip(seeds, finals, strict=True)]):,.0f}"
+
+
 def _plot(
-    groups: dict[tuple[str, str, str], list[dict[str, Any]]],
-    preset: str,
+    groups: Groups,
+    keys: list[tuple[str, str, str]],
     key: str,
-    pick: Any,
     title: str,
     path: Path,
     by_prior: bool = False,
 ) -> bool:
+    """One line per group in `keys` order: the seeds' mean where they all were evaluated, their min-max
+    band, and each seed thinly over its whole run (seeds stopped at different budgets stay visible)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    chosen = {k: v for k, v in groups.items() if k[0] == preset and pick(k)}
-    if not chosen:
+    if not keys:
         return False
-    xmax = max(max(r["env_steps"] for r in run["rows"]) for runs in chosen.values() for run in runs) or 1.0
-    fig, ax = plt.subplots(figsize=(7, 4.2))
-    for k, ((_, algo, tag), runs) in enumerate(sorted(chosen.items())):
+    xmax = max(max(r["env_steps"] for r in run["rows"]) for k in keys for run in groups[k]) or 1.0
+    many = len(keys) > 8  # a legend that would cover the curves goes beside them
+    fig, ax = plt.subplots(figsize=(10, 4.6) if many else (7, 4.2))
+    for k, (_, algo, tag) in enumerate(keys):
+        runs = groups[(_, algo, tag)]
         steps, mean, lo, hi = _curve(runs, key)
         if by_prior:  # the sweep's lines are told apart by their prior std
             std = runs[0]["config"].get("args", {}).get("prior_std0")
@@ -157,23 +248,60 @@ def _plot(
         ax.plot(steps, mean, label=label, color=color)
         if len(runs) > 1:
             ax.fill_between(steps, lo, hi, alpha=0.2, color=color)
+            for run in runs:
+                ax.plot(
+                    [r["env_steps"] for r in run["rows"]],
+                    [r[key] for r in run["rows"]],
+                    color=color,
+                    linewidth=0.6,
+                    alpha=0.5,
+                )
     ax.set_xlabel("environment steps")
     ax.set_ylabel(key.replace("_", " "))
-    ax.set_title(title)
+    ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    if many:
+        ax.legend(fontsize=6, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    else:
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return True
 
 
-def write_report(root: Path, out: Path, *, aim_success: float = 0.9) -> Path:
+def _comparison_table(cmp: Comparison, table: list[dict[str, Any]], aim: float) -> list[str]:
+    by_label = {_label(t["algo"], t["tag"]): t for t in table if t["preset"] == cmp.preset}
+    lines = [
+        f"| algorithm | seeds | env steps to {aim:.0%} (per seed) | mean | success at the last evaluation "
+        "(per seed) | extra distance ratio there (per seed) | last evaluation at env steps |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for label in cmp.groups:
+        t = by_label[label]
+        to, finals = t[f"steps_to_{aim:g}"], t["final_env_steps"]
+        trained = t["algo"] not in CLASSICAL
+        cells = [
+            label + (" \\*" if t["closest_approach_paths"] else ""),
+            str(t["seeds"]),
+            ", ".join("never" if not math.isfinite(s) else f"{s:,.0f}" for s in to) if trained else "-",
+            _steps_to_text(to, finals) if trained else "-",
+            ", ".join(f"{v:.3f}" for v in t["final_success_per_seed"]),
+            ", ".join(f"{v:.3f}" for v in t["final_extra_ratio_per_seed"]),
+            ", ".join(f"{s:,.0f}" for s in finals) if trained else "-",
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    flagged = any(by_label[label]["closest_approach_paths"] for label in cmp.groups)
+    return lines + (["", OLD_PATHS_NOTE] if flagged else []) + [""]
+
+
+def write_report(root: Path, out: Path, *, aim_success: float = 0.9, comparisons: Path | None = None) -> Path:
     if not root.is_dir():
         raise ConfigError(f"nav-report --runs {root}: no such directory")
     groups = collect(root)
     if not groups:
         raise ConfigError(f"nav-report --runs {root}: no run directories with curves.csv")
+    chosen = read_comparisons(comparisons, groups) if comparisons else _default_comparisons(groups)
     out.mkdir(parents=True, exist_ok=True)
     table = summarise(groups, aim_success)
     (out / "metrics.json").write_text(json.dumps(table, indent=2, default=str) + "\n")
@@ -183,7 +311,26 @@ def write_report(root: Path, out: Path, *, aim_success: float = 0.9) -> Path:
         f"Runs under `{root}`; steps to {aim_success:.0%} success per seed.",
         "",
     ]
+    for cmp in chosen:
+        stem = f"{cmp.preset}_{cmp.name}" if cmp.name else cmp.preset
+        by_label = {_label(a, t): (p, a, t) for (p, a, t) in groups if p == cmp.preset}
+        keys = [by_label[g] for g in cmp.groups]
+
+        if cmp.name:
+            lines += [f"## {cmp.preset}: {cmp.title}", ""]
+            if cmp.about:
+                lines += [cmp.about, ""]
+            lines += _comparison_table(cmp, table, aim_success)
+        for key, what, name in (
+            ("success_rate", "success rate on held-out maps (like Fig. 5)", f"{stem}_success.png"),
+            ("extra_distance_ratio", "extra distance ratio (successful episodes)", f"{stem}_extra.png"),
+        ):
+            title = f"{cmp.preset}, {cmp.title}:\n{what}"
+            if _plot(groups, keys, key, title, out / name):
+                lines += [f"![{title.replace(chr(10), ' ')}]({name})", ""]
     lines += [
+        "## Every run",
+        "",
         "Success and extra distance ratio at the last evaluation every seed of a group reached (mean, then",
         "each seed); the last column is where each seed's run ended.",
         "",
@@ -212,35 +359,13 @@ def write_report(root: Path, out: Path, *, aim_success: float = 0.9) -> Path:
     if any(t["closest_approach_paths"] for t in table):
         lines += [OLD_PATHS_NOTE, ""]
     for preset in sorted({k[0] for k in groups}):
-
-        def algos(k: tuple[str, str, str]) -> bool:
-            return not k[2].startswith("sigma")
-
-        def sweep(k: tuple[str, str, str]) -> bool:
-            return k[1] == "layered-rsac" and (k[2].startswith("sigma") or k[2] in ("", PAPER_LOSS))
-
-        figs = [
-            (
-                "success_rate",
-                algos,
-                f"{preset}: success rate on held-out maps (like Fig. 5)",
-                f"{preset}_success.png",
-            ),
-            (
-                "success_rate",
-                sweep,
-                f"{preset}: Layered-RSAC, prior std sweep (like Fig. 4)",
-                f"{preset}_prior_sweep.png",
-            ),
-            (
-                "extra_distance_ratio",
-                algos,
-                f"{preset}: extra distance ratio (successful episodes)",
-                f"{preset}_extra.png",
-            ),
+        sweep = [
+            (p, a, t)
+            for (p, a, t) in sorted(groups)
+            if p == preset and a == "layered-rsac" and (t.startswith("sigma") or t in ("", PAPER_LOSS))
         ]
-        for key, pick, title, name in figs:
-            if _plot(groups, preset, key, pick, title, out / name, by_prior=pick is sweep):
-                lines += [f"![{title}]({name})", ""]
+        title = f"{preset}: Layered-RSAC, prior std sweep (like Fig. 4)"
+        if _plot(groups, sweep, "success_rate", title, out / f"{preset}_prior_sweep.png", by_prior=True):
+            lines += [f"![{title}]({preset}_prior_sweep.png)", ""]
     (out / "report.md").write_text("\n".join(lines))
     return out / "report.md"

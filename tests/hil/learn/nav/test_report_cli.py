@@ -227,3 +227,84 @@ def test_an_untagged_layered_rsac_run_without_smoothing_is_labelled_paper_loss(t
         ("paper", "layered-rsac", ""): 1,
         ("paper", "layered-rsac", "sigma0.25"): 1,
     }
+
+
+def _fake_run(root: Path, name: str, algo: str, tag: str, success: list[float], seed: int = 1) -> None:
+    """A run directory as training leaves it: config.json and curves.csv, one evaluation per 5,000 steps."""
+    run = root / name
+    run.mkdir(parents=True)
+    args = {"tag": tag, "seed": seed, "prior_std0": 0.15, "smooth_approach": 0.2, "smooth_evade": 0.2}
+    (run / "config.json").write_text(json.dumps({"algo": algo, "args": args, "preset": {"name": "paper"}}))
+    header = "env_steps,success_rate,extra_distance_ratio,episodes,extra_distance_ratio_terminal"
+    rows = [f"{i * 5000},{s},{0.5 - 0.1 * s},200,0.02" for i, s in enumerate(success)]
+    (run / "curves.csv").write_text("\n".join([header, *rows]) + "\n")
+
+
+def _comparison_root(tmp_path: Path) -> Path:
+    root = tmp_path / "runs"
+    _fake_run(root, "layered-rsac_paper_s1_r", "layered-rsac", "r", [0.0, 0.5, 0.95, 0.99])
+    _fake_run(root, "layered-rsac_paper_s2_r", "layered-rsac", "r", [0.0, 0.92], seed=2)  # stopped at 90 %
+    _fake_run(root, "sac_paper_s1_r", "sac", "r", [0.0, 0.3, 0.6, 0.91])
+    _fake_run(root, "sac_paper_s2_r", "sac", "r", [0.0, 0.2, 0.5, 0.8], seed=2)  # never got there
+    _fake_run(root, "sac_paper_s1_other", "sac", "other", [0.0, 1.0])
+    _fake_run(root, "planner_paper_s1", "planner", "", [0.87])
+    return root
+
+
+def test_a_comparisons_file_gives_its_groups_a_table_and_figures(tmp_path: Path) -> None:
+    root = _comparison_root(tmp_path)
+    spec = tmp_path / "comparisons.json"
+    groups = ["layered-rsac (r)", "sac (r)", "planner"]
+    spec.write_text(json.dumps([{"preset": "paper", "name": "r", "title": "reward r", "groups": groups}]))
+    argv = ["nav-report", "--runs", str(root), "--out", str(tmp_path / "rep"), "--comparisons", str(spec)]
+    assert main(argv) == 0
+    text = (tmp_path / "rep" / "report.md").read_text()
+    section = text.split("## paper: reward r", 1)[1].split("## Every run", 1)[0]
+    rows = [line for line in section.splitlines() if line.startswith("| ") and "---" not in line][1:]
+    assert [r.split(" | ")[0] for r in rows] == ["| layered-rsac (r)", "| sac (r)", "| planner"]
+    assert "| 10,000, 5,000 | 7,500 | 0.990, 0.920 |" in rows[0]
+    assert "| 15,000, never | > 15,000 |" in rows[1]  # the seed that never got there counts as its budget
+    assert "sac (other)" not in section and "| paper | sac (other) |" in text  # still in the full table
+    for fig in ("paper_r_success.png", "paper_r_extra.png"):
+        assert (tmp_path / "rep" / fig).stat().st_size > 1000 and f"]({fig})" in text
+    assert not (tmp_path / "rep" / "paper_success.png").exists()
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        (None, "no such file"),
+        ("{not json", "not JSON"),
+        ("{}", "expected a non-empty list of comparisons"),
+        ('["r"]', "entry 0: expected an object, got str"),
+        ('[{"preset": "paper", "name": "r", "title": "t", "groups": ["planner"], "x": 1}]', "keys ['x']"),
+        ('[{"preset": "paper", "name": "r", "groups": ["sac (r)"]}]', "'title' must be a non-empty string"),
+        ('[{"preset": "paper", "name": "a/b", "title": "t", "groups": ["sac (r)"]}]', "it names files"),
+        ('[{"preset": "paper", "name": "r", "title": "t", "groups": []}]', "'groups' must be a non-empty"),
+        (
+            '[{"preset": "paper", "name": "r", "title": "t", "groups": ["sac (rr)"]}]',
+            "entry 0 (r): no runs for ['sac (rr)'] on preset 'paper'; groups found: ['layered-rsac (r)'",
+        ),
+        (
+            '[{"preset": "quad", "name": "r", "title": "t", "groups": ["sac (r)"]}]',
+            "no runs for ['sac (r)'] on preset 'quad'",
+        ),
+        (
+            '[{"preset": "paper", "name": "r", "title": "t", "groups": ["sac (r)"]},'
+            ' {"preset": "paper", "name": "r", "title": "u", "groups": ["planner"]}]',
+            "entry 1: comparison paper/r given twice",
+        ),
+    ],
+)
+def test_a_bad_comparisons_file_exits_2_naming_the_entry(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], content: str | None, message: str
+) -> None:
+    root = _comparison_root(tmp_path)
+    spec = tmp_path / "comparisons.json"
+    if content is not None:
+        spec.write_text(content)
+    out = tmp_path / "rep"
+    assert main(["nav-report", "--runs", str(root), "--out", str(out), "--comparisons", str(spec)]) == 2
+    err = capsys.readouterr().err
+    assert f"nav-report --comparisons {spec}" in err and message in err
+    assert not out.exists()  # nothing half-written
