@@ -51,6 +51,7 @@ from edge.policy.observation import (
 from hil.errors import ConfigError
 from hil.learn.nav.maps import TRAIN_SEED_LIMIT, Episode, generate_episode
 from hil.learn.nav.presets import NavPreset
+from hil.sim.planar import segment_closest
 
 F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
@@ -88,18 +89,6 @@ def cast_rays(
         )
     wall = np.maximum(tw.min(axis=2), 0.0)
     return np.asarray(np.minimum(np.minimum(obstacle, wall), reach_m), dtype=np.float64)
-
-
-def segment_closest(p0: F64, p1: F64, points: F64) -> tuple[F64, F64]:
-    """Segments p0 -> p1 [N, 2] against points [N, K, 2]: closest distances and segment fractions [N, K]."""
-    d = p1 - p0
-    dd = np.einsum("nd,nd->n", d, d)
-    w = points - p0[:, None, :]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        frac = np.where(dd[:, None] > 0.0, np.einsum("nkd,nd->nk", w, d) / dd[:, None], 0.0)
-    frac = np.clip(frac, 0.0, 1.0)
-    closest = p0[:, None, :] + frac[..., None] * d[:, None, :]
-    return np.asarray(np.linalg.norm(points - closest, axis=-1), dtype=np.float64), frac
 
 
 def circle_entry_fraction(p0: F64, p1: F64, centres: F64, radius: float) -> F64:

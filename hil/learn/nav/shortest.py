@@ -25,9 +25,9 @@ import numpy as np
 import numpy.typing as npt
 
 from hil.errors import ConfigError
-from hil.learn.nav.env import segment_closest
 from hil.learn.nav.maps import Episode
 from hil.learn.nav.presets import NavPreset
+from hil.sim.planar import segment_closest
 
 F64 = npt.NDArray[np.float64]
 
