@@ -30,15 +30,11 @@ sha256 go into every flight log.
 
 from __future__ import annotations
 
-import collections.abc
-import difflib
 import hashlib
 import math
 import tomllib
-import types
-import typing
 from collections.abc import Callable, Mapping
-from dataclasses import MISSING, dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final
 
@@ -53,6 +49,18 @@ from edge.core.types import VehicleMode
 from edge.links.firmware import FIRMWARE_CHOICES, Firmware
 from edge.links.transport import TransportError, parse_url
 from edge.policy.errors import PolicyHashError, PolicyLoadError
+from edge.service.validation import (
+    Rule,
+    Validator,
+    between,
+    choice,
+    did_you_mean,
+    field_default,
+    non_negative,
+    open_interval,
+    positive,
+    toml_type,
+)
 from edge.swarm.config import EndpointError, RosterEntry, SwarmConfig, parse_endpoint
 
 if TYPE_CHECKING:
@@ -280,286 +288,64 @@ REQUIRED_SECTIONS: Final = ("link", "origin", "mission", "log")
 
 
 # ----------------------------------------------------------------------------- value rules
-def _positive(v: float) -> str | None:
-    return None if v > 0 else "a value > 0"
-
-
-def _non_negative(v: float) -> str | None:
-    return None if v >= 0 else "a value >= 0"
-
-
-def _between(lo: float, hi: float) -> Callable[[float], str | None]:
-    def check(v: float) -> str | None:
-        return None if lo <= v <= hi else f"a value in [{lo:g}, {hi:g}]"
-
-    return check
-
-
-def _choice(names: Any) -> Callable[[str], str | None]:
-    allowed = tuple(names)
-
-    def check(v: str) -> str | None:
-        if v in allowed:
-            return None
-        return " or ".join(repr(a) for a in allowed) + _did_you_mean(v, allowed)
-
-    return check
-
-
-_SYSID = _between(1, 255)
+_SYSID = between(1, 255)
 # Checks beyond the type, per (dataclass, field). Numbers are always required to be finite.
-_RULES: Final[Mapping[tuple[type[Any], str], Callable[[Any], str | None]]] = {
+FIELD_RULES: Final[Mapping[tuple[type[Any], str], Rule]] = {
     (LinkConfig, "target_sysid"): _SYSID,
     (LinkConfig, "companion_sysid"): _SYSID,
-    (LinkConfig, "link_timeout_s"): _positive,
-    (LinkConfig, "reconnect_min_s"): _positive,
-    (LinkConfig, "reconnect_max_s"): _positive,
-    (LinkConfig, "firmware"): _choice(FIRMWARE_CHOICES),
-    (OriginConfig, "lat_deg"): _between(-90.0, 90.0),
-    (OriginConfig, "lon_deg"): _between(-180.0, 180.0),
-    (OriginConfig, "alt_msl_m"): _between(-500.0, 9000.0),
-    (OriginConfig, "ground_alt_msl_m"): _between(-500.0, 9000.0),
-    (FixedPointLandingParams, "climb_alt_m"): _positive,
-    (FixedPointLandingParams, "cruise_speed_mps"): _positive,
-    (FixedPointLandingParams, "position_gain_per_s"): _positive,
-    (FixedPointLandingParams, "arrive_radius_m"): _positive,
-    (FixedPointLandingParams, "settle_s"): _non_negative,
-    (FixedPointLandingParams, "descent_speed_mps"): _positive,
-    (FixedPointLandingParams, "slow_descent_speed_mps"): _positive,
-    (FixedPointLandingParams, "slow_below_m"): _non_negative,
-    (FixedPointLandingParams, "handover_height_m"): _non_negative,
-    (FixedPointLandingParams, "height_gain_per_s"): _positive,
-    (FixedPointLandingParams, "command_attempts"): _between(1, 100),
-    (FixedPointLandingParams, "pad_min_height_m"): _positive,
-    (FixedPointLandingParams, "pad_max_offset_m"): _positive,
-    (FixedPointLandingParams, "pad_angle_sigma_rad"): _positive,
-    (FixedPointLandingParams, "pad_drift_sigma_mps"): _positive,
-    (SafetyParams, "max_speed_mps"): _positive,
-    (SafetyParams, "max_climb_mps"): _positive,
-    (SafetyParams, "max_descent_mps"): _positive,
-    (SafetyParams, "fence_max_height_m"): _positive,
-    (SafetyParams, "unhealthy_hold_s"): _non_negative,
-    (SafetyConfig, "on_sigterm"): _choice(HANDOVER_MODES),
-    (SafetyConfig, "handover_timeout_s"): _positive,
-    (EstimationConfig, "position_source"): _choice(POSITION_SOURCES),
-    (LogConfig, "flush_interval_s"): _positive,
-    (CanConfig, "bitrate"): _between(10_000, 8_000_000),
-    (ServiceConfig, "tick_hz"): _between(1.0, 1000.0),
-    (ServiceConfig, "heartbeat_hz"): _between(0.2, 50.0),
-    (ServiceConfig, "tick_budget_s"): _positive,
-    (NavigationMissionParams, "altitude_m"): _positive,
-    (NavigationMissionParams, "height_gain_per_s"): _positive,
-    (NavigationMissionParams, "align_s"): _non_negative,
-    (NavigationMissionParams, "initial_heading_rad"): _between(-2.0 * math.pi, 2.0 * math.pi),
-    (NavigationMissionParams, "arrive_radius_m"): _positive,
-    (NavigationMissionParams, "max_hold_s"): _positive,
-    (NavigationMissionParams, "scan_max_age_s"): _positive,
-    (NavigationMissionParams, "ranger_bridge_s"): _non_negative,
-    (NavigationMissionParams, "command_attempts"): _between(1, 100),
+    (LinkConfig, "link_timeout_s"): positive,
+    (LinkConfig, "reconnect_min_s"): positive,
+    (LinkConfig, "reconnect_max_s"): positive,
+    (LinkConfig, "firmware"): choice(FIRMWARE_CHOICES),
+    (OriginConfig, "lat_deg"): between(-90.0, 90.0),
+    (OriginConfig, "lon_deg"): between(-180.0, 180.0),
+    (OriginConfig, "alt_msl_m"): between(-500.0, 9000.0),
+    (OriginConfig, "ground_alt_msl_m"): between(-500.0, 9000.0),
+    (FixedPointLandingParams, "climb_alt_m"): positive,
+    (FixedPointLandingParams, "cruise_speed_mps"): positive,
+    (FixedPointLandingParams, "position_gain_per_s"): positive,
+    (FixedPointLandingParams, "arrive_radius_m"): positive,
+    (FixedPointLandingParams, "settle_s"): non_negative,
+    (FixedPointLandingParams, "descent_speed_mps"): positive,
+    (FixedPointLandingParams, "slow_descent_speed_mps"): positive,
+    (FixedPointLandingParams, "slow_below_m"): non_negative,
+    (FixedPointLandingParams, "handover_height_m"): non_negative,
+    (FixedPointLandingParams, "height_gain_per_s"): positive,
+    (FixedPointLandingParams, "command_attempts"): between(1, 100),
+    (FixedPointLandingParams, "pad_min_height_m"): positive,
+    (FixedPointLandingParams, "pad_max_offset_m"): positive,
+    (FixedPointLandingParams, "pad_angle_sigma_rad"): positive,
+    (FixedPointLandingParams, "pad_drift_sigma_mps"): positive,
+    (SafetyParams, "max_speed_mps"): positive,
+    (SafetyParams, "max_climb_mps"): positive,
+    (SafetyParams, "max_descent_mps"): positive,
+    (SafetyParams, "fence_max_height_m"): positive,
+    (SafetyParams, "unhealthy_hold_s"): non_negative,
+    (SafetyConfig, "on_sigterm"): choice(HANDOVER_MODES),
+    (SafetyConfig, "handover_timeout_s"): positive,
+    (EstimationConfig, "position_source"): choice(POSITION_SOURCES),
+    (LogConfig, "flush_interval_s"): positive,
+    (CanConfig, "bitrate"): between(10_000, 8_000_000),
+    (ServiceConfig, "tick_hz"): between(1.0, 1000.0),
+    (ServiceConfig, "heartbeat_hz"): between(0.2, 50.0),
+    (ServiceConfig, "tick_budget_s"): positive,
+    (NavigationMissionParams, "altitude_m"): positive,
+    (NavigationMissionParams, "height_gain_per_s"): positive,
+    (NavigationMissionParams, "align_s"): non_negative,
+    (NavigationMissionParams, "initial_heading_rad"): between(-2.0 * math.pi, 2.0 * math.pi),
+    (NavigationMissionParams, "arrive_radius_m"): positive,
+    (NavigationMissionParams, "max_hold_s"): positive,
+    (NavigationMissionParams, "scan_max_age_s"): positive,
+    (NavigationMissionParams, "ranger_bridge_s"): non_negative,
+    (NavigationMissionParams, "command_attempts"): between(1, 100),
 }
 
 
-def _did_you_mean(name: str, known: Any) -> str:
-    close = difflib.get_close_matches(name, list(known), n=3, cutoff=0.6)
-    if not close:
-        upper = [k for k in known if isinstance(k, str) and k.lower() == name.lower()]
-        close = upper
-    return f" (did you mean {' or '.join(repr(c) for c in close)}?)" if close else ""
+def _section(p: Validator, doc: Mapping[str, Any], name: str, cls: type[Any]) -> Any:
+    return p.section(cls, p.table(doc, name), name)
 
 
-_TOML_TYPE_NAMES: Final = {
-    bool: "a boolean",
-    int: "an integer",
-    float: "a float",
-    str: "a string",
-    dict: "a table",
-    list: "an array",
-}
-
-
-def _toml_type(v: object) -> str:
-    return _TOML_TYPE_NAMES.get(type(v), type(v).__name__)
-
-
-# ----------------------------------------------------------------------------- the parser
-class _Bad:
-    """A value that failed its check (already reported)."""
-
-
-_BAD: Final = _Bad()
-
-
-class _Parser:
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self.base_dir = path.parent
-        self.errors: list[str] = []
-
-    def error(self, key_path: str, problem: str) -> None:
-        self.errors.append(f"{self.path}: {key_path}: {problem}")
-
-    def table(self, doc: Mapping[str, Any], key: str, where: str) -> Mapping[str, Any] | None:
-        """The sub-table `key` of `doc`, None when absent; a non-table is reported."""
-        if key not in doc:
-            return None
-        value = doc[key]
-        if not isinstance(value, dict):
-            self.error(f"{where}{key}", f"expected a table [{where}{key}], got {_toml_type(value)}")
-            return None
-        return value
-
-    def check_keys(self, table: Mapping[str, Any], known: Any, where: str, what: str = "key") -> None:
-        known = list(known)
-        for key in table:
-            if key not in known:
-                self.error(
-                    f"{where}.{key}" if where else key,
-                    f"unknown {what}{_did_you_mean(key, known)}; expected one of: {', '.join(known)}",
-                )
-
-    def fill(
-        self,
-        cls: type[Any],
-        table: Mapping[str, Any],
-        where: str,
-        *,
-        skip: tuple[str, ...] = (),
-        rules: Mapping[str, Callable[[Any], str | None]] | None = None,
-    ) -> dict[str, Any] | None:
-        """Convert and check the keys of `table` that are fields of `cls`; None when any was bad.
-
-        `rules` (field -> check) add to `_RULES`, for a dataclass this module does not import at load.
-        """
-        hints = typing.get_type_hints(cls)
-        out: dict[str, Any] = {}
-        ok = True
-        for f in fields(cls):
-            if f.name in skip:
-                continue
-            key_path = f"{where}.{f.name}"
-            if f.name not in table:
-                if f.default is MISSING and f.default_factory is MISSING:
-                    self.error(key_path, f"missing; expected {_describe(hints[f.name])}")
-                    ok = False
-                continue
-            value = self.convert(table[f.name], hints[f.name], key_path)
-            if value is not _BAD:
-                rule = (rules or {}).get(f.name) or _RULES.get((cls, f.name))
-                expected = rule(value) if rule is not None and value is not None else None
-                if expected is not None:
-                    self.error(key_path, f"expected {expected}, got {table[f.name]!r}")
-                    value = _BAD
-            if value is _BAD:
-                ok = False
-            else:
-                out[f.name] = value
-        return out if ok else None
-
-    def convert(self, raw: object, hint: Any, key_path: str) -> Any:
-        args = typing.get_args(hint)
-        if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
-            # `X | None`: None is the absent key (TOML has no null), so only X can be written.
-            (inner,) = (a for a in args if a is not type(None))
-            return self.convert(raw, inner, key_path)
-        origin = typing.get_origin(hint)
-        if origin is tuple:
-            return self._array(raw, hint, key_path)
-        if origin is collections.abc.Mapping:
-            return self._map(raw, hint, key_path)
-        if hint is bool:
-            ok = isinstance(raw, bool)
-        elif hint is int:
-            ok = isinstance(raw, int) and not isinstance(raw, bool)
-        elif hint is float:
-            ok = isinstance(raw, int | float) and not isinstance(raw, bool)
-            if ok and not math.isfinite(float(raw)):  # type: ignore[arg-type]
-                self.error(key_path, f"expected a finite number, got {raw!r}")
-                return _BAD
-        elif hint is str:
-            ok = isinstance(raw, str)
-        elif hint is Path:
-            if isinstance(raw, str) and raw.strip():
-                p = Path(raw).expanduser()
-                return p if p.is_absolute() else (self.base_dir / p).resolve()
-            ok = False
-        else:  # pragma: no cover - a field type this parser does not know is a programming error
-            raise TypeError(f"config field {key_path} has unsupported type {hint!r}")
-        if not ok:
-            self.error(key_path, f"expected {_describe(hint)}, got {_toml_type(raw)} {raw!r}")
-            return _BAD
-        return float(raw) if hint is float else raw  # type: ignore[arg-type]
-
-    def _array(self, raw: object, hint: Any, key_path: str) -> Any:
-        """A TOML array as `tuple[X, ...]` (any length) or `tuple[X, Y, Z]` (that many)."""
-        args = typing.get_args(hint)
-        if not isinstance(raw, list):
-            self.error(key_path, f"expected {_describe(hint)}, got {_toml_type(raw)} {raw!r}")
-            return _BAD
-        if len(args) == 2 and args[1] is Ellipsis:
-            item_hints = [args[0]] * len(raw)
-        elif len(raw) != len(args):
-            self.error(key_path, f"expected {_describe(hint)}, got {len(raw)} values {raw!r}")
-            return _BAD
-        else:
-            item_hints = list(args)
-        items = [
-            self.convert(v, h, f"{key_path}[{i}]")
-            for i, (v, h) in enumerate(zip(raw, item_hints, strict=True))
-        ]
-        return _BAD if any(v is _BAD for v in items) else tuple(items)
-
-    def _map(self, raw: object, hint: Any, key_path: str) -> Any:
-        """A TOML table as `Mapping[str, X]` (a dict)."""
-        _, value_hint = typing.get_args(hint)
-        if not isinstance(raw, dict):
-            self.error(key_path, f"expected {_describe(hint)}, got {_toml_type(raw)} {raw!r}")
-            return _BAD
-        items = {k: self.convert(v, value_hint, f"{key_path}.{k}") for k, v in raw.items()}
-        return _BAD if any(v is _BAD for v in items.values()) else items
-
-    def construct(self, cls: type[Any], values: dict[str, Any] | None, where: str) -> Any:
-        """`cls(**values)`, turning a constructor's own ValueError into a config error at `where`."""
-        if values is None:
-            return None
-        try:
-            return cls(**values)
-        except ValueError as exc:
-            self.error(where, str(exc))
-            return None
-
-
-def _describe(hint: Any) -> str:
-    if isinstance(hint, types.UnionType):
-        return " or ".join(_describe(a) for a in typing.get_args(hint) if a is not type(None))
-    if hint is Path:
-        return "a path (string)"
-    args = typing.get_args(hint)
-    if typing.get_origin(hint) is tuple:
-        if len(args) == 2 and args[1] is Ellipsis:
-            return f"an array of {_plural(args[0])}"
-        if len(set(args)) == 1:
-            return f"an array of {len(args)} {_plural(args[0])}"
-        return f"an array of {', '.join(_describe(a) for a in args)}"
-    if typing.get_origin(hint) is collections.abc.Mapping:
-        return f"a table of {_plural(args[1])}"
-    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string"}.get(
-        hint, getattr(hint, "__name__", str(hint))
-    )
-
-
-def _plural(hint: Any) -> str:
-    return {bool: "booleans", int: "integers", float: "numbers", str: "strings"}.get(hint, _describe(hint))
-
-
-def _section(p: _Parser, doc: Mapping[str, Any], name: str, cls: type[Any]) -> Any:
-    table = p.table(doc, name, "")
-    if table is None:
-        return None
-    p.check_keys(table, [f.name for f in fields(cls)], name)
-    return p.construct(cls, p.fill(cls, table, name), name)
-
-
-def _link(p: _Parser, doc: Mapping[str, Any]) -> LinkConfig | None:
+def _link(p: Validator, doc: Mapping[str, Any]) -> LinkConfig | None:
     link: LinkConfig | None = _section(p, doc, "link", LinkConfig)
     if link is None:
         return None
@@ -577,20 +363,20 @@ def _link(p: _Parser, doc: Mapping[str, Any]) -> LinkConfig | None:
     return link
 
 
-def _mission(p: _Parser, doc: Mapping[str, Any], check_files: bool = True) -> MissionConfig | None:
-    table = p.table(doc, "mission", "")
+def _mission(p: Validator, doc: Mapping[str, Any], check_files: bool = True) -> MissionConfig | None:
+    table = p.table(doc, "mission")
     if table is None:
         return None
     kind = table.get("kind")
     if not isinstance(kind, str):
-        got = "missing" if kind is None else f"got {_toml_type(kind)} {kind!r}"
+        got = "missing" if kind is None else f"got {toml_type(kind)} {kind!r}"
         p.error("mission.kind", f"expected one of {', '.join(map(repr, MISSIONS))}; {got}")
         return None
     spec = MISSIONS.get(kind)
     if spec is None:
         p.error(
             "mission.kind",
-            f"unknown mission {kind!r}{_did_you_mean(kind, MISSIONS)}; known: {', '.join(MISSIONS)}",
+            f"unknown mission {kind!r}{did_you_mean(kind, MISSIONS)}; known: {', '.join(MISSIONS)}",
         )
         return None
     p.check_keys(table, ["kind", *(f.name for f in fields(spec.params_type))], "mission")
@@ -609,8 +395,8 @@ def _mission(p: _Parser, doc: Mapping[str, Any], check_files: bool = True) -> Mi
     return MissionConfig(kind, params)
 
 
-def _safety(p: _Parser, doc: Mapping[str, Any]) -> SafetyConfig | None:
-    table = p.table(doc, "safety", "")
+def _safety(p: Validator, doc: Mapping[str, Any]) -> SafetyConfig | None:
+    table = p.table(doc, "safety")
     if table is None:
         return SafetyConfig()
     own = [f.name for f in fields(SafetyConfig) if f.name != "params"]
@@ -626,15 +412,15 @@ def _safety(p: _Parser, doc: Mapping[str, Any]) -> SafetyConfig | None:
     return SafetyConfig(params, **rest)
 
 
-def _estimation(p: _Parser, doc: Mapping[str, Any]) -> EstimationConfig | None:
-    table = p.table(doc, "estimation", "")
+def _estimation(p: Validator, doc: Mapping[str, Any]) -> EstimationConfig | None:
+    table = p.table(doc, "estimation")
     if table is None:
         return EstimationConfig()
     p.check_keys(table, [f.name for f in fields(EstimationConfig)], "estimation")
     rest = p.fill(EstimationConfig, table, "estimation", skip=("altitude", "horizontal"))
     parts: dict[str, Any] = {}
     for name, cls in (("altitude", AltitudeFilterParams), ("horizontal", HorizontalFilterParams)):
-        sub = p.table(table, name, "estimation.")
+        sub = p.table(table, name, "estimation")
         if sub is None:
             continue
         where = f"estimation.{name}"
@@ -645,7 +431,7 @@ def _estimation(p: _Parser, doc: Mapping[str, Any]) -> EstimationConfig | None:
     return EstimationConfig(**rest, **parts)
 
 
-def _can(p: _Parser, doc: Mapping[str, Any]) -> CanConfig | None:
+def _can(p: Validator, doc: Mapping[str, Any]) -> CanConfig | None:
     can: CanConfig | None = _section(p, doc, "can", CanConfig)
     if can is None:
         return None
@@ -654,7 +440,7 @@ def _can(p: _Parser, doc: Mapping[str, Any]) -> CanConfig | None:
     if can.interface not in INTERFACES:
         p.error(
             "can.interface",
-            f"unsupported python-can interface {can.interface!r}{_did_you_mean(can.interface, INTERFACES)}; "
+            f"unsupported python-can interface {can.interface!r}{did_you_mean(can.interface, INTERFACES)}; "
             f"expected one of: {', '.join(INTERFACES)}",
         )
     if not can.channel.strip():
@@ -663,13 +449,6 @@ def _can(p: _Parser, doc: Mapping[str, Any]) -> CanConfig | None:
 
 
 # ----------------------------------------------------------------------------- [perception]
-def _open_interval(lo: float, hi: float) -> Callable[[float], str | None]:
-    def check(v: float) -> str | None:
-        return None if lo < v < hi else f"a value in ({lo:g}, {hi:g})"
-
-    return check
-
-
 def _sha256_hex(v: str) -> str | None:
     s = v.strip().lower()
     return None if len(s) == 64 and all(c in "0123456789abcdef" for c in s) else "64 hex digits (a sha256)"
@@ -684,26 +463,26 @@ def _class_names(v: tuple[str, ...]) -> str | None:
     return None
 
 
-_PERCEPTION_RULES: Final[Mapping[str, Callable[[Any], str | None]]] = {
+_PERCEPTION_RULES: Final[Mapping[str, Rule]] = {
     "model_sha256": _sha256_hex,
     "class_names": _class_names,
-    "conf_threshold": _open_interval(0.0, 1.0),
-    "iou_threshold": _open_interval(0.0, 1.0),
+    "conf_threshold": open_interval(0.0, 1.0),
+    "iou_threshold": open_interval(0.0, 1.0),
     "frame_size": lambda v: None if min(v) >= 8 else "[width, height], each >= 8 pixels",
-    "hfov_rad": _open_interval(0.05, 3.0),
+    "hfov_rad": open_interval(0.05, 3.0),
     "known_size_m": lambda v: (
         None if all(x > 0 for x in v.values()) else "a table of positive sizes in metres, by class"
     ),
-    "stall_timeout_s": _positive,
-    "read_timeout_s": _positive,
-    "open_timeout_s": _positive,
-    "reopen_min_s": _positive,
-    "reopen_max_s": _positive,
-    "threads": _between(1, 64),
+    "stall_timeout_s": positive,
+    "read_timeout_s": positive,
+    "open_timeout_s": positive,
+    "reopen_min_s": positive,
+    "reopen_max_s": positive,
+    "threads": between(1, 64),
 }
 
 
-def _camera_source(p: _Parser, raw: object, check_files: bool) -> str | None:
+def _camera_source(p: Validator, raw: object, check_files: bool) -> str | None:
     """The source as the runtime takes it: an index or URL as written, a file relative to the config."""
     from edge.perception.camera import parse_source
     from edge.perception.types import PerceptionConfigError
@@ -713,7 +492,7 @@ def _camera_source(p: _Parser, raw: object, check_files: bool) -> str | None:
         raw = str(raw)  # `source = 0`: a device index
     if not isinstance(raw, str):
         p.error(
-            where, f"expected a device index, a device path, a file or a URL; got {_toml_type(raw)} {raw!r}"
+            where, f"expected a device index, a device path, a file or a URL; got {toml_type(raw)} {raw!r}"
         )
         return None
     s = raw.strip()
@@ -731,7 +510,7 @@ def _camera_source(p: _Parser, raw: object, check_files: bool) -> str | None:
     return s
 
 
-def _check_model(p: _Parser, config: PerceptionConfig) -> None:
+def _check_model(p: Validator, config: PerceptionConfig) -> None:
     """The model file is there, has the configured sha256, and loads with the configured classes."""
     from edge.perception.detector import OnnxDetector
     from edge.perception.types import ModelFileError
@@ -758,8 +537,8 @@ def _check_model(p: _Parser, config: PerceptionConfig) -> None:
         p.error("perception.model_path", str(exc))
 
 
-def _perception(p: _Parser, doc: Mapping[str, Any], check_files: bool) -> PerceptionConfig | None:
-    table = p.table(doc, "perception", "")
+def _perception(p: Validator, doc: Mapping[str, Any], check_files: bool) -> PerceptionConfig | None:
+    table = p.table(doc, "perception")
     if table is None:
         return None
     from edge.perception.runtime import PerceptionConfig
@@ -775,8 +554,8 @@ def _perception(p: _Parser, doc: Mapping[str, Any], check_files: bool) -> Percep
     values["source"] = source
     values["model_sha256"] = values["model_sha256"].strip().lower()
     ok = True
-    classes = values.get("class_names", _field_default(PerceptionConfig, "class_names"))
-    sizes = values.get("known_size_m", _field_default(PerceptionConfig, "known_size_m"))
+    classes = values.get("class_names", field_default(PerceptionConfig, "class_names"))
+    sizes = values.get("known_size_m", field_default(PerceptionConfig, "known_size_m"))
     unknown = sorted(set(sizes) - set(classes))
     if unknown:
         p.error(
@@ -785,8 +564,8 @@ def _perception(p: _Parser, doc: Mapping[str, Any], check_files: bool) -> Percep
             f"({', '.join(classes)})",
         )
         ok = False
-    lo = values.get("reopen_min_s", _field_default(PerceptionConfig, "reopen_min_s"))
-    hi = values.get("reopen_max_s", _field_default(PerceptionConfig, "reopen_max_s"))
+    lo = values.get("reopen_min_s", field_default(PerceptionConfig, "reopen_min_s"))
+    hi = values.get("reopen_max_s", field_default(PerceptionConfig, "reopen_max_s"))
     if lo > hi:
         p.error("perception.reopen_min_s", f"{lo} is above perception.reopen_max_s {hi}")
         ok = False
@@ -809,22 +588,22 @@ def _swarm_name(v: str) -> str | None:
     return None if SWARM_NAME_RE.fullmatch(v) else "1-64 letters, digits, '_' or '-' (a key-expression chunk)"
 
 
-_VEHICLE_ID = _between(1, 65535)
-_SWARM_RULES: Final[Mapping[str, Callable[[Any], str | None]]] = {
+_VEHICLE_ID = between(1, 65535)
+_SWARM_RULES: Final[Mapping[str, Rule]] = {
     "vehicle_id": _VEHICLE_ID,
     "swarm_name": _swarm_name,
-    "state_rate_hz": _between(0.1, 100.0),
-    "timesync_period_s": _between(0.1, 60.0),
-    "max_clock_skew_s": _positive,
+    "state_rate_hz": between(0.1, 100.0),
+    "timesync_period_s": between(0.1, 60.0),
+    "max_clock_skew_s": positive,
 }
 _ROSTER_KEYS: Final = ("id", "endpoint")
 
 
-def _roster(p: _Parser, raw: object) -> tuple[RosterEntry, ...] | None:
+def _roster(p: Validator, raw: object) -> tuple[RosterEntry, ...] | None:
     """`roster = [1, 2, 3]` or `roster = [{id = 1, endpoint = "tcp/10.0.0.1:7447"}, ...]` (or a mix)."""
     where = "swarm.roster"
     if not isinstance(raw, list) or not raw:
-        got = f"got {_toml_type(raw)} {raw!r}" if raw is not None else "missing"
+        got = f"got {toml_type(raw)} {raw!r}" if raw is not None else "missing"
         p.error(where, f"expected a non-empty array of vehicle ids or of tables {{id, endpoint}}; {got}")
         return None
     entries: list[RosterEntry] = []
@@ -839,7 +618,7 @@ def _roster(p: _Parser, raw: object) -> tuple[RosterEntry, ...] | None:
             ep = item.get("endpoint")
             if ep is not None:
                 if not isinstance(ep, str):
-                    p.error(f"{at}.endpoint", f"expected a zenoh locator string, got {_toml_type(ep)} {ep!r}")
+                    p.error(f"{at}.endpoint", f"expected a zenoh locator string, got {toml_type(ep)} {ep!r}")
                     ok = False
                 else:
                     try:
@@ -850,7 +629,7 @@ def _roster(p: _Parser, raw: object) -> tuple[RosterEntry, ...] | None:
                     endpoint = ep
             at = f"{at}.id"
         if isinstance(vid, bool) or not isinstance(vid, int) or _VEHICLE_ID(vid) is not None:
-            got = "missing" if vid is None else f"got {_toml_type(vid)} {vid!r}"
+            got = "missing" if vid is None else f"got {toml_type(vid)} {vid!r}"
             p.error(at, f"expected a vehicle id, an integer in [1, 65535]; {got}")
             ok = False
             continue
@@ -862,8 +641,8 @@ def _roster(p: _Parser, raw: object) -> tuple[RosterEntry, ...] | None:
     return tuple(entries) if ok else None
 
 
-def _swarm(p: _Parser, doc: Mapping[str, Any], check_files: bool) -> SwarmConfig | None:
-    table = p.table(doc, "swarm", "")
+def _swarm(p: Validator, doc: Mapping[str, Any], check_files: bool) -> SwarmConfig | None:
+    table = p.table(doc, "swarm")
     if table is None:
         return None
     from edge.swarm.auth import SwarmKeyError, load_swarm_key
@@ -905,20 +684,20 @@ def _swarm(p: _Parser, doc: Mapping[str, Any], check_files: bool) -> SwarmConfig
 
 
 # ----------------------------------------------------------------------------- [uwb]
-_UWB_RULES: Final[Mapping[str, Callable[[Any], str | None]]] = {
-    "max_range_m": _between(0.5, 1000.0),
-    "reconnect_min_s": _positive,
-    "reconnect_max_s": _positive,
+_UWB_RULES: Final[Mapping[str, Rule]] = {
+    "max_range_m": between(0.5, 1000.0),
+    "reconnect_min_s": positive,
+    "reconnect_max_s": positive,
 }
-_RADIO_ID = _between(0, 65535)
+_RADIO_ID = between(0, 65535)
 
 
-def _radio_ids(p: _Parser, raw: object, swarm: SwarmConfig | None) -> dict[int, int] | None:
+def _radio_ids(p: Validator, raw: object, swarm: SwarmConfig | None) -> dict[int, int] | None:
     """`radio_ids = {2 = 0x0102}`: vehicle ids of the roster as keys, 16-bit radio ids as values."""
     where = "uwb.radio_ids"
     if not isinstance(raw, dict):
         p.error(
-            where, f"expected a table of vehicle id = radio id, e.g. {{2 = 0x0102}}; got {_toml_type(raw)}"
+            where, f"expected a table of vehicle id = radio id, e.g. {{2 = 0x0102}}; got {toml_type(raw)}"
         )
         return None
     out: dict[int, int] = {}
@@ -934,7 +713,7 @@ def _radio_ids(p: _Parser, raw: object, swarm: SwarmConfig | None) -> dict[int, 
             p.error(at, f"vehicle {vid} is not in swarm.roster ({', '.join(map(str, swarm.ids))})")
             ok = False
         if isinstance(value, bool) or not isinstance(value, int) or _RADIO_ID(value) is not None:
-            p.error(at, f"expected a radio id, an integer in [0, 65535]; got {_toml_type(value)} {value!r}")
+            p.error(at, f"expected a radio id, an integer in [0, 65535]; got {toml_type(value)} {value!r}")
             ok = False
             continue
         out[vid] = value
@@ -954,9 +733,9 @@ def _radio_ids(p: _Parser, raw: object, swarm: SwarmConfig | None) -> dict[int, 
 
 
 def _uwb(
-    p: _Parser, doc: Mapping[str, Any], swarm: SwarmConfig | None, link: LinkConfig | None
+    p: Validator, doc: Mapping[str, Any], swarm: SwarmConfig | None, link: LinkConfig | None
 ) -> UwbConfig | None:
-    table = p.table(doc, "uwb", "")
+    table = p.table(doc, "uwb")
     if table is None:
         return None
     p.check_keys(table, [f.name for f in fields(UwbConfig)], "uwb")
@@ -984,22 +763,15 @@ def _uwb(
     if link is not None and url == link.url:
         p.error("uwb.url", f"{url!r} is link.url too: the radio and the flight controller need a port each")
         ok = False
-    lo = values.get("reconnect_min_s", _field_default(UwbConfig, "reconnect_min_s"))
-    hi = values.get("reconnect_max_s", _field_default(UwbConfig, "reconnect_max_s"))
+    lo = values.get("reconnect_min_s", field_default(UwbConfig, "reconnect_min_s"))
+    hi = values.get("reconnect_max_s", field_default(UwbConfig, "reconnect_max_s"))
     if lo > hi:
         p.error("uwb.reconnect_min_s", f"{lo} is above uwb.reconnect_max_s {hi}")
         ok = False
     return UwbConfig(radio_ids=radio_ids, **values) if ok and radio_ids is not None else None
 
 
-def _field_default(cls: type[Any], name: str) -> Any:
-    (f,) = (f for f in fields(cls) if f.name == name)
-    if f.default is MISSING and f.default_factory is not MISSING:
-        return f.default_factory()
-    return f.default
-
-
-def _check_policy(p: _Parser, params: NavigationMissionParams) -> None:
+def _check_policy(p: Validator, params: NavigationMissionParams) -> None:
     """The policy file is there, hashes to policy_sha256, and loads (shapes, metadata, a probe step)."""
     from edge.policy.runtime import load_policy
 
@@ -1011,7 +783,7 @@ def _check_policy(p: _Parser, params: NavigationMissionParams) -> None:
         p.error("mission.policy_path", str(exc))
 
 
-def _cross_checks(p: _Parser, mission: MissionConfig, safety: SafetyConfig) -> None:
+def _cross_checks(p: Validator, mission: MissionConfig, safety: SafetyConfig) -> None:
     """The mission's point (landing target or navigation goal) inside the fence, its height below it."""
     params, fence = mission.params, safety.params
     if isinstance(params, NavigationMissionParams):
@@ -1045,7 +817,7 @@ def parse_config(text: str, path: Path | str = "<config>", *, check_files: bool 
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
-    p = _Parser(path)
+    p = Validator(path, rules=FIELD_RULES)
     p.check_keys(doc, SECTIONS, "", "section")
     for name in REQUIRED_SECTIONS:
         if name not in doc:
