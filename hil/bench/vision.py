@@ -33,6 +33,9 @@ if TYPE_CHECKING:
 NS: Final = 1_000_000_000
 #: The vision variant's camera: 5 cm below the vehicle's reference point, optical axis straight down.
 DOWNWARD_MOUNT: Final = CameraMount(offset_body_m=(0.0, 0.0, 0.05), euler_rad=(0.0, -math.pi / 2, 0.0))
+#: The swarm's target camera: 10 cm ahead of and 5 cm below the reference point, pitched 45 degrees down, so
+#: that from a 6 m search height it sees the ground from below the vehicle out to the horizon.
+FORWARD_MOUNT: Final = CameraMount(offset_body_m=(0.10, 0.0, 0.05), euler_rad=(0.0, -math.pi / 4, 0.0))
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,13 +75,19 @@ class VisionSpec:
         return DOWNWARD_MOUNT.offset_body_m
 
 
-def bench_camera(spec: VisionSpec) -> BenchCamera:
-    """The vision variant's downward camera as the bench renders it."""
+def target_camera_spec(model_path: str, model_sha256: str) -> VisionSpec:
+    """The swarm's target camera (on FORWARD_MOUNT): 90 degrees across 320 x 240 px (160 px focal length),
+    ten frames a second, so a 1 m target 8 m away is 20 px across (the detector was trained on 10-150 px)."""
+    return VisionSpec(model_path, model_sha256, rate_hz=10.0, hfov_deg=90.0, width_px=320, height_px=240)
+
+
+def bench_camera(spec: VisionSpec, mount: CameraMount = DOWNWARD_MOUNT) -> BenchCamera:
+    """The camera of `spec` on `mount` (by default the downward one), as the bench renders it."""
     intrinsics = Intrinsics.from_hfov(spec.width_px, spec.height_px, math.radians(spec.hfov_deg))
-    return BenchCamera(intrinsics, DOWNWARD_MOUNT)
+    return BenchCamera(intrinsics, mount)
 
 
-def perception_table(spec: VisionSpec, source: str) -> dict[str, Any]:
+def perception_table(spec: VisionSpec, source: str, mount: CameraMount = DOWNWARD_MOUNT) -> dict[str, Any]:
     """The `edge run` config's [perception] for this camera (process mode: `source` is its MJPEG URL)."""
     return {
         "model_path": spec.model_path,
@@ -88,20 +97,22 @@ def perception_table(spec: VisionSpec, source: str) -> dict[str, Any]:
         "iou_threshold": spec.iou_threshold,
         "frame_size": [spec.width_px, spec.height_px],
         "hfov_rad": math.radians(spec.hfov_deg),
-        "mount_euler_rad": list(DOWNWARD_MOUNT.euler_rad),
+        "mount_euler_rad": list(mount.euler_rad),
         "threads": 1,
     }
 
 
 class LockstepVision:
-    """One vehicle's downward camera and detector on the lockstep clock."""
+    """One vehicle's camera (downward unless `mount` says otherwise) and detector on the lockstep clock."""
 
-    def __init__(self, bench: LockstepWorld, sysid: int, spec: VisionSpec) -> None:
+    def __init__(
+        self, bench: LockstepWorld, sysid: int, spec: VisionSpec, mount: CameraMount = DOWNWARD_MOUNT
+    ) -> None:
         self.bench = bench
         self.sysid = sysid
-        self.camera = bench_camera(spec)
+        self.camera = bench_camera(spec, mount)
         self.geometry = CameraGeometry.from_hfov(
-            spec.width_px, spec.height_px, math.radians(spec.hfov_deg), DOWNWARD_MOUNT.euler_rad
+            spec.width_px, spec.height_px, math.radians(spec.hfov_deg), mount.euler_rad
         )
         self.ranges = RangeModel(DEFAULT_KNOWN_SIZES)
         self.detector = OnnxDetector(

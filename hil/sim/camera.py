@@ -596,6 +596,8 @@ class BenchCamera:
                 items.append(_Item(_uav_faces(p, (0.0, 0.0, 0.0), t.size_m, color), (t.name, "uav"), p))
             else:
                 items.append(self._target_item(t, color, cam))
+                if t.post_m > 0:
+                    items.append(_post_item(t))
         for peer in scene.peers:
             if peer.name in exclude:
                 continue
@@ -715,6 +717,18 @@ _DEFAULT_TARGET_COLOR: Final[dict[str, Bgr]] = {
 }
 
 
+_POST_COLOR: Final[Bgr] = (60, 75, 90)
+
+
+def _post_item(t: Target) -> _Item:
+    """The unlabelled pole a raised target stands on: a thin box from the ground up to the ball's bottom."""
+    n, e, d = t.pos_ned_m
+    top = min(t.post_m, max(-d - t.size_m / 2, 0.01))
+    half = max(0.03, 0.08 * t.size_m)
+    center = np.array([n, e, -top / 2])
+    return _Item(_box_faces(center, (half, half, top / 2), 0.0, _POST_COLOR, bottom=False), None, center)
+
+
 def _layer(item: _Item) -> int:
     if item.ground:
         return 0 if item.label is None else 1
@@ -766,12 +780,13 @@ def _distractor_item(dis: Distractor, cam: FloatArray) -> _Item:
 
 
 def scene_from_lockstep(bench: LockstepWorld, span_m: float = 0.65) -> Scene:
-    """The lockstep world as the cameras see it: its world plus every vehicle as a peer named 'uavSYSID'."""
+    """The lockstep world as the cameras see it now: its world (moving targets where they are at the bench's
+    time) plus every vehicle as a peer named 'uavSYSID'."""
     peers = tuple(
         Peer(f"uav{sysid}", v.truth.pos_ned_m, v.truth.euler_rad, span_m)
         for sysid, v in bench.vehicles.items()
     )
-    return Scene(bench.world, peers)
+    return Scene(bench.world.at(bench.t_s), peers)
 
 
 def render_vehicle_view(bench: LockstepWorld, sysid: int, camera: BenchCamera) -> Frame:

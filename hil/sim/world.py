@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import importlib.resources
+import itertools
 import math
 import tomllib
 from collections.abc import Callable, Mapping, Sequence
@@ -81,14 +83,27 @@ class Box:
 Obstacle = Cylinder | Box
 
 
+#: Fastest a moving target may walk (m/s): the swarm mission's targets are people or vehicles at walking pace.
+MAX_TARGET_SPEED_MPS: Final = 3.0
+
+
 @dataclass(frozen=True, slots=True)
 class Target:
-    """Something to see or reach: kind is one of TARGET_KINDS, size_m its largest dimension."""
+    """Something to see or reach: kind is one of TARGET_KINDS, size_m its largest dimension.
+
+    A target stands still at pos_ned_m, or walks at speed_mps from pos_ned_m through the north/east points
+    of path_ne_m and back again, forever (a ping-pong along the polyline; its down stays pos_ned_m's).
+    post_m > 0 draws a post of that height under it (a target raised on a pole: pos_ned_m's down is then
+    about -(post_m + size_m / 2)); the post is scenery, not an obstacle.
+    """
 
     name: str
     kind: str
     pos_ned_m: Vec3
     size_m: float
+    path_ne_m: tuple[tuple[float, float], ...] = ()
+    speed_mps: float = 0.0
+    post_m: float = 0.0
 
     def __post_init__(self) -> None:
         _require(bool(self.name), "name", "a non-empty string", self.name)
@@ -98,6 +113,73 @@ class Target:
             )
         _require(all(_finite(x) for x in self.pos_ned_m), "pos_ned_m", "finite numbers", self.pos_ned_m)
         _require(self.size_m > 0 and _finite(self.size_m), "size_m", "a positive number", self.size_m)
+        for k, point in enumerate(self.path_ne_m):
+            _require(
+                len(point) == 2 and all(_finite(x) for x in point),
+                f"path_ne_m[{k}]",
+                "two finite numbers (north, east)",
+                point,
+            )
+        _require(
+            0 <= self.speed_mps <= MAX_TARGET_SPEED_MPS,
+            "speed_mps",
+            f"a speed in [0, {MAX_TARGET_SPEED_MPS:g}] m/s (walking pace)",
+            self.speed_mps,
+        )
+        if self.speed_mps > 0 and self.path_length_m() == 0:
+            raise WorldError(f"path_ne_m: a target moving at {self.speed_mps:g} m/s needs a path to walk")
+        if self.path_ne_m and self.speed_mps == 0:
+            raise WorldError("speed_mps: a target with a path_ne_m needs a speed above 0 to walk it")
+        _require(self.post_m >= 0 and _finite(self.post_m), "post_m", "a number >= 0", self.post_m)
+
+    @property
+    def moving(self) -> bool:
+        return self.speed_mps > 0
+
+    def _polyline(self) -> list[tuple[float, float]]:
+        return [(self.pos_ned_m[0], self.pos_ned_m[1]), *self.path_ne_m]
+
+    def path_length_m(self) -> float:
+        """Length of the walk out (pos_ned_m through path_ne_m), metres."""
+        pts = self._polyline()
+        return sum(math.dist(a, b) for a, b in itertools.pairwise(pts))
+
+    def position_at(self, t_s: float) -> Vec3:
+        """Where the target is t_s seconds into the run (NED, metres)."""
+        if not self.moving:
+            return self.pos_ned_m
+        length = self.path_length_m()
+        s = (self.speed_mps * max(t_s, 0.0)) % (2 * length)
+        if s > length:
+            s = 2 * length - s  # on the way back
+        pts = self._polyline()
+        for a, b in itertools.pairwise(pts):
+            seg = math.dist(a, b)
+            if s <= seg and seg > 0:
+                f = s / seg
+                return (a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), self.pos_ned_m[2])
+            s -= seg
+        last = pts[-1]
+        return (last[0], last[1], self.pos_ned_m[2])
+
+    def velocity_at(self, t_s: float, dt_s: float = 1e-3) -> Vec3:
+        """The target's velocity (NED, m/s) at t_s, by a central difference of position_at."""
+        if not self.moving:
+            return (0.0, 0.0, 0.0)
+        a, b = self.position_at(t_s - dt_s), self.position_at(t_s + dt_s)
+        return ((b[0] - a[0]) / (2 * dt_s), (b[1] - a[1]) / (2 * dt_s), 0.0)
+
+    def footprint_samples(self, step_m: float = 0.25) -> list[tuple[str, Vec3]]:
+        """Points the target occupies over its walk, each with the key that put it there (for load checks)."""
+        d = self.pos_ned_m[2]
+        out: list[tuple[str, Vec3]] = [("pos_ned_m", self.pos_ned_m)]
+        pts = self._polyline()
+        for k, (a, b) in enumerate(itertools.pairwise(pts)):
+            n = max(1, math.ceil(math.dist(a, b) / step_m))
+            for i in range(1, n + 1):
+                f = i / n
+                out.append((f"path_ne_m[{k}]", (a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), d)))
+        return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -224,6 +306,35 @@ class World:
             seen.add(target.name)
         object.__setattr__(self, "_cyls", _cyl_rows(self.obstacles))
         object.__setattr__(self, "_boxes", _box_rows(self.obstacles))
+        self._check_targets_clear()
+
+    def _check_targets_clear(self) -> None:
+        """A `target` (the detector's class, what a mission reaches) must not stand in an obstacle anywhere
+        on its walk: it could be neither seen whole nor reached. Markers on obstacles are meant to touch."""
+        for i, target in enumerate(self.targets):
+            if target.kind != "target":
+                continue
+            for key, point in target.footprint_samples():
+                hit = self.contact(point, target.size_m / 2)
+                if hit is not None:
+                    j = self.obstacles.index(hit)
+                    where = "" if key == "pos_ned_m" else f" (its walk reaches ({point[0]:g}, {point[1]:g}))"
+                    raise WorldError(
+                        f"targets[{i}].{key}: target {target.name!r} is inside obstacles[{j}] "
+                        f"({type(hit).__name__.lower()} at ({hit.center_n_m:g}, {hit.center_e_m:g})){where}"
+                    )
+
+    def at(self, t_s: float) -> World:
+        """This world with every moving target where it is t_s seconds into the run (self if none moves)."""
+        if not any(t.moving for t in self.targets):
+            return self
+        moved = tuple(
+            dataclasses.replace(t, pos_ned_m=t.position_at(t_s), path_ne_m=(), speed_mps=0.0)
+            if t.moving
+            else t
+            for t in self.targets
+        )
+        return dataclasses.replace(self, targets=moved)
 
     def target(self, name: str) -> Target:
         """The target called name; an unknown name raises WorldError with the closest names."""
@@ -530,6 +641,21 @@ class _Table:
             raise self.fail(key, f"expected an array of 3 numbers, got {_fmt(value)}")
         return (float(value[0]), float(value[1]), float(value[2]))
 
+    def points2(self, key: str) -> tuple[tuple[float, float], ...]:
+        """An optional array of [north, east] pairs (empty when absent)."""
+        value = self._get(key, False)
+        if value is None:
+            return ()
+        ok = isinstance(value, list) and all(
+            isinstance(p, list)
+            and len(p) == 2
+            and all(not isinstance(x, bool) and isinstance(x, int | float) for x in p)
+            for p in value
+        )
+        if not ok:
+            raise self.fail(key, f"expected an array of [north, east] pairs, got {_fmt(value)}")
+        return tuple((float(p[0]), float(p[1])) for p in value)
+
     def table(self, key: str) -> _Table | None:
         value = self._get(key, False)
         if value is None:
@@ -594,6 +720,9 @@ def _read_target(t: _Table) -> Target:
         kind=t.string("kind"),
         pos_ned_m=t.vec3("pos_ned_m"),
         size_m=t.number("size_m"),
+        path_ne_m=t.points2("path_ne_m"),
+        speed_mps=t.number("speed_mps", 0.0),
+        post_m=t.number("post_m", 0.0),
     )
 
 
