@@ -22,6 +22,11 @@ reading replaced by that ray's last reading as the navigation mission bridges it
 always use the true distances. The sensor draws come from their own generator (`sensor_seed`), and only
 when the model is on, so exact-ranger runs draw exactly what they drew before.
 
+With a radio model (`NavPreset.radio`, hil.sim.radio) each step also samples the air-ground link at the
+new position: the total reward is charged `outage_weight` for a step in outage, the result carries the
+outage and the episode's outage steps and longest outage, and with `radio_history` > 0 the observation
+has the last readings after its OBS_DIM elements (hil.learn.nav.link). Without one nothing changes.
+
 Rewards (presets.RewardParams: goal progress less path flown; proximity and collision) come as three
 arrays: approach, evade and total. The Gymnasium env returns the total as its reward, the others in info.
 `VecNavEnv` resets finished episodes in the same step (the returned observation is the new episode's;
@@ -49,6 +54,7 @@ from edge.policy.observation import (
     wrap_pi,
 )
 from hil.errors import ConfigError
+from hil.learn.nav.link import LinkLog
 from hil.learn.nav.maps import TRAIN_SEED_LIMIT, Episode, generate_episode
 from hil.learn.nav.presets import NavPreset
 from hil.sim.planar import segment_closest
@@ -60,6 +66,13 @@ B = npt.NDArray[np.bool_]
 _OFFSETS = np.asarray(RAY_OFFSETS_RAD, dtype=np.float64)
 OBS_LOW = np.array([0.0] * N_RAYS + [0.0, -1.0, -1.0, 0.0], dtype=np.float32)
 OBS_HIGH = np.ones(OBS_DIM, dtype=np.float32)
+
+
+def observation_bounds(preset: NavPreset) -> tuple[F32, F32]:
+    """The observation's bounds: OBS_LOW / OBS_HIGH, then [-1, 1] for each radio_history reading."""
+    h = preset.radio_history
+    low = np.concatenate([OBS_LOW, np.full(h, -1.0, dtype=np.float32)])
+    return low, np.ones(OBS_DIM + h, dtype=np.float32)
 
 
 def cast_rays(
@@ -130,6 +143,12 @@ class StepResult:
     """Shortest distance to the success circle: |goal - start| - C."""
     episode_seed: npt.NDArray[np.int64]
     steps: npt.NDArray[np.int64]
+    outage: B
+    """The link was in outage after this step (always False without a radio model)."""
+    outage_steps: npt.NDArray[np.int64]
+    """Steps in outage so far this episode."""
+    longest_outage_steps: npt.NDArray[np.int64]
+    """The episode's longest run of consecutive outage steps so far."""
 
 
 class NavBatch:
@@ -165,6 +184,11 @@ class NavBatch:
         self.seen = np.zeros((n, N_RAYS))
         """The ranger distances the policy sees (the true ones unless the preset has a ranger model)."""
         self.sensor_rng = _rng(sensor_seed)
+        self.link = (
+            LinkLog(preset.radio, preset.arena_half_m, n, 1, preset.radio_history)
+            if preset.radio is not None
+            else None
+        )
 
     @property
     def sensor_model(self) -> bool:
@@ -206,6 +230,9 @@ class NavBatch:
         self.seed[i] = ep.seed
         self.ranges[i] = self._rays(np.array([i]))[0]
         self.seen[i] = self._sense(self.ranges[i : i + 1], None)[0]
+        if self.link is not None:
+            self.link.load_map(i, ep.seed, ep.centers_ne_m, ep.radii_m, ep.present)
+            self.link.start(np.array([i]), self.pos[i : i + 1])
 
     def _rays(self, idx: npt.NDArray[np.int64]) -> F64:
         p = self.preset
@@ -221,7 +248,7 @@ class NavBatch:
 
     def observe(self, idx: npt.NDArray[np.int64] | None = None) -> F32:
         sel = np.arange(self.n) if idx is None else idx
-        return features(
+        obs = features(
             self.seen[sel],
             self.speed[sel],
             self.heading[sel],
@@ -229,6 +256,9 @@ class NavBatch:
             self.goal[sel],
             spec=self.spec,
         )
+        if self.link is not None and self.preset.radio_history:
+            obs = np.concatenate([obs, self.link.history[sel].astype(np.float32)], axis=1)
+        return obs
 
     def _lagged(self, p0: F64, w: F64, v: F64) -> F64:
         """The vehicle's step behind the model's (velocity_lag_s, yaw_lag_s): its new position; its
@@ -285,11 +315,14 @@ class NavBatch:
         evade_goal = r.evade_progress_weight * progress - r.evade_path_weight * flown / full_step_m
         terminated = collision | success
         truncated = ~terminated & (self.steps >= p.max_steps)
+        every = np.arange(self.n)
+        outage = self.link.step(every, p1) if self.link is not None else np.zeros(self.n, dtype=bool)
         obs = self.observe()
         straight = np.maximum(np.hypot(*(self.goal - self.start).T) - p.success_radius_m, 1e-6)
+        zeros = np.zeros(self.n, dtype=np.int64)
         return StepResult(
             obs=obs,
-            reward_total=approach + evade,
+            reward_total=approach + evade - np.where(outage, r.outage_weight, 0.0),
             reward_approach=approach - crash_approach,
             reward_evade=evade + evade_goal,
             terminated=terminated,
@@ -301,6 +334,9 @@ class NavBatch:
             straight_m=straight,
             episode_seed=self.seed.copy(),
             steps=self.steps.copy(),
+            outage=outage,
+            outage_steps=self.link.outage_steps.copy() if self.link is not None else zeros,
+            longest_outage_steps=self.link.longest.copy() if self.link is not None else zeros,
         )
 
 
@@ -341,7 +377,7 @@ class VecNavEnv:
         res = self.batch.advance(a)
         done = (res.terminated | res.truncated) & self.active
         # Finished fixed episodes stay finished: no reward, no further outcome.
-        for name in ("terminated", "truncated", "success", "collision"):
+        for name in ("terminated", "truncated", "success", "collision", "outage"):
             setattr(res, name, getattr(res, name) & self.active)
         for name in ("reward_total", "reward_approach", "reward_evade"):
             setattr(res, name, np.where(self.active, getattr(res, name), 0.0))
@@ -383,7 +419,7 @@ class NavEnv(gym.Env[F32, F32]):
     def __init__(self, preset: NavPreset) -> None:
         self.preset = preset
         self.batch = NavBatch(preset, 1)
-        self.observation_space = gym.spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
+        self.observation_space = gym.spaces.Box(*observation_bounds(preset), dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(ACT_DIM,), dtype=np.float32)
 
     def reset(
@@ -408,5 +444,8 @@ class NavEnv(gym.Env[F32, F32]):
             "collision": bool(res.collision[0]),
             "path_length_m": float(res.path_length_m[0]),
             "straight_m": float(res.straight_m[0]),
+            "outage": bool(res.outage[0]),
+            "outage_steps": int(res.outage_steps[0]),
+            "longest_outage_steps": int(res.longest_outage_steps[0]),
         }
         return res.obs[0], float(res.reward_total[0]), bool(res.terminated[0]), bool(res.truncated[0]), info

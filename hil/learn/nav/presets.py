@@ -17,6 +17,7 @@ from typing import Any
 
 from edge.policy.observation import ObservationSpec
 from hil.errors import ConfigError
+from hil.sim.radio import RadioParams
 
 
 @dataclass(frozen=True, slots=True)
@@ -75,6 +76,10 @@ class RewardParams:
     the progress reward pulls it in (the v1 policy's worst held-out maps). Measured with 40 m (`paper`,
     seed 1, 250,000 steps): 90 % success at the same 85,005 steps as v1, mean extra distance ratio over
     the last ten evaluations 0.84 against v1's 0.65: no shorter paths, so the default stays 0."""
+    outage_weight: float = 0.0
+    """Charged to the total reward (the Integrated network's) for every step the air-ground link is in
+    outage (NavPreset.radio; hil.sim.radio). 0: connectivity-blind, the rewards every committed policy
+    was trained on."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -155,6 +160,12 @@ class NavPreset:
     """Each ranger's reading is lost with this probability at each step (independently per ray; the
     bench's `paper` profile: 0.005 per ray and scan), and the policy sees that ray's last reading instead,
     as the navigation mission bridges a dropout (edge.core.missions.navigation). 0: no dropouts."""
+    radio: RadioParams | None = None
+    """The air-ground link (hil.sim.radio: ground base stations, SINR outage), each episode's radio map
+    drawn from its episode seed; None: no link is modelled (outage never happens)."""
+    radio_history: int = 0
+    """The observation carries the last this many SINR readings after its OBS_DIM elements (hil.learn.nav
+    .link; needs `radio`). 0: the observation layout every committed policy file has."""
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -166,6 +177,8 @@ class NavPreset:
             ("gap_probability", 0.0 <= self.gap_probability < 1.0, "in [0, 1)"),
             ("jitter_m", self.jitter_m >= 0.0, ">= 0"),
             ("max_steps", self.max_steps >= 1, ">= 1"),
+            ("radio_history", self.radio_history >= 0, ">= 0"),
+            ("radio_history", self.radio_history == 0 or self.radio is not None, "0 without a radio model"),
             (
                 "min_start_goal_m",
                 0.0 < self.min_start_goal_m <= self.max_start_goal_m,
@@ -317,9 +330,10 @@ def with_env(base: NavPreset, overrides: Sequence[tuple[str, float]]) -> NavPres
     """`base` with some of its own fields changed (`train --env NAME=VALUE`: the ranger model, the
     start-goal distances, the arena), checked as the preset is; the run's config.json records the result.
 
-    An integer field (grid_n, max_steps) takes a whole number; `name` and `reward` are not changed here.
+    An integer field (grid_n, max_steps) takes a whole number; `name`, `reward` and `radio` are not
+    changed here.
     """
-    known = [f.name for f in fields(NavPreset) if f.name not in ("name", "reward")]
+    known = [f.name for f in fields(NavPreset) if f.name not in ("name", "reward", "radio")]
     changes: dict[str, Any] = {}
     for name, value in overrides:
         if name not in known:
