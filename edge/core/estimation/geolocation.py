@@ -1,0 +1,316 @@
+"""Where a detected target is on the ground, with its covariance: each detection's ray cut with a plane.
+
+A detection's observation (`edge.perception.geometry.observe`) is a ray in the body frame. Turned into the
+local NED frame with the attitude at the frame's capture time and started at the camera (the vehicle's
+position at the capture plus the mount offset), it is cut with the horizontal plane at the target's known
+height above the ground (a ball on the ground: its radius; on a post: the post's top), using the fused
+height of the vehicle:
+
+    r = R(roll, pitch, yaw) @ r_body            H = h_cam - h_target          (metres, H > 0)
+    p_ne = cam_ne + H * r_ne / r_d              (r_d: the ray's down component)
+
+The covariance is propagated by the Jacobian of p_ne (first order) from the independent errors that go
+into it:
+
+- the box centre's pixel error (sigma_px, per image axis): r_body = M [x, y, 1] with x = (u - cx) / f,
+  M the mount's rotation to the body frame, so dr/du = R M [1/f, 0, 0] and dr/dv = R M [0, 1/f, 0];
+- the attitude's error (roll, pitch, yaw sigmas): dr/dtheta = dR/dtheta @ r_body, with R = Rz Ry Rx, and
+  the mount's lever arm o turning with it (the camera moves by dR/dtheta @ o);
+- the height's error (sigma_h): dp/dH = r_ne / r_d;
+- the vehicle's horizontal position error (its estimate's 2x2 covariance), which moves p one for one.
+
+With dp/dr = (H / r_d) [[1, 0, -r_n / r_d], [0, 1, -r_e / r_d]]:
+    P = Jr (R M S_px M^T R^T / f^2) Jr^T + Ja S_att Ja^T + sigma_h^2 j_h j_h^T + P_pos.
+
+The ray's error grows as 1 / r_d^2: rays near the horizon are refused, as are NaN or infinite values,
+a camera below the target's plane, a cut further than `max_range_m`, and frames without a pose or an
+attitude close to their capture time. Nothing raises on bad inputs: each detection gets a `Verdict`,
+counted in `counts` (`Source.VISION`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import TypeVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from edge.core.estimation.common import (
+    NS_PER_S,
+    EstimationError,
+    Source,
+    Verdict,
+    VerdictCounts,
+    is_finite,
+    rotation_ned_from_body,
+    validate_params,
+)
+from edge.core.types import AttitudeReading, TargetObservation, Vec3, VisionFrame
+
+FloatArray = NDArray[np.float64]
+Cov2 = tuple[tuple[float, float], tuple[float, float]]
+
+# Camera FRD axes from OpenCV's optical axes (x right, y down, z forward), as edge.perception.geometry.
+_FRD_FROM_CV = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+_EX = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # [e_x]_x
+_EY = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])  # [e_y]_x
+_EZ = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])  # [e_z]_x
+
+
+@dataclass(frozen=True, slots=True)
+class GeolocationParams:
+    """The camera the detections come from and the error model of one geolocation (units in the names)."""
+
+    focal_px: float
+    """The camera's focal length, pixels (square pixels): 160 for the swarm camera's 90 degrees on 320 px."""
+    mount_euler_rad: Vec3 = (0.0, -math.pi / 4, 0.0)
+    """The camera's FRD frame in the body frame (ZYX Euler angles): 45 degrees down by default."""
+    camera_offset_body_m: Vec3 = (0.10, 0.0, 0.05)
+    """Where the camera sits in the body frame (forward, right, down) from the vehicle's reference point."""
+    class_name: str = "target"
+    """The detector class that is geolocated (others are left to other estimators)."""
+    min_confidence: float = 0.5
+    """Weaker detections are not used."""
+    target_height_m: float = 0.5
+    """Height of the target's centre above the ground when the caller gives none: the radius of the
+    bench's 1 m ball on the ground."""
+    sigma_px: float = 1.0
+    """One-sigma error of a box centre, per image axis: the committed detector's target box centres are off
+    the projected ball centre by a std of 0.36 / 0.28 px (u / v), at most 1.3 px, on 40 bench frames from
+    4-9 m (tests/edge/core/test_geolocation.py renders such frames); 1 px leaves room for blur and clutter."""
+    roll_pitch_sigma_rad: float = 0.01
+    """One-sigma error of the roll and of the pitch at the capture (an autopilot's: about 0.5 deg)."""
+    yaw_sigma_rad: float = 0.02
+    """One-sigma error of the yaw (a compass heading: about 1 deg)."""
+    height_sigma_m: float = 0.1
+    """One-sigma error of the height when the pose gives none."""
+    position_sigma_m: float = 0.0
+    """One-sigma horizontal error per axis added when the pose gives no covariance (0: none)."""
+    min_ray_down: float = 0.1
+    """A ray whose down component (of the unit ray) is smaller is refused: less than 6 degrees below the
+    horizontal, or above it, the cut is far away and its error (as 1 / r_d^2) large."""
+    max_range_m: float = 60.0
+    """A cut further than this (horizontally) from the camera is refused."""
+    max_age_s: float = 0.3
+    """The attitude and pose used for a frame must be this close to its capture time."""
+
+    def __post_init__(self) -> None:
+        if not self.class_name:
+            raise EstimationError("GeolocationParams.class_name must be a class name, got ''")
+        for name in ("mount_euler_rad", "camera_offset_body_m"):
+            value = getattr(self, name)
+            if not (len(value) == 3 and is_finite(*value)):
+                raise EstimationError(f"GeolocationParams.{name} must be 3 finite numbers, got {value!r}")
+        validate_params(
+            self,
+            non_negative=frozenset({"target_height_m", "position_sigma_m", "min_confidence"}),
+            skip=frozenset({"class_name", "mount_euler_rad", "camera_offset_body_m"}),
+        )
+        if not self.min_confidence < 1.0:
+            raise EstimationError(
+                f"GeolocationParams.min_confidence must be < 1, got {self.min_confidence!r}"
+            )
+        if not self.min_ray_down < 1.0:
+            raise EstimationError(f"GeolocationParams.min_ray_down must be < 1, got {self.min_ray_down!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class CapturePose:
+    """The vehicle's pose at a frame's capture: what the geolocation needs of the flight estimate.
+
+    pos_cov_ne_m2 is the 2x2 covariance of pos_ne_m (None: GeolocationParams.position_sigma_m per axis);
+    height_m is above the home ground, height_sigma_m its one sigma (None: the params' height_sigma_m).
+    """
+
+    t_ns: int
+    pos_ne_m: tuple[float, float]
+    height_m: float
+    euler_rad: Vec3
+    pos_cov_ne_m2: Cov2 | None = None
+    height_sigma_m: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class GroundFix:
+    """One detection placed in the local frame: north/east of the target's centre and its covariance."""
+
+    t_ns: int  # capture time of the frame
+    class_name: str
+    confidence: float
+    pos_ne_m: tuple[float, float]
+    cov_ne_m2: Cov2
+    target_height_m: float  # the plane it was cut with (height of the target's centre above the ground)
+    range_m: float  # horizontal distance from the camera to the cut
+
+    @property
+    def sigma_m(self) -> float:
+        """The larger one-sigma axis of the covariance ellipse."""
+        (a, b), (_, c) = self.cov_ne_m2
+        return math.sqrt(0.5 * (a + c) + math.sqrt(0.25 * (a - c) ** 2 + b * b))
+
+
+def _d_rotation(euler_rad: Vec3) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """dR/droll, dR/dpitch, dR/dyaw of R = Rz(yaw) Ry(pitch) Rx(roll) (rotation_ned_from_body)."""
+    r, p, y = euler_rad
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    return rz @ ry @ rx @ _EX, rz @ _EY @ ry @ rx, _EZ @ rz @ ry @ rx
+
+
+def geolocate(
+    obs: TargetObservation, pose: CapturePose, params: GeolocationParams, target_height_m: float | None = None
+) -> GroundFix | Verdict:
+    """The ground fix of one observation from a vehicle at `pose`, or the verdict that refused it."""
+    p = params
+    h_t = p.target_height_m if target_height_m is None else target_height_m
+    sigma_h = p.height_sigma_m if pose.height_sigma_m is None else pose.height_sigma_m
+    values = (
+        obs.bearing_rad,
+        obs.elevation_rad,
+        *pose.euler_rad,
+        *pose.pos_ne_m,
+        pose.height_m,
+        h_t,
+        sigma_h,
+    )
+    if not is_finite(*values) or (
+        pose.pos_cov_ne_m2 is not None and not is_finite(*np.ravel(pose.pos_cov_ne_m2))
+    ):
+        return Verdict.INVALID
+    ce = math.cos(obs.elevation_rad)
+    d_body = np.array(
+        [ce * math.cos(obs.bearing_rad), ce * math.sin(obs.bearing_rad), -math.sin(obs.elevation_rad)]
+    )
+    r_bm = rotation_ned_from_body(p.mount_euler_rad)
+    d_cv = _FRD_FROM_CV.T @ (r_bm.T @ d_body)  # the ray in the camera's optical frame
+    if d_cv[2] <= 1e-6:
+        return Verdict.INVALID  # behind the camera: no pixel of it makes such a ray
+    m = r_bm @ _FRD_FROM_CV  # optical -> body
+    r_body = m @ (d_cv / d_cv[2])  # through (x, y, 1): its derivatives in x and y are m's first two columns
+    r_nb = rotation_ned_from_body(pose.euler_rad)
+    r = r_nb @ r_body
+    if r[2] / float(np.linalg.norm(r)) < p.min_ray_down:
+        return Verdict.ABOVE_HORIZON
+    off = r_nb @ np.asarray(p.camera_offset_body_m, dtype=float)
+    big_h = pose.height_m - float(off[2]) - h_t
+    if big_h <= 0:
+        return Verdict.OUT_OF_RANGE  # the camera is not above the target's plane
+    k = big_h / r[2]
+    rel = k * r[:2]
+    rng = float(math.hypot(rel[0], rel[1]))
+    if rng > p.max_range_m:
+        return Verdict.OUT_OF_RANGE
+    pos = (pose.pos_ne_m[0] + float(off[0] + rel[0]), pose.pos_ne_m[1] + float(off[1] + rel[1]))
+    j_r = (big_h / r[2]) * np.array([[1.0, 0.0, -r[0] / r[2]], [0.0, 1.0, -r[1] / r[2]]])
+    # Pixels: dr/du = R m[:, 0] / f, dr/dv = R m[:, 1] / f.
+    j_px = j_r @ (r_nb @ m[:, :2]) / p.focal_px
+    cov = (p.sigma_px**2) * (j_px @ j_px.T)
+    # Attitude: the ray turns (dR r_body), and so does the mount's lever arm o, which moves the camera
+    # sideways ((dR o)_ne) and up or down (H changes by -(dR o)_d, moving the cut by j_h per metre).
+    j_h = r[:2] / r[2]
+    o = np.asarray(p.camera_offset_body_m, dtype=float)
+    cols = [j_r @ (d @ r_body) + (d @ o)[:2] - j_h * (d @ o)[2] for d in _d_rotation(pose.euler_rad)]
+    j_att = np.column_stack(cols)
+    s_att = np.diag([p.roll_pitch_sigma_rad**2, p.roll_pitch_sigma_rad**2, p.yaw_sigma_rad**2])
+    cov += j_att @ s_att @ j_att.T
+    cov += sigma_h**2 * np.outer(j_h, j_h)
+    if pose.pos_cov_ne_m2 is not None:
+        cov += np.asarray(pose.pos_cov_ne_m2, dtype=float)
+    else:
+        cov += p.position_sigma_m**2 * np.eye(2)
+    cov = 0.5 * (cov + cov.T)
+    c: Cov2 = ((float(cov[0, 0]), float(cov[0, 1])), (float(cov[1, 0]), float(cov[1, 1])))
+    return GroundFix(obs.t_ns, obs.class_name, obs.confidence, pos, c, h_t, rng)
+
+
+_Stamped = TypeVar("_Stamped", CapturePose, AttitudeReading)
+
+
+class TargetGeolocator:
+    """Ground fixes of the target detections in vision frames; feed it poses every tick and each new frame.
+
+    Poses (position, height and their errors) and attitudes are kept for HISTORY ticks, so that a frame that
+    arrives a latency after its capture is cut with the pose and attitude of the capture time.
+    """
+
+    HISTORY = 64  # 1.3 s at 50 Hz ticks: enough for a frame's latency
+
+    def __init__(self, params: GeolocationParams) -> None:
+        self.params = params
+        self.counts = VerdictCounts()
+        self._poses: deque[CapturePose] = deque(maxlen=self.HISTORY)
+        self._attitudes: deque[AttitudeReading] = deque(maxlen=self.HISTORY)
+        self._last_frame_t_ns: int | None = None
+
+    def note_pose(
+        self,
+        t_ns: int,
+        pos_ne_m: tuple[float, float] | None,
+        height_m: float | None,
+        pos_cov_ne_m2: Cov2 | None = None,
+        height_sigma_m: float | None = None,
+    ) -> None:
+        """The position the vehicle flies on at a tick (None or non-finite: that tick is skipped)."""
+        if pos_ne_m is None or height_m is None or not is_finite(*pos_ne_m, height_m):
+            return
+        if self._poses and t_ns <= self._poses[-1].t_ns:
+            return
+        self._poses.append(
+            CapturePose(t_ns, pos_ne_m, height_m, (0.0, 0.0, 0.0), pos_cov_ne_m2, height_sigma_m)
+        )
+
+    def note_attitude(self, reading: AttitudeReading) -> None:
+        """An attitude reading; a NaN one or one older than the last is skipped and counted."""
+        if not is_finite(*reading.euler_rad):
+            self.counts.add(Source.ATTITUDE, Verdict.INVALID)
+            return
+        if self._attitudes and reading.t_ns <= self._attitudes[-1].t_ns:
+            self.counts.add(Source.ATTITUDE, Verdict.OUT_OF_ORDER)
+            return
+        self._attitudes.append(reading)
+
+    def _nearest(self, seq: deque[_Stamped], t_ns: int) -> _Stamped | None:
+        best = min(seq, key=lambda x: abs(x.t_ns - t_ns), default=None)
+        if best is None or abs(best.t_ns - t_ns) > self.params.max_age_s * NS_PER_S:
+            return None
+        return best
+
+    def update(self, frame: VisionFrame | None) -> list[GroundFix]:
+        """The ground fixes of a new frame's target detections (none for a frame seen before or unhealthy)."""
+        if frame is None or frame.frame_t_ns == self._last_frame_t_ns:
+            return []
+        self._last_frame_t_ns = frame.frame_t_ns
+        if not frame.healthy:
+            return []
+        p = self.params
+        fixes: list[GroundFix] = []
+        for obs in frame.observations:
+            if obs.class_name != p.class_name or not obs.confidence >= p.min_confidence:
+                continue
+            result = self.locate(obs)
+            if isinstance(result, GroundFix):
+                fixes.append(result)
+        return fixes
+
+    def locate(self, obs: TargetObservation, target_height_m: float | None = None) -> GroundFix | Verdict:
+        """One observation cut with the pose and attitude nearest its capture time; counted either way."""
+        add = self.counts.add
+        pose = self._nearest(self._poses, obs.t_ns)
+        if pose is None:
+            return add(Source.VISION, Verdict.NOT_INITIALISED)
+        att = self._nearest(self._attitudes, obs.t_ns)
+        if att is None:
+            return add(Source.VISION, Verdict.NO_ATTITUDE)
+        full = CapturePose(
+            obs.t_ns, pose.pos_ne_m, pose.height_m, att.euler_rad, pose.pos_cov_ne_m2, pose.height_sigma_m
+        )
+        result = geolocate(obs, full, self.params, target_height_m)
+        if isinstance(result, GroundFix):
+            add(Source.VISION, Verdict.ACCEPTED)
+            return result
+        return add(Source.VISION, result)
