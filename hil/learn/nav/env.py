@@ -234,17 +234,16 @@ class NavBatch:
             self.link.load_map(i, ep.seed, ep.centers_ne_m, ep.radii_m, ep.present)
             self.link.start(np.array([i]), self.pos[i : i + 1])
 
-    def _rays(self, idx: npt.NDArray[np.int64]) -> F64:
+    def _rays(self, idx: npt.NDArray[np.int64], extra: tuple[F64, F64, B] | None = None) -> F64:
+        """True ranges of episodes idx; `extra` (centres [M, J, 2], radii [M, J], present [M, J]) adds
+        circles the rays also see (the swarm's peers)."""
         p = self.preset
-        return cast_rays(
-            self.pos[idx],
-            self.yaw[idx],
-            self.centers[idx],
-            self.radii[idx],
-            self.present[idx],
-            p.arena_half_m,
-            p.reach_m,
-        )
+        centers, radii, present = self.centers[idx], self.radii[idx], self.present[idx]
+        if extra is not None:
+            centers = np.concatenate([centers, extra[0]], axis=1)
+            radii = np.concatenate([radii, extra[1]], axis=1)
+            present = np.concatenate([present, extra[2]], axis=1)
+        return cast_rays(self.pos[idx], self.yaw[idx], centers, radii, present, p.arena_half_m, p.reach_m)
 
     def observe(self, idx: npt.NDArray[np.int64] | None = None) -> F32:
         sel = np.arange(self.n) if idx is None else idx
@@ -276,29 +275,41 @@ class NavBatch:
         self.yaw = np.where(tau_y > 0.0, wrap_pi(self.yaw + turn), w)
         return np.asarray(p1, dtype=np.float64)
 
+    def move(self, a: F64) -> tuple[F64, F64]:
+        """The vehicles fly actions a [N, 2] for one step (the model, behind its lags when the preset has
+        them): the positions before and after; heading, speed, yaw and velocity are updated."""
+        p = self.preset
+        p0 = self.pos.copy()
+        w, v, p1 = kinematic_step(self.heading, self.speed, p0, a, self.spec)
+        if p.velocity_lag_s > 0.0 or p.yaw_lag_s > 0.0:
+            p1 = self._lagged(p0, w, v)
+        else:
+            self.yaw = w
+        self.pos, self.heading, self.speed = p1, w, v
+        return p0, p1
+
+    def obstacle_collision(self, p0: F64, p1: F64) -> B:
+        """Whether segments p0 -> p1 [N, 2] come within collision_margin_m of a cylinder or a wall."""
+        p = self.preset
+        dist, _ = segment_closest(p0, p1, self.centers)
+        surface = np.where(self.present, dist - self.radii, np.inf)
+        collision = np.any(surface < p.collision_margin_m, axis=1)
+        return np.asarray(collision | (np.max(np.abs(p1), axis=1) > p.arena_half_m - p.collision_margin_m))
+
     def advance(self, actions: F32 | F64) -> StepResult:
         """One step of every episode (module docstring); finished episodes keep their final state."""
         p, r = self.preset, self.preset.reward
         a = np.asarray(actions, dtype=np.float64).reshape(self.n, ACT_DIM)
         if not np.all(np.isfinite(a)):
             raise ConfigError(f"actions {a.tolist()!r}: not finite")
-        p0 = self.pos.copy()
-        d0 = np.hypot(*(self.goal - p0).T)
-        w, v, p1 = kinematic_step(self.heading, self.speed, p0, a, self.spec)
-        if p.velocity_lag_s > 0.0 or p.yaw_lag_s > 0.0:
-            p1 = self._lagged(p0, w, v)
-        else:
-            self.yaw = w
-        dist, _ = segment_closest(p0, p1, self.centers)
-        surface = np.where(self.present, dist - self.radii, np.inf)
-        collision = np.any(surface < p.collision_margin_m, axis=1)
-        collision |= np.max(np.abs(p1), axis=1) > p.arena_half_m - p.collision_margin_m
+        d0 = np.hypot(*(self.goal - self.pos).T)
+        p0, p1 = self.move(a)
+        collision = self.obstacle_collision(p0, p1)
         gdist, _ = segment_closest(p0, p1, self.goal[:, None, :])
         success = (gdist[:, 0] <= p.success_radius_m) & ~collision
         seg = np.hypot(*(p1 - p0).T)
         flown = np.where(success, circle_entry_fraction(p0, p1, self.goal, p.success_radius_m) * seg, seg)
         self.path += flown
-        self.pos, self.heading, self.speed = p1, w, v
         self.steps += 1
         self.ranges = self._rays(np.arange(self.n))
         self.seen = self._sense(self.ranges, self.seen)

@@ -11,6 +11,7 @@ episode can be an evaluation or planner-tuning map:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -80,8 +81,24 @@ def generate_episode(p: NavPreset, seed: int) -> Episode:
     centers = centers + rng.uniform(-p.jitter_m, p.jitter_m, size=centers.shape)
     present = rng.random(len(centers)) >= p.gap_probability
     radii = np.full(centers.shape[0], p.obstacle_radius_m)
+    start, goal, heading = draw_task(p, seed, rng, centers, radii, present)
+    return Episode(seed, centers, radii, present, start, goal, heading)
+
+
+def draw_task(
+    p: NavPreset,
+    seed: int,
+    rng: np.random.Generator,
+    centers: F64,
+    radii: F64,
+    present: npt.NDArray[np.bool_],
+    accept: Callable[[F64, F64], bool] | None = None,
+) -> tuple[F64, F64, float]:
+    """A start, goal and heading on this map (the preset's rules); `accept(start, goal)` may reject a
+    candidate pair (the swarm keeps its vehicles and targets apart). Without it the draws are exactly
+    those `generate_episode` has always made."""
     if p.uniform_distance:
-        return _distance_first(p, seed, rng, centers, radii, present)
+        return _distance_first(p, seed, rng, centers, radii, present, accept)
     for _ in range(_MAX_TRIES):
         start = rng.uniform(-p.spawn_half_m, p.spawn_half_m, size=2)
         if clearance_m(start, centers, radii, present, p.arena_half_m) < p.start_clearance_m:
@@ -93,8 +110,10 @@ def generate_episode(p: NavPreset, seed: int) -> Episode:
             if np.max(np.abs(goal)) > p.spawn_half_m:
                 continue
             if clearance_m(goal, centers, radii, present, p.arena_half_m) >= p.goal_clearance_m:
+                if accept is not None and not accept(start, goal):
+                    break
                 heading = float(rng.uniform(-math.pi, math.pi))
-                return Episode(seed, centers, radii, present, start, goal, heading)
+                return start, goal, heading
     raise ConfigError(f"preset {p.name!r}: no free start and goal found for episode seed {seed}")
 
 
@@ -105,7 +124,8 @@ def _distance_first(
     centers: F64,
     radii: F64,
     present: npt.NDArray[np.bool_],
-) -> Episode:
+    accept: Callable[[F64, F64], bool] | None = None,
+) -> tuple[F64, F64, float]:
     """Start and goal with the distance drawn first (NavPreset.uniform_distance): a distance, a direction
     whose offset fits the spawn square, then the start uniform where start and goal both lie in it."""
     h = p.spawn_half_m
@@ -122,8 +142,10 @@ def _distance_first(
         if clearance_m(start, centers, radii, present, p.arena_half_m) < p.start_clearance_m:
             continue
         if clearance_m(goal, centers, radii, present, p.arena_half_m) >= p.goal_clearance_m:
+            if accept is not None and not accept(start, goal):
+                continue
             heading = float(rng.uniform(-math.pi, math.pi))
-            return Episode(seed, centers, radii, present, start, goal, heading)
+            return start, goal, heading
     raise ConfigError(f"preset {p.name!r}: no free start and goal found for episode seed {seed}")
 
 
