@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from hil.errors import WorldError
-from hil.sim.world import Arena, Cylinder, Target, World, load_world
+from hil.sim.world import Arena, Cylinder, Target, World, builtin_world, load_world
 
 HEADER = """\
 origin_lat_deg = 45.0
@@ -130,3 +130,10 @@ def test_only_targets_are_kept_clear_of_obstacles() -> None:
         World("t", 0.0, 0.0, 0.0, arena, (pole,), (Target("x", "target", (0.0, 0.0, -6.0), 2.5),))
     # Above the obstacle's top and clear of it: fine (a target on a tall post beside nothing).
     World("t", 0.0, 0.0, 0.0, arena, (pole,), (Target("x", "target", (0.0, 0.0, -6.0), 1.0),))
+
+
+def test_the_built_in_target_field_loads() -> None:
+    w = builtin_world("targets")
+    assert len(w.targets) == 6 and all(t.kind == "target" for t in w.targets)
+    assert [t.name for t in w.targets if t.moving] == ["walker"]
+    assert w.target("raised").post_m == 2.0
