@@ -6,7 +6,9 @@
     latency = latency_s + U(0, jitter_s)     per message and receiver, seeded (numpy Generator)
 
 unless the message is lost (probability `loss`, independently per receiver, as on a radio) or a
-`Partition` is in force when it is sent. Each sender-receiver pair stays FIFO (a later message never
+`Partition` is in force when it is sent. A transmitter outside the swarm (sender None: a forger on the
+bench) draws its loss and jitter from a stream of its own, so what it sends never changes what happens to
+the swarm's own messages. Each sender-receiver pair stays FIFO (a later message never
 overtakes an earlier one, as over zenoh's TCP), so jitter delays but never reorders. The same seed and
 the same calls give the same deliveries.
 
@@ -126,6 +128,7 @@ class LockstepBus:
     def __init__(self, params: LockstepLinkParams, seed: int) -> None:
         self.params = params
         self.rng = np.random.default_rng(seed)
+        self.outsider_rng = np.random.default_rng([seed, 0x0F0E])
         self.links: dict[int, LockstepPeerLink] = {}
         self.stats = BusStats()
         self._order = 0
@@ -159,22 +162,25 @@ class LockstepBus:
         self.links[vehicle_id] = link
         return link
 
-    def publish(self, sender_id: int | None, key: str, data: bytes, sim_ns: int) -> None:
-        """Put bytes on the medium at `sim_ns`: to every link of the key's swarm but the sender.
+    def publish(self, sender_id: int | None, key: str, data: bytes, sim_ns: int) -> list[int]:
+        """Put bytes on the medium at `sim_ns`: to every link of the key's swarm but the sender; the ids
+        of the links it was queued for (not lost, not partitioned), in id order.
 
         `sender_id` None is a transmitter outside the swarm (a forger on the bench): heard by all, never
-        partitioned, still subject to latency and loss.
+        partitioned, still subject to latency and loss (from its own random stream).
         """
         self.stats.published += 1
         p = self.params
+        rng = self.rng if sender_id is not None else self.outsider_rng
+        queued: list[int] = []
         t_s = sim_ns / NS
         for rid in sorted(self.links):
             link = self.links[rid]
             if rid == sender_id or not _matches(key, link.swarm_name):
                 continue
             # Both draws always happen, so one receiver's fate never shifts another's random stream.
-            lost = self.rng.random() < p.loss
-            jitter_ns = round(self.rng.random() * p.jitter_s * NS)
+            lost = rng.random() < p.loss
+            jitter_ns = round(rng.random() * p.jitter_s * NS)
             if sender_id is not None and any(q.cuts(sender_id, rid, t_s) for q in p.partitions):
                 self.stats.partitioned += 1
                 continue
@@ -187,6 +193,8 @@ class LockstepBus:
             self._last_arrival[pair] = arrival
             self._order += 1
             heapq.heappush(link._inbox, _InFlight(arrival, self._order, key, bytes(data)))
+            queued.append(rid)
+        return queued
 
     def detach(self, vehicle_id: int) -> None:
         self.links.pop(vehicle_id, None)

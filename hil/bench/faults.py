@@ -77,6 +77,11 @@ FAULT_KINDS: Final[dict[str, FaultKind]] = {
         "the ultrasonic reads value_m for duration_s (value_m 0: the reading at the trigger)",
         _needs_duration,
     ),
+    "peer_forgery": FaultKind(
+        "forged peer messages about the fault's vehicle on the peer link for duration_s (lockstep, several "
+        "vehicles): bad tag, outside the roster, replayed, claimed id (hil.bench.forgery)",
+        _needs_duration,
+    ),
     "ranger_dropouts": FaultKind(
         "each horizontal ranger's reading is lost with `probability` for duration_s (0: to the end); "
         "OBSTACLE_DISTANCE says UINT16_MAX ('unknown') for it",

@@ -7,7 +7,8 @@ taps both directions into its `.tlog`. Its flight log is written with the live d
 the tlog's timestamps are sim microseconds. A run of several vehicles keeps each one's files in its own
 folder (`uav<sysid>/`) and steps them all, one physics step at a time, in sysid order; a
 `SeparationMonitor` watches their true positions after every step, and their cores exchange their states
-over the peer link's lockstep twin (`hil.bench.peers`).
+over the peer link's lockstep twin (`hil.bench.peers`), on which a `peer_forgery` fault puts a forger
+(`hil.bench.forgery`).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Final
+from typing import TYPE_CHECKING, Final
 
 from edge.core.estimation import fix_to_ne
 from edge.core.mission import Mission
@@ -32,8 +33,9 @@ from edge.service.recorder import FlightRecorder
 from edge.service.tlog import TlogWriter, mavlink_packet_length
 from edge.swarm.lockstep import DriftingClock, LockstepBus
 from hil.bench.faults import FAULT_KINDS, FaultSchedule, LinkShaper, apply_sensor_fault
+from hil.bench.forgery import PeerForger
 from hil.bench.lockstep_daemon import LockstepDaemon
-from hil.bench.peers import VehiclePeers, peer_bus
+from hil.bench.peers import SWARM_NAME, VehiclePeers, peer_bus, swarm_key
 from hil.bench.plan import RunPlan, VehiclePlan, plan_toml
 from hil.bench.swarm import SeparationMonitor, SeparationSummary
 from hil.bench.trace import Estimates, LocalizationSample, RunTrace, VehicleTracer
@@ -41,6 +43,9 @@ from hil.bench.vision import LockstepVision
 from hil.lockstep import LockstepWorld
 from hil.sim.modes import Firmware
 from hil.sim.vehicle import VehicleConfig
+
+if TYPE_CHECKING:
+    from hil.bench.live import BenchLive, RunLive
 
 NS: Final = 1_000_000_000
 FLIGHT_DIR: Final = "flight"
@@ -217,8 +222,9 @@ def read_back(bag: Path, kill_t_s: float, *, in_place: bool = True) -> dict[str,
     }
 
 
-def fly_lockstep(plan: RunPlan) -> FlownRun:
-    """Fly one run in lockstep; its files go to plan.out_dir (which must not exist yet)."""
+def fly_lockstep(plan: RunPlan, live: BenchLive | None = None) -> FlownRun:
+    """Fly one run in lockstep; its files go to plan.out_dir (which must not exist yet); `live` shows it
+    as it flies (hil.bench.live)."""
     wall0 = time.perf_counter()
     run_dir = Path(plan.out_dir)
     run_dir.mkdir(parents=True)
@@ -229,7 +235,7 @@ def fly_lockstep(plan: RunPlan) -> FlownRun:
     try:
         for v in plan.vehicles:
             flights.append(VehicleFlight(plan, v, bench, bus))
-        monitor = _fly(plan, bench, flights)
+        monitor = _fly(plan, bench, flights, live.begin(plan) if live is not None else None)
     finally:
         for f in flights:
             f.log.close()
@@ -276,6 +282,18 @@ class VehicleFlight:
         self.tracer = VehicleTracer(trace, plan.record_every_s)
         self.state: dict[str, str | float] = {"phase": "", "safety": "", "failed": "", "next_loc_s": 0.0}
         self.peers = VehiclePeers(plan, v, bus, core, log, self.clock) if bus is not None else None
+        self.forger: PeerForger | None = None
+        if any(f.kind == "peer_forgery" for f in faults):
+            if bus is None:
+                raise ValueError("a peer_forgery fault needs a run of several vehicles (a peer link)")
+            starts = [x.start_ned_m for x in plan.vehicles]
+            centre = (
+                sum(p[0] for p in starts) / len(starts),
+                sum(p[1] for p in starts) / len(starts),
+                -plan.climb_alt_m,
+            )
+            roster = [x.sysid for x in plan.vehicles]
+            self.forger = PeerForger(bus, SWARM_NAME, roster, v.sysid, swarm_key(plan), plan.seed, centre)
         self.daemon = LockstepDaemon(
             bench,
             v.sysid,
@@ -368,6 +386,9 @@ class VehicleFlight:
                 self.kill_local_s = self.now_ns() / NS
             elif not FAULT_KINDS[fault.kind].link:
                 apply_sensor_fault(vehicle, fault, truth.t_s)
+        if self.forger is not None and self.peers is not None and self.schedule.active("peer_forgery"):
+            states = self.peers.sent_states
+            self.forger.step(round(truth.t_s * NS), states[0] if states else None)
         if self.camera is not None and daemon.alive:
             for frame in self.camera.step(self.now_ns()):
                 core.handle(frame)
@@ -410,10 +431,15 @@ class VehicleFlight:
             trace.notes.append(f"camera: {self.camera.frames} frames")
         if self.peers is not None:
             trace.notes.append(self.peers.note())
+            trace.peer_link = self.peers.counters()
             self.peers.close()
+        if self.forger is not None:
+            trace.notes.append(f"peer forger: {self.forger.sent} forged messages sent")
 
 
-def _fly(plan: RunPlan, bench: LockstepWorld, flights: list[VehicleFlight]) -> SeparationMonitor | None:
+def _fly(
+    plan: RunPlan, bench: LockstepWorld, flights: list[VehicleFlight], live: RunLive | None = None
+) -> SeparationMonitor | None:
     """Step the world until every vehicle's flight is over (or max_sim_s); the monitor, with several."""
     monitor = SeparationMonitor([f.v.name for f in flights], plan.separation_m) if len(flights) > 1 else None
     vehicles = [f.vehicle for f in flights]
@@ -429,10 +455,18 @@ def _fly(plan: RunPlan, bench: LockstepWorld, flights: list[VehicleFlight]) -> S
             f.step()
         if monitor is not None:
             monitor.step(bench.t_s, [v.truth.pos_ned_m for v in vehicles])
+        if live is not None:
+            live.step(bench.t_s, flights, monitor)
         if all(f.finished for f in flying):
             break
     for f in flights:
         f.finish()
+    by_sysid = {f.v.sysid: f.trace for f in flights}
+    for f in flights:
+        for rid, counts in (f.forger.expected if f.forger is not None else {}).items():
+            forged = by_sysid[rid].forged
+            for reason, n in counts.items():
+                forged[reason] = forged.get(reason, 0) + n
     return monitor
 
 

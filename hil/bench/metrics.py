@@ -69,11 +69,15 @@ def judged_traces(plan: RunPlan, traces: Sequence[RunTrace]) -> list[RunTrace]:
 
 def run_status(plan: RunPlan, traces: Sequence[RunTrace], checks: Sequence[CheckResult]) -> tuple[str, str]:
     """A run fails when a check fails or, for the paper's experiments and swarm runs, when a vehicle does
-    not land its mission (the reason names the vehicle when there are several)."""
+    not land its mission (the reason names the vehicle when there are several). In a swarm run a vehicle
+    whose daemon was killed cannot finish its mission: its own checks judge it (its failsafe landing),
+    the mission rule judges the others."""
     bad = [c for c in checks if not c.passed]
     if bad:
         return "failed", "; ".join(f"{c.check}: {c.detail}" for c in bad)
     for trace in traces:
+        if len(traces) > 1 and trace.kill_t_s is not None:
+            continue
         status, reason = _vehicle_status(plan, trace)
         if status != "ok":
             return status, reason if len(traces) == 1 else f"{trace.vehicle}: {reason}"

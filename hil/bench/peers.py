@@ -17,6 +17,7 @@ talk over zenoh on loopback, each listening on its vehicle's `peer` port.
 from __future__ import annotations
 
 import hashlib
+from collections import deque
 from pathlib import Path
 from typing import Any, Final
 
@@ -32,6 +33,7 @@ from hil.bench.plan import RunPlan, VehiclePlan
 NS: Final = 1_000_000_000
 SWARM_NAME: Final = "bench"
 STATS_PERIOD_NS: Final = NS
+STATES_KEPT: Final = 10
 
 
 def swarm_key(plan: RunPlan) -> bytes:
@@ -71,6 +73,8 @@ class VehiclePeers:
         self._next_stats_ns: int | None = None
         self.states_received = 0
         self.states_sent = 0
+        # Its last STATES_KEPT state messages as sent (wire bytes): what a replaying forger has heard.
+        self.sent_states: deque[bytes] = deque(maxlen=STATES_KEPT)
 
     def before_tick(self, t_ns: int) -> None:
         """What the peers sent since the last tick: their states to the core, every message to the log."""
@@ -102,6 +106,8 @@ class VehiclePeers:
             return
         for sent in link.take_sent():
             self.log.peer_message(sent.t_ns, "tx", sent.kind, sent.wire)
+            if sent.kind == STATE:
+                self.sent_states.append(sent.wire)
         due = self._next_stats_ns
         if due is None or now >= due:
             self._next_stats_ns = now + STATS_PERIOD_NS
@@ -122,6 +128,19 @@ class VehiclePeers:
         if self.link is not None:
             self.link.close()
             self.link = None
+
+    def counters(self) -> dict[str, Any]:
+        """The link's counters for the trace: messages and bytes both ways, drops by reason."""
+        st = self.stats
+        return {
+            "messages_sent": st.messages_sent,
+            "bytes_sent": st.bytes_sent,
+            "messages_received": st.messages_received,
+            "bytes_received": st.bytes_received,
+            "states_sent": self.states_sent,
+            "states_received": self.states_received,
+            "drops": {k: v for k, v in st.drops.items() if v},
+        }
 
     def note(self) -> str:
         return (

@@ -158,6 +158,8 @@ class _Watcher(threading.Thread):
 
 
 def fly_process(plan: RunPlan) -> FlownRun:
+    if any(f.kind == "peer_forgery" for f in plan.faults):
+        raise ProcessRunError(f"{plan.run_id}: the peer_forgery fault is flown in lockstep only")
     wall0 = time.perf_counter()
     run_dir = Path(plan.out_dir)
     run_dir.mkdir(parents=True)

@@ -7,7 +7,9 @@ each pair's own minimum, and the pairs that came closer than the scenario's `sep
 with the time they spent so (summed over pairs). A vehicle whose flight is over stays where it landed and
 is still counted.
 
-`swarm_metrics` turns the runs into metrics.json's `swarm` and `swarm_table` keys (README documents them).
+`swarm_metrics` turns the runs into metrics.json's `swarm` and `swarm_table` keys (README documents them),
+with each vehicle's peer link counters (`peer_link_metrics`: what a forger put in each queue beside what
+each link dropped, reason by reason).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from hil.bench.metrics import RunResult
+    from hil.bench.trace import RunTrace
 
 Vec3 = tuple[float, float, float]
 
@@ -99,9 +102,37 @@ def vehicle_rows(result: RunResult) -> list[dict[str, Any]]:
                     math.hypot(td[0] - v.target_ne_m[0], td[1] - v.target_ne_m[1]) if td is not None else None
                 ),
                 "sim_s": tr.t_end_s,
+                "peer_link": tr.peer_link,
+                "forged": tr.forged,
             }
         )
     return rows
+
+
+def peer_link_metrics(traces: Sequence[RunTrace]) -> dict[str, Any]:
+    """The peer link over every vehicle of every run: messages both ways, drops by reason, and how the
+    drops match the forged messages (`forged_mismatch`: the sum over vehicles and reasons of |dropped -
+    forged|, 0 when every forged message was dropped under its reason and nothing else was dropped)."""
+    drops: dict[str, int] = {}
+    mismatch = 0
+    sent = received = injected = 0
+    for tr in traces:
+        link = tr.peer_link
+        sent += int(link.get("messages_sent", 0))
+        received += int(link.get("messages_received", 0))
+        own: dict[str, int] = link.get("drops", {})
+        for reason, n in own.items():
+            drops[reason] = drops.get(reason, 0) + int(n)
+        injected += sum(tr.forged.values())
+        mismatch += sum(abs(own.get(r, 0) - tr.forged.get(r, 0)) for r in set(own) | set(tr.forged))
+    return {
+        "messages_sent": sent,
+        "messages_received": received,
+        "dropped": sum(drops.values()),
+        "drops": dict(sorted(drops.items())),
+        "forged_injected": injected,
+        "forged_mismatch": mismatch,
+    }
 
 
 def swarm_metrics(results: Sequence[RunResult]) -> dict[str, Any]:
@@ -127,6 +158,7 @@ def swarm_metrics(results: Sequence[RunResult]) -> dict[str, Any]:
         )
     flown = [row for row in table if row["min_pairwise_distance_m"] is not None]
     dists = [float(row["min_pairwise_distance_m"]) for row in flown]
+    traces = [tr for r in results if r.status != "error" for tr in r.traces]
     out: dict[str, Any] = {
         "runs": len(flown),
         "vehicles": max((row["vehicles"] for row in table), default=0),
@@ -137,6 +169,7 @@ def swarm_metrics(results: Sequence[RunResult]) -> dict[str, Any]:
         "runs_with_conflict": sum(bool(row["conflict_pairs"]) for row in flown),
         "missions_done": sum(row["missions_done"] for row in table),
         "missions": sum(len(row["per_vehicle"]) for row in table),
+        "peer_link": peer_link_metrics(traces),
     }
     return {"swarm": out, "swarm_table": table}
 

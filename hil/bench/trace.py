@@ -78,6 +78,10 @@ class RunTrace:
     map_seed: int | None = None  # navigation: the map the run flew
     vehicle: str = "uav1"  # which vehicle of the run this is the record of
     sysid: int = 1
+    # Several vehicles: this vehicle's peer link counters at the end (hil.bench.peers.VehiclePeers.counters)
+    # and, under a peer_forgery fault, the forged messages put in its queue by the reason it must drop them.
+    peer_link: dict[str, Any] = field(default_factory=dict)
+    forged: dict[str, int] = field(default_factory=dict)
 
     # ------------------------------------------------------------------ derived
     def fault_start(self, index: int = 0) -> tuple[float, tuple[float, float, float]] | None:
