@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Final
@@ -43,7 +44,7 @@ from foxglove.messages import (
     SceneEntityDeletionType,
     SceneUpdate,
 )
-from foxglove.websocket import WebSocketServer
+from foxglove.websocket import ChannelView, Client, ServerListener, WebSocketServer
 
 from edge.core.pipeline import TickOutput
 from edge.core.separation import SeparationReport
@@ -82,11 +83,29 @@ class TruthPose:
     label: str
 
 
+class _Subscriptions(ServerListener):
+    """foxglove-sdk's ServerListener: notes that a client subscribed (the bench's --live-wait waits on it)."""
+
+    def __init__(self) -> None:
+        self.any = threading.Event()
+
+    def on_subscribe(self, client: Client, channel: ChannelView) -> None:
+        self.any.set()
+
+
 class LiveView:
     """One Foxglove WebSocket server and the live view's channels on it."""
 
-    def __init__(self, server: WebSocketServer, context: foxglove.Context, host: str, rate_hz: float) -> None:
+    def __init__(
+        self,
+        server: WebSocketServer,
+        context: foxglove.Context,
+        host: str,
+        rate_hz: float,
+        subscriptions: _Subscriptions | None = None,
+    ) -> None:
         self.server = server
+        self.subscriptions = subscriptions or _Subscriptions()
         self.host = host
         self.context = context
         self.frame_ns = round(NS / rate_hz)
@@ -101,15 +120,18 @@ class LiveView:
     def start(cls, host: str, port: int, name: str, rate_hz: float = 10.0) -> LiveView:
         """Serve on host:port (0: any free port); LiveViewError says why it cannot."""
         context = foxglove.Context()
+        subs = _Subscriptions()
         try:
-            server = foxglove.start_server(name=name, host=host, port=port, context=context)
+            server = foxglove.start_server(
+                name=name, host=host, port=port, context=context, server_listener=subs
+            )
         except Exception as exc:  # foxglove-sdk raises RuntimeError("FoxgloveError: ...")
             detail = str(exc).removeprefix("FoxgloveError: ")
             raise LiveViewError(
                 f"cannot serve the live view on {host}:{port}: {detail}"
                 + (" (another live view, or another program, holds that port)" if "in use" in detail else "")
             ) from None
-        view = cls(server, context, host, rate_hz)
+        view = cls(server, context, host, rate_hz, subs)
         log.info("live view: Foxglove WebSocket server on %s (%s)", view.url, name)
         return view
 
@@ -126,6 +148,14 @@ class LiveView:
         """What to open in Foxglove (Open connection, Foxglove WebSocket)."""
         host = f"[{self.host}]" if ":" in self.host else self.host
         return f"ws://{host}:{self.port}"
+
+    def wait_for_subscriber(self, timeout_s: float) -> bool:
+        """Block until a client subscribes to a topic, at most `timeout_s`; whether one did."""
+        return self.subscriptions.any.wait(timeout_s)
+
+    def new_session(self) -> None:
+        """Tell the clients a new flight begins (Foxglove clears what it shows; its clock starts again)."""
+        self.guard("a new session", self.server.clear_session)
 
     def guard(self, what: str, fn: Callable[[], None]) -> None:
         """Run one publishing step; whatever it raises is counted and logged, never passed on."""
@@ -215,16 +245,25 @@ class CorePublisher:
         self.tracks = SceneUpdateChannel(f"{root}/tracks", context=ctx)
         self.peer_tracks = foxglove.Channel(f"{root}/peer_tracks", schema=scene.TRACKS_SCHEMA, context=ctx)
         self.separation = foxglove.Channel(f"{root}/separation", schema=scene.SEPARATION_SCHEMA, context=ctx)
+        self.restart()
+
+    def restart(self) -> None:
+        """A new flight on a clock that starts again (the bench's next run): schedule and tracks anew."""
         self._next_frame_ns: int | None = None
         self._shown: set[str] = set()
         self._last_changed = False
 
-    def tick(self, out: TickOutput, euler_rad: tuple[float, float, float] | None) -> None:
-        """After a core tick: its separation report if it matters now, the rest when a frame is due."""
-        self.view.guard(f"uav{self.vehicle_id}'s tick", lambda: self._tick(out, euler_rad))
+    def tick(
+        self, out: TickOutput, euler_rad: tuple[float, float, float] | None, stamp_ns: int | None = None
+    ) -> None:
+        """After a core tick: its separation report if it matters now, the rest when a frame is due.
 
-    def _tick(self, out: TickOutput, euler_rad: tuple[float, float, float] | None) -> None:
-        t = out.t_ns
+        `stamp_ns` is the time the messages are stamped with (default the tick's, the core's clock): the
+        bench stamps every vehicle on its one sim clock, whatever each companion's own clock reads."""
+        t = out.t_ns if stamp_ns is None else stamp_ns
+        self.view.guard(f"uav{self.vehicle_id}'s tick", lambda: self._tick(out, euler_rad, t))
+
+    def _tick(self, out: TickOutput, euler_rad: tuple[float, float, float] | None, t: int) -> None:
         due = self._next_frame_ns
         period = self.view.frame_ns
         frame = due is None or t >= due or due - t > period  # (the last: a clock that jumped back)
@@ -233,17 +272,17 @@ class CorePublisher:
             self._next_frame_ns = due + period if due is not None and 0 <= t - due < period else t + period
         rep = out.separation
         if rep is not None and (frame or rep.changed or self._last_changed):
-            self._publish_separation(rep)
+            self._publish_separation(rep, t)
         if frame:
-            self._publish_frame(out, euler_rad)
+            self._publish_frame(out, euler_rad, t)
 
-    def _publish_separation(self, rep: SeparationReport) -> None:
+    def _publish_separation(self, rep: SeparationReport, t: int) -> None:
         self._last_changed = rep.changed
         if self.separation.has_sinks():
-            self.separation.log(scene.separation_json(self.vehicle_id, rep), log_time=rep.t_ns)
+            self.separation.log(scene.separation_json(self.vehicle_id, rep), log_time=t)
 
-    def _publish_frame(self, out: TickOutput, euler_rad: tuple[float, float, float] | None) -> None:
-        t, vid = out.t_ns, self.vehicle_id
+    def _publish_frame(self, out: TickOutput, euler_rad: tuple[float, float, float] | None, t: int) -> None:
+        vid = self.vehicle_id
         n, e = out.horizontal.pos_ne_m
         pos = (n, e, self.ground_down_m - out.altitude.height_m)  # as the peer link's own_state
         if scene.finite(pos):

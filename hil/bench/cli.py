@@ -7,15 +7,19 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
 import logging
 import shlex
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Final
+from typing import TYPE_CHECKING, Final
 
 from hil.errors import HilError
+
+if TYPE_CHECKING:
+    from hil.bench.live import BenchLive
 
 EXIT_OK: Final = 0
 EXIT_FAIL: Final = 1
@@ -55,6 +59,20 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "--only", default=None, metavar="N[,M...]", help="fly only these runs (1-based): re-run one run alone"
     )
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    live = run.add_argument_group("live view (Foxglove: open connection, Foxglove WebSocket, ws://HOST:PORT)")
+    live.add_argument("--live", action="store_true", help="publish each run as it flies (lockstep)")
+    live.add_argument("--live-port", type=int, default=None, metavar="P", help="its TCP port (default 8765)")
+    live.add_argument("--live-host", default=None, metavar="ADDR", help="the address it binds (127.0.0.1)")
+    live.add_argument(
+        "--live-speed",
+        type=float,
+        default=None,
+        metavar="X",
+        help="at most X x real time (1; 0: unpaced)",
+    )
+    live.add_argument(
+        "--live-wait", type=float, default=None, metavar="S", help="wait S s for a client before flying"
+    )
     run.set_defaults(bench_handler=cmd_run)
     rerun = sub.add_parser(
         "rerun", help="fly one run again from the run.toml it recorded (its plan and seed), alone"
@@ -88,7 +106,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = args.out or DEFAULT_OUT_ROOT / f"{scenario.name}-{args.mode}-{stamp}"
     argv = getattr(args, "argv", None) or sys.argv[1:]
     command = "hil " + " ".join(shlex.quote(a) for a in argv)
-    with RunProgress(f"{scenario.name} ({args.mode})", enabled=not args.no_progress) as progress:
+    with (
+        live_view(args, scenario.name) as live,
+        RunProgress(f"{scenario.name} ({args.mode})", enabled=not args.no_progress) as progress,
+    ):
         outcome = run_scenario(
             scenario,
             mode=args.mode,
@@ -99,6 +120,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             command=command.strip(),
             on_start=progress.start,
             on_result=progress.update,
+            live=live,
         )
     m = outcome.metrics
     print(f"{scenario.name}: {m['verdict'].upper()}  ({m['runs']['ok']}/{m['runs']['total']} runs ok)")
@@ -118,6 +140,31 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(f"  run {r['run_id']} {r['status']}: {r['reason']}")
     print(f"  report: {outcome.out_dir / 'report.md'}")
     return EXIT_OK if outcome.passed else EXIT_FAIL
+
+
+@contextlib.contextmanager
+def live_view(args: argparse.Namespace, scenario: str) -> Iterator[BenchLive | None]:
+    """`--live`'s server for the whole command (None without it); --live-* alone is a usage error."""
+    given = {
+        k: v
+        for k, v in (
+            ("port", args.live_port),
+            ("host", args.live_host),
+            ("speed", args.live_speed),
+            ("wait_s", args.live_wait),
+        )
+        if v is not None
+    }
+    if not args.live:
+        if given:
+            raise HilError(f"--live-{next(iter(given)).removesuffix('_s')}: needs --live")
+        yield None
+        return
+    from hil.bench.live import BenchLive, LiveOptions
+
+    with BenchLive(LiveOptions(**given), scenario) as live:
+        print(f"live view: {live.url} (Foxglove: Open connection, Foxglove WebSocket)", file=sys.stderr)
+        yield live
 
 
 def cmd_rerun(args: argparse.Namespace) -> int:

@@ -26,7 +26,7 @@ import traceback
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Final
+from typing import TYPE_CHECKING, Any, Final
 from urllib.parse import urlsplit
 
 from hil.bench.checks import run_checks
@@ -37,6 +37,9 @@ from hil.bench.scenario import MODES, Scenario, ScenarioError
 from hil.bench.swarm import SeparationSummary
 from hil.bench.trace import RunTrace, finite_json
 from hil.errors import ConfigError
+
+if TYPE_CHECKING:
+    from hil.bench.live import BenchLive
 
 log = logging.getLogger(__name__)
 
@@ -49,13 +52,14 @@ class BenchError(ConfigError):
 
 
 # ----------------------------------------------------------------------------- one run
-def execute_run(plan: RunPlan) -> RunResult:
-    """Fly one run in its mode and check it; never raises (an error becomes the result)."""
+def execute_run(plan: RunPlan, live: BenchLive | None = None) -> RunResult:
+    """Fly one run in its mode and check it; never raises (an error becomes the result). `live`: shown as
+    it flies (lockstep, in this process)."""
     try:
         if plan.mode == "lockstep":
             from hil.bench.lockstep_run import fly_lockstep
 
-            flown = fly_lockstep(plan)
+            flown = fly_lockstep(plan, live)
         else:
             from hil.bench.process_run import fly_process
 
@@ -108,9 +112,9 @@ def rerun_plan(plan_path: Path, out_dir: Path, mode: str | None = None) -> RunRe
 
 
 # ----------------------------------------------------------------------------- fan-out
-def _serial(plans: Sequence[RunPlan]) -> Iterator[RunResult]:
+def _serial(plans: Sequence[RunPlan], live: BenchLive | None = None) -> Iterator[RunResult]:
     for plan in plans:
-        yield execute_run(plan)
+        yield execute_run(plan, live)
 
 
 def _pool(specs: Sequence[RunPlan], workers: int) -> Iterator[RunResult]:
@@ -186,10 +190,21 @@ def run_scenario(
     command: str = "",
     on_start: Callable[[int], None] | None = None,
     on_result: Progress | None = None,
+    live: BenchLive | None = None,
 ) -> BenchOutcome:
-    """Run every planned run of the scenario and write out_dir (which must not exist)."""
+    """Run every planned run of the scenario and write out_dir (which must not exist); `live` shows each
+    lockstep run as it flies, one at a time in this process."""
     if mode not in MODES:
         raise BenchError(f"--mode {mode!r}: expected one of {', '.join(MODES)}")
+    if live is not None and (mode != "lockstep" or workers > 1 or ray_address is not None):
+        raise BenchError(
+            "--live shows lockstep runs flown one at a time in this process: not with "
+            + (
+                "--mode process (give each daemon a [live] section)"
+                if mode != "lockstep"
+                else "--workers or --ray"
+            )
+        )
     if workers < 1:
         raise BenchError(f"--workers {workers}: must be at least 1")
     if ray_address is not None:
@@ -219,7 +234,7 @@ def run_scenario(
     elif workers > 1 and len(plans) > 1:
         source = _pool(plans, min(workers, len(plans)))
     else:
-        source = _serial(plans)
+        source = _serial(plans, live)
     results = []
     for result in source:
         results.append(result)
