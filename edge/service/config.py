@@ -21,6 +21,8 @@ code; `edge check-config` validates a file without flying):
                   roster) is a zenoh locator checked here; the key file is read here.
     [uwb]         UwbConfig                    optional, needs [swarm]: the UWB ranging radio (a serial
                   stream of edge.links.uwb frames) whose ranges to the roster's vehicles go to the core.
+    [live]        edge.live.config.LiveConfig  optional: the live view, a Foxglove WebSocket server (port,
+                  host, rate_hz, name) with the vehicle's pose, its peer tracks and its separation filter.
 
 Every problem in the file is reported at once, one line each, naming the file, the key path and what
 was expected; an unknown key or value gets "did you mean ...?". Relative paths are taken relative to
@@ -48,6 +50,7 @@ from edge.core.safety import SafetyParams
 from edge.core.types import VehicleMode
 from edge.links.firmware import FIRMWARE_CHOICES, Firmware
 from edge.links.transport import TransportError, parse_url
+from edge.live.config import LIVE_RULES, LiveConfig
 from edge.policy.errors import PolicyHashError, PolicyLoadError
 from edge.service.validation import (
     Rule,
@@ -246,6 +249,7 @@ class EdgeConfig:
     perception: PerceptionConfig | None = None
     swarm: SwarmConfig | None = None
     uwb: UwbConfig | None = None
+    live: LiveConfig | None = None
 
     def core_config(self) -> CoreConfig:
         """The core's config; with a [swarm] section it knows its own id and its peers' (the roster
@@ -283,6 +287,7 @@ SECTIONS: Final = (
     "perception",
     "swarm",
     "uwb",
+    "live",
 )
 REQUIRED_SECTIONS: Final = ("link", "origin", "mission", "log")
 
@@ -833,6 +838,7 @@ def parse_config(text: str, path: Path | str = "<config>", *, check_files: bool 
     perception = _perception(p, doc, check_files)
     swarm = _swarm(p, doc, check_files)
     uwb = _uwb(p, doc, swarm, link)
+    live: LiveConfig | None = p.section(LiveConfig, p.table(doc, "live"), "live", rules=LIVE_RULES)
     if mission is not None and safety is not None:
         _cross_checks(p, mission, safety)
     if p.errors:
@@ -855,6 +861,7 @@ def parse_config(text: str, path: Path | str = "<config>", *, check_files: bool 
         perception=perception,
         swarm=swarm,
         uwb=uwb,
+        live=live,
     )
 
 
