@@ -301,7 +301,7 @@ class Core:
         while self._peer_inputs:
             x = self._peer_inputs.popleft()
             if isinstance(x, PeerState):
-                peers.update_state(x)
+                peers.update_state(x, own)
             else:
                 peers.update_range(x, own)
         peers.update_vision(self.vision, own)

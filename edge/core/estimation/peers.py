@@ -2,12 +2,30 @@
 ranges to it and the camera's `uav` detections; one constant-velocity Kalman filter (filterpy) per peer.
 
 Frame and state. A track lives in this vehicle's local NED frame, which is the swarm's shared frame (every
-vehicle's origin is the arena's point 1): x = [n, e, d, vn, ve, vd, b], metres and m/s, b the constant
-bias of the UWB range between the two radios (antenna-delay calibration residual), with its 7x7 P. All
-tracks are kept at one state time T, the newest input's or tick's.
+vehicle's origin is the arena's point 1): x = [n, e, d, vn, ve, vd, b, on, oe, od], metres and m/s, b
+the constant bias of the UWB range between the two radios (antenna-delay calibration residual), o the
+broadcast offset, with its 10x10 P. All tracks are kept at one state time T, the newest input's or tick's.
 
-    predict:    x = F x, P = F P F' + Q     F = [[I, dt I, 0], [0, I, 0], [0, 0, 1]], white acceleration
-                                            sigma_a per axis, a slow random walk of b
+The broadcast offset (`broadcast_error_tau_s` > 0, the default). A peer broadcasts its own fused estimate,
+whose error wanders slowly (the GPS bias, the filter's lag: a correlation time of seconds), and this
+vehicle measures from its own fused estimate, whose error wanders likewise. What the separation filter and
+the joint state need is the relative position, so the track's position is kept relative to the own
+estimate (p = the peer's true position plus the own estimate's error), and a broadcast reads p + o with
+o = e_peer - e_own: a first-order Gauss-Markov process of correlation time tau and stationary covariance C
+= the peer's reported position covariance (floored) + the own one, refreshed at every broadcast; only
+`broadcast_white_sigma_m` of a broadcast is white. Treated as white (tau 0, the former model), 10 Hz of
+broadcasts average that error down in P and a range, 0.1 m a measurement, is all but ignored, though it
+alone measures the relative distance itself: the fused tracks were 1.07x better than broadcast-only. With
+the offset a state, a range corrects the offset along its line of sight, and as the geometry turns the
+whole horizontal offset; a broadcast-only tracker with the offset modelled estimates as it did (o is
+unobservable without ranges or detections, p is the broadcast less nothing). The own position's
+covariance is then in C and not added to a range's or a detection's R. Ranges from a radio that reports
+low quality (`range_min_quality`; its first-path power test) are refused before the gate.
+
+    predict:    x = F x, P = F P F' + Q     F = [[I, dt I, 0, 0], [0, I, 0, 0], [0, 0, 1, 0],
+                                                 [0, 0, 0, a I]], a = exp(-dt / tau), white
+                                            acceleration sigma_a per axis, a slow random walk of b,
+                                            (1 - a^2) C for o
 
   A peer silent for `rejoin_after_s` (no broadcast: the link lost, or its daemon gone and its autopilot
   braking or landing it on its own) is predicted with the larger `silent_accel_sigma_mps2`.
@@ -17,9 +35,10 @@ compensating its delay with the track's own velocity, tau = t - T <= 0.
 
 Broadcast (the peer's own state at its stamp t, already on this daemon's clock), predicted to T:
 
-    z = [p + v (T - t), v]    H = [I6, 0]    R = F6(T - t) blockdiag(Pp, Pv) F6(T - t)' + Q6(T - t)
+    z = [p + v (T - t) + o, v]    R = F6(T - t) blockdiag(Pp, Pv) F6(T - t)' + Q6(T - t)
 
-  (Pp, Pv the covariances it reported, floored; Q6 the acceleration it may have had since its stamp). A
+  (Pp, Pv the covariances it reported, floored, Pp the white part alone with the offset modelled; Q6 the
+  acceleration it may have had since its stamp). A
   broadcast outside `broadcast_gate_sigma` is refused; `reset_after_rejections` in a row restart the
   track from the broadcast (the broadcast is the peer itself, so it wins a lasting disagreement; the
   learned bias is kept), and so does the first one after `rejoin_after_s` without any. Only a broadcast
@@ -28,8 +47,8 @@ Broadcast (the peer's own state at its stamp t, already on this daemon's clock),
 UWB range r measured at t, with this vehicle's fused position q and its covariance Po handed in
 (`OwnPose`, moved to t with the own velocity):
 
-    h(x) = |p + v tau - q(t)| + b    H = [u', tau u', 1]    u = (p + v tau - q) / |.|
-    R = sigma_r^2 + u' Po u          (the own position's error along the line reads as range error)
+    h(x) = |p + v tau - q(t)| + b    H = [u', tau u', 1, 0]    u = (p + v tau - q) / |.|
+    R = sigma_r^2 (+ u' Po u without the offset: the own position's error along the line)
 
   a nonlinear (EKF) update linearised at the prediction, done by filterpy's linear update with the
   equivalent measurement z' = r - h(x) + H x (so y = r - h(x)). Non-line-of-sight makes a range long,
@@ -98,8 +117,11 @@ FloatArray = npt.NDArray[np.float64]
 _I3 = np.eye(3)
 _I6 = np.eye(6)
 IB = 6  # the state index of the range bias
-DIM_X = 7
-_H_STATE = np.eye(6, DIM_X)  # a broadcast measures position and velocity
+IO = slice(7, 10)  # the state indices of the broadcast's offset (its correlated position error)
+DIM_X = 10
+# A broadcast measures position plus its offset, and velocity.
+_H_STATE = np.eye(6, DIM_X)
+_H_STATE[0:3, IO] = np.eye(3)
 # A pair forbidden by the vision gate costs this in the assignment (finite: linear_sum_assignment needs
 # a feasible matrix; such a pair is discarded after).
 _FORBIDDEN = 1e12
@@ -128,6 +150,14 @@ class PeerTrackerParams:
     """Smallest position sigma believed of a broadcast, per axis (a peer reporting 0 is not exact)."""
     broadcast_vel_sigma_floor_mps: float = 0.02
     """Smallest velocity sigma believed of a broadcast, per axis."""
+    broadcast_error_tau_s: float = 10.0
+    """Correlation time of a broadcast's position error (the peer's fused estimate wanders slowly, and so
+    does this vehicle's own): the error is then a state of the track, the broadcast offset, and not
+    averaged away as white noise; ranges and detections, which measure the relative position itself,
+    correct it. 0: the broadcast's error is taken as white (each broadcast independent)."""
+    broadcast_white_sigma_m: float = 0.01
+    """With the offset modelled: the white part of a broadcast's position error per axis (what is not
+    in the offset: rounding, the peer's estimate between its own updates)."""
     broadcast_gate_sigma: float = 6.0
     """A broadcast whose position innovation exceeds this (Mahalanobis, 3 dof) is refused..."""
     reset_after_rejections: int = 5
@@ -149,6 +179,9 @@ class PeerTrackerParams:
     """Random walk of that bias (temperature)."""
     max_range_m: float = 60.0
     """A longer range is not a measurement (the radio's reach)."""
+    range_min_quality: float = 0.0
+    """A range whose radio quality (1..100) is below this is refused as non-line-of-sight before the gate
+    (the radio's first-path power test; 0 unknown always passes it). 0: quality not used."""
     nlos_gate_sigma: float = 3.0
     """A range longer than predicted by more than this many sigma is refused as non-line-of-sight."""
     range_gate_sigma: float = 5.0
@@ -184,7 +217,11 @@ class PeerTrackerParams:
     def __post_init__(self) -> None:
         if not self.vision_class:
             raise EstimationError("PeerTrackerParams.vision_class must be a class name, got ''")
-        validate_params(self, skip=frozenset({"vision_class"}))
+        validate_params(
+            self,
+            non_negative=frozenset({"broadcast_error_tau_s", "range_min_quality"}),
+            skip=frozenset({"vision_class"}),
+        )
         if not self.vision_min_confidence < 1.0:
             raise EstimationError(
                 f"PeerTrackerParams.vision_min_confidence must be < 1, got {self.vision_min_confidence!r}"
@@ -266,6 +303,9 @@ class _Track:
         self.last_t_ns: dict[PeerSource, int] = {}
         self.rejections = 0  # broadcasts refused in a row
         self.range_rejections = 0
+        # The stationary covariance of the broadcast offset (the peer's reported position covariance plus
+        # this vehicle's own, from the last broadcast); zero when the offset is not modelled.
+        self.offset_cov = np.zeros((3, 3))
 
 
 class PeerTracker:
@@ -281,7 +321,12 @@ class PeerTracker:
         self._counts: dict[tuple[PeerSource, Verdict], int] = {}
         self.dropped = 0
         self._var_caps = (
-            np.array([params.max_pos_sigma_m] * 3 + [params.max_speed_mps] * 3 + [params.range_bias_sigma_m])
+            np.array(
+                [params.max_pos_sigma_m] * 3
+                + [params.max_speed_mps] * 3
+                + [params.range_bias_sigma_m]
+                + [params.max_pos_sigma_m] * 3
+            )
             ** 2
         )
         self._q_cache: dict[float, tuple[FloatArray, FloatArray]] = {}
@@ -300,8 +345,9 @@ class PeerTracker:
             log.warning("peers: track of vehicle %d dropped: nothing for %.1f s", pid, self.p.drop_after_s)
         return self._add(PeerSource.CLOCK, Verdict.ACCEPTED)
 
-    def update_state(self, msg: PeerState) -> Verdict:
-        """Fuse a peer's broadcast (starting its track if it has none)."""
+    def update_state(self, msg: PeerState, own: OwnPose | None = None) -> Verdict:
+        """Fuse a peer's broadcast (starting its track if it has none); `own` is this vehicle's fused state
+        (its covariance is part of the broadcast offset's, see the module docstring)."""
         src = PeerSource.BROADCAST
         p = self.p
         if msg.vehicle_id not in self.roster:
@@ -327,6 +373,14 @@ class PeerTracker:
         pos, vel = np.array(msg.pos_ned_m), np.array(msg.vel_ned_mps)
         Pp = _sym(msg.pos_cov_m2) + _I3 * p.broadcast_pos_sigma_floor_m**2
         Pv = _sym(msg.vel_cov_m2s2) + _I3 * p.broadcast_vel_sigma_floor_mps**2
+        offset_cov = np.zeros((3, 3))
+        if p.broadcast_error_tau_s > 0:
+            # The reported error (and the own one, the frame the track is kept in) is the offset state's;
+            # the measurement keeps only the white part.
+            offset_cov = Pp + (_sym(own.pos_cov_m2) if own is not None and self._own_ok(own) else 0.0)
+            Pp = _I3 * p.broadcast_white_sigma_m**2
+        if not msg.healthy:
+            offset_cov = offset_cov * p.unhealthy_sigma_scale**2
         # z = [p + v (T - t), v]: the broadcast predicted to the state time, with what that adds to R.
         z = np.concatenate([pos - vel * tau, vel]).reshape(6, 1)
         F = self._transition(-tau)
@@ -334,9 +388,10 @@ class PeerTracker:
         if not msg.healthy:
             R = R * p.unhealthy_sigma_scale**2
         if track is None:
-            self._start(msg.vehicle_id, z, R, msg.t_ns)
+            self._start(msg.vehicle_id, z, R, msg.t_ns, offset_cov)
             return self._add(src, Verdict.INITIALISED)
         kf = track.kf
+        track.offset_cov = offset_cov
         # y = z - H x ; S = H P H' + R with H = [I6, 0]; gated on the position part alone (a manoeuvring
         # peer's velocity jumps by more than a constant-velocity prediction allows, its position does not)
         y = z - _H_STATE @ kf.x
@@ -353,7 +408,7 @@ class PeerTracker:
                 msg.vehicle_id,
                 "first after a gap" if rejoin else f"{track.rejections} refused in a row",
             )
-            self._start(msg.vehicle_id, z, R, msg.t_ns)
+            self._start(msg.vehicle_id, z, R, msg.t_ns, offset_cov)
             return self._add(src, Verdict.REANCHORED)
         track.rejections = 0
         # filterpy, Joseph form: K = P H' S^-1 ; x = x + K y ; P = (I - K H) P (I - K H)' + K R K'
@@ -371,6 +426,8 @@ class PeerTracker:
             return self._add(src, Verdict.INVALID)
         if r.range_m > p.max_range_m:
             return self._add(src, Verdict.OUT_OF_RANGE)
+        if 0 < r.quality < p.range_min_quality:
+            return self._add(src, Verdict.GATE)
         track = self._tracks.get(r.peer_id)
         if track is None or own is None or not self._own_ok(own):
             return self._add(src, Verdict.NOT_INITIALISED)
@@ -386,9 +443,11 @@ class PeerTracker:
         if h < 1e-3:
             return self._add(src, Verdict.NOT_INITIALISED)  # on top of us: no direction to linearise on
         u = delta / h
-        H = np.concatenate([u, tau * u, [1.0]]).reshape(1, DIM_X)
-        # R = sigma_r^2 + u' Po u: the own position error along the line reads as range error
-        R = np.array([[p.range_sigma_m**2 + float(u @ _sym(own.pos_cov_m2) @ u)]])
+        H = np.concatenate([u, tau * u, [1.0], [0.0, 0.0, 0.0]]).reshape(1, DIM_X)
+        # R = sigma_r^2 + u' Po u: the own position error along the line reads as range error (unless the
+        # broadcast offset carries it: the track is then kept relative to the own estimate)
+        own_var = 0.0 if p.broadcast_error_tau_s > 0 else float(u @ _sym(own.pos_cov_m2) @ u)
+        R = np.array([[p.range_sigma_m**2 + own_var]])
         y = r.range_m - h - float(kf.x[IB, 0])
         # S = H P H' + R
         S = float((H @ kf.P @ H.T + R)[0, 0])
@@ -438,7 +497,7 @@ class PeerTracker:
             cost = np.full((len(cands), len(tracks)), _FORBIDDEN)
             for a, (_, z, R, tau) in enumerate(cands):
                 for b, tr in enumerate(tracks):
-                    H = np.hstack([_I3, tau * _I3, np.zeros((3, 1))])
+                    H = _vision_h(tau)
                     y = z - H @ tr.kf.x
                     S = H @ tr.kf.P @ H.T + R
                     d2 = float((y.T @ np.linalg.solve(S, y))[0, 0])
@@ -454,7 +513,7 @@ class PeerTracker:
                 if not self._admit(tr, PeerSource.VISION, t_obs):
                     verdicts[i] = Verdict.OUT_OF_ORDER
                     continue
-                H = np.hstack([_I3, tau * _I3, np.zeros((3, 1))])
+                H = _vision_h(tau)
                 # filterpy, Joseph form, as for a broadcast
                 tr.kf.update(z, R=R, H=H)
                 self._bound(tr)
@@ -534,19 +593,26 @@ class PeerTracker:
         self._mark(track, source, t_ns)
         track.last_update_t_ns = max(track.last_update_t_ns, t_ns)
 
-    def _start(self, peer_id: int, z: FloatArray, R: FloatArray, t_ns: int) -> None:
+    def _start(self, peer_id: int, z: FloatArray, R: FloatArray, t_ns: int, offset_cov: FloatArray) -> None:
         # The state is the broadcast; the range bias is kept from a track being restarted (it is the pair's
-        # radios', not the track's), else starts at 0 with its prior.
+        # radios', not the track's), else starts at 0 with its prior. The offset starts at 0 with its
+        # stationary covariance C, so the position is the broadcast less an unknown offset: P_pp = R + C,
+        # P_po = -C.
         old = self._tracks.get(peer_id)
         x = np.zeros((DIM_X, 1))
         x[0:6] = z
         P = np.zeros((DIM_X, DIM_X))
         P[0:6, 0:6] = R
+        P[0:3, 0:3] += offset_cov
+        P[0:3, IO] = -offset_cov
+        P[IO, 0:3] = -offset_cov
+        P[IO, IO] = offset_cov
         if old is None:
             P[IB, IB] = self.p.range_bias_sigma_m**2
         else:
             x[IB, 0], P[IB, IB] = old.kf.x[IB, 0], old.kf.P[IB, IB]
         tr = _Track(peer_id, x, P, t_ns)
+        tr.offset_cov = offset_cov
         self._tracks[peer_id] = tr
         self._mark(tr, PeerSource.BROADCAST, t_ns)
         log.info("peers: track of vehicle %d started at (%.1f, %.1f, %.1f) m", peer_id, *z[0:3, 0])
@@ -560,9 +626,17 @@ class PeerTracker:
         dt = (t_ns - self._t_ns) / NS_PER_S
         F = np.eye(DIM_X)
         F[0:6, 0:6] = self._transition(dt)
+        tau_o = self.p.broadcast_error_tau_s
+        a = math.exp(-dt / tau_o) if tau_o > 0 else 0.0
+        F[IO, IO] = _I3 * a
         for tr in self._tracks.values():
-            # x = F x ; P = F P F' + Q, Q of a silent peer's larger acceleration
-            tr.kf.predict(F=F, Q=self._process_noise(dt, silent=self._silent(tr, t_ns)))
+            # x = F x ; P = F P F' + Q, Q of a silent peer's larger acceleration; the offset a first-order
+            # Gauss-Markov process of stationary covariance C: o = a o + w, Var(w) = (1 - a^2) C
+            Q = self._process_noise(dt, silent=self._silent(tr, t_ns))
+            if tau_o > 0:
+                Q = Q.copy()
+                Q[IO, IO] = (1.0 - a * a) * tr.offset_cov
+            tr.kf.predict(F=F, Q=Q)
             self._bound(tr)
         self._t_ns = t_ns
 
@@ -658,11 +732,9 @@ class PeerTracker:
             sigma_rho = p.vision_no_range_sigma_m
         z = (q + rho * ray).reshape(3, 1)
         along = np.outer(ray, ray)
-        R = (
-            sigma_rho**2 * along
-            + (rho * p.vision_angle_sigma_rad) ** 2 * (_I3 - along)
-            + _sym(own.pos_cov_m2)
-        )
+        R = sigma_rho**2 * along + (rho * p.vision_angle_sigma_rad) ** 2 * (_I3 - along)
+        if p.broadcast_error_tau_s <= 0:
+            R = R + _sym(own.pos_cov_m2)
         return Verdict.ACCEPTED, (z, R, tau)
 
     def _nearest_distance(self, q: FloatArray, ray: FloatArray) -> float:
@@ -699,6 +771,11 @@ class PeerTracker:
 def _sym(c: Cov3) -> FloatArray:
     m = np.array(c, dtype=np.float64)
     return 0.5 * (m + m.T)
+
+
+def _vision_h(tau: float) -> FloatArray:
+    """A detection measures the position at its time, p + v tau (H, 3 x DIM_X)."""
+    return np.hstack([_I3, tau * _I3, np.zeros((3, 4))])
 
 
 def _block(Pp: FloatArray, Pv: FloatArray) -> FloatArray:

@@ -127,6 +127,12 @@ class FusionResult:
         return float(e[(t >= t0_s) & (t < t1_s)].mean())
 
 
+def default_params(broadcast: str) -> PeerTrackerParams:
+    """The tracker for a broadcast kind: a "gps" broadcast's error is white (broadcast_error_tau_s 0), a
+    "fused" one's wanders with the peer's estimate (the default, correlated model)."""
+    return PeerTrackerParams(broadcast_error_tau_s=0.0) if broadcast == "gps" else PeerTrackerParams()
+
+
 def fly(
     world: World,
     paths: Sequence[Path],
@@ -147,7 +153,7 @@ def fly(
     ids = list(range(1, len(paths) + 1))
     own_seq, bc_seq, cam_seq = np.random.SeedSequence(seed).spawn(3)
     own_rng, bc_rng, cam_rng = (np.random.default_rng(s) for s in (own_seq, bc_seq, cam_seq))
-    trackers = {i: PeerTracker(params or PeerTrackerParams(), i, ids) for i in ids}
+    trackers = {i: PeerTracker(params or default_params(broadcast), i, ids) for i in ids}
     own_err = {i: _GaussMarkov(own_rng, OWN_SIGMA_M, OWN_TAU_S, TICK_S) for i in ids}
     pp = POSITIONING_PAPER
     gps_bias = {i: _GaussMarkov(bc_rng, [pp.bias_sigma_m] * 3, pp.bias_tau_s, 0.1) for i in ids}
@@ -200,7 +206,7 @@ def fly(
         for msg in [m for m in in_flight if m.received_t_ns <= t_ns]:
             for i in ids:
                 if i != msg.vehicle_id:
-                    trackers[i].update_state(msg)
+                    trackers[i].update_state(msg, own[i])
         in_flight = [m for m in in_flight if m.received_t_ns > t_ns]
         for r in net.step(t_s, {i: truth[i - 1][0] for i in ids}):
             if not use_ranges:
@@ -303,7 +309,7 @@ def main(argv: Sequence[str] = ()) -> None:
                 f"across {across:.4f}; broadcast-only / this {base / mean:.2f}){extra}"
             )
     print("gps broadcasts lost from 20 to 30 s: mean 3D (m) over 20-25 s / 25-30 s / 30-40 s")
-    no_drop = PeerTrackerParams(drop_after_s=60.0)
+    no_drop = PeerTrackerParams(drop_after_s=60.0, broadcast_error_tau_s=0.0)
     for name, ranges, vision in variants if "fusion" not in argv else ():
         runs = [
             fly(world, CROSSING, 40.0, s, broadcast_gap_s=(20.0, 30.0), params=no_drop, use_ranges=ranges,

@@ -22,7 +22,7 @@ def flight(use_ranges: bool, use_vision: bool, gap: bool = False) -> FusionResul
     if gap:
         return fly(
             WORLD, CROSSING, 30.0, seed=4, broadcast_gap_s=(15.0, 25.0), use_ranges=use_ranges,
-            use_vision=use_vision, params=PeerTrackerParams(drop_after_s=60.0),
+            use_vision=use_vision, params=PeerTrackerParams(drop_after_s=60.0, broadcast_error_tau_s=0.0),
         )  # fmt: skip
     return fly(WORLD, CROSSING, 30.0, seed=4, use_ranges=use_ranges, use_vision=use_vision)
 

@@ -110,7 +110,8 @@ def test_a_broadcast_far_off_the_track_is_refused_until_it_lasts() -> None:
 
 
 def test_an_unhealthy_peer_is_believed_less() -> None:
-    sure, unsure = tracker(), tracker()
+    # The white-error model (broadcast_error_tau_s 0): a jump is believed at once, by the healthy peer's.
+    sure, unsure = tracker(broadcast_error_tau_s=0.0), tracker(broadcast_error_tau_s=0.0)
     settled(sure)
     settled(unsure)
     sure.update_state(state(3_100 * MS, (10.3, 0.0, -3.0)))
