@@ -194,7 +194,7 @@ class NavBatch:
     def sensor_model(self) -> bool:
         return self.preset.ranger_sigma_m > 0.0 or self.preset.ranger_dropout_probability > 0.0
 
-    def _sense(self, true_m: F64, last_m: F64 | None) -> F64:
+    def sense(self, true_m: F64, last_m: F64 | None) -> F64:
         """What the rangers read of true distances [M, 9]: noise, then each dropout the ray's last reading
         (`last_m`; None at an episode's first step, which reads without dropouts)."""
         p = self.preset
@@ -228,13 +228,13 @@ class NavBatch:
         self.steps[i] = 0
         self.path[i] = 0.0
         self.seed[i] = ep.seed
-        self.ranges[i] = self._rays(np.array([i]))[0]
-        self.seen[i] = self._sense(self.ranges[i : i + 1], None)[0]
+        self.ranges[i] = self.rays(np.array([i]))[0]
+        self.seen[i] = self.sense(self.ranges[i : i + 1], None)[0]
         if self.link is not None:
             self.link.load_map(i, ep.seed, ep.centers_ne_m, ep.radii_m, ep.present)
             self.link.start(np.array([i]), self.pos[i : i + 1])
 
-    def _rays(self, idx: npt.NDArray[np.int64], extra: tuple[F64, F64, B] | None = None) -> F64:
+    def rays(self, idx: npt.NDArray[np.int64], extra: tuple[F64, F64, B] | None = None) -> F64:
         """True ranges of episodes idx; `extra` (centres [M, J, 2], radii [M, J], present [M, J]) adds
         circles the rays also see (the swarm's peers)."""
         p = self.preset
@@ -311,8 +311,8 @@ class NavBatch:
         flown = np.where(success, circle_entry_fraction(p0, p1, self.goal, p.success_radius_m) * seg, seg)
         self.path += flown
         self.steps += 1
-        self.ranges = self._rays(np.arange(self.n))
-        self.seen = self._sense(self.ranges, self.seen)
+        self.ranges = self.rays(np.arange(self.n))
+        self.seen = self.sense(self.ranges, self.seen)
         d1 = np.where(success, gdist[:, 0], np.hypot(*(self.goal - p1).T))
         full_step_m = p.max_speed_mps * p.step_s
         progress = (d0 - d1) / full_step_m
