@@ -9,6 +9,8 @@ import importlib.metadata as md
 import os
 import subprocess
 import sys
+from collections.abc import Iterable
+from importlib.machinery import EXTENSION_SUFFIXES
 from pathlib import Path
 
 import pytest
@@ -62,13 +64,26 @@ def imported_top_levels(source: Path) -> set[str]:
     return names
 
 
+def top_level_extension_modules(dists: Iterable[str]) -> set[str]:
+    """Compiled modules a distribution installs at the top of site-packages (octomap-python's `octomap`),
+    which `packages_distributions` leaves out: it infers top levels from `.py` files and folders only."""
+    names = set()
+    for dist in md.distributions():
+        if canonicalize_name(dist.metadata["Name"]) not in dists:
+            continue
+        for f in dist.files or ():
+            if len(f.parts) == 1 and any(f.name.endswith(suffix) for suffix in EXTENSION_SUFFIXES):
+                names.add(f.name.split(".")[0])
+    return names
+
+
 def test_every_edge_module_imports_only_the_standard_library_and_the_base_dependencies() -> None:
     closure = base_closure()
     provided = {
         top
         for top, dists in md.packages_distributions().items()
         if closure.keys() & {canonicalize_name(d) for d in dists}
-    }
+    } | top_level_extension_modules(closure.keys())
     # `compression` is the standard library's from 3.14 (zstd), imported behind a version check.
     allowed = (set(sys.stdlib_module_names) | provided | {"edge", "compression"}) - NOT_FOR_EDGE
     files = sorted((ROOT / "edge").rglob("*.py"))

@@ -1,0 +1,180 @@
+"""Building the map off the control path, and the compact view of it the core sees.
+
+`MapBuilder` owns the `OccupancyMap` and its `LabelGrid`: it inserts batches, refreshes the grid where they
+landed, finds the frontiers and hands out an immutable `MapView` (labels, frontiers, statistics). It is
+synchronous: the lockstep bench calls it at the map rate on the simulated clock, so a run is
+reproducible. `MapWorker` runs one in its own thread for the daemon: `submit` never blocks the control
+loop (a full queue drops its oldest batch, counted), and `view()` returns the newest finished view.
+
+The bindings hold the GIL while they insert (a 64 x 48 depth frame takes about 7 ms), so a thread keeps
+the map's work out of the control tick's own time but not out of the interpreter; `MapView.cpu_s` counts
+the builder's thread CPU so the daemon's health and the benchmark report it against the 10 % aim.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import queue
+import threading
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from edge.mapping.frontiers import Frontier, LabelGrid, find_frontiers
+from edge.mapping.occupancy import UNKNOWN, FloatArray, MapConfig, MapStats, OccupancyMap, ScanBatch
+
+
+@dataclass(frozen=True, slots=True)
+class MapView:
+    """What the core sees of the map at one moment. `labels` is a read-only copy of the grid."""
+
+    t_ns: int
+    labels: NDArray[np.int8]
+    grid_lo_ned_m: tuple[float, float, float]
+    grid_m: float
+    frontiers: tuple[Frontier, ...]
+    stats: MapStats
+    cpu_s: float
+
+    def label_at(self, point_ned_m: FloatArray) -> int:
+        """-1 unknown, 0 free, 1 occupied at a point (unknown outside the box)."""
+        idx = np.floor((np.asarray(point_ned_m) - np.asarray(self.grid_lo_ned_m)) / self.grid_m).astype(int)
+        if np.any(idx < 0) or np.any(idx >= np.asarray(self.labels.shape)):
+            return UNKNOWN
+        return int(self.labels[tuple(idx)])
+
+    def known_fraction(self) -> float:
+        return float(np.mean(self.labels != UNKNOWN))
+
+
+class MapBuilder:
+    """The synchronous map pipeline; see the module docstring."""
+
+    def __init__(
+        self,
+        config: MapConfig,
+        *,
+        grid_m: float | None = None,
+        min_cluster_cells: int = 8,
+        gain_radius_m: float = 4.0,
+        flight_band_ned_m: tuple[float, float] | None = None,
+    ) -> None:
+        self.map = OccupancyMap(config)
+        self.grid = LabelGrid(config.box, grid_m if grid_m is not None else 2.0 * config.resolution_m)
+        self._min_cluster = min_cluster_cells
+        self._gain_radius = gain_radius_m
+        self._band = flight_band_ned_m
+        self._dirty_lo: FloatArray | None = None
+        self._dirty_hi: FloatArray | None = None
+        self._cpu_s = 0.0
+
+    def insert(self, batch: ScanBatch) -> bool:
+        """Fuse one batch and remember where it landed (for the next `view`)."""
+        start = time.thread_time()
+        ok = self.map.insert(batch)
+        if ok and batch.size:
+            origin = np.asarray(batch.origin_ned_m, dtype=np.float64)
+            reach = batch.reach_m
+            lo = origin - reach
+            hi = origin + reach
+            if batch.hits.shape[0]:
+                lo = np.minimum(lo, batch.hits.min(axis=0))
+                hi = np.maximum(hi, batch.hits.max(axis=0))
+            self._dirty_lo = lo if self._dirty_lo is None else np.minimum(self._dirty_lo, lo)
+            self._dirty_hi = hi if self._dirty_hi is None else np.maximum(self._dirty_hi, hi)
+        self._cpu_s += time.thread_time() - start
+        return ok
+
+    def view(self, t_ns: int, *, full_stats: bool = False) -> MapView:
+        """Refresh the grid where the map changed, find the frontiers, and snapshot it all.
+
+        `full_stats` also recounts leaves and known volume (a walk of every leaf: at the log rate)."""
+        start = time.thread_time()
+        if self._dirty_lo is not None and self._dirty_hi is not None:
+            self.grid.refresh(self.map, self._dirty_lo, self._dirty_hi)
+            self._dirty_lo = self._dirty_hi = None
+        frontiers = find_frontiers(
+            self.grid,
+            min_cluster_cells=self._min_cluster,
+            gain_radius_m=self._gain_radius,
+            flight_band_ned_m=self._band,
+        )
+        stats = self.map.refresh_stats() if full_stats else self.map.stats
+        labels = self.grid.labels.copy()
+        labels.flags.writeable = False
+        self._cpu_s += time.thread_time() - start
+        return MapView(
+            t_ns=t_ns,
+            labels=labels,
+            grid_lo_ned_m=(float(self.grid.lo[0]), float(self.grid.lo[1]), float(self.grid.lo[2])),
+            grid_m=self.grid.grid_m,
+            frontiers=tuple(frontiers),
+            stats=replace(stats, events=list(stats.events)),
+            cpu_s=self._cpu_s,
+        )
+
+
+class MapWorker:
+    """A `MapBuilder` in its own thread; `submit` never blocks, `view` is the newest finished view."""
+
+    def __init__(self, builder: MapBuilder, *, view_period_s: float = 1.0, queue_size: int = 32) -> None:
+        self._builder = builder
+        self._queue: queue.Queue[tuple[int, ScanBatch | None] | None] = queue.Queue(maxsize=queue_size)
+        self._period_s = view_period_s
+        self._view: MapView | None = None
+        self._lock = threading.Lock()
+        self.dropped = 0
+        self.error: Exception | None = None
+        self._thread = threading.Thread(target=self._run, name="edge-map", daemon=True)
+        self._thread.start()
+
+    def submit(self, t_ns: int, batch: ScanBatch) -> None:
+        try:
+            self._queue.put_nowait((t_ns, batch))
+        except queue.Full:
+            with contextlib.suppress(queue.Empty):
+                self._queue.get_nowait()
+            self.dropped += 1
+            self._queue.put_nowait((t_ns, batch))
+
+    def view(self) -> MapView | None:
+        with self._lock:
+            return self._view
+
+    def close(self, timeout_s: float = 5.0) -> MapView | None:
+        """Finish what is queued, publish a last view and stop the thread."""
+        self._queue.put(None)
+        self._thread.join(timeout_s)
+        return self.view()
+
+    @property
+    def builder(self) -> MapBuilder:
+        return self._builder
+
+    def _run(self) -> None:
+        last_view = time.monotonic()
+        last_t = 0
+        try:
+            while True:
+                try:
+                    item = self._queue.get(timeout=self._period_s)
+                except queue.Empty:
+                    item = (last_t, None)
+                if item is None:
+                    break
+                last_t, batch = item
+                if batch is not None:
+                    self._builder.insert(batch)
+                if time.monotonic() - last_view >= self._period_s:
+                    self._publish(last_t)
+                    last_view = time.monotonic()
+            self._publish(last_t, full_stats=True)
+        except Exception as exc:  # the map must never take the daemon down; the error is reported
+            self.error = exc
+
+    def _publish(self, t_ns: int, *, full_stats: bool = False) -> None:
+        view = self._builder.view(t_ns, full_stats=full_stats)
+        with self._lock:
+            self._view = view

@@ -1,0 +1,200 @@
+"""Frontiers of the occupancy map, clustered, each with a viewpoint, and an order to visit them in.
+
+The octree answers point queries; frontier search over it cell by cell is slow (71-95 ms for a 16 x 16 x 6
+m box), so the map is mirrored into a dense label grid over the mission box (`LabelGrid`, int8 at
+`grid_m`, usually twice the map's resolution), refreshed only where scans landed since the last refresh.
+A grid cell takes the label of the map at its centre.
+
+- Frontier cell: a free cell with at least one unknown 6-neighbour inside the box.
+- Cluster: 26-connected frontier cells (`scipy.ndimage.label`); clusters smaller than `min_cluster_cells`
+  are noise and left out.
+- Viewpoint: the cluster's cell nearest its centroid, lifted or lowered into the flight band.
+- Gain: unknown cells within `gain_radius_m` of the viewpoint (a box sum over the unknown mask).
+- Order: `nearest` visits the viewpoint nearest the vehicle next; `tour` (the FUEL-like global tour)
+  orders all viewpoints by a nearest-neighbour tour from the vehicle improved by 2-opt, and the cost of a
+  leg is its length divided by the gain at its end, so big unexplored regions come first when near.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+
+from edge.mapping.occupancy import FREE, UNKNOWN, FloatArray, MapError, MissionBox, OccupancyMap
+
+
+@dataclass(frozen=True, slots=True)
+class Frontier:
+    """One cluster of frontier cells."""
+
+    cells: int
+    centroid_ned_m: tuple[float, float, float]
+    viewpoint_ned_m: tuple[float, float, float]
+    gain_cells: int
+
+
+class LabelGrid:
+    """A dense int8 copy of the map's labels over the mission box at `grid_m`."""
+
+    def __init__(self, box: MissionBox, grid_m: float) -> None:
+        if not (math.isfinite(grid_m) and grid_m > 0.0):
+            raise MapError(f"grid_m = {grid_m}: must be a positive distance")
+        self.box = box
+        self.grid_m = grid_m
+        self.lo = np.asarray(box.min_ned_m, dtype=np.float64)
+        self.shape = tuple(max(1, math.ceil(s / grid_m)) for s in box.size_m)
+        self.labels: NDArray[np.int8] = np.full(self.shape, UNKNOWN, dtype=np.int8)
+
+    def centres(self, lo_idx: NDArray[np.int64], hi_idx: NDArray[np.int64]) -> FloatArray:
+        axes = [self.lo[k] + (np.arange(lo_idx[k], hi_idx[k]) + 0.5) * self.grid_m for k in range(3)]
+        grid = np.meshgrid(*axes, indexing="ij")
+        return np.stack(grid, axis=-1).reshape(-1, 3)
+
+    def index_of(self, point: FloatArray) -> NDArray[np.int64]:
+        idx = np.floor((np.asarray(point) - self.lo) / self.grid_m).astype(np.int64)
+        clipped: NDArray[np.int64] = np.clip(idx, 0, np.asarray(self.shape) - 1)
+        return clipped
+
+    def refresh(
+        self, omap: OccupancyMap, lo_ned_m: FloatArray | None = None, hi_ned_m: FloatArray | None = None
+    ) -> int:
+        """Re-read the map's labels in [lo, hi] (the whole box when not given); returns the cells read."""
+        shape = np.asarray(self.shape, dtype=np.int64)
+        lo = np.zeros(3, np.int64) if lo_ned_m is None else self.index_of(lo_ned_m)
+        hi = shape if hi_ned_m is None else self.index_of(hi_ned_m) + 1
+        if np.any(hi <= lo):
+            return 0
+        pts = self.centres(lo, hi)
+        sub = omap.labels(pts).astype(np.int8).reshape(tuple(int(x) for x in hi - lo))
+        self.labels[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]] = sub
+        return int(pts.shape[0])
+
+    def point_of(self, idx: NDArray[np.int64]) -> FloatArray:
+        out: FloatArray = self.lo + (idx.astype(np.float64) + 0.5) * self.grid_m
+        return out
+
+
+def frontier_mask(labels: NDArray[np.int8]) -> NDArray[np.bool_]:
+    """Free cells with an unknown 6-neighbour inside the grid."""
+    unknown = labels == UNKNOWN
+    near_unknown = np.zeros_like(unknown)
+    for axis in range(3):
+        near_unknown[tuple(slice(1, None) if a == axis else slice(None) for a in range(3))] |= unknown[
+            tuple(slice(None, -1) if a == axis else slice(None) for a in range(3))
+        ]
+        near_unknown[tuple(slice(None, -1) if a == axis else slice(None) for a in range(3))] |= unknown[
+            tuple(slice(1, None) if a == axis else slice(None) for a in range(3))
+        ]
+    mask: NDArray[np.bool_] = (labels == FREE) & near_unknown
+    return mask
+
+
+def find_frontiers(
+    grid: LabelGrid,
+    *,
+    min_cluster_cells: int = 8,
+    gain_radius_m: float = 4.0,
+    flight_band_ned_m: tuple[float, float] | None = None,
+) -> list[Frontier]:
+    """The frontier clusters of the grid, largest first (ties by position, so the order is reproducible).
+
+    `flight_band_ned_m` = (z_top, z_bottom) clamps viewpoints into the heights the vehicle flies at.
+    """
+    mask = frontier_mask(grid.labels)
+    labelled, count = ndimage.label(mask, structure=np.ones((3, 3, 3), dtype=bool))
+    if count == 0:
+        return []
+    unknown = (grid.labels == UNKNOWN).astype(np.float32)
+    r_cells = max(1, round(gain_radius_m / grid.grid_m))
+    gain_field = (
+        ndimage.uniform_filter(unknown, size=2 * r_cells + 1, mode="constant") * (2 * r_cells + 1) ** 3
+    )
+    frontiers: list[Frontier] = []
+    for label, slc in enumerate(ndimage.find_objects(labelled), start=1):
+        if slc is None:
+            continue
+        local = np.argwhere(labelled[slc] == label)
+        if local.shape[0] < min_cluster_cells:
+            continue
+        cells = local + np.array([s.start for s in slc])
+        centroid = grid.point_of(cells).mean(axis=0)
+        pts = grid.point_of(cells)
+        nearest = cells[int(np.argmin(np.linalg.norm(pts - centroid, axis=1)))]
+        view = grid.point_of(nearest)
+        if flight_band_ned_m is not None:
+            view[2] = float(np.clip(view[2], flight_band_ned_m[0], flight_band_ned_m[1]))
+        frontiers.append(
+            Frontier(
+                cells=int(cells.shape[0]),
+                centroid_ned_m=_tuple3(centroid),
+                viewpoint_ned_m=_tuple3(view),
+                gain_cells=round(float(gain_field[tuple(nearest)])),
+            )
+        )
+    frontiers.sort(key=lambda f: (-f.cells, f.viewpoint_ned_m))
+    return frontiers
+
+
+def order_frontiers(
+    frontiers: list[Frontier], from_ned_m: FloatArray, strategy: str = "tour"
+) -> list[Frontier]:
+    """The order to visit frontiers in: `nearest` (the nearest first) or `tour` (see the module docstring)."""
+    if strategy not in ("nearest", "tour"):
+        raise MapError(f"frontier order {strategy!r}: must be 'nearest' or 'tour'")
+    if len(frontiers) <= 1:
+        return list(frontiers)
+    here = np.asarray(from_ned_m, dtype=np.float64)
+    views = np.array([f.viewpoint_ned_m for f in frontiers])
+    if strategy == "nearest":
+        order = np.argsort(np.linalg.norm(views - here, axis=1), kind="stable")
+        return [frontiers[int(i)] for i in order]
+    gains = np.array([max(1, f.gain_cells) for f in frontiers], dtype=np.float64)
+    points = np.vstack([here, views])
+    dist = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
+    # leg cost: length / sqrt(gain at its end), so a big unknown region is worth a longer leg
+    cost = dist / np.sqrt(np.concatenate([[1.0], gains]))[None, :]
+    tour = _nearest_neighbour_tour(cost)
+    tour = _two_opt(tour, cost)
+    return [frontiers[i - 1] for i in tour[1:]]
+
+
+def _nearest_neighbour_tour(cost: FloatArray) -> list[int]:
+    n = cost.shape[0]
+    tour = [0]
+    left = set(range(1, n))
+    while left:
+        last = tour[-1]
+        nxt = min(left, key=lambda j: (cost[last, j], j))
+        tour.append(nxt)
+        left.remove(nxt)
+    return tour
+
+
+def _path_cost(tour: list[int], cost: FloatArray) -> float:
+    return float(sum(cost[a, b] for a, b in itertools.pairwise(tour)))
+
+
+def _two_opt(tour: list[int], cost: FloatArray, max_passes: int = 20) -> list[int]:
+    """2-opt on an open path that starts at tour[0] (the vehicle), which stays first."""
+    best = list(tour)
+    best_cost = _path_cost(best, cost)
+    for _ in range(max_passes):
+        improved = False
+        for i in range(1, len(best) - 1):
+            for k in range(i + 1, len(best)):
+                cand = best[:i] + best[i : k + 1][::-1] + best[k + 1 :]
+                c = _path_cost(cand, cost)
+                if c < best_cost - 1e-9:
+                    best, best_cost, improved = cand, c, True
+        if not improved:
+            break
+    return best
+
+
+def _tuple3(v: FloatArray) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))
