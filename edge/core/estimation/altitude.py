@@ -1,6 +1,8 @@
-"""Height above the home ground from GPS, barometer, the downward rangefinder and the IMU, on filterpy.
+"""Height above the home ground from GPS, barometer, the downward rangefinder and the IMU, on a linear
+Kalman filter (`edge.core.estimation.kalman.LinearKalman`: filterpy's `KalmanFilter` arithmetic,
+bit-identical, without its per-call bookkeeping).
 
-Model (linear, so filterpy's `KalmanFilter` does all the Kalman maths):
+Model (linear, so the Kalman filter does all the Kalman maths):
 
     x = [h, v, b_gps, b_baro, b_acc, e]  height above home ground (up, m), climb rate (up, m/s), GPS
                                          altitude bias (m), barometer offset (m), vertical accelerometer
@@ -52,9 +54,9 @@ covariance restarted, the accelerometer bias restarted and the accelerometer put
 verdict is `RESET`, the log says so, and `events` records it. GPS and baro never reset the state
 against a rangefinder that reads and agrees with the prediction.
 
-The update is filterpy's `KalmanFilter.update`, which is the Joseph form (filterpy 2.0.0
-`kalman_filter.py`: `P = (I-KH)P(I-KH)' + KRK'`, stable for any gain). It forms K with
-`self.inv(S)`; every measurement here is a scalar, so that inverse is one exact division.
+The update is filterpy's `KalmanFilter.update` (as `LinearKalman.update`), which is the Joseph form
+(filterpy `kalman_filter.py`: `P = (I-KH)P(I-KH)' + KRK'`, stable for any gain). It forms K with
+`inv(S)`; every measurement here is a scalar, so that inverse is one exact division.
 
 The baro offset is a state rather than a fixed calibration: the reference pressure `p_ref` is the first
 reading after the filter starts (on the ground in a normal start, in the air after a daemon restart), and
@@ -80,11 +82,10 @@ import logging
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import Any, Final
+from typing import Final
 
 import numpy as np
 import numpy.typing as npt
-from filterpy.kalman import KalmanFilter
 
 from edge.core.estimation.common import (
     NS_PER_S,
@@ -96,6 +97,7 @@ from edge.core.estimation.common import (
     is_finite,
     validate_params,
 )
+from edge.core.estimation.kalman import LinearKalman
 from edge.core.estimation.rangefinder import StuckDetector, in_valid_range, tilt_cosine
 from edge.core.types import (
     AltitudeEstimate,
@@ -291,7 +293,7 @@ class AltitudeFilter:
             raise EstimationError(f"AltitudeFilter: home_alt_msl_m must be finite, got {home_alt_msl_m!r}")
         self.p = params
         self.home_alt_msl_m = home_alt_msl_m
-        self._kf: Any = KalmanFilter(dim_x=DIM_X, dim_z=1, dim_u=1)
+        self._kf = LinearKalman(np.zeros((DIM_X, 1)), np.eye(DIM_X))
         self._clock = InputClock(round(params.max_lag_s * NS_PER_S))
         self._counts = VerdictCounts()
         self._stuck = StuckDetector(

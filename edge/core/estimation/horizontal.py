@@ -1,6 +1,8 @@
-"""North/east position and velocity from positioning fixes and the autopilot's velocity, on filterpy.
+"""North/east position and velocity from positioning fixes and the autopilot's velocity, on a linear
+Kalman filter (`edge.core.estimation.kalman.LinearKalman`: filterpy's `KalmanFilter` arithmetic,
+bit-identical, without its per-call bookkeeping).
 
-Model (linear; filterpy's `KalmanFilter` does the Kalman maths, its `update` is the Joseph form):
+Model (linear; the Kalman filter's `update` is filterpy's Joseph form):
 
     x = [n, e, vn, ve]                      local NED frame, metres and m/s
     predict:  x = F x,  P = F P F' + Q      constant velocity, white acceleration sigma_a per axis
@@ -25,12 +27,10 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 import pymap3d
-from filterpy.kalman import KalmanFilter
 
 from edge.core.estimation.common import (
     NS_PER_S,
@@ -42,6 +42,7 @@ from edge.core.estimation.common import (
     is_finite,
     validate_params,
 )
+from edge.core.estimation.kalman import LinearKalman
 from edge.core.types import AutopilotPosition, GpsFix, HorizontalEstimate
 
 log = logging.getLogger(__name__)
@@ -132,7 +133,7 @@ class HorizontalFilter:
 
     def __init__(self, params: HorizontalFilterParams) -> None:
         self.p = params
-        self._kf: Any = KalmanFilter(dim_x=4, dim_z=2)
+        self._kf = LinearKalman(np.zeros((4, 1)), np.eye(4))
         self._clock = InputClock(round(params.max_lag_s * NS_PER_S))
         self._counts = VerdictCounts()
         self._initialised = False
