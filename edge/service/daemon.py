@@ -34,7 +34,11 @@ It does what the lockstep driver (`hil/bench/lockstep_daemon.py`) does, with rea
   the task group): its ranges to the roster's vehicles are queued and handed to the core's `handle` (and
   into the flight log as inputs) at the next tick, with the driver's counters (bad frames, impossible
   ranges, unknown radios) on /edge/uwb/stats once a second. A radio that is absent or unplugged is
-  retried with back-off; a driver that raises is closed and the vehicle flies on without ranges.
+  retried with back-off; a driver that raises is closed and the vehicle flies on without ranges;
+- with a `[live]` section, starts the live view (`edge.live.view`: a Foxglove WebSocket server on
+  live.host:live.port; a port already taken exits 2 at start, naming it) and hands it every tick's output:
+  its fused pose, its peer tracks and what the separation filter did, published at live.rate_hz without
+  waiting and only to subscribed clients; a publishing failure is counted and logged, never raised.
 
 One task owns the core: it waits for a datagram until the next tick or heartbeat is due, so every wait
 has a deadline and no lock is needed. A core that hangs for ever blocks that task, and with it every
@@ -51,7 +55,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Final, Protocol
+from typing import TYPE_CHECKING, Final, Protocol
 
 from edge.core.commands import CommandOutcome, CommandTracker
 from edge.core.pipeline import Core, TickOutput
@@ -80,11 +84,15 @@ from edge.swarm.kinds import STATE, UAV
 from edge.swarm.link import PeerLink
 from edge.swarm.messages import Payload, UavSightings, own_state
 
+if TYPE_CHECKING:
+    from edge.live.view import CorePublisher, LiveView
+
 log = logging.getLogger(__name__)
 
 NS: Final = 1_000_000_000
 EXIT_OK: Final = 0
 EXIT_FAILURE: Final = 1
+EXIT_USAGE: Final = 2  # a bad input found at start: the live view's port already taken
 MAV_CMD_DO_SET_MODE: Final = 176
 MAV_RESULT_ACCEPTED: Final = 0
 # How long after an accepted handover to wait for a HEARTBEAT that shows the new mode (logged only).
@@ -168,6 +176,7 @@ class EdgeDaemon:
         can: DroneCanLink | None = None,
         perception: PerceptionLike | None = None,
         peer_link: PeerLink | None = None,
+        live: LiveView | None = None,
     ) -> None:
         self.config = config
         self.clock = clock
@@ -215,6 +224,9 @@ class EdgeDaemon:
         # Opened in run(), after the flight log, unless a test hands one in.
         self.peer_link: PeerLink | None = peer_link
         self._last_attitude: AttitudeReading | None = None
+        # The live view (Foxglove WebSocket), started in run() with a [live] section unless handed in.
+        self.live: LiveView | None = live
+        self._live_pub: CorePublisher | None = None
         rate = config.swarm.state_rate_hz if config.swarm is not None else 10.0
         self._state_ns = round(NS / rate)
         self._next_state_ns: int | None = None
@@ -314,6 +326,10 @@ class EdgeDaemon:
                 except (SwarmKeyError, PeerLinkError) as exc:
                     log.error("swarm: %s", exc)
                     return EXIT_FAILURE
+            if self.config.live is not None or self.live is not None:
+                code = self._start_live()
+                if code is not None:
+                    return code
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self.transport.maintain(), name="edge-link")
                 tg.create_task(self._main(), name="edge-core")
@@ -330,6 +346,8 @@ class EdgeDaemon:
                 self._close_peer_link()
             if self.uwb is not None:
                 self._close_uwb(self.uwb)
+            if self.live is not None:
+                self.live.close()
             if self.flight_log is not None:
                 self.flight_log.close()
                 log.info("flight log closed: %s", self.flight_log.path)
@@ -348,6 +366,24 @@ class EdgeDaemon:
             self.transport.close()
             if self.uwb is not None:
                 self.uwb.close()  # and the radio's reader with it
+
+    def _start_live(self) -> int | None:
+        """The live view's server and this vehicle's publisher; EXIT_USAGE when the server cannot start."""
+        from edge.live.view import CorePublisher, LiveView, LiveViewError
+
+        c = self.config
+        # The swarm's id for it, else its autopilot's sysid (1 when the config leaves it to discovery).
+        vehicle_id = c.swarm.vehicle_id if c.swarm is not None else c.link.target_sysid or 1
+        if self.live is None and c.live is not None:
+            try:
+                self.live = LiveView.from_config(c.live, f"edge uav{vehicle_id}")
+            except LiveViewError as exc:
+                log.error("live.port: %s", exc)
+                return EXIT_USAGE
+        if self.live is not None:
+            ground_down_m = c.origin.alt_msl_m - c.origin.ground_m
+            self._live_pub = CorePublisher(self.live, vehicle_id, ground_down_m, own_scene=True)
+        return None
 
     # ------------------------------------------------------------------ the loop
     async def _fly(self) -> None:
@@ -783,6 +819,9 @@ class EdgeDaemon:
             self.flight_log.tick(out, sent)
         if not overrun:
             self._publish_state(now, out)
+        if self._live_pub is not None:  # guarded: it never raises, never waits
+            att = self._last_attitude
+            self._live_pub.tick(out, att.euler_rad if att is not None else None)
         if out.phase != self.phase:
             detail = out.phase_detail
             log.info(
