@@ -220,6 +220,27 @@ class Validator:
         value = self.check(table[key], hint, at, rule)
         return None if value is BAD else value
 
+    def one_of(
+        self,
+        table: Mapping[str, Any],
+        key: str,
+        known: Iterable[str],
+        what: str,
+        where: str = "",
+        default: Any = MISSING,
+    ) -> Any:
+        """A name out of `known` ("unknown layout 'ring' (did you mean ...?); known: ..." when it is not);
+        `default` when absent (MISSING: required); None when it was bad."""
+        value = self.get(table, key, str, where, default)
+        names = list(known)
+        if value is None or value is default or value in names:
+            return value
+        self.error(
+            join(where, key),
+            f"unknown {what} {value!r}{did_you_mean(value, names)}; known: {', '.join(names)}",
+        )
+        return None
+
     def check(self, raw: object, hint: Any, key_path: str, rule: Rule | None) -> Any:
         """`convert`, then `rule` on what it gave; BAD (reported) when either fails."""
         value = self.convert(raw, hint, key_path)

@@ -5,22 +5,22 @@ sources to compare, what the core's parameters are, which faults to inject, what
 which aggregate thresholds decide the verdict. Every key is listed in `SCENARIO_KEYS` and the dataclasses
 below; an unknown key, a value of the wrong type or a missing world file raises `ScenarioError` naming the
 file and the key path, with "did you mean ...?" for a misspelt name. All problems are reported at once.
+It is read through edge.service.validation, the daemon config's validator (the same type and value
+rules for the core's dataclasses, the same messages).
 """
 
 from __future__ import annotations
 
-import difflib
 import hashlib
 import importlib.resources
 import math
 import tomllib
-from collections.abc import Mapping, Sequence
-from dataclasses import MISSING, dataclass, field, fields, replace
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Final
 
 from edge.core.estimation import AltitudeFilterParams, HorizontalFilterParams
-from edge.core.estimation.common import EstimationError
 from edge.core.estimation.peers import PeerTrackerParams
 from edge.core.mission import FixedPointLandingParams
 from edge.core.safety import SafetyParams
@@ -28,6 +28,16 @@ from edge.perception.detector import read_verified
 from edge.perception.types import ModelFileError
 from edge.policy.errors import PolicyHashError, PolicyLoadError
 from edge.policy.navigation_mission import NavigationMissionParams
+from edge.service.config import FIELD_RULES
+from edge.service.validation import (
+    Rule,
+    Validator,
+    between,
+    did_you_mean,
+    field_default,
+    non_negative,
+    positive,
+)
 from hil.bench.vision import VisionSpec
 from hil.errors import ConfigError, WorldError
 from hil.sim.sensors import SENSOR_PROFILES
@@ -47,11 +57,6 @@ _PER_MAP: Final = ("goal_n_m", "goal_e_m", "initial_heading_rad")
 
 class ScenarioError(ConfigError):
     """A scenario file is wrong; the message has one line per problem, each naming the file and key."""
-
-
-def did_you_mean(word: str, choices: Sequence[str]) -> str:
-    close = difflib.get_close_matches(word, list(choices), n=1)
-    return f" (did you mean {close[0]!r}?)" if close else ""
 
 
 # ----------------------------------------------------------------------------- the scenario
@@ -322,176 +327,103 @@ SCENARIO_KEYS: Final[Mapping[str, str]] = {
 
 
 # ----------------------------------------------------------------------------- reading
-class _Reader:
-    """Reads one TOML document, collecting every problem with its key path."""
-
-    def __init__(self, source: str) -> None:
-        self.source = source
-        self.problems: list[str] = []
-
-    def fail(self, where: str, message: str) -> None:
-        self.problems.append(f"{self.source}: {where}: {message}")
-
-    def allow(self, where: str, data: Mapping[str, Any], keys: Sequence[str]) -> None:
-        for key in data:
-            if key not in keys:
-                self.fail(_join(where, key), f"unknown key{did_you_mean(key, keys)}")
-
-    def get(self, where: str, data: Mapping[str, Any], key: str, kind: type, default: Any) -> Any:
-        if key not in data:
-            if default is MISSING:
-                self.fail(_join(where, key), "missing required key")
-            return None if default is MISSING else default
-        return self.coerce(_join(where, key), data[key], kind, default)
-
-    def coerce(self, where: str, value: Any, kind: type, default: Any) -> Any:
-        fallback = None if default is MISSING else default
-        if kind is float:
-            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-                self.fail(where, f"expected a number, got {value!r} ({type(value).__name__})")
-                return fallback
-            return float(value)
-        if kind is int:
-            if isinstance(value, bool) or not isinstance(value, int):
-                self.fail(where, f"expected an integer, got {value!r} ({type(value).__name__})")
-                return fallback
-            return value
-        if kind is bool:
-            if not isinstance(value, bool):
-                self.fail(where, f"expected true or false, got {value!r} ({type(value).__name__})")
-                return fallback
-            return value
-        if kind is str:
-            if not isinstance(value, str):
-                self.fail(where, f"expected a string, got {value!r} ({type(value).__name__})")
-                return fallback
-            return value
-        raise TypeError(f"no rule for {kind}")
-
-    def pair(self, where: str, value: Any) -> tuple[float, float] | None:
-        if (
-            not isinstance(value, list)
-            or len(value) != 2
-            or any(isinstance(x, bool) or not isinstance(x, int | float) for x in value)
-            or value[0] > value[1]
-        ):
-            self.fail(where, f"expected [low, high] with low <= high, got {value!r}")
-            return None
-        return (float(value[0]), float(value[1]))
-
-    def vec3(self, where: str, value: Any) -> tuple[float, float, float] | None:
-        if (
-            not isinstance(value, list)
-            or len(value) != 3
-            or any(isinstance(x, bool) or not isinstance(x, int | float) for x in value)
-        ):
-            self.fail(where, f"expected an array of 3 numbers, got {value!r}")
-            return None
-        return (float(value[0]), float(value[1]), float(value[2]))
-
-    def table(self, where: str, data: Mapping[str, Any], key: str) -> Mapping[str, Any]:
-        value = data.get(key, {})
-        if not isinstance(value, dict):
-            self.fail(_join(where, key), f"expected a table, got {value!r} ({type(value).__name__})")
-            return {}
-        return value
-
-    def tables(self, data: Mapping[str, Any], key: str) -> list[Mapping[str, Any]]:
-        value = data.get(key, [])
-        if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
-            self.fail(key, f"expected an array of tables ([[{key}]]), got {value!r}")
-            return []
-        return value
-
-    def params(self, where: str, data: Mapping[str, Any], cls: type[Any]) -> Any:
-        """cls built from the defaults and the table's overrides; keys and types from cls's fields."""
-        names = [f.name for f in fields(cls)]
-        self.allow(where, data, names)
-        defaults = cls()
-        kwargs: dict[str, Any] = {}
-        for f in fields(cls):
-            if f.name not in data:
-                continue
-            default = getattr(defaults, f.name)
-            value = self.coerce(_join(where, f.name), data[f.name], type(default), default)
-            if value is not None:
-                kwargs[f.name] = value
-        try:
-            return cls(**kwargs)
-        except (EstimationError, ValueError, ConfigError) as exc:
-            self.fail(where, str(exc))
-            return defaults
+# A core parameter's own validator (its __post_init__) raises one of these; named at its table.
+_PARAM_ERRORS: Final = (ValueError, ConfigError)
 
 
-def _join(where: str, key: str) -> str:
-    return f"{where}.{key}" if where else key
+def _low_high(v: tuple[float, float]) -> str | None:
+    return None if v[0] <= v[1] else "[low, high] with low <= high"
 
 
+def _at_least_one(v: int) -> str | None:
+    return None if v >= 1 else "at least 1"
+
+
+def _at_most(limit: float, unit: str) -> Rule:
+    """>= 0 and <= limit ("at most 1000 ppm (a crystal is within 100)")."""
+
+    def check(v: float) -> str | None:
+        return non_negative(v) or (None if v <= limit else f"at most {limit:g} {unit}")
+
+    return check
+
+
+_START_RULES: Final[Mapping[str, Rule]] = {
+    "n_m": _low_high,
+    "e_m": _low_high,
+    "min_target_distance_m": non_negative,
+    "obstacle_clearance_m": non_negative,
+}
+_VEHICLES_RULES: Final[Mapping[str, Rule]] = {
+    "spacing_m": positive,
+    "radius_m": non_negative,
+    "min_start_separation_m": positive,
+    "separation_m": positive,
+    "clock_offset_max_s": _at_most(86400, "s (a day)"),
+    "clock_drift_max_ppm": _at_most(1000, "ppm (a crystal is within 100)"),
+}
+_PEERS_RULES: Final[Mapping[str, Rule]] = {
+    "rate_hz": positive,
+    "latency_s": non_negative,
+    "jitter_s": non_negative,
+    "loss_probability": between(0.0, 1.0),
+}
+_FAULT_RULES: Final[Mapping[str, Rule]] = {
+    "after_s": non_negative,
+    "duration_s": non_negative,
+    "probability": between(0.0, 1.0),
+    "latency_s": non_negative,
+    "value_m": non_negative,
+}
+_NAVIGATION_RULES: Final[Mapping[str, Rule]] = {
+    "first_map_seed": lambda v: None if 0 <= v < 2**62 else "an integer in [0, 2**62)",
+    "obstacle_height_m": positive,
+}
+_TIMING_KEYS: Final = ("max_sim_s", "tick_hz", "speedup", "record_every_s", "sample_every_s")
 _FAULT_KEYS: Final = tuple(f.name for f in fields(FaultSpec))
 
 
 def parse_scenario(data: Mapping[str, Any], path: Path, text: str) -> Scenario:
-    """Validate a parsed scenario document; every problem raises one ScenarioError listing them all."""
-    r = _Reader(str(path))
-    r.allow("", data, list(SCENARIO_KEYS))
-    name = r.get("", data, "name", str, path.stem)
-    kind = r.get("", data, "kind", str, MISSING)
-    if kind is not None and kind not in KINDS:
-        r.fail("kind", f"unknown kind {kind!r}{did_you_mean(kind, KINDS)}; known: {', '.join(KINDS)}")
-    world_ref = r.get("", data, "world", str, "arena")
+    """Validate a parsed scenario document; every problem raises one ScenarioError listing them all.
+
+    The core's dataclasses ([mission], [core.*]) are checked by the daemon config's rules
+    (edge.service.config.FIELD_RULES), so a value the daemon would refuse is refused here too.
+    """
+    r = Validator(path, rules=FIELD_RULES)
+    r.check_keys(data, SCENARIO_KEYS, "")
+    name = r.get(data, "name", str, default=path.stem)
+    description = r.get(data, "description", str, default="")
+    kind = r.one_of(data, "kind", KINDS, "kind")
+    world_ref = r.get(data, "world", str, default="arena")
     world = _world(r, path, world_ref)
-    profile = r.get("", data, "sensor_profile", str, "paper")
-    if profile not in SENSOR_PROFILES:
-        r.fail(
-            "sensor_profile",
-            f"unknown sensor profile {profile!r}{did_you_mean(profile, list(SENSOR_PROFILES))}; "
-            f"known: {', '.join(sorted(SENSOR_PROFILES))}",
-        )
-    firmware = r.get("", data, "firmware", str, "ardupilot") or "ardupilot"
-    if firmware not in FIRMWARES:
-        hint = did_you_mean(firmware, FIRMWARES)
-        r.fail("firmware", f"unknown firmware {firmware!r}{hint}; known: ardupilot, px4")
-    runs = r.get("", data, "runs", int, 1)
-    if runs is not None and runs < 1:
-        r.fail("runs", f"expected at least 1, got {runs}")
-    variants_raw = data.get("variants", ["fused"])
-    variants: tuple[str, ...] = ("fused",)
-    if not isinstance(variants_raw, list) or not variants_raw:
-        r.fail("variants", f"expected a non-empty array of {' / '.join(VARIANTS)}, got {variants_raw!r}")
-    else:
-        for i, v in enumerate(variants_raw):
-            if v not in VARIANTS:
-                r.fail(f"variants[{i}]", f"unknown variant {v!r}{did_you_mean(str(v), VARIANTS)}")
-        variants = tuple(str(v) for v in variants_raw)
-    positive = {}
-    for key, default in (
-        ("max_sim_s", 150.0),
-        ("tick_hz", 50.0),
-        ("speedup", 1.0),
-        ("record_every_s", 0.1),
-        ("sample_every_s", 1.0),
-    ):
-        value = r.get("", data, key, float, default)
-        if value is not None and value <= 0:
-            r.fail(key, f"expected a value > 0, got {value}")
-        positive[key] = default if value is None else value
-    start = _start(r, r.table("", data, "start"))
+    profile = r.one_of(data, "sensor_profile", sorted(SENSOR_PROFILES), "sensor profile", default="paper")
+    firmware = r.one_of(data, "firmware", FIRMWARES, "firmware", default="ardupilot")
+    runs = r.get(data, "runs", int, default=1, rule=_at_least_one)
+    seed = r.get(data, "seed", int, default=0)
+    target_at_start = r.get(data, "target_at_start", bool, default=False)
+    variants = _variants(r, data)
+    timing = {
+        key: r.get(data, key, float, "", field_default(Scenario, key), positive) for key in _TIMING_KEYS
+    }
+    start = r.overrides(StartSpec, r.table(data, "start"), "start", rules=_START_RULES)
     navigation: NavigationSpec | None = None
     if kind == "navigation":
         mission = FixedPointLandingParams()
-        navigation = _navigation(r, path, data, world, variants)
+        navigation = _navigation(r, data, world, variants)
     else:
-        mission = r.params("mission", r.table("", data, "mission"), FixedPointLandingParams)
+        mission = r.overrides(
+            FixedPointLandingParams, r.table(data, "mission"), "mission", errors=_PARAM_ERRORS
+        )
         if "navigation" in data:
-            r.fail("navigation", f"only a navigation scenario has a [navigation] table (kind is {kind!r})")
+            r.error("navigation", f"only a navigation scenario has a [navigation] table (kind is {kind!r})")
     vision = _vision(r, path, data, kind, variants)
-    core = _core(r, r.table("", data, "core"))
+    core = _core(r, r.table(data, "core") or {})
     vehicles = _vehicles(r, data, kind)
-    peers = _peers(r, r.table("", data, "peers"), vehicles.count)
+    peers = _peers(r, r.table(data, "peers") or {}, vehicles.count)
     faults = tuple(_fault(r, f"faults[{i}]", t) for i, t in enumerate(r.tables(data, "faults")))
     for i, f in enumerate(faults):
         if not 1 <= f.vehicle <= vehicles.count:
-            r.fail(
+            r.error(
                 f"faults[{i}].vehicle",
                 f"no vehicle {f.vehicle}: the scenario flies sysids 1..{vehicles.count}",
             )
@@ -499,8 +431,8 @@ def parse_scenario(data: Mapping[str, Any], path: Path, text: str) -> Scenario:
     thresholds = tuple(
         _threshold(r, f"thresholds[{i}]", t) for i, t in enumerate(r.tables(data, "thresholds"))
     )
-    if r.problems or world is None:
-        raise ScenarioError("\n".join(r.problems))
+    if r.errors or world is None:
+        raise ScenarioError("\n".join(r.errors))
     return Scenario(
         name=name,
         kind=kind,
@@ -508,18 +440,13 @@ def parse_scenario(data: Mapping[str, Any], path: Path, text: str) -> Scenario:
         text=text,
         world_ref=world_ref,
         world=world,
-        description=r.get("", data, "description", str, ""),
+        description=description,
         sensor_profile=profile,
         firmware=firmware,
         runs=runs,
-        seed=r.get("", data, "seed", int, 0),
+        seed=seed,
         variants=variants,
-        max_sim_s=positive["max_sim_s"],
-        tick_hz=positive["tick_hz"],
-        speedup=positive["speedup"],
-        record_every_s=positive["record_every_s"],
-        sample_every_s=positive["sample_every_s"],
-        target_at_start=r.get("", data, "target_at_start", bool, False),
+        target_at_start=target_at_start,
         start=start,
         mission=mission,
         core=core,
@@ -530,7 +457,24 @@ def parse_scenario(data: Mapping[str, Any], path: Path, text: str) -> Scenario:
         vision=vision,
         vehicles=vehicles,
         peers=peers,
+        **timing,
     )
+
+
+def _variants(r: Validator, data: Mapping[str, Any]) -> tuple[str, ...]:
+    """`variants = ["fused", "raw"]`: a non-empty array of VARIANTS, each named when it is not one."""
+    variants = r.get(data, "variants", tuple[str, ...], default=("fused",))
+    if variants is None:
+        return ("fused",)
+    if not variants:
+        r.error("variants", f"expected a non-empty array of {' / '.join(VARIANTS)}, got []")
+    for i, v in enumerate(variants):
+        if v not in VARIANTS:
+            r.error(
+                f"variants[{i}]",
+                f"unknown variant {v!r}{did_you_mean(v, VARIANTS)}; known: {', '.join(VARIANTS)}",
+            )
+    return tuple(variants) or ("fused",)
 
 
 def _beside(scenario_path: Path, ref: str) -> Path:
@@ -540,31 +484,31 @@ def _beside(scenario_path: Path, ref: str) -> Path:
 
 
 def _vision(
-    r: _Reader, path: Path, data: Mapping[str, Any], kind: str | None, variants: tuple[str, ...]
+    r: Validator, path: Path, data: Mapping[str, Any], kind: str | None, variants: tuple[str, ...]
 ) -> VisionSpec | None:
     """The [vision] table, its model file checked against its sha256; required by the vision variant."""
     if "vision" not in data:
         if "vision" in variants:
-            r.fail("vision", "the 'vision' variant needs a [vision] table (model_path, model_sha256)")
+            r.error("vision", "the 'vision' variant needs a [vision] table (model_path, model_sha256)")
         return None
     if kind == "navigation":
-        r.fail("vision", "a navigation scenario has no [vision] table (the vision variant lands on a pad)")
+        r.error("vision", "a navigation scenario has no [vision] table (the vision variant lands on a pad)")
         return None
-    spec: VisionSpec = r.params("vision", r.table("", data, "vision"), VisionSpec)
+    spec: VisionSpec = r.overrides(VisionSpec, r.table(data, "vision"), "vision", errors=_PARAM_ERRORS)
     if not spec.model_path:
-        r.fail("vision.model_path", "missing: the ONNX detector, relative to the scenario file")
+        r.error("vision.model_path", "missing: the ONNX detector, relative to the scenario file")
         return None
     model = _beside(path, spec.model_path)
     try:
         read_verified(model, spec.model_sha256)
     except ModelFileError as exc:
-        r.fail("vision.model_sha256" if model.is_file() else "vision.model_path", str(exc))
+        r.error("vision.model_sha256" if model.is_file() else "vision.model_path", str(exc))
         return None
     return replace(spec, model_path=str(model))
 
 
 def _navigation(
-    r: _Reader, path: Path, data: Mapping[str, Any], world: World | None, variants: tuple[str, ...]
+    r: Validator, data: Mapping[str, Any], world: World | None, variants: tuple[str, ...]
 ) -> NavigationSpec | None:
     """The [navigation] and [mission] tables of a navigation scenario, and its policy file, checked."""
     from hil.learn.nav.presets import PRESETS
@@ -574,105 +518,78 @@ def _navigation(
         ("target_at_start", "each run's goal is its map's"),
     ):
         if key in data:
-            r.fail(key, f"not used by a navigation scenario: {why}")
+            r.error(key, f"not used by a navigation scenario: {why}")
     if len(variants) != 1:
-        r.fail("variants", f"a navigation scenario flies one variant, got {list(variants)}")
+        r.error("variants", f"a navigation scenario flies one variant, got {list(variants)}")
     if world is not None and (world.obstacles or world.targets):
-        r.fail(
+        r.error(
             "world",
             f"a navigation scenario's world is the site (origin, wind) and each run's map brings the "
             f"obstacles; {world.name!r} has {len(world.obstacles)} obstacles and {len(world.targets)} "
             "targets of its own (use 'empty' or a world file without obstacles)",
         )
-    t = r.table("", data, "navigation")
-    names = [f.name for f in fields(NavigationSpec) if f.name != "mission"]
-    r.allow("navigation", t, names)
-    preset = r.get("navigation", t, "preset", str, "quad")
-    if preset is not None and preset not in PRESETS:
-        r.fail("navigation.preset", f"unknown preset {preset!r}{did_you_mean(preset, list(PRESETS))}")
-        preset = None
-    first = r.get("navigation", t, "first_map_seed", int, 1_000_000_000)
-    if first is not None and not 0 <= first < 2**62:
-        r.fail("navigation.first_map_seed", f"expected an integer in [0, 2**62), got {first}")
-    height = r.get("navigation", t, "obstacle_height_m", float, 10.0)
-    if height is not None and height <= 0:
-        r.fail("navigation.obstacle_height_m", f"expected a value > 0, got {height}")
-    heading = r.get("navigation", t, "heading", str, "map")
-    if heading is not None and heading not in HEADINGS:
-        r.fail(
-            "navigation.heading",
-            f"unknown heading {heading!r}{did_you_mean(heading, HEADINGS)}; known: {', '.join(HEADINGS)}",
-        )
-    mission = _navigation_mission(r, path, r.table("", data, "mission"))
-    if mission is None or preset is None or first is None or height is None or heading is None:
+    t = r.table(data, "navigation") or {}
+    r.check_keys(t, [f.name for f in fields(NavigationSpec) if f.name != "mission"], "navigation")
+    d = NavigationSpec
+    preset = r.one_of(t, "preset", PRESETS, "preset", "navigation", field_default(d, "preset"))
+    heading = r.one_of(t, "heading", HEADINGS, "heading", "navigation", field_default(d, "heading"))
+    numbers = r.fill(d, t, "navigation", skip=("mission", "preset", "heading"), rules=_NAVIGATION_RULES)
+    mission = _navigation_mission(r, r.table(data, "mission") or {})
+    if mission is None or preset is None or heading is None or numbers is None:
         return None
     _check_policy(r, mission, PRESETS[preset])
-    return NavigationSpec(mission, preset, first, height, heading)
+    return NavigationSpec(mission, preset=preset, heading=heading, **numbers)
 
 
-def _navigation_mission(r: _Reader, path: Path, t: Mapping[str, Any]) -> NavigationMissionParams | None:
-    names = [f.name for f in fields(NavigationMissionParams)]
+def _navigation_mission(r: Validator, t: Mapping[str, Any]) -> NavigationMissionParams | None:
+    """NavigationMissionParams from [mission] (policy_path relative to the scenario), the goal and heading
+    left to each run's map."""
     for key in t:
         if key in _PER_MAP:
-            r.fail(f"mission.{key}", "set by each run's map in a navigation scenario")
-    r.allow("mission", t, [n for n in names if n not in _PER_MAP])
-    policy = r.get("mission", t, "policy_path", str, MISSING)
-    sha = r.get("mission", t, "policy_sha256", str, MISSING)
-    kwargs: dict[str, Any] = {}
-    ok = True
-    for f in fields(NavigationMissionParams):
-        if f.name in (*_PER_MAP, "policy_path", "policy_sha256") or f.name not in t:
-            continue
-        kind: type = {"float | None": float}.get(str(f.type), type(f.default))
-        value = r.coerce(f"mission.{f.name}", t[f.name], kind, MISSING)
-        if value is None:
-            ok = False
-            continue
-        if kind in (float, int) and not isinstance(value, bool) and value <= 0 and f.name != "align_s":
-            r.fail(f"mission.{f.name}", f"expected a value > 0, got {value}")
-            ok = False
-        elif f.name == "align_s" and value < 0:
-            r.fail(f"mission.{f.name}", f"expected a value >= 0, got {value}")
-            ok = False
-        kwargs[f.name] = value
-    if policy is None or sha is None or not ok:
+            r.error(f"mission.{key}", "set by each run's map in a navigation scenario")
+    names = [f.name for f in fields(NavigationMissionParams) if f.name not in _PER_MAP]
+    r.check_keys({k: v for k, v in t.items() if k not in _PER_MAP}, names, "mission")
+    values = r.fill(NavigationMissionParams, t, "mission", skip=_PER_MAP)
+    if values is None:
         return None
-    policy_path = _beside(path, policy)
-    return NavigationMissionParams(policy_path, sha, 0.0, 0.0, **kwargs)
+    params: NavigationMissionParams | None = r.construct(
+        NavigationMissionParams, {"goal_n_m": 0.0, "goal_e_m": 0.0, **values}, "mission"
+    )
+    return params
 
 
-def _check_policy(r: _Reader, mission: NavigationMissionParams, preset: Any) -> None:
+def _check_policy(r: Validator, mission: NavigationMissionParams, preset: Any) -> None:
     """The policy file loads, hashes to policy_sha256, and was trained at the preset's scales."""
     from edge.policy.runtime import load_policy
 
     try:
         runtime = load_policy(mission.policy_path, mission.policy_sha256)
     except PolicyHashError as exc:
-        r.fail("mission.policy_sha256", str(exc))
+        r.error("mission.policy_sha256", str(exc))
         return
     except PolicyLoadError as exc:
-        r.fail("mission.policy_path", str(exc))
+        r.error("mission.policy_path", str(exc))
         return
     if runtime.spec.obs != preset.obs_spec:
-        r.fail(
+        r.error(
             "mission.policy_path",
             f"{mission.policy_path} was trained with {runtime.spec.obs.to_dict()}, but preset "
             f"{preset.name!r} flies {preset.obs_spec.to_dict()}: the kinematic comparison would not hold",
         )
 
 
-def _world(r: _Reader, path: Path, ref: str | None) -> World | None:
+def _world(r: Validator, path: Path, ref: str | None) -> World | None:
     if ref is None:
         return None
     try:
         if ref.endswith(".toml") or "/" in ref:
             world_path = Path(ref) if Path(ref).is_absolute() else path.parent / ref
             if not world_path.is_file():
-                r.fail("world", f"world file {str(world_path)!r} does not exist")
+                r.error("world", f"world file {str(world_path)!r} does not exist")
                 return None
             return load_world(world_path)
         if ref not in builtin_world_names():
-            r.fail(
+            r.error(
                 "world",
                 f"no built-in world {ref!r}{did_you_mean(ref, builtin_world_names())}; "
                 f"built-in: {', '.join(builtin_world_names())}; or give a .toml path",
@@ -680,39 +597,11 @@ def _world(r: _Reader, path: Path, ref: str | None) -> World | None:
             return None
         return builtin_world(ref)
     except WorldError as exc:
-        r.fail("world", str(exc))
+        r.error("world", str(exc))
         return None
 
 
-def _start(r: _Reader, t: Mapping[str, Any]) -> StartSpec:
-    keys = [f.name for f in fields(StartSpec)]
-    r.allow("start", t, keys)
-    d = StartSpec()
-    n = r.pair("start.n_m", t["n_m"]) if "n_m" in t else d.n_m
-    e = r.pair("start.e_m", t["e_m"]) if "e_m" in t else d.e_m
-    dist = r.get("start", t, "min_target_distance_m", float, d.min_target_distance_m)
-    clear = r.get("start", t, "obstacle_clearance_m", float, d.obstacle_clearance_m)
-    return StartSpec(n or d.n_m, e or d.e_m, dist or 0.0, d.obstacle_clearance_m if clear is None else clear)
-
-
-def _points(r: _Reader, where: str, value: Any) -> tuple[tuple[float, float], ...] | None:
-    if not isinstance(value, list):
-        r.fail(where, f"expected an array of [north, east] pairs, got {value!r}")
-        return None
-    out = []
-    for i, p in enumerate(value):
-        if (
-            not isinstance(p, list)
-            or len(p) != 2
-            or any(isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x) for x in p)
-        ):
-            r.fail(f"{where}[{i}]", f"expected [north_m, east_m], got {p!r}")
-            return None
-        out.append((float(p[0]), float(p[1])))
-    return tuple(out)
-
-
-def _vehicles(r: _Reader, data: Mapping[str, Any], kind: str | None) -> VehiclesSpec:
+def _vehicles(r: Validator, data: Mapping[str, Any], kind: str | None) -> VehiclesSpec:
     """[vehicles] (or `vehicles = N`): the count, the start layout and the targets, checked."""
     d = VehiclesSpec()
     raw = data.get("vehicles", {})
@@ -721,94 +610,49 @@ def _vehicles(r: _Reader, data: Mapping[str, Any], kind: str | None) -> Vehicles
     elif isinstance(raw, dict):
         where_count = "vehicles.count"
     else:
-        r.fail("vehicles", f"expected an integer 1..{MAX_VEHICLES} or a [vehicles] table, got {raw!r}")
+        r.error("vehicles", f"expected an integer 1..{MAX_VEHICLES} or a [vehicles] table, got {raw!r}")
         return d
     t: Mapping[str, Any] = raw
-    r.allow("vehicles", t, [f.name for f in fields(VehiclesSpec)])
+    r.check_keys(t, [f.name for f in fields(VehiclesSpec)], "vehicles")
     count = t.get("count", 1)
     if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= MAX_VEHICLES:
-        r.fail(where_count, f"expected an integer 1..{MAX_VEHICLES} (one sysid each), got {count!r}")
+        r.error(where_count, f"expected an integer 1..{MAX_VEHICLES} (one sysid each), got {count!r}")
         return d
-    layout = r.get("vehicles", t, "layout", str, d.layout) or d.layout
-    if layout not in LAYOUTS:
-        r.fail(
-            "vehicles.layout",
-            f"unknown layout {layout!r}{did_you_mean(layout, LAYOUTS)}; known: {', '.join(LAYOUTS)}",
-        )
+    layout = r.one_of(t, "layout", LAYOUTS, "layout", "vehicles", d.layout)
+    targets = r.one_of(t, "targets", TARGETS, "targets", "vehicles", d.targets)
+    if layout is None or targets is None:
         return d
-    targets = r.get("vehicles", t, "targets", str, d.targets) or d.targets
-    if targets not in TARGETS:
-        r.fail(
-            "vehicles.targets",
-            f"unknown targets {targets!r}{did_you_mean(targets, TARGETS)}; known: {', '.join(TARGETS)}",
-        )
+    values = r.fill(VehiclesSpec, t, "vehicles", skip=("count", "layout", "targets"), rules=_VEHICLES_RULES)
+    if values is None:
         return d
-    numbers: dict[str, float] = {}
-    for key in (
-        "spacing_m",
-        "radius_m",
-        "min_start_separation_m",
-        "separation_m",
-        "clock_offset_max_s",
-        "clock_drift_max_ppm",
-    ):
-        value = r.get("vehicles", t, key, float, getattr(d, key))
-        if key == "clock_offset_max_s" and value is not None and value > 86400:
-            r.fail(f"vehicles.{key}", f"expected at most 86400 s (a day), got {value}")
-            value = None
-        if key == "clock_drift_max_ppm" and value is not None and value > 1000:
-            r.fail(f"vehicles.{key}", f"expected at most 1000 ppm (a crystal is within 100), got {value}")
-            value = None
-        if value is not None and (
-            value < 0 or (value == 0 and key in ("spacing_m", "min_start_separation_m", "separation_m"))
-        ):
-            zero_ok = key in ("radius_m", "clock_offset_max_s", "clock_drift_max_ppm")
-            r.fail(f"vehicles.{key}", f"expected a value {'>=' if zero_ok else '>'} 0, got {value}")
-            value = None
-        numbers[key] = getattr(d, key) if value is None else value
-    starts = _points(r, "vehicles.starts_ne_m", t["starts_ne_m"]) if "starts_ne_m" in t else ()
-    goals = _points(r, "vehicles.targets_ne_m", t["targets_ne_m"]) if "targets_ne_m" in t else ()
-    if starts is None or goals is None:
-        return d
+    starts, goals = values.get("starts_ne_m", ()), values.get("targets_ne_m", ())
     for key, given, needed in (
         ("starts_ne_m", starts, layout == "explicit"),
         ("targets_ne_m", goals, targets == "explicit"),
     ):
         what = "layout" if key == "starts_ne_m" else "targets"
         if needed and len(given) != count:
-            r.fail(
+            r.error(
                 f"vehicles.{key}",
                 f"{what} = 'explicit' needs {count} [north_m, east_m] pairs, got {len(given)}",
             )
             return d
         if given and not needed:
-            r.fail(f"vehicles.{key}", f"only used with {what} = 'explicit'")
+            r.error(f"vehicles.{key}", f"only used with {what} = 'explicit'")
     if layout == "explicit" and "start" in data:
-        r.fail("start", "not used with vehicles.layout = 'explicit': the starts are given")
+        r.error("start", "not used with vehicles.layout = 'explicit': the starts are given")
     if data.get("target_at_start") is True and targets not in ("mission", "start"):
-        r.fail("vehicles.targets", f"{targets!r} contradicts target_at_start = true")
+        r.error("vehicles.targets", f"{targets!r} contradicts target_at_start = true")
     if data.get("target_at_start") is True:
         targets = "start"
     if count > 1 and kind == "navigation":
-        r.fail(where_count, "a navigation scenario flies one vehicle (its map has one start)")
-    spec = VehiclesSpec(
-        count,
-        layout,
-        numbers["spacing_m"],
-        numbers["radius_m"],
-        starts,
-        targets,
-        goals,
-        numbers["min_start_separation_m"],
-        numbers["separation_m"],
-        numbers["clock_offset_max_s"],
-        numbers["clock_drift_max_ppm"],
-    )
+        r.error(where_count, "a navigation scenario flies one vehicle (its map has one start)")
+    spec = VehiclesSpec(count=count, layout=layout, targets=targets, **values)
     _check_starts(r, spec)
     return spec
 
 
-def _check_starts(r: _Reader, spec: VehiclesSpec) -> None:
+def _check_starts(r: Validator, spec: VehiclesSpec) -> None:
     """Refuse a layout whose starts come closer than min_start_separation_m, naming what sets them."""
     offsets = spec.offsets_ne_m()
     key = {"explicit": "starts_ne_m", "circle": "radius_m" if spec.radius_m > 0 else "spacing_m"}.get(
@@ -818,7 +662,7 @@ def _check_starts(r: _Reader, spec: VehiclesSpec) -> None:
         for j in range(i + 1, len(offsets)):
             gap = math.dist(offsets[i], offsets[j])
             if gap < spec.min_start_separation_m:
-                r.fail(
+                r.error(
                     f"vehicles.{key}",
                     f"vehicles {i + 1} and {j + 1} would start {gap:.2f} m apart, closer than "
                     f"vehicles.min_start_separation_m {spec.min_start_separation_m:g} m",
@@ -826,125 +670,88 @@ def _check_starts(r: _Reader, spec: VehiclesSpec) -> None:
                 return
 
 
-def _peers(r: _Reader, t: Mapping[str, Any], count: int) -> PeerLinkSpec:
-    d = PeerLinkSpec()
-    r.allow("peers", t, [f.name for f in fields(PeerLinkSpec)])
-    values: dict[str, float] = {}
-    for key in ("rate_hz", "latency_s", "jitter_s", "loss_probability"):
-        value = r.get("peers", t, key, float, getattr(d, key))
-        if value is not None and (value < 0 or (key == "rate_hz" and value == 0)):
-            r.fail(f"peers.{key}", f"expected a value {'> 0' if key == 'rate_hz' else '>= 0'}, got {value}")
-            value = None
-        values[key] = getattr(d, key) if value is None else value
-    if values["loss_probability"] > 1:
-        r.fail(
-            "peers.loss_probability", f"expected a probability in [0, 1], got {values['loss_probability']}"
-        )
+def _peers(r: Validator, t: Mapping[str, Any], count: int) -> PeerLinkSpec:
+    r.check_keys(t, [f.name for f in fields(PeerLinkSpec)], "peers")
+    values = r.fill(PeerLinkSpec, t, "peers", skip=("partitions",), rules=_PEERS_RULES)
     parts = []
-    for i, p in enumerate(r.tables(t, "partitions")):
+    for i, p in enumerate(r.tables(t, "partitions", "peers")):
         where = f"peers.partitions[{i}]"
-        r.allow(where, p, [f.name for f in fields(PeerPartition)])
-        start = r.get(where, p, "start_s", float, MISSING)
-        duration = r.get(where, p, "duration_s", float, MISSING)
+        r.check_keys(p, [f.name for f in fields(PeerPartition)], where)
+        start = r.get(p, "start_s", float, where, rule=non_negative)
+        duration = r.get(p, "duration_s", float, where, rule=positive)
         who = p.get("vehicles", [])
         if (
             not isinstance(who, list)
             or not who
             or any(isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= count for v in who)
         ):
-            r.fail(f"{where}.vehicles", f"expected a non-empty array of sysids 1..{count}, got {who!r}")
+            r.error(f"{where}.vehicles", f"expected a non-empty array of sysids 1..{count}, got {who!r}")
             continue
-        if start is None or duration is None:
-            continue
-        if start < 0 or duration <= 0:
-            r.fail(where, f"expected start_s >= 0 and duration_s > 0, got {start} and {duration}")
-            continue
-        parts.append(PeerPartition(start, duration, tuple(who)))
-    return PeerLinkSpec(
-        values["rate_hz"], values["latency_s"], values["jitter_s"], values["loss_probability"], tuple(parts)
+        if start is not None and duration is not None:
+            parts.append(PeerPartition(start, duration, tuple(who)))
+    return PeerLinkSpec(**(values or {}), partitions=tuple(parts))
+
+
+def _core(r: Validator, t: Mapping[str, Any]) -> CoreOverrides:
+    r.check_keys(t, [f.name for f in fields(CoreOverrides)], "core")
+    timeout = r.get(
+        t, "link_timeout_s", float, "core", field_default(CoreOverrides, "link_timeout_s"), positive
     )
-
-
-def _core(r: _Reader, t: Mapping[str, Any]) -> CoreOverrides:
-    r.allow("core", t, ["link_timeout_s", "altitude", "horizontal", "safety", "peers"])
-    d = CoreOverrides()
-    timeout = r.get("core", t, "link_timeout_s", float, d.link_timeout_s)
+    parts = {
+        name: r.overrides(cls, r.table(t, name, "core"), f"core.{name}", errors=_PARAM_ERRORS)
+        for name, cls in (
+            ("altitude", AltitudeFilterParams),
+            ("horizontal", HorizontalFilterParams),
+            ("safety", SafetyParams),
+            ("peers", PeerTrackerParams),
+        )
+    }
     return CoreOverrides(
-        link_timeout_s=d.link_timeout_s if timeout is None else timeout,
-        altitude=r.params("core.altitude", r.table("core", t, "altitude"), AltitudeFilterParams),
-        horizontal=r.params("core.horizontal", r.table("core", t, "horizontal"), HorizontalFilterParams),
-        safety=r.params("core.safety", r.table("core", t, "safety"), SafetyParams),
-        peers=r.params("core.peers", r.table("core", t, "peers"), PeerTrackerParams),
+        link_timeout_s=CoreOverrides().link_timeout_s if timeout is None else timeout, **parts
     )
 
 
-def _fault(r: _Reader, where: str, t: Mapping[str, Any]) -> FaultSpec:
+def _fault(r: Validator, where: str, t: Mapping[str, Any]) -> FaultSpec:
     # Imported here: faults.py imports this module for FaultSpec.
     from hil.bench.faults import FAULT_KINDS, TRIGGERS
 
-    r.allow(where, t, _FAULT_KEYS)
-    d = FaultSpec(kind="")
-    kind = r.get(where, t, "kind", str, MISSING) or ""
-    if kind and kind not in FAULT_KINDS:
-        r.fail(
-            f"{where}.kind",
-            f"unknown fault {kind!r}{did_you_mean(kind, list(FAULT_KINDS))}; known: {', '.join(FAULT_KINDS)}",
-        )
-    trigger = r.get(where, t, "trigger", str, d.trigger) or d.trigger
-    if trigger not in TRIGGERS:
-        r.fail(f"{where}.trigger", f"unknown trigger {trigger!r}{did_you_mean(trigger, TRIGGERS)}")
-    values: dict[str, Any] = {}
-    for key in ("after_s", "duration_s", "probability", "latency_s", "value_m"):
-        value = r.get(where, t, key, float, getattr(d, key))
-        if value is not None and value < 0:
-            r.fail(f"{where}.{key}", f"expected a value >= 0, got {value}")
-        values[key] = getattr(d, key) if value is None else value
-    if values["probability"] > 1.0:
-        r.fail(f"{where}.probability", f"expected a probability in [0, 1], got {values['probability']}")
-    offset = r.vec3(f"{where}.offset_ned_m", t["offset_ned_m"]) if "offset_ned_m" in t else d.offset_ned_m
-    vehicle = r.get(where, t, "vehicle", int, d.vehicle)
-    spec = FaultSpec(
-        kind=kind,
-        trigger=trigger,
-        offset_ned_m=offset or d.offset_ned_m,
-        vehicle=d.vehicle if vehicle is None else vehicle,
-        **values,
-    )
+    r.check_keys(t, _FAULT_KEYS, where)
+    kind = r.one_of(t, "kind", FAULT_KINDS, "fault", where) or ""
+    trigger = r.one_of(t, "trigger", TRIGGERS, "trigger", where, field_default(FaultSpec, "trigger"))
+    values = r.fill(FaultSpec, t, where, skip=("kind", "trigger"), rules=_FAULT_RULES)
+    if trigger is None or values is None:
+        return FaultSpec(kind=kind)
+    spec = FaultSpec(kind=kind, trigger=trigger, **values)
     if kind in FAULT_KINDS:
         for problem in FAULT_KINDS[kind].validate(spec):
-            r.fail(where, problem)
+            r.error(where, problem)
     return spec
 
 
-def _expect(r: _Reader, where: str, t: Mapping[str, Any]) -> ExpectSpec:
+def _expect(r: Validator, where: str, t: Mapping[str, Any]) -> ExpectSpec:
     from hil.bench.checks import CHECKS
 
-    name = r.get(where, t, "check", str, MISSING) or ""
-    if name and name not in CHECKS:
-        r.fail(f"{where}.check", f"unknown check {name!r}{did_you_mean(name, list(CHECKS))}")
-        return ExpectSpec(name, ())
-    why = r.get(where, t, "why", str, "") or ""
-    firmware = r.get(where, t, "firmware", str, "") or ""
-    if firmware and firmware not in FIRMWARES:
-        r.fail(f"{where}.firmware", f"unknown firmware {firmware!r}{did_you_mean(firmware, FIRMWARES)}")
+    name = r.one_of(t, "check", CHECKS, "check", where)
+    if name is None:
+        return ExpectSpec("", ())
+    why = r.get(t, "why", str, where, "")
+    firmware = r.get(t, "firmware", str, where, "")
+    if firmware:
+        firmware = r.one_of(t, "firmware", FIRMWARES, "firmware", where)
+    spec = CHECKS[name].params
+    r.check_keys(t, ["check", "why", "firmware", *spec], where)
     params: dict[str, float | str] = {}
-    if name:
-        spec = CHECKS[name].params
-        r.allow(where, t, ["check", "why", "firmware", *spec])
-        for key, default in spec.items():
-            value = r.get(where, t, key, type(default), default)
-            params[key] = default if value is None else value
-    return ExpectSpec(name, tuple(params.items()), why, firmware)
+    for key, default in spec.items():
+        value = r.get(t, key, type(default), where, default)
+        params[key] = default if value is None else value
+    return ExpectSpec(name, tuple(params.items()), why or "", firmware or "")
 
 
-def _threshold(r: _Reader, where: str, t: Mapping[str, Any]) -> ThresholdSpec:
-    r.allow(where, t, ["metric", "max", "min", "why"])
-    metric = r.get(where, t, "metric", str, MISSING) or ""
-    hi = r.get(where, t, "max", float, None)
-    lo = r.get(where, t, "min", float, None)
-    if hi is None and lo is None and "max" not in t and "min" not in t:
-        r.fail(where, "needs max, min or both")
-    return ThresholdSpec(metric, hi, lo, r.get(where, t, "why", str, "") or "")
+def _threshold(r: Validator, where: str, t: Mapping[str, Any]) -> ThresholdSpec:
+    spec: ThresholdSpec | None = r.section(ThresholdSpec, t, where)
+    if "max" not in t and "min" not in t:
+        r.error(where, "needs max, min or both")
+    return spec or ThresholdSpec("")
 
 
 # ----------------------------------------------------------------------------- files

@@ -125,3 +125,14 @@ def test_did_you_mean_offers_the_closest_names_or_a_case_only_match() -> None:
     )
     assert did_you_mean("LOITER", ["Loiter", "land"]) == " (did you mean 'Loiter'?)"
     assert did_you_mean("zzz", ["fast", "slow"]) == ""
+
+
+def test_one_of_names_the_unknown_value_and_the_known_ones() -> None:
+    v = Validator("x.toml")
+    assert v.one_of({}, "layout", ("line", "grid"), "layout", "vehicles", "line") == "line"
+    assert v.one_of({"layout": "gird"}, "layout", ("line", "grid"), "layout", "vehicles") is None
+    assert v.one_of({}, "kind", ("a",), "kind") is None
+    assert v.errors == [
+        "x.toml: vehicles.layout: unknown layout 'gird' (did you mean 'grid'?); known: line, grid",
+        "x.toml: kind: missing; expected a string",
+    ]

@@ -79,7 +79,7 @@ def test_a_bad_scenario_exits_2_naming_file_and_key_and_writes_nothing(
     out = tmp_path / "o"
     assert main(["bench", "run", str(tiny_scenario), "--out", str(out), "--no-progress"]) == 2
     err = capsys.readouterr().err
-    assert str(tiny_scenario) in err and "mission.settle_s: expected a number, got True (bool)" in err
+    assert str(tiny_scenario) in err and "mission.settle_s: expected a number, got a boolean True" in err
     assert list(tmp_path.iterdir()) == [tiny_scenario]
 
 

@@ -62,8 +62,29 @@ def test_an_unknown_key_is_named_with_its_file_and_a_suggestion(tmp_path: Path) 
 
 def test_a_wrong_type_is_named_with_the_value(tmp_path: Path) -> None:
     p = write(tmp_path, GOOD.replace("runs = 2", 'runs = "two"'))
-    with pytest.raises(ScenarioError, match=r"s\.toml: runs: expected an integer, got 'two' \(str\)"):
+    with pytest.raises(ScenarioError, match=r"s\.toml: runs: expected an integer, got a string 'two'"):
         load_scenario(p)
+
+
+def test_the_daemon_configs_value_rules_hold_in_a_scenario_and_every_top_level_key_is_checked(
+    tmp_path: Path,
+) -> None:
+    text = GOOD.replace("settle_s = 1.0", "settle_s = -1.0\nclimb_alt_m = 0.0").replace(
+        "runs = 2", 'runs = 2\nseed = "one"\ntarget_at_start = 1'
+    )
+    text = text.replace("n_m = [0.0, 4.0]", "n_m = [4.0, 0.0]") + "\n[core.safety]\nmax_speed_mps = 0\n"
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(write(tmp_path, text))
+    msg = str(exc.value)
+    for part in (
+        "seed: expected an integer, got a string 'one'",
+        "target_at_start: expected a boolean, got an integer 1",
+        "start.n_m: expected [low, high] with low <= high, got [4.0, 0.0]",
+        "mission.settle_s: expected a value >= 0, got -1.0",
+        "mission.climb_alt_m: expected a value > 0, got 0.0",
+        "core.safety.max_speed_mps: expected a value > 0, got 0",
+    ):
+        assert part in msg
 
 
 def test_a_missing_world_file_is_named(tmp_path: Path) -> None:
