@@ -33,6 +33,7 @@ from edge.core.mission import FixedPointLanding, FixedPointLandingParams
 from edge.core.pipeline import CoreConfig
 from edge.core.safety import SafetyParams
 from edge.policy.navigation_mission import NavigationMission, NavigationMissionParams
+from hil.bench.ranging import UwbPlan
 from hil.bench.scenario import ExpectSpec, FaultSpec, NavigationSpec, PeerPartition, ScenarioError
 from hil.bench.vision import VisionSpec
 from hil.errors import ConfigError, WorldError
@@ -147,6 +148,7 @@ class RunPlan:
     navigation: NavigationSpec | None = None
     map_seed: int | None = None  # navigation: the map this run flies (hil.learn.nav.maps)
     port_offset: int = 0
+    uwb: UwbPlan | None = None  # UWB ranging between the vehicles (hil.bench.ranging; lockstep)
     out_dir: str = ""  # where this run's files go (not part of run.toml: it says what, not where)
 
     def __post_init__(self) -> None:
@@ -357,7 +359,7 @@ def _read_vehicle(d: _Decoder, data: Any, where: str) -> VehiclePlan:
     return VehiclePlan(**kwargs, mission=mission)
 
 
-_PARTS: Final = ("world", "vehicles", "peers", "faults", "expect", "navigation", "out_dir")
+_PARTS: Final = ("world", "vehicles", "peers", "uwb", "faults", "expect", "navigation", "out_dir")
 
 
 def plan_document(plan: RunPlan, vehicle: str | None = None) -> dict[str, Any]:
@@ -381,6 +383,8 @@ def plan_document(plan: RunPlan, vehicle: str | None = None) -> dict[str, Any]:
         doc["expect"] = [_expect_table(e) for e in plan.expect]
     if plan.navigation is not None:
         doc["navigation"] = encode(plan.navigation)
+    if plan.uwb is not None:
+        doc["uwb"] = encode(plan.uwb)
     # The record names no checkout: paths inside the repository are written relative to it.
     result: dict[str, Any] = portable(doc)
     return result
@@ -451,6 +455,7 @@ def plan_from_document(doc: Mapping[str, Any], source: str, out_dir: str = "") -
             ),
             expect=tuple(_read_expect(d, e, f"expect[{i}]") for i, e in enumerate(doc.get("expect", []))),
             navigation=navigation,
+            uwb=d.dataclass(UwbPlan, doc["uwb"], "uwb") if "uwb" in doc else None,
             out_dir=out_dir,
         )
     except TypeError as exc:
