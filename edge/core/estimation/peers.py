@@ -1,5 +1,6 @@
 """Peer tracks (distance fusion): where every other vehicle of the swarm is, from its broadcasts, the UWB
-ranges to it and the camera's `uav` detections; one constant-velocity Kalman filter (filterpy) per peer.
+ranges to it and the camera's `uav` detections; one constant-velocity Kalman filter per peer (filterpy's
+arithmetic, bit-identical, as `edge.core.estimation.kalman.LinearKalman`; all tracks predicted at once).
 
 Frame and state. A track lives in this vehicle's local NED frame, which is the swarm's shared frame (every
 vehicle's origin is the arena's point 1): x = [n, e, d, vn, ve, vd, b, on, oe, od], metres and m/s, b
@@ -93,11 +94,9 @@ import logging
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from filterpy.kalman import KalmanFilter
 from scipy.optimize import linear_sum_assignment
 
 from edge.core.estimation.common import (
@@ -108,6 +107,7 @@ from edge.core.estimation.common import (
     rotation_ned_from_body,
     validate_params,
 )
+from edge.core.estimation.kalman import LinearKalman, predict_stacked
 from edge.core.types import Cov3, PeerRange, PeerState, TargetObservation, Vec3, VisionFrame
 
 log = logging.getLogger(__name__)
@@ -272,11 +272,8 @@ class PeerTrack:
 
 
 def _cov3(m: FloatArray) -> Cov3:
-    return (
-        (float(m[0, 0]), float(m[0, 1]), float(m[0, 2])),
-        (float(m[1, 0]), float(m[1, 1]), float(m[1, 2])),
-        (float(m[2, 0]), float(m[2, 1]), float(m[2, 2])),
-    )
+    a, b, c = m.tolist()
+    return (tuple(a), tuple(b), tuple(c))
 
 
 def _finite_cov(c: Cov3) -> bool:
@@ -296,9 +293,7 @@ class _Track:
 
     def __init__(self, peer_id: int, x: FloatArray, P: FloatArray, t_ns: int) -> None:
         self.peer_id = peer_id
-        self.kf: Any = KalmanFilter(dim_x=DIM_X, dim_z=6)
-        self.kf.x = x
-        self.kf.P = P
+        self.kf = LinearKalman(x, P)
         self.last_update_t_ns = t_ns
         self.last_t_ns: dict[PeerSource, int] = {}
         self.rejections = 0  # broadcasts refused in a row
@@ -629,15 +624,23 @@ class PeerTracker:
         tau_o = self.p.broadcast_error_tau_s
         a = math.exp(-dt / tau_o) if tau_o > 0 else 0.0
         F[IO, IO] = _I3 * a
-        for tr in self._tracks.values():
+        tracks = list(self._tracks.values())
+        if tracks:
             # x = F x ; P = F P F' + Q, Q of a silent peer's larger acceleration; the offset a first-order
-            # Gauss-Markov process of stationary covariance C: o = a o + w, Var(w) = (1 - a^2) C
-            Q = self._process_noise(dt, silent=self._silent(tr, t_ns))
+            # Gauss-Markov process of stationary covariance C: o = a o + w, Var(w) = (1 - a^2) C. All
+            # tracks in one batched product (the same numbers as one by one, see kalman.predict_stacked).
+            quiet, silent = self._process_noise_pair(dt)
+            Q = np.stack([silent if self._silent(tr, t_ns) else quiet for tr in tracks])
             if tau_o > 0:
-                Q = Q.copy()
-                Q[IO, IO] = (1.0 - a * a) * tr.offset_cov
-            tr.kf.predict(F=F, Q=Q)
-            self._bound(tr)
+                Q[:, IO, IO] = (1.0 - a * a) * np.stack([tr.offset_cov for tr in tracks])
+            xs, Ps = predict_stacked(
+                F, np.stack([tr.kf.x for tr in tracks]), np.stack([tr.kf.P for tr in tracks]), Q
+            )
+            over = (Ps.diagonal(axis1=1, axis2=2) > self._var_caps).any(axis=1).tolist()
+            for i, tr in enumerate(tracks):
+                tr.kf.x, tr.kf.P = xs[i], Ps[i]
+                if over[i]:
+                    self._bound(tr)
         self._t_ns = t_ns
 
     def _silent(self, tr: _Track, t_ns: int) -> bool:
@@ -652,11 +655,17 @@ class PeerTracker:
         return F
 
     def _process_noise(self, dt: float, silent: bool = False) -> FloatArray:
-        """Q (7x7): per axis sigma_a^2 [[dt^4/4, dt^3/2], [dt^3/2, dt^2]] on (pos, vel), the bias walk.
+        """Q (DIM_X square): per axis sigma_a^2 [[dt^4/4, dt^3/2], [dt^3/2, dt^2]] on (pos, vel), the
+        bias walk; zero on the offset (its noise is the track's own, added by `_advance`).
 
         A negative dt (a measurement older than the state) has the uncertainty of a positive one of that
         length. Ticks and latencies repeat a few values, so the matrices are kept by dt.
         """
+        quiet, silent_q = self._process_noise_pair(dt)
+        return silent_q if silent else quiet
+
+    def _process_noise_pair(self, dt: float) -> tuple[FloatArray, FloatArray]:
+        """(Q, Q of a silent peer) for a step of |dt| (see `_process_noise`); cached, not to be written."""
         dt = abs(dt)
         cached = self._q_cache.get(dt)
         if cached is None:
@@ -673,7 +682,7 @@ class PeerTracker:
                 Q[IB, IB] = self.p.range_bias_walk_m_per_sqrt_s**2 * dt
                 qs.append(Q)
             cached = self._q_cache[dt] = (qs[0], qs[1])
-        return cached[1] if silent else cached[0]
+        return cached
 
     def _bound(self, tr: _Track) -> None:
         """Scale P's rows and columns (P = D P D, still PSD) so no variance exceeds its bound."""
@@ -752,19 +761,19 @@ class PeerTracker:
         return rho
 
     def _view(self, tr: _Track) -> PeerTrack:
-        x, P = tr.kf.x[:, 0], tr.kf.P
+        x, P = tr.kf.x[:, 0].tolist(), tr.kf.P
         return PeerTrack(
             peer_id=tr.peer_id,
             t_ns=self._state_t(),
-            pos_ned_m=(float(x[0]), float(x[1]), float(x[2])),
-            vel_ned_mps=(float(x[3]), float(x[4]), float(x[5])),
+            pos_ned_m=(x[0], x[1], x[2]),
+            vel_ned_mps=(x[3], x[4], x[5]),
             pos_cov_m2=_cov3(P[0:3, 0:3]),
             vel_cov_m2s2=_cov3(P[3:6, 3:6]),
             last_update_t_ns=tr.last_update_t_ns,
             last_broadcast_t_ns=tr.last_t_ns.get(PeerSource.BROADCAST),
             last_range_t_ns=tr.last_t_ns.get(PeerSource.RANGE),
             last_vision_t_ns=tr.last_t_ns.get(PeerSource.VISION),
-            range_bias_m=float(x[IB]),
+            range_bias_m=x[IB],
         )
 
 
