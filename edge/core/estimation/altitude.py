@@ -90,14 +90,12 @@ import numpy.typing as npt
 from edge.core.estimation.common import (
     NS_PER_S,
     EstimationError,
-    InputClock,
     Source,
     Verdict,
-    VerdictCounts,
     is_finite,
     validate_params,
 )
-from edge.core.estimation.kalman import LinearKalman
+from edge.core.estimation.filterbase import TimedKalmanFilter
 from edge.core.estimation.rangefinder import StuckDetector, in_valid_range, tilt_cosine
 from edge.core.types import (
     AltitudeEstimate,
@@ -277,7 +275,7 @@ class AltitudeEvent:
     detail: str
 
 
-class AltitudeFilter:
+class AltitudeFilter(TimedKalmanFilter):
     """The altitude Kalman filter of the pure core: time-stamped readings in, `AltitudeEstimate` out.
 
     Call the `update_*` methods as readings arrive and `estimate(t_ns)` on the core's tick. The filter
@@ -288,14 +286,15 @@ class AltitudeFilter:
     vehicle, a raised landing pad) stays rejected by the gate: the state is height above the home ground.
     """
 
+    name = "altitude"
+    _log = log
+
     def __init__(self, params: AltitudeFilterParams, home_alt_msl_m: float) -> None:
         if not math.isfinite(home_alt_msl_m):
             raise EstimationError(f"AltitudeFilter: home_alt_msl_m must be finite, got {home_alt_msl_m!r}")
+        super().__init__(DIM_X, max_lag_s=params.max_lag_s, max_predict_dt_s=params.max_predict_dt_s)
         self.p = params
         self.home_alt_msl_m = home_alt_msl_m
-        self._kf = LinearKalman(np.zeros((DIM_X, 1)), np.eye(DIM_X))
-        self._clock = InputClock(round(params.max_lag_s * NS_PER_S))
-        self._counts = VerdictCounts()
         self._stuck = StuckDetector(
             params.range_stuck_band_m,
             params.range_stuck_min_readings,
@@ -303,7 +302,6 @@ class AltitudeFilter:
             params.range_stuck_min_motion_m,
         )
         self._cos_max_tilt = math.cos(params.range_max_tilt_rad)
-        self._initialised = False
         self._baro_ref_pa: float | None = None
         # (t_ns, vertical acceleration up) of the last IMU sample: the control input, held
         self._accel_up: tuple[int, float] | None = None
@@ -311,7 +309,6 @@ class AltitudeFilter:
         self._imu_scatter_var: float | None = None  # running estimate of the samples' aliased scatter
         self._accel_bad_until_ns: int | None = None
         self._attitude: AttitudeReading | None = None
-        self._last_height_ns: int | None = None
         self._last_range_ns: int | None = None
         self._rejections = {Source.GPS: 0, Source.BARO: 0}
         # recent height readings per source, gated or not: what the one-sidedness, reset and slope use
@@ -325,20 +322,11 @@ class AltitudeFilter:
         self._run_start: tuple[float, FloatArray] | None = None
         self.events: deque[AltitudeEvent] = deque(maxlen=_MAX_EVENTS)
         self.event_counts: dict[str, int] = {}
-        self.uncertain = False
-        self.time_jumps = 0
 
     # ------------------------------------------------------------------------------------------ inputs
-    def predict_to(self, t_ns: int) -> Verdict:
-        """Advance the state to `t_ns` (the core's tick) without a measurement."""
-        if not self._clock.admit(Source.CLOCK, t_ns):
-            return self._refuse(Source.CLOCK, t_ns)
-        self._advance(t_ns)
-        return self._counts.add(Source.CLOCK, Verdict.ACCEPTED)
-
     def update_attitude(self, reading: AttitudeReading) -> Verdict:
-        if not self._clock.admit(Source.ATTITUDE, reading.t_ns):
-            return self._refuse(Source.ATTITUDE, reading.t_ns)
+        if (refused := self._admit(Source.ATTITUDE, reading.t_ns)) is not None:
+            return refused
         if not is_finite(reading.euler_rad[0], reading.euler_rad[1]):
             return self._counts.add(Source.ATTITUDE, Verdict.INVALID)
         self._attitude = reading
@@ -346,8 +334,8 @@ class AltitudeFilter:
 
     def update_imu(self, reading: ImuReading) -> Verdict:
         """Predict up to the sample with the previous one held, then hold this one as the control input."""
-        if not self._clock.admit(Source.IMU, reading.t_ns):
-            return self._refuse(Source.IMU, reading.t_ns)
+        if (refused := self._admit(Source.IMU, reading.t_ns)) is not None:
+            return refused
         if not is_finite(*reading.accel_body_mps2):
             return self._counts.add(Source.IMU, Verdict.INVALID)
         att = self._fresh_attitude(reading.t_ns)
@@ -362,8 +350,8 @@ class AltitudeFilter:
         return self._counts.add(Source.IMU, Verdict.STORED)
 
     def update_gps(self, fix: GpsFix) -> Verdict:
-        if not self._clock.admit(Source.GPS, fix.t_ns):
-            return self._refuse(Source.GPS, fix.t_ns)
+        if (refused := self._admit(Source.GPS, fix.t_ns)) is not None:
+            return refused
         if fix.fix_type < 3:
             return self._counts.add(Source.GPS, Verdict.NO_FIX)
         if not math.isfinite(fix.alt_msl_m):
@@ -379,16 +367,16 @@ class AltitudeFilter:
             self._gps_climb = (fix.t_ns, -fix.vel_ned_mps[2])
         if not self._initialised:
             self._start(z, R, from_gps=True)
-            self._height_accepted(fix.t_ns)
+            self._measured(fix.t_ns)
             return self._counts.add(Source.GPS, Verdict.INITIALISED)
         verdict = self._fuse(Source.GPS, fix.t_ns, z, _H_GPS, R, bias_index=IBG)
         if verdict in (Verdict.ACCEPTED, Verdict.RESET):
-            self._height_accepted(fix.t_ns)
+            self._measured(fix.t_ns)
         return self._counts.add(Source.GPS, verdict)
 
     def update_baro(self, reading: BaroReading) -> Verdict:
-        if not self._clock.admit(Source.BARO, reading.t_ns):
-            return self._refuse(Source.BARO, reading.t_ns)
+        if (refused := self._admit(Source.BARO, reading.t_ns)) is not None:
+            return refused
         p_pa = reading.pressure_pa
         if not (math.isfinite(p_pa) and BARO_PLAUSIBLE_PA[0] <= p_pa <= BARO_PLAUSIBLE_PA[1]):
             return self._counts.add(Source.BARO, Verdict.INVALID)
@@ -404,12 +392,12 @@ class AltitudeFilter:
         z = isa_altitude_m(p_pa) - isa_altitude_m(self._baro_ref_pa)
         verdict = self._fuse(Source.BARO, reading.t_ns, z, _H_BARO, R, bias_index=IBB)
         if verdict in (Verdict.ACCEPTED, Verdict.RESET):
-            self._height_accepted(reading.t_ns)
+            self._measured(reading.t_ns)
         return self._counts.add(Source.BARO, verdict)
 
     def update_range(self, reading: RangeReading) -> Verdict:
-        if not self._clock.admit(Source.RANGE, reading.t_ns):
-            return self._refuse(Source.RANGE, reading.t_ns)
+        if (refused := self._admit(Source.RANGE, reading.t_ns)) is not None:
+            return refused
         d = reading.distance_m
         if (
             d is None
@@ -443,7 +431,7 @@ class AltitudeFilter:
         else:
             verdict = self._fuse(Source.RANGE, reading.t_ns, z, _H_RANGE, R, bias_index=None)
         if verdict is not Verdict.GATE:
-            self._height_accepted(reading.t_ns)
+            self._measured(reading.t_ns)
             self._last_range_ns = reading.t_ns
         return self._counts.add(Source.RANGE, verdict)
 
@@ -473,14 +461,6 @@ class AltitudeFilter:
         )
 
     @property
-    def initialised(self) -> bool:
-        return self._initialised
-
-    @property
-    def state_t_ns(self) -> int | None:
-        return self._clock.state_t_ns
-
-    @property
     def baro_offset_m(self) -> float:
         return float(self._kf.x[IBB, 0])
 
@@ -501,12 +481,6 @@ class AltitudeFilter:
         """Whether the accelerometer drives the predict at `t_ns` (not on probation)."""
         return self._imu_usable(t_ns)
 
-    def count(self, source: Source, verdict: Verdict) -> int:
-        return self._counts.get(source, verdict)
-
-    def counts(self) -> dict[tuple[Source, Verdict], int]:
-        return dict(self._counts.snapshot())
-
     def state_vector(self) -> FloatArray:
         """A copy of x = [h, v, b_gps, b_baro, b_acc, e] (for logs and the differential test)."""
         return np.array(self._kf.x[:, 0], dtype=np.float64)
@@ -521,28 +495,14 @@ class AltitudeFilter:
         self.event_counts[kind] = self.event_counts.get(kind, 0) + 1
         log.warning("altitude: %s at %.3f s: %s", kind, t_ns / NS_PER_S, detail)
 
-    def _refuse(self, source: Source, t_ns: int) -> Verdict:
-        # The counter is the record; the log says it once per source so a disordered replay cannot flood it.
-        if self._counts.get(source, Verdict.OUT_OF_ORDER) == 0:
-            log.warning(
-                "altitude: %s time stamp %d refused (state at %s)", source.value, t_ns, self._clock.state_t_ns
-            )
-        return self._counts.add(source, Verdict.OUT_OF_ORDER)
-
     def _fresh_attitude(self, t_ns: int) -> AttitudeReading | None:
         att = self._attitude
         if att is None or abs(t_ns - att.t_ns) > self.p.attitude_timeout_s * NS_PER_S:
             return None
         return att
 
-    def _height_accepted(self, t_ns: int) -> None:
-        self._last_height_ns = t_ns if self._last_height_ns is None else max(self._last_height_ns, t_ns)
-        self.uncertain = False
-
     def _healthy(self, t_ns: int) -> bool:
-        if not self._initialised or self._last_height_ns is None:
-            return False
-        if t_ns - self._last_height_ns > self.p.height_timeout_s * NS_PER_S:
+        if not self._measured_within(t_ns, self.p.height_timeout_s):
             return False
         var_h = float(self._kf.P[IH, IH])
         h = float(self._kf.x[IH, 0])
@@ -569,17 +529,6 @@ class AltitudeFilter:
         kf.P = P
         self._initialised = True
         log.info("altitude: started at %.2f m from %s", z, "GPS" if from_gps else "range")
-
-    def _advance(self, t_ns: int) -> None:
-        state_t = self._clock.state_t_ns
-        if state_t is None:
-            self._clock.state_t_ns = t_ns
-            return
-        if t_ns <= state_t:
-            return
-        if self._initialised:
-            self._predict(state_t, t_ns - state_t)
-        self._clock.state_t_ns = t_ns
 
     # --- the IMU as delivered
     def _learn_imu_statistics(self, t_ns: int, a_up: float) -> None:
@@ -656,14 +605,7 @@ class AltitudeFilter:
 
     def _predict(self, state_t_ns: int, dt_ns: int) -> None:
         p = self.p
-        dt = dt_ns / NS_PER_S
-        excess = 0.0
-        if dt > p.max_predict_dt_s:
-            excess = dt - p.max_predict_dt_s
-            dt = p.max_predict_dt_s
-            self.time_jumps += 1
-            self.uncertain = True
-            log.warning("altitude: %.3f s gap, predicted with %.3f s", dt + excess, dt)
+        dt, excess = self._capped_dt(dt_ns)
         a_up = self._held_accel(state_t_ns)
         phi = math.exp(-dt / p.gps_bias_tau_s)
         F = np.eye(DIM_X)

@@ -19,7 +19,7 @@ taken to be the new truth (the receiver re-converged, the RTK base changed): the
 fix with the fix's covariance, the velocity is kept. A short glitch is thus ignored, a lasting one is
 followed after K fixes (1 s at 10 Hz), and a lasting glitch that then ends costs a second reset.
 
-Time stamps, forward gaps and verdicts work as in `altitude.py` (see `InputClock`).
+Time stamps, forward gaps and verdicts work as in `altitude.py` (`filterbase.TimedKalmanFilter`).
 """
 
 from __future__ import annotations
@@ -35,14 +35,12 @@ import pymap3d
 from edge.core.estimation.common import (
     NS_PER_S,
     EstimationError,
-    InputClock,
     Source,
     Verdict,
-    VerdictCounts,
     is_finite,
     validate_params,
 )
-from edge.core.estimation.kalman import LinearKalman
+from edge.core.estimation.filterbase import TimedKalmanFilter
 from edge.core.types import AutopilotPosition, GpsFix, HorizontalEstimate
 
 log = logging.getLogger(__name__)
@@ -128,30 +126,20 @@ class HorizontalFilterParams:
         validate_params(self)
 
 
-class HorizontalFilter:
+class HorizontalFilter(TimedKalmanFilter):
     """The horizontal Kalman filter of the pure core: fixes and velocities in, `HorizontalEstimate` out."""
 
+    name = "horizontal"
+    _log = log
+
     def __init__(self, params: HorizontalFilterParams) -> None:
+        super().__init__(4, max_lag_s=params.max_lag_s, max_predict_dt_s=params.max_predict_dt_s)
         self.p = params
-        self._kf = LinearKalman(np.zeros((4, 1)), np.eye(4))
-        self._clock = InputClock(round(params.max_lag_s * NS_PER_S))
-        self._counts = VerdictCounts()
-        self._initialised = False
         self._last_vel: AutopilotPosition | None = None
-        self._last_fix_ns: int | None = None
         self._rejections = 0
-        self.uncertain = False
-        self.time_jumps = 0
         self.resets = 0
 
     # ------------------------------------------------------------------------------------------ inputs
-    def predict_to(self, t_ns: int) -> Verdict:
-        """Advance the state to `t_ns` (the core's tick) without a measurement."""
-        if not self._clock.admit(Source.CLOCK, t_ns):
-            return self._refuse(Source.CLOCK, t_ns)
-        self._advance(t_ns)
-        return self._counts.add(Source.CLOCK, Verdict.ACCEPTED)
-
     def update_gps(self, fix: GpsFix, origin: GeodeticOrigin) -> Verdict:
         """Convert the fix with pymap3d about `origin`, then `update_fix`."""
         if not is_finite(fix.lat_deg, fix.lon_deg, fix.alt_msl_m):
@@ -160,8 +148,8 @@ class HorizontalFilter:
 
     def update_fix(self, fix: GpsFix, pos_ne_m: tuple[float, float]) -> Verdict:
         """Fuse a fix whose local north/east position the caller has computed (`fix_to_ne`)."""
-        if not self._clock.admit(Source.GPS, fix.t_ns):
-            return self._refuse(Source.GPS, fix.t_ns)
+        if (refused := self._admit(Source.GPS, fix.t_ns)) is not None:
+            return refused
         if fix.fix_type < 3:
             return self._counts.add(Source.GPS, Verdict.NO_FIX)
         if not is_finite(*pos_ne_m):
@@ -175,7 +163,7 @@ class HorizontalFilter:
         z = np.array([[pos_ne_m[0]], [pos_ne_m[1]]])
         if not self._initialised:
             self._start(fix.t_ns, z, R)
-            self._fix_accepted(fix.t_ns)
+            self._measured(fix.t_ns)
             return self._counts.add(Source.GPS, Verdict.INITIALISED)
         kf = self._kf
         # y = z - H x
@@ -189,18 +177,18 @@ class HorizontalFilter:
             if self._rejections < self.p.reset_after_rejections:
                 return self._counts.add(Source.GPS, Verdict.GATE)
             self._reset_position(z, R)
-            self._fix_accepted(fix.t_ns)
+            self._measured(fix.t_ns)
             return self._counts.add(Source.GPS, Verdict.REANCHORED)
         self._rejections = 0
         # filterpy, Joseph form: K = P H' S^-1 ; x = x + K y ; P = (I - K H) P (I - K H)' + K R K'
         kf.update(z, R=R, H=_H_POS)
-        self._fix_accepted(fix.t_ns)
+        self._measured(fix.t_ns)
         return self._counts.add(Source.GPS, Verdict.ACCEPTED)
 
     def update_velocity(self, reading: AutopilotPosition) -> Verdict:
         """Fuse the north/east velocity of the autopilot's LOCAL_POSITION_NED (its position is not used)."""
-        if not self._clock.admit(Source.VELOCITY, reading.t_ns):
-            return self._refuse(Source.VELOCITY, reading.t_ns)
+        if (refused := self._admit(Source.VELOCITY, reading.t_ns)) is not None:
+            return refused
         vn, ve = reading.vel_ned_mps[0], reading.vel_ned_mps[1]
         if not is_finite(vn, ve) or math.hypot(vn, ve) > self.p.max_speed_mps:
             return self._counts.add(Source.VELOCITY, Verdict.INVALID)
@@ -227,40 +215,9 @@ class HorizontalFilter:
             healthy=self._healthy(t),
         )
 
-    @property
-    def initialised(self) -> bool:
-        return self._initialised
-
-    @property
-    def state_t_ns(self) -> int | None:
-        return self._clock.state_t_ns
-
-    def count(self, source: Source, verdict: Verdict) -> int:
-        return self._counts.get(source, verdict)
-
-    def counts(self) -> dict[tuple[Source, Verdict], int]:
-        return dict(self._counts.snapshot())
-
     # ------------------------------------------------------------------------------------------ internals
-    def _refuse(self, source: Source, t_ns: int) -> Verdict:
-        # The counter is the record; the log says it once per source so a disordered replay cannot flood it.
-        if self._counts.get(source, Verdict.OUT_OF_ORDER) == 0:
-            log.warning(
-                "horizontal: %s time stamp %d refused (state at %s)",
-                source.value,
-                t_ns,
-                self._clock.state_t_ns,
-            )
-        return self._counts.add(source, Verdict.OUT_OF_ORDER)
-
-    def _fix_accepted(self, t_ns: int) -> None:
-        self._last_fix_ns = t_ns if self._last_fix_ns is None else max(self._last_fix_ns, t_ns)
-        self.uncertain = False
-
     def _healthy(self, t_ns: int) -> bool:
-        if not self._initialised or self._last_fix_ns is None:
-            return False
-        if t_ns - self._last_fix_ns > self.p.fix_timeout_s * NS_PER_S:
+        if not self._measured_within(t_ns, self.p.fix_timeout_s):
             return False
         P = self._kf.P
         var_max = max(float(P[0, 0]), float(P[1, 1]))
@@ -303,17 +260,6 @@ class HorizontalFilter:
         kf.x = x
         kf.P = P
 
-    def _advance(self, t_ns: int) -> None:
-        state_t = self._clock.state_t_ns
-        if state_t is None:
-            self._clock.state_t_ns = t_ns
-            return
-        if t_ns <= state_t:
-            return
-        if self._initialised:
-            self._predict(t_ns - state_t)
-        self._clock.state_t_ns = t_ns
-
     def _process_noise(self, dt: float) -> FloatArray:
         q = self.p.accel_sigma_mps2**2
         Q = np.zeros((4, 4))
@@ -325,15 +271,8 @@ class HorizontalFilter:
             Q[i + 2, i + 2] = dt * dt * q
         return Q
 
-    def _predict(self, dt_ns: int) -> None:
-        dt = dt_ns / NS_PER_S
-        excess = 0.0
-        if dt > self.p.max_predict_dt_s:
-            excess = dt - self.p.max_predict_dt_s
-            dt = self.p.max_predict_dt_s
-            self.time_jumps += 1
-            self.uncertain = True
-            log.warning("horizontal: %.3f s gap, predicted with %.3f s", dt + excess, dt)
+    def _predict(self, state_t_ns: int, dt_ns: int) -> None:
+        dt, excess = self._capped_dt(dt_ns)
         F = np.array(
             [
                 [1.0, 0.0, dt, 0.0],
