@@ -20,6 +20,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from edge.core.commands import CommandOutcome, CommandTracker
+from edge.core.dispatch import TypeRouter
 from edge.core.estimation import (
     AltitudeFilter,
     AltitudeFilterParams,
@@ -150,50 +151,74 @@ class Core:
         self.peers = PeerTracker(config.peers, config.vehicle_id, config.peer_ids)
         self._peer_inputs: deque[PeerState | PeerRange] = deque()
         self.peer_inputs_dropped = 0
+        self._inputs = self._input_routes()
 
     # ------------------------------------------------------------------ inputs
     def handle(self, x: CoreInput) -> None:
         """Take one input. Bad values are refused inside the filters (counted), never raised."""
-        if isinstance(x, ImuReading):
-            self.altitude.update_imu(x)
-        elif isinstance(x, AttitudeReading):
-            self.altitude.update_attitude(x)
-            self.attitude = x
-        elif isinstance(x, AutopilotPosition):
-            self.horizontal.update_velocity(x)
-        elif isinstance(x, GpsFix):
-            self.altitude.update_gps(x)
-            self.horizontal.update_gps(x, self.config.origin)
-            if x.fix_type >= 3 and math.isfinite(x.lat_deg) and math.isfinite(x.lon_deg):
-                self._last_fix = x
-                self._last_fix_ne = fix_to_ne(x, self.config.origin)
-        elif isinstance(x, BaroReading):
-            self.altitude.update_baro(x)
-        elif isinstance(x, RangeReading):
-            self.altitude.update_range(x)
-        elif isinstance(x, VehicleStatus):
-            if self.status is not None and self.status.mode != x.mode:
-                log.info("autopilot mode %d -> %d", self.status.mode, x.mode)
-            self.status = x
-            self._last_heartbeat_ns = x.t_ns
-        elif isinstance(x, LandedStateReading):
-            self.landed_state = x.landed_state
-        elif isinstance(x, CommandAck):
-            outcome = self.commands.on_ack(x.mav_cmd, x.result, x.t_ns)
-            if outcome is not None:
-                self._outcomes.append(outcome)
-        elif isinstance(x, StatusText):
-            self.statustext.append(x)
-            del self.statustext[:-50]
-        elif isinstance(x, ObstacleScan):
-            self.last_scan = x
-        elif isinstance(x, VisionFrame):
-            self.vision = x
-        elif isinstance(x, PeerState | PeerRange):
-            if len(self._peer_inputs) >= PEER_QUEUE_MAX:
-                self._peer_inputs.popleft()
-                self.peer_inputs_dropped += 1
-            self._peer_inputs.append(x)
+        self._inputs.route(x)
+
+    def _input_routes(self) -> TypeRouter:
+        """Where each input type goes: the filters' updates, or what the core keeps of it."""
+        return TypeRouter(
+            {
+                ImuReading: self.altitude.update_imu,
+                AttitudeReading: self._on_attitude,
+                AutopilotPosition: self.horizontal.update_velocity,
+                GpsFix: self._on_fix,
+                BaroReading: self.altitude.update_baro,
+                RangeReading: self.altitude.update_range,
+                VehicleStatus: self._on_status,
+                LandedStateReading: self._on_landed_state,
+                CommandAck: self._on_ack,
+                StatusText: self._on_statustext,
+                ObstacleScan: self._on_scan,
+                VisionFrame: self._on_vision,
+                PeerState: self._on_peer_input,
+                PeerRange: self._on_peer_input,
+            }
+        )
+
+    def _on_attitude(self, x: AttitudeReading) -> None:
+        self.altitude.update_attitude(x)
+        self.attitude = x
+
+    def _on_fix(self, x: GpsFix) -> None:
+        self.altitude.update_gps(x)
+        self.horizontal.update_gps(x, self.config.origin)
+        if x.fix_type >= 3 and math.isfinite(x.lat_deg) and math.isfinite(x.lon_deg):
+            self._last_fix = x
+            self._last_fix_ne = fix_to_ne(x, self.config.origin)
+
+    def _on_status(self, x: VehicleStatus) -> None:
+        if self.status is not None and self.status.mode != x.mode:
+            log.info("autopilot mode %d -> %d", self.status.mode, x.mode)
+        self.status = x
+        self._last_heartbeat_ns = x.t_ns
+
+    def _on_landed_state(self, x: LandedStateReading) -> None:
+        self.landed_state = x.landed_state
+
+    def _on_ack(self, x: CommandAck) -> None:
+        outcome = self.commands.on_ack(x.mav_cmd, x.result, x.t_ns)
+        if outcome is not None:
+            self._outcomes.append(outcome)
+
+    def _on_statustext(self, x: StatusText) -> None:
+        self.statustext.append(x)
+        del self.statustext[:-50]
+
+    def _on_scan(self, x: ObstacleScan) -> None:
+        self.last_scan = x
+
+    def _on_vision(self, x: VisionFrame) -> None:
+        self.vision = x
+
+    def _on_peer_input(self, x: PeerState | PeerRange) -> None:
+        if len(self._peer_inputs) >= PEER_QUEUE_MAX:
+            self._peer_inputs.popleft()
+            self.peer_inputs_dropped += 1
+        self._peer_inputs.append(x)
 
     def connected(self, t_ns: int) -> bool:
         hb = self._last_heartbeat_ns

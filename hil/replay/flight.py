@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
 
+from edge.core.dispatch import TypeRouter
 from edge.core.mission import FixedPointLanding
 from edge.core.pipeline import Core, CoreConfig
 from edge.core.types import (
@@ -107,6 +108,24 @@ class Recorded:
     peers: list[PeerState | PeerRange] = field(default_factory=list)
     recovered: bool = False
 
+    def router(self) -> TypeRouter:
+        """Each record type to the list it is kept in (the other records of a log are passed over)."""
+        return TypeRouter(
+            {
+                AltitudeEstimate: self.altitude.append,
+                HorizontalEstimate: self.horizontal.append,
+                Setpoint: self.setpoints.append,
+                Command: self.commands.append,
+                GpsFix: self.fixes.append,
+                TruthSample: self.truth.append,
+                ModeChange: self.modes.append,
+                MissionStateChange: self.phases.append,
+                VisionFrame: self.vision.append,
+                PeerState: self.peers.append,
+                PeerRange: self.peers.append,
+            }
+        )
+
 
 def read_bag(bag: Path, recover_into: Path | None = None) -> Recorded:
     """Everything a flight log holds. An unfinished bag is recovered into `recover_into` (kept) or a
@@ -116,27 +135,9 @@ def read_bag(bag: Path, recover_into: Path | None = None) -> Recorded:
         with open_flight_log(bag, recover_into=recover_into) as flight:
             rec.recovered = flight.recovered
             rec.config_text = flight.config_text or ""
+            records = rec.router()
             for r in flight.records():
-                if isinstance(r, AltitudeEstimate):
-                    rec.altitude.append(r)
-                elif isinstance(r, HorizontalEstimate):
-                    rec.horizontal.append(r)
-                elif isinstance(r, Setpoint):
-                    rec.setpoints.append(r)
-                elif isinstance(r, Command):
-                    rec.commands.append(r)
-                elif isinstance(r, GpsFix):
-                    rec.fixes.append(r)
-                elif isinstance(r, TruthSample):
-                    rec.truth.append(r)
-                elif isinstance(r, ModeChange):
-                    rec.modes.append(r)
-                elif isinstance(r, MissionStateChange):
-                    rec.phases.append(r)
-                elif isinstance(r, VisionFrame):
-                    rec.vision.append(r)
-                elif isinstance(r, PeerState | PeerRange):
-                    rec.peers.append(r)
+                records.route(r)
     except FlightLogError as exc:
         raise ReplayError(f"{bag}: {exc}") from None
     except Exception as exc:
