@@ -104,6 +104,23 @@ def cast_rays(
     return np.asarray(np.minimum(np.minimum(obstacle, wall), reach_m), dtype=np.float64)
 
 
+def _within_reach(pos: F64, centers: F64, radii: F64, present: B, reach_m: float) -> tuple[F64, F64, B]:
+    """The cylinders a ray from pos [N, 2] can meet within reach_m (surface nearer than the reach), as
+    [N, K', ...] arrays with K' the most any row has (the rest masked): cast_rays reads the same ranges
+    from them as from all K, in a fraction of the time on maps where few cylinders are near."""
+    k = centers.shape[1]
+    if k <= 8:
+        return centers, radii, present
+    gap = np.hypot(pos[:, None, 0] - centers[..., 0], pos[:, None, 1] - centers[..., 1]) - radii
+    near = present & (gap < reach_m)
+    keep = max(int(near.sum(axis=1).max()), 1)
+    if keep >= k:
+        return centers, radii, present
+    order = np.argsort(~near, axis=1, kind="stable")[:, :keep]
+    rows = np.arange(pos.shape[0])[:, None]
+    return centers[rows, order], radii[rows, order], near[rows, order]
+
+
 def circle_entry_fraction(p0: F64, p1: F64, centres: F64, radius: float) -> F64:
     """Where segments p0 -> p1 [N, 2] first come within radius of centres [N, 2], as a fraction of each.
 
@@ -238,12 +255,15 @@ class NavBatch:
         """True ranges of episodes idx; `extra` (centres [M, J, 2], radii [M, J], present [M, J]) adds
         circles the rays also see (the swarm's peers)."""
         p = self.preset
-        centers, radii, present = self.centers[idx], self.radii[idx], self.present[idx]
+        pos = self.pos[idx]
+        centers, radii, present = _within_reach(
+            pos, self.centers[idx], self.radii[idx], self.present[idx], p.reach_m
+        )
         if extra is not None:
             centers = np.concatenate([centers, extra[0]], axis=1)
             radii = np.concatenate([radii, extra[1]], axis=1)
             present = np.concatenate([present, extra[2]], axis=1)
-        return cast_rays(self.pos[idx], self.yaw[idx], centers, radii, present, p.arena_half_m, p.reach_m)
+        return cast_rays(pos, self.yaw[idx], centers, radii, present, p.arena_half_m, p.reach_m)
 
     def observe(self, idx: npt.NDArray[np.int64] | None = None) -> F32:
         sel = np.arange(self.n) if idx is None else idx
