@@ -96,6 +96,14 @@ class GeolocationParams:
     """A cut further than this (horizontally) from the camera is refused."""
     max_age_s: float = 0.3
     """The attitude and pose used for a frame must be this close to its capture time."""
+    width_px: int = 320
+    height_px: int = 240
+    """The image size (principal point at its centre), for `in_view`."""
+    view_range_m: float = 12.0
+    """`in_view` counts a point as seen only this close to the camera (3-D): the committed detector finds a
+    1 m target out to 14 m from the forward camera."""
+    view_margin_px: float = 10.0
+    """...and this far inside the image's edges (a target cut by the edge is often missed)."""
 
     def __post_init__(self) -> None:
         if not self.class_name:
@@ -228,6 +236,30 @@ def geolocate(
     return GroundFix(obs.t_ns, obs.class_name, obs.confidence, pos, c, h_t, rng)
 
 
+def in_view(
+    pose: CapturePose, params: GeolocationParams, point_ne_m: tuple[float, float], height_m: float
+) -> bool:
+    """Whether the camera at `pose` sees a point `height_m` above the ground at point_ne_m well: in front,
+    inside the image by view_margin_px and within view_range_m. The negative evidence of a target map: a
+    target predicted where the camera looks, but not detected, was perhaps never there."""
+    p = params
+    r_nb = rotation_ned_from_body(pose.euler_rad)
+    cam = np.array([pose.pos_ne_m[0], pose.pos_ne_m[1], -pose.height_m]) + r_nb @ np.asarray(
+        p.camera_offset_body_m, dtype=float
+    )
+    d = np.array([point_ne_m[0], point_ne_m[1], -height_m]) - cam
+    if not is_finite(*d) or float(np.linalg.norm(d)) > p.view_range_m:
+        return False
+    r_bm = rotation_ned_from_body(p.mount_euler_rad)
+    c = _FRD_FROM_CV.T @ (r_bm.T @ (r_nb.T @ d))
+    if c[2] <= 1e-6:
+        return False
+    u = p.focal_px * c[0] / c[2] + p.width_px / 2
+    v = p.focal_px * c[1] / c[2] + p.height_px / 2
+    m = p.view_margin_px
+    return bool(m <= u <= p.width_px - m and m <= v <= p.height_px - m)
+
+
 _Stamped = TypeVar("_Stamped", CapturePose, AttitudeReading)
 
 
@@ -275,10 +307,28 @@ class TargetGeolocator:
         self._attitudes.append(reading)
 
     def _nearest(self, seq: deque[_Stamped], t_ns: int) -> _Stamped | None:
-        best = min(seq, key=lambda x: abs(x.t_ns - t_ns), default=None)
-        if best is None or abs(best.t_ns - t_ns) > self.params.max_age_s * NS_PER_S:
+        """The entry nearest t_ns in time (within max_age_s). Entries rise in time and frames are recent:
+        walk back from the newest until the gap grows."""
+        best: _Stamped | None = None
+        gap = math.inf
+        for x in reversed(seq):
+            d = abs(x.t_ns - t_ns)
+            if d > gap:
+                break
+            best, gap = x, d
+        if best is None or gap > self.params.max_age_s * NS_PER_S:
             return None
         return best
+
+    def capture_pose(self, t_ns: int) -> CapturePose | None:
+        """The pose and attitude nearest t_ns (within max_age_s), as a frame captured then is cut with."""
+        pose = self._nearest(self._poses, t_ns)
+        att = self._nearest(self._attitudes, t_ns)
+        if pose is None or att is None:
+            return None
+        return CapturePose(
+            t_ns, pose.pos_ne_m, pose.height_m, att.euler_rad, pose.pos_cov_ne_m2, pose.height_sigma_m
+        )
 
     def update(self, frame: VisionFrame | None) -> list[GroundFix]:
         """The ground fixes of a new frame's target detections (none for a frame seen before or unhealthy)."""
@@ -300,15 +350,11 @@ class TargetGeolocator:
     def locate(self, obs: TargetObservation, target_height_m: float | None = None) -> GroundFix | Verdict:
         """One observation cut with the pose and attitude nearest its capture time; counted either way."""
         add = self.counts.add
-        pose = self._nearest(self._poses, obs.t_ns)
-        if pose is None:
+        if self._nearest(self._poses, obs.t_ns) is None:
             return add(Source.VISION, Verdict.NOT_INITIALISED)
-        att = self._nearest(self._attitudes, obs.t_ns)
-        if att is None:
+        full = self.capture_pose(obs.t_ns)
+        if full is None:
             return add(Source.VISION, Verdict.NO_ATTITUDE)
-        full = CapturePose(
-            obs.t_ns, pose.pos_ne_m, pose.height_m, att.euler_rad, pose.pos_cov_ne_m2, pose.height_sigma_m
-        )
         result = geolocate(obs, full, self.params, target_height_m)
         if isinstance(result, GroundFix):
             add(Source.VISION, Verdict.ACCEPTED)

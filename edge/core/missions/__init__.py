@@ -7,6 +7,9 @@
 - `landing`: `FixedPointLanding`, the paper's fixed-point takeoff and landing (and precision landing).
 - `navigation`: `NavigationMission`, a learned policy flown from the ranging scan to a goal; it steps
   the policy through `edge.policy` (the runtime and the one observation/array conversion).
+- `swarm_targets`: `SwarmTargets`, the swarm's target mission (search a strip, fly to the allocated
+  target, service it, next, home), on `search` (the partitioned lawnmower search) and an assigner: the
+  swarm's allocation, or `local_targets.LocalGreedyAssigner` (each vehicle for itself, the baseline).
 
 A mission keeps its own state and reads no clock but the view's `t_ns`. The core (`edge.core.pipeline`)
 knows only the interface; the daemon's config (`edge.service.config`) builds the mission it names.

@@ -1,0 +1,328 @@
+"""The swarm target mission: its search pattern, and its phases in a kinematic closed loop where the forward
+camera's detections of the world's targets are made by projecting them (the bench camera's pinhole) and
+geolocated by the mission itself."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from edge.core.missions.base import MissionView
+from edge.core.missions.local_targets import LocalGreedyAssigner, LocalTargetMap
+from edge.core.missions.search import (
+    SearchArea,
+    SearchPatternError,
+    roster_index,
+    search_waypoints,
+    strip,
+)
+from edge.core.missions.swarm_targets import Assignment, SwarmTargets, SwarmTargetsParams
+from edge.core.types import AttitudeReading, CommandKind, Detection, VisionFrame
+from edge.perception.geometry import CameraGeometry, RangeModel, observe
+from hil.bench.vision import FORWARD_MOUNT, bench_camera, target_camera_spec
+from hil.sim.world import Arena, Target, World, builtin_world
+
+S = 1_000_000_000
+AREA = SearchArea(0.0, 60.0, 0.0, 60.0)
+SPEC = target_camera_spec("unused.onnx", "0" * 64)
+CAM = bench_camera(SPEC, FORWARD_MOUNT)
+GEOM = CameraGeometry.from_hfov(
+    SPEC.width_px, SPEC.height_px, math.radians(SPEC.hfov_deg), FORWARD_MOUNT.euler_rad
+)
+
+
+# ----------------------------------------------------------------------------- the search pattern
+@pytest.mark.parametrize("count", [1, 3, 5, 8])
+def test_the_strips_cover_the_area_once_and_their_lanes_are_a_spacing_apart(count: int) -> None:
+    strips = [strip(AREA, i, count) for i in range(count)]
+    assert sum((s.e_max_m - s.e_min_m) * (s.n_max_m - s.n_min_m) for s in strips) == pytest.approx(3600.0)
+    assert all(a.e_max_m == pytest.approx(b.e_min_m) for a, b in itertools.pairwise(strips))
+    lanes: list[float] = []
+    for i in range(count):
+        wps = search_waypoints(AREA, i, count, 10.0, (0.0, 0.0))
+        assert all(AREA.contains(p) for p in wps)
+        lanes += sorted({e for _, e in wps})
+        # A boustrophedon: lanes along north, each flown end to end, alternating.
+        assert [n for n, _ in wps[:4]] == [0.0, 60.0, 60.0, 0.0] or len(wps) == 2
+    gaps = np.diff(sorted(lanes))
+    assert gaps.max() <= 10.0 + 1e-9
+    assert lanes[0] <= 5.0 + 1e-9 and lanes[-1] >= 55.0 - 1e-9  # half a spacing from the edges
+
+
+def test_the_search_starts_at_the_strip_end_nearest_the_vehicle() -> None:
+    wps = search_waypoints(AREA, 0, 1, 20.0, (60.0, 60.0))
+    assert wps[0] == pytest.approx((60.0, 50.0))
+    tall = SearchArea(0.0, 90.0, 0.0, 30.0)  # cut across its longer side (north): lanes along east
+    wps = search_waypoints(tall, 1, 3, 10.0, (0.0, 0.0))
+    assert all(30.0 <= n <= 60.0 for n, _ in wps) and {e for _, e in wps} == {0.0, 30.0}
+
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (lambda: strip(AREA, 0, 0), r"count must be >= 1, got 0"),
+        (lambda: strip(AREA, 3, 3), r"index 3 outside 0\.\.2"),
+        (lambda: SearchArea(0.0, 0.0, 0.0, 1.0), r"must have n_max_m > n_min_m"),
+        (lambda: SearchArea(0.0, math.nan, 0.0, 1.0), r"n_max_m must be finite"),
+        (lambda: search_waypoints(AREA, 0, 1, 0.0, (0.0, 0.0)), r"lane_spacing_m must be a positive number"),
+        (lambda: roster_index(4, [1, 2, 3]), r"vehicle 4 is not in the roster \[1, 2, 3\]"),
+        (
+            lambda: SwarmTargetsParams(0, 60, 0, 60, vehicle_index=2, vehicle_count=2).waypoints((0.0, 0.0)),
+            r"mission\.vehicle_index / vehicle_count: search partition index 2 outside 0\.\.1",
+        ),
+        (lambda: SwarmTargetsParams(0, 60, 5, 5), r"mission\.area_\*: search area"),
+        (
+            lambda: SwarmTargetsParams(0, 60, 0, 60, service_radius_m=0.0),
+            r"mission\.service_radius_m must be",
+        ),
+    ],
+)
+def test_bad_search_values_name_what_was_wrong(call: object, message: str) -> None:
+    with pytest.raises(SearchPatternError, match=message):
+        call()  # type: ignore[operator]
+
+
+def test_the_roster_index_is_the_same_on_every_daemon() -> None:
+    assert [roster_index(i, [7, 3, 5]) for i in (3, 5, 7)] == [0, 1, 2]
+
+
+# ----------------------------------------------------------------------------- the closed loop
+@dataclass
+class Kinematic:
+    """A vehicle that does what it is told at once: GUIDED, arm, take off, velocity setpoints, LAND."""
+
+    pos: list[float]
+    yaw: float = 0.0
+    height: float = 0.0
+    mode: int = 0
+    armed: bool = False
+    climb_to: float | None = None
+    landing: bool = False
+    path: list[tuple[float, float]] = field(default_factory=list)
+
+    def view(self, t_s: float, vision: VisionFrame | None) -> MissionView:
+        t = round(t_s * S)
+        return MissionView(
+            t_ns=t,
+            connected=True,
+            mode=self.mode,
+            armed=self.armed,
+            landed_state=2 if self.height > 0.05 else 1,
+            pos_ne_m=(self.pos[0], self.pos[1]),
+            vel_ne_mps=(0.0, 0.0),
+            height_m=self.height,
+            climb_mps=0.0,
+            estimate_healthy=True,
+            vision=vision,
+            attitude=AttitudeReading(t, (0.0, 0.0, self.yaw), (0.0, 0.0, 0.0)),
+        )
+
+    def apply(self, out: object, dt: float) -> None:
+        for c in out.commands:  # type: ignore[attr-defined]
+            if c.kind is CommandKind.SET_MODE:
+                self.mode = int(c.value)
+            elif c.kind is CommandKind.ARM:
+                self.armed = True
+            elif c.kind is CommandKind.TAKEOFF:
+                self.climb_to = c.value
+            elif c.kind is CommandKind.LAND:
+                self.landing, self.mode = True, 9
+        sp = out.setpoint  # type: ignore[attr-defined]
+        if self.landing:
+            self.height = max(0.0, self.height - 0.5 * dt)
+            self.armed = self.height > 0.0
+        elif sp is not None and sp.vel_ned_mps is not None:
+            vn, ve, vd = sp.vel_ned_mps
+            self.pos[0] += vn * dt
+            self.pos[1] += ve * dt
+            self.height -= vd * dt
+            if sp.yaw_rad is not None:
+                err = (sp.yaw_rad - self.yaw + math.pi) % (2 * math.pi) - math.pi
+                self.yaw += max(-math.pi / 2 * dt, min(math.pi / 2 * dt, err))  # 90 deg/s
+        elif self.climb_to is not None and self.height < self.climb_to:
+            self.height = min(self.climb_to, self.height + 1.0 * dt)
+        self.path.append((self.pos[0], self.pos[1]))
+
+
+def camera_frame(
+    t_s: float, v: Kinematic, world: World, rng: np.random.Generator, decoys: tuple[Target, ...] = ()
+) -> VisionFrame:
+    """What the forward camera's detector reports: each target in view within 14 m, its box centre off by
+    0.5 px (the committed detector's error on these frames is 0.3-0.4 px), and the decoys in view (things
+    the detector mistakes for a target)."""
+    t = round(t_s * S)
+    pose = CAM.pose((v.pos[0], v.pos[1], -v.height), (0.0, 0.0, v.yaw))
+    dets = []
+    targets = (*world.at(t_s).targets, *decoys)
+    points = np.array([t.pos_ned_m for t in targets])
+    uvs, depths = CAM.project(pose, points)
+    noise = rng.normal(0.0, 0.5, (len(targets), 2))
+    for tgt, uv, depth, px in zip(targets, uvs, depths, noise, strict=True):
+        u, w = uv + px
+        if not (depth > 0 and math.dist(pose.pos_ned_m, tgt.pos_ned_m) <= 14.0):
+            continue
+        half = GEOM.fx_px * tgt.size_m / float(depth) / 2
+        if not (half < u < SPEC.width_px - half and half < w < SPEC.height_px - half):
+            continue
+        dets.append(Detection(t, "target", 0.9, (u - half, w - half, u + half, w + half)))
+    obs = tuple(observe(d, GEOM, RangeModel()) for d in dets)
+    return VisionFrame(t, t, True, "ok", "", tuple(dets), obs)
+
+
+def fly(
+    world: World,
+    starts: list[tuple[float, float]],
+    params: list[SwarmTargetsParams],
+    seed: int,
+    max_s: float = 400.0,
+    decoy: tuple[float, float, Target] | None = None,
+) -> tuple[list[SwarmTargets], list[Kinematic], float]:
+    """Every vehicle flies its own mission and assigner (greedy: nothing shared); 10 Hz ticks and frames."""
+    rng = np.random.default_rng(seed)
+    vehicles = [Kinematic([n, e]) for n, e in starts]
+    missions = [SwarmTargets(p, LocalGreedyAssigner()) for p in params]
+    dt = 0.1
+    t = 0.0
+    while t < max_s and not all(m.phase in ("done", "failed") for m in missions):
+        for m, v in zip(missions, vehicles, strict=True):
+            fooled = (decoy[2],) if decoy is not None and decoy[0] <= t < decoy[1] else ()
+            frame = camera_frame(t, v, world, rng, fooled) if v.height > 1.0 else None
+            v.apply(m.step(v.view(t, frame)), dt)
+        t += dt
+    return missions, vehicles, t
+
+
+def target_world() -> World:
+    """The built-in target field without its obstacles (the kinematic vehicles fly through them)."""
+    w = builtin_world("targets")
+    return World(
+        "field",
+        w.origin_lat_deg,
+        w.origin_lon_deg,
+        w.origin_alt_msl_m,
+        Arena(-10, 80, -10, 80, 40),
+        (),
+        w.targets,
+    )
+
+
+def test_one_vehicle_searches_finds_services_every_target_and_lands_at_home() -> None:
+    world = target_world()
+    p = SwarmTargetsParams(0.0, 60.0, 0.0, 60.0, service_s=2.0)
+    (m,), (v,), t_end = fly(world, [(0.0, 0.0)], [p], seed=1)
+    assert m.phase == "done", m.phase
+    assert len(m.serviced_ids) == 6, m.summary()
+    assert math.dist(v.pos, (0.0, 0.0)) <= p.home_radius_m
+    # Each serviced track is one of the world's targets (the walker where it walked): the map put every
+    # track within 1.5 m of a true target at its last fix.
+    assigner = m.assigner
+    assert isinstance(assigner, LocalGreedyAssigner)
+    for tid in m.serviced_ids:
+        tr = assigner.map.tracks[tid]
+        truth = world.at(tr.last_t_ns / S).targets
+        assert min(math.dist(tr.pos_ne_m, t.pos_ned_m[:2]) for t in truth) < 1.5, tr
+    assert m.allocation_changes == 0 and t_end < 400.0
+
+
+def true_target(world: World, t_ns: int, ne: tuple[float, float]) -> tuple[str, float]:
+    """The world's target nearest a serviced position at the service time, and how far it was."""
+    targets = world.at(t_ns / S).targets
+    best = min(targets, key=lambda t: math.dist(ne, t.pos_ned_m[:2]))
+    return best.name, math.dist(ne, best.pos_ned_m[:2])
+
+
+def test_greedy_vehicles_each_for_itself_service_every_target_and_some_twice() -> None:
+    """Three vehicles, each on its own strip and its own map: every target is serviced, and a target a
+    vehicle sees from its neighbour's strip is serviced by both (what the shared allocation is for)."""
+    world = target_world()
+    starts = [(0.0, 0.0), (0.0, 3.0), (0.0, 6.0)]
+    params = [
+        SwarmTargetsParams(0.0, 60.0, 0.0, 60.0, vehicle_index=i, vehicle_count=3, service_s=2.0)
+        for i in range(3)
+    ]
+    missions, vehicles, _ = fly(world, starts, params, seed=2)
+    assert all(m.phase == "done" for m in missions), [m.phase for m in missions]
+    served = [true_target(world, t, ne) for m in missions for t, _, ne in m.services]
+    assert max(err for _, err in served) < 1.5, served
+    names = [name for name, _ in served]
+    assert set(names) == {t.name for t in world.targets}
+    assert len(names) > len(set(names)), f"no target serviced twice: {names}"
+    for v, start in zip(vehicles, starts, strict=True):
+        assert math.dist(v.pos, start) <= 0.5
+
+
+class Scripted:
+    """An assigner that hands out a fixed sequence of assignments by time (to walk the phases)."""
+
+    def __init__(self, plan: list[tuple[float, Assignment | None]]) -> None:
+        self.plan = plan
+        self.serviced_at: list[tuple[int, int]] = []
+
+    def note_frame(self, t_ns: int, own_ne_m: tuple[float, float], fixes: object, sees: object) -> None:
+        return
+
+    def assignment(self, t_ns: int, own_ne_m: tuple[float, float]) -> Assignment | None:
+        now = [a for t, a in self.plan if t * S <= t_ns]
+        current = now[-1] if now else None
+        if current is not None and any(tid == current.target_id for _, tid in self.serviced_at):
+            return None
+        return current
+
+    def serviced(self, t_ns: int, target_id: int) -> None:
+        self.serviced_at.append((t_ns, target_id))
+
+
+def test_a_reallocation_mid_transit_is_counted_and_the_hold_restarts_on_leaving_the_radius() -> None:
+    a, b = Assignment(1, (10.0, 0.0)), Assignment(2, (0.0, 10.0))
+    assigner = Scripted([(0.0, a), (4.0, b)])
+    m = SwarmTargets(SwarmTargetsParams(0.0, 60.0, 0.0, 60.0, service_s=3.0), assigner)
+    v = Kinematic([0.0, 0.0], height=6.0, mode=4, armed=True)
+    m.phase = "takeoff"
+    notes = []
+    t = 0.0
+    while t < 40.0 and m.phase not in ("landing", "done"):
+        out = m.step(v.view(t, None))
+        if out.note:
+            notes.append((round(t, 1), out.phase, out.note))
+        v.apply(out, 0.1)
+        t += 0.1
+    phases = [p for _, p, _ in notes]
+    assert phases[:3] == ["search", "transit", "transit"], notes
+    assert "assigned target 1 -> target 2" in notes[2][2]
+    assert m.allocation_changes == 1 and m.serviced_ids == [2]
+    assert [tid for _, tid in assigner.serviced_at] == [2]
+
+
+def test_the_local_map_confirms_after_k_fixes_and_forgets_a_false_positive() -> None:
+    from edge.core.estimation.geolocation import GroundFix
+
+    cov = ((0.04, 0.0), (0.0, 0.04))
+    m = LocalTargetMap()
+    for k in range(3):
+        m.add(GroundFix(k * S // 10, "target", 0.9, (5.0 + 0.05 * k, 5.0), cov, 0.5, 8.0))
+    m.add(GroundFix(S // 10, "target", 0.9, (20.0, 20.0), cov, 0.5, 8.0))  # a decoy seen once
+    assert [tr.fixes for tr in m.confirmed()] == [3]
+    m.prune(10 * S)
+    assert len(m.tracks) == 1
+    assert m.add(GroundFix(0, "target", 0.9, (math.nan, 0.0), cov, 0.5, 8.0)) is None
+    assert m.add(GroundFix(0, "target", 0.9, (1.0, 0.0), ((0.0, 0.0), (0.0, 0.0)), 0.5, 8.0)) is None
+    assert m.dropped_fixes == 2
+
+
+def test_a_decoy_seen_on_a_few_frames_is_never_serviced() -> None:
+    """The detector takes a patch of ground 10 m ahead for a target on four frames (0.4 s) as the search
+    starts: the track is confirmed and assigned, but when the camera looks there again it sees nothing,
+    the track dies (negative evidence) and the vehicle goes on: every real target serviced, the decoy not."""
+    world = target_world()
+    decoy = Target("decoy", "target", (10.0, 6.0, -0.5), 1.0)
+    p = SwarmTargetsParams(0.0, 60.0, 0.0, 60.0, service_s=2.0)
+    (m,), _, _ = fly(world, [(0.0, 0.0)], [p], seed=3, decoy=(7.0, 7.4, decoy))
+    assert m.phase == "done"
+    served = [true_target(world, t, ne) for t, _, ne in m.services]
+    assert sorted(name for name, _ in served) == sorted(t.name for t in world.targets)
+    assert all(math.dist(ne, decoy.pos_ned_m[:2]) > 2.0 for _, _, ne in m.services)
+    assert m.allocation_changes == 1 and 1 not in m.serviced_ids  # the decoy's track, assigned then dropped
