@@ -181,6 +181,27 @@ class PeerRange:
     quality: int = 0
 
 
+@dataclass(frozen=True, slots=True)
+class GeoObservation:
+    """A detected target geolocated by one vehicle: where it is, how sure, when and by whom.
+
+    `pos_ned_m` in the swarm's shared NED frame with its 3x3 covariance `cov_m2` (from the pose and the
+    pixel uncertainty); `t_ns` the capture time on this daemon's clock (the peer link converts a peer's);
+    `observer_id` the vehicle that saw it and `seq` that vehicle's own count of such observations, so
+    (observer_id, seq) names the observation swarm-wide. `track_id` is the observer's target-map track it
+    went to (0: none yet), which lets every daemon agree on one id for the target
+    (edge.core.estimation.targets).
+    """
+
+    t_ns: int
+    observer_id: int
+    seq: int
+    pos_ned_m: Vec3
+    cov_m2: Cov3
+    confidence: float = 1.0
+    track_id: int = 0
+
+
 # ----------------------------------------------------------------------------- estimates
 @dataclass(frozen=True, slots=True)
 class AltitudeEstimate:

@@ -1,0 +1,380 @@
+"""The swarm's target map in every daemon: its own and its peers' geolocated target observations fused
+into target tracks, with the same track ids on every daemon.
+
+State. A track is a constant-velocity Kalman filter on the horizontal (x = [n, e, vn, ve], white
+acceleration `accel_sigma_mps2` per axis, for targets that walk) and a running mean of the down
+coordinate (targets stand on the ground or on posts). Each track is kept at its own last update time.
+
+Association, per frame (the observations of one observer at one capture time): every track is
+predicted to the frame's time; the squared Mahalanobis distance y' S^-1 y of every observation to every
+track (horizontal; S = H P H' + R), pairs beyond `gate_chi2` forbidden, then the assignment of least
+total distance (scipy's `linear_sum_assignment`: two observations of one frame never go to one track).
+An observation no track takes starts a tentative track. An observation older than its track is fused at
+the track's time with its covariance inflated by the track's velocity uncertainty over the gap.
+
+Life. A tentative track is confirmed after `confirm_hits` observations (any observers) spanning at
+least `confirm_min_span_s`; a tentative track not observed for `tentative_timeout_s` is deleted (false
+positives die out). A confirmed track lives until serviced (`mark_serviced`), or, when
+`confirmed_timeout_s` is set, until nobody saw it for that long. A serviced track stays in the map and
+keeps absorbing observations of its target, so the target is never taken again.
+
+Ids. An observation is named swarm-wide by `observation_id(observer_id, seq)` (observer in the upper
+32 bits). A track's id is the smallest id among the observations it took and the track ids the
+observers reported with them (`GeoObservation.track_id`): the rule is deterministic and does not depend
+on arrival order, so daemons that took the same observations give the same id, and an observer's id
+travels with its later observations to daemons that missed its first ones. Two tracks of one daemon
+that come within `merge_chi2` of each other are one target: they merge into the smaller id (so do two
+tracks when an observer's id names the other one and they are close).
+
+Bad input is dropped and counted (`drops`), never raised: a NaN or infinite position or covariance, a
+covariance that is not positive definite, a confidence outside [0, 1], an observer outside the roster.
+Units: metres, seconds, nanoseconds for times.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Final
+
+import numpy as np
+import numpy.typing as npt
+from scipy.optimize import linear_sum_assignment
+
+from edge.core.types import GeoObservation, Vec3
+
+FloatArray = npt.NDArray[np.float64]
+NS: Final = 1_000_000_000
+_FORBIDDEN: Final = 1e9
+_SEEN_KEPT: Final = 100_000
+
+
+def observation_id(observer_id: int, seq: int) -> int:
+    """The swarm-wide name of an observation: observer id in the upper 32 bits, its sequence below."""
+    return (int(observer_id) << 32) | (int(seq) & 0xFFFFFFFF)
+
+
+@dataclass(frozen=True, slots=True)
+class TargetMapParams:
+    gate_chi2: float = 11.8  # chi-square, 2 degrees of freedom, 99.7 %
+    merge_chi2: float = 9.2  # two tracks closer than this (their summed covariance) are one target
+    confirm_hits: int = 3
+    confirm_min_span_s: float = 0.0
+    tentative_timeout_s: float = 3.0
+    confirmed_timeout_s: float | None = None
+    accel_sigma_mps2: float = 0.3  # walking targets
+    max_speed_mps: float = 3.0  # the velocity's variance is bounded by this squared
+    init_speed_sigma_mps: float = 1.0
+    min_pos_var_m2: float = 1e-4
+
+    def __post_init__(self) -> None:
+        for name in ("gate_chi2", "merge_chi2", "tentative_timeout_s", "accel_sigma_mps2", "max_speed_mps"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"TargetMapParams.{name} must be a finite number > 0, got {v!r}")
+        if self.confirm_hits < 1:
+            raise ValueError(f"TargetMapParams.confirm_hits must be >= 1, got {self.confirm_hits!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class TargetTrack:
+    """One target as this daemon's map has it, at `t_ns`."""
+
+    track_id: int
+    t_ns: int
+    pos_ned_m: Vec3
+    vel_ne_mps: tuple[float, float]
+    pos_cov_ne_m2: tuple[tuple[float, float], tuple[float, float]]
+    hits: int
+    observers: frozenset[int]
+    confirmed: bool
+    serviced: bool
+
+
+@dataclass(slots=True)
+class _Track:
+    track_id: int
+    x: FloatArray  # n, e, vn, ve
+    P: FloatArray
+    down_m: float
+    down_var: float
+    t_ns: int
+    first_ns: int
+    last_hit_ns: int
+    hits: int = 1
+    observers: set[int] = field(default_factory=set)
+    confirmed: bool = False
+    serviced: bool = False
+
+
+_H: Final = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
+
+
+class TargetMap:
+    """The fused target tracks of one daemon (see the module docstring)."""
+
+    def __init__(self, params: TargetMapParams, own_id: int, roster: Iterable[int]) -> None:
+        self.params = params
+        self.own_id = own_id
+        self.roster = frozenset(roster) | {own_id}
+        self._tracks: dict[int, _Track] = {}
+        self._serviced_ids: set[int] = set()
+        self.drops: dict[str, int] = {"bad_value": 0, "unknown_observer": 0, "duplicate": 0}
+        self.merges = 0
+        self._renamed: dict[int, int] = {}  # an old track id -> the id it merged or moved into
+        self._seen: dict[int, None] = {}  # observation ids already fused (insertion-ordered, bounded)
+
+    # ------------------------------------------------------------------ inputs
+    def update(self, observations: Sequence[GeoObservation]) -> list[int | None]:
+        """Fuse observations (own or peers'); the track id each went to (None: dropped, counted)."""
+        out: list[int | None] = [None] * len(observations)
+        frames: dict[tuple[int, int], list[int]] = {}
+        for k, o in enumerate(observations):
+            why = self._invalid(o)
+            if why is None and observation_id(o.observer_id, o.seq) in self._seen:
+                why = "duplicate"  # the same observation delivered twice
+            if why is not None:
+                self.drops[why] += 1
+                continue
+            self._seen[observation_id(o.observer_id, o.seq)] = None
+            if len(self._seen) > _SEEN_KEPT:
+                del self._seen[next(iter(self._seen))]
+            frames.setdefault((o.observer_id, o.t_ns), []).append(k)
+        for (_, t_ns), idx in sorted(frames.items(), key=lambda kv: (kv[0][1], kv[0][0])):
+            got = self._frame(t_ns, [observations[k] for k in idx])
+            for k, tid in zip(idx, got, strict=True):
+                out[k] = tid
+        self._merge_close()
+        # Ids may have moved in a merge: report where each observation is now.
+        return [self._current_id(t) if t is not None else None for t in out]
+
+    def prune(self, t_ns: int) -> None:
+        """Drop tentative tracks not observed for tentative_timeout_s (and confirmed ones after
+        confirmed_timeout_s when set)."""
+        p = self.params
+        for tid, tr in list(self._tracks.items()):
+            age_s = (t_ns - tr.last_hit_ns) / NS
+            if tr.serviced:
+                continue
+            if (not tr.confirmed and age_s > p.tentative_timeout_s) or (
+                tr.confirmed and p.confirmed_timeout_s is not None and age_s > p.confirmed_timeout_s
+            ):
+                del self._tracks[tid]
+
+    def mark_serviced(self, track_id: int) -> bool:
+        """The target was serviced (by this vehicle or, from the claims, a peer); False if unknown here."""
+        self._serviced_ids.add(track_id)
+        tr = self._tracks.get(track_id)
+        if tr is None:
+            return False
+        tr.serviced = True
+        return True
+
+    # ------------------------------------------------------------------ readout
+    def tracks(self) -> tuple[TargetTrack, ...]:
+        return tuple(self._view(tr) for _, tr in sorted(self._tracks.items()))
+
+    def confirmed(self) -> tuple[TargetTrack, ...]:
+        """The confirmed, unserviced targets: what the allocation works on."""
+        return tuple(t for t in self.tracks() if t.confirmed and not t.serviced)
+
+    def track(self, track_id: int) -> TargetTrack | None:
+        tr = self._tracks.get(track_id)
+        return self._view(tr) if tr is not None else None
+
+    # ------------------------------------------------------------------ internals
+    def _invalid(self, o: GeoObservation) -> str | None:
+        if o.observer_id not in self.roster:
+            return "unknown_observer"
+        values = (*o.pos_ned_m, *(v for row in o.cov_m2 for v in row), o.confidence)
+        if not all(isinstance(v, int | float) and math.isfinite(v) for v in values):
+            return "bad_value"
+        if not 0.0 <= o.confidence <= 1.0 or o.seq < 0 or o.track_id < 0:
+            return "bad_value"
+        R = np.asarray(o.cov_m2, dtype=np.float64)[:2, :2]
+        if R.shape != (2, 2) or not np.allclose(R, R.T) or np.linalg.eigvalsh(R).min() <= 0:
+            return "bad_value"
+        if not o.cov_m2[2][2] >= 0:
+            return "bad_value"
+        return None
+
+    def _predict(self, tr: _Track, t_ns: int) -> tuple[FloatArray, FloatArray]:
+        dt = max(0.0, (t_ns - tr.t_ns) / NS)
+        F = np.eye(4)
+        F[0, 2] = F[1, 3] = dt
+        q = self.params.accel_sigma_mps2**2
+        G = np.array([[dt * dt / 2, 0], [0, dt * dt / 2], [dt, 0], [0, dt]])
+        P = F @ tr.P @ F.T + q * (G @ G.T)
+        vmax = self.params.max_speed_mps**2
+        for i in (2, 3):
+            if P[i, i] > vmax:
+                scale = math.sqrt(vmax / P[i, i])
+                P[i, :] *= scale
+                P[:, i] *= scale
+        return F @ tr.x, P
+
+    def _measurement_cov(self, tr: _Track, o: GeoObservation) -> FloatArray:
+        R = np.asarray(o.cov_m2, dtype=np.float64)[:2, :2] + self.params.min_pos_var_m2 * np.eye(2)
+        if o.t_ns < tr.t_ns:  # older than the track: the target may have moved since
+            gap = (tr.t_ns - o.t_ns) / NS
+            R = R + gap * gap * tr.P[2:, 2:]
+        return R
+
+    def _frame(self, t_ns: int, obs: list[GeoObservation]) -> list[int]:
+        tids = sorted(self._tracks)
+        preds = {tid: self._predict(self._tracks[tid], t_ns) for tid in tids}
+        cost = np.full((len(obs), len(tids)), _FORBIDDEN)
+        for a, o in enumerate(obs):
+            z = np.asarray(o.pos_ned_m[:2])
+            for b, tid in enumerate(tids):
+                x, P = preds[tid]
+                S = _H @ P @ _H.T + self._measurement_cov(self._tracks[tid], o)
+                y = z - x[:2]
+                d2 = float(y @ np.linalg.solve(S, y))
+                if d2 <= self.params.gate_chi2:
+                    cost[a, b] = d2
+        taken: dict[int, int] = {}
+        if tids:
+            rows, cols = linear_sum_assignment(cost)
+            taken = {int(r): int(c) for r, c in zip(rows, cols, strict=True) if cost[r, c] < _FORBIDDEN}
+        out: list[int] = []
+        for a, o in enumerate(obs):
+            if a in taken:
+                tid = tids[taken[a]]
+                self._fuse(self._tracks[tid], preds[tid], o)
+                out.append(self._adopt_id(tid, o))
+            else:
+                out.append(self._start(o))
+        return out
+
+    def _fuse(self, tr: _Track, pred: tuple[FloatArray, FloatArray], o: GeoObservation) -> None:
+        x, P = pred
+        R = self._measurement_cov(tr, o)
+        S = _H @ P @ _H.T + R
+        K = P @ _H.T @ np.linalg.inv(S)
+        tr.x = x + K @ (np.asarray(o.pos_ned_m[:2]) - x[:2])
+        IKH = np.eye(4) - K @ _H
+        tr.P = IKH @ P @ IKH.T + K @ R @ K.T
+        tr.t_ns = max(tr.t_ns, o.t_ns)
+        rd = max(o.cov_m2[2][2], self.params.min_pos_var_m2)
+        w = tr.down_var / (tr.down_var + rd)
+        tr.down_m += w * (o.pos_ned_m[2] - tr.down_m)
+        tr.down_var = (1 - w) * tr.down_var
+        tr.hits += 1
+        tr.observers.add(o.observer_id)
+        tr.last_hit_ns = max(tr.last_hit_ns, o.t_ns)
+        tr.first_ns = min(tr.first_ns, o.t_ns)
+        p = self.params
+        if tr.hits >= p.confirm_hits and (tr.last_hit_ns - tr.first_ns) / NS >= p.confirm_min_span_s:
+            tr.confirmed = True
+
+    def _start(self, o: GeoObservation) -> int:
+        tid = observation_id(o.observer_id, o.seq)
+        if o.track_id and o.track_id < tid:
+            tid = o.track_id if o.track_id not in self._tracks else tid
+        P = np.zeros((4, 4))
+        P[:2, :2] = np.asarray(o.cov_m2, dtype=np.float64)[:2, :2] + self.params.min_pos_var_m2 * np.eye(2)
+        P[2, 2] = P[3, 3] = self.params.init_speed_sigma_mps**2
+        tr = _Track(
+            tid,
+            np.array([o.pos_ned_m[0], o.pos_ned_m[1], 0.0, 0.0]),
+            P,
+            o.pos_ned_m[2],
+            max(o.cov_m2[2][2], self.params.min_pos_var_m2),
+            o.t_ns,
+            o.t_ns,
+            o.t_ns,
+            observers={o.observer_id},
+            confirmed=self.params.confirm_hits <= 1,
+            serviced=tid in self._serviced_ids,
+        )
+        self._tracks[tid] = tr
+        return tid
+
+    def _adopt_id(self, tid: int, o: GeoObservation) -> int:
+        """The track takes the smaller of its id, the observation's and the observer's track id."""
+        tr = self._tracks[tid]
+        for cand in (observation_id(o.observer_id, o.seq), o.track_id):
+            if not cand or cand >= tr.track_id:
+                continue
+            other = self._tracks.get(cand)
+            if other is None:
+                self._rename(tr, cand)
+            elif self._close(other, tr, self.params.gate_chi2):
+                self._merge(other, tr)
+        return self._current_id(tid)
+
+    def _rename(self, tr: _Track, new_id: int) -> None:
+        del self._tracks[tr.track_id]
+        self._renamed[tr.track_id] = new_id
+        tr.serviced = tr.serviced or new_id in self._serviced_ids
+        tr.track_id = new_id
+        self._tracks[new_id] = tr
+
+    def _current_id(self, tid: int) -> int:
+        seen = set()
+        while tid not in self._tracks and tid in self._renamed and tid not in seen:
+            seen.add(tid)
+            tid = self._renamed[tid]
+        return tid
+
+    def _close(self, a: _Track, b: _Track, chi2: float) -> bool:
+        t = max(a.t_ns, b.t_ns)
+        xa, Pa = self._predict(a, t)
+        xb, Pb = self._predict(b, t)
+        y = xa[:2] - xb[:2]
+        S = Pa[:2, :2] + Pb[:2, :2]
+        return float(y @ np.linalg.solve(S, y)) <= chi2
+
+    def _merge(self, keep: _Track, gone: _Track) -> None:
+        """Fuse `gone` into `keep` (the smaller id): product of the two Gaussians, counts summed."""
+        if gone.track_id < keep.track_id:
+            keep, gone = gone, keep
+        t = max(keep.t_ns, gone.t_ns)
+        xa, Pa = self._predict(keep, t)
+        xb, Pb = self._predict(gone, t)
+        Ia, Ib = np.linalg.inv(Pa), np.linalg.inv(Pb)
+        P = np.linalg.inv(Ia + Ib)
+        keep.x, keep.P, keep.t_ns = P @ (Ia @ xa + Ib @ xb), P, t
+        w = keep.down_var / (keep.down_var + gone.down_var)
+        keep.down_m += w * (gone.down_m - keep.down_m)
+        keep.down_var = (1 - w) * keep.down_var
+        keep.hits += gone.hits
+        keep.observers |= gone.observers
+        keep.first_ns = min(keep.first_ns, gone.first_ns)
+        keep.last_hit_ns = max(keep.last_hit_ns, gone.last_hit_ns)
+        keep.confirmed = keep.confirmed or gone.confirmed
+        keep.serviced = keep.serviced or gone.serviced
+        del self._tracks[gone.track_id]
+        self._renamed[gone.track_id] = keep.track_id
+        self.merges += 1
+
+    def _merge_close(self) -> None:
+        merged = True
+        while merged:
+            merged = False
+            ids = sorted(self._tracks)
+            for i, a in enumerate(ids):
+                for b in ids[i + 1 :]:
+                    ta, tb = self._tracks.get(a), self._tracks.get(b)
+                    if ta is not None and tb is not None and self._close(ta, tb, self.params.merge_chi2):
+                        self._merge(ta, tb)
+                        merged = True
+                        break
+                if merged:
+                    break
+
+    def _view(self, tr: _Track) -> TargetTrack:
+        P = tr.P
+        return TargetTrack(
+            tr.track_id,
+            tr.t_ns,
+            (float(tr.x[0]), float(tr.x[1]), float(tr.down_m)),
+            (float(tr.x[2]), float(tr.x[3])),
+            ((float(P[0, 0]), float(P[0, 1])), (float(P[1, 0]), float(P[1, 1]))),
+            tr.hits,
+            frozenset(tr.observers),
+            tr.confirmed,
+            tr.serviced,
+        )
