@@ -143,6 +143,20 @@ class RecordingAutopilot:
         return out
 
 
+_TYPEMASK_GROUPS = {"pos": ("x", "y", "z"), "vel": ("vx", "vy", "vz"), "acc": ("ax", "ay", "az")}
+
+
+def type_mask(*ignored: str, force: bool = False) -> int:
+    """A SET_POSITION_TARGET_* type_mask ignoring the named fields ("x" .. "az", "yaw", "yaw_rate", or the
+    groups "pos", "vel", "acc"), from pymavlink's POSITION_TARGET_TYPEMASK bits (common.xml); `force`
+    sets FORCE_SET (the acceleration fields are a force)."""
+    mask = mavlink.POSITION_TARGET_TYPEMASK_FORCE_SET if force else 0
+    for name in ignored:
+        for f in _TYPEMASK_GROUPS.get(name, (name,)):
+            mask |= getattr(mavlink, f"POSITION_TARGET_TYPEMASK_{f.upper()}_IGNORE")
+    return mask
+
+
 def small_params(**values: float) -> ParameterStore:
     """A parameter store without SRn_ parameters (so the built-in stream defaults apply)."""
     base = {"SYSID_THISMAV": 1.0, "GUID_TIMEOUT": 3.0}
@@ -334,6 +348,7 @@ __all__ = [
     "RecordingAutopilot",
     "item_message",
     "small_params",
+    "type_mask",
     "waypoint",
     "with_seq",
 ]

@@ -8,12 +8,13 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from hil.sim.autopilot_api import GuidedTarget, Home, MavResult, NavEstimate, Outcome
-from tests.hil.mavlink.server_harness import ORIGIN, Bench, Client
+from tests.hil.mavlink.server_harness import ORIGIN, Bench, Client, type_mask
 
 NAN = math.nan
 LOCAL = mavlink.MAV_FRAME_LOCAL_NED
-MAVSDK_VELOCITY = 0x09C7
-MAVSDK_POSITION = 0x09F8
+# The masks MAVSDK's offboard plugin sends (0x09C7 and 0x09F8): velocity or position, with yaw.
+MAVSDK_VELOCITY = type_mask("pos", "acc", "yaw_rate")
+MAVSDK_POSITION = type_mask("vel", "acc", "yaw_rate")
 
 
 def local(
@@ -55,7 +56,7 @@ def test_mavsdk_position_setpoint_becomes_a_position_target() -> None:
 
 def test_position_with_velocity_feed_forward_and_yaw_rate() -> None:
     bench = Bench()
-    local(bench.client(), 0x05C0, pos=(1.0, 2.0, -3.0), vel=(0.5, 0.0, 0.0), yaw_rate=0.2)
+    local(bench.client(), type_mask("acc", "yaw"), pos=(1.0, 2.0, -3.0), vel=(0.5, 0.0, 0.0), yaw_rate=0.2)
     (t,) = targets(bench)
     assert t.pos_ned_m == (1.0, 2.0, -3.0) and t.vel_ned_mps == (0.5, 0.0, 0.0)
     assert t.yaw_rad is None and t.yaw_rate_rps == pytest.approx(0.2)
@@ -63,7 +64,7 @@ def test_position_with_velocity_feed_forward_and_yaw_rate() -> None:
 
 def test_yaw_only_setpoint_is_passed_on() -> None:
     bench = Bench()
-    local(bench.client(), 0x0BFF, yaw=2.0)
+    local(bench.client(), type_mask("pos", "vel", "acc", "yaw_rate", force=True), yaw=2.0)
     (t,) = targets(bench)
     assert t.pos_ned_m is None and t.vel_ned_mps is None and t.yaw_rad == pytest.approx(2.0)
 
@@ -71,7 +72,13 @@ def test_yaw_only_setpoint_is_passed_on() -> None:
 def test_body_frame_velocity_is_rotated_by_the_heading() -> None:
     bench = Bench()
     bench.ap.nav = NavEstimate((5.0, 5.0, -2.0), (0.0, 0.0, 0.0), (0.0, 0.0, math.pi / 2), (0.0, 0.0, 0.0))
-    local(bench.client(), 0x05C7, vel=(1.0, 0.0, 0.2), yaw_rate=0.1, frame=mavlink.MAV_FRAME_BODY_NED)
+    local(
+        bench.client(),
+        type_mask("pos", "acc", "yaw"),
+        vel=(1.0, 0.0, 0.2),
+        yaw_rate=0.1,
+        frame=mavlink.MAV_FRAME_BODY_NED,
+    )
     (t,) = targets(bench)
     # Facing east: forward is east.
     assert t.vel_ned_mps == pytest.approx((0.0, 1.0, 0.2), abs=1e-6)
@@ -110,12 +117,12 @@ def test_local_offset_position_is_relative_but_not_rotated() -> None:
 @pytest.mark.parametrize(
     ("mask", "why"),
     [
-        (0x0DFF, "commands nothing"),
-        (0x0C3F, "acceleration unsupported"),
-        (0x0E3F, "force unsupported"),
-        (0x01C7, "yaw and yaw rate both set"),
-        (0x09C4, "some position axes ignored"),
-        (0x09E7, "some velocity axes ignored"),
+        (type_mask("pos", "vel", "acc", "yaw", "yaw_rate"), "commands nothing"),
+        (type_mask("pos", "vel", "yaw", "yaw_rate"), "acceleration unsupported"),
+        (type_mask("pos", "vel", "yaw", "yaw_rate", force=True), "force unsupported"),
+        (type_mask("pos", "acc"), "yaw and yaw rate both set"),
+        (type_mask("z", "acc", "yaw_rate"), "some position axes ignored"),
+        (type_mask("pos", "vz", "acc", "yaw_rate"), "some velocity axes ignored"),
     ],
 )
 def test_impossible_type_masks_are_refused_with_a_statustext(mask: int, why: str) -> None:
@@ -150,7 +157,7 @@ def test_refusal_statustext_is_limited_to_one_a_second_but_every_refusal_is_coun
     bench = Bench()
     gcs = bench.client()
     for _ in range(20):
-        local(gcs, 0x0DFF)
+        local(gcs, type_mask("pos", "vel", "acc", "yaw", "yaw_rate"))
         bench.run(0.05)
     assert bench.server.counters().refused_setpoints == 20
     assert len([t for t in gcs.texts() if "commands nothing" in t]) == 1
