@@ -6,12 +6,10 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
 
-from edge.core.missions.base import MissionView
 from edge.core.missions.local_targets import LocalGreedyAssigner, LocalTargetMap
 from edge.core.missions.search import (
     SearchArea,
@@ -21,18 +19,15 @@ from edge.core.missions.search import (
     strip,
 )
 from edge.core.missions.swarm_targets import Assignment, SwarmTargets, SwarmTargetsParams
-from edge.core.types import AttitudeReading, CommandKind, Detection, VisionFrame
-from edge.perception.geometry import CameraGeometry, RangeModel, observe
-from hil.bench.vision import FORWARD_MOUNT, bench_camera, target_camera_spec
 from hil.sim.world import Arena, Target, World, builtin_world
+from tests.edge.core.swarm_mission_sim import (
+    Kinematic,
+    fly,
+    true_target,
+)
 
 S = 1_000_000_000
 AREA = SearchArea(0.0, 60.0, 0.0, 60.0)
-SPEC = target_camera_spec("unused.onnx", "0" * 64)
-CAM = bench_camera(SPEC, FORWARD_MOUNT)
-GEOM = CameraGeometry.from_hfov(
-    SPEC.width_px, SPEC.height_px, math.radians(SPEC.hfov_deg), FORWARD_MOUNT.euler_rad
-)
 
 
 # ----------------------------------------------------------------------------- the search pattern
@@ -91,111 +86,6 @@ def test_the_roster_index_is_the_same_on_every_daemon() -> None:
 
 
 # ----------------------------------------------------------------------------- the closed loop
-@dataclass
-class Kinematic:
-    """A vehicle that does what it is told at once: GUIDED, arm, take off, velocity setpoints, LAND."""
-
-    pos: list[float]
-    yaw: float = 0.0
-    height: float = 0.0
-    mode: int = 0
-    armed: bool = False
-    climb_to: float | None = None
-    landing: bool = False
-    path: list[tuple[float, float]] = field(default_factory=list)
-
-    def view(self, t_s: float, vision: VisionFrame | None) -> MissionView:
-        t = round(t_s * S)
-        return MissionView(
-            t_ns=t,
-            connected=True,
-            mode=self.mode,
-            armed=self.armed,
-            landed_state=2 if self.height > 0.05 else 1,
-            pos_ne_m=(self.pos[0], self.pos[1]),
-            vel_ne_mps=(0.0, 0.0),
-            height_m=self.height,
-            climb_mps=0.0,
-            estimate_healthy=True,
-            vision=vision,
-            attitude=AttitudeReading(t, (0.0, 0.0, self.yaw), (0.0, 0.0, 0.0)),
-        )
-
-    def apply(self, out: object, dt: float) -> None:
-        for c in out.commands:  # type: ignore[attr-defined]
-            if c.kind is CommandKind.SET_MODE:
-                self.mode = int(c.value)
-            elif c.kind is CommandKind.ARM:
-                self.armed = True
-            elif c.kind is CommandKind.TAKEOFF:
-                self.climb_to = c.value
-            elif c.kind is CommandKind.LAND:
-                self.landing, self.mode = True, 9
-        sp = out.setpoint  # type: ignore[attr-defined]
-        if self.landing:
-            self.height = max(0.0, self.height - 0.5 * dt)
-            self.armed = self.height > 0.0
-        elif sp is not None and sp.vel_ned_mps is not None:
-            vn, ve, vd = sp.vel_ned_mps
-            self.pos[0] += vn * dt
-            self.pos[1] += ve * dt
-            self.height -= vd * dt
-            if sp.yaw_rad is not None:
-                err = (sp.yaw_rad - self.yaw + math.pi) % (2 * math.pi) - math.pi
-                self.yaw += max(-math.pi / 2 * dt, min(math.pi / 2 * dt, err))  # 90 deg/s
-        elif self.climb_to is not None and self.height < self.climb_to:
-            self.height = min(self.climb_to, self.height + 1.0 * dt)
-        self.path.append((self.pos[0], self.pos[1]))
-
-
-def camera_frame(
-    t_s: float, v: Kinematic, world: World, rng: np.random.Generator, decoys: tuple[Target, ...] = ()
-) -> VisionFrame:
-    """What the forward camera's detector reports: each target in view within 14 m, its box centre off by
-    0.5 px (the committed detector's error on these frames is 0.3-0.4 px), and the decoys in view (things
-    the detector mistakes for a target)."""
-    t = round(t_s * S)
-    pose = CAM.pose((v.pos[0], v.pos[1], -v.height), (0.0, 0.0, v.yaw))
-    dets = []
-    targets = (*world.at(t_s).targets, *decoys)
-    points = np.array([t.pos_ned_m for t in targets])
-    uvs, depths = CAM.project(pose, points)
-    noise = rng.normal(0.0, 0.5, (len(targets), 2))
-    for tgt, uv, depth, px in zip(targets, uvs, depths, noise, strict=True):
-        u, w = uv + px
-        if not (depth > 0 and math.dist(pose.pos_ned_m, tgt.pos_ned_m) <= 14.0):
-            continue
-        half = GEOM.fx_px * tgt.size_m / float(depth) / 2
-        if not (half < u < SPEC.width_px - half and half < w < SPEC.height_px - half):
-            continue
-        dets.append(Detection(t, "target", 0.9, (u - half, w - half, u + half, w + half)))
-    obs = tuple(observe(d, GEOM, RangeModel()) for d in dets)
-    return VisionFrame(t, t, True, "ok", "", tuple(dets), obs)
-
-
-def fly(
-    world: World,
-    starts: list[tuple[float, float]],
-    params: list[SwarmTargetsParams],
-    seed: int,
-    max_s: float = 400.0,
-    decoy: tuple[float, float, Target] | None = None,
-) -> tuple[list[SwarmTargets], list[Kinematic], float]:
-    """Every vehicle flies its own mission and assigner (greedy: nothing shared); 10 Hz ticks and frames."""
-    rng = np.random.default_rng(seed)
-    vehicles = [Kinematic([n, e]) for n, e in starts]
-    missions = [SwarmTargets(p, LocalGreedyAssigner()) for p in params]
-    dt = 0.1
-    t = 0.0
-    while t < max_s and not all(m.phase in ("done", "failed") for m in missions):
-        for m, v in zip(missions, vehicles, strict=True):
-            fooled = (decoy[2],) if decoy is not None and decoy[0] <= t < decoy[1] else ()
-            frame = camera_frame(t, v, world, rng, fooled) if v.height > 1.0 else None
-            v.apply(m.step(v.view(t, frame)), dt)
-        t += dt
-    return missions, vehicles, t
-
-
 def target_world() -> World:
     """The built-in target field without its obstacles (the kinematic vehicles fly through them)."""
     w = builtin_world("targets")
@@ -213,7 +103,8 @@ def target_world() -> World:
 def test_one_vehicle_searches_finds_services_every_target_and_lands_at_home() -> None:
     world = target_world()
     p = SwarmTargetsParams(0.0, 60.0, 0.0, 60.0, service_s=2.0)
-    (m,), (v,), t_end = fly(world, [(0.0, 0.0)], [p], seed=1)
+    f = fly(world, [(0.0, 0.0)], [p], [LocalGreedyAssigner()], seed=1)
+    (m,), (v,), t_end = f.missions, f.vehicles, f.t_end_s
     assert m.phase == "done", m.phase
     assert len(m.serviced_ids) == 6, m.summary()
     assert math.dist(v.pos, (0.0, 0.0)) <= p.home_radius_m
@@ -228,13 +119,6 @@ def test_one_vehicle_searches_finds_services_every_target_and_lands_at_home() ->
     assert m.allocation_changes == 0 and t_end < 400.0
 
 
-def true_target(world: World, t_ns: int, ne: tuple[float, float]) -> tuple[str, float]:
-    """The world's target nearest a serviced position at the service time, and how far it was."""
-    targets = world.at(t_ns / S).targets
-    best = min(targets, key=lambda t: math.dist(ne, t.pos_ned_m[:2]))
-    return best.name, math.dist(ne, best.pos_ned_m[:2])
-
-
 def test_greedy_vehicles_each_for_itself_service_every_target_and_some_twice() -> None:
     """Three vehicles, each on its own strip and its own map: every target is serviced, and a target a
     vehicle sees from its neighbour's strip is serviced by both (what the shared allocation is for)."""
@@ -244,7 +128,8 @@ def test_greedy_vehicles_each_for_itself_service_every_target_and_some_twice() -
         SwarmTargetsParams(0.0, 60.0, 0.0, 60.0, vehicle_index=i, vehicle_count=3, service_s=2.0)
         for i in range(3)
     ]
-    missions, vehicles, _ = fly(world, starts, params, seed=2)
+    f = fly(world, starts, params, [LocalGreedyAssigner() for _ in starts], seed=2)
+    missions, vehicles = f.missions, f.vehicles
     assert all(m.phase == "done" for m in missions), [m.phase for m in missions]
     served = [true_target(world, t, ne) for m in missions for t, _, ne in m.services]
     assert max(err for _, err in served) < 1.5, served
@@ -320,7 +205,8 @@ def test_a_decoy_seen_on_a_few_frames_is_never_serviced() -> None:
     world = target_world()
     decoy = Target("decoy", "target", (10.0, 6.0, -0.5), 1.0)
     p = SwarmTargetsParams(0.0, 60.0, 0.0, 60.0, service_s=2.0)
-    (m,), _, _ = fly(world, [(0.0, 0.0)], [p], seed=3, decoy=(7.0, 7.4, decoy))
+    f = fly(world, [(0.0, 0.0)], [p], [LocalGreedyAssigner()], seed=3, decoy=(7.0, 7.4, decoy))
+    (m,) = f.missions
     assert m.phase == "done"
     served = [true_target(world, t, ne) for t, _, ne in m.services]
     assert sorted(name for name, _ in served) == sorted(t.name for t in world.targets)

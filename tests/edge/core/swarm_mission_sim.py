@@ -1,0 +1,337 @@
+"""A kinematic swarm flying the swarm target mission (`edge.core.missions.swarm_targets`), for its tests and
+for comparing assigners on the same seeds: `python -m tests.edge.core.swarm_mission_sim` prints the table.
+
+Models (seeded):
+- vehicles do what they are told at once (GUIDED, arm, take off at 1 m/s, velocity setpoints, yaw at up to
+  90 deg/s, LAND at 0.5 m/s); the mission sees their true pose (no estimation error) at 10 Hz;
+- the forward target camera (`hil.bench.vision.FORWARD_MOUNT`, `target_camera_spec`): every target in view
+  within 14 m is detected, its box centre projected through the bench camera's pinhole and moved by 0.5 px
+  of white noise (the committed detector's centre error on rendered frames is 0.3-0.4 px), 10 frames a
+  second, no latency; the mission geolocates them itself;
+- no obstacles, no peer link, no separation filter: this compares what the assigners decide, not how the
+  vehicles fly (the bench's JSBSim scenarios do that).
+
+Assigners compared in the same runs (same targets, starts and camera noise draws per seed):
+- greedy: `LocalGreedyAssigner`, each vehicle for itself on its own detections;
+- oracle: `OracleAssigner`, perfect knowledge: the true targets from the start (walkers where they are) and
+  every vehicle's true position; the Hungarian (scipy's linear_sum_assignment) on straight-line flight
+  times, solved again whenever a target is serviced.
+
+Metrics per run: completion time (the first service of the last target, sim seconds; None if some target
+was never serviced), targets serviced, duplicate services (a target serviced again), allocation changes,
+total distance flown (all vehicles, whole flight).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from edge.core.estimation.geolocation import GroundFix
+from edge.core.missions.base import MissionOutput, MissionView
+from edge.core.missions.local_targets import LocalGreedyAssigner
+from edge.core.missions.swarm_targets import Assignment, SwarmTargets, SwarmTargetsParams, TargetAssigner
+from edge.core.types import AttitudeReading, CommandKind, Detection, VisionFrame
+from edge.perception.geometry import CameraGeometry, RangeModel, observe
+from hil.bench.vision import FORWARD_MOUNT, bench_camera, target_camera_spec
+from hil.sim.world import Arena, Target, World
+
+NS = 1_000_000_000
+DT_S = 0.1
+SPEC = target_camera_spec("unused.onnx", "0" * 64)
+CAM = bench_camera(SPEC, FORWARD_MOUNT)
+GEOM = CameraGeometry.from_hfov(
+    SPEC.width_px, SPEC.height_px, math.radians(SPEC.hfov_deg), FORWARD_MOUNT.euler_rad
+)
+DETECT_RANGE_M = 14.0
+NE = tuple[float, float]
+
+
+@dataclass
+class Kinematic:
+    """A vehicle that does what it is told at once: GUIDED, arm, take off, velocity setpoints, LAND."""
+
+    pos: list[float]
+    yaw: float = 0.0
+    height: float = 0.0
+    mode: int = 0
+    armed: bool = False
+    climb_to: float | None = None
+    landing: bool = False
+    distance_m: float = 0.0
+
+    def view(self, t_s: float, vision: VisionFrame | None) -> MissionView:
+        t = round(t_s * NS)
+        return MissionView(
+            t_ns=t,
+            connected=True,
+            mode=self.mode,
+            armed=self.armed,
+            landed_state=2 if self.height > 0.05 else 1,
+            pos_ne_m=(self.pos[0], self.pos[1]),
+            vel_ne_mps=(0.0, 0.0),
+            height_m=self.height,
+            climb_mps=0.0,
+            estimate_healthy=True,
+            vision=vision,
+            attitude=AttitudeReading(t, (0.0, 0.0, self.yaw), (0.0, 0.0, 0.0)),
+        )
+
+    def apply(self, out: MissionOutput, dt: float) -> None:
+        for c in out.commands:
+            if c.kind is CommandKind.SET_MODE:
+                self.mode = int(c.value)
+            elif c.kind is CommandKind.ARM:
+                self.armed = True
+            elif c.kind is CommandKind.TAKEOFF:
+                self.climb_to = c.value
+            elif c.kind is CommandKind.LAND:
+                self.landing, self.mode = True, 9
+        sp = out.setpoint
+        if self.landing:
+            self.height = max(0.0, self.height - 0.5 * dt)
+            self.armed = self.height > 0.0
+        elif sp is not None and sp.vel_ned_mps is not None:
+            vn, ve, vd = sp.vel_ned_mps
+            self.pos[0] += vn * dt
+            self.pos[1] += ve * dt
+            self.distance_m += math.hypot(vn, ve) * dt
+            self.height -= vd * dt
+            if sp.yaw_rad is not None:
+                err = (sp.yaw_rad - self.yaw + math.pi) % (2 * math.pi) - math.pi
+                self.yaw += max(-math.pi / 2 * dt, min(math.pi / 2 * dt, err))  # 90 deg/s
+        elif self.climb_to is not None and self.height < self.climb_to:
+            self.height = min(self.climb_to, self.height + 1.0 * dt)
+
+
+def camera_frame(
+    t_s: float, v: Kinematic, world: World, rng: np.random.Generator, decoys: tuple[Target, ...] = ()
+) -> VisionFrame:
+    """What the forward camera's detector reports (see the module docstring), decoys included."""
+    t = round(t_s * NS)
+    pose = CAM.pose((v.pos[0], v.pos[1], -v.height), (0.0, 0.0, v.yaw))
+    targets = (*world.at(t_s).targets, *decoys)
+    uvs, depths = CAM.project(pose, np.array([tg.pos_ned_m for tg in targets]))
+    noise = rng.normal(0.0, 0.5, (len(targets), 2))
+    dets = []
+    for tgt, uv, depth, px in zip(targets, uvs, depths, noise, strict=True):
+        u, w = uv + px
+        if not (depth > 0 and math.dist(pose.pos_ned_m, tgt.pos_ned_m) <= DETECT_RANGE_M):
+            continue
+        half = GEOM.fx_px * tgt.size_m / float(depth) / 2
+        if not (half < u < SPEC.width_px - half and half < w < SPEC.height_px - half):
+            continue
+        dets.append(Detection(t, "target", 0.9, (u - half, w - half, u + half, w + half)))
+    obs = tuple(observe(d, GEOM, RangeModel()) for d in dets)
+    return VisionFrame(t, t, True, "ok", "", tuple(dets), obs)
+
+
+class OracleAssigner:
+    """Perfect knowledge, centralised: the Hungarian on true straight-line flight times, solved again when
+    a target is serviced (or a vehicle asks before the first solve). `handle(i)` is vehicle i's assigner."""
+
+    def __init__(self, world: World, count: int, speed_mps: float) -> None:
+        self.world = world
+        self.count = count
+        self.speed_mps = speed_mps
+        self.positions: dict[int, NE] = {}
+        self.done: set[int] = set()
+        self.plan: dict[int, int] = {}
+        self._stale = True
+
+    def handle(self, i: int) -> TargetAssigner:
+        return _OracleHandle(self, i)
+
+    def assignment(self, i: int, t_ns: int, own_ne_m: NE) -> Assignment | None:
+        self.positions[i] = own_ne_m
+        targets = self.world.at(t_ns / NS).targets
+        if self._stale and len(self.positions) == self.count:
+            self._solve(targets)
+        j = self.plan.get(i)
+        if j is None:
+            return None
+        tgt = self.world.targets[j]
+        vel = tgt.velocity_at(t_ns / NS)
+        return Assignment(j, targets[j].pos_ned_m[:2], (vel[0], vel[1]))
+
+    def _solve(self, targets: Sequence[Target]) -> None:
+        left = [j for j in range(len(targets)) if j not in self.done]
+        vehicles = sorted(self.positions)
+        self.plan = {}
+        if left:
+            cost = np.array(
+                [
+                    [math.dist(self.positions[i], targets[j].pos_ned_m[:2]) / self.speed_mps for j in left]
+                    for i in vehicles
+                ]
+            )
+            rows, cols = linear_sum_assignment(cost)
+            self.plan = {vehicles[r]: left[c] for r, c in zip(rows, cols, strict=True)}
+        self._stale = False
+
+    def serviced(self, i: int, target_id: int) -> None:
+        self.done.add(target_id)
+        self._stale = True
+
+
+@dataclass
+class _OracleHandle:
+    oracle: OracleAssigner
+    index: int
+
+    def note_frame(
+        self, t_ns: int, own_ne_m: NE, fixes: Sequence[GroundFix], sees: Callable[[NE], bool]
+    ) -> None:
+        return  # it knows already
+
+    def assignment(self, t_ns: int, own_ne_m: NE) -> Assignment | None:
+        return self.oracle.assignment(self.index, t_ns, own_ne_m)
+
+    def serviced(self, t_ns: int, target_id: int) -> None:
+        self.oracle.serviced(self.index, target_id)
+
+
+@dataclass
+class Flight:
+    """One run of one assigner: the missions and vehicles as they ended, and the sim time."""
+
+    missions: list[SwarmTargets]
+    vehicles: list[Kinematic]
+    t_end_s: float
+    world: World
+    services: list[tuple[float, int, str]] = field(default_factory=list)  # (t_s, vehicle, true target)
+
+
+def true_target(world: World, t_ns: int, ne: NE) -> tuple[str, float]:
+    """The world's target nearest a serviced position at the service time, and how far it was."""
+    targets = world.at(t_ns / NS).targets
+    best = min(targets, key=lambda t: math.dist(ne, t.pos_ned_m[:2]))
+    return best.name, math.dist(ne, best.pos_ned_m[:2])
+
+
+def fly(
+    world: World,
+    starts: Sequence[NE],
+    params: Sequence[SwarmTargetsParams],
+    assigners: Sequence[TargetAssigner],
+    seed: int,
+    max_s: float = 400.0,
+    decoy: tuple[float, float, Target] | None = None,
+) -> Flight:
+    """Every vehicle flies its own mission with its assigner; 10 Hz ticks and frames."""
+    rng = np.random.default_rng(seed)
+    vehicles = [Kinematic([n, e]) for n, e in starts]
+    missions = [SwarmTargets(p, a) for p, a in zip(params, assigners, strict=True)]
+    t = 0.0
+    while t < max_s and not all(m.phase in ("done", "failed") for m in missions):
+        for m, v in zip(missions, vehicles, strict=True):
+            fooled = (decoy[2],) if decoy is not None and decoy[0] <= t < decoy[1] else ()
+            frame = camera_frame(t, v, world, rng, fooled) if v.height > 1.0 else None
+            v.apply(m.step(v.view(t, frame)), DT_S)
+        t += DT_S
+    flight = Flight(missions, vehicles, t, world)
+    for i, m in enumerate(missions):
+        for t_ns, _, ne in m.services:
+            flight.services.append((t_ns / NS, i, true_target(world, t_ns, ne)[0]))
+    flight.services.sort()
+    return flight
+
+
+def strip_params(
+    area: tuple[float, float, float, float], count: int, **kw: float
+) -> list[SwarmTargetsParams]:
+    return [SwarmTargetsParams(*area, vehicle_index=i, vehicle_count=count, **kw) for i in range(count)]  # type: ignore[arg-type]
+
+
+def random_instance(seed: int, count: int, targets: int, size_m: float = 60.0) -> tuple[World, list[NE]]:
+    """M targets at least 5 m apart in a size x size field (one walking 10 m out and back at 1.2 m/s),
+    N vehicles along its south edge 3 m apart."""
+    rng = np.random.default_rng(seed)
+    placed: list[NE] = []
+    while len(placed) < targets:
+        p = (float(rng.uniform(3, size_m - 3)), float(rng.uniform(3, size_m - 3)))
+        if all(math.dist(p, q) >= 5.0 for q in placed):
+            placed.append(p)
+    tg = []
+    for k, (n, e) in enumerate(placed):
+        if k == 0:
+            end = (n, min(size_m - 3, e + 10.0)) if e < size_m / 2 else (n, e - 10.0)
+            tg.append(Target(f"t{k}", "target", (n, e, -0.5), 1.0, path_ne_m=(end,), speed_mps=1.2))
+        else:
+            tg.append(Target(f"t{k}", "target", (n, e, -0.5), 1.0))
+    world = World("random", 45.0, 7.0, 100.0, Arena(-10, size_m + 10, -10, size_m + 10, 40), (), tuple(tg))
+    return world, [(0.0, 3.0 * i) for i in range(count)]
+
+
+@dataclass(frozen=True)
+class Score:
+    completion_s: float | None
+    serviced: int
+    duplicates: int
+    allocation_changes: int
+    distance_m: float
+    all_home: bool
+
+
+def score(f: Flight) -> Score:
+    names = [name for _, _, name in f.services]
+    first: dict[str, float] = {}
+    for t_s, _, name in f.services:
+        first.setdefault(name, t_s)
+    complete = len(first) == len(f.world.targets)
+    home = all(
+        m.phase == "done" and math.dist(v.pos, m.home_ne_m or v.pos) <= 0.5
+        for m, v in zip(f.missions, f.vehicles, strict=True)
+    )
+    return Score(
+        max(first.values()) if complete else None,
+        len(first),
+        len(names) - len(first),
+        sum(m.allocation_changes for m in f.missions),
+        sum(v.distance_m for v in f.vehicles),
+        home,
+    )
+
+
+def compare(seed: int, count: int, targets: int) -> dict[str, Score]:
+    """The greedy and oracle assigners on one random instance (same targets, starts, noise seed)."""
+    world, starts = random_instance(seed, count, targets)
+    params = strip_params((0.0, 60.0, 0.0, 60.0), count, service_s=3.0)
+    greedy = fly(world, starts, params, [LocalGreedyAssigner() for _ in starts], seed)
+    oracle = OracleAssigner(world, count, params[0].cruise_speed_mps)
+    best = fly(world, starts, params, [oracle.handle(i) for i in range(count)], seed)
+    return {"greedy": score(greedy), "oracle": score(best)}
+
+
+def main(seeds: Sequence[int] = range(5)) -> None:
+    head = (
+        "| N | M | assigner | runs complete | completion s | serviced | duplicates | changes | distance m |"
+    )
+    print(head)
+    print("|---|---|---|---|---|---|---|---|---|")
+    for count in (3, 5, 8):
+        m = 2 * count
+        rows: dict[str, list[Score]] = {"greedy": [], "oracle": []}
+        for seed in seeds:
+            for k, s in compare(seed, count, m).items():
+                rows[k].append(s)
+        for k, scores in rows.items():
+            n = len(scores)
+            done = [s.completion_s for s in scores if s.completion_s is not None]
+            mean = f"{sum(done) / len(done):.1f}" if done else "-"
+            serviced = sum(s.serviced for s in scores) / n
+            dup = sum(s.duplicates for s in scores) / n
+            changes = sum(s.allocation_changes for s in scores) / n
+            dist = sum(s.distance_m for s in scores) / n
+            print(
+                f"| {count} | {m} | {k} | {len(done)}/{n} | {mean} | {serviced:.1f} | {dup:.1f} | "
+                f"{changes:.1f} | {dist:.0f} |"
+            )
+
+
+if __name__ == "__main__":
+    main()
