@@ -1,4 +1,4 @@
-"""Plane geometry in numpy batches, shared by the navigation environments and the radio model (metres)."""
+"""Plane geometry in numpy batches, shared by the single-agent and swarm navigation environments (metres)."""
 
 from __future__ import annotations
 

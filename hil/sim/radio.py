@@ -43,7 +43,6 @@ import numpy as np
 import numpy.typing as npt
 
 from hil.errors import ConfigError
-from hil.sim.planar import segment_closest
 
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
@@ -229,8 +228,8 @@ class RadioField:
         u = np.clip((pos_ne_m - (-self.arena_half_m)) / self.spacing, 0.0, self.g - 1 - 1e-9)
         i0 = np.floor(u).astype(np.int64)
         f = u - i0
-        grid = self.shadow[env]  # [M, S, G, G]
-        m = np.arange(env.shape[0])[:, None]
+        grid = self.shadow  # [E, S, G, G], indexed in place (no copy per sample)
+        m = env[:, None]
         s = np.arange(grid.shape[1])[None, :]
         a, b = i0[:, 0][:, None], i0[:, 1][:, None]
         fa, fb = f[:, 0][:, None], f[:, 1][:, None]
@@ -245,20 +244,28 @@ class RadioField:
         return np.asarray(self.params.shadowing_sigma_db * val / norm, dtype=np.float64)
 
     def blockers(self, env: I64, pos_ne_m: F64) -> npt.NDArray[np.int64]:
-        """Obstacles blocking each station's line of sight to M positions [M, S]."""
+        """Obstacles blocking each station's line of sight to M positions [M, S] (module docstring).
+
+        The ground track station -> UAV against every cylinder axis, by components (squared distances,
+        no square roots): this is most of a sample's cost."""
         p = self.params
         m, s = env.shape[0], self.stations.shape[1]
-        k = self.centers.shape[1]
-        if k == 0:
+        if self.centers.shape[1] == 0:
             return np.zeros((m, s), dtype=np.int64)
-        b0 = self.stations[env].reshape(m * s, 2)
-        p1 = np.repeat(pos_ne_m, s, axis=0)
-        centers = np.repeat(self.centers[env], s, axis=0)
-        dist, frac = segment_closest(b0, p1, centers)
-        height = p.bs_height_m + frac * (p.uav_height_m - p.bs_height_m)
-        hit = np.repeat(self.present[env], s, axis=0) & (dist < np.repeat(self.radii[env], s, axis=0))
-        hit &= height < p.obstacle_height_m
-        return np.asarray(hit.sum(axis=1).reshape(m, s), dtype=np.int64)
+        b0 = self.stations[env]  # [M, S, 2]
+        dn = pos_ne_m[:, None, 0] - b0[..., 0]  # [M, S]
+        de = pos_ne_m[:, None, 1] - b0[..., 1]
+        dd = np.maximum(dn * dn + de * de, 1e-12)
+        c = self.centers[env]  # [M, K, 2]
+        wn = c[:, None, :, 0] - b0[..., 0, None]  # [M, S, K]
+        we = c[:, None, :, 1] - b0[..., 1, None]
+        frac = np.clip((wn * dn[..., None] + we * de[..., None]) / dd[..., None], 0.0, 1.0)
+        rn = wn - frac * dn[..., None]
+        re = we - frac * de[..., None]
+        r = self.radii[env][:, None, :]
+        hit = self.present[env][:, None, :] & (rn * rn + re * re < r * r)
+        hit &= p.bs_height_m + frac * (p.uav_height_m - p.bs_height_m) < p.obstacle_height_m
+        return np.asarray(hit.sum(axis=2), dtype=np.int64)
 
     def sample(self, env: I64 | npt.ArrayLike, pos_ne_m: F64 | npt.ArrayLike) -> LinkSample:
         """The downlink at positions [M, 2] of environments env [M] (module docstring)."""
