@@ -21,10 +21,14 @@ class KindSpec:
 STATE: Final = "state"
 UAV: Final = "uav"
 TIMESYNC: Final = "timesync"
+CLAIMS: Final = "claims"
+TARGETS: Final = "targets"
 
 KINDS: Final[Mapping[str, KindSpec]] = {
     STATE: KindSpec(1, "edge_msgs/msg/PeerVehicleState"),
     UAV: KindSpec(2, "edge_msgs/msg/PeerUavDetections"),
     TIMESYNC: KindSpec(3, "edge_msgs/msg/PeerTimeSync"),
+    CLAIMS: KindSpec(4, "edge_msgs/msg/PeerClaims"),
+    TARGETS: KindSpec(5, "edge_msgs/msg/PeerTargetObservations"),
 }
 KIND_BY_CODE: Final[Mapping[int, str]] = {spec.code: name for name, spec in KINDS.items()}

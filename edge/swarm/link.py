@@ -13,7 +13,9 @@ bytes, so the lockstep bench exercises the real schema, signatures and clock est
 
 `poll` also sends this link's `timesync` message when one is due (every `timesync_period_s`), so a
 driver only has to poll regularly (the daemon does at every tick). A received `state` message is handed
-over as the core's `PeerState`; `uav` as `UavSightings` with its times on this clock; `timesync` as it is.
+over as the core's `PeerState`; `uav` as `UavSightings` with its times on this clock; `timesync` as it is;
+`claims` (the allocation auction's `ClaimSet`) as it is; `targets` as `TargetReports` whose observations
+carry the sender as observer and their capture times on this clock.
 Nothing here raises on what arrives: each message is accepted or dropped and counted.
 """
 
@@ -28,16 +30,18 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Final
 
+from edge.core.allocation.auction import ClaimSet
 from edge.core.types import PeerState
 from edge.swarm.auth import DropReason, SwarmAuth
 from edge.swarm.clock import ClockSync
-from edge.swarm.kinds import KINDS, STATE, TIMESYNC, UAV
+from edge.swarm.kinds import CLAIMS, KINDS, STATE, TARGETS, TIMESYNC, UAV
 from edge.swarm.messages import (
     MAX_MESSAGE_BYTES,
     BadValueError,
     MalformedMessageError,
     OwnState,
     Payload,
+    TargetReports,
     TimeSync,
     UavSightings,
     decode,
@@ -84,7 +88,7 @@ class PeerMessage:
     sent_t_ns: int  # the sender's stamp (its clock)
     t_ns: int  # that instant on this daemon's clock
     received_t_ns: int  # when it arrived (this daemon's clock)
-    payload: PeerState | UavSightings | TimeSync
+    payload: PeerState | UavSightings | TimeSync | ClaimSet | TargetReports
     wire: bytes  # exactly what arrived
 
 
@@ -229,6 +233,10 @@ class PeerLink(abc.ABC):
             payload = decode(kind, data)
             if isinstance(payload, UavSightings) and payload.frame_t_ns > header.stamp_ns:
                 raise BadValueError(f"uav: frame captured at {payload.frame_t_ns}, after it was sent")
+            if isinstance(payload, TargetReports) and any(
+                o.t_ns > header.stamp_ns for o in payload.observations
+            ):
+                raise BadValueError("targets: an observation captured after it was sent")
         except BadValueError:
             return DropReason.BAD_VALUE
         except MalformedMessageError:
@@ -236,7 +244,7 @@ class PeerLink(abc.ABC):
         self.auth.accept(header)
         self.clocks.on_message(sender, header.stamp_ns, arrival_ns)
         t_ns = self.clocks.to_local(sender, header.stamp_ns, arrival_ns)
-        handed: PeerState | UavSightings | TimeSync
+        handed: PeerState | UavSightings | TimeSync | ClaimSet | TargetReports
         if isinstance(payload, OwnState):
             handed = PeerState(
                 t_ns=t_ns,
@@ -258,6 +266,15 @@ class PeerLink(abc.ABC):
                 payload.euler_rad,
                 tuple(dataclasses.replace(o, t_ns=frame) for o in payload.observations),
             )
+        elif isinstance(payload, TargetReports):
+            handed = TargetReports(
+                tuple(
+                    dataclasses.replace(o, t_ns=self.clocks.to_local(sender, o.t_ns, arrival_ns))
+                    for o in payload.observations
+                )
+            )
+        elif isinstance(payload, ClaimSet):
+            handed = payload
         else:
             self.clocks.on_timesync(sender, payload.entries, header.stamp_ns, arrival_ns)
             handed = payload
@@ -266,7 +283,9 @@ class PeerLink(abc.ABC):
 
 
 __all__ = [
+    "CLAIMS",
     "STATE",
+    "TARGETS",
     "TIMESYNC",
     "UAV",
     "LinkStats",

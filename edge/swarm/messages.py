@@ -21,7 +21,9 @@ The header sits at fixed offsets, so the receiver checks roster, tag and sequenc
 the CDR decoder sees a byte. Sizes: a state message is 96 bytes with a phase name of 8 characters
 (`state_message_size`; 88 + the phase's length), 960 B/s at 10 Hz before the middleware's framing. That
 is why its covariances travel as binary16 (float32 would make it 120 bytes): see PeerVehicleState.msg.
-A time-sync message is 42 bytes + 18 a peer (+ alignment), uav detections 58 + 20 a sighting.
+A time-sync message is 42 bytes + 18 a peer (+ alignment), uav detections 58 + 20 a sighting, claims
+(the allocation auction, edge.core.allocation) 54 bytes + about 18 a target (202 with 8) + 8 a serviced
+one, target observations (geolocated detections, edge.core.estimation.targets) 34 + 56 an observation.
 
 Decoding validates every field (finite numbers, non-negative variances, lengths, a phase of at most
 PHASE_MAX_BYTES) and raises `MalformedMessageError` or `BadValueError`; the link counts and drops.
@@ -39,9 +41,17 @@ from typing import Any, Final, cast
 import numpy as np
 from rosbags.typesys.store import Typestore
 
-from edge.core.types import AltitudeEstimate, Cov3, HorizontalEstimate, TargetObservation, Vec3
+from edge.core.allocation.auction import Claim, ClaimSet
+from edge.core.types import (
+    AltitudeEstimate,
+    Cov3,
+    GeoObservation,
+    HorizontalEstimate,
+    TargetObservation,
+    Vec3,
+)
 from edge.service.bagcodec import edge_typestore
-from edge.swarm.kinds import KIND_BY_CODE, KINDS, STATE, TIMESYNC, UAV
+from edge.swarm.kinds import CLAIMS, KIND_BY_CODE, KINDS, STATE, TARGETS, TIMESYNC, UAV
 
 WIRE_VERSION: Final = 1
 TAG_LEN: Final = 6
@@ -54,6 +64,8 @@ MAX_MESSAGE_BYTES: Final = 16_384
 PHASE_MAX_BYTES: Final = 32
 MAX_SIGHTINGS: Final = 64
 MAX_SYNC_PEERS: Final = 255
+MAX_CLAIMS: Final = 256  # targets in one claims message (and serviced ones)
+MAX_TARGET_OBSERVATIONS: Final = 64
 F16_MAX: Final = 65504.0
 UINT16_MAX: Final = 65535
 _UPPER: Final = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
@@ -119,8 +131,23 @@ class TimeSync:
     entries: tuple[SyncEntry, ...]
 
 
-Payload = OwnState | UavSightings | TimeSync
-PAYLOAD_TYPES: Final[dict[str, type[Any]]] = {STATE: OwnState, UAV: UavSightings, TIMESYNC: TimeSync}
+@dataclass(frozen=True, slots=True)
+class TargetReports:
+    """A vehicle's geolocated target detections (kind "targets"). On sending, each observation's
+    `observer_id` must be the sender's; on receiving, the link sets it from the authenticated header and
+    puts `t_ns` on this daemon's clock."""
+
+    observations: tuple[GeoObservation, ...]
+
+
+Payload = OwnState | UavSightings | TimeSync | ClaimSet | TargetReports
+PAYLOAD_TYPES: Final[dict[str, type[Any]]] = {
+    STATE: OwnState,
+    UAV: UavSightings,
+    TIMESYNC: TimeSync,
+    CLAIMS: ClaimSet,
+    TARGETS: TargetReports,
+}
 
 
 def own_state(
@@ -240,6 +267,10 @@ def encode(kind: str, seq: int, stamp_ns: int, sender_id: int, payload: Payload)
             sigma = math.nan if o.range_sigma_m is None or o.range_m is None else o.range_sigma_m
             sightings.append(obs(o.bearing_rad, o.elevation_rad, rng, sigma, o.confidence))
         msg = _cls(spec.msgtype)(header, payload.frame_t_ns, _f32(payload.euler_rad), sightings, tag)
+    elif isinstance(payload, ClaimSet):
+        msg = _claims_msg(spec.msgtype, header, payload, tag)
+    elif isinstance(payload, TargetReports):
+        msg = _targets_msg(spec.msgtype, header, sender_id, payload, tag)
     else:
         if len(payload.entries) > MAX_SYNC_PEERS:
             raise BadValueError(f"timesync: {len(payload.entries)} peers, at most {MAX_SYNC_PEERS}")
@@ -252,6 +283,43 @@ def encode(kind: str, seq: int, stamp_ns: int, sender_id: int, payload: Payload)
             tag,
         )
     return bytearray(_store().serialize_cdr(msg, spec.msgtype))
+
+
+def _claims_msg(msgtype: str, header: Any, p: ClaimSet, tag: Any) -> Any:
+    if len(p.claims) > MAX_CLAIMS or len(p.serviced) > MAX_CLAIMS:
+        raise BadValueError(
+            f"claims: {len(p.claims)} targets, {len(p.serviced)} serviced, at most {MAX_CLAIMS}"
+        )
+    prices = [c.price_s for c in p.claims]
+    _finite(prices, "claims.prices_s")
+    if any(v < 0 for v in prices):
+        raise BadValueError(f"claims.prices_s: negative price in {prices!r}")
+    return _cls(msgtype)(
+        header,
+        p.epoch,
+        p.epoch_origin,
+        np.array([c.target_id for c in p.claims], dtype=np.uint64),
+        np.array(prices, dtype=np.float64),
+        np.array([c.winner_id for c in p.claims], dtype=np.uint16),
+        np.array(p.serviced, dtype=np.uint64),
+        tag,
+    )
+
+
+def _targets_msg(msgtype: str, header: Any, sender_id: int, p: TargetReports, tag: Any) -> Any:
+    if len(p.observations) > MAX_TARGET_OBSERVATIONS:
+        raise BadValueError(f"targets: {len(p.observations)} observations, at most {MAX_TARGET_OBSERVATIONS}")
+    obs = _cls("edge_msgs/msg/PeerTargetObservation")
+    out = []
+    for o in p.observations:
+        if o.observer_id != sender_id:
+            raise BadValueError(f"targets: observation by {o.observer_id} sent as {sender_id}")
+        _finite((*o.pos_ned_m, o.confidence), "targets.observation")
+        if not 0.0 <= o.confidence <= 1.0:
+            raise BadValueError(f"targets.observation: confidence {o.confidence}")
+        cov = _cov_to_f16(o.cov_m2, "targets.observation.cov_m2")
+        out.append(obs(o.t_ns, o.seq, o.track_id, _f32(o.pos_ned_m), cov, float(o.confidence)))
+    return _cls(msgtype)(header, out, tag)
 
 
 # ----------------------------------------------------------------------------- decoding
@@ -313,6 +381,10 @@ def decode(kind: str, data: bytes) -> Payload:
                 )
             )
         return UavSightings(frame_t_ns, euler, tuple(out))
+    if kind == CLAIMS:
+        return _claims_payload(msg)
+    if kind == TARGETS:
+        return _targets_payload(msg, int(msg.header.sender_id))
     n = len(msg.peer_ids)
     if n != len(msg.peer_stamp_ns) or n != len(msg.received_t_ns) or n > MAX_SYNC_PEERS:
         raise BadValueError(
@@ -324,3 +396,37 @@ def decode(kind: str, data: bytes) -> Payload:
             for i, s, r in zip(msg.peer_ids, msg.peer_stamp_ns, msg.received_t_ns, strict=True)
         )
     )
+
+
+def _claims_payload(msg: Any) -> ClaimSet:
+    n = len(msg.target_ids)
+    if n != len(msg.prices_s) or n != len(msg.winners) or n > MAX_CLAIMS or len(msg.serviced) > MAX_CLAIMS:
+        raise BadValueError(
+            f"claims: {n} targets, {len(msg.prices_s)} prices, {len(msg.winners)} winners, "
+            f"{len(msg.serviced)} serviced (parallel, at most {MAX_CLAIMS})"
+        )
+    prices = [float(v) for v in msg.prices_s]
+    _finite(prices, "claims.prices_s")
+    if any(v < 0 for v in prices):
+        raise BadValueError(f"claims.prices_s: negative price in {prices!r}")
+    claims = tuple(
+        Claim(int(t), p, int(w)) for t, p, w in zip(msg.target_ids, prices, msg.winners, strict=True)
+    )
+    return ClaimSet(int(msg.epoch), int(msg.epoch_origin), claims, tuple(int(t) for t in msg.serviced))
+
+
+def _targets_payload(msg: Any, sender_id: int) -> TargetReports:
+    if len(msg.observations) > MAX_TARGET_OBSERVATIONS:
+        raise BadValueError(
+            f"targets: {len(msg.observations)} observations, at most {MAX_TARGET_OBSERVATIONS}"
+        )
+    out = []
+    for o in msg.observations:
+        pos = _vec3(o.pos_ned_m)
+        c = float(o.confidence)
+        _finite((*pos, c), "targets.observation")
+        if not 0.0 <= c <= 1.0:
+            raise BadValueError(f"targets.observation: confidence {c}")
+        cov = _cov_from_f16(o.cov_m2_f16, "targets.observation.cov_m2")
+        out.append(GeoObservation(int(o.t_ns), sender_id, int(o.seq), pos, cov, c, int(o.track_id)))
+    return TargetReports(tuple(out))

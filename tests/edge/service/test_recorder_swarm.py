@@ -63,7 +63,7 @@ def test_peer_states_ranges_wire_bytes_and_link_counters_round_trip(tmp_path: Pa
     ("call", "match"),
     [
         (lambda r: r.record_peer_message(T0, "sideways", "state", b""), "direction"),
-        (lambda r: r.record_peer_message(T0, "tx", "claims", b""), "kind"),
+        (lambda r: r.record_peer_message(T0, "tx", "no_such_kind", b""), "kind"),
         (lambda r: r.record_input(PeerRange(T0, 70_000, 1.0)), "peer_id"),
     ],
 )

@@ -95,7 +95,7 @@ def test_bytes_on_a_key_that_is_not_a_peer_key_or_of_a_kind_not_known_are_droppe
     data = signed("state", state(), sender=2, stamp_ns=T0, roster=(1, 2))
     assert deliver("swarm/bench/two/state", data) == {"malformed": 1, "accepted": 0}
     assert deliver("swarm/bench/02/state", data) == {"malformed": 1, "accepted": 0}
-    assert deliver("swarm/bench/2/claims", data) == {"unknown_kind": 1, "accepted": 0}
+    assert deliver("swarm/bench/2/no_such_kind", data) == {"unknown_kind": 1, "accepted": 0}
     assert deliver("swarm/bench/2/timesync", data) == {"malformed": 1, "accepted": 0}  # kind mismatch
 
 
