@@ -82,6 +82,14 @@ FAULT_KINDS: Final[dict[str, FaultKind]] = {
         "vehicles): bad tag, outside the roster, replayed, claimed id (hil.bench.forgery)",
         _needs_duration,
     ),
+    "peer_link_loss": FaultKind(
+        "the vehicle hears none of its peers on the peer link, nor they it, for duration_s (lockstep)",
+        _needs_duration,
+    ),
+    "uwb_nlos_burst": FaultKind(
+        "every UWB exchange of the vehicle's radio reads non-line-of-sight for duration_s (lockstep)",
+        _needs_duration,
+    ),
     "ranger_dropouts": FaultKind(
         "each horizontal ranger's reading is lost with `probability` for duration_s (0: to the end); "
         "OBSTACLE_DISTANCE says UINT16_MAX ('unknown') for it",

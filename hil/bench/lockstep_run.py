@@ -22,9 +22,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Final
 
 from edge.core.estimation import fix_to_ne
+from edge.core.estimation.peers import OwnPose, PeerTrack
 from edge.core.mission import Mission
 from edge.core.pipeline import Core, CoreConfig, TickOutput
-from edge.core.types import Command, CommandAck, CoreInput, GpsFix, VehicleStatus
+from edge.core.types import Command, CommandAck, CoreInput, GpsFix, Vec3, VehicleStatus
 from edge.links.mavlink_endpoint import MAV_CMD_FOR
 from edge.links.memory import PipeEnd
 from edge.service.flightlog import FlightLogError, open_flight_log
@@ -35,10 +36,12 @@ from edge.swarm.lockstep import DriftingClock, LockstepBus
 from hil.bench.faults import FAULT_KINDS, FaultSchedule, LinkShaper, apply_sensor_fault
 from hil.bench.forgery import PeerForger
 from hil.bench.lockstep_daemon import LockstepDaemon
+from hil.bench.peer_tracks import FLYING_M, ShadowTrackers, relative_error_m
 from hil.bench.peers import SWARM_NAME, VehiclePeers, peer_bus, swarm_key
 from hil.bench.plan import RunPlan, VehiclePlan, plan_toml
+from hil.bench.ranging import RangeSink, RunRanging
 from hil.bench.swarm import SeparationMonitor, SeparationSummary
-from hil.bench.trace import Estimates, LocalizationSample, RunTrace, VehicleTracer
+from hil.bench.trace import Estimates, LocalizationSample, PeerErrorSample, RunTrace, VehicleTracer
 from hil.bench.vision import LockstepVision
 from hil.lockstep import LockstepWorld
 from hil.sim.modes import Firmware
@@ -129,6 +132,17 @@ class RecordingCore(Core):
         self.last_fix: GpsFix | None = None
         self._raw: tuple[tuple[float, float], float] | None = None  # raw_position of last_fix
         self._last_status: VehicleStatus | None = None
+        self.shadows: ShadowTrackers | None = None  # the comparison trackers (hil.bench.peer_tracks)
+        self.last_own: OwnPose | None = None  # the own pose of the last tick's peer fusion
+
+    def _track_peers(self, t_ns: int, own: OwnPose | None) -> tuple[PeerTrack, ...]:
+        """The core's own peer fusion; the comparison trackers then take the same inputs."""
+        inputs = tuple(self._peer_inputs)
+        tracks = super()._track_peers(t_ns, own)
+        self.last_own = own
+        if self.shadows is not None:
+            self.shadows.step(t_ns, inputs, self.vision, own)
+        return tracks
 
     def handle(self, x: CoreInput) -> None:
         log = self.log
@@ -235,7 +249,8 @@ def fly_lockstep(plan: RunPlan, live: BenchLive | None = None) -> FlownRun:
     try:
         for v in plan.vehicles:
             flights.append(VehicleFlight(plan, v, bench, bus))
-        monitor = _fly(plan, bench, flights, live.begin(plan) if live is not None else None)
+        ranging = _ranging(plan, flights)
+        monitor = _fly(plan, bench, flights, live.begin(plan) if live is not None else None, ranging)
     finally:
         for f in flights:
             f.log.close()
@@ -246,6 +261,17 @@ def fly_lockstep(plan: RunPlan, live: BenchLive | None = None) -> FlownRun:
             tr.log_readback = read_back(f.folder / KILL_SNAPSHOT, f.kill_local_s, in_place=False)
         tr.wall_s = wall
     return FlownRun([f.trace for f in flights], monitor.summary if monitor is not None else None)
+
+
+def _ranging(plan: RunPlan, flights: list[VehicleFlight]) -> RunRanging | None:
+    """The run's UWB radios feeding every core (a scenario with [uwb]), or None."""
+    if plan.uwb is None or len(flights) < 2:
+        return None
+    sinks = {f.v.sysid: RangeSink(f.now_ns, f.core.handle, f.alive, f.log) for f in flights}
+    ranging = RunRanging(plan.uwb, plan.world, [f.v.sysid for f in flights], sinks)
+    for f in flights:
+        f.ranging = ranging
+    return ranging
 
 
 class VehicleFlight:
@@ -275,6 +301,10 @@ class VehicleFlight:
         self.trace = trace = new_trace(plan, v)
         self.mission = v.build_mission()
         self.core = core = RecordingCore(v.core, self.mission, log)
+        if plan.uwb is not None and plan.uwb.compare_trackers and len(plan.vehicles) > 1:
+            core.shadows = ShadowTrackers(v.core.peers, v.sysid, v.core.peer_ids)
+        self.ranging: RunRanging | None = None  # set by _ranging once every vehicle's flight exists
+        self._next_peer_s = 0.0
         faults = plan.faults_of(v.sysid)
         self.schedule = FaultSchedule(faults, v.target_ne_m, plan.climb_alt_m)
         link_faults = any(FAULT_KINDS[f.kind].link for f in faults)
@@ -344,6 +374,9 @@ class VehicleFlight:
             state["safety"] = out.safety_reason
         if self.peers is not None:
             self.peers.after_tick(out)
+        if core.shadows is not None and t_s + 1e-9 >= self._next_peer_s:
+            self._next_peer_s = t_s + self.plan.record_every_s
+            self._record_peer_errors(t_s, out)
         if out.phase == "settle" and t_s + 1e-9 >= float(state["next_loc_s"]):
             state["next_loc_s"] = t_s + self.plan.sample_every_s
             truth = self.vehicle.truth.pos_ned_m
@@ -356,6 +389,30 @@ class VehicleFlight:
                     (rn - truth[0], re - truth[1], rh + truth[2]),
                 )
             )
+
+    def alive(self) -> bool:
+        """Whether this vehicle's daemon still runs."""
+        return self.daemon.alive
+
+    def _record_peer_errors(self, t_s: float, out: TickOutput) -> None:
+        """Each tracker's relative position error of every peer, both flying (hil.bench.peer_tracks)."""
+        core, shadows, own = self.core, self.core.shadows, self.core.last_own
+        mine = self.vehicle.truth.pos_ned_m
+        if shadows is None or own is None or -mine[2] < FLYING_M:
+            return
+        fused = {t.peer_id: t.pos_ned_m for t in out.peers}
+        for peer in core.config.peer_ids:
+            theirs = self.bench.vehicle(peer).truth.pos_ned_m
+            if -theirs[2] < FLYING_M:
+                continue
+            errs = []
+            for pos in (
+                fused.get(peer),
+                _pos(shadows.broadcast.track(peer)),
+                _pos(shadows.ranging.track(peer)),
+            ):
+                errs.append(math.nan if pos is None else relative_error_m(pos, own.pos_ned_m, theirs, mine))
+            self.trace.peer_errors.append(PeerErrorSample(t_s, peer, *errs))
 
     def flush(self) -> None:
         self.log.recorder.flush()
@@ -384,6 +441,14 @@ class VehicleFlight:
                     self.peers.close()
                 trace.kill_t_s = truth.t_s
                 self.kill_local_s = self.now_ns() / NS
+            elif fault.kind == "peer_link_loss":
+                if self.peers is None:
+                    raise ValueError("a peer_link_loss fault needs a run of several vehicles (a peer link)")
+                self.peers.cut(truth.t_s, fault.duration_s)
+            elif fault.kind == "uwb_nlos_burst":
+                if self.ranging is None:
+                    raise ValueError("a uwb_nlos_burst fault needs a run with [uwb] ranging")
+                self.ranging.nlos_burst(self.v.sysid, truth.t_s + fault.duration_s)
             elif not FAULT_KINDS[fault.kind].link:
                 apply_sensor_fault(vehicle, fault, truth.t_s)
         if self.forger is not None and self.peers is not None and self.schedule.active("peer_forgery"):
@@ -435,10 +500,18 @@ class VehicleFlight:
             self.peers.close()
         if self.forger is not None:
             trace.notes.append(f"peer forger: {self.forger.sent} forged messages sent")
+        if self.ranging is not None:
+            trace.notes.append(self.ranging.note(self.v.sysid))
+        if self.core.config.peer_ids:
+            trace.notes.append(self.core.peers.tally())
 
 
 def _fly(
-    plan: RunPlan, bench: LockstepWorld, flights: list[VehicleFlight], live: RunLive | None = None
+    plan: RunPlan,
+    bench: LockstepWorld,
+    flights: list[VehicleFlight],
+    live: RunLive | None = None,
+    ranging: RunRanging | None = None,
 ) -> SeparationMonitor | None:
     """Step the world until every vehicle's flight is over (or max_sim_s); the monitor, with several."""
     monitor = SeparationMonitor([f.v.name for f in flights], plan.separation_m) if len(flights) > 1 else None
@@ -447,6 +520,9 @@ def _fly(
     next_flush_s = FLUSH_INTERVAL_S
     while bench.t_s < plan.max_sim_s:
         bench.step()
+        if ranging is not None:
+            # Before the cores tick: a range published now is in the next tick's inputs.
+            ranging.step(bench.t_s, {f.v.sysid: f.vehicle.truth.pos_ned_m for f in flights})
         if bench.t_s + 1e-9 >= next_flush_s:
             next_flush_s += FLUSH_INTERVAL_S
             for f in flying:
@@ -468,6 +544,10 @@ def _fly(
             for reason, n in counts.items():
                 forged[reason] = forged.get(reason, 0) + n
     return monitor
+
+
+def _pos(track: PeerTrack | None) -> Vec3 | None:
+    return None if track is None else track.pos_ned_m
 
 
 def recorder_mcap(run_dir: Path) -> Path:

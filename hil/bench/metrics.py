@@ -11,7 +11,9 @@ landing differences with a seeded bootstrap interval: what comparative verdicts 
 `paired_difference_m.localization_fused_minus_raw.{x,y,z}.*` (the same, per measured point),
 `ratio_raw_over_fused.*`, `ratio_raw_over_vision.*`, `navigation_*`, `kinematic.*`,
 `navigation_minus_kinematic.*`, `navigation_table[]` (hil.bench.navigation), `swarm.*`, `swarm_table[]`
-(hil.bench.swarm: runs of several vehicles, instead of the single-vehicle landing figures), `expectations.*`,
+(hil.bench.swarm: runs of several vehicles, instead of the single-vehicle landing figures),
+`peer_localization.*`, `paired_difference_m.peer_fused_minus_broadcast.*` (hil.bench.peer_tracks: the peer
+tracks against the truth beside the comparison trackers), `expectations.*`,
 `runs.*`, `per_run[]`, `thresholds[]`, `verdict`. x is north and y east (the paper's x towards point 2,
 y towards point 3).
 """
@@ -457,6 +459,9 @@ def compute_metrics(
         from hil.bench.swarm import swarm_metrics
 
         metrics.update(swarm_metrics(results))
+        from hil.bench.peer_tracks import peer_metrics
+
+        metrics.update(peer_metrics(results, scenario.seed))  # the runs with [uwb] compare_trackers
     else:
         _single_vehicle(metrics, scenario, results)
     metrics["ratio_raw_over_fused"] = _ratios(metrics, "fused")

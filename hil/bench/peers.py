@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 from collections import deque
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Final
 
@@ -61,6 +62,8 @@ class VehiclePeers:
         log: FlightLogSink,
         clock: DriftingClock,
     ) -> None:
+        self.bus = bus
+        self.sysid = v.sysid
         self.link: LockstepPeerLink | None = bus.attach(
             v.sysid, [x.sysid for x in plan.vehicles], swarm_key(plan), swarm_name=SWARM_NAME, clock=clock
         )
@@ -122,6 +125,13 @@ class VehiclePeers:
                     tuple(st.drops.items()),
                 )
             )
+
+    def cut(self, t_s: float, duration_s: float) -> None:
+        """The `peer_link_loss` fault: from t_s (sim) for duration_s this vehicle hears none of its peers
+        and they none of it (a partition of the bus from now on)."""
+        bus = self.bus
+        cut = Partition(t_s, t_s + duration_s, (frozenset({self.sysid}),))
+        bus.params = replace(bus.params, partitions=(*bus.params.partitions, cut))
 
     def close(self) -> None:
         """The daemon is gone: nothing more is sent or heard."""

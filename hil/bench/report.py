@@ -177,6 +177,10 @@ def write_report(
         from hil.bench import swarm
 
         lines += swarm.report_section(dict(metrics))
+    if "peer_localization" in metrics:
+        from hil.bench import peer_tracks
+
+        lines += peer_tracks.report_section(metrics, results, out_dir)
     if scenario.kind == "fault" or metrics["expectations"]["checks"]:
         lines += _fault_section(scenario, metrics, results, out_dir)
     lines += _profile_section(scenario)

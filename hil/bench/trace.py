@@ -48,6 +48,22 @@ class LocalizationSample:
 
 
 @dataclass(slots=True)
+class PeerErrorSample:
+    """One vehicle's relative position error of one peer at t_s (sim), 3-D metres, per tracker (NaN: that
+    tracker had no track); hil.bench.peer_tracks records and reads them."""
+
+    t_s: float
+    peer: int
+    fused_m: float
+    broadcast_m: float
+    ranging_m: float
+
+    def of(self, tracker: str) -> float:
+        value: float = getattr(self, f"{tracker}_m")
+        return value
+
+
+@dataclass(slots=True)
 class RunTrace:
     run_id: str
     variant: str
@@ -58,6 +74,7 @@ class RunTrace:
     climb_alt_m: float
     samples: list[Sample] = field(default_factory=list)
     localization: list[LocalizationSample] = field(default_factory=list)
+    peer_errors: list[PeerErrorSample] = field(default_factory=list)
     phases: list[tuple[float, str]] = field(default_factory=list)
     modes: list[tuple[float, str, bool]] = field(default_factory=list)
     safety: list[tuple[float, str]] = field(default_factory=list)
@@ -130,6 +147,12 @@ class RunTrace:
             LocalizationSample(s["t_s"], _tup(s["fused_err_m"]), _tup(s["raw_err_m"]))
             for s in d["localization"]
         ]
+        d["peer_errors"] = [
+            PeerErrorSample(
+                s["t_s"], s["peer"], *(_nan(s[k]) for k in ("fused_m", "broadcast_m", "ranging_m"))
+            )
+            for s in d.get("peer_errors", [])
+        ]
         d["start_ned_m"] = _tup(d["start_ned_m"])
         d["target_ne_m"] = _tup(d["target_ne_m"])
         d["phases"] = [tuple(x) for x in d["phases"]]
@@ -168,6 +191,11 @@ def _sample(s: dict[str, Any]) -> Sample:
 def finite_json(x: Any) -> Any:
     """x with NaN and infinities as null (JSON has none), floats to micro-units."""
     return _finite(x)
+
+
+def _nan(x: float | None) -> float:
+    """A JSON null (what _finite wrote for NaN) back to NaN."""
+    return math.nan if x is None else float(x)
 
 
 def _finite(x: Any) -> Any:

@@ -1,0 +1,230 @@
+"""Peer localization measured: each core's peer tracks against the truth, beside two comparison trackers
+fed the same inputs in the same run.
+
+With `[uwb] compare_trackers = true`, every vehicle's core runs with a `ShadowTrackers` beside it: two more
+`edge.core.estimation.peers.PeerTracker`s with the core's own parameters, stepped in the core's tick with
+exactly the inputs its own tracker takes there (the same broadcasts, ranges and detections, the same own
+pose, in the same order):
+
+- "fused": the core's own tracker (broadcasts + UWB ranges + `uav` detections);
+- "broadcast": broadcasts alone (delay-compensated, the broadcast offset modelled as the core does: that is
+  the better broadcast-only tracker, since it does not average a slowly wandering error away as white);
+- "ranging": ranges and detections alone; a peer's broadcast only starts (or restarts) a track it has
+  none of, as the fused tracker's first broadcast does: it says which peer is where, nothing after.
+
+Every `record_every_s` of the flight (both vehicles up: above 1 m), each vehicle records per peer the
+relative position error of each tracker, |(track - own fused position) - (peer's truth - own truth)| in
+3-D (NaN where that tracker has no track): `PeerErrorSample` in the run trace.
+
+`peer_metrics` turns them into metrics.json's `peer_localization` keys: per tracker the mean 3-D error
+over every sample of every vehicle and run (`mean_3d_m`), its p95, and the ratio broadcast / fused; the
+paired difference fused minus broadcast per (run, observer, peer) pair with its bootstrap interval
+(`paired_difference_m.peer_fused_minus_broadcast`: below 0 the fused tracks are closer); and during the
+scenario's `peer_link_loss` faults, each tracker's mean error on the pairs the outage cut.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Final
+
+import numpy as np
+
+from edge.core.estimation.peers import OwnPose, PeerTracker, PeerTrackerParams
+from edge.core.types import PeerRange, PeerState, VisionFrame
+from hil.bench.trace import PeerErrorSample
+
+if TYPE_CHECKING:
+    from hil.bench.metrics import RunResult
+
+TRACKERS: Final = ("fused", "broadcast", "ranging")
+LABELS: Final = {
+    "fused": "fused (broadcasts + ranges + vision)",
+    "broadcast": "broadcast only",
+    "ranging": "ranges + vision only",
+}
+FLYING_M: Final = 1.0  # both vehicles above this: the pair is sampled
+
+
+class ShadowTrackers:
+    """The broadcast-only and ranges + vision only trackers of one vehicle, fed as its core's own."""
+
+    def __init__(self, params: PeerTrackerParams, own_id: int, roster: Iterable[int]) -> None:
+        ids = tuple(roster)
+        self.broadcast = PeerTracker(params, own_id, ids)
+        self.ranging = PeerTracker(params, own_id, ids)
+
+    def step(
+        self,
+        t_ns: int,
+        inputs: Sequence[PeerState | PeerRange],
+        vision: VisionFrame | None,
+        own: OwnPose | None,
+    ) -> None:
+        """What the core's tracker does in its tick (`Core._track_peers`), split by source."""
+        b, r = self.broadcast, self.ranging
+        b.predict_to(t_ns)
+        r.predict_to(t_ns)
+        for x in inputs:
+            if isinstance(x, PeerState):
+                b.update_state(x, own)
+                if r.track(x.vehicle_id) is None:
+                    r.update_state(x, own)
+            else:
+                r.update_range(x, own)
+        r.update_vision(vision, own)
+
+
+def relative_error_m(
+    track_pos: Sequence[float],
+    own_est: Sequence[float],
+    peer_truth: Sequence[float],
+    own_truth: Sequence[float],
+) -> float:
+    """|(track - own estimate) - (peer truth - own truth)|, metres."""
+    return math.sqrt(
+        sum(((track_pos[k] - own_est[k]) - (peer_truth[k] - own_truth[k])) ** 2 for k in range(3))
+    )
+
+
+# ----------------------------------------------------------------------------- metrics
+def _outage_windows(result: RunResult) -> list[tuple[float, float, int]]:
+    """(start, end, sysid cut off) of every peer_link_loss of a run (sim seconds)."""
+    out = []
+    for tr in result.traces:
+        starts = [t for t, kind, what, _ in tr.faults if kind == "peer_link_loss" and what == "start"]
+        ends = [t for t, kind, what, _ in tr.faults if kind == "peer_link_loss" and what == "end"]
+        for k, t0 in enumerate(starts):
+            out.append((t0, ends[k] if k < len(ends) else tr.t_end_s, tr.sysid))
+    return out
+
+
+def _mean(values: Sequence[float]) -> float | None:
+    finite = [v for v in values if math.isfinite(v)]
+    return float(np.mean(finite)) if finite else None
+
+
+def peer_metrics(results: Sequence[RunResult], seed: int) -> dict[str, Any]:
+    """metrics.json's `peer_localization` and `paired_difference_m.peer_fused_minus_broadcast` (empty when
+    no run recorded peer errors)."""
+    from hil.bench.metrics import paired_difference
+
+    per: dict[str, list[float]] = {k: [] for k in TRACKERS}
+    pair_rows: list[dict[str, Any]] = []
+    outage: dict[str, list[float]] = {k: [] for k in TRACKERS}
+    outage_s = 0.0
+    for r in results:
+        windows = _outage_windows(r)
+        outage_s += sum(t1 - t0 for t0, t1, _ in windows)
+        for tr in r.traces:
+            pairs: dict[int, list[PeerErrorSample]] = {}
+            for s in tr.peer_errors:
+                pairs.setdefault(s.peer, []).append(s)
+                cut = any(t0 <= s.t_s < t1 and cutoff in (tr.sysid, s.peer) for t0, t1, cutoff in windows)
+                for k in TRACKERS:
+                    per[k].append(s.of(k))
+                    if cut:
+                        outage[k].append(s.of(k))
+            for peer, samples in sorted(pairs.items()):
+                row: dict[str, Any] = {"run": r.plan.index + 1, "observer": tr.sysid, "peer": peer}
+                row["samples"] = len(samples)
+                for k in TRACKERS:
+                    row[f"{k}_mean_3d_m"] = _mean([s.of(k) for s in samples])
+                pair_rows.append(row)
+    if not per["fused"]:
+        return {}
+    out: dict[str, Any] = {"samples": len(per["fused"]), "pairs": pair_rows}
+    for k in TRACKERS:
+        finite = [v for v in per[k] if math.isfinite(v)]
+        out[k] = {
+            "mean_3d_m": float(np.mean(finite)) if finite else None,
+            "p95_3d_m": float(np.percentile(finite, 95)) if finite else None,
+            "tracked_fraction": len(finite) / len(per[k]),
+        }
+    f, b = out["fused"]["mean_3d_m"], out["broadcast"]["mean_3d_m"]
+    out["broadcast_over_fused"] = b / f if f and b is not None else None
+    if outage_s > 0:
+        out["link_outage"] = {"seconds": outage_s} | {
+            k: {"mean_3d_m": _mean(outage[k]), "samples": len(outage[k])} for k in TRACKERS
+        }
+    metrics: dict[str, Any] = {"peer_localization": out}
+    diffs = [
+        row["fused_mean_3d_m"] - row["broadcast_mean_3d_m"]
+        for row in pair_rows
+        if row["fused_mean_3d_m"] is not None and row["broadcast_mean_3d_m"] is not None
+    ]
+    if len(diffs) >= 2:
+        metrics["paired_difference_m"] = {"peer_fused_minus_broadcast": paired_difference(diffs, seed)}
+    return metrics
+
+
+# ----------------------------------------------------------------------------- report
+def errors_plot(results: Sequence[RunResult], path: Path) -> None:
+    """Each tracker's relative error over time in the first run (mean over the vehicle pairs every 0.5 s),
+    the link outages shaded."""
+    import matplotlib.pyplot as plt
+
+    r = results[0]
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for k in TRACKERS:
+        by_t: dict[float, list[float]] = {}
+        for tr in r.traces:
+            for s in tr.peer_errors:
+                v = s.of(k)
+                if math.isfinite(v):
+                    by_t.setdefault(round(s.t_s * 2) / 2, []).append(v)
+        ts = sorted(by_t)
+        ax.plot(ts, [float(np.mean(by_t[t])) for t in ts], label=LABELS[k], lw=1.0)
+    for t0, t1, _ in _outage_windows(r):
+        ax.axvspan(t0, t1, color="0.85", label="peer link lost")
+    ax.set_yscale("log")
+    ax.set_xlabel("sim time (s)")
+    ax.set_ylabel("relative position error, 3-D (m)")
+    ax.set_title(f"{r.plan.run_id}: peer track error against the truth")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def report_section(metrics: Mapping[str, Any], results: Sequence[RunResult], out_dir: Path) -> list[str]:
+    p = metrics["peer_localization"]
+
+    def m(v: Any) -> str:
+        return "-" if v is None else f"{v:.3f}"
+
+    errors_plot(results, out_dir / "peer_errors.png")
+    lines = [
+        "## Peer localization",
+        "",
+        "Relative position error of every vehicle's peer tracks against the truth, 3-D, over "
+        f"{p['samples']} samples (every vehicle, every peer, both flying); the three trackers ran side by "
+        "side in the same runs on the same inputs.",
+        "",
+        "| tracker | mean (m) | p95 (m) | tracked |",
+        "|---|---|---|---|",
+    ]
+    for k in TRACKERS:
+        t = p[k]
+        lines.append(
+            f"| {LABELS[k]} | {m(t['mean_3d_m'])} | {m(t['p95_3d_m'])} | {t['tracked_fraction']:.0%} |"
+        )
+    lines += ["", f"Broadcast-only / fused: {m(p['broadcast_over_fused'])}."]
+    d = metrics.get("paired_difference_m", {}).get("peer_fused_minus_broadcast")
+    if d:
+        lines.append(
+            f"Fused minus broadcast-only mean error per vehicle pair: {d['mean']:+.4f} m (95 % bootstrap "
+            f"interval {d['ci95_low']:+.4f} .. {d['ci95_high']:+.4f}, {d['n']} pairs)."
+        )
+    out = p.get("link_outage")
+    if out:
+        lines.append(
+            f"During the peer link outages ({out['seconds']:.1f} s), on the pairs they cut: "
+            + ", ".join(f"{LABELS[k]} {m(out[k]['mean_3d_m'])} m" for k in TRACKERS)
+            + "."
+        )
+    lines += ["", "![peer track error over time](peer_errors.png)", ""]
+    return lines
