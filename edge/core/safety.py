@@ -63,6 +63,11 @@ class SafetyParams:
     # growing at the rate (edge.core.separation, "Lost peers"); 0: forgotten with its track.
     separation_lost_hold_s: float = 30.0
     separation_lost_growth_mps: float = 0.5
+    # A peer that has had no input for this long is taken to have flown on at its last velocity this long
+    # and stopped: an autopilot whose companion died holds its last velocity setpoint until its own
+    # timeout (ArduPilot GUID_TIMEOUT, 3 s on the bench; PX4 COM_OF_LOSS_T) and then brakes
+    # (edge.core.separation, "Lost peers"); 0: stopped at its last input.
+    separation_lost_coast_s: float = 3.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -82,6 +87,7 @@ class SafetyParams:
             "separation_keep_right",
             "separation_lost_hold_s",
             "separation_lost_growth_mps",
+            "separation_lost_coast_s",
         ):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
@@ -108,6 +114,7 @@ class SafetyParams:
             max_descent_mps=self.max_descent_mps,
             lost_hold_s=self.separation_lost_hold_s,
             lost_growth_mps=self.separation_lost_growth_mps,
+            lost_coast_s=self.separation_lost_coast_s,
         )
 
 
@@ -142,7 +149,9 @@ class SafetyLayer:
         self._landing_commanded = False
         self._mission_hold = ""
         self._separation = params.separation()
-        self._lost = LostPeers(params.separation_lost_hold_s, params.separation_lost_growth_mps)
+        self._lost = LostPeers(
+            params.separation_lost_hold_s, params.separation_lost_growth_mps, params.separation_lost_coast_s
+        )
         self._ghosts: tuple[PeerTrack, ...] = ()
         self.reason = ""
 

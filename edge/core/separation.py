@@ -38,16 +38,22 @@ one shared slack of weight `SLACK_WEIGHT`, which meets the speed limits and viol
 as little as it can; the report says so.
 
 Lost peers. The tracker drops a track that got nothing for its `drop_after_s` (5 s): the peer's daemon and
-radio are both gone, or it flew out of reach. A vehicle whose companion died is not flown on: its
-autopilot's failsafe (GUID_TIMEOUT, COM_OF_LOSS_T) brakes it, holds it and lands it about where it was.
-So a dropped track is not forgotten at once: for `lost_hold_s` (30 s) the peer stays a keep-out (a
-`LostPeers` ghost, a `PeerTrack` with velocity 0) at the position its track had at its last input (the
-tracker's prediction since then undone: p_lost = p_T - v_T (T - t_last)), with the covariance the track
-had when it was dropped (already grown by the tracker's silent prediction) plus an isotropic
+radio are both gone, or it flew out of reach. A vehicle whose companion died flies on at its last
+velocity setpoint until its autopilot's own timeout (`lost_coast_s`, 3 s: ArduPilot's GUID_TIMEOUT; PX4's
+COM_OF_LOSS_T), then its failsafe brakes it, holds it and lands it there. So a track with no input for
+longer than `lost_coast_s` is constrained where that puts it: its constant-velocity prediction stopped
+at `lost_coast_s` after its last input (`coasted`), velocity 0 (before, the prediction flew a peer that
+had stopped on for 2 s more, and a peer that had not yet stopped was not ahead of it: the bench's
+swarm_fault_edge_kill came within 0.5 m). And a dropped track is not forgotten at once: for
+`lost_hold_s` (30 s) the peer stays a keep-out (a `LostPeers` ghost, a `PeerTrack` with velocity 0) at
+that same place (p_lost = p_T - v_T (T - t_last - min(T - t_last, lost_coast_s))), with the covariance the
+track had when it was dropped (already grown by the tracker's silent prediction) plus an isotropic
 (`lost_growth_mps` (t - T))^2 per axis, so its keep-out only grows (to `max_keepout_m`), and the stale
 margin (it broadcasts no more). A ghost is dropped when the peer's track comes back or the hold is over
 (0 s: forgotten with its track). Ghosts are constrained like tracks; the report names them
-(`SeparationReport.lost_peers`).
+(`SeparationReport.lost_peers`). What neither can know: a peer that died while it accelerated flies on
+at the velocity it was commanded, not the one it last broadcast (ranges, which go on without its
+companion, are what track it then).
 
 Deadlock. A pure CBF stops two vehicles flying head-on at each other (each asks the other to give way
 along the line joining them). Within `conflict_horizon_s` of a peer's keep-out the desired velocity is
@@ -57,6 +63,7 @@ turned by adding `keep_right` times its speed to its right of the line to the pe
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -96,6 +103,7 @@ class SeparationParams:
     max_descent_mps: float
     lost_hold_s: float = 30.0
     lost_growth_mps: float = 0.5
+    lost_coast_s: float = 3.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -142,6 +150,16 @@ def silent_s(track: PeerTrack) -> float:
     return (track.t_ns - last) / 1e9
 
 
+def coasted(track: PeerTrack, coast_s: float) -> PeerTrack:
+    """A track with no input for longer than `coast_s`, as flown `coast_s` past its last input and then
+    stopped (module docstring, "Lost peers"); any other track as it is."""
+    beyond_s = track.age_s - coast_s
+    if beyond_s <= 0:
+        return track
+    pos = _vec(np.array(track.pos_ned_m) - np.array(track.vel_ned_mps) * beyond_s)
+    return dataclasses.replace(track, pos_ned_m=pos, vel_ned_mps=(0.0, 0.0, 0.0))
+
+
 def keepout_radius_m(track: PeerTrack, own_sigma_m: float, p: SeparationParams) -> float:
     """r_j: the minimum separation inflated by both positions' uncertainty, larger for a stale peer."""
     r = p.min_separation_m + p.sigma_k * math.sqrt(track.pos_sigma_m**2 + own_sigma_m**2)
@@ -165,7 +183,7 @@ def filter_velocity(
     q = np.array(own_pos_ned_m, dtype=np.float64)
     near = [
         tr
-        for tr in (*peers, *lost)
+        for tr in (*(coasted(x, p.lost_coast_s) for x in peers), *lost)
         if math.isfinite(dist := math.dist(own_pos_ned_m, tr.pos_ned_m)) and dist <= p.consider_within_m
     ]
     lost_near = tuple(sorted({g.peer_id for g in lost} & {tr.peer_id for tr in near}))
@@ -213,11 +231,13 @@ class LostPeers:
     """The peers whose track the tracker dropped, kept out around their last position for `hold_s`
     (module docstring, "Lost peers"). `update` it at every tick with that tick's tracks."""
 
-    def __init__(self, hold_s: float, growth_mps: float) -> None:
-        if not (math.isfinite(hold_s) and hold_s >= 0 and math.isfinite(growth_mps) and growth_mps >= 0):
-            raise ValueError(f"LostPeers: hold_s and growth_mps must be >= 0, got {hold_s!r}, {growth_mps!r}")
+    def __init__(self, hold_s: float, growth_mps: float, coast_s: float = 0.0) -> None:
+        values = (hold_s, growth_mps, coast_s)
+        if not all(math.isfinite(x) and x >= 0 for x in values):
+            raise ValueError(f"LostPeers: hold_s, growth_mps and coast_s must be >= 0, got {values!r}")
         self.hold_ns = round(hold_s * 1e9)
         self.growth_mps = growth_mps
+        self.coast_s = coast_s
         self._last: dict[int, PeerTrack] = {}
         # peer id -> (its track the last tick it had one, the first tick without it)
         self._lost: dict[int, tuple[PeerTrack, int]] = {}
@@ -241,9 +261,10 @@ class LostPeers:
         return tuple(sorted(self._lost))
 
     def _ghost(self, last: PeerTrack, t_ns: int) -> PeerTrack:
-        # Where the track was at its last input: its constant-velocity prediction since then undone.
+        # Where the track was coast_s after its last input: its constant-velocity prediction since undone.
         since_input_s = max(last.t_ns - last.last_update_t_ns, 0) / 1e9
-        pos = _vec(np.array(last.pos_ned_m) - np.array(last.vel_ned_mps) * since_input_s)
+        beyond_s = since_input_s - min(since_input_s, self.coast_s)
+        pos = _vec(np.array(last.pos_ned_m) - np.array(last.vel_ned_mps) * beyond_s)
         # P + (growth (t - T))^2 I: T the time of the last track, t now.
         g = (self.growth_mps * max(t_ns - last.t_ns, 0) / 1e9) ** 2
         c = last.pos_cov_m2
