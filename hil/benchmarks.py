@@ -237,6 +237,7 @@ SUITES: dict[str, Callable[[bool], list[Row]]] = {
     "detector": _suite("hil.learn.detector.bench", "bench_detector"),
     "detector accuracy": _suite("hil.learn.detector.bench", "bench_detector_accuracy"),
     "navigation": _suite("hil.learn.nav.bench", "bench_nav"),
+    "swarm navigation": _suite("hil.learn.swarm.bench", "bench_swarm_nav"),
     "peer link": _suite("hil.peer_link_bench", "bench_peer_link"),
     "companion cpu": _suite("hil.companion_bench", "bench_companion_cpu"),
 }

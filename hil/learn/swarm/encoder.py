@@ -6,11 +6,15 @@ and the target slots.
 
 `DeepSetsEncoder` is permutation invariant in the peers and in the targets and takes any number of
 slots with the same weights, so one policy flies any N (Zaheer et al. 2017, "Deep Sets"): every filled
-slot of every history step is an element (its slot values without the mask, plus the step's age in the
-history, 0 newest to 1 oldest), phi maps each element (one MLP for peers, one for targets), the elements
-of a set are pooled by their masked mean and masked max (both 0 for an empty set), and rho maps [local,
-own blocks, peer pool, target pool] to the encoding. `FlatEncoder` is the fixed-slot layout: one MLP on
-the whole vector, whose input size fixes k_peers and k_targets (the comparison the issue asks for).
+slot of the newest `set_history` steps is an element (its slot values without the mask, plus the step's
+age in the history, 0 newest to 1 oldest), phi maps each element (one MLP for peers, one for targets),
+the elements of a set are pooled by their masked mean and masked max (both 0 for an empty set), and rho
+maps [local, every step's own block, peer pool, target pool] to the encoding. The default set_history
+1 reads the peers of the newest step only (a slot carries the peer's relative velocity, its track's
+uncertainty and age): the set MLPs are most of the training cost, and four steps cost four times one.
+
+`FlatEncoder` is the fixed-slot layout: one MLP on the whole vector, whose input size fixes k_peers and
+k_targets (the layout DeepSets is measured against).
 """
 
 from __future__ import annotations
@@ -81,11 +85,16 @@ class DeepSetsEncoder(nn.Module):
     The layout's history and local size fix the weights' shapes; k_peers and k_targets do not: the same
     encoder reads a layout with any slot counts of the same history (`with_layout`)."""
 
-    def __init__(self, layout: SwarmObsLayout, hidden: int = 64, out_dim: int = 128) -> None:
+    def __init__(
+        self, layout: SwarmObsLayout, hidden: int = 64, out_dim: int = 128, set_history: int = 1
+    ) -> None:
         super().__init__()
         self.layout = layout
         self.out_dim = out_dim
         h = layout.spec.history
+        if not 1 <= set_history <= h:
+            raise ConfigError(f"set_history {set_history!r}: expected 1 to the joint history {h}")
+        self.set_history = set_history
         self.phi_peer = _mlp([PEER_DIM - 1 + 1, hidden, hidden])
         self.phi_target = _mlp([TARGET_DIM - 1 + 1, hidden, hidden])
         self.rho = _mlp([layout.local_dim + h * (OWN_AT + OWN_DIM) + 4 * hidden, out_dim, out_dim])
@@ -102,7 +111,8 @@ class DeepSetsEncoder(nn.Module):
 
     def _elements(self, slots: torch.Tensor, phi: nn.Module) -> torch.Tensor:
         h = slots.shape[-3]
-        age = torch.linspace(1.0, 0.0, h, dtype=slots.dtype).reshape(h, 1, 1)
+        age = torch.linspace(1.0, 0.0, h, dtype=slots.dtype)[h - self.set_history :].reshape(-1, 1, 1)
+        slots = slots[..., h - self.set_history :, :, :]
         age = age.expand(*slots.shape[:-1], 1)
         feats = torch.cat([slots[..., 1:], age], dim=-1)
         mask = slots[..., 0] > 0.5
