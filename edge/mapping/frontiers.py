@@ -7,7 +7,8 @@ A grid cell takes the label of the map at its centre.
 
 - Frontier cell: a free cell with at least one unknown 6-neighbour inside the box.
 - Cluster: 26-connected frontier cells (`scipy.ndimage.label`); clusters smaller than `min_cluster_cells`
-  are noise and left out.
+  are noise and left out, larger than `max_cluster_cells` are halved across their principal axis until
+  they are not.
 - Viewpoint: the cluster's cell nearest its centroid, lifted or lowered into the flight band.
 - Gain: unknown cells within `gain_radius_m` of the viewpoint (a box sum over the unknown mask).
 - Order: `nearest` visits the viewpoint nearest the vehicle next; `tour` (the FUEL-like global tour)
@@ -98,6 +99,7 @@ def find_frontiers(
     grid: LabelGrid,
     *,
     min_cluster_cells: int = 8,
+    max_cluster_cells: int = 200,
     gain_radius_m: float = 4.0,
     flight_band_ned_m: tuple[float, float] | None = None,
 ) -> list[Frontier]:
@@ -121,23 +123,36 @@ def find_frontiers(
         local = np.argwhere(labelled[slc] == label)
         if local.shape[0] < min_cluster_cells:
             continue
-        cells = local + np.array([s.start for s in slc])
-        centroid = grid.point_of(cells).mean(axis=0)
-        pts = grid.point_of(cells)
-        nearest = cells[int(np.argmin(np.linalg.norm(pts - centroid, axis=1)))]
-        view = grid.point_of(nearest)
-        if flight_band_ned_m is not None:
-            view[2] = float(np.clip(view[2], flight_band_ned_m[0], flight_band_ned_m[1]))
-        frontiers.append(
-            Frontier(
-                cells=int(cells.shape[0]),
-                centroid_ned_m=_tuple3(centroid),
-                viewpoint_ned_m=_tuple3(view),
-                gain_cells=round(float(gain_field[tuple(nearest)])),
+        for cells in _split(local + np.array([s.start for s in slc]), max_cluster_cells):
+            pts = grid.point_of(cells)
+            centroid = pts.mean(axis=0)
+            nearest = cells[int(np.argmin(np.linalg.norm(pts - centroid, axis=1)))]
+            view = grid.point_of(nearest)
+            if flight_band_ned_m is not None:
+                view[2] = float(np.clip(view[2], flight_band_ned_m[0], flight_band_ned_m[1]))
+            frontiers.append(
+                Frontier(
+                    cells=int(cells.shape[0]),
+                    centroid_ned_m=_tuple3(centroid),
+                    viewpoint_ned_m=_tuple3(view),
+                    gain_cells=round(float(gain_field[tuple(nearest)])),
+                )
             )
-        )
     frontiers.sort(key=lambda f: (-f.cells, f.viewpoint_ned_m))
     return frontiers
+
+
+def _split(cells: NDArray[np.int64], max_cells: int) -> list[NDArray[np.int64]]:
+    """Halve a cluster across its principal axis until every part has at most `max_cells` (as FUEL
+    splits large frontier clusters, so a viewpoint is near the cells it is for)."""
+    if cells.shape[0] <= max_cells:
+        return [cells]
+    centred = cells - cells.mean(axis=0)
+    _, _, vt = np.linalg.svd(centred.astype(np.float64), full_matrices=False)
+    side = centred @ vt[0] <= 0.0
+    if side.all() or not side.any():
+        return [cells]
+    return _split(cells[side], max_cells) + _split(cells[~side], max_cells)
 
 
 def order_frontiers(

@@ -11,10 +11,13 @@ from __future__ import annotations
 import logging
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 from edge.core.commands import CommandOutcome
 from edge.core.types import AttitudeReading, Command, CommandKind, ObstacleScan, Setpoint, VisionFrame
+
+if TYPE_CHECKING:
+    from edge.mapping.builder import MapView
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +46,9 @@ class MissionView:
     vision: VisionFrame | None = None
     # The autopilot's latest attitude (None before the first).
     attitude: AttitudeReading | None = None
+    # The newest view of the occupancy map the daemon builds off the control path (None: no [mapping],
+    # or no view finished yet).
+    map_view: MapView | None = None
 
 
 @dataclass(frozen=True, slots=True)

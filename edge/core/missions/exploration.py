@@ -1,0 +1,263 @@
+"""The exploration mission: take off, explore the mission box at one height, come back, land.
+
+It reads the map the daemon builds off the control path (`MissionView.map_view`, an `edge.mapping`
+`MapView`) and flies one of three strategies, all through the same path planner (`edge.mapping.planner`:
+A* at the flight height round the occupied cells, re-planned every `replan_s`):
+
+- `tour`: the frontier clusters ordered by a global tour from the vehicle (length over gain, 2-opt; the
+  FUEL-like ordering of `edge.mapping.frontiers.order_frontiers`); the first reachable one is the goal.
+- `nearest`: the nearest reachable frontier viewpoint.
+- `lawnmower`: a boustrophedon sweep of the box at `lane_spacing_m`, blind to the map except for the
+  planner's detours (the baseline).
+
+A goal is dropped when reached, when the planner finds no path to it, or after `goal_timeout_s`; a
+frontier goal also when it is no longer a frontier. Exploration ends when no reachable frontier is left
+(or the sweep is done), when the map's known fraction of the box reaches `known_fraction_target`, or
+after `max_explore_s`; the vehicle then flies back over its start and lands there. Velocity setpoints at
+the fixed height, yawed along the flight direction so the forward depth camera looks where it goes,
+slowed near obstacles and goals. With no map view for `max_hold_s`, the mission holds and then fails.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from edge.core.missions.base import (
+    LAUNCH_PHASES,
+    NS,
+    MissionOutput,
+    MissionView,
+    PhasedMission,
+    height_climb_mps,
+    hold_height_setpoint,
+)
+from edge.core.types import Setpoint
+from edge.mapping.builder import MapView
+from edge.mapping.frontiers import order_frontiers
+from edge.mapping.occupancy import MapError
+from edge.mapping.planner import FlightPlane, PlanParams, flight_plane, look_ahead, plan_path
+
+log = logging.getLogger(__name__)
+
+STRATEGIES = ("tour", "nearest", "lawnmower")
+
+
+@dataclass(frozen=True, slots=True)
+class ExplorationMissionParams:
+    box_min_ne_m: tuple[float, float]
+    box_max_ne_m: tuple[float, float]
+    altitude_m: float = 2.0
+    cruise_speed_mps: float = 2.0
+    strategy: str = "tour"
+    lane_spacing_m: float = 4.0
+    """Lawnmower: distance between lanes."""
+    lane_margin_m: float = 1.5
+    """Lawnmower: lanes start this far inside the box."""
+    replan_s: float = 1.0
+    goal_timeout_s: float = 40.0
+    arrive_radius_m: float = 0.8
+    look_ahead_m: float = 3.0
+    viewpoint_search_m: float = 3.0
+    """A frontier viewpoint inside the planner's clearance moves to the nearest free cell within this."""
+    min_goal_distance_m: float = 1.5
+    """A frontier goal is at least this far from the vehicle and from every goal reached or dropped."""
+    known_fraction_target: float = 1.0
+    """Stop exploring once this fraction of the box's grid is known (1.0: only when no frontier is left)."""
+    max_explore_s: float = 600.0
+    height_gain_per_s: float = 1.0
+    max_hold_s: float = 5.0
+    plan: PlanParams = field(default_factory=PlanParams)
+    command_attempts: int = 3
+
+    def __post_init__(self) -> None:
+        if self.strategy not in STRATEGIES:
+            raise MapError(f"exploration mission: strategy {self.strategy!r}: expected one of {STRATEGIES}")
+        for name in ("altitude_m", "cruise_speed_mps", "lane_spacing_m", "replan_s", "arrive_radius_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise MapError(f"exploration mission: {name} = {v!r}: expected a positive number")
+        lo, hi = self.box_min_ne_m, self.box_max_ne_m
+        if not (hi[0] - lo[0] > 2 * self.lane_margin_m and hi[1] - lo[1] > 2 * self.lane_margin_m):
+            raise MapError(f"exploration mission: box {lo} .. {hi} has no room inside its lane margin")
+
+
+@dataclass
+class ExplorationMission(PhasedMission):
+    params: ExplorationMissionParams
+    name: str = "exploration"
+    phase: str = "wait_vehicle"
+    goals_reached: int = 0
+    goals_dropped: int = 0
+    end_reason: str = ""
+    _sent: dict[str, int] = field(default_factory=dict)
+    _attempts: dict[str, int] = field(default_factory=dict)
+    _phase_t_ns: int = 0
+    _failure: str = ""
+    _start_ne_m: tuple[float, float] | None = None
+    _explore_t0_ns: int = 0
+    _goal: tuple[float, float] | None = None
+    _goal_is_frontier: bool = False
+    _goal_t_ns: int = 0
+    _path: list[tuple[float, float]] = field(default_factory=list)
+    _plane: FlightPlane | None = None
+    _next_plan_ns: int = 0
+    _lanes: list[tuple[float, float]] = field(default_factory=list)
+    _no_map_since_ns: int | None = None
+    _heading_rad: float = 0.0
+    _visited: list[tuple[float, float]] = field(default_factory=list)
+    """Goals reached or dropped: not chosen again (a frontier still there was not seen from there)."""
+
+    @property
+    def command_attempts(self) -> int:
+        return self.params.command_attempts
+
+    def step(self, view: MissionView) -> MissionOutput:
+        if self.phase in LAUNCH_PHASES:
+            launching = self._launch(view, self.params.altitude_m)
+            if launching is not None:
+                return launching
+            self._go("explore", view.t_ns)
+            self._explore_t0_ns = view.t_ns
+            self._start_ne_m = view.pos_ne_m
+            self._lanes = self._lawnmower_lanes()
+            return MissionOutput(self.phase, note=f"strategy {self.params.strategy}")
+        if self.phase in ("explore", "return"):
+            return self._in_guided_flight(view) or self._fly(view)
+        if self.phase == "landing":
+            return self._land(view)
+        return MissionOutput(self.phase, done=self.phase == "done", failed=self._failure)
+
+    # ------------------------------------------------------------------ flight
+    def _fly(self, view: MissionView) -> MissionOutput:
+        p = self.params
+        t = view.t_ns
+        pos = view.pos_ne_m
+        if pos is None or not all(math.isfinite(x) for x in pos):
+            return self._hold(view, f"no usable position estimate ({pos!r})")
+        mv = view.map_view
+        if mv is None:
+            return self._hold(view, "no map yet")
+        self._no_map_since_ns = None
+        if t >= self._next_plan_ns or self._plane is None:
+            self._plane = flight_plane(mv, -p.altitude_m, p.plan)
+            self._next_plan_ns = t + round(p.replan_s * NS)
+            if self.phase == "explore":
+                ended = self._choose_goal(mv, pos, t)
+                if ended:
+                    return self._begin_return(view, ended)
+            if self._goal is not None:
+                path = plan_path(self._plane, pos, self._goal, p.plan)
+                if path is None:
+                    return self._drop_goal(view, "no path")
+                self._path = path
+        if self._goal is None:
+            return self._begin_return(view, "no goal")
+        if math.hypot(self._goal[0] - pos[0], self._goal[1] - pos[1]) <= p.arrive_radius_m:
+            if self.phase == "return":
+                return self._start_landing(t, note="back over the start")
+            self.goals_reached += 1
+            self._visited.append(self._goal)
+            self._goal = None
+            self._next_plan_ns = t  # choose the next goal now
+            return MissionOutput(self.phase, setpoint=self._setpoint(view, (0.0, 0.0)))
+        if t - self._goal_t_ns > p.goal_timeout_s * NS:
+            return self._drop_goal(view, "timeout")
+        target = look_ahead(self._plane, self._path, pos, p.look_ahead_m) if self._path else self._goal
+        dn, de = target[0] - pos[0], target[1] - pos[1]
+        dist = math.hypot(dn, de)
+        to_goal = math.hypot(self._goal[0] - pos[0], self._goal[1] - pos[1])
+        speed = min(p.cruise_speed_mps, 0.8 * to_goal + 0.3, 0.8 * dist + 0.3)
+        if dist < 1e-6:
+            return MissionOutput(self.phase, setpoint=self._setpoint(view, (0.0, 0.0)))
+        self._heading_rad = math.atan2(de, dn)
+        return MissionOutput(
+            self.phase, setpoint=self._setpoint(view, (speed * dn / dist, speed * de / dist))
+        )
+
+    def _choose_goal(self, mv: MapView, pos: tuple[float, float], t: int) -> str:
+        """Pick the next goal when there is none (or a frontier goal went stale); "" or why exploring ends."""
+        p = self.params
+        if t - self._explore_t0_ns > p.max_explore_s * NS:
+            return f"explored for {p.max_explore_s:g} s"
+        if p.known_fraction_target < 1.0 and mv.known_fraction() >= p.known_fraction_target:
+            return f"known fraction {mv.known_fraction():.3f} reached the target"
+        if p.strategy == "lawnmower":
+            if self._goal is None:
+                if not self._lanes:
+                    return "sweep done"
+                self._set_goal(self._lanes.pop(0), False, t)
+            return ""
+        if self._goal is not None and self._goal_is_frontier and self._still_frontier(mv, self._goal):
+            return ""
+        here = np.array([pos[0], pos[1], -p.altitude_m])
+        assert self._plane is not None
+        for f in order_frontiers(list(mv.frontiers), here, p.strategy):
+            ne = self._plane.nearest_free((f.viewpoint_ned_m[0], f.viewpoint_ned_m[1]), p.viewpoint_search_m)
+            if ne is None or math.dist(ne, pos) < p.min_goal_distance_m:
+                continue
+            if any(math.dist(ne, a) < p.min_goal_distance_m for a in self._visited):
+                continue
+            self._set_goal(ne, True, t)
+            return ""
+        return "no reachable frontier left"
+
+    def _still_frontier(self, mv: MapView, goal: tuple[float, float]) -> bool:
+        reach = 1.5 + self.params.viewpoint_search_m
+        return any(math.dist(goal, f.viewpoint_ned_m[:2]) < reach for f in mv.frontiers)
+
+    def _set_goal(self, ne: tuple[float, float], frontier: bool, t: int) -> None:
+        self._goal = ne
+        self._goal_is_frontier = frontier
+        self._goal_t_ns = t
+        self._path = []
+
+    def _drop_goal(self, view: MissionView, why: str) -> MissionOutput:
+        if self._goal is not None:
+            log.info("mission %s: goal (%.1f, %.1f) dropped: %s", self.name, *self._goal, why)
+            self._visited.append(self._goal)
+        self.goals_dropped += 1
+        if self.phase == "return":
+            return self._start_landing(view.t_ns, note=f"cannot reach the start ({why}): landing here")
+        self._goal = None
+        self._next_plan_ns = view.t_ns
+        return MissionOutput(self.phase, setpoint=self._setpoint(view, (0.0, 0.0)))
+
+    def _begin_return(self, view: MissionView, why: str) -> MissionOutput:
+        self.end_reason = why
+        log.info("mission %s: exploration ends: %s", self.name, why)
+        self._go("return", view.t_ns)
+        start = self._start_ne_m or view.pos_ne_m or (0.0, 0.0)
+        self._set_goal(start, False, view.t_ns)
+        self._next_plan_ns = view.t_ns
+        return MissionOutput(self.phase, setpoint=self._setpoint(view, (0.0, 0.0)), note=why)
+
+    def _hold(self, view: MissionView, why: str) -> MissionOutput:
+        t = view.t_ns
+        if self._no_map_since_ns is None:
+            self._no_map_since_ns = t
+        if t - self._no_map_since_ns > self.params.max_hold_s * NS:
+            return self._fail(f"held position for more than {self.params.max_hold_s} s: {why}")
+        return MissionOutput(
+            f"{self.phase} (hold: {why})", setpoint=self._setpoint(view, (0.0, 0.0)), hold=why
+        )
+
+    def _setpoint(self, view: MissionView, vel_ne_mps: tuple[float, float]) -> Setpoint:
+        h = view.height_m if view.height_m is not None else self.params.altitude_m
+        climb = height_climb_mps(self.params.height_gain_per_s, self.params.altitude_m, h)
+        return hold_height_setpoint(view.t_ns, vel_ne_mps, climb, self._heading_rad)
+
+    def _lawnmower_lanes(self) -> list[tuple[float, float]]:
+        p = self.params
+        lo_n, lo_e = p.box_min_ne_m[0] + p.lane_margin_m, p.box_min_ne_m[1] + p.lane_margin_m
+        hi_n, hi_e = p.box_max_ne_m[0] - p.lane_margin_m, p.box_max_ne_m[1] - p.lane_margin_m
+        lanes = max(1, math.ceil((hi_e - lo_e) / p.lane_spacing_m) + 1)
+        points: list[tuple[float, float]] = []
+        for k in range(lanes):
+            e = min(hi_e, lo_e + k * p.lane_spacing_m)
+            ends = [(lo_n, e), (hi_n, e)]
+            points.extend(ends if k % 2 == 0 else ends[::-1])
+        return points
