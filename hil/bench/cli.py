@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Final
 from hil.errors import HilError
 
 if TYPE_CHECKING:
-    from hil.bench.live import BenchLive
+    from hil.bench.live import BenchLive, ProcessLive
 
 EXIT_OK: Final = 0
 EXIT_FAIL: Final = 1
@@ -143,7 +143,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 @contextlib.contextmanager
-def live_view(args: argparse.Namespace, scenario: str) -> Iterator[BenchLive | None]:
+def live_view(args: argparse.Namespace, scenario: str) -> Iterator[BenchLive | ProcessLive | None]:
     """`--live`'s server for the whole command (None without it); --live-* alone is a usage error."""
     given = {
         k: v
@@ -160,9 +160,13 @@ def live_view(args: argparse.Namespace, scenario: str) -> Iterator[BenchLive | N
             raise HilError(f"--live-{next(iter(given)).removesuffix('_s')}: needs --live")
         yield None
         return
-    from hil.bench.live import BenchLive, LiveOptions
+    from hil.bench.live import BenchLive, LiveOptions, ProcessLive
 
-    with BenchLive(LiveOptions(**given), scenario) as live:
+    if args.mode == "process" and ("speed" in given or "wait_s" in given):
+        what = "speed" if "speed" in given else "wait"
+        raise HilError(f"--live-{what}: lockstep only (a process-mode run flies at the scenario's speed-up)")
+    options = LiveOptions(**given)
+    with (ProcessLive if args.mode == "process" else BenchLive)(options, scenario) as live:
         print(f"live view: {live.url} (Foxglove: Open connection, Foxglove WebSocket)", file=sys.stderr)
         yield live
 

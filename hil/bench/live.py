@@ -14,6 +14,10 @@ run to at most that many times real time so a person can follow it, 0 flies it a
 pause is taken between physics steps, when every core is between ticks: the sim clock stands still, so
 pacing changes nothing of the flight (the same plan flies the same with or without --live). `wait_s`
 (`--live-wait`) waits for a client to subscribe before the first run flies.
+
+Process mode (`ProcessLive`): no server in the bench, which sees no core there; each vehicle's `edge run`
+gets a `[live]` section, uav k's server on port `--live-port` + k - 1 (their own pose, tracks and
+separation, the daemon's live view). The runs fly one at a time; the truth is not shown.
 """
 
 from __future__ import annotations
@@ -57,16 +61,59 @@ class LiveOptions:
     """Before the first run, wait this long for a client to subscribe (0: fly at once)."""
 
 
+def check_options(options: LiveOptions) -> None:
+    """LiveError naming the option whose value cannot be."""
+    if options.speed < 0 or not math.isfinite(options.speed):
+        raise LiveError(f"--live-speed {options.speed}: expected a factor of real time >= 0 (0: unpaced)")
+    if options.wait_s < 0 or not math.isfinite(options.wait_s):
+        raise LiveError(f"--live-wait {options.wait_s}: expected seconds >= 0")
+    if not 0 <= options.port <= 65535:
+        raise LiveError(f"--live-port {options.port}: expected a TCP port in [0, 65535]")
+
+
+class ProcessLive:
+    """Process mode's live view: a `[live]` table for each vehicle's `edge run` config."""
+
+    mode: Final = "process"
+
+    def __init__(self, options: LiveOptions, scenario: str) -> None:
+        check_options(options)
+        self.options = options
+        self.scenario = scenario
+
+    @property
+    def url(self) -> str:
+        o = self.options
+        if o.port == 0:
+            return f"ws://{o.host}:<a free port per daemon, in its log>"
+        return f"ws://{o.host}:{o.port} (uav1), :{o.port + 1} (uav2), ..."
+
+    def daemon_table(self, index: int, sysid: int) -> dict[str, object]:
+        """The `[live]` section of the `index`-th vehicle's (0-based) config."""
+        o = self.options
+        port = o.port + index if o.port else 0
+        if port > 65535:
+            raise LiveError(f"--live-port {o.port}: vehicle {index + 1} would need port {port}, beyond 65535")
+        name = f"hil bench {self.scenario} uav{sysid}"
+        return {"port": port, "host": o.host, "rate_hz": o.rate_hz, "name": name}
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> ProcessLive:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 class BenchLive:
     """The live view of one `bench run`: a server, and a publisher per vehicle id kept across runs."""
 
+    mode: Final = "lockstep"
+
     def __init__(self, options: LiveOptions, scenario: str) -> None:
-        if options.speed < 0 or not math.isfinite(options.speed):
-            raise LiveError(f"--live-speed {options.speed}: expected a factor of real time >= 0 (0: unpaced)")
-        if options.wait_s < 0 or not math.isfinite(options.wait_s):
-            raise LiveError(f"--live-wait {options.wait_s}: expected seconds >= 0")
-        if not 0 <= options.port <= 65535:
-            raise LiveError(f"--live-port {options.port}: expected a TCP port in [0, 65535]")
+        check_options(options)
         try:
             self.view = LiveView.start(options.host, options.port, f"hil bench {scenario}", options.rate_hz)
         except LiveViewError as exc:

@@ -26,7 +26,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import fields
 from pathlib import Path
-from typing import Final
+from typing import TYPE_CHECKING, Final
 
 import tomli_w
 
@@ -42,6 +42,9 @@ from hil.bench.swarm import SeparationSummary
 from hil.bench.trace import LocalizationSample, RunTrace
 from hil.bench.vision import perception_table
 from hil.errors import HilError
+
+if TYPE_CHECKING:
+    from hil.bench.live import ProcessLive
 
 NS: Final = 1_000_000_000
 READY_TIMEOUT_S: Final = 60.0
@@ -88,9 +91,15 @@ def assign_ports(plans: Sequence[RunPlan]) -> list[RunPlan]:
     return out
 
 
-def edge_config_text(plan: RunPlan, v: VehiclePlan, log_dir: Path, key_file: Path | None = None) -> str:
+def edge_config_text(
+    plan: RunPlan,
+    v: VehiclePlan,
+    log_dir: Path,
+    key_file: Path | None = None,
+    live: dict[str, object] | None = None,
+) -> str:
     """The `edge run` config of one vehicle: its sysid and ports, the core parameters lockstep flies and,
-    with several vehicles, its `[swarm]` section (the key in `key_file`)."""
+    with several vehicles, its `[swarm]` section (the key in `key_file`); `live`: its `[live]` section."""
     cfg = v.core
     perception = {} if v.camera is None else {"perception": perception_table(v.camera, camera_url(v))}
     swarm = {} if key_file is None else {"swarm": swarm_table(plan, v, key_file)}
@@ -119,6 +128,7 @@ def edge_config_text(plan: RunPlan, v: VehiclePlan, log_dir: Path, key_file: Pat
             "service": {"tick_hz": plan.tick_hz},
             **perception,
             **swarm,
+            **({} if live is None else {"live": live}),
         }
     )
 
@@ -157,7 +167,8 @@ class _Watcher(threading.Thread):
         self.ready.set()  # EOF: whoever waits for READY must not wait for ever
 
 
-def fly_process(plan: RunPlan) -> FlownRun:
+def fly_process(plan: RunPlan, live: ProcessLive | None = None) -> FlownRun:
+    """Fly one run as processes; `live`: each daemon serves its own live view (hil.bench.live)."""
     if any(f.kind == "peer_forgery" for f in plan.faults):
         raise ProcessRunError(f"{plan.run_id}: the peer_forgery fault is flown in lockstep only")
     wall0 = time.perf_counter()
@@ -169,10 +180,11 @@ def fly_process(plan: RunPlan) -> FlownRun:
     if len(plan.vehicles) > 1:
         key_file = run_dir / "swarm.key"
         key_file.write_text(swarm_key(plan).hex() + "\n", encoding="utf-8")
-    for v in plan.vehicles:
+    for i, v in enumerate(plan.vehicles):
         folder = plan.vehicle_dir(v)
         folder.mkdir(parents=True, exist_ok=True)
-        text = edge_config_text(plan, v, folder / "edge", key_file)
+        table = live.daemon_table(i, v.sysid) if live is not None else None
+        text = edge_config_text(plan, v, folder / "edge", key_file, table)
         (folder / "edge.toml").write_text(text, encoding="utf-8")
     vehicle_json = run_dir / "vehicle.json"
     edges: dict[int, subprocess.Popen[bytes]] = {}

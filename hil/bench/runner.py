@@ -23,10 +23,11 @@ import shutil
 import socket
 import time
 import traceback
+import typing
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Final
+from typing import TYPE_CHECKING, Any, Final, Literal
 from urllib.parse import urlsplit
 
 from hil.bench.checks import run_checks
@@ -39,7 +40,7 @@ from hil.bench.trace import RunTrace, finite_json
 from hil.errors import ConfigError
 
 if TYPE_CHECKING:
-    from hil.bench.live import BenchLive
+    from hil.bench.live import BenchLive, ProcessLive
 
 log = logging.getLogger(__name__)
 
@@ -52,18 +53,18 @@ class BenchError(ConfigError):
 
 
 # ----------------------------------------------------------------------------- one run
-def execute_run(plan: RunPlan, live: BenchLive | None = None) -> RunResult:
+def execute_run(plan: RunPlan, live: BenchLive | ProcessLive | None = None) -> RunResult:
     """Fly one run in its mode and check it; never raises (an error becomes the result). `live`: shown as
-    it flies (lockstep, in this process)."""
+    it flies (lockstep: by this process; process mode: by each daemon's [live] server)."""
     try:
         if plan.mode == "lockstep":
             from hil.bench.lockstep_run import fly_lockstep
 
-            flown = fly_lockstep(plan, live)
+            flown = fly_lockstep(plan, _live_of(live, "lockstep"))
         else:
             from hil.bench.process_run import fly_process
 
-            flown = fly_process(plan)
+            flown = fly_process(plan, _live_of(live, "process"))
         write_traces(plan, flown.traces, flown.separation)
         expect = tuple((e.check, e.params_dict, e.why) for e in plan.expect)
         checks = []
@@ -79,6 +80,15 @@ def execute_run(plan: RunPlan, live: BenchLive | None = None) -> RunResult:
         tb = traceback.format_exc(limit=6)
         log.error("run %s raised: %s", plan.run_id, tb)
         return RunResult(plan, "error", f"{type(exc).__name__}: {exc}")
+
+
+@typing.overload
+def _live_of(live: BenchLive | ProcessLive | None, mode: Literal["lockstep"]) -> BenchLive | None: ...
+@typing.overload
+def _live_of(live: BenchLive | ProcessLive | None, mode: Literal["process"]) -> ProcessLive | None: ...
+def _live_of(live: BenchLive | ProcessLive | None, mode: str) -> BenchLive | ProcessLive | None:
+    """The live view if it is the one for `mode` (run_scenario checks they agree)."""
+    return live if live is not None and live.mode == mode else None
 
 
 def write_traces(plan: RunPlan, traces: Sequence[RunTrace], separation: SeparationSummary | None) -> None:
@@ -112,7 +122,7 @@ def rerun_plan(plan_path: Path, out_dir: Path, mode: str | None = None) -> RunRe
 
 
 # ----------------------------------------------------------------------------- fan-out
-def _serial(plans: Sequence[RunPlan], live: BenchLive | None = None) -> Iterator[RunResult]:
+def _serial(plans: Sequence[RunPlan], live: BenchLive | ProcessLive | None = None) -> Iterator[RunResult]:
     for plan in plans:
         yield execute_run(plan, live)
 
@@ -190,20 +200,18 @@ def run_scenario(
     command: str = "",
     on_start: Callable[[int], None] | None = None,
     on_result: Progress | None = None,
-    live: BenchLive | None = None,
+    live: BenchLive | ProcessLive | None = None,
 ) -> BenchOutcome:
     """Run every planned run of the scenario and write out_dir (which must not exist); `live` shows each
-    lockstep run as it flies, one at a time in this process."""
+    run as it flies, one at a time (hil.bench.live: lockstep by this process, process mode by each
+    daemon)."""
     if mode not in MODES:
         raise BenchError(f"--mode {mode!r}: expected one of {', '.join(MODES)}")
-    if live is not None and (mode != "lockstep" or workers > 1 or ray_address is not None):
+    if live is not None and live.mode != mode:
+        raise BenchError(f"--live: set up for {live.mode} runs, not --mode {mode}")
+    if live is not None and (workers > 1 or ray_address is not None):
         raise BenchError(
-            "--live shows lockstep runs flown one at a time in this process: not with "
-            + (
-                "--mode process (give each daemon a [live] section)"
-                if mode != "lockstep"
-                else "--workers or --ray"
-            )
+            "--live shows the runs flown one at a time from this process: not with --workers or --ray"
         )
     if workers < 1:
         raise BenchError(f"--workers {workers}: must be at least 1")

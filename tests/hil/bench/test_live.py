@@ -13,12 +13,15 @@ import socket
 import statistics
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
 
 from hil.bench.cli import main
-from tests.edge.live.client import watch
+from hil.bench.runner import run_scenario
+from hil.bench.scenario import load_scenario
+from tests.edge.live.client import Received, watch
 from tests.hil.bench.test_swarm import short
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -121,6 +124,12 @@ def test_a_live_run_publishes_the_vehicles_tracks_and_separation_a_client_decode
     assert min(p["min_distance_m"] for p in prox) >= recorded["min_distance_m"] - 1e-9
     assert prox[-1]["run_min_distance_m"] == pytest.approx(recorded["min_distance_m"], abs=0.05)
     assert sorted(prox[-1]["pair"]) == ["uav1", "uav2"]
+    # Off the control path: watched and paced or not, the run flies the same, byte for byte.
+    again = run_scenario(load_scenario(scenario), out_dir=tmp_path / "again")
+    for k in (1, 2):
+        for name in ("flight/flight.mcap", "flight.tlog"):
+            a, b = run / f"uav{k}" / name, again.out_dir / "runs" / "001-fused" / f"uav{k}" / name
+            assert a.read_bytes() == b.read_bytes(), name
 
 
 def test_a_live_port_already_taken_exits_2_naming_the_option_and_the_address(
@@ -151,8 +160,8 @@ def test_a_live_port_already_taken_exits_2_naming_the_option_and_the_address(
 @pytest.mark.parametrize(
     ("extra", "message"),
     [
-        (["--live", "--live-port", "0", "--workers", "2"], "--live shows lockstep runs flown one at a time"),
-        (["--live", "--live-port", "0", "--mode", "process"], "not with --mode process"),
+        (["--live", "--live-port", "0", "--workers", "2"], "--live shows the runs flown one at a time"),
+        (["--live", "--live-speed", "2", "--mode", "process"], "--live-speed: lockstep only"),
         (["--live-port", "8765"], "--live-port: needs --live"),
         (["--live", "--live-port", "0", "--live-speed", "-1"], "--live-speed -1.0: expected"),
         (["--live", "--live-port", "70000"], "--live-port 70000: expected a TCP port"),
@@ -165,3 +174,63 @@ def test_live_options_that_do_not_go_together_exit_2(
     assert code == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def free_port_pair() -> int:
+    """A port P with P and P + 1 both free (process mode: uav k serves on P + k - 1)."""
+    for _ in range(50):
+        p = free_port()
+        with socket.socket() as a, socket.socket() as b:
+            try:
+                a.bind(("127.0.0.1", p))
+                b.bind(("127.0.0.1", p + 1))
+            except OSError:
+                continue
+        return p
+    raise AssertionError("no two free ports in a row")
+
+
+@pytest.mark.slow
+@pytest.mark.realtime  # two daemons, an autopilot process and two clients on real sockets
+def test_in_process_mode_each_daemon_serves_its_own_live_view(tmp_path: Path) -> None:
+    port = free_port_pair()
+    out = tmp_path / "out"
+    # (20 s of sim: the daemons start in parallel with the vehicles, seconds of it on a loaded machine)
+    scenario = short(tmp_path, 2, layout="line", max_sim_s=20.0)
+    cmd = [
+        sys.executable, "-m", "hil.cli", "bench", "run", str(scenario), "--out", str(out), "--no-progress",
+        "--mode", "process", "--live", "--live-port", str(port),
+    ]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    async def both() -> list[Received]:
+        # Each daemon's server comes up once it starts; the clients watch until the daemons exit.
+        return list(
+            await asyncio.gather(
+                *(
+                    watch(f"ws://127.0.0.1:{port + k - 1}", [f"/uav{k}/fused", f"/uav{k}/peer_tracks", "/tf"],
+                          seconds=150.0, min_messages=10**6, connect_timeout_s=120.0)
+                    for k in (1, 2)
+                )
+            )
+        )  # fmt: skip
+
+    try:
+        got = asyncio.run(both())
+        _, stderr = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode in (0, 1), stderr  # (the swap is cut off mid-way: its verdict is not the point)
+    run = out / "runs" / "001-fused"
+    for k, r in zip((1, 2), got, strict=True):
+        config = tomllib.loads((run / f"uav{k}" / "edge.toml").read_text())
+        assert config["live"] == {"port": port + k - 1, "host": "127.0.0.1", "rate_hz": 10.0,
+                                  "name": f"hil bench short_swarm uav{k}"}  # fmt: skip
+        assert r.server_info["name"] == f"hil bench short_swarm uav{k}"
+        assert r.channels[f"/uav{k}/fused"].schema_name == "foxglove.PoseInFrame"
+        assert len(r.of(f"/uav{k}/fused")) >= 10
+        assert {tf["child_frame_id"] for m in r.of("/tf") for tf in m["transforms"]} == {f"uav{k}"}
+        # Its track of the other vehicle, heard over zenoh.
+        peers = {t["peer_id"] for m in r.of(f"/uav{k}/peer_tracks") for t in m["tracks"]}
+        assert peers == {3 - k}
