@@ -43,9 +43,9 @@ from hil.learn.nav.rsac import (
     tensors_state_dict,
 )
 from hil.learn.nav.runs import RunDir
-from hil.learn.swarm.encoder import ENCODERS, make_encoder, pool
+from hil.learn.swarm.encoder import ENCODERS, DeepSetsEncoder, SwarmObsLayout, make_encoder, pool
 from hil.learn.swarm.env import VecSwarmEnv
-from hil.learn.swarm.presets import SwarmPreset, swarm_preset
+from hil.learn.swarm.presets import SwarmPreset, swarm_preset, with_radio
 
 F32 = npt.NDArray[np.float32]
 ROOT = Path("runs/swarm")
@@ -56,6 +56,7 @@ SWARM_CURVE_FIELDS = (
     "peer_collision_episode_rate",
     "obstacle_collision_rate",
     "outage_fraction",
+    "longest_outage_s",
     "mean_path_m",
     "episodes",
     "wall_s",
@@ -82,6 +83,12 @@ class Args:
     value_coef: float = 0.5
     entropy_coef: float = 0.0
     max_grad_norm: float = 0.5
+    radio: bool = False
+    """Fly with the preset scale's radio model (hil.sim.radio.RADIO_PRESETS)."""
+    radio_history: int = 0
+    """SINR readings in the observation (needs --radio)."""
+    outage_weight: float = 0.0
+    """Reward charged per step in outage (needs --radio)."""
     encoder: str = "deepsets"
     hidden: int = 64
     width: int = 128
@@ -150,6 +157,9 @@ def _gae(
     return adv, (adv + val).astype(np.float32)
 
 
+_COLUMNS = ("obs", "act", "logp", "rew", "val", "next_val", "term", "trunc", "valid")
+
+
 class Mappo:
     """The learner, its environments and its run directory."""
 
@@ -160,7 +170,9 @@ class Mappo:
             if getattr(a, name) < 1:
                 raise ConfigError(f"--{name.replace('_', '-')} {getattr(a, name)!r}: expected >= 1")
         self.a = a
-        self.sp = swarm_preset(a.preset).with_agents(a.n_agents)
+        self.sp = with_radio(
+            swarm_preset(a.preset).with_agents(a.n_agents), a.radio, a.radio_history, a.outage_weight
+        )
         torch.manual_seed(a.seed)
         self.gen = torch.Generator().manual_seed(a.seed)
         self.actor, self.critic = Actor(self.sp, a), Critic(self.sp, a)
@@ -213,7 +225,7 @@ class Mappo:
     def collect(self) -> dict[str, Any]:
         """One rollout of every environment: the arrays the update needs."""
         a, e = self.a, self.env.num_envs
-        obs_l, act_l, logp_l, rew_l, val_l, nxt_l, term_l, trunc_l, valid_l = ([] for _ in range(9))
+        cols: dict[str, list[npt.NDArray[Any]]] = {k: [] for k in _COLUMNS}
         for _ in range(a.rollout):
             o = torch.as_tensor(self.obs)
             with torch.no_grad():
@@ -227,25 +239,22 @@ class Mappo:
             if np.any(res.done):
                 final_v = self._values(res.final_obs)
                 nxt = np.where(res.done[:, None], final_v, nxt)
-            obs_l.append(self.obs)
-            act_l.append(act.numpy())
-            logp_l.append(logp.numpy())
-            rew_l.append(res.reward_total.astype(np.float32))
-            val_l.append(val)
-            nxt_l.append(nxt)
-            term_l.append(res.terminated)
-            trunc_l.append(res.truncated)
-            valid_l.append(res.acting)
+            row = (
+                self.obs,
+                act.numpy(),
+                logp.numpy(),
+                res.reward_total.astype(np.float32),
+                val,
+                nxt,
+                res.terminated,
+                res.truncated,
+                res.acting,
+            )
+            for k, v in zip(_COLUMNS, row, strict=True):
+                cols[k].append(v)
             self.obs = res.obs
         self.env_steps += a.rollout * e
-        stack = {
-            k: np.stack(v)
-            for k, v in zip(
-                ("obs", "act", "logp", "rew", "val", "next_val", "term", "trunc", "valid"),
-                (obs_l, act_l, logp_l, rew_l, val_l, nxt_l, term_l, trunc_l, valid_l),
-                strict=True,
-            )
-        }
+        stack = {k: np.stack(v) for k, v in cols.items()}
         adv, ret = _gae(
             stack["rew"],
             stack["val"],
@@ -297,37 +306,7 @@ class Mappo:
 
     def evaluate(self) -> dict[str, float]:
         """The deterministic policy on the held-out maps (one episode each)."""
-        a = self.a
-        env = VecSwarmEnv(self.sp, 0, seed=a.seed, episode_seeds=eval_seeds(a.eval_episodes))
-        obs = env.reset()
-        team = taken = peer_ep = obstacle = outage = flown = steps_alive = 0.0
-        n = self.sp.n_agents
-        peer_hit = np.zeros(env.num_envs, dtype=bool)
-        while not env.all_done:
-            with torch.no_grad():
-                act = self.actor(torch.as_tensor(obs)).numpy()
-            active = env.active.copy()
-            res = env.step(act)
-            peer_hit |= res.peer_collision.any(axis=1) & active
-            obstacle += float(res.obstacle_collision[active].sum())
-            outage += float(res.outage.sum())
-            steps_alive += float(res.acting.sum())
-            for i in np.flatnonzero(res.done):
-                team += float(res.team_success[i])
-                taken += float(res.targets_taken[i]) / n
-                flown += float(res.path_length_m[i].sum())
-            obs = res.obs
-        k = float(env.num_envs)
-        peer_ep = float(peer_hit.sum())
-        return {
-            "team_success_rate": team / k,
-            "targets_taken_rate": taken / k,
-            "peer_collision_episode_rate": peer_ep / k,
-            "obstacle_collision_rate": obstacle / (k * n),
-            "outage_fraction": outage / max(steps_alive, 1.0),
-            "mean_path_m": flown / (k * n),
-            "episodes": k,
-        }
+        return evaluate_actor(self.actor, self.sp, self.a.eval_episodes, self.a.seed)
 
     def train(self) -> None:
         """Train to a.steps env steps: evaluate every eval_every and at the end, checkpoint every batch."""
@@ -357,15 +336,93 @@ class Mappo:
             w.writerow(row)
 
 
+def evaluate_actor(actor: Actor, sp: SwarmPreset, episodes: int, seed: int) -> dict[str, float]:
+    """The actor's mean action on held-out swarm maps (hil.learn.nav.maps eval seeds), one episode each:
+    team success, targets taken, episodes with an inter-UAV collision, obstacle collisions per UAV,
+    outage fraction of the flying steps, mean longest outage (s), mean path per UAV (m).
+
+    A DeepSets actor flies any N (its encoder reads the preset's layout); a fixed-slot one only its own.
+    """
+    if isinstance(actor.enc, DeepSetsEncoder):
+        actor.enc.with_layout(SwarmObsLayout.of(sp))
+    env = VecSwarmEnv(sp, 0, seed=seed, episode_seeds=eval_seeds(episodes))
+    obs = env.reset()
+    team = taken = obstacle = outage = flown = steps_alive = longest = 0.0
+    n = sp.n_agents
+    peer_hit = np.zeros(env.num_envs, dtype=bool)
+    while not env.all_done:
+        with torch.no_grad():
+            act = actor(torch.as_tensor(obs)).numpy()
+        active = env.active.copy()
+        res = env.step(act)
+        peer_hit |= res.peer_collision.any(axis=1) & active
+        obstacle += float(res.obstacle_collision[active].sum())
+        outage += float(res.outage.sum())
+        steps_alive += float(res.acting.sum())
+        for i in np.flatnonzero(res.done):
+            team += float(res.team_success[i])
+            taken += float(res.targets_taken[i]) / n
+            flown += float(res.path_length_m[i].sum())
+            longest += float(res.longest_outage_steps[i].mean()) * sp.nav.step_s
+        obs = res.obs
+    k = float(env.num_envs)
+    return {
+        "team_success_rate": team / k,
+        "targets_taken_rate": taken / k,
+        "peer_collision_episode_rate": float(peer_hit.sum()) / k,
+        "obstacle_collision_rate": obstacle / (k * n),
+        "outage_fraction": outage / max(steps_alive, 1.0),
+        "longest_outage_s": longest / k,
+        "mean_path_m": flown / (k * n),
+        "episodes": k,
+    }
+
+
+def evaluate_across_n(m: Mappo, ns: list[int]) -> list[dict[str, float]]:
+    """The trained actor flown by n UAVs for each n in ns without retraining (DeepSets only), written
+    to the run directory's generalisation.csv."""
+    a = m.a
+    rows = []
+    for n in ns:
+        sp = with_radio(swarm_preset(a.preset).with_agents(n), a.radio, a.radio_history, a.outage_weight)
+        rows.append({"n_agents": float(n), **evaluate_actor(m.actor, sp, a.eval_episodes, a.seed)})
+    if isinstance(m.actor.enc, DeepSetsEncoder):
+        m.actor.enc.with_layout(SwarmObsLayout.of(m.sp))
+    with (m.run.path / "generalisation.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return rows
+
+
+def _ns(text: str) -> list[int]:
+    try:
+        ns = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected UAV counts like 2,4,8") from None
+    if not ns or min(ns) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected UAV counts >= 1 like 2,4,8")
+    return ns
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m hil.learn.swarm.mappo", description=__doc__.split("\n")[0])
     for name, default in asdict(Args()).items():
         flag = "--" + name.replace("_", "-")
-        ap.add_argument(flag, type=type(default), default=default)
-    ns = ap.parse_args(argv)
+        if isinstance(default, bool):
+            ap.add_argument(flag, action="store_true", default=default)
+        else:
+            ap.add_argument(flag, type=type(default), default=default)
+    ap.add_argument("--eval-n", type=_ns, default=[], help="after training, evaluate at these N (e.g. 2,4,8)")
+    ns = vars(ap.parse_args(argv))
+    eval_n = ns.pop("eval_n")
     try:
-        m = Mappo(Args(**vars(ns)))
+        if eval_n and ns["encoder"] != "deepsets":
+            raise ConfigError(f"--eval-n needs --encoder deepsets (a {ns['encoder']} actor flies one N)")
+        m = Mappo(Args(**ns))
         m.train()
+        for row in evaluate_across_n(m, eval_n) if eval_n else []:
+            print(", ".join(f"{k} {v:g}" for k, v in row.items()))
     except ConfigError as exc:
         print(f"error: {exc}")
         return 2

@@ -16,6 +16,7 @@ from typing import Any
 from edge.policy.joint_state import JointStateSpec
 from hil.errors import ConfigError
 from hil.learn.nav.presets import PAPER, QUAD, NavPreset
+from hil.sim.radio import RADIO_PRESETS
 
 
 def _check_finite(owner: str, obj: object) -> None:
@@ -191,6 +192,29 @@ SWARM_QUAD = SwarmPreset(
 )
 
 SWARM_PRESETS: dict[str, SwarmPreset] = {"paper": SWARM_PAPER, "quad": SWARM_QUAD}
+
+
+def with_radio(sp: SwarmPreset, radio: bool, history: int = 0, outage_weight: float = 0.0) -> SwarmPreset:
+    """`sp` flying its scale's radio model (hil.sim.radio.RADIO_PRESETS[sp.name]) with `history` SINR
+    readings in the observation and outage_weight charged per step in outage; radio False: unchanged
+    (history and outage_weight must then be 0)."""
+    if not radio:
+        if history or outage_weight:
+            raise ConfigError(
+                f"radio_history {history!r}, outage_weight {outage_weight!r}: need the radio model (--radio)"
+            )
+        return sp
+    if sp.name not in RADIO_PRESETS:
+        raise ConfigError(
+            f"swarm preset {sp.name!r}: no radio model of its scale (known: {', '.join(RADIO_PRESETS)})"
+        )
+    nav = replace(
+        sp.nav,
+        radio=RADIO_PRESETS[sp.name],
+        radio_history=history,
+        reward=replace(sp.nav.reward, outage_weight=outage_weight),
+    )
+    return replace(sp, nav=nav)
 
 
 def swarm_preset(name: str) -> SwarmPreset:

@@ -12,7 +12,8 @@ import torch
 
 from hil.errors import ConfigError
 from hil.learn.swarm.env import VecSwarmEnv
-from hil.learn.swarm.mappo import Args, Mappo, main
+from hil.learn.swarm.mappo import Actor, Args, Mappo, evaluate_actor, main
+from hil.learn.swarm.presets import SWARM_QUAD, with_radio
 
 
 def _args(tmp_path: Path, steps: int) -> Args:
@@ -63,3 +64,25 @@ def test_bad_arguments_are_named(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="--num-envs"):
         Mappo(replace(_args(tmp_path, 10), num_envs=0))
     assert main(["--preset", "quadd", "--root", str(tmp_path)]) == 2
+
+
+def test_a_deepsets_actor_flies_other_n_and_a_flat_one_does_not() -> None:
+    torch.manual_seed(0)
+    short = replace(SWARM_QUAD, nav=replace(SWARM_QUAD.nav, max_steps=15))
+    actor = Actor(short, Args(hidden=16, width=32))
+    for n in (2, 5):
+        row = evaluate_actor(actor, short.with_agents(n), episodes=2, seed=1)
+        assert row["episodes"] == 2 and 0.0 <= row["team_success_rate"] <= row["targets_taken_rate"] <= 1.0
+        assert row["mean_path_m"] >= 0.0 and 0.0 <= row["outage_fraction"] <= 1.0
+    flat = Actor(short, Args(hidden=16, width=32, encoder="flat"))
+    with pytest.raises(ValueError, match="this layout has"):
+        evaluate_actor(flat, short.with_agents(5), episodes=1, seed=1)
+
+
+def test_radio_options_need_the_radio(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="need the radio model"):
+        with_radio(SWARM_QUAD, False, history=2)
+    sp = with_radio(SWARM_QUAD, True, history=2, outage_weight=0.5)
+    assert sp.nav.radio is not None and sp.nav.radio_history == 2 and sp.nav.reward.outage_weight == 0.5
+    assert main(["--eval-n", "2,4", "--encoder", "flat", "--root", str(tmp_path)]) == 2
+    assert main(["--outage-weight", "1", "--root", str(tmp_path)]) == 2
