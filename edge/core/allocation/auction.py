@@ -10,21 +10,24 @@ One `AuctionVehicle` per daemon; it is a pure state machine fed by the peer link
     claims = auction.step(t_ns)               one round: bid if outbid; the `ClaimSet` to broadcast
     auction.assigned_target()                 the target this vehicle holds (None: none)
 
-What a vehicle keeps and sends. For every target it knows: the highest price bid for it and who bid it
-(the winner, or NO_WINNER for a price set by the warm start). Values are v[j] = value_horizon_s - c[j]
-(seconds saved), so the best target is the one of largest v[j] - p[j]. A received vector is merged
-target by target: the larger (price, winner) wins (max-consensus, so every vehicle ends with the same
-vector, in at most D rounds after the last bid). A vehicle that no longer holds any target (outbid)
-bids in its next round: on its best j at v[j] - p[j] = a, the second best b (0 if none: the value of
-staying idle), it raises p[j] by a - b + eps_s and becomes the winner. It bids nothing when a < 0
-(more vehicles than worthwhile targets: it stays idle). The result is within N * eps_s of the optimum
-(Bertsekas); no two vehicles hold one target once the vectors agree.
+What a vehicle keeps and sends. For every claimed target: the highest price bid for it and who bid
+it (the winner). Values are v[j] = value_horizon_s - c[j] (seconds saved), so the best target is the one
+of largest v[j] - p[j]. A received vector is merged target by target: the larger (price, winner id)
+wins (max-consensus, so every vehicle ends with the same vector, in at most D rounds after the last
+bid). A vehicle that no longer holds any target (outbid) bids in its next round: on its best j at
+v[j] - p[j] = a, the second best b (0 if none: the value of staying idle), it raises p[j] by
+a - b + eps_s and becomes the winner. It bids nothing when a < 0 (more vehicles than worthwhile
+targets: it stays idle). The result is within N * eps_s of the optimum (Bertsekas); no two vehicles
+hold one target once the vectors agree.
 
 Warm start. At the start of an epoch a vehicle solves its view of the whole problem (its own costs
-exactly, each peer's estimated from the peer tracks, see `CostModel.view_rows`) with the Hungarian
-(`oracle.hungarian`), and starts from that optimum's prices (`oracle.equilibrium_prices`) and its own
-target in it. Where the views agree, every vehicle claims a different target at once and the auction
-is over when the claims have spread (D rounds); where they disagree, the auction resolves it.
+exactly, each peer's estimated from the peer tracks, see `CostModel.rows`) with the Hungarian
+(`oracle.hungarian`), claims its own target of that optimum at that target's equilibrium price
+(`oracle.equilibrium_prices`), and keeps the other targets' equilibrium prices as private hints for
+its first bid. Where the views agree, every vehicle claims a different target at once and the auction
+is over when the claims have spread (D rounds); where they disagree, the auction resolves it. Hints
+never travel (a price nobody bid must not outbid a claim); a vehicle that would stay idle under its
+hints after an epoch's first round drops them, so a target nobody claimed is bid for at its true price.
 
 Epochs: re-allocation. An epoch is (count, origin id); a larger one replaces a vector (prices and
 claims restart from the warm start). A vehicle starts a new epoch when the set of targets changes (a
@@ -58,7 +61,8 @@ NS: Final = 1_000_000_000
 
 @dataclass(frozen=True, slots=True)
 class Claim:
-    """One target's entry: the highest price bid for it (s) and its winner (NO_WINNER: none)."""
+    """One target's entry: the highest price bid for it (s) and its winner (NO_WINNER: none; this auction
+    sends none, a receiver ignores them)."""
 
     target_id: int
     price_s: float
@@ -84,7 +88,7 @@ class AuctionParams:
     for this long is lost and its target re-allocated."""
 
     eps_s: float = 0.5
-    value_horizon_s: float = 3600.0
+    value_horizon_s: float = 600.0
     hysteresis_s: float = 5.0
     lost_after_s: float = 1.0
     warm_start: bool = True
@@ -121,6 +125,8 @@ class AuctionVehicle:
         self.epoch: tuple[int, int] = (0, 0)  # every vehicle's first epoch, so a start is no restart
         self.prices: dict[int, float] = {}
         self.winners: dict[int, int] = {}
+        self._hints: dict[int, float] = {}  # warm-start prices of targets nobody claimed (never sent)
+        self._first_round = True
         self.serviced: set[int] = set()
         self.targets: frozenset[int] = frozenset()
         self.costs: dict[int, float] = {}
@@ -169,6 +175,9 @@ class AuctionVehicle:
         held = self.assigned_target()
         if held is None or self._restart_due or not self._started:
             return
+        if held not in self.costs:  # the held target became unreachable
+            self._restart_due = True
+            return
         own = self._net(held)
         best = max((self._net(j) for j in self._biddable() if j != held), default=-math.inf)
         if best - own > self.params.hysteresis_s:
@@ -205,7 +214,7 @@ class AuctionVehicle:
         if epoch > self.epoch:
             self._reset(epoch)
         for c in msg.claims:
-            if c.target_id in self.serviced:
+            if c.target_id in self.serviced or c.winner_id == NO_WINNER:
                 continue
             mine = (self.prices.get(c.target_id, -1.0), self._rank(self.winners.get(c.target_id)))
             if (c.price_s, self._rank(c.winner_id)) > mine:
@@ -228,6 +237,7 @@ class AuctionVehicle:
             self._reset((self.epoch[0] + 1, self.vehicle_id))
         if self.assigned_target() is None:
             self._bid()
+        self._first_round = False
         held = self.assigned_target()
         if held is not None and held != self.current_target:
             self.current_target = held
@@ -235,7 +245,7 @@ class AuctionVehicle:
         return self.message()
 
     def message(self) -> ClaimSet:
-        claims = tuple(Claim(t, self.prices[t], self.winners.get(t, NO_WINNER)) for t in sorted(self.prices))
+        claims = tuple(Claim(t, self.prices[t], self.winners[t]) for t in sorted(self.winners))
         return ClaimSet(self.epoch[0], self.epoch[1], claims, tuple(sorted(self.serviced)))
 
     # ------------------------------------------------------------------ readout
@@ -265,7 +275,8 @@ class AuctionVehicle:
         return sorted(t for t in self.targets if t in self.costs and t not in self.serviced)
 
     def _net(self, target: int) -> float:
-        return self.params.value_horizon_s - self.costs[target] - self.prices.get(target, 0.0)
+        price = self.prices[target] if target in self.winners else self._hints.get(target, 0.0)
+        return self.params.value_horizon_s - self.costs[target] - price
 
     def _bid(self) -> None:
         options = self._biddable()
@@ -273,11 +284,17 @@ class AuctionVehicle:
             return
         nets = sorted(((self._net(j), -j) for j in options), reverse=True)
         best, neg_j = nets[0]
+        if best < 0 and self._hints and not self._first_round:
+            # Idle under the hints: a target nobody claimed may be worth its true price; bid on that.
+            self._hints.clear()
+            nets = sorted(((self._net(j), -j) for j in options), reverse=True)
+            best, neg_j = nets[0]
         if best < 0:
             return
         second = max(nets[1][0], 0.0) if len(nets) > 1 else 0.0
         j = -neg_j
-        self.prices[j] = self.prices.get(j, 0.0) + best - second + self.params.eps_s
+        base = self.prices[j] if j in self.winners else self._hints.get(j, 0.0)
+        self.prices[j] = base + best - second + self.params.eps_s
         self.winners[j] = self.vehicle_id
         self.stats.bids += 1
 
@@ -288,7 +305,8 @@ class AuctionVehicle:
         self.epoch = epoch
         self._started = True
         self._restart_due = False
-        self.prices, self.winners = {}, {}
+        self.prices, self.winners, self._hints = {}, {}, {}
+        self._first_round = True
         if self.params.warm_start:
             self._warm_start()
 
@@ -312,9 +330,10 @@ class AuctionVehicle:
         prices = equilibrium_prices(values, best.target_of)
         for col, t in enumerate(targets):
             if prices[col] > 0:
-                self.prices[t] = float(prices[col])
+                self._hints[t] = float(prices[col])
         mine = best.target_of[0]
         if mine != UNASSIGNED:
             t = targets[mine]
+            self._hints.pop(t, None)
             self.prices[t] = float(prices[mine])
             self.winners[t] = self.vehicle_id
