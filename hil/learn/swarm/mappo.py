@@ -103,6 +103,8 @@ class Actor(nn.Module):
         super().__init__()
         self.enc = make_encoder(a.encoder, sp, a.hidden, a.width)
         self.mean = nn.Linear(a.width, 2)
+        with torch.no_grad():  # start accelerating: at a mean of 0 the deterministic UAV stays at rest
+            self.mean.bias[1] = 0.5
         self.log_std = nn.Parameter(torch.full((2,), -0.5))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
