@@ -1,0 +1,141 @@
+"""The target map: one track a target however many vehicles see it, confirmation and the death of false
+positives, a moving target followed, the same track ids on two daemons fed the same observations in
+different orders, and bad observations dropped and counted."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from edge.core.estimation.targets import TargetMap, TargetMapParams, observation_id
+from edge.core.types import Cov3, GeoObservation
+
+S = 1_000_000_000
+SIGMA = 0.5
+COV: Cov3 = ((SIGMA**2, 0.0, 0.0), (0.0, SIGMA**2, 0.0), (0.0, 0.0, 0.04))
+TARGETS = {"a": (10.0, 0.0), "b": (30.0, 12.0), "c": (-15.0, 25.0)}
+
+
+def observations(seed: int, frames: int = 20, observers: tuple[int, ...] = (1, 2, 3)) -> list[GeoObservation]:
+    """Every observer sees every target at 5 Hz with 0.5 m noise, each at its own seq."""
+    rng = np.random.default_rng(seed)
+    out = []
+    seq = dict.fromkeys(observers, 0)
+    for f in range(frames):
+        for v in observers:
+            t = f * S // 5 + v * 1000
+            for n, e in TARGETS.values():
+                seq[v] += 1
+                pos = (n + rng.normal(0, SIGMA), e + rng.normal(0, SIGMA), 0.0)
+                out.append(GeoObservation(t, v, seq[v], pos, COV, 0.9))
+    return out
+
+
+def test_one_confirmed_track_a_target_seen_by_three_vehicles() -> None:
+    m = TargetMap(TargetMapParams(confirm_hits=3), 1, (1, 2, 3))
+    for o in observations(1):
+        m.update([o])
+    tracks = m.confirmed()
+    assert len(tracks) == 3 and all(t.observers == {1, 2, 3} for t in tracks)
+    for t in tracks:
+        truth = min(TARGETS.values(), key=lambda p: math.dist(p, t.pos_ned_m[:2]))
+        assert math.dist(truth, t.pos_ned_m[:2]) < 0.3
+
+
+def test_two_daemons_fed_the_same_observations_in_different_orders_give_the_same_ids() -> None:
+    obs = observations(2, frames=10)
+    rng = np.random.default_rng(5)
+    a, b = TargetMap(TargetMapParams(), 1, (1, 2, 3)), TargetMap(TargetMapParams(), 2, (1, 2, 3))
+    for o in obs:
+        a.update([o])
+    # Daemon 2 hears its own at once and the others late, shuffled within each second.
+    late = [o for o in obs if o.observer_id != 2]
+    order = [o for o in obs if o.observer_id == 2]
+    chunks = [late[k : k + 30] for k in range(0, len(late), 30)]
+    for c in chunks:
+        rng.shuffle(c)  # type: ignore[arg-type]
+        order += c
+    for o in order:
+        b.update([o])
+    ids_a = sorted(t.track_id for t in a.confirmed())
+    ids_b = sorted(t.track_id for t in b.confirmed())
+    assert len(ids_a) == 3 and ids_a == ids_b
+    # Each id names the target's first observation in the swarm's order (observer 1, seq 1..3).
+    assert ids_a == [observation_id(1, s) for s in (1, 2, 3)]
+
+
+def test_an_observer_s_track_id_reaches_a_daemon_that_missed_its_first_observations() -> None:
+    obs = observations(3, frames=10, observers=(1, 2))
+    a = TargetMap(TargetMapParams(), 1, (1, 2))
+    sent = []
+    for o in obs:
+        if o.observer_id == 1:
+            (tid,) = a.update([o])
+            sent.append(GeoObservation(o.t_ns, 1, o.seq, o.pos_ned_m, o.cov_m2, o.confidence, tid or 0))
+        else:
+            a.update([o])
+    b = TargetMap(TargetMapParams(), 2, (1, 2))
+    for o in [o for o in obs if o.observer_id == 2] + sent[6:]:  # vehicle 1's first frames were lost
+        b.update([o])
+    assert sorted(t.track_id for t in a.confirmed()) == sorted(t.track_id for t in b.confirmed())
+
+
+def test_a_false_positive_seen_on_two_frames_never_confirms_and_dies_out() -> None:
+    m = TargetMap(TargetMapParams(confirm_hits=3, tentative_timeout_s=2.0), 1, (1, 2))
+    decoy = (50.0, 50.0, 0.0)
+    m.update([GeoObservation(0, 2, 1, decoy, COV)])
+    m.update([GeoObservation(S // 5, 2, 2, decoy, COV)])
+    assert [t.confirmed for t in m.tracks()] == [False]
+    m.prune(3 * S)
+    assert m.tracks() == ()
+
+
+def test_a_walking_target_is_followed_by_the_constant_velocity_filter() -> None:
+    m = TargetMap(TargetMapParams(), 1, (1,))
+    rng = np.random.default_rng(4)
+    for k in range(60):  # 12 s at 5 Hz, 1.2 m/s north-east
+        t = k * S // 5
+        n, e = 1.2 * 0.2 * k * math.cos(0.5), 1.2 * 0.2 * k * math.sin(0.5)
+        pos = (n + rng.normal(0, 0.3), e + rng.normal(0, 0.3), 0.0)
+        m.update([GeoObservation(t, 1, k + 1, pos, ((0.09, 0, 0), (0, 0.09, 0), (0, 0, 0.01)))])
+    (tr,) = m.tracks()
+    assert tr.vel_ne_mps == pytest.approx((1.2 * math.cos(0.5), 1.2 * math.sin(0.5)), abs=0.25)
+    assert math.dist(tr.pos_ned_m[:2], (n, e)) < 0.5
+
+
+def test_a_serviced_target_stays_and_absorbs_its_observations() -> None:
+    m = TargetMap(TargetMapParams(), 1, (1, 2, 3))
+    obs = observations(6, frames=6)
+    for o in obs[:30]:
+        m.update([o])
+    first = m.confirmed()[0].track_id
+    assert m.mark_serviced(first)
+    for o in obs[30:]:
+        m.update([o])
+    assert first not in {t.track_id for t in m.confirmed()} and len(m.confirmed()) == 2
+    assert m.track(first) is not None and m.track(first).serviced  # type: ignore[union-attr]
+
+
+@pytest.mark.parametrize(
+    ("obs", "reason"),
+    [
+        (GeoObservation(1, 2, 1, (math.nan, 0.0, 0.0), COV), "bad_value"),
+        (GeoObservation(1, 2, 1, (0.0, 0.0, 0.0), ((math.inf, 0, 0), (0, 1, 0), (0, 0, 1))), "bad_value"),
+        (GeoObservation(1, 2, 1, (0.0, 0.0, 0.0), ((1, 2, 0), (2, 1, 0), (0, 0, 1))), "bad_value"),
+        (GeoObservation(1, 2, 1, (0.0, 0.0, 0.0), COV, confidence=1.5), "bad_value"),
+        (GeoObservation(1, 9, 1, (0.0, 0.0, 0.0), COV), "unknown_observer"),
+    ],
+)
+def test_bad_observations_are_dropped_and_counted_never_raised(obs: GeoObservation, reason: str) -> None:
+    m = TargetMap(TargetMapParams(), 1, (1, 2))
+    assert m.update([obs]) == [None]
+    assert m.drops[reason] == 1 and m.tracks() == ()
+
+
+def test_the_same_observation_twice_is_fused_once() -> None:
+    m = TargetMap(TargetMapParams(), 1, (1, 2))
+    o = GeoObservation(1, 2, 1, (0.0, 0.0, 0.0), COV)
+    m.update([o])
+    assert m.update([o]) == [None] and m.drops["duplicate"] == 1 and m.tracks()[0].hits == 1
