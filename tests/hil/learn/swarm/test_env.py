@@ -185,3 +185,24 @@ def test_bad_input_is_named() -> None:
         p.step(acts | {"uav_9": np.zeros(2)})
     with pytest.raises(ConfigError, match="n_agents"):
         SWARM_QUAD.with_agents(0)
+
+
+def test_team_progress_is_shared_and_separation_is_charged() -> None:
+    sp = dataclasses.replace(SWARM_QUAD, n_agents=2, noise=EXACT)
+    b = SwarmBatch(sp, 1)
+    # UAV 0 flies north at its target; UAV 1, far away, holds still: both get the same approach reward.
+    b.load(0, _open_field(sp, [(-10, -10), (10, 10)], [(0, -10), (10, 18)], [0.0, np.pi]))
+    for _ in range(5):
+        r = b.advance(np.array([[[0.0, 1.0], [0.0, -1.0]]]))
+        assert r.reward_approach[0, 0] == pytest.approx(r.reward_approach[0, 1])
+    assert r.reward_approach[0, 0] > 0.0
+    # Two UAVs 1.5 m apart (inside separation_m 2 m, outside the 0.7 m collision distance) are charged.
+    b.load(0, _open_field(sp, [(-10, -0.75), (-10, 0.75)], [(10, -10), (10, 10)], [0.0, 0.0]))
+    r = b.advance(np.zeros((1, 2, 2)))
+    sep = sp.reward.separation_weight * (1 - 1.5 / sp.separation_m) ** 2
+    # The rays see the peer too: the proximity term counts it (nearest ray 1.5 - 0.35 m ahead-left).
+    nav_r = sp.nav.reward
+    near = np.clip(1 - b.nav.ranges.min(axis=1) / (nav_r.safe_distance_frac * sp.nav.reach_m), 0, 1)
+    assert b.nav.ranges.min(axis=1) == pytest.approx([1.5 - sp.uav_radius_m] * 2, abs=0.1)
+    assert not r.peer_collision.any()
+    assert r.reward_evade[0] == pytest.approx(-nav_r.proximity_weight * near**2 - sep)
