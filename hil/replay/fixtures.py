@@ -4,7 +4,8 @@
 
 Each bench fixture names the scenario, seed, run and variant that made it; this resolves that run's plan
 (`hil.bench.runconfig.plan_runs`), flies it again in lockstep and replaces the fixture's files (run.toml,
-the MCAP bag, the tlog, and for a kill the bag as the kill left it). The flight is deterministic, so
+the MCAP bag, the tlog, and for a kill the bag as the kill left it; a run of several vehicles keeps each
+vehicle's bag and tlog in its own `uav<sysid>/`, as the bench writes them). The flight is deterministic, so
 re-recording with an unchanged core gives a flight that replays bit-exact against the old one; after a
 deliberate core change the new recording is the new reference. Nothing is replaced unless the run flew
 and passed its scenario's own checks.
@@ -26,6 +27,7 @@ from hil.errors import HilError
 from hil.replay.manifest import Fixture, load_manifest
 
 KEEP = ("run.toml", "flight", "flight.tlog", "flight-at-kill")
+KEEP_PER_VEHICLE = ("flight", "flight.tlog", "flight-at-kill")
 
 
 def rerecord(fixture: Fixture) -> str:
@@ -48,14 +50,22 @@ def rerecord(fixture: Fixture) -> str:
         run_dir = Path(plans[0].out_dir)
         shutil.rmtree(fixture.path, ignore_errors=True)
         fixture.path.mkdir(parents=True)
-        for name in KEEP:
-            src = run_dir / name
-            if src.is_dir():
-                shutil.copytree(src, fixture.path / name)
-            elif src.is_file():
-                shutil.copy2(src, fixture.path / name)
+        _copy(run_dir, fixture.path, KEEP)
+        if len(plans[0].vehicles) > 1:
+            for v in plans[0].vehicles:
+                _copy(run_dir / v.name, fixture.path / v.name, KEEP_PER_VEHICLE)
     size = sum(p.stat().st_size for p in fixture.path.rglob("*") if p.is_file())
     return f"{fixture.name}: re-recorded ({size / 1e6:.2f} MB)"
+
+
+def _copy(src_dir: Path, dst_dir: Path, names: Sequence[str]) -> None:
+    dst_dir.mkdir(parents=True, exist_ok=True)
+    for name in names:
+        src = src_dir / name
+        if src.is_dir():
+            shutil.copytree(src, dst_dir / name)
+        elif src.is_file():
+            shutil.copy2(src, dst_dir / name)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

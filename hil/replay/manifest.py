@@ -2,7 +2,8 @@
 
 Schema, one `[[fixtures]]` table per fixture:
 
-    name = "landing"                  the fixture's directory under logs/
+    name = "landing"                  the fixture's directory under logs/ (a run of several vehicles: one
+                                      flight log per vehicle in its uav<sysid>/, each replayed alone)
     scenario, seed, run, variant      bench fixtures: the scenario run that recorded it
     what = "..."                      what the flight is
     made_by = "hil bench run ..."     the command that recorded it (re-recording runs it again)
@@ -50,6 +51,15 @@ class Fixture:
     seed: int = 0
     run: int = 0
     variant: str = "fused"
+
+    @property
+    def flights(self) -> list[Path]:
+        """The flight logs to replay: the fixture itself, or each vehicle's folder of a swarm fixture."""
+        vehicles = sorted(
+            (p for p in self.path.glob("uav*") if (p / "flight").is_dir()),
+            key=lambda p: (len(p.name), p.name),
+        )
+        return vehicles or [self.path]
 
 
 def load_manifest(folder: Path, *, require_files: bool = True) -> list[Fixture]:
@@ -101,9 +111,9 @@ def load_manifest(folder: Path, *, require_files: bool = True) -> list[Fixture]:
 def thresholds_for(log: Path) -> dict[str, float] | None:
     """The manifest's thresholds for a log that is one of its fixtures (None when it is not)."""
     log = log.resolve()
-    for folder in (log.parent, log.parent.parent):
+    for folder in (log.parent, log.parent.parent, log.parent.parent.parent):
         if (folder / MANIFEST).is_file():
             for f in load_manifest(folder):
-                if f.path.resolve() == log:
+                if log in (p.resolve() for p in f.flights):
                     return f.thresholds
     return None

@@ -7,6 +7,9 @@ from pathlib import Path
 
 import pytest
 
+from edge.core.types import PeerState
+from edge.service.bagcodec import PeerTracksSample
+from edge.service.flightlog import open_flight_log
 from hil.replay.cli import main
 from hil.replay.flight import ReplayError, read_bag, read_tlog, replay_flight
 from hil.replay.manifest import Fixture, load_manifest
@@ -25,11 +28,40 @@ def test_the_fixture_folder_is_small_and_every_fixture_is_described() -> None:
 
 @pytest.mark.parametrize("fixture", FIXTURES, ids=[f.name for f in FIXTURES])
 def test_every_fixture_replays_bit_exact_and_passes_its_thresholds(fixture: Fixture) -> None:
-    result = replay_flight(fixture.path, fixture.thresholds)
-    by_name = {c.name: c for c in result.checks}
-    assert by_name["bit_exact"].passed, by_name["bit_exact"].detail
-    assert result.passed, [(c.name, c.detail) for c in result.checks if c.passed is False]
-    assert by_name["setpoint_rate"].passed and by_name["geofence"].passed
+    for flight in fixture.flights:  # a swarm fixture: each vehicle's log alone
+        result = replay_flight(flight, fixture.thresholds)
+        by_name = {c.name: c for c in result.checks}
+        assert by_name["bit_exact"].passed, (flight, by_name["bit_exact"].detail)
+        assert result.passed, [(flight, c.name, c.detail) for c in result.checks if c.passed is False]
+        assert by_name["setpoint_rate"].passed and by_name["geofence"].passed
+
+
+def test_the_swarm_fixture_holds_each_vehicles_peer_traffic_tracks_and_separation() -> None:
+    (fixture,) = (f for f in FIXTURES if f.name == "swarm")
+    flights = fixture.flights
+    assert [p.name for p in flights] == ["uav1", "uav2", "uav3"]
+    for k, flight in enumerate(flights, start=1):
+        topics: dict[str, int] = {}
+        records: dict[str, int] = {}
+        states_from: set[int] = set()
+        with open_flight_log(flight / "flight") as log:
+            for topic, _, _ in log.messages():
+                topics[topic] = topics.get(topic, 0) + 1
+            for r in log.records():
+                records[type(r).__name__] = records.get(type(r).__name__, 0) + 1
+                if isinstance(r, PeerState):
+                    states_from.add(r.vehicle_id)
+                if isinstance(r, PeerTracksSample):
+                    assert {t.peer_id for t in r.tracks} <= {1, 2, 3} - {k}
+        # Its own 10 Hz states went out and about 7 in 10 of its two peers' came in (30 % loss); each
+        # accepted one is a core input; the tracks (10 Hz) and the separation filter's changes are there.
+        sent, heard = topics["/edge/swarm/tx/state"], topics["/edge/swarm/rx/state"]
+        assert sent > 200 and 0.6 < heard / (2 * sent) < 0.8, (sent, heard)
+        assert topics["/edge/swarm/tx/timesync"] > 0 and topics["/edge/swarm/stats"] > 0
+        assert records["PeerState"] == heard and states_from == {1, 2, 3} - {k}
+        assert records["PeerTracksSample"] >= sent and records["SeparationReport"] > 0, records
+        # Replay reads every peer state the core took back as an input, to hand it over again.
+        assert len(read_bag(flight / "flight").peers) == heard
 
 
 def test_the_landing_fixture_lands_on_the_pad() -> None:
