@@ -32,12 +32,23 @@ Rule = Callable[[Any], str | None]
 
 # ----------------------------------------------------------------------------- words
 def did_you_mean(word: str, known: Iterable[Any]) -> str:
-    """' (did you mean 'x' or 'y'?)' for the up to 3 closest known names (or a case-only match), else ''."""
+    """' (did you mean 'x' or 'y'?)' naming the known names nearest `word`, else ''.
+
+    Offered: up to 3 names at least 0.6 alike (difflib's ratio) and within 0.12 of the nearest, so an
+    equally plausible second name is offered ('goal_east_m': 'goal_e_m' or 'goal_n_m') and a far one is
+    not ('gust_sigma': 'gust_sigma_mps', not 'gust_tau_s'); with none, a name that differs in case only.
+    """
     names = [k for k in known if isinstance(k, str)]
-    close = difflib.get_close_matches(word, names, n=3, cutoff=0.6)
+    # difflib.get_close_matches's ratio (the candidate first), nearest first
+    scored = sorted(((difflib.SequenceMatcher(None, k, word).ratio(), k) for k in names), key=lambda s: -s[0])
+    best = scored[0][0] if scored else 0.0
+    close = [k for r, k in scored[:3] if r >= 0.6 and r >= best - _NEAR]
     if not close:
         close = [k for k in names if k.lower() == word.lower()]
     return f" (did you mean {' or '.join(repr(c) for c in close)}?)" if close else ""
+
+
+_NEAR: Final = 0.12
 
 
 _TOML_TYPE_NAMES: Final[Mapping[type, str]] = {
@@ -82,6 +93,11 @@ def _plural(hint: Any) -> str:
 def join(where: str, key: str) -> str:
     """The key path of `key` inside the table at `where` ("" is the document)."""
     return f"{where}.{key}" if where else key
+
+
+def init_fields(cls: type[Any]) -> list[str]:
+    """The names of dataclass `cls`'s constructor fields: the keys a table of it may hold."""
+    return [f.name for f in fields(cls) if f.init]
 
 
 def field_default(cls: type[Any], name: str) -> Any:
@@ -328,14 +344,15 @@ class Validator:
     ) -> dict[str, Any] | None:
         """Convert and check the keys of `table` that are fields of dataclass `cls`; None when any was bad.
 
-        A field without a default must be there. `rules` (field -> check) come before the validator's
+        A field without a default must be there; one the constructor does not take (init=False) is not
+        read. `rules` (field -> check) come before the validator's
         own (cls, field) rules, for a dataclass whose checks depend on where it is read.
         """
         hints = typing.get_type_hints(cls)
         out: dict[str, Any] = {}
         ok = True
         for f in fields(cls):
-            if f.name in skip:
+            if f.name in skip or not f.init:
                 continue
             key_path = join(where, f.name)
             if f.name not in table:
@@ -379,7 +396,7 @@ class Validator:
         """Dataclass `cls` from every key of `table` (unknown keys reported); None when absent or bad."""
         if table is None:
             return None
-        self.check_keys(table, [f.name for f in fields(cls)], where)
+        self.check_keys(table, init_fields(cls), where)
         return self.construct(cls, self.fill(cls, table, where, rules=rules), where, errors)
 
     def overrides(

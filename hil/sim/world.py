@@ -3,18 +3,18 @@
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import importlib.resources
 import itertools
 import math
 import tomllib
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final, TypeVar
 
 import numpy as np
 
+from edge.service.validation import Validator, did_you_mean, init_fields, join
 from hil.errors import WorldError
 from hil.sim.state import Vec3
 
@@ -109,7 +109,7 @@ class Target:
         _require(bool(self.name), "name", "a non-empty string", self.name)
         if self.kind not in TARGET_KINDS:
             raise WorldError(
-                f"kind: unknown target kind {self.kind!r}{_did_you_mean(self.kind, TARGET_KINDS)}"
+                f"kind: unknown target kind {self.kind!r}{did_you_mean(self.kind, TARGET_KINDS)}"
             )
         _require(all(_finite(x) for x in self.pos_ned_m), "pos_ned_m", "finite numbers", self.pos_ned_m)
         _require(self.size_m > 0 and _finite(self.size_m), "size_m", "a positive number", self.size_m)
@@ -342,7 +342,7 @@ class World:
             if target.name == name:
                 return target
         names = [t.name for t in self.targets]
-        raise WorldError(f"world {self.name!r}: no target {name!r}{_did_you_mean(name, names)}")
+        raise WorldError(f"world {self.name!r}: no target {name!r}{did_you_mean(name, names)}")
 
     def inside_arena(self, pos_ned_m: Vec3) -> bool:
         """Whether a point is in the arena rectangle and below its ceiling (ground contact is physics)."""
@@ -580,184 +580,66 @@ class GustGenerator:
 
 # --- world files -------------------------------------------------------------------------------------------
 
-
-def _did_you_mean(word: str, choices: Sequence[str] | Mapping[str, Any]) -> str:
-    close = difflib.get_close_matches(word, list(choices), n=1)
-    return f" (did you mean {close[0]!r}?)" if close else ""
-
-
-class _Table:
-    """One TOML table being read, with the file and the path to the table for error messages."""
-
-    def __init__(self, source: str, where: str, data: Mapping[str, Any]) -> None:
-        self.source = source
-        self.where = where
-        self.data = data
-
-    def _path(self, key: str) -> str:
-        return f"{self.where}.{key}" if self.where else key
-
-    def fail(self, key: str, message: str) -> WorldError:
-        return WorldError(f"{self.source}: {self._path(key)}: {message}")
-
-    def allow(self, keys: Sequence[str]) -> None:
-        """Refuse any key not in keys, before reading values, so a misspelt key is named as such."""
-        for key in self.data:
-            if key not in keys:
-                raise self.fail(key, f"unknown key{_did_you_mean(key, keys)}")
-
-    def _get(self, key: str, required: bool) -> Any:
-        if key not in self.data:
-            if required:
-                raise self.fail(key, "missing required key")
-            return None
-        return self.data[key]
-
-    def number(self, key: str, default: float | None = None) -> float:
-        value = self._get(key, default is None)
-        if value is None and default is not None:
-            return default
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.fail(key, f"expected a number, got {_fmt(value)} ({type(value).__name__})")
-        return float(value)
-
-    def string(self, key: str, default: str | None = None) -> str:
-        value = self._get(key, default is None)
-        if value is None and default is not None:
-            return default
-        if not isinstance(value, str):
-            raise self.fail(key, f"expected a string, got {_fmt(value)} ({type(value).__name__})")
-        return value
-
-    def vec3(self, key: str, default: Vec3 | None = None) -> Vec3:
-        value = self._get(key, default is None)
-        if value is None and default is not None:
-            return default
-        if (
-            not isinstance(value, list)
-            or len(value) != 3
-            or any(isinstance(x, bool) or not isinstance(x, int | float) for x in value)
-        ):
-            raise self.fail(key, f"expected an array of 3 numbers, got {_fmt(value)}")
-        return (float(value[0]), float(value[1]), float(value[2]))
-
-    def points2(self, key: str) -> tuple[tuple[float, float], ...]:
-        """An optional array of [north, east] pairs (empty when absent)."""
-        value = self._get(key, False)
-        if value is None:
-            return ()
-        ok = isinstance(value, list) and all(
-            isinstance(p, list)
-            and len(p) == 2
-            and all(not isinstance(x, bool) and isinstance(x, int | float) for x in p)
-            for p in value
-        )
-        if not ok:
-            raise self.fail(key, f"expected an array of [north, east] pairs, got {_fmt(value)}")
-        return tuple((float(p[0]), float(p[1])) for p in value)
-
-    def table(self, key: str) -> _Table | None:
-        value = self._get(key, False)
-        if value is None:
-            return None
-        if not isinstance(value, dict):
-            raise self.fail(key, f"expected a table, got {_fmt(value)} ({type(value).__name__})")
-        return _Table(self.source, self._path(key), value)
-
-    def tables(self, key: str) -> list[_Table]:
-        value = self._get(key, False)
-        if value is None:
-            return []
-        if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
-            raise self.fail(key, f"expected an array of tables ([[{key}]]), got {_fmt(value)}")
-        return [_Table(self.source, f"{self._path(key)}[{i}]", v) for i, v in enumerate(value)]
-
-    def build(self, cls: Callable[..., _T], **kwargs: Any) -> _T:
-        """cls(**kwargs) with the constructor's complaint prefixed by this file and table."""
-        try:
-            return cls(**kwargs)
-        except WorldError as exc:
-            raise WorldError(f"{self.source}: {self._path(str(exc))}") from None
-
-
-def _keys(cls: Any) -> tuple[str, ...]:
-    return tuple(f.name for f in fields(cls) if f.init)
-
-
 _OBSTACLE_TYPES: Final = {"cylinder": Cylinder, "box": Box}
 
 
-def _read_obstacle(t: _Table) -> Obstacle:
-    t.allow(("type", *sorted({k for cls in _OBSTACLE_TYPES.values() for k in _keys(cls)})))
-    kind = t.string("type")
-    if kind not in _OBSTACLE_TYPES:
-        raise t.fail("type", f"unknown obstacle type {kind!r}{_did_you_mean(kind, list(_OBSTACLE_TYPES))}")
-    t.allow(("type", *_keys(_OBSTACLE_TYPES[kind])))
-    if kind == "cylinder":
-        return t.build(
-            Cylinder,
-            center_n_m=t.number("center_n_m"),
-            center_e_m=t.number("center_e_m"),
-            radius_m=t.number("radius_m"),
-            height_m=t.number("height_m"),
+def _build(v: Validator, cls: type[_T], table: Mapping[str, Any], where: str) -> _T | None:
+    """cls from the table's keys, by its fields' types; None when anything was wrong. A constructor's
+    complaint ("radius_m: expected ...") is reported at that field's key path."""
+    values = v.fill(cls, table, where)
+    if values is None:
+        return None
+    try:
+        return cls(**values)
+    except WorldError as exc:
+        key, sep, problem = str(exc).partition(": ")
+        v.error(join(where, key) if sep else where, problem if sep else str(exc))
+        return None
+
+
+def _read_obstacle(v: Validator, where: str, t: Mapping[str, Any]) -> Obstacle | None:
+    kind = v.one_of(t, "type", _OBSTACLE_TYPES, "obstacle type", where)
+    if kind is None:
+        v.check_keys(
+            t, ["type", *sorted({k for c in _OBSTACLE_TYPES.values() for k in init_fields(c)})], where
         )
-    return t.build(
-        Box,
-        center_n_m=t.number("center_n_m"),
-        center_e_m=t.number("center_e_m"),
-        size_n_m=t.number("size_n_m"),
-        size_e_m=t.number("size_e_m"),
-        height_m=t.number("height_m"),
-        yaw_rad=t.number("yaw_rad", 0.0),
-    )
-
-
-def _read_target(t: _Table) -> Target:
-    t.allow(_keys(Target))
-    return t.build(
-        Target,
-        name=t.string("name"),
-        kind=t.string("kind"),
-        pos_ned_m=t.vec3("pos_ned_m"),
-        size_m=t.number("size_m"),
-        path_ne_m=t.points2("path_ne_m"),
-        speed_mps=t.number("speed_mps", 0.0),
-        post_m=t.number("post_m", 0.0),
-    )
+        return None
+    cls = _OBSTACLE_TYPES[kind]
+    v.check_keys(t, ["type", *init_fields(cls)], where)
+    obstacle: Obstacle | None = _build(v, cls, t, where)
+    return obstacle
 
 
 def parse_world(data: Mapping[str, Any], source: str, default_name: str) -> World:
-    """Build a World from parsed TOML; source names the file in error messages."""
-    top = _Table(source, "", data)
-    top.allow(_keys(World))
-    name = top.string("name", default_name)
-    lat = top.number("origin_lat_deg")
-    lon = top.number("origin_lon_deg")
-    alt = top.number("origin_alt_msl_m")
-    arena_t = top.table("arena")
-    if arena_t is None:
-        raise top.fail("arena", "missing required table [arena]")
-    arena_t.allow(_keys(Arena))
-    arena = arena_t.build(
-        Arena,
-        n_min_m=arena_t.number("n_min_m"),
-        n_max_m=arena_t.number("n_max_m"),
-        e_min_m=arena_t.number("e_min_m"),
-        e_max_m=arena_t.number("e_max_m"),
-        ceiling_m=arena_t.number("ceiling_m"),
-    )
-    wind_t = top.table("wind")
+    """Build a World from parsed TOML; every problem raises one WorldError, a line each naming the file
+    and the key (read through edge.service.validation, as the scenarios and the daemon's config are)."""
+    v = Validator(source)
+    v.check_keys(data, init_fields(World), "")
+    name = v.get(data, "name", str, default=default_name)
+    lat = v.get(data, "origin_lat_deg", float)
+    lon = v.get(data, "origin_lon_deg", float)
+    alt = v.get(data, "origin_alt_msl_m", float)
+    arena_t = v.table(data, "arena")
+    if "arena" not in data:
+        v.error("arena", "missing required table [arena]")
+    arena: Arena | None = None
+    if arena_t is not None:
+        v.check_keys(arena_t, init_fields(Arena), "arena")
+        arena = _build(v, Arena, arena_t, "arena")
+    wind_t = v.table(data, "wind")
     wind = WindModel()
     if wind_t is not None:
-        wind_t.allow(_keys(WindModel))
-        wind = wind_t.build(
-            WindModel,
-            mean_ned_mps=wind_t.vec3("mean_ned_mps", (0.0, 0.0, 0.0)),
-            gust_sigma_mps=wind_t.number("gust_sigma_mps", 0.0),
-            gust_tau_s=wind_t.number("gust_tau_s", 1.0),
-        )
-    obstacles = tuple(_read_obstacle(t) for t in top.tables("obstacles"))
-    targets = tuple(_read_target(t) for t in top.tables("targets"))
+        v.check_keys(wind_t, init_fields(WindModel), "wind")
+        wind = _build(v, WindModel, wind_t, "wind") or wind
+    obstacles = []
+    for i, t in enumerate(v.tables(data, "obstacles")):
+        obstacles.append(_read_obstacle(v, f"obstacles[{i}]", t))
+    targets = []
+    for i, t in enumerate(v.tables(data, "targets")):
+        v.check_keys(t, init_fields(Target), f"targets[{i}]")
+        targets.append(_build(v, Target, t, f"targets[{i}]"))
+    if v.errors or arena is None:
+        raise WorldError("\n".join(v.errors))
     try:
         return World(
             name=name,
@@ -765,8 +647,8 @@ def parse_world(data: Mapping[str, Any], source: str, default_name: str) -> Worl
             origin_lon_deg=lon,
             origin_alt_msl_m=alt,
             arena=arena,
-            obstacles=obstacles,
-            targets=targets,
+            obstacles=tuple(o for o in obstacles if o is not None),
+            targets=tuple(t for t in targets if t is not None),
             wind=wind,
         )
     except WorldError as exc:
@@ -806,7 +688,7 @@ def builtin_world_path(name: str) -> Path:
     names = builtin_world_names()
     if name not in names:
         raise WorldError(
-            f"no built-in world {name!r}{_did_you_mean(name, names)}; built-in: {', '.join(names)}"
+            f"no built-in world {name!r}{did_you_mean(name, names)}; built-in: {', '.join(names)}"
         )
     # The package is installed as plain files (setuptools package data), so the resource is a real path.
     return Path(str(importlib.resources.files("hil.worlds").joinpath(f"{name}.toml")))

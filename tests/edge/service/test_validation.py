@@ -136,3 +136,14 @@ def test_one_of_names_the_unknown_value_and_the_known_ones() -> None:
         "x.toml: vehicles.layout: unknown layout 'gird' (did you mean 'grid'?); known: line, grid",
         "x.toml: kind: missing; expected a string",
     ]
+
+
+def test_did_you_mean_leaves_out_a_name_far_behind_the_nearest() -> None:
+    assert did_you_mean("gust_sigma", ["mean_ned_mps", "gust_sigma_mps", "gust_tau_s"]) == (
+        " (did you mean 'gust_sigma_mps'?)"
+    )
+    assert (
+        did_you_mean("orgin_lat_deg", ["origin_lat_deg", "origin_lon_deg"])
+        == " (did you mean 'origin_lat_deg'?)"
+    )
+    assert did_you_mean("x", []) == ""

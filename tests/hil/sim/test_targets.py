@@ -105,7 +105,7 @@ def test_a_world_file_declares_static_raised_and_walking_targets(tmp_path: Path)
         ),
         (
             target("pos_ned_m = [0.0, 0.0, -0.5]\npath_ne_m = [0.0, 10.0]\nspeed_mps = 1.0\n"),
-            r"targets\[0\]\.path_ne_m: expected an array of \[north, east\] pairs, got \[0\.0, 10\.0\]",
+            r"targets\[0\]\.path_ne_m\[0\]: expected an array of 2 numbers, got a float 0\.0",
         ),
         (
             target("pos_ned_m = [0.0, 0.0, -0.5]\npost_m = -1.0\n"),

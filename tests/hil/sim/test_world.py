@@ -320,8 +320,8 @@ def test_a_minimal_world_file_loads_with_defaults(tmp_path: Path) -> None:
             CYL.format(r=1).replace("radius_m", "radus_m"),
             r"obstacles\[0\]\.radus_m: unknown key \(did you mean 'radius_m'\?\)",
         ),
-        (CYL.format(r='"big"'), r"obstacles\[0\]\.radius_m: expected a number, got 'big' \(str\)"),
-        (CYL.format(r="true"), r"obstacles\[0\]\.radius_m: expected a number, got True \(bool\)"),
+        (CYL.format(r='"big"'), r"obstacles\[0\]\.radius_m: expected a number, got a string 'big'"),
+        (CYL.format(r="true"), r"obstacles\[0\]\.radius_m: expected a number, got a boolean True"),
         (
             CYL.format(r=1).replace('"cylinder"', '"cylnder"'),
             r"obstacles\[0\]\.type: unknown obstacle type "
@@ -330,7 +330,7 @@ def test_a_minimal_world_file_loads_with_defaults(tmp_path: Path) -> None:
         (CYL.format(r=1) + "colour = 3\n", r"obstacles\[0\]\.colour: unknown key"),
         (
             "[wind]\nmean_ned_mps = [1, 2]\n",
-            r"wind\.mean_ned_mps: expected an array of 3 numbers, got \[1, 2\]",
+            r"wind\.mean_ned_mps: expected an array of 3 numbers, got 2 values \[1, 2\]",
         ),
         ("[wind]\ngust_tau_s = 0\n", r"wind\.gust_tau_s: expected a positive number, got 0"),
         ("[wind]\ngust_sigma = 0.3\n", r"wind\.gust_sigma: unknown key \(did you mean 'gust_sigma_mps'\?\)"),
@@ -356,9 +356,27 @@ def test_a_bad_world_file_names_the_file_and_the_field(tmp_path: Path, body: str
     path = write(tmp_path, text)
     with pytest.raises(WorldError) as info:
         load_world(path)
-    assert str(info.value).startswith(f"{path}: ")
-    assert info.value.args[0].count(str(path)) == 1
+    # Every problem at once, a line each, each naming the file once (a misspelt key is also a missing one).
+    lines = str(info.value).splitlines()
+    assert all(line.startswith(f"{path}: ") and line.count(str(path)) == 1 for line in lines), lines
     assert re.search(message, str(info.value)), str(info.value)
+
+
+def test_every_problem_of_a_world_file_is_reported_at_once(tmp_path: Path) -> None:
+    text = "origin_lat_deg = nan\n" + HEADER.replace("origin_lat_deg = 44.7\n", "").replace(
+        "ceiling_m = 50.0", 'ceiling_m = "high"'
+    )
+    text += CYL.format(r=-1) + CYL.format(r=1).replace('"cylinder"', '"cone"') + "[wind]\ngust_tau_s = 0\n"
+    path = write(tmp_path, text)
+    with pytest.raises(WorldError) as info:
+        load_world(path)
+    assert [line.removeprefix(f"{path}: ") for line in str(info.value).splitlines()] == [
+        "origin_lat_deg: expected a finite number, got nan",
+        "arena.ceiling_m: expected a number, got a string 'high'",
+        "wind.gust_tau_s: expected a positive number, got 0",
+        "obstacles[0].radius_m: expected a positive number, got -1",
+        "obstacles[1].type: unknown obstacle type 'cone'; known: cylinder, box",
+    ]
 
 
 def test_a_key_of_the_other_obstacle_type_is_refused(tmp_path: Path) -> None:
