@@ -21,9 +21,10 @@ arena, one grid per station, interpolated bilinearly and renormalised by the roo
 squared weights so the marginal is N(0, sigma^2) everywhere (the correlation falls to 0 at one grid
 spacing). A coverage hole is then a place on the map, the same every time the vehicle flies through it.
 
-Blockage: the obstacles are vertical cylinders of obstacle_height_m standing on the ground. A cylinder
-blocks the link when the ground track of the line of sight passes within its radius and the line's
-height at the point nearest the cylinder's axis is below the cylinder's top.
+Blockage: the obstacles are vertical cylinders standing on the ground, obstacle_height_m tall (or each
+its own height: a bench world's, `world_obstacles`). A cylinder blocks the link when the ground track
+of the line of sight passes within its radius and the line's height at the point nearest the
+cylinder's axis is below the cylinder's top.
 
 Interference: the other stations transmit on the same channel a fraction `load` of the time; their power
 is counted times load (the mean interference).
@@ -43,6 +44,7 @@ import numpy as np
 import numpy.typing as npt
 
 from hil.errors import ConfigError
+from hil.sim.world import Box, Cylinder, World
 
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
@@ -211,17 +213,28 @@ class RadioField:
         self.centers = np.zeros((num_envs, 0, 2))
         self.radii = np.zeros((num_envs, 0))
         self.present = np.zeros((num_envs, 0), dtype=bool)
+        self.heights = np.zeros((num_envs, 0))
 
-    def load(self, i: int, radio_map: RadioMap, centers_ne_m: F64, radii_m: F64, present: B) -> None:
-        """Environment i flies map radio_map among these obstacles (the episode's)."""
-        if self.centers.shape[1] != centers_ne_m.shape[0]:
+    def load(
+        self,
+        i: int,
+        radio_map: RadioMap,
+        centers_ne_m: F64,
+        radii_m: F64,
+        present: B,
+        heights_m: F64 | None = None,
+    ) -> None:
+        """Environment i flies map radio_map among these obstacles (the episode's); each cylinder is
+        heights_m tall (None: params.obstacle_height_m, the navigation maps' cylinders)."""
+        k = centers_ne_m.shape[0]
+        if self.centers.shape[1] != k:
             n = self.stations.shape[0]
-            k = centers_ne_m.shape[0]
             self.centers, self.radii = np.zeros((n, k, 2)), np.zeros((n, k))
-            self.present = np.zeros((n, k), dtype=bool)
+            self.present, self.heights = np.zeros((n, k), dtype=bool), np.zeros((n, k))
         self.stations[i] = radio_map.stations_ne_m
         self.shadow[i] = radio_map.shadow_unit
         self.centers[i], self.radii[i], self.present[i] = centers_ne_m, radii_m, present
+        self.heights[i] = self.params.obstacle_height_m if heights_m is None else heights_m
 
     def shadowing_db(self, env: I64, pos_ne_m: F64) -> F64:
         """X_s at M positions [M, S] (module docstring: bilinear, renormalised to sigma)."""
@@ -264,7 +277,7 @@ class RadioField:
         re = we - frac * de[..., None]
         r = self.radii[env][:, None, :]
         hit = self.present[env][:, None, :] & (rn * rn + re * re < r * r)
-        hit &= p.bs_height_m + frac * (p.uav_height_m - p.bs_height_m) < p.obstacle_height_m
+        hit &= p.bs_height_m + frac * (p.uav_height_m - p.bs_height_m) < self.heights[env][:, None, :]
         return np.asarray(hit.sum(axis=2), dtype=np.int64)
 
     def sample(self, env: I64 | npt.ArrayLike, pos_ne_m: F64 | npt.ArrayLike) -> LinkSample:
@@ -310,3 +323,18 @@ class RadioField:
         return np.asarray(
             np.clip((sinr_db - p.outage_sinr_db) / p.sinr_scale_db, -1.0, 1.0), dtype=np.float64
         )
+
+
+def world_obstacles(world: World) -> tuple[F64, F64, B, F64]:
+    """A bench world's obstacles as the radio model's cylinders: centres [K, 2], radii, present, heights.
+
+    Cylinders as they are; a box as the cylinder around it (radius half its diagonal, so it blocks a
+    little more than the box does)."""
+    rows = []
+    for o in world.obstacles:
+        if isinstance(o, Cylinder):
+            rows.append((o.center_n_m, o.center_e_m, o.radius_m, o.height_m))
+        elif isinstance(o, Box):
+            rows.append((o.center_n_m, o.center_e_m, 0.5 * math.hypot(o.size_n_m, o.size_e_m), o.height_m))
+    a = np.array(rows, dtype=np.float64).reshape(-1, 4)
+    return a[:, :2].copy(), a[:, 2].copy(), np.ones(len(a), dtype=bool), a[:, 3].copy()

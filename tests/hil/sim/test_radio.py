@@ -8,7 +8,15 @@ import numpy as np
 import pytest
 
 from hil.errors import ConfigError
-from hil.sim.radio import RADIO_PAPER, RadioField, RadioMap, RadioParams, generate_radio_map
+from hil.sim.radio import (
+    RADIO_PAPER,
+    RadioField,
+    RadioMap,
+    RadioParams,
+    generate_radio_map,
+    world_obstacles,
+)
+from hil.sim.world import Box, Cylinder, builtin_world
 
 NO_OBSTACLES = (np.zeros((0, 2)), np.zeros(0), np.zeros(0, dtype=bool))
 
@@ -106,3 +114,19 @@ def test_bad_input_is_named() -> None:
     with pytest.raises(ConfigError, match="radio map seed"):
         generate_radio_map(RADIO_PAPER, 100.0, *NO_OBSTACLES, seed=-1)
     assert isinstance(generate_radio_map(RADIO_PAPER, 100.0, *NO_OBSTACLES, seed=0), RadioMap)
+
+
+def test_a_bench_worlds_obstacles_block_by_their_own_heights() -> None:
+    base = builtin_world("arena")
+    world = dataclasses.replace(
+        base, obstacles=(Cylinder(300.0, 0.0, 20.0, 100.0), Box(0.0, 300.0, 30.0, 30.0, 10.0))
+    )
+    centers, radii, present, heights = world_obstacles(world)
+    assert np.allclose(radii, [20.0, 0.5 * np.hypot(30.0, 30.0)]) and np.allclose(heights, [100.0, 10.0])
+    p = dataclasses.replace(RADIO_PAPER, base_stations=1, shadowing_sigma_db=0.0)
+    f = RadioField(p, 1000.0, 1)
+    m = generate_radio_map(p, 1000.0, *NO_OBSTACLES, seed=0)
+    f.load(0, dataclasses.replace(m, stations_ne_m=np.zeros((1, 2))), centers, radii, present, heights)
+    # Behind the tall cylinder: blocked; behind the 10 m box (the line passes it at ~40 m): not.
+    s = f.sample([0, 0], np.array([[600.0, 0.0], [0.0, 600.0]]))
+    assert s.blocked[:, 0].tolist() == [1, 0]
