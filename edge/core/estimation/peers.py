@@ -115,6 +115,7 @@ log = logging.getLogger(__name__)
 FloatArray = npt.NDArray[np.float64]
 
 _I3 = np.eye(3)
+_AXES = np.arange(3)
 _I6 = np.eye(6)
 IB = 6  # the state index of the range bias
 IO = slice(7, 10)  # the state indices of the broadcast's offset (its correlated position error)
@@ -325,6 +326,7 @@ class PeerTracker:
             ** 2
         )
         self._q_cache: dict[float, tuple[FloatArray, FloatArray]] = {}
+        self._own_checked: tuple[OwnPose, bool] | None = None
 
     # ------------------------------------------------------------------------------------------ inputs
     def predict_to(self, t_ns: int) -> Verdict:
@@ -572,6 +574,16 @@ class PeerTracker:
         return last is None or t_ns > last
 
     def _own_ok(self, own: OwnPose) -> bool:
+        """Whether the own pose is usable; the verdict on the last one is kept (a tick hands the same
+        OwnPose to every peer input)."""
+        last = self._own_checked
+        if last is not None and last[0] is own:
+            return last[1]
+        ok = self._own_valid(own)
+        self._own_checked = (own, ok)
+        return ok
+
+    def _own_valid(self, own: OwnPose) -> bool:
         p = self.p
         return (
             is_finite(*own.pos_ned_m, *own.vel_ned_mps)
@@ -675,10 +687,9 @@ class PeerTracker:
             for sigma in (self.p.accel_sigma_mps2, self.p.silent_accel_sigma_mps2):
                 q = sigma * sigma
                 Q = np.zeros((DIM_X, DIM_X))
-                for i in range(3):
-                    Q[i, i] = 0.25 * dt**4 * q
-                    Q[i, i + 3] = Q[i + 3, i] = 0.5 * dt**3 * q
-                    Q[i + 3, i + 3] = dt * dt * q
+                Q[_AXES, _AXES] = 0.25 * dt**4 * q
+                Q[_AXES, _AXES + 3] = Q[_AXES + 3, _AXES] = 0.5 * dt**3 * q
+                Q[_AXES + 3, _AXES + 3] = dt * dt * q
                 Q[IB, IB] = self.p.range_bias_walk_m_per_sqrt_s**2 * dt
                 qs.append(Q)
             cached = self._q_cache[dt] = (qs[0], qs[1])
@@ -788,4 +799,8 @@ def _vision_h(tau: float) -> FloatArray:
 
 
 def _block(Pp: FloatArray, Pv: FloatArray) -> FloatArray:
-    return np.block([[Pp, np.zeros((3, 3))], [np.zeros((3, 3)), Pv]])
+    """blockdiag(Pp, Pv), 6 x 6."""
+    out = np.zeros((6, 6))
+    out[0:3, 0:3] = Pp
+    out[3:6, 3:6] = Pv
+    return out
