@@ -239,6 +239,7 @@ SUITES: dict[str, Callable[[bool], list[Row]]] = {
     "navigation": _suite("hil.learn.nav.bench", "bench_nav"),
     "swarm navigation": _suite("hil.learn.swarm.bench", "bench_swarm_nav"),
     "peer link": _suite("hil.peer_link_bench", "bench_peer_link"),
+    "live view": _suite("hil.live_bench", "bench_live_view"),
     "companion cpu": _suite("hil.companion_bench", "bench_companion_cpu"),
 }
 

@@ -83,8 +83,8 @@ async def watch(
                 break
             try:
                 raw = await asyncio.wait_for(ws.recv(), left)
-            except TimeoutError:
-                break
+            except (TimeoutError, websockets.ConnectionClosed):
+                break  # the time is up, or the server went (the run is over)
             if isinstance(raw, str):
                 doc = json.loads(raw)
                 if doc["op"] == "serverInfo":
