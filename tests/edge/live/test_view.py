@@ -5,6 +5,7 @@ and values as decoded, a dropped track deleted, a port already taken, and a clie
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
 import socket
 
@@ -138,3 +139,25 @@ def test_publishing_with_nobody_watching_or_after_a_client_left_costs_the_core_n
         view.close()
     pub.tick(tick(50 * NS, (), True), None)  # a closed view: nothing, no raise
     assert view.failures == 0
+
+
+def test_a_publishing_failure_is_counted_and_logged_never_raised(caplog: pytest.LogCaptureFixture) -> None:
+    view = LiveView.start("127.0.0.1", 0, "test")
+    pub = CorePublisher(view, 1, 0.0, own_scene=True)
+
+    async def watched() -> None:
+        client = asyncio.create_task(watch(view.url, ["/uav1/fused"], seconds=1.0, min_messages=1))
+        await asyncio.sleep(0.5)  # subscribed: the frame is built, and fails
+        for k in range(3):  # a frame due at each (1 s apart at 10 Hz)
+            broken = dataclasses.replace(tick(2 * k * NS, (), False), horizontal=None)
+            pub.tick(broken, None)
+            pub.tick(tick((2 * k + 1) * NS, (), False), None)  # and the next good tick goes out
+        got = await client
+        assert got.of("/uav1/fused")
+
+    try:
+        asyncio.run(watched())
+    finally:
+        view.close()
+    assert view.failures == 3
+    assert caplog.text.count("live view: publishing uav1's tick failed") == 1  # the first, then every 1000th
