@@ -234,6 +234,7 @@ SUITES: dict[str, Callable[[bool], list[Row]]] = {
     "live daemon": bench_live_daemon,
     "bench runner": _suite("hil.bench.bench", "bench_runner"),
     "swarm lockstep": _suite("hil.bench.bench", "bench_swarm"),
+    "swarm process": _suite("hil.bench.bench", "bench_swarm_process"),
     "detector": _suite("hil.learn.detector.bench", "bench_detector"),
     "detector accuracy": _suite("hil.learn.detector.bench", "bench_detector_accuracy"),
     "navigation": _suite("hil.learn.nav.bench", "bench_nav"),

@@ -9,17 +9,25 @@ directory, and reports runs per minute of each next to the others, measured in t
 vehicles (each with its core, its flight log and tlog, and the peer link between the cores), over the
 same span of sim time, and reports sim seconds per second of wall clock and per second of this
 process's CPU (the machine is shared: CPU time is what one core gives), next to the single vehicle's.
+
+`bench_swarm_process(quick)` flies the same run in process mode (real time: `hil.bench.vehicle_proc` with
+the virtual autopilots, one `edge run` daemon a vehicle) with 1 vehicle and with 8, and reports each
+daemon's CPU share in flight from /proc (CPU seconds, so the machine's other load is not counted as the
+daemon's), the autopilots' worst lag behind real time, and the load average it ran at.
 """
 
 from __future__ import annotations
 
+import os
+import statistics
 import tempfile
+import threading
 import time
 from dataclasses import replace
 from pathlib import Path
 
 from hil.bench.runner import run_scenario
-from hil.bench.scenario import load_scenario
+from hil.bench.scenario import Scenario, load_scenario
 from hil.benchmarks import Row
 
 # Landing runs (seed 2024) whose flights complete with the current mission: runs 1 and 5 hang in its
@@ -59,10 +67,8 @@ def bench_runner(quick: bool) -> list[Row]:
     ]
 
 
-def _swarm_speed(count: int, sim_s: float, root: Path) -> tuple[float, float, float]:
-    """(sim s per wall s, sim s per CPU s, sim s flown) of swarm_crossing run 1 with `count` vehicles."""
-    from hil.bench.lockstep_run import fly_lockstep
-    from hil.bench.runconfig import plan_runs
+def _swarm_scenario(count: int, sim_s: float) -> Scenario:
+    """swarm_crossing with `count` vehicles for at most `sim_s`; one vehicle flies one of its crossings."""
     from hil.bench.scenario import VehiclesSpec
 
     sc = load_scenario("swarm_crossing")
@@ -77,7 +83,15 @@ def _swarm_speed(count: int, sim_s: float, root: Path) -> tuple[float, float, fl
         )
     else:
         vehicles = replace(sc.vehicles, count=count)
-    sc = replace(sc, vehicles=vehicles, max_sim_s=sim_s)
+    return replace(sc, vehicles=vehicles, max_sim_s=sim_s)
+
+
+def _swarm_speed(count: int, sim_s: float, root: Path) -> tuple[float, float, float]:
+    """(sim s per wall s, sim s per CPU s, sim s flown) of swarm_crossing run 1 with `count` vehicles."""
+    from hil.bench.lockstep_run import fly_lockstep
+    from hil.bench.runconfig import plan_runs
+
+    sc = _swarm_scenario(count, sim_s)
     (plan,) = plan_runs(sc, "lockstep", root / f"swarm-{count}", only=(1,))
     wall0, cpu0 = time.perf_counter(), time.process_time()
     flown = fly_lockstep(plan)
@@ -109,4 +123,135 @@ def bench_swarm(quick: bool) -> list[Row]:
             f"8 vehicles {eight_c:.2f}x, 1 vehicle {one_c:.1f}x, same call",
             "report",
         ),
+    ]
+
+
+class _ChildCpu(threading.Thread):
+    """Samples, every `period_s`, the CPU seconds (utime + stime of /proc/<pid>/stat) of this process's
+    children whose command line holds `marker`: (monotonic s, CPU s) series by pid. CPU time, not wall
+    time, so the machine's other load does not count as the daemon's."""
+
+    def __init__(self, marker: str, period_s: float = 0.25) -> None:
+        super().__init__(name="child-cpu", daemon=True)
+        self.marker = marker
+        self.period_s = period_s
+        self.series: dict[int, list[tuple[float, float]]] = {}
+        self._stop_event = threading.Event()
+        self._tick = os.sysconf("SC_CLK_TCK")
+
+    def _sample(self) -> None:
+        me = os.getpid()
+        now = time.monotonic()
+        for proc in Path("/proc").iterdir():
+            entry = proc.name
+            if not entry.isdigit():
+                continue
+            try:
+                stat = (proc / "stat").read_text()
+                fields = stat[stat.rindex(")") + 2 :].split()
+                if int(fields[1]) != me:  # the parent pid
+                    continue
+                cmd = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            except (OSError, ValueError):
+                continue  # gone in between
+            if self.marker in cmd:
+                cpu = (int(fields[11]) + int(fields[12])) / self._tick
+                self.series.setdefault(int(entry), []).append((now, cpu))
+
+    def run(self) -> None:
+        while not self._stop_event.wait(self.period_s):
+            self._sample()
+
+    def stop(self) -> None:
+        self._stop_event.set()
+        self.join(timeout=5.0)
+
+    def shares(self, settle_s: float) -> list[float]:
+        """Each child's CPU share (CPU s per wall s) over the span all of them were running, less the first
+        `settle_s` (imports, connecting): the steady state of the flight."""
+        spans = [s for s in self.series.values() if len(s) >= 2]
+        if not spans:
+            return []
+        t0 = max(s[0][0] for s in spans) + settle_s
+        t1 = min(s[-1][0] for s in spans)
+        out = []
+        for s in spans:
+            inside = [x for x in s if t0 <= x[0] <= t1]
+            if len(inside) >= 2:
+                out.append((inside[-1][1] - inside[0][1]) / (inside[-1][0] - inside[0][0]))
+        return out
+
+
+def _process_swarm(count: int, sim_s: float, root: Path) -> tuple[list[float], float, float, str]:
+    """swarm_crossing run 1 with `count` vehicles in process mode (real time): each daemon's CPU share, the
+    vehicle process's, the worst lag of the virtual autopilots behind real time (s), and the load average."""
+    from hil.bench.process_run import assign_ports, fly_process
+    from hil.bench.runconfig import plan_runs
+
+    sc = _swarm_scenario(count, sim_s)
+    sc = replace(sc, uwb=None)  # UWB ranging is flown in lockstep only
+    (plan,) = assign_ports(plan_runs(sc, "process", root / f"proc-{count}", only=(1,)))
+    edges, vehicle = _ChildCpu("edge.cli run"), _ChildCpu("hil.bench.vehicle_proc")
+    edges.start()
+    vehicle.start()
+    try:
+        flown = fly_process(plan)
+    finally:
+        edges.stop()
+        vehicle.stop()
+    lags = [
+        float(n.rsplit(" ", 2)[1])
+        for t in flown.traces
+        for n in t.notes
+        if n.startswith("worst lag behind real time")
+    ]
+    load = f"{os.getloadavg()[0]:.1f}"
+    return (
+        edges.shares(8.0),
+        max(vehicle.shares(8.0), default=float("nan")),
+        max(lags, default=float("nan")),
+        load,
+    )
+
+
+def bench_swarm_process(quick: bool) -> list[Row]:
+    from hil.bench.process_run import ProcessRunError
+
+    sim_s = 20.0 if quick else 35.0
+    what = (
+        f"process mode, 8 daemons of swarm_crossing ({sim_s:.0f} s, real time): each edge daemon's CPU "
+        "share in flight (CPU s per wall s, /proc, after 8 s to settle)"
+    )
+    aim = "real time held on 2 cores; each daemon <= 1.3x its single-vehicle share"
+    with tempfile.TemporaryDirectory(prefix="bench-swarm-proc-") as tmp:
+        root = Path(tmp)
+        one, one_ap, one_lag, one_load = _process_swarm(1, sim_s, root)
+        single = one[0] if one else float("nan")
+        compared = (
+            f"1 vehicle, the same 20 m crossing, same call: its daemon {100 * single:.1f} %, its autopilot "
+            f"{100 * one_ap:.0f} %, worst lag {one_lag:.3f} s (load {one_load})"
+        )
+        try:
+            eight, eight_ap, eight_lag, eight_load = _process_swarm(8, sim_s, root)
+        except ProcessRunError as exc:
+            load = f"{os.getloadavg()[0]:.1f}"
+            return [
+                Row(
+                    what,
+                    f"did not finish: {exc} (load average {load} on {os.cpu_count()} cores)",
+                    compared,
+                    aim,
+                )
+            ]
+    worst = max(eight, default=float("nan"))
+    mean = statistics.mean(eight) if eight else float("nan")
+    return [
+        Row(
+            what,
+            f"mean {100 * mean:.1f} %, worst {100 * worst:.1f} % of one core: worst / single vehicle "
+            f"{worst / single:.2f}x; virtual autopilots (8, one process) {100 * eight_ap:.0f} %; worst lag "
+            f"behind real time {eight_lag:.3f} s (load average {eight_load} on {os.cpu_count()} cores)",
+            compared,
+            aim,
+        )
     ]
