@@ -9,8 +9,12 @@ second; and the radio model's cost per link sample.
 
 from __future__ import annotations
 
+import os
 import tempfile
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -26,6 +30,8 @@ from hil.learn.swarm.parallel import SwarmParallelEnv
 from hil.learn.swarm.presets import SWARM_PAPER
 from hil.sim.radio import RADIO_PAPER, RadioField, generate_radio_map
 
+T = TypeVar("T")
+
 
 def _actions(shape: tuple[int, ...], k: int) -> npt.NDArray[np.float64]:
     rng = np.random.default_rng(0)
@@ -34,101 +40,124 @@ def _actions(shape: tuple[int, ...], k: int) -> npt.NDArray[np.float64]:
     return a
 
 
-def vector_rate(num_envs: int, steps: int, n_agents: int = 4) -> tuple[float, float]:
-    """(agent-steps/s, env steps/s) of VecSwarmEnv; agent-steps count the UAVs that flew."""
+@dataclass
+class Clock:
+    """Wall and CPU seconds of this process (one torch thread, numpy single-threaded: one core's work
+    whatever else the machine runs)."""
+
+    wall_s: float = 0.0
+    cpu_s: float = 0.0
+
+    def time(self, fn: Callable[[], T]) -> T:
+        w, c = time.perf_counter(), time.process_time()
+        out = fn()
+        self.wall_s += time.perf_counter() - w
+        self.cpu_s += time.process_time() - c
+        return out
+
+    def rates(self, count: float) -> tuple[float, float]:
+        """count per CPU second and per wall second."""
+        return count / max(self.cpu_s, 1e-9), count / max(self.wall_s, 1e-9)
+
+
+def vector_rate(num_envs: int, steps: int, n_agents: int = 4) -> tuple[Clock, int]:
+    """VecSwarmEnv's time for `steps` vector steps and the agent-steps flown (UAVs that flew a step)."""
     env = VecSwarmEnv(SWARM_PAPER.with_agents(n_agents), num_envs, seed=0)
     env.reset()
     acts = _actions((num_envs, n_agents), steps)
-    flown = 0
-    t0 = time.perf_counter()
+    clock, flown = Clock(), 0
     for k in range(steps):
-        flown += int(env.step(acts[k]).acting.sum())
-    dt = time.perf_counter() - t0
-    return flown / dt, steps * num_envs / dt
+        flown += int(clock.time(lambda k=k: env.step(acts[k])).acting.sum())  # type: ignore[misc]
+    return clock, flown
 
 
 def single_agent_rate(num_envs: int, steps: int) -> float:
+    """VecNavEnv env steps per CPU second."""
     env = VecNavEnv(PAPER, num_envs, seed=0)
     env.reset()
     acts = _actions((num_envs,), steps)
-    t0 = time.perf_counter()
+    clock = Clock()
     for k in range(steps):
-        env.step(acts[k])
-    return steps * num_envs / (time.perf_counter() - t0)
+        clock.time(lambda k=k: env.step(acts[k]))  # type: ignore[misc]
+    return clock.rates(steps * num_envs)[0]
 
 
 def parallel_rate(steps: int) -> float:
+    """SwarmParallelEnv agent-steps per CPU second."""
     env = SwarmParallelEnv(SWARM_PAPER)
     env.reset(seed=0)
     acts = _actions((4,), steps)
-    flown = 0
-    t0 = time.perf_counter()
+    clock, flown = Clock(), 0
     for k in range(steps):
         if not env.agents:
-            env.reset()
+            clock.time(env.reset)
         flown += len(env.agents)
-        env.step({a: acts[k, int(a.split("_")[1])] for a in env.agents})
-    return flown / (time.perf_counter() - t0)
+        step = {a: acts[k, int(a.split("_")[1])] for a in env.agents}
+        clock.time(lambda step=step: env.step(step))  # type: ignore[misc]
+    return clock.rates(flown)[0]
 
 
-def trainer_rate(batches: int) -> tuple[float, float]:
-    """MAPPO's agent-steps/s (16 envs, N = 4, paper scale) over update batches of collection and PPO
-    updates (evaluation and checkpoints left out), and the share of the time spent updating."""
+def trainer_rate(batches: int) -> tuple[Clock, int, float]:
+    """MAPPO (16 envs, N = 4, paper scale) over update batches of collection and PPO updates (evaluation
+    and checkpoints left out): its time, the agent-steps collected, the CPU share of the updates."""
     with tempfile.TemporaryDirectory() as d:
         m = Mappo(Args(preset="paper", root=d))
-        collect_s = update_s = 0.0
+        collect, update = Clock(), Clock()
         steps0 = m.env_steps
         for _ in range(batches):
-            t0 = time.perf_counter()
-            b = m.collect()
-            t1 = time.perf_counter()
-            m.update(b)
-            collect_s += t1 - t0
-            update_s += time.perf_counter() - t1
+            batch = collect.time(m.collect)
+            update.time(lambda batch=batch: m.update(batch))  # type: ignore[misc]
         agent_steps = (m.env_steps - steps0) * m.sp.n_agents
-    return agent_steps / (collect_s + update_s), update_s / (collect_s + update_s)
+    total = Clock(collect.wall_s + update.wall_s, collect.cpu_s + update.cpu_s)
+    return total, agent_steps, update.cpu_s / max(total.cpu_s, 1e-9)
 
 
 def radio_rate(count: int) -> float:
-    """Link samples per second (4 stations, 64 cylinders, one environment)."""
+    """Link samples per CPU second (4 stations, 64 cylinders, one environment, one batch)."""
     ep = generate_episode(PAPER, 0)
     f = RadioField(RADIO_PAPER, PAPER.arena_half_m, 1)
     radio_map = generate_radio_map(RADIO_PAPER, 1000.0, ep.centers_ne_m, ep.radii_m, ep.present, 0)
     f.load(0, radio_map, ep.centers_ne_m, ep.radii_m, ep.present)
     pos = np.random.default_rng(0).uniform(-700, 700, (count, 2))
-    t0 = time.perf_counter()
-    f.sample(np.zeros(count, dtype=np.int64), pos)
-    return count / (time.perf_counter() - t0)
+    clock = Clock()
+    clock.time(lambda: f.sample(np.zeros(count, dtype=np.int64), pos))
+    return clock.rates(count)[0]
 
 
 def bench_swarm_nav(quick: bool) -> list[Row]:
     torch.set_num_threads(1)
     steps = 100 if quick else 500
+    load0 = os.getloadavg()[0]
     single = single_agent_rate(16, steps)
-    rates = {e: vector_rate(e, steps if e <= 16 else steps // 4) for e in (16, 64)}
+    vec = {e: vector_rate(e, steps if e <= 16 else steps // 4) for e in (16, 64)}
+    cpu = {e: c.rates(flown) for e, (c, flown) in vec.items()}
     pz = parallel_rate(steps)
-    train, update_share = trainer_rate(1 if quick else 4)
+    clock, agent_steps, update_share = trainer_rate(1 if quick else 4)
+    train_cpu, train_wall = clock.rates(agent_steps)
     radio = radio_rate(4096)
+    load1 = os.getloadavg()[0]
+    load = f"load average {load0:.1f} at the start, {load1:.1f} at the end on {os.cpu_count()} cores"
     return [
         Row(
-            "swarm env agent-steps/s, numpy vector env, N = 4, paper, one core: 16 / 64 envs",
-            f"{rates[16][0]:,.0f} / {rates[64][0]:,.0f} "
-            f"({rates[16][1]:,.0f} / {rates[64][1]:,.0f} env steps/s)",
-            f"single-agent VecNavEnv(16) {single:,.0f} env steps/s; PettingZoo SwarmParallelEnv {pz:,.0f} "
-            "agent-steps/s (same run)",
+            "swarm env agent-steps per CPU second, numpy vector env, N = 4, paper: 16 / 64 envs",
+            f"{cpu[16][0]:,.0f} / {cpu[64][0]:,.0f} (by the wall clock {cpu[16][1]:,.0f} / "
+            f"{cpu[64][1]:,.0f}; {load})",
+            f"single-agent VecNavEnv(16) {single:,.0f} env steps per CPU second; PettingZoo SwarmParallelEnv "
+            f"{pz:,.0f} agent-steps per CPU second (same run)",
             ">= 1,000 agent-steps/s for the trainer on 2 cores",
         ),
         Row(
-            "MAPPO trainer agent-steps/s (16 envs, N = 4, paper, DeepSets 64/128 on the newest step's "
-            "slots, rollout 64, 4 epochs x 4 minibatches), one torch thread",
-            f"{train:,.0f} ({100 * update_share:.0f} % of the time in the PPO updates)",
-            f"the env alone {rates[16][0]:,.0f} agent-steps/s (same run)",
+            "MAPPO trainer agent-steps per CPU second (16 envs, N = 4, paper, DeepSets 64/128 on the newest "
+            "step's slots, rollout 64, 4 epochs x 4 minibatches), one torch thread",
+            f"{train_cpu:,.0f} ({100 * update_share:.0f} % in the PPO updates; by the wall clock "
+            f"{train_wall:,.0f})",
+            f"the env alone {cpu[16][0]:,.0f} agent-steps per CPU second (same run)",
             ">= 1,000 agent-steps/s on 2 cores",
         ),
         Row(
-            "radio link samples/s (4 stations, 64 cylinders, one batch of 4,096)",
+            "radio link samples per CPU second (4 stations, 64 cylinders, one batch of 4,096)",
             f"{radio:,.0f}",
-            f"one sample per UAV per env step: {rates[16][0]:,.0f} needed for the env's rate",
+            f"one sample per UAV per env step: {cpu[16][0]:,.0f} for the env's rate",
             "-",
         ),
     ]

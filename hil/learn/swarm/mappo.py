@@ -33,7 +33,6 @@ import torch
 from torch import nn
 
 from hil.errors import ConfigError
-from hil.learn.nav.maps import eval_seeds
 from hil.learn.nav.rsac import (
     load_module_tensors,
     module_tensors,
@@ -45,6 +44,7 @@ from hil.learn.nav.rsac import (
 from hil.learn.nav.runs import RunDir
 from hil.learn.swarm.encoder import ENCODERS, DeepSetsEncoder, SwarmObsLayout, make_encoder, pool
 from hil.learn.swarm.env import VecSwarmEnv
+from hil.learn.swarm.evaluate import evaluate
 from hil.learn.swarm.presets import SwarmPreset, swarm_preset, with_radio
 
 F32 = npt.NDArray[np.float32]
@@ -339,45 +339,18 @@ class Mappo:
 
 
 def evaluate_actor(actor: Actor, sp: SwarmPreset, episodes: int, seed: int) -> dict[str, float]:
-    """The actor's mean action on held-out swarm maps (hil.learn.nav.maps eval seeds), one episode each:
-    team success, targets taken, episodes with an inter-UAV collision, obstacle collisions per UAV,
-    outage fraction of the flying steps, mean longest outage (s), mean path per UAV (m).
+    """The actor's mean action on held-out swarm maps (evaluate.evaluate's figures).
 
     A DeepSets actor flies any N (its encoder reads the preset's layout); a fixed-slot one only its own.
     """
     if isinstance(actor.enc, DeepSetsEncoder):
         actor.enc.with_layout(SwarmObsLayout.of(sp))
-    env = VecSwarmEnv(sp, 0, seed=seed, episode_seeds=eval_seeds(episodes))
-    obs = env.reset()
-    team = taken = obstacle = outage = flown = steps_alive = longest = 0.0
-    n = sp.n_agents
-    peer_hit = np.zeros(env.num_envs, dtype=bool)
-    while not env.all_done:
+
+    def act(_env: VecSwarmEnv, obs: F32) -> F32:
         with torch.no_grad():
-            act = actor(torch.as_tensor(obs)).numpy()
-        active = env.active.copy()
-        res = env.step(act)
-        peer_hit |= res.peer_collision.any(axis=1) & active
-        obstacle += float(res.obstacle_collision[active].sum())
-        outage += float(res.outage.sum())
-        steps_alive += float(res.acting.sum())
-        for i in np.flatnonzero(res.done):
-            team += float(res.team_success[i])
-            taken += float(res.targets_taken[i]) / n
-            flown += float(res.path_length_m[i].sum())
-            longest += float(res.longest_outage_steps[i].mean()) * sp.nav.step_s
-        obs = res.obs
-    k = float(env.num_envs)
-    return {
-        "team_success_rate": team / k,
-        "targets_taken_rate": taken / k,
-        "peer_collision_episode_rate": float(peer_hit.sum()) / k,
-        "obstacle_collision_rate": obstacle / (k * n),
-        "outage_fraction": outage / max(steps_alive, 1.0),
-        "longest_outage_s": longest / k,
-        "mean_path_m": flown / (k * n),
-        "episodes": k,
-    }
+            return np.asarray(actor(torch.as_tensor(obs)).numpy(), dtype=np.float32)
+
+    return evaluate(sp, act, episodes, seed)
 
 
 def evaluate_across_n(m: Mappo, ns: list[int]) -> list[dict[str, float]]:
