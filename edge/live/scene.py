@@ -182,20 +182,41 @@ def vehicle_entity(
     )
 
 
-def ellipsoid(pos_ned_m: Sequence[float], cov_ned_m2: Cov3, k: float = TRACK_SIGMA_K) -> tuple[Pose, Vector3]:
-    """The k-sigma ellipsoid of a NED position covariance, as a SpherePrimitive's pose and size in `map`."""
-    c = _P @ np.array(cov_ned_m2, dtype=np.float64) @ _P
-    c = 0.5 * (c + c.T)
-    if not np.all(np.isfinite(c)):
-        return Pose(position=enu(pos_ned_m), orientation=Quaternion(w=1.0)), Vector3(x=0.0, y=0.0, z=0.0)
+def ellipsoids(
+    positions_ned_m: Sequence[Sequence[float]], covs_ned_m2: Sequence[Cov3], k: float = TRACK_SIGMA_K
+) -> list[tuple[Pose, Vector3]]:
+    """The k-sigma ellipsoids of NED position covariances, as SpherePrimitive poses and sizes in `map`:
+    the eigenvectors (a right-handed frame) are the axes, 2 k sqrt(eigenvalue) the diameters. One batched
+    eigen-decomposition for all of them (numpy's per-call overhead is most of the cost of a 3x3); a
+    covariance that is not finite gives a point at the position."""
+    if not positions_ned_m:
+        return []
+    c = _P @ np.array(covs_ned_m2, dtype=np.float64).reshape(-1, 3, 3) @ _P
+    c = 0.5 * (c + np.swapaxes(c, 1, 2))
+    ok = np.all(np.isfinite(c), axis=(1, 2))
+    c[~ok] = np.eye(3)
     values, vectors = np.linalg.eigh(c)
-    if np.linalg.det(vectors) < 0:
-        vectors[:, 2] = -vectors[:, 2]
-    size = 2.0 * k * np.sqrt(np.clip(values, 0.0, None))
-    return (
-        Pose(position=enu(pos_ned_m), orientation=quaternion(vectors)),
-        Vector3(x=float(size[0]), y=float(size[1]), z=float(size[2])),
-    )
+    flip = np.linalg.det(vectors) < 0
+    vectors[flip, :, 2] = -vectors[flip, :, 2]
+    sizes = 2.0 * k * np.sqrt(np.clip(values, 0.0, None))
+    out = []
+    for i, pos in enumerate(positions_ned_m):
+        if ok[i]:
+            s = sizes[i]
+            out.append(
+                (
+                    Pose(position=enu(pos), orientation=quaternion(vectors[i])),
+                    Vector3(x=float(s[0]), y=float(s[1]), z=float(s[2])),
+                )
+            )
+        else:
+            out.append((Pose(position=enu(pos), orientation=Quaternion(w=1.0)), Vector3(x=0.0, y=0.0, z=0.0)))
+    return out
+
+
+def ellipsoid(pos_ned_m: Sequence[float], cov_ned_m2: Cov3, k: float = TRACK_SIGMA_K) -> tuple[Pose, Vector3]:
+    """One `ellipsoids`."""
+    return ellipsoids([pos_ned_m], [cov_ned_m2], k)[0]
 
 
 def sources(track: PeerTrack) -> str:
@@ -212,9 +233,18 @@ def sources(track: PeerTrack) -> str:
     return "+".join(names) or "none"
 
 
-def track_entity(t_ns: int, owner_id: int, track: PeerTrack) -> SceneEntity:
-    """A peer track of vehicle `owner_id`'s core: its ellipsoid, label and covariance (module docstring)."""
-    p, size = ellipsoid(track.pos_ned_m, track.pos_cov_m2)
+def track_entities(t_ns: int, owner_id: int, tracks: Sequence[PeerTrack]) -> list[SceneEntity]:
+    """Vehicle `owner_id`'s core's peer tracks, an entity each (`track_entity`)."""
+    shapes = ellipsoids([t.pos_ned_m for t in tracks], [t.pos_cov_m2 for t in tracks])
+    return [track_entity(t_ns, owner_id, t, shape) for t, shape in zip(tracks, shapes, strict=True)]
+
+
+def track_entity(
+    t_ns: int, owner_id: int, track: PeerTrack, shape: tuple[Pose, Vector3] | None = None
+) -> SceneEntity:
+    """A peer track of vehicle `owner_id`'s core: its ellipsoid (`shape`, computed when not given), label
+    and covariance (module docstring)."""
+    p, size = shape if shape is not None else ellipsoid(track.pos_ned_m, track.pos_cov_m2)
     cov = ",".join(f"{x:.6g}" for row in track.pos_cov_m2 for x in row)
     label = f"uav{track.peer_id} by uav{owner_id}: sigma {track.pos_sigma_m:.2f} m, age {track.age_s:.1f} s"
     above = Pose(

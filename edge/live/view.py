@@ -298,7 +298,7 @@ class CorePublisher:
                     self.view.vehicles.log(SceneUpdate(entities=[entity]), log_time=t)
         tracks = [tr for tr in out.peers if scene.finite(tr.pos_ned_m)]
         if self.tracks.has_sinks():
-            entities: list[SceneEntity] = [scene.track_entity(t, vid, tr) for tr in tracks]
+            entities: list[SceneEntity] = scene.track_entities(t, vid, tracks)
             shown = {scene.track_entity_id(vid, tr.peer_id) for tr in tracks}
             stamp = scene.timestamp(t)
             gone = [
