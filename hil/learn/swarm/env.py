@@ -174,8 +174,6 @@ class SwarmBatch:
         self.seed = np.zeros(e, dtype=np.int64)
         self.joint = np.zeros((e, n, self.spec.history, self.spec.step_dim), dtype=np.float32)
         self._eye = np.eye(n, dtype=bool)
-        self._taken_now = np.zeros((e, n), dtype=bool)
-        """The targets taken in the step being computed."""
 
     @property
     def alive(self) -> B:
@@ -322,7 +320,7 @@ class SwarmBatch:
         pair &= flying0[:, :, None] | flying0[:, None, :]
         hit_peer = np.asarray(pair.any(axis=2))
         crash = hit_obs | hit_peer
-        took, entry = self._take(p0, p1, flying0 & ~crash)
+        took, entry, taken_now = self._take(p0, p1, flying0 & ~crash)
         seg = np.hypot(*(p1 - p0).T).reshape(e, n)
         flown = np.where(took, entry * seg, np.where(flying0, seg, 0.0))
         nav.path += flown.reshape(-1)
@@ -334,7 +332,7 @@ class SwarmBatch:
         phi1 = self._potential(P1, flying0, self.taken)
         full_step_m = p.max_speed_mps * p.step_s
         team_progress = (phi0 - phi1) / (full_step_m * n)
-        self.taken |= self._taken_now
+        self.taken |= taken_now
         self.flying = flying0 & ~crash & ~took
         self.parked = (self.parked | took) & ~crash
         self.steps += 1
@@ -394,10 +392,11 @@ class SwarmBatch:
             episode_seed=self.seed.copy(),
         )
 
-    def _take(self, p0: F64, p1: F64, can: B) -> tuple[B, F64]:
-        """Which UAVs take a target this step and where along their segment they enter its circle.
+    def _take(self, p0: F64, p1: F64, can: B) -> tuple[B, F64, B]:
+        """Which UAVs take a target this step [E, N], where along their segment they enter its circle
+        [E, N], and which targets are taken [E, N targets].
 
-        Sets self._taken_now [E, N targets]. A UAV that `can` take one and whose segment passes within C
+        A UAV that `can` take one and whose segment passes within C
         of an open target takes it; conflicts go to the first entry along the segment, then the lower
         UAV index; a UAV takes at most one target and a target goes to at most one UAV.
         """
@@ -407,7 +406,7 @@ class SwarmBatch:
         ok = (gd.reshape(e, n, n) <= c) & can[:, :, None] & ~self.taken[:, None, :]
         took = np.zeros((e, n), dtype=bool)
         entry = np.ones((e, n))
-        self._taken_now = np.zeros((e, n), dtype=bool)
+        taken_now = np.zeros((e, n), dtype=bool)
         for env in np.flatnonzero(ok.any(axis=(1, 2))):
             cand = ok[env].copy()
             fr = np.full((n, n), np.inf)
@@ -419,10 +418,10 @@ class SwarmBatch:
             while np.isfinite(fr).any():
                 i, j = np.unravel_index(int(np.argmin(fr)), fr.shape)
                 took[env, i], entry[env, i] = True, fr[i, j]
-                self._taken_now[env, j] = True
+                taken_now[env, j] = True
                 fr[i, :] = np.inf
                 fr[:, j] = np.inf
-        return took, entry
+        return took, entry, taken_now
 
 
 def _rng(seed: int) -> np.random.Generator:
