@@ -8,7 +8,8 @@ when a nearer UAV takes a UAV's target, it turns to the next). Nothing here is t
 committed single-agent files do in a swarm, the floor a collaborative policy must clear.
 
 `python -m hil.learn.swarm.independent --preset paper --n 2,4 --episodes 20` flies the committed file of
-the preset on the held-out swarm maps and prints evaluate.evaluate's figures for each N.
+the preset on the held-out swarm maps and prints evaluate.evaluate's figures for each N; `--radio` flies
+them with the preset scale's radio model, for the connectivity-blind policy's outage figures.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from edge.policy.runtime import PolicyRuntime, load_policy
 from hil.errors import ConfigError
 from hil.learn.swarm.env import SwarmBatch, VecSwarmEnv
 from hil.learn.swarm.evaluate import evaluate
-from hil.learn.swarm.presets import SwarmPreset, swarm_preset
+from hil.learn.swarm.presets import SwarmPreset, swarm_preset, with_radio
 
 F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
@@ -97,12 +98,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n", default="2,4", help="UAV counts, e.g. 2,4,8")
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--radio", action="store_true", help="fly the preset scale's radio model")
     args = ap.parse_args(argv)
     try:
         ns = [int(x) for x in args.n.split(",")]
         path, sha = committed(args.preset)
         for n in ns:
-            row = fly(swarm_preset(args.preset).with_agents(n), path, sha, args.episodes, args.seed)
+            sp = with_radio(swarm_preset(args.preset).with_agents(n), args.radio)
+            row = fly(sp, path, sha, args.episodes, args.seed)
             print(f"N = {n}: " + ", ".join(f"{k} {v:.3g}" for k, v in row.items()))
     except (ConfigError, ValueError) as exc:
         print(f"error: {exc}")
