@@ -98,6 +98,8 @@ class SwarmTargetsParams:
     """C: servicing means holding within this horizontal distance of the target."""
     service_s: float = 3.0
     """T: for this long without leaving the radius."""
+    assignment_grace_s: float = 1.0
+    """The assigner giving nothing for the current target is believed only after this long (s)."""
     reacquire_s: float = 5.0
     """A target lost before it was serviced (its track dropped, or given to another vehicle with none in
     its place): hold and turn around for this long, looking for it, before going back to the search."""
@@ -118,8 +120,10 @@ class SwarmTargetsParams:
             _positive(self, name)
         for name in ("max_mission_s", "focal_px", "reacquire_s"):
             _positive(self, name)
-        if not (self.service_s >= 0 and math.isfinite(self.service_s)):
-            raise SearchPatternError(f"mission.service_s must be a number >= 0, got {self.service_s!r}")
+        for name in ("service_s", "assignment_grace_s"):
+            value = getattr(self, name)
+            if not (value >= 0 and math.isfinite(value)):
+                raise SearchPatternError(f"mission.{name} must be a number >= 0, got {value!r}")
         if self.command_attempts < 1:
             raise SearchPatternError(f"mission.command_attempts must be >= 1, got {self.command_attempts!r}")
         self.area()  # the area and the partition are checked with the parameters
@@ -182,6 +186,7 @@ class SwarmTargets(PhasedMission):
     _yaw_rad: float | None = None
     _time_up: bool = False
     _last_frame_t_ns: int | None = None
+    _unassigned_since_ns: int | None = None
     geolocator: TargetGeolocator = field(init=False)
 
     def __post_init__(self) -> None:
@@ -296,6 +301,14 @@ class SwarmTargets(PhasedMission):
         """Take the assigner's word for this tick; the note of a change ('' when none)."""
         new = self.assigner.assignment(t, pos)
         old = self.current
+        if new is None and old is not None:
+            # A consensus in progress or a track renamed can leave a vehicle without its target for a
+            # round or two: keep flying to where it was last given, for the grace time.
+            if self._unassigned_since_ns is None:
+                self._unassigned_since_ns = t
+            if t - self._unassigned_since_ns < self.params.assignment_grace_s * NS:
+                return ""
+        self._unassigned_since_ns = None
         if new is None and old is None:
             return ""
         if new is None and self.phase == "return":

@@ -13,6 +13,8 @@ Models (seeded):
 
 Assigners compared in the same runs (same targets, starts and camera noise draws per seed):
 - greedy: `LocalGreedyAssigner`, each vehicle for itself on its own detections;
+- auction: `SwarmAssigner` per vehicle (the shared target map and the consensus auction of
+  edge.core.allocation), their messages carried by `LossyBus` (no latency, `loss` per copy);
 - oracle: `OracleAssigner`, perfect knowledge: the true targets from the start (walkers where they are) and
   every vehicle's true position; the Hungarian (scipy's linear_sum_assignment) on straight-line flight
   times, solved again whenever a target is serviced.
@@ -24,6 +26,7 @@ total distance flown (all vehicles, whole flight).
 
 from __future__ import annotations
 
+import argparse
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -31,9 +34,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from edge.core.allocation.auction import ClaimSet
+from edge.core.allocation.cost import CostModel, CostParams
+from edge.core.allocation.paths import PathPlanner
 from edge.core.estimation.geolocation import GroundFix
 from edge.core.missions.base import MissionOutput, MissionView
 from edge.core.missions.local_targets import LocalGreedyAssigner
+from edge.core.missions.swarm_assigner import SwarmAssigner
 from edge.core.missions.swarm_targets import Assignment, SwarmTargets, SwarmTargetsParams, TargetAssigner
 from edge.core.types import AttitudeReading, CommandKind, Detection, VisionFrame
 from edge.perception.geometry import CameraGeometry, RangeModel, observe
@@ -213,6 +220,45 @@ def true_target(world: World, t_ns: int, ne: NE) -> tuple[str, float]:
     return best.name, math.dist(ne, best.pos_ned_m[:2])
 
 
+class LossyBus:
+    """The peer link between `SwarmAssigner`s, every tick: each vehicle's outbox to every other vehicle,
+    each copy lost with probability `loss` (its own seeded generator), the senders heard and their true
+    positions given as their peer tracks (the bench's peer tracks are within centimetres)."""
+
+    def __init__(self, assigners: Sequence[SwarmAssigner], loss: float, seed: int) -> None:
+        self.assigners = list(assigners)
+        self.loss = loss
+        self.rng = np.random.default_rng(seed)
+        self.sent = 0
+        self.lost = 0
+
+    def step(self, t_s: float, vehicles: Sequence[Kinematic]) -> None:
+        t = round(t_s * NS)
+        for a, v in zip(self.assigners, vehicles, strict=True):
+            items = a.take_outbox()
+            for b in self.assigners:
+                if b is a:
+                    continue
+                b.heard(a.vehicle_id, t)
+                b.note_peer(a.vehicle_id, (v.pos[0], v.pos[1]))
+                for _kind, payload in items:
+                    self.sent += 1
+                    if self.rng.random() < self.loss:
+                        self.lost += 1
+                        continue
+                    if isinstance(payload, ClaimSet):
+                        b.receive_claims(a.vehicle_id, payload, t)
+                    else:
+                        b.receive_observations(a.vehicle_id, payload, t)
+
+
+def swarm_assigners(count: int, speed_mps: float) -> list[SwarmAssigner]:
+    """One `SwarmAssigner` per vehicle (ids 1..N), costs as straight lines (no obstacles here)."""
+    costs = CostModel(PathPlanner(()), CostParams(cruise_speed_mps=speed_mps))
+    roster = range(1, count + 1)
+    return [SwarmAssigner(i, roster, costs) for i in roster]
+
+
 def fly(
     world: World,
     starts: Sequence[NE],
@@ -221,8 +267,10 @@ def fly(
     seed: int,
     max_s: float = 400.0,
     decoy: tuple[float, float, Target] | None = None,
+    bus: LossyBus | None = None,
 ) -> Flight:
-    """Every vehicle flies its own mission with its assigner; 10 Hz ticks and frames."""
+    """Every vehicle flies its own mission with its assigner; 10 Hz ticks and frames; the bus (if any)
+    carries the assigners' messages after every tick."""
     rng = np.random.default_rng(seed)
     vehicles = [Kinematic([n, e]) for n, e in starts]
     missions = [SwarmTargets(p, a) for p, a in zip(params, assigners, strict=True)]
@@ -232,6 +280,8 @@ def fly(
             fooled = (decoy[2],) if decoy is not None and decoy[0] <= t < decoy[1] else ()
             frame = camera_frame(t, v, world, rng, fooled) if v.height > 1.0 else None
             v.apply(m.step(v.view(t, frame)), DT_S)
+        if bus is not None:
+            bus.step(t, vehicles)
         t += DT_S
     flight = Flight(missions, vehicles, t, world)
     for i, m in enumerate(missions):
@@ -297,39 +347,62 @@ def score(f: Flight) -> Score:
     )
 
 
-def compare(seed: int, count: int, targets: int) -> dict[str, Score]:
-    """The greedy and oracle assigners on one random instance (same targets, starts, noise seed)."""
+ASSIGNERS = ("greedy", "auction", "oracle")
+
+
+def compare(
+    seed: int, count: int, targets: int, loss: float = 0.0, which: Sequence[str] = ASSIGNERS
+) -> dict[str, Score]:
+    """The assigners named in `which` on one random instance (same targets, starts, camera noise)."""
     world, starts = random_instance(seed, count, targets)
     params = strip_params((0.0, 60.0, 0.0, 60.0), count, service_s=3.0)
-    greedy = fly(world, starts, params, [LocalGreedyAssigner() for _ in starts], seed)
-    oracle = OracleAssigner(world, count, params[0].cruise_speed_mps)
-    best = fly(world, starts, params, [oracle.handle(i) for i in range(count)], seed)
-    return {"greedy": score(greedy), "oracle": score(best)}
+    speed = params[0].cruise_speed_mps
+    out: dict[str, Score] = {}
+    for name in which:
+        if name == "greedy":
+            f = fly(world, starts, params, [LocalGreedyAssigner() for _ in starts], seed)
+        elif name == "auction":
+            swarm = swarm_assigners(count, speed)
+            f = fly(world, starts, params, swarm, seed, bus=LossyBus(swarm, loss, seed + 1))
+        elif name == "oracle":
+            oracle = OracleAssigner(world, count, speed)
+            f = fly(world, starts, params, [oracle.handle(i) for i in range(count)], seed)
+        else:
+            raise ValueError(f"unknown assigner {name!r}: expected one of {', '.join(ASSIGNERS)}")
+        out[name] = score(f)
+    return out
 
 
-def main(seeds: Sequence[int] = range(5)) -> None:
+def main(argv: Sequence[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", type=int, default=5, help="runs per N (seeds 0..K-1)")
+    ap.add_argument("--counts", type=int, nargs="+", default=[3, 5, 8], help="swarm sizes N (M = 2N)")
+    ap.add_argument("--assigners", nargs="+", default=list(ASSIGNERS), choices=ASSIGNERS)
+    ap.add_argument("--loss", type=float, default=0.0, help="peer message loss of the auction's bus")
+    args = ap.parse_args(argv)
     head = (
         "| N | M | assigner | runs complete | completion s | serviced | duplicates | changes | distance m |"
     )
     print(head)
     print("|---|---|---|---|---|---|---|---|---|")
-    for count in (3, 5, 8):
+    for count in args.counts:
         m = 2 * count
-        rows: dict[str, list[Score]] = {"greedy": [], "oracle": []}
-        for seed in seeds:
-            for k, s in compare(seed, count, m).items():
-                rows[k].append(s)
+        rows: dict[str, list[Score]] = {k: [] for k in args.assigners}
+        for seed in range(args.seeds):
+            for k, sc in compare(seed, count, m, args.loss, args.assigners).items():
+                rows[k].append(sc)
         for k, scores in rows.items():
             n = len(scores)
-            done = [s.completion_s for s in scores if s.completion_s is not None]
+            done = [sc.completion_s for sc in scores if sc.completion_s is not None]
             mean = f"{sum(done) / len(done):.1f}" if done else "-"
-            serviced = sum(s.serviced for s in scores) / n
-            dup = sum(s.duplicates for s in scores) / n
-            changes = sum(s.allocation_changes for s in scores) / n
-            dist = sum(s.distance_m for s in scores) / n
+            serviced = sum(sc.serviced for sc in scores) / n
+            dup = sum(sc.duplicates for sc in scores) / n
+            changes = sum(sc.allocation_changes for sc in scores) / n
+            dist = sum(sc.distance_m for sc in scores) / n
             print(
                 f"| {count} | {m} | {k} | {len(done)}/{n} | {mean} | {serviced:.1f} | {dup:.1f} | "
-                f"{changes:.1f} | {dist:.0f} |"
+                f"{changes:.1f} | {dist:.0f} |",
+                flush=True,
             )
 
 

@@ -22,7 +22,9 @@ from edge.core.missions.swarm_targets import Assignment, SwarmTargets, SwarmTarg
 from hil.sim.world import Arena, Target, World, builtin_world
 from tests.edge.core.swarm_mission_sim import (
     Kinematic,
+    LossyBus,
     fly,
+    swarm_assigners,
     true_target,
 )
 
@@ -212,3 +214,41 @@ def test_a_decoy_seen_on_a_few_frames_is_never_serviced() -> None:
     assert sorted(name for name, _ in served) == sorted(t.name for t in world.targets)
     assert all(math.dist(ne, decoy.pos_ned_m[:2]) > 2.0 for _, _, ne in m.services)
     assert m.allocation_changes == 1 and 1 not in m.serviced_ids  # the decoy's track, assigned then dropped
+
+
+def test_swarm_assigners_share_their_fixes_and_split_the_targets_over_the_peer_link() -> None:
+    """Two daemons' assigners: each sees one of two targets; their observations and claims travel on the
+    bus; within a few rounds each holds a different target (the nearer), the same id on both maps, and a
+    service by one is known to the other."""
+    from edge.core.estimation.geolocation import GroundFix
+
+    a, b = swarm_assigners(2, 2.0)
+    bus = LossyBus([a, b], 0.0, 0)
+    where = [Kinematic([0.0, 0.0]), Kinematic([0.0, 20.0])]
+    cov = ((0.04, 0.0), (0.0, 0.04))
+    got: dict[int, int | None] = {}
+    for k in range(20):
+        t = k * S // 10
+        a.note_frame(
+            t, (0.0, 0.0), [GroundFix(t, "target", 0.9, (10.0, 20.0), cov, 0.5, 10.0)], lambda ne: False
+        )
+        b.note_frame(
+            t, (0.0, 20.0), [GroundFix(t, "target", 0.9, (10.0, 0.0), cov, 0.5, 10.0)], lambda ne: False
+        )
+        got = {}
+        for x, v in ((a, where[0]), (b, where[1])):
+            asg = x.assignment(t, (v.pos[0], v.pos[1]))
+            got[x.vehicle_id] = None if asg is None else asg.target_id
+        bus.step(k / 10, where)
+    assert {tr.track_id for tr in a.map.confirmed()} == {tr.track_id for tr in b.map.confirmed()}
+    assert len(a.map.confirmed()) == 2
+    ta, tb = got[1], got[2]
+    assert ta is not None and tb is not None and ta != tb
+    assert a.map.track(ta).pos_ned_m[:2] == pytest.approx((10.0, 0.0), abs=0.1)  # type: ignore[union-attr]
+    a.serviced(2 * S, ta)
+    for k in range(20, 25):
+        a.assignment(k * S // 10, (0.0, 0.0))
+        b.assignment(k * S // 10, (0.0, 20.0))
+        bus.step(k / 10, where)
+    assert ta in b.auction.serviced and a.assignment(3 * S, (0.0, 0.0)) is None
+    assert bus.lost == 0 and bus.sent > 0

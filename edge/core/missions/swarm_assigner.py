@@ -1,0 +1,175 @@
+"""The swarm's assigner for the target mission: the shared target map and the consensus auction behind the
+mission's `TargetAssigner` interface, one per daemon.
+
+    own frame      note_frame: each ground fix becomes a `GeoObservation` (observer = this vehicle, its own
+                   sequence), fused into this daemon's `TargetMap` (edge.core.estimation.targets) and put in
+                   the outbox with the track id it went to, for the peers
+    peer messages  receive_observations / receive_claims / heard: a peer's observations into the same map,
+                   its `ClaimSet` into the `AuctionVehicle` (edge.core.allocation.auction)
+    peer positions note_peer: where each peer is (its track), for the peers' estimated cost rows
+    assignment     every `round_s`: the map's confirmed unserviced targets to the auction, own costs and
+                   the peers' estimated rows from `CostModel` (flight time around the known obstacles,
+                   switching and crowding), one auction round, its `ClaimSet` to the outbox; the target
+                   the auction gives this vehicle, where the map has it now
+    serviced       the map and the auction mark it; the claims carry it to every peer (a grow-only set)
+
+The outbox (`take_outbox`) is what the driver sends on the peer link: ("observations", tuple) and
+("claims", ClaimSet) items. Bad input from peers is dropped and counted by the map and the auction, never
+raised. Targets are cut with the plane at `target_height_m` (the swarm's shared NED frame: down is
+-height above the origin's ground).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+
+from edge.core.allocation.auction import AuctionParams, AuctionVehicle, ClaimSet
+from edge.core.allocation.cost import CostModel
+from edge.core.estimation.geolocation import GroundFix
+from edge.core.estimation.targets import TargetMap, TargetMapParams, TargetTrack
+from edge.core.missions.search import NE
+from edge.core.missions.swarm_targets import Assignment
+from edge.core.types import GeoObservation
+
+NS = 1_000_000_000
+#: Variance of an observation's down coordinate (m^2): targets stand on a known plane.
+DOWN_VAR_M2 = 0.01
+#: A track is moved on at its velocity for at most this long past its last update (s).
+MAX_PREDICT_S = 5.0
+
+Outgoing = tuple[str, tuple[GeoObservation, ...] | ClaimSet]
+
+
+@dataclass(frozen=True, slots=True)
+class SwarmAssignerParams:
+    round_s: float = 0.2
+    """One auction round (and claims broadcast) this often."""
+    target_height_m: float = 0.5
+    """The plane the fixes were cut with (height above the ground of the targets' centres)."""
+
+    def __post_init__(self) -> None:
+        for name in ("round_s", "target_height_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"SwarmAssignerParams.{name} must be a finite number > 0, got {v!r}")
+
+
+class SwarmAssigner:
+    """The target map and auction of one daemon behind the mission's assigner interface."""
+
+    def __init__(
+        self,
+        vehicle_id: int,
+        roster: Iterable[int],
+        costs: CostModel,
+        params: SwarmAssignerParams | None = None,
+        map_params: TargetMapParams | None = None,
+        auction_params: AuctionParams | None = None,
+    ) -> None:
+        self.vehicle_id = vehicle_id
+        self.roster = frozenset(roster) | {vehicle_id}
+        self.params = params or SwarmAssignerParams()
+        self.costs = costs
+        self.map = TargetMap(map_params or TargetMapParams(), vehicle_id, self.roster)
+        self.auction = AuctionVehicle(vehicle_id, self.roster, auction_params)
+        self.peers_ne_m: dict[int, NE] = {}
+        self.outbox: list[Outgoing] = []
+        self.changes = 0
+        """How often the target the auction gives this vehicle changed (the mission counts its own too)."""
+        self._seq = 0
+        self._next_round_ns: int | None = None
+        self._held: int | None = None
+
+    # ------------------------------------------------------------------ the mission's interface
+    def note_frame(
+        self, t_ns: int, own_ne_m: NE, fixes: Sequence[GroundFix], sees: Callable[[NE], bool]
+    ) -> None:
+        if not fixes:
+            return
+        down = -self.params.target_height_m
+        obs = []
+        for f in fixes:
+            (a, b), (_, c) = f.cov_ne_m2
+            obs.append(
+                GeoObservation(
+                    f.t_ns,
+                    self.vehicle_id,
+                    self._seq,
+                    (f.pos_ne_m[0], f.pos_ne_m[1], down),
+                    ((a, b, 0.0), (b, c, 0.0), (0.0, 0.0, DOWN_VAR_M2)),
+                    f.confidence,
+                )
+            )
+            self._seq += 1
+        ids = self.map.update(obs)
+        # The peers get each observation with the track it went to here: the map's id rule then gives the
+        # target one id on every daemon.
+        sent = tuple(
+            GeoObservation(o.t_ns, o.observer_id, o.seq, o.pos_ned_m, o.cov_m2, o.confidence, tid or 0)
+            for o, tid in zip(obs, ids, strict=True)
+        )
+        self.outbox.append(("observations", sent))
+
+    def assignment(self, t_ns: int, own_ne_m: NE) -> Assignment | None:
+        if self._next_round_ns is None or t_ns >= self._next_round_ns:
+            self._round(t_ns, own_ne_m)
+            self._next_round_ns = t_ns + round(self.params.round_s * NS)
+        held = self.auction.assigned_target()
+        if held != self._held:
+            self.changes += self._held is not None
+            self._held = held
+        if held is None:
+            return None
+        tr = self.map.track(held)
+        if tr is None:
+            return None
+        return Assignment(held, _now(tr, t_ns), tr.vel_ne_mps)
+
+    def serviced(self, t_ns: int, target_id: int) -> None:
+        self.map.mark_serviced(target_id)
+        self.auction.mark_serviced(target_id)
+
+    # ------------------------------------------------------------------ the peer link
+    def heard(self, peer_id: int, t_ns: int) -> None:
+        """Any message from a peer (its state broadcast): it is alive."""
+        self.auction.heard(peer_id, t_ns)
+
+    def note_peer(self, peer_id: int, pos_ne_m: NE) -> None:
+        """Where a peer is now (its track), for its estimated cost row."""
+        if peer_id in self.roster and peer_id != self.vehicle_id and all(math.isfinite(x) for x in pos_ne_m):
+            self.peers_ne_m[peer_id] = pos_ne_m
+
+    def receive_observations(self, sender_id: int, observations: Sequence[GeoObservation], t_ns: int) -> None:
+        self.auction.heard(sender_id, t_ns)
+        self.map.update(observations)
+
+    def receive_claims(self, sender_id: int, claims: ClaimSet, t_ns: int) -> None:
+        self.auction.receive(sender_id, claims, t_ns)
+
+    def take_outbox(self) -> list[Outgoing]:
+        out, self.outbox = self.outbox, []
+        return out
+
+    # ------------------------------------------------------------------ internals
+    def _round(self, t_ns: int, own_ne_m: NE) -> None:
+        m = self.map
+        m.prune(t_ns)
+        for sid in self.auction.serviced:
+            m.mark_serviced(sid)  # learnt from a peer's claims
+        targets = {tr.track_id: _now(tr, t_ns) for tr in m.confirmed()}
+        self.auction.set_targets(targets, t_ns)
+        positions = {self.vehicle_id: own_ne_m, **self.peers_ne_m}
+        holding = {v: t for v, t in self.auction.assignment().items() if t in targets}
+        rows = self.costs.rows(positions, targets, holding) if targets else {}
+        own = rows.pop(self.vehicle_id, {})
+        self.auction.set_costs(own, rows)
+        self.outbox.append(("claims", self.auction.step(t_ns)))
+
+
+def _now(tr: TargetTrack, t_ns: int) -> NE:
+    """Where a track's target is at t_ns: its position moved on at its velocity since its last update, for
+    at most MAX_PREDICT_S (a target unseen for a minute is not carried off by its last velocity)."""
+    dt = min(max(0.0, (t_ns - tr.t_ns) / NS), MAX_PREDICT_S)
+    return (tr.pos_ned_m[0] + tr.vel_ne_mps[0] * dt, tr.pos_ned_m[1] + tr.vel_ne_mps[1] * dt)
