@@ -163,7 +163,7 @@ class Scripted:
         self.serviced_at.append((t_ns, target_id))
 
 
-def test_a_reallocation_mid_transit_is_counted_and_the_hold_restarts_on_leaving_the_radius() -> None:
+def test_a_reallocation_mid_transit_is_counted_and_flown() -> None:
     a, b = Assignment(1, (10.0, 0.0)), Assignment(2, (0.0, 10.0))
     assigner = Scripted([(0.0, a), (4.0, b)])
     m = SwarmTargets(SwarmTargetsParams(0.0, 60.0, 0.0, 60.0, service_s=3.0), assigner)
@@ -182,6 +182,50 @@ def test_a_reallocation_mid_transit_is_counted_and_the_hold_restarts_on_leaving_
     assert "assigned target 1 -> target 2" in notes[2][2]
     assert m.allocation_changes == 1 and m.serviced_ids == [2]
     assert [tid for _, tid in assigner.serviced_at] == [2]
+
+
+def flown_notes(m: SwarmTargets, v: Kinematic, until_s: float) -> list[tuple[float, str, str]]:
+    notes = []
+    t = 0.0
+    while t < until_s and m.phase not in ("landing", "done"):
+        out = m.step(v.view(t, None))
+        if out.note:
+            notes.append((round(t, 1), out.phase, out.note))
+        v.apply(out, 0.1)
+        t += 0.1
+    return notes
+
+
+def test_leaving_the_radius_restarts_the_hold_and_a_lost_target_is_looked_for() -> None:
+    """The target jumps 3 m away 1 s into the hold (a walker the map corrected): back to transit, and the
+    service needs a whole service_s again; then target 2 is withdrawn for good: grace, look around, search."""
+    here, moved = Assignment(1, (4.0, 0.0)), Assignment(1, (4.0, 3.0))
+    other = Assignment(2, (-60.0, 0.0))  # too far to reach before it is withdrawn
+    m = SwarmTargets(SwarmTargetsParams(0.0, 60.0, 0.0, 60.0, service_s=3.0), Scripted([]))
+    v = Kinematic([0.0, 0.0], height=6.0, mode=4, armed=True)
+    m.phase = "takeoff"
+    t_service: list[float] = []
+
+    class Jumpy(Scripted):
+        def assignment(self, t_ns: int, own_ne_m: tuple[float, float]) -> Assignment | None:
+            if any(tid == 1 for _, tid in self.serviced_at):
+                return other if t_ns < 30 * S else None
+            if m.phase == "service" and not t_service:
+                t_service.append(t_ns / S)
+            return moved if t_service and t_ns / S >= t_service[0] + 1.0 else here
+
+    m.assigner = Jumpy([])
+    notes = flown_notes(m, v, 60.0)
+    phases = [p for _, p, _ in notes]
+    i = phases.index("service")
+    assert phases[i + 1] == "transit" and "hold restarts" in notes[i + 1][2], notes
+    t_done = next(t for t, _, n in notes if "target 1 serviced" in n)
+    t_back = next(t for t, p, _ in notes[i + 2 :] if p == "service")
+    assert t_done - t_back == pytest.approx(3.0, abs=0.15)
+    assert m.serviced_ids == [1]
+    lost = next(k for k, (_, p, _) in enumerate(notes) if p == "reacquire")
+    assert notes[lost][0] == pytest.approx(31.0, abs=0.15)  # withdrawn at 30 s, believed 1 s later
+    assert notes[lost + 1][1] == "search" and notes[lost + 1][0] == pytest.approx(36.0, abs=0.15)
 
 
 def test_the_local_map_confirms_after_k_fixes_and_forgets_a_false_positive() -> None:
