@@ -60,7 +60,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     live = run.add_argument_group("live view (Foxglove: open connection, Foxglove WebSocket, ws://HOST:PORT)")
-    live.add_argument("--live", action="store_true", help="publish each run as it flies (lockstep)")
+    live.add_argument(
+        "--live", action="store_true", help="publish each run as it flies (process mode: each daemon its own)"
+    )
     live.add_argument("--live-port", type=int, default=None, metavar="P", help="its TCP port (default 8765)")
     live.add_argument("--live-host", default=None, metavar="ADDR", help="the address it binds (127.0.0.1)")
     live.add_argument(
