@@ -242,6 +242,7 @@ SUITES: dict[str, Callable[[bool], list[Row]]] = {
     "peer link": _suite("hil.peer_link_bench", "bench_peer_link"),
     "live view": _suite("hil.live_bench", "bench_live_view"),
     "companion cpu": _suite("hil.companion_bench", "bench_companion_cpu"),
+    "allocation": _suite("hil.allocation_bench", "bench_allocation"),
 }
 
 

@@ -244,6 +244,10 @@ class AuctionVehicle:
             self.stats.assignment_changes += 1
         return self.message()
 
+    def restart(self) -> None:
+        """Start a new epoch now (a forced re-allocation; the warm start runs on the current costs)."""
+        self._reset((self.epoch[0] + 1, self.vehicle_id))
+
     def message(self) -> ClaimSet:
         claims = tuple(Claim(t, self.prices[t], self.winners[t]) for t in sorted(self.winners))
         return ClaimSet(self.epoch[0], self.epoch[1], claims, tuple(sorted(self.serviced)))

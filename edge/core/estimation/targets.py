@@ -106,9 +106,22 @@ class _Track:
     observers: set[int] = field(default_factory=set)
     confirmed: bool = False
     serviced: bool = False
+    # (n, e, vn, ve, P_nn + P_ee, P_nvn + P_eve, P_vnvn + P_veve) as floats, for the cheap gate
+    summary: tuple[float, ...] = ()
+
+    def refresh(self) -> None:
+        x, P = self.x.tolist(), self.P
+        self.summary = (
+            *x,
+            float(P[0, 0] + P[1, 1]),
+            float(P[0, 2] + P[1, 3]),
+            float(P[2, 2] + P[3, 3]),
+        )
 
 
 _H: Final = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
+_I2: Final = np.eye(2)
+_I4: Final = np.eye(4)
 
 
 class TargetMap:
@@ -124,6 +137,7 @@ class TargetMap:
         self.merges = 0
         self._renamed: dict[int, int] = {}  # an old track id -> the id it merged or moved into
         self._seen: dict[int, None] = {}  # observation ids already fused (insertion-ordered, bounded)
+        self._touched: set[int] = set()  # tracks this update changed, checked for merging
 
     # ------------------------------------------------------------------ inputs
     def update(self, observations: Sequence[GeoObservation]) -> list[int | None]:
@@ -192,9 +206,9 @@ class TargetMap:
             return "bad_value"
         if not 0.0 <= o.confidence <= 1.0 or o.seq < 0 or o.track_id < 0:
             return "bad_value"
-        R = np.asarray(o.cov_m2, dtype=np.float64)[:2, :2]
-        if R.shape != (2, 2) or not np.allclose(R, R.T) or np.linalg.eigvalsh(R).min() <= 0:
-            return "bad_value"
+        (a, b, _), (c, d, _) = o.cov_m2[0], o.cov_m2[1]
+        if not (a > 0 and d > 0 and abs(b - c) <= 1e-9 * (a + d) and a * d - b * c > 0):
+            return "bad_value"  # the horizontal block must be symmetric positive definite
         if not o.cov_m2[2][2] >= 0:
             return "bad_value"
         return None
@@ -215,37 +229,61 @@ class TargetMap:
         return F @ tr.x, P
 
     def _measurement_cov(self, tr: _Track, o: GeoObservation) -> FloatArray:
-        R = np.asarray(o.cov_m2, dtype=np.float64)[:2, :2] + self.params.min_pos_var_m2 * np.eye(2)
+        R = np.asarray(o.cov_m2, dtype=np.float64)[:2, :2] + self.params.min_pos_var_m2 * _I2
         if o.t_ns < tr.t_ns:  # older than the track: the target may have moved since
             gap = (tr.t_ns - o.t_ns) / NS
             R = R + gap * gap * tr.P[2:, 2:]
         return R
 
+    def _coarse(self, tids: list[int], t_ns: int) -> tuple[FloatArray, FloatArray]:
+        """Each track's horizontal position predicted to t_ns (T, 2) and the trace of its covariance (T,)
+        (inflated by the velocity's over the gap when t_ns is older than the track): a cheap bound for
+        the gate, since y' S^-1 y >= |y|^2 / trace(S)."""
+        q = self.params.accel_sigma_mps2**2
+        rows = []
+        for t in tids:
+            tr = self._tracks[t]
+            n, e, vn, ve, pp, pv, vv = tr.summary
+            age = (t_ns - tr.t_ns) / NS
+            dt = max(age, 0.0)
+            var = pp + 2 * dt * pv + dt * dt * vv + q * dt**4 / 2
+            rows.append((n + dt * vn, e + dt * ve, var + min(age, 0.0) ** 2 * vv))
+        arr = np.array(rows, dtype=np.float64).reshape(-1, 3)
+        return arr[:, :2], arr[:, 2]
+
+    def _d2(self, tr: _Track, o: GeoObservation, t_ns: int) -> float:
+        x, P = self._predict(tr, t_ns)
+        S = _H @ P @ _H.T + self._measurement_cov(tr, o)
+        y = np.asarray(o.pos_ned_m[:2]) - x[:2]
+        return float(y @ np.linalg.solve(S, y))
+
     def _frame(self, t_ns: int, obs: list[GeoObservation]) -> list[int]:
         tids = sorted(self._tracks)
-        preds = {tid: self._predict(self._tracks[tid], t_ns) for tid in tids}
         cost = np.full((len(obs), len(tids)), _FORBIDDEN)
-        for a, o in enumerate(obs):
-            z = np.asarray(o.pos_ned_m[:2])
-            for b, tid in enumerate(tids):
-                x, P = preds[tid]
-                S = _H @ P @ _H.T + self._measurement_cov(self._tracks[tid], o)
-                y = z - x[:2]
-                d2 = float(y @ np.linalg.solve(S, y))
-                if d2 <= self.params.gate_chi2:
-                    cost[a, b] = d2
-        taken: dict[int, int] = {}
+        gate = self.params.gate_chi2
         if tids:
+            pos, var = self._coarse(tids, t_ns)
+            for a, o in enumerate(obs):
+                r = o.cov_m2[0][0] + o.cov_m2[1][1] + 2 * self.params.min_pos_var_m2
+                y2 = np.sum((np.asarray(o.pos_ned_m[:2]) - pos) ** 2, axis=1)
+                for b in np.nonzero(y2 <= gate * (var + r))[0].tolist():
+                    d2 = self._d2(self._tracks[tids[b]], o, t_ns)
+                    if d2 <= gate:
+                        cost[a, b] = d2
+        taken: dict[int, int] = {}
+        if tids and (cost < _FORBIDDEN).any():
             rows, cols = linear_sum_assignment(cost)
             taken = {int(r): int(c) for r, c in zip(rows, cols, strict=True) if cost[r, c] < _FORBIDDEN}
         out: list[int] = []
         for a, o in enumerate(obs):
             if a in taken:
                 tid = tids[taken[a]]
-                self._fuse(self._tracks[tid], preds[tid], o)
+                tr = self._tracks[tid]
+                self._fuse(tr, self._predict(tr, t_ns), o)
                 out.append(self._adopt_id(tid, o))
             else:
                 out.append(self._start(o))
+            self._touched.add(out[-1])
         return out
 
     def _fuse(self, tr: _Track, pred: tuple[FloatArray, FloatArray], o: GeoObservation) -> None:
@@ -254,13 +292,14 @@ class TargetMap:
         S = _H @ P @ _H.T + R
         K = P @ _H.T @ np.linalg.inv(S)
         tr.x = x + K @ (np.asarray(o.pos_ned_m[:2]) - x[:2])
-        IKH = np.eye(4) - K @ _H
+        IKH = _I4 - K @ _H
         tr.P = IKH @ P @ IKH.T + K @ R @ K.T
         tr.t_ns = max(tr.t_ns, o.t_ns)
         rd = max(o.cov_m2[2][2], self.params.min_pos_var_m2)
         w = tr.down_var / (tr.down_var + rd)
         tr.down_m += w * (o.pos_ned_m[2] - tr.down_m)
         tr.down_var = (1 - w) * tr.down_var
+        tr.refresh()
         tr.hits += 1
         tr.observers.add(o.observer_id)
         tr.last_hit_ns = max(tr.last_hit_ns, o.t_ns)
@@ -274,7 +313,7 @@ class TargetMap:
         if o.track_id and o.track_id < tid:
             tid = o.track_id if o.track_id not in self._tracks else tid
         P = np.zeros((4, 4))
-        P[:2, :2] = np.asarray(o.cov_m2, dtype=np.float64)[:2, :2] + self.params.min_pos_var_m2 * np.eye(2)
+        P[:2, :2] = np.asarray(o.cov_m2, dtype=np.float64)[:2, :2] + self.params.min_pos_var_m2 * _I2
         P[2, 2] = P[3, 3] = self.params.init_speed_sigma_mps**2
         tr = _Track(
             tid,
@@ -289,6 +328,7 @@ class TargetMap:
             confirmed=self.params.confirm_hits <= 1,
             serviced=tid in self._serviced_ids,
         )
+        tr.refresh()
         self._tracks[tid] = tr
         return tid
 
@@ -337,6 +377,7 @@ class TargetMap:
         Ia, Ib = np.linalg.inv(Pa), np.linalg.inv(Pb)
         P = np.linalg.inv(Ia + Ib)
         keep.x, keep.P, keep.t_ns = P @ (Ia @ xa + Ib @ xb), P, t
+        keep.refresh()
         w = keep.down_var / (keep.down_var + gone.down_var)
         keep.down_m += w * (gone.down_m - keep.down_m)
         keep.down_var = (1 - w) * keep.down_var
@@ -351,19 +392,22 @@ class TargetMap:
         self.merges += 1
 
     def _merge_close(self) -> None:
-        merged = True
-        while merged:
-            merged = False
-            ids = sorted(self._tracks)
-            for i, a in enumerate(ids):
-                for b in ids[i + 1 :]:
-                    ta, tb = self._tracks.get(a), self._tracks.get(b)
-                    if ta is not None and tb is not None and self._close(ta, tb, self.params.merge_chi2):
-                        self._merge(ta, tb)
-                        merged = True
-                        break
-                if merged:
-                    break
+        """Merge every track touched by this update with any other within merge_chi2 (vectorised)."""
+        while self._touched:
+            tid = self._current_id(self._touched.pop())
+            me = self._tracks.get(tid)
+            others = [t for t in sorted(self._tracks) if t != tid]
+            if me is None or not others:
+                continue
+            pos, var = self._coarse(others, me.t_ns)
+            chi2 = self.params.merge_chi2
+            y2 = np.sum((me.x[:2] - pos) ** 2, axis=1)
+            near = [others[b] for b in np.nonzero(y2 <= chi2 * (var + me.P[0, 0] + me.P[1, 1]))[0].tolist()]
+            close = [t for t in near if self._close(me, self._tracks[t], chi2)]
+            if close:
+                other = self._tracks[min(close)]
+                self._merge(me, other)
+                self._touched.add(min(tid, other.track_id))
 
     def _view(self, tr: _Track) -> TargetTrack:
         P = tr.P
