@@ -375,13 +375,23 @@ class Validator:
         where: str,
         errors: tuple[type[Exception], ...] = (ValueError,),
     ) -> Any:
-        """`cls(**values)`, a constructor's own `errors` reported at `where`; None when it failed."""
+        """`cls(**values)`, a constructor's own `errors` reported at `where`; None when it failed.
+
+        A complaint that starts with one of cls's fields ("radius_m: expected ...", "UwbParams.sigma_m:
+        ...", "path_ne_m[1]: ...") is reported at that field's key path instead.
+        """
         if values is None:
             return None
         try:
             return cls(**values)
         except errors as exc:
-            self.error(where, str(exc))
+            message = str(exc)
+            key, sep, problem = message.partition(": ")
+            key = key.removeprefix(f"{cls.__name__}.")
+            if sep and key.split("[", 1)[0] in init_fields(cls):
+                self.error(join(where, key), problem)
+            else:
+                self.error(where, message)
             return None
 
     def section(

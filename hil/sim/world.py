@@ -14,7 +14,7 @@ from typing import Any, Final, TypeVar
 
 import numpy as np
 
-from edge.service.validation import Validator, did_you_mean, init_fields, join
+from edge.service.validation import Validator, did_you_mean, init_fields
 from hil.errors import WorldError
 from hil.sim.state import Vec3
 
@@ -584,17 +584,9 @@ _OBSTACLE_TYPES: Final = {"cylinder": Cylinder, "box": Box}
 
 
 def _build(v: Validator, cls: type[_T], table: Mapping[str, Any], where: str) -> _T | None:
-    """cls from the table's keys, by its fields' types; None when anything was wrong. A constructor's
-    complaint ("radius_m: expected ...") is reported at that field's key path."""
-    values = v.fill(cls, table, where)
-    if values is None:
-        return None
-    try:
-        return cls(**values)
-    except WorldError as exc:
-        key, sep, problem = str(exc).partition(": ")
-        v.error(join(where, key) if sep else where, problem if sep else str(exc))
-        return None
+    """cls from the table's keys, by its fields' types; None when anything was wrong (reported)."""
+    built: _T | None = v.construct(cls, v.fill(cls, table, where), where, (WorldError,))
+    return built
 
 
 def _read_obstacle(v: Validator, where: str, t: Mapping[str, Any]) -> Obstacle | None:

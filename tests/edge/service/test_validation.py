@@ -147,3 +147,24 @@ def test_did_you_mean_leaves_out_a_name_far_behind_the_nearest() -> None:
         == " (did you mean 'origin_lat_deg'?)"
     )
     assert did_you_mean("x", []) == ""
+
+
+def test_a_constructor_complaint_naming_a_field_is_reported_at_that_field() -> None:
+    @dataclass(frozen=True)
+    class Radio:
+        sigma_m: float = 0.1
+        path: tuple[float, ...] = ()
+
+        def __post_init__(self) -> None:
+            if self.sigma_m > 1:
+                raise ValueError(f"Radio.sigma_m: expected at most 1 m, got {self.sigma_m}")
+            if any(x < 0 for x in self.path):
+                raise ValueError("path[0]: expected a distance >= 0")
+
+    v = Validator("x.toml")
+    assert v.overrides(Radio, {"sigma_m": 2}, "uwb") == Radio()
+    assert v.overrides(Radio, {"path": [-1]}, "uwb") == Radio()
+    assert v.errors == [
+        "x.toml: uwb.sigma_m: expected at most 1 m, got 2.0",
+        "x.toml: uwb.path[0]: expected a distance >= 0",
+    ]
