@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import pymap3d
 
 from hil.sim.autopilot_api import Home
+from hil.sim.geodetic import ned_to_geodetic
 from hil.sim.state import Vec3
 
 
@@ -19,10 +20,9 @@ class LocalOrigin:
     alt_msl_m: float
 
     def to_geodetic(self, pos_ned_m: Vec3) -> tuple[float, float, float]:
-        lat, lon, alt = pymap3d.ned2geodetic(
+        return ned_to_geodetic(
             pos_ned_m[0], pos_ned_m[1], pos_ned_m[2], self.lat_deg, self.lon_deg, self.alt_msl_m
         )
-        return float(lat), float(lon), float(alt)
 
     def to_ned(self, lat_deg: float, lon_deg: float, alt_msl_m: float) -> Vec3:
         n, e, d = pymap3d.geodetic2ned(

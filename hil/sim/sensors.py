@@ -20,9 +20,9 @@ from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING, Final, Generic, TypeVar
 
 import numpy as np
-import pymap3d
 
 from hil.errors import ConfigError
+from hil.sim.geodetic import ned_to_geodetic
 from hil.sim.samples import BaroSample, ImuSample, PositionFix, RangeSample, RangingScan
 from hil.sim.state import Vec3, VehicleTruth
 from hil.sim.world import World
@@ -369,7 +369,7 @@ def _quantise(value: float, step: float) -> float:
 
 
 class PositioningSensor(_Sensor[PositionFix]):
-    """GNSS/RTK-like fixes: lat/lon/alt (pymap3d, from the world origin) and NED, with injectable faults."""
+    """GNSS/RTK-like fixes: lat/lon/alt (ned_to_geodetic, from the world origin) and NED, with faults."""
 
     __slots__ = (
         "_bias",
@@ -422,7 +422,7 @@ class PositioningSensor(_Sensor[PositionFix]):
             return None
         vn, ve, vd = truth.vel_ned_mps
         sv = p.sigma_vel_mps
-        lat, lon, alt = pymap3d.ned2geodetic(n, e, d, *self._origin)
+        lat, lon, alt = ned_to_geodetic(n, e, d, *self._origin)
         return PositionFix(
             t_s=t,
             lat_deg=float(lat),

@@ -22,6 +22,7 @@ from hil.mavlink.px4_params import load_px4_params
 from hil.mavlink.server import MavlinkServer
 from hil.sim.autopilot import Autopilot
 from hil.sim.dronecan_range import DroneCanRangefinder
+from hil.sim.geodetic import ned_to_geodetic
 from hil.sim.modes import Firmware
 from hil.sim.nav import NAV_IDEAL, NAV_PAPER, NavFilter
 from hil.sim.physics import MAX_DT_S, F450Physics
@@ -143,10 +144,9 @@ class VirtualVehicle:
 
     def ned_to_geodetic(self, pos_ned_m: Vec3) -> tuple[float, float, float]:
         w = self.world
-        lat, lon, alt = pymap3d.ned2geodetic(
+        return ned_to_geodetic(
             pos_ned_m[0], pos_ned_m[1], pos_ned_m[2], w.origin_lat_deg, w.origin_lon_deg, w.origin_alt_msl_m
         )
-        return float(lat), float(lon), float(alt)
 
     def step(self) -> VehicleTruth:
         """Advance one physics step: control on the state at t, physics to t + dt, sensors, MAVLink."""
