@@ -124,7 +124,7 @@ def rerun_plan(plan_path: Path, out_dir: Path, mode: str | None = None) -> RunRe
 # ----------------------------------------------------------------------------- fan-out
 def _serial(plans: Sequence[RunPlan], live: BenchLive | ProcessLive | None = None) -> Iterator[RunResult]:
     for plan in plans:
-        yield execute_run(plan, live)
+        yield execute_run(plan) if live is None else execute_run(plan, live)
 
 
 def _pool(specs: Sequence[RunPlan], workers: int) -> Iterator[RunResult]:
