@@ -116,8 +116,14 @@ class AuctionVehicle:
     """One vehicle's side of the distributed auction (see the module docstring)."""
 
     def __init__(
-        self, vehicle_id: int, roster: Iterable[int], params: AuctionParams | None = None, t_ns: int = 0
+        self,
+        vehicle_id: int,
+        roster: Iterable[int],
+        params: AuctionParams | None = None,
+        t_ns: int | None = None,
     ) -> None:
+        """`t_ns`: when the vehicle starts listening (None: at its first step); a peer not heard within
+        lost_after_s of it is lost."""
         self.vehicle_id = vehicle_id
         self.roster = frozenset(roster) | {vehicle_id}
         self.params = params or AuctionParams()
@@ -225,6 +231,8 @@ class AuctionVehicle:
     def step(self, t_ns: int) -> ClaimSet:
         """One round: detect lost peers, restart when due, bid when not holding a target; what to send."""
         self.stats.rounds += 1
+        if self._start_ns is None:
+            self._start_ns = t_ns
         lost_ns = round(self.params.lost_after_s * NS)
         for peer in self.roster - {self.vehicle_id} - self._lost:
             if t_ns - self._heard.get(peer, self._start_ns) > lost_ns:

@@ -290,3 +290,14 @@ def test_bad_claims_are_dropped_and_counted_never_raised() -> None:
     assert a.assigned_target() == 5 and a.epoch == (0, 0)
     a.set_costs({5: math.nan})  # a NaN cost is unreachable, not an error
     assert a.costs == {}
+
+
+def test_peers_are_given_lost_after_s_from_the_first_step_on_any_clock() -> None:
+    a = AuctionVehicle(1, [1, 2], AuctionParams(lost_after_s=1.0))
+    t0 = 123_456 * S  # a monotonic clock far from zero
+    a.step(t0)
+    assert a.lost == frozenset()
+    a.step(t0 + 2 * S)
+    assert a.lost == {2}
+    a.heard(2, t0 + 2 * S + 1)
+    assert a.lost == frozenset()
