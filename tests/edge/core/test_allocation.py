@@ -301,3 +301,21 @@ def test_peers_are_given_lost_after_s_from_the_first_step_on_any_clock() -> None
     assert a.lost == {2}
     a.heard(2, t0 + 2 * S + 1)
     assert a.lost == frozenset()
+
+
+def test_a_target_that_appears_restarts_the_allocation_and_is_taken() -> None:
+    cost = np.array([[5.0, 9.0], [6.0, 4.0]])
+    vehicles, _, _ = swarm(cost[:, :1].copy(), params=AuctionParams(eps_s=0.05, lost_after_s=100))
+    ex = RoundExchange(vehicles, seed=4)
+    ex.run_until_settled(50)
+    assert ex.assignment() == {1: 101, 2: None}
+    epoch = vehicles[1].epoch
+    for vid, v in vehicles.items():  # only vehicle 1's map has confirmed it so far
+        v.set_costs({101: cost[vid - 1, 0], 102: cost[vid - 1, 1]})
+    vehicles[1].set_targets([101, 102], 0)
+    for _ in range(3):
+        ex.step()
+    assert vehicles[2].epoch == vehicles[1].epoch > epoch  # the restart spread
+    vehicles[2].set_targets([101, 102], 0)  # and now vehicle 2's map has it too
+    assert ex.run_until_settled(50) is not None
+    assert ex.assignment() == {1: 101, 2: 102}
