@@ -405,14 +405,17 @@ class VehicleFlight:
             theirs = self.bench.vehicle(peer).truth.pos_ned_m
             if -theirs[2] < FLYING_M:
                 continue
-            errs = []
-            for pos in (
-                fused.get(peer),
-                _pos(shadows.broadcast.track(peer)),
-                _pos(shadows.ranging.track(peer)),
-            ):
-                errs.append(math.nan if pos is None else relative_error_m(pos, own.pos_ned_m, theirs, mine))
-            self.trace.peer_errors.append(PeerErrorSample(t_s, peer, *errs))
+            parts = [
+                (math.nan, math.nan) if pos is None else relative_error_m(pos, own.pos_ned_m, theirs, mine)
+                for pos in (
+                    fused.get(peer),
+                    _pos(shadows.broadcast.track(peer)),
+                    _pos(shadows.ranging.track(peer)),
+                )
+            ]
+            self.trace.peer_errors.append(
+                PeerErrorSample(t_s, peer, *(n for n, _ in parts), *(a for _, a in parts))
+            )
 
     def flush(self) -> None:
         self.log.recorder.flush()

@@ -13,11 +13,13 @@ pose, in the same order):
   none of, as the fused tracker's first broadcast does: it says which peer is where, nothing after.
 
 Every `record_every_s` of the flight (both vehicles up: above 1 m), each vehicle records per peer the
-relative position error of each tracker, |(track - own fused position) - (peer's truth - own truth)| in
-3-D (NaN where that tracker has no track): `PeerErrorSample` in the run trace.
+relative position error of each tracker, e = (track - own fused position) - (peer's truth - own truth), its
+3-D size and its size along the true line of sight (NaN where that tracker has no track): `PeerErrorSample`
+in the run trace.
 
 `peer_metrics` turns them into metrics.json's `peer_localization` keys: per tracker the mean 3-D error
-over every sample of every vehicle and run (`mean_3d_m`), its p95, and the ratio broadcast / fused; the
+over every sample of every vehicle and run (`mean_3d_m`; `mean_along_m` along the line of sight), its p95,
+and the ratio broadcast / fused; the
 paired difference fused minus broadcast per (run, observer, peer) pair with its bootstrap interval
 (`paired_difference_m.peer_fused_minus_broadcast`: below 0 the fused tracks are closer); and during the
 scenario's `peer_link_loss` faults, each tracker's mean error on the pairs the outage cut.
@@ -82,11 +84,14 @@ def relative_error_m(
     own_est: Sequence[float],
     peer_truth: Sequence[float],
     own_truth: Sequence[float],
-) -> float:
-    """|(track - own estimate) - (peer truth - own truth)|, metres."""
-    return math.sqrt(
-        sum(((track_pos[k] - own_est[k]) - (peer_truth[k] - own_truth[k])) ** 2 for k in range(3))
-    )
+) -> tuple[float, float]:
+    """e = (track - own estimate) - (peer truth - own truth): (|e|, |e . u|) with u the true line of sight,
+    metres."""
+    e = [(track_pos[k] - own_est[k]) - (peer_truth[k] - own_truth[k]) for k in range(3)]
+    d = [peer_truth[k] - own_truth[k] for k in range(3)]
+    dist = math.sqrt(sum(x * x for x in d))
+    along = abs(sum(e[k] * d[k] for k in range(3))) / dist if dist > 0 else math.nan
+    return math.sqrt(sum(x * x for x in e)), along
 
 
 # ----------------------------------------------------------------------------- metrics
@@ -112,6 +117,7 @@ def peer_metrics(results: Sequence[RunResult], seed: int) -> dict[str, Any]:
     from hil.bench.metrics import paired_difference
 
     per: dict[str, list[float]] = {k: [] for k in TRACKERS}
+    along: dict[str, list[float]] = {k: [] for k in TRACKERS}
     pair_rows: list[dict[str, Any]] = []
     outage: dict[str, list[float]] = {k: [] for k in TRACKERS}
     outage_s = 0.0
@@ -125,6 +131,7 @@ def peer_metrics(results: Sequence[RunResult], seed: int) -> dict[str, Any]:
                 cut = any(t0 <= s.t_s < t1 and cutoff in (tr.sysid, s.peer) for t0, t1, cutoff in windows)
                 for k in TRACKERS:
                     per[k].append(s.of(k))
+                    along[k].append(s.of(k, "along"))
                     if cut:
                         outage[k].append(s.of(k))
             for peer, samples in sorted(pairs.items()):
@@ -140,6 +147,7 @@ def peer_metrics(results: Sequence[RunResult], seed: int) -> dict[str, Any]:
         finite = [v for v in per[k] if math.isfinite(v)]
         out[k] = {
             "mean_3d_m": float(np.mean(finite)) if finite else None,
+            "mean_along_m": _mean(along[k]),
             "p95_3d_m": float(np.percentile(finite, 95)) if finite else None,
             "tracked_fraction": len(finite) / len(per[k]),
         }
@@ -204,13 +212,14 @@ def report_section(metrics: Mapping[str, Any], results: Sequence[RunResult], out
         f"{p['samples']} samples (every vehicle, every peer, both flying); the three trackers ran side by "
         "side in the same runs on the same inputs.",
         "",
-        "| tracker | mean (m) | p95 (m) | tracked |",
-        "|---|---|---|---|",
+        "| tracker | mean (m) | along the line of sight (m) | p95 (m) | tracked |",
+        "|---|---|---|---|---|",
     ]
     for k in TRACKERS:
         t = p[k]
+        tracked = f"{t['tracked_fraction']:.0%}"
         lines.append(
-            f"| {LABELS[k]} | {m(t['mean_3d_m'])} | {m(t['p95_3d_m'])} | {t['tracked_fraction']:.0%} |"
+            f"| {LABELS[k]} | {m(t['mean_3d_m'])} | {m(t['mean_along_m'])} | {m(t['p95_3d_m'])} | {tracked} |"
         )
     lines += ["", f"Broadcast-only / fused: {m(p['broadcast_over_fused'])}."]
     d = metrics.get("paired_difference_m", {}).get("peer_fused_minus_broadcast")

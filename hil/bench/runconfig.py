@@ -29,6 +29,7 @@ from hil.bench.plan import (
     VehiclePlan,
     vehicle_ports,
 )
+from hil.bench.ranging import UwbPlan
 from hil.bench.scenario import ExpectSpec, Scenario, ScenarioError
 from hil.sim.modes import Firmware, mode_name_on
 from hil.sim.world import World
@@ -135,6 +136,10 @@ def plan_runs(
             f"{scenario.path}: vehicles.count {scenario.vehicles.count}: process mode serves at most "
             f"{PROCESS_MAX_VEHICLES} vehicles (PX4's port layout: sysid 11's API port is the GCS port 14550)"
         )
+    if mode == "process" and scenario.uwb is not None:
+        raise ScenarioError(
+            f"{scenario.path}: uwb: UWB ranging is flown in lockstep only (run it with --mode lockstep)"
+        )
     plans = []
     for index in range(scenario.runs):
         if only and index + 1 not in only:
@@ -240,6 +245,11 @@ def resolve_run(
         ),
         firmware=scenario.firmware,
         faults=scenario.faults,
+        uwb=(
+            UwbPlan(scenario.uwb.params, _derived_seed(seed, 0x0B5B), scenario.uwb.compare_trackers)
+            if scenario.uwb is not None
+            else None
+        ),
         expect=expect_for(scenario),
         navigation=scenario.navigation,
         map_seed=map_seed,

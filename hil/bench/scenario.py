@@ -38,6 +38,7 @@ from edge.service.validation import (
     non_negative,
     positive,
 )
+from hil.bench.ranging import UwbSpec, parse_uwb
 from hil.bench.vision import VisionSpec
 from hil.errors import ConfigError, WorldError
 from hil.sim.sensors import SENSOR_PROFILES
@@ -257,6 +258,7 @@ class Scenario:
     vision: VisionSpec | None = None
     vehicles: VehiclesSpec = field(default_factory=VehiclesSpec)
     peers: PeerLinkSpec = field(default_factory=PeerLinkSpec)
+    uwb: UwbSpec | None = None  # UWB ranging between the vehicles (hil.bench.ranging)
 
     @property
     def climb_alt_m(self) -> float:
@@ -323,6 +325,9 @@ SCENARIO_KEYS: Final[Mapping[str, str]] = {
     "targets_ne_m, min_start_separation_m, separation_m)",
     "peers": "table: PeerLinkSpec (rate_hz, latency_s, jitter_s, loss_probability, [[peers.partitions]] "
     "start_s, duration_s, vehicles): the peer link between the vehicles' cores",
+    "uwb": "table: UWB two-way ranging between the vehicles (hil.sim.uwb.UwbParams: slot_s, latency_s, "
+    "sigma_m, bias_sigma_m, nlos_min_m, nlos_max_m, dropout_probability, max_range_m, resolution_m; "
+    "compare_trackers): each core fed its ranges (lockstep; hil.bench.ranging)",
 }
 
 
@@ -420,6 +425,9 @@ def parse_scenario(data: Mapping[str, Any], path: Path, text: str) -> Scenario:
     core = _core(r, r.table(data, "core") or {})
     vehicles = _vehicles(r, data, kind)
     peers = _peers(r, r.table(data, "peers") or {}, vehicles.count)
+    uwb = parse_uwb(data.get("uwb"), r.error)
+    if uwb is not None and vehicles.count < 2:
+        r.error("uwb", f"ranging needs 2 or more vehicles, the scenario flies {vehicles.count}")
     faults = tuple(_fault(r, f"faults[{i}]", t) for i, t in enumerate(r.tables(data, "faults")))
     for i, f in enumerate(faults):
         if not 1 <= f.vehicle <= vehicles.count:
@@ -457,6 +465,7 @@ def parse_scenario(data: Mapping[str, Any], path: Path, text: str) -> Scenario:
         vision=vision,
         vehicles=vehicles,
         peers=peers,
+        uwb=uwb,
         **timing,
     )
 

@@ -57,9 +57,14 @@ class PeerErrorSample:
     fused_m: float
     broadcast_m: float
     ranging_m: float
+    fused_along_m: float = math.nan
+    """|error| along the true line of sight (what a range measures), per tracker."""
+    broadcast_along_m: float = math.nan
+    ranging_along_m: float = math.nan
 
-    def of(self, tracker: str) -> float:
-        value: float = getattr(self, f"{tracker}_m")
+    def of(self, tracker: str, part: str = "") -> float:
+        """This tracker's error: the 3-D norm, or (part "along") its size along the line of sight."""
+        value: float = getattr(self, f"{tracker}_{part}_m" if part else f"{tracker}_m")
         return value
 
 
@@ -148,9 +153,7 @@ class RunTrace:
             for s in d["localization"]
         ]
         d["peer_errors"] = [
-            PeerErrorSample(
-                s["t_s"], s["peer"], *(_nan(s[k]) for k in ("fused_m", "broadcast_m", "ranging_m"))
-            )
+            PeerErrorSample(s["t_s"], s["peer"], *(_nan(v) for k, v in s.items() if k not in ("t_s", "peer")))
             for s in d.get("peer_errors", [])
         ]
         d["start_ned_m"] = _tup(d["start_ned_m"])
