@@ -44,7 +44,9 @@ from edge.core.estimation import AltitudeFilterParams, GeodeticOrigin, Horizonta
 from edge.core.estimation.peers import PeerTrackerParams
 from edge.core.missions.base import Mission
 from edge.core.missions.landing import FixedPointLanding, FixedPointLandingParams
+from edge.core.missions.local_targets import LocalGreedyAssigner
 from edge.core.missions.navigation import NavigationMission, NavigationMissionParams
+from edge.core.missions.swarm_targets import SwarmTargets, SwarmTargetsParams
 from edge.core.pipeline import CoreConfig
 from edge.core.safety import SafetyParams
 from edge.core.types import VehicleMode
@@ -148,9 +150,16 @@ def _navigation(params: NavigationMissionParams) -> Mission:
         ) from None
 
 
+def _swarm_targets(params: SwarmTargetsParams) -> Mission:
+    """The swarm target mission on its own detections (LocalGreedyAssigner): the daemon's peer link does
+    not carry target observations and claims yet, so the swarm's auction (SwarmAssigner) is not built."""
+    return SwarmTargets(params, LocalGreedyAssigner())
+
+
 MISSIONS: Final[Mapping[str, MissionKind]] = {
     "fixed_point_landing": MissionKind(FixedPointLandingParams, FixedPointLanding),
     "navigation": MissionKind(NavigationMissionParams, _navigation),
+    "swarm_targets": MissionKind(SwarmTargetsParams, _swarm_targets),
 }
 
 

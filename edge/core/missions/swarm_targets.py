@@ -114,34 +114,52 @@ class SwarmTargetsParams:
     camera_offset_body_m: tuple[float, float, float] = (0.10, 0.0, 0.05)
 
     def __post_init__(self) -> None:
-        for name in ("lane_spacing_m", "search_height_m", "cruise_speed_mps", "position_gain_per_s"):
-            _positive(self, name)
-        for name in ("height_gain_per_s", "waypoint_radius_m", "service_radius_m", "home_radius_m"):
-            _positive(self, name)
-        for name in ("max_mission_s", "focal_px", "reacquire_s"):
+        # Each complaint starts with the field's name, so the daemon's config reports it at mission.<field>.
+        for name in ("area_n_min_m", "area_n_max_m", "area_e_min_m", "area_e_max_m", "camera_pitch_rad"):
+            if not math.isfinite(getattr(self, name)):
+                raise SearchPatternError(f"{name}: expected a finite number, got {getattr(self, name)!r}")
+        for lo, hi in (("area_n_min_m", "area_n_max_m"), ("area_e_min_m", "area_e_max_m")):
+            if not getattr(self, hi) > getattr(self, lo):
+                raise SearchPatternError(
+                    f"{hi}: expected more than {lo} ({getattr(self, lo):g}), got {getattr(self, hi)!r}"
+                )
+        if self.vehicle_count < 1:
+            raise SearchPatternError(f"vehicle_count: expected at least 1, got {self.vehicle_count!r}")
+        if not 0 <= self.vehicle_index < self.vehicle_count:
+            raise SearchPatternError(
+                f"vehicle_index: expected 0..{self.vehicle_count - 1} (vehicle_count {self.vehicle_count}), "
+                f"got {self.vehicle_index!r}"
+            )
+        for name in (
+            "lane_spacing_m",
+            "search_height_m",
+            "cruise_speed_mps",
+            "position_gain_per_s",
+            "height_gain_per_s",
+            "waypoint_radius_m",
+            "service_radius_m",
+            "home_radius_m",
+            "max_mission_s",
+            "focal_px",
+            "reacquire_s",
+        ):
             _positive(self, name)
         for name in ("service_s", "assignment_grace_s"):
             value = getattr(self, name)
             if not (value >= 0 and math.isfinite(value)):
-                raise SearchPatternError(f"mission.{name} must be a number >= 0, got {value!r}")
+                raise SearchPatternError(f"{name}: expected a number >= 0, got {value!r}")
         if self.command_attempts < 1:
-            raise SearchPatternError(f"mission.command_attempts must be >= 1, got {self.command_attempts!r}")
-        self.area()  # the area and the partition are checked with the parameters
+            raise SearchPatternError(f"command_attempts: expected at least 1, got {self.command_attempts!r}")
         self.geolocation()
 
     def area(self) -> SearchArea:
-        try:
-            return SearchArea(self.area_n_min_m, self.area_n_max_m, self.area_e_min_m, self.area_e_max_m)
-        except SearchPatternError as exc:
-            raise SearchPatternError(f"mission.area_*: {exc}") from None
+        return SearchArea(self.area_n_min_m, self.area_n_max_m, self.area_e_min_m, self.area_e_max_m)
 
     def waypoints(self, start_ne_m: NE) -> list[NE]:
-        try:
-            return search_waypoints(
-                self.area(), self.vehicle_index, self.vehicle_count, self.lane_spacing_m, start_ne_m
-            )
-        except SearchPatternError as exc:
-            raise SearchPatternError(f"mission.vehicle_index / vehicle_count: {exc}") from None
+        """This vehicle's search: the lawnmower over its strip, from the end nearest start_ne_m."""
+        return search_waypoints(
+            self.area(), self.vehicle_index, self.vehicle_count, self.lane_spacing_m, start_ne_m
+        )
 
     def geolocation(self) -> GeolocationParams:
         return GeolocationParams(
@@ -154,7 +172,7 @@ class SwarmTargetsParams:
 def _positive(p: SwarmTargetsParams, name: str) -> None:
     value = getattr(p, name)
     if not (value > 0 and math.isfinite(value)):
-        raise SearchPatternError(f"mission.{name} must be a positive number, got {value!r}")
+        raise SearchPatternError(f"{name}: expected a positive number, got {value!r}")
 
 
 @dataclass

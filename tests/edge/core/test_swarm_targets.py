@@ -68,14 +68,19 @@ def test_the_search_starts_at_the_strip_end_nearest_the_vehicle() -> None:
         (lambda: search_waypoints(AREA, 0, 1, 0.0, (0.0, 0.0)), r"lane_spacing_m must be a positive number"),
         (lambda: roster_index(4, [1, 2, 3]), r"vehicle 4 is not in the roster \[1, 2, 3\]"),
         (
-            lambda: SwarmTargetsParams(0, 60, 0, 60, vehicle_index=2, vehicle_count=2).waypoints((0.0, 0.0)),
-            r"mission\.vehicle_index / vehicle_count: search partition index 2 outside 0\.\.1",
+            lambda: SwarmTargetsParams(0, 60, 0, 60, vehicle_index=2, vehicle_count=2),
+            r"^vehicle_index: expected 0\.\.1 \(vehicle_count 2\), got 2$",
         ),
-        (lambda: SwarmTargetsParams(0, 60, 5, 5), r"mission\.area_\*: search area"),
+        (
+            lambda: SwarmTargetsParams(0, 60, 5, 5),
+            r"^area_e_max_m: expected more than area_e_min_m \(5\), got 5",
+        ),
         (
             lambda: SwarmTargetsParams(0, 60, 0, 60, service_radius_m=0.0),
-            r"mission\.service_radius_m must be",
+            r"^service_radius_m: expected a positive",
         ),
+        (lambda: SwarmTargetsParams(0, 60, 0, 60, service_s=-1.0), r"^service_s: expected a number >= 0"),
+        (lambda: SwarmTargetsParams(0, math.inf, 0, 60), r"^area_n_max_m: expected a finite number"),
     ],
 )
 def test_bad_search_values_name_what_was_wrong(call: object, message: str) -> None:
