@@ -7,21 +7,27 @@ vehicle's origin is the arena's point 1): x = [n, e, d, vn, ve, vd, b, on, oe, o
 the constant bias of the UWB range between the two radios (antenna-delay calibration residual), o the
 broadcast offset, with its 10x10 P. All tracks are kept at one state time T, the newest input's or tick's.
 
-The broadcast offset (`broadcast_error_tau_s` > 0, the default). A peer broadcasts its own fused estimate,
-whose error wanders slowly (the GPS bias, the filter's lag: a correlation time of seconds), and this
-vehicle measures from its own fused estimate, whose error wanders likewise. What the separation filter and
-the joint state need is the relative position, so the track's position is kept relative to the own
-estimate (p = the peer's true position plus the own estimate's error), and a broadcast reads p + o with
-o = e_peer - e_own: a first-order Gauss-Markov process of correlation time tau and stationary covariance C
-= the peer's reported position covariance (floored) + the own one, refreshed at every broadcast; only
-`broadcast_white_sigma_m` of a broadcast is white. Treated as white (tau 0, the former model), 10 Hz of
-broadcasts average that error down in P and a range, 0.1 m a measurement, is all but ignored, though it
-alone measures the relative distance itself: the fused tracks were 1.07x better than broadcast-only. With
-the offset a state, a range corrects the offset along its line of sight, and as the geometry turns the
-whole horizontal offset; a broadcast-only tracker with the offset modelled estimates as it did (o is
-unobservable without ranges or detections, p is the broadcast less nothing). The own position's
-covariance is then in C and not added to a range's or a detection's R. Ranges from a radio that reports
-low quality (`range_min_quality`; its first-path power test) are refused before the gate.
+The broadcast offset (`broadcast_error_tau_s` > 0; 0, the default, keeps the white model). A peer
+broadcasts its own fused estimate, whose error wanders slowly (the GPS bias, the filter's lag: a
+correlation time of seconds), and this vehicle measures from its own fused estimate, whose error wanders
+likewise. What the separation filter and the joint state need is the relative position, so the track's
+position is kept relative to the own estimate (p = the peer's true position plus the own estimate's
+error), and a broadcast reads p + o with o = e_peer - e_own: a first-order Gauss-Markov process of
+correlation time tau and stationary covariance C = the peer's reported position covariance (floored) + the
+own one, refreshed at every broadcast; only `broadcast_white_sigma_m` of a broadcast is white. Treated as
+white (tau 0, the former model), 10 Hz of broadcasts average that error down in P and a range, 0.1 m a
+measurement, is all but ignored, though it alone measures the relative distance itself: the fused tracks
+were 1.07x better than broadcast-only. With the offset a state, a range corrects the offset along its line
+of sight, and as the geometry turns the whole horizontal offset. The own position's covariance is then in
+C and not added to a range's or a detection's R. Measured: in the kinematic crossing of
+tests/edge/core/swarm_sim.py (estimate errors Gauss-Markov, 10 s) it helps (30 s, seed 1, fused
+broadcasts: 0.059 m against 0.065 m white, 0.047 m against 0.064 m in an open world); on the bench (hil
+bench run peer_localization) it does harm (run 1: fused 0.19 m against 0.15 m white, broadcast-only 0.35
+against 0.15 m): there the fused estimates err by 0.1-0.4 m while the vehicles accelerate (a lag of the
+estimate, not a slow wander) and report a sigma of about 0.03 m, so C is too small and the track, no
+longer pinned to the broadcast position, dead-reckons on the broadcast velocity. Hence off by default.
+Ranges from a radio that reports low quality (`range_min_quality`; its first-path power test) are refused
+before the gate.
 
     predict:    x = F x, P = F P F' + Q     F = [[I, dt I, 0, 0], [0, I, 0, 0], [0, 0, 1, 0],
                                                  [0, 0, 0, a I]], a = exp(-dt / tau), white
@@ -151,7 +157,7 @@ class PeerTrackerParams:
     """Smallest position sigma believed of a broadcast, per axis (a peer reporting 0 is not exact)."""
     broadcast_vel_sigma_floor_mps: float = 0.02
     """Smallest velocity sigma believed of a broadcast, per axis."""
-    broadcast_error_tau_s: float = 10.0
+    broadcast_error_tau_s: float = 0.0
     """Correlation time of a broadcast's position error (the peer's fused estimate wanders slowly, and so
     does this vehicle's own): the error is then a state of the track, the broadcast offset, and not
     averaged away as white noise; ranges and detections, which measure the relative position itself,

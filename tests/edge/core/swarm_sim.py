@@ -128,9 +128,9 @@ class FusionResult:
 
 
 def default_params(broadcast: str) -> PeerTrackerParams:
-    """The tracker for a broadcast kind: a "gps" broadcast's error is white (broadcast_error_tau_s 0), a
-    "fused" one's wanders with the peer's estimate (the default, correlated model)."""
-    return PeerTrackerParams(broadcast_error_tau_s=0.0) if broadcast == "gps" else PeerTrackerParams()
+    """The tracker for a broadcast kind: a "gps" broadcast's error is white (the default model), a "fused"
+    one's wanders with the peer's estimate, as this simulation models it (the broadcast offset, 10 s)."""
+    return PeerTrackerParams() if broadcast == "gps" else PeerTrackerParams(broadcast_error_tau_s=10.0)
 
 
 def fly(

@@ -485,3 +485,24 @@ def test_while_the_peer_broadcasts_long_ranges_stay_refused_as_nlos() -> None:
         t.update_state(state(tk, (10.0, 0.0, -3.0)))
         assert t.update_range(PeerRange(tk, 2, 11.0), own(tk)) is Verdict.GATE
         t.predict_to(tk)
+
+
+def test_with_the_broadcast_offset_modelled_ranges_correct_a_lasting_broadcast_error() -> None:
+    """A peer 10 m off whose broadcasts say 10.1 m for 10 s (its estimate's slowly wandering error), and the
+    ranges the truth: the white model believes the broadcasts and puts the difference in the range bias;
+    with the offset a state, the ranges take their share of the relative position."""
+    errors = {}
+    for tau in (0.0, 10.0):
+        t = tracker(broadcast_error_tau_s=tau)
+        for k in range(1, 1001):
+            t_ns = k * 10 * MS
+            if k % 10 == 0:
+                t.update_state(state(t_ns, (10.1, 0.0, -3.0)), own(t_ns))
+            if k % 10 == 5:
+                t.update_range(PeerRange(t_ns, 2, 10.0, 100), own(t_ns))
+            t.predict_to(t_ns)
+        tr = t.track(2)
+        assert tr is not None
+        errors[tau] = abs(tr.pos_ned_m[0] - 10.0)
+    assert errors[0.0] > 0.08, errors
+    assert errors[10.0] < 0.6 * errors[0.0], errors
