@@ -205,11 +205,11 @@ def _cov_to_f16(cov: Cov3, what: str) -> Any:
 
 
 def _cov_from_f16(bits: Any, what: str) -> Cov3:
-    upper = np.asarray(bits, dtype=np.uint16).view(np.float16).astype(np.float64)
-    _finite(upper.tolist(), what)
+    upper = np.asarray(bits, dtype=np.uint16).view(np.float16).astype(np.float64).tolist()
+    _finite(upper, what)
     if min(upper[0], upper[3], upper[5]) < 0:
-        raise BadValueError(f"{what}: negative variance {upper[[0, 3, 5]].tolist()}")
-    xx, xy, xz, yy, yz, zz = (float(v) for v in upper)
+        raise BadValueError(f"{what}: negative variance {[upper[0], upper[3], upper[5]]}")
+    xx, xy, xz, yy, yz, zz = upper
     return ((xx, xy, xz), (xy, yy, yz), (xz, yz, zz))
 
 
