@@ -138,6 +138,7 @@ class TargetMap:
         self._renamed: dict[int, int] = {}  # an old track id -> the id it merged or moved into
         self._seen: dict[int, None] = {}  # observation ids already fused (insertion-ordered, bounded)
         self._touched: set[int] = set()  # tracks this update changed, checked for merging
+        self._cache: tuple[list[int], FloatArray, dict[int, int]] | None = None  # see _summaries
 
     # ------------------------------------------------------------------ inputs
     def update(self, observations: Sequence[GeoObservation]) -> list[int | None]:
@@ -175,6 +176,7 @@ class TargetMap:
                 tr.confirmed and p.confirmed_timeout_s is not None and age_s > p.confirmed_timeout_s
             ):
                 del self._tracks[tid]
+                self._cache = None
 
     def mark_serviced(self, track_id: int) -> bool:
         """The target was serviced (by this vehicle or, from the claims, a peer); False if unknown here."""
@@ -235,21 +237,45 @@ class TargetMap:
             R = R + gap * gap * tr.P[2:, 2:]
         return R
 
-    def _coarse(self, tids: list[int], t_ns: int) -> tuple[FloatArray, FloatArray]:
-        """Each track's horizontal position predicted to t_ns (T, 2) and the trace of its covariance (T,)
-        (inflated by the velocity's over the gap when t_ns is older than the track): a cheap bound for
-        the gate, since y' S^-1 y >= |y|^2 / trace(S)."""
+    def _summaries(self) -> tuple[list[int], FloatArray]:
+        """The tracks' ids (sorted) and their `summary` rows with t_ns (T, 8), rebuilt only after a
+        track was added, removed or renamed; a fused track rewrites its own row (`_changed`)."""
+        if self._cache is None:
+            tids = sorted(self._tracks)
+            rows = [(*self._tracks[t].summary, float(self._tracks[t].t_ns)) for t in tids]
+            self._cache = (
+                tids,
+                np.array(rows, dtype=np.float64).reshape(-1, 8),
+                {t: k for k, t in enumerate(tids)},
+            )
+        return self._cache[0], self._cache[1]
+
+    def _changed(self, tr: _Track) -> None:
+        tr.refresh()
+        if self._cache is not None:
+            k = self._cache[2].get(tr.track_id)
+            if k is None:
+                self._cache = None
+            else:
+                self._cache[1][k] = (*tr.summary, float(tr.t_ns))
+
+    def _coarse(self, t_ns: int) -> tuple[list[int], FloatArray, FloatArray]:
+        """Every track's id, horizontal position predicted to t_ns (T, 2) and the trace of its covariance
+        (T,) (inflated by the velocity's over the gap when t_ns is older than the track): a cheap bound
+        for the gate, since y' S^-1 y >= |y|^2 / trace(S). Vectorised over the tracks."""
+        tids, a = self._summaries()
         q = self.params.accel_sigma_mps2**2
-        rows = []
-        for t in tids:
-            tr = self._tracks[t]
-            n, e, vn, ve, pp, pv, vv = tr.summary
-            age = (t_ns - tr.t_ns) / NS
-            dt = max(age, 0.0)
-            var = pp + 2 * dt * pv + dt * dt * vv + q * dt**4 / 2
-            rows.append((n + dt * vn, e + dt * ve, var + min(age, 0.0) ** 2 * vv))
-        arr = np.array(rows, dtype=np.float64).reshape(-1, 3)
-        return arr[:, :2], arr[:, 2]
+        age = (t_ns - a[:, 7]) / NS
+        dt = np.maximum(age, 0.0)
+        var = (
+            a[:, 4]
+            + 2 * dt * a[:, 5]
+            + dt * dt * a[:, 6]
+            + q * dt**4 / 2
+            + np.minimum(age, 0.0) ** 2 * a[:, 6]
+        )
+        pos = a[:, :2] + dt[:, None] * a[:, 2:4]
+        return tids, pos, var
 
     def _d2(self, tr: _Track, o: GeoObservation, t_ns: int) -> float:
         x, P = self._predict(tr, t_ns)
@@ -258,11 +284,10 @@ class TargetMap:
         return float(y @ np.linalg.solve(S, y))
 
     def _frame(self, t_ns: int, obs: list[GeoObservation]) -> list[int]:
-        tids = sorted(self._tracks)
+        tids, pos, var = self._coarse(t_ns)
         cost = np.full((len(obs), len(tids)), _FORBIDDEN)
         gate = self.params.gate_chi2
         if tids:
-            pos, var = self._coarse(tids, t_ns)
             for a, o in enumerate(obs):
                 r = o.cov_m2[0][0] + o.cov_m2[1][1] + 2 * self.params.min_pos_var_m2
                 y2 = np.sum((np.asarray(o.pos_ned_m[:2]) - pos) ** 2, axis=1)
@@ -271,7 +296,9 @@ class TargetMap:
                     if d2 <= gate:
                         cost[a, b] = d2
         taken: dict[int, int] = {}
-        if tids and (cost < _FORBIDDEN).any():
+        if len(obs) == 1 and tids and cost.min() < _FORBIDDEN:
+            taken = {0: int(np.argmin(cost[0]))}
+        elif tids and (cost < _FORBIDDEN).any():
             rows, cols = linear_sum_assignment(cost)
             taken = {int(r): int(c) for r, c in zip(rows, cols, strict=True) if cost[r, c] < _FORBIDDEN}
         out: list[int] = []
@@ -299,7 +326,7 @@ class TargetMap:
         w = tr.down_var / (tr.down_var + rd)
         tr.down_m += w * (o.pos_ned_m[2] - tr.down_m)
         tr.down_var = (1 - w) * tr.down_var
-        tr.refresh()
+        self._changed(tr)
         tr.hits += 1
         tr.observers.add(o.observer_id)
         tr.last_hit_ns = max(tr.last_hit_ns, o.t_ns)
@@ -330,6 +357,7 @@ class TargetMap:
         )
         tr.refresh()
         self._tracks[tid] = tr
+        self._cache = None
         return tid
 
     def _adopt_id(self, tid: int, o: GeoObservation) -> int:
@@ -347,6 +375,7 @@ class TargetMap:
 
     def _rename(self, tr: _Track, new_id: int) -> None:
         del self._tracks[tr.track_id]
+        self._cache = None
         self._renamed[tr.track_id] = new_id
         tr.serviced = tr.serviced or new_id in self._serviced_ids
         tr.track_id = new_id
@@ -377,7 +406,7 @@ class TargetMap:
         Ia, Ib = np.linalg.inv(Pa), np.linalg.inv(Pb)
         P = np.linalg.inv(Ia + Ib)
         keep.x, keep.P, keep.t_ns = P @ (Ia @ xa + Ib @ xb), P, t
-        keep.refresh()
+        self._changed(keep)
         w = keep.down_var / (keep.down_var + gone.down_var)
         keep.down_m += w * (gone.down_m - keep.down_m)
         keep.down_var = (1 - w) * keep.down_var
@@ -388,6 +417,7 @@ class TargetMap:
         keep.confirmed = keep.confirmed or gone.confirmed
         keep.serviced = keep.serviced or gone.serviced
         del self._tracks[gone.track_id]
+        self._cache = None
         self._renamed[gone.track_id] = keep.track_id
         self.merges += 1
 
@@ -396,13 +426,13 @@ class TargetMap:
         while self._touched:
             tid = self._current_id(self._touched.pop())
             me = self._tracks.get(tid)
-            others = [t for t in sorted(self._tracks) if t != tid]
-            if me is None or not others:
+            if me is None or len(self._tracks) < 2:
                 continue
-            pos, var = self._coarse(others, me.t_ns)
+            tids, pos, var = self._coarse(me.t_ns)
             chi2 = self.params.merge_chi2
             y2 = np.sum((me.x[:2] - pos) ** 2, axis=1)
-            near = [others[b] for b in np.nonzero(y2 <= chi2 * (var + me.P[0, 0] + me.P[1, 1]))[0].tolist()]
+            hits = np.nonzero(y2 <= chi2 * (var + me.P[0, 0] + me.P[1, 1]))[0].tolist()
+            near = [tids[b] for b in hits if tids[b] != tid]
             close = [t for t in near if self._close(me, self._tracks[t], chi2)]
             if close:
                 other = self._tracks[min(close)]
