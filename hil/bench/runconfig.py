@@ -136,6 +136,12 @@ def plan_runs(
             f"{scenario.path}: vehicles.count {scenario.vehicles.count}: process mode serves at most "
             f"{PROCESS_MAX_VEHICLES} vehicles (PX4's port layout: sysid 11's API port is the GCS port 14550)"
         )
+    lockstep_faults = sorted({f.kind for f in scenario.faults} & {"peer_link_loss", "uwb_nlos_burst"})
+    if mode == "process" and lockstep_faults:
+        raise ScenarioError(
+            f"{scenario.path}: faults: {', '.join(lockstep_faults)} is flown in lockstep only "
+            "(run it with --mode lockstep)"
+        )
     if mode == "process" and scenario.uwb is not None:
         raise ScenarioError(
             f"{scenario.path}: uwb: UWB ranging is flown in lockstep only (run it with --mode lockstep)"

@@ -87,6 +87,10 @@ def test_ranging_needs_two_vehicles_and_lockstep(tmp_path: Path) -> None:
         load_scenario(p)
     with pytest.raises(ScenarioError, match=r"uwb: UWB ranging is flown in lockstep only"):
         run_scenario(load_scenario(scenario_file(tmp_path)), mode="process", out_dir=tmp_path / "out")
+    lost = CROSS.format(max_sim_s=9.0, extra="").replace("[uwb]\ncompare_trackers = true\n", "")
+    p.write_text(lost + '[[faults]]\nkind = "peer_link_loss"\nduration_s = 4.0\n')
+    with pytest.raises(ScenarioError, match=r"faults: peer_link_loss is flown in lockstep only"):
+        run_scenario(load_scenario(p), mode="process", out_dir=tmp_path / "out2")
 
 
 # ----------------------------------------------------------------------------- ranges to the cores
