@@ -9,7 +9,10 @@ matrix. Each vehicle runs its own `AuctionVehicle` with its own row exact and it
 row off by Gaussian noise of 1 m / 3 m/s (a peer track's position error, well above the 0.1-0.2 m the
 peer tracker measures), driven by `RoundExchange`: synchronous rounds, each message lost with the given
 probability (seeded). Link graphs: fully connected (diameter D = 1) and a ring (D = N // 2).
-"Converged" is the first round after which every vehicle holds the same vector for 5 more rounds.
+"Converged" is the first round after which every vehicle holds the same vector for 5 more rounds. A
+round is one step of every vehicle (bid, then send); round 1 has no message yet, so agreement after r
+rounds took r - 1 message exchanges (consensus phases: what CBAA's N * D bound counts as iterations).
+Both are reported.
 
 Beside it, on the same instances: the cold auction (no warm start, zero prices) and sequential greedy
 (the assignment a fully connected consensus-based auction, CBAA, ends in).
@@ -17,6 +20,7 @@ Beside it, on the same instances: the cold auction (no warm start, zero prices) 
 
 from __future__ import annotations
 
+import os
 import statistics
 import time
 from typing import TYPE_CHECKING
@@ -142,20 +146,21 @@ def _gap_rows(quick: bool) -> list[Row]:
     for (loss, ring), res in results.items():
         gaps = [t / o - 1 for (t, _, _, _), o in zip(res, opt, strict=True)]
         settled = [(r, d, n) for _, r, d, n in res if r is not None]
-        within = sum(r <= n * d for r, d, n in settled)
+        within = sum(r - 1 <= n * d for r, d, n in settled)
+        within_rounds = sum(r <= n * d for r, d, n in settled)
         rr = [r for r, _, _ in settled]
         graph = "ring (D = N // 2)" if ring else "fully connected (D = 1)"
         rows.append(
             Row(
                 f"distributed auction vs Hungarian, {count} random instances N = M = 3..8 around obstacles, "
                 f"{graph}, {100 * loss:.0f} % loss",
-                f"gap {pct(gaps)}; converged {len(settled)}/{count}, in <= N*D rounds {within}/{count}; "
-                f"rounds mean {statistics.fmean(rr):.1f}, p95 {float(np.percentile(rr, 95)):.0f}, "
-                f"max {max(rr)}",
+                f"gap {pct(gaps)}; converged {len(settled)}/{count}; within N*D exchanges {within}/{count} "
+                f"(rounds {within_rounds}/{count}); rounds mean {statistics.fmean(rr):.1f}, "
+                f"p95 {float(np.percentile(rr, 95)):.0f}, max {max(rr)}",
                 f"same instances: sequential greedy (= fully connected CBAA) gap {pct(greedy)}; "
                 f"cold auction (no warm start, first {len(cold)}, full graph, no loss) gap {pct(cold_gap)}, "
                 f"rounds mean {statistics.fmean(cold_rounds):.1f}, max {max(cold_rounds)}",
-                "gap < 3 % (mean); <= N*D rounds",
+                "gap < 3 % (mean); converged in <= N*D rounds",
             )
         )
     return rows
@@ -203,7 +208,7 @@ def _timing_rows(quick: bool) -> list[Row]:
             Row(
                 f"auction work per round, one vehicle, N = M = {n} (merge {n - 1} peers' claims + step)",
                 f"{1e6 * per_round:.0f} us a round; epoch start (warm start: Hungarian + prices) "
-                f"{1e6 * per_reset:.0f} us",
+                f"{1e6 * per_reset:.0f} us (load average {os.getloadavg()[0]:.0f} on {os.cpu_count()} cores)",
                 f"the cost rows of all {n} vehicles to {n} targets around 8 obstacles "
                 f"(CostModel.rows, {planner.node_count} graph nodes): {1e3 * per_rows:.1f} ms",
                 "fits a 5 Hz allocation round (200 ms) on a companion",
