@@ -4,11 +4,15 @@ travel the lockstep link signed and on the receiver's clock, and bad ones are re
 from __future__ import annotations
 
 import math
+from importlib import resources
+from typing import Any
 
 import pytest
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from edge.core.allocation import Claim, ClaimSet
 from edge.core.types import Cov3, GeoObservation
+from edge.swarm.kinds import KINDS
 from edge.swarm.messages import BadValueError, TargetReports, decode, encode
 from tests.edge.swarm.helpers import MS, S, bus_of, resigned, set_f32, signed
 
@@ -80,3 +84,27 @@ def test_a_signed_observation_with_nan_is_dropped_as_a_bad_value() -> None:
     bus.publish(None, "swarm/bench/2/targets", bad, T0)
     assert [m.kind for m in links[1].poll(T0 + 10 * MS) if m.kind != "timesync"] == []
     assert links[1].stats.drops["bad_value"] == 1
+
+
+def test_a_plain_ros2_typestore_decodes_claims_and_observations_from_the_published_definitions() -> None:
+    store = get_typestore(Stores.ROS2_JAZZY)
+    folder = resources.files("edge.service") / "msg"
+    types = {}
+    for entry in folder.iterdir():
+        if entry.name.startswith("Peer") and entry.name.endswith(".msg"):
+            types.update(
+                get_types_from_msg(entry.read_text(), f"edge_msgs/msg/{entry.name.removesuffix('.msg')}")
+            )
+    store.register(types)
+    claims = bytes(encode("claims", 5, 77, 3, ClaimSet(2, 1, (Claim(11, 2.5, 3),), (4,))))
+    m: Any = store.deserialize_cdr(claims, KINDS["claims"].msgtype)
+    assert (m.epoch, m.epoch_origin, m.target_ids.tolist(), m.prices_s.tolist(), m.winners.tolist()) == (
+        2,
+        1,
+        [11],
+        [2.5],
+        [3],
+    )
+    data = bytes(encode("targets", 5, 900, 2, TargetReports((obs(),))))
+    t: Any = store.deserialize_cdr(data, KINDS["targets"].msgtype)
+    assert (t.observations[0].seq, t.observations[0].pos_ned_m.tolist()) == (7, [10.0, -4.5, 0.0])
