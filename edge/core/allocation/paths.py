@@ -152,7 +152,7 @@ class PathPlanner:
         self.obstacles = tuple(obstacles)
         self.margin_m = margin_m
         blocking = [o for o in self.obstacles if altitude_m is None or o.height_m > altitude_m - margin_m]
-        self._raw = np.array([_footprint(o, 0.0) for o in blocking]).reshape(-1, _SIDES, 2)
+        self._raw = np.array([_footprint(o, 0.0) for o in self.obstacles]).reshape(-1, _SIDES, 2)
         polys = np.array([_footprint(o, margin_m) for o in blocking]).reshape(-1, _SIDES, 2)
         self._polys = _Polygons(polys)
         nodes = np.array([_footprint(o, margin_m + NODE_CLEARANCE_M) for o in blocking]).reshape(-1, 2)
@@ -176,7 +176,8 @@ class PathPlanner:
 
     def check_targets(self, targets_ne_m: npt.ArrayLike, names: Sequence[str] | None = None) -> None:
         """Raise AllocationError naming the first target whose position lies inside an obstacle's footprint
-        (a world error: it can never be reached). Targets within the margin but outside are allowed."""
+        (any obstacle, flown over or not; a world error: it can never be reached; the obstacle is named
+        by its index in `obstacles`). Targets within the margin but outside are allowed."""
         t = np.asarray(targets_ne_m, dtype=np.float64).reshape(-1, 2)
         bad = _inside(self._raw, t, tol=0.0)
         for q in range(t.shape[0]):
@@ -185,12 +186,8 @@ class PathPlanner:
                 name = names[q] if names is not None else f"target {q}"
                 raise AllocationError(
                     f"{name} at (n {t[q, 0]:g}, e {t[q, 1]:g}) m lies inside obstacle {p} "
-                    f"(its footprint, below {self._blocking_height(p):g} m): it cannot be reached"
+                    f"(its footprint, below {self.obstacles[p].height_m:g} m): it cannot be reached"
                 )
-
-    def _blocking_height(self, p: int) -> float:
-        blocking = [o for o in self.obstacles if _footprint(o, 0.0).tolist() == self._raw[p].tolist()]
-        return blocking[0].height_m if blocking else math.nan
 
     def lengths(self, starts_ne_m: npt.ArrayLike, goals_ne_m: npt.ArrayLike) -> FloatArray:
         """(S, G) shortest path lengths in metres from every start to every goal (inf: no path)."""
