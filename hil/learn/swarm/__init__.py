@@ -1,0 +1,1 @@
+"""Swarm navigation learning: the multi-agent environment, peer encodings, MAPPO, untrained references."""
