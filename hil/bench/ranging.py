@@ -17,7 +17,6 @@ Process mode has no ranging yet (a scenario with `[uwb]` is refused there).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any, Final
@@ -26,6 +25,7 @@ from edge.core.types import PeerRange
 from edge.links.uwb import UwbFrameDecoder
 from edge.service.bagcodec import UwbStatsSample
 from edge.service.logsink import FlightLogSink
+from edge.service.validation import Validator
 from hil.errors import ConfigError
 from hil.sim.state import Vec3
 from hil.sim.uwb import UwbNetwork, UwbParams, encode_range
@@ -59,43 +59,18 @@ class UwbPlan:
 UWB_KEYS: Final = (*(f.name for f in fields(UwbParams)), "compare_trackers")
 
 
-def parse_uwb(data: Any, fail: Callable[[str, str], None], where: str = "uwb") -> UwbSpec | None:
-    """The `[uwb]` table as a UwbSpec (None when it is absent); each problem is `fail(key path, message)`."""
-    if data is None:
+def parse_uwb(r: Validator, table: Mapping[str, Any] | None, where: str = "uwb") -> UwbSpec | None:
+    """The `[uwb]` table as a UwbSpec (None when it is absent or wrong): UwbParams overrides and
+    compare_trackers, read through the scenario's validator (each problem reported at its key path)."""
+    if table is None:
         return None
-    if not isinstance(data, dict):
-        fail(where, f"expected a table, got {data!r} ({type(data).__name__})")
+    r.check_keys(table, UWB_KEYS, where)
+    compare = r.get(table, "compare_trackers", bool, where, False)
+    # UwbParams complains "UwbParams.sigma_m: ...": reported at uwb.sigma_m.
+    params: UwbParams | None = r.construct(UwbParams, r.fill(UwbParams, table, where), where, (ConfigError,))
+    if params is None or compare is None:
         return None
-    defaults = UwbParams()
-    values: dict[str, float] = {}
-    ok = True
-    for key, value in data.items():
-        path = f"{where}.{key}"
-        if key not in UWB_KEYS:
-            close = [k for k in UWB_KEYS if k.split("_")[0] == key.split("_")[0]]
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            fail(path, f"unknown key{hint}; known: {', '.join(UWB_KEYS)}")
-            ok = False
-        elif key == "compare_trackers":
-            if not isinstance(value, bool):
-                fail(path, f"expected true or false, got {value!r} ({type(value).__name__})")
-                ok = False
-        elif isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-            fail(path, f"expected a number, got {value!r} ({type(value).__name__})")
-            ok = False
-        else:
-            values[key] = float(value)
-    if not ok:
-        return None
-    try:
-        params = UwbParams(**{**{f.name: getattr(defaults, f.name) for f in fields(UwbParams)}, **values})
-    except ConfigError as exc:
-        # "UwbParams.sigma_m: ..." -> "uwb.sigma_m: ..."
-        text = str(exc)
-        key, _, message = text.partition(": ")
-        fail(f"{where}.{key.removeprefix('UwbParams.')}", message or text)
-        return None
-    return UwbSpec(params, bool(data.get("compare_trackers", False)))
+    return UwbSpec(params, compare)
 
 
 @dataclass(slots=True)

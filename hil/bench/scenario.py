@@ -425,7 +425,7 @@ def parse_scenario(data: Mapping[str, Any], path: Path, text: str) -> Scenario:
     core = _core(r, r.table(data, "core") or {})
     vehicles = _vehicles(r, data, kind)
     peers = _peers(r, r.table(data, "peers") or {}, vehicles.count)
-    uwb = parse_uwb(data.get("uwb"), r.error)
+    uwb = parse_uwb(r, r.table(data, "uwb"))
     if uwb is not None and vehicles.count < 2:
         r.error("uwb", f"ranging needs 2 or more vehicles, the scenario flies {vehicles.count}")
     faults = tuple(_fault(r, f"faults[{i}]", t) for i, t in enumerate(r.tables(data, "faults")))

@@ -68,7 +68,7 @@ def scenario_file(tmp_path: Path, *, max_sim_s: float = 9.0, extra: str = "", na
         ("max_range_m = 'far'", "uwb.max_range_m", "expected a number"),
         ("dropout_probability = 1.5", "uwb.dropout_probability", "probability"),
         ("nlos_max_m = 0.1", "uwb.nlos_max_m", "nlos_min_m"),
-        ("compare_trackers = 'yes'", "uwb.compare_trackers", "true or false"),
+        ("compare_trackers = 'yes'", "uwb.compare_trackers", "expected a boolean, got a string 'yes'"),
     ],
 )
 def test_a_bad_uwb_key_is_an_error_naming_it(tmp_path: Path, uwb: str, key: str, words: str) -> None:
