@@ -606,7 +606,8 @@ def _world(r: Validator, path: Path, ref: str | None) -> World | None:
             return None
         return builtin_world(ref)
     except WorldError as exc:
-        r.error("world", str(exc))
+        for problem in str(exc).splitlines():  # every problem of the world file, a line each
+            r.error("world", problem)
         return None
 
 

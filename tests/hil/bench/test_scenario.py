@@ -93,6 +93,18 @@ def test_a_missing_world_file_is_named(tmp_path: Path) -> None:
         load_scenario(p)
 
 
+def test_every_problem_of_a_bad_world_file_is_a_line_under_world(tmp_path: Path) -> None:
+    world = (Path(__file__).parents[3] / "hil" / "worlds" / "empty.toml").read_text()
+    world = world.replace("[arena]", "colour = 1\n[arena]", 1) + '\n[wind]\ngust_tau_s = "long"\n'
+    write(tmp_path, world, "mine.toml")
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(write(tmp_path, 'world = "mine.toml"\n' + GOOD))
+    lines = str(exc.value).splitlines()
+    assert len(lines) == 2 and all(line.startswith(f"{tmp_path / 's.toml'}: world: ") for line in lines)
+    assert "mine.toml: colour: unknown key" in lines[0]
+    assert "mine.toml: wind.gust_tau_s: expected a number, got a string 'long'" in lines[1]
+
+
 def test_a_world_file_beside_the_scenario_is_found(tmp_path: Path) -> None:
     world = (Path(__file__).parents[3] / "hil" / "worlds" / "empty.toml").read_text()
     write(tmp_path, world, "mine.toml")
