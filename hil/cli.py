@@ -22,7 +22,13 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("hil")
 
-COMMAND_GROUPS = ("hil.bench.cli", "hil.replay.cli", "hil.learn.detector.cli", "hil.learn.nav.cli")
+COMMAND_GROUPS = (
+    "hil.bench.cli",
+    "hil.bench.exploration_cli",
+    "hil.replay.cli",
+    "hil.learn.detector.cli",
+    "hil.learn.nav.cli",
+)
 
 EXIT_OK = 0
 EXIT_FAIL = 1

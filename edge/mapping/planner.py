@@ -196,8 +196,8 @@ def look_ahead(
     nearest = min(
         range(len(path)), key=lambda k: math.hypot(path[k][0] - here_ne_m[0], path[k][1] - here_ne_m[1])
     )
-    target = path[min(nearest + 1, len(path) - 1)]
-    for k in range(nearest, len(path)):
+    target = path[min(nearest + 1, len(path) - 1)]  # the next cell: A* moves between neighbours
+    for k in range(nearest + 2, len(path)):
         p = path[k]
         if math.hypot(p[0] - here_ne_m[0], p[1] - here_ne_m[1]) > reach_m:
             break

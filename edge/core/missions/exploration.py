@@ -50,7 +50,7 @@ STRATEGIES = ("tour", "nearest", "lawnmower")
 class ExplorationMissionParams:
     box_min_ne_m: tuple[float, float]
     box_max_ne_m: tuple[float, float]
-    altitude_m: float = 2.0
+    altitude_m: float = 3.0
     cruise_speed_mps: float = 2.0
     strategy: str = "tour"
     lane_spacing_m: float = 4.0
