@@ -32,7 +32,7 @@ import tomli_w
 
 from edge.core.estimation import GeodeticOrigin, fix_to_ne
 from edge.core.types import AltitudeEstimate, GpsFix, HorizontalEstimate, Setpoint
-from edge.service.bagcodec import MissionStateChange
+from edge.service.bagcodec import MissionStateChange, PeerLinkStatsSample
 from edge.service.flightlog import FlightLogError, open_flight_log
 from hil.bench.lockstep_run import FlownRun, read_back
 from hil.bench.peers import swarm_key, swarm_table
@@ -307,6 +307,7 @@ def _merge_edge_log(
     alt: list[tuple[float, float]] = []
     hor: list[tuple[float, tuple[float, float]]] = []
     fixes: list[tuple[float, tuple[float, float], float]] = []
+    link: PeerLinkStatsSample | None = None
     try:
         with open_flight_log(bag) as flight:
             for rec in flight.records():
@@ -319,6 +320,8 @@ def _merge_edge_log(
                     fixes.append((t, fix_to_ne(rec, origin), rec.alt_msl_m - ground))
                 elif isinstance(rec, Setpoint):
                     trace.setpoints_sent += 1
+                elif isinstance(rec, PeerLinkStatsSample):
+                    link = rec
                 elif isinstance(rec, MissionStateChange):
                     ts = cmap.to_sim(t)
                     trace.phases.append((ts, rec.phase))
@@ -333,6 +336,14 @@ def _merge_edge_log(
         return
     if trace.mission_phase.startswith("safety_land"):
         trace.mission_failure = trace.mission_failure or trace.mission_phase
+    if link is not None:  # the daemon's last once-a-second sample of its peer link's counters
+        trace.peer_link = {
+            "messages_sent": link.messages_sent,
+            "bytes_sent": link.bytes_sent,
+            "messages_received": link.messages_received,
+            "bytes_received": link.bytes_received,
+            "drops": {k: v for k, v in link.drops if v},
+        }
     alt_t = [t for t, _ in alt]
     hor_t = [t for t, _ in hor]
     fix_t = [t for t, _, _ in fixes]

@@ -190,9 +190,9 @@ def lost_peer_reports(bag: Path) -> list[float]:
 def test_one_daemon_sigkilled_in_process_mode_its_failsafe_lands_it_and_the_other_keeps_it_out(
     tmp_path: Path,
 ) -> None:
-    # Real time: the daemons need some seconds to start (20 s on a loaded 2-core machine), arm and climb;
-    # the killed vehicle then needs 5 s to LAND (FS_GCS_TIMEOUT) and about 6 s to come down from 3 m.
-    sc = load_scenario(swap(tmp_path, "kill", max_sim_s=40.0, extra=KILL))
+    # Real time: the daemons need some seconds to start (20-27 s at a load average of 30 on 2 cores), arm
+    # and climb; the killed vehicle then needs 5 s to LAND (FS_GCS_TIMEOUT) and about 6 s to come down.
+    sc = load_scenario(swap(tmp_path, "kill", max_sim_s=45.0, extra=KILL))
     out = run_scenario(sc, mode="process", out_dir=tmp_path / "out")
     (result,) = out.results
     assert result.status != "error", result.reason
@@ -208,3 +208,7 @@ def test_one_daemon_sigkilled_in_process_mode_its_failsafe_lands_it_and_the_othe
     assert {s.vehicle_id for s in peer_states(bag)} == {1}
     assert lost_peer_reports(bag), "the killed vehicle was never kept out as a lost peer"
     assert result.separation is not None and result.separation.min_distance_m >= 2.0
+    # Its link's counters, from its daemon's flight log, are in metrics.json: states in, nothing dropped.
+    (row,) = out.metrics["swarm_table"]
+    link = row["per_vehicle"][1]["peer_link"]
+    assert link["messages_received"] > 0 and link["drops"] == {}, link
