@@ -18,6 +18,7 @@ import logging
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from edge.core.commands import CommandOutcome, CommandTracker
 from edge.core.dispatch import TypeRouter
@@ -55,6 +56,9 @@ from edge.core.types import (
     VehicleStatus,
     VisionFrame,
 )
+
+if TYPE_CHECKING:
+    from edge.mapping.feed import MapFeed
 
 log = logging.getLogger(__name__)
 
@@ -128,7 +132,7 @@ class TickOutput:
 class Core:
     """Estimation, mission, safety and command delivery for one vehicle."""
 
-    def __init__(self, config: CoreConfig, mission: Mission) -> None:
+    def __init__(self, config: CoreConfig, mission: Mission, map_feed: MapFeed | None = None) -> None:
         if config.position_source not in ("fused", "raw"):
             raise ValueError(f"position_source {config.position_source!r}: expected 'fused' or 'raw'")
         self.config = config
@@ -151,6 +155,8 @@ class Core:
         self.peers = PeerTracker(config.peers, config.vehicle_id, config.peer_ids)
         self._peer_inputs: deque[PeerState | PeerRange] = deque()
         self.peer_inputs_dropped = 0
+        # The occupancy map (edge.mapping.feed): scans in at the tick, the newest view to the mission.
+        self.map_feed = map_feed
         self._inputs = self._input_routes()
 
     # ------------------------------------------------------------------ inputs
@@ -167,7 +173,7 @@ class Core:
                 AutopilotPosition: self.horizontal.update_velocity,
                 GpsFix: self._on_fix,
                 BaroReading: self.altitude.update_baro,
-                RangeReading: self.altitude.update_range,
+                RangeReading: self._on_range,
                 VehicleStatus: self._on_status,
                 LandedStateReading: self._on_landed_state,
                 CommandAck: self._on_ack,
@@ -208,8 +214,15 @@ class Core:
         self.statustext.append(x)
         del self.statustext[:-50]
 
+    def _on_range(self, x: RangeReading) -> None:
+        self.altitude.update_range(x)
+        if self.map_feed is not None:
+            self.map_feed.on_range(x)
+
     def _on_scan(self, x: ObstacleScan) -> None:
         self.last_scan = x
+        if self.map_feed is not None:
+            self.map_feed.on_scan(x)
 
     def _on_vision(self, x: VisionFrame) -> None:
         self.vision = x
@@ -236,6 +249,11 @@ class Core:
         self._outcomes.clear()
         status = self.status
         armed = status.armed if status is not None else False
+        map_view = None
+        if self.map_feed is not None:
+            # The map's frame: local NED with z = -height above the take-off ground (what missions fly).
+            at = (pos_ne[0], pos_ne[1], -height) if pos_ne is not None and height is not None else None
+            map_view = self.map_feed.step(t_ns, at if healthy_a and healthy_h else None, self.attitude)
         view = MissionView(
             t_ns=t_ns,
             connected=self.connected(t_ns),
@@ -251,6 +269,7 @@ class Core:
             obstacle_scan=self.last_scan,
             vision=self.vision,
             attitude=self.attitude,
+            map_view=map_view,
         )
         out = self.mission.step(view)
         flying = armed and self.landed_state not in (None, MAV_LANDED_ON_GROUND)

@@ -17,6 +17,7 @@ import contextlib
 import queue
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -119,8 +120,18 @@ class MapBuilder:
 class MapWorker:
     """A `MapBuilder` in its own thread; `submit` never blocks, `view` is the newest finished view."""
 
-    def __init__(self, builder: MapBuilder, *, view_period_s: float = 1.0, queue_size: int = 32) -> None:
+    def __init__(
+        self,
+        builder: MapBuilder,
+        *,
+        view_period_s: float = 1.0,
+        queue_size: int = 32,
+        on_publish: Callable[[MapBuilder, MapView], None] | None = None,
+    ) -> None:
+        """`on_publish(builder, view)` runs in the worker's thread after each view (the flight log's
+        snapshots are taken there: the tree must not be read while the thread inserts)."""
         self._builder = builder
+        self._on_publish = on_publish
         self._queue: queue.Queue[tuple[int, ScanBatch | None] | None] = queue.Queue(maxsize=queue_size)
         self._period_s = view_period_s
         self._view: MapView | None = None
@@ -153,6 +164,11 @@ class MapWorker:
     def builder(self) -> MapBuilder:
         return self._builder
 
+    @property
+    def running(self) -> bool:
+        """The thread is still alive (after `close`: it did not finish within the timeout)."""
+        return self._thread.is_alive()
+
     def _run(self) -> None:
         last_view = time.monotonic()
         last_t = 0
@@ -178,3 +194,5 @@ class MapWorker:
         view = self._builder.view(t_ns, full_stats=full_stats)
         with self._lock:
             self._view = view
+        if self._on_publish is not None:
+            self._on_publish(self._builder, view)

@@ -23,6 +23,9 @@ code; `edge check-config` validates a file without flying):
                   stream of edge.links.uwb frames) whose ranges to the roster's vehicles go to the core.
     [live]        edge.live.config.LiveConfig  optional: the live view, a Foxglove WebSocket server (port,
                   host, rate_hz, name) with the vehicle's pose, its peer tracks and its separation filter.
+    [mapping]     edge.mapping.config.MappingConfig  optional: the occupancy map built off the control
+                  path (box, resolution, memory pool, view and snapshot periods, map file, and
+                  [mapping.depth] the depth camera); the box and pool are checked against each other here.
 
 Every problem in the file is reported at once, one line each, naming the file, the key path and what
 was expected; an unknown key or value gets "did you mean ...?". Relative paths are taken relative to
@@ -53,6 +56,8 @@ from edge.core.types import VehicleMode
 from edge.links.firmware import FIRMWARE_CHOICES, Firmware
 from edge.links.transport import TransportError, parse_url
 from edge.live.config import LIVE_RULES, LiveConfig
+from edge.mapping.config import DEPTH_RULES, MAPPING_RULES, DepthCameraConfig, MappingConfig
+from edge.mapping.occupancy import MapError, OccupancyMap
 from edge.policy.errors import PolicyHashError, PolicyLoadError
 from edge.service.validation import (
     Rule,
@@ -259,6 +264,7 @@ class EdgeConfig:
     swarm: SwarmConfig | None = None
     uwb: UwbConfig | None = None
     live: LiveConfig | None = None
+    mapping: MappingConfig | None = None
 
     def core_config(self) -> CoreConfig:
         """The core's config; with a [swarm] section it knows its own id and its peers' (the roster
@@ -297,6 +303,7 @@ SECTIONS: Final = (
     "swarm",
     "uwb",
     "live",
+    "mapping",
 )
 REQUIRED_SECTIONS: Final = ("link", "origin", "mission", "log")
 
@@ -785,6 +792,61 @@ def _uwb(
     return UwbConfig(radio_ids=radio_ids, **values) if ok and radio_ids is not None else None
 
 
+def _mapping(p: Validator, doc: Mapping[str, Any], check_files: bool) -> MappingConfig | None:
+    """[mapping], its box and pool checked against each other; None when absent, disabled or bad."""
+    table = p.table(doc, "mapping")
+    if table is None:
+        return None
+    p.check_keys(table, [f.name for f in fields(MappingConfig)], "mapping")
+    values = p.fill(MappingConfig, table, "mapping", skip=("depth",), rules=MAPPING_RULES)
+    depth_table = p.table(table, "depth", "mapping")
+    depth = p.section(DepthCameraConfig, depth_table, "mapping.depth", rules=DEPTH_RULES)
+    if values is None or (depth_table is not None and depth is None):
+        return None
+    config = MappingConfig(depth=depth, **values)
+    if not config.enabled:
+        return None
+    lo, hi, res = config.box_min_ned_m, config.box_max_ned_m, config.resolution_m
+    ok = True
+    for i, axis in enumerate("NED"):
+        if hi[i] - lo[i] < res:
+            p.error(
+                f"mapping.box_max_ned_m[{i}]",
+                f"the box's {axis} extent [{lo[i]}, {hi[i]}] holds no cell of resolution_m {res}: "
+                "expected max >= min + resolution_m",
+            )
+            ok = False
+    if ok and lo[2] >= 0.0:
+        p.error(
+            "mapping.box_min_ned_m[2]",
+            f"{lo[2]}: the box is all at or below the take-off ground (z = -height), it has no free space "
+            "to fly in; expected a negative top",
+        )
+        ok = False
+    if not ok:
+        return None
+    try:
+        map_config = config.map_config()
+    except MapError as exc:
+        message = str(exc)
+        if message.startswith("pool_bytes"):
+            p.error("mapping.pool_mb", f"{config.pool_mb} MiB is {message}")
+        else:
+            p.error("mapping", message)
+        return None
+    if check_files:
+        if config.map_file is not None and not config.map_file.parent.is_dir():
+            p.error("mapping.map_file", f"{config.map_file}: its folder does not exist")
+            ok = False
+        if config.prior_map_file is not None:
+            try:
+                OccupancyMap.read(config.prior_map_file, map_config)
+            except MapError as exc:
+                p.error("mapping.prior_map_file", str(exc))
+                ok = False
+    return config if ok else None
+
+
 def _check_policy(p: Validator, params: NavigationMissionParams) -> None:
     """The policy file is there, hashes to policy_sha256, and loads (shapes, metadata, a probe step)."""
     from edge.policy.runtime import load_policy
@@ -848,6 +910,7 @@ def parse_config(text: str, path: Path | str = "<config>", *, check_files: bool 
     swarm = _swarm(p, doc, check_files)
     uwb = _uwb(p, doc, swarm, link)
     live: LiveConfig | None = p.section(LiveConfig, p.table(doc, "live"), "live", rules=LIVE_RULES)
+    mapping = _mapping(p, doc, check_files)
     if mission is not None and safety is not None:
         _cross_checks(p, mission, safety)
     if p.errors:
@@ -871,6 +934,7 @@ def parse_config(text: str, path: Path | str = "<config>", *, check_files: bool 
         swarm=swarm,
         uwb=uwb,
         live=live,
+        mapping=mapping,
     )
 
 

@@ -1,0 +1,113 @@
+"""The map's settings: the daemon's `[mapping]` section (parsed and checked by `edge.service.config`).
+
+    [mapping]
+    enabled = true
+    resolution_m = 0.2                    # the octree's leaf size, m
+    pool_mb = 32.0                        # the memory pool the octree must stay within, MiB
+    box_min_ned_m = [-20.0, -20.0, -6.0]  # the mission box, local NED m (z down: min z is the top)
+    box_max_ned_m = [20.0, 20.0, 0.0]
+    view_period_s = 1.0                   # how often the core gets a new MapView (frontiers, labels)
+    snapshot_period_s = 10.0              # how often the flight log gets the map as .ot bytes
+    map_file = "map.ot"                   # written (atomically) at the end of the flight; absent: not
+    prior_map_file = "prior.ot"           # optional: a map to start from (checked at load)
+
+    [mapping.depth]                       # optional: the depth camera's intrinsics and mount
+    width_px = 64
+    height_px = 48
+    hfov_deg = 87.0
+    vfov_deg = 58.0
+    max_m = 8.0
+    pitch_down_deg = 0.0
+    stride_px = 1
+
+The map's frame is the core's local NED with z = -height above the take-off ground (what the missions
+fly on), so the box's z is minus the heights it spans.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Final
+
+from edge.mapping.occupancy import MapConfig, MissionBox
+from edge.mapping.scans import DepthCamera
+from edge.service.validation import Rule, between, positive
+
+MIB: Final = 1024 * 1024
+
+
+@dataclass(frozen=True, slots=True)
+class DepthCameraConfig:
+    """`[mapping.depth]`: a pinhole depth camera on the body (see `edge.mapping.scans.DepthCamera`)."""
+
+    width_px: int = 64
+    height_px: int = 48
+    hfov_deg: float = 87.0
+    vfov_deg: float = 58.0
+    max_m: float = 8.0
+    pitch_down_deg: float = 0.0
+    stride_px: int = 1
+
+    def camera(self) -> DepthCamera:
+        return DepthCamera(
+            width_px=self.width_px,
+            height_px=self.height_px,
+            hfov_rad=math.radians(self.hfov_deg),
+            vfov_rad=math.radians(self.vfov_deg),
+            max_m=self.max_m,
+            pitch_down_rad=math.radians(self.pitch_down_deg),
+            stride_px=self.stride_px,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class MappingConfig:
+    """`[mapping]`: the occupancy map the daemon builds off the control path."""
+
+    box_min_ned_m: tuple[float, float, float]
+    box_max_ned_m: tuple[float, float, float]
+    enabled: bool = True
+    resolution_m: float = 0.2
+    pool_mb: float = 32.0
+    view_period_s: float = 1.0
+    snapshot_period_s: float = 10.0
+    map_file: Path | None = None
+    prior_map_file: Path | None = None
+    queue_size: int = 32
+    """Batches waiting for the map thread; a full queue drops its oldest (counted)."""
+    depth: DepthCameraConfig | None = None
+    """Absent: no depth camera; depth frames handed to the map are dropped and counted."""
+
+    @property
+    def pool_bytes(self) -> int:
+        return int(self.pool_mb * MIB)
+
+    @property
+    def box(self) -> MissionBox:
+        return MissionBox(self.box_min_ned_m, self.box_max_ned_m)
+
+    def map_config(self) -> MapConfig:
+        """The octree's settings (MapError when the box or the pool is wrong)."""
+        return MapConfig(box=self.box, resolution_m=self.resolution_m, pool_bytes=self.pool_bytes)
+
+
+#: Value checks by field (the box and the pool are checked against each other by `MapConfig`).
+MAPPING_RULES: Final[Mapping[str, Rule]] = {
+    "resolution_m": between(0.02, 5.0),
+    "pool_mb": positive,
+    "view_period_s": between(0.05, 60.0),
+    "snapshot_period_s": between(0.5, 3600.0),
+    "queue_size": between(1, 10_000),
+}
+DEPTH_RULES: Final[Mapping[str, Rule]] = {
+    "width_px": between(1, 4096),
+    "height_px": between(1, 4096),
+    "hfov_deg": between(1.0, 179.0),
+    "vfov_deg": between(1.0, 179.0),
+    "max_m": between(0.1, 100.0),
+    "pitch_down_deg": between(-90.0, 90.0),
+    "stride_px": between(1, 64),
+}
