@@ -13,12 +13,14 @@ from edge.core.separation import SeparationReport
 from edge.core.types import PeerState
 from edge.service.flightlog import open_flight_log
 from edge.swarm.auth import DropReason
+from edge.swarm.lockstep import LockstepLinkParams
 from hil.bench.faults import FAULT_KINDS
-from hil.bench.forgery import FORGERIES
+from hil.bench.forgery import FORGERIES, PeerForger
 from hil.bench.process_run import ProcessRunError, fly_process
 from hil.bench.runconfig import plan_runs
 from hil.bench.runner import run_scenario
 from hil.bench.scenario import ScenarioError, load_scenario
+from tests.edge.swarm.helpers import KEY, MS, bus_of, state
 
 # Two vehicles 6 m apart swap places head-on (tests/hil/bench/test_swarm.py flies the same swap).
 SWAP = """
@@ -112,6 +114,32 @@ def test_forged_peer_messages_are_dropped_and_counted_and_the_flight_is_the_one_
         states = peer_states(run / f"uav{k}" / "flight")
         assert {s.vehicle_id for s in states} == {1, 2, 3} - {k}
         assert all(abs(s.pos_ned_m[2]) < 3.5 for s in states)
+
+
+def test_an_outsider_on_the_bus_never_changes_what_happens_to_the_swarms_own_messages() -> None:
+    # With loss and jitter, the genuine deliveries are the same with and without a forger's traffic:
+    # it draws from the bus's stream for outsiders, and publish says whom it queued each message for.
+    params = LockstepLinkParams(latency_s=0.005, jitter_s=0.004, loss=0.3)
+
+    def genuine(with_forger: bool) -> tuple[list[tuple[int, int, int]], list[int]]:
+        _, links = bus_of((1, 2, 3), params, seed=7)
+        forger = PeerForger(links[1].bus, "bench", (1, 2, 3), 1, KEY, 7, (0.0, 0.0, -3.0))
+        got: list[tuple[int, int, int]] = []
+        for k in range(2000):
+            t = k * MS
+            if k % 100 == 0:
+                for i in (1, 2, 3):
+                    links[i].send("state", state(float(i)), t)
+            if with_forger and k % 50 == 0:
+                forger.step(t, None)
+            for i in (1, 2, 3):
+                got += [(i, m.sender_id, m.received_t_ns) for m in links[i].poll(t)]
+        return got, sorted(forger.expected)
+
+    alone, _ = genuine(False)
+    flooded, receivers = genuine(True)
+    assert alone == flooded and len(alone) > 50
+    assert receivers == [1, 2, 3]
 
 
 def test_a_forgery_without_a_duration_on_one_vehicle_or_in_process_mode_is_refused(tmp_path: Path) -> None:
