@@ -103,7 +103,9 @@ class GeolocationParams:
     """`in_view` counts a point as seen only this close to the camera (3-D): the committed detector finds a
     1 m target out to 14 m from the forward camera."""
     view_margin_px: float = 10.0
-    """...and this far inside the image's edges (a target cut by the edge is often missed)."""
+    """...and this far inside the image's edges (a target cut by the edge is often missed)..."""
+    view_size_m: float = 1.0
+    """...plus half the target's image there (its size, metres, over its depth): a target seen whole."""
 
     def __post_init__(self) -> None:
         if not self.class_name:
@@ -256,7 +258,7 @@ def in_view(
         return False
     u = p.focal_px * c[0] / c[2] + p.width_px / 2
     v = p.focal_px * c[1] / c[2] + p.height_px / 2
-    m = p.view_margin_px
+    m = p.view_margin_px + p.focal_px * p.view_size_m / (2 * c[2])
     return bool(m <= u <= p.width_px - m and m <= v <= p.height_px - m)
 
 

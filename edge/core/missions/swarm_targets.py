@@ -112,6 +112,11 @@ class SwarmTargetsParams:
     """The target camera's focal length (90 degrees across 320 px), for the geolocation's pixel error."""
     camera_pitch_rad: float = -math.pi / 4
     camera_offset_body_m: tuple[float, float, float] = (0.10, 0.0, 0.05)
+    area_margin_m: float = 5.0
+    """An assignment further than this outside the search area is not flown to (counted)."""
+    max_fix_range_m: float = 20.0
+    """Detections cut further than this from the camera are not used: the detector finds a 1 m target
+    out to 14 m; beyond, a box is a few pixels and its ray's cut metres off."""
 
     def __post_init__(self) -> None:
         # Each complaint starts with the field's name, so the daemon's config reports it at mission.<field>.
@@ -142,9 +147,10 @@ class SwarmTargetsParams:
             "max_mission_s",
             "focal_px",
             "reacquire_s",
+            "max_fix_range_m",
         ):
             _positive(self, name)
-        for name in ("service_s", "assignment_grace_s"):
+        for name in ("service_s", "assignment_grace_s", "area_margin_m"):
             value = getattr(self, name)
             if not (value >= 0 and math.isfinite(value)):
                 raise SearchPatternError(f"{name}: expected a number >= 0, got {value!r}")
@@ -166,6 +172,7 @@ class SwarmTargetsParams:
             focal_px=self.focal_px,
             mount_euler_rad=(0.0, self.camera_pitch_rad, 0.0),
             camera_offset_body_m=self.camera_offset_body_m,
+            max_range_m=self.max_fix_range_m,
         )
 
 
@@ -198,6 +205,8 @@ class SwarmTargets(PhasedMission):
     """(t_ns, target id, where the target was) of every service, for the flight log and the scenario."""
     distance_m: float = 0.0
     """Horizontal distance flown since the takeoff (metres)."""
+    refused_assignments: int = 0
+    """Assignments refused because the target was outside the search area by more than area_margin_m."""
     _airborne_t_ns: int | None = None
     _hold_since_ns: int | None = None
     _last_pos: NE | None = None
@@ -318,6 +327,10 @@ class SwarmTargets(PhasedMission):
     def _allocate(self, t: int, pos: NE) -> str:
         """Take the assigner's word for this tick; the note of a change ('' when none)."""
         new = self.assigner.assignment(t, pos)
+        if new is not None and not self.params.area().contains(new.pos_ne_m, self.params.area_margin_m):
+            # A track carried off by a bad velocity or a bad fix: never flown to outside the search area.
+            self.refused_assignments += 1
+            new = None
         old = self.current
         if new is None and old is not None:
             # A consensus in progress or a track renamed can leave a vehicle without its target for a

@@ -205,7 +205,7 @@ def test_leaving_the_radius_restarts_the_hold_and_a_lost_target_is_looked_for() 
     """The target jumps 3 m away 1 s into the hold (a walker the map corrected): back to transit, and the
     service needs a whole service_s again; then target 2 is withdrawn for good: grace, look around, search."""
     here, moved = Assignment(1, (4.0, 0.0)), Assignment(1, (4.0, 3.0))
-    other = Assignment(2, (-60.0, 0.0))  # too far to reach before it is withdrawn
+    other = Assignment(2, (58.0, 58.0))  # too far to reach before it is withdrawn
     m = SwarmTargets(SwarmTargetsParams(0.0, 60.0, 0.0, 60.0, service_s=3.0), Scripted([]))
     v = Kinematic([0.0, 0.0], height=6.0, mode=4, armed=True)
     m.phase = "takeoff"
@@ -301,3 +301,14 @@ def test_swarm_assigners_share_their_fixes_and_split_the_targets_over_the_peer_l
         bus.step(k / 10, where)
     assert ta in b.auction.serviced and a.assignment(3 * S, (0.0, 0.0)) is None
     assert bus.lost == 0 and bus.sent > 0
+
+
+def test_an_assignment_outside_the_search_area_is_refused_and_counted() -> None:
+    """A track carried off (a bad velocity, a bad fix) is never flown to: the search goes on."""
+    far = Assignment(1, (60.0 + 6.0, 30.0))  # 6 m outside, beyond the 5 m margin
+    m = SwarmTargets(SwarmTargetsParams(0.0, 60.0, 0.0, 60.0), Scripted([(0.0, far)]))
+    v = Kinematic([0.0, 0.0], height=6.0, mode=4, armed=True)
+    m.phase = "takeoff"
+    notes = flown_notes(m, v, 5.0)
+    assert [p for _, p, _ in notes] == ["search"] and m.current is None
+    assert m.refused_assignments > 0
