@@ -93,6 +93,7 @@ TOPIC_UWB_STATS: Final = "/edge/uwb/stats"
 TOPIC_PEER_TRACKS: Final = "/edge/peers/tracks"
 TOPIC_PEER_POSES: Final = "/edge/peers/poses"
 TOPIC_SEPARATION: Final = "/edge/safety/separation"
+TOPIC_MAP: Final = "/edge/map/octomap"
 PEER_DIRECTIONS: Final = ("tx", "rx")
 
 
@@ -134,6 +135,8 @@ TOPIC_TYPES: Final[Mapping[str, str]] = {
     # The same tracks for viewers: one pose per peer (peer id order), orientation unknown (identity).
     TOPIC_PEER_POSES: "geometry_msgs/msg/PoseArray",
     TOPIC_SEPARATION: "edge_msgs/msg/Separation",
+    # The occupancy map as .ot bytes with its statistics (edge.mapping), every snapshot_period_s.
+    TOPIC_MAP: "edge_msgs/msg/MapSnapshot",
     **{peer_wire_topic(d, k): spec.msgtype for d in PEER_DIRECTIONS for k, spec in KINDS.items()},
 }
 
@@ -248,6 +251,55 @@ class UwbStatsSample:
     queue_dropped: int
 
 
+#: The counters of `MapSnapshotSample` after `ot` and `final`, in the order of MapSnapshot.msg.
+MAP_FIELDS: Final = (
+    "memory_bytes",
+    "pool_bytes",
+    "nodes",
+    "free_leaves",
+    "occupied_leaves",
+    "known_volume_m3",
+    "inserted_batches",
+    "inserted_rays",
+    "refused_batches",
+    "compressions",
+    "pool_full",
+    "cpu_s",
+    "batches_dropped",
+    "rays_invalid",
+    "depth_frames",
+    "depth_frames_dropped",
+    "depth_pixels_invalid",
+)
+_MAP_FLOATS: Final = ("known_volume_m3", "cpu_s")
+
+
+@dataclass(frozen=True, slots=True)
+class MapSnapshotSample:
+    """The occupancy map at `t_ns` as `.ot` bytes, with its statistics (MapSnapshot.msg says each)."""
+
+    t_ns: int
+    ot: bytes
+    final: bool
+    memory_bytes: int
+    pool_bytes: int
+    nodes: int
+    free_leaves: int
+    occupied_leaves: int
+    known_volume_m3: float
+    inserted_batches: int
+    inserted_rays: int
+    refused_batches: int
+    compressions: int
+    pool_full: bool
+    cpu_s: float
+    batches_dropped: int
+    rays_invalid: int
+    depth_frames: int
+    depth_frames_dropped: int
+    depth_pixels_invalid: int
+
+
 @dataclass(frozen=True, slots=True)
 class PeerTracksSample:
     """The peer tracks of the tick at `t_ns` (`TickOutput.peers`; each track's own `t_ns` is the
@@ -288,6 +340,7 @@ Record = (
     | UwbStatsSample
     | PeerTracksSample
     | SeparationReport
+    | MapSnapshotSample
 )
 INPUT_TYPES: Final = (
     GpsFix,
@@ -493,6 +546,19 @@ def validate(x: Record, where: str) -> None:
         case UwbStatsSample():
             for name in UWB_COUNTERS:
                 _uint(getattr(x, name), 64, f"{where}.{name}")
+        case MapSnapshotSample():
+            if not isinstance(x.ot, bytes):
+                raise TypeError(f"{where}.ot: must be bytes, got {type(x.ot).__name__}")
+            for name in MAP_FIELDS:
+                value = getattr(x, name)
+                if name in _MAP_FLOATS:
+                    if not (isinstance(value, float) and math.isfinite(value)):
+                        raise ValueError(f"{where}.{name}: must be a finite float, got {value!r}")
+                elif name == "pool_full":
+                    if not isinstance(value, bool):
+                        raise TypeError(f"{where}.pool_full: must be a bool, got {value!r}")
+                else:
+                    _uint(value, 64, f"{where}.{name}")
         case PeerTracksSample():
             for k, tr in enumerate(x.tracks):
                 at = f"{where}.tracks[{k}]"
@@ -846,6 +912,10 @@ class Encoder:
             case UwbStatsSample():
                 counts = (getattr(x, name) for name in UWB_COUNTERS)
                 return [(TOPIC_UWB_STATS, m[TOPIC_UWB_STATS](s(x.t_ns), *counts))]
+            case MapSnapshotSample():
+                values = (getattr(x, name) for name in MAP_FIELDS)
+                ot = np.frombuffer(x.ot, dtype=np.uint8)
+                return [(TOPIC_MAP, m[TOPIC_MAP](s(x.t_ns, FRAME_LOCAL_NED), ot, x.final, *values))]
             case PeerTracksSample():
                 # Stamped at the tracker's state time, logged (log_time) at the tick's.
                 stamp = s(x.tracks[0].t_ns if x.tracks else x.t_ns, FRAME_LOCAL_NED)
@@ -1106,6 +1176,16 @@ def _separation(t_ns: int, m: Any) -> SeparationReport:
     )
 
 
+def _map_snapshot(t_ns: int, m: Any) -> MapSnapshotSample:
+    def value(name: str) -> Any:
+        v = getattr(m, name)
+        return float(v) if name in _MAP_FLOATS else bool(v) if name == "pool_full" else int(v)
+
+    return MapSnapshotSample(
+        t_ns, np.asarray(m.ot, dtype=np.uint8).tobytes(), bool(m.final), *(value(n) for n in MAP_FIELDS)
+    )
+
+
 # Topics that hold a record on their own. /edge/input/range is float32, for viewers: its /ext is exact.
 SINGLES: Final[Mapping[str, Callable[[int, Any], Record]]] = {
     TOPIC_RANGE_EXT: _range,
@@ -1128,4 +1208,5 @@ SINGLES: Final[Mapping[str, Callable[[int, Any], Record]]] = {
     TOPIC_UWB_STATS: lambda t, m: UwbStatsSample(t, *(int(getattr(m, n)) for n in UWB_COUNTERS)),
     TOPIC_PEER_TRACKS: _peer_tracks,
     TOPIC_SEPARATION: _separation,
+    TOPIC_MAP: _map_snapshot,
 }

@@ -35,6 +35,10 @@ It does what the lockstep driver (`hil/bench/lockstep_daemon.py`) does, with rea
   into the flight log as inputs) at the next tick, with the driver's counters (bad frames, impossible
   ranges, unknown radios) on /edge/uwb/stats once a second. A radio that is absent or unplugged is
   retried with back-off; a driver that raises is closed and the vehicle flies on without ranges;
+- with a `[mapping]` section, builds the occupancy map in its own thread (`edge.mapping.feed`: the core
+  feeds it each scan with the downward range and its pose, and hands the newest map view to the
+  mission); `edge.service.mapservice` puts depth frames into it, its snapshots into the flight log, its
+  health into the log, and at the end writes the map file. A map that fails never stops the flight;
 - with a `[live]` section, starts the live view (`edge.live.view`: a Foxglove WebSocket server on
   live.host:live.port; a port already taken exits 2 at start, naming it) and hands it every tick's output:
   its fused pose, its peer tracks and what the separation filter did, published at live.rate_hz without
@@ -79,6 +83,7 @@ from edge.perception.types import PerceptionConfigError, PerceptionHealth, Perce
 from edge.service.bagcodec import PeerLinkStatsSample, UwbStatsSample
 from edge.service.config import HANDOVER_MODES, EdgeConfig
 from edge.service.logsink import FlightLogSink, FlightLogStartError, start_flight_log
+from edge.service.mapservice import DepthSource, MapService
 from edge.service.notify import SystemdNotifier
 from edge.swarm.kinds import STATE, UAV
 from edge.swarm.link import PeerLink
@@ -177,6 +182,7 @@ class EdgeDaemon:
         perception: PerceptionLike | None = None,
         peer_link: PeerLink | None = None,
         live: LiveView | None = None,
+        depth: DepthSource | None = None,
     ) -> None:
         self.config = config
         self.clock = clock
@@ -205,7 +211,18 @@ class EdgeDaemon:
             # The signing timestamp is wall-clock time: a peer refuses a new stream 60 s behind its own.
             self.endpoint.mav.signing.timestamp = signing_timestamp(wall_clock_ns() / NS)
         self.endpoint.mav.set_callback(self._on_packet)
-        self.core: CoreLike = core or Core(config.core_config(), config.mission.build())
+        # The occupancy map, in its own thread, fed by the core (only for a core built here).
+        self.map: MapService | None = None
+        if core is None and config.mapping is not None:
+            from edge.mapping.feed import start_map_feed
+            from edge.mapping.occupancy import MapError
+
+            try:
+                self.map = MapService(start_map_feed(config.mapping, threaded=True), depth)
+            except MapError as exc:  # check-config passed: the prior map changed since
+                raise DaemonError(f"mapping.prior_map_file: {exc}") from None
+        feed = self.map.feed if self.map is not None else None
+        self.core: CoreLike = core or Core(config.core_config(), config.mission.build(), feed)
         self.can: DroneCanLink | None = can
         if self.can is None and config.can is not None:
             try:
@@ -348,6 +365,8 @@ class EdgeDaemon:
                 self._close_uwb(self.uwb)
             if self.live is not None:
                 self.live.close()
+            if self.map is not None:
+                self.map.close(self.flight_log)
             if self.flight_log is not None:
                 self.flight_log.close()
                 log.info("flight log closed: %s", self.flight_log.path)
@@ -772,6 +791,8 @@ class EdgeDaemon:
             line += f"; peers {self.peers_heard(self.clock())}/{len(self.config.swarm.roster) - 1}"
         if self.uwb is not None:
             line += f"; uwb {'up' if self.uwb.transport.connected else 'down'}"
+        if self.map is not None:
+            line += f"; map {self.map.status()}"
         return line
 
     def _tick(self, now: int) -> bool:
@@ -817,6 +838,8 @@ class EdgeDaemon:
                 sent = out.setpoint is not None
         if self.flight_log is not None:
             self.flight_log.tick(out, sent)
+        if self.map is not None:  # never raises, never waits
+            self.map.poll(now, self.flight_log)
         if not overrun:
             self._publish_state(now, out)
         if self._live_pub is not None:  # guarded: it never raises, never waits

@@ -46,7 +46,7 @@ from edge.core.types import (
     RangeReading,
     VisionFrame,
 )
-from edge.service.bagcodec import PeerLinkStatsSample, UwbStatsSample
+from edge.service.bagcodec import MapSnapshotSample, PeerLinkStatsSample, UwbStatsSample
 from edge.service.config import EdgeConfig
 from edge.service.recorder import FlightRecorder, RecorderError
 from edge.service.tlog import TlogError, TlogWriter
@@ -109,6 +109,10 @@ class FlightLogSink(Protocol):
 
     def uwb_stats(self, stats: UwbStatsSample) -> None: ...
 
+    def map_snapshot(self, snapshot: MapSnapshotSample) -> None:
+        """The occupancy map as .ot bytes with its statistics (`/edge/map/octomap`)."""
+        ...
+
     def close(self) -> None: ...
 
 
@@ -151,6 +155,9 @@ class NullFlightLog:
         pass
 
     def uwb_stats(self, stats: UwbStatsSample) -> None:
+        pass
+
+    def map_snapshot(self, snapshot: MapSnapshotSample) -> None:
         pass
 
     def close(self) -> None:
@@ -243,6 +250,9 @@ class RecorderFlightLog:
 
     def uwb_stats(self, stats: UwbStatsSample) -> None:
         self._guard("record_uwb_stats", lambda: self.recorder.record_uwb_stats(stats))
+
+    def map_snapshot(self, snapshot: MapSnapshotSample) -> None:
+        self._guard("record_map", lambda: self.recorder.record_map(snapshot))
 
     def close(self) -> None:
         # Both are closed even when one fails: each holds what it could write.

@@ -55,6 +55,7 @@ from edge.service.bagcodec import (
     Encoder,
     FirmwareChange,
     InputReading,
+    MapSnapshotSample,
     MissionStateChange,
     ModeChange,
     PeerLinkStatsSample,
@@ -199,6 +200,10 @@ class FlightRecorder:
     def record_uwb_stats(self, stats: UwbStatsSample) -> None:
         """The UWB ranging driver's counters (`/edge/uwb/stats`)."""
         self._submit(stats, "record_uwb_stats")
+
+    def record_map(self, snapshot: MapSnapshotSample) -> None:
+        """The occupancy map as `.ot` bytes with its statistics (`/edge/map/octomap`)."""
+        self._submit(snapshot, "record_map")
 
     def record_peer_tracks(self, t_ns: int, tracks: tuple[PeerTrack, ...]) -> None:
         """The peer tracks of the tick at `t_ns` (`/edge/peers/tracks`; `/edge/peers/poses` for viewers)."""

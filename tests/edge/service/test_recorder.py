@@ -147,8 +147,15 @@ def raw_messages(path: Path) -> dict[str, list[tuple[int, Any]]]:
 
 
 # The swarm's topics and types have their own round trips: tests/edge/service/test_recorder_swarm.py,
-# test_recorder_peers.py and test_daemon_uwb.py.
-SWARM_PREFIXES = ("/edge/swarm/", "/edge/input/peer_", "/edge/uwb/", "/edge/peers/", "/edge/safety/sep")
+# test_recorder_peers.py and test_daemon_uwb.py; the map's in test_recorder_map.py.
+SWARM_PREFIXES = (
+    "/edge/swarm/",
+    "/edge/input/peer_",
+    "/edge/uwb/",
+    "/edge/peers/",
+    "/edge/safety/sep",
+    "/edge/map/",
+)
 SINGLE_VEHICLE_TYPES = {t: m for t, m in TOPIC_TYPES.items() if not t.startswith(SWARM_PREFIXES)}
 
 
