@@ -32,8 +32,9 @@ from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
 
-#: Bytes a node of octomap's OcTree takes, measured: 335 k nodes in 8.6 MB (40 x 40 x 6 m at 0.2 m).
-BYTES_PER_NODE = 26.0
+#: Bytes a node of octomap's OcTree takes, measured: 335 k nodes in 8.6 MB (40 x 40 x 6 m at 0.2 m), 2.27 M
+#: nodes in 61.9 MB (random clouds); the map re-measures it whenever it measures its memory.
+BYTES_PER_NODE = 27.3
 #: Inner nodes add about a third to the leaves of a fully expanded layer (1 + 1/8 + 1/64 + ... in 3-D,
 #: nearer 4/3 for a flat layer whose parents have four children).
 _INNER_FACTOR = 4.0 / 3.0
@@ -159,6 +160,7 @@ class OccupancyMap:
         self._tree.setProbHit(config.prob_hit)
         self._tree.setProbMiss(config.prob_miss)
         self.stats = MapStats()
+        self._bytes_per_node = BYTES_PER_NODE
         self._refresh_counts()
 
     # ------------------------------------------------------------------ updates
@@ -185,19 +187,31 @@ class OccupancyMap:
         return True
 
     def _enforce_pool(self) -> None:
+        """Keep the tree within the pool. `memoryUsage()` walks the whole tree (280 ms at 2.3 M nodes), so
+        each insert estimates the memory from the node count (`size()`, constant time) at the bytes per
+        node last measured, and measures only when the estimate nears the pool."""
         pool = self.config.pool_bytes
-        used = int(self._tree.memoryUsage())
+        used = int(self._tree.size() * self._bytes_per_node)
+        if used > self.config.compress_at * pool:
+            used = self._measure_memory()
         if used > self.config.compress_at * pool:
             before = used
             self._tree.toMaxLikelihood()
             self._tree.updateInnerOccupancy()
-            used = int(self._tree.memoryUsage())
+            used = self._measure_memory()
             self.stats.compressions += 1
             self.stats.events.append(f"pool {before} -> {used} bytes by maximum-likelihood pruning")
             if used > pool:
                 self.stats.pool_full = True
                 self.stats.events.append(f"pool full: {used} of {pool} bytes; further updates refused")
         self.stats.memory_bytes = used
+
+    def _measure_memory(self) -> int:
+        used = int(self._tree.memoryUsage())
+        nodes = int(self._tree.size())
+        if nodes:
+            self._bytes_per_node = used / nodes
+        return used
 
     # ------------------------------------------------------------------ queries
     def labels(self, points: FloatArray) -> NDArray[np.int32]:
@@ -228,7 +242,7 @@ class OccupancyMap:
         self.stats.occupied_leaves = occupied
         self.stats.known_volume_m3 = volume
         self.stats.nodes = int(tree.size())
-        self.stats.memory_bytes = int(tree.memoryUsage())
+        self.stats.memory_bytes = self._measure_memory()
 
     # ------------------------------------------------------------------ files
     def write(self, path: Path) -> None:
