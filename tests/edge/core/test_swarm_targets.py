@@ -107,6 +107,7 @@ def target_world() -> World:
     )
 
 
+@pytest.mark.slow  # a whole kinematic mission, 270-300 sim s: 5-10 s of CPU
 def test_one_vehicle_searches_finds_services_every_target_and_lands_at_home() -> None:
     world = target_world()
     p = SwarmTargetsParams(0.0, 60.0, 0.0, 60.0, service_s=2.0)
@@ -126,6 +127,7 @@ def test_one_vehicle_searches_finds_services_every_target_and_lands_at_home() ->
     assert m.allocation_changes == 0 and t_end < 400.0
 
 
+@pytest.mark.slow  # a whole kinematic mission, 270-300 sim s: 5-10 s of CPU
 def test_greedy_vehicles_each_for_itself_service_every_target_and_some_twice() -> None:
     """Three vehicles, each on its own strip and its own map: every target is serviced, and a target a
     vehicle sees from its neighbour's strip is serviced by both (what the shared allocation is for)."""
@@ -249,6 +251,7 @@ def test_the_local_map_confirms_after_k_fixes_and_forgets_a_false_positive() -> 
     assert m.dropped_fixes == 2
 
 
+@pytest.mark.slow  # a whole kinematic mission, 270-300 sim s: 5-10 s of CPU
 def test_a_decoy_seen_on_a_few_frames_is_never_serviced() -> None:
     """The detector takes a patch of ground 10 m ahead for a target on four frames (0.4 s) as the search
     starts: the track is confirmed and assigned, but when the camera looks there again it sees nothing,
