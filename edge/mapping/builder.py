@@ -88,6 +88,17 @@ class MapBuilder:
         self._cpu_s += time.thread_time() - start
         return ok
 
+    def insert_cells(self, points: FloatArray, occupied: NDArray[np.bool_]) -> bool:
+        """Fuse one hit or miss per point (a peer's map diff) and mark where (for the next `view`)."""
+        start = time.thread_time()
+        ok = self.map.update_cells(points, occupied)
+        if ok and len(points):
+            lo, hi = points.min(axis=0), points.max(axis=0)
+            self._dirty_lo = lo if self._dirty_lo is None else np.minimum(self._dirty_lo, lo)
+            self._dirty_hi = hi if self._dirty_hi is None else np.maximum(self._dirty_hi, hi)
+        self._cpu_s += time.thread_time() - start
+        return ok
+
     def view(self, t_ns: int, *, full_stats: bool = False) -> MapView:
         """Refresh the grid where the map changed, find the frontiers, and snapshot it all.
 

@@ -186,6 +186,22 @@ class OccupancyMap:
         self._enforce_pool()
         return True
 
+    def update_cells(self, points: FloatArray, occupied: NDArray[np.bool_]) -> bool:
+        """Fuse one measurement at each (N, 3) point: a hit where `occupied`, else a miss (a peer's map
+        diff, `edge.mapping.diffs`); one batched call each, the first lazy. False when the pool is full."""
+        if self.stats.pool_full:
+            self.stats.refused_batches += 1
+            return False
+        pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        occ = np.asarray(occupied, dtype=bool).reshape(-1)
+        hits, misses = pts[occ], pts[~occ]
+        if misses.shape[0]:
+            self._tree.updateNodes(np.ascontiguousarray(misses), False, bool(hits.shape[0]))
+        if hits.shape[0]:
+            self._tree.updateNodes(np.ascontiguousarray(hits), True, False)
+        self._enforce_pool()
+        return True
+
     def _enforce_pool(self) -> None:
         """Keep the tree within the pool. `memoryUsage()` walks the whole tree (280 ms at 2.3 M nodes), so
         each insert estimates the memory from the node count (`size()`, constant time) at the bytes per

@@ -23,6 +23,7 @@ UAV: Final = "uav"
 TIMESYNC: Final = "timesync"
 CLAIMS: Final = "claims"
 TARGETS: Final = "targets"
+MAPDIFF: Final = "mapdiff"
 
 KINDS: Final[Mapping[str, KindSpec]] = {
     STATE: KindSpec(1, "edge_msgs/msg/PeerVehicleState"),
@@ -30,5 +31,6 @@ KINDS: Final[Mapping[str, KindSpec]] = {
     TIMESYNC: KindSpec(3, "edge_msgs/msg/PeerTimeSync"),
     CLAIMS: KindSpec(4, "edge_msgs/msg/PeerClaims"),
     TARGETS: KindSpec(5, "edge_msgs/msg/PeerTargetObservations"),
+    MAPDIFF: KindSpec(6, "edge_msgs/msg/PeerMapDiff"),
 }
 KIND_BY_CODE: Final[Mapping[int, str]] = {spec.code: name for name, spec in KINDS.items()}

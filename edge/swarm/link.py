@@ -32,9 +32,10 @@ from typing import Final
 
 from edge.core.allocation.auction import ClaimSet
 from edge.core.types import PeerState
+from edge.mapping.diffs import MapDiff
 from edge.swarm.auth import DropReason, SwarmAuth
 from edge.swarm.clock import ClockSync
-from edge.swarm.kinds import CLAIMS, KINDS, STATE, TARGETS, TIMESYNC, UAV
+from edge.swarm.kinds import CLAIMS, KINDS, MAPDIFF, STATE, TARGETS, TIMESYNC, UAV
 from edge.swarm.messages import (
     MAX_MESSAGE_BYTES,
     BadValueError,
@@ -88,7 +89,7 @@ class PeerMessage:
     sent_t_ns: int  # the sender's stamp (its clock)
     t_ns: int  # that instant on this daemon's clock
     received_t_ns: int  # when it arrived (this daemon's clock)
-    payload: PeerState | UavSightings | TimeSync | ClaimSet | TargetReports
+    payload: PeerState | UavSightings | TimeSync | ClaimSet | TargetReports | MapDiff
     wire: bytes  # exactly what arrived
 
 
@@ -244,7 +245,7 @@ class PeerLink(abc.ABC):
         self.auth.accept(header)
         self.clocks.on_message(sender, header.stamp_ns, arrival_ns)
         t_ns = self.clocks.to_local(sender, header.stamp_ns, arrival_ns)
-        handed: PeerState | UavSightings | TimeSync | ClaimSet | TargetReports
+        handed: PeerState | UavSightings | TimeSync | ClaimSet | TargetReports | MapDiff
         if isinstance(payload, OwnState):
             handed = PeerState(
                 t_ns=t_ns,
@@ -273,7 +274,7 @@ class PeerLink(abc.ABC):
                     for o in payload.observations
                 )
             )
-        elif isinstance(payload, ClaimSet):
+        elif isinstance(payload, ClaimSet | MapDiff):
             handed = payload
         else:
             self.clocks.on_timesync(sender, payload.entries, header.stamp_ns, arrival_ns)
@@ -284,6 +285,7 @@ class PeerLink(abc.ABC):
 
 __all__ = [
     "CLAIMS",
+    "MAPDIFF",
     "STATE",
     "TARGETS",
     "TIMESYNC",

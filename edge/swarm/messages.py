@@ -23,7 +23,8 @@ the CDR decoder sees a byte. Sizes: a state message is 96 bytes with a phase nam
 is why its covariances travel as binary16 (float32 would make it 120 bytes): see PeerVehicleState.msg.
 A time-sync message is 42 bytes + 18 a peer (+ alignment), uav detections 58 + 20 a sighting, claims
 (the allocation auction, edge.core.allocation) 54 bytes + about 18 a target (202 with 8) + 8 a serviced
-one, target observations (geolocated detections, edge.core.estimation.targets) 34 + 56 an observation.
+one, target observations (geolocated detections, edge.core.estimation.targets) 34 + 56 an observation,
+map diffs (edge.mapping.diffs) 70 bytes + 7 a run (+ alignment), at most MAX_RUNS_PER_MESSAGE runs.
 
 Decoding validates every field (finite numbers, non-negative variances, lengths, a phase of at most
 PHASE_MAX_BYTES) and raises `MalformedMessageError` or `BadValueError`; the link counts and drops.
@@ -50,8 +51,9 @@ from edge.core.types import (
     TargetObservation,
     Vec3,
 )
+from edge.mapping.diffs import MAX_RUNS_PER_MESSAGE, MapDiff
 from edge.service.bagcodec import edge_typestore
-from edge.swarm.kinds import CLAIMS, KIND_BY_CODE, KINDS, STATE, TARGETS, TIMESYNC, UAV
+from edge.swarm.kinds import CLAIMS, KIND_BY_CODE, KINDS, MAPDIFF, STATE, TARGETS, TIMESYNC, UAV
 
 WIRE_VERSION: Final = 1
 TAG_LEN: Final = 6
@@ -140,13 +142,14 @@ class TargetReports:
     observations: tuple[GeoObservation, ...]
 
 
-Payload = OwnState | UavSightings | TimeSync | ClaimSet | TargetReports
+Payload = OwnState | UavSightings | TimeSync | ClaimSet | TargetReports | MapDiff
 PAYLOAD_TYPES: Final[dict[str, type[Any]]] = {
     STATE: OwnState,
     UAV: UavSightings,
     TIMESYNC: TimeSync,
     CLAIMS: ClaimSet,
     TARGETS: TargetReports,
+    MAPDIFF: MapDiff,
 }
 
 
@@ -271,6 +274,8 @@ def encode(kind: str, seq: int, stamp_ns: int, sender_id: int, payload: Payload)
         msg = _claims_msg(spec.msgtype, header, payload, tag)
     elif isinstance(payload, TargetReports):
         msg = _targets_msg(spec.msgtype, header, sender_id, payload, tag)
+    elif isinstance(payload, MapDiff):
+        msg = _mapdiff_msg(spec.msgtype, header, payload, tag)
     else:
         if len(payload.entries) > MAX_SYNC_PEERS:
             raise BadValueError(f"timesync: {len(payload.entries)} peers, at most {MAX_SYNC_PEERS}")
@@ -320,6 +325,30 @@ def _targets_msg(msgtype: str, header: Any, sender_id: int, p: TargetReports, ta
         cov = _cov_to_f16(o.cov_m2, "targets.observation.cov_m2")
         out.append(obs(o.t_ns, o.seq, o.track_id, _f32(o.pos_ned_m), cov, float(o.confidence)))
     return _cls(msgtype)(header, out, tag)
+
+
+def _mapdiff_msg(msgtype: str, header: Any, p: MapDiff, tag: Any) -> Any:
+    n = p.runs
+    if n > MAX_RUNS_PER_MESSAGE:
+        raise BadValueError(f"mapdiff: {n} runs, at most {MAX_RUNS_PER_MESSAGE} (split the diff)")
+    if p.run_lengths.shape[0] != n or p.run_values.shape[0] != n:
+        raise BadValueError(
+            f"mapdiff: {n} starts, {p.run_lengths.shape[0]} lengths, {p.run_values.shape[0]} values"
+        )
+    _finite((p.resolution_m, *p.grid_lo_ned_m), "mapdiff.grid")
+    if not all(0 < s <= UINT16_MAX for s in p.shape):
+        raise BadValueError(f"mapdiff.shape: {p.shape}")
+    return _cls(msgtype)(
+        header,
+        p.diff_seq,
+        float(p.resolution_m),
+        _f32(p.grid_lo_ned_m),
+        np.asarray(p.shape, dtype=np.uint16),
+        np.asarray(p.run_starts, dtype=np.uint32),
+        np.asarray(p.run_lengths, dtype=np.uint16),
+        np.asarray(p.run_values, dtype=np.int8),
+        tag,
+    )
 
 
 # ----------------------------------------------------------------------------- decoding
@@ -385,6 +414,8 @@ def decode(kind: str, data: bytes) -> Payload:
         return _claims_payload(msg)
     if kind == TARGETS:
         return _targets_payload(msg, int(msg.header.sender_id))
+    if kind == MAPDIFF:
+        return _mapdiff_payload(msg)
     n = len(msg.peer_ids)
     if n != len(msg.peer_stamp_ns) or n != len(msg.received_t_ns) or n > MAX_SYNC_PEERS:
         raise BadValueError(
@@ -430,3 +461,27 @@ def _targets_payload(msg: Any, sender_id: int) -> TargetReports:
         cov = _cov_from_f16(o.cov_m2_f16, "targets.observation.cov_m2")
         out.append(GeoObservation(int(o.t_ns), sender_id, int(o.seq), pos, cov, c, int(o.track_id)))
     return TargetReports(tuple(out))
+
+
+def _mapdiff_payload(msg: Any) -> MapDiff:
+    """A diff's fields as sent; whether they fit the receiver's grid is `edge.mapping.diffs.check_diff`'s
+    to say (the receiver drops and counts)."""
+    n = len(msg.run_starts)
+    if n != len(msg.run_lengths) or n != len(msg.run_values) or n > MAX_RUNS_PER_MESSAGE:
+        raise BadValueError(
+            f"mapdiff: {n} starts, {len(msg.run_lengths)} lengths, {len(msg.run_values)} values "
+            f"(parallel, at most {MAX_RUNS_PER_MESSAGE})"
+        )
+    res = float(msg.resolution_m)
+    lo = _vec3(msg.grid_lo_ned_m)
+    _finite((res, *lo), "mapdiff.grid")
+    shape = tuple(int(x) for x in msg.shape)
+    return MapDiff(
+        int(msg.diff_seq),
+        res,
+        lo,
+        (shape[0], shape[1], shape[2]),
+        np.asarray(msg.run_starts, dtype=np.uint32),
+        np.asarray(msg.run_lengths, dtype=np.uint16),
+        np.asarray(msg.run_values, dtype=np.int8),
+    )

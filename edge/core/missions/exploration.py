@@ -16,12 +16,16 @@ frontier goal also when it is no longer a frontier. Exploration ends when no rea
 after `max_explore_s`; the vehicle then flies back over its start and lands there. Velocity setpoints at
 the fixed height, yawed along the flight direction so the forward depth camera looks where it goes,
 slowed near obstacles and goals. With no map view for `max_hold_s`, the mission holds and then fails.
+
+In a swarm, `frontier_share` (set by the swarm's code, `edge.mapping.sharing`) narrows the frontiers to
+this vehicle's share before they are ordered; None (one vehicle) takes them all.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,7 +41,7 @@ from edge.core.missions.base import (
 )
 from edge.core.types import Setpoint
 from edge.mapping.builder import MapView
-from edge.mapping.frontiers import order_frontiers
+from edge.mapping.frontiers import Frontier, order_frontiers
 from edge.mapping.occupancy import MapError
 from edge.mapping.planner import FlightPlane, PlanParams, flight_plane, look_ahead, plan_path
 
@@ -110,6 +114,8 @@ class ExplorationMission(PhasedMission):
     _heading_rad: float = 0.0
     _visited: list[tuple[float, float]] = field(default_factory=list)
     """Goals reached or dropped: not chosen again (a frontier still there was not seen from there)."""
+    frontier_share: Callable[[list[Frontier], tuple[float, float]], list[Frontier]] | None = None
+    """A swarm's split: (frontiers, own position) -> this vehicle's share (module docstring)."""
 
     @property
     def command_attempts(self) -> int:
@@ -195,7 +201,10 @@ class ExplorationMission(PhasedMission):
             return ""
         here = np.array([pos[0], pos[1], -p.altitude_m])
         assert self._plane is not None
-        for f in order_frontiers(list(mv.frontiers), here, p.strategy):
+        frontiers = list(mv.frontiers)
+        if self.frontier_share is not None:
+            frontiers = self.frontier_share(frontiers, pos)
+        for f in order_frontiers(frontiers, here, p.strategy):
             ne = self._plane.nearest_free((f.viewpoint_ned_m[0], f.viewpoint_ned_m[1]), p.viewpoint_search_m)
             if ne is None or math.dist(ne, pos) < p.min_goal_distance_m:
                 continue

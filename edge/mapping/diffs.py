@@ -1,0 +1,273 @@
+"""Map diffs: what a vehicle tells its peers of its map, and how a peer fuses what it is told.
+
+What travels. The cells of the mission box, at the map's resolution, whose label (free or occupied) on
+the sender changed since its last diff, as runs: a run is consecutive cells of the box grid's linear
+index (C order, down fastest) that all changed to the same label, sent as (first index uint32, length
+uint16, label int8), 7 bytes a run. Why labels and runs, not the scans or the log-odds:
+
+- The scans themselves (a 64 x 48 depth frame's end points and miss directions at 5 Hz) are 3072 rays a
+  frame, 18 kB even at int16 per coordinate: about 90 kB/s a vehicle, whatever the map already knew.
+- A changed cell with its log-odds quantised to int8 and its key is 5-7 bytes a cell, and the bindings
+  give no vectorised read of a cell's log-odds (`getLabels` is the only batched query, 0.45 us a point),
+  so the sender could not afford to read them every second.
+- Labels change once for most cells (unknown -> free, unknown -> occupied), and what a vehicle clears
+  in a second is whole columns of free cells: runs along the down axis hold about twenty cells each, so
+  a diff costs well under a byte a changed cell (`hil.bench.exploration_swarm` measures bytes/s).
+
+How it is fused. A peer turns each received cell into one measurement at the cell's centre: a hit for
+occupied, a miss for free (`OccupancyMap.update_cells`, OctoMap's `updateNodes`), so a cell the peer
+never saw takes the sender's label, and a cell it saw is fused with its own evidence (its own hits
+outweigh one peer miss: a peer cannot clear what this vehicle saw occupied by itself).
+
+The sender's side (`MapDiffer`) keeps a dense int8 copy of the labels it (or a peer, for cells a peer
+told it) last announced, and reads the map only inside the box its own inserts touched since the last
+diff. A cell a peer told it is marked announced (`MapDiffer.mark`), so diffs are not echoed round the
+swarm. A diff is split into messages of at most `max_runs` runs (`split`: the peer-link message cap).
+
+What is refused (`check_diff`, `DiffCounters` counts by reason, nothing raises on the receive path): a
+grid that is not the receiver's (resolution, corner or shape: NaN included), runs out of the box, arrays
+of different lengths (a truncated diff), a label that is neither free nor occupied, a zero-length run.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from edge.mapping.builder import MapBuilder
+from edge.mapping.occupancy import (
+    FREE,
+    OCCUPIED,
+    UNKNOWN,
+    FloatArray,
+    MapError,
+    MissionBox,
+    OccupancyMap,
+    ScanBatch,
+)
+
+#: Runs in one diff message: 7 bytes a run keeps a message near 14.4 kB, under the link's 16 kB cap.
+MAX_RUNS_PER_MESSAGE = 2048
+_MAX_RUN = 65535
+
+
+@dataclass(frozen=True, slots=True)
+class MapDiff:
+    """Cells whose label changed, as runs over the box grid's linear index (module docstring)."""
+
+    diff_seq: int
+    resolution_m: float
+    grid_lo_ned_m: tuple[float, float, float]
+    shape: tuple[int, int, int]
+    run_starts: NDArray[np.uint32]
+    run_lengths: NDArray[np.uint16]
+    run_values: NDArray[np.int8]
+
+    @property
+    def runs(self) -> int:
+        return int(self.run_starts.shape[0])
+
+    @property
+    def cells(self) -> int:
+        return int(self.run_lengths.astype(np.int64).sum())
+
+
+@dataclass(slots=True)
+class DiffCounters:
+    """Diffs a vehicle received, applied and dropped (by reason), and the cells they carried."""
+
+    received: int = 0
+    applied: int = 0
+    cells_applied: int = 0
+    dropped: dict[str, int] = field(default_factory=dict)
+
+    def drop(self, reason: str) -> None:
+        self.dropped[reason] = self.dropped.get(reason, 0) + 1
+
+
+class DiffGrid:
+    """The mission box at the map's resolution: cell indices, linear indices and centres."""
+
+    def __init__(self, box: MissionBox, resolution_m: float) -> None:
+        if not (math.isfinite(resolution_m) and resolution_m > 0.0):
+            raise MapError(f"diff grid: resolution_m = {resolution_m}: must be a positive distance")
+        self.resolution_m = resolution_m
+        self.lo = np.asarray(box.min_ned_m, dtype=np.float64)
+        self.shape: tuple[int, int, int] = (
+            max(1, math.ceil(box.size_m[0] / resolution_m - 1e-9)),
+            max(1, math.ceil(box.size_m[1] / resolution_m - 1e-9)),
+            max(1, math.ceil(box.size_m[2] / resolution_m - 1e-9)),
+        )
+        self.size = int(np.prod(self.shape))
+
+    def index_of(self, point: FloatArray) -> NDArray[np.int64]:
+        idx = np.floor((np.asarray(point, dtype=np.float64) - self.lo) / self.resolution_m).astype(np.int64)
+        clipped: NDArray[np.int64] = np.clip(idx, 0, np.asarray(self.shape) - 1)
+        return clipped
+
+    def centres_of(self, linear: NDArray[np.int64]) -> FloatArray:
+        idx = np.stack(np.unravel_index(linear, self.shape), axis=-1).astype(np.float64)
+        out: FloatArray = self.lo + (idx + 0.5) * self.resolution_m
+        return out
+
+
+def encode_runs(
+    linear: NDArray[np.int64], values: NDArray[np.int8]
+) -> tuple[NDArray[np.uint32], NDArray[np.uint16], NDArray[np.int8]]:
+    """Sorted linear indices and their labels as runs of consecutive indices with the same label."""
+    if linear.size == 0:
+        return np.zeros(0, np.uint32), np.zeros(0, np.uint16), np.zeros(0, np.int8)
+    brk = np.flatnonzero((np.diff(linear) != 1) | (np.diff(values) != 0)) + 1
+    starts = np.concatenate([[0], brk])
+    ends = np.concatenate([brk, [linear.size]])
+    run_start, run_len, run_val = [], [], []
+    for s, e in zip(starts.tolist(), ends.tolist(), strict=True):
+        for a in range(s, e, _MAX_RUN):  # a run longer than uint16 is cut
+            run_start.append(int(linear[a]))
+            run_len.append(min(_MAX_RUN, e - a))
+            run_val.append(int(values[a]))
+    return (
+        np.asarray(run_start, dtype=np.uint32),
+        np.asarray(run_len, dtype=np.uint16),
+        np.asarray(run_val, dtype=np.int8),
+    )
+
+
+def decode_runs(diff: MapDiff) -> tuple[NDArray[np.int64], NDArray[np.int8]]:
+    """The linear indices and labels a diff's runs cover (the diff must have passed `check_diff`)."""
+    lengths = diff.run_lengths.astype(np.int64)
+    total = int(lengths.sum())
+    if total == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int8)
+    offsets = np.repeat(np.cumsum(lengths) - lengths, lengths)
+    linear = np.repeat(diff.run_starts.astype(np.int64), lengths) + (np.arange(total) - offsets)
+    return linear, np.repeat(diff.run_values, lengths)
+
+
+def split(diff: MapDiff, max_runs: int = MAX_RUNS_PER_MESSAGE) -> list[MapDiff]:
+    """The diff as diffs of at most `max_runs` runs each (one per peer-link message)."""
+    if max_runs < 1:
+        raise MapError(f"split: max_runs = {max_runs}: must be at least 1")
+    out = []
+    for a in range(0, max(diff.runs, 1), max_runs):
+        sl = slice(a, a + max_runs)
+        out.append(
+            MapDiff(
+                diff.diff_seq,
+                diff.resolution_m,
+                diff.grid_lo_ned_m,
+                diff.shape,
+                diff.run_starts[sl],
+                diff.run_lengths[sl],
+                diff.run_values[sl],
+            )
+        )
+    return out
+
+
+def check_diff(diff: MapDiff, grid: DiffGrid) -> str:
+    """ "" when the receiver can fuse the diff, else why not (a `DiffCounters` reason)."""
+    n = diff.run_starts.shape[0]
+    if diff.run_lengths.shape[0] != n or diff.run_values.shape[0] != n:
+        return "truncated"
+    geometry = (diff.resolution_m, *diff.grid_lo_ned_m)
+    if not all(math.isfinite(v) for v in geometry):
+        return "not finite"
+    same = math.isclose(diff.resolution_m, grid.resolution_m, rel_tol=1e-5) and np.allclose(
+        diff.grid_lo_ned_m, grid.lo, atol=1e-3
+    )
+    if not same or tuple(diff.shape) != grid.shape:
+        return "grid mismatch"
+    if n == 0:
+        return ""
+    lengths = diff.run_lengths.astype(np.int64)
+    if int(lengths.min()) < 1:
+        return "empty run"
+    if int((diff.run_starts.astype(np.int64) + lengths).max()) > grid.size:
+        return "out of the box"
+    if not np.isin(diff.run_values, (FREE, OCCUPIED)).all():
+        return "bad label"
+    return ""
+
+
+class MapDiffer:
+    """A vehicle's side of the diffs: what changed in its own map since the last one (module docstring)."""
+
+    def __init__(self, box: MissionBox, resolution_m: float) -> None:
+        self.grid = DiffGrid(box, resolution_m)
+        self._announced: NDArray[np.int8] = np.full(self.grid.shape, UNKNOWN, dtype=np.int8)
+        self._dirty_lo: FloatArray | None = None
+        self._dirty_hi: FloatArray | None = None
+        self._seq = 0
+
+    def touch(self, lo_ned_m: FloatArray, hi_ned_m: FloatArray) -> None:
+        """Note that the vehicle's own inserts changed the map inside [lo, hi] (NED metres)."""
+        lo, hi = np.asarray(lo_ned_m, np.float64), np.asarray(hi_ned_m, np.float64)
+        self._dirty_lo = lo if self._dirty_lo is None else np.minimum(self._dirty_lo, lo)
+        self._dirty_hi = hi if self._dirty_hi is None else np.maximum(self._dirty_hi, hi)
+
+    def diff(self, omap: OccupancyMap) -> MapDiff | None:
+        """The cells whose label changed inside the touched box since the last diff; None: none did."""
+        if self._dirty_lo is None or self._dirty_hi is None:
+            return None
+        lo, hi = self.grid.index_of(self._dirty_lo), self.grid.index_of(self._dirty_hi) + 1
+        self._dirty_lo = self._dirty_hi = None
+        axes = [np.arange(lo[k], hi[k]) for k in range(3)]
+        ii, jj, kk = np.meshgrid(*axes, indexing="ij")
+        linear = np.ravel_multi_index((ii.ravel(), jj.ravel(), kk.ravel()), self.grid.shape)
+        linear.sort()
+        labels = omap.labels(self.grid.centres_of(linear)).astype(np.int8)
+        flat = self._announced.reshape(-1)
+        changed = (labels != flat[linear]) & (labels != UNKNOWN)
+        if not changed.any():
+            return None
+        cells, values = linear[changed], labels[changed]
+        flat[cells] = values
+        self._seq += 1
+        starts, lengths, vals = encode_runs(cells, values)
+        return MapDiff(
+            self._seq,
+            self.grid.resolution_m,
+            (float(self.grid.lo[0]), float(self.grid.lo[1]), float(self.grid.lo[2])),
+            self.grid.shape,
+            starts,
+            lengths,
+            vals,
+        )
+
+    def mark(self, linear: NDArray[np.int64], values: NDArray[np.int8]) -> None:
+        """Cells a peer announced: not announced again unless this vehicle's own label differs."""
+        self._announced.reshape(-1)[linear] = values
+
+
+def apply_diff(diff: MapDiff, builder: MapBuilder, differ: MapDiffer, counters: DiffCounters) -> int:
+    """Fuse a received diff into the builder's map (its grid refreshed there at the next view); the
+    cells fused (0: dropped or empty). Never raises on a bad diff: it is dropped and counted by reason."""
+    counters.received += 1
+    why = check_diff(diff, differ.grid)
+    if why:
+        counters.drop(why)
+        return 0
+    linear, values = decode_runs(diff)
+    if linear.size == 0:
+        return 0
+    if not builder.insert_cells(differ.grid.centres_of(linear), values == OCCUPIED):
+        counters.drop("pool full")
+        return 0
+    differ.mark(linear, values)
+    counters.applied += 1
+    counters.cells_applied += int(linear.size)
+    return int(linear.size)
+
+
+def batch_box(batch: ScanBatch) -> tuple[FloatArray, FloatArray]:
+    """The NED box a batch can change: its origin +- its reach, and its end points."""
+    origin = np.asarray(batch.origin_ned_m, dtype=np.float64)
+    lo, hi = origin - batch.reach_m, origin + batch.reach_m
+    if batch.hits.shape[0]:
+        lo = np.minimum(lo, batch.hits.min(axis=0))
+        hi = np.maximum(hi, batch.hits.max(axis=0))
+    return lo, hi
