@@ -243,6 +243,7 @@ SUITES: dict[str, Callable[[bool], list[Row]]] = {
     "live view": _suite("hil.live_bench", "bench_live_view"),
     "companion cpu": _suite("hil.companion_bench", "bench_companion_cpu"),
     "allocation": _suite("hil.allocation_bench", "bench_allocation"),
+    "map": _suite("hil.map_bench", "bench_map"),
 }
 
 
