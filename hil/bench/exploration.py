@@ -12,7 +12,8 @@ LAND over its start.
 
 Completion C(t) = |known AND explorable| / |explorable| at the map's resolution, with explorable the
 free cells reachable from the start by a 6-connected flood fill inside the mission box plus the occupied
-cells next to them (`hil.sim.depth.explorable`); "known" is the map's label at each cell's centre. Also
+cells next to them (`hil.sim.depth.explorable`); "known" is the map's label at each cell's centre (over
+time on a seeded subset of 100,000 explorable cells, at the end on all of them). Also
 sampled: known volume (m^3, the leaves' volume, what FUEL and FALCON plot), memory against the pool,
 free and occupied leaves; at the end, map errors against the truth: known cells the map calls free that
 are occupied, and the reverse, as fractions of the known cells.
@@ -38,6 +39,7 @@ from hil.sim.world import World
 
 NS = 1_000_000_000
 RAY_ANGLES_RAD = tuple(math.radians(a) for a in range(-60, 61, 15))
+SAMPLE_CELLS = 100_000
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,7 +50,7 @@ class ExplorationSetup:
     mission: ExplorationMissionParams
     resolution_m: float = 0.2
     pool_bytes: int = 32 * 1024 * 1024
-    camera: DepthCamera = field(default_factory=DepthCamera)
+    camera: DepthCamera = field(default_factory=lambda: DepthCamera(stride_px=2))
     depth_rate_hz: float = 5.0
     ray_rate_hz: float = 10.0
     ray_max_m: float = 8.0
@@ -104,6 +106,11 @@ class _Truth:
         cells = np.argwhere(self.explorable)
         self.centres = lo + (cells + 0.5) * g
         self.truth_occupied = self.occupied[self.explorable]
+        # The time series is sampled on a seeded subset (at most SAMPLE_CELLS: the map answers 0.45 us
+        # a point, the whole warehouse is 1.2 M cells); the end figures use every cell.
+        rng = np.random.default_rng(setup.seed)
+        take = min(SAMPLE_CELLS, cells.shape[0])
+        self.sample = self.centres[np.sort(rng.choice(cells.shape[0], take, replace=False))]
 
 
 def fly_exploration(setup: ExplorationSetup, truth: _Truth | None = None) -> ExplorationResult:
@@ -194,7 +201,7 @@ def fly_exploration(setup: ExplorationSetup, truth: _Truth | None = None) -> Exp
     else:
         result.end_s = setup.max_s
         result.end_reason = mission.end_reason or "time limit of the flight"
-    _sample(result, builder, truth, result.end_s)
+    _sample(result, builder, truth, result.end_s, every_cell=True)
     _map_errors(result, builder, truth)
     final = builder.view(round(result.end_s * NS), full_stats=True)
     result.map_cpu_s = final.cpu_s
@@ -202,10 +209,12 @@ def fly_exploration(setup: ExplorationSetup, truth: _Truth | None = None) -> Exp
     return result
 
 
-def _sample(result: ExplorationResult, builder: MapBuilder, truth: _Truth, t_s: float) -> None:
+def _sample(
+    result: ExplorationResult, builder: MapBuilder, truth: _Truth, t_s: float, *, every_cell: bool = False
+) -> None:
     if result.t_s and result.t_s[-1] == t_s:
         return
-    labels = builder.map.labels(truth.centres)
+    labels = builder.map.labels(truth.centres if every_cell else truth.sample)
     stats = builder.map.refresh_stats()
     result.t_s.append(round(t_s, 3))
     result.completion.append(float(np.mean(labels != UNKNOWN)))
