@@ -67,9 +67,20 @@ class TargetMapParams:
     max_speed_mps: float = 3.0  # the velocity's variance is bounded by this squared
     init_speed_sigma_mps: float = 1.0
     min_pos_var_m2: float = 1e-4
+    max_coast_s: float = 5.0
+    """A track unseen for longer stops moving and stops growing (its prediction uses at most this gap):
+    otherwise a target that might walk at max_speed_mps gates in anything within max_speed_mps x gap,
+    and a serviced track 25 s old swallowed a new target 42 m away."""
 
     def __post_init__(self) -> None:
-        for name in ("gate_chi2", "merge_chi2", "tentative_timeout_s", "accel_sigma_mps2", "max_speed_mps"):
+        for name in (
+            "gate_chi2",
+            "merge_chi2",
+            "tentative_timeout_s",
+            "accel_sigma_mps2",
+            "max_speed_mps",
+            "max_coast_s",
+        ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"TargetMapParams.{name} must be a finite number > 0, got {v!r}")
@@ -216,7 +227,7 @@ class TargetMap:
         return None
 
     def _predict(self, tr: _Track, t_ns: int) -> tuple[FloatArray, FloatArray]:
-        dt = max(0.0, (t_ns - tr.t_ns) / NS)
+        dt = min(max(0.0, (t_ns - tr.t_ns) / NS), self.params.max_coast_s)
         F = np.eye(4)
         F[0, 2] = F[1, 3] = dt
         q = self.params.accel_sigma_mps2**2
@@ -266,7 +277,7 @@ class TargetMap:
         tids, a = self._summaries()
         q = self.params.accel_sigma_mps2**2
         age = (t_ns - a[:, 7]) / NS
-        dt = np.maximum(age, 0.0)
+        dt = np.minimum(np.maximum(age, 0.0), self.params.max_coast_s)
         var = (
             a[:, 4]
             + 2 * dt * a[:, 5]

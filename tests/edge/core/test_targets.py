@@ -118,6 +118,23 @@ def test_a_serviced_target_stays_and_absorbs_its_observations() -> None:
     assert m.track(first) is not None and m.track(first).serviced  # type: ignore[union-attr]
 
 
+def test_a_long_unseen_track_stops_coasting_and_does_not_swallow_a_far_new_target() -> None:
+    """A serviced target at (5, 4), then 25 s later a new one 42 m away: a new track, the old one kept."""
+    m = TargetMap(TargetMapParams(), 1, (1, 2))
+    tight: Cov3 = ((0.04, 0.0, 0.0), (0.0, 0.04, 0.0), (0.0, 0.0, 0.01))
+    for k in range(10):
+        m.update([GeoObservation(k * S // 10, 1, k + 1, (5.0, 4.0, -0.5), tight, 0.9)])
+    old = m.confirmed()[0].track_id
+    m.mark_serviced(old)
+    ids = {
+        m.update([GeoObservation(25 * S + k * S // 10, 1, 20 + k, (47.0, 3.0, -0.5), tight, 0.9)])[0]
+        for k in range(10)
+    }
+    assert old not in ids and len(ids) == 1
+    kept = m.track(old)
+    assert kept is not None and kept.serviced and math.dist(kept.pos_ned_m[:2], (5.0, 4.0)) < 0.1
+
+
 @pytest.mark.parametrize(
     ("obs", "reason"),
     [
