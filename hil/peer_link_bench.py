@@ -183,7 +183,8 @@ def bench_peer_link(quick: bool) -> list[Row]:
     with tempfile.TemporaryDirectory() as tmp:
         key_file = Path(tmp) / "swarm.key"
         key_file.write_text(bytes(range(32)).hex())
-        start_ns = time.monotonic_ns() + 12_000_000_000  # time for 8 processes to start and connect
+        # Time for 8 processes to start and connect: a loaded machine (load 20 on 2 cores) needs over 12 s.
+        start_ns = time.monotonic_ns() + 30_000_000_000
         outs = [Path(tmp) / f"v{i}.json" for i in range(1, N_VEHICLES + 1)]
         procs = [
             subprocess.Popen(
@@ -214,6 +215,8 @@ def bench_peer_link(quick: bool) -> list[Row]:
     latency = [x for r in results for x in r["latency_ms"]]
     raw = [x for r in results for x in r["raw_ms"]]
     sent = sum(r["state_count"] for r in results)
+    if sent == 0:
+        raise RuntimeError("peer link bench: no worker sent in the window (they started too late?)")
     state_bps = sum(r["state_bytes"] for r in results) / sent * RATE_HZ  # bytes a message x 10 Hz
     app_bps = statistics.mean(r["app_bytes"] for r in results) / seconds
     drops = sum(r["drops"] for r in results)
