@@ -182,10 +182,11 @@ class _ChildCpu(threading.Thread):
         return out
 
 
-def _process_swarm(count: int, sim_s: float, root: Path) -> tuple[list[float], float, float, str]:
+def _process_swarm(count: int, sim_s: float, root: Path) -> tuple[list[float], float, str, str]:
     """swarm_crossing run 1 with `count` vehicles in process mode (real time): each daemon's CPU share, the
-    vehicle process's, the worst lag of the virtual autopilots behind real time (s), and the load average."""
-    from hil.bench.process_run import assign_ports, fly_process
+    vehicle process's, how real time was kept (the autopilots' worst lag behind it, or why the run did not
+    finish: the shares are then those of the span it flew), and the load average."""
+    from hil.bench.process_run import ProcessRunError, assign_ports, fly_process
     from hil.bench.runconfig import plan_runs
 
     sc = _swarm_scenario(count, sim_s)
@@ -196,62 +197,40 @@ def _process_swarm(count: int, sim_s: float, root: Path) -> tuple[list[float], f
     vehicle.start()
     try:
         flown = fly_process(plan)
+        lags = [
+            float(n.rsplit(" ", 2)[1])
+            for t in flown.traces
+            for n in t.notes
+            if n.startswith("worst lag behind real time")
+        ]
+        kept = f"worst lag behind real time {max(lags, default=float('nan')):.3f} s"
+    except ProcessRunError as exc:
+        kept = f"real time not held: {exc}"
     finally:
         edges.stop()
         vehicle.stop()
-    lags = [
-        float(n.rsplit(" ", 2)[1])
-        for t in flown.traces
-        for n in t.notes
-        if n.startswith("worst lag behind real time")
-    ]
     load = f"{os.getloadavg()[0]:.1f}"
-    return (
-        edges.shares(8.0),
-        max(vehicle.shares(8.0), default=float("nan")),
-        max(lags, default=float("nan")),
-        load,
-    )
+    return edges.shares(8.0), max(vehicle.shares(8.0), default=float("nan")), kept, load
 
 
 def bench_swarm_process(quick: bool) -> list[Row]:
-    from hil.bench.process_run import ProcessRunError
-
     sim_s = 20.0 if quick else 35.0
-    what = (
-        f"process mode, 8 daemons of swarm_crossing ({sim_s:.0f} s, real time): each edge daemon's CPU "
-        "share in flight (CPU s per wall s, /proc, after 8 s to settle)"
-    )
-    aim = "real time held on 2 cores; each daemon <= 1.3x its single-vehicle share"
     with tempfile.TemporaryDirectory(prefix="bench-swarm-proc-") as tmp:
         root = Path(tmp)
-        one, one_ap, one_lag, one_load = _process_swarm(1, sim_s, root)
-        single = one[0] if one else float("nan")
-        compared = (
-            f"1 vehicle, the same 20 m crossing, same call: its daemon {100 * single:.1f} %, its autopilot "
-            f"{100 * one_ap:.0f} %, worst lag {one_lag:.3f} s (load {one_load})"
-        )
-        try:
-            eight, eight_ap, eight_lag, eight_load = _process_swarm(8, sim_s, root)
-        except ProcessRunError as exc:
-            load = f"{os.getloadavg()[0]:.1f}"
-            return [
-                Row(
-                    what,
-                    f"did not finish: {exc} (load average {load} on {os.cpu_count()} cores)",
-                    compared,
-                    aim,
-                )
-            ]
+        one, one_ap, one_kept, one_load = _process_swarm(1, sim_s, root)
+        eight, eight_ap, eight_kept, eight_load = _process_swarm(8, sim_s, root)
+    single = one[0] if one else float("nan")
     worst = max(eight, default=float("nan"))
     mean = statistics.mean(eight) if eight else float("nan")
     return [
         Row(
-            what,
-            f"mean {100 * mean:.1f} %, worst {100 * worst:.1f} % of one core: worst / single vehicle "
-            f"{worst / single:.2f}x; virtual autopilots (8, one process) {100 * eight_ap:.0f} %; worst lag "
-            f"behind real time {eight_lag:.3f} s (load average {eight_load} on {os.cpu_count()} cores)",
-            compared,
-            aim,
+            f"process mode, 8 daemons of swarm_crossing ({sim_s:.0f} s, real time): each edge daemon's CPU "
+            "share in flight (CPU s per wall s, /proc, after 8 s to settle)",
+            f"mean {100 * mean:.1f} %, worst {100 * worst:.1f} % of one core ({len(eight)} daemons): "
+            f"worst / single vehicle {worst / single:.2f}x; the virtual autopilots (8, one process) "
+            f"{100 * eight_ap:.0f} %; {eight_kept} (load average {eight_load} on {os.cpu_count()} cores)",
+            f"1 vehicle, the same 20 m crossing, same call: its daemon {100 * single:.1f} %, its autopilot "
+            f"{100 * one_ap:.0f} %, {one_kept} (load {one_load})",
+            "real time held on 2 cores; each daemon <= 1.3x its single-vehicle share",
         )
     ]
