@@ -27,6 +27,7 @@ scenario's `peer_link_loss` faults, each tracker's mean error on the pairs the o
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
@@ -34,6 +35,7 @@ from typing import TYPE_CHECKING, Any, Final
 
 import numpy as np
 
+from edge.core.estimation import peers as peers_module
 from edge.core.estimation.peers import OwnPose, PeerTracker, PeerTrackerParams
 from edge.core.types import PeerRange, PeerState, VisionFrame
 from hil.bench.trace import PeerErrorSample
@@ -48,6 +50,7 @@ LABELS: Final = {
     "ranging": "ranges + vision only",
 }
 FLYING_M: Final = 1.0  # both vehicles above this: the pair is sampled
+_TRACKER_LOG: Final = logging.getLogger(peers_module.__name__)
 
 
 class ShadowTrackers:
@@ -65,7 +68,22 @@ class ShadowTrackers:
         vision: VisionFrame | None,
         own: OwnPose | None,
     ) -> None:
-        """What the core's tracker does in its tick (`Core._track_peers`), split by source."""
+        """What the core's tracker does in its tick (`Core._track_peers`), split by source. Their log lines
+        (a ranges-only track re-anchored again and again) are not the core's: the tracker's logger is off
+        meanwhile (lockstep is single-threaded)."""
+        was, _TRACKER_LOG.disabled = _TRACKER_LOG.disabled, True
+        try:
+            self._step(t_ns, inputs, vision, own)
+        finally:
+            _TRACKER_LOG.disabled = was
+
+    def _step(
+        self,
+        t_ns: int,
+        inputs: Sequence[PeerState | PeerRange],
+        vision: VisionFrame | None,
+        own: OwnPose | None,
+    ) -> None:
         b, r = self.broadcast, self.ranging
         b.predict_to(t_ns)
         r.predict_to(t_ns)
