@@ -53,19 +53,19 @@ def bench_map(quick: bool) -> list[Row]:
     from hil.benchmarks import Row
 
     rows: list[Row] = []
-    for view_period_s in (1.0, 2.0):
-        rows.extend(_flight(quick, view_period_s, Row))
+    for view_period_s, stride_px in ((1.0, 1), (2.0, 1), (1.0, 2)):
+        rows.extend(_flight(quick, view_period_s, stride_px, Row))
     return rows
 
 
-def _flight(quick: bool, view_period_s: float, row: type[Row]) -> list[Row]:
+def _flight(quick: bool, view_period_s: float, stride_px: int, row: type[Row]) -> list[Row]:
     world = builtin_world("warehouse")
     a = world.arena
     config = MappingConfig(
         box_min_ned_m=(a.n_min_m, a.e_min_m, -a.ceiling_m),
         box_max_ned_m=(a.n_max_m, a.e_max_m, 0.0),
         view_period_s=view_period_s,
-        depth=DepthCameraConfig(),
+        depth=DepthCameraConfig(stride_px=stride_px),
     )
     feed = start_map_feed(config, threaded=True)
     camera = feed.camera
@@ -109,8 +109,8 @@ def _flight(quick: bool, view_period_s: float, row: type[Row]) -> list[Row]:
     return [
         row(
             f"map thread CPU in the daemon ({seconds:.0f} s of warehouse flight in real time: 9 rays + "
-            f"range at 10 Hz, 64 x 48 depth at 5 Hz, views every {view_period_s:g} s, snapshots every "
-            f"10 s; load average {load:.1f} on {os.cpu_count()} cores)",
+            f"range at 10 Hz, 64 x 48 depth at 5 Hz (pixel stride {stride_px}), views every "
+            f"{view_period_s:g} s, snapshots every 10 s; load average {load:.1f} on {os.cpu_count()} cores)",
             f"{100 * thread_cpu_s / wall_s:.1f} % of one core ({thread_cpu_s:.2f} s CPU over {wall_s:.1f} s; "
             f"inserts and views alone {100 * view.cpu_s / wall_s:.1f} %; {c.batches} batches, "
             f"{feed.runner.dropped} dropped)",

@@ -19,6 +19,7 @@
     max_m = 8.0
     pitch_down_deg = 0.0
     stride_px = 1
+    url = "http://127.0.0.1:8091/depth"   # optional: the depth stream (16-bit PNG parts over HTTP)
 
 The map's frame is the core's local NED with z = -height above the take-off ground (what the missions
 fly on), so the box's z is minus the heights it spans.
@@ -27,6 +28,7 @@ fly on), so the box's z is minus the heights it spans.
 from __future__ import annotations
 
 import math
+import urllib.parse
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,6 +52,9 @@ class DepthCameraConfig:
     max_m: float = 8.0
     pitch_down_deg: float = 0.0
     stride_px: int = 1
+    url: str = ""
+    """The camera's depth stream (`edge.mapping.depth_stream`: http://HOST:PORT/depth, 16-bit PNG parts);
+    empty: the daemon reads none (a depth source handed to it, or no depth)."""
 
     def camera(self) -> DepthCamera:
         return DepthCamera(
@@ -94,6 +99,17 @@ class MappingConfig:
         return MapConfig(box=self.box, resolution_m=self.resolution_m, pool_bytes=self.pool_bytes)
 
 
+def _depth_url(v: str) -> str | None:
+    parts = urllib.parse.urlsplit(v)
+    try:
+        port = parts.port
+    except ValueError:
+        port = None
+    if v == "" or (parts.scheme == "http" and parts.hostname and port is not None):
+        return None
+    return "an http://HOST:PORT/PATH URL of a depth stream, or empty"
+
+
 #: Value checks by field (the box and the pool are checked against each other by `MapConfig`).
 MAPPING_RULES: Final[Mapping[str, Rule]] = {
     "resolution_m": between(0.02, 5.0),
@@ -110,4 +126,5 @@ DEPTH_RULES: Final[Mapping[str, Rule]] = {
     "max_m": between(0.1, 100.0),
     "pitch_down_deg": between(-90.0, 90.0),
     "stride_px": between(1, 64),
+    "url": _depth_url,
 }

@@ -217,9 +217,16 @@ class EdgeDaemon:
             from edge.mapping.feed import start_map_feed
             from edge.mapping.occupancy import MapError
 
+            cam = config.mapping.depth
+            if depth is None and cam is not None and cam.url:
+                from edge.mapping.depth_stream import HttpDepthSource
+
+                depth = HttpDepthSource(cam.url, clock)
             try:
                 self.map = MapService(start_map_feed(config.mapping, threaded=True), depth)
             except MapError as exc:  # check-config passed: the prior map changed since
+                if depth is not None:
+                    depth.close()
                 raise DaemonError(f"mapping.prior_map_file: {exc}") from None
         feed = self.map.feed if self.map is not None else None
         self.core: CoreLike = core or Core(config.core_config(), config.mission.build(), feed)

@@ -101,6 +101,14 @@ def _corrupted(tmp_path: Path) -> str:
         (BOX + "[mapping.depth]\nvfov_deg = 0", "mapping.depth.vfov_deg: expected a value in [1, 179]"),
         (BOX + "[mapping.depth]\nwidht_px = 64", "mapping.depth.widht_px: unknown key (did you mean"),
         (BOX + "depth = 3", "mapping.depth: expected a table [mapping.depth]"),
+        (
+            BOX + '[mapping.depth]\nurl = "rtsp://cam/depth"',
+            "mapping.depth.url: expected an http://HOST:PORT",
+        ),
+        (
+            BOX + '[mapping.depth]\nurl = "http://cam/depth"',
+            "mapping.depth.url: expected an http://HOST:PORT",
+        ),
     ],
 )
 def test_a_bad_mapping_key_exits_2_naming_it(

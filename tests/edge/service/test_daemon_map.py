@@ -15,11 +15,13 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from edge.core.estimation.altitude import isa_pressure_pa
 from edge.mapping.occupancy import FREE, OCCUPIED, OccupancyMap
+from edge.mapping.scans import DepthFrame
 from edge.service.bagcodec import MapSnapshotSample
 from edge.service.config import parse_config
 from edge.service.daemon import EXIT_OK, DaemonError, EdgeDaemon
 from edge.service.flightlog import open_flight_log
 from edge.service.logsink import start_flight_log
+from hil.bench.depth_stream import DepthStreamServer
 from tests.edge.service.fake_autopilot import FakeAutopilot
 from tests.edge.service.test_daemon import config_text, fly
 
@@ -93,3 +95,28 @@ def test_a_prior_map_that_changed_after_the_check_stops_the_start_naming_it(tmp_
     config = replace(config, mapping=replace(config.mapping, prior_map_file=bad))
     with pytest.raises(DaemonError, match=r"mapping\.prior_map_file: .*truncated or corrupted map file"):
         EdgeDaemon(config)
+
+
+def test_the_daemon_reads_the_depth_stream_into_the_map(tmp_path: Path) -> None:
+    with DepthStreamServer() as server:
+        depth = f'[mapping.depth]\nwidth_px = 8\nheight_px = 6\nurl = "{server.url}"\n'
+        config = parse_config(
+            config_text(tmp_path / "flights", mapping=MAPPING + depth), tmp_path / "edge.toml"
+        )
+        frame = DepthFrame(0, 8, 6, np.full(48, 3.0, np.float32))  # a wall 3 m ahead
+
+        async def scenario(d: EdgeDaemon, ap: FakeAutopilot) -> None:
+            for k in range(40):
+                ap.heartbeat()
+                _sensors(ap, k)
+                server.publish(frame)
+                await asyncio.sleep(0.05)
+
+        code, d, _ = fly(config, scenario, flight_log=start_flight_log)
+    assert code == EXIT_OK and d.map is not None
+    c = d.map.feed.counters.scan
+    assert c.depth_frames >= 5 and c.depth_frames_dropped == 0
+    (bag,) = [p for p in (tmp_path / "flights").iterdir() if p.is_dir()]
+    with open_flight_log(bag) as fl:
+        snaps = [r for r in fl.records() if isinstance(r, MapSnapshotSample)]
+    assert snaps[-1].depth_frames == c.depth_frames
