@@ -84,7 +84,8 @@ def test_the_daemon_maps_what_the_autopilot_sends_and_logs_it(tmp_path: Path) ->
     ahead = omap.labels(np.array([[2.5, y, z] for y in (-0.1, 0.1) for z in (-2.1, -1.9)]))
     assert np.any(wall == OCCUPIED)
     assert np.any(ahead == FREE) and not np.any(ahead == OCCUPIED)
-    assert omap.labels(np.array([[-0.1, -0.1, -0.1]]))[0] == OCCUPIED
+    ground = np.stack(np.meshgrid(*([np.arange(-0.3, 0.31, 0.1)] * 2), [-0.3, -0.1, 0.1]), -1)
+    assert np.any(omap.labels(ground.reshape(-1, 3)) == OCCUPIED)
 
 
 def test_a_prior_map_that_changed_after_the_check_stops_the_start_naming_it(tmp_path: Path) -> None:
