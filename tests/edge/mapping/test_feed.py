@@ -108,11 +108,12 @@ def test_the_core_feeds_scans_at_its_pose_and_the_mission_sees_the_map() -> None
 
 def test_the_stepped_map_is_reproducible_and_the_threaded_map_agrees() -> None:
     def labels(threaded: bool) -> np.ndarray:
-        feed = start_map_feed(MAPPING, threaded=threaded)
+        # A queue for every batch: a map thread starved by a loaded machine then drops none.
+        feed = start_map_feed(dataclasses.replace(MAPPING, queue_size=64), threaded=threaded)
         c, cc, _ = _core(feed)
         _fly(c, cc)
         view = feed.close()
-        assert view is not None
+        assert view is not None and feed.runner.dropped == 0
         return np.asarray(view.labels)
 
     a, b, threaded = labels(False), labels(False), labels(True)
