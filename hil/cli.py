@@ -25,6 +25,7 @@ log = logging.getLogger("hil")
 COMMAND_GROUPS = (
     "hil.bench.cli",
     "hil.bench.exploration_cli",
+    "hil.bench.exploration_swarm_cli",
     "hil.replay.cli",
     "hil.learn.detector.cli",
     "hil.learn.nav.cli",
