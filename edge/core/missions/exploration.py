@@ -17,8 +17,9 @@ after `max_explore_s`; the vehicle then flies back over its start and lands ther
 the fixed height, yawed along the flight direction so the forward depth camera looks where it goes,
 slowed near obstacles and goals. With no map view for `max_hold_s`, the mission holds and then fails.
 
-In a swarm, `frontier_share` (set by the swarm's code, `edge.mapping.sharing`) narrows the frontiers to
-this vehicle's share before they are ordered; None (one vehicle) takes them all.
+In a swarm, `frontier_share` (set by the swarm's code, `edge.mapping.sharing`) gives this vehicle's share
+of the frontiers: they are ordered and tried first, the others' only when none of its own is usable;
+None (one vehicle) takes them all.
 """
 
 from __future__ import annotations
@@ -201,17 +202,21 @@ class ExplorationMission(PhasedMission):
             return ""
         here = np.array([pos[0], pos[1], -p.altitude_m])
         assert self._plane is not None
-        frontiers = list(mv.frontiers)
-        if self.frontier_share is not None:
-            frontiers = self.frontier_share(frontiers, pos)
-        for f in order_frontiers(frontiers, here, p.strategy):
-            ne = self._plane.nearest_free((f.viewpoint_ned_m[0], f.viewpoint_ned_m[1]), p.viewpoint_search_m)
-            if ne is None or math.dist(ne, pos) < p.min_goal_distance_m:
-                continue
-            if any(math.dist(ne, a) < p.min_goal_distance_m for a in self._visited):
-                continue
-            self._set_goal(ne, True, t)
-            return ""
+        groups = [list(mv.frontiers)]
+        if self.frontier_share is not None:  # this vehicle's share first, then the others' (none usable)
+            mine = self.frontier_share(groups[0], pos)
+            groups = [mine, [f for f in groups[0] if f not in mine]]
+        for group in groups:
+            for f in order_frontiers(group, here, p.strategy):
+                ne = self._plane.nearest_free(
+                    (f.viewpoint_ned_m[0], f.viewpoint_ned_m[1]), p.viewpoint_search_m
+                )
+                if ne is None or math.dist(ne, pos) < p.min_goal_distance_m:
+                    continue
+                if any(math.dist(ne, a) < p.min_goal_distance_m for a in self._visited):
+                    continue
+                self._set_goal(ne, True, t)
+                return ""
         return "no reachable frontier left"
 
     def _still_frontier(self, mv: MapView, goal: tuple[float, float]) -> bool:
