@@ -5,9 +5,11 @@ states) is nearest the frontier's viewpoint; ties go to the lowest vehicle id. E
 the split from the same positions, so with the same maps they agree without a message of their own
 (the target allocation's auction, `edge.core.allocation`, would trade one cluster a vehicle by path
 cost; the split here needs nothing but the state broadcasts and keeps each vehicle's whole tour in its
-own cell). A vehicle whose cell holds no frontier takes them all (ordered as usual, nearest or tour),
-so no vehicle goes home while another still has frontiers; a peer whose state is older than
-`stale_after_s` is left out of the split (its cell is shared out again).
+own cell). The mission (`ExplorationMission.frontier_share`) orders and tries this vehicle's share first
+and the others' frontiers only when none of its own is usable (too near, visited, no free viewpoint), so
+no vehicle goes home while another still has frontiers; a vehicle whose cell holds no frontier at all
+gets them all. A peer whose state is older than `stale_after_s` is left out of the split (its cell is
+shared out again).
 """
 
 from __future__ import annotations
