@@ -654,11 +654,15 @@ class PeerTracker:
             xs, Ps = predict_stacked(
                 F, np.stack([tr.kf.x for tr in tracks]), np.stack([tr.kf.P for tr in tracks]), Q
             )
-            over = (Ps.diagonal(axis1=1, axis2=2) > self._var_caps).any(axis=1).tolist()
+            # `_bound` on the stack: with no range to learn it, the bias variance meets its cap each tick.
+            caps = self._var_caps
+            diag = Ps.diagonal(axis1=1, axis2=2)
+            over = (diag > caps).any(axis=1)
+            if over.any():
+                d = np.sqrt(np.minimum(caps / np.maximum(diag[over], 1e-300), 1.0))
+                Ps[over] = Ps[over] * (d[:, :, None] * d[:, None, :])
             for i, tr in enumerate(tracks):
                 tr.kf.x, tr.kf.P = xs[i], Ps[i]
-                if over[i]:
-                    self._bound(tr)
         self._t_ns = t_ns
 
     def _silent(self, tr: _Track, t_ns: int) -> bool:
