@@ -30,7 +30,7 @@ import numpy as np
 
 from edge.core.missions.base import MODE_GUIDED, MissionView
 from edge.core.missions.exploration import ExplorationMission, ExplorationMissionParams
-from edge.core.types import ObstacleScan, RangeReading
+from edge.core.types import AttitudeReading, ObstacleScan, RangeReading
 from edge.mapping.builder import MapBuilder
 from edge.mapping.occupancy import FREE, OCCUPIED, UNKNOWN, MapConfig, MissionBox
 from edge.mapping.scans import DepthCamera, Pose, ScanCounters, depth_batch, ray_batch
@@ -78,6 +78,7 @@ class ExplorationResult:
     end_s: float = 0.0
     end_reason: str = ""
     collisions: int = 0
+    collision_points: list[tuple[float, float, float]] = field(default_factory=list)  # (t, n, e)
     free_but_occupied: float = 0.0
     occupied_but_free: float = 0.0
     map_cpu_s: float = 0.0
@@ -139,6 +140,7 @@ def fly_exploration(setup: ExplorationSetup, truth: _Truth | None = None) -> Exp
     cmd_vel = np.zeros(3)
     cmd_yaw: float | None = None
     was_in_contact = False
+    last_scan: ObstacleScan | None = None
     for k in range(steps + 1):
         t_ns = round(k * dt * NS)
         pose = Pose((float(pos[0]), float(pos[1]), float(pos[2])), (0.0, 0.0, yaw))
@@ -150,6 +152,7 @@ def fly_exploration(setup: ExplorationSetup, truth: _Truth | None = None) -> Exp
                 None if d >= setup.ray_max_m else max(0.0, d + float(rng.normal(0.0, 0.02))) for d in dists
             )
             scan = ObstacleScan(t_ns, RAY_ANGLES_RAD, noisy, setup.ray_max_m)
+            last_scan = scan
             down = RangeReading(t_ns, -float(pos[2]) + float(rng.normal(0.0, 0.01)), 0.2, 4.0, "mavlink")
             builder.insert(ray_batch(scan, down, pose, result.counters))
         if k % every["depth"] == 0:
@@ -171,7 +174,8 @@ def fly_exploration(setup: ExplorationSetup, truth: _Truth | None = None) -> Exp
             height_m=-float(pos[2]),
             climb_mps=-float(vel[2]),
             estimate_healthy=True,
-            obstacle_scan=scan,
+            obstacle_scan=last_scan,
+            attitude=AttitudeReading(t_ns, (0.0, 0.0, yaw), (0.0, 0.0, 0.0)),
             map_view=view,
         )
         out = mission.step(mv)
@@ -197,6 +201,9 @@ def fly_exploration(setup: ExplorationSetup, truth: _Truth | None = None) -> Exp
         contact = setup.world.contact((float(pos[0]), float(pos[1]), float(pos[2])), 0.25) is not None
         if contact and not was_in_contact:
             result.collisions += 1
+            result.collision_points.append(
+                (round(k * dt, 2), round(float(pos[0]), 2), round(float(pos[1]), 2))
+            )
         was_in_contact = contact
     else:
         result.end_s = setup.max_s

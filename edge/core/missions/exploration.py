@@ -70,6 +70,10 @@ class ExplorationMissionParams:
     """A frontier viewpoint inside the planner's clearance moves to the nearest free cell within this."""
     min_goal_distance_m: float = 1.5
     """A frontier goal is at least this far from the vehicle and from every goal reached or dropped."""
+    stop_distance_m: float = 0.6
+    """The flight slows to a stop this far from a ray return within brake_cone_deg of its direction."""
+    brake_gain_per_s: float = 1.5
+    brake_cone_deg: float = 25.0
     known_fraction_target: float = 1.0
     """Stop exploring once this fraction of the box's grid is known (1.0: only when no frontier is left)."""
     max_explore_s: float = 600.0
@@ -178,12 +182,29 @@ class ExplorationMission(PhasedMission):
         dist = math.hypot(dn, de)
         to_goal = math.hypot(self._goal[0] - pos[0], self._goal[1] - pos[1])
         speed = min(p.cruise_speed_mps, 0.8 * to_goal + 0.3, 0.8 * dist + 0.3)
+        speed = min(speed, self._ray_speed_limit(view, math.atan2(de, dn)))
         if dist < 1e-6:
             return MissionOutput(self.phase, setpoint=self._setpoint(view, (0.0, 0.0)))
         self._heading_rad = math.atan2(de, dn)
         return MissionOutput(
             self.phase, setpoint=self._setpoint(view, (speed * dn / dist, speed * de / dist))
         )
+
+    def _ray_speed_limit(self, view: MissionView, bearing_rad: float) -> float:
+        """The speed that stops short of the nearest ray return near the flight direction: the
+        map lags the rangers by its view period, and a pillar first seen up close must still be missed."""
+        scan = view.obstacle_scan
+        if scan is None or view.t_ns - scan.t_ns > 0.5 * NS:
+            return self.params.cruise_speed_mps
+        yaw = view.attitude.euler_rad[2] if view.attitude is not None else self._heading_rad
+        nearest = math.inf
+        for angle, d in zip(scan.angles_rad, scan.distances_m, strict=True):
+            if d is None or not math.isfinite(d):
+                continue
+            off = (yaw + angle - bearing_rad + math.pi) % (2 * math.pi) - math.pi
+            if abs(off) <= math.radians(self.params.brake_cone_deg):
+                nearest = min(nearest, d)
+        return max(0.0, self.params.brake_gain_per_s * (nearest - self.params.stop_distance_m))
 
     def _choose_goal(self, mv: MapView, pos: tuple[float, float], t: int) -> str:
         """Pick the next goal when there is none (or a frontier goal went stale); "" or why exploring ends."""
