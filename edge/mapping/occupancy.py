@@ -161,6 +161,7 @@ class OccupancyMap:
         self._tree.setProbMiss(config.prob_miss)
         self.stats = MapStats()
         self._bytes_per_node = BYTES_PER_NODE
+        self._compress_above = config.compress_at * config.pool_bytes
         self._refresh_counts()
 
     # ------------------------------------------------------------------ updates
@@ -208,13 +209,16 @@ class OccupancyMap:
         node last measured, and measures only when the estimate nears the pool."""
         pool = self.config.pool_bytes
         used = int(self._tree.size() * self._bytes_per_node)
-        if used > self.config.compress_at * pool:
+        if used > self._compress_above:
             used = self._measure_memory()
-        if used > self.config.compress_at * pool:
+        if used > self._compress_above:
             before = used
             self._tree.toMaxLikelihood()
             self._tree.updateInnerOccupancy()
             used = self._measure_memory()
+            # Not again until the map has grown by a twentieth of the pool: a compression that leaves it
+            # above compress_at would otherwise run (a walk of the whole tree) after every insert.
+            self._compress_above = max(self.config.compress_at * pool, used + 0.05 * pool)
             self.stats.compressions += 1
             self.stats.events.append(f"pool {before} -> {used} bytes by maximum-likelihood pruning")
             if used > pool:

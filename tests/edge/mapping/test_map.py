@@ -168,7 +168,7 @@ def test_the_pool_compresses_then_refuses_and_says_so() -> None:
     for _ in range(40):
         hits = rng.uniform((0.0, 0.0, -2.0), (4.0, 4.0, 0.0), size=(200, 3))
         refused |= not omap.insert(ScanBatch((2.0, 2.0, -1.0), hits, np.zeros((0, 3)), 8.0))
-    assert refused and omap.stats.pool_full and omap.stats.compressions >= 1
+    assert refused and omap.stats.pool_full and 1 <= omap.stats.compressions < omap.stats.inserted_batches
     assert omap.stats.memory_bytes > 0 and any("pool full" in e for e in omap.stats.events)
     assert omap.labels(np.array([[2.0, 2.0, -1.0]])).shape == (1,)  # queries still answer
 
