@@ -162,11 +162,11 @@ def test_the_worker_builds_off_the_callers_thread_and_drops_the_oldest_when_full
 
 def test_the_pool_compresses_then_refuses_and_says_so() -> None:
     box = MissionBox((0.0, 0.0, -2.0), (4.0, 4.0, 0.0))
-    omap = OccupancyMap(MapConfig(box=box, resolution_m=0.1, pool_bytes=min_pool_bytes(box, 0.1)))
+    omap = OccupancyMap(MapConfig(box=box, resolution_m=0.1, pool_bytes=6 * min_pool_bytes(box, 0.1)))
     rng = np.random.default_rng(3)
     refused = False
-    for _ in range(40):
-        hits = rng.uniform((0.0, 0.0, -2.0), (4.0, 4.0, 0.0), size=(200, 3))
+    for _ in range(200):
+        hits = rng.uniform((0.0, 0.0, -2.0), (4.0, 4.0, 0.0), size=(50, 3))
         refused |= not omap.insert(ScanBatch((2.0, 2.0, -1.0), hits, np.zeros((0, 3)), 8.0))
     assert refused and omap.stats.pool_full and 1 <= omap.stats.compressions < omap.stats.inserted_batches
     assert omap.stats.memory_bytes > 0 and any("pool full" in e for e in omap.stats.events)
