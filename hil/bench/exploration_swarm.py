@@ -16,8 +16,13 @@ What the swarm adds:
   distance are reported.
 
 Completion C(t) is the swarm's: a cell is known when any vehicle's map knows it (with the diffs, each
-vehicle's own map is nearly that union; both are reported). The explorable set is that of the first
-vehicle's start (`hil.bench.exploration._Truth`), the same for N = 1 and N = 3, so times compare.
+vehicle's own map is nearly that union; each one's is reported at the end). It is counted incrementally:
+a cell, once known, stays known (pruning and the pool's compression keep labels), and the union learns a
+cell only where some vehicle's own scans landed (a diff brings what its sender already knows), so each
+sample asks each vehicle's map only for the explorable cells still unknown inside the box its own scans
+touched since the last sample (a whole-box query a vehicle a sample was 80 % of the loop's time).
+The explorable set is that of the first vehicle's start (`hil.bench.exploration._Truth`), the same for
+N = 1 and N = 3, so times compare.
 """
 
 from __future__ import annotations
@@ -63,7 +68,7 @@ class SwarmSetup:
             stale_margin_m=0.0,
             max_keepout_m=5.0,
             consider_within_m=8.0,
-            keep_right=0.3,
+            keep_right=0.0,  # the nudge sideways can push a vehicle into a pillar: the CBF knows no map
             conflict_horizon_s=3.0,
             max_speed_mps=2.5,
             max_climb_mps=1.0,
@@ -89,8 +94,8 @@ class SwarmResult:
     t_s: list[float] = field(default_factory=list)
     completion: list[float] = field(default_factory=list)
     """The union's (known by any vehicle)."""
-    own_completion: list[list[float]] = field(default_factory=list)
-    """Each vehicle's own map's, per sample."""
+    own_completion: list[float] = field(default_factory=list)
+    """Each vehicle's own map's, at the end."""
     end_s: float = 0.0
     end_reasons: list[str] = field(default_factory=list)
     path_m: list[float] = field(default_factory=list)
@@ -150,10 +155,15 @@ class _Vehicle:
         self.path_m = 0.0
         self.in_contact = False
         self.bytes_sent = self.messages_sent = self.cells_sent = 0
+        self.scored_lo: np.ndarray | None = None  # the box its own scans touched since the last sample
+        self.scored_hi: np.ndarray | None = None
 
     def insert(self, batch: ScanBatch | None) -> None:
         if batch is not None and self.builder.insert(batch) and batch.size:
-            self.differ.touch(*batch_box(batch))
+            lo, hi = batch_box(batch)
+            self.differ.touch(lo, hi)
+            self.scored_lo = lo if self.scored_lo is None else np.minimum(self.scored_lo, lo)
+            self.scored_hi = hi if self.scored_hi is None else np.maximum(self.scored_hi, hi)
 
     def sense(self, setup: ExplorationSetup, k: int, t_ns: int, every: dict[str, int]) -> None:
         pose = Pose((float(self.pos[0]), float(self.pos[1]), float(self.pos[2])), (0.0, 0.0, self.yaw))
@@ -233,6 +243,7 @@ def fly_swarm(setup: SwarmSetup, truth: _Truth | None = None) -> SwarmResult:
         "sample": max(1, round(b.sample_s * b.control_rate_hz)),
     }
     close: set[tuple[int, int]] = set()
+    known = np.zeros(truth.centres.shape[0], dtype=bool)
     k = 0
     for k in range(round(b.max_s * b.control_rate_hz) + 1):
         t_ns = round(k * dt * NS)
@@ -244,7 +255,7 @@ def fly_swarm(setup: SwarmSetup, truth: _Truth | None = None) -> SwarmResult:
             for v in vehicles:
                 v.view = v.builder.view(t_ns)
         if k % every["sample"] == 0:
-            _sample(result, vehicles, truth, k * dt)
+            _sample(result, vehicles, truth, known, k * dt)
             if setup.stop_at_completion is not None and result.completion[-1] >= setup.stop_at_completion:
                 break
         tracks = [v.track(t_ns) for v in vehicles]
@@ -279,7 +290,7 @@ def fly_swarm(setup: SwarmSetup, truth: _Truth | None = None) -> SwarmResult:
             elif d >= setup.near_miss_m + 0.5:
                 close.discard(pair)
     result.end_s = k * dt
-    _sample(result, vehicles, truth, result.end_s)
+    _sample(result, vehicles, truth, known, result.end_s)
     result.end_reasons = [v.mission.end_reason or v.mission.phase for v in vehicles]
     result.path_m = [v.path_m for v in vehicles]
     result.diff_bytes = [v.bytes_sent for v in vehicles]
@@ -287,7 +298,7 @@ def fly_swarm(setup: SwarmSetup, truth: _Truth | None = None) -> SwarmResult:
     result.diff_cells = [v.cells_sent for v in vehicles]
     result.diff_counters = [v.diffs for v in vehicles]
     result.shared_out = [v.split.shared_out for v in vehicles]
-    result.agreement = _agreement(vehicles, truth)
+    _agreement(result, vehicles, truth)
     return result
 
 
@@ -309,20 +320,31 @@ def _exchange_diffs(vehicles: list[_Vehicle], t_ns: int) -> None:
                         apply_diff(received, peer.builder, peer.differ, peer.diffs)
 
 
-def _sample(result: SwarmResult, vehicles: list[_Vehicle], truth: _Truth, t_s: float) -> None:
+def _sample(
+    result: SwarmResult, vehicles: list[_Vehicle], truth: _Truth, known: np.ndarray, t_s: float
+) -> None:
+    """The union's completion now (`known` updated in place; see the module docstring)."""
     if result.t_s and result.t_s[-1] == round(t_s, 3):
         return
-    known = [v.builder.map.labels(truth.centres) != UNKNOWN for v in vehicles]
+    for v in vehicles:
+        if v.scored_lo is None or v.scored_hi is None:
+            continue
+        pad = v.differ.grid.resolution_m  # a voxel the box cuts holds a centre just outside it
+        lo, hi = v.scored_lo - pad, v.scored_hi + pad
+        inside = np.all((truth.centres >= lo) & (truth.centres <= hi), axis=1)
+        ask = np.flatnonzero(inside & ~known)
+        v.scored_lo = v.scored_hi = None
+        if ask.size:
+            known[ask] = v.builder.map.labels(truth.centres[ask]) != UNKNOWN
     result.t_s.append(round(t_s, 3))
-    result.completion.append(float(np.mean(np.logical_or.reduce(known))))
-    result.own_completion.append([float(np.mean(x)) for x in known])
+    result.completion.append(float(np.mean(known)))
 
 
-def _agreement(vehicles: list[_Vehicle], truth: _Truth) -> float:
+def _agreement(result: SwarmResult, vehicles: list[_Vehicle], truth: _Truth) -> None:
+    """Each vehicle's own completion, and the worst pair's label agreement on the cells both know."""
     labels = [v.builder.map.labels(truth.centres) for v in vehicles]
-    worst = 1.0
+    result.own_completion = [float(np.mean(x != UNKNOWN)) for x in labels]
     for a, c in itertools.combinations(labels, 2):
         both = (a != UNKNOWN) & (c != UNKNOWN)
         if both.any():
-            worst = min(worst, float(np.mean(a[both] == c[both])))
-    return worst
+            result.agreement = min(result.agreement, float(np.mean(a[both] == c[both])))

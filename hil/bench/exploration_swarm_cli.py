@@ -13,6 +13,7 @@ mission; map diffs through the wire codec; the Voronoi frontier split; the CBF s
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 from dataclasses import asdict
@@ -43,6 +44,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument("--speed", type=float, default=2.0, help="cruise speed, m/s (default 2)")
     p.add_argument("--resolution", type=float, default=0.2, help="map resolution, m (default 0.2)")
     p.add_argument("--diff-period", type=float, default=1.0, help="seconds between map diffs (default 1)")
+    p.add_argument(
+        "--keep-right",
+        type=float,
+        default=None,
+        help="the separation filter's keep-right nudge (default the loop's, 0: it can push into obstacles)",
+    )
     p.add_argument(
         "--stop-at", type=float, default=None, help="end a flight once completion reaches this (0..1)"
     )
@@ -103,6 +110,9 @@ def cmd_explore_swarm(args: argparse.Namespace) -> int:
                 diff_period_s=args.diff_period,
                 stop_at_completion=args.stop_at,
             )
+            if args.keep_right is not None:
+                sep = dataclasses.replace(swarm.separation, keep_right=args.keep_right)
+                swarm = dataclasses.replace(swarm, separation=sep)
             runs.append(fly_swarm(swarm, truth))
     args.out.mkdir(parents=True)
     metrics = swarm_metrics(runs)
@@ -158,7 +168,7 @@ def report_text(metrics: dict[str, Any], world: str, args: argparse.Namespace) -
         dropped = sum(sum(c["dropped"].values()) for c in r["diff_counters"])
         lines.append(
             f"| {r['vehicles']} | {r['seed']} | {_fmt(t['0.85'])} | {_fmt(t['0.90'])} | {_fmt(t['0.95'])} | "
-            f"{r['completion'][-1]:.3f} | {min(r['own_completion'][-1]):.3f} | "
+            f"{r['completion'][-1]:.3f} | {min(r['own_completion']):.3f} | "
             f"{', '.join(f'{b:.0f}' for b in r['bytes_per_s'])} | {sum(r['diff_messages'])} | "
             f"{r['collisions']} | {r['near_misses']} | "
             f"{closest_text} | {r['agreement']:.4f} | {dropped} |"

@@ -35,7 +35,7 @@ def test_three_vehicles_share_their_maps_keep_apart_and_explore_faster() -> None
     assert all(b > 0 for b in three.diff_bytes) and all(not c.dropped for c in three.diff_counters)
     assert all(c.applied > 0 for c in three.diff_counters)
     # with the diffs every vehicle's own map is nearly the union, and the vehicles agree on what both know
-    assert min(three.own_completion[-1]) >= three.completion[-1] - 0.03
+    assert min(three.own_completion) >= three.completion[-1] - 0.03
     assert three.agreement >= 0.97
     # the room is small (the walls are within the sensors' reach of every start): compare early on
     t1, t3 = one.time_to(0.6), three.time_to(0.6)
