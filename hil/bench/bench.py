@@ -104,6 +104,9 @@ def bench_swarm(quick: bool) -> list[Row]:
     sim_s = 10.0 if quick else 20.0
     with tempfile.TemporaryDirectory(prefix="bench-swarm-") as tmp:
         root = Path(tmp)
+        # A short flight first, not counted: the first run in a process pays the imports and the one-time
+        # set-up (typestores, JSBSim's model files), which would be charged to the 1-vehicle figure.
+        _swarm_speed(1, 2.0, root / "warm-up")
         one_w, one_c, one_s = _swarm_speed(1, sim_s, root)
         eight_w, eight_c, eight_s = _swarm_speed(8, sim_s, root)
         sixteen_w, sixteen_c, sixteen_s = _swarm_speed(16, sim_s / 2, root)
