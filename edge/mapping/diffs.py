@@ -11,8 +11,8 @@ uint16, label int8), 7 bytes a run. Why labels and runs, not the scans or the lo
   give no vectorised read of a cell's log-odds (`getLabels` is the only batched query, 0.45 us a point),
   so the sender could not afford to read them every second.
 - Labels change once for most cells (unknown -> free, unknown -> occupied), and what a vehicle clears
-  in a second is whole columns of free cells: runs along the down axis hold about twenty cells each, so
-  a diff costs well under a byte a changed cell (`hil.bench.exploration_swarm` measures bytes/s).
+  in a second lies in runs along the down axis. Measured in the warehouse (`hil explore-swarm`, three
+  vehicles, 3 seeds): 2.2-2.9 bytes a changed cell (runs of about 2.7 cells), 8.5-15 kB/s a vehicle.
 
 How it is fused. A peer turns each received cell into one measurement at the cell's centre: a hit for
 occupied, a miss for free (`OccupancyMap.update_cells`, OctoMap's `updateNodes`), so a cell the peer
