@@ -61,9 +61,16 @@ def test_a_cut_stream_is_reopened_and_a_bad_part_counted() -> None:
         try:
             _wait_frame(src, server, frame)
             server.drop_clients()
+            # A frame that arrived before the cut may still be waiting in the source: wait for the
+            # reconnect itself (publishing, so the new connection has something to read), then a frame.
+            deadline = time.monotonic() + 5.0
+            while src.reconnects == 0 and time.monotonic() < deadline:
+                server.publish(frame)
+                src.poll()
+                time.sleep(0.05)
+            assert src.reconnects >= 1
             got = _wait_frame(src, server, frame)
             assert got.depth_m.tolist() == [2.5] * 12
-            assert src.reconnects >= 1
             s = server._server  # a part that is not a PNG, as a broken camera might send
             with s.cond:
                 s.png, s.seq = b"garbage", s.seq + 1
