@@ -73,7 +73,35 @@ def collect(
     return got
 
 
+def warm_up(links: dict[int, ZenohPeerLink]) -> None:
+    """Until every link has heard a state from every other: a connected session may not yet know its
+    peers' subscriptions, and zenoh drops what it publishes before it does. Then drain, and forget what
+    was sent."""
+    heard: dict[int, set[int]] = {i: set() for i in links}
+
+    def step() -> bool:
+        for link in links.values():
+            link.send("state", state(-1.0), time.monotonic_ns())
+        for i, link in links.items():
+            heard[i] |= {
+                m.payload.vehicle_id
+                for m in link.poll(time.monotonic_ns())
+                if isinstance(m.payload, PeerState)
+            }
+        return all(len(h) == len(links) - 1 for h in heard.values())
+
+    assert wait_for(step, 15.0), heard
+    deadline = time.monotonic() + 0.5
+    while time.monotonic() < deadline:
+        for link in links.values():
+            link.poll(time.monotonic_ns())
+        time.sleep(0.02)
+    for link in links.values():
+        link.take_sent()
+
+
 def test_three_daemons_exchange_their_states_over_zenoh(trio: dict[int, ZenohPeerLink]) -> None:
+    warm_up(trio)
     for k in range(10):
         for i, link in trio.items():
             assert link.send("state", state(float(10 * i + k)), time.monotonic_ns()) is not None
