@@ -10,6 +10,7 @@ here.
 from __future__ import annotations
 
 import logging
+from abc import ABC, abstractmethod
 from typing import ClassVar
 
 import numpy as np
@@ -18,7 +19,7 @@ from edge.core.estimation.common import NS_PER_S, InputClock, Source, Verdict, V
 from edge.core.estimation.kalman import LinearKalman
 
 
-class TimedKalmanFilter:
+class TimedKalmanFilter(ABC):
     """A LinearKalman of `dim_x` states driven by time-stamped inputs (see `InputClock`).
 
     Inputs up to `max_lag_s` behind the state are fused at the state time; older ones, and any older than
@@ -117,5 +118,6 @@ class TimedKalmanFilter:
         self._log.warning("%s: %.3f s gap, predicted with %.3f s", self.name, dt + excess, dt)
         return dt, excess
 
-    def _predict(self, state_t_ns: int, dt_ns: int) -> None:  # pragma: no cover - every filter has one
-        raise NotImplementedError
+    @abstractmethod
+    def _predict(self, state_t_ns: int, dt_ns: int) -> None:
+        """Propagate the state from `state_t_ns` by `dt_ns` (each filter's own motion model)."""
