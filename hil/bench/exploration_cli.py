@@ -22,6 +22,7 @@ from edge.core.missions.exploration import STRATEGIES, ExplorationMissionParams
 from edge.mapping.occupancy import MissionBox
 from hil.bench.exploration import ExplorationResult, ExplorationSetup, compare_strategies
 from hil.errors import ConfigError
+from hil.sim.world import World
 
 LEVELS = (0.85, 0.90, 0.95)
 
@@ -53,25 +54,33 @@ def _floats(text: str, n: int, flag: str) -> tuple[float, ...]:
     return values
 
 
+def _ints(text: str, flag: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(s) for s in text.split(","))
+    except ValueError as exc:
+        raise ConfigError(f"{flag} {text!r}: expected comma-separated integers") from exc
+
+
+def mission_box(world: World, box_arg: str | None) -> MissionBox:
+    """`--box n0,e0,d0,n1,e1,d1`, or the world's arena from the ground to its ceiling."""
+    if box_arg is None:
+        a = world.arena
+        return MissionBox((a.n_min_m, a.e_min_m, -a.ceiling_m), (a.n_max_m, a.e_max_m, 0.0))
+    b = _floats(box_arg, 6, "--box")
+    return MissionBox((b[0], b[1], b[2]), (b[3], b[4], b[5]))
+
+
 def cmd_explore(args: argparse.Namespace) -> int:
     from hil.cli import load_world_arg
 
     world = load_world_arg(args.world)
-    a = world.arena
-    if args.box is None:
-        box = MissionBox((a.n_min_m, a.e_min_m, -a.ceiling_m), (a.n_max_m, a.e_max_m, 0.0))
-    else:
-        b = _floats(args.box, 6, "--box")
-        box = MissionBox((b[0], b[1], b[2]), (b[3], b[4], b[5]))
+    box = mission_box(world, args.box)
     start = _floats(args.start, 2, "--start")
     strategies = tuple(s.strip() for s in args.strategies.split(","))
     bad = [s for s in strategies if s not in STRATEGIES]
     if bad:
         raise ConfigError(f"--strategies: unknown {bad}; expected some of {STRATEGIES}")
-    try:
-        seeds = tuple(int(s) for s in args.seeds.split(","))
-    except ValueError as exc:
-        raise ConfigError(f"--seeds {args.seeds!r}: expected comma-separated integers") from exc
+    seeds = _ints(args.seeds, "--seeds")
     if args.out.exists():
         raise ConfigError(f"--out {args.out}: exists; give a new directory")
     setup = ExplorationSetup(

@@ -21,9 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from edge.core.missions.exploration import ExplorationMissionParams
-from edge.mapping.occupancy import MissionBox
 from hil.bench.exploration import ExplorationSetup, _Truth
-from hil.bench.exploration_cli import _floats, _fmt
+from hil.bench.exploration_cli import _floats, _fmt, _ints, mission_box
 from hil.bench.exploration_swarm import SwarmResult, SwarmSetup, fly_swarm
 from hil.errors import ConfigError
 
@@ -57,23 +56,11 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.set_defaults(func=cmd_explore_swarm)
 
 
-def _ints(text: str, flag: str) -> tuple[int, ...]:
-    try:
-        return tuple(int(s) for s in text.split(","))
-    except ValueError as exc:
-        raise ConfigError(f"{flag} {text!r}: expected comma-separated integers") from exc
-
-
 def cmd_explore_swarm(args: argparse.Namespace) -> int:
     from hil.cli import load_world_arg
 
     world = load_world_arg(args.world)
-    a = world.arena
-    if args.box is None:
-        box = MissionBox((a.n_min_m, a.e_min_m, -a.ceiling_m), (a.n_max_m, a.e_max_m, 0.0))
-    else:
-        b = _floats(args.box, 6, "--box")
-        box = MissionBox((b[0], b[1], b[2]), (b[3], b[4], b[5]))
+    box = mission_box(world, args.box)
     starts = tuple(_floats(s, 2, "--starts") for s in args.starts.split(";"))
     sizes = _ints(args.vehicles, "--vehicles")
     if any(n < 1 or n > len(starts) for n in sizes):
