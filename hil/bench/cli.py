@@ -88,16 +88,25 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def cmd_list(args: argparse.Namespace) -> int:
+    from hil.bench.exploration_scenario import exploration_scenario_names, load_exploration_scenario
     from hil.bench.scenario import builtin_scenario_names, load_scenario
 
     for name in builtin_scenario_names():
         sc = load_scenario(name)
         first = sc.description.strip().split("\n")[0] if sc.description else ""
         print(f"{name:24s} {sc.kind:12s} {sc.runs:3d} runs x {len(sc.variants)}  {first}")
+    for name in exploration_scenario_names():
+        ex = load_exploration_scenario(name)
+        first = ex.description.strip().split("\n")[0] if ex.description else ""
+        print(f"{name:24s} {'exploration':12s} {len(ex.seeds):3d} runs x {len(ex.strategies)}  {first}")
     return EXIT_OK
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from hil.bench.exploration_scenario import exploration_scenario_path
+
+    if exploration_scenario_path(args.scenario) is not None:
+        return cmd_run_exploration(args)
     from hil.bench.progress import RunProgress
     from hil.bench.runner import check_only, run_scenario
     from hil.bench.scenario import load_scenario
@@ -140,6 +149,53 @@ def cmd_run(args: argparse.Namespace) -> int:
     for r in m["per_run"]:
         if r["status"] != "ok":
             print(f"  run {r['run_id']} {r['status']}: {r['reason']}")
+    print(f"  report: {outcome.out_dir / 'report.md'}")
+    return EXIT_OK if outcome.passed else EXIT_FAIL
+
+
+def cmd_run_exploration(args: argparse.Namespace) -> int:
+    """An exploration scenario (`hil.bench.exploration_scenario`): lockstep, one process, its own report."""
+    from hil.bench.exploration_scenario import load_exploration_scenario, run_exploration_scenario
+    from hil.bench.runner import check_only
+
+    refused = [
+        flag
+        for flag, given in (
+            ("--mode process", args.mode != "lockstep"),
+            ("--firmware", args.firmware is not None),
+            ("--workers", args.workers != 1),
+            ("--ray", args.ray is not None),
+            ("--live", args.live),
+        )
+        if given
+    ]
+    if refused:
+        raise HilError(
+            f"{', '.join(refused)}: an exploration scenario flies in lockstep in this process only"
+        )
+    scenario = load_exploration_scenario(args.scenario).with_runs(args.runs, args.seed)
+    only = check_only(args.only) if args.only else None
+    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%SZ")
+    out = args.out or DEFAULT_OUT_ROOT / f"{scenario.name}-lockstep-{stamp}"
+    argv = getattr(args, "argv", None) or sys.argv[1:]
+    command = ("hil " + " ".join(shlex.quote(a) for a in argv)).strip()
+    say = None if args.no_progress else (lambda line: print(line, file=sys.stderr, flush=True))
+    outcome = run_exploration_scenario(scenario, out, only=only, command=command, on_result=say)
+    m = outcome.metrics
+    print(f"{scenario.name}: {m['verdict'].upper()}  ({m['runs']['ok']}/{m['runs']['total']} flights ok)")
+    for t in m["thresholds"]:
+        mark = "ok  " if t["passed"] else "FAIL"
+        limit = " ".join(
+            x
+            for x in (
+                f"<= {t['max']}" if t["max"] is not None else "",
+                f">= {t['min']}" if t["min"] is not None else "",
+            )
+            if x
+        )
+        print(f"  {mark} {t['metric']} = {t['value']} ({limit}){' ' + t['note'] if t['note'] else ''}")
+    for e in m["errors"]:
+        print(f"  error: {e}")
     print(f"  report: {outcome.out_dir / 'report.md'}")
     return EXIT_OK if outcome.passed else EXIT_FAIL
 

@@ -48,6 +48,7 @@ from hil.sim.modes import Firmware
 from hil.sim.vehicle import VehicleConfig
 
 if TYPE_CHECKING:
+    from edge.mapping.feed import MapFeed
     from hil.bench.live import BenchLive, RunLive
 
 NS: Final = 1_000_000_000
@@ -125,8 +126,14 @@ class BenchLink(PipeEnd):
 class RecordingCore(Core):
     """The core, with every input it takes written to the flight log first (as the live daemon does)."""
 
-    def __init__(self, config: CoreConfig, mission: Mission, log: RecorderFlightLog | None) -> None:
-        super().__init__(config, mission)
+    def __init__(
+        self,
+        config: CoreConfig,
+        mission: Mission,
+        log: RecorderFlightLog | None,
+        map_feed: MapFeed | None = None,
+    ) -> None:
+        super().__init__(config, mission, map_feed)
         self.log = log
         self.sent_commands: dict[int, Command] = {}
         self.last_fix: GpsFix | None = None
