@@ -4,6 +4,17 @@ No sockets here: the asyncio daemon and the lockstep bench both feed it datagram
 builds, so the same encode/decode runs everywhere. pymavlink does the packing, CRC and signing.
 MAVLink "unknown" sentinels (UINT16_MAX ranges and accuracies, INT16_MAX temperatures) become None.
 
+Sample times. A sensor message says when its value was sampled on the autopilot's clock (GPS_RAW_INT's
+and HIGHRES_IMU's and OBSTACLE_DISTANCE's time_usec, the time_boot_ms of DISTANCE_SENSOR, SCALED_PRESSURE,
+SCALED_IMU, ATTITUDE and LOCAL_POSITION_NED); a GPS fix is tens of milliseconds old when it arrives. Once
+a TIMESYNC answer has given the clock offset (`edge.links.autopilot_clock`; drivers send
+`timesync_request` beside each HEARTBEAT), those inputs are stamped with their sample time on the
+companion's clock, so the filters can compensate the delay. Before that, and for a stamp that cannot be
+the sample time (0, a Unix-epoch time_usec, one after its arrival by more than the sync's error, or older
+than `max_sample_age_s`), the input is stamped at its arrival and counted (`stamped_on_arrival`,
+`implausible_stamps`). A stamp up to the round trip after its arrival is the offset's own error: it is
+set to the arrival.
+
 The firmware (ArduPilot or PX4) is taken from the config or from the autopilot's HEARTBEAT, and its table
 (edge.links.firmware) maps modes and commands both ways, so the core stays firmware-free. A firmware this
 daemon cannot fly, or one that disagrees with the config, is logged once and never commanded: every
@@ -42,6 +53,7 @@ from edge.core.types import (
     VehicleMode,
     VehicleStatus,
 )
+from edge.links.autopilot_clock import AutopilotClock
 from edge.links.firmware import (
     FIRMWARE_BY_AUTOPILOT,
     TABLES,
@@ -59,6 +71,8 @@ MAV_RESULT_TEMPORARILY_REJECTED = 1
 MAV_RESULT_DENIED = 2
 MAV_RESULT_UNSUPPORTED = 3
 _MIN_FRAME = 8  # pymavlink's expected_length when it waits for a new frame
+# A time_usec at or above this (about 31.7 years) is a Unix time, not a time since boot.
+_UNIX_EPOCH_USEC = 10**15
 COMPANION_COMPID = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 MAV_CMD_FOR = {
     CommandKind.ARM: mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
@@ -100,6 +114,8 @@ class EndpointCounters:
     commands_refused_here: int = 0  # answered by the firmware table, never sent (see the module docstring)
     unknown_modes: int = 0  # HEARTBEATs whose custom_mode the firmware table does not know
     other_firmware: int = 0  # HEARTBEATs of the pinned sysid that name another firmware
+    stamped_on_arrival: int = 0  # sensor inputs stamped at arrival: no clock offset yet, or no sample time
+    implausible_stamps: int = 0  # sample times that cannot be (see the module docstring): arrival used
 
 
 class MavlinkEndpoint:
@@ -115,6 +131,7 @@ class MavlinkEndpoint:
         link_id: int = 0,
         repin_after_s: float = 3.0,
         firmware: Firmware | None = None,
+        max_sample_age_s: float = 1.0,
     ) -> None:
         self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
@@ -129,7 +146,8 @@ class MavlinkEndpoint:
         self._autopilot_source: str | None = None
         self._autopilot_heard_ns = 0
         self.repin_after_ns = int(repin_after_s * 1e9)
-        self._boot_ms = 0
+        self.clock = AutopilotClock()
+        self.max_sample_age_ns = round(max_sample_age_s * 1e9)
         self.configured_firmware = firmware
         self.firmware: Firmware | None = None  # what the HEARTBEAT said, once it agreed with the config
         self.table: FirmwareTable | None = None
@@ -226,7 +244,12 @@ class MavlinkEndpoint:
         if source and self._autopilot_source is not None and source != self._autopilot_source:
             self.counters.duplicate_autopilot += 1
             return None
+        if mtype == "TIMESYNC":
+            if msg.tc1 != 0:  # an answer; a request (tc1 0) is the autopilot syncing to us: not needed
+                self.clock.on_reply(int(msg.tc1), int(msg.ts1), t_ns)
+            return None
         if mtype == "GPS_RAW_INT":
+            t_ns = self._sample_usec(int(msg.time_usec), t_ns)
             vel = None
             if UINT16_MAX not in (msg.vel, msg.cog):
                 v = msg.vel / 100.0
@@ -246,6 +269,7 @@ class MavlinkEndpoint:
         if mtype == "DISTANCE_SENSOR":
             if msg.orientation != mavlink2.MAV_SENSOR_ROTATION_PITCH_270:
                 return None
+            t_ns = self._sample_boot_ms(int(msg.time_boot_ms), t_ns)
             d = None if msg.current_distance == UINT16_MAX else msg.current_distance / 100.0
             return RangeReading(
                 t_ns,
@@ -256,22 +280,33 @@ class MavlinkEndpoint:
                 int(msg.signal_quality),
             )
         if mtype == "SCALED_PRESSURE":
-            return BaroReading(t_ns, msg.press_abs * 100.0, msg.temperature / 100.0)
+            return BaroReading(
+                self._sample_boot_ms(int(msg.time_boot_ms), t_ns),
+                msg.press_abs * 100.0,
+                msg.temperature / 100.0,
+            )
         if mtype == "SCALED_IMU":
             g = 9.80665 / 1000.0
             return ImuReading(
-                t_ns,
+                self._sample_boot_ms(int(msg.time_boot_ms), t_ns),
                 (msg.xacc * g, msg.yacc * g, msg.zacc * g),
                 (msg.xgyro / 1000.0, msg.ygyro / 1000.0, msg.zgyro / 1000.0),
             )
         if mtype == "HIGHRES_IMU":
-            return ImuReading(t_ns, (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro))
+            return ImuReading(
+                self._sample_usec(int(msg.time_usec), t_ns),
+                (msg.xacc, msg.yacc, msg.zacc),
+                (msg.xgyro, msg.ygyro, msg.zgyro),
+            )
         if mtype == "ATTITUDE":
             return AttitudeReading(
-                t_ns, (msg.roll, msg.pitch, msg.yaw), (msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+                self._sample_boot_ms(int(msg.time_boot_ms), t_ns),
+                (msg.roll, msg.pitch, msg.yaw),
+                (msg.rollspeed, msg.pitchspeed, msg.yawspeed),
             )
         if mtype == "LOCAL_POSITION_NED":
             self._local_pos = (msg.x, msg.y, msg.z)
+            t_ns = self._sample_boot_ms(int(msg.time_boot_ms), t_ns)
             return AutopilotPosition(t_ns, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
         if mtype == "EXTENDED_SYS_STATE":
             landed = int(msg.landed_state)
@@ -295,8 +330,36 @@ class MavlinkEndpoint:
         if mtype == "STATUSTEXT":
             return StatusText(t_ns, int(msg.severity), str(msg.text))
         if mtype == "OBSTACLE_DISTANCE":
-            return _decode_obstacles(msg, t_ns)
+            return _decode_obstacles(msg, self._sample_usec(int(msg.time_usec), t_ns))
         return None
+
+    # ------------------------------------------------------------------ sample times
+    def _sample_usec(self, time_usec: int, arrival_ns: int) -> int:
+        """A time_usec (since the autopilot's boot) on this clock; the arrival when it cannot be."""
+        if time_usec <= 0 or time_usec >= _UNIX_EPOCH_USEC:
+            # 0: not filled; that large: a Unix time (common.xml allows either), not on the boot clock.
+            self.counters.stamped_on_arrival += 1
+            return arrival_ns
+        return self._sample_ns(time_usec * 1000, arrival_ns)
+
+    def _sample_boot_ms(self, time_boot_ms: int, arrival_ns: int) -> int:
+        return self._sample_ns(self.clock.boot_ms_to_ns(time_boot_ms), arrival_ns)
+
+    def _sample_ns(self, remote_ns: int, arrival_ns: int) -> int:
+        local = self.clock.to_local_ns(remote_ns)
+        if local is None:
+            self.counters.stamped_on_arrival += 1
+            return arrival_ns
+        if local > arrival_ns:
+            # Sampled after it arrived: within the sync's round trip that is the offset's own error (and
+            # time_boot_ms truncates), beyond it the stamp is wrong.
+            if local - arrival_ns > (self.clock.rtt_ns or 0) + 1_000_000:
+                self.counters.implausible_stamps += 1
+            return arrival_ns
+        if arrival_ns - local > self.max_sample_age_ns:
+            self.counters.implausible_stamps += 1
+            return arrival_ns
+        return local
 
     # ------------------------------------------------------------------ firmware
     def _check_firmware(self, mav_autopilot: int, sysid: int) -> bool:
@@ -381,6 +444,11 @@ class MavlinkEndpoint:
     # ------------------------------------------------------------------ send
     def _pack(self, msg: mavlink2.MAVLink_message) -> bytes:
         return bytes(msg.pack(self.mav))
+
+    def timesync_request(self, t_ns: int) -> bytes:
+        """A TIMESYNC request stamped now (the driver sends one beside each HEARTBEAT): its answer gives
+        the clock offset that puts the autopilot's sample times on this clock."""
+        return self._pack(self.mav.timesync_encode(0, self.clock.request(t_ns)))
 
     def heartbeat(self) -> bytes:
         return self._pack(

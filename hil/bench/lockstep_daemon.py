@@ -66,6 +66,7 @@ class LockstepDaemon:
                 self.core.handle(x)
         if t >= self._next_hb_ns:
             self.link.send(self.endpoint.heartbeat())
+            self.link.send(self.endpoint.timesync_request(t))
             self._next_hb_ns = t + NS
         if not self._rates_requested and self.core.connected(t):
             for msg in self.endpoint.request_rates():

@@ -19,6 +19,13 @@ taken to be the new truth (the receiver re-converged, the RTK base changed): the
 fix with the fix's covariance, the velocity is kept. A short glitch is thus ignored, a lasting one is
 followed after K fixes (1 s at 10 Hz), and a lasting glitch that then ends costs a second reset.
 
+Delay. A fix stamped tau before the state time (its sample time: a receiver's fix is tens of
+milliseconds old when it arrives, `edge.links.mavlink_endpoint`) is fused there as the position it was,
+
+    z = p(T) - v(T) tau     H = [[1, 0, -tau, 0], [0, 1, 0, -tau]]     R += sigma_a^2 tau^3 / 3 I
+
+(the acceleration since), so a moving vehicle's estimate does not lag by speed * latency.
+
 Time stamps, forward gaps and verdicts work as in `altitude.py` (`filterbase.TimedKalmanFilter`).
 """
 
@@ -166,22 +173,29 @@ class HorizontalFilter(TimedKalmanFilter):
             self._measured(fix.t_ns)
             return self._counts.add(Source.GPS, Verdict.INITIALISED)
         kf = self._kf
+        H = _H_POS
+        state_t = self._clock.state_t_ns
+        tau = (state_t - fix.t_ns) / NS_PER_S if state_t is not None else 0.0
+        if tau > 0.0:
+            # Sampled tau before the state time: z = p(T) - v(T) tau (+ the acceleration since, in R).
+            H = np.array([[1.0, 0.0, -tau, 0.0], [0.0, 1.0, 0.0, -tau]])
+            R = R + np.eye(2) * (self.p.accel_sigma_mps2**2 * tau**3 / 3.0)
         # y = z - H x
-        y = z - _H_POS @ kf.x
+        y = z - H @ kf.x
         # S = H P H' + R
-        S = _H_POS @ kf.P @ _H_POS.T + R
+        S = H @ kf.P @ H.T + R
         # squared Mahalanobis distance y' S^-1 y, by a solve
         d2 = float((y.T @ np.linalg.solve(S, y))[0, 0])
         if d2 > self.p.gate_sigma**2:
             self._rejections += 1
             if self._rejections < self.p.reset_after_rejections:
                 return self._counts.add(Source.GPS, Verdict.GATE)
-            self._reset_position(z, R)
+            self._reset_position(z + max(tau, 0.0) * kf.x[2:4], R)
             self._measured(fix.t_ns)
             return self._counts.add(Source.GPS, Verdict.REANCHORED)
         self._rejections = 0
         # filterpy, Joseph form: K = P H' S^-1 ; x = x + K y ; P = (I - K H) P (I - K H)' + K R K'
-        kf.update(z, R=R, H=_H_POS)
+        kf.update(z, R=R, H=H)
         self._measured(fix.t_ns)
         return self._counts.add(Source.GPS, Verdict.ACCEPTED)
 

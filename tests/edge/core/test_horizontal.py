@@ -326,3 +326,39 @@ def test_bad_parameters_are_refused_with_their_name_and_value(field: str, value:
     changes: dict[str, Any] = {field: value}
     with pytest.raises(EstimationError, match=field):
         replace(HorizontalFilterParams(), **changes)
+
+
+def straight_truth(t: float) -> tuple[tuple[float, float], tuple[float, float]]:
+    """North at 2 m/s (swarm_crossing's speed)."""
+    return (2.0 * t, 0.0), (2.0, 0.0)
+
+
+def late_fix_events(seed: int, latency_s: float, *, stamped_at_sample: bool) -> list[Event]:
+    """Fixes sampled at t that arrive latency_s later, stamped with their sample time or their arrival."""
+    events: list[Event] = []
+    for t_ns, kind, item in make_events(straight_truth, seed, 30.0):
+        if kind == FIX:
+            assert isinstance(item, tuple)
+            arrival = t_ns + round(latency_s * NS)
+            stamp = t_ns if stamped_at_sample else arrival
+            events.append((arrival, kind, (replace(item[0], t_ns=stamp), item[1])))
+        else:
+            events.append((t_ns, kind, item))
+    events.sort(key=lambda ev: (ev[0], ev[1]))
+    return events
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_fix_stamped_with_its_sample_time_is_fused_as_the_position_it_was(seed: int) -> None:
+    """A 50 ms old fix fused as if it were now puts the estimate behind a vehicle at 2 m/s; stamped with
+    its sample time (the endpoint's TIMESYNC-mapped time_usec) the filter moves it on by v tau."""
+
+    def along_track_bias(events: list[Event]) -> float:
+        _, estimates = run(events)
+        return float(np.mean([e.pos_ne_m[0] - 2.0 * e.t_ns / NS for e in estimates if e.t_ns >= 5 * NS]))
+
+    on_time = along_track_bias(late_fix_events(seed, 0.0, stamped_at_sample=True))  # the noise's own
+    lagging = along_track_bias(late_fix_events(seed, 0.05, stamped_at_sample=False))
+    compensated = along_track_bias(late_fix_events(seed, 0.05, stamped_at_sample=True))
+    assert lagging < on_time - 0.08  # behind by about 2 m/s * 50 ms = 0.10 m (the velocity is pinned)
+    assert abs(compensated - on_time) < 0.002
