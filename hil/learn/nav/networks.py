@@ -5,11 +5,19 @@ layer; an MLP head follows. The actor's head gives the mean and log-std of a Gau
 action is tanh(u) (eq. 11's "sampling after adding noise"). A critic's head reads the LSTM output at
 step t with the action a_t. The selector (Integrated network) gives two logits (0 evade, 1 approach) and
 its critic two Q values.
+
+An actor or selector may read the observation part of x through an encoder first (`encoder`, any module
+with an `out_dim`: the swarm's DeepSets peer encoding): its LSTM then reads [encoder(obs_t), a_{t-1}].
+A critic also answers `seq_features(batch, steps)` / `qs_seq(batch, steps)`: the features (or both Q
+values) of the first `steps` inputs of a replayed batch, the form rsac.py's updates call, so a critic that
+reads other parts of the batch (the swarm's centralised team critic) drops in.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from typing import Protocol
 
 import torch
 from torch import nn
@@ -32,18 +40,36 @@ State = tuple[torch.Tensor, torch.Tensor]
 
 
 class RecurrentBody(nn.Module):
-    """LSTM over [B, T, in_dim] then an MLP to out_dim; carries (h, c) of shape [1, B, hidden]."""
+    """LSTM over [B, T, in_dim] then an MLP to out_dim; carries (h, c) of shape [1, B, hidden].
+
+    With an `encoder`, x is [obs, tail] with `raw_tail` trailing elements (the previous action) passed
+    as they are: the LSTM reads [encoder(obs), tail] (module docstring)."""
 
     def __init__(
-        self, in_dim: int, hidden: int, head: list[int], out_dim: int, head_in_extra: int = 0
+        self,
+        in_dim: int,
+        hidden: int,
+        head: list[int],
+        out_dim: int,
+        head_in_extra: int = 0,
+        encoder: nn.Module | None = None,
+        raw_tail: int = 0,
     ) -> None:
         super().__init__()
         self.hidden = hidden
-        self.lstm = nn.LSTM(in_dim, hidden, batch_first=True)
+        if encoder is not None and raw_tail < 1:
+            raise ValueError(f"raw_tail {raw_tail}: an encoder needs the trailing action elements (>= 1)")
+        self.encoder = encoder
+        self.raw_tail = raw_tail
+        lstm_in = in_dim if encoder is None else int(getattr(encoder, "out_dim")) + raw_tail  # noqa: B009
+        self.lstm = nn.LSTM(lstm_in, hidden, batch_first=True)
         self.head = mlp([hidden + head_in_extra, *head, out_dim])
         self.head_sizes = list(head)
 
     def features(self, x: torch.Tensor, state: State | None = None) -> tuple[torch.Tensor, State]:
+        if self.encoder is not None:
+            t = self.raw_tail
+            x = torch.cat([self.encoder(x[..., :-t]), x[..., -t:]], dim=-1)
         out, (h, c) = self.lstm(x, state)
         return out, (h, c)
 
@@ -55,8 +81,12 @@ class RecurrentBody(nn.Module):
 class Actor(RecurrentBody):
     """pi_theta(a | h_t): Gaussian over u, a = tanh(u)."""
 
-    def __init__(self, in_dim: int, act_dim: int, hidden: int, head: list[int]) -> None:
-        super().__init__(in_dim, hidden, head, 2 * act_dim)
+    def __init__(
+        self, in_dim: int, act_dim: int, hidden: int, head: list[int], encoder: nn.Module | None = None
+    ) -> None:
+        super().__init__(
+            in_dim, hidden, head, 2 * act_dim, encoder=encoder, raw_tail=act_dim if encoder else 0
+        )
         self.act_dim = act_dim
 
     def dist(self, x: torch.Tensor, state: State | None = None) -> tuple[torch.Tensor, torch.Tensor, State]:
@@ -89,6 +119,10 @@ class Critic(RecurrentBody):
     def __init__(self, in_dim: int, act_dim: int, hidden: int, head: list[int]) -> None:
         super().__init__(in_dim, hidden, head, 1, head_in_extra=act_dim)
 
+    def seq_features(self, b: dict[str, torch.Tensor], steps: int) -> torch.Tensor:
+        """The LSTM outputs over the first `steps` inputs of a replayed batch's x."""
+        return self.features(b["x"][:, :steps])[0]
+
     def q(self, feats: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         out: torch.Tensor = self.head(torch.cat([feats, action], dim=-1))
         return out.squeeze(-1)
@@ -97,8 +131,10 @@ class Critic(RecurrentBody):
 class Selector(RecurrentBody):
     """The Integrated network's policy: logits over {0 evade, 1 approach} from h_t."""
 
-    def __init__(self, in_dim: int, hidden: int, head: list[int]) -> None:
-        super().__init__(in_dim, hidden, head, 2)
+    def __init__(
+        self, in_dim: int, hidden: int, head: list[int], encoder: nn.Module | None = None, raw_tail: int = 0
+    ) -> None:
+        super().__init__(in_dim, hidden, head, 2, encoder=encoder, raw_tail=raw_tail)
 
     def logits(self, x: torch.Tensor, state: State | None = None) -> tuple[torch.Tensor, State]:
         feats, st = self.features(x, state)
@@ -116,8 +152,16 @@ class ChoiceCritic(RecurrentBody):
         out: torch.Tensor = self.head(feats)
         return out
 
+    def qs_seq(self, b: dict[str, torch.Tensor], steps: int) -> torch.Tensor:
+        """Both Q values over the first `steps` inputs of a replayed batch's x."""
+        return self.qs(b["x"][:, :steps])
 
-def polyak(target: nn.Module, source: nn.Module, tau: float) -> None:
+
+class Parametrised(Protocol):
+    def parameters(self, recurse: bool = True) -> Iterator[nn.Parameter]: ...
+
+
+def polyak(target: Parametrised, source: Parametrised, tau: float) -> None:
     """phi' <- (1 - tau) phi' + tau phi: the slowly updated target networks."""
     with torch.no_grad():
         for tp, sp in zip(target.parameters(), source.parameters(), strict=True):

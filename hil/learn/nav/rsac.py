@@ -19,21 +19,35 @@ steps:
 
 The Integrated network is the discrete form: its policy is a softmax over {evade, approach}, its twin
 critics give Q(h, k) for both k, V(h) = sum_k pi(k | h) (min_i Q'_i(h, k) - alpha log pi(k | h)).
+
+Both learners take their actor and their critics' maker as arguments (the defaults: the single-agent
+LSTM networks of networks.py); a critic is anything with `seq_features(batch, steps)` and `q(features,
+own action)` (`qs_seq(batch, steps)` for the Integrated network's), so the multi-agent trainer
+(hil.learn.swarm.layered_rsac) runs these same updates with its centralised team critics.
 """
 
 from __future__ import annotations
 
 import copy
-from collections.abc import Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 import numpy.typing as npt
 import torch
 from torch import nn
 
-from hil.learn.nav.networks import Actor, ChoiceCritic, Critic, Selector, State, polyak, squashed_sample
+from hil.learn.nav.networks import (
+    Actor,
+    ChoiceCritic,
+    Critic,
+    Parametrised,
+    Selector,
+    State,
+    polyak,
+    squashed_sample,
+)
 from hil.learn.nav.replay import SequenceBatch
 
 F32 = npt.NDArray[np.float32]
@@ -52,6 +66,35 @@ class SacHyper:
     """lambda_T of the temporal smoothness term (module docstring); 0 leaves J_pi as eq. 14."""
 
 
+class QNet(Protocol):
+    """A critic of ContinuousSac (module docstring)."""
+
+    def seq_features(self, b: dict[str, torch.Tensor], steps: int) -> torch.Tensor: ...
+
+    def q(self, feats: torch.Tensor, action: torch.Tensor) -> torch.Tensor: ...
+
+    def parameters(self, recurse: bool = True) -> Iterator[nn.Parameter]: ...
+
+
+class ChoiceQNet(Protocol):
+    """A critic of DiscreteSac: Q(h_t, k) for both choices k over the first `steps` inputs."""
+
+    def qs_seq(self, b: dict[str, torch.Tensor], steps: int) -> torch.Tensor: ...
+
+    def parameters(self, recurse: bool = True) -> Iterator[nn.Parameter]: ...
+
+
+_P = TypeVar("_P", bound=Parametrised)
+
+
+def _frozen_copy(net: _P) -> _P:
+    """A target network: a copy of net that takes no gradients."""
+    target = copy.deepcopy(net)
+    for p in target.parameters():
+        p.requires_grad_(False)
+    return target
+
+
 def _descend(opt: torch.optim.Optimizer, loss: torch.Tensor) -> None:
     """One gradient step of opt on loss."""
     opt.zero_grad(set_to_none=True)
@@ -66,15 +109,23 @@ def _masked_mean(v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 class ContinuousSac(nn.Module):
     """One sub-network (Evade, Approach or plain RSAC): LSTM actor, twin LSTM critics, targets, alpha."""
 
-    def __init__(self, in_dim: int, act_dim: int, hp: SacHyper) -> None:
+    def __init__(
+        self,
+        in_dim: int,
+        act_dim: int,
+        hp: SacHyper,
+        actor: Actor | None = None,
+        critic: Callable[[], QNet] | None = None,
+    ) -> None:
         super().__init__()
         self.hp = hp
         head = list(hp.head)
-        self.actor = Actor(in_dim, act_dim, hp.hidden, head)
-        self.q1 = Critic(in_dim, act_dim, hp.hidden, head)
-        self.q2 = Critic(in_dim, act_dim, hp.hidden, head)
-        self.q1_t = copy.deepcopy(self.q1).requires_grad_(False)
-        self.q2_t = copy.deepcopy(self.q2).requires_grad_(False)
+        self.actor = actor if actor is not None else Actor(in_dim, act_dim, hp.hidden, head)
+        make = critic if critic is not None else lambda: Critic(in_dim, act_dim, hp.hidden, head)
+        self.q1: QNet = make()
+        self.q2: QNet = make()
+        self.q1_t = _frozen_copy(self.q1)
+        self.q2_t = _frozen_copy(self.q2)
         self.log_alpha = nn.Parameter(torch.tensor(float(np.log(hp.init_alpha))))
         self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=hp.lr)
         self.opt_critic = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=hp.lr)
@@ -98,12 +149,12 @@ class ContinuousSac(nn.Module):
         with torch.no_grad():
             mean, log_std, _ = self.actor.dist(x)
             a_next, logp_next = squashed_sample(mean[:, 1:], log_std[:, 1:])
-            f1t, _ = self.q1_t.features(x)
-            f2t, _ = self.q2_t.features(x)
+            f1t = self.q1_t.seq_features(b, L + 1)
+            f2t = self.q2_t.seq_features(b, L + 1)
             q_next = torch.min(self.q1_t.q(f1t[:, 1:], a_next), self.q2_t.q(f2t[:, 1:], a_next))
             y = reward + hp.gamma * (1.0 - term) * (q_next - alpha * logp_next)
-        f1, _ = self.q1.features(x[:, :L])
-        f2, _ = self.q2.features(x[:, :L])
+        f1 = self.q1.seq_features(b, L)
+        f2 = self.q2.seq_features(b, L)
         loss_q = 0.5 * _masked_mean((self.q1.q(f1, act) - y) ** 2 + (self.q2.q(f2, act) - y) ** 2, mask)
         _descend(self.opt_critic, loss_q)
 
@@ -137,15 +188,22 @@ class ContinuousSac(nn.Module):
 class DiscreteSac(nn.Module):
     """The Integrated network: picks the Evade (0) or Approach (1) sub-action, trained on the total reward."""
 
-    def __init__(self, in_dim: int, hp: SacHyper) -> None:
+    def __init__(
+        self,
+        in_dim: int,
+        hp: SacHyper,
+        actor: Selector | None = None,
+        critic: Callable[[], ChoiceQNet] | None = None,
+    ) -> None:
         super().__init__()
         self.hp = hp
         head = list(hp.head)
-        self.actor = Selector(in_dim, hp.hidden, head)
-        self.q1 = ChoiceCritic(in_dim, hp.hidden, head)
-        self.q2 = ChoiceCritic(in_dim, hp.hidden, head)
-        self.q1_t = copy.deepcopy(self.q1).requires_grad_(False)
-        self.q2_t = copy.deepcopy(self.q2).requires_grad_(False)
+        self.actor = actor if actor is not None else Selector(in_dim, hp.hidden, head)
+        make = critic if critic is not None else lambda: ChoiceCritic(in_dim, hp.hidden, head)
+        self.q1: ChoiceQNet = make()
+        self.q2: ChoiceQNet = make()
+        self.q1_t = _frozen_copy(self.q1)
+        self.q2_t = _frozen_copy(self.q2)
         self.log_alpha = nn.Parameter(torch.tensor(float(np.log(hp.init_alpha))))
         self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=hp.lr)
         self.opt_critic = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=hp.lr)
@@ -163,10 +221,10 @@ class DiscreteSac(nn.Module):
             logits, _ = self.actor.logits(x)
             p_next = torch.softmax(logits[:, 1:], -1)
             logp_next = torch.log_softmax(logits[:, 1:], -1)
-            q_next = torch.min(self.q1_t.qs(x), self.q2_t.qs(x))[:, 1:]
+            q_next = torch.min(self.q1_t.qs_seq(b, L + 1), self.q2_t.qs_seq(b, L + 1))[:, 1:]
             v_next = (p_next * (q_next - alpha * logp_next)).sum(-1)
             y = reward + hp.gamma * (1.0 - term) * v_next
-        q1s, q2s = self.q1.qs(x[:, :L]), self.q2.qs(x[:, :L])
+        q1s, q2s = self.q1.qs_seq(b, L), self.q2.qs_seq(b, L)
         idx = choice.unsqueeze(-1)
         q1a, q2a = q1s.gather(-1, idx).squeeze(-1), q2s.gather(-1, idx).squeeze(-1)
         loss_q = 0.5 * _masked_mean((q1a - y) ** 2 + (q2a - y) ** 2, mask)

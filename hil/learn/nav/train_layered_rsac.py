@@ -16,27 +16,31 @@ policy.safetensors in the run directory.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
 import torch
+from torch import nn
 
 from edge.policy.observation import ACT_DIM, INPUT_DIM, OBS_DIM, ObservationSpec
 from hil.errors import ConfigError
-from hil.learn.nav.env import StepResult
 from hil.learn.nav.export import F32, layered_tensors
+from hil.learn.nav.networks import Actor, Selector
 from hil.learn.nav.planner import PRIOR, FieldParams, field_actions, load_field_params
 from hil.learn.nav.presets import preset as get_preset
 from hil.learn.nav.presets import with_env
 from hil.learn.nav.prior import behaviour_action, prior_mean_u, prior_std
 from hil.learn.nav.recurrent_run import RecurrentRun
 from hil.learn.nav.rsac import (
+    ChoiceQNet,
     ContinuousSac,
     DiscreteSac,
     LayeredPolicy,
+    QNet,
     SacHyper,
     StepState,
     rule_choice,
@@ -134,6 +138,14 @@ class Args:
 ALGO = "layered-rsac"
 
 
+class RewardChannels(Protocol):
+    """A step's three reward channels (env.StepResult per worker, swarm.env.SwarmStepResult per UAV)."""
+
+    reward_evade: npt.NDArray[np.float64]
+    reward_approach: npt.NDArray[np.float64]
+    reward_total: npt.NDArray[np.float64]
+
+
 def prior_target(
     b: dict[str, torch.Tensor], spec: ObservationSpec, field: FieldParams, sigma_p: float
 ) -> tuple[torch.Tensor, float]:
@@ -144,29 +156,81 @@ def prior_target(
     return prior_mean_u(torch.from_numpy(actions)), sigma_p
 
 
-class LayeredLearner:
-    """Evade, Approach and the Integrated selector as `RecurrentRun.train` steps them (module docstring)."""
+class LayeredArgs(Protocol):
+    """The Layered-RSAC hyper-parameters the single-agent and the swarm trainers share (Args has them)."""
 
-    def __init__(self, args: Args, run: RecurrentRun, nets: dict[str, Any], prior_field: FieldParams) -> None:
+    lr: float
+    gamma: float
+    tau: float
+    hidden: int
+    head: tuple[int, ...]
+    init_alpha: float
+    smooth_approach: float
+    smooth_evade: float
+    selector_entropy_frac: float
+    use_prior: bool
+    prior_std0: float
+    prior_rate: float
+    selector: str
+    rule_evade_below: float
+
+
+def build_layered(
+    args: LayeredArgs,
+    in_dim: int,
+    encoder: Callable[[], nn.Module] | None = None,
+    critic: Callable[[], QNet] | None = None,
+    choice_critic: Callable[[], ChoiceQNet] | None = None,
+) -> dict[str, Any]:
+    """Evade, Approach (ContinuousSac) and the Integrated network (DiscreteSac) on inputs of in_dim.
+
+    The defaults are the single-agent networks; `encoder` makes each actor read the observation through
+    its own encoder (networks.RecurrentBody), `critic` / `choice_critic` make the critics (rsac.py)."""
+    a = args
+    sub = SacHyper(a.lr, a.gamma, a.tau, a.hidden, a.head, -float(ACT_DIM), a.init_alpha)
+    sel = replace(sub, target_entropy=a.selector_entropy_frac * math.log(2.0))
+    head = list(a.head)
+
+    def actor() -> Actor | None:
+        return Actor(in_dim, ACT_DIM, a.hidden, head, encoder=encoder()) if encoder else None
+
+    selector = Selector(in_dim, a.hidden, head, encoder=encoder(), raw_tail=ACT_DIM) if encoder else None
+    return {
+        "evade": ContinuousSac(in_dim, ACT_DIM, replace(sub, smooth_weight=a.smooth_evade), actor(), critic),
+        "approach": ContinuousSac(
+            in_dim, ACT_DIM, replace(sub, smooth_weight=a.smooth_approach), actor(), critic
+        ),
+        "integrated": DiscreteSac(in_dim, sel, selector, choice_critic),
+    }
+
+
+class LayeredCore:
+    """How Layered-RSAC acts and learns over W rows of histories, for any environment (module docstring):
+    the three LSTM steps, the choice, the Prior-Policy's Gaussian multiplied in, the sample; one update of
+    each layer from a replayed batch; the deterministic policy and the deployable weights. The trainer
+    brings the Prior-Policy: `prior_actions(obs)`, its deterministic actions [W, 2] for these rows."""
+
+    def __init__(
+        self,
+        args: LayeredArgs,
+        nets: dict[str, Any],
+        gen: torch.Generator,
+        prior_actions: Callable[[F32], F32],
+    ) -> None:
         self.args = args
+        self.prior_actions = prior_actions
         self.evade: ContinuousSac = nets["evade"]
         self.approach: ContinuousSac = nets["approach"]
         self.integrated: DiscreteSac = nets["integrated"]
-        self.gen = run.gen
-        self.spec = run.preset.obs_spec
-        self.prior_field = prior_field
-        self.plain_reward = with_env(get_preset(args.preset), args.env)
+        self.gen = gen
         self.sigma_p = prior_std(args.prior_std0, args.prior_rate, 0)
         self.states: tuple[StepState, ...] = ()
 
     def start(self, workers: int) -> None:
         self.states = tuple(StepState(self.args.hidden, workers) for _ in range(3))
 
-    def before_step(self, run: RecurrentRun) -> None:
-        run.env.batch.preset = run.preset if run.env_steps >= self.args.reward_from else self.plain_reward
-
     def act(self, x: torch.Tensor, obs: F32, env_steps: int) -> tuple[F32, npt.NDArray[np.int64]]:
-        """One LSTM step per network from each worker's history, the choice, the prior, the sample."""
+        """One LSTM step per network from each row's history, the choice, the prior, the sample."""
         a = self.args
         st_e, st_a, st_s = self.states
         me, lse, s = self.evade.actor.dist(x, st_e.state)
@@ -183,7 +247,7 @@ class LayeredLearner:
         pick_e = torch.from_numpy(choice == 0).view(-1, 1)
         mean = torch.where(pick_e, me[:, 0], ma[:, 0])
         log_std = torch.where(pick_e, lse[:, 0], lsa[:, 0])
-        prior_a = torch.from_numpy(field_actions(obs, self.spec, self.prior_field)) if a.use_prior else None
+        prior_a = torch.from_numpy(self.prior_actions(obs)) if a.use_prior else None
         self.sigma_p = prior_std(a.prior_std0, a.prior_rate, env_steps)
         action = behaviour_action(mean, log_std, prior_a, self.sigma_p, self.gen).numpy().astype(np.float32)
         return action, choice.astype(np.int64)
@@ -192,14 +256,19 @@ class LayeredLearner:
         for st in self.states:
             st.reset_rows(done)
 
-    def rewards(self, step: StepResult) -> F32:
-        rewards = np.stack([step.reward_evade, step.reward_approach, step.reward_total], axis=1)
+    def rewards(self, step: RewardChannels) -> F32:
+        """The three reward channels (evade, approach, total) on a last axis."""
+        rewards = np.stack([step.reward_evade, step.reward_approach, step.reward_total], axis=-1)
         return rewards.astype(np.float32)
+
+    def prior_target(self, b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, float] | None:
+        """The prior KL's target for this batch (None: no prior KL term)."""
+        return None
 
     def learn(self, batch: dict[str, torch.Tensor]) -> None:
         """Layer by layer: the sub-networks on their own rewards, then the Integrated network."""
         b = batch
-        prior = prior_target(b, self.spec, self.prior_field, self.sigma_p) if self.args.prior_kl else None
+        prior = self.prior_target(b)
         self.evade.update(b, b["rew"][..., 0], prior)
         self.approach.update(b, b["rew"][..., 1], prior)
         if self.args.selector == "learned":
@@ -209,6 +278,32 @@ class LayeredLearner:
         selector = self.integrated.actor if self.args.selector == "learned" else None
         return LayeredPolicy(self.evade.actor, self.approach.actor, selector, self.args.rule_evade_below)
 
+    @property
+    def note(self) -> str:
+        if self.args.selector == "learned":
+            return ""
+        return "trained with the rule selector; the exported selector is untrained"
+
+
+class LayeredLearner(LayeredCore):
+    """The single-agent trainer's learner as `RecurrentRun.train` steps it (module docstring)."""
+
+    def __init__(self, args: Args, run: RecurrentRun, nets: dict[str, Any], prior_field: FieldParams) -> None:
+        spec = run.preset.obs_spec
+        super().__init__(args, nets, run.gen, lambda obs: field_actions(obs, spec, prior_field))
+        self.nav_args = args
+        self.spec = spec
+        self.prior_field = prior_field
+        self.plain_reward = with_env(get_preset(args.preset), args.env)
+
+    def before_step(self, run: RecurrentRun) -> None:
+        run.env.batch.preset = run.preset if run.env_steps >= self.nav_args.reward_from else self.plain_reward
+
+    def prior_target(self, b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, float] | None:
+        if not self.nav_args.prior_kl:
+            return None
+        return prior_target(b, self.spec, self.prior_field, self.sigma_p)
+
     def weights(self) -> tuple[str, dict[str, F32]]:
         return "layered", layered_tensors(self.evade.actor, self.approach.actor, self.integrated.actor)
 
@@ -216,12 +311,6 @@ class LayeredLearner:
         a = self.args
         sigma = prior_std(a.prior_std0, a.prior_rate, env_steps) if a.use_prior else float("nan")
         return {"prior_std": sigma}
-
-    @property
-    def note(self) -> str:
-        if self.args.selector == "learned":
-            return ""
-        return "trained with the rule selector; the exported selector is untrained"
 
 
 def main(args: Args) -> Path:
@@ -231,23 +320,7 @@ def main(args: Args) -> Path:
     nets: dict[str, Any] = {}
 
     def build() -> dict[str, Any]:
-        sub = SacHyper(
-            args.lr, args.gamma, args.tau, args.hidden, args.head, -float(ACT_DIM), args.init_alpha
-        )
-        sel = SacHyper(
-            args.lr,
-            args.gamma,
-            args.tau,
-            args.hidden,
-            args.head,
-            args.selector_entropy_frac * math.log(2.0),
-            args.init_alpha,
-        )
-        nets.update(
-            evade=ContinuousSac(INPUT_DIM, ACT_DIM, replace(sub, smooth_weight=args.smooth_evade)),
-            approach=ContinuousSac(INPUT_DIM, ACT_DIM, replace(sub, smooth_weight=args.smooth_approach)),
-            integrated=DiscreteSac(INPUT_DIM, sel),
-        )
+        nets.update(build_layered(args, INPUT_DIM))
         return nets
 
     run = RecurrentRun(ALGO, args, 3, build)
