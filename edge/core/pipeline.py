@@ -8,6 +8,9 @@ Peer inputs (a peer's broadcast `PeerState`, a UWB `PeerRange`) are kept in arri
 the peer tracks at the next tick, after the own estimates, because a range is measured from the own
 fused position; the tick's `uav` detections go in then too. The tracks feed the safety layer's separation
 filter and leave in `TickOutput.peers` (with what the filter did in `TickOutput.separation`).
+A mission that talks to its peers (`PeerAware`: the swarm target mission) gets the tick's peer tracks and
+the target observations and claims (`PeerTargets`, `PeerClaims`) received since the last tick before it
+steps; what it has for them leaves in `TickOutput.peer_sends`, for the driver to send on the peer link.
 No I/O, no sleeps, no wall clock: the live daemon, the lockstep bench and log replay all drive this same
 object, so a recorded flight replays to the same outputs.
 """
@@ -31,7 +34,7 @@ from edge.core.estimation import (
     fix_to_ne,
 )
 from edge.core.estimation.peers import OwnPose, PeerTrack, PeerTracker, PeerTrackerParams
-from edge.core.missions.base import Mission, MissionView
+from edge.core.missions.base import Mission, MissionView, PeerAware
 from edge.core.safety import SafetyLayer, SafetyParams, SafetyView
 from edge.core.separation import SeparationReport
 from edge.core.types import (
@@ -48,8 +51,10 @@ from edge.core.types import (
     ImuReading,
     LandedStateReading,
     ObstacleScan,
+    PeerClaims,
     PeerRange,
     PeerState,
+    PeerTargets,
     RangeReading,
     Setpoint,
     StatusText,
@@ -122,6 +127,9 @@ class TickOutput:
     """The peer tracks at t_ns (by peer id)."""
     separation: SeparationReport | None = None
     """What the separation filter did to this tick's setpoint (None: it did not run)."""
+    peer_sends: tuple[PeerTargets | PeerClaims, ...] = ()
+    """What the mission has for its peers this tick (target observations, claims): the driver sends each
+    on the peer link (kind "targets", "claims")."""
 
     @property
     def phase_detail(self) -> str:
@@ -155,6 +163,10 @@ class Core:
         self.peers = PeerTracker(config.peers, config.vehicle_id, config.peer_ids)
         self._peer_inputs: deque[PeerState | PeerRange] = deque()
         self.peer_inputs_dropped = 0
+        # Target observations and claims: the mission's (PeerAware), handed over at the next tick.
+        self._mission_peer_inputs: deque[PeerTargets | PeerClaims] = deque()
+        self.mission_peer_inputs_unused = 0  # arrived for a mission that takes none
+        self._talker: PeerAware | None = mission if isinstance(mission, PeerAware) else None
         # The occupancy map (edge.mapping.feed): scans in at the tick, the newest view to the mission.
         self.map_feed = map_feed
         self._inputs = self._input_routes()
@@ -182,6 +194,8 @@ class Core:
                 VisionFrame: self._on_vision,
                 PeerState: self._on_peer_input,
                 PeerRange: self._on_peer_input,
+                PeerTargets: self._on_mission_peer_input,
+                PeerClaims: self._on_mission_peer_input,
             }
         )
 
@@ -233,6 +247,15 @@ class Core:
             self.peer_inputs_dropped += 1
         self._peer_inputs.append(x)
 
+    def _on_mission_peer_input(self, x: PeerTargets | PeerClaims) -> None:
+        if self._talker is None:
+            self.mission_peer_inputs_unused += 1
+            return
+        if len(self._mission_peer_inputs) >= PEER_QUEUE_MAX:
+            self._mission_peer_inputs.popleft()
+            self.peer_inputs_dropped += 1
+        self._mission_peer_inputs.append(x)
+
     def connected(self, t_ns: int) -> bool:
         hb = self._last_heartbeat_ns
         return hb is not None and t_ns - hb <= self.config.link_timeout_s * NS
@@ -271,7 +294,14 @@ class Core:
             attitude=self.attitude,
             map_view=map_view,
         )
-        out = self.mission.step(view)
+        mission = self.mission
+        talker = self._talker
+        if talker is not None:
+            talker.peer_tracks(t_ns, tracks)
+            while self._mission_peer_inputs:
+                talker.peer_input(self._mission_peer_inputs.popleft())
+        out = mission.step(view)
+        peer_sends = tuple(talker.peer_outbox()) if talker is not None else ()
         flying = armed and self.landed_state not in (None, MAV_LANDED_ON_GROUND)
         own_sigma = _own_sigma_m(alt, hor)
         decision = self.safety.apply(
@@ -306,6 +336,7 @@ class Core:
             note=out.note,
             peers=tracks,
             separation=decision.separation,
+            peer_sends=peer_sends,
         )
 
     def _own_pose(

@@ -9,6 +9,10 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from edge.core.allocation.auction import ClaimSet
 
 Vec3 = tuple[float, float, float]
 Cov3 = tuple[Vec3, Vec3, Vec3]
@@ -307,6 +311,29 @@ class StatusText:
     text: str
 
 
+@dataclass(frozen=True, slots=True)
+class PeerTargets:
+    """Geolocated target observations on the peer link (kind "targets"), one message's worth.
+
+    In: a peer's, as the link delivered them (authenticated; `sender_id` from the header, every
+    observation's `observer_id` the sender's and its `t_ns` on this daemon's clock), `t_ns` when the message
+    arrived here. Out (`TickOutput.peer_sends`): this vehicle's own, `sender_id` its own id."""
+
+    t_ns: int
+    sender_id: int
+    observations: tuple[GeoObservation, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class PeerClaims:
+    """An allocation auction's state on the peer link (kind "claims"): a peer's `ClaimSet` as delivered
+    (`t_ns` its arrival here), or this vehicle's own to send (`TickOutput.peer_sends`)."""
+
+    t_ns: int
+    sender_id: int
+    claims: ClaimSet
+
+
 # Everything a driver may hand to the core's `handle`.
 CoreInput = (
     GpsFix
@@ -323,4 +350,6 @@ CoreInput = (
     | StatusText
     | PeerState
     | PeerRange
+    | PeerTargets
+    | PeerClaims
 )

@@ -6,8 +6,10 @@ code; `edge check-config` validates a file without flying):
     [link]        LinkConfig                   required
     [origin]      OriginConfig                 required
     [mission]     kind + that mission's params required (MISSIONS: kind -> params dataclass):
-                  "fixed_point_landing" (FixedPointLandingParams) or "navigation" (NavigationMissionParams;
-                  the policy file is loaded and checked against policy_sha256 at start)
+                  "fixed_point_landing" (FixedPointLandingParams), "navigation" (NavigationMissionParams;
+                  the policy file is loaded and checked against policy_sha256 at start) or "swarm_targets"
+                  (SwarmTargetsParams; with [swarm] its assigner is the swarm's auction, and its search
+                  strips must be the roster's)
     [safety]      SafetyParams + on_sigterm, handover_timeout_s
     [estimation]  position_source, [estimation.altitude] AltitudeFilterParams,
                   [estimation.horizontal] HorizontalFilterParams (overrides of the defaults)
@@ -43,12 +45,15 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final
 
+from edge.core.allocation.cost import CostModel, CostParams
+from edge.core.allocation.paths import PathPlanner
 from edge.core.estimation import AltitudeFilterParams, GeodeticOrigin, HorizontalFilterParams
 from edge.core.estimation.peers import PeerTrackerParams
 from edge.core.missions.base import Mission
 from edge.core.missions.landing import FixedPointLanding, FixedPointLandingParams
 from edge.core.missions.local_targets import LocalGreedyAssigner
 from edge.core.missions.navigation import NavigationMission, NavigationMissionParams
+from edge.core.missions.swarm_assigner import SwarmAssigner
 from edge.core.missions.swarm_targets import SwarmTargets, SwarmTargetsParams
 from edge.core.pipeline import CoreConfig
 from edge.core.safety import SafetyParams
@@ -138,7 +143,8 @@ class MissionKind:
     """A mission the config can name: its parameter dataclass and how to build it."""
 
     params_type: type[Any]
-    build: Callable[[Any], Mission]
+    build: Callable[[Any, SwarmConfig | None], Mission]
+    """(params, the [swarm] section or None) -> the mission."""
 
 
 def _navigation(params: NavigationMissionParams) -> Mission:
@@ -155,15 +161,27 @@ def _navigation(params: NavigationMissionParams) -> Mission:
         ) from None
 
 
-def _swarm_targets(params: SwarmTargetsParams) -> Mission:
-    """The swarm target mission on its own detections (LocalGreedyAssigner): the daemon's peer link does
-    not carry target observations and claims yet, so the swarm's auction (SwarmAssigner) is not built."""
-    return SwarmTargets(params, LocalGreedyAssigner())
+def _swarm_targets(params: SwarmTargetsParams, swarm: SwarmConfig | None) -> Mission:
+    """The swarm target mission. With the auction (`assigner` "auction", or "auto" with a [swarm]
+    section) its assigner is the swarm's `SwarmAssigner`: the shared target map and the consensus auction,
+    carried by the daemon's peer link, costs as straight-line flight times at the cruise speed (the
+    daemon's config names no obstacles); else `LocalGreedyAssigner`, each vehicle on its own detections."""
+    if params.assigner == "greedy" or (params.assigner == "auto" and swarm is None):
+        return SwarmTargets(params, LocalGreedyAssigner())
+    if swarm is None:  # pragma: no cover - refused at parse time (_swarm_targets_checks)
+        raise ConfigError("mission.assigner: 'auction' needs a [swarm] section")
+    costs = CostModel(PathPlanner(()), CostParams(cruise_speed_mps=params.cruise_speed_mps))
+    return SwarmTargets(params, SwarmAssigner(swarm.vehicle_id, swarm.ids, costs))
+
+
+def _fixed(build: Callable[[Any], Mission]) -> Callable[[Any, SwarmConfig | None], Mission]:
+    """A mission that flies alone whatever the [swarm] section says."""
+    return lambda params, swarm: build(params)
 
 
 MISSIONS: Final[Mapping[str, MissionKind]] = {
-    "fixed_point_landing": MissionKind(FixedPointLandingParams, FixedPointLanding),
-    "navigation": MissionKind(NavigationMissionParams, _navigation),
+    "fixed_point_landing": MissionKind(FixedPointLandingParams, _fixed(FixedPointLanding)),
+    "navigation": MissionKind(NavigationMissionParams, _fixed(_navigation)),
     "swarm_targets": MissionKind(SwarmTargetsParams, _swarm_targets),
 }
 
@@ -173,8 +191,9 @@ class MissionConfig:
     kind: str
     params: Any  # MISSIONS[kind].params_type
 
-    def build(self) -> Mission:
-        return MISSIONS[self.kind].build(self.params)
+    def build(self, swarm: SwarmConfig | None = None) -> Mission:
+        """The mission; `swarm` the config's [swarm] section (EdgeConfig.build_mission passes it)."""
+        return MISSIONS[self.kind].build(self.params, swarm)
 
 
 @dataclass(frozen=True, slots=True)
@@ -265,6 +284,10 @@ class EdgeConfig:
     uwb: UwbConfig | None = None
     live: LiveConfig | None = None
     mapping: MappingConfig | None = None
+
+    def build_mission(self) -> Mission:
+        """The mission the daemon flies, with the swarm's roster where it needs it (the target auction)."""
+        return self.mission.build(self.swarm)
 
     def core_config(self) -> CoreConfig:
         """The core's config; with a [swarm] section it knows its own id and its peers' (the roster
@@ -859,6 +882,28 @@ def _check_policy(p: Validator, params: NavigationMissionParams) -> None:
         p.error("mission.policy_path", str(exc))
 
 
+def _swarm_targets_checks(
+    p: Validator, params: SwarmTargetsParams, swarm: SwarmConfig | None, has_swarm: bool
+) -> None:
+    """The target auction needs the roster; with one, the search strips are the roster's."""
+    if params.assigner == "auction" and not has_swarm:
+        p.error("mission.assigner", "'auction' needs a [swarm] section: the auction runs over its peer link")
+    if swarm is None:
+        return
+    ids = sorted(swarm.ids)
+    if params.vehicle_count != len(ids):
+        p.error(
+            "mission.vehicle_count",
+            f"{params.vehicle_count}, but the [swarm] roster has {len(ids)} vehicles (one search strip each)",
+        )
+    elif swarm.vehicle_id in ids and params.vehicle_index != ids.index(swarm.vehicle_id):
+        p.error(
+            "mission.vehicle_index",
+            f"{params.vehicle_index}, but vehicle {swarm.vehicle_id} is number {ids.index(swarm.vehicle_id)} "
+            f"of the sorted [swarm] roster {ids}",
+        )
+
+
 def _cross_checks(p: Validator, mission: MissionConfig, safety: SafetyConfig) -> None:
     """The mission's point (landing target or navigation goal) inside the fence, its height below it."""
     params, fence = mission.params, safety.params
@@ -913,6 +958,8 @@ def parse_config(text: str, path: Path | str = "<config>", *, check_files: bool 
     mapping = _mapping(p, doc, check_files)
     if mission is not None and safety is not None:
         _cross_checks(p, mission, safety)
+    if mission is not None and isinstance(mission.params, SwarmTargetsParams):
+        _swarm_targets_checks(p, mission.params, swarm, "swarm" in doc)
     if p.errors:
         raise ConfigError("\n".join(p.errors))
     # No errors means every required part was built.

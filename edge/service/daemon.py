@@ -28,8 +28,11 @@ It does what the lockstep driver (`hil/bench/lockstep_daemon.py`) does, with rea
   log, polls it at every tick (authenticated, decoded, clock-corrected `PeerState`s go to the core's
   `handle` and into the flight log as inputs), broadcasts its own state at `swarm.state_rate_hz` from the
   tick's estimates and phase (once the autopilot's attitude gives a heading), and its `uav` detections
-  with each new frame that has some. Every peer message sent and accepted is recorded as its wire bytes,
-  the link's counters once a second. A link that fails is closed and the vehicle flies on alone;
+  with each new frame that has some. The peers' target observations and claims go to the core too
+  (`edge.swarm.link.core_input`), and what the mission has for its peers (`TickOutput.peer_sends`: its
+  own observations and claims, the swarm target mission's auction) is sent after each tick. Every peer
+  message sent and accepted is recorded as its wire bytes, the link's counters once a second. A link
+  that fails is closed and the vehicle flies on alone;
 - with a `[uwb]` section, reads the ranging radio (`edge.links.uwb.UwbDriver` on its serial port, a task of
   the task group): its ranges to the roster's vehicles are queued and handed to the core's `handle` (and
   into the flight log as inputs) at the next tick, with the driver's counters (bad frames, impossible
@@ -86,7 +89,7 @@ from edge.service.logsink import FlightLogSink, FlightLogStartError, start_fligh
 from edge.service.mapservice import DepthSource, MapService
 from edge.service.notify import SystemdNotifier
 from edge.swarm.kinds import STATE, UAV
-from edge.swarm.link import PeerLink
+from edge.swarm.link import PeerLink, core_input, outgoing
 from edge.swarm.messages import Payload, UavSightings, own_state
 
 if TYPE_CHECKING:
@@ -149,6 +152,8 @@ class DaemonStats:
     vision_frames: int = 0  # VisionFrames handed to the core (new results and health changes)
     vision_health_changes: int = 0
     peer_states: int = 0  # PeerStates handed to the core
+    peer_mission_inputs: int = 0  # peers' target observations and claims handed to the core
+    peer_mission_sent: int = 0  # the mission's own sent (TickOutput.peer_sends)
     peer_states_sent: int = 0
     peer_link_failures: int = 0
     uwb_ranges: int = 0  # UWB ranges handed to the core
@@ -229,7 +234,7 @@ class EdgeDaemon:
                     depth.close()
                 raise DaemonError(f"mapping.prior_map_file: {exc}") from None
         feed = self.map.feed if self.map is not None else None
-        self.core: CoreLike = core or Core(config.core_config(), config.mission.build(), feed)
+        self.core: CoreLike = core or Core(config.core_config(), config.build_mission(), feed)
         self.can: DroneCanLink | None = can
         if self.can is None and config.can is not None:
             try:
@@ -612,17 +617,21 @@ class EdgeDaemon:
             self._peer_link_failed("poll")
             return
         log_ = self.flight_log
-        states: list[CoreInput] = []
+        inputs: list[CoreInput] = []
         for m in messages:
             if log_ is not None:
                 log_.peer_message(m.received_t_ns, "rx", m.kind, m.wire)
-            if isinstance(m.payload, PeerState):
+            x = core_input(m)
+            if isinstance(x, PeerState):
                 if m.sender_id not in self._peers_heard:
-                    log.info("peer %d heard (%s)", m.sender_id, m.payload.phase)
+                    log.info("peer %d heard (%s)", m.sender_id, x.phase)
                 self._peers_heard[m.sender_id] = now
-                states.append(m.payload)
-        self.stats.peer_states += len(states)
-        self._deliver(states, "peer")
+                self.stats.peer_states += 1
+            elif x is not None:
+                self.stats.peer_mission_inputs += 1
+            if x is not None:
+                inputs.append(x)
+        self._deliver(inputs, "peer")
         self._flush_peer_log(now)
 
     def _publish_state(self, now: int, out: TickOutput) -> None:
@@ -851,6 +860,10 @@ class EdgeDaemon:
             self.map.poll(now, self.flight_log)
         if not overrun:
             self._publish_state(now, out)
+        for x in out.peer_sends:  # target observations and claims: late ones still inform the peers
+            kind, payload = outgoing(x)
+            if self._peer_send(kind, payload, now):
+                self.stats.peer_mission_sent += 1
         if self._live_pub is not None:  # guarded: it never raises, never waits
             att = self._last_attitude
             self._live_pub.tick(out, att.euler_rad if att is not None else None)

@@ -15,7 +15,9 @@ bytes, so the lockstep bench exercises the real schema, signatures and clock est
 driver only has to poll regularly (the daemon does at every tick). A received `state` message is handed
 over as the core's `PeerState`; `uav` as `UavSightings` with its times on this clock; `timesync` as it is;
 `claims` (the allocation auction's `ClaimSet`) as it is; `targets` as `TargetReports` whose observations
-carry the sender as observer and their capture times on this clock.
+carry the sender as observer and their capture times on this clock. `core_input` turns an accepted
+message into what the core takes (`PeerState`, `PeerTargets`, `PeerClaims`), `outgoing` the core's
+`TickOutput.peer_sends` into what `send` takes; the daemon and the lockstep bench both use them.
 Nothing here raises on what arrives: each message is accepted or dropped and counted.
 """
 
@@ -31,7 +33,7 @@ from dataclasses import dataclass, field
 from typing import Final
 
 from edge.core.allocation.auction import ClaimSet
-from edge.core.types import PeerState
+from edge.core.types import PeerClaims, PeerState, PeerTargets
 from edge.mapping.diffs import MapDiff
 from edge.swarm.auth import DropReason, SwarmAuth
 from edge.swarm.clock import ClockSync
@@ -283,6 +285,27 @@ class PeerLink(abc.ABC):
         return PeerMessage(kind, sender, header.seq, header.stamp_ns, t_ns, arrival_ns, handed, data)
 
 
+def core_input(m: PeerMessage) -> PeerState | PeerTargets | PeerClaims | None:
+    """What the core's `handle` takes of an accepted message, as both drivers (the daemon over zenoh, the
+    lockstep bench over its twin) hand it over: a peer's state, its target observations, its claims;
+    None for the kinds the core does not take (timesync, uav, mapdiff)."""
+    p = m.payload
+    if isinstance(p, PeerState):
+        return p
+    if isinstance(p, TargetReports):
+        return PeerTargets(m.received_t_ns, m.sender_id, p.observations)
+    if isinstance(p, ClaimSet):
+        return PeerClaims(m.received_t_ns, m.sender_id, p)
+    return None
+
+
+def outgoing(x: PeerTargets | PeerClaims) -> tuple[str, TargetReports | ClaimSet]:
+    """The (kind, payload) to send for one of the core's `TickOutput.peer_sends`."""
+    if isinstance(x, PeerTargets):
+        return TARGETS, TargetReports(x.observations)
+    return CLAIMS, x.claims
+
+
 __all__ = [
     "CLAIMS",
     "MAPDIFF",
@@ -294,7 +317,9 @@ __all__ = [
     "PeerLink",
     "PeerMessage",
     "SentMessage",
+    "core_input",
     "key_expr",
+    "outgoing",
     "parse_key",
     "subscription",
 ]

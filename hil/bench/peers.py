@@ -5,9 +5,11 @@ One `LockstepBus` (edge.swarm.lockstep) per run, seeded from the plan's `peers` 
 latency, jitter, loss and partitions; one `LockstepPeerLink` per vehicle (its sysid is its vehicle id,
 the roster is the run's sysids, the swarm key is derived from the run's seed, the link's clock is the
 vehicle's companion clock). `VehiclePeers` does for
-its vehicle what `edge.service.daemon` does for a live daemon: before each tick it polls the link and
-hands the `PeerState`s to the core (whose flight log records them as inputs), after each tick it
-broadcasts the vehicle's own state from the tick's estimates at `rate_hz`, and it records every message
+its vehicle what `edge.service.daemon` does for a live daemon, through the same `core_input` and
+`outgoing` (edge.swarm.link): before each tick it polls the link and hands the `PeerState`s, target
+observations and claims to the core (whose flight log records the states as inputs), after each tick it
+sends the mission's `peer_sends` and broadcasts the vehicle's own state from the tick's estimates at
+`rate_hz`, and it records every message
 sent and accepted as its wire bytes and the link's counters once a second.
 
 Process mode needs none of this: each `edge run` gets a `[swarm]` section (`swarm_table`) and the daemons
@@ -27,6 +29,7 @@ from edge.core.types import PeerState
 from edge.service.bagcodec import PeerLinkStatsSample
 from edge.service.logsink import FlightLogSink
 from edge.swarm.kinds import STATE
+from edge.swarm.link import core_input, outgoing
 from edge.swarm.lockstep import DriftingClock, LockstepBus, LockstepLinkParams, LockstepPeerLink, Partition
 from edge.swarm.messages import own_state
 from hil.bench.plan import RunPlan, VehiclePlan
@@ -76,6 +79,8 @@ class VehiclePeers:
         self._next_stats_ns: int | None = None
         self.states_received = 0
         self.states_sent = 0
+        self.mission_received = 0  # peers' target observations and claims handed to the core
+        self.mission_sent = 0  # the mission's own (TickOutput.peer_sends)
         # Its last STATES_KEPT state messages as sent (wire bytes): what a replaying forger has heard.
         self.sent_states: deque[bytes] = deque(maxlen=STATES_KEPT)
 
@@ -86,14 +91,25 @@ class VehiclePeers:
             return
         for m in link.poll(t_ns):
             self.log.peer_message(m.received_t_ns, "rx", m.kind, m.wire)
-            if isinstance(m.payload, PeerState):
-                self.core.handle(m.payload)
+            x = core_input(m)
+            if x is None:
+                continue
+            self.core.handle(x)
+            if isinstance(x, PeerState):
                 self.states_received += 1
+            else:
+                self.mission_received += 1
         self._flush(t_ns)
 
     def after_tick(self, out: TickOutput) -> None:
         """Broadcast this vehicle's state from the tick's estimates, on the rate_hz schedule."""
         link, att, now = self.link, self.core.attitude, out.t_ns
+        if link is not None and out.peer_sends:
+            for x in out.peer_sends:
+                kind, payload = outgoing(x)
+                if link.send(kind, payload, now) is not None:
+                    self.mission_sent += 1
+            self._flush(now)
         due, period = self._next_state_ns, self.period_ns
         if link is None or att is None or (due is not None and now < due):
             return
@@ -149,6 +165,8 @@ class VehiclePeers:
             "bytes_received": st.bytes_received,
             "states_sent": self.states_sent,
             "states_received": self.states_received,
+            "mission_sent": self.mission_sent,
+            "mission_received": self.mission_received,
             "drops": {k: v for k, v in st.drops.items() if v},
         }
 

@@ -185,7 +185,7 @@ def build_core(text: str, source: str) -> tuple[Core, ReplayMission, str, Mappin
     except EdgeConfigError as exc:
         raise ReplayError(f"{source}: the recorded edge config does not parse: {exc}") from None
     try:
-        built = edge.mission.build()
+        built = edge.build_mission()
     except (EdgeConfigError, PolicyError) as exc:
         raise ReplayError(f"{source}: the recorded mission cannot be built: {exc}") from None
     if not isinstance(built, FixedPointLanding | NavigationMission):

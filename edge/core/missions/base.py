@@ -10,13 +10,24 @@ from __future__ import annotations
 
 import logging
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 from edge.core.commands import CommandOutcome
-from edge.core.types import AttitudeReading, Command, CommandKind, ObstacleScan, Setpoint, VisionFrame
+from edge.core.types import (
+    AttitudeReading,
+    Command,
+    CommandKind,
+    ObstacleScan,
+    PeerClaims,
+    PeerTargets,
+    Setpoint,
+    VisionFrame,
+)
 
 if TYPE_CHECKING:
+    from edge.core.estimation.peers import PeerTrack
     from edge.mapping.builder import MapView
 
 log = logging.getLogger(__name__)
@@ -69,6 +80,22 @@ class Mission(Protocol):
     name: str
 
     def step(self, view: MissionView) -> MissionOutput: ...
+
+
+@runtime_checkable
+class PeerAware(Protocol):
+    """A mission that talks to its peers beyond the states every vehicle broadcasts (the swarm target
+    mission: target observations and the allocation's claims). The core calls, in each tick before `step`,
+    `peer_tracks` with the tick's peer tracks and `peer_input` with every such message received since the
+    last tick (in arrival order); after `step` it takes `peer_outbox` into `TickOutput.peer_sends`, which
+    the driver (the daemon, the lockstep bench) sends on the peer link. Bad messages are dropped and
+    counted by the mission, never raised on."""
+
+    def peer_tracks(self, t_ns: int, tracks: Sequence[PeerTrack]) -> None: ...
+
+    def peer_input(self, x: PeerTargets | PeerClaims) -> None: ...
+
+    def peer_outbox(self) -> list[PeerTargets | PeerClaims]: ...
 
 
 LAUNCH_PHASES = ("wait_vehicle", "set_guided", "arm", "takeoff")

@@ -13,10 +13,14 @@ mission's `TargetAssigner` interface, one per daemon.
                    the auction gives this vehicle, where the map has it now
     serviced       the map and the auction mark it; the claims carry it to every peer (a grow-only set)
 
-The outbox (`take_outbox`) is what the driver sends on the peer link: ("observations", tuple) and
-("claims", ClaimSet) items. Bad input from peers is dropped and counted by the map and the auction, never
-raised. Targets are cut with the plane at `target_height_m` (the swarm's shared NED frame: down is
--height above the origin's ground).
+The outbox (`take_outbox`, the mission's `peer_outbox`) is what the driver sends on the peer link: the
+core's `PeerTargets` (kind "targets") and `PeerClaims` (kind "claims"). What arrives comes in as the
+same types (`peer_input`, the core's `edge.core.missions.base.PeerAware` hook); the peers' positions and
+liveness from the core's peer tracks (`peer_tracks`). Bad input from peers is dropped and counted, never
+raised: a sender outside the roster or this vehicle's own id, an observation whose observer is not its
+sender (`drops`), and inside the map and the auction a NaN, an unknown observer or winner (`map.drops`,
+`auction.stats.drops`; `all_drops` sums them by reason). Targets are cut with the plane at
+`target_height_m` (the swarm's shared NED frame: down is -height above the origin's ground).
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from edge.core.allocation.auction import AuctionParams, AuctionVehicle, ClaimSet
 from edge.core.allocation.cost import CostModel
@@ -31,7 +36,10 @@ from edge.core.estimation.geolocation import GroundFix
 from edge.core.estimation.targets import TargetMap, TargetMapParams, TargetTrack
 from edge.core.missions.search import NE
 from edge.core.missions.swarm_targets import Assignment
-from edge.core.types import GeoObservation
+from edge.core.types import GeoObservation, PeerClaims, PeerTargets
+
+if TYPE_CHECKING:
+    from edge.core.estimation.peers import PeerTrack
 
 NS = 1_000_000_000
 #: Variance of an observation's down coordinate (m^2): targets stand on a known plane.
@@ -39,7 +47,7 @@ DOWN_VAR_M2 = 0.01
 #: A track is moved on at its velocity for at most this long past its last update (s).
 MAX_PREDICT_S = 5.0
 
-Outgoing = tuple[str, tuple[GeoObservation, ...] | ClaimSet]
+Outgoing = PeerTargets | PeerClaims
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,6 +86,8 @@ class SwarmAssigner:
         self.outbox: list[Outgoing] = []
         self.changes = 0
         """How often the target the auction gives this vehicle changed (the mission counts its own too)."""
+        self.drops: dict[str, int] = {"own_id": 0, "unknown_sender": 0, "observer_mismatch": 0}
+        """Peer messages dropped here (the map and the auction count their own)."""
         self._seq = 0
         self._next_round_ns: int | None = None
         self._held: int | None = None
@@ -110,7 +120,7 @@ class SwarmAssigner:
             GeoObservation(o.t_ns, o.observer_id, o.seq, o.pos_ned_m, o.cov_m2, o.confidence, tid or 0)
             for o, tid in zip(obs, ids, strict=True)
         )
-        self.outbox.append(("observations", sent))
+        self.outbox.append(PeerTargets(t_ns, self.vehicle_id, sent))
 
     def assignment(self, t_ns: int, own_ne_m: NE) -> Assignment | None:
         if self._next_round_ns is None or t_ns >= self._next_round_ns:
@@ -152,6 +162,44 @@ class SwarmAssigner:
         out, self.outbox = self.outbox, []
         return out
 
+    # ------------------------------------------------------------------ the core's hooks (PeerAware)
+    def peer_tracks(self, t_ns: int, tracks: Sequence[PeerTrack]) -> None:
+        """The core's peer tracks at a tick: where each peer is, and when its state was last heard (a
+        track whose broadcasts stopped no longer keeps its vehicle alive in the auction)."""
+        for tr in tracks:
+            if tr.peer_id not in self.roster or tr.peer_id == self.vehicle_id:
+                continue
+            self.note_peer(tr.peer_id, (tr.pos_ned_m[0], tr.pos_ned_m[1]))
+            if tr.last_broadcast_t_ns is not None:
+                self.auction.heard(tr.peer_id, tr.last_broadcast_t_ns)
+
+    def peer_input(self, x: PeerTargets | PeerClaims) -> None:
+        """One message from the peer link; a sender outside the roster (or this vehicle's own id) and
+        observations another vehicle made are dropped and counted."""
+        if x.sender_id == self.vehicle_id:
+            self.drops["own_id"] += 1
+            return
+        if x.sender_id not in self.roster:
+            self.drops["unknown_sender"] += 1
+            return
+        if isinstance(x, PeerClaims):
+            self.receive_claims(x.sender_id, x.claims, x.t_ns)
+            return
+        own = tuple(o for o in x.observations if o.observer_id == x.sender_id)
+        self.drops["observer_mismatch"] += len(x.observations) - len(own)
+        self.receive_observations(x.sender_id, own, x.t_ns)
+
+    def peer_outbox(self) -> list[Outgoing]:
+        return self.take_outbox()
+
+    def all_drops(self) -> dict[str, int]:
+        """Every peer input dropped so far, by reason (here, in the map, in the auction)."""
+        out: dict[str, int] = {}
+        for d in (self.drops, self.map.drops, self.auction.stats.drops):
+            for k, v in d.items():
+                out[k] = out.get(k, 0) + v
+        return out
+
     # ------------------------------------------------------------------ internals
     def _round(self, t_ns: int, own_ne_m: NE) -> None:
         m = self.map
@@ -165,7 +213,7 @@ class SwarmAssigner:
         rows = self.costs.rows(positions, targets, holding) if targets else {}
         own = rows.pop(self.vehicle_id, {})
         self.auction.set_costs(own, rows)
-        self.outbox.append(("claims", self.auction.step(t_ns)))
+        self.outbox.append(PeerClaims(t_ns, self.vehicle_id, self.auction.step(t_ns)))
 
 
 def _now(tr: TargetTrack, t_ns: int) -> NE:

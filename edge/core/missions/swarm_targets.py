@@ -29,7 +29,7 @@ import logging
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 from edge.core.estimation.geolocation import GeolocationParams, GroundFix, TargetGeolocator, in_view
 from edge.core.missions.base import (
@@ -37,14 +37,21 @@ from edge.core.missions.base import (
     NS,
     MissionOutput,
     MissionView,
+    PeerAware,
     PhasedMission,
     height_climb_mps,
     hold_height_setpoint,
 )
 from edge.core.missions.search import NE, SearchArea, SearchPatternError, search_waypoints
-from edge.core.types import Setpoint
+from edge.core.types import PeerClaims, PeerTargets, Setpoint
+
+if TYPE_CHECKING:
+    from edge.core.estimation.peers import PeerTrack
 
 log = logging.getLogger(__name__)
+
+#: SwarmTargetsParams.assigner's values.
+ASSIGNERS = ("auto", "auction", "greedy")
 
 
 @dataclass(frozen=True, slots=True)
@@ -117,6 +124,10 @@ class SwarmTargetsParams:
     max_fix_range_m: float = 20.0
     """Detections cut further than this from the camera are not used: the detector finds a 1 m target
     out to 14 m; beyond, a box is a few pixels and its ray's cut metres off."""
+    assigner: str = "auto"
+    """Who allocates the targets: "auction" (the swarm's shared target map and consensus auction over the
+    peer link; the daemon needs a [swarm] section), "greedy" (each vehicle for itself on its own
+    detections, the baseline), "auto" (the auction with a [swarm] section, else greedy)."""
 
     def __post_init__(self) -> None:
         # Each complaint starts with the field's name, so the daemon's config reports it at mission.<field>.
@@ -154,6 +165,10 @@ class SwarmTargetsParams:
             value = getattr(self, name)
             if not (value >= 0 and math.isfinite(value)):
                 raise SearchPatternError(f"{name}: expected a number >= 0, got {value!r}")
+        if self.assigner not in ASSIGNERS:
+            raise SearchPatternError(
+                f"assigner: expected one of {', '.join(ASSIGNERS)}, got {self.assigner!r}"
+            )
         if self.command_attempts < 1:
             raise SearchPatternError(f"command_attempts: expected at least 1, got {self.command_attempts!r}")
         self.geolocation()
@@ -205,6 +220,8 @@ class SwarmTargets(PhasedMission):
     """(t_ns, target id, where the target was) of every service, for the flight log and the scenario."""
     distance_m: float = 0.0
     """Horizontal distance flown since the takeoff (metres)."""
+    peer_inputs_unused: int = 0
+    """Peer target observations and claims handed to a mission whose assigner does not use them."""
     refused_assignments: int = 0
     """Assignments refused because the target was outside the search area by more than area_margin_m."""
     _airborne_t_ns: int | None = None
@@ -422,6 +439,21 @@ class SwarmTargets(PhasedMission):
         assert view.height_m is not None
         climb = height_climb_mps(p.height_gain_per_s, p.search_height_m, view.height_m)
         return hold_height_setpoint(view.t_ns, (vn, ve), climb, self._yaw_rad)
+
+    # ------------------------------------------------------------------ the peer link (PeerAware)
+    def peer_tracks(self, t_ns: int, tracks: Sequence[PeerTrack]) -> None:
+        """The tick's peer tracks, for an assigner that talks to its peers (the others ignore them)."""
+        if isinstance(self.assigner, PeerAware):
+            self.assigner.peer_tracks(t_ns, tracks)
+
+    def peer_input(self, x: PeerTargets | PeerClaims) -> None:
+        if isinstance(self.assigner, PeerAware):
+            self.assigner.peer_input(x)
+        else:
+            self.peer_inputs_unused += 1
+
+    def peer_outbox(self) -> list[PeerTargets | PeerClaims]:
+        return self.assigner.peer_outbox() if isinstance(self.assigner, PeerAware) else []
 
     def summary(self) -> str:
         """One line for the flight log at the landing: what this vehicle did."""

@@ -15,6 +15,8 @@ Assigners compared in the same runs (same targets, starts and camera noise draws
 - greedy: `LocalGreedyAssigner`, each vehicle for itself on its own detections;
 - auction: `SwarmAssigner` per vehicle (the shared target map and the consensus auction of
   edge.core.allocation), their messages carried by `LossyBus` (no latency, `loss` per copy);
+- link: the same, its messages carried by `LinkBus`: the real peer link's lockstep twin (signed,
+  encoded, decoded, 5 ms latency, `loss` per copy) through the drivers' `outgoing` and `core_input`;
 - oracle: `OracleAssigner`, perfect knowledge: the true targets from the start (walkers where they are) and
   every vehicle's true position; the Hungarian (scipy's linear_sum_assignment) on straight-line flight
   times, solved again whenever a target is serviced.
@@ -34,16 +36,18 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from edge.core.allocation.auction import ClaimSet
 from edge.core.allocation.cost import CostModel, CostParams
 from edge.core.allocation.paths import PathPlanner
 from edge.core.estimation.geolocation import GroundFix
+from edge.core.estimation.peers import PeerTrack
 from edge.core.missions.base import MissionOutput, MissionView
 from edge.core.missions.local_targets import LocalGreedyAssigner
 from edge.core.missions.swarm_assigner import SwarmAssigner
 from edge.core.missions.swarm_targets import Assignment, SwarmTargets, SwarmTargetsParams, TargetAssigner
-from edge.core.types import AttitudeReading, CommandKind, Detection, VisionFrame
+from edge.core.types import AttitudeReading, CommandKind, Detection, PeerClaims, PeerTargets, VisionFrame
 from edge.perception.geometry import CameraGeometry, RangeModel, observe
+from edge.swarm.link import core_input, outgoing
+from edge.swarm.lockstep import LockstepBus, LockstepLinkParams
 from hil.bench.vision import FORWARD_MOUNT, bench_camera, target_camera_spec
 from hil.sim.world import Arena, Target, World
 
@@ -241,15 +245,57 @@ class LossyBus:
                     continue
                 b.heard(a.vehicle_id, t)
                 b.note_peer(a.vehicle_id, (v.pos[0], v.pos[1]))
-                for _kind, payload in items:
+                for item in items:
                     self.sent += 1
                     if self.rng.random() < self.loss:
                         self.lost += 1
                         continue
-                    if isinstance(payload, ClaimSet):
-                        b.receive_claims(a.vehicle_id, payload, t)
+                    if isinstance(item, PeerClaims):
+                        b.receive_claims(a.vehicle_id, item.claims, t)
                     else:
-                        b.receive_observations(a.vehicle_id, payload, t)
+                        b.receive_observations(a.vehicle_id, item.observations, t)
+
+
+class LinkBus:
+    """The peer link between `SwarmAssigner`s as the daemon and the bench carry it: every tick each
+    vehicle's `peer_outbox` goes out through its own `LockstepPeerLink` (signed, CDR-encoded, `outgoing`),
+    every link is polled and what it accepted handed back as the core would (`core_input`, then
+    `peer_input`); the peer tracks are the other vehicles' true positions with their last broadcast now
+    (the bench's tracks are within centimetres). Loss and latency are the lockstep bus's, seeded."""
+
+    def __init__(self, assigners: Sequence[SwarmAssigner], loss: float, seed: int, key: bytes) -> None:
+        self.assigners = list(assigners)
+        self.bus = LockstepBus(LockstepLinkParams(latency_s=0.005, loss=loss), seed)
+        ids = [a.vehicle_id for a in self.assigners]
+        self.links = [self.bus.attach(i, ids, key, swarm_name="sim") for i in ids]
+        self.refused = 0
+        self.received: dict[tuple[int, str], int] = {}  # (receiver, kind) -> messages accepted
+
+    def step(self, t_s: float, vehicles: Sequence[Kinematic]) -> None:
+        t = round(t_s * NS)
+        for a, link in zip(self.assigners, self.links, strict=True):
+            for x in a.peer_outbox():
+                kind, payload = outgoing(x)
+                self.refused += link.send(kind, payload, t) is None
+        for a, link in zip(self.assigners, self.links, strict=True):
+            tracks = [
+                _track(b.vehicle_id, t, v)
+                for b, v in zip(self.assigners, vehicles, strict=True)
+                if b is not a
+            ]
+            a.peer_tracks(t, tracks)
+            for m in link.poll(t):
+                key = (a.vehicle_id, m.kind)
+                self.received[key] = self.received.get(key, 0) + 1
+                got = core_input(m)
+                if isinstance(got, PeerTargets | PeerClaims):
+                    a.peer_input(got)
+
+
+def _track(peer_id: int, t_ns: int, v: Kinematic) -> PeerTrack:
+    z = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    pos = (v.pos[0], v.pos[1], -v.height)
+    return PeerTrack(peer_id, t_ns, pos, (0.0, 0.0, 0.0), z, z, t_ns, t_ns, None, None, 0.0)
 
 
 def swarm_assigners(count: int, speed_mps: float) -> list[SwarmAssigner]:
@@ -267,7 +313,7 @@ def fly(
     seed: int,
     max_s: float = 400.0,
     decoy: tuple[float, float, Target] | None = None,
-    bus: LossyBus | None = None,
+    bus: LossyBus | LinkBus | None = None,
 ) -> Flight:
     """Every vehicle flies its own mission with its assigner; 10 Hz ticks and frames; the bus (if any)
     carries the assigners' messages after every tick."""
@@ -347,7 +393,7 @@ def score(f: Flight) -> Score:
     )
 
 
-ASSIGNERS = ("greedy", "auction", "oracle")
+ASSIGNERS = ("greedy", "auction", "link", "oracle")
 
 
 def compare(
@@ -364,6 +410,10 @@ def compare(
         elif name == "auction":
             swarm = swarm_assigners(count, speed)
             f = fly(world, starts, params, swarm, seed, bus=LossyBus(swarm, loss, seed + 1))
+        elif name == "link":
+            swarm = swarm_assigners(count, speed)
+            key = seed.to_bytes(4, "big") * 8
+            f = fly(world, starts, params, swarm, seed, bus=LinkBus(swarm, loss, seed + 1, key))
         elif name == "oracle":
             oracle = OracleAssigner(world, count, speed)
             f = fly(world, starts, params, [oracle.handle(i) for i in range(count)], seed)

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from edge.core.missions.local_targets import LocalGreedyAssigner
+from edge.core.missions.swarm_assigner import SwarmAssigner
 from edge.core.missions.swarm_targets import SwarmTargets
 from edge.service.config import ConfigError, load_config, parse_config
 
@@ -57,3 +58,62 @@ def test_a_bad_mission_value_names_its_key(old: str, new: str, message: str) -> 
     with pytest.raises(ConfigError) as exc:
         parse_config(text.replace(old, new), EXAMPLE, check_files=False)
     assert re.search(message, str(exc.value)), str(exc.value)
+
+
+SWARM = """
+[swarm]
+vehicle_id = 2
+roster = [{id = 1, endpoint = "tcp/127.0.0.1:7447"}, 2, 3]
+key_file = "swarm.key"
+"""
+
+
+def with_assigner(text: str, name: str) -> str:
+    return text.replace('kind = "swarm_targets"', f'kind = "swarm_targets"\nassigner = "{name}"')
+
+
+def swarm_text(tmp_path: Path, count: int = 3, index: int = 1) -> str:
+    (tmp_path / "swarm.key").write_text("00" * 31 + "01\n")
+    text = EXAMPLE.read_text().replace("vehicle_count = 1", f"vehicle_count = {count}")
+    return text.replace("vehicle_index = 0", f"vehicle_index = {index}") + SWARM
+
+
+def test_with_a_swarm_section_the_mission_runs_the_swarms_auction(tmp_path: Path) -> None:
+    c = parse_config(swarm_text(tmp_path), tmp_path / "edge.toml", check_files=False)
+    mission = c.build_mission()
+    assert isinstance(mission, SwarmTargets) and isinstance(mission.assigner, SwarmAssigner)
+    assert mission.assigner.vehicle_id == 2 and mission.assigner.roster == {1, 2, 3}
+    assert mission.assigner.costs.params.cruise_speed_mps == mission.params.cruise_speed_mps
+    greedy = swarm_text(tmp_path).replace(
+        'kind = "swarm_targets"', 'kind = "swarm_targets"\nassigner = "greedy"'
+    )
+    built = parse_config(greedy, tmp_path / "edge.toml", check_files=False).build_mission()
+    assert isinstance(built, SwarmTargets) and isinstance(built.assigner, LocalGreedyAssigner)
+
+
+def test_the_auction_without_a_swarm_section_is_refused_at_load() -> None:
+    text = EXAMPLE.read_text().replace(
+        'kind = "swarm_targets"', 'kind = "swarm_targets"\nassigner = "auction"'
+    )
+    with pytest.raises(ConfigError, match=r"mission\.assigner: 'auction' needs a \[swarm\] section"):
+        parse_config(text, EXAMPLE, check_files=False)
+
+
+@pytest.mark.parametrize(
+    ("count", "index", "message"),
+    [
+        (2, 1, r"mission\.vehicle_count: 2, but the \[swarm\] roster has 3 vehicles"),
+        (3, 0, r"mission\.vehicle_index: 0, but vehicle 2 is number 1 of the sorted \[swarm\] roster"),
+    ],
+)
+def test_the_search_strips_must_be_the_rosters(tmp_path: Path, count: int, index: int, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        parse_config(swarm_text(tmp_path, count, index), tmp_path / "edge.toml", check_files=False)
+
+
+def test_an_unknown_assigner_is_named() -> None:
+    text = EXAMPLE.read_text().replace(
+        'kind = "swarm_targets"', 'kind = "swarm_targets"\nassigner = "hungarian"'
+    )
+    with pytest.raises(ConfigError, match=r"mission\.assigner: expected one of auto, auction, greedy"):
+        parse_config(text, EXAMPLE, check_files=False)

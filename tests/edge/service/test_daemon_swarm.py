@@ -11,15 +11,18 @@ from typing import Any
 
 import pytest
 
+from edge.core.allocation.auction import ClaimSet
+from edge.core.missions.swarm_assigner import SwarmAssigner
+from edge.core.missions.swarm_targets import SwarmTargets
 from edge.core.pipeline import Core, TickOutput
-from edge.core.types import CoreInput, PeerState
+from edge.core.types import CoreInput, GeoObservation, PeerState
 from edge.service.config import EdgeConfig, parse_config
 from edge.service.daemon import EXIT_FAILURE, EXIT_OK, EdgeDaemon
 from edge.service.flightlog import open_flight_log
 from edge.service.logsink import start_flight_log
 from edge.swarm.config import RosterEntry, SwarmConfig
 from edge.swarm.link import PeerMessage
-from edge.swarm.messages import OwnState
+from edge.swarm.messages import OwnState, TargetReports
 from edge.swarm.zenoh_link import ZenohPeerLink
 from tests.edge.service.fake_autopilot import FakeAutopilot
 from tests.edge.service.test_daemon import config_text, fly
@@ -147,3 +150,55 @@ def test_a_missing_swarm_key_at_start_fails_the_daemon_before_it_flies(tmp_path:
 
     code, _, _ = fly(config, scenario, stop=False)
     assert code == EXIT_FAILURE
+
+
+TARGETS_MISSION = """kind = "swarm_targets"
+area_n_min_m = 0.0
+area_n_max_m = 40.0
+area_e_min_m = 0.0
+area_e_max_m = 40.0
+vehicle_index = 0
+vehicle_count = 2"""
+
+
+def test_the_daemon_carries_the_target_missions_observations_and_claims(tmp_path: Path) -> None:
+    """A peer's target observations and claims reach the target mission's map and auction in the core;
+    the auction's own claims go out on the link; both kinds are in the flight log as wire bytes."""
+    config, peer_config = swarm_setup(tmp_path)
+    text = config.text.replace('kind = "fixed_point_landing"', TARGETS_MISSION)
+    config = parse_config(text, tmp_path / "edge.toml")
+    mission = config.build_mission()
+    assert isinstance(mission, SwarmTargets) and isinstance(mission.assigner, SwarmAssigner)
+    assigner = mission.assigner
+    core = Core(config.core_config(), mission)
+    heard: list[PeerMessage] = []
+
+    async def scenario(d: EdgeDaemon, ap: FakeAutopilot) -> None:
+        with ZenohPeerLink(peer_config) as peer:
+            end = time.monotonic() + 2.5
+            k = 0
+            while time.monotonic() < end:
+                ap.heartbeat()
+                now = time.monotonic_ns()
+                seen = GeoObservation(now - 5_000_000, 2, k, (12.0, 7.0, -0.5), I3, 0.9)
+                peer.send("targets", TargetReports((seen,)), now)
+                peer.send("claims", ClaimSet(0, 0, (), serviced=(77,)), now)
+                # The auction's round, as the mission runs it in flight: its claims go to the outbox.
+                assigner.assignment(now, (0.0, 0.0))
+                heard.extend(m for m in peer.poll(now) if m.kind == "claims")
+                k += 1
+                await asyncio.sleep(0.05)
+
+    code, d, _ = fly(config, scenario, core=core, flight_log=start_flight_log)
+    assert code == EXIT_OK
+    (track,) = assigner.map.tracks()
+    assert track.observers == {2} and track.hits >= 20
+    assert 77 in assigner.auction.serviced and not any(assigner.all_drops().values())
+    assert d.stats.peer_mission_inputs >= 40
+    assert d.stats.peer_mission_sent >= 5 and len(heard) >= 5
+    assert all(m.sender_id == 1 and isinstance(m.payload, ClaimSet) for m in heard)
+    (bag,) = [p for p in (tmp_path / "flights").iterdir() if p.is_dir()]
+    with open_flight_log(bag) as fl:
+        for topic in ("/edge/swarm/rx/targets", "/edge/swarm/rx/claims", "/edge/swarm/tx/claims"):
+            assert topic in fl.topics, sorted(fl.topics)
+        assert len(list(fl.messages("/edge/swarm/tx/claims"))) == d.stats.peer_mission_sent

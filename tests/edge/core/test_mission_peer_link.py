@@ -1,0 +1,147 @@
+"""The swarm target mission on the peer link: the core hands the peers' target observations and claims to
+its mission and sends what the mission has (`TickOutput.peer_sends`), through the same `core_input` and
+`outgoing` the daemon and the lockstep bench use; bad messages are dropped and counted, never raised on."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from edge.core.allocation.auction import Claim, ClaimSet
+from edge.core.missions.swarm_assigner import SwarmAssigner
+from edge.core.missions.swarm_targets import SwarmTargets
+from edge.core.pipeline import Core
+from edge.core.types import Cov3, GeoObservation, PeerClaims, PeerTargets, Vec3
+from edge.service.config import EdgeConfig, parse_config
+from edge.swarm.link import core_input, outgoing
+from edge.swarm.messages import TargetReports
+from tests.edge.core.swarm_mission_sim import (
+    LinkBus,
+    fly,
+    random_instance,
+    score,
+    strip_params,
+    swarm_assigners,
+)
+from tests.edge.service.configs import LINK_ORIGIN, LOG, MINIMAL
+from tests.edge.swarm.helpers import MS, S, bus_of, state
+
+COV: Cov3 = ((0.04, 0.0, 0.0), (0.0, 0.04, 0.0), (0.0, 0.0, 0.01))
+INF_VAR: Cov3 = ((math.inf, 0.0, 0.0), (0.0, 0.04, 0.0), (0.0, 0.0, 0.01))
+MISSION = """
+[mission]
+kind = "swarm_targets"
+area_n_min_m = 0.0
+area_n_max_m = 40.0
+area_e_min_m = 0.0
+area_e_max_m = 40.0
+vehicle_index = 0
+vehicle_count = 3
+"""
+SWARM = """
+[swarm]
+vehicle_id = 1
+roster = [{id = 1, endpoint = "tcp/127.0.0.1:7447"}, 2, 3]
+key_file = "swarm.key"
+"""
+
+
+def swarm_config(tmp_path: Path) -> EdgeConfig:
+    (tmp_path / "swarm.key").write_text("00" * 31 + "01\n")
+    return parse_config(LINK_ORIGIN + MISSION + LOG + SWARM, tmp_path / "edge.toml")
+
+
+def swarm_core(tmp_path: Path) -> tuple[Core, SwarmAssigner]:
+    config = swarm_config(tmp_path)
+    mission = config.build_mission()
+    assert isinstance(mission, SwarmTargets) and isinstance(mission.assigner, SwarmAssigner)
+    return Core(config.core_config(), mission), mission.assigner
+
+
+def obs(observer: int, seq: int, t_ns: int, pos: Vec3 = (12.0, 7.0, -0.5), cov: Cov3 = COV) -> GeoObservation:
+    return GeoObservation(t_ns, observer, seq, pos, cov, 0.9)
+
+
+def test_the_core_takes_targets_and_claims_from_the_link_and_sends_the_missions(tmp_path: Path) -> None:
+    core, assigner = swarm_core(tmp_path)
+    _, links = bus_of((1, 2, 3))
+    t0 = 2 * S
+    links[2].send("targets", TargetReports(tuple(obs(2, k, t0 - 5 * MS) for k in range(3))), t0)
+    links[2].send("claims", ClaimSet(0, 0, (), serviced=(5,)), t0)  # peer 2 knows target 5 serviced
+    links[2].send("state", state(), t0)
+    inputs = [x for m in links[1].poll(t0 + 10 * MS) if (x := core_input(m)) is not None]
+    assert sorted(type(x).__name__ for x in inputs) == ["PeerClaims", "PeerState", "PeerTargets"]
+    for x in inputs:
+        core.handle(x)
+    core.tick(t0 + 20 * MS)
+    # The observations are in this daemon's target map, the peer's claims in its auction; nothing dropped.
+    tracks = assigner.map.tracks()
+    assert len(tracks) == 1 and tracks[0].hits == 3 and tracks[0].observers == {2}
+    assert 5 in assigner.auction.serviced
+    assert not any(assigner.all_drops().values())
+    # What the mission has for its peers leaves in the tick's output and goes out as the link's kinds.
+    assigner.assignment(t0 + 30 * MS, (0.0, 0.0))  # an auction round: its claims in the outbox
+    out = core.tick(t0 + 40 * MS)
+    assert [type(x) for x in out.peer_sends] == [PeerClaims]
+    kind, payload = outgoing(out.peer_sends[0])
+    assert kind == "claims" and links[1].send(kind, payload, t0 + 40 * MS) is not None
+    (m,) = [m for m in links[3].poll(t0 + 60 * MS) if m.kind == "claims" and m.sender_id == 1]
+    assert m.payload == payload
+    assert core.tick(t0 + 60 * MS).peer_sends == ()  # sent once
+
+
+def test_bad_target_messages_and_claims_are_dropped_and_counted_never_raised(tmp_path: Path) -> None:
+    core, assigner = swarm_core(tmp_path)
+    t = 3 * S
+    bad: list[PeerTargets | PeerClaims] = [
+        PeerTargets(t, 2, (obs(2, 1, t, (math.nan, 1.0, -0.5)),)),  # NaN position
+        PeerTargets(t, 2, (obs(2, 2, t, cov=INF_VAR),)),  # an infinite variance
+        PeerTargets(t, 2, (obs(9, 3, t),)),  # an observer that is not its sender
+        PeerTargets(t, 9, (obs(9, 4, t),)),  # a sender outside the roster
+        PeerTargets(t, 1, (obs(1, 5, t),)),  # this vehicle's own id
+        PeerClaims(t, 9, ClaimSet(0, 0, (Claim(1, 1.0, 9),))),  # a claim from outside the roster
+        PeerClaims(t, 2, ClaimSet(0, 0, (Claim(1, 1.0, 7),))),  # a winner outside the roster
+        PeerClaims(t, 2, ClaimSet(0, 0, (Claim(1, math.nan, 2),))),  # a NaN price
+    ]
+    for x in bad:
+        core.handle(x)
+    out = core.tick(t + 20 * MS)
+    assert out.failed == ""
+    assert assigner.map.tracks() == ()
+    drops = assigner.all_drops()
+    assert drops["bad_value"] == 3  # two observations, one claim set
+    assert drops["observer_mismatch"] == 1
+    assert drops["unknown_sender"] == 2 and drops["own_id"] == 1
+    assert drops["unknown_winner"] == 1
+    assert sum(drops.values()) == len(bad)
+    # The map and the auction still take good input after all that.
+    core.handle(PeerTargets(t, 3, (obs(3, 1, t),)))
+    core.tick(t + 40 * MS)
+    assert len(assigner.map.tracks()) == 1
+
+
+def test_a_mission_that_talks_to_no_peer_counts_what_it_is_sent(tmp_path: Path) -> None:
+    config = parse_config(MINIMAL)
+    core = Core(config.core_config(), config.build_mission())
+    core.handle(PeerClaims(S, 2, ClaimSet(0, 0, ())))
+    core.handle(PeerTargets(S, 2, (obs(2, 1, S),)))
+    assert core.tick(S + 20 * MS).peer_sends == ()
+    assert core.mission_peer_inputs_unused == 2
+
+
+def test_three_vehicles_share_targets_and_claims_over_the_links_twin_and_service_all() -> None:
+    """The kinematic swarm (tests.edge.core.swarm_mission_sim) with its assigners' messages on the real
+    link's lockstep twin: every target serviced, every vehicle home, nothing refused or dropped, and
+    each vehicle heard both kinds from both peers."""
+    world, starts = random_instance(0, 3, 6)
+    params = strip_params((0.0, 60.0, 0.0, 60.0), 3, service_s=3.0)
+    swarm = swarm_assigners(3, params[0].cruise_speed_mps)
+    bus = LinkBus(swarm, 0.0, 1, bytes(range(32)))
+    sc = score(fly(world, starts, params, swarm, 0, bus=bus))
+    assert sc.serviced == 6 and sc.completion_s is not None and sc.all_home
+    assert bus.refused == 0
+    for link, a in zip(bus.links, swarm, strict=True):
+        assert link.stats.dropped == 0
+        assert a.map.drops == {"bad_value": 0, "unknown_observer": 0, "duplicate": 0}
+        assert not any(a.auction.stats.drops.values())
+        assert bus.received[(a.vehicle_id, "claims")] > 100 and bus.received[(a.vehicle_id, "targets")] > 10
