@@ -1,10 +1,11 @@
 """TOML documents validated into typed dataclasses, every problem at once, each naming its key path.
 
 One toolkit for every file a user writes: the daemon's config (`edge.service.config`) and the bench's
-scenarios (`hil.bench.scenario`). `Validator` walks a parsed TOML document (`tomllib.loads`), converts
-each value by the dataclass field's type hint (bool, int, float, str, Path, `tuple[X, ...]`,
-`tuple[X, Y]`, `Mapping[str, X]`, `X | None`), applies value rules (`positive`, `between`, `choice`, ...)
-and collects one line per problem:
+scenarios (`hil.bench.scenario`), the bench's worlds and run plans (`hil.sim.world`, `hil.bench.plan`).
+`Validator` walks a parsed TOML document (`tomllib.loads`), converts each value by the dataclass field's
+type hint (bool, int, float, str, Path, `tuple[X, ...]`, `tuple[X, Y]`, `Mapping[str, X]`, `X | None`,
+and a dataclass as a table of its fields), applies value rules (`positive`, `between`, `choice`, ...) and
+collects one line per problem:
 
     FILE: KEY.PATH: what was expected, got what was written
 
@@ -22,7 +23,7 @@ import math
 import types
 import typing
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import MISSING, fields
+from dataclasses import MISSING, fields, is_dataclass
 from pathlib import Path
 from typing import Any, Final
 
@@ -81,6 +82,8 @@ def describe(hint: Any) -> str:
         return f"an array of {', '.join(describe(a) for a in args)}"
     if typing.get_origin(hint) is collections.abc.Mapping:
         return f"a table of {_plural(args[1])}"
+    if isinstance(hint, type) and is_dataclass(hint):
+        return f"a table of {hint.__name__}'s fields"
     return {bool: "a boolean", int: "an integer", float: "a number", str: "a string"}.get(
         hint, getattr(hint, "__name__", str(hint))
     )
@@ -164,7 +167,8 @@ class Validator:
 
     `source` names the file in every line; relative paths (fields typed `Path`) are taken relative to
     `base_dir` (default: the source's folder). `rules` are value checks by (dataclass, field), applied by
-    `fill` and `overrides` to every dataclass they build.
+    `fill` and `overrides` to every dataclass they build. A field typed as a dataclass is read from a
+    table of its fields (unknown keys reported), its constructor's `nested_errors` reported at its path.
     """
 
     def __init__(
@@ -173,10 +177,12 @@ class Validator:
         *,
         base_dir: Path | None = None,
         rules: Mapping[tuple[type[Any], str], Rule] | None = None,
+        nested_errors: tuple[type[Exception], ...] = (ValueError,),
     ) -> None:
         self.source = str(source)
         self.base_dir = Path(source).parent if base_dir is None else base_dir
         self.rules: Mapping[tuple[type[Any], str], Rule] = rules or {}
+        self.nested_errors = nested_errors
         self.errors: list[str] = []
 
     def error(self, key_path: str, problem: str) -> None:
@@ -281,6 +287,8 @@ class Validator:
             return self._array(raw, hint, key_path)
         if origin is collections.abc.Mapping:
             return self._map(raw, hint, key_path)
+        if isinstance(hint, type) and is_dataclass(hint):
+            return self._dataclass(raw, hint, key_path)
         if hint is bool:
             ok = isinstance(raw, bool)
         elif hint is int:
@@ -331,6 +339,16 @@ class Validator:
             return BAD
         items = {k: self.convert(v, value_hint, f"{key_path}.{k}") for k, v in raw.items()}
         return BAD if any(v is BAD for v in items.values()) else items
+
+    def _dataclass(self, raw: object, hint: type[Any], key_path: str) -> Any:
+        """A TOML table as dataclass `hint` (a field of another dataclass, an item of an array)."""
+        if not isinstance(raw, dict):
+            self.error(
+                key_path, f"expected a table of {hint.__name__}'s fields, got {toml_type(raw)} {raw!r}"
+            )
+            return BAD
+        built = self.section(hint, raw, key_path, errors=self.nested_errors)
+        return BAD if built is None else built
 
     # ------------------------------------------------------------------------- dataclasses
     def fill(

@@ -12,18 +12,17 @@ replay one vehicle's core and mission, from a plan or from a single-vehicle run 
 `hil.bench.run/1` (the committed fixtures in `logs/` carry that one).
 
 The TOML is written by tomli-w (floats as their shortest round-tripping text, so the plan read back is
-equal bit for bit) and read by tomllib; a key the reader does not know is refused, naming the table.
+equal bit for bit) and read by tomllib into the dataclasses through the shared validator
+(`edge.service.validation`): every problem at once, each at its key path; an unknown key is refused.
 """
 
 from __future__ import annotations
 
 import tomllib
-import types
-import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, fields, is_dataclass
 from pathlib import Path
-from typing import Any, Final, Union
+from typing import Any, Final
 
 import tomli_w
 
@@ -33,6 +32,7 @@ from edge.core.mission import FixedPointLanding, FixedPointLandingParams
 from edge.core.pipeline import CoreConfig
 from edge.core.safety import SafetyParams
 from edge.policy.navigation_mission import NavigationMission, NavigationMissionParams
+from edge.service.validation import Validator, init_fields, join, toml_type
 from hil.bench.ranging import UwbPlan
 from hil.bench.scenario import ExpectSpec, FaultSpec, NavigationSpec, PeerPartition, ScenarioError
 from hil.bench.vision import VisionSpec
@@ -216,69 +216,19 @@ def encode(value: Any) -> Any:
     raise TypeError(f"no TOML form for {value!r} ({type(value).__name__})")
 
 
-class _Decoder:
-    """Tables back to the dataclasses their fields' type hints name; problems raise PlanError."""
+_CONSTRUCTOR_ERRORS: Final = (TypeError, ValueError, ConfigError, EstimationError)
+"""What a plan's dataclasses raise for a value they refuse: reported at the table's key path."""
 
-    def __init__(self, source: str) -> None:
-        self.source = source
 
-    def fail(self, where: str, message: str) -> PlanError:
-        return PlanError(f"{self.source}: [{where}]: {message}")
+def _validator(source: str) -> Validator:
+    """The shared reader (edge.service.validation) for a plan: every problem at once, each at its key
+    path; paths are absolute already (`resolved`) or relative to the working directory."""
+    return Validator(source, base_dir=Path(), nested_errors=_CONSTRUCTOR_ERRORS)
 
-    def value(self, tp: Any, v: Any, where: str) -> Any:
-        origin = typing.get_origin(tp)
-        if origin in (Union, types.UnionType):
-            options = [a for a in typing.get_args(tp) if a is not type(None)]
-            first: PlanError | None = None
-            for option in options:
-                try:
-                    return self.value(option, v, where)
-                except PlanError as exc:
-                    first = first or exc
-            assert first is not None
-            raise first
-        if tp is Any:
-            return v
-        if tp is float:
-            if isinstance(v, bool) or not isinstance(v, int | float):
-                raise self.fail(where, f"expected a number, got {v!r}")
-            return float(v)
-        if tp in (bool, int, str):
-            if not isinstance(v, tp) or (tp is int and isinstance(v, bool)):
-                raise self.fail(where, f"expected {tp.__name__}, got {v!r}")
-            return v
-        if tp is Path:
-            if not isinstance(v, str):
-                raise self.fail(where, f"expected a path, got {v!r}")
-            return Path(v)
-        if origin is tuple:
-            args = typing.get_args(tp)
-            if not isinstance(v, list):
-                raise self.fail(where, f"expected an array, got {v!r}")
-            if len(args) == 2 and args[1] is Ellipsis:
-                return tuple(self.value(args[0], x, f"{where}[{i}]") for i, x in enumerate(v))
-            if len(v) != len(args):
-                raise self.fail(where, f"expected {len(args)} values, got {v!r}")
-            return tuple(
-                self.value(a, x, f"{where}[{i}]") for i, (a, x) in enumerate(zip(args, v, strict=True))
-            )
-        if isinstance(tp, type) and is_dataclass(tp):
-            return self.dataclass(tp, v, where)
-        raise TypeError(f"{where}: no decoder for {tp!r}")
 
-    def dataclass(self, cls: type[Any], data: Any, where: str) -> Any:
-        if not isinstance(data, dict):
-            raise self.fail(where, f"expected a table, got {data!r}")
-        hints = typing.get_type_hints(cls)
-        names = {f.name for f in fields(cls) if f.init}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise self.fail(where, f"unknown keys {unknown} (a newer or older bench?)")
-        kwargs = {k: self.value(hints[k], v, f"{where}.{k}") for k, v in data.items()}
-        try:
-            return cls(**kwargs)
-        except (TypeError, ValueError, ConfigError, EstimationError) as exc:
-            raise self.fail(where, str(exc)) from None
+def _raise_if_bad(v: Validator) -> None:
+    if v.errors:
+        raise PlanError("\n".join(v.errors))
 
 
 # ----------------------------------------------------------------------------- parts with forms of their own
@@ -305,34 +255,46 @@ def mission_table(mission: MissionParams) -> dict[str, Any]:
     return out
 
 
-def _read_mission(d: _Decoder, data: Any, where: str) -> MissionParams:
+_MISSION_KINDS: Final[dict[str, type[MissionParams]]] = {
+    "fixed_point_landing": FixedPointLandingParams,
+    "navigation": NavigationMissionParams,
+}
+
+
+def _read_mission(v: Validator, data: Any, where: str) -> MissionParams | None:
     if not isinstance(data, dict):
-        raise d.fail(where, f"expected a table, got {data!r}")
+        v.error(where, f"expected a table of the mission (with its kind), got {toml_type(data)} {data!r}")
+        return None
     m = dict(data)
-    kind = m.pop("kind", None)
-    if kind == "navigation":
-        params: MissionParams = d.dataclass(NavigationMissionParams, m, where)
-        return params
-    if kind == "fixed_point_landing":
-        landing: FixedPointLandingParams = d.dataclass(FixedPointLandingParams, m, where)
-        return landing
-    raise d.fail(where, f"kind {kind!r}: expected 'fixed_point_landing' or 'navigation'")
+    kind = v.one_of(m, "kind", _MISSION_KINDS, "mission kind", where)
+    m.pop("kind", None)
+    if kind is None:
+        return None
+    mission: MissionParams | None = v.section(_MISSION_KINDS[kind], m, where, errors=_CONSTRUCTOR_ERRORS)
+    return mission
 
 
 def _expect_table(e: ExpectSpec) -> dict[str, Any]:
     return {"check": e.check, "why": e.why, "params": dict(e.params)}
 
 
-def _read_expect(d: _Decoder, data: Any, where: str) -> ExpectSpec:
-    if not isinstance(data, dict) or set(data) - {"check", "why", "params"}:
-        raise d.fail(where, f"expected a table of check, why, params; got {data!r}")
+def _read_expect(v: Validator, data: Any, where: str) -> ExpectSpec | None:
+    if not isinstance(data, dict):
+        v.error(where, f"expected a table of check, why, params; got {toml_type(data)} {data!r}")
+        return None
+    v.check_keys(data, ("check", "why", "params"), where)
+    check = v.get(data, "check", str, where, "")
+    why = v.get(data, "why", str, where, "")
     params = data.get("params", {})
     if not isinstance(params, dict) or any(
-        isinstance(v, bool) or not isinstance(v, int | float | str) for v in params.values()
+        isinstance(x, bool) or not isinstance(x, int | float | str) for x in params.values()
     ):
-        raise d.fail(f"{where}.params", f"expected a table of numbers and strings, got {params!r}")
-    pairs = tuple((k, float(v) if isinstance(v, int) else v) for k, v in params.items())
-    return ExpectSpec(str(data.get("check", "")), pairs, str(data.get("why", "")))
+        v.error(join(where, "params"), f"expected a table of numbers and strings, got {params!r}")
+        return None
+    if check is None or why is None:
+        return None
+    pairs = tuple((k, float(x) if isinstance(x, int) else x) for k, x in params.items())
+    return ExpectSpec(check, pairs, why)
 
 
 def _vehicle_table(v: VehiclePlan) -> dict[str, Any]:
@@ -341,25 +303,24 @@ def _vehicle_table(v: VehiclePlan) -> dict[str, Any]:
     return out
 
 
-def _read_vehicle(d: _Decoder, data: Any, where: str) -> VehiclePlan:
+def _read_vehicle(v: Validator, data: Any, where: str) -> VehiclePlan | None:
     if not isinstance(data, dict):
-        raise d.fail(where, f"expected a table, got {data!r}")
+        v.error(where, f"expected a table of a vehicle, got {toml_type(data)} {data!r}")
+        return None
     rest = dict(data)
-    mission = _read_mission(d, rest.pop("mission", None), f"{where}.mission")
-    hints = typing.get_type_hints(VehiclePlan)
-    names = [f.name for f in fields(VehiclePlan)]
-    unknown = sorted(set(rest) - set(names))
-    if unknown:
-        raise d.fail(where, f"unknown keys {unknown} (a newer or older bench?)")
-    optional = ("mission", "camera", "clock_offset_ns", "clock_drift_ppm")
-    missing = [n for n in names if n not in rest and n not in optional]
-    if missing:
-        raise d.fail(where, f"missing {missing}")
-    kwargs = {k: d.value(hints[k], v, f"{where}.{k}") for k, v in rest.items()}
-    return VehiclePlan(**kwargs, mission=mission)
+    mission = _read_mission(v, rest.pop("mission", None), join(where, "mission"))
+    v.check_keys(rest, init_fields(VehiclePlan), where)
+    values = v.fill(VehiclePlan, rest, where, skip=("mission",))
+    if values is None or mission is None:
+        return None
+    vehicle: VehiclePlan | None = v.construct(
+        VehiclePlan, {**values, "mission": mission}, where, _CONSTRUCTOR_ERRORS
+    )
+    return vehicle
 
 
-_PARTS: Final = ("world", "vehicles", "peers", "uwb", "faults", "expect", "navigation", "out_dir")
+_TABLES: Final = ("world", "vehicles", "peers", "uwb", "faults", "expect", "navigation")
+_PARTS: Final = (*_TABLES, "out_dir")
 
 
 def plan_document(plan: RunPlan, vehicle: str | None = None) -> dict[str, Any]:
@@ -416,52 +377,52 @@ def parse_plan(text: str, source: str, out_dir: str = "") -> tuple[RunPlan, str 
 
 
 def plan_from_document(doc: Mapping[str, Any], source: str, out_dir: str = "") -> tuple[RunPlan, str | None]:
+    """The plan of a parsed run.toml; every problem of the document is reported at once, each at its key
+    path (a newer or older bench's keys are unknown here)."""
     doc = resolved(doc)  # repository-relative paths (as plan_document writes them) made absolute
-    d = _Decoder(source)
-    unknown = sorted(set(doc) - {"run", *_PARTS})
-    if unknown:
-        raise PlanError(f"{source}: unknown tables {unknown} (a newer or older bench?)")
-    run = dict(doc["run"])
-    run.pop("schema")
-    run.pop("run_id", None)
-    run.pop("rerun", None)
-    vehicle = run.pop("vehicle", None)
-    try:
-        world_data = doc["world"]
-        world = parse_world(world_data, f"{source} [world]", str(world_data.get("name", "world")))
-    except KeyError:
-        raise PlanError(f"{source}: no [world] table") from None
-    except WorldError as exc:
-        raise PlanError(str(exc)) from None
+    v = _validator(source)
+    v.check_keys(doc, ("run", *_TABLES), "", what="table (a newer or older bench?)")
+    run = dict(v.table(doc, "run") or {})
+    for key in ("schema", "run_id", "rerun"):
+        run.pop(key, None)
+    vehicle = v.get(run, "vehicle", str, "run", None)
+    run.pop("vehicle", None)
+    v.check_keys(run, [n for n in init_fields(RunPlan) if n not in _PARTS], "run")
+    run_values = v.fill(RunPlan, run, "run", skip=_PARTS)
+    world: World | None = None
+    if not isinstance(world_data := doc.get("world"), dict):
+        v.error("world", f"expected a table [world], got {toml_type(world_data)} {world_data!r}")
+    else:
+        try:
+            world = parse_world(world_data, f"{source} [world]", str(world_data.get("name", "world")))
+        except WorldError as exc:
+            v.errors.append(str(exc))
     vehicles_data = doc.get("vehicles")
     if not isinstance(vehicles_data, list) or not vehicles_data:
-        raise PlanError(f"{source}: no [[vehicles]]")
-    vehicles = tuple(_read_vehicle(d, v, f"vehicles[{i}]") for i, v in enumerate(vehicles_data))
-    navigation = d.dataclass(NavigationSpec, doc["navigation"], "navigation") if "navigation" in doc else None
-    hints = typing.get_type_hints(RunPlan)
-    names = {f.name for f in fields(RunPlan)} - set(_PARTS)
-    unknown = sorted(set(run) - names)
-    if unknown:
-        raise d.fail("run", f"unknown keys {unknown} (a newer or older bench?)")
+        v.error("vehicles", f"expected an array of tables ([[vehicles]]), got {vehicles_data!r}")
+        vehicles_data = []
+    vehicles = [_read_vehicle(v, x, f"vehicles[{i}]") for i, x in enumerate(vehicles_data)]
+    peers = v.convert(doc.get("peers"), PeerLinkPlan, "peers")
+    faults = [v.convert(f, FaultSpec, f"faults[{i}]") for i, f in enumerate(v.tables(doc, "faults"))]
+    expect = [_read_expect(v, e, f"expect[{i}]") for i, e in enumerate(v.tables(doc, "expect"))]
+    navigation = v.convert(doc["navigation"], NavigationSpec, "navigation") if "navigation" in doc else None
+    uwb = v.convert(doc["uwb"], UwbPlan, "uwb") if "uwb" in doc else None
+    _raise_if_bad(v)
+    assert run_values is not None and world is not None
     try:
-        kwargs = {k: d.value(hints[k], v, f"run.{k}") for k, v in run.items()}
         plan = RunPlan(
-            **kwargs,
+            **run_values,
             world=world,
-            vehicles=vehicles,
-            peers=d.dataclass(PeerLinkPlan, doc.get("peers"), "peers"),
-            faults=tuple(
-                d.dataclass(FaultSpec, f, f"faults[{i}]") for i, f in enumerate(doc.get("faults", []))
-            ),
-            expect=tuple(_read_expect(d, e, f"expect[{i}]") for i, e in enumerate(doc.get("expect", []))),
+            vehicles=tuple(x for x in vehicles if x is not None),
+            peers=peers,
+            faults=tuple(faults),
+            expect=tuple(x for x in expect if x is not None),
             navigation=navigation,
-            uwb=d.dataclass(UwbPlan, doc["uwb"], "uwb") if "uwb" in doc else None,
+            uwb=uwb,
             out_dir=out_dir,
         )
-    except TypeError as exc:
-        raise d.fail("run", str(exc)) from None
-    if vehicle is not None and not isinstance(vehicle, str):
-        raise d.fail("run.vehicle", f"expected a vehicle name, got {vehicle!r}")
+    except _CONSTRUCTOR_ERRORS as exc:
+        raise PlanError(f"{source}: run: {exc}") from None
     if vehicle is not None:
         plan.vehicle(vehicle)
     return plan, vehicle
@@ -513,22 +474,31 @@ def _parse_run_config_v1(doc: dict[str, Any], source: str) -> RunConfig:
         raise PlanError(
             f"{source}: neither a {PLAN_SCHEMA} run plan nor a {RUN_CONFIG_SCHEMA} run config (no schema)"
         )
-    d = _Decoder(source)
+    v = _validator(source)
+    core = v.table(doc, "core") or {}
+    names = ("origin_lat_deg", "origin_lon_deg", "origin_alt_msl_m", "ground_alt_msl_m")
+    v.check_keys(
+        core, (*names, "position_source", "link_timeout_s", "altitude", "horizontal", "safety"), "core"
+    )
+    origin = [v.get(core, k, float, "core") for k in names]
+    position_source = v.get(core, "position_source", str, "core")
+    link_timeout_s = v.get(core, "link_timeout_s", float, "core")
+    altitude = v.convert(core.get("altitude"), AltitudeFilterParams, "core.altitude")
+    horizontal = v.convert(core.get("horizontal"), HorizontalFilterParams, "core.horizontal")
+    safety = v.convert(core.get("safety"), SafetyParams, "core.safety")
+    mission = _read_mission(v, doc.get("mission"), "mission")
+    _raise_if_bad(v)
+    assert mission is not None
     try:
-        c = dict(doc["core"])
-        sub = {k: c.pop(k) for k in ("altitude", "horizontal", "safety")}
         cfg = CoreConfig(
-            origin=GeodeticOrigin(c["origin_lat_deg"], c["origin_lon_deg"], c["origin_alt_msl_m"]),
-            ground_alt_msl_m=c["ground_alt_msl_m"],
-            position_source=c["position_source"],
-            link_timeout_s=c["link_timeout_s"],
-            altitude=d.dataclass(AltitudeFilterParams, sub["altitude"], "core.altitude"),
-            horizontal=d.dataclass(HorizontalFilterParams, sub["horizontal"], "core.horizontal"),
-            safety=d.dataclass(SafetyParams, sub["safety"], "core.safety"),
+            origin=GeodeticOrigin(*origin[:3]),
+            ground_alt_msl_m=origin[3],
+            position_source=position_source,
+            link_timeout_s=link_timeout_s,
+            altitude=altitude,
+            horizontal=horizontal,
+            safety=safety,
         )
-        mission = _read_mission(d, doc["mission"], "mission")
-    except KeyError as exc:
-        raise PlanError(f"{source}: run config lacks {exc}") from None
-    except EstimationError as exc:
-        raise PlanError(f"{source}: [core]: {exc}") from None
+    except _CONSTRUCTOR_ERRORS as exc:
+        raise PlanError(f"{source}: core: {exc}") from None
     return RunConfig(bench, cfg, mission)

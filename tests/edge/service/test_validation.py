@@ -168,3 +168,34 @@ def test_a_constructor_complaint_naming_a_field_is_reported_at_that_field() -> N
         "x.toml: uwb.sigma_m: expected at most 1 m, got 2.0",
         "x.toml: uwb.path[0]: expected a distance >= 0",
     ]
+
+
+@dataclass(frozen=True, slots=True)
+class Assembly:
+    label: str
+    main: Part
+    spares: tuple[Part, ...] = ()
+    extra: Part | None = None
+
+
+def test_a_dataclass_field_is_read_from_its_table_with_every_nested_problem_at_its_path() -> None:
+    v = Validator("x.toml", base_dir=Path("/base"), rules=RULES)
+    good = tomllib.loads(
+        'label = "a"\n[main]\nname = "m"\nfile = "f.bin"\n[[spares]]\nname = "s1"\n[[spares]]\nname = "s2"\n'
+    )
+    built = v.section(Assembly, good, "")
+    assert v.errors == []
+    assert built == Assembly("a", Part("m", file=Path("/base/f.bin")), (Part("s1"), Part("s2")))
+    bad = tomllib.loads(
+        'label = "a"\nextra = 3\n[main]\nnam = "m"\n[[spares]]\nname = "s"\ncount = 6\nenabled = true\n'
+        '[[spares]]\nname = "t"\nrate_hz = 0\n'
+    )
+    assert v.section(Assembly, bad, "") is None
+    assert v.errors == [
+        "x.toml: main.nam: unknown key (did you mean 'name'?); expected one of: name, rate_hz, count, "
+        "enabled, file, gains, ids, sizes, mode",
+        "x.toml: main.name: missing; expected a string",
+        "x.toml: spares[0]: count > 5 cannot be enabled",
+        "x.toml: spares[1].rate_hz: expected a value > 0, got 0",
+        "x.toml: extra: expected a table of Part's fields, got an integer 3",
+    ]

@@ -98,18 +98,47 @@ def test_a_plan_round_trips_through_its_run_toml_and_its_flight_log_config(tmp_p
         assert source == "bench" and core.config == plan.vehicles[0].core and bench["sysid"] == 1
 
 
-def test_a_run_toml_with_an_unknown_key_or_a_bad_value_is_refused_naming_the_table(tmp_path: Path) -> None:
+def test_a_run_toml_with_an_unknown_key_or_a_bad_value_is_refused_naming_the_key(tmp_path: Path) -> None:
     p = tmp_path / "s.toml"
     p.write_text(TWO_RUNS)
     text = plan_toml(plan_runs(load_scenario(p), "lockstep", tmp_path / "out")[0])
     with pytest.raises(
-        PlanError, match=r"\[vehicles\[0\]\.core\.safety\]: unknown keys \[.fence_max_hight_m.\]"
+        PlanError,
+        match=r"run.toml: vehicles\[0\]\.core\.safety\.fence_max_hight_m: unknown key "
+        r"\(did you mean .fence_max_height_m.\?\)",
     ):
         parse_plan(text.replace("fence_max_height_m", "fence_max_hight_m"), "run.toml")
-    with pytest.raises(PlanError, match=r"run.toml: \[vehicles\[0\]\.sysid\]: expected int"):
+    with pytest.raises(PlanError, match=r"run.toml: vehicles\[0\]\.sysid: expected an integer, got a string"):
         parse_plan(text.replace("sysid = 1", 'sysid = "one"'), "run.toml")
     with pytest.raises(PlanError, match=r"not a hil\.bench\.plan/1 run plan"):
         parse_plan("[bench]\nschema = 'x'\n", "run.toml")
+    with pytest.raises(PlanError, match=r"run.toml: extra: unknown table \(a newer or older bench\?\)"):
+        parse_plan(text + "\n[extra]\nx = 1\n", "run.toml")
+
+
+def test_a_run_toml_with_several_problems_names_every_one_at_once(tmp_path: Path) -> None:
+    p = tmp_path / "s.toml"
+    p.write_text(TWO_RUNS)
+    text = plan_toml(plan_runs(load_scenario(p), "lockstep", tmp_path / "out")[0])
+    bad = (
+        text.replace("sysid = 1", 'sysid = "one"')
+        .replace('kind = "fixed_point_landing"', 'kind = "fixed_point_landin"')
+        .replace("vel_sigma_mps = ", "vel_sigma_mps = -")
+        .replace('kind = "packet_loss"', "kind = 3")
+        .replace("tick_hz = ", "tick_hz = true\nold_tick_hz = ")
+    )
+    with pytest.raises(PlanError) as info:
+        parse_plan(bad, "run.toml")
+    lines = str(info.value).splitlines()
+    assert all(line.startswith("run.toml: ") for line in lines)
+    problems = "\n".join(lines)
+    assert "vehicles[0].sysid: expected an integer, got a string 'one'" in problems
+    assert "vehicles[0].mission.kind: unknown mission kind 'fixed_point_landin' (did you mean" in problems
+    assert "vehicles[0].core.horizontal: HorizontalFilterParams.vel_sigma_mps must be > 0" in problems
+    assert "faults[0].kind: expected a string, got an integer 3" in problems
+    assert "run.tick_hz: expected a number, got a boolean True" in problems
+    assert "run.old_tick_hz: unknown key (did you mean 'tick_hz'?)" in problems
+    assert len(lines) == 6, problems
 
 
 def test_a_run_flown_again_from_its_recorded_plan_flies_the_same_truth(
