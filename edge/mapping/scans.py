@@ -106,8 +106,14 @@ class ScanCounters:
 def ray_batch(
     scan: ObstacleScan | None, down: RangeReading | None, pose: Pose, counters: ScanCounters
 ) -> ScanBatch:
-    """The horizontal rays and the downward range of one tick, from the vehicle's position."""
+    """The horizontal rays and the downward range of one tick, from the vehicle's position.
+
+    The scan's sectors are horizontal round the vehicle, turned by its yaw only (OBSTACLE_DISTANCE as
+    ArduPilot's proximity reads it: a 2-D ring, not tilted with the airframe; with the body's pitch a
+    20 m ray would sweep 3.5 m of height at 10 deg and mark a wall's face below the flight height); the
+    downward range is along the body's z, tilted with it (a slant range)."""
     rot = pose.rotation()
+    level = rotation_zyx(0.0, 0.0, pose.euler_rad[2])
     hits: list[FloatArray] = []
     misses: list[FloatArray] = []
     reach = 0.0
@@ -116,7 +122,7 @@ def ray_batch(
         reach = max(reach, scan.max_m)
         for angle, dist in zip(scan.angles_rad, scan.distances_m, strict=True):
             _add_ray(
-                rot @ np.array([math.cos(angle), math.sin(angle), 0.0]),
+                level @ np.array([math.cos(angle), math.sin(angle), 0.0]),
                 dist,
                 scan.max_m,
                 origin,

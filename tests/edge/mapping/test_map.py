@@ -52,6 +52,19 @@ def test_rays_mark_the_wall_occupied_and_the_space_before_it_free() -> None:
     assert counters.rays == 9 and counters.rays_invalid == 0
 
 
+def test_the_rays_stay_level_when_the_airframe_pitches_and_the_downward_range_tilts() -> None:
+    # pitched 10 deg nose down and rolled 5 deg (accelerating): the wall 5 m ahead is still at the
+    # flight height, not 0.9 m below it; the downward range is a slant along the body's z
+    pose = Pose((5.0, 10.0, -2.1), (math.radians(5.0), math.radians(-10.0), 0.0))
+    scan = ObstacleScan(t_ns=0, angles_rad=(0.0, math.pi / 2), distances_m=(5.0, None), max_m=8.0)
+    down = RangeReading(t_ns=0, distance_m=2.0, min_m=0.2, max_m=4.0, source="mavlink")
+    batch = ray_batch(scan, down, pose, ScanCounters())
+    assert batch.hits[0] == pytest.approx([10.0, 10.0, -2.1])
+    assert batch.misses[0] == pytest.approx([0.0, 1.0, 0.0], abs=1e-12)  # east, level
+    tilted = Pose(pose.pos_ned_m, pose.euler_rad).rotation() @ np.array([0.0, 0.0, 2.0])
+    assert batch.hits[1] == pytest.approx(np.asarray(pose.pos_ned_m) + tilted)
+
+
 def test_a_ray_with_no_return_clears_to_its_reach_and_marks_nothing() -> None:
     omap = OccupancyMap(_config())
     pose = Pose((2.0, 10.0, -2.1), (0.0, 0.0, math.pi / 2))  # facing east
