@@ -7,7 +7,9 @@ the UAVs' mean longest outage (s), and the mean path flown per UAV (m).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import csv
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
@@ -55,3 +57,13 @@ def evaluate(sp: SwarmPreset, policy: SwarmPolicy, episodes: int, seed: int = 1)
         "mean_path_m": flown / (k * n),
         "episodes": k,
     }
+
+
+def append_curve(path: Path, row: Mapping[str, float], fields: Sequence[str]) -> None:
+    """Append one row to a curves CSV with these columns (the header first when the file is new)."""
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(fields), extrasaction="ignore")
+        if new:
+            w.writeheader()
+        w.writerow(row)

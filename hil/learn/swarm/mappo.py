@@ -44,7 +44,7 @@ from hil.learn.nav.rsac import (
 from hil.learn.nav.runs import RunDir
 from hil.learn.swarm.encoder import ENCODERS, DeepSetsEncoder, SwarmObsLayout, make_encoder, pool
 from hil.learn.swarm.env import VecSwarmEnv
-from hil.learn.swarm.evaluate import evaluate
+from hil.learn.swarm.evaluate import append_curve, evaluate
 from hil.learn.swarm.presets import SwarmPreset, swarm_preset, with_radio
 
 F32 = npt.NDArray[np.float32]
@@ -324,18 +324,9 @@ class Mappo:
     def _evaluate_row(self) -> None:
         row = {"env_steps": self.env_steps, **self.evaluate(), "wall_s": self.wall_s}
         row["updates"] = self.updates
-        self._append_curve(row)
+        append_curve(self.run.curves_path, row, SWARM_CURVE_FIELDS)
         while self.next_eval <= self.env_steps:
             self.next_eval += self.a.eval_every
-
-    def _append_curve(self, row: dict[str, float]) -> None:
-        path = self.run.curves_path
-        new = not path.exists()
-        with path.open("a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=SWARM_CURVE_FIELDS, extrasaction="ignore")
-            if new:
-                w.writeheader()
-            w.writerow(row)
 
 
 def evaluate_actor(actor: Actor, sp: SwarmPreset, episodes: int, seed: int) -> dict[str, float]:

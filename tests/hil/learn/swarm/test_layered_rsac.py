@@ -1,0 +1,224 @@
+"""Multi-agent Layered-RSAC: the team replay's windows, the centralised critics, a learning check that can
+fail, and a run that trains, evaluates, checkpoints and resumes to the same weights as an unbroken one."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from edge.policy.observation import ACT_DIM
+from hil.errors import ConfigError
+from hil.learn.nav.networks import Actor
+from hil.learn.nav.rsac import ContinuousSac, SacHyper
+from hil.learn.swarm.encoder import make_encoder
+from hil.learn.swarm.env import VecSwarmEnv, obs_dim
+from hil.learn.swarm.layered_rsac import Args, MaLayeredRsac, TeamCritic, TeamReplay, main
+from hil.learn.swarm.presets import SWARM_QUAD
+
+SP2 = SWARM_QUAD.with_agents(2)
+UPDATES = 300
+
+
+def _args(tmp_path: Path, steps: int, tag: str = "") -> Args:
+    return Args(
+        preset="quad",
+        n_agents=2,
+        steps=steps,
+        num_envs=2,
+        batch=4,
+        hidden=16,
+        head=(16,),
+        enc_hidden=16,
+        enc_width=16,
+        burn_in=2,
+        train_len=4,
+        replay_size=2_000,
+        learning_starts=40,
+        eval_every=60,
+        eval_episodes=1,
+        root=str(tmp_path),
+        tag=tag,
+    )
+
+
+def _filled_replay(steps: int = 300, seed: int = 3) -> tuple[TeamReplay, VecSwarmEnv]:
+    """A replay of random actions in the real env (2 environments, 2 UAVs)."""
+    env = VecSwarmEnv(SP2, 2, seed=seed)
+    d = obs_dim(SP2)
+    rep = TeamReplay(2, 400, 2, d, 3, burn_in=3, train_len=5, seed=seed)
+    rng = np.random.default_rng(seed)
+    obs = env.reset()
+    prev = np.zeros((2, 2, ACT_DIM), np.float32)
+    for _ in range(steps):
+        act = rng.uniform(-1, 1, (2, 2, ACT_DIM)).astype(np.float32)
+        res = env.step(act)
+        rew = np.stack([res.reward_evade, res.reward_approach, res.reward_total], -1).astype(np.float32)
+        ends = res.terminated | res.truncated
+        choice = rng.integers(0, 2, (2, 2))
+        rep.add(obs, prev, act, res.final_obs, rew, res.terminated, ends, res.acting, res.done, choice)
+        prev = np.where(res.done[:, None, None], 0.0, act).astype(np.float32)
+        obs = res.obs
+    return rep, env
+
+
+def test_team_windows_follow_one_uav_stream_and_carry_the_team_at_the_same_steps() -> None:
+    rep, _ = _filled_replay()
+    b = rep.sample(64)
+    d, L = rep.obs_dim, rep.burn_in + rep.train_len
+    assert b["x"].shape == (64, L + 1, d + ACT_DIM)
+    assert b["act"].shape == (64, L, ACT_DIM) and b["rew"].shape == (64, L, 3)
+    assert b["team_obs"].shape == (64, L + 1, 2, d) and b["team_act"].shape == (64, L + 1, 2, ACT_DIM)
+    assert b["team_acting"].shape == (64, L + 1, 2) and b["agent"].shape == (64,)
+    rows = np.arange(64)
+    # The UAV's own input is its slot of the team's observation at every step of the window.
+    live = b["team_obs"][rows, :, b["agent"]].any(axis=-1)
+    assert np.array_equal(b["x"][:, :, :d][live], b["team_obs"][rows, :, b["agent"]][live])
+    # Each window trains 1..train_len steps, all before its stream's end; a terminal step is the last.
+    trained = b["mask"].sum(axis=1)
+    assert np.all(trained >= 1) and np.all(trained <= rep.train_len)
+    for j in range(64):
+        ends = np.flatnonzero(b["term"][j])
+        assert len(ends) <= 1
+        if len(ends):
+            assert not b["mask"][j, ends[0] + 1 :].any()
+            assert not b["x"][j, ends[0] + 2 :].any()  # nothing of the next episode
+    # Actions the team took are stored only for UAVs flying then.
+    assert not b["team_act"][b["team_acting"] == 0].any()
+
+
+def test_the_replay_refuses_a_window_longer_than_its_ring_and_an_empty_sample() -> None:
+    with pytest.raises(ConfigError, match="shorter than a window"):
+        TeamReplay(1, 5, 2, 8, 3, burn_in=2, train_len=4, seed=0)
+    with pytest.raises(ConfigError, match="no flying UAV-step"):
+        TeamReplay(1, 50, 2, 8, 3, burn_in=2, train_len=4, seed=0).sample(4)
+
+
+def _critic() -> TeamCritic:
+    torch.manual_seed(0)
+    return TeamCritic(lambda: make_encoder("flat", SP2.with_agents(3), 16, 16), 16, (16,))
+
+
+def test_a_team_critic_depends_on_the_others_actions_but_not_on_their_order() -> None:
+    sp3 = SP2.with_agents(3)
+    d = obs_dim(sp3)
+    g = torch.Generator().manual_seed(1)
+    b = {
+        "team_obs": torch.rand(5, 4, 3, d, generator=g),
+        "team_act": torch.rand(5, 4, 3, ACT_DIM, generator=g) * 2 - 1,
+        "team_acting": torch.ones(5, 4, 3),
+        "agent": torch.zeros(5, dtype=torch.int64),
+    }
+    q = _critic()
+    own = torch.zeros(5, 4, ACT_DIM)
+    base = q.q(q.seq_features(b, 4), own)
+    assert base.shape == (5, 4)
+    swapped = {k: (v[:, :, [0, 2, 1]] if k.startswith("team") else v) for k, v in b.items()}
+    assert torch.allclose(q.q(q.seq_features(swapped, 4), own), base, atol=1e-6)
+    moved = dict(b, team_act=b["team_act"].clone())
+    moved["team_act"][:, :, 2] = -moved["team_act"][:, :, 2]
+    assert not torch.allclose(q.q(q.seq_features(moved, 4), own), base)
+    # UAV 0's own slot of team_act is not read: its action is the one q() is given.
+    mine = dict(b, team_act=b["team_act"].clone())
+    mine["team_act"][:, :, 0] = 0.7
+    assert torch.allclose(q.q(q.seq_features(mine, 4), own), base, atol=1e-6)
+
+
+def test_the_centralised_learner_learns_an_action_that_only_its_own_observation_gives() -> None:
+    """A one-step task: UAV i is paid -(a_i,0 - c_i)^2, c_i = 2 s_i - 1 with s_i its speed reading (the
+    rest of the observation zero). The shared actor (DeepSets) and the team critic learn it through rsac.py's
+    updates from the team replay; a critic that read another UAV's slot as its own could not."""
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    d = obs_dim(SP2)
+    e, n = 64, 2
+    rep = TeamReplay(e, 40, n, d, 3, burn_in=0, train_len=1, seed=0)
+    for _ in range(30):
+        obs = np.zeros((e, n, d), np.float32)
+        obs[..., 9] = rng.uniform(0, 1, (e, n))
+        act = rng.uniform(-1, 1, (e, n, ACT_DIM)).astype(np.float32)
+        c = 2.0 * obs[..., 9:10] - 1.0
+        r = -((act[..., :1] - c) ** 2).sum(-1)
+        rew = np.repeat(r[..., None], 3, axis=-1).astype(np.float32)
+        ones = np.ones((e, n), bool)
+        rep.add(
+            obs,
+            np.zeros_like(act),
+            act,
+            obs,
+            rew,
+            ones,
+            ones,
+            ones,
+            np.ones(e, bool),
+            np.zeros((e, n), np.int64),
+        )
+    hp = SacHyper(3e-3, 0.0, 0.05, 16, (32,), -2.0, 0.02)
+    actor_enc = make_encoder("deepsets", SP2, 16, 16)
+    actor = Actor(d + ACT_DIM, ACT_DIM, 16, [32], encoder=actor_enc)
+    learner = ContinuousSac(
+        d + ACT_DIM,
+        ACT_DIM,
+        hp,
+        actor,
+        lambda: TeamCritic(lambda: make_encoder("flat", SP2, 32, 32), 16, (32,)),
+    )
+    probe = rep.sample_tensors(256)
+    target = 2.0 * probe["x"][:, 0, 9] - 1.0
+
+    def error() -> float:
+        with torch.no_grad():
+            mean, _, _ = learner.actor.dist(probe["x"][:, :1])
+        return float((torch.tanh(mean[:, 0, 0]) - target).abs().mean())
+
+    before = error()
+    for _ in range(UPDATES):
+        b = rep.sample_tensors(128)
+        learner.update(b, b["rew"][..., 0])
+    after = error()
+    assert after < 0.25 < before, (before, after)
+
+
+@pytest.mark.slow
+def test_a_run_trains_evaluates_and_a_resumed_run_ends_with_the_weights_of_an_unbroken_one(
+    tmp_path: Path,
+) -> None:
+    torch.set_num_threads(1)
+    whole = MaLayeredRsac(_args(tmp_path, 120, "whole"))
+    before = [p.detach().clone() for p in whole.nets["evade"].actor.parameters()]
+    whole.train()
+    assert whole.env_steps == 120 and whole.updates > 0
+    assert any(
+        not torch.equal(a, b) for a, b in zip(before, whole.nets["evade"].actor.parameters(), strict=True)
+    )
+    rows = list(csv.DictReader(whole.run.curves_path.open()))
+    assert [int(r["env_steps"]) for r in rows] == [0, 60, 120]
+    assert all(0.0 <= float(r["team_success_rate"]) <= 1.0 for r in rows)
+
+    half = MaLayeredRsac(_args(tmp_path, 60, "broken"))
+    half.train()
+    resumed = MaLayeredRsac(_args(tmp_path, 120, "broken"))
+    assert resumed.run.path == half.run.path and resumed.env_steps == 60
+    resumed.train()
+    assert resumed.updates == whole.updates and resumed.agent_steps == whole.agent_steps
+    for name in ("evade", "approach", "integrated"):
+        a, b = whole.nets[name].state_dict(), resumed.nets[name].state_dict()
+        assert a.keys() == b.keys()
+        assert all(torch.equal(a[k], b[k]) for k in a), name
+    rows = list(csv.DictReader(resumed.run.curves_path.open()))
+    assert [int(r["env_steps"]) for r in rows] == [0, 60, 120]
+
+
+def test_bad_arguments_are_named(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="--encoder 'mlp'"):
+        MaLayeredRsac(replace(_args(tmp_path, 60), encoder="mlp"))
+    with pytest.raises(ConfigError, match="--num-envs 0"):
+        MaLayeredRsac(replace(_args(tmp_path, 60), num_envs=0))
+    with pytest.raises(ConfigError, match="--selector 'best'"):
+        MaLayeredRsac(replace(_args(tmp_path, 60), selector="best"))
+    assert main(["--eval-n", "2,4", "--encoder", "flat", "--root", str(tmp_path)]) == 2
