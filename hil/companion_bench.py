@@ -6,13 +6,18 @@ is a process-mode bench run of the landing scenario (`hil.bench.process_run.fly_
 process and the real `edge run`, on real UDP ports, in real time); the vehicle's daemon is moved into
 the quota's group the moment `fly_process` starts it (`cgroup.procs`: all its threads, before it has
 imported its packages, so the whole flight is flown inside the quota), and everything else (the
-vehicle process, the other vehicle's daemon) runs unconstrained. Three configurations:
+vehicle process, the other vehicle's daemon) runs unconstrained. Five configurations:
 
 - alone: the landing mission (the scenario's fused variant);
 - detector: the vision variant (the camera's MJPEG stream decoded and the committed detector run on
   every frame, inside the same quota);
 - peer link: the fused variant with a second vehicle, so the daemon holds a `[swarm]` zenoh peer link
-  to one peer (the peer's daemon is unconstrained).
+  to one peer (the peer's daemon is unconstrained);
+- navigation: run 1 of the navigation scenario instead (the committed `quad` policy stepped every 0.2 s
+  on the autopilot's OBSTACLE_DISTANCE, nine rangers at 10 Hz);
+- map: the same navigation run with a `[mapping]` section (`MAP_TABLE`): the daemon's map thread builds
+  the occupancy map of the arena from the same rangers and the downward range (no depth camera), with
+  a view every second and a snapshot every 10 s, inside the same quota.
 
 Measured per run, from the daemon's own counters (its "daemon stopped" log line: ticks, overruns, stale
 setpoints dropped) and its flight log (every setpoint it sent, with its time): the tick rate over the
@@ -240,6 +245,18 @@ def _flight_log_times(edge_dir: Path) -> tuple[list[int], float]:
     return setpoints, span
 
 
+MAP_TABLE: Final = {
+    "mapping": {
+        # The navigation arena (hil.learn.nav.presets QUAD: +-25 m, poles 10 m high) with a margin.
+        "box_min_ned_m": [-30.0, -30.0, -12.0],
+        "box_max_ned_m": [30.0, 30.0, 0.0],
+        "view_period_s": 1.0,
+        "snapshot_period_s": 10.0,
+    }
+}
+"""The "map" configuration's `[mapping]` section (edge.mapping.config.MappingConfig)."""
+
+
 def fly_in_quota(plan: RunPlan, config: str, pct: int) -> CompanionResult:
     """Fly one process-mode run with vehicle 1's daemon in a `pct` % quota; read back what it did."""
     from hil.bench.process_run import assign_ports, fly_process
@@ -251,7 +268,7 @@ def fly_in_quota(plan: RunPlan, config: str, pct: int) -> CompanionResult:
         attacher = _Attacher(group, edge_toml)
         attacher.start()
         try:
-            flown = fly_process(plan)
+            flown = fly_process(plan, edge_extra=MAP_TABLE if config == "map" else None)
         finally:
             attacher.done.set()
             attacher.join()
@@ -276,7 +293,7 @@ def fly_in_quota(plan: RunPlan, config: str, pct: int) -> CompanionResult:
 
 
 def companion_plans(out_dir: Path) -> dict[str, RunPlan]:
-    """The three configurations, from run 1 of the landing scenario."""
+    """The five configurations: run 1 of the landing scenario, run 1 of the navigation scenario."""
     from hil.bench.runconfig import plan_runs
     from hil.bench.scenario import load_scenario
 
@@ -284,13 +301,23 @@ def companion_plans(out_dir: Path) -> dict[str, RunPlan]:
     by_variant = {p.variant: p for p in plan_runs(landing, "process", out_dir / "single", only=(1,))}
     pair = replace(landing, vehicles=replace(landing.vehicles, count=2), variants=("fused",))
     (peer,) = plan_runs(pair, "process", out_dir / "pair", only=(1,))
-    return {"alone": by_variant["fused"], "detector": by_variant["vision"], "peer link": peer}
+    (nav,) = plan_runs(load_scenario("navigation"), "process", out_dir / "navigation", only=(1,))
+    return {
+        "alone": by_variant["fused"],
+        "detector": by_variant["vision"],
+        "peer link": peer,
+        "navigation": nav,
+        "map": nav,
+    }
 
 
 _WHAT: Final = {
     "alone": "`edge run` alone (landing mission)",
     "detector": "`edge run` with the detector (landing, vision variant: camera stream + ONNX detector)",
     "peer link": "`edge run` with a zenoh peer link to one other daemon (landing, 2 vehicles)",
+    "navigation": "`edge run` flying the navigation policy (navigation run 1: ONNX policy every 0.2 s)",
+    "map": "`edge run` flying the navigation policy with the occupancy map thread (rangers into the map, "
+    "a view every 1 s)",
 }
 
 
@@ -322,7 +349,7 @@ def bench_companion_cpu(quick: bool) -> list[Row]:
         print(f"companion cpu: skipped: {problem}")
         return [Row("`edge run` inside a cpu quota", f"not measured: {problem}", "-", "-")]
     quotas = QUICK_QUOTAS_PCT if quick else QUOTAS_PCT
-    configs = ("alone", "detector") if quick else ("alone", "detector", "peer link")
+    configs = ("alone", "detector") if quick else ("alone", "detector", "peer link", "navigation", "map")
     results: list[CompanionResult] = []
     with tempfile.TemporaryDirectory(prefix="companion-") as tmp:
         for config in configs:

@@ -23,7 +23,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Final
@@ -97,9 +97,11 @@ def edge_config_text(
     log_dir: Path,
     key_file: Path | None = None,
     live: dict[str, object] | None = None,
+    extra: Mapping[str, object] | None = None,
 ) -> str:
     """The `edge run` config of one vehicle: its sysid and ports, the core parameters lockstep flies and,
-    with several vehicles, its `[swarm]` section (the key in `key_file`); `live`: its `[live]` section."""
+    with several vehicles, its `[swarm]` section (the key in `key_file`); `live`: its `[live]` section;
+    `extra`: further sections as they are (the companion benchmark's `[mapping]`)."""
     cfg = v.core
     perception = {} if v.camera is None else {"perception": perception_table(v.camera, camera_url(v))}
     swarm = {} if key_file is None else {"swarm": swarm_table(plan, v, key_file)}
@@ -129,6 +131,7 @@ def edge_config_text(
             **perception,
             **swarm,
             **({} if live is None else {"live": live}),
+            **(extra or {}),
         }
     )
 
@@ -167,8 +170,11 @@ class _Watcher(threading.Thread):
         self.ready.set()  # EOF: whoever waits for READY must not wait for ever
 
 
-def fly_process(plan: RunPlan, live: ProcessLive | None = None) -> FlownRun:
-    """Fly one run as processes; `live`: each daemon serves its own live view (hil.bench.live)."""
+def fly_process(
+    plan: RunPlan, live: ProcessLive | None = None, edge_extra: Mapping[str, object] | None = None
+) -> FlownRun:
+    """Fly one run as processes; `live`: each daemon serves its own live view (hil.bench.live);
+    `edge_extra`: sections added to every daemon's config (`edge_config_text`'s `extra`)."""
     if any(f.kind == "peer_forgery" for f in plan.faults):
         raise ProcessRunError(f"{plan.run_id}: the peer_forgery fault is flown in lockstep only")
     wall0 = time.perf_counter()
@@ -184,7 +190,7 @@ def fly_process(plan: RunPlan, live: ProcessLive | None = None) -> FlownRun:
         folder = plan.vehicle_dir(v)
         folder.mkdir(parents=True, exist_ok=True)
         table = live.daemon_table(i, v.sysid) if live is not None else None
-        text = edge_config_text(plan, v, folder / "edge", key_file, table)
+        text = edge_config_text(plan, v, folder / "edge", key_file, table, edge_extra)
         (folder / "edge.toml").write_text(text, encoding="utf-8")
     vehicle_json = run_dir / "vehicle.json"
     edges: dict[int, subprocess.Popen[bytes]] = {}

@@ -8,15 +8,20 @@ from pathlib import Path
 
 import pytest
 
+from edge.service.config import parse_config
 from edge.service.daemon import DaemonStats
+from hil.bench.process_run import edge_config_text
 from hil.companion_bench import (
+    MAP_TABLE,
     CompanionResult,
     DaemonCounters,
     cgroup_problem,
+    companion_plans,
     parse_daemon_stats,
     rows,
     setpoint_gaps,
 )
+from hil.learn.nav.presets import preset
 
 # The tail of an `edge run` log of the landing flown at 20 % of a core (the counters as the daemon logs them).
 RECORDED_LOG = """\
@@ -84,3 +89,23 @@ def test_a_machine_without_the_cpu_controller_is_named(tmp_path: Path) -> None:
     assert problem is not None and str(tmp_path) in problem and "cgroup v1 cpu controller" in problem
     (tmp_path / "cpu.cfs_quota_us").write_text("-1\n")
     assert cgroup_problem(tmp_path) is None
+
+
+def test_the_map_configuration_is_the_navigation_run_with_a_mapping_section_the_daemon_accepts(
+    tmp_path: Path,
+) -> None:
+    plans = companion_plans(tmp_path)
+    assert set(plans) == {"alone", "detector", "peer link", "navigation", "map"}
+    nav = plans["map"]
+    assert nav is plans["navigation"] and nav.kind == "navigation" and nav.mode == "process"
+    (v,) = nav.vehicles
+    with_map = parse_config(edge_config_text(nav, v, tmp_path / "edge", extra=MAP_TABLE), tmp_path / "e.toml")
+    without = parse_config(edge_config_text(nav, v, tmp_path / "edge"), tmp_path / "e.toml")
+    assert without.mapping is None and with_map.mapping is not None
+    assert with_map.mapping.box_min_ned_m == (-30.0, -30.0, -12.0) and with_map.mapping.depth is None
+    # The box holds the whole arena the policy flies (inside its walls) up to the poles' tops.
+    assert nav.navigation is not None
+    half, box = preset(nav.navigation.preset).arena_half_m, with_map.mapping
+    lows, highs = box.box_min_ned_m[:2], box.box_max_ned_m[:2]
+    assert all(lo <= -half and hi >= half for lo, hi in zip(lows, highs, strict=True))
+    assert -box.box_min_ned_m[2] >= nav.navigation.obstacle_height_m
