@@ -68,6 +68,10 @@ in `AltitudeEstimate`.
 Near the ground the range's R (1.5 cm) is far below the GPS's (0.22 m), so below the sensor's maximum
 the fused height follows the rangefinder, and the GPS bias is learned from it.
 
+A height reading stamped tau before the state time (its sample time: the ultrasonic's is 80 ms old when
+it arrives, a GPS fix's 50 ms) measured the height it was, h(T) - v(T) tau: its H gets -tau in the
+climb column, so a climbing vehicle's height does not lag by climb * latency.
+
 Every input returns a `Verdict` and is counted; nothing raises on bad data. Time stamps are checked by
 `InputClock` (monotonic per source, at most `max_lag_s` behind the state). A forward gap longer than
 `max_predict_dt_s` is predicted with that capped dt (a stale climb rate is not extrapolated across the
@@ -635,6 +639,12 @@ class AltitudeFilter(TimedKalmanFilter):
         self, source: Source, t_ns: int, z: float, H: FloatArray, R: float, *, bias_index: int | None
     ) -> Verdict:
         kf = self._kf
+        state_t = self._clock.state_t_ns
+        tau = (state_t - t_ns) / NS_PER_S if state_t is not None else 0.0
+        if tau > 0.0:
+            # Sampled tau before the state time (a sensor's latency): it measured h(T) - v(T) tau.
+            H = H.copy()
+            H[0, IV] -= tau
         # y = z - H x
         y = z - float((H @ kf.x)[0, 0])
         # S = H P H' + R

@@ -815,3 +815,36 @@ def test_every_input_of_a_flight_is_accounted_for_in_the_counters() -> None:
     f, _ = run(flight)
     inputs = sum(1 for _, kind, _ in flight.events)
     assert sum(n for _, _, n in iter_verdicts(f)) == inputs
+
+
+def late_ranges(flight: Flight, latency_s: float, *, stamped_at_sample: bool) -> Flight:
+    """The ultrasonic's readings arrive latency_s after they were sampled, stamped with either."""
+    lag = round(latency_s * NS)
+    events: list[Event] = []
+    for t_ns, kind, item in flight.events:
+        if kind == RNG and isinstance(item, RangeReading):
+            stamp = t_ns if stamped_at_sample else t_ns + lag
+            events.append((t_ns + lag, kind, replace(item, t_ns=stamp)))
+        else:
+            events.append((t_ns, kind, item))
+    events.sort(key=lambda e: (e[0], e[1]))
+    return Flight(events, flight.gps_bias_m)
+
+
+def test_a_range_stamped_with_its_sample_time_does_not_make_the_climb_lag() -> None:
+    """80 ms old ranges (the MB1242 profile's latency) fused as if now put the height behind the climb by
+    about climb * 80 ms; stamped with their sample time they are fused as the height they were."""
+
+    def climbing(h: float, est: AltitudeEstimate) -> bool:
+        return 0.5 < h < 2.5 and est.range_used and 2.0 * NS <= est.t_ns < 6.0 * NS
+
+    flight = make_flight(seed=4)
+    on_time = float(np.mean(errors_where(run(flight)[1], climbing)))
+    lagging = float(
+        np.mean(errors_where(run(late_ranges(flight, 0.08, stamped_at_sample=False))[1], climbing))
+    )
+    late = late_ranges(flight, 0.08, stamped_at_sample=True)
+    compensated = float(np.mean(errors_where(run(late)[1], climbing)))
+    # The climb peaks at 3 m * pi / 8 s = 1.18 m/s: 80 ms of it is 9 cm.
+    assert lagging < on_time - 0.03
+    assert abs(compensated - on_time) < 0.01
