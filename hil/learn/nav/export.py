@@ -88,8 +88,10 @@ class _Graph:
         return self.op(op, inputs, stem, **attrs)[0]
 
 
-def _block_graph(g: _Graph, spec: PolicySpec, t: dict[str, F32], name: str, k: int) -> tuple[str, str, str]:
-    """Nodes of one block; returns (output, h', c') value names."""
+def _block_graph(
+    g: _Graph, spec: PolicySpec, t: dict[str, F32], name: str, k: int, x: str = "x"
+) -> tuple[str, str, str]:
+    """Nodes of one block reading the value `x`; returns (output, h', c') value names."""
     h = spec.hidden
     base = 2 * h * k
     i64 = np.int64
@@ -107,7 +109,7 @@ def _block_graph(g: _Graph, spec: PolicySpec, t: dict[str, F32], name: str, k: i
         )
 
     h0, c0 = sl(base, base + h), sl(base + h, base + 2 * h)
-    zx = g.one("MatMul", ["x", g.const(f"{name}_wih", t[f"{name}.w_ih"].T.copy())], f"{name}_zx")
+    zx = g.one("MatMul", [x, g.const(f"{name}_wih", t[f"{name}.w_ih"].T.copy())], f"{name}_zx")
     zh = g.one("MatMul", [h0, g.const(f"{name}_whh", t[f"{name}.w_hh"].T.copy())], f"{name}_zh")
     z = g.one(
         "Add", [g.one("Add", [zx, zh], f"{name}_z"), g.const(f"{name}_b", t[f"{name}.b"])], f"{name}_zb"

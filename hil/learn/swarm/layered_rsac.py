@@ -30,7 +30,8 @@ eval_every env steps (one step of one environment, all its UAVs, as MAPPO counts
 policy (argmax choice, tanh of the chosen mean, no prior) flies the held-out maps (evaluate.py) and a
 checkpoint follows; the environments then start fresh episodes (the in-flight streams end there as
 truncated), so a run resumed from that checkpoint continues exactly as the uninterrupted run does.
-The end: policy.onnx and policy.safetensors (export.py) with the joint-state layout and N.
+The end: policy.onnx and policy.safetensors (export.py) with the joint-state layout and N, which
+edge.policy.swarm_runtime runs per vehicle.
 
 `python -m hil.learn.swarm.layered_rsac --preset quad --n-agents 4 --steps 100000 --seed 1`.
 """
@@ -41,7 +42,7 @@ import argparse
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -67,6 +68,7 @@ from hil.learn.nav.train_layered_rsac import LayeredCore, build_layered
 from hil.learn.swarm.encoder import ENCODERS, DeepSetsEncoder, SwarmObsLayout, make_encoder, pool
 from hil.learn.swarm.env import VecSwarmEnv, obs_dim
 from hil.learn.swarm.evaluate import append_curve, evaluate
+from hil.learn.swarm.export import export_swarm_policy, spec_of, swarm_tensors
 from hil.learn.swarm.independent import hungarian_targets, single_agent_obs
 from hil.learn.swarm.presets import SwarmPreset, swarm_preset, with_radio
 
@@ -117,6 +119,9 @@ class Args:
     """How the critics read each UAV's observation: the critics are for training only, at the trained
     N, so the default is the fixed-slot MLP (a tenth of DeepSets' cost on the team's windows); the team
     itself is pooled over UAVs either way."""
+    critic_history: int = 1
+    """Joint-state steps (the newest) of each UAV's observation the critics read: the newest step has
+    every UAV's velocity, and each step more costs the critics as much again."""
     enc_hidden: int = 64
     enc_width: int = 64
     burn_in: int = 4
@@ -317,11 +322,25 @@ class TeamReplay:
             setattr(self, name, value.astype(cur.dtype))
 
 
-class TeamFeatures(nn.Module):
-    """Per replayed step: UAV i's own encoding and the pooled [enc(obs_j), a_j, flying_j] of every j != i."""
+def critic_view(sp: SwarmPreset, history: int) -> tuple[SwarmPreset, torch.Tensor]:
+    """The preset whose observation layout the critics' encoder reads (the newest `history` joint-state
+    steps) and the columns of the full observation that make it."""
+    spec = sp.joint_spec
+    if not 1 <= history <= spec.history:
+        raise ConfigError(f"--critic-history {history!r}: expected 1 to the joint history {spec.history}")
+    layout = SwarmObsLayout.of(sp)
+    start = layout.dim - history * spec.step_dim
+    cols = torch.cat([torch.arange(layout.local_dim), torch.arange(start, layout.dim)])
+    return replace(sp, joint_history=history), cols
 
-    def __init__(self, make: Callable[[], nn.Module], width: int) -> None:
+
+class TeamFeatures(nn.Module):
+    """Per replayed step: UAV i's own encoding and the pooled [enc(obs_j), a_j, flying_j] of every j != i;
+    `cols`: the observation columns the encoder reads (critic_view)."""
+
+    def __init__(self, make: Callable[[], nn.Module], width: int, cols: torch.Tensor | None = None) -> None:
         super().__init__()
+        self.cols = cols
         self.enc = make()
         w = int(getattr(self.enc, "out_dim"))  # noqa: B009
         self.phi = nn.Sequential(nn.Linear(w + ACT_DIM + 1, width), nn.ReLU())
@@ -329,6 +348,8 @@ class TeamFeatures(nn.Module):
 
     def forward(self, b: dict[str, torch.Tensor], steps: int) -> torch.Tensor:
         obs, act = b["team_obs"][:, :steps], b["team_act"][:, :steps]
+        if self.cols is not None:
+            obs = obs.index_select(-1, self.cols)
         flying = b["team_acting"][:, :steps]
         enc = self.enc(obs)  # [B, T, N, W]
         others = self.phi(torch.cat([enc, act, flying.unsqueeze(-1)], dim=-1))
@@ -343,9 +364,15 @@ class TeamFeatures(nn.Module):
 class TeamCritic(nn.Module):
     """Q_i(s, a): a centralised critic of ContinuousSac (rsac.QNet) over the team's replayed steps."""
 
-    def __init__(self, make: Callable[[], nn.Module], width: int, head: tuple[int, ...]) -> None:
+    def __init__(
+        self,
+        make: Callable[[], nn.Module],
+        width: int,
+        head: tuple[int, ...],
+        cols: torch.Tensor | None = None,
+    ) -> None:
         super().__init__()
-        self.team = TeamFeatures(make, width)
+        self.team = TeamFeatures(make, width, cols)
         self.head = mlp([self.team.out_dim + ACT_DIM, *head, 1])
 
     def seq_features(self, b: dict[str, torch.Tensor], steps: int) -> torch.Tensor:
@@ -360,9 +387,15 @@ class TeamCritic(nn.Module):
 class TeamChoiceCritic(nn.Module):
     """Q_i(s, a_-i, k) for both choices k: the Integrated network's centralised critic (rsac.ChoiceQNet)."""
 
-    def __init__(self, make: Callable[[], nn.Module], width: int, head: tuple[int, ...]) -> None:
+    def __init__(
+        self,
+        make: Callable[[], nn.Module],
+        width: int,
+        head: tuple[int, ...],
+        cols: torch.Tensor | None = None,
+    ) -> None:
         super().__init__()
-        self.team = TeamFeatures(make, width)
+        self.team = TeamFeatures(make, width, cols)
         self.head = mlp([self.team.out_dim, *head, 2])
 
     def qs_seq(self, b: dict[str, torch.Tensor], steps: int) -> torch.Tensor:
@@ -424,15 +457,17 @@ class MaLayeredRsac:
         def enc() -> nn.Module:
             return make_encoder(a.encoder, sp, a.enc_hidden, a.enc_width)
 
+        critic_sp, cols = critic_view(sp, a.critic_history)
+
         def critic_enc() -> nn.Module:
-            return make_encoder(a.critic_encoder, sp, a.enc_hidden, a.enc_width)
+            return make_encoder(a.critic_encoder, critic_sp, a.enc_hidden, a.enc_width)
 
         self.nets = build_layered(
             a,
             self.obs_dim + ACT_DIM,
             enc,
-            lambda: TeamCritic(critic_enc, a.enc_width, a.head),
-            lambda: TeamChoiceCritic(critic_enc, a.enc_width, a.head),
+            lambda: TeamCritic(critic_enc, a.enc_width, a.head, cols),
+            lambda: TeamChoiceCritic(critic_enc, a.enc_width, a.head, cols),
         )
         self.env = VecSwarmEnv(sp, a.num_envs, seed=a.seed)
         self.core = LayeredCore(a, self.nets, self.gen, self._prior_actions)
@@ -515,7 +550,29 @@ class MaLayeredRsac:
                 for _ in range(a.updates_per_step):
                     self.core.learn(self.replay.sample_tensors(a.batch))
                     self.updates += 1
+        self.export()
         return self.run.path
+
+    def export(self) -> dict[str, str]:
+        """policy.onnx + policy.safetensors (+ policy.sha256) in the run directory: the shared actor with
+        the joint-state layout and N it was trained for (edge.policy.swarm_runtime); the file digests."""
+        a = self.a
+        evade, approach = self.nets["evade"].actor, self.nets["approach"].actor
+        selector = self.nets["integrated"].actor
+        info: dict[str, Any] = {
+            "algo": ALGO,
+            "preset": a.preset,
+            "seed": a.seed,
+            "env_steps": self.env_steps,
+            "commit": self.run.config()["commits"][-1],
+        }
+        if self.core.note:
+            info["note"] = self.core.note
+        point_at(self.core.deterministic(), self.sp)
+        spec = spec_of(evade, self.sp.n_agents, self.sp.nav.obs_spec, info)
+        hashes = export_swarm_policy(self.run.path, "policy", spec, swarm_tensors(evade, approach, selector))
+        self.run.write_policy_sums(hashes)
+        return hashes
 
     def evaluate(self, n_agents: int | None = None) -> dict[str, float]:
         """The deterministic policy on the held-out maps, flown by n_agents UAVs (default: the trained N)."""
