@@ -127,9 +127,11 @@ class ContinuousSac(nn.Module):
         self.q1_t = _frozen_copy(self.q1)
         self.q2_t = _frozen_copy(self.q2)
         self.log_alpha = nn.Parameter(torch.tensor(float(np.log(hp.init_alpha))))
-        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=hp.lr)
-        self.opt_critic = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=hp.lr)
-        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=hp.lr)
+        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=hp.lr, foreach=True)
+        self.opt_critic = torch.optim.Adam(
+            [*self.q1.parameters(), *self.q2.parameters()], lr=hp.lr, foreach=True
+        )
+        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=hp.lr, foreach=True)
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"actor": self.opt_actor, "critic": self.opt_critic, "alpha": self.opt_alpha}
@@ -205,9 +207,11 @@ class DiscreteSac(nn.Module):
         self.q1_t = _frozen_copy(self.q1)
         self.q2_t = _frozen_copy(self.q2)
         self.log_alpha = nn.Parameter(torch.tensor(float(np.log(hp.init_alpha))))
-        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=hp.lr)
-        self.opt_critic = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=hp.lr)
-        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=hp.lr)
+        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=hp.lr, foreach=True)
+        self.opt_critic = torch.optim.Adam(
+            [*self.q1.parameters(), *self.q2.parameters()], lr=hp.lr, foreach=True
+        )
+        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=hp.lr, foreach=True)
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"actor": self.opt_actor, "critic": self.opt_critic, "alpha": self.opt_alpha}

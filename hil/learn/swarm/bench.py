@@ -4,7 +4,8 @@ Agent-steps per second (one UAV flying one step) of the numpy vector env on one 
 single-threaded; the paper-scaled preset, N = 4, random actions with forward acceleration, finished
 environments restarting as in training), against the single-agent vector env in the same run; the
 PettingZoo env; the MAPPO trainer's whole loop (collection, critic, PPO updates) in agent-steps per
-second; and the radio model's cost per link sample.
+second; the multi-agent Layered-RSAC trainer's loop (acting with the prior, env, team replay, one
+update of the three layers per vector step) the same way; and the radio model's cost per link sample.
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ from hil.learn.nav.env import VecNavEnv
 from hil.learn.nav.maps import generate_episode
 from hil.learn.nav.presets import PAPER
 from hil.learn.swarm.env import VecSwarmEnv
+from hil.learn.swarm.layered_rsac import Args as RsacArgs
+from hil.learn.swarm.layered_rsac import MaLayeredRsac
 from hil.learn.swarm.mappo import Args, Mappo
 from hil.learn.swarm.parallel import SwarmParallelEnv
 from hil.learn.swarm.presets import SWARM_PAPER
@@ -112,6 +115,23 @@ def trainer_rate(batches: int) -> tuple[Clock, int, float]:
     return total, agent_steps, update.cpu_s / max(total.cpu_s, 1e-9)
 
 
+def layered_rate(vector_steps: int) -> tuple[Clock, int, float]:
+    """Multi-agent Layered-RSAC (its defaults: 32 envs, N = 4; paper scale) over vector steps of acting
+    and one update each, after 8 untimed steps of collection: its time, the agent-steps flown, the CPU
+    share of the updates (evaluation and checkpoints left out)."""
+    with tempfile.TemporaryDirectory() as d:
+        m = MaLayeredRsac(RsacArgs(preset="paper", root=d))
+        for _ in range(8):
+            m.collect_step()
+        collect, update = Clock(), Clock()
+        flown = 0
+        for _ in range(vector_steps):
+            flown += collect.time(m.collect_step)
+            update.time(m.learn_step)
+    total = Clock(collect.wall_s + update.wall_s, collect.cpu_s + update.cpu_s)
+    return total, flown, update.cpu_s / max(total.cpu_s, 1e-9)
+
+
 def radio_rate(count: int) -> float:
     """Link samples per CPU second (4 stations, 64 cylinders, one environment, one batch)."""
     ep = generate_episode(PAPER, 0)
@@ -134,6 +154,8 @@ def bench_swarm_nav(quick: bool) -> list[Row]:
     pz = parallel_rate(steps)
     clock, agent_steps, update_share = trainer_rate(1 if quick else 4)
     train_cpu, train_wall = clock.rates(agent_steps)
+    lclock, l_steps, l_share = layered_rate(10 if quick else 60)
+    l_cpu, l_wall = lclock.rates(l_steps)
     radio = radio_rate(4096)
     load1 = os.getloadavg()[0]
     load = f"load average {load0:.1f} at the start, {load1:.1f} at the end on {os.cpu_count()} cores"
@@ -152,6 +174,14 @@ def bench_swarm_nav(quick: bool) -> list[Row]:
             f"{train_cpu:,.0f} ({100 * update_share:.0f} % in the PPO updates; by the wall clock "
             f"{train_wall:,.0f})",
             f"the env alone {cpu[16][0]:,.0f} agent-steps per CPU second (same run)",
+            ">= 1,000 agent-steps/s on 2 cores",
+        ),
+        Row(
+            "multi-agent Layered-RSAC trainer agent-steps per CPU second (32 envs, N = 4, paper, DeepSets "
+            "actors 64, LSTM 64, head 128, critics on every UAV's newest step; one update of batch 32 x 16 "
+            "steps per vector step), one torch thread",
+            f"{l_cpu:,.0f} ({100 * l_share:.0f} % in the updates; by the wall clock {l_wall:,.0f})",
+            f"MAPPO {train_cpu:,.0f} agent-steps per CPU second (same run)",
             ">= 1,000 agent-steps/s on 2 cores",
         ),
         Row(

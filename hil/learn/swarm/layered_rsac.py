@@ -103,7 +103,9 @@ class Args:
     """Seeds torch, the environments (env b: seed + b), the noise, the replay sampler."""
     steps: int = 200_000
     """Env steps (one step of one environment, all its UAVs) to train for, as MAPPO counts."""
-    num_envs: int = 16
+    num_envs: int = 32
+    """Environments stepped together; with batch and train_len it sets the replay ratio: batch *
+    train_len / (num_envs * n_agents) = 3 replayed UAV-steps per UAV-step flown (MAPPO's 4 epochs: 4)."""
     lr: float = 3e-4
     batch: int = 32
     """Replayed UAV windows per gradient step."""
@@ -170,6 +172,7 @@ class TeamReplay:
         burn_in: int,
         train_len: int,
         seed: int,
+        team_cols: I64 | None = None,
     ) -> None:
         if train_len < 1 or burn_in < 0:
             raise ConfigError(
@@ -196,6 +199,8 @@ class TeamReplay:
         self.written = np.zeros(e, np.int64)
         self.cur_start = np.zeros(e, np.int64)
         self.rng = np.random.default_rng(seed)
+        self.team_cols = team_cols
+        """The observation columns the team arrays keep (the critics' view; None: all)."""
 
     def __len__(self) -> int:
         """Flying UAV-steps stored."""
@@ -260,7 +265,8 @@ class TeamReplay:
 
     def sample(self, batch: int) -> dict[str, npt.NDArray[Any]]:
         """`batch` windows (module docstring) as arrays: the keys rsac.py's updates read (x, act, rew, term,
-        mask, choice) and the team's (team_obs, team_act, team_acting [B, L + 1, N, ...], agent [B])."""
+        mask, choice) and the team's (team_obs at team_cols, team_act, team_acting [B, L + 1, N, ...],
+        agent [B])."""
         b_in, t_len, c, d = self.burn_in, self.train_len, self.capacity, self.obs_dim
         L = b_in + t_len
         e, k, i = self._anchors(batch)
@@ -286,9 +292,10 @@ class TeamReplay:
         same = inside & (self.ep_start[ee, slots] == self.ep_start[e, slots[:, 0]][:, None])
         at = np.arange(L + 1)[None, :] <= n[:, None]
         live = (same & at).astype(np.float32)  # [B, L + 1]
-        team_obs = np.empty((batch, L + 1, self.n_agents, d), np.float32)
-        team_obs[:, 0] = self.obs[e, slots[:, 0]]
-        team_obs[:, 1:] = self.next_obs[ee, slots[:, :L]]
+        cols = np.arange(d) if self.team_cols is None else self.team_cols
+        team_obs = np.empty((batch, L + 1, self.n_agents, len(cols)), np.float32)
+        team_obs[:, 0] = self.obs[e, slots[:, 0]][..., cols]
+        team_obs[:, 1:] = self.next_obs[ee, slots[:, :L]][..., cols]
         team_obs *= np.concatenate([np.ones((batch, 1), np.float32), vf], axis=1)[..., None, None]
         team_act = self.act[ee, slots] * live[..., None, None]
         team_acting = self.acting[ee, slots] & (live > 0)[..., None]
@@ -322,7 +329,7 @@ class TeamReplay:
             setattr(self, name, value.astype(cur.dtype))
 
 
-def critic_view(sp: SwarmPreset, history: int) -> tuple[SwarmPreset, torch.Tensor]:
+def critic_view(sp: SwarmPreset, history: int) -> tuple[SwarmPreset, I64]:
     """The preset whose observation layout the critics' encoder reads (the newest `history` joint-state
     steps) and the columns of the full observation that make it."""
     spec = sp.joint_spec
@@ -330,17 +337,16 @@ def critic_view(sp: SwarmPreset, history: int) -> tuple[SwarmPreset, torch.Tenso
         raise ConfigError(f"--critic-history {history!r}: expected 1 to the joint history {spec.history}")
     layout = SwarmObsLayout.of(sp)
     start = layout.dim - history * spec.step_dim
-    cols = torch.cat([torch.arange(layout.local_dim), torch.arange(start, layout.dim)])
+    cols = np.concatenate([np.arange(layout.local_dim), np.arange(start, layout.dim)])
     return replace(sp, joint_history=history), cols
 
 
 class TeamFeatures(nn.Module):
-    """Per replayed step: UAV i's own encoding and the pooled [enc(obs_j), a_j, flying_j] of every j != i;
-    `cols`: the observation columns the encoder reads (critic_view)."""
+    """Per replayed step: UAV i's own encoding and the pooled [enc(obs_j), a_j, flying_j] of every j != i
+    (team_obs: the columns of each UAV's observation the critics read, critic_view)."""
 
-    def __init__(self, make: Callable[[], nn.Module], width: int, cols: torch.Tensor | None = None) -> None:
+    def __init__(self, make: Callable[[], nn.Module], width: int) -> None:
         super().__init__()
-        self.cols = cols
         self.enc = make()
         w = int(getattr(self.enc, "out_dim"))  # noqa: B009
         self.phi = nn.Sequential(nn.Linear(w + ACT_DIM + 1, width), nn.ReLU())
@@ -348,8 +354,6 @@ class TeamFeatures(nn.Module):
 
     def forward(self, b: dict[str, torch.Tensor], steps: int) -> torch.Tensor:
         obs, act = b["team_obs"][:, :steps], b["team_act"][:, :steps]
-        if self.cols is not None:
-            obs = obs.index_select(-1, self.cols)
         flying = b["team_acting"][:, :steps]
         enc = self.enc(obs)  # [B, T, N, W]
         others = self.phi(torch.cat([enc, act, flying.unsqueeze(-1)], dim=-1))
@@ -369,10 +373,9 @@ class TeamCritic(nn.Module):
         make: Callable[[], nn.Module],
         width: int,
         head: tuple[int, ...],
-        cols: torch.Tensor | None = None,
     ) -> None:
         super().__init__()
-        self.team = TeamFeatures(make, width, cols)
+        self.team = TeamFeatures(make, width)
         self.head = mlp([self.team.out_dim + ACT_DIM, *head, 1])
 
     def seq_features(self, b: dict[str, torch.Tensor], steps: int) -> torch.Tensor:
@@ -392,10 +395,9 @@ class TeamChoiceCritic(nn.Module):
         make: Callable[[], nn.Module],
         width: int,
         head: tuple[int, ...],
-        cols: torch.Tensor | None = None,
     ) -> None:
         super().__init__()
-        self.team = TeamFeatures(make, width, cols)
+        self.team = TeamFeatures(make, width)
         self.head = mlp([self.team.out_dim, *head, 2])
 
     def qs_seq(self, b: dict[str, torch.Tensor], steps: int) -> torch.Tensor:
@@ -466,8 +468,8 @@ class MaLayeredRsac:
             a,
             self.obs_dim + ACT_DIM,
             enc,
-            lambda: TeamCritic(critic_enc, a.enc_width, a.head, cols),
-            lambda: TeamChoiceCritic(critic_enc, a.enc_width, a.head, cols),
+            lambda: TeamCritic(critic_enc, a.enc_width, a.head),
+            lambda: TeamChoiceCritic(critic_enc, a.enc_width, a.head),
         )
         self.env = VecSwarmEnv(sp, a.num_envs, seed=a.seed)
         self.core = LayeredCore(a, self.nets, self.gen, self._prior_actions)
@@ -481,9 +483,12 @@ class MaLayeredRsac:
             burn_in=a.burn_in,
             train_len=a.train_len,
             seed=a.seed,
+            team_cols=cols,
         )
         self.env_steps = self.agent_steps = self.updates = self.next_eval = 0
         self.wall_s = 0.0
+        self._obs: F32 | None = None
+        self._prev = np.zeros((a.num_envs, sp.n_agents, ACT_DIM), np.float32)
         cfg = {"algo": ALGO, "args": asdict(a), "preset": sp.to_dict()}
         self.run, resume = RunDir.find_or_create(
             Path(a.root), ALGO, f"{a.preset}-n{a.n_agents}", a.seed, a.tag, cfg
@@ -503,9 +508,6 @@ class MaLayeredRsac:
 
     def train(self) -> Path:
         """Train to a.steps env steps (module docstring); the run directory (with the exported policy)."""
-        a, e, n, d = self.a, self.a.num_envs, self.sp.n_agents, self.obs_dim
-        obs: F32 | None = None
-        prev = np.zeros((e, n, ACT_DIM), np.float32)
         t0 = time.perf_counter()
         while True:
             if self.env_steps >= self.next_eval or self.finished:
@@ -514,44 +516,57 @@ class MaLayeredRsac:
                 self.replay.cut()
                 self._checkpoint()
                 t0 = time.perf_counter()
-                obs = None
+                self._obs = None
                 if self.finished:
                     break
-            if obs is None:
-                obs = self.env.reset()
-                prev = np.zeros((e, n, ACT_DIM), np.float32)
-                self.core.start(e * n)
-            flat = obs.reshape(e * n, d)
-            with torch.no_grad():
-                x = torch.from_numpy(np.concatenate([flat, prev.reshape(e * n, ACT_DIM)], axis=1)).unsqueeze(
-                    1
-                )
-                action, choice = self.core.act(x, flat, self.env_steps)
-            act = action.reshape(e, n, ACT_DIM)
-            res = self.env.step(act)
-            self.replay.add(
-                obs,
-                prev,
-                act,
-                res.final_obs,
-                self.core.rewards(res),
-                res.terminated,
-                res.terminated | res.truncated,
-                res.acting,
-                res.done,
-                choice.reshape(e, n),
-            )
-            prev = np.where(res.done[:, None, None], 0.0, act).astype(np.float32)
-            self.core.reset_rows(np.repeat(res.done, n))
-            obs = res.obs
-            self.env_steps += e
-            self.agent_steps += int(res.acting.sum())
-            if self.env_steps >= a.learning_starts:
-                for _ in range(a.updates_per_step):
-                    self.core.learn(self.replay.sample_tensors(a.batch))
-                    self.updates += 1
+            self.collect_step()
+            if self.env_steps >= self.a.learning_starts:
+                self.learn_step()
         self.export()
         return self.run.path
+
+    def collect_step(self) -> int:
+        """One vector step of every environment (fresh episodes first after a checkpoint) into the
+        replay; the UAV-steps flown."""
+        e, n, d = self.a.num_envs, self.sp.n_agents, self.obs_dim
+        if self._obs is None:
+            self._obs = self.env.reset()
+            self._prev = np.zeros((e, n, ACT_DIM), np.float32)
+            self.core.start(e * n)
+        obs, prev = self._obs, self._prev
+        flat = obs.reshape(e * n, d)
+        with torch.no_grad():
+            hist = np.concatenate([flat, prev.reshape(e * n, ACT_DIM)], axis=1)
+            action, choice = self.core.act(torch.from_numpy(hist).unsqueeze(1), flat, self.env_steps)
+        act = action.reshape(e, n, ACT_DIM)
+        res = self.env.step(act)
+        ends = res.terminated | res.truncated
+        rew = self.core.rewards(res)
+        self.replay.add(
+            obs,
+            prev,
+            act,
+            res.final_obs,
+            rew,
+            res.terminated,
+            ends,
+            res.acting,
+            res.done,
+            choice.reshape(e, n),
+        )
+        self._prev = np.where(res.done[:, None, None], 0.0, act).astype(np.float32)
+        self.core.reset_rows(np.repeat(res.done, n))
+        self._obs = res.obs
+        flown = int(res.acting.sum())
+        self.env_steps += e
+        self.agent_steps += flown
+        return flown
+
+    def learn_step(self) -> None:
+        """updates_per_step gradient steps of every layer, each from one replayed batch."""
+        for _ in range(self.a.updates_per_step):
+            self.core.learn(self.replay.sample_tensors(self.a.batch))
+            self.updates += 1
 
     def export(self) -> dict[str, str]:
         """policy.onnx + policy.safetensors (+ policy.sha256) in the run directory: the shared actor with
