@@ -63,14 +63,24 @@ class TargetMapParams:
     confirm_min_span_s: float = 0.0
     tentative_timeout_s: float = 3.0
     confirmed_timeout_s: float | None = None
-    accel_sigma_mps2: float = 0.3  # walking targets
+    accel_sigma_mps2: float = 0.6
+    """White acceleration (per axis) of the constant-velocity model: a walker that turns back at the end of
+    its path changes its velocity by 2.4 m/s within a second. At 0.3 the track lagged the turn, fell out of
+    its own gate and a second track was born for the walker, confirmed and serviced again. With max_coast_s
+    below: 13 duplicate services in 6 kinematic runs of 3 vehicles beside 37 (tests.edge.core.
+    swarm_mission_sim, seeds 0-5); a straight walker's velocity is noisier (median error 0.16 m/s beside
+    0.09 at 0.3, 5 Hz fixes with 0.3 m noise)."""
     max_speed_mps: float = 3.0  # the velocity's variance is bounded by this squared
     init_speed_sigma_mps: float = 1.0
     min_pos_var_m2: float = 1e-4
-    max_coast_s: float = 5.0
+    max_coast_s: float = 1.5
     """A track unseen for longer stops moving and stops growing (its prediction uses at most this gap):
     otherwise a target that might walk at max_speed_mps gates in anything within max_speed_mps x gap,
-    and a serviced track 25 s old swallowed a new target 42 m away."""
+    and a serviced track 25 s old swallowed a new target 42 m away. At 5 s the white acceleration alone
+    grew a still track's sigma to 4 m: two targets 10 m apart merged (an observer's track id naming the
+    other), the merge gave the survivor a velocity of metres a second, it drifted onto a third target and
+    that one was serviced again. At 1.5 s the sigma stays under a metre. (Capping only the covariance at
+    1.5 s and the position at 5 s brought the duplicates back: 33 in 6 runs beside 13.)"""
 
     def __post_init__(self) -> None:
         for name in (

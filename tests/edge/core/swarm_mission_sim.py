@@ -215,6 +215,7 @@ class Flight:
     t_end_s: float
     world: World
     services: list[tuple[float, int, str]] = field(default_factory=list)  # (t_s, vehicle, true target)
+    dead: set[int] = field(default_factory=set)  # vehicles whose daemon was killed (not expected home)
 
 
 def true_target(world: World, t_ns: int, ne: NE) -> tuple[str, float]:
@@ -270,26 +271,42 @@ class LinkBus:
         self.links = [self.bus.attach(i, ids, key, swarm_name="sim") for i in ids]
         self.refused = 0
         self.received: dict[tuple[int, str], int] = {}  # (receiver, kind) -> messages accepted
+        self.dead: set[int] = set()  # indices of vehicles whose daemon was killed
+        self.orphan: int | None = None  # the target the killed vehicle held
+        self.killed_t_s: float | None = None
+        self.reallocated_after_s: float | None = None
+        """From the kill to the first survivor holding the orphan in its own auction (or knowing it
+        serviced)."""
+
+    def kill(self, index: int, t_s: float) -> None:
+        """Vehicle `index`'s daemon dies: its link closes, nothing more is sent or heard from it."""
+        self.dead.add(index)
+        self.orphan = self.assigners[index].auction.assigned_target()
+        self.killed_t_s = t_s
+        self.links[index].close()
 
     def step(self, t_s: float, vehicles: Sequence[Kinematic]) -> None:
         t = round(t_s * NS)
-        for a, link in zip(self.assigners, self.links, strict=True):
-            for x in a.peer_outbox():
+        live = [k for k in range(len(self.assigners)) if k not in self.dead]
+        for k in live:
+            for x in self.assigners[k].peer_outbox():
                 kind, payload = outgoing(x)
-                self.refused += link.send(kind, payload, t) is None
-        for a, link in zip(self.assigners, self.links, strict=True):
-            tracks = [
-                _track(b.vehicle_id, t, v)
-                for b, v in zip(self.assigners, vehicles, strict=True)
-                if b is not a
-            ]
-            a.peer_tracks(t, tracks)
+                self.refused += self.links[k].send(kind, payload, t) is None
+        for k in live:
+            a, link = self.assigners[k], self.links[k]
+            # A dead vehicle's state broadcasts stop: its track is no longer fed.
+            a.peer_tracks(t, [_track(self.assigners[j].vehicle_id, t, vehicles[j]) for j in live if j != k])
             for m in link.poll(t):
                 key = (a.vehicle_id, m.kind)
                 self.received[key] = self.received.get(key, 0) + 1
                 got = core_input(m)
                 if isinstance(got, PeerTargets | PeerClaims):
                     a.peer_input(got)
+        orphan, since = self.orphan, self.killed_t_s
+        if orphan is not None and since is not None and self.reallocated_after_s is None:
+            auctions = [self.assigners[k].auction for k in live]
+            if any(au.assigned_target() == orphan or orphan in au.serviced for au in auctions):
+                self.reallocated_after_s = t_s - since
 
 
 def _track(peer_id: int, t_ns: int, v: Kinematic) -> PeerTrack:
@@ -314,22 +331,36 @@ def fly(
     max_s: float = 400.0,
     decoy: tuple[float, float, Target] | None = None,
     bus: LossyBus | LinkBus | None = None,
+    kill: tuple[int, float] | None = None,
 ) -> Flight:
     """Every vehicle flies its own mission with its assigner; 10 Hz ticks and frames; the bus (if any)
-    carries the assigners' messages after every tick."""
+    carries the assigners' messages after every tick. `kill` = (index, t_s): that vehicle's daemon dies at
+    t_s (on a `LinkBus`): its mission stops and the vehicle hovers where it is."""
     rng = np.random.default_rng(seed)
     vehicles = [Kinematic([n, e]) for n, e in starts]
     missions = [SwarmTargets(p, a) for p, a in zip(params, assigners, strict=True)]
     t = 0.0
-    while t < max_s and not all(m.phase in ("done", "failed") for m in missions):
-        for m, v in zip(missions, vehicles, strict=True):
+    dead: set[int] = set()
+
+    def over() -> bool:
+        return all(m.phase in ("done", "failed") for k, m in enumerate(missions) if k not in dead)
+
+    while t < max_s and not over():
+        if kill is not None and not dead and t >= kill[1]:
+            if not isinstance(bus, LinkBus):
+                raise ValueError("a daemon is killed on the link's twin (bus=LinkBus)")
+            dead.add(kill[0])
+            bus.kill(kill[0], t)
+        for k, (m, v) in enumerate(zip(missions, vehicles, strict=True)):
+            if k in dead:
+                continue
             fooled = (decoy[2],) if decoy is not None and decoy[0] <= t < decoy[1] else ()
             frame = camera_frame(t, v, world, rng, fooled) if v.height > 1.0 else None
             v.apply(m.step(v.view(t, frame)), DT_S)
         if bus is not None:
             bus.step(t, vehicles)
         t += DT_S
-    flight = Flight(missions, vehicles, t, world)
+    flight = Flight(missions, vehicles, t, world, dead=dead)
     for i, m in enumerate(missions):
         for t_ns, _, ne in m.services:
             flight.services.append((t_ns / NS, i, true_target(world, t_ns, ne)[0]))
@@ -381,7 +412,8 @@ def score(f: Flight) -> Score:
     complete = len(first) == len(f.world.targets)
     home = all(
         m.phase == "done" and math.dist(v.pos, m.home_ne_m or v.pos) <= 0.5
-        for m, v in zip(f.missions, f.vehicles, strict=True)
+        for k, (m, v) in enumerate(zip(f.missions, f.vehicles, strict=True))
+        if k not in f.dead
     )
     return Score(
         max(first.values()) if complete else None,

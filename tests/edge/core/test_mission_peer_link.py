@@ -7,6 +7,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import pytest
+
 from edge.core.allocation.auction import Claim, ClaimSet
 from edge.core.missions.swarm_assigner import SwarmAssigner
 from edge.core.missions.swarm_targets import SwarmTargets
@@ -145,3 +147,18 @@ def test_three_vehicles_share_targets_and_claims_over_the_links_twin_and_service
         assert a.map.drops == {"bad_value": 0, "unknown_observer": 0, "duplicate": 0}
         assert not any(a.auction.stats.drops.values())
         assert bus.received[(a.vehicle_id, "claims")] > 100 and bus.received[(a.vehicle_id, "targets")] > 10
+
+
+def test_a_killed_daemons_target_is_taken_by_a_survivor_within_2_s() -> None:
+    """Three vehicles over the link's twin; vehicle 1's daemon dies at 46 s holding a target (seed 0):
+    a survivor's auction holds that target 1.0-2.0 s later (peers are lost after lost_after_s = 1 s
+    without a message), and the survivors service every target."""
+    world, starts = random_instance(0, 3, 6)
+    params = strip_params((0.0, 60.0, 0.0, 60.0), 3, service_s=3.0)
+    swarm = swarm_assigners(3, params[0].cruise_speed_mps)
+    bus = LinkBus(swarm, 0.0, 1, bytes(range(32)))
+    sc = score(fly(world, starts, params, swarm, 0, bus=bus, kill=(0, 46.0)))
+    assert bus.orphan is not None and bus.killed_t_s == pytest.approx(46.0)
+    assert bus.reallocated_after_s is not None and 1.0 <= bus.reallocated_after_s <= 2.0
+    assert sc.serviced == 6 and sc.all_home  # the survivors (the dead one hovers where it died)
+    assert all(1 in a.auction.lost for a in swarm[1:])

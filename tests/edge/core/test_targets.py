@@ -55,7 +55,7 @@ def test_two_daemons_fed_the_same_observations_in_different_orders_give_the_same
     order = [o for o in obs if o.observer_id == 2]
     chunks = [late[k : k + 30] for k in range(0, len(late), 30)]
     for c in chunks:
-        rng.shuffle(c)  # type: ignore[arg-type]
+        rng.shuffle(c)
         order += c
     for o in order:
         b.update([o])
@@ -93,16 +93,24 @@ def test_a_false_positive_seen_on_two_frames_never_confirms_and_dies_out() -> No
 
 
 def test_a_walking_target_is_followed_by_the_constant_velocity_filter() -> None:
-    m = TargetMap(TargetMapParams(), 1, (1,))
-    rng = np.random.default_rng(4)
-    for k in range(60):  # 12 s at 5 Hz, 1.2 m/s north-east
-        t = k * S // 5
-        n, e = 1.2 * 0.2 * k * math.cos(0.5), 1.2 * 0.2 * k * math.sin(0.5)
-        pos = (n + rng.normal(0, 0.3), e + rng.normal(0, 0.3), 0.0)
-        m.update([GeoObservation(t, 1, k + 1, pos, ((0.09, 0, 0), (0, 0.09, 0), (0, 0, 0.01)))])
-    (tr,) = m.tracks()
-    assert tr.vel_ne_mps == pytest.approx((1.2 * math.cos(0.5), 1.2 * math.sin(0.5)), abs=0.25)
-    assert math.dist(tr.pos_ned_m[:2], (n, e)) < 0.5
+    """On 20 seeds: one track each, the velocity within 0.35 m/s (median within 0.2) of a 1.2 m/s walker
+    and the position within 0.5 m (the white acceleration is set for walkers that turn back, so the
+    velocity of a straight walker is noisier than a stiffer filter's)."""
+    vel_err, pos_err = [], []
+    truth = (1.2 * math.cos(0.5), 1.2 * math.sin(0.5))
+    for seed in range(20):
+        m = TargetMap(TargetMapParams(), 1, (1,))
+        rng = np.random.default_rng(seed)
+        for k in range(60):  # 12 s at 5 Hz, 1.2 m/s north-east
+            t = k * S // 5
+            n, e = truth[0] * 0.2 * k, truth[1] * 0.2 * k
+            pos = (n + rng.normal(0, 0.3), e + rng.normal(0, 0.3), 0.0)
+            m.update([GeoObservation(t, 1, k + 1, pos, ((0.09, 0, 0), (0, 0.09, 0), (0, 0, 0.01)))])
+        (tr,) = m.tracks()
+        vel_err.append(max(abs(tr.vel_ne_mps[0] - truth[0]), abs(tr.vel_ne_mps[1] - truth[1])))
+        pos_err.append(math.dist(tr.pos_ned_m[:2], (n, e)))
+    assert max(vel_err) < 0.35 and float(np.median(vel_err)) < 0.2
+    assert max(pos_err) < 0.5
 
 
 def test_a_serviced_target_stays_and_absorbs_its_observations() -> None:
@@ -156,3 +164,23 @@ def test_the_same_observation_twice_is_fused_once() -> None:
     o = GeoObservation(1, 2, 1, (0.0, 0.0, 0.0), COV)
     m.update([o])
     assert m.update([o]) == [None] and m.drops["duplicate"] == 1 and m.tracks()[0].hits == 1
+
+
+def test_a_still_target_unseen_for_seconds_is_not_merged_with_one_10_m_away() -> None:
+    """A target watched for 3 s, then unseen; 5.5 s later a peer reports a target 10 m away with the
+    first one's track id (its own map had merged them). The coasting track's gate must not have grown to
+    take it: two tracks, the first still where it was, standing still (with a 5 s coast its sigma reached
+    4 m, the two merged and the survivor got a velocity of 3.5 m/s)."""
+    cov: Cov3 = ((0.04, 0.0, 0.0), (0.0, 0.04, 0.0), (0.0, 0.0, 0.01))
+    m = TargetMap(TargetMapParams(), 1, (1, 2))
+    rng = np.random.default_rng(1)
+    for k in range(30):
+        m.update([GeoObservation(k * S // 10, 1, k + 1, (rng.normal(0, 0.2), rng.normal(0, 0.2), -0.5), cov)])
+    first = observation_id(1, 1)
+    for k in range(5):
+        pos = (10 + rng.normal(0, 0.2), rng.normal(0, 0.2), -0.5)
+        m.update([GeoObservation(int(8.5 * S) + k * S // 10, 2, k + 1, pos, cov, track_id=first)])
+    a, b = m.tracks()
+    assert a.track_id == first and math.dist(a.pos_ned_m[:2], (0.0, 0.0)) < 0.3
+    assert math.hypot(*a.vel_ne_mps) < 0.2 and a.hits == 30
+    assert math.dist(b.pos_ned_m[:2], (10.0, 0.0)) < 0.5 and b.hits == 5
