@@ -122,6 +122,11 @@ def test_a_team_critic_depends_on_the_others_actions_but_not_on_their_order() ->
     moved = dict(b, team_act=b["team_act"].clone())
     moved["team_act"][:, :, 2] = -moved["team_act"][:, :, 2]
     assert not torch.allclose(q.q(q.seq_features(moved, 4), own), base)
+    # Whose window it is matters, and UAV 1's window is UAV 0's with the two swapped.
+    as_1 = dict(b, agent=torch.ones(5, dtype=torch.int64))
+    assert not torch.allclose(q.q(q.seq_features(as_1, 4), own), base)
+    swap01 = {k: (v[:, :, [1, 0, 2]] if k.startswith("team") else v) for k, v in as_1.items()}
+    assert torch.allclose(q.q(q.seq_features(swap01, 4), own), base, atol=1e-6)
     # UAV 0's own slot of team_act is not read: its action is the one q() is given.
     mine = dict(b, team_act=b["team_act"].clone())
     mine["team_act"][:, :, 0] = 0.7
@@ -131,7 +136,7 @@ def test_a_team_critic_depends_on_the_others_actions_but_not_on_their_order() ->
 def test_the_centralised_learner_learns_an_action_that_only_its_own_observation_gives() -> None:
     """A one-step task: UAV i is paid -(a_i,0 - c_i)^2, c_i = 2 s_i - 1 with s_i its speed reading (the
     rest of the observation zero). The shared actor (DeepSets) and the team critic learn it through rsac.py's
-    updates from the team replay; a critic that read another UAV's slot as its own could not."""
+    updates from the team replay, from an error of 0.5 (the untrained actor's) to under 0.25."""
     torch.set_num_threads(1)
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
