@@ -191,14 +191,17 @@ def test_the_daemon_carries_the_target_missions_observations_and_claims(tmp_path
 
     code, d, _ = fly(config, scenario, core=core, flight_log=start_flight_log)
     assert code == EXIT_OK
-    (track,) = assigner.map.tracks()
-    assert track.observers == {2} and track.hits >= 20
-    assert 77 in assigner.auction.serviced and not any(assigner.all_drops().values())
-    assert d.stats.peer_mission_inputs >= 40
-    assert d.stats.peer_mission_sent >= 5 and len(heard) >= 5
-    assert all(m.sender_id == 1 and isinstance(m.payload, ClaimSet) for m in heard)
     (bag,) = [p for p in (tmp_path / "flights").iterdir() if p.is_dir()]
     with open_flight_log(bag) as fl:
         for topic in ("/edge/swarm/rx/targets", "/edge/swarm/rx/claims", "/edge/swarm/tx/claims"):
             assert topic in fl.topics, sorted(fl.topics)
+        rx_targets = len(list(fl.messages("/edge/swarm/rx/targets")))
+        rx_claims = len(list(fl.messages("/edge/swarm/rx/claims")))
         assert len(list(fl.messages("/edge/swarm/tx/claims"))) == d.stats.peer_mission_sent
+    # Every observation that arrived went into the one track (however many the loaded machine sent).
+    (track,) = assigner.map.tracks()
+    assert track.observers == {2} and track.hits == rx_targets >= 5
+    assert 77 in assigner.auction.serviced and not any(assigner.all_drops().values())
+    assert d.stats.peer_mission_inputs == rx_targets + rx_claims
+    assert d.stats.peer_mission_sent >= 5 and len(heard) >= 5
+    assert all(m.sender_id == 1 and isinstance(m.payload, ClaimSet) for m in heard)
