@@ -33,6 +33,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
@@ -406,6 +407,41 @@ class SwarmPolicyRuntime:
                 f"{self.source}: joint state of shape {jo.shape}, expected ({j.history}, {j.step_dim})"
             )
         return self.step_array(np.concatenate([lo, jo.reshape(-1)]))
+
+    def step_vehicle(
+        self,
+        ranges_m: Sequence[float] | F32,
+        speed_mps: float,
+        joint: F32,
+        sinr_history: Sequence[float] | F32 = (),
+    ) -> F32:
+        """The action from what one vehicle's daemon has: its N_RAYS ranger distances (m), its speed
+        (m/s), its joint state [history, step_dim] (edge.policy.joint_state.JointStateHistory.array) and,
+        for a file trained with a radio history, the last local_dim - N_RAYS - 1 normalised SINR readings
+        (hil.learn.nav.link's scale); scaled as the training env scales them (the file's obs spec)."""
+        s = self.spec
+        r = np.asarray(ranges_m, dtype=np.float64)
+        if r.shape != (N_RAYS,):
+            raise ObservationError(f"{self.source}: ranges of shape {r.shape}, expected ({N_RAYS},)")
+        bad = [i for i in range(N_RAYS) if not math.isfinite(float(r[i]))]
+        if bad:
+            raise ObservationError(f"{self.source}: ranges {bad} are not finite: {r.tolist()}")
+        if not math.isfinite(speed_mps):
+            raise ObservationError(f"{self.source}: speed {speed_mps!r} is not finite")
+        sinr = np.asarray(sinr_history, dtype=np.float32).reshape(-1)
+        if sinr.shape != (s.local_dim - N_RAYS - 1,):
+            raise ObservationError(
+                f"{self.source}: SINR history of {sinr.shape[0]} readings, the file reads "
+                f"{s.local_dim - N_RAYS - 1}"
+            )
+        local = np.concatenate(
+            [
+                np.clip(r / s.obs.reach_m, 0.0, 1.0),
+                [min(max(speed_mps / s.obs.max_speed_mps, 0.0), 1.0)],
+                sinr,
+            ]
+        ).astype(np.float32)
+        return self.step_parts(local, joint)
 
 
 def load_swarm_policy(

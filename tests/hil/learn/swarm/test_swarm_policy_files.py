@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +24,7 @@ from hil.learn.swarm.presets import SWARM_QUAD
 
 SP2 = SWARM_QUAD.with_agents(2)
 COMMITTED = Path("models/policy/layered-rsac_quad.safetensors")
+Exported = tuple[MaLayeredRsac, dict[str, str]]
 
 
 @pytest.fixture(scope="module")
@@ -180,3 +183,40 @@ def test_bad_observations_raise_naming_what_and_leave_the_state_alone(
     # The same observation given as its two parts is the same step.
     a, b = (load_swarm_policy(*_file(m, hashes, ".safetensors")) for _ in range(2))
     np.testing.assert_array_equal(a.step_array(obs), b.step_parts(obs[:10], obs[10:].reshape(j.history, -1)))
+
+
+def test_a_vehicle_steps_from_its_rangers_speed_and_joint_state_as_the_env_scales_them(
+    exported: Exported,
+) -> None:
+    m, hashes = exported
+    env = VecSwarmEnv(SP2, 1, seed=4)
+    obs = env.reset()
+    nav, j = env.batch.nav, SP2.joint_spec
+    a, b = (load_swarm_policy(*_file(m, hashes, ".safetensors")) for _ in range(2))
+    got = a.step_vehicle(nav.seen[1], float(nav.speed[1]), env.batch.joint[0, 1])
+    np.testing.assert_allclose(got, b.step_array(obs[0, 1]), atol=1e-6)
+    with pytest.raises(ObservationError, match=r"ranges \[2\] are not finite"):
+        a.step_vehicle(np.where(np.arange(9) == 2, np.nan, nav.seen[1]), 1.0, env.batch.joint[0, 1])
+    with pytest.raises(ObservationError, match=r"ranges of shape \(8,\)"):
+        a.step_vehicle(nav.seen[1][:8], 1.0, env.batch.joint[0, 1])
+    with pytest.raises(ObservationError, match="SINR history of 3 readings, the file reads 0"):
+        a.step_vehicle(nav.seen[1], 1.0, env.batch.joint[0, 1], [0.1, 0.2, 0.3])
+    with pytest.raises(ObservationError, match=r"joint state of shape \(4, 41\)"):
+        a.step_vehicle(nav.seen[1], 1.0, np.zeros((j.history, 41), np.float32))
+    assert a.steps == 1
+
+
+def test_the_swarm_runtime_imports_without_torch_or_hil() -> None:
+    code = (
+        "import sys\n"
+        "class NoTorch:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name.split('.')[0] == 'torch': raise ImportError('no torch at the edge')\n"
+        "sys.meta_path.insert(0, NoTorch())\n"
+        "import edge.policy.swarm_runtime\n"
+        "assert 'torch' not in sys.modules and 'hil' not in sys.modules\n"
+        "print('ok')"
+    )
+    cmd = [sys.executable, "-c", code]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=60, check=False)
+    assert out.returncode == 0, out.stderr
