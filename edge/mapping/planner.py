@@ -31,12 +31,22 @@ class PlanParams:
     half_height_m: float = 0.4
     unknown_cost: float = 1.5
     max_expansions: int = 60_000
+    unknown_near_occupied_m: float = 0.0
+    """Unknown cells within this of an occupied one are blocked as if occupied (before the clearance):
+    the unseen rest of an obstacle whose face was seen, such as a shelf's end round which a path would
+    cut the corner; 0: unknown cells are never blocked."""
 
     def __post_init__(self) -> None:
-        if not (self.clearance_m >= 0.0 and self.half_height_m >= 0.0 and self.unknown_cost >= 1.0):
+        if not (
+            self.clearance_m >= 0.0
+            and self.half_height_m >= 0.0
+            and self.unknown_cost >= 1.0
+            and self.unknown_near_occupied_m >= 0.0
+        ):
             raise MapError(
                 f"plan params: clearance_m {self.clearance_m} >= 0, half_height_m {self.half_height_m} >= 0, "
-                f"unknown_cost {self.unknown_cost} >= 1 expected"
+                f"unknown_cost {self.unknown_cost} >= 1, unknown_near_occupied_m "
+                f"{self.unknown_near_occupied_m} >= 0 expected"
             )
 
 
@@ -109,18 +119,26 @@ def flight_plane(view: MapView, down_m: float, params: PlanParams) -> FlightPlan
         raise MapError(f"flight height {-down_m:g} m is outside the map's box")
     band = labels[:, :, k_lo:k_hi]
     occupied = np.any(band == OCCUPIED, axis=2)
-    r = math.ceil(params.clearance_m / g)
-    if r > 0:
-        yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
-        disk = (xx * xx + yy * yy) * g * g <= params.clearance_m**2 + 1e-9
-        occupied = ndimage.binary_dilation(occupied, structure=disk)
     unknown = np.all(band == UNKNOWN, axis=2)
+    if params.unknown_near_occupied_m > 0.0 and occupied.any():
+        near = ndimage.binary_dilation(occupied, structure=_disk(params.unknown_near_occupied_m, g))
+        occupied = occupied | (near & unknown)
+    if params.clearance_m > 0.0:
+        occupied = ndimage.binary_dilation(occupied, structure=_disk(params.clearance_m, g))
     return FlightPlane(
         blocked=occupied,
         unknown=unknown,
         lo_ne_m=(view.grid_lo_ned_m[0], view.grid_lo_ned_m[1]),
         cell_m=g,
     )
+
+
+def _disk(radius_m: float, cell_m: float) -> NDArray[np.bool_]:
+    """The cells within `radius_m` of a cell's centre (a dilation's structure)."""
+    r = math.ceil(radius_m / cell_m)
+    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+    out: NDArray[np.bool_] = (xx * xx + yy * yy) * cell_m * cell_m <= radius_m**2 + 1e-9
+    return out
 
 
 def plan_path(
