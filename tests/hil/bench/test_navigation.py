@@ -61,7 +61,7 @@ def test_hil_bench_run_navigation_flies_the_committed_policy_and_reports_it_besi
     m = json.loads((out / "metrics.json").read_text())
     assert m["kind"] == "navigation" and m["verdict"] == "pass" and m["navigation_runs"] == 1
     assert m["navigation_success_rate"] == 1.0 and m["navigation_collisions"] == 0
-    assert m["kinematic"]["success_rate"] == 1.0 and m["kinematic"]["policy_sha256"].startswith("3a8206")
+    assert m["kinematic"]["success_rate"] == 1.0 and m["kinematic"]["policy_sha256"] == _quad_sha()
     (row,) = m["navigation_table"]
     assert row["map_seed"] == SHORT_MAP and row["success"] and row["kinematic_success"]
     # The bench lags its setpoints, but on a short open map it flies close to the model's path.
@@ -216,7 +216,7 @@ def test_a_non_finite_or_missing_ray_through_the_core_holds_position_says_why_an
             r"mission\.policy_path: policy file .*: no such file",
         ),
         (
-            {'policy_sha256 = "3a': 'policy_sha256 = "4a'},
+            {'policy_sha256 = "71': 'policy_sha256 = "81'},
             "",
             r"mission\.policy_sha256: policy file .* does not match",
         ),
