@@ -56,12 +56,20 @@ class SwarmAssignerParams:
     """One auction round (and claims broadcast) this often."""
     target_height_m: float = 0.5
     """The plane the fixes were cut with (height above the ground of the targets' centres)."""
+    settle_s: float = 0.6
+    """The auction's target for this vehicle is handed to the mission once it has held this long (0: at
+    once): after a restart an idle vehicle bids for a target a closer peer then outbids it for, a round
+    or two later, and the mission flew back and forth."""
 
     def __post_init__(self) -> None:
         for name in ("round_s", "target_height_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"SwarmAssignerParams.{name} must be a finite number > 0, got {v!r}")
+        if not (math.isfinite(self.settle_s) and self.settle_s >= 0):
+            raise ValueError(
+                f"SwarmAssignerParams.settle_s must be a finite number >= 0, got {self.settle_s!r}"
+            )
 
 
 class SwarmAssigner:
@@ -91,6 +99,9 @@ class SwarmAssigner:
         self._seq = 0
         self._next_round_ns: int | None = None
         self._held: int | None = None
+        self._candidate: int | None = None  # the auction's target for this vehicle, and since when
+        self._candidate_since_ns = 0
+        self._stable: int | None = None  # the last one that held for settle_s
 
     # ------------------------------------------------------------------ the mission's interface
     def note_frame(
@@ -126,16 +137,31 @@ class SwarmAssigner:
         if self._next_round_ns is None or t_ns >= self._next_round_ns:
             self._round(t_ns, own_ne_m)
             self._next_round_ns = t_ns + round(self.params.round_s * NS)
-        held = self.auction.assigned_target()
+        held = self._settled(t_ns, self.auction.assigned_target())
         if held != self._held:
             self.changes += self._held is not None
             self._held = held
         if held is None:
             return None
         tr = self.map.track(held)
-        if tr is None:
+        if tr is None or tr.serviced:
             return None
-        return Assignment(held, _now(tr, t_ns), tr.vel_ne_mps)
+        # Past MAX_PREDICT_S the target is no longer moved on: its velocity is not flown either (a walker's
+        # lost track kept a vehicle creeping after it at the stopped position's error less the feed-forward).
+        moving = (t_ns - tr.t_ns) / NS < MAX_PREDICT_S
+        return Assignment(held, _now(tr, t_ns), tr.vel_ne_mps if moving else (0.0, 0.0))
+
+    def _settled(self, t_ns: int, target: int | None) -> int | None:
+        """The auction's target for this vehicle once it has held for settle_s (until then the last one
+        that did): a bid that a closer peer outbids a round or two later is not flown to."""
+        if target != self._candidate:
+            self._candidate, self._candidate_since_ns = target, t_ns
+        if t_ns - self._candidate_since_ns >= round(self.params.settle_s * NS):
+            self._stable = target
+        stable = self._stable
+        if stable is not None and (stable in self.auction.serviced or self.map.track(stable) is None):
+            self._stable = stable = None
+        return stable
 
     def serviced(self, t_ns: int, target_id: int) -> None:
         self.map.mark_serviced(target_id)

@@ -275,14 +275,19 @@ class LinkBus:
         self.orphan: int | None = None  # the target the killed vehicle held
         self.killed_t_s: float | None = None
         self.reallocated_after_s: float | None = None
+        """From the kill until every survivor has lost the dead vehicle and started a new allocation
+        without it (its claims out of every survivor's assignment, epochs past the kill's)."""
+        self.orphan_taken_after_s: float | None = None
         """From the kill to the first survivor holding the orphan in its own auction (or knowing it
-        serviced)."""
+        serviced): at once where a survivor is free, after a survivor's service where none is."""
+        self._kill_epochs: list[tuple[int, int]] = []
 
     def kill(self, index: int, t_s: float) -> None:
         """Vehicle `index`'s daemon dies: its link closes, nothing more is sent or heard from it."""
         self.dead.add(index)
         self.orphan = self.assigners[index].auction.assigned_target()
         self.killed_t_s = t_s
+        self._kill_epochs = [a.auction.epoch for a in self.assigners]
         self.links[index].close()
 
     def step(self, t_s: float, vehicles: Sequence[Kinematic]) -> None:
@@ -303,10 +308,18 @@ class LinkBus:
                 if isinstance(got, PeerTargets | PeerClaims):
                     a.peer_input(got)
         orphan, since = self.orphan, self.killed_t_s
-        if orphan is not None and since is not None and self.reallocated_after_s is None:
-            auctions = [self.assigners[k].auction for k in live]
-            if any(au.assigned_target() == orphan or orphan in au.serviced for au in auctions):
-                self.reallocated_after_s = t_s - since
+        if since is None:
+            return
+        auctions = [(k, self.assigners[k].auction) for k in live]
+        dead_ids = {self.assigners[k].vehicle_id for k in self.dead}
+        if self.reallocated_after_s is None and all(
+            dead_ids <= au.lost and au.epoch > self._kill_epochs[k] and not dead_ids & set(au.assignment())
+            for k, au in auctions
+        ):
+            self.reallocated_after_s = t_s - since
+        taken = orphan is not None and self.orphan_taken_after_s is None
+        if taken and any(au.assigned_target() == orphan or orphan in au.serviced for _, au in auctions):
+            self.orphan_taken_after_s = t_s - since
 
 
 def _track(peer_id: int, t_ns: int, v: Kinematic) -> PeerTrack:
@@ -411,7 +424,7 @@ def score(f: Flight) -> Score:
         first.setdefault(name, t_s)
     complete = len(first) == len(f.world.targets)
     home = all(
-        m.phase == "done" and math.dist(v.pos, m.home_ne_m or v.pos) <= 0.5
+        m.phase == "done" and math.dist(v.pos, m.home_ne_m or v.pos) <= m.params.home_radius_m + 0.05
         for k, (m, v) in enumerate(zip(f.missions, f.vehicles, strict=True))
         if k not in f.dead
     )

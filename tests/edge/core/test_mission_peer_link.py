@@ -10,6 +10,9 @@ from pathlib import Path
 import pytest
 
 from edge.core.allocation.auction import Claim, ClaimSet
+from edge.core.allocation.cost import CostModel, CostParams
+from edge.core.allocation.paths import PathPlanner
+from edge.core.estimation.geolocation import GroundFix
 from edge.core.missions.swarm_assigner import SwarmAssigner
 from edge.core.missions.swarm_targets import SwarmTargets
 from edge.core.pipeline import Core
@@ -149,10 +152,10 @@ def test_three_vehicles_share_targets_and_claims_over_the_links_twin_and_service
         assert bus.received[(a.vehicle_id, "claims")] > 100 and bus.received[(a.vehicle_id, "targets")] > 10
 
 
-def test_a_killed_daemons_target_is_taken_by_a_survivor_within_2_s() -> None:
+def test_a_killed_daemon_is_reallocated_without_within_2_s_and_its_target_serviced() -> None:
     """Three vehicles over the link's twin; vehicle 1's daemon dies at 46 s holding a target (seed 0):
-    a survivor's auction holds that target 1.0-2.0 s later (peers are lost after lost_after_s = 1 s
-    without a message), and the survivors service every target."""
+    1.0-2.0 s later every survivor has lost it and allocates without it (peers are lost after
+    lost_after_s = 1 s without a message), and the survivors service every target, its one too."""
     world, starts = random_instance(0, 3, 6)
     params = strip_params((0.0, 60.0, 0.0, 60.0), 3, service_s=3.0)
     swarm = swarm_assigners(3, params[0].cruise_speed_mps)
@@ -160,5 +163,38 @@ def test_a_killed_daemons_target_is_taken_by_a_survivor_within_2_s() -> None:
     sc = score(fly(world, starts, params, swarm, 0, bus=bus, kill=(0, 46.0)))
     assert bus.orphan is not None and bus.killed_t_s == pytest.approx(46.0)
     assert bus.reallocated_after_s is not None and 1.0 <= bus.reallocated_after_s <= 2.0
+    assert bus.orphan_taken_after_s is not None
     assert sc.serviced == 6 and sc.all_home  # the survivors (the dead one hovers where it died)
     assert all(1 in a.auction.lost for a in swarm[1:])
+
+
+def test_the_auctions_target_reaches_the_mission_once_it_has_held_settle_s() -> None:
+    """A bid a peer outbids within settle_s is never flown to; a held target is, settle_s after the auction
+    gave it; a lost one is let go settle_s after the auction took it away."""
+    costs = CostModel(PathPlanner(()), CostParams(cruise_speed_mps=2.0))
+    a = SwarmAssigner(1, (1, 2), costs)  # settle_s 0.6, a round every 0.2 s
+    cov = ((0.04, 0.0), (0.0, 0.04))
+    fixes = [GroundFix(k * MS, "target", 0.9, (10.0, 0.0), cov, 0.5, 8.0) for k in range(3)]
+    a.note_frame(3 * MS, (0.0, 0.0), fixes, lambda ne: True)
+    given: list[int | None] = []
+    t = 10 * MS
+    for _ in range(5):  # 0.8 s: held by the auction from the first round
+        a.heard(2, t)
+        got = a.assignment(t, (0.0, 0.0))
+        given.append(got.target_id if got is not None else None)
+        t += 200 * MS
+    (tid,) = {g for g in given if g is not None}
+    assert a.auction.assigned_target() == tid
+    assert given == [None, None, None, tid, tid]  # 0, 0.2, 0.4 s: not yet; 0.6 s on: flown to
+    # Peer 2 outbids it: the mission keeps it for settle_s, then has none.
+    e = a.auction.epoch
+    a.receive_claims(2, ClaimSet(e[0], e[1], (Claim(tid, 1e3, 2),)), t)
+    after = []
+    for _ in range(5):
+        a.heard(2, t)
+        got = a.assignment(t, (0.0, 0.0))
+        after.append(got.target_id if got is not None else None)
+        t += 200 * MS
+    assert a.auction.assigned_target() is None
+    assert after == [tid, tid, tid, None, None]
+    assert a.changes == 1
