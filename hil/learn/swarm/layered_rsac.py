@@ -703,7 +703,7 @@ def main(argv: list[str] | None = None) -> int:
     rate = m.agent_steps / max(m.wall_s, 1e-9)
     print(
         f"{m.run.path}: {m.env_steps} env steps, {m.agent_steps} UAV steps, {m.updates} updates, "
-        f"{m.wall_s:.1f} s ({rate:.0f} UAV steps/s with evaluations)"
+        f"{m.wall_s:.1f} s ({rate:.0f} UAV steps/s; evaluations and checkpoints left out)"
     )
     return 0
 
