@@ -353,16 +353,39 @@ class TeamFeatures(nn.Module):
         self.out_dim = w + 2 * width
 
     def forward(self, b: dict[str, torch.Tensor], steps: int) -> torch.Tensor:
+        """Features [B, steps, out_dim] of the first `steps` input steps. Only the steps a loss reads are
+        computed (with the batch's mask: the trained steps, or their successors when steps is one more
+        than the mask's length); the others are zeros."""
         obs, act = b["team_obs"][:, :steps], b["team_act"][:, :steps]
         flying = b["team_acting"][:, :steps]
-        enc = self.enc(obs)  # [B, T, N, W]
+        batch, n = obs.shape[0], obs.shape[2]
+        agent = b["agent"].view(-1, 1).expand(batch, steps)
+        need = self._needed(b, steps)
+        if need is not None:
+            obs, act, flying, agent = obs[need], act[need], flying[need], agent[need]
+        enc = self.enc(obs)  # [..., N, W]
         others = self.phi(torch.cat([enc, act, flying.unsqueeze(-1)], dim=-1))
-        agent = b["agent"]
-        n = obs.shape[2]
-        not_me = torch.arange(n)[None, :] != agent[:, None]
-        pooled = pool(others, not_me[:, None, :].expand(obs.shape[0], steps, n))
-        own = enc.gather(2, agent.view(-1, 1, 1, 1).expand(-1, steps, 1, enc.shape[-1])).squeeze(2)
-        return torch.cat([own, pooled], dim=-1)
+        not_me = torch.arange(n) != agent.unsqueeze(-1)
+        pooled = pool(others, not_me)
+        own = enc.gather(-2, agent.reshape(*agent.shape, 1, 1).expand(*agent.shape, 1, enc.shape[-1]))
+        feats = torch.cat([own.squeeze(-2), pooled], dim=-1)
+        if need is None:
+            return feats
+        out = feats.new_zeros(batch, steps, self.out_dim)
+        out[need] = feats
+        return out
+
+    @staticmethod
+    def _needed(b: dict[str, torch.Tensor], steps: int) -> torch.Tensor | None:
+        """[B, steps] the steps the losses read, or None (no mask in the batch, or another length)."""
+        if "mask" not in b:
+            return None
+        mask = b["mask"] > 0
+        if steps == mask.shape[1]:
+            return mask
+        if steps == mask.shape[1] + 1:
+            return torch.cat([torch.zeros_like(mask[:, :1]), mask], dim=1)
+        return None
 
 
 class TeamCritic(nn.Module):

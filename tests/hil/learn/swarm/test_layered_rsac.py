@@ -227,3 +227,16 @@ def test_bad_arguments_are_named(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="--selector 'best'"):
         MaLayeredRsac(replace(_args(tmp_path, 60), selector="best"))
     assert main(["--eval-n", "2,4", "--encoder", "flat", "--root", str(tmp_path)]) == 2
+
+
+def test_team_features_are_computed_only_on_the_steps_a_loss_reads_and_equal_the_full_ones_there() -> None:
+    rep, _ = _filled_replay()
+    b = rep.sample_tensors(32)
+    torch.manual_seed(0)
+    q = TeamCritic(lambda: make_encoder("flat", SP2, 16, 16), 16, (16,))
+    L = b["mask"].shape[1]
+    everything = {k: v for k, v in b.items() if k != "mask"}
+    for steps, need in ((L, b["mask"] > 0), (L + 1, torch.cat([torch.zeros(32, 1), b["mask"]], 1) > 0)):
+        full, part = q.seq_features(everything, steps), q.seq_features(b, steps)
+        assert torch.equal(full[need], part[need])
+        assert not part[~need].any() and full[~need].any()
