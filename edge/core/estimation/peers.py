@@ -25,7 +25,10 @@ broadcasts: 0.059 m against 0.065 m white, 0.047 m against 0.064 m in an open wo
 bench run peer_localization) it does harm (run 1: fused 0.19 m against 0.15 m white, broadcast-only 0.35
 against 0.15 m): there the fused estimates err by 0.1-0.4 m while the vehicles accelerate (a lag of the
 estimate, not a slow wander) and report a sigma of about 0.03 m, so C is too small and the track, no
-longer pinned to the broadcast position, dead-reckons on the broadcast velocity. Hence off by default.
+longer pinned to the broadcast position, dead-reckons on the broadcast velocity. Measured again once
+the estimates were stamped with their sample times and their covariance honest (own position NEES 2.2):
+tau 5 s gives fused 0.100 m against 0.069 m white, broadcast-only 0.150 against 0.071 m (4 runs, seed
+19). Hence off by default.
 Ranges from a radio that reports low quality (`range_min_quality`; its first-path power test) are refused
 before the gate.
 
