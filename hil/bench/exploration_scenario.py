@@ -22,6 +22,7 @@ the start, or a pool too small for the box is an error naming the file and the k
     box_min_ned_m = [0.0, 0.0, -6.0]     # optional: the mission box (default the arena to its ceiling)
     box_max_ned_m = [40.0, 40.0, 0.0]
     [mission]                            # ExplorationMissionParams (altitude_m, cruise_speed_mps, ...)
+    [mission.plan]                       # PlanParams (clearance_m, unknown_near_occupied_m, ...)
     [map]                                # resolution_m, pool_mb, view_period_s, snapshot_period_s
     [depth]                              # the depth camera: width_px, height_px, hfov_deg, vfov_deg,
                                          # max_m, stride_px, rate_hz
@@ -36,6 +37,7 @@ and memory against the pool.
 from __future__ import annotations
 
 import importlib.resources
+import itertools
 import json
 import math
 import statistics
@@ -50,6 +52,7 @@ import numpy as np
 from edge.core.missions.exploration import STRATEGIES, ExplorationMissionParams
 from edge.mapping.config import MIB
 from edge.mapping.occupancy import MapConfig, MapError, MissionBox
+from edge.mapping.planner import PlanParams
 from edge.mapping.scans import DepthCamera
 from edge.service.validation import Validator, between, positive
 from hil.bench.exploration import ExplorationResult, ExplorationSetup, _Truth
@@ -58,6 +61,7 @@ from hil.bench.exploration_lockstep import (
     LockstepExplorationSetup,
     fly_lockstep_exploration,
 )
+from hil.bench.exploration_swarm_lockstep import LockstepSwarmResult, LockstepSwarmSetup, fly_lockstep_swarm
 from hil.bench.scenario import ScenarioError, _world
 from hil.sim.depth import explorable, true_occupancy
 from hil.sim.sensors import SENSOR_PROFILES
@@ -82,6 +86,7 @@ TOP_KEYS: Final = (
     "mission",
     "map",
     "depth",
+    "swarm",
     "thresholds",
 )
 _MISSION_SKIP: Final = ("box_min_ne_m", "box_max_ne_m", "strategy", "max_explore_s", "plan")
@@ -117,6 +122,18 @@ class DepthSpec:
 
 
 @dataclass(frozen=True, slots=True)
+class SwarmSpec:
+    """`[swarm]`: N vehicles flying the tour together (each seed), beside the single flights."""
+
+    starts_ne_m: tuple[tuple[float, float], ...]
+    diff_period_s: float = 1.0
+    state_rate_hz: float = 10.0
+    latency_s: float = 0.005
+    loss_probability: float = 0.0
+    min_separation_m: float = 2.0
+
+
+@dataclass(frozen=True, slots=True)
 class Threshold:
     metric: str
     max: float | None = None
@@ -130,6 +147,13 @@ _RULES: Final = {
         "pool_mb": positive,
         "view_period_s": between(0.05, 60.0),
         "snapshot_period_s": between(0.5, 3600.0),
+    },
+    "swarm": {
+        "diff_period_s": between(0.05, 60.0),
+        "state_rate_hz": between(0.5, 50.0),
+        "latency_s": between(0.0, 5.0),
+        "loss_probability": between(0.0, 0.9),
+        "min_separation_m": between(0.5, 20.0),
     },
     "depth": {
         "width_px": between(1, 1024),
@@ -161,6 +185,7 @@ class ExplorationScenario:
     map: MapSpec
     depth: DepthSpec
     thresholds: tuple[Threshold, ...]
+    swarm: SwarmSpec | None = None
 
     def with_runs(self, runs: int | None, seed: int | None) -> ExplorationScenario:
         """`--runs N` / `--seed S`: seeds S .. S+N-1 (S: the first seed; N: as many as the file has)."""
@@ -173,6 +198,21 @@ class ExplorationScenario:
         if seed is None and n <= len(self.seeds):
             return replace(self, seeds=self.seeds[:n])
         return replace(self, seeds=tuple(range(first, first + n)))
+
+    def swarm_setup(self, seed: int) -> LockstepSwarmSetup:
+        sw = self.swarm
+        if sw is None:
+            raise ValueError("the scenario has no [swarm]")
+        single = replace(self.setup("tour", seed), record=False)
+        return LockstepSwarmSetup(
+            single,
+            sw.starts_ne_m,
+            diff_period_s=sw.diff_period_s,
+            state_rate_hz=sw.state_rate_hz,
+            latency_s=sw.latency_s,
+            loss_probability=sw.loss_probability,
+            min_separation_m=sw.min_separation_m,
+        )
 
     def setup(self, strategy: str, seed: int) -> LockstepExplorationSetup:
         base = ExplorationSetup(
@@ -262,6 +302,9 @@ def parse_exploration_scenario(data: Mapping[str, Any], path: Path) -> Explorati
     depth = r.overrides(DepthSpec, r.table(data, "depth"), "depth", rules=_RULES["depth"])
     box = _box(r, data, world)
     mission = _mission(r, data, box)
+    swarm = r.section(SwarmSpec, r.table(data, "swarm"), "swarm", rules=_RULES["swarm"])
+    if swarm is not None:
+        _check_starts(r, swarm, start)
     thresholds = tuple(
         _threshold(r, f"thresholds[{i}]", t) for i, t in enumerate(r.tables(data, "thresholds"))
     )
@@ -290,7 +333,24 @@ def parse_exploration_scenario(data: Mapping[str, Any], path: Path) -> Explorati
         map=map_spec,
         depth=depth,
         thresholds=thresholds,
+        swarm=swarm,
     )
+
+
+def _check_starts(r: Validator, swarm: SwarmSpec, start: tuple[float, float] | None) -> None:
+    starts = swarm.starts_ne_m
+    if len(starts) < 2:
+        r.error("swarm.starts_ne_m", f"{len(starts)} starts: a swarm needs 2 or more")
+        return
+    if start is not None and tuple(starts[0]) != tuple(start):
+        r.error("swarm.starts_ne_m", f"the first start {starts[0]} must be start_ne_m {tuple(start)}")
+    for i, j in itertools.combinations(range(len(starts)), 2):
+        if math.dist(starts[i], starts[j]) < swarm.min_separation_m:
+            r.error(
+                f"swarm.starts_ne_m[{j}]",
+                f"{starts[j]} is {math.dist(starts[i], starts[j]):.2f} m from start {i} {starts[i]}, "
+                f"closer than min_separation_m {swarm.min_separation_m}",
+            )
 
 
 def _box(r: Validator, data: Mapping[str, Any], world: World | None) -> MissionBox | None:
@@ -316,10 +376,15 @@ def _mission(
 ) -> ExplorationMissionParams | None:
     table = r.table(data, "mission") or {}
     known = [f for f in ExplorationMissionParams.__dataclass_fields__ if f not in _MISSION_SKIP]
-    r.check_keys(table, known, "mission")
+    r.check_keys(table, [*known, "plan"], "mission")
     values = r.fill(ExplorationMissionParams, table, "mission", skip=_MISSION_SKIP)
+    plan = r.section(
+        PlanParams, r.table(table, "plan", "mission"), "mission.plan", errors=(MapError, ValueError)
+    )
     if values is None or box is None:
         return None
+    if plan is not None:
+        values["plan"] = plan
     values["box_min_ne_m"] = (box.min_ned_m[0], box.min_ned_m[1])
     values["box_max_ne_m"] = (box.max_ned_m[0], box.max_ned_m[1])
     built = r.construct(ExplorationMissionParams, values, "mission", errors=(MapError, ValueError))
@@ -396,6 +461,7 @@ def run_exploration_scenario(
     out_dir.mkdir(parents=True)
     truth = _Truth(scenario.setup(scenario.strategies[0], seeds[0]).base)
     results: dict[str, list[LockstepExplorationResult]] = {s: [] for s in scenario.strategies}
+    swarms: list[LockstepSwarmResult] = []
     errors: list[str] = []
     for seed in seeds:
         for strategy in scenario.strategies:
@@ -408,10 +474,25 @@ def run_exploration_scenario(
             results[strategy].append(res)
             if on_result is not None:
                 on_result(_line(seed, strategy, res))
-    metrics = exploration_bench_metrics(scenario, results, errors, command)
+        if scenario.swarm is not None:
+            try:
+                sw = fly_lockstep_swarm(scenario.swarm_setup(seed), truth)
+            except Exception as exc:
+                errors.append(f"seed {seed} swarm: {type(exc).__name__}: {exc}")
+                continue
+            swarms.append(sw)
+            if on_result is not None:
+                t85 = sw.time_to(0.85)
+                on_result(
+                    f"seed {seed} swarm of {sw.vehicles}: C {sw.completion[-1] if sw.completion else 0:.3f} "
+                    f"at {sw.end_s:.0f} s, t85 {'-' if t85 is None else f'{t85:.0f} s'}, "
+                    f"{'ok' if sw.ok else 'NOT ok'}, closest {sw.min_separation_m:.2f} m, "
+                    f"{sw.wall_s:.0f} s wall"
+                )
+    metrics = exploration_bench_metrics(scenario, results, errors, command, swarms)
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     (out_dir / "report.md").write_text(report(scenario, metrics) + "\n", encoding="utf-8")
-    plot(results, out_dir, scenario.map.pool_mb * MIB)
+    plot(results, out_dir, scenario.map.pool_mb * MIB, swarms)
     return ExplorationOutcome(out_dir, metrics)
 
 
@@ -427,12 +508,7 @@ def _line(seed: int, strategy: str, r: LockstepExplorationResult) -> str:
 
 def completion_at(s: ExplorationResult, t_s: float) -> float:
     """C at `t_s`: the last sample at or before it (the end's when the exploration ended sooner)."""
-    c = 0.0
-    for t, v in zip(s.t_s, s.completion, strict=True):
-        if t > t_s + 1e-6:
-            break
-        c = v
-    return c
+    return _at(s.t_s, s.completion, t_s)
 
 
 def _row(r: LockstepExplorationResult, aim_s: float) -> dict[str, Any]:
@@ -474,6 +550,7 @@ def exploration_bench_metrics(
     results: Mapping[str, Sequence[LockstepExplorationResult]],
     errors: Sequence[str],
     command: str,
+    swarms: Sequence[LockstepSwarmResult] = (),
 ) -> dict[str, Any]:
     out: dict[str, Any] = {
         "scenario": scenario.name,
@@ -493,8 +570,8 @@ def exploration_bench_metrics(
         "paired": {},
         "errors": list(errors),
     }
-    total = sum(len(v) for v in results.values()) + len(errors)
-    ok = sum(r.ok for v in results.values() for r in v)
+    total = sum(len(v) for v in results.values()) + len(swarms) + len(errors)
+    ok = sum(r.ok for v in results.values() for r in v) + sum(s.ok for s in swarms)
     out["runs"] = {"total": total, "ok": ok, "failed": total - ok - len(errors), "errors": len(errors)}
     for s, runs in results.items():
         sc = [r.scores for r in runs]
@@ -533,10 +610,72 @@ def exploration_bench_metrics(
                 ratios.append(None if ta is None or tb is None else ta / tb)
             out["paired"][f"tour_over_{other}_t85"] = ratios
             out["paired"][f"tour_over_{other}_t85_max"] = _max(ratios)
+    if scenario.swarm is not None:
+        out["swarm"] = _swarm_metrics(scenario, swarms, results.get("tour", ()))
     out["thresholds"] = [_judge(t, out) for t in scenario.thresholds]
     passed = all(t["passed"] for t in out["thresholds"]) and not errors
     out["verdict"] = "pass" if passed else "fail"
     return out
+
+
+def _swarm_metrics(
+    scenario: ExplorationScenario,
+    swarms: Sequence[LockstepSwarmResult],
+    singles: Sequence[LockstepExplorationResult],
+) -> dict[str, Any]:
+    """The swarm's flights and their times to 85 % over one vehicle's tour on the same seed."""
+    one = {r.scores.seed: r.scores.time_to(0.85) for r in singles}
+    rows: list[dict[str, Any]] = []
+    ratios: list[float | None] = []
+    for sw in swarms:
+        t85 = sw.time_to(0.85)
+        single = one.get(sw.seed)
+        ratio = None if t85 is None or single is None else t85 / single
+        ratios.append(ratio)
+        end = max(sw.end_s, 1e-9)
+        rows.append(
+            {
+                "seed": sw.seed,
+                "vehicles": sw.vehicles,
+                "ok": sw.ok,
+                "t_s": sw.t_s,
+                "completion": sw.completion,
+                "completion_at_end": sw.completion[-1] if sw.completion else 0.0,
+                "completion_at_aim": _at(sw.t_s, sw.completion, scenario.aim_s),
+                "time_to": {f"{lvl:.2f}": sw.time_to(lvl) for lvl in LEVELS},
+                "over_single_t85": ratio,
+                "end_s": sw.end_s,
+                "sim_s": sw.sim_s,
+                "wall_s": sw.wall_s,
+                "min_separation_m": sw.min_separation_m,
+                "near_misses": sw.near_misses,
+                "collisions": sw.collisions,
+                "diff_bytes_per_s": [v.diff_bytes / end for v in sw.per_vehicle],
+                "per_vehicle": [asdict(v) for v in sw.per_vehicle],
+            }
+        )
+    return {
+        "vehicles": len(scenario.swarm.starts_ne_m) if scenario.swarm is not None else 0,
+        "runs": rows,
+        "t85_s": [r["time_to"]["0.85"] for r in rows],
+        "over_single_t85": ratios,
+        "over_single_t85_max": _max(ratios),
+        "completion_at_aim_min": min((r["completion_at_aim"] for r in rows), default=None),
+        "collisions": sum(r["collisions"] for r in rows),
+        "near_misses": sum(r["near_misses"] for r in rows),
+        "min_separation_m": min((r["min_separation_m"] for r in rows), default=None),
+        "diff_bytes_per_s_max": max((max(r["diff_bytes_per_s"]) for r in rows), default=None),
+        "ok": sum(r["ok"] for r in rows),
+    }
+
+
+def _at(ts: Sequence[float], cs: Sequence[float], t_s: float) -> float:
+    c = 0.0
+    for t, v in zip(ts, cs, strict=True):
+        if t > t_s + 1e-6:
+            break
+        c = v
+    return c
 
 
 def lookup(metrics: Mapping[str, Any], dotted: str) -> Any:
@@ -603,6 +742,24 @@ def report(scenario: ExplorationScenario, m: Mapping[str, Any]) -> str:
     for key, value in m["paired"].items():
         if isinstance(value, list):
             lines.append(f"- {key} (same seeds): " + ", ".join(_fmt(x, ".2f") for x in value))
+    sw = m.get("swarm")
+    if sw is not None:
+        lines += [
+            "",
+            f"## {sw['vehicles']} vehicles (tour; map diffs and states on the lockstep peer link; "
+            "separation on)",
+            "",
+            "| seed | C at aim | C at end | t 85 % (s) | over one vehicle | closest (m) | near misses | "
+            "crashes | diff B/s a vehicle | ok |",
+            "|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for r in sw["runs"]:
+            lines.append(
+                f"| {r['seed']} | {r['completion_at_aim']:.3f} | {r['completion_at_end']:.3f} | "
+                f"{_fmt(r['time_to']['0.85'])} | {_fmt(r['over_single_t85'], '.2f')} | "
+                f"{r['min_separation_m']:.2f} | {r['near_misses']} | {r['collisions']} | "
+                f"{', '.join(f'{b:.0f}' for b in r['diff_bytes_per_s'])} | {r['ok']} |"
+            )
     lines.append("")
     lines.append("## Thresholds")
     lines.append("")
@@ -623,7 +780,12 @@ def report(scenario: ExplorationScenario, m: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def plot(results: Mapping[str, Sequence[LockstepExplorationResult]], out: Path, pool_bytes: float) -> None:
+def plot(
+    results: Mapping[str, Sequence[LockstepExplorationResult]],
+    out: Path,
+    pool_bytes: float,
+    swarms: Sequence[LockstepSwarmResult] = (),
+) -> None:
     """completion.png (Fig. 3(a)), leaves.png (Fig. 3(b)) and memory.png, from the same flights."""
     import matplotlib
 
@@ -641,6 +803,13 @@ def plot(results: Mapping[str, Sequence[LockstepExplorationResult]], out: Path, 
                 color=colours.get(strategy, "C3"),
                 label=strategy if k == 0 else None,
             )
+    for k, sw in enumerate(swarms):
+        ax.plot(
+            sw.t_s,
+            [100 * c for c in sw.completion],
+            color="C4",
+            label=f"{sw.vehicles} vehicles (tour)" if k == 0 else None,
+        )
     ax.axhline(85, color="grey", lw=0.8, ls="--")
     ax.set_xlabel("time since take-off to the exploration height (s)")
     ax.set_ylabel("exploration completion (%)")

@@ -83,6 +83,12 @@ land_budget_s = 60.0
 
 [mission]
 altitude_m = 2.0
+stop_distance_m = 1.0
+brake_gain_per_s = 1.0
+
+[mission.plan]
+clearance_m = 1.0
+unknown_near_occupied_m = 1.0
 
 [map]
 resolution_m = 0.25
@@ -234,3 +240,64 @@ def test_hil_bench_run_refuses_what_an_exploration_scenario_cannot_do(
     assert "--mode process" in capsys.readouterr().err
     assert main(["bench", "run", str(path), "--only", "2", "--out", str(tmp_path / "o2")]) == 2
     assert "--only [2]" in capsys.readouterr().err
+
+
+SWARM = """
+[swarm]
+starts_ne_m = [[2.0, 2.0], [2.0, 6.0]]
+diff_period_s = 1.0
+"""
+
+
+def test_two_vehicles_share_their_maps_over_the_peer_link_and_keep_apart(tmp_path: Path) -> None:
+    from hil.bench.exploration_swarm_lockstep import fly_lockstep_swarm
+
+    sc = load_exploration_scenario(_files(tmp_path, SCENARIO + SWARM))
+    assert sc.swarm is not None and len(sc.swarm.starts_ne_m) == 2
+    res = fly_lockstep_swarm(sc.swarm_setup(4))
+    assert res.ok, [(v.crash, v.mission_failure, v.mission_phase) for v in res.per_vehicle]
+    assert res.near_misses == 0 and res.min_separation_m >= 2.0
+    for v in res.per_vehicle:
+        # each sent its own cells as signed mapdiff messages and fused the other's
+        assert v.diff_messages > 0 and v.diff_bytes > 0 and v.diff_cells > 0
+        assert v.diffs_applied > 0 and v.cells_applied > 0 and not v.diffs_dropped
+        assert v.state_messages > 10 and not v.link_drops
+        # its own map knows about what the union does (the peer's cells arrived)
+        assert v.own_completion >= 0.9 * res.completion[-1]
+    assert res.completion == sorted(res.completion) and res.completion[-1] > 0.1
+
+
+@pytest.mark.parametrize(
+    ("swarm", "message"),
+    [
+        ("[swarm]\nstarts_ne_m = [[2.0, 2.0]]\n", "swarm.starts_ne_m: 1 starts: a swarm needs 2 or more"),
+        ("[swarm]\nstarts_ne_m = [[2.0, 2.0], [2.0, 3.0]]\n", "swarm.starts_ne_m[1]: (2.0, 3.0) is 1.00 m"),
+        (
+            "[swarm]\nstarts_ne_m = [[3.0, 3.0], [2.0, 6.0]]\n",
+            "the first start (3.0, 3.0) must be start_ne_m",
+        ),
+        (
+            "[swarm]\nstarts_ne_m = [[2.0, 2.0], [2.0, 6.0]]\nloss_probability = 1.5\n",
+            "swarm.loss_probability",
+        ),
+    ],
+)
+def test_a_bad_swarm_table_is_named(tmp_path: Path, swarm: str, message: str) -> None:
+    with pytest.raises(ScenarioError) as exc:
+        load_exploration_scenario(_files(tmp_path, SCENARIO + swarm))
+    assert message in str(exc.value)
+
+
+def test_every_shipped_exploration_scenario_loads_and_can_fail() -> None:
+    names = exploration_scenario_names()
+    assert {"exploration", "exploration_field", "exploration_swarm"} <= set(names)
+    worlds = {load_exploration_scenario(n).world.name for n in names}
+    assert {"warehouse", "obstacle_field"} <= worlds
+    for name in names:
+        assert load_exploration_scenario(name).thresholds
+
+
+def test_the_shipped_swarm_scenario_flies_three_vehicles_beside_one() -> None:
+    sc = load_exploration_scenario("exploration_swarm")
+    assert sc.swarm is not None and len(sc.swarm.starts_ne_m) == 3 and sc.strategies == ("tour",)
+    assert "swarm.over_single_t85_max" in {t.metric for t in sc.thresholds}
