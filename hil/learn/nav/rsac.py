@@ -148,9 +148,11 @@ class ContinuousSac(nn.Module):
         x, act, term, mask = b["x"], b["act"], b["term"], b["mask"]
         L = act.shape[1]
         alpha = self.log_alpha.exp().detach()
+        # One actor pass over all L + 1 inputs: its steps 1..L give the targets' next actions (detached),
+        # its steps 0..L-1 the actor loss (the LSTM is causal: the same values as two passes).
+        mean_all, log_std_all, _ = self.actor.dist(x)
         with torch.no_grad():
-            mean, log_std, _ = self.actor.dist(x)
-            a_next, logp_next = squashed_sample(mean[:, 1:], log_std[:, 1:])
+            a_next, logp_next = squashed_sample(mean_all[:, 1:].detach(), log_std_all[:, 1:].detach())
             f1t = self.q1_t.seq_features(b, L + 1)
             f2t = self.q2_t.seq_features(b, L + 1)
             q_next = torch.min(self.q1_t.q(f1t[:, 1:], a_next), self.q2_t.q(f2t[:, 1:], a_next))
@@ -160,7 +162,7 @@ class ContinuousSac(nn.Module):
         loss_q = 0.5 * _masked_mean((self.q1.q(f1, act) - y) ** 2 + (self.q2.q(f2, act) - y) ** 2, mask)
         _descend(self.opt_critic, loss_q)
 
-        mean, log_std, _ = self.actor.dist(x[:, :L])
+        mean, log_std = mean_all[:, :L], log_std_all[:, :L]
         a_new, logp = squashed_sample(mean, log_std)
         f1d, f2d = f1.detach(), f2.detach()
         q_new = torch.min(self.q1.q(f1d, a_new), self.q2.q(f2d, a_new))
@@ -221,10 +223,11 @@ class DiscreteSac(nn.Module):
         x, choice, term, mask = b["x"], b["choice"], b["term"], b["mask"]
         L = choice.shape[1]
         alpha = self.log_alpha.exp().detach()
+        logits_all, _ = self.actor.logits(x)  # one pass, as ContinuousSac.update's actor
         with torch.no_grad():
-            logits, _ = self.actor.logits(x)
-            p_next = torch.softmax(logits[:, 1:], -1)
-            logp_next = torch.log_softmax(logits[:, 1:], -1)
+            nxt = logits_all[:, 1:].detach()
+            p_next = torch.softmax(nxt, -1)
+            logp_next = torch.log_softmax(nxt, -1)
             q_next = torch.min(self.q1_t.qs_seq(b, L + 1), self.q2_t.qs_seq(b, L + 1))[:, 1:]
             v_next = (p_next * (q_next - alpha * logp_next)).sum(-1)
             y = reward + hp.gamma * (1.0 - term) * v_next
@@ -234,7 +237,7 @@ class DiscreteSac(nn.Module):
         loss_q = 0.5 * _masked_mean((q1a - y) ** 2 + (q2a - y) ** 2, mask)
         _descend(self.opt_critic, loss_q)
 
-        logits, _ = self.actor.logits(x[:, :L])
+        logits = logits_all[:, :L]
         p, logp = torch.softmax(logits, -1), torch.log_softmax(logits, -1)
         q_min = torch.min(q1s, q2s).detach()
         loss_pi = _masked_mean((p * (alpha * logp - q_min)).sum(-1), mask)
