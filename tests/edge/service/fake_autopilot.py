@@ -40,6 +40,8 @@ class FakeAutopilot(asyncio.DatagramProtocol):
     refuse_modes: set[int] = field(default_factory=set)
     heard: list[Heard] = field(default_factory=list)
     bad_data: int = 0
+    # Its own boot clock (ns): the monotonic clock less this, so it differs from the daemon's.
+    boot_ns: int = field(default_factory=time.monotonic_ns)
 
     def __post_init__(self) -> None:
         self.mav = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=1)
@@ -108,6 +110,9 @@ class FakeAutopilot(asyncio.DatagramProtocol):
             self.heard.append(Heard(time.monotonic(), msg, addr))
             if msg.get_type() == "COMMAND_LONG" and self.answering:
                 self._command(msg)
+            if msg.get_type() == "TIMESYNC" and msg.tc1 == 0 and self.answering:
+                # As ArduPilot and PX4 answer a request: tc1 = its own time, ts1 echoed.
+                self.send(self.mav.timesync_encode(self.boot_time_ns(), msg.ts1))
 
     def _command(self, msg: Any) -> None:
         result = MAV_RESULT_ACCEPTED
@@ -126,6 +131,10 @@ class FakeAutopilot(asyncio.DatagramProtocol):
         )
         if msg.command == mavlink.MAV_CMD_DO_SET_MODE and result == MAV_RESULT_ACCEPTED:
             self.heartbeat()  # ArduPilot shows a new mode in the next heartbeat; at once here
+
+    def boot_time_ns(self) -> int:
+        """Now on its own clock (ns since it booted)."""
+        return time.monotonic_ns() - self.boot_ns
 
     def of_type(self, mtype: str) -> list[Heard]:
         return [h for h in self.heard if h.msg.get_type() == mtype]

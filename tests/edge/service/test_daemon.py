@@ -16,7 +16,7 @@ from typing import Any
 import pytest
 
 from edge.core.pipeline import Core, TickOutput
-from edge.core.types import CoreInput, Setpoint
+from edge.core.types import CoreInput, GpsFix, Setpoint
 from edge.links.mavlink_endpoint import WANTED_RATES_HZ
 from edge.links.transport import UdpInTransport, create_transport
 from edge.service.config import EdgeConfig, parse_config
@@ -194,6 +194,44 @@ def test_the_daemon_announces_itself_as_an_onboard_computer_and_requests_rates_o
     requested = {round(h.msg.param1): h.msg.param2 for h in ap.rate_requests()}
     assert requested == {msg_id: 1e6 / hz for msg_id, hz in WANTED_RATES_HZ.items()}
     assert d.stats.rate_requests == 1
+
+
+def test_the_daemon_syncs_to_the_autopilots_clock_and_hands_the_core_a_fix_at_its_sample_time(
+    tmp_path: Path,
+) -> None:
+    """Beside each HEARTBEAT the daemon asks for a TIMESYNC; with the answer a GPS_RAW_INT sampled 50 ms
+    before it was sent (its time_usec on the autopilot's own clock) reaches the core stamped then, on the
+    daemon's monotonic clock, not at its arrival."""
+    cfg = make_config(tmp_path)
+    core = ScriptedCore(cfg)
+    fixes: list[tuple[int, GpsFix]] = []
+    handle = core.handle
+
+    def record(x: CoreInput) -> None:
+        if isinstance(x, GpsFix):
+            fixes.append((time.monotonic_ns(), x))
+        handle(x)
+
+    core.handle = record  # type: ignore[method-assign]
+    sampled: list[int] = []
+
+    async def scenario(d: EdgeDaemon, ap: FakeAutopilot) -> None:
+        await ap.beat(1.5)
+        await until(lambda: d.endpoint.clock.offset_ns is not None, what="a TIMESYNC answer")
+        t_sample = ap.boot_time_ns() - 50_000_000
+        sampled.append(t_sample + ap.boot_ns)  # the sample time on the monotonic clock
+        ap.send(
+            ap.mav.gps_raw_int_encode(t_sample // 1000, 3, 447258010, -930758660, 285_211, 12, 20, 0, 0, 14)
+        )
+        await until(lambda: bool(fixes), what="the fix at the core")
+
+    code, d, ap = fly(cfg, scenario, core=core)
+    assert code == EXIT_OK
+    assert ap.of_type("TIMESYNC") and d.endpoint.clock.counters.replies >= 1
+    ((arrived, fix),) = fixes
+    # Within the sync's error (half a loopback round trip, and time_usec's microsecond), far from 50 ms.
+    assert abs(fix.t_ns - sampled[0]) < 5_000_000
+    assert arrived - fix.t_ns > 45_000_000
 
 
 def test_a_link_that_goes_away_is_noticed_and_the_rates_are_requested_again_when_it_returns(
