@@ -31,9 +31,6 @@ from typing import TYPE_CHECKING, Final
 import tomli_w
 
 from edge.core.estimation import GeodeticOrigin, fix_to_ne
-from edge.core.types import AltitudeEstimate, GpsFix, HorizontalEstimate, Setpoint
-from edge.service.bagcodec import MissionStateChange, PeerLinkStatsSample
-from edge.service.flightlog import FlightLogError, open_flight_log
 from hil.bench.lockstep_run import FlownRun, read_back
 from hil.bench.peers import swarm_key, swarm_table
 from hil.bench.plan import RunPlan, VehiclePlan, encode, mission_table, plan_toml, vehicle_ports
@@ -42,6 +39,7 @@ from hil.bench.swarm import SeparationSummary
 from hil.bench.trace import LocalizationSample, RunTrace
 from hil.bench.vision import perception_table
 from hil.errors import HilError
+from hil.replay.flight import ReplayError, read_bag
 
 if TYPE_CHECKING:
     from hil.bench.live import ProcessLive
@@ -306,43 +304,37 @@ class _ClockMap:
 def _merge_edge_log(
     plan: RunPlan, v: VehiclePlan, trace: RunTrace, bag: Path, pairs: Sequence[tuple[float, int]]
 ) -> None:
-    """Fill the trace's estimate columns, phases and localization samples from the edge's flight log."""
+    """Fill the trace's estimate columns, phases and localization samples from the edge's flight log
+    (read as replay reads it: `hil.replay.flight.read_bag`)."""
     cmap = _ClockMap(pairs)
     origin: GeodeticOrigin = v.core.origin
     ground = v.core.ground_alt_msl_m
-    alt: list[tuple[float, float]] = []
-    hor: list[tuple[float, tuple[float, float]]] = []
-    fixes: list[tuple[float, tuple[float, float], float]] = []
-    link: PeerLinkStatsSample | None = None
     try:
-        with open_flight_log(bag) as flight:
-            for rec in flight.records():
-                t = rec.t_ns / NS
-                if isinstance(rec, AltitudeEstimate):
-                    alt.append((t, rec.height_m))
-                elif isinstance(rec, HorizontalEstimate):
-                    hor.append((t, rec.pos_ne_m))
-                elif isinstance(rec, GpsFix) and rec.fix_type >= 3 and math.isfinite(rec.lat_deg):
-                    fixes.append((t, fix_to_ne(rec, origin), rec.alt_msl_m - ground))
-                elif isinstance(rec, Setpoint):
-                    trace.setpoints_sent += 1
-                elif isinstance(rec, PeerLinkStatsSample):
-                    link = rec
-                elif isinstance(rec, MissionStateChange):
-                    ts = cmap.to_sim(t)
-                    trace.phases.append((ts, rec.phase))
-                    trace.mission_phase = rec.phase
-                    if rec.phase == "failed":
-                        trace.mission_failure = rec.detail
-                    if rec.phase.startswith("safety_land") and rec.detail:
-                        trace.safety.append((ts, rec.detail))
-            trace.notes.append(f"edge flight log {bag.name}: recovered={flight.recovered}")
-    except FlightLogError as exc:
+        rec = read_bag(bag)
+    except ReplayError as exc:
         trace.notes.append(f"edge flight log unreadable: {exc}")
         return
+    alt = [(a.t_ns / NS, a.height_m) for a in rec.altitude]
+    hor = [(h.t_ns / NS, h.pos_ne_m) for h in rec.horizontal]
+    fixes = [
+        (f.t_ns / NS, fix_to_ne(f, origin), f.alt_msl_m - ground)
+        for f in rec.fixes
+        if f.fix_type >= 3 and math.isfinite(f.lat_deg)
+    ]
+    trace.setpoints_sent += len(rec.setpoints)
+    for change in rec.phases:
+        ts = cmap.to_sim(change.t_ns / NS)
+        trace.phases.append((ts, change.phase))
+        trace.mission_phase = change.phase
+        if change.phase == "failed":
+            trace.mission_failure = change.detail
+        if change.phase.startswith("safety_land") and change.detail:
+            trace.safety.append((ts, change.detail))
+    trace.notes.append(f"edge flight log {bag.name}: recovered={rec.recovered}")
     if trace.mission_phase.startswith("safety_land"):
         trace.mission_failure = trace.mission_failure or trace.mission_phase
-    if link is not None:  # the daemon's last once-a-second sample of its peer link's counters
+    if rec.link_stats:  # the daemon's last once-a-second sample of its peer link's counters
+        link = rec.link_stats[-1]
         trace.peer_link = {
             "messages_sent": link.messages_sent,
             "bytes_sent": link.bytes_sent,

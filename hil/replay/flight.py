@@ -41,7 +41,7 @@ from edge.core.types import (
 from edge.links.mavlink_endpoint import MavlinkEndpoint
 from edge.policy.errors import PolicyError
 from edge.policy.navigation_mission import NavigationMission
-from edge.service.bagcodec import MissionStateChange, ModeChange, TruthSample
+from edge.service.bagcodec import MissionStateChange, ModeChange, PeerLinkStatsSample, TruthSample
 from edge.service.flightlog import FlightLogError, open_flight_log
 from edge.service.tlog import LINK_RECEIVED, mavlink_packet_length
 
@@ -106,6 +106,7 @@ class Recorded:
     phases: list[MissionStateChange] = field(default_factory=list)
     vision: list[VisionFrame] = field(default_factory=list)
     peers: list[PeerState | PeerRange] = field(default_factory=list)
+    link_stats: list[PeerLinkStatsSample] = field(default_factory=list)  # once a second, its counters
     recovered: bool = False
 
     def router(self) -> TypeRouter:
@@ -123,6 +124,7 @@ class Recorded:
                 VisionFrame: self.vision.append,
                 PeerState: self.peers.append,
                 PeerRange: self.peers.append,
+                PeerLinkStatsSample: self.link_stats.append,
             }
         )
 
