@@ -17,7 +17,14 @@ from hil.learn.nav.networks import Actor
 from hil.learn.nav.rsac import ContinuousSac, SacHyper
 from hil.learn.swarm.encoder import make_encoder
 from hil.learn.swarm.env import VecSwarmEnv, obs_dim
-from hil.learn.swarm.layered_rsac import Args, MaLayeredRsac, TeamCritic, TeamReplay, main
+from hil.learn.swarm.layered_rsac import (
+    Args,
+    MaLayeredRsac,
+    TeamCritic,
+    TeamReplay,
+    evaluate_across_n,
+    main,
+)
 from hil.learn.swarm.presets import SWARM_QUAD
 
 SP2 = SWARM_QUAD.with_agents(2)
@@ -204,6 +211,13 @@ def test_a_run_trains_evaluates_and_a_resumed_run_ends_with_the_weights_of_an_un
     rows = list(csv.DictReader(whole.run.curves_path.open()))
     assert [int(r["env_steps"]) for r in rows] == [0, 60, 120]
     assert all(0.0 <= float(r["team_success_rate"]) <= 1.0 for r in rows)
+    files = {p.name for p in whole.run.path.iterdir()}
+    assert {"policy.onnx", "policy.safetensors", "policy.sha256"} <= files
+    # The trained DeepSets policy flies other N without retraining, into generalisation.csv.
+    flown = evaluate_across_n(whole, [1, 3])
+    assert [r["n_agents"] for r in flown] == [1.0, 3.0]
+    table = list(csv.DictReader((whole.run.path / "generalisation.csv").open()))
+    assert [int(float(r["n_agents"])) for r in table] == [1, 3]
 
     half = MaLayeredRsac(_args(tmp_path, 60, "broken"))
     half.train()
