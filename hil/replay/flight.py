@@ -347,8 +347,13 @@ def _bit_exact(
     info["tlog_records"] = len(records)
     info["tlog_torn_bytes"] = torn
     received = [(r.usec * 1000, r.packet) for r in records if r.link == LINK_RECEIVED]
+    sysid = int(bench.get("sysid", 1))  # a bench run of several vehicles: this log's vehicle
+    companion = int(bench.get("companion_sysid", 1))
+    # On the core's clock when the tlog's packets, decoded at their stamps, give the recorded fixes' times
+    # (a fix is stamped with its sample time once a TIMESYNC answer is in, its arrival before: both come
+    # out of the same packets and stamps again); a live daemon's tlog is on the wall clock.
     fix_times = {f.t_ns for f in rec.fixes}
-    on_core_clock = bool(fix_times) and fix_times <= {t for t, _ in received}
+    on_core_clock = bool(fix_times) and fix_times <= _decoded_fix_times(received, companion, sysid)
     if source != "bench" or not on_core_clock:
         return Check(
             "bit_exact",
@@ -363,10 +368,7 @@ def _bit_exact(
     # A recovered (killed) log ends at its last flush; replay as far as both the bag and the tlog reach.
     last_rx = received[-1][0] if received else 0
     tick_ns = [t for t in tick_ns if t <= last_rx]
-    sysid = int(bench.get("sysid", 1))  # a bench run of several vehicles: this log's vehicle
-    out = replay_core(
-        core, tick_ns, received, int(bench.get("companion_sysid", 1)), rec.vision, sysid, rec.peers
-    )
+    out = replay_core(core, tick_ns, received, companion, rec.vision, sysid, rec.peers)
     n = len(tick_ns)
     t_end = tick_ns[-1] if tick_ns else 0
     diffs = [
@@ -378,6 +380,12 @@ def _bit_exact(
     bad = [d for d in diffs if d]
     counts = f"{n} ticks, {len(out.setpoints)} setpoints, {len(out.commands)} commands"
     return Check("bit_exact", not bad, float(len(bad)), limit, "; ".join(bad) if bad else f"equal: {counts}")
+
+
+def _decoded_fix_times(received: list[tuple[int, bytes]], companion: int, target: int) -> set[int]:
+    """The time stamps the endpoint gives the GPS fixes of these packets fed at their stamps."""
+    endpoint = MavlinkEndpoint(sysid=companion, target_sysid=target)
+    return {x.t_ns for t, packet in received for x in endpoint.feed(packet, t) if isinstance(x, GpsFix)}
 
 
 def _nearest(ts: list[int], t: int) -> int:
