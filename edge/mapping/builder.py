@@ -13,7 +13,6 @@ the builder's thread CPU so the daemon's health and the benchmark report it agai
 
 from __future__ import annotations
 
-import contextlib
 import queue
 import threading
 import time
@@ -156,9 +155,12 @@ class MapWorker:
         try:
             self._queue.put_nowait((t_ns, batch))
         except queue.Full:
-            with contextlib.suppress(queue.Empty):
+            # The thread may empty the queue between the two calls: only a batch taken out is dropped.
+            try:
                 self._queue.get_nowait()
-            self.dropped += 1
+                self.dropped += 1
+            except queue.Empty:
+                pass
             self._queue.put_nowait((t_ns, batch))
 
     def view(self) -> MapView | None:
