@@ -229,20 +229,15 @@ def _safetensors_metadata(data: bytes, where: str) -> dict[str, str]:
     return {str(k): str(v) for k, v in meta.items()}
 
 
-def _load_safetensors(data: bytes, where: str) -> tuple[PolicySpec, _Backend]:
+def checked_tensors(data: bytes, want: dict[str, tuple[int, ...]], where: str) -> dict[str, F32]:
+    """The safetensors file's tensors, exactly the names and shapes of `want`, finite, as float32."""
     from safetensors.numpy import load as st_load
 
-    meta = _safetensors_metadata(data, where)
-    if METADATA_KEY not in meta:
-        raise PolicyLoadError(f"{where}: metadata has no {METADATA_KEY!r} key (keys: {sorted(meta)})")
-    spec = PolicySpec.from_json(meta[METADATA_KEY], where)
     try:
         raw = st_load(data)
     except Exception as exc:  # safetensors raises its own SafetensorError; any failure means corrupt
         raise PolicyLoadError(f"{where}: corrupt safetensors data: {exc}") from None
-    want = spec.tensor_shapes()
-    missing = sorted(want.keys() - raw.keys())
-    extra = sorted(raw.keys() - want.keys())
+    missing, extra = sorted(want.keys() - raw.keys()), sorted(raw.keys() - want.keys())
     if missing or extra:
         raise PolicyLoadError(f"{where}: tensors missing {missing}, unexpected {extra}")
     tensors: dict[str, F32] = {}
@@ -253,10 +248,11 @@ def _load_safetensors(data: bytes, where: str) -> tuple[PolicySpec, _Backend]:
         if not np.all(np.isfinite(arr)):
             raise PolicyLoadError(f"{where}: tensor {name} holds NaN or infinite values")
         tensors[name] = np.ascontiguousarray(arr, dtype=np.float32)
-    return spec, NumpyBackend(spec, tensors)
+    return tensors
 
 
-def _load_onnx(data: bytes, where: str) -> tuple[PolicySpec, _Backend]:
+def onnx_session(data: bytes, where: str) -> tuple[Any, dict[str, str]]:
+    """A one-thread CPU onnxruntime session of the model and its custom metadata."""
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
@@ -267,7 +263,19 @@ def _load_onnx(data: bytes, where: str) -> tuple[PolicySpec, _Backend]:
         session = ort.InferenceSession(data, sess_options=opts, providers=["CPUExecutionProvider"])
     except Exception as exc:  # onnxruntime raises several unrelated types for a bad model
         raise PolicyLoadError(f"{where}: not a loadable ONNX model: {exc}") from None
-    meta = dict(session.get_modelmeta().custom_metadata_map)
+    return session, dict(session.get_modelmeta().custom_metadata_map)
+
+
+def _load_safetensors(data: bytes, where: str) -> tuple[PolicySpec, _Backend]:
+    meta = _safetensors_metadata(data, where)
+    if METADATA_KEY not in meta:
+        raise PolicyLoadError(f"{where}: metadata has no {METADATA_KEY!r} key (keys: {sorted(meta)})")
+    spec = PolicySpec.from_json(meta[METADATA_KEY], where)
+    return spec, NumpyBackend(spec, checked_tensors(data, spec.tensor_shapes(), where))
+
+
+def _load_onnx(data: bytes, where: str) -> tuple[PolicySpec, _Backend]:
+    session, meta = onnx_session(data, where)
     if METADATA_KEY not in meta:
         raise PolicyLoadError(f"{where}: ONNX metadata has no {METADATA_KEY!r} key (keys: {sorted(meta)})")
     spec = PolicySpec.from_json(meta[METADATA_KEY], where)

@@ -51,7 +51,9 @@ from edge.policy.runtime import (
     PolicySpec,
     _Backend,
     _safetensors_metadata,
+    checked_tensors,
     file_sha256,
+    onnx_session,
 )
 
 log = logging.getLogger(__name__)
@@ -275,45 +277,17 @@ class SwarmNumpyBackend:
 
 
 def _load_safetensors(data: bytes, where: str) -> tuple[SwarmPolicySpec, _Backend]:
-    from safetensors.numpy import load as st_load
-
     meta = _safetensors_metadata(data, where)
     if METADATA_KEY not in meta:
         raise PolicyLoadError(
             f"{where}: metadata has no {METADATA_KEY!r} key (keys: {sorted(meta)}): not a swarm policy"
         )
     spec = SwarmPolicySpec.from_json(meta[METADATA_KEY], where)
-    try:
-        raw = st_load(data)
-    except Exception as exc:  # safetensors raises its own SafetensorError; any failure means corrupt
-        raise PolicyLoadError(f"{where}: corrupt safetensors data: {exc}") from None
-    want = spec.tensor_shapes()
-    missing, extra = sorted(want.keys() - raw.keys()), sorted(raw.keys() - want.keys())
-    if missing or extra:
-        raise PolicyLoadError(f"{where}: tensors missing {missing}, unexpected {extra}")
-    tensors: dict[str, F32] = {}
-    for name, shape in want.items():
-        arr = raw[name]
-        if arr.shape != shape:
-            raise PolicyLoadError(f"{where}: tensor {name} has shape {arr.shape}, expected {shape}")
-        if not np.all(np.isfinite(arr)):
-            raise PolicyLoadError(f"{where}: tensor {name} holds NaN or infinite values")
-        tensors[name] = np.ascontiguousarray(arr, dtype=np.float32)
-    return spec, SwarmNumpyBackend(spec, tensors)
+    return spec, SwarmNumpyBackend(spec, checked_tensors(data, spec.tensor_shapes(), where))
 
 
 def _load_onnx(data: bytes, where: str) -> tuple[SwarmPolicySpec, _Backend]:
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = 1
-    opts.inter_op_num_threads = 1
-    opts.log_severity_level = 3
-    try:
-        session = ort.InferenceSession(data, sess_options=opts, providers=["CPUExecutionProvider"])
-    except Exception as exc:  # onnxruntime raises several unrelated types for a bad model
-        raise PolicyLoadError(f"{where}: not a loadable ONNX model: {exc}") from None
-    meta = dict(session.get_modelmeta().custom_metadata_map)
+    session, meta = onnx_session(data, where)
     if METADATA_KEY not in meta:
         raise PolicyLoadError(
             f"{where}: ONNX metadata has no {METADATA_KEY!r} key (keys: {sorted(meta)}): not a swarm policy"

@@ -14,7 +14,7 @@ import shlex
 import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Final
+from typing import TYPE_CHECKING, Any, Final
 
 from hil.errors import HilError
 
@@ -135,22 +135,23 @@ def cmd_run(args: argparse.Namespace) -> int:
         )
     m = outcome.metrics
     print(f"{scenario.name}: {m['verdict'].upper()}  ({m['runs']['ok']}/{m['runs']['total']} runs ok)")
-    for t in m["thresholds"]:
-        mark = "ok  " if t["passed"] else "FAIL"
-        limit = " ".join(
-            x
-            for x in (
-                f"<= {t['max']}" if t["max"] is not None else "",
-                f">= {t['min']}" if t["min"] is not None else "",
-            )
-            if x
-        )
-        print(f"  {mark} {t['metric']} = {t['value']} ({limit}){' ' + t['note'] if t['note'] else ''}")
+    _print_thresholds(m["thresholds"])
     for r in m["per_run"]:
         if r["status"] != "ok":
             print(f"  run {r['run_id']} {r['status']}: {r['reason']}")
     print(f"  report: {outcome.out_dir / 'report.md'}")
     return EXIT_OK if outcome.passed else EXIT_FAIL
+
+
+def _print_thresholds(thresholds: list[dict[str, Any]]) -> None:
+    for t in thresholds:
+        mark = "ok  " if t["passed"] else "FAIL"
+        bounds = (
+            f"<= {t['max']}" if t["max"] is not None else "",
+            f">= {t['min']}" if t["min"] is not None else "",
+        )
+        limit = " ".join(x for x in bounds if x)
+        print(f"  {mark} {t['metric']} = {t['value']} ({limit}){' ' + t['note'] if t['note'] else ''}")
 
 
 def cmd_run_exploration(args: argparse.Namespace) -> int:
@@ -183,17 +184,7 @@ def cmd_run_exploration(args: argparse.Namespace) -> int:
     outcome = run_exploration_scenario(scenario, out, only=only, command=command, on_result=say)
     m = outcome.metrics
     print(f"{scenario.name}: {m['verdict'].upper()}  ({m['runs']['ok']}/{m['runs']['total']} flights ok)")
-    for t in m["thresholds"]:
-        mark = "ok  " if t["passed"] else "FAIL"
-        limit = " ".join(
-            x
-            for x in (
-                f"<= {t['max']}" if t["max"] is not None else "",
-                f">= {t['min']}" if t["min"] is not None else "",
-            )
-            if x
-        )
-        print(f"  {mark} {t['metric']} = {t['value']} ({limit}){' ' + t['note'] if t['note'] else ''}")
+    _print_thresholds(m["thresholds"])
     for e in m["errors"]:
         print(f"  error: {e}")
     print(f"  report: {outcome.out_dir / 'report.md'}")
