@@ -159,26 +159,38 @@ def onnx_model(spec: PolicySpec, tensors: dict[str, F32]) -> onnx.ModelProto:
         ae = g.one("Tanh", [outs["evade"]], "a_evade")
         aa = g.one("Tanh", [outs["approach"]], "a_approach")
         g.nodes.append(helper.make_node("Where", [cond, ae, aa], ["action"]))
-    s = spec.state_size
+    return policy_model(
+        g,
+        f"nav_policy_{spec.kind}",
+        INPUT_DIM,
+        spec.state_size,
+        "hil.learn.nav",
+        {METADATA_KEY: spec.to_json()},
+    )
+
+
+def policy_model(
+    g: _Graph, name: str, input_dim: int, state_size: int, producer: str, metadata: dict[str, str]
+) -> onnx.ModelProto:
+    """The runtimes' one ONNX signature round a built graph: (x, state) -> (action, state_out, choice),
+    the metadata as model properties, checked."""
     graph = helper.make_graph(
         g.nodes,
-        f"nav_policy_{spec.kind}",
+        name,
         [
-            helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, INPUT_DIM]),
-            helper.make_tensor_value_info("state", TensorProto.FLOAT, [1, s]),
+            helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, input_dim]),
+            helper.make_tensor_value_info("state", TensorProto.FLOAT, [1, state_size]),
         ],
         [
             helper.make_tensor_value_info("action", TensorProto.FLOAT, [1, ACT_DIM]),
-            helper.make_tensor_value_info("state_out", TensorProto.FLOAT, [1, s]),
+            helper.make_tensor_value_info("state_out", TensorProto.FLOAT, [1, state_size]),
             helper.make_tensor_value_info("choice", TensorProto.INT64, [1]),
         ],
         initializer=g.inits,
     )
-    model = helper.make_model(
-        graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="hil.learn.nav"
-    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name=producer)
     model.ir_version = IR_VERSION
-    helper.set_model_props(model, {METADATA_KEY: spec.to_json()})
+    helper.set_model_props(model, metadata)
     onnx.checker.check_model(model)
     return model
 

@@ -22,7 +22,7 @@ from torch import nn
 from edge.policy.joint_state import OWN_AT, OWN_DIM, PEER_DIM, TARGET_DIM
 from edge.policy.observation import ACT_DIM
 from edge.policy.swarm_runtime import BLOCKS, METADATA_KEY, SwarmPolicySpec
-from hil.learn.nav.export import F32, IR_VERSION, OPSET, _block_graph, _Graph, block_tensors
+from hil.learn.nav.export import F32, _block_graph, _Graph, block_tensors, policy_model
 from hil.learn.nav.networks import RecurrentBody
 from hil.learn.swarm.encoder import DeepSetsEncoder, FlatEncoder
 
@@ -183,28 +183,14 @@ def onnx_model(spec: SwarmPolicySpec, tensors: dict[str, F32]) -> onnx.ModelProt
     ae = g.one("Tanh", [outs["evade"]], "a_evade")
     aa = g.one("Tanh", [outs["approach"]], "a_approach")
     g.nodes.append(helper.make_node("Where", [cond, ae, aa], ["action"]))
-    s = spec.state_size
-    graph = helper.make_graph(
-        g.nodes,
+    return policy_model(
+        g,
         "swarm_policy_layered",
-        [
-            helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, spec.input_dim]),
-            helper.make_tensor_value_info("state", TensorProto.FLOAT, [1, s]),
-        ],
-        [
-            helper.make_tensor_value_info("action", TensorProto.FLOAT, [1, ACT_DIM]),
-            helper.make_tensor_value_info("state_out", TensorProto.FLOAT, [1, s]),
-            helper.make_tensor_value_info("choice", TensorProto.INT64, [1]),
-        ],
-        initializer=g.inits,
+        spec.input_dim,
+        spec.state_size,
+        "hil.learn.swarm",
+        {METADATA_KEY: spec.to_json()},
     )
-    model = helper.make_model(
-        graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="hil.learn.swarm"
-    )
-    model.ir_version = IR_VERSION
-    helper.set_model_props(model, {METADATA_KEY: spec.to_json()})
-    onnx.checker.check_model(model)
-    return model
 
 
 def export_swarm_policy(
