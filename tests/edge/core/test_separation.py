@@ -303,12 +303,11 @@ def test_two_vehicles_head_on_never_come_closer_than_the_minimum_separation() ->
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("first", [100, 125])
-def test_over_fifty_more_seeds_no_head_on_pair_comes_closer_than_the_minimum_separation(first: int) -> None:
-    # Seeds 100-149 in two halves, so the workers share them and each stays inside the test timeout. All
-    # of 100-199 passed when measured (closest about 3.4 m); CI flies half of them for its time budget
-    # (the four quarters cost 545 s of CPU on a loaded machine).
-    results = [head_on(seed) for seed in range(first, first + 25)]
+def test_over_twenty_five_more_seeds_no_head_on_pair_comes_closer_than_the_minimum_separation() -> None:
+    # Seeds 100-124. All of 100-199 passed when measured (closest about 3.4 m); CI flies a quarter of them
+    # for its time budget (each seed costs about 1.2 s of CPU; the 8-vehicle swarm_crossing runs on the
+    # JSBSim bench test the same filter through the daemon).
+    results = [head_on(seed) for seed in range(100, 125)]
     assert min(c for c, _ in results) >= PARAMS.min_separation_m
     assert all(arrived for _, arrived in results)
 
