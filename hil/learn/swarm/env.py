@@ -15,7 +15,9 @@ Per step, in order (presets.SwarmRewardParams for the rewards):
 3. inter-UAV collision: two UAVs (flying or parked) whose centres come within 2 uav_radius_m during the
    step (closest approach of the relative straight-line motion): both crash. A crashed UAV leaves the
    world (it is no longer seen, tracked or hit) and its episode ends; so does a UAV hitting an obstacle;
-4. targets are taken (above); team success when the last is;
+4. targets are taken (above); team success when the last is; the progress term (SwarmRewardParams.
+   progress: 'assigned', each UAV toward the target the least-total-distance assignment at the start of
+   the step gives it, or 'team', the shared potential);
 5. rangers: the rays see the obstacles, walls and every other UAV in the world as a circle of
    uav_radius_m, with the preset's ranger model;
 6. the radio link (NavPreset.radio) at the new positions, peer tracks (tracks.PeerTracks: what each UAV
@@ -27,8 +29,23 @@ Observation of UAV i (float32, obs_dim = N_RAYS + 1 + radio_history + history * 
     [9]         speed / max_speed_mps
     [10:10+H]   the last H SINR readings (NavPreset.radio_history, hil.learn.nav.link), if any
     then        the joint state (edge.policy.joint_state: own block, peer slots from its peer tracks,
-                nearest first, target slots for the targets not yet taken, nearest first), the last
-                `joint_history` steps oldest first, flattened
+                nearest first, target slots by SwarmPreset.target_order), the last `joint_history`
+                steps oldest first, flattened
+
+Target slots. target_order 'assigned' (default): slot 0 holds the one open target that the
+least-total-distance assignment of the flying UAVs to the open targets (`assign_targets`, Hungarian)
+gives UAV i, solved on what UAV i believes (its own position and its peer tracks of the flying peers,
+never the others' truth), again every step; the other slots are masked. 'nearest': every open target,
+nearest first (the allocation then has to be learned from the set of targets and peers).
+
+Why. Trained with the shared team potential (progress 'team') and every target in nearest order, neither
+the multi-agent Layered-RSAC (quad, N = 4 to 100,000 env steps, N = 2 to 10,000) nor MAPPO (N = 4 to
+50,000) took a team success: a UAV's progress is the team's divided by N and moves with whatever its
+peers do (a UAV nearest to no target earns nothing by flying), while a crash costs it alone, and the
+DeepSets encoding pools the targets without order, so no target is any UAV's. Both learners fell to
+rest. Assigned progress gives each UAV the single-agent progress signal toward its own target and keeps
+the team optimum (presets.SwarmRewardParams); the assigned slot tells the actor which target that is,
+decentralised.
 
 `VecSwarmEnv` resets a finished environment in the same step (its last observation in final_obs), or,
 given fixed episode seeds (evaluation), plays each once. `SwarmParallelEnv` (parallel.py) is the
@@ -42,6 +59,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from scipy.optimize import linear_sum_assignment
 
 from edge.policy.joint_state import step_features
 from edge.policy.observation import ACT_DIM, N_RAYS
@@ -103,6 +121,19 @@ def generate_swarm_episode(sp: SwarmPreset, seed: int) -> SwarmEpisode:
         targets_ne_m=np.array(targets)[order],
         headings_rad=np.array(headings),
     )
+
+
+def assign_targets(pos: F64, flying: B, targets: F64, open_: B) -> I64:
+    """Per UAV the index of the open target the least-total-distance assignment of the flying UAVs to the
+    open targets gives it (scipy's linear_sum_assignment), -1 for a UAV not flying or left without one.
+    pos [N, 2], flying [N], targets [T, 2], open_ [T] -> [N]."""
+    out = np.full(pos.shape[0], -1, dtype=np.int64)
+    uavs, free = np.flatnonzero(flying), np.flatnonzero(open_)
+    if len(uavs) and len(free):
+        cost = np.linalg.norm(pos[uavs][:, None, :] - targets[free][None, :, :], axis=-1)
+        rows, cols = linear_sum_assignment(cost)
+        out[uavs[rows]] = free[cols]
+    return out
 
 
 def obs_dim(sp: SwarmPreset) -> int:
@@ -247,6 +278,9 @@ class SwarmBatch:
         order = np.argsort(np.where(open_, dist, np.inf), axis=1, kind="stable")
         rows = np.arange(m)[:, None]
         tpos[..., :2] = targets[rows, order]
+        shown = open_[rows, order]
+        if self.sp.target_order == "assigned":
+            shown = self._assigned_slots(envs, own[:, :2], peer_pos[..., :2], targets, open_, tpos)
         step = step_features(
             own,
             vel,
@@ -260,12 +294,33 @@ class SwarmBatch:
             spec=spec,
             target_pos_ned_m=tpos,
             target_sigma_m=np.zeros((m, n)),
-            target_present=open_[rows, order],
+            target_present=shown,
         )
         j = self.joint[envs]
         j[:, :, :-1] = j[:, :, 1:]
         j[:, :, -1] = step.reshape(len(envs), n, spec.step_dim)
         self.joint[envs] = j
+
+    def _assigned_slots(self, envs: I64, own: F64, peers: F64, targets: F64, open_: B, tpos: F64) -> B:
+        """target_order 'assigned': each UAV's target slots [M, N] hold only the open target the
+        least-total-distance assignment gives it, solved on what it believes (its own position and its
+        peer tracks of the flying peers), in slot 0 (written into tpos); the rest are masked. A UAV not
+        flying, or left without a target, keeps its nearest open target in slot 0."""
+        n = self.n
+        shown = np.zeros(open_.shape, dtype=bool)
+        flying = np.repeat(self.flying[envs], n, axis=0)
+        for k in range(len(envs) * n):
+            i = k % n
+            if not flying[k, i] or not open_[k].any():
+                shown[k, 0] = open_[k].any()
+                continue
+            pos = peers[k].copy()
+            pos[i] = own[k]
+            j = assign_targets(pos, flying[k], targets[k], open_[k])[i]
+            if j >= 0:
+                tpos[k, 0, :2] = targets[k, j]
+            shown[k, 0] = True
+        return shown
 
     def observe(self) -> F32:
         """Every UAV's observation [E, N, obs_dim] (module docstring)."""
@@ -331,7 +386,17 @@ class SwarmBatch:
         nav.vel[took.reshape(-1)] = 0.0
         phi1 = self._potential(P1, flying0, self.taken)
         full_step_m = p.max_speed_mps * p.step_s
-        team_progress = (phi0 - phi1) / (full_step_m * n)
+        if rs.progress == "team":
+            progress = np.repeat(((phi0 - phi1) / (full_step_m * n))[:, None], n, axis=1)
+        else:
+            progress = np.zeros((e, n))
+            for k in np.flatnonzero(flying0.any(axis=1)):
+                goal = assign_targets(pos0[k], flying0[k], self.targets[k], ~self.taken[k])
+                has = goal >= 0
+                t = self.targets[k, goal[has]]
+                d0 = np.hypot(*(pos0[k, has] - t).T)
+                d1 = np.hypot(*(P1[k, has] - t).T)
+                progress[k, has] = (d0 - d1) / full_step_m
         self.taken |= taken_now
         self.flying = flying0 & ~crash & ~took
         self.parked = (self.parked | took) & ~crash
@@ -348,7 +413,7 @@ class SwarmBatch:
         last = self.taken.all(axis=1) & np.any(took, axis=1)
         done = ~self.flying.any(axis=1) | (self.steps >= p.max_steps)
         approach = (
-            r.progress_weight * team_progress[:, None]
+            r.progress_weight * progress
             - r.step_cost
             + np.where(took, r.success_reward, 0.0)
             + np.where(last, rs.team_success_reward, 0.0)[:, None]

@@ -147,6 +147,10 @@ class Args:
     selector: str = "learned"
     """'learned' (the Integrated network) or 'rule' (evade when a ray < rule_evade_below)."""
     rule_evade_below: float = 0.3
+    progress: str = "assigned"
+    """The reward's progress term (presets.SwarmRewardParams.progress): 'assigned' or 'team'."""
+    target_order: str = "assigned"
+    """The joint state's target slots (presets.SwarmPreset.target_order): 'assigned' or 'nearest'."""
     radio: bool = False
     radio_history: int = 0
     outage_weight: float = 0.0
@@ -430,6 +434,7 @@ class TeamChoiceCritic(nn.Module):
 
 def swarm_layered_preset(a: Args, n_agents: int | None = None) -> SwarmPreset:
     sp = swarm_preset(a.preset).with_agents(a.n_agents if n_agents is None else n_agents)
+    sp = replace(sp, reward=replace(sp.reward, progress=a.progress), target_order=a.target_order)
     return with_radio(sp, a.radio, a.radio_history, a.outage_weight)
 
 

@@ -26,22 +26,39 @@ def _check_finite(owner: str, obj: object) -> None:
             raise ConfigError(f"{owner}.{f.name} = {v!r}: expected a finite number")
 
 
+PROGRESS_TERMS = ("assigned", "team")
+"""SwarmRewardParams.progress: the per-UAV assigned progress or the shared team potential."""
+TARGET_ORDERS = ("assigned", "nearest")
+"""SwarmPreset.target_order: how the joint state's target slots are filled."""
+
+
 @dataclass(frozen=True, slots=True)
 class SwarmRewardParams:
     """The joint rewards added to the navigation preset's (RewardParams: progress_weight, success_reward,
     step_cost, proximity_weight, safe_distance_frac, collision_penalty, outage_weight).
 
-    Approach, per UAV still flying: progress_weight * team progress + success_reward when it takes a
-    target + team_success_reward to every UAV of the step the last target is taken - step_cost. Team
-    progress is the fall over the step of sum_j min_i |p_i - t_j| (j over the targets not yet taken, i
-    over the UAVs flying before the step) in full steps (max_speed_mps * step_s), divided by N, shared by
-    all: a UAV gains from any target coming closer to its nearest UAV, so the allocation is the team's.
+    Approach, per UAV still flying: progress_weight * progress + success_reward when it takes a target +
+    team_success_reward to every UAV of the step the last target is taken - step_cost, progress in full
+    steps (max_speed_mps * step_s). progress 'assigned' (default): at the start of each step the
+    assignment sigma of the flying UAVs to the open targets of least total distance H (Hungarian, on the
+    true positions: a training reward) is solved again and UAV i's progress is |p_i - t_sigma(i)| before
+    the step minus after it (a UAV left without a target: 0). Summed over the team a step's progress is
+    H(before) - cost(after; sigma) <= H(before) - H(after), so over an episode it never exceeds the fall
+    of H: no loop of re-assignments pays, and the team optimum (every UAV straight to its share of the
+    least-distance allocation) is the potential's. progress 'team': the fall of sum_j min_i |p_i - t_j|
+    (j over the open targets, i over the UAVs flying before the step) divided by N, shared by all (the
+    MPE cooperative-navigation reward): a UAV gains from any target coming closer to its nearest UAV,
+    whoever moved, and a UAV nearest to no target gains nothing by flying.
     Evade, per UAV: -proximity_weight * (1 - min ray / safe_distance)^2 (the rays see peers too) -
     collision_penalty on hitting an obstacle or wall - peer_collision_penalty on hitting another UAV -
     separation_weight * (1 - d / separation_m)^2 while the nearest other UAV is d < separation_m away.
     Total: approach + evade - outage_weight for a step in outage (with a radio model).
     """
 
+    progress: str = "assigned"
+    """The progress term: 'assigned' (each UAV's own progress toward the target the least-total-distance
+    assignment of flying UAVs to open targets gives it at the start of the step) or 'team' (the shared
+    fall of sum_j min_i |p_i - t_j| divided by N, the MPE cooperative-navigation potential)."""
     team_success_reward: float = 10.0
     """To every UAV when the last target is taken (team success)."""
     peer_collision_penalty: float = 10.0
@@ -51,6 +68,10 @@ class SwarmRewardParams:
 
     def __post_init__(self) -> None:
         _check_finite("swarm reward", self)
+        if self.progress not in PROGRESS_TERMS:
+            raise ConfigError(
+                f"swarm reward.progress = {self.progress!r}: expected one of {', '.join(PROGRESS_TERMS)}"
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,6 +128,10 @@ class SwarmPreset:
     """Peer slots of the joint state; 0: n_agents - 1 (every peer)."""
     k_targets: int = 0
     """Target slots of the joint state; 0: n_agents (every target)."""
+    target_order: str = "assigned"
+    """The joint state's target slots for UAV i: 'assigned' (only the open target the least-total-distance
+    assignment of the flying UAVs, as UAV i believes them: itself and its peer tracks, to the open targets
+    gives UAV i, in slot 0; the rest masked) or 'nearest' (every open target, nearest first)."""
 
     def __post_init__(self) -> None:
         _check_finite(f"swarm preset {self.name!r}", self)
@@ -122,6 +147,7 @@ class SwarmPreset:
             ("joint_history", self.joint_history >= 1, ">= 1"),
             ("k_peers", self.k_peers >= 0, ">= 0"),
             ("k_targets", self.k_targets >= 0, ">= 0"),
+            ("target_order", self.target_order in TARGET_ORDERS, f"one of {', '.join(TARGET_ORDERS)}"),
         ]
         for name, ok, expected in checks:
             if not ok:

@@ -189,6 +189,7 @@ def test_bad_input_is_named() -> None:
 
 def test_team_progress_is_shared_and_separation_is_charged() -> None:
     sp = dataclasses.replace(SWARM_QUAD, n_agents=2, noise=EXACT)
+    sp = dataclasses.replace(sp, reward=dataclasses.replace(sp.reward, progress="team"))
     b = SwarmBatch(sp, 1)
     # UAV 0 flies north at its target; UAV 1, far away, holds still: both get the same approach reward.
     b.load(0, _open_field(sp, [(-10, -10), (10, 10)], [(0, -10), (10, 18)], [0.0, np.pi]))
@@ -206,3 +207,52 @@ def test_team_progress_is_shared_and_separation_is_charged() -> None:
     assert b.nav.ranges.min(axis=1) == pytest.approx([1.5 - sp.uav_radius_m] * 2, abs=0.1)
     assert not r.peer_collision.any()
     assert r.reward_evade[0] == pytest.approx(-nav_r.proximity_weight * near**2 - sep)
+
+
+def _assignment_case(progress: str, order: str = "assigned") -> tuple[SwarmBatch, object]:
+    """UAV 0 at (0, 0) flies north; UAV 1 at (0, 20) holds still. Targets A (10, 0) and B (4, 8): UAV 0 is
+    the nearer to both (10 and 8.94 m), but the least-total-distance assignment gives it A (10 + 12.65 m
+    against 8.94 + 22.36 m) and UAV 1 B."""
+    sp = dataclasses.replace(SWARM_QUAD, n_agents=2, noise=EXACT, target_order=order)
+    sp = dataclasses.replace(sp, reward=dataclasses.replace(sp.reward, progress=progress))
+    b = SwarmBatch(sp, 1)
+    b.load(0, _open_field(sp, [(0, 0), (0, 20)], [(10, 0), (4, 8)], [0.0, 0.0]))
+    return b, b.advance(np.array([[[0.0, 1.0], [0.0, -1.0]]]))
+
+
+def test_assigned_progress_pays_each_uav_toward_its_own_target() -> None:
+    b, r = _assignment_case("assigned")
+    rw, full = b.sp.nav.reward, b.sp.nav.max_speed_mps * b.sp.nav.step_s
+    s = b.nav.pos[0, 0]  # UAV 0 flew s metres straight north, toward A
+    assert s > 0.05 and b.nav.pos[0, 1] == pytest.approx(0.0, abs=1e-9)
+    assert b.nav.pos[1] == pytest.approx([0.0, 20.0])
+    assert r.reward_approach[0, 0] == pytest.approx(rw.progress_weight * s / full - rw.step_cost)
+    assert r.reward_approach[0, 1] == pytest.approx(-rw.step_cost)  # held still: no progress
+    # The team potential shares the fall of d(A) + d(B) (UAV 0 nearest to both) halved, to both UAVs.
+    b, r = _assignment_case("team")
+    s = b.nav.pos[0, 0]
+    fall = s + np.hypot(4.0, 8.0) - np.hypot(4.0 - s, 8.0)
+    team = rw.progress_weight * fall / (full * 2) - rw.step_cost
+    assert r.reward_approach[0] == pytest.approx([team, team])
+    with pytest.raises(ConfigError, match="progress"):
+        dataclasses.replace(b.sp.reward, progress="nearest")
+
+
+def test_assigned_target_order_shows_each_uav_its_assigned_target() -> None:
+    from edge.policy.joint_state import TARGET_DIM
+
+    b, _ = _assignment_case("assigned")
+    spec = b.sp.joint_spec
+    for uav, (tn, te) in ((0, (10.0, 0.0)), (1, (4.0, 8.0))):
+        newest = b.joint[0, uav, -1]
+        slots = newest[spec.targets_at :].reshape(spec.k_targets, TARGET_DIM)
+        assert slots[:, 0].tolist() == [1.0, 0.0]  # one target shown, in slot 0
+        rel = np.array([tn, te]) - b.nav.pos[uav]
+        r = np.hypot(*rel)
+        assert slots[0, 4] == pytest.approx(r / (r + spec.target_scale_m), abs=1e-6)
+    # 'nearest' shows both open targets, nearest first: UAV 0's B (8.9 m) before A (9.x m).
+    b, _ = _assignment_case("assigned", order="nearest")
+    slots = b.joint[0, 0, -1][spec.targets_at :].reshape(spec.k_targets, TARGET_DIM)
+    assert slots[:, 0].tolist() == [1.0, 1.0] and slots[0, 4] < slots[1, 4]
+    with pytest.raises(ConfigError, match="target_order"):
+        dataclasses.replace(b.sp, target_order="first")
