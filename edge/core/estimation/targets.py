@@ -70,6 +70,11 @@ class TargetMapParams:
     below: 13 duplicate services in 6 kinematic runs of 3 vehicles beside 37 (tests.edge.core.
     swarm_mission_sim, seeds 0-5); a straight walker's velocity is noisier (median error 0.16 m/s beside
     0.09 at 0.3, 5 Hz fixes with 0.3 m noise)."""
+    serviced_merge_m: float = 1.5
+    """A track within this horizontal distance of a serviced one is that target (merged into it, so it is
+    never serviced again; 0: off). The geolocation's bias turns with the view: on the JSBSim bench two
+    views of one target, from two sides, were tracked 0.5 m apart, each track's sigma a few centimetres,
+    so the chi-square merge kept them apart and the second was serviced again (hil.bench.swarm_mission)."""
     max_speed_mps: float = 3.0  # the velocity's variance is bounded by this squared
     init_speed_sigma_mps: float = 1.0
     min_pos_var_m2: float = 1e-4
@@ -96,6 +101,11 @@ class TargetMapParams:
                 raise ValueError(f"TargetMapParams.{name} must be a finite number > 0, got {v!r}")
         if self.confirm_hits < 1:
             raise ValueError(f"TargetMapParams.confirm_hits must be >= 1, got {self.confirm_hits!r}")
+        if not (math.isfinite(self.serviced_merge_m) and self.serviced_merge_m >= 0):
+            raise ValueError(
+                "TargetMapParams.serviced_merge_m must be a finite number >= 0, "
+                f"got {self.serviced_merge_m!r}"
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -206,6 +216,8 @@ class TargetMap:
         if tr is None:
             return False
         tr.serviced = True
+        self._touched.add(track_id)  # a track already beside it is the same target (serviced_merge_m)
+        self._merge_close()
         return True
 
     # ------------------------------------------------------------------ readout
@@ -455,6 +467,16 @@ class TargetMap:
             hits = np.nonzero(y2 <= chi2 * (var + me.P[0, 0] + me.P[1, 1]))[0].tolist()
             near = [tids[b] for b in hits if tids[b] != tid]
             close = [t for t in near if self._close(me, self._tracks[t], chi2)]
+            r2 = self.params.serviced_merge_m**2
+            if r2 > 0:
+                for b in np.nonzero(y2 <= r2)[0].tolist():
+                    other_id = tids[b]
+                    if (
+                        other_id != tid
+                        and other_id not in close
+                        and (me.serviced or self._tracks[other_id].serviced)
+                    ):
+                        close.append(other_id)
             if close:
                 other = self._tracks[min(close)]
                 self._merge(me, other)

@@ -242,7 +242,9 @@ class SwarmTargets(PhasedMission):
 
     def step(self, view: MissionView) -> MissionOutput:
         if self.phase in LAUNCH_PHASES:
-            if self.home_ne_m is None and view.pos_ne_m is not None:
+            # Home is where the estimate puts the vehicle once it is healthy: the first ticks' position can
+            # be the filter's start (the origin) before the first fix (the bench's vehicles landed there).
+            if self.home_ne_m is None and view.pos_ne_m is not None and view.estimate_healthy:
                 self.home_ne_m = view.pos_ne_m
             launching = self._launch(view, self.params.search_height_m)
             if launching is not None:

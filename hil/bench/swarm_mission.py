@@ -1,0 +1,1020 @@
+"""The swarm target mission on the JSBSim lockstep bench: N vehicles search a field, find its targets with
+their forward cameras and the committed detector, share and allocate them over the peer link, service
+them and land; scored against the truth, with the baselines flown on the same seeds.
+
+A scenario (`hil/scenarios/missions/*.toml`, kind "swarm_mission") names a world whose `[[targets]]`
+(the detector's `target` class: on the ground, on posts, walking) and obstacles it flies among, the
+number of vehicles N (they start in a line south of the search area), the search area and the mission's
+numbers, the peer link's, the variants and the faults. Each run flies every variant on the same seed
+(the same wind, sensor noise and vehicle seeds):
+
+    auction  the daemon's own: `SwarmTargets` with `SwarmAssigner` (each core's target map fused from its
+             own and its peers' geolocated detections, the consensus auction), its targets and claims
+             encoded and signed on the peer link's lockstep twin (`edge.swarm.lockstep`, the real codec,
+             seeded loss) as the daemon sends them on zenoh
+    greedy   `LocalGreedyAssigner`: each vehicle to the nearest target it has seen itself, no sharing
+    oracle   perfect knowledge, centralised: the Hungarian (`edge.core.allocation.oracle.hungarian`) on
+             the true targets' positions and the vehicles' true positions, costs as flight times along
+             paths around the obstacles that reach the flight height (`PathPlanner`), solved at the start
+             and again after each service
+
+Every vehicle is the bench's JSBSim F450 with the virtual autopilot, its own edge core (`Core` through
+`LockstepDaemon`, 50 Hz), its state broadcast to its peers at `[peers] rate_hz` (the peer tracker and the
+safety layer's separation filter on in every variant), and its forward camera (`FORWARD_MOUNT`, 45
+degrees down, 90 degrees across 320 x 240 px, 10 Hz) rendered at its true pose and run through the
+committed detector (`hil.bench.vision.LockstepVision`). The mission sees the detections as the daemon's
+perception hands them over, geolocates them and searches its strip of the area.
+
+Per run and variant (metrics.json `runs[]`): `completion_s` (sim seconds from the start until every
+target has been serviced once; None when not all were), `end_s` (every live vehicle landed), `distance_m`
+(the true horizontal path of all vehicles), `serviced` (distinct true targets), `duplicates` (services of
+a target already serviced), `false_services` (a service with no true target within 2.5 m),
+`allocation_changes`, `min_separation_m` (3-D, truth, every physics step) and `conflicts` (pairs inside
+`separation_m`), `collisions` (vehicles that crashed: ground or obstacle), `landed`, `oracle_cost_s` (the
+Hungarian's total on the true start-to-target flight times: the score of one static assignment).
+`summary` has the means by variant and the aims: the auction's completion within 10 % of the oracle's,
+at least 20 % shorter than the greedy's, no duplicate service, no separation violation.
+
+Faults (`[[faults]]`): `edge_kill` kills vehicle `vehicle`'s daemon `after_s` after it was first given a
+target (its setpoints and broadcasts stop; the autopilot's GUID_TIMEOUT and FS_GCS failsafe land it);
+the others' auctions must give its target to someone else (`reallocation_s`: from the kill to the first
+assignment of that target's true position to another vehicle). `[peers] loss_probability` loses each
+peer message per receiver.
+
+Run it with `python -m hil.bench.swarm_mission` (`--help`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import importlib.resources
+import json
+import math
+import statistics
+import sys
+import time
+import tomllib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Final
+
+from edge.core.allocation.cost import CostModel, CostParams
+from edge.core.allocation.oracle import UNASSIGNED, hungarian
+from edge.core.allocation.paths import BoxObstacle, CylinderObstacle, ObstacleShape, PathPlanner
+from edge.core.estimation import GeodeticOrigin, HorizontalFilterParams
+from edge.core.estimation.geolocation import GroundFix
+from edge.core.missions.local_targets import LocalGreedyAssigner
+from edge.core.missions.search import NE, SearchPatternError
+from edge.core.missions.swarm_assigner import SwarmAssigner
+from edge.core.missions.swarm_targets import Assignment, SwarmTargets, SwarmTargetsParams, TargetAssigner
+from edge.core.pipeline import Core, CoreConfig, TickOutput
+from edge.core.safety import SafetyParams
+from edge.service.validation import Validator, between
+from edge.swarm.kinds import STATE
+from edge.swarm.link import core_input, outgoing
+from edge.swarm.lockstep import LockstepBus, LockstepLinkParams, LockstepPeerLink
+from edge.swarm.messages import own_state
+from hil.bench.lockstep_daemon import LockstepDaemon
+from hil.bench.scenario import ScenarioError, _world
+from hil.bench.swarm import SeparationMonitor
+from hil.bench.vision import FORWARD_MOUNT, LockstepVision, target_camera_spec
+from hil.lockstep import LockstepWorld
+from hil.sim.sensors import SENSOR_PROFILES
+from hil.sim.vehicle import VehicleConfig
+from hil.sim.world import Box, Cylinder, World
+
+NS: Final = 1_000_000_000
+KIND: Final = "swarm_mission"
+VARIANTS: Final = ("auction", "greedy", "oracle")
+FAULT_KINDS: Final = ("edge_kill",)
+MAX_VEHICLES: Final = 16
+#: A service counts as one of a true target's when the target was within this of the serviced point.
+SERVICE_MATCH_M: Final = 2.5
+REPO: Final = Path(__file__).resolve().parents[2]
+MODEL_PATH: Final = REPO / "models" / "detector" / "yolov5n_bench.onnx"
+MODEL_SHA256: Final = "d165dfa041f7438d4ba431b0adb91eb8a5b171c505ca097efa018bcec10a6074"
+
+TOP_KEYS: Final = (
+    "name",
+    "kind",
+    "description",
+    "world",
+    "sensor_profile",
+    "runs",
+    "seed",
+    "variants",
+    "max_sim_s",
+    "vehicles",
+    "area",
+    "mission",
+    "peers",
+    "camera",
+    "faults",
+)
+
+
+@dataclass(frozen=True, slots=True)
+class VehiclesSpec:
+    count: int = 3
+    """N: 2..16 (the scenario's parameter: 3, 5, 8; `--count` overrides it)."""
+    start_n_m: float = -4.0
+    """The start line's north coordinate; the vehicles stand `spacing_m` apart along it."""
+    centre_e_m: float = 20.0
+    spacing_m: float = 4.0
+    separation_m: float = 2.0
+    """The separation filter's minimum and the metrics' conflict distance (3-D, metres)."""
+
+
+@dataclass(frozen=True, slots=True)
+class AreaSpec:
+    n_min_m: float = 0.0
+    n_max_m: float = 40.0
+    e_min_m: float = 0.0
+    e_max_m: float = 40.0
+
+
+@dataclass(frozen=True, slots=True)
+class MissionSpec:
+    search_height_m: float = 6.0
+    cruise_speed_mps: float = 2.0
+    lane_spacing_m: float = 10.0
+    service_radius_m: float = 1.0
+    service_s: float = 3.0
+    max_mission_s: float = 400.0
+
+
+@dataclass(frozen=True, slots=True)
+class PeersSpec:
+    rate_hz: float = 10.0
+    latency_s: float = 0.005
+    jitter_s: float = 0.0
+    loss_probability: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class CameraSpec:
+    rate_hz: float = 5.0
+    """Frames a second of sim time, each rendered and run through the detector (its CPU is most of a
+    run's: 5 Hz is 0.4 m of track a frame at 2 m/s)."""
+    latency_s: float = 0.05
+
+
+@dataclass(frozen=True, slots=True)
+class FaultSpec:
+    kind: str
+    vehicle: int
+    """The sysid (1..N) whose daemon is killed."""
+    after_s: float
+    """After the vehicle was first given a target (sim seconds)."""
+
+
+@dataclass(frozen=True, slots=True)
+class SwarmMissionScenario:
+    name: str
+    path: Path
+    description: str
+    world: World
+    sensor_profile: str
+    runs: int
+    seed: int
+    variants: tuple[str, ...]
+    max_sim_s: float
+    vehicles: VehiclesSpec
+    area: AreaSpec
+    mission: MissionSpec
+    peers: PeersSpec
+    camera: CameraSpec = field(default_factory=CameraSpec)
+    faults: tuple[FaultSpec, ...] = ()
+
+    @property
+    def targets(self) -> tuple[int, ...]:
+        """The indices in the world's targets of those the mission services (kind `target`)."""
+        return tuple(i for i, t in enumerate(self.world.targets) if t.kind == "target")
+
+    def starts_ne_m(self) -> list[NE]:
+        v = self.vehicles
+        return [(v.start_n_m, v.centre_e_m + (i - (v.count - 1) / 2) * v.spacing_m) for i in range(v.count)]
+
+    def with_options(
+        self,
+        *,
+        count: int | None = None,
+        runs: int | None = None,
+        seed: int | None = None,
+        variants: Sequence[str] | None = None,
+        loss: float | None = None,
+    ) -> SwarmMissionScenario:
+        """The same scenario with the command line's overrides, checked as the file's values are."""
+        r = Validator(self.path)
+        out = self
+        if count is not None:
+            _check_count(r, count, "--count")
+            out = replace(out, vehicles=replace(out.vehicles, count=count))
+        if runs is not None:
+            if runs < 1:
+                r.error("--runs", f"expected at least 1, got {runs}")
+            out = replace(out, runs=runs)
+        if seed is not None:
+            out = replace(out, seed=seed)
+        if variants is not None:
+            _check_variants(r, tuple(variants), "--variants")
+            out = replace(out, variants=tuple(variants))
+        if loss is not None:
+            if not 0 <= loss < 1:
+                r.error("--loss", f"expected a probability in [0, 1), got {loss}")
+            out = replace(out, peers=replace(out.peers, loss_probability=loss))
+        if not r.errors:
+            _check_layout(r, out)
+            for f in out.faults:
+                if not 1 <= f.vehicle <= out.vehicles.count:
+                    r.error(
+                        "faults.vehicle",
+                        f"vehicle {f.vehicle}, but the scenario flies 1..{out.vehicles.count}",
+                    )
+        if r.errors:
+            raise ScenarioError("\n".join(r.errors))
+        return out
+
+
+# ----------------------------------------------------------------------------- loading
+def _folder() -> Any:
+    return importlib.resources.files("hil.scenarios").joinpath("missions")
+
+
+def swarm_mission_scenario_names() -> list[str]:
+    return sorted(p.name.removesuffix(".toml") for p in _folder().iterdir() if p.name.endswith(".toml"))
+
+
+def swarm_mission_scenario_path(ref: str) -> Path | None:
+    """The file of a swarm mission scenario named on the command line (a shipped name, or a .toml whose
+    `kind` is "swarm_mission"); None: not one."""
+    if ref.endswith(".toml") or "/" in ref:
+        path = Path(ref)
+        try:
+            kind = tomllib.loads(path.read_text(encoding="utf-8")).get("kind")
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+            return None
+        return path if kind == KIND else None
+    if ref in swarm_mission_scenario_names():
+        return Path(str(_folder().joinpath(f"{ref}.toml")))
+    return None
+
+
+def load_swarm_mission_scenario(ref: str | Path) -> SwarmMissionScenario:
+    path = swarm_mission_scenario_path(str(ref)) or Path(ref)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: no such scenario file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path}: cannot read scenario file: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    return parse_swarm_mission_scenario(data, path)
+
+
+def _check_count(r: Validator, count: int, where: str) -> None:
+    if count < 2:
+        r.error(where, f"{count}: a swarm mission needs at least 2 vehicles (one flies the single mission)")
+    elif count > MAX_VEHICLES:
+        r.error(where, f"{count}: at most {MAX_VEHICLES} vehicles")
+
+
+def _check_variants(r: Validator, variants: tuple[str, ...], where: str) -> None:
+    if not variants:
+        r.error(where, f"expected one or more of {', '.join(VARIANTS)}")
+    for v in variants:
+        if v not in VARIANTS:
+            r.error(where, f"unknown variant {v!r}; known: {', '.join(VARIANTS)}")
+    if len(set(variants)) != len(variants):
+        r.error(where, f"a variant twice: {list(variants)}")
+
+
+def _check_layout(r: Validator, sc: SwarmMissionScenario) -> None:
+    """The starts inside the arena and clear of the obstacles, the area inside the arena."""
+    w, a = sc.world, sc.area
+    for i, (n, e) in enumerate(sc.starts_ne_m()):
+        if not w.inside_arena((n, e, -1.0)):
+            r.error("vehicles", f"vehicle {i + 1}'s start ({n:g}, {e:g}) is outside world {w.name!r}'s arena")
+        elif w.contact((n, e, -0.3), 1.0) is not None:
+            r.error("vehicles", f"vehicle {i + 1}'s start ({n:g}, {e:g}) is within 1 m of an obstacle")
+    for n, e in ((a.n_min_m, a.e_min_m), (a.n_max_m, a.e_max_m)):
+        if not w.inside_arena((n, e, -1.0)):
+            r.error("area", f"corner ({n:g}, {e:g}) is outside world {w.name!r}'s arena")
+
+
+def parse_swarm_mission_scenario(data: Mapping[str, Any], path: Path) -> SwarmMissionScenario:
+    """Validate a swarm mission scenario; every problem at once in one ScenarioError naming its key."""
+    r = Validator(path)
+    r.check_keys(data, TOP_KEYS, "")
+    name = r.get(data, "name", str, default=path.stem)
+    kind = r.get(data, "kind", str)
+    if kind is not None and kind != KIND:
+        r.error("kind", f"expected {KIND!r}, got {kind!r}")
+    description = r.get(data, "description", str, default="")
+    world = _world(r, path, r.get(data, "world", str, default="mission_field"))
+    profile = r.one_of(data, "sensor_profile", sorted(SENSOR_PROFILES), "sensor profile", default="paper")
+    runs = r.get(data, "runs", int, default=20, rule=between(1, 10_000))
+    seed = r.get(data, "seed", int, default=1)
+    variants = r.get(data, "variants", tuple[str, ...], default=VARIANTS)
+    if variants is not None:
+        _check_variants(r, variants, "variants")
+    max_sim_s = r.get(data, "max_sim_s", float, default=600.0, rule=between(10.0, 7200.0))
+    vehicles = r.overrides(VehiclesSpec, r.table(data, "vehicles"), "vehicles")
+    if vehicles is not None:
+        _check_count(r, vehicles.count, "vehicles.count")
+        if not (vehicles.spacing_m > vehicles.separation_m > 0):
+            r.error("vehicles.spacing_m", f"{vehicles.spacing_m}: expected more than separation_m > 0")
+    area = r.overrides(AreaSpec, r.table(data, "area"), "area")
+    mission = r.overrides(MissionSpec, r.table(data, "mission"), "mission")
+    peers = r.overrides(PeersSpec, r.table(data, "peers"), "peers")
+    if peers is not None:
+        if not 0 < peers.rate_hz <= 50:
+            r.error("peers.rate_hz", f"{peers.rate_hz}: expected 0 < rate <= 50")
+        if not 0 <= peers.loss_probability < 1:
+            r.error("peers.loss_probability", f"{peers.loss_probability}: expected a probability in [0, 1)")
+        if not (peers.latency_s >= 0 and peers.jitter_s >= 0):
+            r.error("peers.latency_s", "latency_s and jitter_s: expected numbers >= 0")
+    camera = r.overrides(CameraSpec, r.table(data, "camera"), "camera")
+    if camera is not None:
+        if not 0 < camera.rate_hz <= 30:
+            r.error("camera.rate_hz", f"{camera.rate_hz}: expected 0 < rate <= 30")
+        if not 0 <= camera.latency_s < 1:
+            r.error("camera.latency_s", f"{camera.latency_s}: expected 0 <= latency < 1 s")
+    faults = []
+    for i, t in enumerate(r.tables(data, "faults")):
+        where = f"faults[{i}]"
+        r.check_keys(t, ("kind", "vehicle", "after_s"), where)
+        fk = r.one_of(t, "kind", FAULT_KINDS, "fault kind", where)
+        fv = r.get(t, "vehicle", int, where, default=1)
+        fa = r.get(t, "after_s", float, where, default=1.0, rule=between(0.0, 3600.0))
+        if fk is not None and fv is not None and fa is not None:
+            faults.append(FaultSpec(fk, fv, fa))
+    for i, f in enumerate(faults):
+        if vehicles is not None and not 1 <= f.vehicle <= vehicles.count:
+            r.error(f"faults[{i}].vehicle", f"{f.vehicle}: the scenario flies vehicles 1..{vehicles.count}")
+    if world is not None and not any(t.kind == "target" for t in world.targets):
+        r.error(
+            "world",
+            f"world {world.name!r} declares no [[targets]] of kind 'target' (M = 0): nothing to service",
+        )
+    if area is not None and mission is not None:
+        try:
+            SwarmTargetsParams(
+                area.n_min_m,
+                area.n_max_m,
+                area.e_min_m,
+                area.e_max_m,
+                search_height_m=mission.search_height_m,
+                cruise_speed_mps=mission.cruise_speed_mps,
+                lane_spacing_m=mission.lane_spacing_m,
+                service_radius_m=mission.service_radius_m,
+                service_s=mission.service_s,
+                max_mission_s=mission.max_mission_s,
+            )
+        except SearchPatternError as exc:
+            field_name = str(exc).split(":", 1)[0]
+            section = "area" if field_name.startswith("area_") else "mission"
+            key = field_name.removeprefix("area_") if section == "area" else field_name
+            r.error(f"{section}.{key}", str(exc).split(":", 1)[-1].strip())
+    if (
+        r.errors
+        or world is None
+        or vehicles is None
+        or area is None
+        or mission is None
+        or peers is None
+        or camera is None
+    ):
+        raise ScenarioError("\n".join(r.errors))
+    sc = SwarmMissionScenario(
+        name=name,
+        path=path,
+        description=description,
+        world=world,
+        sensor_profile=profile,
+        runs=runs,
+        seed=seed,
+        variants=tuple(variants),
+        max_sim_s=max_sim_s,
+        vehicles=vehicles,
+        area=area,
+        mission=mission,
+        peers=peers,
+        camera=camera,
+        faults=tuple(faults),
+    )
+    _check_layout(r, sc)
+    if r.errors:
+        raise ScenarioError("\n".join(r.errors))
+    return sc
+
+
+# ----------------------------------------------------------------------------- the flight
+def planner_obstacles(world: World) -> list[ObstacleShape]:
+    """The world's obstacles as the allocation's path planner takes them."""
+    out: list[ObstacleShape] = []
+    for o in world.obstacles:
+        if isinstance(o, Cylinder):
+            out.append(CylinderObstacle(o.center_n_m, o.center_e_m, o.radius_m, o.height_m))
+        elif isinstance(o, Box):
+            out.append(BoxObstacle(o.center_n_m, o.center_e_m, o.size_n_m, o.size_e_m, o.height_m, o.yaw_rad))
+    return out
+
+
+def cost_model(sc: SwarmMissionScenario, **kw: float) -> CostModel:
+    planner = PathPlanner(planner_obstacles(sc.world), altitude_m=sc.mission.search_height_m)
+    return CostModel(planner, CostParams(cruise_speed_mps=sc.mission.cruise_speed_mps, **kw))
+
+
+class OracleAssigner:
+    """Perfect knowledge, centralised: the Hungarian on the true targets and the vehicles' true positions,
+    solved when every vehicle has asked once and again after each service. `handle(i)`: vehicle i's."""
+
+    def __init__(self, sc: SwarmMissionScenario, bench: LockstepWorld) -> None:
+        self.sc = sc
+        self.bench = bench
+        self.costs = cost_model(sc, switching_cost_s=0.0, crowd_cost_s=0.0)
+        self.ids = sc.targets
+        self.asked: set[int] = set()
+        self.done: set[int] = set()
+        self.plan: dict[int, int] = {}
+        self.stale = True
+        self.solves = 0
+
+    def handle(self, i: int) -> TargetAssigner:
+        return _OracleHandle(self, i)
+
+    def _truth_ne(self, i: int) -> NE:
+        p = self.bench.vehicle(i + 1).truth.pos_ned_m
+        return (p[0], p[1])
+
+    def assignment(self, i: int, t_ns: int) -> Assignment | None:
+        self.asked.add(i)
+        world = self.sc.world.at(t_ns / NS)
+        if self.stale and len(self.asked) == self.sc.vehicles.count:
+            left = [j for j in self.ids if j not in self.done]
+            vids = list(range(self.sc.vehicles.count))
+            self.plan = {}
+            if left:
+                c = self.costs.matrix(
+                    [self._truth_ne(k) for k in vids], [world.targets[j].pos_ned_m[:2] for j in left]
+                )
+                a = hungarian(c)
+                self.plan = {vids[r]: left[col] for r, col in enumerate(a.target_of) if col != UNASSIGNED}
+            self.stale = False
+            self.solves += 1
+        j = self.plan.get(i)
+        if j is None:
+            return None
+        tgt = self.sc.world.targets[j]
+        vel = tgt.velocity_at(t_ns / NS)
+        pos = world.targets[j].pos_ned_m
+        return Assignment(j, (pos[0], pos[1]), (vel[0], vel[1]))
+
+    def serviced(self, target_id: int) -> None:
+        self.done.add(target_id)
+        self.stale = True
+
+
+@dataclass
+class _OracleHandle:
+    oracle: OracleAssigner
+    index: int
+
+    def note_frame(
+        self, t_ns: int, own_ne_m: NE, fixes: Sequence[GroundFix], sees: Callable[[NE], bool]
+    ) -> None:
+        return  # it knows already
+
+    def assignment(self, t_ns: int, own_ne_m: NE) -> Assignment | None:
+        return self.oracle.assignment(self.index, t_ns)
+
+    def serviced(self, t_ns: int, target_id: int) -> None:
+        self.oracle.serviced(target_id)
+
+
+def oracle_cost_s(sc: SwarmMissionScenario) -> float:
+    """The Hungarian's total over the true start-to-target flight times (seconds): one static assignment."""
+    c = cost_model(sc, switching_cost_s=0.0, crowd_cost_s=0.0).matrix(
+        sc.starts_ne_m(), [sc.world.targets[j].pos_ned_m[:2] for j in sc.targets]
+    )
+    return hungarian(c).total_cost
+
+
+@dataclass(slots=True)
+class VehicleResult:
+    sysid: int
+    phase: str = ""
+    failure: str = ""
+    killed_at_s: float | None = None
+    landed: bool = False
+    home_m: float | None = None
+    crash: str = ""
+    distance_m: float = 0.0
+    services: list[dict[str, Any]] = field(default_factory=list)
+    allocation_changes: int = 0
+    refused_assignments: int = 0
+    assigned: list[tuple[float, int, NE]] = field(default_factory=list)
+    """(t_s, target id, where) of each new assignment, for the re-allocation time."""
+    frames: int = 0
+    detections: int = 0
+    peer_link: dict[str, Any] = field(default_factory=dict)
+    assigner_drops: dict[str, int] = field(default_factory=dict)
+    summary: str = ""
+
+
+class _Vehicle:
+    def __init__(
+        self,
+        sc: SwarmMissionScenario,
+        variant: str,
+        sysid: int,
+        bench: LockstepWorld,
+        bus: LockstepBus,
+        key: bytes,
+        oracle: OracleAssigner | None,
+    ) -> None:
+        n = sc.vehicles.count
+        roster = list(range(1, n + 1))
+        a, m, w = sc.area, sc.mission, sc.world
+        self.sysid = sysid
+        self.sc = sc
+        self.vehicle = bench.vehicle(sysid)
+        self.start = sc.starts_ne_m()[sysid - 1]
+        self.result = VehicleResult(sysid)
+        params = SwarmTargetsParams(
+            a.n_min_m,
+            a.n_max_m,
+            a.e_min_m,
+            a.e_max_m,
+            vehicle_index=sysid - 1,
+            vehicle_count=n,
+            lane_spacing_m=m.lane_spacing_m,
+            search_height_m=m.search_height_m,
+            cruise_speed_mps=m.cruise_speed_mps,
+            service_radius_m=m.service_radius_m,
+            service_s=m.service_s,
+            max_mission_s=m.max_mission_s,
+            camera_offset_body_m=FORWARD_MOUNT.offset_body_m,
+            camera_pitch_rad=FORWARD_MOUNT.euler_rad[1],
+            assigner="greedy" if variant == "greedy" else "auction",
+        )
+        assigner: TargetAssigner
+        if variant == "auction":
+            assigner = SwarmAssigner(sysid, roster, cost_model(sc))
+        elif variant == "greedy":
+            assigner = LocalGreedyAssigner()
+        else:
+            assert oracle is not None
+            assigner = oracle.handle(sysid - 1)
+        self.mission = SwarmTargets(params, assigner, name=f"swarm_targets-{sysid}")
+        config = CoreConfig(
+            origin=GeodeticOrigin(w.origin_lat_deg, w.origin_lon_deg, w.origin_alt_msl_m),
+            ground_alt_msl_m=w.origin_alt_msl_m,
+            horizontal=HorizontalFilterParams(vel_sigma_mps=0.2, accel_sigma_mps2=2.0),
+            safety=SafetyParams(
+                separation_enabled=True,
+                min_separation_m=sc.vehicles.separation_m,
+                fence_n_min_m=w.arena.n_min_m,
+                fence_n_max_m=w.arena.n_max_m,
+                fence_e_min_m=w.arena.e_min_m,
+                fence_e_max_m=w.arena.e_max_m,
+            ),
+            vehicle_id=sysid,
+            peer_ids=tuple(i for i in roster if i != sysid),
+        )
+        self.core = Core(config, self.mission)
+        self.link: LockstepPeerLink = bus.attach(sysid, roster, key, swarm_name="mission")
+        # The oracle knows where the targets are: its vehicles fly without the camera (the same flight).
+        spec = replace(
+            target_camera_spec(str(MODEL_PATH), MODEL_SHA256),
+            rate_hz=sc.camera.rate_hz,
+            latency_s=sc.camera.latency_s,
+        )
+        self.vision = LockstepVision(bench, sysid, spec, FORWARD_MOUNT) if variant != "oracle" else None
+        self.daemon = LockstepDaemon(
+            bench, sysid, self.core, tick_hz=50.0, before_tick=self.before_tick, on_tick=self.on_tick
+        )
+        self._state_ns = round(NS / sc.peers.rate_hz)
+        self._next_state_ns = 0
+        self._last_ne: NE = self.start
+        self._current: int | None = None
+        self.finished = False
+        self.dead = False
+
+    def before_tick(self, t_ns: int) -> None:
+        for msg in self.link.poll(t_ns):
+            x = core_input(msg)
+            if x is not None:
+                self.core.handle(x)
+
+    def on_tick(self, out: TickOutput) -> None:
+        r, now = self.result, out.t_ns
+        if out.failed and not r.failure:
+            r.failure = out.failed
+        att = self.core.attitude
+        if att is not None and now >= self._next_state_ns:
+            self._next_state_ns = now + self._state_ns
+            self.link.send(
+                STATE, own_state(out.altitude, out.horizontal, att.euler_rad[2], out.phase, 0.0), now
+            )
+        for x in out.peer_sends:
+            kind, payload = outgoing(x)
+            self.link.send(kind, payload, now)
+        self.link.take_sent()
+        cur = self.mission.current
+        cid = cur.target_id if cur is not None else None
+        if cid is not None and cid != self._current:
+            assert cur is not None
+            r.assigned.append((now / NS, cid, cur.pos_ne_m))
+        self._current = cid
+
+    def step(self, t_ns: int) -> None:
+        truth = self.vehicle.truth
+        here = (truth.pos_ned_m[0], truth.pos_ned_m[1])
+        if not truth.on_ground:
+            self.result.distance_m += math.dist(here, self._last_ne)
+        self._last_ne = here
+        if self.dead:
+            return
+        if self.finished:
+            self.daemon.step()  # it still tells its peers where it stands
+            return
+        # Not on the ground (the mission looks only in the air); the first frames after the takeoff catch up
+        # the camera's schedule (a few renders).
+        for frame in self.vision.step(t_ns) if self.vision is not None and not truth.on_ground else ():
+            self.result.frames += 1
+            self.result.detections += sum(d.class_name == "target" for d in frame.detections)
+            self.core.handle(frame)
+        self.daemon.step()
+        v = self.vehicle
+        landed = self.mission.phase in ("landing", "done") and truth.on_ground and not v.autopilot.armed
+        self.finished = v.crash is not None or bool(self.result.failure) or landed
+
+    def kill(self, t_s: float) -> None:
+        self.dead = True
+        self.result.killed_at_s = t_s
+        self.daemon.kill()
+        self.link.close()
+
+    def finish(self) -> VehicleResult:
+        r, v, m = self.result, self.vehicle, self.mission
+        r.phase = m.phase
+        if v.crash is not None:
+            r.crash = f"{v.crash.reason} at t={v.crash.t_s:.2f} s"
+        t = v.truth
+        r.landed = t.on_ground and not v.autopilot.armed and v.crash is None
+        r.home_m = math.dist((t.pos_ned_m[0], t.pos_ned_m[1]), self.start) if r.landed else None
+        r.allocation_changes = m.allocation_changes
+        r.refused_assignments = m.refused_assignments
+        r.summary = m.summary()
+        for t_ns, tid, ne in m.services:
+            name, miss = true_target(self.sc, t_ns, ne)
+            r.services.append(
+                {
+                    "t_s": round(t_ns / NS, 3),
+                    "target_id": tid,
+                    "ne_m": [round(ne[0], 2), round(ne[1], 2)],
+                    "true_target": name,
+                    "miss_m": round(miss, 3),
+                }
+            )
+        s = self.link.stats
+        r.peer_link = {
+            "messages_sent": s.messages_sent,
+            "messages_received": s.messages_received,
+            "drops": {k: n for k, n in s.drops.items() if n},
+        }
+        if isinstance(m.assigner, SwarmAssigner):
+            r.assigner_drops = {k: n for k, n in m.assigner.all_drops().items() if n}
+        if not self.dead:
+            self.link.close()
+        return r
+
+
+def true_target(sc: SwarmMissionScenario, t_ns: int, ne: NE) -> tuple[str | None, float]:
+    """The world's target nearest a serviced point at the service time, and how far it was."""
+    targets = sc.world.at(t_ns / NS).targets
+    best = min((targets[j] for j in sc.targets), key=lambda t: math.dist(ne, t.pos_ned_m[:2]), default=None)
+    if best is None:
+        return None, math.inf
+    return best.name, math.dist(ne, best.pos_ned_m[:2])
+
+
+def swarm_key(seed: int) -> bytes:
+    return hashlib.sha256(f"hil-bench-swarm-mission-{seed}".encode()).digest()
+
+
+def fly_swarm_mission(sc: SwarmMissionScenario, variant: str, seed: int) -> dict[str, Any]:
+    """One run of one variant: fly until every live vehicle has landed (or crashed), or max_sim_s."""
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
+    wall0 = time.perf_counter()
+    n = sc.vehicles.count
+    starts = sc.starts_ne_m()
+    bench = LockstepWorld(
+        sc.world,
+        [
+            VehicleConfig(
+                sysid=i + 1,
+                start_ned_m=(s[0], s[1], 0.0),
+                heading_rad=0.0,
+                sensor_profile=sc.sensor_profile,
+                seed=seed * 1000 + i,
+            )
+            for i, s in enumerate(starts)
+        ],
+    )
+    p = sc.peers
+    bus = LockstepBus(LockstepLinkParams(p.latency_s, p.jitter_s, p.loss_probability, ()), seed ^ 0x5EED)
+    oracle = OracleAssigner(sc, bench) if variant == "oracle" else None
+    vehicles = [_Vehicle(sc, variant, i + 1, bench, bus, swarm_key(seed), oracle) for i in range(n)]
+    monitor = SeparationMonitor([f"uav{i + 1}" for i in range(n)], sc.vehicles.separation_m)
+    kills = {f.vehicle: f for f in sc.faults if f.kind == "edge_kill"}
+    while bench.t_s < sc.max_sim_s:
+        bench.step()
+        t_ns = round(bench.t_s * NS)
+        for v in vehicles:
+            v.step(t_ns)
+            f = kills.get(v.sysid)
+            if (
+                f is not None
+                and not v.dead
+                and v.result.assigned
+                and bench.t_s >= v.result.assigned[0][0] + f.after_s
+            ):
+                v.kill(bench.t_s)
+        monitor.step(bench.t_s, [v.vehicle.truth.pos_ned_m for v in vehicles])
+        if all(v.finished or (v.dead and v.vehicle.truth.on_ground) for v in vehicles):
+            break
+    results = [v.finish() for v in vehicles]
+    return score_run(sc, variant, seed, bench.t_s, time.perf_counter() - wall0, results, monitor, oracle)
+
+
+def score_run(
+    sc: SwarmMissionScenario,
+    variant: str,
+    seed: int,
+    sim_s: float,
+    wall_s: float,
+    vehicles: Sequence[VehicleResult],
+    monitor: SeparationMonitor,
+    oracle: OracleAssigner | None,
+) -> dict[str, Any]:
+    """A run's row of metrics.json from its vehicles' results and the truth."""
+    first: dict[str, float] = {}
+    duplicates = false_services = 0
+    services = sorted((s["t_s"], s["true_target"], s["miss_m"]) for v in vehicles for s in v.services)
+    for t_s, name, miss in services:
+        if name is None or miss > SERVICE_MATCH_M:
+            false_services += 1
+        elif name in first:
+            duplicates += 1
+        else:
+            first[name] = t_s
+    m = len(sc.targets)
+    complete = len(first) == m
+    live = [v for v in vehicles if v.killed_at_s is None]
+    ends = [v for v in live if v.landed]
+    sep = monitor.summary
+    row: dict[str, Any] = {
+        "variant": variant,
+        "seed": seed,
+        "vehicles": len(vehicles),
+        "targets": m,
+        "completion_s": round(max(first.values()), 3) if complete else None,
+        "end_s": round(sim_s, 3) if len(ends) == len(live) else None,
+        "distance_m": round(sum(v.distance_m for v in vehicles), 2),
+        "serviced": len(first),
+        "duplicates": duplicates,
+        "false_services": false_services,
+        "allocation_changes": sum(v.allocation_changes for v in vehicles),
+        "min_separation_m": round(sep.min_distance_m, 3),
+        "closest_pair": list(sep.min_pair),
+        "conflicts": len(sep.conflict_pairs),
+        "collisions": sum(bool(v.crash) for v in vehicles),
+        "landed": sum(v.landed for v in vehicles),
+        "landed_home": sum(v.landed and (v.home_m or 0.0) <= 1.0 for v in live),
+        "oracle_cost_s": round(oracle_cost_s(sc), 3),
+        "sim_s": round(sim_s, 3),
+        "wall_s": round(wall_s, 1),
+        "per_vehicle": [_vehicle_json(v) for v in vehicles],
+    }
+    if oracle is not None:
+        row["oracle_solves"] = oracle.solves
+    killed = [v for v in vehicles if v.killed_at_s is not None]
+    if killed:
+        row["reallocation_s"] = reallocation_s(killed[0], vehicles, sc.mission.service_radius_m + 2.0)
+    return row
+
+
+def reallocation_s(killed: VehicleResult, vehicles: Sequence[VehicleResult], within_m: float) -> float | None:
+    """From the kill to the first assignment, to another vehicle, of a target where the killed vehicle's
+    last one was (within `within_m`); None: never (or the killed vehicle had none)."""
+    assert killed.killed_at_s is not None
+    before = [a for a in killed.assigned if a[0] <= killed.killed_at_s]
+    if not before:
+        return None
+    lost = before[-1][2]
+    if any(math.dist(s["ne_m"], lost) <= within_m for s in killed.services):
+        return None  # it had serviced that one: nothing to re-allocate
+    times = [
+        t - killed.killed_at_s
+        for v in vehicles
+        if v is not killed
+        for t, _, ne in v.assigned
+        if t >= killed.killed_at_s and math.dist(ne, lost) <= within_m
+    ]
+    return round(min(times), 3) if times else None
+
+
+def _vehicle_json(v: VehicleResult) -> dict[str, Any]:
+    return {
+        "sysid": v.sysid,
+        "phase": v.phase,
+        "failure": v.failure,
+        "killed_at_s": v.killed_at_s,
+        "landed": v.landed,
+        "home_m": None if v.home_m is None else round(v.home_m, 3),
+        "crash": v.crash,
+        "distance_m": round(v.distance_m, 2),
+        "services": v.services,
+        "allocation_changes": v.allocation_changes,
+        "refused_assignments": v.refused_assignments,
+        "assignments": len(v.assigned),
+        "frames": v.frames,
+        "target_detections": v.detections,
+        "peer_link": v.peer_link,
+        "assigner_drops": v.assigner_drops,
+        "summary": v.summary,
+    }
+
+
+# ----------------------------------------------------------------------------- the scenario's runs
+def _mean(xs: Sequence[float | None]) -> float | None:
+    vals = [x for x in xs if x is not None]
+    return round(statistics.fmean(vals), 3) if vals else None
+
+
+def summarize(sc: SwarmMissionScenario, rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Means by variant, and the aims on the seeds every compared variant completed."""
+    by: dict[str, list[Mapping[str, Any]]] = {}
+    for row in rows:
+        by.setdefault(row["variant"], []).append(row)
+    out: dict[str, Any] = {}
+    for variant, rs in by.items():
+        seps = [r["min_separation_m"] for r in rs]
+        out[variant] = {
+            "runs": len(rs),
+            "complete": sum(r["completion_s"] is not None for r in rs),
+            "completion_s_mean": _mean([r["completion_s"] for r in rs]),
+            "end_s_mean": _mean([r["end_s"] for r in rs]),
+            "distance_m_mean": _mean([r["distance_m"] for r in rs]),
+            "serviced": sum(r["serviced"] for r in rs),
+            "targets": sum(r["targets"] for r in rs),
+            "duplicates": sum(r["duplicates"] for r in rs),
+            "false_services": sum(r["false_services"] for r in rs),
+            "allocation_changes_mean": _mean([r["allocation_changes"] for r in rs]),
+            "min_separation_m": min(seps) if seps else None,
+            "conflicts": sum(r["conflicts"] for r in rs),
+            "collisions": sum(r["collisions"] for r in rs),
+            "reallocation_s": [r.get("reallocation_s") for r in rs if "reallocation_s" in r],
+        }
+    aims: dict[str, Any] = {}
+
+    def paired(a: str, b: str) -> list[tuple[float, float]]:
+        ra = {r["seed"]: r["completion_s"] for r in by.get(a, [])}
+        rb = {r["seed"]: r["completion_s"] for r in by.get(b, [])}
+        return [(ra[s], rb[s]) for s in sorted(ra) if s in rb and ra[s] is not None and rb[s] is not None]
+
+    if "auction" in by:
+        for other, key, limit in (("oracle", "over_oracle", 0.10), ("greedy", "under_greedy", 0.20)):
+            pairs = paired("auction", other)
+            if pairs:
+                ratio = statistics.fmean(a / b for a, b in pairs)
+                value = ratio - 1.0 if other == "oracle" else 1.0 - ratio
+                aims[key] = {
+                    "seeds": len(pairs),
+                    "value": round(value, 4),
+                    "aim": f"{'<=' if other == 'oracle' else '>='} {limit}",
+                    "met": value <= limit if other == "oracle" else value >= limit,
+                }
+        a = out["auction"]
+        aims["no_duplicates"] = {"value": a["duplicates"], "met": a["duplicates"] == 0}
+        aims["no_separation_violation"] = {"value": a["conflicts"], "met": a["conflicts"] == 0}
+    return {"by_variant": out, "aims": aims}
+
+
+def run_scenario(
+    sc: SwarmMissionScenario,
+    out_dir: Path | None,
+    on_row: Callable[[dict[str, Any]], None] | None = None,
+    command: str = "",
+) -> dict[str, Any]:
+    """Every run of every variant, same seeds side by side; metrics.json (and report.md) in out_dir."""
+    rows: list[dict[str, Any]] = []
+    for k in range(sc.runs):
+        seed = sc.seed + k
+        for variant in sc.variants:
+            row = fly_swarm_mission(sc, variant, seed)
+            row["run"] = k + 1
+            rows.append(row)
+            if on_row is not None:
+                on_row(row)
+    metrics = {
+        "scenario": sc.name,
+        "kind": KIND,
+        "command": command,
+        "world": sc.world.name,
+        "vehicles": sc.vehicles.count,
+        "targets": len(sc.targets),
+        "seed": sc.seed,
+        "runs_per_variant": sc.runs,
+        "peers": {"loss_probability": sc.peers.loss_probability, "rate_hz": sc.peers.rate_hz},
+        "faults": [f"{f.kind} vehicle {f.vehicle} +{f.after_s:g} s" for f in sc.faults],
+        "summary": summarize(sc, rows),
+        "runs": rows,
+    }
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
+        (out_dir / "report.md").write_text(report(metrics), encoding="utf-8")
+    return metrics
+
+
+def _f(v: object, spec: str = ".1f") -> str:
+    return "-" if v is None else format(v, spec) if isinstance(v, float) else str(v)
+
+
+def line(row: Mapping[str, Any]) -> str:
+    return (
+        f"run {row['run']} seed {row['seed']} {row['variant']:7s}: completion {_f(row['completion_s'])} s, "
+        f"serviced {row['serviced']}/{row['targets']}, dup {row['duplicates']}, "
+        f"false {row['false_services']}, "
+        f"changes {row['allocation_changes']}, {row['distance_m']:.0f} m, "
+        f"closest {row['min_separation_m']:.2f} m, "
+        f"crashes {row['collisions']}, landed {row['landed']}/{row['vehicles']}, end {_f(row['end_s'])} s "
+        f"({row['wall_s']:.0f} s wall)"
+        + (f", re-allocated in {_f(row['reallocation_s'], '.2f')} s" if "reallocation_s" in row else "")
+    )
+
+
+def report(m: Mapping[str, Any]) -> str:
+    lines = [
+        f"# {m['scenario']}: {m['vehicles']} vehicles, {m['targets']} targets, world {m['world']}",
+        "",
+        f"`{m['command']}`" if m["command"] else "",
+        "",
+        "| variant | runs | complete | completion (s) | end (s) | distance (m) | serviced | duplicates | "
+        "false | changes | closest (m) | conflicts | collisions |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for variant, s in m["summary"]["by_variant"].items():
+        lines.append(
+            f"| {variant} | {s['runs']} | {s['complete']} | {_f(s['completion_s_mean'])} | "
+            f"{_f(s['end_s_mean'])} | {_f(s['distance_m_mean'], '.0f')} | {s['serviced']}/{s['targets']} | "
+            f"{s['duplicates']} | {s['false_services']} | {_f(s['allocation_changes_mean'])} | "
+            f"{_f(s['min_separation_m'], '.2f')} | {s['conflicts']} | {s['collisions']} |"
+        )
+    lines += ["", "Aims: " + json.dumps(m["summary"]["aims"]), "", "## Runs", ""]
+    lines += [f"- {line(r)}" for r in m["runs"]]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m hil.bench.swarm_mission",
+        description="The swarm target mission on the JSBSim lockstep bench (auction, greedy, oracle).",
+    )
+    ap.add_argument("scenario", nargs="?", default="swarm_mission", help="a shipped name or a .toml path")
+    ap.add_argument("--count", type=int, default=None, help="N vehicles (the scenario's: 3; 5 and 8 too)")
+    ap.add_argument("--runs", type=int, default=None, help="runs per variant (seeds seed..seed+runs-1)")
+    ap.add_argument("--seed", type=int, default=None)
+    ap.add_argument("--variants", default=None, help="comma-separated: auction,greedy,oracle")
+    ap.add_argument("--loss", type=float, default=None, help="peer message loss probability")
+    ap.add_argument("--out", type=Path, default=None, help="metrics.json and report.md here")
+    args = ap.parse_args(argv)
+    try:
+        sc = load_swarm_mission_scenario(args.scenario).with_options(
+            count=args.count,
+            runs=args.runs,
+            seed=args.seed,
+            loss=args.loss,
+            variants=args.variants.split(",") if args.variants else None,
+        )
+    except ScenarioError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    command = "python -m hil.bench.swarm_mission " + " ".join(argv if argv is not None else sys.argv[1:])
+    m = run_scenario(sc, args.out, on_row=lambda row: print(line(row), flush=True), command=command)
+    for variant, s in m["summary"]["by_variant"].items():
+        print(f"{variant}: {json.dumps(s)}")
+    print(f"aims: {json.dumps(m['summary']['aims'])}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,159 @@
+"""The swarm target mission on the JSBSim lockstep bench (hil.bench.swarm_mission): a short flight of two
+vehicles with the daemon's auction over the peer link, and the scenario's bad input named by key."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from hil.bench.scenario import ScenarioError
+from hil.bench.swarm_mission import (
+    fly_swarm_mission,
+    load_swarm_mission_scenario,
+    summarize,
+    swarm_mission_scenario_names,
+)
+
+WORLD = """
+name = "mission_tiny"
+origin_lat_deg = 44.725801
+origin_lon_deg = -93.075866
+origin_alt_msl_m = 285.2111
+
+[arena]
+n_min_m = -8.0
+n_max_m = 16.0
+e_min_m = -6.0
+e_max_m = 14.0
+ceiling_m = 20.0
+
+[[obstacles]]
+type = "cylinder"
+center_n_m = 3.0
+center_e_m = 4.0
+radius_m = 0.5
+height_m = 1.5
+
+[[targets]]
+name = "a"
+kind = "target"
+pos_ned_m = [4.0, 1.5, -0.5]
+size_m = 1.0
+
+[[targets]]
+name = "b"
+kind = "target"
+pos_ned_m = [3.5, 6.5, -0.5]
+size_m = 1.0
+"""
+
+SCENARIO = """
+name = "tiny_mission"
+kind = "swarm_mission"
+world = "world.toml"
+runs = 1
+seed = 3
+variants = ["auction"]
+max_sim_s = 60.0
+
+[vehicles]
+count = 2
+start_n_m = -2.0
+centre_e_m = 4.0
+spacing_m = 4.0
+
+[area]
+n_min_m = 0.0
+n_max_m = 6.0
+e_min_m = 0.0
+e_max_m = 8.0
+
+[mission]
+search_height_m = 3.0
+lane_spacing_m = 4.0
+service_s = 1.0
+max_mission_s = 60.0
+
+[camera]
+rate_hz = 2.0
+"""
+
+
+def _write(tmp_path: Path, scenario: str = SCENARIO, world: str = WORLD) -> Path:
+    (tmp_path / "world.toml").write_text(world, encoding="utf-8")
+    path = tmp_path / "sc.toml"
+    path.write_text(scenario, encoding="utf-8")
+    return path
+
+
+def test_two_vehicles_find_allocate_and_service_every_target_once_and_land(tmp_path: Path) -> None:
+    """The daemon's mission and auction on two JSBSim vehicles: the detector finds both targets, the
+    auction gives one to each over the peer link, each is serviced once (the truth's target within
+    the service radius), both vehicles land at home, no pair inside 2 m (about 11 s of CPU)."""
+    sc = load_swarm_mission_scenario(_write(tmp_path))
+    row = fly_swarm_mission(sc, "auction", sc.seed)
+    assert row["serviced"] == 2 and row["targets"] == 2
+    assert row["completion_s"] is not None
+    assert row["duplicates"] == 0 and row["false_services"] == 0
+    assert row["collisions"] == 0 and row["landed_home"] == 2 and row["end_s"] is not None
+    assert row["min_separation_m"] >= 2.0 and row["conflicts"] == 0
+    services = [s for v in row["per_vehicle"] for s in v["services"]]
+    assert sorted(s["true_target"] for s in services) == ["a", "b"]
+    assert all(s["miss_m"] <= sc.mission.service_radius_m for s in services)
+    # Each vehicle took one: the allocation split them over the link, and the link carried both ways.
+    assert [len(v["services"]) for v in row["per_vehicle"]] == [1, 1]
+    assert all(v["peer_link"]["messages_received"] > 0 for v in row["per_vehicle"])
+    assert all(not v["assigner_drops"] for v in row["per_vehicle"])
+    s = summarize(sc, [row])
+    assert s["aims"]["no_duplicates"]["met"] and s["by_variant"]["auction"]["complete"] == 1
+
+
+def test_the_shipped_scenario_loads_with_each_swarm_size() -> None:
+    assert "swarm_mission" in swarm_mission_scenario_names()
+    sc = load_swarm_mission_scenario("swarm_mission")
+    assert sc.vehicles.count == 3 and len(sc.targets) == 5 and sc.variants == ("auction", "greedy", "oracle")
+    for n in (3, 5, 8):
+        starts = sc.with_options(count=n).starts_ne_m()
+        assert len(starts) == n
+
+
+def test_a_target_inside_an_obstacle_is_refused_at_load_naming_it(tmp_path: Path) -> None:
+    world = WORLD.replace("pos_ned_m = [4.0, 1.5, -0.5]", "pos_ned_m = [3.0, 4.2, -0.5]")
+    with pytest.raises(
+        ScenarioError,
+        match=r"world: .*targets\[0\]\.pos_ned_m: target 'a' is inside obstacles\[0\]",
+    ):
+        load_swarm_mission_scenario(_write(tmp_path, world=world))
+
+
+def test_no_targets_is_refused_at_load(tmp_path: Path) -> None:
+    world = WORLD.split("[[targets]]", maxsplit=1)[0]
+    with pytest.raises(
+        ScenarioError, match=r"world: world 'mission_tiny' declares no \[\[targets\]\].*M = 0"
+    ):
+        load_swarm_mission_scenario(_write(tmp_path, world=world))
+
+
+def test_one_vehicle_is_refused_in_the_file_and_on_the_command_line(tmp_path: Path) -> None:
+    with pytest.raises(ScenarioError, match=r"vehicles\.count: 1: a swarm mission needs at least 2 vehicles"):
+        load_swarm_mission_scenario(_write(tmp_path, SCENARIO.replace("count = 2", "count = 1")))
+    sc = load_swarm_mission_scenario(_write(tmp_path))
+    with pytest.raises(ScenarioError, match=r"--count: 1: a swarm mission needs at least 2 vehicles"):
+        sc.with_options(count=1)
+
+
+def test_other_bad_keys_are_named(tmp_path: Path) -> None:
+    bad = (
+        SCENARIO.replace('variants = ["auction"]', 'variants = ["auction", "hungarian"]')
+        .replace("rate_hz = 2.0", "rate_hz = 0.0")
+        .replace("n_max_m = 6.0", "n_max_m = -1.0")
+        + '\n[[faults]]\nkind = "edge_kill"\nvehicle = 3\n'
+    )
+    with pytest.raises(ScenarioError) as exc:
+        load_swarm_mission_scenario(_write(tmp_path, bad))
+    text = str(exc.value)
+    assert "variants: unknown variant 'hungarian'" in text
+    assert "camera.rate_hz" in text
+    assert "area.n_max_m" in text
+    assert "faults[0].vehicle: 3" in text
