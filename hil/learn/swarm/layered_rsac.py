@@ -700,6 +700,24 @@ def _bool(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"{text!r}: expected true or false")
 
 
+def _eval_only(a: Args, eval_n: list[int]) -> int:
+    """--eval-only: the checkpoint of the run these arguments name, evaluated and exported."""
+    stem = f"{ALGO}_{a.preset}-n{a.n_agents}_s{a.seed}{('_' + a.tag) if a.tag else ''}_"
+    runs = [p for p in Path(a.root).glob(stem + "*") if (p / "checkpoint" / "state.json").is_file()]
+    if not runs:
+        raise ConfigError(f"--eval-only: no run {stem}* with a checkpoint under {a.root}")
+    m = MaLayeredRsac(a)
+    row = m.evaluate()
+    print(
+        f"{m.run.path} at {m.env_steps} env steps, N {a.n_agents}: "
+        + ", ".join(f"{k} {v:g}" for k, v in row.items())
+    )
+    for r in evaluate_across_n(m, eval_n) if eval_n else []:
+        print(", ".join(f"{k} {v:g}" for k, v in r.items()))
+    m.export()
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m hil.learn.swarm.layered_rsac", description=__doc__.split("\n")[0]
@@ -716,11 +734,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--eval-n", type=_ints, default=(), help="after training, evaluate at these N (e.g. 2,4,8)"
     )
+    ap.add_argument(
+        "--eval-only",
+        action="store_true",
+        help="train nothing: the run's last checkpoint flies --eval-episodes held-out maps at its N (and "
+        "--eval-n), then its policy files are exported",
+    )
     ns = vars(ap.parse_args(argv))
     eval_n = ns.pop("eval_n")
+    eval_only = ns.pop("eval_only")
     try:
         if eval_n and ns["encoder"] != "deepsets":
             raise ConfigError(f"--eval-n needs --encoder deepsets (a {ns['encoder']} policy flies one N)")
+        if eval_only:
+            return _eval_only(Args(**ns), list(eval_n))
         m = MaLayeredRsac(Args(**ns))
         m.train()
         for row in evaluate_across_n(m, list(eval_n)) if eval_n else []:

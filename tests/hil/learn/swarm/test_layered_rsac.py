@@ -221,6 +221,15 @@ def test_a_run_trains_evaluates_and_a_resumed_run_ends_with_the_weights_of_an_un
 
     half = MaLayeredRsac(_args(tmp_path, 60, "broken"))
     half.train()
+    # --eval-only flies the checkpoint at its N and at --eval-n, and exports it, training nothing.
+    (half.run.path / "policy.onnx").unlink()
+    flags = ["--root", str(tmp_path), "--tag", "broken", "--n-agents", "2", "--num-envs", "2"]
+    flags += ["--hidden", "16", "--head", "16", "--enc-hidden", "16", "--enc-width", "16"]
+    flags += ["--batch", "4", "--burn-in", "2", "--train-len", "4", "--replay-size", "2000"]
+    assert main([*flags, "--eval-episodes", "1", "--eval-only", "--eval-n", "3"]) == 0
+    assert (half.run.path / "policy.onnx").is_file()
+    table = list(csv.DictReader((half.run.path / "generalisation.csv").open()))
+    assert [int(float(r["n_agents"])) for r in table] == [3]
     resumed = MaLayeredRsac(_args(tmp_path, 120, "broken"))
     assert resumed.run.path == half.run.path and resumed.env_steps == 60
     resumed.train()
@@ -241,6 +250,8 @@ def test_bad_arguments_are_named(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="--selector 'best'"):
         MaLayeredRsac(replace(_args(tmp_path, 60), selector="best"))
     assert main(["--eval-n", "2,4", "--encoder", "flat", "--root", str(tmp_path)]) == 2
+    assert main(["--eval-only", "--root", str(tmp_path / "none")]) == 2
+    assert not (tmp_path / "none").exists()
 
 
 def test_team_features_are_computed_only_on_the_steps_a_loss_reads_and_equal_the_full_ones_there() -> None:
