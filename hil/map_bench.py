@@ -82,7 +82,7 @@ def _flight(quick: bool, view_period_s: float, stride_px: int, row: type[Row]) -
         t_ns = round(t_s * NS)
         pose = Pose((n, e, -HEIGHT_M), (0.0, 0.0, yaw))
         dists = world.ray_distances(n, e, -HEIGHT_M, [yaw + r for r in RAYS_RAD], 8.0)
-        noisy = tuple(None if d >= 8.0 else max(0.0, d + float(rng.normal(0.0, 0.02))) for d in dists)
+        noisy = tuple(8.0 if d >= 8.0 else max(0.0, d + float(rng.normal(0.0, 0.02))) for d in dists)
         scan = ObstacleScan(t_ns, RAYS_RAD, noisy, 8.0)
         down = RangeReading(t_ns, HEIGHT_M + float(rng.normal(0.0, 0.01)), 0.2, 4.0, "mavlink")
         frame = renderer.render(t_ns, pose) if k % 2 == 0 else None

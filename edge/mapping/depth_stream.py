@@ -8,7 +8,7 @@ The wire format (what `hil.bench.depth_stream.DepthStreamServer` serves at `/dep
     X-Depth-Scale-M: 0.001
     <blank line>
     N bytes: a single-channel 16-bit PNG, depth along the optical axis in units of X-Depth-Scale-M
-    (0: no return)
+    (0: no data; at or beyond the camera's max_m: no return within it)
 
 `encode_depth_png` / `decode_depth_png` are the two ends. `HttpDepthSource` is the daemon's
 `edge.service.mapservice.DepthSource` for it: a thread reads the stream (reconnecting with back-off when
@@ -39,7 +39,7 @@ SCALE_M: Final = 0.001  # millimetres: 65.535 m at most
 
 
 def encode_depth_png(depth_m: np.ndarray, width_px: int, height_px: int) -> bytes:
-    """Depth in metres (NaN, inf, negative or beyond 65.5 m: 0, no return) as a 16-bit PNG of mm."""
+    """Depth in metres (NaN, inf, negative or beyond 65.5 m: 0, no data) as a 16-bit PNG of mm."""
     d = np.asarray(depth_m, dtype=np.float64).reshape(height_px, width_px)
     ok = np.isfinite(d) & (d > 0.0) & (d < 65535 * SCALE_M)
     mm = np.where(ok, np.round(np.where(ok, d, 0.0) / SCALE_M), 0).astype(np.uint16)

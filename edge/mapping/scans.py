@@ -5,6 +5,13 @@ with the vehicle's pose at the reading's time. Nothing here raises on bad sensor
 wrong size is dropped, and a pixel that is NaN, infinite or negative is left out; both are counted in
 `ScanCounters` (the daemon's health and the flight log report them).
 
+"No reading" is never "nothing there": a ray whose distance is None (OBSTACLE_DISTANCE below its
+min_distance) and a depth pixel of 0 (a depth camera's "no data": a dropout, a dark or shiny surface) are
+left out, not cleared. Only a ray at its sensor's max_m (OBSTACLE_DISTANCE's max_distance + 1) and a
+pixel at or beyond the camera's max_m clear free space to the reach. Cleared, a 1 % rate of dropped depth
+pixels carved free cells through the warehouse's shelves (8 m rays through 1.2 m of shelf), and the
+planner led the vehicle through a shelf's end that the map called free.
+
 Frames: body is (forward, right, down); the camera's optical frame is (right, down, forward), mounted on
 the body with a pitch down of `DepthCamera.pitch_down_rad`.
 """
@@ -84,7 +91,8 @@ class DepthCamera:
 class DepthFrame:
     """One depth image: `depth_m` holds height_px * width_px values, row-major, metres along the axis.
 
-    0 or anything at or beyond the camera's `max_m` means no return there."""
+    0 means no data at that pixel (left out of the map); a value at or beyond the camera's `max_m` means
+    no return within it (free space cleared to `max_m`)."""
 
     t_ns: int
     width_px: int
@@ -100,7 +108,7 @@ class ScanCounters:
     depth_frames_dropped: int = 0  # wrong size for the configured camera
     depth_pixels_invalid: int = 0  # NaN, infinite or negative
     rays: int = 0
-    rays_invalid: int = 0  # NaN, infinite or negative distance
+    rays_invalid: int = 0  # NaN, infinite or negative distance, or no reading (None)
 
 
 def ray_batch(
@@ -151,10 +159,10 @@ def _add_ray(
     counters: ScanCounters,
 ) -> None:
     counters.rays += 1
-    if dist is not None and not (math.isfinite(dist) and dist >= 0.0):
-        counters.rays_invalid += 1
+    if dist is None or not (math.isfinite(dist) and dist >= 0.0):
+        counters.rays_invalid += 1  # no reading: nothing is known along the ray, so nothing is cleared
         return
-    if dist is None or dist >= max_m:
+    if dist >= max_m:
         misses.append(direction)
     else:
         hits.append(origin + direction * dist)
@@ -181,7 +189,7 @@ def depth_batch(
     d = depth.reshape(-1)
     ok = ~bad.reshape(-1)
     hit = ok & (d > 0.0) & (d < camera.max_m)
-    miss = ok & ~hit
+    miss = ok & (d >= camera.max_m)  # 0 is no data: neither a hit nor cleared
     origin = np.asarray(pose.pos_ned_m, dtype=np.float64)
     hits = origin + dirs[hit] * d[hit, None]
     miss_dirs = dirs[miss] / np.linalg.norm(dirs[miss], axis=1, keepdims=True)

@@ -1,7 +1,7 @@
 """The bench's depth camera served over HTTP, as the daemon reads it (`edge.mapping.depth_stream`).
 
 `DepthStreamServer(port)` serves `/depth` on 127.0.0.1: every published frame as a 16-bit PNG part of a
-multipart/x-mixed-replace stream (millimetres along the optical axis, 0: no return; the wire format is
+multipart/x-mixed-replace stream (millimetres along the optical axis, 0: no data; the wire format is
 in `edge.mapping.depth_stream`). A frame rendered by `hil.sim.depth.DepthRenderer` is `publish`ed; a
 client that connects gets the frames published after it connected. `drop_clients()` cuts every
 connection, as a camera reboot does. Not yet wired into `hil autopilot` / process-mode runs: a bench

@@ -149,7 +149,8 @@ def fly_exploration(setup: ExplorationSetup, truth: _Truth | None = None) -> Exp
             bearings = [yaw + a for a in RAY_ANGLES_RAD]
             dists = setup.world.ray_distances(pos[0], pos[1], pos[2], bearings, setup.ray_max_m)
             noisy = tuple(
-                None if d >= setup.ray_max_m else max(0.0, d + float(rng.normal(0.0, 0.02))) for d in dists
+                setup.ray_max_m if d >= setup.ray_max_m else max(0.0, d + float(rng.normal(0.0, 0.02)))
+                for d in dists
             )
             scan = ObstacleScan(t_ns, RAY_ANGLES_RAD, noisy, setup.ray_max_m)
             last_scan = scan

@@ -173,7 +173,7 @@ class _Vehicle:
             x, y, z = (float(v) for v in self.pos)
             dists = setup.world.ray_distances(x, y, z, bearings, setup.ray_max_m)
             noisy = tuple(
-                None if d >= setup.ray_max_m else max(0.0, d + float(self.rng.normal(0.0, 0.02)))
+                setup.ray_max_m if d >= setup.ray_max_m else max(0.0, d + float(self.rng.normal(0.0, 0.02)))
                 for d in dists
             )
             self.scan = ObstacleScan(t_ns, RAY_ANGLES_RAD, noisy, setup.ray_max_m)

@@ -1,12 +1,13 @@
 """The depth camera and the world's true occupancy, for mapping and exploration.
 
 `DepthRenderer` renders what a depth camera (`edge.mapping.scans.DepthCamera`: pinhole, depth along the
-optical axis, returns beyond `max_m` reported as 0, "no return") sees of a `World` from a pose: exact
-ray intersections with the ground (down = 0) and every obstacle, in numpy over all pixels at once. Each
-obstacle is a 2-D shape (circle or rotated rectangle) extruded from the ground to its height, so a ray
-is inside it for the intersection of its horizontal interval and its vertical one; the nearest entry
-ahead is the hit. Noise: a seeded Gaussian of `sigma_m` + `sigma_per_m` x depth (structured-light
-cameras grow with range), and a pixel dropout probability (0, no return).
+optical axis; no return within `max_m` reported as `max_m`, a pixel without data as 0) sees of a `World`
+from a pose: exact ray intersections with the ground (down = 0) and every obstacle, in numpy over all
+pixels at once. Each obstacle is a 2-D shape (circle or rotated rectangle) extruded from the ground to
+its height, so a ray is inside it for the intersection of its horizontal interval and its vertical one;
+the nearest entry ahead is the hit. Noise: a seeded Gaussian of `sigma_m` + `sigma_per_m` x depth
+(structured-light cameras grow with range), and a pixel dropout probability (0: no data, which the map
+leaves out; it must not clear space through what the pixel did not see).
 
 `true_occupancy` samples the world on a grid (a cell is occupied when its centre is inside an obstacle
 or below the ground), and `explorable` is the explorable set of the exploration report: free cells
@@ -62,13 +63,16 @@ class DepthRenderer:
         depth = cast_depth(
             self._world, np.asarray(pose.pos_ned_m, dtype=np.float64), dirs, self._camera.max_m
         )
+        max_m = self._camera.max_m
+        hit = depth > 0.0
         if self._noise is not None:
             n = self._noise
-            hit = depth > 0.0
             sigma = n.sigma_m + n.sigma_per_m * depth
-            depth = np.where(hit, depth + self._rng.normal(0.0, 1.0, depth.shape) * sigma, 0.0)
+            depth = np.where(hit, depth + self._rng.normal(0.0, 1.0, depth.shape) * sigma, max_m)
+            depth = np.minimum(np.maximum(depth, 1e-3), max_m)
             depth = np.where(self._rng.random(depth.shape) < n.dropout_probability, 0.0, depth)
-            depth = np.where(depth >= self._camera.max_m, 0.0, np.maximum(depth, 0.0))
+        else:
+            depth = np.where(hit, depth, max_m)
         image = depth.reshape(self._camera.height_px, self._camera.width_px).astype(np.float32)
         return DepthFrame(t_ns, self._camera.width_px, self._camera.height_px, image)
 

@@ -74,6 +74,10 @@ class ExplorationMissionParams:
     """The flight slows to a stop this far from a ray return within brake_cone_deg of its direction."""
     brake_gain_per_s: float = 1.5
     brake_cone_deg: float = 25.0
+    brake_half_width_m: float = 0.6
+    """And from a return within this of the flight line ahead (the body's swept width with a margin),
+    whatever its bearing: the rangers are 22.5 deg apart, and a shelf's corner beside the flight line
+    lies outside the cone."""
     known_fraction_target: float = 1.0
     """Stop exploring once this fraction of the box's grid is known (1.0: only when no frontier is left)."""
     max_explore_s: float = 600.0
@@ -191,20 +195,11 @@ class ExplorationMission(PhasedMission):
         )
 
     def _ray_speed_limit(self, view: MissionView, bearing_rad: float) -> float:
-        """The speed that stops short of the nearest ray return near the flight direction: the
-        map lags the rangers by its view period, and a pillar first seen up close must still be missed."""
-        scan = view.obstacle_scan
-        if scan is None or view.t_ns - scan.t_ns > 0.5 * NS:
-            return self.params.cruise_speed_mps
-        yaw = view.attitude.euler_rad[2] if view.attitude is not None else self._heading_rad
-        nearest = math.inf
-        for angle, d in zip(scan.angles_rad, scan.distances_m, strict=True):
-            if d is None or not math.isfinite(d):
-                continue
-            off = (yaw + angle - bearing_rad + math.pi) % (2 * math.pi) - math.pi
-            if abs(off) <= math.radians(self.params.brake_cone_deg):
-                nearest = min(nearest, d)
-        return max(0.0, self.params.brake_gain_per_s * (nearest - self.params.stop_distance_m))
+        """The speed that stops short of the nearest ray return ahead: within `brake_cone_deg` of the
+        flight direction, or within `brake_half_width_m` of the flight line (its distance along the
+        line then counts). The map lags the rangers by its view period, and a pillar first seen up
+        close must still be missed."""
+        return ray_speed_limit(view, bearing_rad, self.params, self._heading_rad)
 
     def _choose_goal(self, mv: MapView, pos: tuple[float, float], t: int) -> str:
         """Pick the next goal when there is none (or a frontier goal went stale); "" or why exploring ends."""
@@ -296,3 +291,24 @@ class ExplorationMission(PhasedMission):
             ends = [(lo_n, e), (hi_n, e)]
             points.extend(ends if k % 2 == 0 else ends[::-1])
         return points
+
+
+def ray_speed_limit(
+    view: MissionView, bearing_rad: float, p: ExplorationMissionParams, heading_rad: float = 0.0
+) -> float:
+    """`ExplorationMission._ray_speed_limit` (the yaw is `heading_rad` when the view has no attitude)."""
+    scan = view.obstacle_scan
+    if scan is None or view.t_ns - scan.t_ns > 0.5 * NS:
+        return p.cruise_speed_mps
+    yaw = view.attitude.euler_rad[2] if view.attitude is not None else heading_rad
+    cone = math.radians(p.brake_cone_deg)
+    nearest = math.inf
+    for angle, d in zip(scan.angles_rad, scan.distances_m, strict=True):
+        if d is None or not math.isfinite(d) or d >= scan.max_m:
+            continue
+        off = (yaw + angle - bearing_rad + math.pi) % (2 * math.pi) - math.pi
+        if abs(off) <= cone:
+            nearest = min(nearest, d)
+        elif abs(off) < math.pi / 2 and d * abs(math.sin(off)) <= p.brake_half_width_m:
+            nearest = min(nearest, d * math.cos(off))
+    return min(p.cruise_speed_mps, max(0.0, p.brake_gain_per_s * (nearest - p.stop_distance_m)))

@@ -1,5 +1,5 @@
 """Depth frames over HTTP: the bench's server and the daemon's source carry a rendered frame to the map
-exactly to the millimetre (0 stays no return; NaN, inf and negative depths go as 0), a part that is not
+exactly to the millimetre (0 stays no data; NaN, inf and negative depths go as 0), a part that is not
 a 16-bit PNG is dropped and counted, and the source reconnects after the stream is cut."""
 
 from __future__ import annotations

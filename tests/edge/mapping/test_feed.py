@@ -63,12 +63,13 @@ def _own(c: Core, cc: CoreConfig, t: int, ned: tuple[float, float, float], yaw: 
 
 
 def _wall_scan(t: int, north_m: float, yaw: float) -> ObstacleScan:
-    """Rays from (0, 0) at `yaw` against a wall at north = north_m (None: no return within 8 m)."""
+    """Rays from (0, 0) at `yaw` against a wall at north = north_m (8.0: no return within 8 m, as the
+    MAVLink link decodes OBSTACLE_DISTANCE's max_distance + 1)."""
     dists: list[float | None] = []
     for a in ANGLES:
         c = math.cos(yaw + a)
         d = north_m / c if c > 1e-6 else math.inf
-        dists.append(d if d < 8.0 else None)
+        dists.append(d if d < 8.0 else 8.0)
     return ObstacleScan(t, ANGLES, tuple(dists), 8.0)
 
 

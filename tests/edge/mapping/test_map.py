@@ -32,12 +32,13 @@ def _config(**kw: float) -> MapConfig:
 
 
 def _wall_scan(pose: Pose, wall_n_m: float) -> ObstacleScan:
-    """Nine rays over +-60 deg; the forward ones hit a wall at north = wall_n_m, the others see nothing."""
+    """Nine rays over +-60 deg; the forward ones hit a wall at north = wall_n_m, the others see nothing
+    (8.0: the sensor's max_m, as OBSTACLE_DISTANCE's max_distance + 1 decodes)."""
     angles = tuple(math.radians(a) for a in range(-60, 61, 15))
     dists: list[float | None] = []
     for a in angles:
         d = (wall_n_m - pose.pos_ned_m[0]) / math.cos(a)
-        dists.append(d if d < 8.0 else None)
+        dists.append(d if d < 8.0 else 8.0)
     return ObstacleScan(t_ns=0, angles_rad=angles, distances_m=tuple(dists), max_m=8.0)
 
 
@@ -56,7 +57,7 @@ def test_the_rays_stay_level_when_the_airframe_pitches_and_the_downward_range_ti
     # pitched 10 deg nose down and rolled 5 deg (accelerating): the wall 5 m ahead is still at the
     # flight height, not 0.9 m below it; the downward range is a slant along the body's z
     pose = Pose((5.0, 10.0, -2.1), (math.radians(5.0), math.radians(-10.0), 0.0))
-    scan = ObstacleScan(t_ns=0, angles_rad=(0.0, math.pi / 2), distances_m=(5.0, None), max_m=8.0)
+    scan = ObstacleScan(t_ns=0, angles_rad=(0.0, math.pi / 2), distances_m=(5.0, 8.0), max_m=8.0)
     down = RangeReading(t_ns=0, distance_m=2.0, min_m=0.2, max_m=4.0, source="mavlink")
     batch = ray_batch(scan, down, pose, ScanCounters())
     assert batch.hits[0] == pytest.approx([10.0, 10.0, -2.1])
@@ -68,11 +69,32 @@ def test_the_rays_stay_level_when_the_airframe_pitches_and_the_downward_range_ti
 def test_a_ray_with_no_return_clears_to_its_reach_and_marks_nothing() -> None:
     omap = OccupancyMap(_config())
     pose = Pose((2.0, 10.0, -2.1), (0.0, 0.0, math.pi / 2))  # facing east
-    scan = ObstacleScan(t_ns=0, angles_rad=(0.0,), distances_m=(None,), max_m=6.0)
+    scan = ObstacleScan(t_ns=0, angles_rad=(0.0,), distances_m=(6.0,), max_m=6.0)  # at max_m: no return
     omap.insert(ray_batch(scan, None, pose, ScanCounters()))
     east = np.array([[2.05, 10.0 + d, -2.1] for d in (1.0, 5.0, 6.5, 7.0)])
     assert omap.labels(east).tolist() == [FREE, FREE, UNKNOWN, UNKNOWN]
     assert omap.refresh_stats().occupied_leaves == 0
+
+
+def test_a_ray_or_a_depth_pixel_without_a_reading_clears_nothing() -> None:
+    # A ray with no reading (None: OBSTACLE_DISTANCE below its min_distance) and a depth pixel of 0 (the
+    # camera's "no data") say nothing about the space along them: before, both were cleared to the reach
+    # and a 1 % pixel dropout carved free cells through the warehouse's shelves, which the planner flew
+    pose = Pose((2.0, 10.0, -2.1), (0.0, 0.0, math.pi / 2))  # facing east
+    counters = ScanCounters()
+    scan = ObstacleScan(t_ns=0, angles_rad=(0.0,), distances_m=(None,), max_m=6.0)
+    rays = ray_batch(scan, None, pose, counters)
+    assert rays.size == 0 and counters.rays_invalid == 1
+    camera = DepthCamera(width_px=8, height_px=6, max_m=6.0)
+    frame = DepthFrame(0, 8, 6, np.zeros((6, 8), dtype=np.float32))
+    pixels = depth_batch(frame, camera, pose, counters)
+    assert pixels is not None and pixels.size == 0 and counters.depth_pixels_invalid == 0
+    beyond = depth_batch(DepthFrame(0, 8, 6, np.full((6, 8), 6.0, np.float32)), camera, pose, counters)
+    assert beyond is not None and beyond.misses.shape[0] == 48 and beyond.hits.shape[0] == 0
+    omap = OccupancyMap(_config())
+    omap.insert(rays)
+    omap.insert(pixels)
+    assert omap.labels(np.array([[2.05, 13.0, -2.1]])).tolist() == [UNKNOWN]
 
 
 def test_bad_ray_distances_are_counted_and_left_out() -> None:
@@ -149,7 +171,7 @@ def test_the_builder_finds_frontiers_where_scans_landed() -> None:
     builder = MapBuilder(_config(), flight_band_ned_m=(-3.0, -1.0))
     pose = Pose((5.0, 10.0, -2.1), (0.0, 0.0, 0.0))
     camera = DepthCamera(width_px=32, height_px=24, max_m=6.0)
-    frame = DepthFrame(0, 32, 24, np.zeros((24, 32), dtype=np.float32))  # nothing within reach
+    frame = DepthFrame(0, 32, 24, np.full((24, 32), 6.0, dtype=np.float32))  # nothing within reach
     batch = depth_batch(frame, camera, pose, ScanCounters())
     assert batch is not None
     builder.insert(batch)

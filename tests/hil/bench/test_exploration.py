@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -9,9 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from edge.core.missions.exploration import ExplorationMissionParams
-from edge.mapping.occupancy import MapError, MissionBox
-from edge.mapping.scans import DepthCamera, Pose
+from edge.core.missions.base import NS, MissionView
+from edge.core.missions.exploration import ExplorationMissionParams, ray_speed_limit
+from edge.core.types import AttitudeReading, ObstacleScan
+from edge.mapping.occupancy import FREE, OCCUPIED, MapConfig, MapError, MissionBox, OccupancyMap
+from edge.mapping.scans import DepthCamera, Pose, ScanCounters, depth_batch
 from hil.bench.exploration import ExplorationSetup, compare_strategies, fly_exploration
 from hil.cli import main
 from hil.sim.depth import DepthNoise, DepthRenderer, explorable, true_occupancy
@@ -46,7 +49,7 @@ def test_the_depth_camera_sees_walls_and_ground_at_their_distances() -> None:
     assert frame.depth_m.shape == (24, 32)
     assert frame.depth_m[12, 16] == pytest.approx(7.0 - 0.4 - 2.0, abs=0.05)
     over_the_shelf = renderer.render(0, Pose((2.0, 3.0, -2.0), (0.0, 0.0, 0.0)))  # the shelf is 1.5 m tall
-    assert over_the_shelf.depth_m[12, 16] == 0.0  # the north wall is 12 m away: beyond the 8 m reach
+    assert over_the_shelf.depth_m[12, 16] == 8.0  # the north wall is 12 m away: no return within 8 m
     down = renderer.render(0, Pose((3.0, 3.0, -2.0), (0.0, -math.pi / 2 + 1e-3, 0.0)))  # pitched down
     assert float(np.median(down.depth_m)) == pytest.approx(2.0, abs=0.1)
 
@@ -58,6 +61,32 @@ def test_the_depth_noise_is_seeded() -> None:
     b = DepthRenderer(_room(), camera, DepthNoise(), seed=5).render(0, pose).depth_m
     c = DepthRenderer(_room(), camera, DepthNoise(), seed=6).render(0, pose).depth_m
     assert np.array_equal(a, b) and not np.array_equal(a, c)
+
+
+def test_dropped_depth_pixels_never_clear_the_inside_of_a_shelf() -> None:
+    # The warehouse's 1.2 m deep shelves seen from 2 m at the flight height by the bench's noisy camera
+    # (a fifth of the pixels dropped): a dropped pixel is no data, so nothing behind the shelf's face is
+    # cleared. When dropouts were cleared to the 8 m reach, the inside of a shelf came out free and the
+    # planner routed the vehicle through a shelf's end (the bench's seed-2 tour hit one at 96 s).
+    shelf = Box(5.0, 7.0, 1.2, 6.0, 4.0)  # north 4.4 .. 5.6, east 4 .. 10
+    world = World("shelf", 44.7, -93.0, 285.0, Arena(0.0, 14.0, 0.0, 14.0, 6.0), (shelf,))
+    camera = DepthCamera(width_px=32, height_px=24, stride_px=1)
+    renderer = DepthRenderer(world, camera, DepthNoise(dropout_probability=0.2), seed=7)
+    omap = OccupancyMap(MapConfig(box=MissionBox((0.0, 0.0, -6.0), (14.0, 14.0, 0.0)), resolution_m=0.2))
+    counters = ScanCounters()
+    for k in range(20):  # facing north from 2 m short of the face, sliding east along it
+        pose = Pose((2.4, 5.0 + 0.2 * k, -3.0), (0.0, 0.0, 0.05 * (k % 5 - 2)))
+        batch = depth_batch(renderer.render(k, pose), camera, pose, counters)
+        assert batch is not None
+        omap.insert(batch)
+    inside = np.array(
+        [[n, e, -h] for n in (4.7, 5.0, 5.3) for e in np.arange(4.3, 9.8, 0.4) for h in (2.6, 3.0, 3.4)]
+    )
+    labels = omap.labels(inside)
+    assert not (labels == FREE).any()
+    face = np.array([[4.45, e, -3.0] for e in np.arange(5.5, 9.0, 0.5)])
+    assert (omap.labels(face) == OCCUPIED).all()  # the face itself is mapped
+    assert omap.labels(np.array([[3.4, 7.0, -3.0]])).tolist() == [FREE]  # and the space before it
 
 
 def test_the_explorable_set_is_what_the_start_reaches() -> None:
@@ -101,6 +130,43 @@ def test_the_strategies_fly_the_same_world_and_seed_side_by_side() -> None:
     assert set(results) == {"nearest", "lawnmower"}
     for runs in results.values():
         assert len(runs) == 1 and runs[0].collisions == 0 and runs[0].completion[-1] > runs[0].completion[0]
+
+
+def test_the_flight_brakes_for_a_corner_beside_its_line_not_only_ahead() -> None:
+    # The bench's seed-2 tour, 0.3 s before it touched a shelf: heading 0.73 rad, flying at 0.65 rad,
+    # the shelf's corner 0.4 m off at +22.5 deg (27 deg off the flight line, outside the 25 deg cone).
+    # The cone alone let it fly on at 0.54 m/s; the corner is 0.18 m from the flight line, inside the
+    # body's swept half-width, so the flight stops short of it.
+    params = ExplorationMissionParams(
+        box_min_ne_m=(0.0, 0.0), box_max_ne_m=(40.0, 40.0), stop_distance_m=1.0, brake_gain_per_s=1.0
+    )
+    angles = tuple(k * math.pi / 8 for k in range(-4, 5))
+    ranges = (8.42, 6.28, 5.71, 6.11, 7.77, 0.40, 0.35, 0.39, 0.52)
+    t = 96 * NS
+
+    def view(distances: tuple[float | None, ...]) -> MissionView:
+        return MissionView(
+            t_ns=t,
+            connected=True,
+            mode=None,
+            armed=True,
+            landed_state=None,
+            pos_ne_m=(34.36, 23.61),
+            vel_ne_mps=None,
+            height_m=3.0,
+            climb_mps=None,
+            estimate_healthy=True,
+            obstacle_scan=ObstacleScan(t - NS // 10, angles, distances, 20.0),
+            attitude=AttitudeReading(t, (0.0, 0.0, 0.73), (0.0, 0.0, 0.0)),
+        )
+
+    assert ray_speed_limit(view(ranges), 0.65, params) == 0.0
+    narrow = dataclasses.replace(params, brake_half_width_m=0.0)  # the cone alone
+    assert ray_speed_limit(view(ranges), 0.65, narrow) == params.cruise_speed_mps
+    # a wall 1.2 m to the side of a straight flight (beyond the half-width) does not brake it
+    side = tuple(1.2 / math.sin(abs(a)) if abs(a) > 0.5 else 20.0 for a in angles)
+    assert ray_speed_limit(view(side), 0.73, params) == params.cruise_speed_mps
+    assert ray_speed_limit(view((None,) * 9), 0.73, params) == params.cruise_speed_mps
 
 
 def test_bad_mission_parameters_are_refused_by_name() -> None:

@@ -38,9 +38,11 @@ def test_three_vehicles_share_their_maps_keep_apart_and_explore_faster() -> None
     assert min(three.own_completion) >= three.completion[-1] - 0.03
     assert three.agreement >= 0.97
     # the room is small (the walls are within the sensors' reach of every start): compare early on
+    # (8 s: the vehicles have left their starts; with dropped depth pixels no longer cleared through the
+    # walls, one vehicle's map at 4 s is 0.53 and three's 0.60, at 8 s 0.62 and 0.87)
     t1, t3 = one.time_to(0.6), three.time_to(0.6)
     assert t1 is not None and t3 is not None and t3 < t1
-    at = three.t_s.index(4.0)
+    at = three.t_s.index(8.0)
     assert three.completion[at] > one.completion[at] + 0.1
 
 
