@@ -15,6 +15,14 @@ answers the one with the shortest round trip is used (the least queueing, so the
 delayed answer does not move the offset; a clock drift of 50 ppm moves it by 50 us a second, far below
 any sensor latency, so no drift is estimated.
 
+Each answer also bounds the offset for certain: the autopilot read tc1 between ts1 and t_rx on this
+clock, so offset lies in [tc1 - t_rx, tc1 - ts1]. An older answer whose interval does not meet the newest's
+describes a clock that has since moved (an autopilot's clock that stalled or slewed; on the bench, a
+simulation that fell behind real time and so runs its boot clock slow): it is dropped (counted in
+`moved`), so the shortest round trip is chosen among answers that still agree with the newest. Without
+that, a fast old answer would hold a stale offset for the whole window and put every sample time off by
+the clock's movement (seen: 0.44 s on a loaded bench, the filters refused the fixes as too old).
+
 Sans-I/O: `request(t_ns)` is the ts1 to send, `on_reply` takes an answer, `to_local_ns` maps a stamp. An
 answer that cannot be one to this companion (its echo after its arrival, or older than `max_rtt_s`) is
 refused and counted. An answer whose offset is more than `jump_s` from the current one means a clock
@@ -37,6 +45,7 @@ class ClockCounters:
     replies: int = 0
     refused: int = 0  # an echo after its own arrival, or a round trip beyond max_rtt_s
     jumps: int = 0  # answers whose offset moved by more than jump_s: the old ones were forgotten
+    moved: int = 0  # older answers dropped because their offset bounds no longer meet the newest's
 
 
 class AutopilotClock:
@@ -47,7 +56,8 @@ class AutopilotClock:
             raise ValueError(f"window must be >= 1, got {window!r}")
         if not max_rtt_s > 0:
             raise ValueError(f"max_rtt_s must be > 0, got {max_rtt_s!r}")
-        self._samples: deque[tuple[int, int]] = deque(maxlen=window)  # (rtt_ns, offset_ns)
+        # (rtt_ns, offset_ns, lowest_ns, highest_ns): the estimate and the bounds the answer puts on it
+        self._samples: deque[tuple[int, int, int, int]] = deque(maxlen=window)
         self._max_rtt_ns = round(max_rtt_s * NS)
         self._jump_ns = round(jump_s * NS)
         self._offset_ns: int | None = None
@@ -83,8 +93,14 @@ class AutopilotClock:
             # describe another clock.
             self.forget()
             self.counters.jumps += 1
-        self._samples.append((rtt, offset))
-        self._rtt_ns, self._offset_ns = min(self._samples)
+        lowest, highest = tc1_ns - t_rx_ns, tc1_ns - ts1_ns
+        agreeing = [s for s in self._samples if s[2] <= highest and s[3] >= lowest]
+        if len(agreeing) < len(self._samples):
+            self.counters.moved += len(self._samples) - len(agreeing)
+            self._samples.clear()
+            self._samples.extend(agreeing)
+        self._samples.append((rtt, offset, lowest, highest))
+        self._rtt_ns, self._offset_ns = min(self._samples)[:2]
         self._remote_ns = max(self._remote_ns, tc1_ns)
         return True
 

@@ -182,13 +182,13 @@ def fly_process(
     env = dict(os.environ, PYTHONUNBUFFERED="1", MAVLINK20="1")
     key_file = None
     if len(plan.vehicles) > 1:
-        key_file = run_dir / "swarm.key"
+        key_file = (run_dir / "swarm.key").resolve()  # absolute: a config resolves its paths from its folder
         key_file.write_text(swarm_key(plan).hex() + "\n", encoding="utf-8")
     for i, v in enumerate(plan.vehicles):
         folder = plan.vehicle_dir(v)
         folder.mkdir(parents=True, exist_ok=True)
         table = live.daemon_table(i, v.sysid) if live is not None else None
-        text = edge_config_text(plan, v, folder / "edge", key_file, table, edge_extra)
+        text = edge_config_text(plan, v, (folder / "edge").resolve(), key_file, table, edge_extra)
         (folder / "edge.toml").write_text(text, encoding="utf-8")
     vehicle_json = run_dir / "vehicle.json"
     edges: dict[int, subprocess.Popen[bytes]] = {}

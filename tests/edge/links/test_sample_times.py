@@ -70,6 +70,20 @@ def test_the_offset_is_the_answer_of_the_shortest_round_trip_and_half_its_asymme
     assert c.to_local_ns(200_000 * MS) == 201_000 * MS
 
 
+def test_a_clock_that_stalls_is_followed_at_the_next_answer_not_held_by_a_faster_old_one() -> None:
+    c = AutopilotClock(window=8)
+    # Autopilot = companion - 1 s; a fast answer (1 ms round trip), then slower ones (20 ms) a second apart.
+    assert c.on_reply(tc1_ns=99_000 * MS + MS // 2, ts1_ns=100_000 * MS, t_rx_ns=100_001 * MS)
+    assert c.on_reply(tc1_ns=100_010 * MS, ts1_ns=101_000 * MS, t_rx_ns=101_020 * MS)
+    assert (c.offset_ns, c.rtt_ns) == (-1000 * MS, MS) and c.counters.moved == 0  # both still agree
+    # The autopilot's clock stalls for 0.3 s (a simulation behind real time): the fast old answer's bounds
+    # (-1000.5 .. -999.5 ms) and the next one's (-1010 .. -990) no longer meet
+    # the new one's (-1320 .. -1300 ms): both are dropped.
+    assert c.on_reply(tc1_ns=101_700 * MS, ts1_ns=103_000 * MS, t_rx_ns=103_020 * MS)
+    assert c.offset_ns == -1310 * MS and c.counters.moved == 2 and c.counters.jumps == 0
+    assert c.to_local_ns(102_000 * MS) == 103_310 * MS
+
+
 def test_answers_that_cannot_be_ours_are_refused_and_counted() -> None:
     c = AutopilotClock(max_rtt_s=1.0)
     assert not c.on_reply(tc1_ns=5 * MS, ts1_ns=2_000 * MS, t_rx_ns=1_000 * MS)  # echo after its arrival

@@ -345,11 +345,16 @@ def test_runs_of_several_vehicles_fan_out_to_a_local_pool(tmp_path: Path) -> Non
 
 
 @pytest.mark.realtime
-def test_two_vehicles_in_process_mode_fly_with_their_own_autopilot_ports_and_daemons(tmp_path: Path) -> None:
+def test_two_vehicles_in_process_mode_fly_with_their_own_autopilot_ports_and_daemons(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     # The daemons start in parallel with the vehicles (zenoh, onnxruntime, ...): on a loaded machine that
     # takes seconds of the run, so 20 s of sim leave them time to connect, arm and climb.
     sc = load_scenario(short(tmp_path, 2, layout="line", max_sim_s=20.0))
-    out = run_scenario(sc, mode="process", out_dir=tmp_path / "out")
+    # A relative output folder, as a user types it: each daemon's config names its key file and its log
+    # folder absolutely (a config resolves relative paths from its own folder).
+    monkeypatch.chdir(tmp_path)
+    out = run_scenario(sc, mode="process", out_dir=Path("out"))
     run = tmp_path / "out" / "runs" / "001-fused"
     configs = [tomllib.loads((run / f"uav{k}" / "edge.toml").read_text()) for k in (1, 2)]
     assert [c["link"]["target_sysid"] for c in configs] == [1, 2]
