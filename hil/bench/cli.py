@@ -90,6 +90,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 def cmd_list(args: argparse.Namespace) -> int:
     from hil.bench.exploration_scenario import exploration_scenario_names, load_exploration_scenario
     from hil.bench.scenario import builtin_scenario_names, load_scenario
+    from hil.bench.swarm_mission import load_swarm_mission_scenario, swarm_mission_scenario_names
 
     for name in builtin_scenario_names():
         sc = load_scenario(name)
@@ -99,14 +100,21 @@ def cmd_list(args: argparse.Namespace) -> int:
         ex = load_exploration_scenario(name)
         first = ex.description.strip().split("\n")[0] if ex.description else ""
         print(f"{name:24s} {'exploration':12s} {len(ex.seeds):3d} runs x {len(ex.strategies)}  {first}")
+    for name in swarm_mission_scenario_names():
+        sm = load_swarm_mission_scenario(name)
+        first = sm.description.strip().split("\n")[0] if sm.description else ""
+        print(f"{name:24s} {'swarm_mission':12s} {sm.runs:3d} runs x {len(sm.variants)}  {first}")
     return EXIT_OK
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     from hil.bench.exploration_scenario import exploration_scenario_path
+    from hil.bench.swarm_mission import swarm_mission_scenario_path
 
     if exploration_scenario_path(args.scenario) is not None:
         return cmd_run_exploration(args)
+    if swarm_mission_scenario_path(args.scenario) is not None:
+        return cmd_run_swarm_mission(args)
     from hil.bench.progress import RunProgress
     from hil.bench.runner import check_only, run_scenario
     from hil.bench.scenario import load_scenario
@@ -189,6 +197,47 @@ def cmd_run_exploration(args: argparse.Namespace) -> int:
         print(f"  error: {e}")
     print(f"  report: {outcome.out_dir / 'report.md'}")
     return EXIT_OK if outcome.passed else EXIT_FAIL
+
+
+def cmd_run_swarm_mission(args: argparse.Namespace) -> int:
+    """A swarm mission scenario (`hil.bench.swarm_mission`): lockstep, one process, its own metrics.json;
+    `python -m hil.bench.swarm_mission --count N` flies it with another number of vehicles."""
+    from hil.bench.swarm_mission import line, load_swarm_mission_scenario, run_scenario
+
+    refused = [
+        flag
+        for flag, given in (
+            ("--mode process", args.mode != "lockstep"),
+            ("--firmware", args.firmware is not None),
+            ("--workers", args.workers != 1),
+            ("--ray", args.ray is not None),
+            ("--live", args.live),
+            ("--only", bool(args.only)),
+        )
+        if given
+    ]
+    if refused:
+        raise HilError(
+            f"{', '.join(refused)}: a swarm mission scenario flies in lockstep in this process only"
+        )
+    scenario = load_swarm_mission_scenario(args.scenario).with_options(runs=args.runs, seed=args.seed)
+    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%SZ")
+    out = args.out or DEFAULT_OUT_ROOT / f"{scenario.name}-lockstep-{stamp}"
+    argv = getattr(args, "argv", None) or sys.argv[1:]
+    command = ("hil " + " ".join(shlex.quote(a) for a in argv)).strip()
+    say = None if args.no_progress else (lambda row: print(line(row), file=sys.stderr, flush=True))
+    m = run_scenario(scenario, out, on_row=say, command=command)
+    for variant, s in m["summary"]["by_variant"].items():
+        print(
+            f"{scenario.name} {variant}: {s['complete']}/{s['runs']} complete, completion "
+            f"{s['completion_s_mean']} s, duplicates {s['duplicates']}, closest {s['min_separation_m']} m, "
+            f"collisions {s['collisions']}"
+        )
+    aims = m["summary"]["aims"]
+    for name, a in aims.items():
+        print(f"  {'ok  ' if a['met'] else 'FAIL'} {name} = {a['value']}")
+    print(f"  report: {out / 'report.md'}")
+    return EXIT_OK if all(a["met"] for a in aims.values()) else EXIT_FAIL
 
 
 @contextlib.contextmanager

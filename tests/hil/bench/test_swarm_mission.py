@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from hil.bench.cli import main as bench_main
 from hil.bench.scenario import ScenarioError
 from hil.bench.swarm_mission import (
     fly_swarm_mission,
@@ -14,6 +15,7 @@ from hil.bench.swarm_mission import (
     summarize,
     swarm_mission_scenario_names,
 )
+from hil.bench.swarm_mission import main as module_main
 
 WORLD = """
 name = "mission_tiny"
@@ -157,3 +159,21 @@ def test_other_bad_keys_are_named(tmp_path: Path) -> None:
     assert "camera.rate_hz" in text
     assert "area.n_max_m" in text
     assert "faults[0].vehicle: 3" in text
+
+
+def test_hil_bench_lists_the_mission_scenarios_and_refuses_what_they_cannot_do(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert bench_main(["bench", "list"]) == 0
+    out = capsys.readouterr().out
+    assert "swarm_mission " in out and "swarm_mission_edge_kill" in out and "swarm_mission_peer_loss" in out
+    path = _write(tmp_path)
+    assert bench_main(["bench", "run", str(path), "--workers", "2", "--out", str(tmp_path / "o")]) == 2
+    assert "--workers: a swarm mission scenario flies in lockstep" in capsys.readouterr().err
+    bad = _write(tmp_path, SCENARIO.replace("count = 2", "count = 1"))
+    assert bench_main(["bench", "run", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert "vehicles.count: 1" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+    path = _write(tmp_path)
+    assert module_main([str(path), "--count", "1"]) == 2
+    assert "--count: 1: a swarm mission needs at least 2 vehicles" in capsys.readouterr().err
