@@ -503,7 +503,7 @@ class VehicleFlight:
                 f"link shaper: lost {self.shaper.lost}, delayed {self.shaper.delayed} datagrams"
             )
         if self.camera is not None:
-            trace.notes.append(f"camera: {self.camera.frames} frames")
+            trace.notes.append(self.camera.note())
         if self.peers is not None:
             trace.notes.append(self.peers.note())
             trace.peer_link = self.peers.counters()

@@ -142,6 +142,11 @@ def plan_runs(
             f"{scenario.path}: faults: {', '.join(lockstep_faults)} is flown in lockstep only "
             "(run it with --mode lockstep)"
         )
+    if mode == "process" and scenario.vision is not None and scenario.vision.peer_cameras:
+        raise ScenarioError(
+            f"{scenario.path}: vision.mount: the peer cameras are flown in lockstep only "
+            "(run it with --mode lockstep)"
+        )
     if mode == "process" and scenario.uwb is not None:
         raise ScenarioError(
             f"{scenario.path}: uwb: UWB ranging is flown in lockstep only (run it with --mode lockstep)"
@@ -196,7 +201,9 @@ def resolve_run(
 ) -> RunPlan:
     """One run's plan: every vehicle's autopilot and core, the faults, checks and peer link."""
     core = core_config(scenario, variant, world)
-    camera = scenario.vision if variant == "vision" else None
+    # The landing camera flies in the vision variant; a swarm's peer cameras in every variant.
+    vision = scenario.vision
+    camera = vision if variant == "vision" or (vision is not None and vision.peer_cameras) else None
     vehicles = []
     sysids = tuple(range(1, len(starts) + 1))
     for sysid, start, target in zip(sysids, starts, targets, strict=True):
@@ -321,7 +328,7 @@ def mission_params(scenario: Scenario, variant: str, target: Point, map_seed: in
         )
         return params
     landing: FixedPointLandingParams = replace(scenario.mission, target_n_m=target[0], target_e_m=target[1])
-    if variant == "vision" and scenario.vision is not None:
+    if variant == "vision" and scenario.vision is not None and not scenario.vision.peer_cameras:
         landing = replace(
             landing, precision_landing=True, camera_offset_body_m=scenario.vision.camera_offset_body_m
         )

@@ -313,7 +313,8 @@ SCENARIO_KEYS: Final[Mapping[str, str]] = {
     "relative to the scenario file, policy_sha256, altitude_m, ...; not the goal or heading)",
     "navigation": "table (kind navigation): preset, first_map_seed, obstacle_height_m, heading",
     "vision": "table: VisionSpec (model_path relative to the scenario file, model_sha256, rate_hz, "
-    "latency_s, hfov_deg, width_px, height_px, conf_threshold, iou_threshold)",
+    "latency_s, hfov_deg, width_px, height_px, conf_threshold, iou_threshold; mount = down | peer_ring: "
+    "peer_ring, for a swarm, four level cameras whose uav detections feed the peer tracks in every variant)",
     "core": "table: link_timeout_s, [core.altitude], [core.horizontal], [core.safety] (the separation "
     "filter's min_separation_m, separation_*), [core.peers] (the peer tracker) overrides",
     "faults": "array of tables: FaultSpec",
@@ -428,6 +429,13 @@ def parse_scenario(data: Mapping[str, Any], path: Path, text: str) -> Scenario:
     uwb = parse_uwb(r, r.table(data, "uwb"))
     if uwb is not None and vehicles.count < 2:
         r.error("uwb", f"ranging needs 2 or more vehicles, the scenario flies {vehicles.count}")
+    if vision is not None and vision.peer_cameras:
+        if vehicles.count < 2:
+            r.error(
+                "vision.mount", f"peer cameras need 2 or more vehicles, the scenario flies {vehicles.count}"
+            )
+        if "vision" in variants:
+            r.error("vision.mount", "the 'vision' variant lands with the downward camera: mount = 'down'")
     faults = tuple(_fault(r, f"faults[{i}]", t) for i, t in enumerate(r.tables(data, "faults")))
     for i, f in enumerate(faults):
         if not 1 <= f.vehicle <= vehicles.count:

@@ -20,12 +20,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final
 
-from edge.core.types import VisionFrame
+from edge.core.types import Detection, TargetObservation, VisionFrame
 from edge.perception.detector import OnnxDetector
 from edge.perception.geometry import CameraGeometry, RangeModel, observe
 from edge.perception.runtime import DEFAULT_CLASSES, DEFAULT_KNOWN_SIZES
 from hil.errors import ConfigError
-from hil.sim.camera import BenchCamera, CameraMount, Intrinsics, render_vehicle_view
+from hil.sim.camera import BenchCamera, CameraMount, Intrinsics, scene_from_lockstep
 
 if TYPE_CHECKING:
     from hil.lockstep import LockstepWorld
@@ -36,6 +36,13 @@ DOWNWARD_MOUNT: Final = CameraMount(offset_body_m=(0.0, 0.0, 0.05), euler_rad=(0
 #: The swarm's target camera: 10 cm ahead of and 5 cm below the reference point, pitched 45 degrees down, so
 #: that from a 6 m search height it sees the ground from below the vehicle out to the horizon.
 FORWARD_MOUNT: Final = CameraMount(offset_body_m=(0.10, 0.0, 0.05), euler_rad=(0.0, -math.pi / 4, 0.0))
+#: The peer cameras: four level cameras at the reference point looking ahead, right, behind and left, so that
+#: with 90 degrees each the ring sees every direction in which a peer at the vehicle's height can be (the
+#: peer tracker takes a detection's ray from the body origin: these sit there).
+PEER_RING_MOUNTS: Final = tuple(
+    CameraMount(offset_body_m=(0.0, 0.0, 0.0), euler_rad=(0.0, 0.0, k * math.pi / 2)) for k in range(4)
+)
+MOUNTS: Final = ("down", "peer_ring")
 
 
 @dataclass(frozen=True, slots=True)
@@ -56,8 +63,13 @@ class VisionSpec:
     height_px: int = 240
     conf_threshold: float = 0.25
     iou_threshold: float = 0.45
+    mount: str = "down"
+    """"down": the vision variant's landing camera (DOWNWARD_MOUNT); "peer_ring": a swarm's peer cameras
+    (PEER_RING_MOUNTS), flown in every variant, whose `uav` detections feed the cores' peer tracks."""
 
     def __post_init__(self) -> None:
+        if self.mount not in MOUNTS:
+            raise ConfigError(f"mount {self.mount!r}: expected one of {', '.join(MOUNTS)}")
         if not 0 < self.rate_hz <= 60:
             raise ConfigError(f"rate_hz {self.rate_hz}: expected 0 < rate <= 60")
         if not 0 <= self.latency_s < 1:
@@ -73,6 +85,16 @@ class VisionSpec:
     @property
     def camera_offset_body_m(self) -> tuple[float, float, float]:
         return DOWNWARD_MOUNT.offset_body_m
+
+    @property
+    def mounts(self) -> tuple[CameraMount, ...]:
+        """The cameras this spec puts on a vehicle."""
+        return PEER_RING_MOUNTS if self.mount == "peer_ring" else (DOWNWARD_MOUNT,)
+
+    @property
+    def peer_cameras(self) -> bool:
+        """Whether these are a swarm's peer cameras (flown in every variant), not the landing camera."""
+        return self.mount == "peer_ring"
 
 
 def target_camera_spec(model_path: str, model_sha256: str) -> VisionSpec:
@@ -103,17 +125,27 @@ def perception_table(spec: VisionSpec, source: str, mount: CameraMount = DOWNWAR
 
 
 class LockstepVision:
-    """One vehicle's camera (downward unless `mount` says otherwise) and detector on the lockstep clock."""
+    """One vehicle's cameras and detector on the lockstep clock.
+
+    `mount` gives the one camera (downward unless it says otherwise); without it, the spec's own mounts
+    (`VisionSpec.mounts`: one, or the four of a peer ring). Every camera is rendered at the same capture
+    time and its detections are put in the body frame by its own mount, so a capture is one `VisionFrame`
+    holding every camera's observations (the core keeps the newest frame: frames of one capture must not
+    overwrite each other)."""
 
     def __init__(
-        self, bench: LockstepWorld, sysid: int, spec: VisionSpec, mount: CameraMount = DOWNWARD_MOUNT
+        self, bench: LockstepWorld, sysid: int, spec: VisionSpec, mount: CameraMount | None = None
     ) -> None:
         self.bench = bench
         self.sysid = sysid
-        self.camera = bench_camera(spec, mount)
-        self.geometry = CameraGeometry.from_hfov(
-            spec.width_px, spec.height_px, math.radians(spec.hfov_deg), mount.euler_rad
+        mounts = (mount,) if mount is not None else spec.mounts
+        self.cameras = tuple(bench_camera(spec, m) for m in mounts)
+        self.camera = self.cameras[0]
+        self.geometries = tuple(
+            CameraGeometry.from_hfov(spec.width_px, spec.height_px, math.radians(spec.hfov_deg), m.euler_rad)
+            for m in mounts
         )
+        self.geometry = self.geometries[0]
         self.ranges = RangeModel(DEFAULT_KNOWN_SIZES)
         self.detector = OnnxDetector(
             Path(spec.model_path),
@@ -128,17 +160,34 @@ class LockstepVision:
         self._next_ns = 0
         self._pending: deque[VisionFrame] = deque()
         self.frames = 0
+        self.detections: dict[str, int] = {}  # per class, over the run
 
     def step(self, t_ns: int) -> list[VisionFrame]:
         """Capture a frame when one is due; the frames whose latency has passed, oldest first."""
         if t_ns >= self._next_ns:
             self._next_ns += self.period_ns
-            image = render_vehicle_view(self.bench, self.sysid, self.camera).image_bgr
-            dets = tuple(self.detector.detect(image, t_ns))
-            obs = tuple(observe(d, self.geometry, self.ranges) for d in dets)
-            self._pending.append(VisionFrame(t_ns + self.latency_ns, t_ns, True, "ok", "", dets, obs))
+            scene = scene_from_lockstep(self.bench)
+            truth = self.bench.vehicle(self.sysid).truth
+            own = (f"uav{self.sysid}",)
+            dets: list[Detection] = []
+            obs: list[TargetObservation] = []
+            for camera, geometry in zip(self.cameras, self.geometries, strict=True):
+                image = camera.render(scene, truth.pos_ned_m, truth.euler_rad, exclude=own).image_bgr
+                found = self.detector.detect(image, t_ns)
+                dets += found
+                obs += (observe(d, geometry, self.ranges) for d in found)
+            for d in dets:
+                self.detections[d.class_name] = self.detections.get(d.class_name, 0) + 1
+            self._pending.append(
+                VisionFrame(t_ns + self.latency_ns, t_ns, True, "ok", "", tuple(dets), tuple(obs))
+            )
             self.frames += 1
         out: list[VisionFrame] = []
         while self._pending and self._pending[0].t_ns <= t_ns:
             out.append(self._pending.popleft())
         return out
+
+    def note(self) -> str:
+        """The trace's line: frames captured and detections per class."""
+        per = ", ".join(f"{k} {n}" for k, n in sorted(self.detections.items())) or "none"
+        return f"camera: {self.frames} frames x {len(self.cameras)} cameras, detections: {per}"

@@ -81,7 +81,8 @@ is turned into a position with the own attitude and position at its capture time
     H = [I3, tau I3, 0]    R = sigma_rho^2 ray ray' + (rho sigma_angle)^2 (I - ray ray') + Po
 
   Without a size-based range (a cut box) rho is the distance to the track nearest the ray and sigma_rho
-  `vision_no_range_sigma_m`: the detection then says only where the peer is across the ray. The camera is
+  `vision_no_range_sigma_m`: the detection then says only where the peer is across the ray (so does every
+  detection with `vision_size_range` off). The camera is
   taken to sit at the body origin. A detection has no identity: it is associated to a track, never starts
   one. Association, per frame: the squared Mahalanobis distance y' S^-1 y of every detection to every
   track, pairs beyond `vision_gate_sigma` forbidden, then the assignment of least total distance (scipy's
@@ -209,6 +210,9 @@ class PeerTrackerParams:
     """Smallest sigma believed of a size-based range."""
     vision_no_range_sigma_m: float = 100.0
     """Along-ray sigma of a detection whose box gives no range (bearing only)."""
+    vision_size_range: bool = True
+    """Whether a detection's size-based range is used; False: every detection is bearing and elevation
+    only (where the box size misjudges the distance and the UWB ranges measure it)."""
     vision_gate_sigma: float = 4.0
     """A detection further than this (Mahalanobis, 3 dof) from a track cannot be associated to it."""
     max_attitude_age_s: float = 0.2
@@ -754,7 +758,7 @@ class PeerTracker:
         )
         ray = rotation_ned_from_body(own.euler_rad) @ ray_b
         q = np.array(own.pos_ned_m) + np.array(own.vel_ned_mps) * ((o.t_ns - own.t_ns) / NS_PER_S)
-        if o.range_m is not None:
+        if o.range_m is not None and p.vision_size_range:
             rho = o.range_m
             s = o.range_sigma_m
             # A range without its sigma (or a bad one) is taken as 20 % of itself.

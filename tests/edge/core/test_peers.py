@@ -249,6 +249,37 @@ def test_a_detection_without_a_range_moves_the_track_across_the_ray_only() -> No
     assert after.pos_ned_m[0] == pytest.approx(before.pos_ned_m[0], abs=0.05)
 
 
+def test_with_the_size_range_off_a_detection_moves_the_track_across_the_ray_only() -> None:
+    """`vision_size_range = False`: a box whose size says 9 m (the peer is 10 m away) does not pull the
+    track nearer; its bearing still pulls it across the ray, as a bearing-only detection does."""
+    along: dict[bool, float] = {}
+    for use_size in (True, False):
+        t = tracker(vision_size_range=use_size)
+        t_ns = 0
+        for k in range(31):
+            t_ns = k * 100 * MS
+            t.update_state(state(t_ns, (10.0, 0.0, -3.0), peer=2, sigma_m=0.5))
+            t.predict_to(t_ns)
+        t_ns += 10 * MS
+        before = t.track(2)
+        assert t.update_vision(frame(t_ns, obs(t_ns, 2.0, 9.0)), own(t_ns)) == [Verdict.ACCEPTED]
+        after = t.track(2)
+        assert before is not None and after is not None
+        assert after.pos_ned_m[1] > before.pos_ned_m[1] + 0.05
+        along[use_size] = after.pos_ned_m[0] - before.pos_ned_m[0]
+    assert along[True] < -0.01 and abs(along[False]) < abs(along[True]) / 4, along
+    # Bad inputs are refused the same with the size range off: a NaN bearing, an infinite range.
+    t = tracker(vision_size_range=False)
+    settled(t)
+    t_ns = 3 * NS + 10 * MS
+    bad = (
+        TargetObservation(t_ns, "uav", 0.9, NAN, 0.0, None, None),
+        TargetObservation(t_ns, "uav", 0.9, 0.0, 0.0, math.inf, 1.0),
+    )
+    assert t.update_vision(frame(t_ns, *bad), own(t_ns)) == [Verdict.INVALID, Verdict.INVALID]
+    assert t.count(PeerSource.VISION, Verdict.INVALID) == 2
+
+
 def test_a_detection_is_rotated_with_the_own_attitude() -> None:
     t, t_ns = two_peers()
     t_ns += 10 * MS
