@@ -70,7 +70,7 @@ from hil.learn.swarm.env import VecSwarmEnv, obs_dim
 from hil.learn.swarm.evaluate import append_curve, evaluate
 from hil.learn.swarm.export import export_swarm_policy, spec_of, swarm_tensors
 from hil.learn.swarm.independent import hungarian_targets, single_agent_obs
-from hil.learn.swarm.presets import SwarmPreset, swarm_preset, with_radio
+from hil.learn.swarm.presets import SwarmPreset, swarm_preset, with_radio, with_shaping
 
 F32 = npt.NDArray[np.float32]
 B = npt.NDArray[np.bool_]
@@ -434,7 +434,7 @@ class TeamChoiceCritic(nn.Module):
 
 def swarm_layered_preset(a: Args, n_agents: int | None = None) -> SwarmPreset:
     sp = swarm_preset(a.preset).with_agents(a.n_agents if n_agents is None else n_agents)
-    sp = replace(sp, reward=replace(sp.reward, progress=a.progress), target_order=a.target_order)
+    sp = with_shaping(sp, a.progress, a.target_order)
     return with_radio(sp, a.radio, a.radio_history, a.outage_weight)
 
 
@@ -608,6 +608,7 @@ class MaLayeredRsac:
             "seed": a.seed,
             "env_steps": self.env_steps,
             "commit": self.run.config()["commits"][-1],
+            "target_order": self.sp.target_order,
         }
         if self.core.note:
             info["note"] = self.core.note

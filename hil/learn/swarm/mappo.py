@@ -45,7 +45,7 @@ from hil.learn.nav.runs import RunDir
 from hil.learn.swarm.encoder import ENCODERS, DeepSetsEncoder, SwarmObsLayout, make_encoder, pool
 from hil.learn.swarm.env import VecSwarmEnv
 from hil.learn.swarm.evaluate import append_curve, evaluate
-from hil.learn.swarm.presets import SwarmPreset, swarm_preset, with_radio
+from hil.learn.swarm.presets import SwarmPreset, swarm_preset, with_radio, with_shaping
 
 F32 = npt.NDArray[np.float32]
 ROOT = Path("runs/swarm")
@@ -62,6 +62,11 @@ SWARM_CURVE_FIELDS = (
     "wall_s",
     "updates",
 )
+
+
+def _preset(a: Args, n: int) -> SwarmPreset:
+    sp = with_shaping(swarm_preset(a.preset).with_agents(n), a.progress, a.target_order)
+    return with_radio(sp, a.radio, a.radio_history, a.outage_weight)
 
 
 @dataclass(frozen=True)
@@ -83,6 +88,10 @@ class Args:
     value_coef: float = 0.5
     entropy_coef: float = 0.0
     max_grad_norm: float = 0.5
+    progress: str = "assigned"
+    """The reward's progress term (presets.SwarmRewardParams.progress): 'assigned' or 'team'."""
+    target_order: str = "assigned"
+    """The joint state's target slots (presets.SwarmPreset.target_order): 'assigned' or 'nearest'."""
     radio: bool = False
     """Fly with the preset scale's radio model (hil.sim.radio.RADIO_PRESETS)."""
     radio_history: int = 0
@@ -172,9 +181,7 @@ class Mappo:
             if getattr(a, name) < 1:
                 raise ConfigError(f"--{name.replace('_', '-')} {getattr(a, name)!r}: expected >= 1")
         self.a = a
-        self.sp = with_radio(
-            swarm_preset(a.preset).with_agents(a.n_agents), a.radio, a.radio_history, a.outage_weight
-        )
+        self.sp = _preset(a, a.n_agents)
         torch.manual_seed(a.seed)
         self.gen = torch.Generator().manual_seed(a.seed)
         self.actor, self.critic = Actor(self.sp, a), Critic(self.sp, a)
@@ -350,7 +357,7 @@ def evaluate_across_n(m: Mappo, ns: list[int]) -> list[dict[str, float]]:
     a = m.a
     rows = []
     for n in ns:
-        sp = with_radio(swarm_preset(a.preset).with_agents(n), a.radio, a.radio_history, a.outage_weight)
+        sp = _preset(a, n)
         rows.append({"n_agents": float(n), **evaluate_actor(m.actor, sp, a.eval_episodes, a.seed)})
     if isinstance(m.actor.enc, DeepSetsEncoder):
         m.actor.enc.with_layout(SwarmObsLayout.of(m.sp))

@@ -243,6 +243,12 @@ def with_radio(sp: SwarmPreset, radio: bool, history: int = 0, outage_weight: fl
     return replace(sp, nav=nav)
 
 
+def with_shaping(sp: SwarmPreset, progress: str, target_order: str) -> SwarmPreset:
+    """`sp` with this progress term (SwarmRewardParams.progress) and target-slot order (target_order);
+    an unknown one is named."""
+    return replace(sp, reward=replace(sp.reward, progress=progress), target_order=target_order)
+
+
 def swarm_preset(name: str) -> SwarmPreset:
     """The swarm preset called name; an unknown name gets "did you mean ...?"."""
     try:
