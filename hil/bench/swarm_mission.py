@@ -818,15 +818,16 @@ def reallocation_s(killed: VehicleResult, vehicles: Sequence[VehicleResult], wit
     before = [a for a in killed.assigned if a[0] <= killed.killed_at_s]
     if not before:
         return None
-    lost = before[-1][2]
+    _, lost_id, lost = before[-1]
     if any(math.dist(s["ne_m"], lost) <= within_m for s in killed.services):
         return None  # it had serviced that one: nothing to re-allocate
+    # The same target: its swarm-wide track id, or (renamed in a merge) where it was.
     times = [
         t - killed.killed_at_s
         for v in vehicles
         if v is not killed
-        for t, _, ne in v.assigned
-        if t >= killed.killed_at_s and math.dist(ne, lost) <= within_m
+        for t, tid, ne in v.assigned
+        if t >= killed.killed_at_s and (tid == lost_id or math.dist(ne, lost) <= within_m)
     ]
     return round(min(times), 3) if times else None
 
@@ -844,7 +845,7 @@ def _vehicle_json(v: VehicleResult) -> dict[str, Any]:
         "services": v.services,
         "allocation_changes": v.allocation_changes,
         "refused_assignments": v.refused_assignments,
-        "assignments": len(v.assigned),
+        "assignments": [[round(t, 3), tid, [round(ne[0], 2), round(ne[1], 2)]] for t, tid, ne in v.assigned],
         "frames": v.frames,
         "target_detections": v.detections,
         "peer_link": v.peer_link,
