@@ -68,33 +68,47 @@ class MapBuilder:
         self._band = flight_band_ned_m
         self._dirty_lo: FloatArray | None = None
         self._dirty_hi: FloatArray | None = None
+        self._flat_lo: FloatArray | None = None
+        self._flat_hi: FloatArray | None = None
+        self._margin = config.resolution_m
         self._cpu_s = 0.0
 
     def insert(self, batch: ScanBatch) -> bool:
-        """Fuse one batch and remember where it landed (for the next `view`)."""
+        """Fuse one batch and remember where it landed (for the next `view`).
+
+        Where it landed is the box of its rays (origin to each end point, a miss's at the reach) and a
+        map cell of margin, in two parts: the rays level with the origin (the horizontal rangers: a 40 m
+        wide but one-cell thin slab) and the others (the depth frustum, the downward range). One box of
+        both was most of the mission box at every view (20 m rangers): the grid's refresh read 150 k
+        cells a second, 11 % of a core."""
         start = time.thread_time()
         ok = self.map.insert(batch)
         if ok and batch.size:
             origin = np.asarray(batch.origin_ned_m, dtype=np.float64)
-            reach = batch.reach_m
-            lo = origin - reach
-            hi = origin + reach
-            if batch.hits.shape[0]:
-                lo = np.minimum(lo, batch.hits.min(axis=0))
-                hi = np.maximum(hi, batch.hits.max(axis=0))
-            self._dirty_lo = lo if self._dirty_lo is None else np.minimum(self._dirty_lo, lo)
-            self._dirty_hi = hi if self._dirty_hi is None else np.maximum(self._dirty_hi, hi)
+            ends = np.vstack([batch.hits, origin + batch.misses * batch.reach_m])
+            flat = np.abs(ends[:, 2] - origin[2]) <= self._margin
+            for part, is_flat in ((ends[flat], True), (ends[~flat], False)):
+                if part.shape[0]:
+                    lo = np.minimum(origin, part.min(axis=0)) - self._margin
+                    hi = np.maximum(origin, part.max(axis=0)) + self._margin
+                    self._touch(lo, hi, is_flat)
         self._cpu_s += time.thread_time() - start
         return ok
+
+    def _touch(self, lo: FloatArray, hi: FloatArray, flat: bool = False) -> None:
+        if flat:
+            self._flat_lo = lo if self._flat_lo is None else np.minimum(self._flat_lo, lo)
+            self._flat_hi = hi if self._flat_hi is None else np.maximum(self._flat_hi, hi)
+        else:
+            self._dirty_lo = lo if self._dirty_lo is None else np.minimum(self._dirty_lo, lo)
+            self._dirty_hi = hi if self._dirty_hi is None else np.maximum(self._dirty_hi, hi)
 
     def insert_cells(self, points: FloatArray, occupied: NDArray[np.bool_]) -> bool:
         """Fuse one hit or miss per point (a peer's map diff) and mark where (for the next `view`)."""
         start = time.thread_time()
         ok = self.map.update_cells(points, occupied)
         if ok and len(points):
-            lo, hi = points.min(axis=0), points.max(axis=0)
-            self._dirty_lo = lo if self._dirty_lo is None else np.minimum(self._dirty_lo, lo)
-            self._dirty_hi = hi if self._dirty_hi is None else np.maximum(self._dirty_hi, hi)
+            self._touch(points.min(axis=0), points.max(axis=0))
         self._cpu_s += time.thread_time() - start
         return ok
 
@@ -106,6 +120,9 @@ class MapBuilder:
         if self._dirty_lo is not None and self._dirty_hi is not None:
             self.grid.refresh(self.map, self._dirty_lo, self._dirty_hi)
             self._dirty_lo = self._dirty_hi = None
+        if self._flat_lo is not None and self._flat_hi is not None:
+            self.grid.refresh(self.map, self._flat_lo, self._flat_hi)
+            self._flat_lo = self._flat_hi = None
         frontiers = find_frontiers(
             self.grid,
             min_cluster_cells=self._min_cluster,

@@ -167,6 +167,34 @@ def test_frontiers_lie_between_the_known_and_the_unknown_and_order_by_strategy()
         order_frontiers(fronts, here, "spiral")
 
 
+def test_the_builder_refreshes_only_where_rays_landed_and_misses_no_change() -> None:
+    # The view re-reads the grid in two boxes, the level rays' thin slab and the rest (depth frustum,
+    # downward range), not the box of the rays' reach round the origin: the grid must still equal a
+    # full re-read of the map after every view, and the slab must stay thin.
+    builder = MapBuilder(_config(), flight_band_ned_m=(-2.1, -2.1))
+    camera = DepthCamera(width_px=16, height_px=12, max_m=6.0)
+    angles = tuple(k * math.pi / 8 for k in range(-4, 5))
+    full = LabelGrid(BOX, builder.grid.grid_m)
+    rng = np.random.default_rng(2)
+    for k in range(6):
+        pose = Pose((4.0 + 1.8 * k, 6.0 + k, -2.1), (0.0, 0.05, 0.8 * k))
+        dists = tuple(float(d) for d in rng.uniform(1.0, 12.0, len(angles)))
+        scan = ObstacleScan(0, angles, tuple(min(d, 10.0) for d in dists), 10.0)
+        down = RangeReading(0, 2.1, 0.2, 4.0, "mavlink")
+        builder.insert(ray_batch(scan, down, pose, ScanCounters()))
+        depth = rng.uniform(0.5, 7.0, (12, 16)).astype(np.float32)
+        batch = depth_batch(DepthFrame(0, 16, 12, depth), camera, pose, ScanCounters())
+        assert batch is not None
+        builder.insert(batch)
+        if k == 0:
+            lo, hi = builder._flat_lo, builder._flat_hi
+            assert lo is not None and hi is not None and hi[2] - lo[2] <= 4 * 0.2 + 1e-9  # +-2 cells
+        if k % 2 == 1:
+            view = builder.view(k)
+            full.refresh(builder.map)
+            assert np.array_equal(view.labels, full.labels)
+
+
 def test_the_builder_finds_frontiers_where_scans_landed() -> None:
     builder = MapBuilder(_config(), flight_band_ned_m=(-3.0, -1.0))
     pose = Pose((5.0, 10.0, -2.1), (0.0, 0.0, 0.0))
