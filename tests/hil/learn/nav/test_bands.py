@@ -106,3 +106,27 @@ def test_a_run_trains_on_the_arena_with_env_changes_recorded_and_evaluates_per_b
     assert "did you mean 'ranger_dropout_probability'" in capsys.readouterr().err
     assert main(["train", "planner", "--preset", "quad", "--env", "ranger_sigma_m=0.1"]) == 2
     assert "--env: planner is tuned on the preset itself" in capsys.readouterr().err
+
+
+def test_the_committed_arena_file_holds_the_far_band_where_the_paper_file_flies_longer(
+    capsys: pytest.CaptureFixture[str],
+):
+    # The first 10 held-out maps of the 1,900-2,600 m band, both files on the same maps (deterministic:
+    # fixed maps, fixed files). Measured over 200 maps a band: the arena file 0.995 / 0.068 here, the
+    # paper file 0.980 / 0.230 (models/policy/MODEL_CARD.md, "Whole arena").
+    far = ["--bands", "1900,2600", "--maps", "10"]
+    flown = {}
+    for name, preset in (
+        ("layered-rsac_arena.safetensors", ["--preset", "arena"]),
+        (
+            "layered-rsac_paper.safetensors",
+            ["--preset", "paper", "--env", "spawn_half_m=960", "--env", "uniform_distance=1"],
+        ),
+    ):
+        assert (
+            main(["nav-eval", "--policy", str(MODELS / name), "--sha256", sha_of(name), *preset, *far]) == 0
+        )
+        (flown[name],) = json.loads(capsys.readouterr().out)["bands"]
+    arena, paper = flown["layered-rsac_arena.safetensors"], flown["layered-rsac_paper.safetensors"]
+    assert arena["success_rate"] == 1.0 and arena["extra_distance_ratio"] <= 0.12
+    assert arena["extra_distance_ratio"] < paper["extra_distance_ratio"]
