@@ -162,11 +162,8 @@ def _print_thresholds(thresholds: list[dict[str, Any]]) -> None:
         print(f"  {mark} {t['metric']} = {t['value']} ({limit}){' ' + t['note'] if t['note'] else ''}")
 
 
-def cmd_run_exploration(args: argparse.Namespace) -> int:
-    """An exploration scenario (`hil.bench.exploration_scenario`): lockstep, one process, its own report."""
-    from hil.bench.exploration_scenario import load_exploration_scenario, run_exploration_scenario
-    from hil.bench.runner import check_only
-
+def _refuse_outside_lockstep(args: argparse.Namespace, what: str, *more: tuple[str, bool]) -> None:
+    """The flags a scenario kind that flies in lockstep in this process only cannot take, named at once."""
     refused = [
         flag
         for flag, given in (
@@ -175,19 +172,31 @@ def cmd_run_exploration(args: argparse.Namespace) -> int:
             ("--workers", args.workers != 1),
             ("--ray", args.ray is not None),
             ("--live", args.live),
+            *more,
         )
         if given
     ]
     if refused:
-        raise HilError(
-            f"{', '.join(refused)}: an exploration scenario flies in lockstep in this process only"
-        )
+        raise HilError(f"{', '.join(refused)}: {what} flies in lockstep in this process only")
+
+
+def _lockstep_out_and_command(args: argparse.Namespace, name: str) -> tuple[Path, str]:
+    """The output folder (`--out`, or a stamped one under runs/bench) and the command line to record."""
+    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%SZ")
+    out = args.out or DEFAULT_OUT_ROOT / f"{name}-lockstep-{stamp}"
+    argv = getattr(args, "argv", None) or sys.argv[1:]
+    return Path(out), ("hil " + " ".join(shlex.quote(a) for a in argv)).strip()
+
+
+def cmd_run_exploration(args: argparse.Namespace) -> int:
+    """An exploration scenario (`hil.bench.exploration_scenario`): lockstep, one process, its own report."""
+    from hil.bench.exploration_scenario import load_exploration_scenario, run_exploration_scenario
+    from hil.bench.runner import check_only
+
+    _refuse_outside_lockstep(args, "an exploration scenario")
     scenario = load_exploration_scenario(args.scenario).with_runs(args.runs, args.seed)
     only = check_only(args.only) if args.only else None
-    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%SZ")
-    out = args.out or DEFAULT_OUT_ROOT / f"{scenario.name}-lockstep-{stamp}"
-    argv = getattr(args, "argv", None) or sys.argv[1:]
-    command = ("hil " + " ".join(shlex.quote(a) for a in argv)).strip()
+    out, command = _lockstep_out_and_command(args, scenario.name)
     say = None if args.no_progress else (lambda line: print(line, file=sys.stderr, flush=True))
     outcome = run_exploration_scenario(scenario, out, only=only, command=command, on_result=say)
     m = outcome.metrics
@@ -204,27 +213,9 @@ def cmd_run_swarm_mission(args: argparse.Namespace) -> int:
     `python -m hil.bench.swarm_mission --count N` flies it with another number of vehicles."""
     from hil.bench.swarm_mission import line, load_swarm_mission_scenario, run_scenario
 
-    refused = [
-        flag
-        for flag, given in (
-            ("--mode process", args.mode != "lockstep"),
-            ("--firmware", args.firmware is not None),
-            ("--workers", args.workers != 1),
-            ("--ray", args.ray is not None),
-            ("--live", args.live),
-            ("--only", bool(args.only)),
-        )
-        if given
-    ]
-    if refused:
-        raise HilError(
-            f"{', '.join(refused)}: a swarm mission scenario flies in lockstep in this process only"
-        )
+    _refuse_outside_lockstep(args, "a swarm mission scenario", ("--only", bool(args.only)))
     scenario = load_swarm_mission_scenario(args.scenario).with_options(runs=args.runs, seed=args.seed)
-    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%SZ")
-    out = args.out or DEFAULT_OUT_ROOT / f"{scenario.name}-lockstep-{stamp}"
-    argv = getattr(args, "argv", None) or sys.argv[1:]
-    command = ("hil " + " ".join(shlex.quote(a) for a in argv)).strip()
+    out, command = _lockstep_out_and_command(args, scenario.name)
     say = None if args.no_progress else (lambda row: print(line(row), file=sys.stderr, flush=True))
     m = run_scenario(scenario, out, on_row=say, command=command)
     for variant, s in m["summary"]["by_variant"].items():
