@@ -9,8 +9,10 @@ pose, in the same order):
 - "fused": the core's own tracker (broadcasts + UWB ranges + `uav` detections);
 - "broadcast": broadcasts alone (delay-compensated, the broadcast offset modelled as the core does: that is
   the better broadcast-only tracker, since it does not average a slowly wandering error away as white);
-- "ranging": ranges and detections alone; a peer's broadcast only starts (or restarts) a track it has
-  none of, as the fused tracker's first broadcast does: it says which peer is where, nothing after.
+- "ranging": ranges and detections alone; a peer's broadcast only starts a track it has none of, and
+  only a broadcast of a healthy estimate: it says which peer is where, nothing after. (Started from the
+  first broadcast, sent before the peer's own estimate had started, at the origin, the track began
+  metres off, its detections then fell outside the association gate and it read 12 m all flight.)
 
 Every `record_every_s` of the flight (both vehicles up: above 1 m), each vehicle records per peer the
 relative position error of each tracker, e = (track - own fused position) - (peer's truth - own truth), its
@@ -90,7 +92,7 @@ class ShadowTrackers:
         for x in inputs:
             if isinstance(x, PeerState):
                 b.update_state(x, own)
-                if r.track(x.vehicle_id) is None:
+                if x.healthy and r.track(x.vehicle_id) is None:
                     r.update_state(x, own)
             else:
                 r.update_range(x, own)

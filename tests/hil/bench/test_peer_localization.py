@@ -185,3 +185,24 @@ def test_a_short_crossing_feeds_ranges_to_the_cores_and_reports_the_trackers_thr
     assert outage["fused"]["mean_3d_m"] < outage["broadcast"]["mean_3d_m"], outage
     assert (tmp_path / "out" / "peer_errors.png").stat().st_size > 1000
     assert "## Peer localization" in (tmp_path / "out" / "report.md").read_text()
+
+
+def test_the_ranges_and_vision_tracker_starts_only_from_a_broadcast_of_a_healthy_estimate() -> None:
+    from edge.core.estimation.peers import OwnPose, PeerTrackerParams
+    from edge.core.types import PeerState
+    from hil.bench.peer_tracks import ShadowTrackers
+
+    cov = ((0.01, 0.0, 0.0), (0.0, 0.01, 0.0), (0.0, 0.0, 0.01))
+    own = OwnPose(0, (0.0, 0.0, -3.0), (0.0, 0.0, 0.0), cov)
+
+    def state(t_s: float, pos: tuple[float, float, float], healthy: bool) -> PeerState:
+        t = round(t_s * 1e9)
+        return PeerState(t, t, t, 2, pos, (0.0, 0.0, 0.0), cov, cov, 0.0, "transit", healthy)
+
+    shadows = ShadowTrackers(PeerTrackerParams(), own_id=1, roster=(1, 2))
+    # The peer's first broadcasts are of an estimate not yet started (at the origin): no ranging track.
+    shadows.step(100_000_000, [state(0.1, (0.0, 0.0, 0.0), False)], None, own)
+    assert shadows.ranging.track(2) is None and shadows.broadcast.track(2) is not None
+    shadows.step(200_000_000, [state(0.2, (6.0, 2.0, -3.0), True)], None, own)
+    track = shadows.ranging.track(2)
+    assert track is not None and abs(track.pos_ned_m[0] - 6.0) < 0.5 and abs(track.pos_ned_m[1] - 2.0) < 0.5
