@@ -143,6 +143,8 @@ class MissionSpec:
     service_radius_m: float = 1.0
     service_s: float = 3.0
     max_mission_s: float = 400.0
+    target_height_m: float = 0.5
+    """The targets' known height (their centres above the ground) that the detections' rays are cut with."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -373,6 +375,7 @@ def parse_swarm_mission_scenario(data: Mapping[str, Any], path: Path) -> SwarmMi
                 service_radius_m=mission.service_radius_m,
                 service_s=mission.service_s,
                 max_mission_s=mission.max_mission_s,
+                target_height_m=mission.target_height_m,
             )
         except SearchPatternError as exc:
             field_name = str(exc).split(":", 1)[0]
@@ -558,6 +561,7 @@ class _Vehicle:
             service_radius_m=m.service_radius_m,
             service_s=m.service_s,
             max_mission_s=m.max_mission_s,
+            target_height_m=m.target_height_m,
             camera_offset_body_m=FORWARD_MOUNT.offset_body_m,
             camera_pitch_rad=FORWARD_MOUNT.euler_rad[1],
             assigner="greedy" if variant == "greedy" else "auction",

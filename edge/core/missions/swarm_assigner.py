@@ -19,8 +19,9 @@ same types (`peer_input`, the core's `edge.core.missions.base.PeerAware` hook); 
 liveness from the core's peer tracks (`peer_tracks`). Bad input from peers is dropped and counted, never
 raised: a sender outside the roster or this vehicle's own id, an observation whose observer is not its
 sender (`drops`), and inside the map and the auction a NaN, an unknown observer or winner (`map.drops`,
-`auction.stats.drops`; `all_drops` sums them by reason). Targets are cut with the plane at
-`target_height_m` (the swarm's shared NED frame: down is -height above the origin's ground).
+`auction.stats.drops`; `all_drops` sums them by reason). Each fix's down is minus the height of the plane it
+was cut with (the mission's `target_height_m`; the swarm's shared NED frame: down is -height above the
+origin's ground).
 """
 
 from __future__ import annotations
@@ -54,18 +55,14 @@ Outgoing = PeerTargets | PeerClaims
 class SwarmAssignerParams:
     round_s: float = 0.2
     """One auction round (and claims broadcast) this often."""
-    target_height_m: float = 0.5
-    """The plane the fixes were cut with (height above the ground of the targets' centres)."""
     settle_s: float = 0.6
     """The auction's target for this vehicle is handed to the mission once it has held this long (0: at
     once): after a restart an idle vehicle bids for a target a closer peer then outbids it for, a round
     or two later, and the mission flew back and forth."""
 
     def __post_init__(self) -> None:
-        for name in ("round_s", "target_height_m"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"SwarmAssignerParams.{name} must be a finite number > 0, got {v!r}")
+        if not (math.isfinite(self.round_s) and self.round_s > 0):
+            raise ValueError(f"SwarmAssignerParams.round_s must be a finite number > 0, got {self.round_s!r}")
         if not (math.isfinite(self.settle_s) and self.settle_s >= 0):
             raise ValueError(
                 f"SwarmAssignerParams.settle_s must be a finite number >= 0, got {self.settle_s!r}"
@@ -109,7 +106,6 @@ class SwarmAssigner:
     ) -> None:
         if not fixes:
             return
-        down = -self.params.target_height_m
         obs = []
         for f in fixes:
             (a, b), (_, c) = f.cov_ne_m2
@@ -118,7 +114,7 @@ class SwarmAssigner:
                     f.t_ns,
                     self.vehicle_id,
                     self._seq,
-                    (f.pos_ne_m[0], f.pos_ne_m[1], down),
+                    (f.pos_ne_m[0], f.pos_ne_m[1], -f.target_height_m),
                     ((a, b, 0.0), (b, c, 0.0), (0.0, 0.0, DOWN_VAR_M2)),
                     f.confidence,
                 )

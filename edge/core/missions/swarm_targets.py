@@ -119,6 +119,11 @@ class SwarmTargetsParams:
     """The target camera's focal length (90 degrees across 320 px), for the geolocation's pixel error."""
     camera_pitch_rad: float = -math.pi / 4
     camera_offset_body_m: tuple[float, float, float] = (0.10, 0.0, 0.05)
+    target_height_m: float = 0.5
+    """The targets' known height: their centres' height above the home ground (m). Each detection's ray is
+    cut with the plane this high (the default: a 1 m ball on the ground; a ball on a 2 m post: 2.5), and the
+    camera's view of a target (its negative evidence) is taken there. Finite, >= 0, below
+    search_height_m."""
     area_margin_m: float = 5.0
     """An assignment further than this outside the search area is not flown to (counted)."""
     max_fix_range_m: float = 20.0
@@ -165,6 +170,12 @@ class SwarmTargetsParams:
             value = getattr(self, name)
             if not (value >= 0 and math.isfinite(value)):
                 raise SearchPatternError(f"{name}: expected a number >= 0, got {value!r}")
+        h = self.target_height_m
+        if not (isinstance(h, int | float) and math.isfinite(h) and 0 <= h < self.search_height_m):
+            raise SearchPatternError(
+                f"target_height_m: expected a finite number >= 0 and below search_height_m "
+                f"({self.search_height_m:g}), got {h!r}"
+            )
         if self.assigner not in ASSIGNERS:
             raise SearchPatternError(
                 f"assigner: expected one of {', '.join(ASSIGNERS)}, got {self.assigner!r}"
@@ -188,6 +199,7 @@ class SwarmTargetsParams:
             mount_euler_rad=(0.0, self.camera_pitch_rad, 0.0),
             camera_offset_body_m=self.camera_offset_body_m,
             max_range_m=self.max_fix_range_m,
+            target_height_m=self.target_height_m,
         )
 
 

@@ -19,6 +19,7 @@ from edge.core.estimation.geolocation import (
     TargetGeolocator,
     geolocate,
 )
+from edge.core.missions.swarm_targets import SwarmTargetsParams
 from edge.core.types import AttitudeReading, Detection, TargetObservation, VisionFrame
 from edge.perception.detector import OnnxDetector
 from edge.perception.geometry import CameraGeometry, RangeModel, observe
@@ -267,3 +268,49 @@ def test_bad_inputs_are_dropped_and_counted_never_raised() -> None:
 def test_bad_params_name_the_field(kwargs: dict[str, object], message: str) -> None:
     with pytest.raises(EstimationError, match=message):
         GeolocationParams(**kwargs)  # type: ignore[arg-type]
+
+
+def test_a_target_on_a_post_is_placed_at_the_missions_known_target_height() -> None:
+    """A 1 m ball on a 2 m post seen from the swarm mission's 6 m: the mission's rays cut with the ground
+    ball's plane (0.5 m, the default) land metres beyond it, cut at its configured target_height_m (2.5 m)
+    centimetres from it (rendered frames, the committed detector, the mission's own GeolocationParams)."""
+    det = OnnxDetector(
+        MODEL, SPEC.model_sha256, DEFAULT_CLASSES, conf_threshold=0.25, iou_threshold=0.45, threads=1
+    )
+    off, pitch = FORWARD_MOUNT.offset_body_m, FORWARD_MOUNT.euler_rad[1]
+    ground = SwarmTargetsParams(
+        -50, 50, -50, 50, camera_offset_body_m=off, camera_pitch_rad=pitch
+    ).geolocation()
+    post = SwarmTargetsParams(
+        -50, 50, -50, 50, camera_offset_body_m=off, camera_pitch_rad=pitch, target_height_m=2.5
+    ).geolocation()
+    assert ground.target_height_m == 0.5 and post.target_height_m == 2.5
+    rng = np.random.default_rng(5)
+    arena = Arena(-100.0, 100.0, -100.0, 100.0, 50.0)
+    errors: dict[float, list[float]] = {0.5: [], 2.5: []}
+    for i in range(8):
+        yaw = float(rng.uniform(-math.pi, math.pi))
+        euler = (float(rng.normal(0, 0.05)), float(rng.normal(0, 0.05)), yaw)
+        fwd = float(rng.uniform(2.5, 9.0))
+        lat = float(rng.uniform(-0.5, 0.5)) * fwd
+        pos = (float(rng.uniform(-20, 20)), float(rng.uniform(-20, 20)), -6.0)
+        tgt = (
+            pos[0] + fwd * math.cos(yaw) - lat * math.sin(yaw),
+            pos[1] + fwd * math.sin(yaw) + lat * math.cos(yaw),
+        )
+        world = World(
+            "g", 0.0, 0.0, 0.0, arena, targets=(Target("t", "target", (*tgt, -2.5), BALL_M, post_m=2.0),)
+        )
+        found = [
+            d
+            for d in det.detect(CAM.render(Scene(world), pos, euler).image_bgr, i)
+            if d.class_name == "target"
+        ]
+        assert found, f"frame {i}: the detector missed the target on its post at {tgt}"
+        obs = observe(max(found, key=lambda d: d.confidence), GEOM, RangeModel())
+        for params in (ground, post):
+            fix = geolocate(obs, CapturePose(i, pos[:2], 6.0, euler), params)
+            assert isinstance(fix, GroundFix) and fix.target_height_m == params.target_height_m
+            errors[params.target_height_m].append(math.dist(fix.pos_ne_m, tgt))
+    assert float(np.median(errors[0.5])) > 2.0, errors[0.5]
+    assert float(np.median(errors[2.5])) < 0.15 and max(errors[2.5]) < 0.3, errors[2.5]

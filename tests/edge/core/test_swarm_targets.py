@@ -81,6 +81,13 @@ def test_the_search_starts_at_the_strip_end_nearest_the_vehicle() -> None:
         ),
         (lambda: SwarmTargetsParams(0, 60, 0, 60, service_s=-1.0), r"^service_s: expected a number >= 0"),
         (lambda: SwarmTargetsParams(0, math.inf, 0, 60), r"^area_n_max_m: expected a finite number"),
+        (
+            lambda: SwarmTargetsParams(0, 60, 0, 60, target_height_m=math.nan),
+            r"^target_height_m: expected a finite number >= 0 and below search_height_m \(6\), got nan",
+        ),
+        (lambda: SwarmTargetsParams(0, 60, 0, 60, target_height_m=math.inf), r"^target_height_m: .* got inf"),
+        (lambda: SwarmTargetsParams(0, 60, 0, 60, target_height_m=-0.1), r"^target_height_m: .* got -0\.1"),
+        (lambda: SwarmTargetsParams(0, 60, 0, 60, target_height_m=6.0), r"^target_height_m: .* got 6\.0"),
     ],
 )
 def test_bad_search_values_name_what_was_wrong(call: object, message: str) -> None:

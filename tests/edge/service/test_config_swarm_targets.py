@@ -22,6 +22,7 @@ def test_the_example_config_builds_the_mission_with_its_perception() -> None:
     mission = c.mission.build()
     assert isinstance(mission, SwarmTargets) and isinstance(mission.assigner, LocalGreedyAssigner)
     assert mission.params.search_height_m == 6.0
+    assert mission.params.target_height_m == 0.5 == mission.geolocator.params.target_height_m
     assert c.perception is not None
     assert c.perception.mount_euler_rad[1] == pytest.approx(mission.params.camera_pitch_rad)
 
@@ -50,6 +51,21 @@ def test_the_example_config_builds_the_mission_with_its_perception() -> None:
             r"mission\.service_secs: unknown key.*did you mean 'service_s'",
         ),
         ("service_s = 3.0", 'service_s = "long"', r"mission\.service_s"),
+        (
+            "service_s = 3.0",
+            "service_s = 3.0\ntarget_height_m = nan",
+            r"mission\.target_height_m: expected a finite number",
+        ),
+        (
+            "service_s = 3.0",
+            "service_s = 3.0\ntarget_height_m = -1.0",
+            r"mission\.target_height_m: .* got -1\.0",
+        ),
+        (
+            "service_s = 3.0",
+            "service_s = 3.0\ntarget_height_m = 6.5",
+            r"mission\.target_height_m: .* got 6\.5",
+        ),
     ],
 )
 def test_a_bad_mission_value_names_its_key(old: str, new: str, message: str) -> None:

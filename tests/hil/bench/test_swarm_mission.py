@@ -161,6 +161,20 @@ def test_other_bad_keys_are_named(tmp_path: Path) -> None:
     assert "faults[0].vehicle: 3" in text
 
 
+@pytest.mark.parametrize("value", ["3.0", "nan", "inf", "-0.5"])
+def test_a_target_height_that_is_not_finite_negative_or_not_below_the_flight_is_named(
+    tmp_path: Path, value: str
+) -> None:
+    bad = SCENARIO.replace("service_s = 1.0", f"service_s = 1.0\ntarget_height_m = {value}")
+    with pytest.raises(ScenarioError, match=r"mission\.target_height_m: expected a finite number") as exc:
+        load_swarm_mission_scenario(_write(tmp_path, bad))
+    # NaN and inf are refused by the scenario's number check, the rest by the mission's own rule.
+    tail = f"got {value}" if value in ("nan", "inf") else f"below search_height_m (3), got {float(value)!r}"
+    assert str(exc.value).endswith(tail), str(exc.value)
+    ok = SCENARIO.replace("service_s = 1.0", "service_s = 1.0\ntarget_height_m = 2.5")
+    assert load_swarm_mission_scenario(_write(tmp_path, ok)).mission.target_height_m == 2.5
+
+
 def test_hil_bench_lists_the_mission_scenarios_and_refuses_what_they_cannot_do(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
