@@ -36,18 +36,31 @@ there; `masks` returns them as booleans [history, k_peers + k_targets] too.
 `step_features` is the batch conversion (no validation: the training environment calls it every step on
 values it made); the daemon goes through `joint_step`, which validates first and raises ObservationError
 (the caller holds position) on NaN or infinite own values; a track with a non-finite value is left out.
+
+Target order (TARGET_ORDERS; a swarm policy file names the one it was trained with in its info's
+`target_order`). 'assigned' (the training default): slot 0 holds the one target the least-total-distance
+assignment (`assign_targets`, Hungarian on horizontal distance) of this vehicle and its flying peers,
+as this vehicle believes them (its own position and its peer tracks), to the open targets gives this
+vehicle; the other slots are masked. When the assignment leaves it none (more flying vehicles than open
+targets) slot 0 holds its nearest open target. 'nearest': every open target, nearest first (horizontal
+distance). 'given': the caller's order. `joint_step` takes the open targets in any order, the peers that
+are parked (in the world, seen in the peer slots, but no longer flying to a target, so not assigned) and,
+optionally, the target the daemon's own allocation gives it (`assigned`), which then fills slot 0 in place
+of the Hungarian one. The training environment (hil.learn.swarm.env) solves the same `assign_targets` on
+the same beliefs, so the daemon's slot 0 is training's.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Final
 
 import numpy as np
 import numpy.typing as npt
+from scipy.optimize import linear_sum_assignment
 
 from edge.core.estimation.peers import PeerTrack
 from edge.core.types import Vec3
@@ -55,11 +68,14 @@ from edge.policy.errors import ObservationError
 
 F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
 
 OWN_DIM: Final = 8
 PEER_DIM: Final = 10
 TARGET_DIM: Final = 6
 OWN_AT: Final = 1
+TARGET_ORDERS: Final = ("assigned", "nearest")
+"""How a swarm policy's target slots are filled (module docstring); joint_step also takes 'given'."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -226,6 +242,52 @@ def step_features(
     return out
 
 
+def assign_targets(
+    pos: F64, flying: npt.NDArray[np.bool_], targets: F64, open_: npt.NDArray[np.bool_]
+) -> I64:
+    """Per vehicle the index of the open target the least-total-distance assignment of the flying vehicles
+    to the open targets gives it (scipy's linear_sum_assignment on the distances), -1 for a vehicle not
+    flying or left without one. pos [N, 2], flying [N], targets [T, 2], open_ [T] -> [N]."""
+    out = np.full(pos.shape[0], -1, dtype=np.int64)
+    uavs, free = np.flatnonzero(flying), np.flatnonzero(open_)
+    if len(uavs) and len(free):
+        cost = np.linalg.norm(pos[uavs][:, None, :] - targets[free][None, :, :], axis=-1)
+        rows, cols = linear_sum_assignment(cost)
+        out[uavs[rows]] = free[cols]
+    return out
+
+
+def order_targets(
+    own_ne_m: tuple[float, float],
+    flying_peers_ne_m: Sequence[tuple[float, float]],
+    targets: Sequence[TargetSlot],
+    order: str,
+    assigned: int | None = None,
+) -> list[TargetSlot]:
+    """The open `targets` in the slot order `order` (module docstring): for 'assigned' the one target
+    this vehicle is assigned (targets[assigned] when the caller's allocation gives it, else the Hungarian
+    assignment of this vehicle, row 0, and its flying peers), for 'nearest' all nearest first, for
+    'given' as they came. Horizontal (north, east) distances, as the training environment measures them."""
+    if order not in (*TARGET_ORDERS, "given"):
+        raise ObservationError(f"target order {order!r}: expected one of {[*TARGET_ORDERS, 'given']}")
+    if assigned is not None and not 0 <= assigned < len(targets):
+        raise ObservationError(
+            f"assigned target {assigned!r}: expected an index into the {len(targets)} targets"
+        )
+    if order == "given" or not targets:
+        return list(targets)
+    own = np.asarray(own_ne_m, dtype=np.float64)
+    tne = np.array([t.pos_ned_m[:2] for t in targets], dtype=np.float64).reshape(-1, 2)
+    nearest = np.argsort(np.hypot(*(tne - own).T), kind="stable")
+    if order == "nearest":
+        return [targets[int(i)] for i in nearest]
+    if assigned is None:
+        pos = np.vstack([own[None, :], np.asarray(flying_peers_ne_m, dtype=np.float64).reshape(-1, 2)])
+        mine = int(assign_targets(pos, np.ones(len(pos), bool), tne, np.ones(len(tne), bool))[0])
+        assigned = mine if mine >= 0 else int(nearest[0])
+    return [targets[assigned]]
+
+
 def _finite(name: str, values: Sequence[float], where: str) -> None:
     for i, v in enumerate(values):
         if not math.isfinite(v):
@@ -238,8 +300,16 @@ def joint_step(
     spec: JointStateSpec,
     targets: Sequence[TargetSlot] = (),
     where: str = "joint state",
+    *,
+    target_order: str = "assigned",
+    parked_peer_ids: Collection[int] = (),
+    assigned: int | None = None,
 ) -> F32:
-    """One validated step [STEP_DIM] from the own state and the peer tracks (the daemon's conversion)."""
+    """One validated step [STEP_DIM] from the own state, the peer tracks and the open targets (the
+    daemon's conversion), the target slots in `target_order` (module docstring: 'assigned', training's
+    default, 'nearest' or 'given'); `parked_peer_ids` are peers seen but not flying (left out of the
+    assignment), `assigned` an index into `targets` from the daemon's own allocation (None: the
+    Hungarian assignment on these beliefs)."""
     _finite("own.pos_ned_m", own.pos_ned_m, where)
     _finite("own.vel_ned_mps", own.vel_ned_mps, where)
     _finite("own.height_m", (own.height_m,), where)
@@ -249,7 +319,20 @@ def joint_step(
         for t in peers
         if all(math.isfinite(v) for v in (*t.pos_ned_m, *t.vel_ned_mps, t.pos_sigma_m, t.age_s))
     ]
-    goods_t = [t for t in targets if all(math.isfinite(v) for v in (*t.pos_ned_m, t.sigma_m))]
+    if assigned is not None and not 0 <= assigned < len(targets):
+        raise ObservationError(
+            f"{where}: assigned target {assigned!r}: expected an index into the {len(targets)} targets"
+        )
+    finite_t = [all(math.isfinite(v) for v in (*t.pos_ned_m, t.sigma_m)) for t in targets]
+    if assigned is not None and not finite_t[assigned]:
+        raise ObservationError(f"{where}: assigned target {assigned} {targets[assigned]!r} is not finite")
+    goods_t = [t for t, ok in zip(targets, finite_t, strict=True) if ok]
+    mine = None if assigned is None else sum(finite_t[:assigned])
+    flying = [(t.pos_ned_m[0], t.pos_ned_m[1]) for t in good if t.peer_id not in parked_peer_ids]
+    try:
+        goods_t = order_targets((own.pos_ned_m[0], own.pos_ned_m[1]), flying, goods_t, target_order, mine)
+    except ObservationError as exc:
+        raise ObservationError(f"{where}: {exc}") from None
     p = max(len(good), 1)
     q = max(len(goods_t), 1)
     peer_pos = np.zeros((1, p, 3))

@@ -7,7 +7,9 @@ trainer (hil.learn.swarm.layered_rsac). Its metadata key `swarm_policy` is a JSO
     mlp, encoder {kind "deepsets" or "flat", hidden, out_dim, set_history}, local_dim (rangers, speed,
     SINR history), joint (the JointStateSpec of the joint state it reads), n_agents (the N it was trained
     for), input_dim (local_dim + history * step_dim + act_dim), act_dim, obs (the ObservationSpec of the
-    vehicle model: reach and speed scales) and info (algorithm, preset, steps, commit).
+    vehicle model: reach and speed scales) and info (algorithm, preset, steps, commit, and target_order:
+    how its target slots were filled in training, edge.policy.joint_state.TARGET_ORDERS; a file without
+    it was trained before the order was recorded and reads 'nearest').
 
 The observation of one vehicle is [local, flat(joint state)] (edge.policy.joint_state, oldest step
 first), as hil.learn.swarm.env builds it; the input of each block is [encoder(observation), a_{t-1}].
@@ -20,12 +22,16 @@ edge.policy.runtime's format (`{block}.w_ih` [4H, out_dim + act_dim], ...), the 
 the same state layout; an ONNX file has the same inputs `x`, `state` and outputs `action`, `state_out`,
 `choice`.
 
+The daemon builds each vehicle's joint-state steps with edge.policy.joint_state.joint_step(...,
+target_order=spec.target_order): the file's order, so the target slots read as in training.
+
 `load_swarm_policy` refuses at load, with an error naming the file and the field: a file that is not a
-swarm policy (a single-vehicle file included), a bad sha256, bad metadata, missing or misshapen tensors,
-non-finite weights, and, when the daemon gives its own layout, a file for another joint-state layout or
-local size. At run time a wrongly shaped, non-finite or malformed observation (a mask that is not 0 or
-1, a masked slot holding values) is an ObservationError that leaves the state as it was, and a
-non-finite output a PolicyOutputError: the caller's safety layer holds position and logs why.
+swarm policy (a single-vehicle file included), a bad sha256, bad metadata (an unknown target_order
+too), missing or misshapen tensors, non-finite weights, and, when the daemon gives its own layout, a
+file for another joint-state layout or local size. At run time a wrongly shaped, non-finite or
+malformed observation (a mask that is not 0 or 1, a masked slot holding values) is an ObservationError
+that leaves the state as it was, and a non-finite output a PolicyOutputError: the caller's safety layer
+holds position and logs why.
 """
 
 from __future__ import annotations
@@ -42,7 +48,14 @@ import numpy as np
 import numpy.typing as npt
 
 from edge.policy.errors import ObservationError, PolicyHashError, PolicyLoadError, PolicyOutputError
-from edge.policy.joint_state import OWN_AT, OWN_DIM, PEER_DIM, TARGET_DIM, JointStateSpec
+from edge.policy.joint_state import (
+    OWN_AT,
+    OWN_DIM,
+    PEER_DIM,
+    TARGET_DIM,
+    TARGET_ORDERS,
+    JointStateSpec,
+)
 from edge.policy.observation import ACT_DIM, N_RAYS, ObservationSpec
 from edge.policy.runtime import (
     SUFFIXES,
@@ -94,6 +107,12 @@ class SwarmPolicySpec:
     @property
     def state_size(self) -> int:
         return 2 * self.hidden * len(BLOCKS)
+
+    @property
+    def target_order(self) -> str:
+        """How training filled the target slots (info's target_order; 'nearest' for older files): the
+        order to build this policy's joint state in (edge.policy.joint_state.joint_step)."""
+        return str(self.info.get("target_order", "nearest"))
 
     def lstm_spec(self) -> PolicySpec:
         """The LSTM-and-head part as edge.policy.runtime describes it (its NumpyBackend steps it)."""
@@ -167,6 +186,10 @@ class SwarmPolicySpec:
                 f"{where}: encoder.set_history {set_history}: more than the joint history {joint.history}"
             )
         info = d.get("info", {})
+        if isinstance(info, dict) and info.get("target_order", "nearest") not in TARGET_ORDERS:
+            raise PolicyLoadError(
+                f"{where}: info.target_order {info['target_order']!r}: expected one of {list(TARGET_ORDERS)}"
+            )
         spec = cls(
             hidden,
             tuple(mlp),

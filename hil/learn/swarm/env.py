@@ -35,8 +35,10 @@ Observation of UAV i (float32, obs_dim = N_RAYS + 1 + radio_history + history * 
 Target slots. target_order 'assigned' (default): slot 0 holds the one open target that the
 least-total-distance assignment of the flying UAVs to the open targets (`assign_targets`, Hungarian)
 gives UAV i, solved on what UAV i believes (its own position and its peer tracks of the flying peers,
-never the others' truth), again every step; the other slots are masked. 'nearest': every open target,
-nearest first (the allocation then has to be learned from the set of targets and peers).
+never the others' truth), again every step; the other slots are masked. The daemon's conversion
+(edge.policy.joint_state.joint_step, target_order 'assigned') solves the same assignment on the same
+beliefs, so a vehicle sees there what it saw in training (tested against this env). 'nearest':
+every open target, nearest first (the allocation then has to be learned from the set of targets and peers).
 
 Why. Trained with the shared team potential (progress 'team') and every target in nearest order, neither
 the multi-agent Layered-RSAC (quad, N = 4 to 100,000 env steps, N = 2 to 10,000) nor MAPPO (N = 4 to
@@ -59,9 +61,8 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import linear_sum_assignment
 
-from edge.policy.joint_state import step_features
+from edge.policy.joint_state import assign_targets, step_features
 from edge.policy.observation import ACT_DIM, N_RAYS
 from hil.errors import ConfigError
 from hil.learn.nav.env import NavBatch, circle_entry_fraction
@@ -121,19 +122,6 @@ def generate_swarm_episode(sp: SwarmPreset, seed: int) -> SwarmEpisode:
         targets_ne_m=np.array(targets)[order],
         headings_rad=np.array(headings),
     )
-
-
-def assign_targets(pos: F64, flying: B, targets: F64, open_: B) -> I64:
-    """Per UAV the index of the open target the least-total-distance assignment of the flying UAVs to the
-    open targets gives it (scipy's linear_sum_assignment), -1 for a UAV not flying or left without one.
-    pos [N, 2], flying [N], targets [T, 2], open_ [T] -> [N]."""
-    out = np.full(pos.shape[0], -1, dtype=np.int64)
-    uavs, free = np.flatnonzero(flying), np.flatnonzero(open_)
-    if len(uavs) and len(free):
-        cost = np.linalg.norm(pos[uavs][:, None, :] - targets[free][None, :, :], axis=-1)
-        rows, cols = linear_sum_assignment(cost)
-        out[uavs[rows]] = free[cols]
-    return out
 
 
 def obs_dim(sp: SwarmPreset) -> int:

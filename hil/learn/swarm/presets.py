@@ -13,6 +13,7 @@ import math
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
+from edge.policy.joint_state import TARGET_ORDERS as JOINT_TARGET_ORDERS
 from edge.policy.joint_state import JointStateSpec
 from hil.errors import ConfigError
 from hil.learn.nav.presets import PAPER, QUAD, NavPreset
@@ -28,8 +29,8 @@ def _check_finite(owner: str, obj: object) -> None:
 
 PROGRESS_TERMS = ("assigned", "team")
 """SwarmRewardParams.progress: the per-UAV assigned progress or the shared team potential."""
-TARGET_ORDERS = ("assigned", "nearest")
-"""SwarmPreset.target_order: how the joint state's target slots are filled."""
+TARGET_ORDERS = JOINT_TARGET_ORDERS
+"""SwarmPreset.target_order: how the joint state's target slots are filled (edge.policy.joint_state)."""
 
 
 @dataclass(frozen=True, slots=True)

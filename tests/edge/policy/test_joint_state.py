@@ -202,3 +202,51 @@ def test_every_element_is_in_minus_one_to_one(
     ]
     step = joint_step(own, tracks, SPEC)
     assert np.all(step >= -1.0) and np.all(step <= 1.0)
+
+
+def _target_ranges(step: np.ndarray) -> list[float]:
+    """The ranges (m) of the filled target slots, in slot order."""
+    out = []
+    for j in range(SPEC.k_targets):
+        s = step[SPEC.targets_at + j * TARGET_DIM : SPEC.targets_at + (j + 1) * TARGET_DIM]
+        if s[0] > 0.5:
+            out.append(float(SPEC.target_scale_m * s[4] / (1.0 - s[4])))
+    return out
+
+
+def test_target_slots_follow_the_assignment_the_env_trains_with() -> None:
+    """Own at (0, 0), a peer at (0, 20); A (10, 0) and B (4, 8): B is the nearer, but the least-total-
+    distance assignment gives this vehicle A (10 + 12.6 m against 8.9 + 22.4 m)."""
+    own = OwnState((0.0, 0.0, -3.0), (0.0, 0.0, 0.0), 3.0, 0.0)
+    peer = [track(2, (0.0, 20.0, -3.0))]
+    a, b = TargetSlot((10.0, 0.0, -3.0), 0.0), TargetSlot((4.0, 8.0, -3.0), 0.0)
+    ra, rb = 10.0, math.hypot(4.0, 8.0)
+    assert _target_ranges(joint_step(own, peer, SPEC, [b, a])) == pytest.approx([ra], abs=1e-4)
+    assert _target_ranges(joint_step(own, peer, SPEC, [a, b], target_order="nearest")) == pytest.approx(
+        [rb, ra], abs=1e-4
+    )
+    assert _target_ranges(joint_step(own, peer, SPEC, [a, b], target_order="given")) == pytest.approx(
+        [ra, rb], abs=1e-4
+    )
+    # The daemon's own allocation, when it gives one, fills slot 0 instead.
+    assert _target_ranges(joint_step(own, peer, SPEC, [a, b], assigned=1)) == pytest.approx([rb], abs=1e-4)
+    # A parked peer is not assigned: alone, this vehicle's assignment is its nearest target.
+    parked = joint_step(own, peer, SPEC, [a, b], parked_peer_ids={2})
+    assert _target_ranges(parked) == pytest.approx([rb], abs=1e-4)
+    # More flying vehicles than targets and none left for this one: its nearest open target.
+    peers = [track(2, (10.0, 1.0, -3.0)), track(3, (0.0, 20.0, -3.0))]
+    assert _target_ranges(joint_step(own, peers, SPEC, [a])) == pytest.approx([ra], abs=1e-4)
+
+
+def test_a_bad_target_order_or_assignment_is_named() -> None:
+    own = OwnState((0.0, 0.0, -3.0), (0.0, 0.0, 0.0), 3.0, 0.0)
+    a, nan = TargetSlot((10.0, 0.0, -3.0), 0.0), TargetSlot((math.nan, 0.0, -3.0), 0.0)
+    with pytest.raises(ObservationError, match="target order 'first'"):
+        joint_step(own, [], SPEC, [a], target_order="first")
+    with pytest.raises(ObservationError, match="assigned target 2"):
+        joint_step(own, [], SPEC, [a, a], assigned=2)
+    with pytest.raises(ObservationError, match=r"assigned target 1 .* not finite"):
+        joint_step(own, [], SPEC, [a, nan], assigned=1)
+    # A non-finite target that is not the assigned one is left out; the index still means the caller's.
+    step = joint_step(own, [], SPEC, [nan, a], assigned=1)
+    assert _target_ranges(step) == pytest.approx([10.0], abs=1e-4)

@@ -256,3 +256,66 @@ def test_assigned_target_order_shows_each_uav_its_assigned_target() -> None:
     assert slots[:, 0].tolist() == [1.0, 1.0] and slots[0, 4] < slots[1, 4]
     with pytest.raises(ConfigError, match="target_order"):
         dataclasses.replace(b.sp, target_order="first")
+
+
+def _edge_joint_step(b: SwarmBatch, uav: int, order: str, say_parked: bool = True) -> np.ndarray:
+    """UAV `uav`'s newest joint-state step as the daemon builds it (edge.policy.joint_state.joint_step)
+    from what it has: its own state, its peer tracks (here the env's noisy beliefs), which peers are
+    parked, and the open targets in no particular order (reversed)."""
+    from edge.core.estimation.peers import PeerTrack
+    from edge.policy.joint_state import OwnState, TargetSlot, joint_step
+
+    n, vel = b.n, b._vel()[0]
+    pos = b.nav.pos[uav]
+    own = OwnState((pos[0], pos[1], 0.0), (vel[uav, 0], vel[uav, 1], 0.0), 0.0, float(b.nav.heading[uav]))
+    sigma, t_ns = b.tracks.sigma_m()[0, uav], 10**10
+    tracks = []
+    for j in range(n):
+        if j == uav or not b.alive[0, j]:
+            continue  # a crashed peer has left the world (its track is dropped)
+        p, v, s2 = b.tracks.pos[0, uav, j], b.tracks.vel[0, uav, j], sigma[j] ** 2 / 2
+        cov = ((s2, 0.0, 0.0), (0.0, s2, 0.0), (0.0, 0.0, 0.0))
+        last = t_ns - round(b.tracks.age_s[0, uav, j] * 1e9)
+        tracks.append(
+            PeerTrack(j, t_ns, (p[0], p[1], 0.0), (v[0], v[1], 0.0), cov, cov, last, last, None, None, 0.0)
+        )
+    targets = [
+        TargetSlot((t[0], t[1], 0.0), 0.0)
+        for t, taken in zip(b.targets[0], b.taken[0], strict=True)
+        if not taken
+    ]
+    parked = [j for j in range(n) if b.parked[0, j] and say_parked]
+    return joint_step(own, tracks, b.spec, targets[::-1], target_order=order, parked_peer_ids=parked)
+
+
+@pytest.mark.parametrize("order", ["assigned", "nearest"])
+def test_the_daemon_builds_the_joint_state_the_env_trained_on(order: str) -> None:
+    """Three UAVs on noisy tracks: UAV 2 parks on C at once; A (10, 0) is then nearest the parked UAV 2,
+    B (4, 8) nearest UAV 0, but the assignment of the flying UAVs gives UAV 0 A and UAV 1 B. The daemon's
+    conversion of each flying UAV's beliefs, with the targets handed over in another order, is the env's
+    joint-state step (slot 0 included) at every step."""
+    sp = dataclasses.replace(SWARM_QUAD, n_agents=3, target_order=order)
+    b = SwarmBatch(sp, 1, track_seed=5)
+    b.load(0, _open_field(sp, [(0, 0), (0, 20), (14, 0)], [(10, 0), (4, 8), (14.5, 0)], [0.0, 0.0, 0.0]))
+    spec, slot0 = sp.joint_spec, sp.joint_spec.targets_at
+    for i in range(3):
+        assert _edge_joint_step(b, i, order) == pytest.approx(b.joint[0, i, -1], abs=1e-6)
+    for step in range(6):
+        b.advance(np.array([[[0.0, 1.0], [0.0, -1.0], [0.0, 1.0]]]))
+        assert b.parked[0, 2] and b.flying[0, :2].all()
+        for i in (0, 1):
+            edge = _edge_joint_step(b, i, order)
+            assert edge == pytest.approx(b.joint[0, i, -1], abs=1e-6), (step, i)
+        if step:
+            continue
+        # After the first step the case tells the orders apart: UAV 0's slot 0 holds A assigned, B nearest.
+        r = np.hypot(*(np.array([10.0, 0.0]) - b.nav.pos[0]))
+        assert (abs(b.joint[0, 0, -1][slot0 + 4] - r / (r + spec.target_scale_m)) < 1e-6) == (
+            order == "assigned"
+        )
+        # Not told that UAV 2 is parked (taking it for flying), the daemon would give UAV 0 B instead of A.
+        if order == "assigned":
+            wrong = _edge_joint_step(b, 0, order, say_parked=False)
+            assert not np.allclose(wrong, b.joint[0, 0, -1], atol=1e-6)
+            r = np.hypot(*(np.array([4.0, 8.0]) - b.nav.pos[0]))
+            assert wrong[slot0 + 4] == pytest.approx(r / (r + spec.target_scale_m), abs=1e-6)

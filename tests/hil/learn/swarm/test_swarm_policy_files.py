@@ -84,6 +84,7 @@ def test_the_file_carries_the_joint_state_layout_and_n(
     assert rt.spec.n_agents == 2 and rt.spec.joint == SP2.joint_spec
     assert rt.spec.local_dim == 10 and rt.spec.obs_dim == obs_dim(SP2)
     assert rt.spec.encoder == "deepsets" and rt.spec.info["algo"] == "ma-layered-rsac"
+    assert rt.spec.target_order == "assigned" == m.sp.target_order  # the order to build its joint state in
     sums = (m.run.path / "policy.sha256").read_text()
     assert hashes["policy.onnx"] in sums and hashes["policy.safetensors"] in sums
 
@@ -151,6 +152,13 @@ def test_bad_files_are_refused_at_load(
     wrong["joint"].pop("k_peers")
     with pytest.raises(PolicyLoadError, match=r"joint state spec keys missing \['k_peers'\]"):
         load_swarm_policy(*rewrite(tensors, json.dumps(wrong)))
+    wrong = json.loads(meta)
+    wrong["info"]["target_order"] = "first"
+    with pytest.raises(PolicyLoadError, match=r"bad.safetensors: info.target_order 'first'"):
+        load_swarm_policy(*rewrite(tensors, json.dumps(wrong)))
+    older = json.loads(meta)
+    del older["info"]["target_order"]
+    assert load_swarm_policy(*rewrite(tensors, json.dumps(older))).spec.target_order == "nearest"
 
 
 def test_bad_observations_raise_naming_what_and_leave_the_state_alone(
