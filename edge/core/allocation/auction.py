@@ -31,8 +31,10 @@ hints after an epoch's first round drops them, so a target nobody claimed is bid
 
 Epochs: re-allocation. An epoch is (count, origin id); a larger one replaces a vector (prices and
 claims restart from the warm start). A vehicle starts a new epoch when the set of targets changes (a
-target confirmed, serviced, gone), a peer holding a claim is lost (nothing heard for `lost_after_s`), a
-lost peer is heard again or a new one joins, or its own costs changed so that another target beats its
+target confirmed, serviced, gone), a peer holding a claim is lost (nothing heard for `lost_after_s`: the
+same rule on every daemon, fed by the same broadcasts; a lost vehicle's claims are void in every merge
+and left out of the warm start), a lost peer is heard again (a message newer than its last) or a new
+one joins, or its own costs changed so that another target beats its
 own by more than `hysteresis_s` (the hysteresis against flapping; the cost's switching term holds the
 current target too). Several vehicles starting one at the same time agree on the largest. After a
 partition the larger epoch wins; with equal epochs the vectors merge and the auction settles conflicts.
@@ -146,12 +148,18 @@ class AuctionVehicle:
 
     # ------------------------------------------------------------------ inputs
     def heard(self, peer_id: int, t_ns: int) -> None:
-        """A message from `peer_id` arrived (any kind): it is alive. A lost peer heard again rejoins."""
+        """A message from `peer_id` was sent or received at t_ns (any kind): it is alive. A lost peer
+        rejoins only on news: a time later than the last one heard of it. The core's peer track of a
+        vehicle that died keeps its last broadcast time for seconds (until the track is dropped); handed
+        in every tick, that old time must not bring the lost vehicle back (it did: every round restarted
+        the allocation, the lost vehicle rejoining and being lost again, and its target was never
+        re-allocated)."""
         if peer_id == self.vehicle_id or peer_id not in self.roster:
             return
         prev = self._heard.get(peer_id)
-        if prev is None or t_ns > prev:
-            self._heard[peer_id] = t_ns
+        if prev is not None and t_ns <= prev:
+            return
+        self._heard[peer_id] = t_ns
         if peer_id in self._lost:
             self._lost.discard(peer_id)
             self._restart_due = True
@@ -220,7 +228,9 @@ class AuctionVehicle:
         if epoch > self.epoch:
             self._reset(epoch)
         for c in msg.claims:
-            if c.target_id in self.serviced or c.winner_id == NO_WINNER:
+            # A lost vehicle's claim is void on every daemon (the merge rule): a survivor still in the
+            # epoch of before the loss must not pass it back into a vector that dropped it.
+            if c.target_id in self.serviced or c.winner_id == NO_WINNER or c.winner_id in self._lost:
                 continue
             mine = (self.prices.get(c.target_id, -1.0), self._rank(self.winners.get(c.target_id)))
             if (c.price_s, self._rank(c.winner_id)) > mine:

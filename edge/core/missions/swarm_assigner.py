@@ -230,7 +230,14 @@ class SwarmAssigner:
             m.mark_serviced(sid)  # learnt from a peer's claims
         targets = {tr.track_id: _now(tr, t_ns) for tr in m.confirmed()}
         self.auction.set_targets(targets, t_ns)
-        positions = {self.vehicle_id: own_ne_m, **self.peers_ne_m}
+        # A lost peer is neither a bidder nor a crowd: its track coasts on for seconds after its daemon
+        # died (the vehicle landing where it was, near the target it held), and its crowding cost made
+        # that target dearer for every survivor.
+        lost = self.auction.lost
+        positions = {
+            self.vehicle_id: own_ne_m,
+            **{p: ne for p, ne in self.peers_ne_m.items() if p not in lost},
+        }
         holding = {v: t for v, t in self.auction.assignment().items() if t in targets}
         rows = self.costs.rows(positions, targets, holding) if targets else {}
         own = rows.pop(self.vehicle_id, {})

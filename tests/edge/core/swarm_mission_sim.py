@@ -31,7 +31,7 @@ from __future__ import annotations
 import argparse
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -39,7 +39,7 @@ from scipy.optimize import linear_sum_assignment
 from edge.core.allocation.cost import CostModel, CostParams
 from edge.core.allocation.paths import PathPlanner
 from edge.core.estimation.geolocation import GroundFix
-from edge.core.estimation.peers import PeerTrack
+from edge.core.estimation.peers import PeerTrack, PeerTrackerParams
 from edge.core.missions.base import MissionOutput, MissionView
 from edge.core.missions.local_targets import LocalGreedyAssigner
 from edge.core.missions.swarm_assigner import SwarmAssigner
@@ -262,7 +262,9 @@ class LinkBus:
     vehicle's `peer_outbox` goes out through its own `LockstepPeerLink` (signed, CDR-encoded, `outgoing`),
     every link is polled and what it accepted handed back as the core would (`core_input`, then
     `peer_input`); the peer tracks are the other vehicles' true positions with their last broadcast now
-    (the bench's tracks are within centimetres). Loss and latency are the lockstep bus's, seeded."""
+    (the bench's tracks are within centimetres); a killed vehicle's track is still handed in, its last
+    broadcast the kill's, until the core's peer tracker would drop it (`drop_after_s`), as the core does.
+    Loss and latency are the lockstep bus's, seeded."""
 
     def __init__(self, assigners: Sequence[SwarmAssigner], loss: float, seed: int, key: bytes) -> None:
         self.assigners = list(assigners)
@@ -281,9 +283,16 @@ class LinkBus:
         """From the kill to the first survivor holding the orphan in its own auction (or knowing it
         serviced): at once where a survivor is free, after a survivor's service where none is."""
         self._kill_epochs: list[tuple[int, int]] = []
+        self._dead_tracks: dict[int, tuple[PeerTrack, int]] = {}  # index -> (its last track, dropped at)
+        self.drop_after_s = PeerTrackerParams().drop_after_s
 
-    def kill(self, index: int, t_s: float) -> None:
-        """Vehicle `index`'s daemon dies: its link closes, nothing more is sent or heard from it."""
+    def kill(self, index: int, t_s: float, where: Kinematic | None = None) -> None:
+        """Vehicle `index`'s daemon dies: its link closes, nothing more is sent or heard from it; its
+        peers' trackers keep its track (at `where` it was) until they drop it."""
+        t = round(t_s * NS)
+        if where is not None:
+            last = _track(self.assigners[index].vehicle_id, t, where)
+            self._dead_tracks[index] = (last, t + round(self.drop_after_s * NS))
         self.dead.add(index)
         self.orphan = self.assigners[index].auction.assigned_target()
         self.killed_t_s = t_s
@@ -300,7 +309,9 @@ class LinkBus:
         for k in live:
             a, link = self.assigners[k], self.links[k]
             # A dead vehicle's state broadcasts stop: its track is no longer fed.
-            a.peer_tracks(t, [_track(self.assigners[j].vehicle_id, t, vehicles[j]) for j in live if j != k])
+            tracks = [_track(self.assigners[j].vehicle_id, t, vehicles[j]) for j in live if j != k]
+            tracks += [replace(tr, t_ns=t) for tr, until in self._dead_tracks.values() if t < until]
+            a.peer_tracks(t, tracks)
             for m in link.poll(t):
                 key = (a.vehicle_id, m.kind)
                 self.received[key] = self.received.get(key, 0) + 1
@@ -363,7 +374,7 @@ def fly(
             if not isinstance(bus, LinkBus):
                 raise ValueError("a daemon is killed on the link's twin (bus=LinkBus)")
             dead.add(kill[0])
-            bus.kill(kill[0], t)
+            bus.kill(kill[0], t, vehicles[kill[0]])
         for k, (m, v) in enumerate(zip(missions, vehicles, strict=True)):
             if k in dead:
                 continue

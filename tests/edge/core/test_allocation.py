@@ -303,6 +303,40 @@ def test_peers_are_given_lost_after_s_from_the_first_step_on_any_clock() -> None
     assert a.lost == frozenset()
 
 
+def test_a_lost_peer_stays_lost_on_its_old_time_and_its_claims_are_void_in_every_merge() -> None:
+    """The core hands in a dead peer's last broadcast time every tick until its track is dropped: that old
+    time does not bring it back (only news does). A survivor still in the epoch before the loss passes
+    the dead vehicle's claim on: merged, it is void (the rule every daemon applies), so the orphan is
+    bid for at once."""
+    a = AuctionVehicle(1, [1, 2, 3], AuctionParams(lost_after_s=1.0, eps_s=0.5))
+    a.set_targets([5, 6], 0)
+    a.set_costs({5: 10.0, 6: 12.0})
+    a.heard(2, 0)
+    a.heard(3, 0)
+    a.step(0)
+    a.receive(2, ClaimSet(0, 0, (Claim(5, 9.0, 2), Claim(6, 1.0, 1))), S // 10)
+    assert a.winners == {5: 2, 6: 1} and a.assigned_target() == 6
+    last = S // 10  # vehicle 2's last message
+    for k in range(1, 16):  # 1.5 s of 0.1 s ticks: vehicle 3 heard, vehicle 2's old time handed in
+        t = last + k * S // 10
+        a.heard(2, last)
+        assert (2 in a.lost) == (t - last > S + S // 10), f"{t / S:.1f} s: lost {sorted(a.lost)}"
+        a.heard(3, t)
+        a.step(t)
+        assert (2 in a.lost) == (t - last > S), f"{t / S:.1f} s: lost {sorted(a.lost)}"
+    epoch = a.epoch
+    assert epoch > (0, 0) and 2 not in a.winners.values()  # re-allocated once, without it
+    t += S // 10
+    a.receive(3, ClaimSet(epoch[0], epoch[1], (Claim(5, 50.0, 2),)), t)  # a stale relay of its claim
+    assert a.winners.get(5) != 2 and 2 not in a.assignment()
+    a.step(t)
+    assert a.epoch == epoch  # no restart: the old time and the relay changed nothing
+    a.heard(2, t + 1)  # news from it: it rejoins, and the allocation restarts with it
+    assert 2 not in a.lost
+    a.step(t + 2)
+    assert a.epoch > epoch
+
+
 def test_a_target_that_appears_restarts_the_allocation_and_is_taken() -> None:
     cost = np.array([[5.0, 9.0], [6.0, 4.0]])
     vehicles, _, _ = swarm(cost[:, :1].copy(), params=AuctionParams(eps_s=0.05, lost_after_s=100))

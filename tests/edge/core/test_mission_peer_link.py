@@ -21,6 +21,7 @@ from edge.service.config import EdgeConfig, parse_config
 from edge.swarm.link import core_input, outgoing
 from edge.swarm.messages import TargetReports
 from tests.edge.core.swarm_mission_sim import (
+    Kinematic,
     LinkBus,
     fly,
     random_instance,
@@ -198,3 +199,52 @@ def test_the_auctions_target_reaches_the_mission_once_it_has_held_settle_s() -> 
     assert a.auction.assigned_target() is None
     assert after == [tid, tid, tid, None, None]
     assert a.changes == 1
+
+
+def test_a_lost_vehicle_s_target_goes_to_an_idle_survivor_within_2_s_while_its_track_coasts() -> None:
+    """Three assigners over the link's twin, hovering: vehicle 1 holds target A, vehicle 2 target B, vehicle
+    3 (the farthest) none. Vehicle 2's daemon dies; the survivors' peer trackers keep its track, its last
+    broadcast the kill's, for 5 s more (as the core's do). Within 2 s vehicle 3's assigner gives it B, no
+    survivor counts vehicle 2 alive again on any tick from lost_after_s + a round on, and the allocation then
+    stays in one epoch (an old broadcast time handed in every tick brought the lost vehicle back: a new
+    epoch every round, the orphan never re-allocated on the JSBSim bench)."""
+    swarm = swarm_assigners(3, 2.0)
+    bus = LinkBus(swarm, 0.0, 1, bytes(range(32)))
+    vehicles = [Kinematic([0.0, e], height=6.0) for e in (0.0, 20.0, 42.0)]
+    cov = ((0.04, 0.0), (0.0, 0.04))
+    a_ne, b_ne = (4.0, 0.0), (4.0, 20.0)
+    t_s, kill_s = 0.0, 3.0
+    given: dict[int, list[tuple[float, int | None]]] = {1: [], 2: [], 3: []}
+    alive_again: list[float] = []
+    epochs: list[tuple[int, int]] = []
+    while t_s < kill_s + 7.0:
+        t = round(t_s * S)
+        if t_s >= kill_s and not bus.dead:
+            bus.kill(1, t_s, vehicles[1])
+            orphan = swarm[1].auction.assigned_target()
+        if t_s < 0.1:  # vehicle 1 sees both targets on five frames; its map shares them
+            fixes = [GroundFix(t, "target", 0.9, ne, cov, 0.5, 5.0) for ne in (a_ne, b_ne)]
+            swarm[0].note_frame(t, (0.0, 0.0), fixes, lambda ne: True)
+        for k, a in enumerate(swarm):
+            if k in bus.dead:
+                continue
+            got = a.assignment(t, (vehicles[k].pos[0], vehicles[k].pos[1]))
+            given[a.vehicle_id].append((t_s, got.target_id if got is not None else None))
+            if t_s >= kill_s + 1.0 + 0.2 and k != 1 and 2 not in a.auction.lost:
+                alive_again.append(t_s)
+        if t_s >= kill_s + 2.0:
+            epochs.extend(swarm[k].auction.epoch for k in (0, 2))
+        bus.step(t_s, vehicles)
+        t_s += 0.02
+    before = {v: g[round(kill_s / 0.02) - 1][1] for v, g in given.items()}
+    ids = {tr.track_id: tr.pos_ned_m[:2] for tr in swarm[0].map.confirmed()}
+    assert len(ids) == 2 and before[3] is None and before[1] != before[2]
+    assert ids[before[1] or 0] == pytest.approx(a_ne, abs=0.1) and orphan == before[2]
+    taken = [ts for ts, tid in given[3] if ts >= kill_s and tid == orphan]
+    assert taken and taken[0] - kill_s <= 2.0, f"vehicle 3 given the orphan {taken[:1]} s after the kill"
+    assert all(tid == orphan for ts, tid in given[3] if ts >= taken[0])  # and it keeps it
+    assert all(tid == before[1] for ts, tid in given[1] if ts >= kill_s)  # vehicle 1 keeps its own
+    assert alive_again == [], f"vehicle 2 counted alive again at {alive_again[:3]} s"
+    assert len(set(epochs)) == 1, f"{len(set(epochs))} epochs after the re-allocation"
+    # Its coasting track is no longer a bidder's row nor a crowd in the survivors' costs.
+    assert all(2 not in swarm[k].auction.view for k in (0, 2)) and 2 in swarm[2].peers_ne_m
