@@ -131,7 +131,13 @@ class Args:
     already holds joint_history steps)."""
     train_len: int = 12
     updates_per_step: int = 1
-    """Gradient steps per vector step (num_envs env steps, num_envs * n_agents UAV steps)."""
+    """Gradient steps per vector step (num_envs env steps, num_envs * n_agents UAV steps): SB3's
+    gradient_steps at train_freq 1 (its train_freq counts vector steps too)."""
+    utd: float = 0.0
+    """Update-to-data ratio: gradient steps per env step, fractions carried over (`utd_updates`), in
+    place of updates_per_step when > 0; updates_per_step / num_envs is the same schedule. SB3's ratio
+    is gradient_steps / (train_freq * n_envs) per transition (gradient_steps -1: 1); CleanRL's SAC, one
+    environment, makes 1. Each gradient step replays batch * train_len UAV-steps."""
     replay_size: int = 25_000
     """Replay capacity in env steps over all environments (each holds every UAV's step)."""
     learning_starts: int = 2_000
@@ -432,6 +438,21 @@ class TeamChoiceCritic(nn.Module):
         return out
 
 
+def utd_updates(utd: float, env_steps: int, num_envs: int, learning_starts: int) -> int:
+    """The gradient steps due after the vector step that brought the run to `env_steps`: the owed total
+    floor(utd * env steps collected since learning began) less what the step before owed. A function of
+    env_steps alone, so a resumed run makes the updates of an unbroken one. Learning begins at the first
+    vector step that reaches learning_starts (MaLayeredRsac.train)."""
+    first = max(1, math.ceil(learning_starts / num_envs)) * num_envs
+    if env_steps < first:
+        return 0
+
+    def owed(steps: int) -> int:
+        return max(0, math.floor(utd * (steps - first + num_envs) + 1e-9))
+
+    return owed(env_steps) - owed(env_steps - num_envs)
+
+
 def swarm_layered_preset(a: Args, n_agents: int | None = None) -> SwarmPreset:
     sp = swarm_preset(a.preset).with_agents(a.n_agents if n_agents is None else n_agents)
     sp = with_shaping(sp, a.progress, a.target_order)
@@ -476,6 +497,8 @@ class MaLayeredRsac:
         for name in ("updates_per_step", "learning_starts"):
             if getattr(a, name) < 0:
                 raise ConfigError(f"--{name.replace('_', '-')} {getattr(a, name)!r}: expected >= 0")
+        if not (math.isfinite(a.utd) and a.utd >= 0.0):
+            raise ConfigError(f"--utd {a.utd!r}: expected a finite number >= 0 (gradient steps per env step)")
         self.a = a
         torch.set_num_threads(a.threads)
         self.sp = swarm_layered_preset(a)
@@ -591,8 +614,13 @@ class MaLayeredRsac:
         return flown
 
     def learn_step(self) -> None:
-        """updates_per_step gradient steps of every layer, each from one replayed batch."""
-        for _ in range(self.a.updates_per_step):
+        """The gradient steps due after this vector step (updates_per_step, or by --utd `utd_updates`),
+        each of every layer from one replayed batch."""
+        a = self.a
+        due = (
+            utd_updates(a.utd, self.env_steps, a.num_envs, a.learning_starts) if a.utd else a.updates_per_step
+        )
+        for _ in range(due):
             self.core.learn(self.replay.sample_tensors(self.a.batch))
             self.updates += 1
 

@@ -24,6 +24,7 @@ from hil.learn.swarm.layered_rsac import (
     TeamReplay,
     evaluate_across_n,
     main,
+    utd_updates,
 )
 from hil.learn.swarm.presets import SWARM_QUAD
 
@@ -200,11 +201,13 @@ def test_the_centralised_learner_learns_an_action_that_only_its_own_observation_
 def test_a_run_trains_evaluates_and_a_resumed_run_ends_with_the_weights_of_an_unbroken_one(
     tmp_path: Path,
 ) -> None:
+    """With --utd 0.25 at 2 environments: a gradient step every other vector step, the run broken at 60
+    env steps with half an update owed."""
     torch.set_num_threads(1)
-    whole = MaLayeredRsac(_args(tmp_path, 120, "whole"))
+    whole = MaLayeredRsac(replace(_args(tmp_path, 120, "whole"), utd=0.25))
     before = [p.detach().clone() for p in whole.nets["evade"].actor.parameters()]
     whole.train()
-    assert whole.env_steps == 120 and whole.updates > 0
+    assert whole.env_steps == 120 and whole.updates == 20  # floor(0.25 * (120 - 40 + 2)): from 40 on
     assert any(
         not torch.equal(a, b) for a, b in zip(before, whole.nets["evade"].actor.parameters(), strict=True)
     )
@@ -219,8 +222,9 @@ def test_a_run_trains_evaluates_and_a_resumed_run_ends_with_the_weights_of_an_un
     table = list(csv.DictReader((whole.run.path / "generalisation.csv").open()))
     assert [int(float(r["n_agents"])) for r in table] == [1, 3]
 
-    half = MaLayeredRsac(_args(tmp_path, 60, "broken"))
+    half = MaLayeredRsac(replace(_args(tmp_path, 60, "broken"), utd=0.25))
     half.train()
+    assert half.updates == 5  # floor(0.25 * 22): the resumed run owes the half
     # --eval-only flies the checkpoint at its N and at --eval-n, and exports it, training nothing.
     (half.run.path / "policy.onnx").unlink()
     flags = ["--root", str(tmp_path), "--tag", "broken", "--n-agents", "2", "--num-envs", "2"]
@@ -230,7 +234,7 @@ def test_a_run_trains_evaluates_and_a_resumed_run_ends_with_the_weights_of_an_un
     assert (half.run.path / "policy.onnx").is_file()
     table = list(csv.DictReader((half.run.path / "generalisation.csv").open()))
     assert [int(float(r["n_agents"])) for r in table] == [3]
-    resumed = MaLayeredRsac(_args(tmp_path, 120, "broken"))
+    resumed = MaLayeredRsac(replace(_args(tmp_path, 120, "broken"), utd=0.25))
     assert resumed.run.path == half.run.path and resumed.env_steps == 60
     resumed.train()
     assert resumed.updates == whole.updates and resumed.agent_steps == whole.agent_steps
@@ -242,6 +246,26 @@ def test_a_run_trains_evaluates_and_a_resumed_run_ends_with_the_weights_of_an_un
     assert [int(r["env_steps"]) for r in rows] == [0, 60, 120]
 
 
+def test_the_update_to_data_ratio_schedules_gradient_steps_per_env_step() -> None:
+    """--utd: gradient steps per env step from the first vector step at learning_starts, fractions carried;
+    updates_per_step k at E environments is --utd k / E; SB3's gradient_steps -1 (one per transition) is 1."""
+    e, start = 16, 2_000
+
+    def total(utd: float, to: int) -> int:
+        return sum(utd_updates(utd, s, e, start) for s in range(e, to + 1, e))
+
+    assert total(1 / 16, 10_000) == (10_000 - start) // e + 1  # --updates-per-step 1: one per vector step
+    assert [utd_updates(1 / 16, s, e, start) for s in (1_984, 2_000, 2_016)] == [0, 1, 1]
+    assert total(4 / 16, 10_000) == 4 * ((10_000 - start) // e + 1)
+    assert total(1.0, 10_000) == 10_000 - start + e  # SB3 gradient_steps=-1: 16 per vector step
+    # A ratio under one per vector step: 0.02 per env step, 0.32 per vector step, an update every 3 or 4.
+    due = [utd_updates(0.02, s, e, start) for s in range(start, start + 50 * e, e)]
+    assert set(due) == {0, 1} and sum(due) == 16
+    assert total(0.0, 10_000) == 0
+    # learning_starts 0: learning from the first vector step.
+    assert utd_updates(0.5, 16, 16, 0) == 8
+
+
 def test_bad_arguments_are_named(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="--encoder 'mlp'"):
         MaLayeredRsac(replace(_args(tmp_path, 60), encoder="mlp"))
@@ -249,6 +273,9 @@ def test_bad_arguments_are_named(tmp_path: Path) -> None:
         MaLayeredRsac(replace(_args(tmp_path, 60), num_envs=0))
     with pytest.raises(ConfigError, match="--selector 'best'"):
         MaLayeredRsac(replace(_args(tmp_path, 60), selector="best"))
+    for bad in (-0.5, float("nan"), float("inf")):
+        with pytest.raises(ConfigError, match="--utd"):
+            MaLayeredRsac(replace(_args(tmp_path, 60), utd=bad))
     assert main(["--eval-n", "2,4", "--encoder", "flat", "--root", str(tmp_path)]) == 2
     assert main(["--eval-only", "--root", str(tmp_path / "none")]) == 2
     assert not (tmp_path / "none").exists()
