@@ -7,7 +7,10 @@
 Peer inputs (a peer's broadcast `PeerState`, a UWB `PeerRange`) are kept in arrival order and fused into
 the peer tracks at the next tick, after the own estimates, because a range is measured from the own
 fused position; the tick's `uav` detections go in then too. The tracks feed the safety layer's separation
-filter and leave in `TickOutput.peers` (with what the filter did in `TickOutput.separation`).
+filter and leave in `TickOutput.peers` (with what the filter did in `TickOutput.separation`). The roster's
+peers without a track of their own broadcasts reach the mission as `MissionView.peers_unheard`: no mission
+launches before every peer is heard (a daemon started late is otherwise flown over while still on the
+ground, where nothing yet knows it is).
 A mission that talks to its peers (`PeerAware`: the swarm target mission) gets the tick's peer tracks and
 the target observations and claims (`PeerTargets`, `PeerClaims`) received since the last tick before it
 steps; what it has for them leaves in `TickOutput.peer_sends`, for the driver to send on the peer link.
@@ -161,6 +164,7 @@ class Core:
         self.attitude: AttitudeReading | None = None
         self.rejected_inputs = 0
         self.peers = PeerTracker(config.peers, config.vehicle_id, config.peer_ids)
+        self._unheard: tuple[int, ...] = ()
         self._peer_inputs: deque[PeerState | PeerRange] = deque()
         self.peer_inputs_dropped = 0
         # Target observations and claims: the mission's (PeerAware), handed over at the next tick.
@@ -267,6 +271,7 @@ class Core:
         pos_ne, vel_ne, height, climb, healthy_h, healthy_a = self._position(t_ns, alt, hor)
         own = self._own_pose(t_ns, alt, hor, pos_ne, vel_ne, height, climb, healthy_a and healthy_h)
         tracks = self._track_peers(t_ns, own)
+        unheard = self._unheard_peers(tracks)
         self._outcomes.extend(self.commands.expire(t_ns))
         outcomes = tuple(self._outcomes)
         self._outcomes.clear()
@@ -293,6 +298,7 @@ class Core:
             vision=self.vision,
             attitude=self.attitude,
             map_view=map_view,
+            peers_unheard=unheard,
         )
         mission = self.mission
         talker = self._talker
@@ -381,6 +387,19 @@ class Core:
                 peers.update_range(x, own)
         peers.update_vision(self.vision, own)
         return peers.tracks()
+
+    def _unheard_peers(self, tracks: tuple[PeerTrack, ...]) -> tuple[int, ...]:
+        """The roster's peers with no track from their own broadcasts (the launch waits for them); logged
+        when the set changes."""
+        heard = {tr.peer_id for tr in tracks if tr.last_broadcast_t_ns is not None}
+        unheard = tuple(pid for pid in self.config.peer_ids if pid not in heard)
+        if unheard != self._unheard:
+            if unheard:
+                log.info("peers not heard from: %s", ", ".join(map(str, unheard)))
+            else:
+                log.info("every peer heard from (%d)", len(self.config.peer_ids))
+            self._unheard = unheard
+        return unheard
 
     def _position(
         self, t_ns: int, alt: AltitudeEstimate, hor: HorizontalEstimate

@@ -68,6 +68,9 @@ class SafetyParams:
     # timeout (ArduPilot GUID_TIMEOUT, 3 s on the bench; PX4 COM_OF_LOSS_T) and then brakes
     # (edge.core.separation, "Lost peers"); 0: stopped at its last input.
     separation_lost_coast_s: float = 3.0
+    # The filter never adds descent towards the ground below this height (a peer above makes "down" its
+    # cheapest way out); the mission's own descent, a landing's, passes (edge.core.separation, "The floor").
+    separation_floor_m: float = 1.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -88,6 +91,7 @@ class SafetyParams:
             "separation_lost_hold_s",
             "separation_lost_growth_mps",
             "separation_lost_coast_s",
+            "separation_floor_m",
         ):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
@@ -115,6 +119,7 @@ class SafetyParams:
             lost_hold_s=self.separation_lost_hold_s,
             lost_growth_mps=self.separation_lost_growth_mps,
             lost_coast_s=self.separation_lost_coast_s,
+            floor_height_m=self.separation_floor_m,
         )
 
 
@@ -205,6 +210,7 @@ class SafetyLayer:
             view.peers,
             self._separation,
             self._ghosts,
+            own_height_m=view.height_m,
         )
         if report.changed:
             who = f"peer {report.binding_peer}" if report.binding_peer is not None else "keep right"

@@ -20,10 +20,21 @@ the keep-out is entered only if the autopilot lags the setpoint, which the k sig
     u* = argmin |u - u_des|^2   s.t.   2 d_j . u >= 2 d_j . v_j - gamma h_j    for every peer j
                                        the speed limits (a regular octagon inscribed in the horizontal
                                        speed circle, and the climb and descent limits)
+                                       u_down <= max(u_des_down, gamma (height - floor)+)   (the floor)
 
 so h_j >= 0 (outside the keep-out) is kept once reached, and inside it h_j_dot > 0 drives the vehicle out.
 A setpoint that already keeps every barrier is passed unchanged (the octagon is not imposed on it).
 Only velocity setpoints are filtered; positions and yaw pass through.
+
+The floor. Nothing above is aware of the ground: a peer above (a ghost coasted up at its climb rate, one
+climbing through this vehicle's height) makes "down" the cheapest way out, and the filter flew a vehicle
+into the ground at 0.8 m/s under a lost peer (the bench's process-mode edge kill; its skid stayed under the
+crash limits). So the filter never adds descent towards the ground: the vehicle at `height` above it may
+descend at most at gamma (height - `floor_height_m`) (0 at and below the floor), or as fast as the mission
+itself asked (a landing descends through the floor unfiltered). The row is a speed limit, never softened:
+boxed in between a peer and the floor, the peer constraint gives. Below the floor nothing makes it climb:
+the filter does not push a vehicle up into a peer either. With no height (`own_height_m` None) there is no
+floor.
 
 The QP is solved exactly, not by iterative projection: it is the distance from u_des to a polyhedron, a
 least-distance program, which Lawson and Hanson (Solving Least Squares Problems, ch. 23) turn into one
@@ -104,6 +115,7 @@ class SeparationParams:
     lost_hold_s: float = 30.0
     lost_growth_mps: float = 0.5
     lost_coast_s: float = 3.0
+    floor_height_m: float = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -176,9 +188,12 @@ def filter_velocity(
     peers: Sequence[PeerTrack],
     p: SeparationParams,
     lost: Sequence[PeerTrack] = (),
+    *,
+    own_height_m: float | None,
 ) -> SeparationReport:
-    """The velocity closest to `desired_ned_mps` that keeps the separation barriers (module docstring);
-    `lost` are the lost peers' ghosts (`LostPeers.update`), kept out like tracks."""
+    """The velocity closest to `desired_ned_mps` that keeps the separation barriers and the floor (module
+    docstring) at `own_height_m` above the ground (None: unknown, no floor); `lost` are the lost peers'
+    ghosts (`LostPeers.update`), kept out like tracks."""
     u_des = np.array(desired_ned_mps, dtype=np.float64)
     q = np.array(own_pos_ned_m, dtype=np.float64)
     near = [
@@ -214,12 +229,13 @@ def filter_velocity(
             to_peer = -d[j, 0:2] / horizontal[j]
             nudge[0:2] += p.keep_right * speed * np.array([-to_peer[1], to_peer[0]])
     u_want = u_des + nudge
-    if (A @ u_want >= b - 1e-9).all() and _within_limits(u_want, p):
+    descent = max_descent_mps(float(u_des[2]), own_height_m, p)
+    if (A @ u_want >= b - 1e-9).all() and _within_limits(u_want, p, descent):
         out = _vec(u_want)
         return SeparationReport(
             t_ns, desired_ned_mps, out, None, closest, closest_margin, True, len(ids), lost_near
         )
-    G, g = _limits(p)
+    G, g = _limits(p, descent)
     u, w, feasible = _least_distance(u_want, A, b, G, g)
     binding = ids[int(np.argmax(w))] if w.size and float(np.max(w)) > 0 else None
     return SeparationReport(
@@ -293,17 +309,24 @@ def _vec(a: FloatArray) -> Vec3:
     return (float(a[0]), float(a[1]), float(a[2]))
 
 
-def _limits(p: SeparationParams) -> tuple[FloatArray, FloatArray]:
+def max_descent_mps(desired_down_mps: float, height_m: float | None, p: SeparationParams) -> float:
+    """The fastest descent the filter may command (module docstring, "The floor"): the descent limit, less
+    near the floor, never less than the mission's own descent; >= 0, so hovering is always allowed."""
+    if height_m is None or not math.isfinite(height_m):
+        return p.max_descent_mps
+    above_floor = p.gamma_per_s * max(height_m - p.floor_height_m, 0.0)
+    return min(p.max_descent_mps, max(desired_down_mps, above_floor))
+
+
+def _limits(p: SeparationParams, descent_mps: float) -> tuple[FloatArray, FloatArray]:
     """Speed limits as G u >= h: octagon -n_k . u_h >= -vmax cos(pi/8); -vd >= -descent; vd >= -climb."""
     rows = [(-nx, -ny, 0.0) for nx, ny in _OCTAGON_NORMALS] + [(0.0, 0.0, -1.0), (0.0, 0.0, 1.0)]
-    rhs = [-p.max_speed_mps * _COS_PI_8] * 8 + [-p.max_descent_mps, -p.max_climb_mps]
+    rhs = [-p.max_speed_mps * _COS_PI_8] * 8 + [-descent_mps, -p.max_climb_mps]
     return np.array(rows), np.array(rhs)
 
 
-def _within_limits(u: FloatArray, p: SeparationParams) -> bool:
-    return bool(
-        math.hypot(u[0], u[1]) <= p.max_speed_mps + 1e-9 and -p.max_climb_mps <= u[2] <= p.max_descent_mps
-    )
+def _within_limits(u: FloatArray, p: SeparationParams, descent_mps: float) -> bool:
+    return bool(math.hypot(u[0], u[1]) <= p.max_speed_mps + 1e-9 and -p.max_climb_mps <= u[2] <= descent_mps)
 
 
 def _least_distance(

@@ -273,7 +273,7 @@ def fly_swarm(setup: SwarmSetup, truth: _Truth | None = None) -> SwarmResult:
             if others and not v.done:
                 pos = (float(v.pos[0]), float(v.pos[1]), float(v.pos[2]))
                 want = (float(cmd[0]), float(cmd[1]), float(cmd[2]))
-                rep = filter_velocity(t_ns, want, pos, 0.0, others, setup.separation)
+                rep = filter_velocity(t_ns, want, pos, 0.0, others, setup.separation, own_height_m=-pos[2])
                 result.separation_changed += int(rep.changed)
                 cmd = np.asarray(rep.filtered_ned_mps)
             v.move(b, dt, cmd)

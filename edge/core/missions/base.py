@@ -60,6 +60,9 @@ class MissionView:
     # The newest view of the occupancy map the daemon builds off the control path (None: no [mapping],
     # or no view finished yet).
     map_view: MapView | None = None
+    # The roster's peers this vehicle has no broadcast track of (its daemon not heard yet, or lost): the
+    # launch waits for them, since where an unheard peer is, is not known.
+    peers_unheard: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True, slots=True)
@@ -160,7 +163,8 @@ class PhasedMission(ABC):
         """This tick's output while launching; None once in the air and high enough to go on."""
         t = view.t_ns
         if self.phase == "wait_vehicle":
-            if view.connected and view.estimate_healthy and view.mode is not None:
+            ready = view.connected and view.estimate_healthy and view.mode is not None
+            if ready and not view.peers_unheard:
                 self._go("set_guided", t)
             return MissionOutput(self.phase)
         if self.phase == "set_guided":

@@ -1,6 +1,6 @@
 """The core with peers: broadcasts and UWB ranges handed to `Core.handle` become tracks at the next tick,
 ranges measured from the own fused position in the shared frame, and the tracks reach the separation
-filter; a core flying alone refuses every peer input as unknown."""
+filter; a core flying alone refuses every peer input as unknown; no launch before every peer is heard."""
 
 from __future__ import annotations
 
@@ -21,6 +21,7 @@ from edge.core.types import (
     GpsFix,
     PeerRange,
     PeerState,
+    VehicleStatus,
 )
 from edge.service.config import parse_config
 from tests.edge.service.configs import MINIMAL
@@ -102,3 +103,35 @@ def test_a_flood_of_peer_inputs_between_ticks_is_bounded_and_counted() -> None:
     assert c.peer_inputs_dropped == 10
     c.tick(PEER_QUEUE_MAX + 10)
     assert c.peer_inputs_dropped == 10
+
+
+def test_the_launch_waits_until_every_roster_peer_has_been_heard_from() -> None:
+    # Peer 2 broadcasts from the start; peer 3 only ranges (its radio is on, its daemon is not) until 5 s.
+    # Where a peer that was never heard stands is not known: the vehicle stays on the ground until then.
+    c, cc = core()
+    phases: list[tuple[float, str]] = []
+    for k in range(80):
+        t = k * 100 * MS
+        own_inputs(c, cc, t, (0.0, 0.0, 0.0))
+        c.handle(VehicleStatus(t, 1, 0, False, 3))
+        c.handle(peer_state(t, 2, (6.0, 8.0, 0.0)))
+        c.handle(PeerRange(t, 3, 20.0))
+        if t >= 5_000 * MS:
+            c.handle(peer_state(t, 3, (0.0, -20.0, 0.0)))
+        out = c.tick(t)
+        phases.append((t / 1e9, out.phase))
+    waiting = [t for t, ph in phases if ph == "wait_vehicle"]
+    assert waiting and max(waiting) == pytest.approx(4.9)
+    assert any(ph == "set_guided" for _, ph in phases)
+    assert all(t >= 5.0 for t, ph in phases if ph != "wait_vehicle")
+
+
+def test_a_core_flying_alone_launches_without_waiting_for_anyone() -> None:
+    c, cc = core(peer_ids=())
+    phases = []
+    for k in range(20):
+        t = k * 100 * MS
+        own_inputs(c, cc, t, (0.0, 0.0, 0.0))
+        c.handle(VehicleStatus(t, 1, 0, False, 3))
+        phases.append(c.tick(t).phase)
+    assert "set_guided" in phases

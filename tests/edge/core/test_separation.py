@@ -47,16 +47,20 @@ def barrier_rate_ok(u: Vec3, own: Vec3, tr: PeerTrack, p: SeparationParams, own_
 
 # ----------------------------------------------------------------------------- the filter
 def test_no_peer_near_leaves_the_setpoint_as_it_is() -> None:
-    r = filter_velocity(0, (2.0, 0.0, 0.0), (0.0, 0.0, -3.0), 0.03, [track(2, (50.0, 0.0, -3.0))], SEP)
+    r = filter_velocity(
+        0, (2.0, 0.0, 0.0), (0.0, 0.0, -3.0), 0.03, [track(2, (50.0, 0.0, -3.0))], SEP, own_height_m=3.0
+    )
     assert r.filtered_ned_mps == (2.0, 0.0, 0.0) and not r.changed and r.peers == 0
-    r = filter_velocity(0, (2.0, 0.0, 0.0), (0.0, 0.0, -3.0), 0.03, [track(2, (0.0, 20.0, -3.0))], SEP)
+    r = filter_velocity(
+        0, (2.0, 0.0, 0.0), (0.0, 0.0, -3.0), 0.03, [track(2, (0.0, 20.0, -3.0))], SEP, own_height_m=3.0
+    )
     assert not r.changed and r.binding_peer is None and r.peers == 1
 
 
 def test_a_peer_ahead_slows_the_vehicle_just_enough_and_is_named() -> None:
     no_nudge = dataclasses.replace(SEP, keep_right=0.0)
     own, tr = (0.0, 0.0, -3.0), track(2, (4.0, 0.0, -3.0))
-    r = filter_velocity(0, (2.0, 0.0, 0.0), own, 0.03, [tr], no_nudge)
+    r = filter_velocity(0, (2.0, 0.0, 0.0), own, 0.03, [tr], no_nudge, own_height_m=3.0)
     assert r.changed and r.binding_peer == 2 and r.feasible
     assert 0.0 < r.filtered_ned_mps[0] < 2.0
     assert barrier_rate_ok(r.filtered_ned_mps, own, tr, no_nudge, 0.03)
@@ -67,7 +71,7 @@ def test_a_peer_ahead_slows_the_vehicle_just_enough_and_is_named() -> None:
 
 def test_inside_the_keep_out_the_vehicle_is_pushed_out() -> None:
     own, tr = (0.0, 0.0, -3.0), track(2, (1.0, 0.0, -3.0))
-    r = filter_velocity(0, (0.0, 0.0, 0.0), own, 0.03, [tr], SEP)
+    r = filter_velocity(0, (0.0, 0.0, 0.0), own, 0.03, [tr], SEP, own_height_m=3.0)
     assert r.filtered_ned_mps[0] < -0.5 and r.closest_margin_m < 0
 
 
@@ -78,7 +82,7 @@ def test_boxed_in_the_least_violating_velocity_within_the_speed_limits_is_taken(
         for i, a in enumerate(np.arange(6) * math.pi / 3)
     ]
     peers += [track(8, (0.0, 0.0, -4.5)), track(9, (0.0, 0.0, -1.5))]
-    r = filter_velocity(0, (1.0, 0.0, 0.0), own, 0.03, peers, SEP)
+    r = filter_velocity(0, (1.0, 0.0, 0.0), own, 0.03, peers, SEP, own_height_m=3.0)
     assert not r.feasible
     u = r.filtered_ned_mps
     assert math.hypot(u[0], u[1]) <= SEP.max_speed_mps + 1e-9
@@ -121,7 +125,7 @@ def test_the_filter_is_the_exact_minimiser_of_its_qp() -> None:
             for k in range(int(rng.integers(1, 4)))
         ]
         u_des = np.array([rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-0.8, 0.8)])
-        r = filter_velocity(0, tuple(u_des), own, 0.0, peers, p)  # type: ignore[arg-type]
+        r = filter_velocity(0, tuple(u_des), own, 0.0, peers, p, own_height_m=3.0)  # type: ignore[arg-type]
         rows, rhs = [], []
         for tr in peers:
             d = np.array(own) - np.array(tr.pos_ned_m)
@@ -164,7 +168,9 @@ def test_a_stale_peer_is_kept_further_off_than_a_fresh_one() -> None:
         pos = [0.0, 0.0, -3.0]
         tr = track(2, (20.0, 0.0, -3.0), sigma=0.1, age_s=age_s)
         for _ in range(1000):
-            u = filter_velocity(0, (2.0, 0.0, 0.0), tuple(pos), 0.03, [tr], p).filtered_ned_mps  # type: ignore[arg-type]
+            u = filter_velocity(
+                0, (2.0, 0.0, 0.0), tuple(pos), 0.03, [tr], p, own_height_m=3.0
+            ).filtered_ned_mps  # type: ignore[arg-type]
             pos[0] += u[0] * 0.02
         return 20.0 - pos[0]
 
@@ -322,3 +328,52 @@ def test_a_peer_whose_daemon_died_is_kept_clear_of_on_its_ranges_and_its_stale_t
         closest, _ = head_on(seed, killed_at_s=3.0)
         # Stale, the peer's keep-out grows by the stale margin: it is passed wider than a live one.
         assert closest >= PARAMS.min_separation_m + 0.5 * PARAMS.separation_stale_margin_m, closest
+
+
+# ----------------------------------------------------------------------------- the floor
+def _fly_under(
+    peer_pos: Vec3, own_height_m: float, desired: Vec3, *, floor: bool, seconds: float = 12.0
+) -> float:
+    """Fly a kinematic vehicle (it tracks its setpoint) from `own_height_m` with `desired` against one
+    unsure peer; the lowest height it reached."""
+    tr = track(2, peer_pos, sigma=1.5)  # an unsure peer: a large keep-out
+    pos, lowest = [0.0, 0.0, -own_height_m], own_height_m
+    for _ in range(round(seconds / 0.02)):
+        height = -pos[2]
+        u = filter_velocity(
+            0,
+            desired,
+            tuple(pos),
+            0.03,
+            [tr],
+            SEP,
+            own_height_m=height if floor else None,  # type: ignore[arg-type]
+        ).filtered_ned_mps
+        for i in range(3):
+            pos[i] += u[i] * 0.02
+        lowest = min(lowest, -pos[2])
+    return lowest
+
+
+def test_a_peer_above_never_drives_the_vehicle_into_the_ground() -> None:
+    # The bench's process-mode edge kill: a lost peer's ghost coasted up above this vehicle, which flew on
+    # under it; without the floor the cheapest way out of the keep-out was down, into the ground.
+    above = (0.5, 0.0, -5.0)
+    assert _fly_under(above, 2.5, (1.0, 0.0, 0.0), floor=False) < 0.0
+    lowest = _fly_under(above, 2.5, (1.0, 0.0, 0.0), floor=True)
+    assert lowest >= SEP.floor_height_m - 0.02
+
+
+def test_the_floor_lets_the_missions_own_descent_through_and_never_makes_the_vehicle_climb() -> None:
+    above = track(2, (0.3, 0.0, -1.8), sigma=0.3)
+    # A landing at 0.5 m under a peer 1.3 m above: it descends as asked, no faster, no slower.
+    r = filter_velocity(0, (0.0, 0.0, 0.5), (0.0, 0.0, -0.5), 0.03, [above], SEP, own_height_m=0.5)
+    assert r.filtered_ned_mps[2] == pytest.approx(0.5)
+    # Hovering below the floor under it: pushed away sideways, not down, and not up into the peer either.
+    r = filter_velocity(0, (0.0, 0.0, 0.0), (0.0, 0.0, -0.5), 0.03, [above], SEP, own_height_m=0.5)
+    assert r.changed and r.filtered_ned_mps[2] == pytest.approx(0.0, abs=1e-9)
+    assert r.filtered_ned_mps[0] < -0.1
+    # Well above the floor the whole descent limit is there.
+    high = track(2, (0.0, 0.0, -9.0), sigma=0.3)
+    r = filter_velocity(0, (0.0, 0.0, 0.0), (0.0, 0.0, -7.5), 0.03, [high], SEP, own_height_m=7.5)
+    assert r.filtered_ned_mps[2] > 0.5

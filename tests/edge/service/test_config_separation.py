@@ -22,6 +22,7 @@ def test_separation_keys_reach_the_core() -> None:
         ("separation_gamma_per_s = -1.0", "separation_gamma_per_s"),
         ("separation_max_keepout_m = 1.0", "separation_max_keepout_m"),
         ("separation_keep_right = -0.5", "separation_keep_right"),
+        ("separation_floor_m = -1.0", "separation_floor_m"),
     ],
 )
 def test_a_bad_separation_value_is_an_error_naming_the_key(line: str, key: str) -> None:

@@ -44,7 +44,9 @@ def tracks_at(tracker: PeerTracker, t_ns: int) -> tuple[PeerTrack, ...]:
 def separation(
     t_ns: int, tracks: tuple[PeerTrack, ...], desired: tuple[float, float, float]
 ) -> SeparationReport:
-    return filter_velocity(t_ns, desired, (0.0, 0.0, -3.0), 0.1, tracks, SafetyParams().separation())
+    return filter_velocity(
+        t_ns, desired, (0.0, 0.0, -3.0), 0.1, tracks, SafetyParams().separation(), own_height_m=3.0
+    )
 
 
 def test_tracks_and_separation_reports_read_back_exactly(tmp_path: Path) -> None:

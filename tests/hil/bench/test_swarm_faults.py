@@ -236,6 +236,10 @@ def test_one_daemon_sigkilled_in_process_mode_its_failsafe_lands_it_and_the_othe
     assert {s.vehicle_id for s in peer_states(bag)} == {1}
     assert lost_peer_reports(bag), "the killed vehicle was never kept out as a lost peer"
     assert result.separation is not None and result.separation.min_distance_m >= 2.0
+    # It kept vehicle 1's ghost out sideways, never by going down under it: once in the air it did not
+    # touch the ground again (before the floor in the separation filter it skidded along it at 0.8 m/s).
+    up = next(i for i, s in enumerate(other.samples) if not s.on_ground)
+    assert not any(s.on_ground for s in other.samples[up:]), "the other vehicle was pushed into the ground"
     # Its link's counters, from its daemon's flight log, are in metrics.json: states in, nothing dropped.
     (row,) = out.metrics["swarm_table"]
     link = row["per_vehicle"][1]["peer_link"]

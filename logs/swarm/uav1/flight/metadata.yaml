@@ -5,17 +5,17 @@ rosbag2_bagfile_information:
     edge.clock: 'core t_ns: CLOCK_MONOTONIC in the live daemon, simulated time on
       the bench'
     edge.config_sha256: 
-      d703a49c5ec8ce2f9555a3d36a92357cd5518bc499480591ee3f325e43b4c389
+      a02e831da724f8c1a04b445e63acc715ff4a25a747d61088fac35d042405bdea
   duration:
-    nanoseconds: 24420000000
+    nanoseconds: 24380000000
   files:
   - duration:
-      nanoseconds: 24420000000
-    message_count: 12711
+      nanoseconds: 24380000000
+    message_count: 12652
     path: flight.mcap
     starting_time:
       nanoseconds_since_epoch: 4000000
-  message_count: 12711
+  message_count: 12652
   relative_file_paths:
   - flight.mcap
   ros_distro: rosbags
@@ -31,7 +31,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/FlightConfig
       type_description_hash: 
         RIHS01_a4b20a4b227522948eef797af1423a354d83ec968a84f8e4d2cde8039fd0b9e0
-  - message_count: 245
+  - message_count: 244
     topic_metadata:
       name: /edge/input/obstacles
       offered_qos_profiles: []
@@ -55,7 +55,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Temperature
       type_description_hash: 
         RIHS01_72514a14126ab9f8a9abec974c78e5610a367b59db5da355ff1fb982d5bad4b8
-  - message_count: 1223
+  - message_count: 1221
     topic_metadata:
       name: /edge/input/imu
       offered_qos_profiles: []
@@ -71,7 +71,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/ModeChange
       type_description_hash: 
         RIHS01_60472875c5443a348e786bc8b37202262bb7c5bfc0d072bda57f96f32f260bd9
-  - message_count: 1223
+  - message_count: 1221
     topic_metadata:
       name: /edge/input/attitude
       offered_qos_profiles: []
@@ -79,7 +79,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/Attitude
       type_description_hash: 
         RIHS01_7cfa443b682058d9350d3fafd7a8d98e0e5b5141178e5d5600fd8a0650d29549
-  - message_count: 1223
+  - message_count: 1221
     topic_metadata:
       name: /edge/input/local_position
       offered_qos_profiles: []
@@ -103,7 +103,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/PeerLinkStats
       type_description_hash: 
         RIHS01_7098947c88f93e53b82ff42f69d8b470f2e87bf3135daf47a8ea9870cfb066cc
-  - message_count: 1222
+  - message_count: 1220
     topic_metadata:
       name: /edge/estimate/altitude
       offered_qos_profiles: []
@@ -111,7 +111,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/AltitudeEstimate
       type_description_hash: 
         RIHS01_eaa72765640c71ccc8d81325c017ffc537c2b01200d9794cdb60f2bd41f3aa25
-  - message_count: 1222
+  - message_count: 1220
     topic_metadata:
       name: /edge/estimate/horizontal
       offered_qos_profiles: []
@@ -119,7 +119,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseWithCovarianceStamped
       type_description_hash: 
         RIHS01_26432f9803e43727d3c8f668d1fdb3c630f548af631e2f4e31382371bfea3b6e
-  - message_count: 1222
+  - message_count: 1220
     topic_metadata:
       name: /edge/estimate/horizontal/ext
       offered_qos_profiles: []
@@ -135,7 +135,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/MissionState
       type_description_hash: 
         RIHS01_9e604db107a418ba6c03f6bc870c1516a7f057e14e0475a38ab703e52605a46c
-  - message_count: 245
+  - message_count: 244
     topic_metadata:
       name: /edge/swarm/tx/state
       offered_qos_profiles: []
@@ -143,7 +143,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/PeerVehicleState
       type_description_hash: 
         RIHS01_81c35830bb85c9df7f53680374981b04411c79ebdba7f3ce5a5cf244a44a65f9
-  - message_count: 245
+  - message_count: 244
     topic_metadata:
       name: /bench/truth
       offered_qos_profiles: []
@@ -167,7 +167,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/PeerState
       type_description_hash: 
         RIHS01_b9cb7c3159ba5640a18a56da870a18dbb6dbf4769360d6552cacbc7e63a5fdb5
-  - message_count: 245
+  - message_count: 244
     topic_metadata:
       name: /edge/peers/tracks
       offered_qos_profiles: []
@@ -175,7 +175,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/PeerTracks
       type_description_hash: 
         RIHS01_727ba32edaab7624cef28ebe36796ef8a55816c4a904cc9d2588cc38cc47018a
-  - message_count: 245
+  - message_count: 244
     topic_metadata:
       name: /edge/peers/poses
       offered_qos_profiles: []
@@ -199,14 +199,6 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/GpsFixExt
       type_description_hash: 
         RIHS01_e5a15e7b08ac8f0d2f4aaae22cbd253ecc0be585beb60ba57ffbbc1956fc9a56
-  - message_count: 8
-    topic_metadata:
-      name: /edge/output/command
-      offered_qos_profiles: []
-      serialization_format: cdr
-      type: edge_msgs/msg/CommandEvent
-      type_description_hash: 
-        RIHS01_b0e02bcb598ab2a492a83707184154ac1ec3a01f7a64e34aa7e80745a5c90214
   - message_count: 244
     topic_metadata:
       name: /edge/input/range
@@ -223,6 +215,14 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/RangeExt
       type_description_hash: 
         RIHS01_f7ee463e0608ef68b953ddbef29811dbfff2c72eb55748a6f813be11fecce511
+  - message_count: 8
+    topic_metadata:
+      name: /edge/output/command
+      offered_qos_profiles: []
+      serialization_format: cdr
+      type: edge_msgs/msg/CommandEvent
+      type_description_hash: 
+        RIHS01_b0e02bcb598ab2a492a83707184154ac1ec3a01f7a64e34aa7e80745a5c90214
   - message_count: 38
     topic_metadata:
       name: /edge/swarm/rx/timesync
@@ -231,7 +231,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/PeerTimeSync
       type_description_hash: 
         RIHS01_cf9eb703dab987202d6e2e2717ea707084cd01d111e80ad4977f220a23fe3f4f
-  - message_count: 798
+  - message_count: 795
     topic_metadata:
       name: /edge/output/setpoint
       offered_qos_profiles: []
@@ -239,7 +239,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/TwistStamped
       type_description_hash: 
         RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64
-  - message_count: 798
+  - message_count: 795
     topic_metadata:
       name: /edge/output/setpoint/ext
       offered_qos_profiles: []
@@ -247,7 +247,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/SetpointExt
       type_description_hash: 
         RIHS01_b7b8db6784d1530e4808072521173db1012f4f892b8c8f9946f1ffe283f14caa
-  - message_count: 304
+  - message_count: 268
     topic_metadata:
       name: /edge/safety/separation
       offered_qos_profiles: []
