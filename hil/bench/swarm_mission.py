@@ -522,6 +522,11 @@ class VehicleResult:
     refused_assignments: int = 0
     assigned: list[tuple[float, int, NE]] = field(default_factory=list)
     """(t_s, target id, where) of each new assignment, for the re-allocation time."""
+    lost_changes: list[tuple[float, tuple[int, ...]]] = field(default_factory=list)
+    """(t_s, the peers its auction counts lost) at each change of that set, for when the survivors
+    re-allocated without a killed vehicle (and whether it ever came back)."""
+    epochs: int = 0
+    """Auction epochs this vehicle's daemon started (each a re-allocation)."""
     frames: int = 0
     detections: int = 0
     peer_link: dict[str, Any] = field(default_factory=dict)
@@ -629,6 +634,12 @@ class _Vehicle:
             kind, payload = outgoing(x)
             self.link.send(kind, payload, now)
         self.link.take_sent()
+        a = self.mission.assigner
+        if isinstance(a, SwarmAssigner):
+            lost = tuple(sorted(a.auction.lost))
+            if lost != (r.lost_changes[-1][1] if r.lost_changes else ()):
+                r.lost_changes.append((now / NS, lost))
+            r.epochs = a.auction.stats.epochs_started
         cur = self.mission.current
         cid = cur.target_id if cur is not None else None
         if cid is not None and cid != self._current:
@@ -812,7 +823,30 @@ def score_run(
     killed = [v for v in vehicles if v.killed_at_s is not None]
     if killed:
         row["reallocation_s"] = reallocation_s(killed[0], vehicles, sc.mission.service_radius_m + 2.0)
+        row["loss_detected_s"], row["lost_rejoins"] = loss_detected_s(killed[0], live)
     return row
+
+
+def loss_detected_s(killed: VehicleResult, survivors: Sequence[VehicleResult]) -> tuple[float | None, int]:
+    """From the kill until every survivor's auction counts the killed vehicle lost (and allocates without
+    it: its claims void, a new epoch where it held one), None if one never did; and how often after the
+    kill a survivor counted it alive again (0: it stayed lost)."""
+    assert killed.killed_at_s is not None
+    k, t0 = killed.sysid, killed.killed_at_s
+    firsts: list[float] = []
+    rejoins = 0
+    for v in survivors:
+        after = [(t, k in lost) for t, lost in v.lost_changes if t >= t0]
+        first = next((t for t, is_lost in after if is_lost), None)
+        if first is None:
+            return None, rejoins
+        firsts.append(first)
+        state = True
+        for t, is_lost in after:
+            if t > first and state and not is_lost:
+                rejoins += 1
+            state = is_lost if t >= first else state
+    return (round(max(firsts) - t0, 3) if firsts else None), rejoins
 
 
 def reallocation_s(killed: VehicleResult, vehicles: Sequence[VehicleResult], within_m: float) -> float | None:
@@ -854,6 +888,8 @@ def _vehicle_json(v: VehicleResult) -> dict[str, Any]:
         "target_detections": v.detections,
         "peer_link": v.peer_link,
         "assigner_drops": v.assigner_drops,
+        "lost_changes": [[round(t, 3), list(lost)] for t, lost in v.lost_changes],
+        "epochs_started": v.epochs,
         "summary": v.summary,
     }
 
@@ -887,6 +923,8 @@ def summarize(sc: SwarmMissionScenario, rows: Sequence[Mapping[str, Any]]) -> di
             "conflicts": sum(r["conflicts"] for r in rs),
             "collisions": sum(r["collisions"] for r in rs),
             "reallocation_s": [r.get("reallocation_s") for r in rs if "reallocation_s" in r],
+            "loss_detected_s": [r.get("loss_detected_s") for r in rs if "loss_detected_s" in r],
+            "lost_rejoins": sum(r.get("lost_rejoins", 0) for r in rs),
         }
     aims: dict[str, Any] = {}
 
@@ -964,6 +1002,11 @@ def line(row: Mapping[str, Any]) -> str:
         f"crashes {row['collisions']}, landed {row['landed']}/{row['vehicles']}, end {_f(row['end_s'])} s "
         f"({row['wall_s']:.0f} s wall)"
         + (f", re-allocated in {_f(row['reallocation_s'], '.2f')} s" if "reallocation_s" in row else "")
+        + (
+            f", loss counted by all in {_f(row['loss_detected_s'], '.2f')} s ({row['lost_rejoins']} rejoins)"
+            if "loss_detected_s" in row
+            else ""
+        )
     )
 
 

@@ -10,8 +10,10 @@ import pytest
 from hil.bench.cli import main as bench_main
 from hil.bench.scenario import ScenarioError
 from hil.bench.swarm_mission import (
+    VehicleResult,
     fly_swarm_mission,
     load_swarm_mission_scenario,
+    loss_detected_s,
     summarize,
     swarm_mission_scenario_names,
 )
@@ -191,3 +193,13 @@ def test_hil_bench_lists_the_mission_scenarios_and_refuses_what_they_cannot_do(
     path = _write(tmp_path)
     assert module_main([str(path), "--count", "1"]) == 2
     assert "--count: 1: a swarm mission needs at least 2 vehicles" in capsys.readouterr().err
+
+
+def test_the_loss_time_is_the_last_survivor_s_and_a_lost_vehicle_counted_alive_again_is_counted() -> None:
+    dead = VehicleResult(2, killed_at_s=10.0)
+    a = VehicleResult(1, lost_changes=[(11.1, (2,))])
+    b = VehicleResult(3, lost_changes=[(4.0, (1,)), (4.2, ()), (11.3, (2,))])
+    assert loss_detected_s(dead, [a, b]) == (1.3, 0)
+    flapping = VehicleResult(3, lost_changes=[(11.2, (2,)), (11.22, ()), (11.4, (2,)), (11.42, ())])
+    assert loss_detected_s(dead, [a, flapping]) == (1.2, 2)
+    assert loss_detected_s(dead, [a, VehicleResult(3)]) == (None, 0)
