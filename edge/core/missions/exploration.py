@@ -44,7 +44,14 @@ from edge.core.types import Setpoint
 from edge.mapping.builder import MapView
 from edge.mapping.frontiers import Frontier, order_frontiers
 from edge.mapping.occupancy import MapError
-from edge.mapping.planner import FlightPlane, PlanParams, flight_plane, look_ahead, plan_path
+from edge.mapping.planner import (
+    FlightPlane,
+    PlanParams,
+    flight_plane,
+    look_ahead,
+    path_length_m,
+    plan_path,
+)
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +71,13 @@ class ExplorationMissionParams:
     """Lawnmower: lanes start this far inside the box."""
     replan_s: float = 1.0
     goal_timeout_s: float = 40.0
+    stall_s: float = 4.0
+    """Explore: a goal whose planned path has not shortened by `stall_progress_m` in this long is
+    dropped (the brake holds the vehicle short of a wall beside it, or the path keeps turning); 0: off."""
+    stall_progress_m: float = 0.5
+    goal_margin_m: float = 1.5
+    """Frontier goals are kept this far inside the box: the walls round a box lie outside its grid, so
+    the planner never blocks them, and the brake stops the vehicle short of a goal beside one."""
     arrive_radius_m: float = 0.8
     look_ahead_m: float = 3.0
     viewpoint_search_m: float = 3.0
@@ -115,6 +129,8 @@ class ExplorationMission(PhasedMission):
     _goal: tuple[float, float] | None = None
     _goal_is_frontier: bool = False
     _goal_t_ns: int = 0
+    _best_to_goal_m: float = math.inf
+    _progress_t_ns: int = 0
     _path: list[tuple[float, float]] = field(default_factory=list)
     _plane: FlightPlane | None = None
     _next_plan_ns: int = 0
@@ -169,6 +185,9 @@ class ExplorationMission(PhasedMission):
                 if path is None:
                     return self._drop_goal(view, "no path")
                 self._path = path
+                left = path_length_m(path)  # from here along the path: a detour is progress too
+                if left < self._best_to_goal_m - p.stall_progress_m:
+                    self._best_to_goal_m, self._progress_t_ns = left, t
         if self._goal is None:
             return self._begin_return(view, "no goal")
         if math.hypot(self._goal[0] - pos[0], self._goal[1] - pos[1]) <= p.arrive_radius_m:
@@ -181,10 +200,12 @@ class ExplorationMission(PhasedMission):
             return MissionOutput(self.phase, setpoint=self._setpoint(view, (0.0, 0.0)))
         if t - self._goal_t_ns > p.goal_timeout_s * NS:
             return self._drop_goal(view, "timeout")
+        to_goal = math.hypot(self._goal[0] - pos[0], self._goal[1] - pos[1])
+        if self.phase == "explore" and p.stall_s > 0 and t - self._progress_t_ns > p.stall_s * NS:
+            return self._drop_goal(view, f"no progress for {p.stall_s:g} s")
         target = look_ahead(self._plane, self._path, pos, p.look_ahead_m) if self._path else self._goal
         dn, de = target[0] - pos[0], target[1] - pos[1]
         dist = math.hypot(dn, de)
-        to_goal = math.hypot(self._goal[0] - pos[0], self._goal[1] - pos[1])
         speed = min(p.cruise_speed_mps, 0.8 * to_goal + 0.3, 0.8 * dist + 0.3)
         speed = min(speed, self._ray_speed_limit(view, math.atan2(de, dn)))
         if dist < 1e-6:
@@ -224,9 +245,7 @@ class ExplorationMission(PhasedMission):
             groups = [mine, [f for f in groups[0] if f not in mine]]
         for group in groups:
             for f in order_frontiers(group, here, p.strategy):
-                ne = self._plane.nearest_free(
-                    (f.viewpoint_ned_m[0], f.viewpoint_ned_m[1]), p.viewpoint_search_m
-                )
+                ne = self._plane.nearest_free(self._inside_box(f.viewpoint_ned_m), p.viewpoint_search_m)
                 if ne is None or math.dist(ne, pos) < p.min_goal_distance_m:
                     continue
                 if any(math.dist(ne, a) < p.min_goal_distance_m for a in self._visited):
@@ -234,6 +253,15 @@ class ExplorationMission(PhasedMission):
                 self._set_goal(ne, True, t)
                 return ""
         return "no reachable frontier left"
+
+    def _inside_box(self, ned_m: tuple[float, float, float]) -> tuple[float, float]:
+        """The point's (north, east) moved `goal_margin_m` inside the box (its middle if narrower)."""
+        p = self.params
+        out = []
+        for k in range(2):
+            lo, hi = p.box_min_ne_m[k] + p.goal_margin_m, p.box_max_ne_m[k] - p.goal_margin_m
+            out.append(min(max(ned_m[k], lo), hi) if lo <= hi else 0.5 * (lo + hi))
+        return (out[0], out[1])
 
     def _still_frontier(self, mv: MapView, goal: tuple[float, float]) -> bool:
         reach = 1.5 + self.params.viewpoint_search_m
@@ -243,6 +271,8 @@ class ExplorationMission(PhasedMission):
         self._goal = ne
         self._goal_is_frontier = frontier
         self._goal_t_ns = t
+        self._best_to_goal_m = math.inf
+        self._progress_t_ns = t
         self._path = []
 
     def _drop_goal(self, view: MissionView, why: str) -> MissionOutput:

@@ -5,15 +5,18 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from edge.core.missions.base import NS, MissionView
-from edge.core.missions.exploration import ExplorationMissionParams, ray_speed_limit
+from edge.core.missions.base import MODE_GUIDED, NS, MissionView
+from edge.core.missions.exploration import ExplorationMission, ExplorationMissionParams, ray_speed_limit
 from edge.core.types import AttitudeReading, ObstacleScan
-from edge.mapping.occupancy import FREE, OCCUPIED, MapConfig, MapError, MissionBox, OccupancyMap
+from edge.mapping.builder import MapView
+from edge.mapping.frontiers import Frontier
+from edge.mapping.occupancy import FREE, OCCUPIED, MapConfig, MapError, MapStats, MissionBox, OccupancyMap
 from edge.mapping.scans import DepthCamera, Pose, ScanCounters, depth_batch
 from hil.bench.exploration import ExplorationSetup, compare_strategies, fly_exploration
 from hil.cli import main
@@ -216,3 +219,63 @@ def test_hil_explore_writes_the_report_and_refuses_bad_arguments(tmp_path: Path)
         main(["explore", "--world", str(world), "--strategies", "spiral", "--out", str(tmp_path / "x")]) == 2
     )
     assert main(["explore", "--world", str(world), "--box", "0,0,1", "--out", str(tmp_path / "y")]) == 2
+
+
+def _free_room_view(t_ns: int, frontiers: tuple[Frontier, ...]) -> MapView:
+    """A 10 x 10 x 6 m box at 0.4 m, all free (the unknown beyond it is what the frontiers face)."""
+    labels = np.full((25, 25, 15), FREE, dtype=np.int8)
+    return MapView(t_ns, labels, (0.0, 0.0, -6.0), 0.4, frontiers, MapStats(), 0.0)
+
+
+def _flying(
+    pos: tuple[float, float], frontiers: tuple[Frontier, ...], **over: float
+) -> tuple[ExplorationMission, Callable[[int, tuple[float, float]], MissionView]]:
+    params = ExplorationMissionParams(box_min_ne_m=(0.0, 0.0), box_max_ne_m=(10.0, 10.0), **over)  # type: ignore[arg-type]
+    mission = ExplorationMission(params, phase="explore")
+    mission._start_ne_m = pos
+
+    def view(t_ns: int, here: tuple[float, float]) -> MissionView:
+        return MissionView(
+            t_ns=t_ns,
+            connected=True,
+            mode=MODE_GUIDED,
+            armed=True,
+            landed_state=2,
+            pos_ne_m=here,
+            vel_ne_mps=(0.0, 0.0),
+            height_m=3.0,
+            climb_mps=0.0,
+            estimate_healthy=True,
+            map_view=_free_room_view(t_ns, frontiers),
+        )
+
+    return mission, view
+
+
+def _frontier(n: float, e: float) -> Frontier:
+    return Frontier(cells=50, centroid_ned_m=(n, e, -3.0), viewpoint_ned_m=(n, e, -3.0), gain_cells=500)
+
+
+def test_a_frontier_goal_at_the_box_edge_is_kept_inside_its_margin() -> None:
+    # The walls round a box lie outside its grid, so the planner never blocks them; the brake stops the
+    # vehicle 1 m short of a wall, and a goal beside one was never reached (the bench's seed-3 tour
+    # hovered 40 s at (9, 0) until the goal timed out).
+    mission, view = _flying((5.0, 5.0), (_frontier(5.0, 0.2),))
+    mission.step(view(0, (5.0, 5.0)))
+    assert mission._goal is not None
+    assert mission._goal[1] >= mission.params.goal_margin_m - 1e-9
+    assert mission._goal[0] == pytest.approx(5.0)
+
+
+def test_a_goal_the_vehicle_makes_no_progress_to_is_dropped_and_progress_keeps_it() -> None:
+    mission, view = _flying((2.0, 2.0), (_frontier(8.0, 8.0),))
+    t = 0
+    while t <= 6 * NS and mission.goals_dropped == 0:  # held in place (a brake, a wall beside the goal)
+        mission.step(view(t, (2.0, 2.0)))
+        t += NS // 20
+    assert mission.goals_dropped == 1 and 4 * NS <= t <= 5.5 * NS
+    moving, view2 = _flying((2.0, 2.0), (_frontier(8.0, 8.0),))
+    for k in range(121):  # 6 s closing on the goal at 1 m/s: never dropped
+        here = (2.0 + 0.7 * k / 20, 2.0 + 0.7 * k / 20)
+        moving.step(view2(k * NS // 20, here))
+    assert moving.goals_dropped == 0 and moving._goal is not None
