@@ -71,13 +71,15 @@ class ExplorationMissionParams:
     """Lawnmower: lanes start this far inside the box."""
     replan_s: float = 1.0
     goal_timeout_s: float = 40.0
-    stall_s: float = 4.0
+    stall_s: float = 0.0
     """Explore: a goal whose planned path has not shortened by `stall_progress_m` in this long is
-    dropped (the brake holds the vehicle short of a wall beside it, or the path keeps turning); 0: off."""
+    dropped (the brake holding the vehicle short of a wall beside it); 0: off, the default: at 4 s on
+    the bench, nearest-frontier seed 2 got new goals while braked at a shelf's face and hit it."""
     stall_progress_m: float = 0.5
-    goal_margin_m: float = 1.5
-    """Frontier goals are kept this far inside the box: the walls round a box lie outside its grid, so
-    the planner never blocks them, and the brake stops the vehicle short of a goal beside one."""
+    goal_margin_m: float = 0.0
+    """Frontier goals are kept this far inside the box (0: anywhere in it). The walls round a box that
+    ends at them lie outside its grid, so the planner never blocks them, and the brake stops the
+    vehicle short of a goal beside one (the bench's warehouse scenarios set 1.5 m)."""
     arrive_radius_m: float = 0.8
     look_ahead_m: float = 3.0
     viewpoint_search_m: float = 3.0

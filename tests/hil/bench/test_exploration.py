@@ -260,22 +260,28 @@ def test_a_frontier_goal_at_the_box_edge_is_kept_inside_its_margin() -> None:
     # The walls round a box lie outside its grid, so the planner never blocks them; the brake stops the
     # vehicle 1 m short of a wall, and a goal beside one was never reached (the bench's seed-3 tour
     # hovered 40 s at (9, 0) until the goal timed out).
-    mission, view = _flying((5.0, 5.0), (_frontier(5.0, 0.2),))
+    mission, view = _flying((5.0, 5.0), (_frontier(5.0, 0.2),), goal_margin_m=1.5)
     mission.step(view(0, (5.0, 5.0)))
     assert mission._goal is not None
-    assert mission._goal[1] >= mission.params.goal_margin_m - 1e-9
-    assert mission._goal[0] == pytest.approx(5.0)
+    assert mission._goal[1] == pytest.approx(1.5) and mission._goal[0] == pytest.approx(5.0)
+    anywhere, view2 = _flying((5.0, 5.0), (_frontier(5.0, 0.2),))  # the default: no margin
+    anywhere.step(view2(0, (5.0, 5.0)))
+    assert anywhere._goal is not None and anywhere._goal[1] == pytest.approx(0.2)
 
 
 def test_a_goal_the_vehicle_makes_no_progress_to_is_dropped_and_progress_keeps_it() -> None:
-    mission, view = _flying((2.0, 2.0), (_frontier(8.0, 8.0),))
+    mission, view = _flying((2.0, 2.0), (_frontier(8.0, 8.0),), stall_s=4.0)
     t = 0
     while t <= 6 * NS and mission.goals_dropped == 0:  # held in place (a brake, a wall beside the goal)
         mission.step(view(t, (2.0, 2.0)))
         t += NS // 20
     assert mission.goals_dropped == 1 and 4 * NS <= t <= 5.5 * NS
-    moving, view2 = _flying((2.0, 2.0), (_frontier(8.0, 8.0),))
+    moving, view2 = _flying((2.0, 2.0), (_frontier(8.0, 8.0),), stall_s=4.0)
     for k in range(121):  # 6 s closing on the goal at 1 m/s: never dropped
         here = (2.0 + 0.7 * k / 20, 2.0 + 0.7 * k / 20)
         moving.step(view2(k * NS // 20, here))
     assert moving.goals_dropped == 0 and moving._goal is not None
+    off, view3 = _flying((2.0, 2.0), (_frontier(8.0, 8.0),))  # off by default: only the timeout
+    for k in range(121):
+        off.step(view3(k * NS // 20, (2.0, 2.0)))
+    assert off.goals_dropped == 0
