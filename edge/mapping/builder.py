@@ -200,13 +200,18 @@ class MapWorker:
         return self._thread.is_alive()
 
     def _run(self) -> None:
+        # No view before the first batch: a view is stamped with its newest batch's time, and before one
+        # there is none (a daemon slow to start, in a tight CPU quota, published a view and the flight log
+        # a snapshot at t = 0, 14 hours before every other record).
         last_view = time.monotonic()
-        last_t = 0
+        last_t: int | None = None
         try:
             while True:
                 try:
                     item = self._queue.get(timeout=self._period_s)
                 except queue.Empty:
+                    if last_t is None:
+                        continue
                     item = (last_t, None)
                 if item is None:
                     break
@@ -216,7 +221,8 @@ class MapWorker:
                 if time.monotonic() - last_view >= self._period_s:
                     self._publish(last_t)
                     last_view = time.monotonic()
-            self._publish(last_t, full_stats=True)
+            if last_t is not None:
+                self._publish(last_t, full_stats=True)
         except Exception as exc:  # the map must never take the daemon down; the error is reported
             self.error = exc
 

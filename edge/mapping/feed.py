@@ -286,11 +286,10 @@ class MapFeed:
             log.error("map: the map thread did not finish; no final snapshot or map file")
             return view
         builder = self.runner.builder
-        t_ns = view.t_ns if view is not None else 0
-        cpu_s = view.cpu_s if view is not None else 0.0
         try:
-            if self.snapshotter is not None:
-                self.snapshotter.take(builder, t_ns, cpu_s, final=True)
+            # No view: no batch ever reached the map, and a snapshot would have no time to be stamped with.
+            if self.snapshotter is not None and view is not None:
+                self.snapshotter.take(builder, view.t_ns, view.cpu_s, final=True)
             if self.map_file is not None:
                 builder.map.write(self.map_file)
                 log.info("map written to %s", self.map_file)

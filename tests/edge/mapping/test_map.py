@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -221,6 +222,29 @@ def test_the_worker_builds_off_the_callers_thread_and_drops_the_oldest_when_full
     assert worker.error is None and view is not None
     assert view.stats.occupied_leaves > 0
     assert worker.dropped + view.stats.inserted_batches == 50
+
+
+def test_the_worker_publishes_no_view_and_takes_no_snapshot_before_its_first_batch() -> None:
+    # A daemon slow to start (a tight CPU quota): the worker's view period passes several times before
+    # the first scan. Before, it published a view, and the flight log got a snapshot, stamped t = 0.
+    snapshots: list[int] = []
+    worker = MapWorker(
+        MapBuilder(_config()), view_period_s=0.02, on_publish=lambda _b, v: snapshots.append(v.t_ns)
+    )
+    time.sleep(0.15)
+    assert worker.view() is None and snapshots == []
+    pose = Pose((5.0, 10.0, -2.1), (0.0, 0.0, 0.0))
+    worker.submit(7_000_000_000, ray_batch(_wall_scan(pose, 10.0), None, pose, ScanCounters()))
+    time.sleep(0.1)
+    view = worker.close()
+    assert view is not None and view.t_ns == 7_000_000_000
+    assert snapshots and set(snapshots) == {7_000_000_000}
+
+
+def test_a_worker_closed_before_any_batch_has_no_view() -> None:
+    worker = MapWorker(MapBuilder(_config()), view_period_s=0.02)
+    time.sleep(0.05)
+    assert worker.close() is None and worker.error is None
 
 
 def test_the_pool_compresses_then_refuses_and_says_so() -> None:
