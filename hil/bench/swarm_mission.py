@@ -841,11 +841,11 @@ def loss_detected_s(killed: VehicleResult, survivors: Sequence[VehicleResult]) -
         if first is None:
             return None, rejoins
         firsts.append(first)
-        state = True
+        was_lost = True
         for t, is_lost in after:
-            if t > first and state and not is_lost:
-                rejoins += 1
-            state = is_lost if t >= first else state
+            if t > first:
+                rejoins += was_lost and not is_lost
+                was_lost = is_lost
     return (round(max(firsts) - t0, 3) if firsts else None), rejoins
 
 

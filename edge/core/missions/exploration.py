@@ -202,12 +202,12 @@ class ExplorationMission(PhasedMission):
             return MissionOutput(self.phase, setpoint=self._setpoint(view, (0.0, 0.0)))
         if t - self._goal_t_ns > p.goal_timeout_s * NS:
             return self._drop_goal(view, "timeout")
-        to_goal = math.hypot(self._goal[0] - pos[0], self._goal[1] - pos[1])
         if self.phase == "explore" and p.stall_s > 0 and t - self._progress_t_ns > p.stall_s * NS:
             return self._drop_goal(view, f"no progress for {p.stall_s:g} s")
         target = look_ahead(self._plane, self._path, pos, p.look_ahead_m) if self._path else self._goal
         dn, de = target[0] - pos[0], target[1] - pos[1]
         dist = math.hypot(dn, de)
+        to_goal = math.hypot(self._goal[0] - pos[0], self._goal[1] - pos[1])
         speed = min(p.cruise_speed_mps, 0.8 * to_goal + 0.3, 0.8 * dist + 0.3)
         speed = min(speed, self._ray_speed_limit(view, math.atan2(de, dn)))
         if dist < 1e-6:

@@ -13,8 +13,7 @@ import math
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
-from edge.policy.joint_state import TARGET_ORDERS as JOINT_TARGET_ORDERS
-from edge.policy.joint_state import JointStateSpec
+from edge.policy.joint_state import TARGET_ORDERS, JointStateSpec
 from hil.errors import ConfigError
 from hil.learn.nav.presets import PAPER, QUAD, NavPreset
 from hil.sim.radio import RADIO_PRESETS
@@ -29,8 +28,6 @@ def _check_finite(owner: str, obj: object) -> None:
 
 PROGRESS_TERMS = ("assigned", "team")
 """SwarmRewardParams.progress: the per-UAV assigned progress or the shared team potential."""
-TARGET_ORDERS = JOINT_TARGET_ORDERS
-"""SwarmPreset.target_order: how the joint state's target slots are filled (edge.policy.joint_state)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -148,6 +145,7 @@ class SwarmPreset:
             ("joint_history", self.joint_history >= 1, ">= 1"),
             ("k_peers", self.k_peers >= 0, ">= 0"),
             ("k_targets", self.k_targets >= 0, ">= 0"),
+            # How the joint state's target slots are filled (edge.policy.joint_state.TARGET_ORDERS).
             ("target_order", self.target_order in TARGET_ORDERS, f"one of {', '.join(TARGET_ORDERS)}"),
         ]
         for name, ok, expected in checks:
