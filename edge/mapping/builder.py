@@ -24,6 +24,8 @@ from numpy.typing import NDArray
 
 from edge.mapping.frontiers import Frontier, LabelGrid, find_frontiers
 from edge.mapping.occupancy import UNKNOWN, FloatArray, MapConfig, MapStats, OccupancyMap, ScanBatch
+from edge.mapping.scans import DepthCamera
+from edge.mapping.viewpoints import ViewpointParams
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,12 +62,19 @@ class MapBuilder:
         min_cluster_cells: int = 8,
         gain_radius_m: float = 4.0,
         flight_band_ned_m: tuple[float, float] | None = None,
+        viewpoint_camera: DepthCamera | None = None,
+        viewpoint_params: ViewpointParams | None = None,
     ) -> None:
+        """`viewpoint_camera` (with a flight band): frontier viewpoints from which that camera sees the
+        cluster (`edge.mapping.viewpoints`), the nearest the newest scan's origin among the best."""
         self.map = OccupancyMap(config)
         self.grid = LabelGrid(config.box, grid_m if grid_m is not None else 2.0 * config.resolution_m)
         self._min_cluster = min_cluster_cells
         self._gain_radius = gain_radius_m
         self._band = flight_band_ned_m
+        self._vp_camera = viewpoint_camera
+        self._vp_params = viewpoint_params
+        self._origin: FloatArray | None = None
         self._dirty_lo: FloatArray | None = None
         self._dirty_hi: FloatArray | None = None
         self._flat_lo: FloatArray | None = None
@@ -85,6 +94,7 @@ class MapBuilder:
         ok = self.map.insert(batch)
         if ok and batch.size:
             origin = np.asarray(batch.origin_ned_m, dtype=np.float64)
+            self._origin = origin
             ends = np.vstack([batch.hits, origin + batch.misses * batch.reach_m])
             flat = np.abs(ends[:, 2] - origin[2]) <= self._margin
             for part, is_flat in ((ends[flat], True), (ends[~flat], False)):
@@ -128,6 +138,9 @@ class MapBuilder:
             min_cluster_cells=self._min_cluster,
             gain_radius_m=self._gain_radius,
             flight_band_ned_m=self._band,
+            camera=self._vp_camera,
+            viewpoint_params=self._vp_params,
+            vehicle_ned_m=self._origin,
         )
         stats = self.map.refresh_stats() if full_stats else self.map.stats
         labels = self.grid.labels.copy()

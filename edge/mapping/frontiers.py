@@ -11,6 +11,9 @@ A grid cell takes the label of the map at its centre.
   they are not.
 - Viewpoint: the cluster's cell nearest its centroid, lifted or lowered into the flight band.
 - Gain: unknown cells within `gain_radius_m` of the viewpoint (a box sum over the unknown mask).
+- With a depth camera given (and a flight band), the viewpoint is instead the one of
+  `edge.mapping.viewpoints` that sees the most of the cluster (set back from it, with a yaw), and the
+  gain is the cluster's cells in its view; a cluster no candidate sees keeps the cell viewpoint, gain 0.
 - Order: `nearest` visits the viewpoint nearest the vehicle next; `tour` (the FUEL-like global tour)
   orders all viewpoints by a nearest-neighbour tour from the vehicle improved by 2-opt, and the cost of a
   leg is its length divided by the gain at its end, so big unexplored regions come first when near.
@@ -27,6 +30,8 @@ from numpy.typing import NDArray
 from scipy import ndimage
 
 from edge.mapping.occupancy import FREE, UNKNOWN, FloatArray, MapError, MissionBox, OccupancyMap
+from edge.mapping.scans import DepthCamera
+from edge.mapping.viewpoints import GridGeometry, ViewpointParams, best_viewpoint
 
 
 @dataclass(frozen=True, slots=True)
@@ -37,6 +42,9 @@ class Frontier:
     centroid_ned_m: tuple[float, float, float]
     viewpoint_ned_m: tuple[float, float, float]
     gain_cells: int
+    yaw_rad: float | None = None
+    """The camera's heading at the viewpoint (with a camera's viewpoints, `edge.mapping.viewpoints`);
+    None: any."""
 
 
 class LabelGrid:
@@ -102,10 +110,15 @@ def find_frontiers(
     max_cluster_cells: int = 200,
     gain_radius_m: float = 4.0,
     flight_band_ned_m: tuple[float, float] | None = None,
+    camera: DepthCamera | None = None,
+    viewpoint_params: ViewpointParams | None = None,
+    vehicle_ned_m: FloatArray | None = None,
 ) -> list[Frontier]:
     """The frontier clusters of the grid, largest first (ties by position, so the order is reproducible).
 
     `flight_band_ned_m` = (z_top, z_bottom) clamps viewpoints into the heights the vehicle flies at.
+    `camera` (with a band): camera viewpoints (module docstring), the one nearest `vehicle_ned_m` among
+    the best.
     """
     mask = frontier_mask(grid.labels)
     labelled, count = ndimage.label(mask, structure=np.ones((3, 3, 3), dtype=bool))
@@ -116,6 +129,11 @@ def find_frontiers(
     gain_field = (
         ndimage.uniform_filter(unknown, size=2 * r_cells + 1, mode="constant") * (2 * r_cells + 1) ** 3
     )
+    geom: GridGeometry | None = None
+    vparams = viewpoint_params or ViewpointParams()
+    if camera is not None and flight_band_ned_m is not None:
+        z = 0.5 * (flight_band_ned_m[0] + flight_band_ned_m[1])
+        geom = GridGeometry(grid.labels, grid.lo, grid.grid_m, z, vparams.clearance_m)
     frontiers: list[Frontier] = []
     for label, slc in enumerate(ndimage.find_objects(labelled), start=1):
         if slc is None:
@@ -130,16 +148,39 @@ def find_frontiers(
             view = grid.point_of(nearest)
             if flight_band_ned_m is not None:
                 view[2] = float(np.clip(view[2], flight_band_ned_m[0], flight_band_ned_m[1]))
+            gain = round(float(gain_field[tuple(nearest)]))
+            yaw: float | None = None
+            if geom is not None and camera is not None:
+                vp = best_viewpoint(
+                    geom, grid.point_of(_unknown_next_to(grid, cells)), camera, vparams, vehicle_ned_m
+                )
+                if vp is None:
+                    gain = 0
+                else:
+                    view, yaw, gain = np.asarray(vp.pos_ned_m), vp.yaw_rad, vp.gain_cells
             frontiers.append(
                 Frontier(
                     cells=int(cells.shape[0]),
                     centroid_ned_m=_tuple3(centroid),
                     viewpoint_ned_m=_tuple3(view),
-                    gain_cells=round(float(gain_field[tuple(nearest)])),
+                    gain_cells=gain,
+                    yaw_rad=yaw,
                 )
             )
     frontiers.sort(key=lambda f: (-f.cells, f.viewpoint_ned_m))
     return frontiers
+
+
+_SIX = np.array([(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)], dtype=np.int64)
+
+
+def _unknown_next_to(grid: LabelGrid, cells: NDArray[np.int64]) -> NDArray[np.int64]:
+    """The unknown 6-neighbours of a cluster's cells (what seeing the frontier reveals), each once."""
+    nb = (cells[:, None, :] + _SIX[None, :, :]).reshape(-1, 3)
+    nb = nb[np.all(nb >= 0, axis=1) & np.all(nb < np.asarray(grid.shape), axis=1)]
+    nb = nb[grid.labels[nb[:, 0], nb[:, 1], nb[:, 2]] == UNKNOWN]
+    out: NDArray[np.int64] = np.unique(nb, axis=0) if nb.shape[0] else cells
+    return out
 
 
 def _split(cells: NDArray[np.int64], max_cells: int) -> list[NDArray[np.int64]]:

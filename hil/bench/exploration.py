@@ -120,6 +120,7 @@ def fly_exploration(setup: ExplorationSetup, truth: _Truth | None = None) -> Exp
     builder = MapBuilder(
         MapConfig(box=setup.box, resolution_m=setup.resolution_m, pool_bytes=setup.pool_bytes),
         flight_band_ned_m=(-p.altitude_m, -p.altitude_m),
+        viewpoint_camera=setup.camera if p.camera_viewpoints else None,
     )
     mission = ExplorationMission(p)
     renderer = DepthRenderer(setup.world, setup.camera, DepthNoise(), setup.seed)

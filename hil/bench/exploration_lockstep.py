@@ -106,6 +106,7 @@ def map_feed(setup: LockstepExplorationSetup, map_file: Path | None) -> MapFeed:
     builder = MapBuilder(
         MapConfig(box=b.box, resolution_m=b.resolution_m, pool_bytes=b.pool_bytes),
         flight_band_ned_m=(-alt, -alt),
+        viewpoint_camera=b.camera if b.mission.camera_viewpoints else None,
     )
     snapshots = Snapshotter(setup.snapshot_period_s)
     runner = SteppedMap(builder, view_period_s=1.0 / b.view_rate_hz, on_publish=snapshots)

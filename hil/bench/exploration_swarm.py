@@ -132,6 +132,7 @@ class _Vehicle:
         self.builder = MapBuilder(
             MapConfig(box=b.box, resolution_m=b.resolution_m, pool_bytes=b.pool_bytes),
             flight_band_ned_m=(-p.altitude_m, -p.altitude_m),
+            viewpoint_camera=b.camera if p.camera_viewpoints else None,
         )
         self.differ = MapDiffer(b.box, b.resolution_m)
         self.split = FrontierSplit(vid)

@@ -94,6 +94,18 @@ class ExplorationMissionParams:
     """And from a return within this of the flight line ahead (the body's swept width with a margin),
     whatever its bearing: the rangers are 22.5 deg apart, and a shelf's corner beside the flight line
     lies outside the cone."""
+    camera_viewpoints: bool = False
+    """The map's frontier viewpoints are the depth camera's (`edge.mapping.viewpoints`: set back from
+    the cluster, with a yaw); the bench builds the map so when set. The mission turns to a viewpoint's
+    yaw near it (`face_goal_m`) and on arrival, before the goal counts as reached (at most `turn_s`)."""
+    face_goal_m: float = 2.0
+    face_max_off_deg: float = 50.0
+    """Turn to the goal's yaw on the way in only while the flight direction stays within this of it
+    (the rangers that brake cover +-60 deg of the nose); else on arrival, stopped."""
+    yaw_tolerance_deg: float = 20.0
+    turn_s: float = 3.0
+    goal_speed_floor_mps: float = 0.3
+    """The slow-down for a goal ends at this speed (0.8 /s times the distance left, plus this)."""
     known_fraction_target: float = 1.0
     """Stop exploring once this fraction of the box's grid is known (1.0: only when no frontier is left)."""
     max_explore_s: float = 600.0
@@ -130,6 +142,8 @@ class ExplorationMission(PhasedMission):
     _explore_t0_ns: int = 0
     _goal: tuple[float, float] | None = None
     _goal_is_frontier: bool = False
+    _goal_yaw: float | None = None
+    _arrived_t_ns: int | None = None
     _goal_t_ns: int = 0
     _best_to_goal_m: float = math.inf
     _progress_t_ns: int = 0
@@ -195,6 +209,9 @@ class ExplorationMission(PhasedMission):
         if math.hypot(self._goal[0] - pos[0], self._goal[1] - pos[1]) <= p.arrive_radius_m:
             if self.phase == "return":
                 return self._start_landing(t, note="back over the start")
+            if self._goal_yaw is not None and self._turning(view, self._goal_yaw, t):
+                self._heading_rad = self._goal_yaw
+                return MissionOutput(self.phase, setpoint=self._setpoint(view, (0.0, 0.0)))
             self.goals_reached += 1
             self._visited.append(self._goal)
             self._goal = None
@@ -208,14 +225,34 @@ class ExplorationMission(PhasedMission):
         dn, de = target[0] - pos[0], target[1] - pos[1]
         dist = math.hypot(dn, de)
         to_goal = math.hypot(self._goal[0] - pos[0], self._goal[1] - pos[1])
-        speed = min(p.cruise_speed_mps, 0.8 * to_goal + 0.3, 0.8 * dist + 0.3)
+        floor = p.goal_speed_floor_mps if self._goal_is_frontier else 0.3
+        corner = dist + 1e-6 < to_goal  # the look-ahead point short of the goal: a turn of the path
+        speed = min(p.cruise_speed_mps, 0.8 * to_goal + floor, 0.8 * dist + (0.3 if corner else floor))
         speed = min(speed, self._ray_speed_limit(view, math.atan2(de, dn)))
         if dist < 1e-6:
             return MissionOutput(self.phase, setpoint=self._setpoint(view, (0.0, 0.0)))
-        self._heading_rad = math.atan2(de, dn)
+        bearing = math.atan2(de, dn)
+        self._heading_rad = bearing
+        yaw = self._goal_yaw
+        if (
+            yaw is not None
+            and to_goal <= p.face_goal_m
+            and abs(_wrap(yaw - bearing)) <= math.radians(p.face_max_off_deg)
+        ):
+            self._heading_rad = yaw
         return MissionOutput(
             self.phase, setpoint=self._setpoint(view, (speed * dn / dist, speed * de / dist))
         )
+
+    def _turning(self, view: MissionView, yaw: float, t: int) -> bool:
+        """At a goal with a yaw: still turning to it (the yaw off by more than the tolerance, for at
+        most `turn_s` since arrival)."""
+        if self._arrived_t_ns is None:
+            self._arrived_t_ns = t
+        if t - self._arrived_t_ns > self.params.turn_s * NS:
+            return False
+        now = view.attitude.euler_rad[2] if view.attitude is not None else self._heading_rad
+        return not math.isfinite(now) or abs(_wrap(yaw - now)) > math.radians(self.params.yaw_tolerance_deg)
 
     def _ray_speed_limit(self, view: MissionView, bearing_rad: float) -> float:
         """The speed that stops short of the nearest ray return ahead: within `brake_cone_deg` of the
@@ -253,6 +290,7 @@ class ExplorationMission(PhasedMission):
                 if any(math.dist(ne, a) < p.min_goal_distance_m for a in self._visited):
                     continue
                 self._set_goal(ne, True, t)
+                self._goal_yaw = f.yaw_rad if p.camera_viewpoints else None
                 return ""
         return "no reachable frontier left"
 
@@ -272,6 +310,8 @@ class ExplorationMission(PhasedMission):
     def _set_goal(self, ne: tuple[float, float], frontier: bool, t: int) -> None:
         self._goal = ne
         self._goal_is_frontier = frontier
+        self._goal_yaw = None
+        self._arrived_t_ns = None
         self._goal_t_ns = t
         self._best_to_goal_m = math.inf
         self._progress_t_ns = t
@@ -323,6 +363,10 @@ class ExplorationMission(PhasedMission):
             ends = [(lo_n, e), (hi_n, e)]
             points.extend(ends if k % 2 == 0 else ends[::-1])
         return points
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def ray_speed_limit(

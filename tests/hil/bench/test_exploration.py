@@ -285,3 +285,29 @@ def test_a_goal_the_vehicle_makes_no_progress_to_is_dropped_and_progress_keeps_i
     for k in range(121):
         off.step(view3(k * NS // 20, (2.0, 2.0)))
     assert off.goals_dropped == 0
+
+
+def test_a_camera_viewpoint_is_reached_facing_its_yaw_or_after_the_turn_time() -> None:
+    faced = dataclasses.replace(_frontier(8.0, 5.0), yaw_rad=math.pi / 2)
+
+    def at(view: Callable[[int, tuple[float, float]], MissionView], t: int, yaw: float) -> MissionView:
+        v = view(t, (7.6, 5.0))
+        return dataclasses.replace(v, attitude=AttitudeReading(t, (0.0, 0.0, yaw), (0.0, 0.0, 0.0)))
+
+    mission, view = _flying((5.0, 5.0), (faced,), camera_viewpoints=True, turn_s=3.0)
+    mission.step(view(0, (5.0, 5.0)))
+    assert mission._goal == (8.0, 5.0) and mission._goal_yaw == pytest.approx(math.pi / 2)
+    out = mission.step(at(view, NS, 0.0))  # arrived, facing north: stopped, turning east
+    assert mission.goals_reached == 0 and out.setpoint is not None
+    assert out.setpoint.yaw_rad == pytest.approx(math.pi / 2)
+    mission.step(at(view, 2 * NS, math.pi / 2 - 0.1))  # within the tolerance: reached
+    assert mission.goals_reached == 1
+    stuck, view2 = _flying((5.0, 5.0), (faced,), camera_viewpoints=True, turn_s=3.0)
+    stuck.step(view2(0, (5.0, 5.0)))
+    for k in range(1, 6):  # the yaw never comes round: reached after turn_s all the same
+        stuck.step(at(view2, k * NS, 0.0))
+    assert stuck.goals_reached == 1
+    plain, view3 = _flying((5.0, 5.0), (faced,))  # the default ignores the yaw
+    plain.step(view3(0, (5.0, 5.0)))
+    plain.step(at(view3, NS, 0.0))
+    assert plain._goal_yaw is None and plain.goals_reached == 1

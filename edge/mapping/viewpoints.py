@@ -1,0 +1,226 @@
+"""Viewpoints from which the depth camera sees a frontier cluster (FUEL's viewpoint sampling).
+
+A viewpoint at the frontier cluster itself is a poor one for a forward camera with a narrow vertical
+field: at 3 m of flight height and +-29 deg the floor and the ceiling are in view only from 5.4 m away,
+so the vehicle reached the cluster and saw little of it. Here each cluster gets candidate positions on
+rings round its centroid (`radii_m` x `directions`, at the flight height, on known free cells at least
+`clearance_m` from anything occupied) and, at each, yaws facing the centroid and `yaw_offsets_rad`
+beside it. A candidate's gain is the number of the cluster's cells (a subsample of at most
+`max_cells`, scaled back to the cluster's size) that the camera would see from it: in front of the
+camera within its horizontal and vertical fields and its range, and on a line of sight that crosses
+no occupied cell of the current map (unknown cells do not occlude: optimistic, as in FUEL). The best
+candidate is the one of highest gain; among those within `keep_fraction` of it, the one nearest the
+vehicle (travel cost), else the one nearest the centroid.
+
+Bad input never raises: an empty cluster, a pose or a cell with NaN or inf, or a position outside the
+grid give a gain of 0 and no viewpoint.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+
+from edge.mapping.occupancy import FREE, OCCUPIED, FloatArray
+from edge.mapping.scans import DepthCamera
+
+
+@dataclass(frozen=True, slots=True)
+class ViewpointParams:
+    radii_m: tuple[float, ...] = (2.0, 4.0, 6.0)
+    directions: int = 8
+    yaw_offsets_rad: tuple[float, ...] = (0.0, math.radians(-25.0), math.radians(25.0))
+    clearance_m: float = 1.2
+    max_cells: int = 24
+    keep_fraction: float = 0.8
+    range_fraction: float = 0.95
+    """Cells count as in range up to this fraction of the camera's max_m (its edge is noisy)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Viewpoint:
+    pos_ned_m: tuple[float, float, float]
+    yaw_rad: float
+    gain_cells: int
+
+
+class GridGeometry:
+    """The label grid's geometry and the known-free cells with clearance at one flight height."""
+
+    def __init__(
+        self,
+        labels: NDArray[np.int8],
+        lo_ned_m: FloatArray,
+        grid_m: float,
+        flight_z_ned_m: float,
+        clearance_m: float,
+    ) -> None:
+        self.labels = labels
+        self.lo = np.asarray(lo_ned_m, dtype=np.float64)
+        self.grid_m = float(grid_m)
+        self.shape = np.asarray(labels.shape, dtype=np.int64)
+        self.flight_z = float(flight_z_ned_m)
+        self.occupied = labels == OCCUPIED
+        k = math.floor((flight_z_ned_m - self.lo[2]) / grid_m) if math.isfinite(flight_z_ned_m) else -1
+        self.layer = k if 0 <= k < labels.shape[2] else None
+        self.standable: NDArray[np.bool_] | None = None
+        if self.layer is not None:
+            k0, k1 = max(0, self.layer - 1), min(labels.shape[2], self.layer + 2)
+            occ = np.any(self.occupied[:, :, k0:k1], axis=2)
+            r = max(0, math.ceil(clearance_m / grid_m))
+            if r > 0 and occ.any():
+                yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+                disk = (xx * xx + yy * yy) * grid_m * grid_m <= clearance_m**2 + 1e-9
+                occ = ndimage.binary_dilation(occ, structure=disk)
+            self.standable = (labels[:, :, self.layer] == FREE) & ~occ
+
+    def can_stand(self, ne_m: FloatArray) -> NDArray[np.bool_]:
+        """(N, 2) north/east -> known free with clearance at the flight height (False outside)."""
+        out = np.zeros(ne_m.shape[0], dtype=bool)
+        if self.standable is None or ne_m.shape[0] == 0:
+            return out
+        idx = np.floor((ne_m - self.lo[:2]) / self.grid_m)
+        ok = np.all(np.isfinite(idx), axis=1)
+        ok &= np.all(idx >= 0, axis=1) & np.all(idx < self.shape[:2], axis=1)
+        ii = idx[ok].astype(np.int64)
+        out[ok] = self.standable[ii[:, 0], ii[:, 1]]
+        return out
+
+
+def visible_cells(
+    geom: GridGeometry,
+    pos_ned_m: FloatArray,
+    yaw_rad: float,
+    cells_ned_m: FloatArray,
+    camera: DepthCamera,
+    params: ViewpointParams | None = None,
+) -> NDArray[np.bool_]:
+    """Which of the cells (N, 3) the camera at `pos_ned_m` with `yaw_rad` (level, pitched down by its
+    mount) sees: in its fields of view, in range, no occupied cell on the line of sight. Bad input
+    (NaN or inf in the pose, a malformed cell array): none seen."""
+    p = params or ViewpointParams()
+    cells = np.asarray(cells_ned_m, dtype=np.float64)
+    if cells.ndim != 2 or cells.shape[1] != 3 or cells.shape[0] == 0:
+        return np.zeros(cells.shape[0] if cells.ndim == 2 else 0, dtype=bool)
+    pos = np.asarray(pos_ned_m, dtype=np.float64)
+    if pos.shape != (3,) or not np.all(np.isfinite(pos)) or not math.isfinite(yaw_rad):
+        return np.zeros(cells.shape[0], dtype=bool)
+    seen = _in_view(pos[None, :], np.array([yaw_rad]), cells, camera, p)
+    out: NDArray[np.bool_] = (seen & _line_of_sight(geom, pos[None, :], cells, seen))[0]
+    return out
+
+
+def _in_view(
+    pos: FloatArray, yaws: FloatArray, cells: FloatArray, camera: DepthCamera, p: ViewpointParams
+) -> NDArray[np.bool_]:
+    """(P, 3) positions with (P,) yaws x (N, 3) cells -> (P, N) in the camera's fields and range."""
+    d = cells[None, :, :] - pos[:, None, :]
+    cy, sy = np.cos(yaws)[:, None], np.sin(yaws)[:, None]
+    fwd_h = d[..., 0] * cy + d[..., 1] * sy
+    right = -d[..., 0] * sy + d[..., 1] * cy
+    down = d[..., 2]
+    cp, sp = math.cos(camera.pitch_down_rad), math.sin(camera.pitch_down_rad)
+    depth = fwd_h * cp + down * sp  # along the optical axis
+    down_cam = -fwd_h * sp + down * cp
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ok = depth > 1e-6
+        ok &= depth <= p.range_fraction * camera.max_m
+        ok &= np.abs(right) <= depth * math.tan(camera.hfov_rad / 2.0)
+        ok &= np.abs(down_cam) <= depth * math.tan(camera.vfov_rad / 2.0)
+        ok &= np.all(np.isfinite(d), axis=-1)
+    out: NDArray[np.bool_] = ok
+    return out
+
+
+def _line_of_sight(
+    geom: GridGeometry, pos: FloatArray, cells: FloatArray, todo: NDArray[np.bool_] | None = None
+) -> NDArray[np.bool_]:
+    """(P, 3) x (N, 3) -> (P, N): no occupied grid cell strictly between (the last cell's worth of the
+    segment, the target's own cell and its face, is left out). Only the pairs of `todo` are traced
+    (the others read False)."""
+    clear = np.zeros((pos.shape[0], cells.shape[0]), dtype=bool)
+    pi, ci = np.nonzero(np.ones_like(clear) if todo is None else todo)
+    if pi.size == 0:
+        return clear
+    a, d = pos[pi], cells[ci] - pos[pi]
+    length = np.linalg.norm(d, axis=1)
+    good = np.isfinite(length) & np.all(np.isfinite(a), axis=1)
+    step = geom.grid_m
+    length = np.where(good, length, 0.0)
+    counts = np.maximum(0, np.ceil((length - geom.grid_m) / step).astype(np.int64))
+    pair = np.repeat(np.arange(pi.size), counts)
+    first = np.cumsum(counts) - counts
+    k = np.arange(pair.size) - first[pair] + 1
+    f = k * step / np.maximum(length[pair], 1e-9)
+    pts = a[pair] + f[:, None] * d[pair]
+    idx = np.floor((pts - geom.lo) / geom.grid_m).astype(np.int64)
+    in_grid = np.all(idx >= 0, axis=1) & np.all(idx < geom.shape, axis=1)
+    idx = idx[in_grid]
+    hit = np.zeros(pi.size, dtype=bool)
+    occ = geom.occupied[idx[:, 0], idx[:, 1], idx[:, 2]]
+    np.logical_or.at(hit, pair[in_grid][occ], True)
+    clear[pi, ci] = good & ~hit
+    return clear
+
+
+def best_viewpoint(
+    geom: GridGeometry,
+    cells_ned_m: FloatArray,
+    camera: DepthCamera,
+    params: ViewpointParams | None = None,
+    vehicle_ned_m: FloatArray | None = None,
+) -> Viewpoint | None:
+    """The candidate with the most of the cluster in view (module docstring), or None (no candidate
+    sees any of it, or bad input)."""
+    p = params or ViewpointParams()
+    cells = np.asarray(cells_ned_m, dtype=np.float64)
+    if cells.ndim != 2 or cells.shape[1] != 3 or cells.shape[0] == 0 or geom.layer is None:
+        return None
+    cells = cells[np.all(np.isfinite(cells), axis=1)]
+    if cells.shape[0] == 0:
+        return None
+    total = cells.shape[0]
+    if total > p.max_cells:  # an even subsample, reproducible
+        cells = cells[np.linspace(0, total - 1, p.max_cells).round().astype(np.int64)]
+    centroid = cells.mean(axis=0)
+    angles = np.arange(p.directions) * (2.0 * math.pi / max(1, p.directions))
+    ring = np.array([(r * math.cos(a), r * math.sin(a)) for r in p.radii_m for a in angles])
+    ne = np.vstack([centroid[None, :2] + ring, centroid[None, :2]])
+    ne = ne[geom.can_stand(ne)]
+    if ne.shape[0] == 0:
+        return None
+    pos = np.column_stack([ne, np.full(ne.shape[0], geom.flight_z)])
+    facing = np.arctan2(centroid[1] - pos[:, 1], centroid[0] - pos[:, 0])
+    offsets = np.asarray(p.yaw_offsets_rad or (0.0,), dtype=np.float64)
+    # range and the vertical field (a necessary condition whatever the yaw), then the line of sight
+    dz = cells[None, :, 2] - pos[:, None, 2]
+    h = np.hypot(cells[None, :, 0] - pos[:, None, 0], cells[None, :, 1] - pos[:, None, 1])
+    half_v = 0.5 * camera.vfov_rad + abs(camera.pitch_down_rad)
+    todo = (h <= p.range_fraction * camera.max_m) & (np.abs(dz) <= h * math.tan(min(half_v, 1.5)))
+    sight = _line_of_sight(geom, pos, cells, todo)  # (P, N), the same for every yaw
+    best_gain = np.zeros(pos.shape[0], dtype=np.int64)
+    best_yaw = facing.copy()
+    for off in offsets:
+        yaws = facing + off
+        seen = _in_view(pos, yaws, cells, camera, p) & sight
+        gain = seen.sum(axis=1)
+        better = gain > best_gain
+        best_gain = np.where(better, gain, best_gain)
+        best_yaw = np.where(better, yaws, best_yaw)
+    top = int(best_gain.max())
+    if top <= 0:
+        return None
+    keep = np.flatnonzero(best_gain >= p.keep_fraction * top)
+    ref = centroid[:2]
+    if vehicle_ned_m is not None:
+        v = np.asarray(vehicle_ned_m, dtype=np.float64)
+        if v.shape[0] >= 2 and np.all(np.isfinite(v[:2])):
+            ref = v[:2]
+    k = int(keep[np.argmin(np.linalg.norm(pos[keep, :2] - ref, axis=1))])
+    yaw = (float(best_yaw[k]) + math.pi) % (2.0 * math.pi) - math.pi
+    scaled = round(int(best_gain[k]) * total / cells.shape[0])
+    return Viewpoint((float(pos[k, 0]), float(pos[k, 1]), float(pos[k, 2])), yaw, int(scaled))

@@ -1,0 +1,105 @@
+"""Camera viewpoints of frontier clusters: what the depth camera would see from a candidate pose."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from edge.mapping.frontiers import LabelGrid, find_frontiers
+from edge.mapping.occupancy import FREE, OCCUPIED, UNKNOWN, MissionBox
+from edge.mapping.scans import DepthCamera
+from edge.mapping.viewpoints import GridGeometry, best_viewpoint, visible_cells
+
+G = 0.4
+CAMERA = DepthCamera(hfov_rad=math.radians(87.0), vfov_rad=math.radians(58.0), max_m=8.0)
+Z = -3.0  # the flight height, NED
+LO = np.array([0.0, 0.0, -6.0])  # the grid's corner: z spans -6 .. 0
+
+
+def _room() -> np.ndarray:
+    """20 x 20 x 6 m of known free space (0.4 m cells, z from -6 to 0)."""
+    return np.full((50, 50, 15), FREE, dtype=np.int8)
+
+
+def _geom_room(labels: np.ndarray) -> GridGeometry:
+    return GridGeometry(labels, LO, G, Z, clearance_m=0.8)
+
+
+def _cluster(n: float, e: float, z: float = Z) -> np.ndarray:
+    """A small patch of cells round (n, e, z), 0.4 m apart."""
+    return np.array(
+        [(n + a * G, e + b * G, z + c * G) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)]
+    )
+
+
+def test_a_cluster_in_the_frustum_is_seen_and_one_behind_a_wall_is_not() -> None:
+    labels = _room()
+    geom = _geom_room(labels)
+    pos = np.array([2.0, 10.0, Z])
+    cells = _cluster(8.0, 10.0)  # 6 m north, dead ahead at yaw 0
+    assert visible_cells(geom, pos, 0.0, cells, CAMERA).all()
+    assert not visible_cells(geom, pos, math.pi, cells, CAMERA).any()  # looking away
+    walled = labels.copy()
+    walled[12, :, :] = OCCUPIED  # a wall across at n = 4.8-5.2 m
+    assert not visible_cells(_geom_room(walled), pos, 0.0, cells, CAMERA).any()
+    far = _cluster(12.0, 10.0)  # 10 m: beyond the camera's 8 m
+    assert not visible_cells(geom, pos, 0.0, far, CAMERA).any()
+    floor_near = _cluster(3.0, 10.0, -0.4)  # 1 m ahead, 2.6 m below: out of the +-29 deg field
+    assert not visible_cells(geom, pos, 0.0, floor_near, CAMERA).any()
+
+
+def test_the_best_viewpoint_faces_the_cluster_and_a_cluster_walled_in_gets_none() -> None:
+    labels = _room()
+    cells = _cluster(10.0, 10.0, -0.6)  # on the floor: seen only from far enough away
+    vp = best_viewpoint(_geom_room(labels), cells, CAMERA, vehicle_ned_m=np.array([2.0, 10.0, Z]))
+    assert vp is not None and vp.gain_cells == cells.shape[0]
+    d = math.dist(vp.pos_ned_m[:2], (10.0, 10.0))
+    assert d >= 2.4 / math.tan(math.radians(29.0)) - 0.5  # set back to where the floor is in view
+    facing = math.atan2(10.0 - vp.pos_ned_m[1], 10.0 - vp.pos_ned_m[0])
+    assert abs((vp.yaw_rad - facing + math.pi) % (2 * math.pi) - math.pi) <= math.radians(26.0)
+    assert vp.pos_ned_m[2] == Z
+    boxed = labels.copy()
+    boxed[22:29, 22:29, :] = OCCUPIED  # a closed box round the cluster, 1.2 m thick walls
+    boxed[23:28, 23:28, :] = UNKNOWN
+    assert best_viewpoint(_geom_room(boxed), _cluster(10.2, 10.2), CAMERA) is None
+
+
+def test_bad_inputs_get_no_gain_and_never_raise() -> None:
+    geom = _geom_room(_room())
+    cells = _cluster(8.0, 10.0)
+    assert best_viewpoint(geom, np.zeros((0, 3)), CAMERA) is None  # an empty cluster
+    assert best_viewpoint(geom, np.zeros((4, 2)), CAMERA) is None  # malformed
+    assert best_viewpoint(geom, np.full((3, 3), np.nan), CAMERA) is None
+    nan_pose = np.array([np.nan, 10.0, Z])
+    assert not visible_cells(geom, nan_pose, 0.0, cells, CAMERA).any()
+    assert not visible_cells(geom, np.array([2.0, 10.0, Z]), math.nan, cells, CAMERA).any()
+    assert not visible_cells(geom, np.array([2.0, math.inf, Z]), 0.0, cells, CAMERA).any()
+    assert visible_cells(geom, np.array([2.0, 10.0, Z]), 0.0, np.zeros((0, 3)), CAMERA).shape == (0,)
+    with_nan = np.vstack([cells, [[np.nan, 1.0, Z]]])
+    seen = visible_cells(geom, np.array([2.0, 10.0, Z]), 0.0, with_nan, CAMERA)
+    assert seen[:-1].all() and not seen[-1]
+    # a vehicle position of NaN: the viewpoint is still chosen (nearest the cluster instead)
+    assert best_viewpoint(geom, cells, CAMERA, vehicle_ned_m=np.array([np.nan, 0.0, 0.0])) is not None
+    # a flight height outside the grid: no viewpoint anywhere
+    outside = GridGeometry(_room(), LO, G, 5.0, clearance_m=0.8)
+    assert best_viewpoint(outside, cells, CAMERA) is None
+    assert GridGeometry(_room(), LO, G, math.nan, clearance_m=0.8).layer is None
+
+
+def test_frontiers_with_a_camera_get_a_set_back_viewpoint_and_a_yaw() -> None:
+    box = MissionBox((0.0, 0.0, -6.0), (20.0, 20.0, 0.0))
+    grid = LabelGrid(box, G)
+    grid.labels[:] = UNKNOWN
+    grid.labels[:25, :, :] = FREE  # the south half known free; its north face is a frontier wall
+    plain = find_frontiers(grid, flight_band_ned_m=(Z, Z))
+    seen = find_frontiers(
+        grid, flight_band_ned_m=(Z, Z), camera=CAMERA, vehicle_ned_m=np.array([2.0, 10.0, Z])
+    )
+    assert len(plain) == len(seen) > 0
+    assert all(f.yaw_rad is None for f in plain)
+    with_yaw = [f for f in seen if f.yaw_rad is not None]
+    assert with_yaw and all(f.gain_cells > 0 for f in with_yaw)
+    for f in with_yaw:  # behind the frontier (south of n = 10), facing north-ish
+        assert f.viewpoint_ned_m[0] < 10.0 and f.viewpoint_ned_m[2] == Z
+        assert f.yaw_rad is not None and abs(f.yaw_rad) < math.radians(90.0)
