@@ -143,8 +143,11 @@ class MissionSpec:
     service_radius_m: float = 1.0
     service_s: float = 3.0
     max_mission_s: float = 400.0
-    target_height_m: float = 0.5
-    """The targets' known height (their centres above the ground) that the detections' rays are cut with."""
+    target_height_m: float | None = None
+    """The targets' height (their centres above the ground) where the daemon is told it: the detections'
+    rays are cut with that plane. None (the default): not told, the daemon triangulates each target's."""
+    max_target_height_m: float = 4.0
+    """The top of the height band along each ray when target_height_m is not given."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -376,6 +379,7 @@ def parse_swarm_mission_scenario(data: Mapping[str, Any], path: Path) -> SwarmMi
                 service_s=mission.service_s,
                 max_mission_s=mission.max_mission_s,
                 target_height_m=mission.target_height_m,
+                max_target_height_m=mission.max_target_height_m,
             )
         except SearchPatternError as exc:
             field_name = str(exc).split(":", 1)[0]
@@ -567,6 +571,7 @@ class _Vehicle:
             service_s=m.service_s,
             max_mission_s=m.max_mission_s,
             target_height_m=m.target_height_m,
+            max_target_height_m=m.max_target_height_m,
             camera_offset_body_m=FORWARD_MOUNT.offset_body_m,
             camera_pitch_rad=FORWARD_MOUNT.euler_rad[1],
             assigner="greedy" if variant == "greedy" else "auction",
@@ -603,7 +608,13 @@ class _Vehicle:
             rate_hz=sc.camera.rate_hz,
             latency_s=sc.camera.latency_s,
         )
-        self.vision = LockstepVision(bench, sysid, spec, FORWARD_MOUNT) if variant != "oracle" else None
+        # The detector's range from box size assumes the world's target size, as the daemon's
+        # [perception] known_size_m says it (bench_targets.toml: 1 m; the library default is 0.5 m).
+        sizes = {t.size_m for t in w.targets if t.kind == "target"}
+        known = {"target": sizes.pop()} if len(sizes) == 1 else None
+        self.vision = None
+        if variant != "oracle":
+            self.vision = LockstepVision(bench, sysid, spec, FORWARD_MOUNT, known_size_m=known)
         self.daemon = LockstepDaemon(
             bench, sysid, self.core, tick_hz=50.0, before_tick=self.before_tick, on_tick=self.on_tick
         )

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final
@@ -131,10 +132,16 @@ class LockstepVision:
     (`VisionSpec.mounts`: one, or the four of a peer ring). Every camera is rendered at the same capture
     time and its detections are put in the body frame by its own mount, so a capture is one `VisionFrame`
     holding every camera's observations (the core keeps the newest frame: frames of one capture must not
-    overwrite each other)."""
+    overwrite each other). `known_size_m` (by class) replaces the daemon's default sizes that the ranges
+    from box size assume: the world's own targets' size, as a daemon's [perception] known_size_m would."""
 
     def __init__(
-        self, bench: LockstepWorld, sysid: int, spec: VisionSpec, mount: CameraMount | None = None
+        self,
+        bench: LockstepWorld,
+        sysid: int,
+        spec: VisionSpec,
+        mount: CameraMount | None = None,
+        known_size_m: Mapping[str, float] | None = None,
     ) -> None:
         self.bench = bench
         self.sysid = sysid
@@ -146,7 +153,8 @@ class LockstepVision:
             for m in mounts
         )
         self.geometry = self.geometries[0]
-        self.ranges = RangeModel(DEFAULT_KNOWN_SIZES)
+        # The sizes the ranges from box size assume: the daemon's defaults unless the world's are given.
+        self.ranges = RangeModel({**DEFAULT_KNOWN_SIZES, **(known_size_m or {})})
         self.detector = OnnxDetector(
             Path(spec.model_path),
             spec.model_sha256,

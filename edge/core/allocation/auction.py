@@ -262,6 +262,15 @@ class AuctionVehicle:
             self.stats.assignment_changes += 1
         return self.message()
 
+    def loss_due(self, t_ns: int) -> bool:
+        """Whether a round at t_ns would count a peer that holds a claim lost: the assigner then runs its
+        round at once instead of at its next period (a loss re-allocated up to a round later)."""
+        if self._start_ns is None:
+            return False
+        lost_ns = round(self.params.lost_after_s * NS)
+        holders = set(self.winners.values()) - {self.vehicle_id} - self._lost
+        return any(t_ns - self._heard.get(peer, self._start_ns) > lost_ns for peer in holders)
+
     def restart(self) -> None:
         """Start a new epoch now (a forced re-allocation; the warm start runs on the current costs)."""
         self._reset((self.epoch[0] + 1, self.vehicle_id))

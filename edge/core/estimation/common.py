@@ -50,6 +50,7 @@ class Verdict(enum.Enum):
     NO_ATTITUDE = "no_attitude"  # a range cannot be tilt-compensated without a recent attitude
     TILT = "tilt"  # the vehicle leans too far for a downward rangefinder
     ABOVE_HORIZON = "above_horizon"  # a camera ray too near or above the horizon to be cut with the ground
+    NO_RANGE = "no_range"  # a camera ray of unknown depth without a range from size (a box cut by the edge)
     STUCK = "stuck"  # the rangefinder repeats one value while the vehicle moves
     GATE = "gate"  # the innovation is outside the sigma gate
     RESET = "reset"  # gated, but another source agreed with it: the state was reset from the two

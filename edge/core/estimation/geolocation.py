@@ -1,16 +1,38 @@
-"""Where a detected target is on the ground, with its covariance: each detection's ray cut with a plane.
+"""Where a detected target is, with its covariance: each detection's ray placed in the local frame.
 
-A detection's observation (`edge.perception.geometry.observe`) is a ray in the body frame. Turned into the
-local NED frame with the attitude at the frame's capture time and started at the camera (the vehicle's
-position at the capture plus the mount offset), it is cut with the horizontal plane at the target's known
-height above the ground (a ball on the ground: its radius; on a post: the post's top), using the fused
-height of the vehicle:
+A detection's observation (`edge.perception.geometry.observe`) is a ray in the body frame, and a range
+from the box's size when the class's size is known. Turned into the local NED frame with the attitude at
+the frame's capture time and started at the camera (the vehicle's position at the capture plus the mount
+offset), it is placed in one of two ways.
+
+Height not known (`target_height_m` None, the default: targets on the ground and on posts mixed). The
+ray is first tried against the plane of a target on the ground (`ground_target_height_m`, the centre of a
+1 m ball): when the size-based range agrees with the slant range to that plane (within
+`ground_agree_sigma` of its sigma), the ray is cut there, as below. Otherwise the fix is the 3-D point at
+the size-based range rho along the unit ray u, kept inside the height band [min_target_height_m,
+max_target_height_m]:
+
+    p = c + rho u      P = sigma_rho^2 u u' + J_perp (pixel, attitude errors) J_perp' + camera errors
+
+long along the ray (the detector's range error, 25 %) and thin across it (the angles' errors times rho).
+The target map (edge.core.estimation.targets) fuses such points in 3-D: views from several places,
+two vehicles or one that moved, triangulate the target, its height included. A ray without a range (a
+box cut by the image's edge) is refused (`no_range`): its depth would be the band's prior alone, and a
+prior every frame brings again is counted as many times by the map.
+
+Height known (`target_height_m` set, a prior the user gives, or the ground hypothesis above): the ray is
+cut with the horizontal plane at the target's height above the ground (a ball on the ground: its radius;
+on a post: the post's top), using the fused height of the vehicle:
 
     r = R(roll, pitch, yaw) @ r_body            H = h_cam - h_target          (metres, H > 0)
     p_ne = cam_ne + H * r_ne / r_d              (r_d: the ray's down component)
 
-The covariance is propagated by the Jacobian of p_ne (first order) from the independent errors that go
-into it:
+Cut with the wrong plane, a fix is metres off and sure of it: a ball on a 2 m post cut at 0.5 m from 6 m
+landed 3.40 m off (median of 40 rendered frames), and two views of it, metres apart, were two targets
+(the swarm mission's ghost tracks on the JSBSim bench).
+
+The plane cut's covariance is propagated by the Jacobian of p_ne (first order) from the independent errors
+that go into it:
 
 - the box centre's pixel error (sigma_px, per image axis): r_body = M [x, y, 1] with x = (u - cx) / f,
   M the mount's rotation to the body frame, so dr/du = R M [1/f, 0, 0] and dr/dv = R M [0, 1/f, 0];
@@ -22,10 +44,10 @@ into it:
 With dp/dr = (H / r_d) [[1, 0, -r_n / r_d], [0, 1, -r_e / r_d]]:
     P = Jr (R M S_px M^T R^T / f^2) Jr^T + Ja S_att Ja^T + sigma_h^2 j_h j_h^T + P_pos.
 
-The ray's error grows as 1 / r_d^2: rays near the horizon are refused, as are NaN or infinite values,
-a camera below the target's plane, a cut further than `max_range_m`, and frames without a pose or an
-attitude close to their capture time. Nothing raises on bad inputs: each detection gets a `Verdict`,
-counted in `counts` (`Source.VISION`).
+The ray's error grows as 1 / r_d^2: rays near the horizon are refused, as are NaN or infinite values (a
+NaN or negative range too), a camera below the target's plane (or the band), a fix further than
+`max_range_m`, and frames without a pose or an attitude close to their capture time. Nothing raises on
+bad inputs: each detection gets a `Verdict`, counted in `counts` (`Source.VISION`).
 """
 
 from __future__ import annotations
@@ -52,6 +74,11 @@ from edge.core.types import AttitudeReading, TargetObservation, Vec3, VisionFram
 
 FloatArray = NDArray[np.float64]
 Cov2 = tuple[tuple[float, float], tuple[float, float]]
+Cov3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
+#: One-sigma down error of a fix cut with a known plane, when its params give none (GroundFix.ned).
+DOWN_SIGMA_M = 0.1
+#: A ray point nearer the camera than this is not taken (metres).
+MIN_RAY_RANGE_M = 0.5
 
 # Camera FRD axes from OpenCV's optical axes (x right, y down, z forward), as edge.perception.geometry.
 _FRD_FROM_CV = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
@@ -74,9 +101,23 @@ class GeolocationParams:
     """The detector class that is geolocated (others are left to other estimators)."""
     min_confidence: float = 0.5
     """Weaker detections are not used."""
-    target_height_m: float = 0.5
-    """Height of the target's centre above the ground when the caller gives none: the radius of the
-    bench's 1 m ball on the ground."""
+    target_height_m: float | None = None
+    """Height of the target's centre above the ground when it is known (a prior: every fix is then the ray
+    cut with that plane). None (the default): not known, each fix is a 3-D point along the ray (from the
+    box's size-based range and the height band below) with its 3-D covariance, long along the ray, and
+    the target map's tracks triangulate the height from several views."""
+    min_target_height_m: float = 0.0
+    max_target_height_m: float = 4.0
+    """The band a target's centre is in when its height is not known (metres above the ground): a ball on
+    the ground (0.5) or on a post (2-2.5). A fix's size-based range is kept inside it along the ray."""
+    ground_target_height_m: float = 0.5
+    ground_agree_sigma: float = 1.5
+    """Without a known height, a ray whose size-based range is within ground_agree_sigma of its sigma of
+    the slant range to the plane ground_target_height_m up (a target on the ground: the centre of a 1 m
+    ball) is cut with that plane, as a known height would be; any other is a 3-D point along the ray.
+    Seen from 6 m, 45 degrees down, a target 2.5 m up is cut 1.57 times as far on the ground plane: 2.3
+    sigma of the detector's 25 % range error, so it is placed along its ray (the bench detector's ranges
+    are 2-8 % short on rendered frames); one lower than 2 m (seen so) may pass for a ground target."""
     sigma_px: float = 1.0
     """One-sigma error of a box centre, per image axis: the committed detector's target box centres are off
     the projected ball centre by a std of 0.36 / 0.28 px (u / v), at most 1.3 px, on 40 bench frames from
@@ -116,15 +157,41 @@ class GeolocationParams:
                 raise EstimationError(f"GeolocationParams.{name} must be 3 finite numbers, got {value!r}")
         validate_params(
             self,
-            non_negative=frozenset({"target_height_m", "position_sigma_m", "min_confidence"}),
-            skip=frozenset({"class_name", "mount_euler_rad", "camera_offset_body_m"}),
+            non_negative=frozenset(
+                {
+                    "position_sigma_m",
+                    "min_confidence",
+                    "min_target_height_m",
+                    "max_target_height_m",
+                    "ground_target_height_m",
+                }
+            ),
+            skip=frozenset({"class_name", "mount_euler_rad", "camera_offset_body_m", "target_height_m"}),
         )
+        h = self.target_height_m
+        if h is not None and not (isinstance(h, int | float) and math.isfinite(h) and h >= 0):
+            raise EstimationError(
+                f"GeolocationParams.target_height_m must be None or a finite number >= 0, got {h!r}"
+            )
+        if not self.max_target_height_m > self.min_target_height_m:
+            raise EstimationError(
+                "GeolocationParams.max_target_height_m must be more than min_target_height_m "
+                f"({self.min_target_height_m!r}), got {self.max_target_height_m!r}"
+            )
         if not self.min_confidence < 1.0:
             raise EstimationError(
                 f"GeolocationParams.min_confidence must be < 1, got {self.min_confidence!r}"
             )
         if not self.min_ray_down < 1.0:
             raise EstimationError(f"GeolocationParams.min_ray_down must be < 1, got {self.min_ray_down!r}")
+
+    @property
+    def view_height_m(self) -> float:
+        """The height `in_view` looks at when a caller has no height of its own: the known target height,
+        else a ground target's."""
+        if self.target_height_m is not None:
+            return self.target_height_m
+        return self.ground_target_height_m
 
 
 @dataclass(frozen=True, slots=True)
@@ -152,8 +219,23 @@ class GroundFix:
     confidence: float
     pos_ne_m: tuple[float, float]
     cov_ne_m2: Cov2
-    target_height_m: float  # the plane it was cut with (height of the target's centre above the ground)
-    range_m: float  # horizontal distance from the camera to the cut
+    target_height_m: float  # the height of the target's centre above the ground: the plane or the estimate
+    range_m: float  # horizontal distance from the camera to the fix
+    pos_ned_m: Vec3 | None = None
+    """The fix in 3-D (down: minus the height above the home ground) and its 3x3 covariance; None: a plane
+    cut, (n, e, -target_height_m) with no correlation and `DOWN_SIGMA_M` down (`ned`)."""
+    cov_ned_m2: Cov3 | None = None
+
+    def ned(self) -> tuple[Vec3, Cov3]:
+        """The fix as a 3-D point and its covariance, as the target map fuses it."""
+        if self.pos_ned_m is not None and self.cov_ned_m2 is not None:
+            return self.pos_ned_m, self.cov_ned_m2
+        (a, b), (_, c) = self.cov_ne_m2
+        v = DOWN_SIGMA_M**2
+        return (
+            (self.pos_ne_m[0], self.pos_ne_m[1], -self.target_height_m),
+            ((a, b, 0.0), (b, c, 0.0), (0.0, 0.0, v)),
+        )
 
     @property
     def sigma_m(self) -> float:
@@ -185,8 +267,10 @@ def geolocate(
         *pose.euler_rad,
         *pose.pos_ne_m,
         pose.height_m,
-        h_t,
         sigma_h,
+        *((h_t,) if h_t is not None else ()),
+        *((obs.range_m,) if obs.range_m is not None and h_t is None else ()),
+        *((obs.range_sigma_m,) if obs.range_sigma_m is not None and h_t is None else ()),
     )
     if not is_finite(*values) or (
         pose.pos_cov_ne_m2 is not None and not is_finite(*np.ravel(pose.pos_cov_ne_m2))
@@ -207,6 +291,19 @@ def geolocate(
     if r[2] / float(np.linalg.norm(r)) < p.min_ray_down:
         return Verdict.ABOVE_HORIZON
     off = r_nb @ np.asarray(p.camera_offset_body_m, dtype=float)
+    if h_t is None:
+        if obs.range_m is None or obs.range_sigma_m is None:
+            return Verdict.NO_RANGE
+        if not (obs.range_m > 0 and obs.range_sigma_m > 0):
+            return Verdict.INVALID
+        # The ground hypothesis: where the size-based range agrees with the ray's cut with the plane of a
+        # target on the ground, it is cut there (a tight fix); else the 3-D point along the ray.
+        h_g = p.ground_target_height_m
+        big_g = pose.height_m - float(off[2]) - h_g
+        slant_g = big_g * float(np.linalg.norm(r)) / r[2]
+        if not (big_g > 0 and abs(slant_g - obs.range_m) <= p.ground_agree_sigma * obs.range_sigma_m):
+            return _along_ray(obs, pose, p, r_nb, m, r_body, r, off, sigma_h)
+        h_t = h_g
     big_h = pose.height_m - float(off[2]) - h_t
     if big_h <= 0:
         return Verdict.OUT_OF_RANGE  # the camera is not above the target's plane
@@ -236,6 +333,66 @@ def geolocate(
     cov = 0.5 * (cov + cov.T)
     c: Cov2 = ((float(cov[0, 0]), float(cov[0, 1])), (float(cov[1, 0]), float(cov[1, 1])))
     return GroundFix(obs.t_ns, obs.class_name, obs.confidence, pos, c, h_t, rng)
+
+
+def _along_ray(
+    obs: TargetObservation,
+    pose: CapturePose,
+    p: GeolocationParams,
+    r_nb: FloatArray,
+    m: FloatArray,
+    r_body: FloatArray,
+    r: FloatArray,
+    off: FloatArray,
+    sigma_h: float,
+) -> GroundFix | Verdict:
+    """The 3-D fix of a target of unknown height: the point at range rho along the unit ray u from the
+    camera c, p = c + rho u. rho is the size-based range, with its sigma, kept inside the height band
+    (the ray between the planes at max_target_height_m and min_target_height_m). A detection without a
+    range (its box cut by the image's edge, so its centre is not the target's either) is refused
+    (no_range): its depth would be the band's prior alone, and a prior that every frame brings again is
+    counted as many times by the map's fusion (such fixes, at the band's middle, pulled the bench's
+    tracks up and gave still targets a velocity). The band is not fused into a ranged fix for the same
+    reason: it only bounds it.
+    The covariance:
+    rho's variance along u, and across it the pixel and attitude errors at range rho (du = (I - u u') dr /
+    |r|), the camera's lever arm turning with the attitude, its height and horizontal position errors."""
+    norm = float(np.linalg.norm(r))
+    u = r / norm
+    cam = np.array([pose.pos_ne_m[0] + off[0], pose.pos_ne_m[1] + off[1], -pose.height_m + off[2]])
+    h_cam = -float(cam[2])
+    far = (h_cam - p.min_target_height_m) / u[2]
+    near = max((h_cam - p.max_target_height_m) / u[2], MIN_RAY_RANGE_M)
+    if far <= near:
+        return Verdict.OUT_OF_RANGE  # the camera is not above the band
+    if obs.range_m is None or obs.range_sigma_m is None:
+        return Verdict.NO_RANGE
+    if not (obs.range_m > 0 and obs.range_sigma_m > 0):
+        return Verdict.INVALID
+    var = obs.range_sigma_m**2
+    rho = min(max(obs.range_m, near), far)
+    rng = rho * float(math.hypot(u[0], u[1]))
+    if rng > p.max_range_m:
+        return Verdict.OUT_OF_RANGE
+    pos = cam + rho * u
+    j_r = (rho / norm) * (np.eye(3) - np.outer(u, u))  # dp/dr at fixed rho
+    j_px = j_r @ (r_nb @ m[:, :2]) / p.focal_px
+    cov = (p.sigma_px**2) * (j_px @ j_px.T)
+    o = np.asarray(p.camera_offset_body_m, dtype=float)
+    j_att = np.column_stack([j_r @ (d @ r_body) + d @ o for d in _d_rotation(pose.euler_rad)])
+    s_att = np.diag([p.roll_pitch_sigma_rad**2, p.roll_pitch_sigma_rad**2, p.yaw_sigma_rad**2])
+    cov += j_att @ s_att @ j_att.T
+    cov += var * np.outer(u, u)
+    cov[2, 2] += sigma_h**2
+    if pose.pos_cov_ne_m2 is not None:
+        cov[:2, :2] += np.asarray(pose.pos_cov_ne_m2, dtype=float)
+    else:
+        cov[:2, :2] += p.position_sigma_m**2 * np.eye(2)
+    cov = 0.5 * (cov + cov.T)
+    c3: Cov3 = tuple(tuple(float(x) for x in row) for row in cov)  # type: ignore[assignment]
+    c2: Cov2 = ((c3[0][0], c3[0][1]), (c3[1][0], c3[1][1]))
+    ned: Vec3 = (float(pos[0]), float(pos[1]), float(pos[2]))
+    return GroundFix(obs.t_ns, obs.class_name, obs.confidence, (ned[0], ned[1]), c2, -ned[2], rng, ned, c3)
 
 
 def in_view(

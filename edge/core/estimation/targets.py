@@ -1,13 +1,18 @@
 """The swarm's target map in every daemon: its own and its peers' geolocated target observations fused
 into target tracks, with the same track ids on every daemon.
 
-State. A track is a constant-velocity Kalman filter on the horizontal (x = [n, e, vn, ve], white
-acceleration `accel_sigma_mps2` per axis, for targets that walk) and a running mean of the down
-coordinate (targets stand on the ground or on posts). Each track is kept at its own last update time.
+State. A track is a Kalman filter on the target's 3-D position and horizontal velocity (x = [n, e, d,
+vn, ve]: constant velocity on the horizontal, white acceleration `accel_sigma_mps2` per axis, for
+targets that walk; the down coordinate still: targets stand on the ground or on posts). Each
+observation is a 3-D point with its full 3x3 covariance: a fix of unknown height
+(edge.core.estimation.geolocation) is long along its ray, so the fusion of views from several places
+(two vehicles, or one vehicle that moved) is the rays' triangulation, height included, and a track seen
+from one place only keeps the ray's long axis (its covariance says so). Each track is kept at its own
+last update time.
 
 Association, per frame (the observations of one observer at one capture time): every track is
 predicted to the frame's time; the squared Mahalanobis distance y' S^-1 y of every observation to every
-track (horizontal; S = H P H' + R), pairs beyond `gate_chi2` forbidden, then the assignment of least
+track (3-D; S = H P H' + R), pairs beyond `gate_chi2` forbidden, then the assignment of least
 total distance (scipy's `linear_sum_assignment`: two observations of one frame never go to one track).
 An observation no track takes starts a tentative track. An observation older than its track is fused at
 the track's time with its covariance inflated by the track's velocity uncertainty over the gap.
@@ -57,8 +62,8 @@ def observation_id(observer_id: int, seq: int) -> int:
 
 @dataclass(frozen=True, slots=True)
 class TargetMapParams:
-    gate_chi2: float = 11.8  # chi-square, 2 degrees of freedom, 99.7 %
-    merge_chi2: float = 9.2  # two tracks closer than this (their summed covariance) are one target
+    gate_chi2: float = 14.2  # chi-square, 3 degrees of freedom, 99.7 %
+    merge_chi2: float = 11.3  # two tracks closer than this (their summed 3-D covariance, 99 %) are one target
     confirm_hits: int = 3
     confirm_min_span_s: float = 0.0
     tentative_timeout_s: float = 3.0
@@ -121,15 +126,15 @@ class TargetTrack:
     observers: frozenset[int]
     confirmed: bool
     serviced: bool
+    down_sigma_m: float = 0.0
+    """One sigma of the down coordinate (the target's height): long while it was seen from one place."""
 
 
 @dataclass(slots=True)
 class _Track:
     track_id: int
-    x: FloatArray  # n, e, vn, ve
+    x: FloatArray  # n, e, d, vn, ve
     P: FloatArray
-    down_m: float
-    down_var: float
     t_ns: int
     first_ns: int
     last_hit_ns: int
@@ -137,22 +142,23 @@ class _Track:
     observers: set[int] = field(default_factory=set)
     confirmed: bool = False
     serviced: bool = False
-    # (n, e, vn, ve, P_nn + P_ee, P_nvn + P_eve, P_vnvn + P_veve) as floats, for the cheap gate
+    # (n, e, d, vn, ve, P_nn + P_ee + P_dd, P_nvn + P_eve, P_vnvn + P_veve) as floats, for the cheap gate
     summary: tuple[float, ...] = ()
 
     def refresh(self) -> None:
         x, P = self.x.tolist(), self.P
         self.summary = (
             *x,
-            float(P[0, 0] + P[1, 1]),
-            float(P[0, 2] + P[1, 3]),
-            float(P[2, 2] + P[3, 3]),
+            float(P[0, 0] + P[1, 1] + P[2, 2]),
+            float(P[0, 3] + P[1, 4]),
+            float(P[3, 3] + P[4, 4]),
         )
 
 
-_H: Final = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
-_I2: Final = np.eye(2)
-_I4: Final = np.eye(4)
+_H: Final = np.hstack([np.eye(3), np.zeros((3, 2))])
+_I3: Final = np.eye(3)
+_I5: Final = np.eye(5)
+_ROW: Final = 9  # a summary row: the 8 summary values and t_ns
 
 
 class TargetMap:
@@ -246,17 +252,24 @@ class TargetMap:
             return "bad_value"  # the horizontal block must be symmetric positive definite
         if not o.cov_m2[2][2] >= 0:
             return "bad_value"
+        R = np.asarray(o.cov_m2, dtype=np.float64)
+        if not np.allclose(R, R.T, rtol=1e-9, atol=1e-12):
+            return "bad_value"
+        try:
+            np.linalg.cholesky(R + self.params.min_pos_var_m2 * _I3)
+        except np.linalg.LinAlgError:
+            return "bad_value"  # the 3-D covariance must be positive (semi)definite
         return None
 
     def _predict(self, tr: _Track, t_ns: int) -> tuple[FloatArray, FloatArray]:
         dt = min(max(0.0, (t_ns - tr.t_ns) / NS), self.params.max_coast_s)
-        F = np.eye(4)
-        F[0, 2] = F[1, 3] = dt
+        F = np.eye(5)
+        F[0, 3] = F[1, 4] = dt
         q = self.params.accel_sigma_mps2**2
-        G = np.array([[dt * dt / 2, 0], [0, dt * dt / 2], [dt, 0], [0, dt]])
+        G = np.array([[dt * dt / 2, 0], [0, dt * dt / 2], [0, 0], [dt, 0], [0, dt]])
         P = F @ tr.P @ F.T + q * (G @ G.T)
         vmax = self.params.max_speed_mps**2
-        for i in (2, 3):
+        for i in (3, 4):
             if P[i, i] > vmax:
                 scale = math.sqrt(vmax / P[i, i])
                 P[i, :] *= scale
@@ -264,21 +277,21 @@ class TargetMap:
         return F @ tr.x, P
 
     def _measurement_cov(self, tr: _Track, o: GeoObservation) -> FloatArray:
-        R = np.asarray(o.cov_m2, dtype=np.float64)[:2, :2] + self.params.min_pos_var_m2 * _I2
+        R = np.asarray(o.cov_m2, dtype=np.float64) + self.params.min_pos_var_m2 * _I3
         if o.t_ns < tr.t_ns:  # older than the track: the target may have moved since
             gap = (tr.t_ns - o.t_ns) / NS
-            R = R + gap * gap * tr.P[2:, 2:]
+            R[:2, :2] += gap * gap * tr.P[3:, 3:]
         return R
 
     def _summaries(self) -> tuple[list[int], FloatArray]:
-        """The tracks' ids (sorted) and their `summary` rows with t_ns (T, 8), rebuilt only after a
+        """The tracks' ids (sorted) and their `summary` rows with t_ns (T, 9), rebuilt only after a
         track was added, removed or renamed; a fused track rewrites its own row (`_changed`)."""
         if self._cache is None:
             tids = sorted(self._tracks)
             rows = [(*self._tracks[t].summary, float(self._tracks[t].t_ns)) for t in tids]
             self._cache = (
                 tids,
-                np.array(rows, dtype=np.float64).reshape(-1, 8),
+                np.array(rows, dtype=np.float64).reshape(-1, _ROW),
                 {t: k for k, t in enumerate(tids)},
             )
         return self._cache[0], self._cache[1]
@@ -293,27 +306,28 @@ class TargetMap:
                 self._cache[1][k] = (*tr.summary, float(tr.t_ns))
 
     def _coarse(self, t_ns: int) -> tuple[list[int], FloatArray, FloatArray]:
-        """Every track's id, horizontal position predicted to t_ns (T, 2) and the trace of its covariance
-        (T,) (inflated by the velocity's over the gap when t_ns is older than the track): a cheap bound
-        for the gate, since y' S^-1 y >= |y|^2 / trace(S). Vectorised over the tracks."""
+        """Every track's id, 3-D position predicted to t_ns (T, 3) and the trace of its covariance (T,)
+        (inflated by the velocity's over the gap when t_ns is older than the track): a cheap bound for
+        the gate, since y' S^-1 y >= |y|^2 / trace(S). Vectorised over the tracks."""
         tids, a = self._summaries()
         q = self.params.accel_sigma_mps2**2
-        age = (t_ns - a[:, 7]) / NS
+        age = (t_ns - a[:, 8]) / NS
         dt = np.minimum(np.maximum(age, 0.0), self.params.max_coast_s)
         var = (
-            a[:, 4]
-            + 2 * dt * a[:, 5]
-            + dt * dt * a[:, 6]
+            a[:, 5]
+            + 2 * dt * a[:, 6]
+            + dt * dt * a[:, 7]
             + q * dt**4 / 2
-            + np.minimum(age, 0.0) ** 2 * a[:, 6]
+            + np.minimum(age, 0.0) ** 2 * a[:, 7]
         )
-        pos = a[:, :2] + dt[:, None] * a[:, 2:4]
+        pos = a[:, :3].copy()
+        pos[:, :2] += dt[:, None] * a[:, 3:5]
         return tids, pos, var
 
     def _d2(self, tr: _Track, o: GeoObservation, t_ns: int) -> float:
         x, P = self._predict(tr, t_ns)
         S = _H @ P @ _H.T + self._measurement_cov(tr, o)
-        y = np.asarray(o.pos_ned_m[:2]) - x[:2]
+        y = np.asarray(o.pos_ned_m) - x[:3]
         return float(y @ np.linalg.solve(S, y))
 
     def _frame(self, t_ns: int, obs: list[GeoObservation]) -> list[int]:
@@ -322,8 +336,8 @@ class TargetMap:
         gate = self.params.gate_chi2
         if tids:
             for a, o in enumerate(obs):
-                r = o.cov_m2[0][0] + o.cov_m2[1][1] + 2 * self.params.min_pos_var_m2
-                y2 = np.sum((np.asarray(o.pos_ned_m[:2]) - pos) ** 2, axis=1)
+                r = o.cov_m2[0][0] + o.cov_m2[1][1] + o.cov_m2[2][2] + 3 * self.params.min_pos_var_m2
+                y2 = np.sum((np.asarray(o.pos_ned_m) - pos) ** 2, axis=1)
                 for b in np.nonzero(y2 <= gate * (var + r))[0].tolist():
                     d2 = self._d2(self._tracks[tids[b]], o, t_ns)
                     if d2 <= gate:
@@ -351,14 +365,11 @@ class TargetMap:
         R = self._measurement_cov(tr, o)
         S = _H @ P @ _H.T + R
         K = P @ _H.T @ np.linalg.inv(S)
-        tr.x = x + K @ (np.asarray(o.pos_ned_m[:2]) - x[:2])
-        IKH = _I4 - K @ _H
+        tr.x = x + K @ (np.asarray(o.pos_ned_m) - x[:3])
+        IKH = _I5 - K @ _H
         tr.P = IKH @ P @ IKH.T + K @ R @ K.T
+        tr.P = 0.5 * (tr.P + tr.P.T)
         tr.t_ns = max(tr.t_ns, o.t_ns)
-        rd = max(o.cov_m2[2][2], self.params.min_pos_var_m2)
-        w = tr.down_var / (tr.down_var + rd)
-        tr.down_m += w * (o.pos_ned_m[2] - tr.down_m)
-        tr.down_var = (1 - w) * tr.down_var
         self._changed(tr)
         tr.hits += 1
         tr.observers.add(o.observer_id)
@@ -372,15 +383,13 @@ class TargetMap:
         tid = observation_id(o.observer_id, o.seq)
         if o.track_id and o.track_id < tid:
             tid = o.track_id if o.track_id not in self._tracks else tid
-        P = np.zeros((4, 4))
-        P[:2, :2] = np.asarray(o.cov_m2, dtype=np.float64)[:2, :2] + self.params.min_pos_var_m2 * _I2
-        P[2, 2] = P[3, 3] = self.params.init_speed_sigma_mps**2
+        P = np.zeros((5, 5))
+        P[:3, :3] = np.asarray(o.cov_m2, dtype=np.float64) + self.params.min_pos_var_m2 * _I3
+        P[3, 3] = P[4, 4] = self.params.init_speed_sigma_mps**2
         tr = _Track(
             tid,
-            np.array([o.pos_ned_m[0], o.pos_ned_m[1], 0.0, 0.0]),
+            np.array([o.pos_ned_m[0], o.pos_ned_m[1], o.pos_ned_m[2], 0.0, 0.0]),
             P,
-            o.pos_ned_m[2],
-            max(o.cov_m2[2][2], self.params.min_pos_var_m2),
             o.t_ns,
             o.t_ns,
             o.t_ns,
@@ -425,8 +434,8 @@ class TargetMap:
         t = max(a.t_ns, b.t_ns)
         xa, Pa = self._predict(a, t)
         xb, Pb = self._predict(b, t)
-        y = xa[:2] - xb[:2]
-        S = Pa[:2, :2] + Pb[:2, :2]
+        y = xa[:3] - xb[:3]
+        S = Pa[:3, :3] + Pb[:3, :3]
         return float(y @ np.linalg.solve(S, y)) <= chi2
 
     def _merge(self, keep: _Track, gone: _Track) -> None:
@@ -438,11 +447,8 @@ class TargetMap:
         xb, Pb = self._predict(gone, t)
         Ia, Ib = np.linalg.inv(Pa), np.linalg.inv(Pb)
         P = np.linalg.inv(Ia + Ib)
-        keep.x, keep.P, keep.t_ns = P @ (Ia @ xa + Ib @ xb), P, t
+        keep.x, keep.P, keep.t_ns = P @ (Ia @ xa + Ib @ xb), 0.5 * (P + P.T), t
         self._changed(keep)
-        w = keep.down_var / (keep.down_var + gone.down_var)
-        keep.down_m += w * (gone.down_m - keep.down_m)
-        keep.down_var = (1 - w) * keep.down_var
         keep.hits += gone.hits
         keep.observers |= gone.observers
         keep.first_ns = min(keep.first_ns, gone.first_ns)
@@ -463,13 +469,14 @@ class TargetMap:
                 continue
             tids, pos, var = self._coarse(me.t_ns)
             chi2 = self.params.merge_chi2
-            y2 = np.sum((me.x[:2] - pos) ** 2, axis=1)
-            hits = np.nonzero(y2 <= chi2 * (var + me.P[0, 0] + me.P[1, 1]))[0].tolist()
+            y2 = np.sum((me.x[:3] - pos) ** 2, axis=1)
+            hits = np.nonzero(y2 <= chi2 * (var + me.P[0, 0] + me.P[1, 1] + me.P[2, 2]))[0].tolist()
             near = [tids[b] for b in hits if tids[b] != tid]
             close = [t for t in near if self._close(me, self._tracks[t], chi2)]
             r2 = self.params.serviced_merge_m**2
             if r2 > 0:
-                for b in np.nonzero(y2 <= r2)[0].tolist():
+                h2 = np.sum((me.x[:2] - pos[:, :2]) ** 2, axis=1)  # horizontal
+                for b in np.nonzero(h2 <= r2)[0].tolist():
                     other_id = tids[b]
                     if (
                         other_id != tid
@@ -487,11 +494,12 @@ class TargetMap:
         return TargetTrack(
             tr.track_id,
             tr.t_ns,
-            (float(tr.x[0]), float(tr.x[1]), float(tr.down_m)),
-            (float(tr.x[2]), float(tr.x[3])),
+            (float(tr.x[0]), float(tr.x[1]), float(tr.x[2])),
+            (float(tr.x[3]), float(tr.x[4])),
             ((float(P[0, 0]), float(P[0, 1])), (float(P[1, 0]), float(P[1, 1]))),
             tr.hits,
             frozenset(tr.observers),
             tr.confirmed,
             tr.serviced,
+            math.sqrt(max(float(P[2, 2]), 0.0)),
         )

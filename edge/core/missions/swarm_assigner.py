@@ -7,7 +7,8 @@ mission's `TargetAssigner` interface, one per daemon.
     peer messages  receive_observations / receive_claims / heard: a peer's observations into the same map,
                    its `ClaimSet` into the `AuctionVehicle` (edge.core.allocation.auction)
     peer positions note_peer: where each peer is (its track), for the peers' estimated cost rows
-    assignment     every `round_s`: the map's confirmed unserviced targets to the auction, own costs and
+    assignment     every `round_s` (and at once when a peer holding a claim is due to be counted lost):
+                   the map's confirmed unserviced targets to the auction, own costs and
                    the peers' estimated rows from `CostModel` (flight time around the known obstacles,
                    switching and crowding), one auction round, its `ClaimSet` to the outbox; the target
                    the auction gives this vehicle, where the map has it now
@@ -19,9 +20,10 @@ same types (`peer_input`, the core's `edge.core.missions.base.PeerAware` hook); 
 liveness from the core's peer tracks (`peer_tracks`). Bad input from peers is dropped and counted, never
 raised: a sender outside the roster or this vehicle's own id, an observation whose observer is not its
 sender (`drops`), and inside the map and the auction a NaN, an unknown observer or winner (`map.drops`,
-`auction.stats.drops`; `all_drops` sums them by reason). Each fix's down is minus the height of the plane it
-was cut with (the mission's `target_height_m`; the swarm's shared NED frame: down is -height above the
-origin's ground).
+`auction.stats.drops`; `all_drops` sums them by reason). Each fix goes out as the geolocation made it, a
+3-D point and its 3x3 covariance (`GroundFix.ned`: along its ray when the target's height is not known,
+on the plane of the mission's `target_height_m` when it is; the swarm's shared NED frame: down is minus
+the height above the origin's ground), so every daemon's map triangulates the same rays.
 """
 
 from __future__ import annotations
@@ -43,8 +45,6 @@ if TYPE_CHECKING:
     from edge.core.estimation.peers import PeerTrack
 
 NS = 1_000_000_000
-#: Variance of an observation's down coordinate (m^2): targets stand on a known plane.
-DOWN_VAR_M2 = 0.01
 #: A track is moved on at its velocity for at most this long past its last update (s).
 MAX_PREDICT_S = 5.0
 
@@ -58,7 +58,9 @@ class SwarmAssignerParams:
     settle_s: float = 0.6
     """The auction's target for this vehicle is handed to the mission once it has held this long (0: at
     once): after a restart an idle vehicle bids for a target a closer peer then outbids it for, a round
-    or two later, and the mission flew back and forth."""
+    or two later, and the mission flew back and forth. An orphan (a target whose holder was just counted
+    lost) is handed over at once: every survivor re-allocates it on the same loss, and the settle made
+    the re-allocation 2.14 s after a kill on the JSBSim bench (aim: 2 s)."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.round_s) and self.round_s > 0):
@@ -99,6 +101,8 @@ class SwarmAssigner:
         self._candidate: int | None = None  # the auction's target for this vehicle, and since when
         self._candidate_since_ns = 0
         self._stable: int | None = None  # the last one that held for settle_s
+        self._holders: dict[int, int] = {}  # target -> the vehicle that held it at the last round
+        self._orphans: frozenset[int] = frozenset()  # targets whose holder this round counted lost
 
     # ------------------------------------------------------------------ the mission's interface
     def note_frame(
@@ -108,17 +112,8 @@ class SwarmAssigner:
             return
         obs = []
         for f in fixes:
-            (a, b), (_, c) = f.cov_ne_m2
-            obs.append(
-                GeoObservation(
-                    f.t_ns,
-                    self.vehicle_id,
-                    self._seq,
-                    (f.pos_ne_m[0], f.pos_ne_m[1], -f.target_height_m),
-                    ((a, b, 0.0), (b, c, 0.0), (0.0, 0.0, DOWN_VAR_M2)),
-                    f.confidence,
-                )
-            )
+            pos, cov = f.ned()
+            obs.append(GeoObservation(f.t_ns, self.vehicle_id, self._seq, pos, cov, f.confidence))
             self._seq += 1
         ids = self.map.update(obs)
         # The peers get each observation with the track it went to here: the map's id rule then gives the
@@ -130,7 +125,7 @@ class SwarmAssigner:
         self.outbox.append(PeerTargets(t_ns, self.vehicle_id, sent))
 
     def assignment(self, t_ns: int, own_ne_m: NE) -> Assignment | None:
-        if self._next_round_ns is None or t_ns >= self._next_round_ns:
+        if self._next_round_ns is None or t_ns >= self._next_round_ns or self.auction.loss_due(t_ns):
             self._round(t_ns, own_ne_m)
             self._next_round_ns = t_ns + round(self.params.round_s * NS)
         held = self._settled(t_ns, self.auction.assigned_target())
@@ -152,7 +147,9 @@ class SwarmAssigner:
         that did): a bid that a closer peer outbids a round or two later is not flown to."""
         if target != self._candidate:
             self._candidate, self._candidate_since_ns = target, t_ns
-        if t_ns - self._candidate_since_ns >= round(self.params.settle_s * NS):
+        if target is not None and target in self._orphans:
+            self._stable = target  # a lost vehicle's target: re-allocated on the loss, flown at once
+        elif t_ns - self._candidate_since_ns >= round(self.params.settle_s * NS):
             self._stable = target
         stable = self._stable
         if stable is not None and (stable in self.auction.serviced or self.map.track(stable) is None):
@@ -243,6 +240,9 @@ class SwarmAssigner:
         own = rows.pop(self.vehicle_id, {})
         self.auction.set_costs(own, rows)
         self.outbox.append(PeerClaims(t_ns, self.vehicle_id, self.auction.step(t_ns)))
+        lost = self.auction.lost
+        self._orphans = frozenset(t for t, v in self._holders.items() if v in lost)
+        self._holders = {t: v for v, t in self.auction.assignment().items()}
 
 
 def _now(tr: TargetTrack, t_ns: int) -> NE:

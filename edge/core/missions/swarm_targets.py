@@ -6,7 +6,8 @@ Phases (each entry logged, with what changed in the note: the flight log's phase
     wait_vehicle, set_guided, arm, takeoff   the launch every mission shares (to `search_height_m`)
     search      the vehicle's lawnmower over its strip of the area (`edge.core.missions.search`), yawed
                 along its track so the forward camera looks ahead; every new vision frame's target
-                detections are geolocated (`edge.core.estimation.geolocation`) and handed to the assigner
+                detections are geolocated (`edge.core.estimation.geolocation`: 3-D points along their
+                rays, or cut with the plane of a known `target_height_m`) and handed to the assigner
     transit     towards the target the assigner gives this vehicle, at the same height; the target's
                 position is re-read every tick (a walking target is followed); another target or none
                 given is an allocation change (counted, logged)
@@ -119,11 +120,16 @@ class SwarmTargetsParams:
     """The target camera's focal length (90 degrees across 320 px), for the geolocation's pixel error."""
     camera_pitch_rad: float = -math.pi / 4
     camera_offset_body_m: tuple[float, float, float] = (0.10, 0.0, 0.05)
-    target_height_m: float = 0.5
-    """The targets' known height: their centres' height above the home ground (m). Each detection's ray is
-    cut with the plane this high (the default: a 1 m ball on the ground; a ball on a 2 m post: 2.5), and the
-    camera's view of a target (its negative evidence) is taken there. Finite, >= 0, below
-    search_height_m."""
+    target_height_m: float | None = None
+    """The targets' height where it is known, a prior: their centres' height above the home ground (m).
+    Set, each detection's ray is cut with the plane this high (a 1 m ball on the ground: 0.5; a ball on a
+    2 m post: 2.5) and the camera's view of a target (its negative evidence) is taken there. None (the
+    default): each detection is a 3-D point along its ray (its size-based range and the band up to
+    max_target_height_m) and the target map triangulates every target's height from its views, so the
+    ground and posts can be mixed. Finite, >= 0, below search_height_m."""
+    max_target_height_m: float = 4.0
+    """The highest a target's centre may be when target_height_m is not given (the top of the band along
+    each ray; above the camera, the band starts at the camera). Finite, > 0."""
     area_margin_m: float = 5.0
     """An assignment further than this outside the search area is not flown to (counted)."""
     max_fix_range_m: float = 20.0
@@ -171,11 +177,16 @@ class SwarmTargetsParams:
             if not (value >= 0 and math.isfinite(value)):
                 raise SearchPatternError(f"{name}: expected a number >= 0, got {value!r}")
         h = self.target_height_m
-        if not (isinstance(h, int | float) and math.isfinite(h) and 0 <= h < self.search_height_m):
+        if h is not None and not (
+            isinstance(h, int | float) and math.isfinite(h) and 0 <= h < self.search_height_m
+        ):
             raise SearchPatternError(
                 f"target_height_m: expected a finite number >= 0 and below search_height_m "
                 f"({self.search_height_m:g}), got {h!r}"
             )
+        h = self.max_target_height_m
+        if not (isinstance(h, int | float) and math.isfinite(h) and h > 0):
+            raise SearchPatternError(f"max_target_height_m: expected a finite number > 0, got {h!r}")
         if self.assigner not in ASSIGNERS:
             raise SearchPatternError(
                 f"assigner: expected one of {', '.join(ASSIGNERS)}, got {self.assigner!r}"
@@ -200,6 +211,7 @@ class SwarmTargetsParams:
             camera_offset_body_m=self.camera_offset_body_m,
             max_range_m=self.max_fix_range_m,
             target_height_m=self.target_height_m,
+            max_target_height_m=self.max_target_height_m,
         )
 
 
@@ -351,7 +363,7 @@ class SwarmTargets(PhasedMission):
         gp = g.params
 
         def sees(ne: NE) -> bool:
-            return in_view(pose, gp, ne, gp.target_height_m)
+            return in_view(pose, gp, ne, gp.view_height_m)
 
         self.assigner.note_frame(frame.frame_t_ns, pos, fixes, sees)
 

@@ -7,7 +7,8 @@ Models (seeded):
 - the forward target camera (`hil.bench.vision.FORWARD_MOUNT`, `target_camera_spec`): every target in view
   within 14 m is detected, its box centre projected through the bench camera's pinhole and moved by 0.5 px
   of white noise (the committed detector's centre error on rendered frames is 0.3-0.4 px), 10 frames a
-  second, no latency; the mission geolocates them itself;
+  second, no latency, its range from the box's size for a 1 m target (the daemon's known size, as
+  bench_targets.toml's [perception] known_size_m); the mission geolocates them itself;
 - no obstacles, no peer link, no separation filter: this compares what the assigners decide, not how the
   vehicles fly (the bench's JSBSim scenarios do that).
 
@@ -59,6 +60,8 @@ GEOM = CameraGeometry.from_hfov(
     SPEC.width_px, SPEC.height_px, math.radians(SPEC.hfov_deg), FORWARD_MOUNT.euler_rad
 )
 DETECT_RANGE_M = 14.0
+#: The detector's range from box size for a target assumes this size (a daemon's perception.known_size_m).
+RANGES = RangeModel({"target": 1.0})
 NE = tuple[float, float]
 
 
@@ -137,7 +140,7 @@ def camera_frame(
         if not (half < u < SPEC.width_px - half and half < w < SPEC.height_px - half):
             continue
         dets.append(Detection(t, "target", 0.9, (u - half, w - half, u + half, w + half)))
-    obs = tuple(observe(d, GEOM, RangeModel()) for d in dets)
+    obs = tuple(observe(d, GEOM, RANGES) for d in dets)
     return VisionFrame(t, t, True, "ok", "", tuple(dets), obs)
 
 

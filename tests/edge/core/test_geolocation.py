@@ -39,6 +39,7 @@ PARAMS = GeolocationParams(
     mount_euler_rad=FORWARD_MOUNT.euler_rad,
     camera_offset_body_m=FORWARD_MOUNT.offset_body_m,
     position_sigma_m=0.05,
+    target_height_m=0.5,  # the plane cut, where the height is known (the ray's 3-D fixes: test_targets_3d)
 )
 BALL_M = 1.0  # the target: a 1 m ball on the ground, its centre 0.5 m up
 NEES_95 = 5.991  # chi-square, 2 degrees of freedom
@@ -279,7 +280,7 @@ def test_a_target_on_a_post_is_placed_at_the_missions_known_target_height() -> N
     )
     off, pitch = FORWARD_MOUNT.offset_body_m, FORWARD_MOUNT.euler_rad[1]
     ground = SwarmTargetsParams(
-        -50, 50, -50, 50, camera_offset_body_m=off, camera_pitch_rad=pitch
+        -50, 50, -50, 50, camera_offset_body_m=off, camera_pitch_rad=pitch, target_height_m=0.5
     ).geolocation()
     post = SwarmTargetsParams(
         -50, 50, -50, 50, camera_offset_body_m=off, camera_pitch_rad=pitch, target_height_m=2.5

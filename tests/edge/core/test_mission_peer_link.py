@@ -154,15 +154,15 @@ def test_three_vehicles_share_targets_and_claims_over_the_links_twin_and_service
 
 
 def test_a_killed_daemon_is_reallocated_without_within_2_s_and_its_target_serviced() -> None:
-    """Three vehicles over the link's twin; vehicle 1's daemon dies at 46 s holding a target (seed 0):
+    """Three vehicles over the link's twin; vehicle 1's daemon dies at 30 s holding a target (seed 0):
     1.0-2.0 s later every survivor has lost it and allocates without it (peers are lost after
     lost_after_s = 1 s without a message), and the survivors service every target, its one too."""
     world, starts = random_instance(0, 3, 6)
     params = strip_params((0.0, 60.0, 0.0, 60.0), 3, service_s=3.0)
     swarm = swarm_assigners(3, params[0].cruise_speed_mps)
     bus = LinkBus(swarm, 0.0, 1, bytes(range(32)))
-    sc = score(fly(world, starts, params, swarm, 0, bus=bus, kill=(0, 46.0)))
-    assert bus.orphan is not None and bus.killed_t_s == pytest.approx(46.0)
+    sc = score(fly(world, starts, params, swarm, 0, bus=bus, kill=(0, 30.0)))
+    assert bus.orphan is not None and bus.killed_t_s == pytest.approx(30.0)
     assert bus.reallocated_after_s is not None and 1.0 <= bus.reallocated_after_s <= 2.0
     assert bus.orphan_taken_after_s is not None
     assert sc.serviced == 6 and sc.all_home  # the survivors (the dead one hovers where it died)
@@ -242,6 +242,9 @@ def test_a_lost_vehicle_s_target_goes_to_an_idle_survivor_within_2_s_while_its_t
     assert ids[before[1] or 0] == pytest.approx(a_ne, abs=0.1) and orphan == before[2]
     taken = [ts for ts, tid in given[3] if ts >= kill_s and tid == orphan]
     assert taken and taken[0] - kill_s <= 2.0, f"vehicle 3 given the orphan {taken[:1]} s after the kill"
+    # The round runs when the loss is due and an orphan skips the settle: lost_after_s (1 s) and a tick
+    # or two of the link's (1.02 s), not a round and settle_s more (1.80 s before).
+    assert taken[0] - kill_s <= 1.2, f"vehicle 3 given the orphan {taken[0] - kill_s:.2f} s after the kill"
     assert all(tid == orphan for ts, tid in given[3] if ts >= taken[0])  # and it keeps it
     assert all(tid == before[1] for ts, tid in given[1] if ts >= kill_s)  # vehicle 1 keeps its own
     assert alive_again == [], f"vehicle 2 counted alive again at {alive_again[:3]} s"

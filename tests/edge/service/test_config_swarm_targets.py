@@ -22,7 +22,10 @@ def test_the_example_config_builds_the_mission_with_its_perception() -> None:
     mission = c.mission.build()
     assert isinstance(mission, SwarmTargets) and isinstance(mission.assigner, LocalGreedyAssigner)
     assert mission.params.search_height_m == 6.0
-    assert mission.params.target_height_m == 0.5 == mission.geolocator.params.target_height_m
+    # No known target height: every target's is triangulated (the 1 m target's size from [perception]).
+    assert mission.params.target_height_m is None is mission.geolocator.params.target_height_m
+    assert mission.geolocator.params.max_target_height_m == 4.0
+    assert c.perception is not None and c.perception.known_size_m["target"] == 1.0
     assert c.perception is not None
     assert c.perception.mount_euler_rad[1] == pytest.approx(mission.params.camera_pitch_rad)
 
@@ -52,19 +55,24 @@ def test_the_example_config_builds_the_mission_with_its_perception() -> None:
         ),
         ("service_s = 3.0", 'service_s = "long"', r"mission\.service_s"),
         (
-            "target_height_m = 0.5",
-            "target_height_m = nan",
+            "service_s = 3.0",
+            "service_s = 3.0\ntarget_height_m = nan",
             r"mission\.target_height_m: expected a finite number",
         ),
         (
-            "target_height_m = 0.5",
-            "target_height_m = -1.0",
+            "service_s = 3.0",
+            "service_s = 3.0\ntarget_height_m = -1.0",
             r"mission\.target_height_m: .* got -1\.0",
         ),
         (
-            "target_height_m = 0.5",
-            "target_height_m = 6.5",
+            "service_s = 3.0",
+            "service_s = 3.0\ntarget_height_m = 6.5",
             r"mission\.target_height_m: .* got 6\.5",
+        ),
+        (
+            "max_target_height_m = 4.0",
+            "max_target_height_m = 0.0",
+            r"mission\.max_target_height_m: expected a finite number > 0, got 0\.0",
         ),
     ],
 )
