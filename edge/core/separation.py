@@ -201,10 +201,10 @@ def filter_velocity(
         for tr in (*(coasted(x, p.lost_coast_s) for x in peers), *lost)
         if math.isfinite(dist := math.dist(own_pos_ned_m, tr.pos_ned_m)) and dist <= p.consider_within_m
     ]
-    lost_near = tuple(sorted({g.peer_id for g in lost} & {tr.peer_id for tr in near}))
-    nudge = np.zeros(3)
     if not near:
         return SeparationReport(t_ns, desired_ned_mps, desired_ned_mps, None, None, math.inf, True, 0)
+    lost_near = tuple(sorted({g.peer_id for g in lost} & {tr.peer_id for tr in near})) if lost else ()
+    nudge = np.zeros(3)
     ids = [tr.peer_id for tr in near]
     d = q - np.array([tr.pos_ned_m for tr in near])
     v = np.array([tr.vel_ned_mps for tr in near])
@@ -318,11 +318,15 @@ def max_descent_mps(desired_down_mps: float, height_m: float | None, p: Separati
     return min(p.max_descent_mps, max(desired_down_mps, above_floor))
 
 
+_LIMIT_ROWS = np.array([(-nx, -ny, 0.0) for nx, ny in _OCTAGON_NORMALS] + [(0.0, 0.0, -1.0), (0.0, 0.0, 1.0)])
+_LIMIT_ROWS.flags.writeable = False
+
+
 def _limits(p: SeparationParams, descent_mps: float) -> tuple[FloatArray, FloatArray]:
-    """Speed limits as G u >= h: octagon -n_k . u_h >= -vmax cos(pi/8); -vd >= -descent; vd >= -climb."""
-    rows = [(-nx, -ny, 0.0) for nx, ny in _OCTAGON_NORMALS] + [(0.0, 0.0, -1.0), (0.0, 0.0, 1.0)]
+    """Speed limits as G u >= h: octagon -n_k . u_h >= -vmax cos(pi/8); -vd >= -descent; vd >= -climb.
+    G is the same every call (read-only); h is built from the same numbers as ever."""
     rhs = [-p.max_speed_mps * _COS_PI_8] * 8 + [-descent_mps, -p.max_climb_mps]
-    return np.array(rows), np.array(rhs)
+    return _LIMIT_ROWS, np.array(rhs)
 
 
 def _within_limits(u: FloatArray, p: SeparationParams, descent_mps: float) -> bool:

@@ -131,6 +131,9 @@ _H_RANGE = np.array([[1.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
 # Height measurements kept for the reset's agreement test and climb-rate slope (per source).
 _HISTORY_S: Final = 1.5
 _MAX_EVENTS: Final = 1000
+_TRANSITIONS_KEPT: Final = (
+    64  # distinct predict intervals whose (F, Q, B) are kept (AltitudeFilter._transition)
+)
 
 
 def isa_altitude_m(pressure_pa: float) -> float:
@@ -326,6 +329,7 @@ class AltitudeFilter(TimedKalmanFilter):
         self._run_start: tuple[float, FloatArray] | None = None
         self.events: deque[AltitudeEvent] = deque(maxlen=_MAX_EVENTS)
         self.event_counts: dict[str, int] = {}
+        self._transitions: dict[tuple[float, bool], tuple[FloatArray, FloatArray, FloatArray]] = {}
 
     # ------------------------------------------------------------------------------------------ inputs
     def update_attitude(self, reading: AttitudeReading) -> Verdict:
@@ -607,26 +611,43 @@ class AltitudeFilter(TimedKalmanFilter):
         Q[IBA, IBA] = p.accel_bias_walk_mps2_per_sqrt_s**2 * dt
         return Q
 
-    def _predict(self, state_t_ns: int, dt_ns: int) -> None:
+    def _transition(self, dt: float, imu: bool) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(F, Q, B) of a predict over `dt` (with the IMU's acceleration as the input, or without), built
+        once per (dt, imu) and kept read-only: the inputs arrive at a few fixed intervals, so a tick's
+        predict reuses the matrices of the last one instead of building three arrays (the same numbers)."""
+        key = (dt, imu)
+        cached = self._transitions.get(key)
+        if cached is not None:
+            return cached
         p = self.p
-        dt, excess = self._capped_dt(dt_ns)
-        a_up = self._held_accel(state_t_ns)
         phi = math.exp(-dt / p.gps_bias_tau_s)
         F = np.eye(DIM_X)
         F[IH, IV] = dt
         F[IBG, IBG] = phi
-        Q = self._process_noise(dt, imu=a_up is not None)
+        Q = self._process_noise(dt, imu=imu)
+        B = np.zeros((DIM_X, 1))
+        if imu:
+            # the true acceleration is u - b_acc - e: the bias and the held sample's own error
+            F[IH, IBA] = F[IH, IE] = -0.5 * dt * dt
+            F[IV, IBA] = F[IV, IE] = -dt
+            B[IH, 0] = 0.5 * dt * dt
+            B[IV, 0] = dt
+        for a in (F, Q, B):
+            a.flags.writeable = False
+        if len(self._transitions) >= _TRANSITIONS_KEPT:
+            self._transitions.clear()  # irregular intervals (a replay's jitter): bounded, never stale
+        self._transitions[key] = (F, Q, B)
+        return F, Q, B
+
+    def _predict(self, state_t_ns: int, dt_ns: int) -> None:
+        dt, excess = self._capped_dt(dt_ns)
+        a_up = self._held_accel(state_t_ns)
+        F, Q, B = self._transition(dt, a_up is not None)
         kf = self._kf
         if a_up is None:
             # x = F x ; P = F P F' + Q
             kf.predict(F=F, Q=Q)
         else:
-            # the true acceleration is u - b_acc - e: the bias and the held sample's own error
-            F[IH, IBA] = F[IH, IE] = -0.5 * dt * dt
-            F[IV, IBA] = F[IV, IE] = -dt
-            B = np.zeros((DIM_X, 1))
-            B[IH, 0] = 0.5 * dt * dt
-            B[IV, 0] = dt
             # x = F x + B u ; P = F P F' + Q
             kf.predict(u=np.array([[a_up]]), B=B, F=F, Q=Q)
         if excess > 0.0:

@@ -56,6 +56,7 @@ FloatArray = npt.NDArray[np.float64]
 
 _H_POS = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
 _H_VEL = np.array([[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+_TRANSITIONS_KEPT = 64  # distinct predict intervals whose (F, Q) are kept (HorizontalFilter._transition)
 
 
 @dataclass(frozen=True, slots=True)
@@ -145,6 +146,9 @@ class HorizontalFilter(TimedKalmanFilter):
         self._last_vel: AutopilotPosition | None = None
         self._rejections = 0
         self.resets = 0
+        self._transitions: dict[float, tuple[FloatArray, FloatArray]] = {}
+        self._R_vel = np.eye(2) * params.vel_sigma_mps**2
+        self._R_vel.flags.writeable = False
 
     # ------------------------------------------------------------------------------------------ inputs
     def update_gps(self, fix: GpsFix, origin: GeodeticOrigin) -> Verdict:
@@ -210,9 +214,8 @@ class HorizontalFilter(TimedKalmanFilter):
         if not self._initialised:
             return self._counts.add(Source.VELOCITY, Verdict.STORED)
         self._advance(reading.t_ns)
-        R = np.eye(2) * self.p.vel_sigma_mps**2
-        # filterpy, Joseph form (as above) with H selecting the velocities
-        self._kf.update(np.array([[vn], [ve]]), R=R, H=_H_VEL)
+        # filterpy, Joseph form (as above) with H selecting the velocities; R = vel_sigma^2 I
+        self._kf.update(np.array([[vn], [ve]]), R=self._R_vel, H=_H_VEL)
         return self._counts.add(Source.VELOCITY, Verdict.ACCEPTED)
 
     # ------------------------------------------------------------------------------------------ output
@@ -225,7 +228,7 @@ class HorizontalFilter(TimedKalmanFilter):
             t_ns=t,
             pos_ne_m=(float(x[0, 0]), float(x[1, 0])),
             vel_ne_mps=(float(x[2, 0]), float(x[3, 0])),
-            covariance=tuple(float(v) for v in np.asarray(self._kf.P).reshape(16)),
+            covariance=tuple(np.asarray(self._kf.P).reshape(16).tolist()),
             healthy=self._healthy(t),
         )
 
@@ -235,7 +238,7 @@ class HorizontalFilter(TimedKalmanFilter):
             return False
         P = self._kf.P
         var_max = max(float(P[0, 0]), float(P[1, 1]))
-        return bool(np.all(np.isfinite(self._kf.x))) and var_max <= self.p.max_pos_sigma_m**2
+        return all(map(math.isfinite, self._kf.x.ravel().tolist())) and var_max <= self.p.max_pos_sigma_m**2
 
     def _start(self, t_ns: int, z: FloatArray, R: FloatArray) -> None:
         p = self.p
@@ -285,8 +288,12 @@ class HorizontalFilter(TimedKalmanFilter):
             Q[i + 2, i + 2] = dt * dt * q
         return Q
 
-    def _predict(self, state_t_ns: int, dt_ns: int) -> None:
-        dt, excess = self._capped_dt(dt_ns)
+    def _transition(self, dt: float) -> tuple[FloatArray, FloatArray]:
+        """(F, Q) of a predict over `dt`, built once per dt and kept read-only (as the altitude filter's:
+        the inputs arrive at a few fixed intervals)."""
+        cached = self._transitions.get(dt)
+        if cached is not None:
+            return cached
         F = np.array(
             [
                 [1.0, 0.0, dt, 0.0],
@@ -295,8 +302,18 @@ class HorizontalFilter(TimedKalmanFilter):
                 [0.0, 0.0, 0.0, 1.0],
             ]
         )
+        Q = self._process_noise(dt)
+        F.flags.writeable = Q.flags.writeable = False
+        if len(self._transitions) >= _TRANSITIONS_KEPT:
+            self._transitions.clear()
+        self._transitions[dt] = (F, Q)
+        return F, Q
+
+    def _predict(self, state_t_ns: int, dt_ns: int) -> None:
+        dt, excess = self._capped_dt(dt_ns)
+        F, Q = self._transition(dt)
         # x = F x ; P = F P F' + Q
-        self._kf.predict(F=F, Q=self._process_noise(dt))
+        self._kf.predict(F=F, Q=Q)
         if excess > 0.0:
             # The covariance still owns the whole gap: P += Q(excess).
             self._kf.P = self._kf.P + self._process_noise(excess)

@@ -1,7 +1,8 @@
 """The linear Kalman filter the estimators run on: filterpy's `KalmanFilter.predict` and `update`
 (filterpy 1.4.5, the Joseph-form update), the same numpy calls in the same order, without the
 bookkeeping a tick pays for and never reads (copies of the prior and posterior, `deepcopy(z)`, the
-argument dispatch): about half the cost of a call, 25 -> 12 us for a 10-state predict here.
+argument dispatch): about half the cost of a call, 25 -> 12 us for a 10-state predict here. A scalar
+measurement's 1 x 1 innovation covariance is inverted by its reciprocal, which is LAPACK's answer too.
 
     predict:  x = F x + B u             P = F P F' + Q
     update:   y = z - H x               S = H P H' + R          K = P H' S^-1
@@ -54,12 +55,15 @@ class LinearKalman:
         """The Joseph-form update with measurement z (dim_z x 1), its covariance R (a scalar: R I, as
         filterpy takes it) and model H."""
         if not isinstance(R, np.ndarray):
-            R = np.eye(z.shape[0]) * R
+            # filterpy's eye(dim_z) * R; for one measurement [[R]], the same number (1.0 * R is R)
+            R = np.array([[R]], dtype=np.float64) if z.shape[0] == 1 else np.eye(z.shape[0]) * R
         P = self.P
         y = z - _dot(H, self.x)
         PHT = _dot(P, H.T)
         S = _dot(H, PHT) + R
-        K = _dot(PHT, _inv(S))
+        # A 1 x 1 S is inverted by its reciprocal: LAPACK's inverse of [[s]] is 1 / s, the same correctly
+        # rounded quotient (tests/edge/core/test_kalman.py), at a sixth of numpy.linalg.inv's 5 us a call.
+        K = _dot(PHT, 1.0 / S if S.shape == (1, 1) else _inv(S))
         self.x = self.x + _dot(K, y)
         I_KH = self._eye - _dot(K, H)
         self.P = _dot(_dot(I_KH, P), I_KH.T) + _dot(_dot(K, R), K.T)

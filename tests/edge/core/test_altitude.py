@@ -848,3 +848,30 @@ def test_a_range_stamped_with_its_sample_time_does_not_make_the_climb_lag() -> N
     # The climb peaks at 3 m * pi / 8 s = 1.18 m/s: 80 ms of it is 9 cm.
     assert lagging < on_time - 0.03
     assert abs(compensated - on_time) < 0.01
+
+
+def test_the_kept_transition_matrices_give_the_estimates_of_matrices_built_for_every_predict(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # AltitudeFilter keeps (F, Q, B) per predict interval; a filter that builds them afresh for every
+    # predict (its store emptied before each) must give the same estimates, bit for bit.
+    flight = make_flight(4, end_s=8.0)
+    kept, kept_estimates = run(flight)
+    fresh = AltitudeFilter(AltitudeFilterParams(), HOME_ALT_MSL_M)
+    build = fresh._transition
+
+    def built_afresh(dt: float, imu: bool) -> tuple[Any, Any, Any]:
+        fresh._transitions.clear()
+        return build(dt, imu)
+
+    monkeypatch.setattr(fresh, "_transition", built_afresh)
+    fresh_estimates = [out for e in flight.events if isinstance(out := feed(fresh, e), AltitudeEstimate)]
+    assert kept_estimates == fresh_estimates and len(kept_estimates) > 300
+    assert np.array_equal(kept._kf.x, fresh._kf.x) and np.array_equal(kept._kf.P, fresh._kf.P)
+    assert 1 <= len(kept._transitions) <= 64
+    for F, Q, B in kept._transitions.values():
+        assert not (F.flags.writeable or Q.flags.writeable or B.flags.writeable)
+    # Irregular intervals never grow the store past its bound.
+    for k in range(500):
+        kept._transition(0.001 + 1e-6 * k, k % 2 == 0)
+    assert len(kept._transitions) <= 64

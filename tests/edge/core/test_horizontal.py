@@ -362,3 +362,26 @@ def test_a_fix_stamped_with_its_sample_time_is_fused_as_the_position_it_was(seed
     compensated = along_track_bias(late_fix_events(seed, 0.05, stamped_at_sample=True))
     assert lagging < on_time - 0.08  # behind by about 2 m/s * 50 ms = 0.10 m (the velocity is pinned)
     assert abs(compensated - on_time) < 0.002
+
+
+def test_the_kept_transition_matrices_give_the_estimates_of_matrices_built_for_every_predict(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # HorizontalFilter keeps (F, Q) per predict interval: the same estimates as building them every time.
+    events = make_events(circle_truth, 5, 8.0)
+    kept, kept_estimates = run(events)
+    fresh = HorizontalFilter(SYNTHETIC)
+    build = fresh._transition
+
+    def built_afresh(dt: float) -> tuple[Any, Any]:
+        fresh._transitions.clear()
+        return build(dt)
+
+    monkeypatch.setattr(fresh, "_transition", built_afresh)
+    fresh_estimates = [out for ev in events if isinstance(out := feed(fresh, ev), HorizontalEstimate)]
+    assert kept_estimates == fresh_estimates and len(kept_estimates) > 300
+    assert np.array_equal(kept._kf.x, fresh._kf.x) and np.array_equal(kept._kf.P, fresh._kf.P)
+    assert 1 <= len(kept._transitions) <= 64
+    for k in range(500):
+        kept._transition(0.001 + 1e-6 * k)
+    assert len(kept._transitions) <= 64

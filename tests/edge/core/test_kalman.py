@@ -69,3 +69,26 @@ def test_shapes_are_checked() -> None:
         LinearKalman(np.zeros(4), np.eye(4))
     with pytest.raises(ValueError, match="P"):
         LinearKalman(np.zeros((4, 1)), np.eye(3))
+
+
+def test_a_scalar_innovation_is_inverted_by_its_reciprocal_as_lapack_inverts_it() -> None:
+    # LinearKalman.update inverts a 1 x 1 S as 1 / S: the same number numpy.linalg.inv gives, bit for bit,
+    # over the magnitudes a filter meets (and far beyond them).
+    rng = np.random.default_rng(11)
+    values = np.concatenate(
+        [rng.uniform(1e-6, 1e3, 20_000), 10.0 ** rng.uniform(-300, 300, 20_000), [1.0, 3.0, 1e-308, 7e307]]
+    )
+    for s in values * rng.choice([-1.0, 1.0], values.size):
+        S = np.array([[s]])
+        assert np.array_equal(1.0 / S, np.linalg.inv(S)), s
+
+
+def test_a_scalar_r_is_the_one_by_one_matrix_filterpy_makes_of_it() -> None:
+    rng = np.random.default_rng(12)
+    for _ in range(50):
+        x0, P0 = rng.normal(size=(6, 1)), _spd(rng, 6)
+        H, z, r = rng.normal(size=(1, 6)), rng.normal(size=(1, 1)), float(rng.uniform(1e-4, 10.0))
+        a, b = LinearKalman(x0.copy(), P0.copy()), LinearKalman(x0.copy(), P0.copy())
+        a.update(z, r, H)
+        b.update(z, np.eye(1) * r, H)
+        assert np.array_equal(a.x, b.x) and np.array_equal(a.P, b.P)

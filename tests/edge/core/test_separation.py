@@ -377,3 +377,16 @@ def test_the_floor_lets_the_missions_own_descent_through_and_never_makes_the_veh
     high = track(2, (0.0, 0.0, -9.0), sigma=0.3)
     r = filter_velocity(0, (0.0, 0.0, 0.0), (0.0, 0.0, -7.5), 0.03, [high], SEP, own_height_m=7.5)
     assert r.filtered_ned_mps[2] > 0.5
+
+
+def test_the_speed_limit_rows_kept_read_only_are_the_octagon_and_the_climb_and_descent_rows() -> None:
+    from edge.core.separation import _limits
+
+    G, h = _limits(SEP, 1.5)
+    rows = [
+        (-math.cos(math.pi / 8 + k * math.pi / 4), -math.sin(math.pi / 8 + k * math.pi / 4), 0.0)
+        for k in range(8)
+    ]
+    assert np.array_equal(G, np.array([*rows, (0.0, 0.0, -1.0), (0.0, 0.0, 1.0)])) and not G.flags.writeable
+    vmax = -SEP.max_speed_mps * math.cos(math.pi / 8)
+    assert np.array_equal(h, np.array([vmax] * 8 + [-1.5, -SEP.max_climb_mps]))
