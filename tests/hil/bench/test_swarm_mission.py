@@ -48,8 +48,9 @@ size_m = 1.0
 [[targets]]
 name = "b"
 kind = "target"
-pos_ned_m = [3.5, 6.5, -0.5]
+pos_ned_m = [3.5, 6.5, -2.0]
 size_m = 1.0
+post_m = 1.5
 """
 
 SCENARIO = """
@@ -92,9 +93,11 @@ def _write(tmp_path: Path, scenario: str = SCENARIO, world: str = WORLD) -> Path
 
 
 def test_two_vehicles_find_allocate_and_service_every_target_once_and_land(tmp_path: Path) -> None:
-    """The daemon's mission and auction on two JSBSim vehicles: the detector finds both targets, the
-    auction gives one to each over the peer link, each is serviced once (the truth's target within
-    the service radius), both vehicles land at home, no pair inside 2 m (about 11 s of CPU)."""
+    """The daemon's mission and auction on two JSBSim vehicles: the detector finds both targets, one on
+    the ground and one on a 1.5 m post (nobody told their heights), the auction gives one to each over
+    the peer link, each is serviced once (the truth's target within the service radius), both vehicles
+    land at home, no pair inside 2 m (about 11 s of CPU). Cut with the ground target's plane, as every
+    ray was before the 3-D target map, the post's target was never serviced (1 of 2)."""
     sc = load_swarm_mission_scenario(_write(tmp_path))
     row = fly_swarm_mission(sc, "auction", sc.seed)
     assert row["serviced"] == 2 and row["targets"] == 2
