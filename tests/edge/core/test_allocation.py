@@ -307,7 +307,7 @@ def test_a_lost_peer_stays_lost_on_its_old_time_and_its_claims_are_void_in_every
     """The core hands in a dead peer's last broadcast time every tick until its track is dropped: that old
     time does not bring it back (only news does). A survivor still in the epoch before the loss passes
     the dead vehicle's claim on: merged, it is void (the rule every daemon applies), so the orphan is
-    bid for at once."""
+    bid for at once. `loss_due` says when a round would count the holder lost."""
     a = AuctionVehicle(1, [1, 2, 3], AuctionParams(lost_after_s=1.0, eps_s=0.5))
     a.set_targets([5, 6], 0)
     a.set_costs({5: 10.0, 6: 12.0})
@@ -322,8 +322,12 @@ def test_a_lost_peer_stays_lost_on_its_old_time_and_its_claims_are_void_in_every
         a.heard(2, last)
         assert (2 in a.lost) == (t - last > S + S // 10), f"{t / S:.1f} s: lost {sorted(a.lost)}"
         a.heard(3, t)
+        # Due (the assigner then runs its round at once) exactly when the holder's loss is: not before,
+        # and not again once it is counted.
+        assert a.loss_due(t) == (t - last > S and 2 not in a.lost), f"{t / S:.1f} s"
         a.step(t)
         assert (2 in a.lost) == (t - last > S), f"{t / S:.1f} s: lost {sorted(a.lost)}"
+        assert not a.loss_due(t)
     epoch = a.epoch
     assert epoch > (0, 0) and 2 not in a.winners.values()  # re-allocated once, without it
     t += S // 10
