@@ -6,9 +6,10 @@ one worker and with two, and in process mode (real time, two runs side by side),
 directory, and reports runs per minute of each next to the others, measured in the same call.
 
 `bench_swarm(quick)` flies `swarm_crossing`'s run 1 in lockstep in this one process with 1, 8 and 16
-vehicles (each with its core, its flight log and tlog, and the peer link between the cores), over the
-same span of sim time, and reports sim seconds per second of wall clock and per second of this
-process's CPU (the machine is shared: CPU time is what one core gives), next to the single vehicle's.
+vehicles (each with its core, its flight log and tlog, and the peer link between the cores), and the 8
+again with UWB ranging between them (what the aim counts), over the same span of sim time, and reports
+sim seconds per second of wall clock and per second of this process's CPU (the machine is shared: CPU
+time is what one core gives), next to the single vehicle's.
 
 `bench_swarm_process(quick)` flies the same run in process mode (real time: `hil.bench.vehicle_proc` with
 the virtual autopilots, one `edge run` daemon a vehicle) with 1 vehicle and with 8, and reports each
@@ -86,13 +87,17 @@ def _swarm_scenario(count: int, sim_s: float) -> Scenario:
     return replace(sc, vehicles=vehicles, max_sim_s=sim_s)
 
 
-def _swarm_speed(count: int, sim_s: float, root: Path) -> tuple[float, float, float]:
-    """(sim s per wall s, sim s per CPU s, sim s flown) of swarm_crossing run 1 with `count` vehicles."""
+def _swarm_speed(count: int, sim_s: float, root: Path, *, uwb: bool = False) -> tuple[float, float, float]:
+    """(sim s per wall s, sim s per CPU s, sim s flown) of swarm_crossing run 1 with `count` vehicles;
+    `uwb`: with UWB ranging between them too (hil.sim.uwb's default radios, as peer_localization's)."""
     from hil.bench.lockstep_run import fly_lockstep
+    from hil.bench.ranging import UwbSpec
     from hil.bench.runconfig import plan_runs
 
     sc = _swarm_scenario(count, sim_s)
-    (plan,) = plan_runs(sc, "lockstep", root / f"swarm-{count}", only=(1,))
+    if uwb:
+        sc = replace(sc, uwb=UwbSpec())
+    (plan,) = plan_runs(sc, "lockstep", root / f"swarm-{count}{'-uwb' if uwb else ''}", only=(1,))
     wall0, cpu0 = time.perf_counter(), time.process_time()
     flown = fly_lockstep(plan)
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
@@ -109,6 +114,7 @@ def bench_swarm(quick: bool) -> list[Row]:
         _swarm_speed(1, 2.0, root / "warm-up")
         one_w, one_c, one_s = _swarm_speed(1, sim_s, root)
         eight_w, eight_c, eight_s = _swarm_speed(8, sim_s, root)
+        uwb_w, uwb_c, uwb_s = _swarm_speed(8, sim_s, root, uwb=True)
         sixteen_w, sixteen_c, sixteen_s = _swarm_speed(16, sim_s / 2, root)
     what = "with their cores, flight logs and the peer link, one process"
     return [
@@ -119,6 +125,13 @@ def bench_swarm(quick: bool) -> list[Row]:
             f"second ({one_w:.1f}x wall); "
             f"8 x 1 vehicle's cost would give {one_c / 8:.2f}x",
             ">= 5x (with UWB ranging too)",
+        ),
+        Row(
+            f"lockstep speed, 8 vehicles of swarm_crossing {what}, and UWB ranging between them "
+            f"({uwb_s:.0f} s of sim)",
+            f"{uwb_c:.2f}x real time per CPU second ({uwb_w:.2f}x by the wall clock)",
+            f"the same 8 vehicles without ranging {eight_c:.2f}x, same call",
+            ">= 5x",
         ),
         Row(
             f"lockstep speed, 16 vehicles of swarm_crossing {what} ({sixteen_s:.0f} s of sim)",
