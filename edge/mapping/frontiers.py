@@ -197,9 +197,10 @@ def _split(cells: NDArray[np.int64], max_cells: int) -> list[NDArray[np.int64]]:
 
 
 def order_frontiers(
-    frontiers: list[Frontier], from_ned_m: FloatArray, strategy: str = "tour"
+    frontiers: list[Frontier], from_ned_m: FloatArray, strategy: str = "tour", gain_exponent: float = 0.5
 ) -> list[Frontier]:
-    """The order to visit frontiers in: `nearest` (the nearest first) or `tour` (see the module docstring)."""
+    """The order to visit frontiers in: `nearest` (the nearest first) or `tour` (see the module docstring;
+    a leg costs its length over the gain at its end to `gain_exponent`: 0 is FUEL's tour, length only)."""
     if strategy not in ("nearest", "tour"):
         raise MapError(f"frontier order {strategy!r}: must be 'nearest' or 'tour'")
     if len(frontiers) <= 1:
@@ -213,7 +214,8 @@ def order_frontiers(
     points = np.vstack([here, views])
     dist = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
     # leg cost: length / sqrt(gain at its end), so a big unknown region is worth a longer leg
-    cost = dist / np.sqrt(np.concatenate([[1.0], gains]))[None, :]
+    exponent = gain_exponent if math.isfinite(gain_exponent) and gain_exponent >= 0.0 else 0.5
+    cost = dist / np.power(np.concatenate([[1.0], gains]), exponent)[None, :]
     tour = _nearest_neighbour_tour(cost)
     tour = _two_opt(tour, cost)
     return [frontiers[i - 1] for i in tour[1:]]

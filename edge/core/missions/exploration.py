@@ -106,6 +106,8 @@ class ExplorationMissionParams:
     turn_s: float = 3.0
     goal_speed_floor_mps: float = 0.3
     """The slow-down for a goal ends at this speed (0.8 /s times the distance left, plus this)."""
+    tour_gain_exponent: float = 0.5
+    """`tour`: a leg costs its length over the gain at its end to this power (0: length only, FUEL's)."""
     known_fraction_target: float = 1.0
     """Stop exploring once this fraction of the box's grid is known (1.0: only when no frontier is left)."""
     max_explore_s: float = 600.0
@@ -283,7 +285,7 @@ class ExplorationMission(PhasedMission):
             mine = self.frontier_share(groups[0], pos)
             groups = [mine, [f for f in groups[0] if f not in mine]]
         for group in groups:
-            for f in order_frontiers(group, here, p.strategy):
+            for f in order_frontiers(group, here, p.strategy, p.tour_gain_exponent):
                 ne = self._plane.nearest_free(self._inside_box(f.viewpoint_ned_m), p.viewpoint_search_m)
                 if ne is None or math.dist(ne, pos) < p.min_goal_distance_m:
                     continue

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from edge.mapping.frontiers import LabelGrid, find_frontiers
+from edge.mapping.frontiers import Frontier, LabelGrid, find_frontiers, order_frontiers
 from edge.mapping.occupancy import FREE, OCCUPIED, UNKNOWN, MissionBox
 from edge.mapping.scans import DepthCamera
 from edge.mapping.viewpoints import GridGeometry, best_viewpoint, visible_cells
@@ -103,3 +103,17 @@ def test_frontiers_with_a_camera_get_a_set_back_viewpoint_and_a_yaw() -> None:
     for f in with_yaw:  # behind the frontier (south of n = 10), facing north-ish
         assert f.viewpoint_ned_m[0] < 10.0 and f.viewpoint_ned_m[2] == Z
         assert f.yaw_rad is not None and abs(f.yaw_rad) < math.radians(90.0)
+
+
+def test_the_tours_gain_exponent_trades_length_for_gain_and_a_bad_one_falls_back() -> None:
+    here = np.array([0.0, 0.0, Z])
+    small_near = Frontier(10, (0.0, 3.0, Z), (0.0, 3.0, Z), 4)
+    big_beyond = Frontier(10, (0.0, 6.0, Z), (0.0, 6.0, Z), 400)
+    small_west = Frontier(10, (0.0, -4.0, Z), (0.0, -4.0, Z), 4)
+    fronts = [small_near, big_beyond, small_west]
+    # length over sqrt(gain): the big one first, past the small one on the way (0.3 + 1.5 + 3.5)
+    assert order_frontiers(fronts, here, "tour", 0.5) == [big_beyond, small_near, small_west]
+    # length only (FUEL's tour): in the order they lie, 3 + 3 + 10 m
+    assert order_frontiers(fronts, here, "tour", 0.0) == [small_near, big_beyond, small_west]
+    for bad in (math.nan, -1.0, math.inf):  # the default's order, no error
+        assert order_frontiers(fronts, here, "tour", bad) == [big_beyond, small_near, small_west]
