@@ -33,12 +33,22 @@ Ranges from a radio that reports low quality (`range_min_quality`; its first-pat
 before the gate.
 
     predict:    x = F x, P = F P F' + Q     F = [[I, dt I, 0, 0], [0, I, 0, 0], [0, 0, 1, 0],
-                                                 [0, 0, 0, a I]], a = exp(-dt / tau), white
-                                            acceleration sigma_a per axis, a slow random walk of b,
-                                            (1 - a^2) C for o
+                                                 [0, 0, 0, a I]], a = exp(-dt / tau), a continuous
+                                            white acceleration of spectral density sigma_a^2 per axis,
+                                            a slow random walk of b, (1 - a^2) C for o
 
-  A peer silent for `rejoin_after_s` (no broadcast: the link lost, or its daemon gone and its autopilot
-  braking or landing it on its own) is predicted with the larger `silent_accel_sigma_mps2`.
+    Q (pos, vel; per axis) = sigma_a^2 [[dt^3 / 3, dt^2 / 2], [dt^2 / 2, dt]]
+
+  The same growth whatever the step: the tracker predicts at every tick and every input, 50 to 200
+  times a second. The piecewise-constant acceleration it had before, sigma_a^2 [[dt^4/4, dt^3/2],
+  [dt^3/2, dt^2]] a step, let a peer's velocity wander by sigma_a sqrt(dt) per sqrt(s), 7 to 14 times less
+  than sigma_a at those rates and less with every peer more: the tracks lagged a manoeuvring peer by
+  0.2-1.4 m (0.15-0.3 s of its motion) and refused its broadcasts (the bench's swarm_fault_peer_loss,
+  run 1: 115 refused and 28 restarts in 24 s of flight; with this model and the default sigma_a, 10
+  refused and no restart; peer_localization_link_loss run 1: the cut pairs' fused error during the 10 s
+  outage 0.25 -> 0.18 m, the whole run's 0.105 -> 0.088 m). A peer silent for `rejoin_after_s` (no
+  broadcast: the link lost, or its daemon gone and its autopilot braking or landing it on its own) is
+  predicted with `silent_accel_sigma_mps2`.
 
 An input measured at t < T (a broadcast's latency, a range read before the tick) is fused at T by
 compensating its delay with the track's own velocity, tau = t - T <= 0.
@@ -85,10 +95,12 @@ is turned into a position with the own attitude and position at its capture time
   detection with `vision_size_range` off). The camera is
   taken to sit at the body origin. A detection has no identity: it is associated to a track, never starts
   one. Association, per frame: the squared Mahalanobis distance y' S^-1 y of every detection to every
-  track, pairs beyond `vision_gate_sigma` forbidden, then the assignment of least total distance (scipy's
-  `linear_sum_assignment`, so two detections never take one track); a detection no track takes is GATE.
+  track, pairs beyond `vision_gate_sigma` forbidden, then the assignment of least total cost y' S^-1 y +
+  ln det S, the negative log-likelihood (scipy's `linear_sum_assignment`, so two detections never take one
+  track; the distance alone favours the least certain track, which then takes a detection of a peer
+  well known elsewhere); a detection no track takes is GATE.
 
-Ageing: tracks that get nothing are only predicted, so their covariance grows (sigma_a t^2 / 2 per axis);
+Ageing: tracks that get nothing are only predicted, so their covariance grows (sigma_a^2 t^3 / 3 per axis);
 a track with no accepted input for `drop_after_s` is dropped (and counted).
 
 Every input returns a `Verdict` and is counted per source; nothing raises on bad data: NaN or infinite
@@ -152,11 +164,19 @@ class PeerSource(enum.Enum):
 class PeerTrackerParams:
     """Every number of the peer tracker, with units in the names."""
 
-    accel_sigma_mps2: float = 1.0
-    """White acceleration of a peer per axis (its manoeuvres between two inputs)."""
-    silent_accel_sigma_mps2: float = 2.0
+    accel_sigma_mps2: float = 0.5
+    """A peer's manoeuvres: its continuous white acceleration per axis, the square root of the spectral
+    density (m/s^2 per sqrt(Hz)): the velocity's variance grows by its square every second. Measured on
+    the bench's swarm_fault_peer_loss (run 1, 30 % of the broadcasts lost): 0.3 refuses 89 broadcasts and
+    restarts 20 tracks, 0.5 refuses 10 and restarts none, 1.0 refuses none; in the kinematic 10 s link
+    loss of tests/edge/core/swarm_sim.py (seeds 1-3) ranges and detections hold the tracks at 1.9 m with
+    0.5 and let them go further off than coasting with 1.0 (4.6 against 2.9 m): a loose velocity is pushed
+    about by ranges, which measure along the line of sight only, and by their NLOS excess."""
+    silent_accel_sigma_mps2: float = 0.5
     """The same for a peer that has not broadcast for `rejoin_after_s`: it may be braking or landing on
-    its own (a daemon gone, its autopilot's failsafe) and no longer says so."""
+    its own (a daemon gone, its autopilot's failsafe) and no longer says so. Not larger by default, for the
+    reason above (1.0: 2.6 m against 1.9 m over that link loss); the separation filter keeps a silent peer
+    further off by itself (`stale_margin_m`, `lost_coast_s`)."""
     broadcast_pos_sigma_floor_m: float = 0.02
     """Smallest position sigma believed of a broadcast, per axis (a peer reporting 0 is not exact)."""
     broadcast_vel_sigma_floor_mps: float = 0.02
@@ -512,7 +532,9 @@ class PeerTracker:
                     S = H @ tr.kf.P @ H.T + R
                     d2 = float((y.T @ np.linalg.solve(S, y))[0, 0])
                     if d2 <= self.p.vision_gate_sigma**2:
-                        cost[a, b] = d2
+                        # the negative log-likelihood (less its constant), not d2 alone: d2 favours the
+                        # least certain track, which would take a detection of a well-known peer
+                        cost[a, b] = d2 + float(np.linalg.slogdet(S)[1])
             rows, cols = linear_sum_assignment(cost)
             for a, b in zip(rows.tolist(), cols.tolist(), strict=True):
                 if cost[a, b] >= _FORBIDDEN:
@@ -684,7 +706,7 @@ class PeerTracker:
         return F
 
     def _process_noise(self, dt: float, silent: bool = False) -> FloatArray:
-        """Q (DIM_X square): per axis sigma_a^2 [[dt^4/4, dt^3/2], [dt^3/2, dt^2]] on (pos, vel), the
+        """Q (DIM_X square): per axis sigma_a^2 [[dt^3/3, dt^2/2], [dt^2/2, dt]] on (pos, vel), the
         bias walk; zero on the offset (its noise is the track's own, added by `_advance`).
 
         A negative dt (a measurement older than the state) has the uncertainty of a positive one of that
@@ -704,9 +726,9 @@ class PeerTracker:
             for sigma in (self.p.accel_sigma_mps2, self.p.silent_accel_sigma_mps2):
                 q = sigma * sigma
                 Q = np.zeros((DIM_X, DIM_X))
-                Q[_AXES, _AXES] = 0.25 * dt**4 * q
-                Q[_AXES, _AXES + 3] = Q[_AXES + 3, _AXES] = 0.5 * dt**3 * q
-                Q[_AXES + 3, _AXES + 3] = dt * dt * q
+                Q[_AXES, _AXES] = dt**3 / 3.0 * q
+                Q[_AXES, _AXES + 3] = Q[_AXES + 3, _AXES] = 0.5 * dt * dt * q
+                Q[_AXES + 3, _AXES + 3] = dt * q
                 Q[IB, IB] = self.p.range_bias_walk_m_per_sqrt_s**2 * dt
                 qs.append(Q)
             cached = self._q_cache[dt] = (qs[0], qs[1])

@@ -46,8 +46,12 @@ def test_non_line_of_sight_ranges_are_gated_and_line_of_sight_ones_are_kept() ->
 def test_during_a_link_loss_ranges_and_detections_keep_the_tracks_far_closer_than_coasting() -> None:
     coasting = flight(False, False, gap=True)
     fused = flight(True, True, gap=True)
-    # Measured 0.57 against 0.83 m over the first 5 s, 1.15 against 3.04 m over the 10 s (seed 4).
-    assert fused.mean_between(15.0, 20.0) <= 0.8 * coasting.mean_between(15.0, 20.0)
-    assert fused.mean_between(15.0, 25.0) <= 0.5 * coasting.mean_between(15.0, 25.0)
+    # Measured 0.77 against 0.84 m over the first 5 s, 2.11 against 3.06 m over the 10 s (seed 4; seeds
+    # 1-3, 40 s with the loss at 20-30 s: 0.56-0.72 of coasting over the 10 s). The tracker's process
+    # noise is a continuous white acceleration, the same whatever the step: the former per-step model
+    # held the tracks at 0.57 / 1.15 m here only because its noise shrank with the 100-200 predict steps
+    # a second (see edge.core.estimation.peers).
+    assert fused.mean_between(15.0, 20.0) <= coasting.mean_between(15.0, 20.0)
+    assert fused.mean_between(15.0, 25.0) <= 0.75 * coasting.mean_between(15.0, 25.0)
     # Back to a tenth of a metre within a second of the link's return.
     assert fused.mean_between(26.0, 30.0) <= 0.12

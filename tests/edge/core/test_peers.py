@@ -332,6 +332,74 @@ def test_a_silent_track_grows_uncertain_and_is_dropped_after_the_configured_time
     assert t.update_state(state(t_ns + 4 * NS, (10.0, 0.0, -3.0))) is Verdict.INITIALISED
 
 
+def test_a_tracks_uncertainty_grows_the_same_whatever_the_number_of_predict_steps() -> None:
+    # A core ticking at 50 Hz and a bench predicting at every input (200 a second) must believe the same
+    # peer: the process noise is a continuous white acceleration. (The former per-step model grew the
+    # velocity's variance sigma_a^2 dt a second, four times less at 200 Hz than at 50 Hz.)
+    grown = []
+    for rate_hz in (10, 50, 200):
+        t = tracker()
+        t_ns = settled(t)
+        for k in range(1, rate_hz + 1):
+            t.predict_to(t_ns + k * NS // rate_hz)
+        tr = t.track(2)
+        assert tr is not None and tr.t_ns == t_ns + NS
+        grown.append((tr.pos_cov_m2[0][0], tr.vel_cov_m2s2[0][0]))
+    for pos_var, vel_var in grown[1:]:
+        assert pos_var == pytest.approx(grown[0][0], rel=1e-9)
+        assert vel_var == pytest.approx(grown[0][1], rel=1e-9)
+    # 1 s of a 0.5 m/s^2 continuous white acceleration: at least sigma_a^2 on the velocity's variance.
+    assert grown[0][1] >= PeerTrackerParams().accel_sigma_mps2 ** 2
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_a_manoeuvring_peer_is_followed_through_lost_broadcasts_without_a_refusal(seed: int) -> None:
+    # Starts and stops at 3 m/s^2 every 3 s, a 2 cm broadcast at 10 Hz of which 30 % are lost, the core
+    # predicting 200 times a second: the track keeps up with the peer instead of lagging into the gate
+    # (the former per-step process noise refused 16-28 of these broadcasts and restarted the track 4-7
+    # times a run, seeds 1-6).
+    rng = np.random.default_rng(seed)
+    t = tracker()
+    pos = vel = 0.0
+    verdicts = []
+    for k in range(1, 4001):  # 20 s
+        t_ns = k * 5 * MS
+        cycle_s = (t_ns / NS) % 6.0
+        acc = 3.0 if cycle_s < 1.0 else -3.0 if 3.0 <= cycle_s < 4.0 else 0.0
+        vel += acc * 0.005
+        pos += vel * 0.005
+        if k % 20 == 0 and rng.random() >= 0.3:
+            verdicts.append(t.update_state(state(t_ns, (pos, 0.0, -3.0), (vel, 0.0, 0.0), sigma_m=0.02)))
+        t.predict_to(t_ns)
+    assert verdicts[0] is Verdict.INITIALISED
+    assert set(verdicts[1:]) == {Verdict.ACCEPTED}
+    tr = t.track(2)
+    assert tr is not None and tr.pos_ned_m[0] == pytest.approx(pos, abs=0.1)
+
+
+def test_an_unsure_track_does_not_take_the_detection_of_a_peer_known_well() -> None:
+    # Peer 2 broadcasts (its track is sure); peer 3, last heard 4 s ago 3 m behind it on the same bearing,
+    # has a track metres wide. A detection of peer 2 whose size-based range reads 1.5 m long (1.3 of its
+    # sigmas) is nearer the wide track by the Mahalanobis distance alone; by the likelihood it is peer 2's.
+    t = tracker(drop_after_s=10.0)
+    t_ns = 0
+    for k in range(71):
+        t_ns = k * 100 * MS
+        t.update_state(state(t_ns, (10.0, 0.0, -3.0), peer=2, sigma_m=0.02))
+        if k <= 30:
+            t.update_state(state(t_ns, (13.0, 0.0, -3.0), peer=3, sigma_m=0.02))
+        t.predict_to(t_ns)
+    wide = t.track(3)
+    assert wide is not None and wide.pos_sigma_m > 2.0
+    t_ns += 10 * MS
+    assert t.update_vision(frame(t_ns, obs(t_ns, 0.0, 11.5)), own(t_ns, (0.0, 0.0, -3.0))) == [
+        Verdict.ACCEPTED
+    ]
+    p2, p3 = t.track(2), t.track(3)
+    assert p2 is not None and p3 is not None
+    assert p2.last_vision_t_ns == t_ns and p3.last_vision_t_ns is None
+
+
 def test_the_age_says_how_long_since_the_last_input() -> None:
     t = tracker()
     t_ns = settled(t)

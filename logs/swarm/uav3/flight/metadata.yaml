@@ -5,17 +5,17 @@ rosbag2_bagfile_information:
     edge.clock: 'core t_ns: CLOCK_MONOTONIC in the live daemon, simulated time on
       the bench'
     edge.config_sha256: 
-      8d5f7f8aedccd4a7703ca688769155c7a8f2bbfa1f607a07b4b5c588778fa36d
+      035d41522ff629601bfec4b165074102593206e3bd4b64845d106b0f360c5ce5
   duration:
-    nanoseconds: 24380000000
+    nanoseconds: 24060000000
   files:
   - duration:
-      nanoseconds: 24380000000
-    message_count: 12576
+      nanoseconds: 24060000000
+    message_count: 12470
     path: flight.mcap
     starting_time:
       nanoseconds_since_epoch: 4000000
-  message_count: 12576
+  message_count: 12470
   relative_file_paths:
   - flight.mcap
   ros_distro: rosbags
@@ -31,7 +31,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/FlightConfig
       type_description_hash: 
         RIHS01_a4b20a4b227522948eef797af1423a354d83ec968a84f8e4d2cde8039fd0b9e0
-  - message_count: 244
+  - message_count: 241
     topic_metadata:
       name: /edge/input/obstacles
       offered_qos_profiles: []
@@ -39,7 +39,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/ObstacleScan
       type_description_hash: 
         RIHS01_de13f3cbacf686fb0a890f7b5d6874c555620e9089942e73648f5e622bbf7770
-  - message_count: 245
+  - message_count: 242
     topic_metadata:
       name: /edge/input/baro/pressure
       offered_qos_profiles: []
@@ -47,7 +47,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/FluidPressure
       type_description_hash: 
         RIHS01_22dfb2b145a0bd5a31a1ac3882a1b32148b51d9b2f3bab250290d66f3595bc32
-  - message_count: 245
+  - message_count: 242
     topic_metadata:
       name: /edge/input/baro/temperature
       offered_qos_profiles: []
@@ -55,7 +55,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Temperature
       type_description_hash: 
         RIHS01_72514a14126ab9f8a9abec974c78e5610a367b59db5da355ff1fb982d5bad4b8
-  - message_count: 1221
+  - message_count: 1205
     topic_metadata:
       name: /edge/input/imu
       offered_qos_profiles: []
@@ -71,7 +71,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/ModeChange
       type_description_hash: 
         RIHS01_60472875c5443a348e786bc8b37202262bb7c5bfc0d072bda57f96f32f260bd9
-  - message_count: 1221
+  - message_count: 1205
     topic_metadata:
       name: /edge/input/attitude
       offered_qos_profiles: []
@@ -79,7 +79,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/Attitude
       type_description_hash: 
         RIHS01_7cfa443b682058d9350d3fafd7a8d98e0e5b5141178e5d5600fd8a0650d29549
-  - message_count: 1221
+  - message_count: 1205
     topic_metadata:
       name: /edge/input/local_position
       offered_qos_profiles: []
@@ -103,7 +103,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/PeerLinkStats
       type_description_hash: 
         RIHS01_7098947c88f93e53b82ff42f69d8b470f2e87bf3135daf47a8ea9870cfb066cc
-  - message_count: 1220
+  - message_count: 1204
     topic_metadata:
       name: /edge/estimate/altitude
       offered_qos_profiles: []
@@ -111,7 +111,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/AltitudeEstimate
       type_description_hash: 
         RIHS01_eaa72765640c71ccc8d81325c017ffc537c2b01200d9794cdb60f2bd41f3aa25
-  - message_count: 1220
+  - message_count: 1204
     topic_metadata:
       name: /edge/estimate/horizontal
       offered_qos_profiles: []
@@ -119,7 +119,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseWithCovarianceStamped
       type_description_hash: 
         RIHS01_26432f9803e43727d3c8f668d1fdb3c630f548af631e2f4e31382371bfea3b6e
-  - message_count: 1220
+  - message_count: 1204
     topic_metadata:
       name: /edge/estimate/horizontal/ext
       offered_qos_profiles: []
@@ -135,7 +135,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/MissionState
       type_description_hash: 
         RIHS01_9e604db107a418ba6c03f6bc870c1516a7f057e14e0475a38ab703e52605a46c
-  - message_count: 244
+  - message_count: 241
     topic_metadata:
       name: /edge/swarm/tx/state
       offered_qos_profiles: []
@@ -143,7 +143,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/PeerVehicleState
       type_description_hash: 
         RIHS01_81c35830bb85c9df7f53680374981b04411c79ebdba7f3ce5a5cf244a44a65f9
-  - message_count: 238
+  - message_count: 239
     topic_metadata:
       name: /bench/truth
       offered_qos_profiles: []
@@ -151,7 +151,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PointStamped
       type_description_hash: 
         RIHS01_4c0296af86e01e562e9e0405d138a01537247580076c58ea38d7923ac1045897
-  - message_count: 334
+  - message_count: 330
     topic_metadata:
       name: /edge/swarm/rx/state
       offered_qos_profiles: []
@@ -159,7 +159,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/PeerVehicleState
       type_description_hash: 
         RIHS01_81c35830bb85c9df7f53680374981b04411c79ebdba7f3ce5a5cf244a44a65f9
-  - message_count: 334
+  - message_count: 330
     topic_metadata:
       name: /edge/input/peer_state
       offered_qos_profiles: []
@@ -175,7 +175,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/PeerTimeSync
       type_description_hash: 
         RIHS01_cf9eb703dab987202d6e2e2717ea707084cd01d111e80ad4977f220a23fe3f4f
-  - message_count: 244
+  - message_count: 241
     topic_metadata:
       name: /edge/peers/tracks
       offered_qos_profiles: []
@@ -183,7 +183,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/PeerTracks
       type_description_hash: 
         RIHS01_727ba32edaab7624cef28ebe36796ef8a55816c4a904cc9d2588cc38cc47018a
-  - message_count: 244
+  - message_count: 241
     topic_metadata:
       name: /edge/peers/poses
       offered_qos_profiles: []
@@ -191,7 +191,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseArray
       type_description_hash: 
         RIHS01_af0cc36d190e104d546d168d6b39df04fa4b4ccecf59cb4c9ed328d3d5004aa0
-  - message_count: 244
+  - message_count: 241
     topic_metadata:
       name: /edge/input/gps
       offered_qos_profiles: []
@@ -199,7 +199,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/NavSatFix
       type_description_hash: 
         RIHS01_62223ab3fe210a15976021da7afddc9e200dc9ec75231c1b6a557fc598a65404
-  - message_count: 244
+  - message_count: 241
     topic_metadata:
       name: /edge/input/gps/ext
       offered_qos_profiles: []
@@ -215,7 +215,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/CommandEvent
       type_description_hash: 
         RIHS01_b0e02bcb598ab2a492a83707184154ac1ec3a01f7a64e34aa7e80745a5c90214
-  - message_count: 244
+  - message_count: 240
     topic_metadata:
       name: /edge/input/range
       offered_qos_profiles: []
@@ -223,7 +223,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Range
       type_description_hash: 
         RIHS01_b42b62562e93cbfe9d42b82fe5994dfa3d63d7d5c90a317981703f7388adff3a
-  - message_count: 244
+  - message_count: 240
     topic_metadata:
       name: /edge/input/range/ext
       offered_qos_profiles: []
@@ -231,7 +231,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/RangeExt
       type_description_hash: 
         RIHS01_f7ee463e0608ef68b953ddbef29811dbfff2c72eb55748a6f813be11fecce511
-  - message_count: 768
+  - message_count: 774
     topic_metadata:
       name: /edge/output/setpoint
       offered_qos_profiles: []
@@ -239,7 +239,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/TwistStamped
       type_description_hash: 
         RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64
-  - message_count: 768
+  - message_count: 774
     topic_metadata:
       name: /edge/output/setpoint/ext
       offered_qos_profiles: []
@@ -247,7 +247,7 @@ rosbag2_bagfile_information:
       type: edge_msgs/msg/SetpointExt
       type_description_hash: 
         RIHS01_b7b8db6784d1530e4808072521173db1012f4f892b8c8f9946f1ffe283f14caa
-  - message_count: 261
+  - message_count: 278
     topic_metadata:
       name: /edge/safety/separation
       offered_qos_profiles: []
