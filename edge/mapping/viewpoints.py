@@ -162,7 +162,7 @@ def _line_of_sight(
     idx = idx[in_grid]
     hit = np.zeros(pi.size, dtype=bool)
     occ = geom.occupied[idx[:, 0], idx[:, 1], idx[:, 2]]
-    np.logical_or.at(hit, pair[in_grid][occ], True)
+    hit[pair[in_grid][occ]] = True
     clear[pi, ci] = good & ~hit
     return clear
 
