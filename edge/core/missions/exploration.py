@@ -123,6 +123,15 @@ class ExplorationMissionParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise MapError(f"exploration mission: {name} = {v!r}: expected a positive number")
+        for name in ("face_goal_m", "face_max_off_deg", "yaw_tolerance_deg", "turn_s", "tour_gain_exponent"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise MapError(f"exploration mission: {name} = {v!r}: expected a number >= 0")
+        if not (math.isfinite(self.goal_speed_floor_mps) and self.goal_speed_floor_mps > 0):
+            raise MapError(
+                f"exploration mission: goal_speed_floor_mps = {self.goal_speed_floor_mps!r}: expected a "
+                "positive speed (the cruise speed still caps it)"
+            )
         lo, hi = self.box_min_ne_m, self.box_max_ne_m
         if not (hi[0] - lo[0] > 2 * self.lane_margin_m and hi[1] - lo[1] > 2 * self.lane_margin_m):
             raise MapError(f"exploration mission: box {lo} .. {hi} has no room inside its lane margin")

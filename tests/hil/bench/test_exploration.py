@@ -179,6 +179,13 @@ def test_bad_mission_parameters_are_refused_by_name() -> None:
         ExplorationMissionParams(box_min_ne_m=(0.0, 0.0), box_max_ne_m=(10.0, 10.0), cruise_speed_mps=-1)
     with pytest.raises(MapError, match="no room inside its lane margin"):
         ExplorationMissionParams(box_min_ne_m=(0.0, 0.0), box_max_ne_m=(2.0, 10.0))
+    box = {"box_min_ne_m": (0.0, 0.0), "box_max_ne_m": (10.0, 10.0)}
+    for name, bad in (("turn_s", -1.0), ("face_goal_m", math.nan), ("tour_gain_exponent", -0.5)):
+        with pytest.raises(MapError, match=f"{name} = "):
+            ExplorationMissionParams(**box, **{name: bad})  # type: ignore[arg-type]
+    for floor in (0.0, math.nan, -0.3):  # the slow-down's floor: a positive speed
+        with pytest.raises(MapError, match="goal_speed_floor_mps"):
+            ExplorationMissionParams(**box, goal_speed_floor_mps=floor)  # type: ignore[arg-type]
 
 
 ROOM_TOML = """
