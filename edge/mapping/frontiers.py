@@ -21,7 +21,6 @@ A grid cell takes the label of the map at its centre.
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass
 
@@ -233,25 +232,56 @@ def _nearest_neighbour_tour(cost: FloatArray) -> list[int]:
     return tour
 
 
-def _path_cost(tour: list[int], cost: FloatArray) -> float:
-    return float(sum(cost[a, b] for a, b in itertools.pairwise(tour)))
-
-
 def _two_opt(tour: list[int], cost: FloatArray, max_passes: int = 20) -> list[int]:
-    """2-opt on an open path that starts at tour[0] (the vehicle), which stays first."""
-    best = list(tour)
-    best_cost = _path_cost(best, cost)
+    """2-opt on an open path that starts at tour[0] (the vehicle), which stays first.
+
+    First improvement, in the order i = 1.., k = i + 1.. (the segment tour[i..k] reversed), scanning on
+    after each move; passes until one improves nothing. The legs are not symmetric (a leg's cost is divided
+    by the gain at its end), so a reversal changes the legs inside the segment too; every candidate's
+    change is read from prefix sums of the forward and the backward legs, all (i, k) of a tour at once, so
+    a move costs O(n^2) numpy work instead of O(n^3) Python (80 frontiers: 434 ms of a control tick
+    before).
+
+    delta(i, k) = c[t(i-1), t(k)] + B(i..k) + c[t(i), t(k+1)] - c[t(i-1), t(i)] - F(i..k) - c[t(k), t(k+1)]
+
+    (F, B: the legs inside the segment forwards and backwards; the last two terms of each side absent
+    when k is the last stop).
+    """
+    n = len(tour)
+    if n < 3:
+        return list(tour)
+    m = cost.shape[0]
+    padded = np.zeros((m + 1, m + 1))  # a leg to "after the last stop" (index m) costs nothing
+    padded[:m, :m] = cost
+    i_idx = np.arange(n)[:, None]
+    k_idx = np.arange(n)[None, :]
+    candidate = (i_idx >= 1) & (k_idx > i_idx)
+    best = np.array(tour, dtype=np.int64)
     for _ in range(max_passes):
         improved = False
-        for i in range(1, len(best) - 1):
-            for k in range(i + 1, len(best)):
-                cand = best[:i] + best[i : k + 1][::-1] + best[k + 1 :]
-                c = _path_cost(cand, cost)
-                if c < best_cost - 1e-9:
-                    best, best_cost, improved = cand, c, True
+        start = 0  # the flat index (i * n + k) the scan has reached in this pass
+        while True:
+            t_next = np.append(best, m)  # t(k + 1), m past the end
+            fwd = np.cumsum(np.concatenate([[0.0], cost[best[:-1], best[1:]]]))
+            bwd = np.cumsum(np.concatenate([[0.0], cost[best[1:], best[:-1]]]))
+            prev = best[np.maximum(i_idx - 1, 0)]
+            old = (
+                padded[prev, best[i_idx]] + (fwd[k_idx] - fwd[i_idx]) + padded[best[k_idx], t_next[k_idx + 1]]
+            )
+            new = (
+                padded[prev, best[k_idx]] + (bwd[k_idx] - bwd[i_idx]) + padded[best[i_idx], t_next[k_idx + 1]]
+            )
+            better = np.flatnonzero((candidate & (new - old < -1e-9)).ravel()[start:])
+            if better.size == 0:
+                break
+            flat = start + int(better[0])
+            i, k = divmod(flat, n)
+            best[i : k + 1] = best[i : k + 1][::-1].copy()
+            improved = True
+            start = flat + 1
         if not improved:
             break
-    return best
+    return [int(v) for v in best]
 
 
 def _tuple3(v: FloatArray) -> tuple[float, float, float]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from pathlib import Path
@@ -11,7 +12,14 @@ import pytest
 
 from edge.core.types import ObstacleScan, RangeReading
 from edge.mapping.builder import MapBuilder, MapWorker
-from edge.mapping.frontiers import LabelGrid, find_frontiers, frontier_mask, order_frontiers
+from edge.mapping.frontiers import (
+    LabelGrid,
+    _nearest_neighbour_tour,
+    _two_opt,
+    find_frontiers,
+    frontier_mask,
+    order_frontiers,
+)
 from edge.mapping.occupancy import (
     FREE,
     OCCUPIED,
@@ -166,6 +174,40 @@ def test_frontiers_lie_between_the_known_and_the_unknown_and_order_by_strategy()
     }
     with pytest.raises(MapError, match="'spiral'"):
         order_frontiers(fronts, here, "spiral")
+
+
+def _two_opt_by_whole_paths(tour: list[int], cost: np.ndarray, max_passes: int = 20) -> list[int]:
+    """The 2-opt as first written: every candidate tour built and its whole path summed."""
+
+    def path(t: list[int]) -> float:
+        return float(sum(cost[a, b] for a, b in itertools.pairwise(t)))
+
+    best, best_cost = list(tour), path(tour)
+    for _ in range(max_passes):
+        improved = False
+        for i in range(1, len(best) - 1):
+            for k in range(i + 1, len(best)):
+                cand = best[:i] + best[i : k + 1][::-1] + best[k + 1 :]
+                if path(cand) < best_cost - 1e-9:
+                    best, best_cost, improved = cand, path(cand), True
+        if not improved:
+            break
+    return best
+
+
+def test_the_tours_2_opt_moves_as_the_whole_path_version_does() -> None:
+    # The tour's 2-opt reads each reversal's change from prefix sums (the legs are not symmetric: a leg is
+    # divided by the gain at its end); on random frontier fields it makes the same moves, in the same
+    # order, as building and summing every candidate path.
+    rng = np.random.default_rng(7)
+    for trial in range(120):
+        n = int(rng.integers(1, 22))
+        points = rng.uniform(0.0, 40.0, (n + 1, 3))
+        gains = rng.integers(1, 200, n + 1).astype(np.float64)
+        gains[0] = 1.0
+        cost = np.linalg.norm(points[:, None] - points[None], axis=-1) / np.power(gains, trial % 3 / 2)
+        start = _nearest_neighbour_tour(cost)
+        assert _two_opt(start, cost) == _two_opt_by_whole_paths(start, cost)
 
 
 def test_the_builder_refreshes_only_where_rays_landed_and_misses_no_change() -> None:
