@@ -9,8 +9,8 @@ Height not known (`target_height_m` None, the default: targets on the ground and
 ray is first tried against the plane of a target on the ground (`ground_target_height_m`, the centre of a
 1 m ball): when the size-based range agrees with the slant range to that plane (within
 `ground_agree_sigma` of its sigma), the ray is cut there, as below. Otherwise the fix is the 3-D point at
-the size-based range rho along the unit ray u, where that lies inside the height band
-[min_target_height_m, max_target_height_m] (else refused):
+the size-based range rho along the unit ray u, kept inside the height band [min_target_height_m,
+max_target_height_m]:
 
     p = c + rho u      P = sigma_rho^2 u u' + J_perp (pixel, attitude errors) J_perp' + camera errors
 
@@ -109,7 +109,7 @@ class GeolocationParams:
     min_target_height_m: float = 0.0
     max_target_height_m: float = 4.0
     """The band a target's centre is in when its height is not known (metres above the ground): a ball on
-    the ground (0.5) or on a post (2-2.5). A fix whose size-based range puts it outside is refused."""
+    the ground (0.5) or on a post (2-2.5). A fix's size-based range is kept inside it along the ray."""
     ground_target_height_m: float = 0.5
     ground_agree_sigma: float = 1.5
     """Without a known height, a ray whose size-based range is within ground_agree_sigma of its sigma of
@@ -347,9 +347,8 @@ def _along_ray(
     sigma_h: float,
 ) -> GroundFix | Verdict:
     """The 3-D fix of a target of unknown height: the point at range rho along the unit ray u from the
-    camera c, p = c + rho u. rho is the size-based range, with its sigma; one outside the height band
-    (the ray between the planes at max_target_height_m and min_target_height_m) is refused
-    (out_of_range: no target of the known size within the band). A detection without a
+    camera c, p = c + rho u. rho is the size-based range, with its sigma, kept inside the height band
+    (the ray between the planes at max_target_height_m and min_target_height_m). A detection without a
     range (its box cut by the image's edge, so its centre is not the target's either) is refused
     (no_range): its depth would be the band's prior alone, and a prior that every frame brings again is
     counted as many times by the map's fusion (such fixes, at the band's middle, pulled the bench's
@@ -370,13 +369,8 @@ def _along_ray(
         return Verdict.NO_RANGE
     if not (obs.range_m > 0 and obs.range_sigma_m > 0):
         return Verdict.INVALID
-    if not near <= obs.range_m <= far:
-        # Its size says it is above max_target_height_m or under the ground: not a target of the known
-        # size in the band (on the bench: a peer vehicle at 6 m taken for a target, fixes at the band's
-        # top that made a track 7.5 m from every target, and it was serviced).
-        return Verdict.OUT_OF_RANGE
     var = obs.range_sigma_m**2
-    rho = obs.range_m
+    rho = min(max(obs.range_m, near), far)
     rng = rho * float(math.hypot(u[0], u[1]))
     if rng > p.max_range_m:
         return Verdict.OUT_OF_RANGE

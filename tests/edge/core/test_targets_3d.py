@@ -163,23 +163,19 @@ def test_a_bad_ray_is_refused_and_counted_never_raised(obs: TargetObservation, v
     assert g.counts.snapshot() == {(Source.VISION, verdict): 1}
 
 
-def test_a_camera_below_the_band_and_a_size_outside_it_are_refused() -> None:
+def test_a_camera_below_the_band_is_refused_and_a_range_is_kept_inside_it() -> None:
     """A camera at 0.2 m under a band starting at 0.5 m: nothing to place (out_of_range). A size-based
-    range that puts the target under the ground (30 m along a ray 45 degrees down from 6 m) or above
-    the band (1.5 m along it: 5 m up) is no target of the known size there: refused (out_of_range; on
-    the bench a peer vehicle taken for a target made such fixes at the band's top). With a known height
-    the ray is cut with its plane, range or none."""
+    range that puts the target under the ground (30 m along a ray 45 degrees down from 6 m) is kept at
+    the band's bottom, its sigma unchanged; with a known height the ray is cut with its plane, range or
+    none."""
     band = replace(PARAMS, min_target_height_m=0.5)
     obs = TargetObservation(0, "target", 0.9, 0.0, -0.8, 30.0, 2.0)
     assert geolocate(obs, CapturePose(0, (0.0, 0.0), 0.2, (0.0, 0.0, 0.0)), band) is Verdict.OUT_OF_RANGE
-    pose = CapturePose(0, (0.0, 0.0), 6.0, (0.0, 0.0, 0.0))
-    assert geolocate(obs, pose, PARAMS) is Verdict.OUT_OF_RANGE
-    assert geolocate(replace(obs, range_m=1.5, range_sigma_m=0.4), pose, PARAMS) is Verdict.OUT_OF_RANGE
-    inside = geolocate(replace(obs, range_m=4.0, range_sigma_m=1.0), pose, PARAMS)
-    assert isinstance(inside, GroundFix) and 2.0 < inside.target_height_m < 4.0
+    fix = geolocate(obs, CapturePose(0, (0.0, 0.0), 6.0, (0.0, 0.0, 0.0)), PARAMS)
+    assert isinstance(fix, GroundFix) and fix.target_height_m == pytest.approx(0.0, abs=1e-9)
     plane = replace(PARAMS, target_height_m=2.5)
     for o in (obs, replace(obs, range_m=None, range_sigma_m=None)):
-        cut = geolocate(o, pose, plane)
+        cut = geolocate(o, CapturePose(0, (0.0, 0.0), 6.0, (0.0, 0.0, 0.0)), plane)
         assert isinstance(cut, GroundFix) and cut.target_height_m == 2.5 and cut.pos_ned_m is None
 
 
