@@ -100,6 +100,7 @@ from edge.core.estimation.common import (
     validate_params,
 )
 from edge.core.estimation.filterbase import TimedKalmanFilter
+from edge.core.estimation.kalman import KeptMatrices
 from edge.core.estimation.rangefinder import StuckDetector, in_valid_range, tilt_cosine
 from edge.core.types import (
     AltitudeEstimate,
@@ -131,9 +132,6 @@ _H_RANGE = np.array([[1.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
 # Height measurements kept for the reset's agreement test and climb-rate slope (per source).
 _HISTORY_S: Final = 1.5
 _MAX_EVENTS: Final = 1000
-_TRANSITIONS_KEPT: Final = (
-    64  # distinct predict intervals whose (F, Q, B) are kept (AltitudeFilter._transition)
-)
 
 
 def isa_altitude_m(pressure_pa: float) -> float:
@@ -329,7 +327,7 @@ class AltitudeFilter(TimedKalmanFilter):
         self._run_start: tuple[float, FloatArray] | None = None
         self.events: deque[AltitudeEvent] = deque(maxlen=_MAX_EVENTS)
         self.event_counts: dict[str, int] = {}
-        self._transitions: dict[tuple[float, bool], tuple[FloatArray, FloatArray, FloatArray]] = {}
+        self._transitions = KeptMatrices(self._build_transition)
 
     # ------------------------------------------------------------------------------------------ inputs
     def update_attitude(self, reading: AttitudeReading) -> Verdict:
@@ -612,13 +610,11 @@ class AltitudeFilter(TimedKalmanFilter):
         return Q
 
     def _transition(self, dt: float, imu: bool) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """(F, Q, B) of a predict over `dt` (with the IMU's acceleration as the input, or without), built
-        once per (dt, imu) and kept read-only: the inputs arrive at a few fixed intervals, so a tick's
-        predict reuses the matrices of the last one instead of building three arrays (the same numbers)."""
-        key = (dt, imu)
-        cached = self._transitions.get(key)
-        if cached is not None:
-            return cached
+        """(F, Q, B) of a predict over `dt`, with the IMU's acceleration as the input or without (kept)."""
+        return self._transitions((dt, imu))
+
+    def _build_transition(self, key: tuple[float, bool]) -> tuple[FloatArray, FloatArray, FloatArray]:
+        dt, imu = key
         p = self.p
         phi = math.exp(-dt / p.gps_bias_tau_s)
         F = np.eye(DIM_X)
@@ -632,11 +628,6 @@ class AltitudeFilter(TimedKalmanFilter):
             F[IV, IBA] = F[IV, IE] = -dt
             B[IH, 0] = 0.5 * dt * dt
             B[IV, 0] = dt
-        for a in (F, Q, B):
-            a.flags.writeable = False
-        if len(self._transitions) >= _TRANSITIONS_KEPT:
-            self._transitions.clear()  # irregular intervals (a replay's jitter): bounded, never stale
-        self._transitions[key] = (F, Q, B)
         return F, Q, B
 
     def _predict(self, state_t_ns: int, dt_ns: int) -> None:

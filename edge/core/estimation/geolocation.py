@@ -302,7 +302,7 @@ def geolocate(
         big_g = pose.height_m - float(off[2]) - h_g
         slant_g = big_g * float(np.linalg.norm(r)) / r[2]
         if not (big_g > 0 and abs(slant_g - obs.range_m) <= p.ground_agree_sigma * obs.range_sigma_m):
-            return _along_ray(obs, pose, p, r_nb, m, r_body, r, off, sigma_h)
+            return _along_ray(obs, obs.range_m, obs.range_sigma_m, pose, p, r_nb, m, r_body, r, off, sigma_h)
         h_t = h_g
     big_h = pose.height_m - float(off[2]) - h_t
     if big_h <= 0:
@@ -337,6 +337,8 @@ def geolocate(
 
 def _along_ray(
     obs: TargetObservation,
+    range_m: float,
+    range_sigma_m: float,
     pose: CapturePose,
     p: GeolocationParams,
     r_nb: FloatArray,
@@ -347,13 +349,13 @@ def _along_ray(
     sigma_h: float,
 ) -> GroundFix | Verdict:
     """The 3-D fix of a target of unknown height: the point at range rho along the unit ray u from the
-    camera c, p = c + rho u. rho is the size-based range, with its sigma, kept inside the height band
-    (the ray between the planes at max_target_height_m and min_target_height_m). A detection without a
-    range (its box cut by the image's edge, so its centre is not the target's either) is refused
-    (no_range): its depth would be the band's prior alone, and a prior that every frame brings again is
-    counted as many times by the map's fusion (such fixes, at the band's middle, pulled the bench's
-    tracks up and gave still targets a velocity). The band is not fused into a ranged fix for the same
-    reason: it only bounds it.
+    camera c, p = c + rho u. rho is the size-based range (`range_m` > 0, with its sigma > 0: the caller
+    checks), kept inside the height band (the ray between the planes at max_target_height_m and
+    min_target_height_m). A detection without a range (its box cut by the image's edge, so its centre is
+    not the target's either) is refused by the caller (no_range): its depth would be the band's prior
+    alone, and a prior that every frame brings again is counted as many times by the map's fusion (such
+    fixes, at the band's middle, pulled the bench's tracks up and gave still targets a velocity). The band
+    is not fused into a ranged fix for the same reason: it only bounds it.
     The covariance:
     rho's variance along u, and across it the pixel and attitude errors at range rho (du = (I - u u') dr /
     |r|), the camera's lever arm turning with the attitude, its height and horizontal position errors."""
@@ -365,12 +367,8 @@ def _along_ray(
     near = max((h_cam - p.max_target_height_m) / u[2], MIN_RAY_RANGE_M)
     if far <= near:
         return Verdict.OUT_OF_RANGE  # the camera is not above the band
-    if obs.range_m is None or obs.range_sigma_m is None:
-        return Verdict.NO_RANGE
-    if not (obs.range_m > 0 and obs.range_sigma_m > 0):
-        return Verdict.INVALID
-    var = obs.range_sigma_m**2
-    rho = min(max(obs.range_m, near), far)
+    var = range_sigma_m**2
+    rho = min(max(range_m, near), far)
     rng = rho * float(math.hypot(u[0], u[1]))
     if rng > p.max_range_m:
         return Verdict.OUT_OF_RANGE

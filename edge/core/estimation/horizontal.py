@@ -48,6 +48,7 @@ from edge.core.estimation.common import (
     validate_params,
 )
 from edge.core.estimation.filterbase import TimedKalmanFilter
+from edge.core.estimation.kalman import KeptMatrices
 from edge.core.types import AutopilotPosition, GpsFix, HorizontalEstimate
 
 log = logging.getLogger(__name__)
@@ -56,7 +57,6 @@ FloatArray = npt.NDArray[np.float64]
 
 _H_POS = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
 _H_VEL = np.array([[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
-_TRANSITIONS_KEPT = 64  # distinct predict intervals whose (F, Q) are kept (HorizontalFilter._transition)
 
 
 @dataclass(frozen=True, slots=True)
@@ -146,7 +146,7 @@ class HorizontalFilter(TimedKalmanFilter):
         self._last_vel: AutopilotPosition | None = None
         self._rejections = 0
         self.resets = 0
-        self._transitions: dict[float, tuple[FloatArray, FloatArray]] = {}
+        self._transitions = KeptMatrices(self._build_transition)
         self._R_vel = np.eye(2) * params.vel_sigma_mps**2
         self._R_vel.flags.writeable = False
 
@@ -289,11 +289,10 @@ class HorizontalFilter(TimedKalmanFilter):
         return Q
 
     def _transition(self, dt: float) -> tuple[FloatArray, FloatArray]:
-        """(F, Q) of a predict over `dt`, built once per dt and kept read-only (as the altitude filter's:
-        the inputs arrive at a few fixed intervals)."""
-        cached = self._transitions.get(dt)
-        if cached is not None:
-            return cached
+        """(F, Q) of a predict over `dt` (kept, as the altitude filter's)."""
+        return self._transitions(dt)
+
+    def _build_transition(self, dt: float) -> tuple[FloatArray, FloatArray]:
         F = np.array(
             [
                 [1.0, 0.0, dt, 0.0],
@@ -302,12 +301,7 @@ class HorizontalFilter(TimedKalmanFilter):
                 [0.0, 0.0, 0.0, 1.0],
             ]
         )
-        Q = self._process_noise(dt)
-        F.flags.writeable = Q.flags.writeable = False
-        if len(self._transitions) >= _TRANSITIONS_KEPT:
-            self._transitions.clear()
-        self._transitions[dt] = (F, Q)
-        return F, Q
+        return F, self._process_noise(dt)
 
     def _predict(self, state_t_ns: int, dt_ns: int) -> None:
         dt, excess = self._capped_dt(dt_ns)

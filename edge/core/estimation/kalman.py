@@ -19,10 +19,15 @@ bit-identical to predicting them one by one.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Hashable, ValuesView
+from typing import Generic, TypeVar
+
 import numpy as np
 import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
+K = TypeVar("K", bound=Hashable)
+M = TypeVar("M", bound=tuple[FloatArray, ...])
 
 _dot = np.dot
 _inv = np.linalg.inv
@@ -74,3 +79,37 @@ def predict_stacked(
 ) -> tuple[FloatArray, FloatArray]:
     """(F x_i, F P_i F' + Q_i) of filters stacked along axis 0: xs n x dim x 1, Ps and Qs n x dim x dim."""
     return np.matmul(F, xs), np.matmul(np.matmul(F, Ps), F.T) + Qs
+
+
+class KeptMatrices(Generic[K, M]):
+    """Matrices built once per key and kept read-only: a filter's (F, Q, ...) of one predict interval. The
+    inputs come at a few fixed intervals, so a tick's predict takes the matrices of the last one instead
+    of building them again (the same numbers). At most `limit` keys: irregular intervals (a replay's
+    jitter) clear the store, so it stays bounded and never stale."""
+
+    __slots__ = ("_build", "_kept", "_limit")
+
+    def __init__(self, build: Callable[[K], M], limit: int = 64) -> None:
+        self._build = build
+        self._kept: dict[K, M] = {}
+        self._limit = limit
+
+    def __call__(self, key: K) -> M:
+        kept = self._kept.get(key)
+        if kept is None:
+            kept = self._build(key)
+            for a in kept:
+                a.flags.writeable = False
+            if len(self._kept) >= self._limit:
+                self._kept.clear()
+            self._kept[key] = kept
+        return kept
+
+    def __len__(self) -> int:
+        return len(self._kept)
+
+    def values(self) -> ValuesView[M]:
+        return self._kept.values()
+
+    def clear(self) -> None:
+        self._kept.clear()

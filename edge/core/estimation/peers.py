@@ -129,7 +129,7 @@ from edge.core.estimation.common import (
     rotation_ned_from_body,
     validate_params,
 )
-from edge.core.estimation.kalman import LinearKalman, predict_stacked
+from edge.core.estimation.kalman import KeptMatrices, LinearKalman, predict_stacked
 from edge.core.types import Cov3, PeerRange, PeerState, TargetObservation, Vec3, VisionFrame
 
 log = logging.getLogger(__name__)
@@ -358,7 +358,7 @@ class PeerTracker:
             )
             ** 2
         )
-        self._q_cache: dict[float, tuple[FloatArray, FloatArray]] = {}
+        self._q_pairs = KeptMatrices(self._build_process_noise_pair)
         self._own_checked: tuple[OwnPose, bool] | None = None
 
     # ------------------------------------------------------------------------------------------ inputs
@@ -716,23 +716,23 @@ class PeerTracker:
         return silent_q if silent else quiet
 
     def _process_noise_pair(self, dt: float) -> tuple[FloatArray, FloatArray]:
-        """(Q, Q of a silent peer) for a step of |dt| (see `_process_noise`); cached, not to be written."""
-        dt = abs(dt)
-        cached = self._q_cache.get(dt)
-        if cached is None:
-            if len(self._q_cache) > 32:
-                self._q_cache.clear()
-            qs = []
-            for sigma in (self.p.accel_sigma_mps2, self.p.silent_accel_sigma_mps2):
-                q = sigma * sigma
-                Q = np.zeros((DIM_X, DIM_X))
-                Q[_AXES, _AXES] = dt**3 / 3.0 * q
-                Q[_AXES, _AXES + 3] = Q[_AXES + 3, _AXES] = 0.5 * dt * dt * q
-                Q[_AXES + 3, _AXES + 3] = dt * q
-                Q[IB, IB] = self.p.range_bias_walk_m_per_sqrt_s**2 * dt
-                qs.append(Q)
-            cached = self._q_cache[dt] = (qs[0], qs[1])
-        return cached
+        """(Q, Q of a silent peer) for a step of |dt| (see `_process_noise`); kept, read-only."""
+        return self._q_pairs(abs(dt))
+
+    def _build_process_noise_pair(self, dt: float) -> tuple[FloatArray, FloatArray]:
+        quiet, silent = (
+            self._cwna(sigma, dt) for sigma in (self.p.accel_sigma_mps2, self.p.silent_accel_sigma_mps2)
+        )
+        return quiet, silent
+
+    def _cwna(self, sigma: float, dt: float) -> FloatArray:
+        q = sigma * sigma
+        Q = np.zeros((DIM_X, DIM_X))
+        Q[_AXES, _AXES] = dt**3 / 3.0 * q
+        Q[_AXES, _AXES + 3] = Q[_AXES + 3, _AXES] = 0.5 * dt * dt * q
+        Q[_AXES + 3, _AXES + 3] = dt * q
+        Q[IB, IB] = self.p.range_bias_walk_m_per_sqrt_s**2 * dt
+        return Q
 
     def _bound(self, tr: _Track) -> None:
         """Scale P's rows and columns (P = D P D, still PSD) so no variance exceeds its bound."""

@@ -248,7 +248,7 @@ class ExplorationMission(PhasedMission):
         if (
             yaw is not None
             and to_goal <= p.face_goal_m
-            and abs(_wrap(yaw - bearing)) <= math.radians(p.face_max_off_deg)
+            and abs(math.remainder(yaw - bearing, math.tau)) <= math.radians(p.face_max_off_deg)
         ):
             self._heading_rad = yaw
         return MissionOutput(
@@ -263,7 +263,9 @@ class ExplorationMission(PhasedMission):
         if t - self._arrived_t_ns > self.params.turn_s * NS:
             return False
         now = view.attitude.euler_rad[2] if view.attitude is not None else self._heading_rad
-        return not math.isfinite(now) or abs(_wrap(yaw - now)) > math.radians(self.params.yaw_tolerance_deg)
+        return not math.isfinite(now) or abs(math.remainder(yaw - now, math.tau)) > math.radians(
+            self.params.yaw_tolerance_deg
+        )
 
     def _ray_speed_limit(self, view: MissionView, bearing_rad: float) -> float:
         """The speed that stops short of the nearest ray return ahead: within `brake_cone_deg` of the
@@ -374,10 +376,6 @@ class ExplorationMission(PhasedMission):
             ends = [(lo_n, e), (hi_n, e)]
             points.extend(ends if k % 2 == 0 else ends[::-1])
         return points
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def ray_speed_limit(
