@@ -96,15 +96,7 @@ class PolicySpec:
 
     @classmethod
     def from_json(cls, text: str, where: str) -> PolicySpec:
-        try:
-            d = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise PolicyLoadError(f"{where}: metadata {METADATA_KEY!r} is not JSON: {exc}") from None
-        if not isinstance(d, dict) or d.get("format") != FORMAT:
-            got = d.get("format") if isinstance(d, dict) else d
-            raise PolicyLoadError(f"{where}: metadata format {got!r}: expected {FORMAT!r}")
-        if d.get("version") != VERSION:
-            raise PolicyLoadError(f"{where}: policy format version {d.get('version')!r}: expected {VERSION}")
+        d = metadata_document(text, where, METADATA_KEY, FORMAT, VERSION)
         if d.get("kind") not in BLOCKS:
             raise PolicyLoadError(f"{where}: kind {d.get('kind')!r}: expected one of {sorted(BLOCKS)}")
         for key, want in (("input_dim", INPUT_DIM), ("act_dim", ACT_DIM)):
@@ -145,6 +137,61 @@ class PolicySpec:
 
 def file_sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
+
+
+def metadata_document(text: str, where: str, key: str, fmt: str, version: int) -> dict[str, Any]:
+    """The JSON document of a policy file's metadata `key`, checked to be of format `fmt`, `version`."""
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise PolicyLoadError(f"{where}: metadata {key!r} is not JSON: {exc}") from None
+    if not isinstance(d, dict) or d.get("format") != fmt:
+        got = d.get("format") if isinstance(d, dict) else d
+        raise PolicyLoadError(f"{where}: metadata format {got!r}: expected {fmt!r}")
+    if d.get("version") != version:
+        raise PolicyLoadError(f"{where}: policy format version {d.get('version')!r}: expected {version}")
+    return d
+
+
+def read_policy_file(path: Path, sha256: str, where: str) -> tuple[bytes, str]:
+    """The bytes of the policy file `path` and their sha256, which must be `sha256` (hex): a file of
+    another suffix than SUFFIXES (never a pickle), an unreadable one or another hash is refused."""
+    want = sha256.strip().lower()
+    if len(want) != 64 or any(ch not in "0123456789abcdef" for ch in want):
+        raise PolicyHashError(f"{where}: sha256 {sha256!r} is not 64 hex digits")
+    if path.suffix not in SUFFIXES:
+        raise PolicyLoadError(f"{where}: suffix {path.suffix!r}: expected one of {SUFFIXES} (never a pickle)")
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise PolicyLoadError(f"{where}: no such file") from None
+    except OSError as exc:
+        raise PolicyLoadError(f"{where}: cannot read: {exc}") from None
+    got = file_sha256(data)
+    if got != want:
+        raise PolicyHashError(f"{where}: sha256 {got} does not match the configured {want}")
+    return data, got
+
+
+def metadata_entry(meta: dict[str, str], key: str, where: str, container: str, hint: str = "") -> str:
+    """The file metadata's `key` (`container` names where it was looked for: "metadata" of a safetensors
+    file, "ONNX metadata"), or a PolicyLoadError listing the keys there are, with `hint` after them."""
+    if key not in meta:
+        raise PolicyLoadError(f"{where}: {container} has no {key!r} key (keys: {sorted(meta)}){hint}")
+    return meta[key]
+
+
+def check_onnx_io(session: Any, where: str, input_dim: int, state_size: int) -> None:
+    """Refuse an ONNX policy whose inputs and outputs are not x [1, input_dim], state [1, state_size] ->
+    action [1, ACT_DIM], state_out [1, state_size], choice [1]."""
+    want_in = {"x": [1, input_dim], "state": [1, state_size]}
+    want_out = {"action": [1, ACT_DIM], "state_out": [1, state_size], "choice": [1]}
+    got_in = {i.name: list(i.shape) for i in session.get_inputs()}
+    got_out = {o.name: list(o.shape) for o in session.get_outputs()}
+    if got_in != want_in or got_out != want_out:
+        raise PolicyLoadError(
+            f"{where}: ONNX inputs {got_in} and outputs {got_out}: expected {want_in} and {want_out}"
+        )
 
 
 class _Backend(Protocol):
@@ -268,47 +315,64 @@ def onnx_session(data: bytes, where: str) -> tuple[Any, dict[str, str]]:
 
 def _load_safetensors(data: bytes, where: str) -> tuple[PolicySpec, _Backend]:
     meta = _safetensors_metadata(data, where)
-    if METADATA_KEY not in meta:
-        raise PolicyLoadError(f"{where}: metadata has no {METADATA_KEY!r} key (keys: {sorted(meta)})")
-    spec = PolicySpec.from_json(meta[METADATA_KEY], where)
+    spec = PolicySpec.from_json(metadata_entry(meta, METADATA_KEY, where, "metadata"), where)
     return spec, NumpyBackend(spec, checked_tensors(data, spec.tensor_shapes(), where))
 
 
 def _load_onnx(data: bytes, where: str) -> tuple[PolicySpec, _Backend]:
     session, meta = onnx_session(data, where)
-    if METADATA_KEY not in meta:
-        raise PolicyLoadError(f"{where}: ONNX metadata has no {METADATA_KEY!r} key (keys: {sorted(meta)})")
-    spec = PolicySpec.from_json(meta[METADATA_KEY], where)
-    want_in = {"x": [1, INPUT_DIM], "state": [1, spec.state_size]}
-    want_out = {"action": [1, ACT_DIM], "state_out": [1, spec.state_size], "choice": [1]}
-    got_in = {i.name: list(i.shape) for i in session.get_inputs()}
-    got_out = {o.name: list(o.shape) for o in session.get_outputs()}
-    if got_in != want_in or got_out != want_out:
-        raise PolicyLoadError(
-            f"{where}: ONNX inputs {got_in} and outputs {got_out}: expected {want_in} and {want_out}"
-        )
+    spec = PolicySpec.from_json(metadata_entry(meta, METADATA_KEY, where, "ONNX metadata"), where)
+    check_onnx_io(session, where, INPUT_DIM, spec.state_size)
     return spec, OnnxBackend(session)
 
 
-class PolicyRuntime:
-    """One loaded policy with its recurrent state and previous action, stepped once per control tick."""
+class RecurrentRuntime:
+    """A loaded recurrent policy's state across control ticks: the LSTM state, the previous action (fed
+    back with the next observation), the last choice of block and the step count."""
 
-    def __init__(self, spec: PolicySpec, backend: _Backend, source: str, sha256: str) -> None:
-        self.spec = spec
+    def __init__(self, state_size: int, backend: _Backend, source: str, sha256: str) -> None:
+        self.state_size = state_size
         self.backend = backend
         self.source = source
         self.sha256 = sha256
-        self.state = np.zeros(spec.state_size, dtype=np.float32)
+        self.reset()
+
+    def reset(self) -> None:
+        """Zero state and a_{-1} = 0: what every training episode starts from."""
+        self.state = np.zeros(self.state_size, dtype=np.float32)
         self.prev_action = np.zeros(ACT_DIM, dtype=np.float32)
         self.last_choice: int | None = None
         self.steps = 0
 
-    def reset(self) -> None:
-        """Zero state and a_{-1} = 0: what every training episode starts from."""
-        self.state = np.zeros(self.spec.state_size, dtype=np.float32)
-        self.prev_action = np.zeros(ACT_DIM, dtype=np.float32)
-        self.last_choice = None
-        self.steps = 0
+    def _advance(self, obs: F32) -> F32:
+        """One step on a checked observation: the action; a non-finite output raises, changing nothing."""
+        x = np.concatenate([obs, self.prev_action]).astype(np.float32)
+        action, state, choice = self.backend.step(x, self.state)
+        if not (np.all(np.isfinite(action)) and np.all(np.isfinite(state))):
+            raise PolicyOutputError(
+                f"{self.source}: non-finite output {action.tolist()} at step {self.steps}"
+            )
+        self.state, self.prev_action, self.last_choice = state, action, choice
+        self.steps += 1
+        return action
+
+    def probe(self, obs_dim: int, where: str) -> None:
+        """One step from a zero observation, then reset: a file that cannot step is refused at load."""
+        try:
+            self._advance(np.zeros(obs_dim, dtype=np.float32))
+        except PolicyOutputError as exc:
+            raise PolicyLoadError(f"{where}: probe step failed: {exc}") from None
+        except Exception as exc:  # a shape error deep in a backend is still the file's fault
+            raise PolicyLoadError(f"{where}: probe step failed: {type(exc).__name__}: {exc}") from None
+        self.reset()
+
+
+class PolicyRuntime(RecurrentRuntime):
+    """One loaded policy with its recurrent state and previous action, stepped once per control tick."""
+
+    def __init__(self, spec: PolicySpec, backend: _Backend, source: str, sha256: str) -> None:
+        self.spec = spec
+        super().__init__(spec.state_size, backend, source, sha256)
 
     def step_array(self, obs: F32) -> F32:
         """The action array for one observation array; bad input raises and changes nothing."""
@@ -318,15 +382,7 @@ class PolicyRuntime:
         if not np.all(np.isfinite(o)):
             bad = [i for i in range(OBS_DIM) if not math.isfinite(float(o[i]))]
             raise ObservationError(f"{self.source}: observation elements {bad} are not finite: {o.tolist()}")
-        x = np.concatenate([o, self.prev_action]).astype(np.float32)
-        action, state, choice = self.backend.step(x, self.state)
-        if not (np.all(np.isfinite(action)) and np.all(np.isfinite(state))):
-            raise PolicyOutputError(
-                f"{self.source}: non-finite output {action.tolist()} at step {self.steps}"
-            )
-        self.state, self.prev_action, self.last_choice = state, action, choice
-        self.steps += 1
-        return action
+        return self._advance(o)
 
     def act(self, obs: NavObservation) -> NavAction:
         arr = observation_to_array(obs, self.spec.obs, where=self.source)
@@ -337,28 +393,9 @@ def load_policy(path: Path | str, sha256: str) -> PolicyRuntime:
     """Load the policy file `path`, which must hash to `sha256` (hex), and probe one step from zeros."""
     path = Path(path)
     where = f"policy file {path}"
-    want = sha256.strip().lower()
-    if len(want) != 64 or any(ch not in "0123456789abcdef" for ch in want):
-        raise PolicyHashError(f"{where}: sha256 {sha256!r} is not 64 hex digits")
-    if path.suffix not in SUFFIXES:
-        raise PolicyLoadError(f"{where}: suffix {path.suffix!r}: expected one of {SUFFIXES} (never a pickle)")
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise PolicyLoadError(f"{where}: no such file") from None
-    except OSError as exc:
-        raise PolicyLoadError(f"{where}: cannot read: {exc}") from None
-    got = file_sha256(data)
-    if got != want:
-        raise PolicyHashError(f"{where}: sha256 {got} does not match the configured {want}")
+    data, got = read_policy_file(path, sha256, where)
     spec, backend = _load_onnx(data, where) if path.suffix == ".onnx" else _load_safetensors(data, where)
     runtime = PolicyRuntime(spec, backend, where, got)
-    try:
-        runtime.step_array(np.zeros(OBS_DIM, dtype=np.float32))
-    except PolicyOutputError as exc:
-        raise PolicyLoadError(f"{where}: probe step failed: {exc}") from None
-    except Exception as exc:  # a shape error deep in a backend is still the file's fault
-        raise PolicyLoadError(f"{where}: probe step failed: {type(exc).__name__}: {exc}") from None
-    runtime.reset()
+    runtime.probe(OBS_DIM, where)
     log.info("loaded %s (%s, sha256 %s)", where, spec.kind, got)
     return runtime

@@ -47,7 +47,7 @@ from typing import Any, Final
 import numpy as np
 import numpy.typing as npt
 
-from edge.policy.errors import ObservationError, PolicyHashError, PolicyLoadError, PolicyOutputError
+from edge.policy.errors import ObservationError, PolicyLoadError
 from edge.policy.joint_state import (
     OWN_AT,
     OWN_DIM,
@@ -58,15 +58,18 @@ from edge.policy.joint_state import (
 )
 from edge.policy.observation import ACT_DIM, N_RAYS, ObservationSpec
 from edge.policy.runtime import (
-    SUFFIXES,
     NumpyBackend,
     OnnxBackend,
     PolicySpec,
+    RecurrentRuntime,
     _Backend,
     _safetensors_metadata,
+    check_onnx_io,
     checked_tensors,
-    file_sha256,
+    metadata_document,
+    metadata_entry,
     onnx_session,
+    read_policy_file,
 )
 
 log = logging.getLogger(__name__)
@@ -145,15 +148,7 @@ class SwarmPolicySpec:
 
     @classmethod
     def from_json(cls, text: str, where: str) -> SwarmPolicySpec:
-        try:
-            d = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise PolicyLoadError(f"{where}: metadata {METADATA_KEY!r} is not JSON: {exc}") from None
-        if not isinstance(d, dict) or d.get("format") != FORMAT:
-            got = d.get("format") if isinstance(d, dict) else d
-            raise PolicyLoadError(f"{where}: metadata format {got!r}: expected {FORMAT!r}")
-        if d.get("version") != VERSION:
-            raise PolicyLoadError(f"{where}: swarm policy version {d.get('version')!r}: expected {VERSION}")
+        d = metadata_document(text, where, METADATA_KEY, FORMAT, VERSION)
         if d.get("kind") != "layered":
             raise PolicyLoadError(f"{where}: kind {d.get('kind')!r}: expected 'layered'")
 
@@ -299,50 +294,29 @@ class SwarmNumpyBackend:
         return np.tanh(action).astype(np.float32), new_state, choice
 
 
+NOT_SWARM: Final = ": not a swarm policy"
+
+
 def _load_safetensors(data: bytes, where: str) -> tuple[SwarmPolicySpec, _Backend]:
     meta = _safetensors_metadata(data, where)
-    if METADATA_KEY not in meta:
-        raise PolicyLoadError(
-            f"{where}: metadata has no {METADATA_KEY!r} key (keys: {sorted(meta)}): not a swarm policy"
-        )
-    spec = SwarmPolicySpec.from_json(meta[METADATA_KEY], where)
+    spec = SwarmPolicySpec.from_json(metadata_entry(meta, METADATA_KEY, where, "metadata", NOT_SWARM), where)
     return spec, SwarmNumpyBackend(spec, checked_tensors(data, spec.tensor_shapes(), where))
 
 
 def _load_onnx(data: bytes, where: str) -> tuple[SwarmPolicySpec, _Backend]:
     session, meta = onnx_session(data, where)
-    if METADATA_KEY not in meta:
-        raise PolicyLoadError(
-            f"{where}: ONNX metadata has no {METADATA_KEY!r} key (keys: {sorted(meta)}): not a swarm policy"
-        )
-    spec = SwarmPolicySpec.from_json(meta[METADATA_KEY], where)
-    want_in = {"x": [1, spec.input_dim], "state": [1, spec.state_size]}
-    want_out = {"action": [1, ACT_DIM], "state_out": [1, spec.state_size], "choice": [1]}
-    got_in = {i.name: list(i.shape) for i in session.get_inputs()}
-    got_out = {o.name: list(o.shape) for o in session.get_outputs()}
-    if got_in != want_in or got_out != want_out:
-        raise PolicyLoadError(
-            f"{where}: ONNX inputs {got_in} and outputs {got_out}: expected {want_in} and {want_out}"
-        )
+    entry = metadata_entry(meta, METADATA_KEY, where, "ONNX metadata", NOT_SWARM)
+    spec = SwarmPolicySpec.from_json(entry, where)
+    check_onnx_io(session, where, spec.input_dim, spec.state_size)
     return spec, OnnxBackend(session)
 
 
-class SwarmPolicyRuntime:
+class SwarmPolicyRuntime(RecurrentRuntime):
     """One vehicle's copy of a swarm policy: its recurrent state and previous action (module docstring)."""
 
     def __init__(self, spec: SwarmPolicySpec, backend: _Backend, source: str, sha256: str) -> None:
         self.spec = spec
-        self.backend = backend
-        self.source = source
-        self.sha256 = sha256
-        self.reset()
-
-    def reset(self) -> None:
-        """Zero state and a_{-1} = 0: what every training episode starts from."""
-        self.state = np.zeros(self.spec.state_size, dtype=np.float32)
-        self.prev_action = np.zeros(ACT_DIM, dtype=np.float32)
-        self.last_choice: int | None = None
-        self.steps = 0
+        super().__init__(spec.state_size, backend, source, sha256)
 
     def check_observation(self, obs: F32) -> F32:
         """The observation as float32 [obs_dim], or an ObservationError naming what is wrong."""
@@ -380,16 +354,7 @@ class SwarmPolicyRuntime:
 
     def step_array(self, obs: F32) -> F32:
         """The action for one observation [local, flat joint state]; bad input raises, changes nothing."""
-        o = self.check_observation(obs)
-        x = np.concatenate([o, self.prev_action]).astype(np.float32)
-        action, state, choice = self.backend.step(x, self.state)
-        if not (np.all(np.isfinite(action)) and np.all(np.isfinite(state))):
-            raise PolicyOutputError(
-                f"{self.source}: non-finite output {action.tolist()} at step {self.steps}"
-            )
-        self.state, self.prev_action, self.last_choice = state, action, choice
-        self.steps += 1
-        return action
+        return self._advance(self.check_observation(obs))
 
     def step_parts(self, local: F32, joint: F32) -> F32:
         """The action from the local block [local_dim] and the joint state [history, step_dim]."""
@@ -451,20 +416,7 @@ def load_swarm_policy(
     layout and `local_dim`, refuse a file made for others (module docstring). One probe step from zeros."""
     path = Path(path)
     where = f"swarm policy file {path}"
-    want = sha256.strip().lower()
-    if len(want) != 64 or any(ch not in "0123456789abcdef" for ch in want):
-        raise PolicyHashError(f"{where}: sha256 {sha256!r} is not 64 hex digits")
-    if path.suffix not in SUFFIXES:
-        raise PolicyLoadError(f"{where}: suffix {path.suffix!r}: expected one of {SUFFIXES} (never a pickle)")
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise PolicyLoadError(f"{where}: no such file") from None
-    except OSError as exc:
-        raise PolicyLoadError(f"{where}: cannot read: {exc}") from None
-    got = file_sha256(data)
-    if got != want:
-        raise PolicyHashError(f"{where}: sha256 {got} does not match the configured {want}")
+    data, got = read_policy_file(path, sha256, where)
     spec, backend = _load_onnx(data, where) if path.suffix == ".onnx" else _load_safetensors(data, where)
     if joint is not None and joint != spec.joint:
         diff = [k for k, v in joint.to_dict().items() if spec.joint.to_dict()[k] != v]
@@ -478,12 +430,6 @@ def load_swarm_policy(
             f"{where}: local_dim {spec.local_dim}, the vehicle's observation has {local_dim}"
         )
     runtime = SwarmPolicyRuntime(spec, backend, where, got)
-    try:
-        runtime.step_array(np.zeros(spec.obs_dim, dtype=np.float32))
-    except PolicyOutputError as exc:
-        raise PolicyLoadError(f"{where}: probe step failed: {exc}") from None
-    except Exception as exc:  # a shape error deep in a backend is still the file's fault
-        raise PolicyLoadError(f"{where}: probe step failed: {type(exc).__name__}: {exc}") from None
-    runtime.reset()
+    runtime.probe(spec.obs_dim, where)
     log.info("loaded %s (N = %d, sha256 %s)", where, spec.n_agents, got)
     return runtime
