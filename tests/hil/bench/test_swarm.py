@@ -21,45 +21,18 @@ from hil.bench.scenario import ScenarioError, VehiclesSpec, load_scenario
 from hil.bench.swarm import SeparationMonitor
 from hil.bench.trace import RunTrace
 from hil.replay.flight import read_bag, read_tlog, replay_flight
-
-# Vehicles that take off and start their crossing, in a few sim seconds: what N vehicles cost is N x.
-SHORT = """
-name = "short_swarm"
-kind = "swarm"
-world = "arena"
-sensor_profile = "paper"
-runs = 1
-seed = 3
-max_sim_s = {max_sim_s}
-[vehicles]
-count = {count}
-layout = "{layout}"
-spacing_m = 4.0
-targets = "through_centre"
-[start]
-n_m = [20.0, 22.0]
-e_m = [20.0, 22.0]
-[mission]
-cruise_speed_mps = 2.0
-arrive_radius_m = 0.2
-settle_s = 1.0
-[core.horizontal]
-vel_sigma_mps = 0.2
-accel_sigma_mps2 = 0.5
-[[thresholds]]
-metric = "runs.failed"
-max = 0
-"""
+from tests.hil.bench.swarm_scenarios import swarm_toml, write
 
 
-def write(tmp_path: Path, text: str, name: str = "s.toml") -> Path:
-    p = tmp_path / name
-    p.write_text(text)
-    return p
+def short_toml(count: int, layout: str, max_sim_s: float) -> str:
+    """Vehicles that take off and start their crossing, in a few sim seconds: what N vehicles cost is N x."""
+    return swarm_toml(
+        count=count, layout=layout, max_sim_s=max_sim_s, spacing_m=4.0, seed=3, name="short_swarm"
+    )
 
 
 def short(tmp_path: Path, count: int, layout: str = "circle", max_sim_s: float = 6.0) -> Path:
-    return write(tmp_path, SHORT.format(count=count, layout=layout, max_sim_s=max_sim_s))
+    return write(tmp_path, short_toml(count, layout, max_sim_s))
 
 
 def tlog_sysids(path: Path) -> set[int]:
@@ -106,7 +79,7 @@ def test_crossing_targets_mirror_each_start_through_the_centre_and_keep_the_clea
 
 
 def test_explicit_starts_and_targets_are_flown_as_given(tmp_path: Path) -> None:
-    text = SHORT.format(count=2, layout="explicit", max_sim_s=5.0).replace(
+    text = short_toml(2, "explicit", 5.0).replace(
         'targets = "through_centre"',
         'targets = "explicit"\nstarts_ne_m = [[10.0, 10.0], [10.0, 14.0]]\n'
         "targets_ne_m = [[12.0, 10.0], [12.0, 14.0]]",
@@ -178,7 +151,7 @@ def test_a_bad_vehicles_table_is_refused_naming_the_key(tmp_path: Path, table: s
 
 
 def test_a_fault_on_a_vehicle_the_scenario_does_not_fly_is_refused(tmp_path: Path) -> None:
-    text = SHORT.format(count=2, layout="line", max_sim_s=5.0)
+    text = short_toml(2, "line", 5.0)
     text += '[[faults]]\nkind = "gps_outage"\ntrigger = "airborne"\nduration_s = 2.0\nvehicle = 3\n'
     with pytest.raises(
         ScenarioError, match=r"faults\[0\]\.vehicle: no vehicle 3: the scenario flies sysids 1\.\.2"
@@ -277,7 +250,7 @@ def test_two_vehicles_swap_places_kept_apart_by_their_cores_and_each_log_replays
 def test_without_the_separation_filter_the_same_swap_goes_through_the_other_vehicle(tmp_path: Path) -> None:
     off = write(
         tmp_path,
-        SHORT.format(count=2, layout="line", max_sim_s=12.0) + "[core.safety]\nseparation_enabled = false\n",
+        short_toml(2, "line", 12.0) + "[core.safety]\nseparation_enabled = false\n",
         "off.toml",
     )
     unfiltered = run_scenario(load_scenario(off), out_dir=tmp_path / "off").metrics["swarm"]
@@ -285,7 +258,7 @@ def test_without_the_separation_filter_the_same_swap_goes_through_the_other_vehi
 
 
 def test_the_peer_links_loss_and_partitions_come_from_the_scenario(tmp_path: Path) -> None:
-    base = SHORT.format(count=3, layout="line", max_sim_s=2.0)
+    base = short_toml(3, "line", 2.0)
     lossy = write(tmp_path, base + "[peers]\nloss_probability = 1.0\n", "lossy.toml")
     run_scenario(load_scenario(lossy), out_dir=tmp_path / "lossy")
     for k in (1, 2, 3):
@@ -305,7 +278,7 @@ def test_the_peer_links_loss_and_partitions_come_from_the_scenario(tmp_path: Pat
 def test_each_companion_runs_on_its_own_clock_its_log_replays_and_peer_states_land_on_the_receivers(
     tmp_path: Path,
 ) -> None:
-    text = SHORT.format(count=3, layout="line", max_sim_s=4.0).replace(
+    text = short_toml(3, "line", 4.0).replace(
         "spacing_m = 4.0", "spacing_m = 4.0\nclock_offset_max_s = 30.0\nclock_drift_max_ppm = 100.0"
     )
     out = run_scenario(load_scenario(write(tmp_path, text)), out_dir=tmp_path / "out")
@@ -333,7 +306,7 @@ def test_each_companion_runs_on_its_own_clock_its_log_replays_and_peer_states_la
 
 
 def test_runs_of_several_vehicles_fan_out_to_a_local_pool(tmp_path: Path) -> None:
-    p = write(tmp_path, SHORT.format(count=2, layout="line", max_sim_s=1.0).replace("runs = 1", "runs = 2"))
+    p = write(tmp_path, short_toml(2, "line", 1.0).replace("runs = 1", "runs = 2"))
     out = run_scenario(load_scenario(p), out_dir=tmp_path / "out", workers=2)
     assert [r.plan.run_id for r in sorted(out.results, key=lambda r: r.plan.index)] == [
         "001-fused",

@@ -21,35 +21,7 @@ from hil.bench.runconfig import plan_runs
 from hil.bench.runner import run_scenario
 from hil.bench.scenario import ScenarioError, load_scenario
 from tests.edge.swarm.helpers import KEY, MS, bus_of, state
-
-# Two vehicles 6 m apart swap places head-on (tests/hil/bench/test_swarm.py flies the same swap).
-SWAP = """
-name = "swap"
-kind = "swarm"
-world = "arena"
-sensor_profile = "paper"
-runs = 1
-seed = {seed}
-max_sim_s = {max_sim_s}
-[vehicles]
-count = {count}
-layout = "line"
-spacing_m = 6.0
-targets = "through_centre"
-[start]
-n_m = [20.0, 22.0]
-e_m = [20.0, 22.0]
-[mission]
-cruise_speed_mps = 2.0
-arrive_radius_m = 0.2
-settle_s = 1.0
-[core.horizontal]
-vel_sigma_mps = 0.2
-accel_sigma_mps2 = 0.5
-[[thresholds]]
-metric = "runs.failed"
-max = 0
-"""
+from tests.hil.bench.swarm_scenarios import swarm_toml, write
 
 FORGERY = """
 [[faults]]
@@ -60,16 +32,12 @@ vehicle = 1
 """
 
 
-def write(tmp_path: Path, text: str, name: str) -> Path:
-    p = tmp_path / name
-    p.write_text(text)
-    return p
-
-
 def swap(
     tmp_path: Path, name: str, *, count: int = 2, max_sim_s: float, seed: int = 5, extra: str = ""
 ) -> Path:
-    return write(tmp_path, SWAP.format(count=count, max_sim_s=max_sim_s, seed=seed) + extra, f"{name}.toml")
+    # Two vehicles 6 m apart swap places head-on (tests/hil/bench/test_swarm.py flies the same crossing).
+    text = swarm_toml(count=count, max_sim_s=max_sim_s, seed=seed, layout="line", spacing_m=6.0, name="swap")
+    return write(tmp_path, text + extra, f"{name}.toml")
 
 
 def peer_states(bag: Path) -> list[PeerState]:
