@@ -3,7 +3,10 @@ mission's `TargetAssigner` interface, one per daemon.
 
     own frame      note_frame: each ground fix becomes a `GeoObservation` (observer = this vehicle, its own
                    sequence), fused into this daemon's `TargetMap` (edge.core.estimation.targets) and put in
-                   the outbox with the track id it went to, for the peers
+                   the outbox with the track id it went to, for the peers; a track the camera looked at
+                   (`sees`) on `max_misses` frames in a row with no fix of it (own or a peer's) in between
+                   is refuted: out of the allocation until a fix of it comes again (a decoy the detector
+                   took for a target on a few frames, a walker its track lost)
     peer messages  receive_observations / receive_claims / heard: a peer's observations into the same map,
                    its `ClaimSet` into the `AuctionVehicle` (edge.core.allocation.auction)
     peer positions note_peer: where each peer is (its track), for the peers' estimated cost rows
@@ -62,7 +65,15 @@ class SwarmAssignerParams:
     lost) is handed over at once: every survivor re-allocates it on the same loss, and the settle made
     the re-allocation 2.14 s after a kill on the JSBSim bench (aim: 2 s)."""
 
+    max_misses: int = 5
+    """Frames in a row that looked at a track (`sees`) without a fix of it, own or a peer's, before it is
+    refuted (out of the allocation until a fix of it comes again): the negative evidence the greedy
+    baseline's map has too. Without it a decoy seen on four frames was confirmed, allocated and serviced
+    (the kinematic swarm of tests.edge.core.swarm_mission_sim: a service 8.9 m from any target)."""
+
     def __post_init__(self) -> None:
+        if self.max_misses < 1:
+            raise ValueError(f"SwarmAssignerParams.max_misses must be >= 1, got {self.max_misses!r}")
         if not (math.isfinite(self.round_s) and self.round_s > 0):
             raise ValueError(f"SwarmAssignerParams.round_s must be a finite number > 0, got {self.round_s!r}")
         if not (math.isfinite(self.settle_s) and self.settle_s >= 0):
@@ -103,19 +114,32 @@ class SwarmAssigner:
         self._stable: int | None = None  # the last one that held for settle_s
         self._holders: dict[int, int] = {}  # target -> the vehicle that held it at the last round
         self._orphans: frozenset[int] = frozenset()  # targets whose holder this round counted lost
+        self._misses: dict[int, int] = {}  # track -> frames in a row that looked at it and saw nothing
+        self.refuted: set[int] = set()
+        """Tracks the camera looked at max_misses frames in a row without a fix: not allocated."""
 
     # ------------------------------------------------------------------ the mission's interface
     def note_frame(
         self, t_ns: int, own_ne_m: NE, fixes: Sequence[GroundFix], sees: Callable[[NE], bool]
     ) -> None:
-        if not fixes:
-            return
         obs = []
         for f in fixes:
             pos, cov = f.ned()
             obs.append(GeoObservation(f.t_ns, self.vehicle_id, self._seq, pos, cov, f.confidence))
             self._seq += 1
-        ids = self.map.update(obs)
+        ids = self.map.update(obs) if obs else []
+        self._hit(ids)
+        # Negative evidence: a track this frame looked at without a fix of it.
+        hit = set(ids)
+        for tr in self.map.tracks():
+            tid = tr.track_id
+            if tid in hit or tr.serviced or not sees(_now(tr, t_ns)):
+                continue
+            self._misses[tid] = k = self._misses.get(tid, 0) + 1
+            if k >= self.params.max_misses:
+                self.refuted.add(tid)
+        if not obs:
+            return
         # The peers get each observation with the track it went to here: the map's id rule then gives the
         # target one id on every daemon.
         sent = tuple(
@@ -123,6 +147,13 @@ class SwarmAssigner:
             for o, tid in zip(obs, ids, strict=True)
         )
         self.outbox.append(PeerTargets(t_ns, self.vehicle_id, sent))
+
+    def _hit(self, ids: Iterable[int | None]) -> None:
+        """Tracks a fix went to (own or a peer's): seen, not refuted."""
+        for tid in ids:
+            if tid is not None:
+                self._misses.pop(tid, None)
+                self.refuted.discard(tid)
 
     def assignment(self, t_ns: int, own_ne_m: NE) -> Assignment | None:
         if self._next_round_ns is None or t_ns >= self._next_round_ns or self.auction.loss_due(t_ns):
@@ -135,7 +166,7 @@ class SwarmAssigner:
         if held is None:
             return None
         tr = self.map.track(held)
-        if tr is None or tr.serviced:
+        if tr is None or tr.serviced or held in self.refuted:
             return None
         # Past MAX_PREDICT_S the target is no longer moved on: its velocity is not flown either (a walker's
         # lost track kept a vehicle creeping after it at the stopped position's error less the feed-forward).
@@ -152,7 +183,9 @@ class SwarmAssigner:
         elif t_ns - self._candidate_since_ns >= round(self.params.settle_s * NS):
             self._stable = target
         stable = self._stable
-        if stable is not None and (stable in self.auction.serviced or self.map.track(stable) is None):
+        if stable is not None and (
+            stable in self.auction.serviced or self.map.track(stable) is None or stable in self.refuted
+        ):
             self._stable = stable = None
         return stable
 
@@ -172,7 +205,7 @@ class SwarmAssigner:
 
     def receive_observations(self, sender_id: int, observations: Sequence[GeoObservation], t_ns: int) -> None:
         self.auction.heard(sender_id, t_ns)
-        self.map.update(observations)
+        self._hit(self.map.update(observations))
 
     def receive_claims(self, sender_id: int, claims: ClaimSet, t_ns: int) -> None:
         self.auction.receive(sender_id, claims, t_ns)
@@ -225,7 +258,10 @@ class SwarmAssigner:
         m.prune(t_ns)
         for sid in self.auction.serviced:
             m.mark_serviced(sid)  # learnt from a peer's claims
-        targets = {tr.track_id: _now(tr, t_ns) for tr in m.confirmed()}
+        live = {tr.track_id for tr in m.tracks()}
+        self.refuted &= live  # merged away or dropped
+        self._misses = {t: k for t, k in self._misses.items() if t in live}
+        targets = {tr.track_id: _now(tr, t_ns) for tr in m.confirmed() if tr.track_id not in self.refuted}
         self.auction.set_targets(targets, t_ns)
         # A lost peer is neither a bidder nor a crowd: its track coasts on for seconds after its daemon
         # died (the vehicle landing where it was, near the target it held), and its crowding cost made

@@ -313,6 +313,50 @@ def test_swarm_assigners_share_their_fixes_and_split_the_targets_over_the_peer_l
     assert bus.lost == 0 and bus.sent > 0
 
 
+def test_a_swarm_track_looked_at_without_a_fix_is_refuted_until_a_fix_comes_again() -> None:
+    """SwarmAssigner's negative evidence: a confirmed target is assigned; five frames that look where it is
+    and fix nothing refute it (out of the allocation); a peer's fix of it brings it back. Frames that do
+    not look there, or a fix between the misses, do not count. Before, the assigner ignored `sees`: a
+    decoy seen on four frames was flown to and serviced (hil.bench.swarm_mission's decoy flight)."""
+    from edge.core.estimation.geolocation import GroundFix
+    from edge.core.missions.swarm_assigner import SwarmAssignerParams
+    from edge.core.types import GeoObservation, PeerTargets
+
+    a, _ = swarm_assigners(2, 2.0)  # vehicle 2: the peer whose fix comes later
+    cov = ((0.04, 0.0), (0.0, 0.04))
+    t = 0
+
+    def frame(fixed: bool, looks: bool) -> None:
+        nonlocal t
+        t += S // 5
+        fixes = [GroundFix(t, "target", 0.9, (10.0, 0.0), cov, 0.5, 8.0)] if fixed else []
+        a.note_frame(t, (0.0, 0.0), fixes, lambda ne: looks)
+
+    def held() -> int | None:
+        nonlocal t
+        for _ in range(5):  # a second of rounds: the assigner's settle_s
+            t += S // 5
+            got = a.assignment(t, (0.0, 0.0))
+        return None if got is None else got.target_id
+
+    for _ in range(3):
+        frame(True, True)
+    tid = held()
+    assert tid is not None
+    for k in range(8):  # looking elsewhere, and four misses broken by a fix: not refuted
+        frame(k == 4, k < 4)
+    for _ in range(4):
+        frame(False, True)
+    assert tid not in a.refuted and held() == tid
+    frame(False, True)  # the fifth miss in a row
+    assert tid in a.refuted and held() is None and tid not in a.auction.targets
+    c3 = ((0.04, 0.0, 0.0), (0.0, 0.04, 0.0), (0.0, 0.0, 0.04))
+    a.peer_input(PeerTargets(t, 2, (GeoObservation(t, 2, 0, (10.0, 0.0, -0.5), c3, 0.9, tid),)))
+    assert tid not in a.refuted and held() == tid
+    with pytest.raises(ValueError, match="max_misses must be >= 1, got 0"):
+        SwarmAssignerParams(max_misses=0)
+
+
 def test_an_assignment_outside_the_search_area_is_refused_and_counted() -> None:
     """A track carried off (a bad velocity, a bad fix) is never flown to: the search goes on."""
     far = Assignment(1, (60.0 + 6.0, 30.0))  # 6 m outside, beyond the 5 m margin
