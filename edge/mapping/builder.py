@@ -4,7 +4,10 @@
 landed, finds the frontiers and hands out an immutable `MapView` (labels, frontiers, statistics). It is
 synchronous: the lockstep bench calls it at the map rate on the simulated clock, so a run is
 reproducible. `MapWorker` runs one in its own thread for the daemon: `submit` never blocks the control
-loop (a full queue drops its oldest batch, counted), and `view()` returns the newest finished view.
+loop (a full queue drops its oldest batch, counted), and `view()` returns the newest finished view. With
+a `DiffExchange` (`edge.mapping.diffs`: the swarm's map sharing) the thread also fuses the peers' diffs
+handed to `submit_diff` (through the same queue, so in order with the batches) and takes the vehicle's own
+every `period_s` of the batches' clock, which `take_diffs` hands to the sending thread.
 
 The bindings hold the GIL while they insert (a 64 x 48 depth frame takes about 7 ms), so a thread keeps
 the map's work out of the control tick's own time but not out of the interpreter; `MapView.cpu_s` counts
@@ -18,6 +21,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,6 +30,9 @@ from edge.mapping.frontiers import Frontier, LabelGrid, find_frontiers
 from edge.mapping.occupancy import UNKNOWN, FloatArray, MapConfig, MapStats, OccupancyMap, ScanBatch
 from edge.mapping.scans import DepthCamera
 from edge.mapping.viewpoints import ViewpointParams
+
+if TYPE_CHECKING:
+    from edge.mapping.diffs import DiffExchange, MapDiff
 
 
 @dataclass(frozen=True, slots=True)
@@ -167,12 +174,16 @@ class MapWorker:
         view_period_s: float = 1.0,
         queue_size: int = 32,
         on_publish: Callable[[MapBuilder, MapView], None] | None = None,
+        exchange: DiffExchange | None = None,
     ) -> None:
         """`on_publish(builder, view)` runs in the worker's thread after each view (the flight log's
         snapshots are taken there: the tree must not be read while the thread inserts)."""
         self._builder = builder
         self._on_publish = on_publish
-        self._queue: queue.Queue[tuple[int, ScanBatch | None] | None] = queue.Queue(maxsize=queue_size)
+        self.exchange = exchange
+        self._queue: queue.Queue[tuple[int, ScanBatch | MapDiff | None] | None] = queue.Queue(
+            maxsize=queue_size
+        )
         self._period_s = view_period_s
         self._view: MapView | None = None
         self._lock = threading.Lock()
@@ -182,16 +193,32 @@ class MapWorker:
         self._thread.start()
 
     def submit(self, t_ns: int, batch: ScanBatch) -> None:
+        self._put(t_ns, batch)
+
+    def submit_diff(self, t_ns: int, diff: MapDiff) -> None:
+        """A peer's diff, fused in the map's thread (dropped, counted, when there is no exchange)."""
+        if self.exchange is None:
+            return
+        self._put(t_ns, diff)
+
+    def take_diffs(self, t_ns: int) -> list[MapDiff]:
+        """The vehicle's own diffs the thread took since the last call, split into messages."""
+        return self.exchange.drain() if self.exchange is not None else []
+
+    def _put(self, t_ns: int, item: ScanBatch | MapDiff) -> None:
         try:
-            self._queue.put_nowait((t_ns, batch))
+            self._queue.put_nowait((t_ns, item))
         except queue.Full:
-            # The thread may empty the queue between the two calls: only a batch taken out is dropped.
+            # The thread may empty the queue between the two calls: only an item taken out is dropped.
             try:
-                self._queue.get_nowait()
-                self.dropped += 1
+                old = self._queue.get_nowait()
+                if old is not None and not isinstance(old[1], ScanBatch) and self.exchange is not None:
+                    self.exchange.drop("queue full")  # a peer's diff
+                else:
+                    self.dropped += 1
             except queue.Empty:
                 pass
-            self._queue.put_nowait((t_ns, batch))
+            self._queue.put_nowait((t_ns, item))
 
     def view(self) -> MapView | None:
         with self._lock:
@@ -228,9 +255,15 @@ class MapWorker:
                     item = (last_t, None)
                 if item is None:
                     break
-                last_t, batch = item
-                if batch is not None:
-                    self._builder.insert(batch)
+                last_t, x = item
+                ex = self.exchange
+                if isinstance(x, ScanBatch):
+                    if self._builder.insert(x) and ex is not None:
+                        ex.on_insert(x)
+                elif x is not None and ex is not None:
+                    ex.fuse(x, self._builder)
+                if ex is not None and ex.due(last_t):
+                    ex.post(ex.take(self._builder.map))
                 if time.monotonic() - last_view >= self._period_s:
                     self._publish(last_t)
                     last_view = time.monotonic()

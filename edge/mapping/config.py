@@ -10,6 +10,8 @@
     snapshot_period_s = 10.0              # how often the flight log gets the map as .ot bytes
     map_file = "map.ot"                   # written (atomically) at the end of the flight; absent: not
     prior_map_file = "prior.ot"           # optional: a map to start from (checked at load)
+    share_diffs = true                    # with a [swarm]: send the map's diffs to the peers, fuse theirs
+    diff_period_s = 1.0                   # how often this vehicle's diff goes out on the peer link
 
     [mapping.depth]                       # optional: the depth camera's intrinsics and mount
     width_px = 64
@@ -20,6 +22,12 @@
     pitch_down_deg = 0.0
     stride_px = 1
     url = "http://127.0.0.1:8091/depth"   # optional: the depth stream (16-bit PNG parts over HTTP)
+
+Map sharing (`edge.mapping.diffs`) needs a `[swarm]` section too: without one `share_diffs` does nothing.
+Every `diff_period_s` the map thread takes the cells whose label its own scans changed and the daemon sends
+them as signed `mapdiff` messages (at most `MAX_RUNS_PER_MESSAGE` runs each); the roster peers' diffs are
+fused into the map in the map thread. The peers must use the same box and resolution (a diff of another
+grid is dropped and counted as "grid mismatch").
 
 The map's frame is the core's local NED with z = -height above the take-off ground (what the missions
 fly on), so the box's z is minus the heights it spans.
@@ -85,6 +93,10 @@ class MappingConfig:
     """Batches waiting for the map thread; a full queue drops its oldest (counted)."""
     depth: DepthCameraConfig | None = None
     """Absent: no depth camera; depth frames handed to the map are dropped and counted."""
+    share_diffs: bool = True
+    """With a `[swarm]`: this map's diffs go to the peers and theirs are fused into it."""
+    diff_period_s: float = 1.0
+    """How often the map's diff is taken and sent (seconds)."""
 
     @property
     def pool_bytes(self) -> int:
@@ -117,6 +129,7 @@ MAPPING_RULES: Final[Mapping[str, Rule]] = {
     "view_period_s": between(0.05, 60.0),
     "snapshot_period_s": between(0.5, 3600.0),
     "queue_size": between(1, 10_000),
+    "diff_period_s": between(0.05, 60.0),
 }
 DEPTH_RULES: Final[Mapping[str, Rule]] = {
     "width_px": between(1, 4096),

@@ -27,11 +27,20 @@ swarm. A diff is split into messages of at most `max_runs` runs (`split`: the pe
 What is refused (`check_diff`, `DiffCounters` counts by reason, nothing raises on the receive path): a
 grid that is not the receiver's (resolution, corner or shape: NaN included), runs out of the box, arrays
 of different lengths (a truncated diff), a label that is neither free nor occupied, a zero-length run.
+
+`DiffExchange` is the whole of one vehicle's side, as every driver runs it where the map is written (the
+daemon's map thread, `edge.mapping.builder.MapWorker`; the stepped map of the lockstep bench,
+`edge.mapping.feed.SteppedMap`; the kinematic swarm bench's loop): `on_insert` after each of the vehicle's
+own batches, `due` / `take` every `period_s` for the split diff to send, `fuse` for a peer's. A runner in
+its own thread hands what `take` gave to the sending thread through `post` / `drain` (a bounded outbox: a
+sender that does not drain loses the oldest, counted).
 """
 
 from __future__ import annotations
 
 import math
+import threading
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -264,10 +273,146 @@ def apply_diff(diff: MapDiff, builder: MapBuilder, differ: MapDiffer, counters: 
 
 
 def batch_box(batch: ScanBatch) -> tuple[FloatArray, FloatArray]:
-    """The NED box a batch can change: its origin +- its reach, and its end points."""
+    """The NED box a batch can change: the box of its rays (its origin, its hits, its misses at their
+    reach; a ray changes only the cells it passes through, all inside that box). The origin +- the reach
+    is 14 times the cells for the daemon's horizontal rays and downward range: a diff read 140 k labels
+    (0.24 s) where 10 k do."""
     origin = np.asarray(batch.origin_ned_m, dtype=np.float64)
-    lo, hi = origin - batch.reach_m, origin + batch.reach_m
-    if batch.hits.shape[0]:
-        lo = np.minimum(lo, batch.hits.min(axis=0))
-        hi = np.maximum(hi, batch.hits.max(axis=0))
+    lo, hi = origin.copy(), origin.copy()
+    for ends in (batch.hits, origin + np.asarray(batch.misses, dtype=np.float64) * batch.reach_m):
+        if ends.shape[0]:
+            lo = np.minimum(lo, ends.min(axis=0))
+            hi = np.maximum(hi, ends.max(axis=0))
     return lo, hi
+
+
+#: Messages waiting in a `DiffExchange`'s outbox for the sending thread; beyond it the oldest are lost.
+OUTBOX_SIZE = 256
+
+
+@dataclass(frozen=True, slots=True)
+class ExchangeStats:
+    """A `DiffExchange`'s counters at one moment (cumulative)."""
+
+    diffs: int
+    """Diffs taken (each one or more messages)."""
+    parts: int
+    """Messages they were split into."""
+    cells_sent: int
+    outbox_lost: int
+    """Messages the outbox lost because the sender did not drain it."""
+    received: int
+    applied: int
+    cells_applied: int
+    dropped: tuple[tuple[str, int], ...]
+
+
+class DiffExchange:
+    """One vehicle's side of the swarm's map sharing (module docstring): its differ, the diff schedule,
+    the fusing of peers' diffs, and the outbox to the sending thread. Everything but `drain` and `stats`
+    runs in the thread that writes the map."""
+
+    def __init__(
+        self,
+        box: MissionBox,
+        resolution_m: float,
+        period_s: float,
+        *,
+        first_due_ns: int | None = None,
+        max_runs: int = MAX_RUNS_PER_MESSAGE,
+        outbox_size: int = OUTBOX_SIZE,
+    ) -> None:
+        """`first_due_ns`: when the first diff is due (None: `period_s` after the first `due` call)."""
+        if not (math.isfinite(period_s) and period_s > 0.0):
+            raise MapError(f"diff exchange: period_s = {period_s}: must be a positive time")
+        if max_runs < 1:
+            raise MapError(f"diff exchange: max_runs = {max_runs}: must be at least 1")
+        self.differ = MapDiffer(box, resolution_m)
+        self.counters = DiffCounters()
+        self.period_ns = round(period_s * 1e9)
+        self.max_runs = max_runs
+        self._next_ns = first_due_ns
+        self._outbox: deque[MapDiff] = deque()
+        self._outbox_size = outbox_size
+        self._lock = threading.Lock()
+        self._diffs = self._parts = self._cells_sent = self._lost = 0
+
+    def on_insert(self, batch: ScanBatch) -> None:
+        """After the vehicle's own batch went into the map (refused batches change nothing)."""
+        if batch.size:
+            lo, hi = batch_box(batch)
+            pad = self.differ.grid.resolution_m  # the octree's cells need not line up with the box grid's
+            self.differ.touch(lo - pad, hi + pad)
+
+    def due(self, t_ns: int) -> bool:
+        """Whether a diff is due at `t_ns` (and, if so, the next one `period_s` later; a clock that
+        jumped back re-arms the schedule from now)."""
+        nxt = self._next_ns
+        if nxt is None:
+            self._next_ns = t_ns + self.period_ns
+            return False
+        if t_ns >= nxt or nxt - t_ns > self.period_ns:
+            self._next_ns = t_ns + self.period_ns
+            return t_ns >= nxt
+        return False
+
+    def take(self, omap: OccupancyMap) -> list[MapDiff]:
+        """What changed in the vehicle's map since the last diff, split into peer-link messages."""
+        diff = self.differ.diff(omap)
+        if diff is None:
+            return []
+        parts = split(diff, self.max_runs)
+        with self._lock:
+            self._diffs += 1
+            self._parts += len(parts)
+            self._cells_sent += diff.cells
+        return parts
+
+    def fuse(self, diff: MapDiff, builder: MapBuilder) -> int:
+        """A peer's diff into the map (`apply_diff`: a bad one dropped and counted); the cells fused."""
+        one = DiffCounters()  # the insert runs outside the lock: `stats` never waits for the octree
+        cells = apply_diff(diff, builder, self.differ, one)
+        with self._lock:
+            c = self.counters
+            c.received += one.received
+            c.applied += one.applied
+            c.cells_applied += one.cells_applied
+            for reason, n in one.dropped.items():
+                c.dropped[reason] = c.dropped.get(reason, 0) + n
+        return cells
+
+    def drop(self, reason: str) -> None:
+        """A peer's diff lost before it reached `fuse` (received, then dropped for `reason`)."""
+        with self._lock:
+            self.counters.received += 1
+            self.counters.drop(reason)
+
+    def post(self, parts: list[MapDiff]) -> None:
+        """`take`'s messages for the sending thread."""
+        with self._lock:
+            for part in parts:
+                if len(self._outbox) >= self._outbox_size:
+                    self._outbox.popleft()
+                    self._lost += 1
+                self._outbox.append(part)
+
+    def drain(self) -> list[MapDiff]:
+        """The messages posted since the last call, oldest first (the sending thread)."""
+        with self._lock:
+            out = list(self._outbox)
+            self._outbox.clear()
+        return out
+
+    def stats(self) -> ExchangeStats:
+        with self._lock:
+            c = self.counters
+            return ExchangeStats(
+                self._diffs,
+                self._parts,
+                self._cells_sent,
+                self._lost,
+                c.received,
+                c.applied,
+                c.cells_applied,
+                tuple(sorted(c.dropped.items())),
+            )

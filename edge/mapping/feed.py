@@ -13,6 +13,11 @@ clock (the lockstep bench and tests: a run is reproducible). Nothing here raises
 a batch that cannot be built, a runner that raised, is counted, logged once, and reported in
 `MapFeed.health()`.
 
+Map sharing. A runner built with a `DiffExchange` (`edge.mapping.diffs`; `start_map_feed(..., share=True)`
+when the daemon has a `[swarm]`) takes the vehicle's diffs every `[mapping] diff_period_s` where the map is
+written, and fuses the peers' diffs handed to `submit_diff` there too (never in the core's tick);
+`take_diffs(t_ns)` gives the messages to send. `edge.service.mapservice` moves them to and from the link.
+
 Snapshots. `Snapshotter` takes the map as `.ot` bytes (probabilities kept) with its statistics every
 `period_s` of view time, in the runner's thread (the tree is not read while it is written); the daemon
 drains `MapFeed.snapshots()` into the flight log. `MapFeed.close()` takes a last one and writes the
@@ -32,6 +37,7 @@ from typing import Final, Protocol
 from edge.core.types import AttitudeReading, ObstacleScan, RangeReading
 from edge.mapping.builder import MapBuilder, MapView, MapWorker
 from edge.mapping.config import MappingConfig
+from edge.mapping.diffs import DiffExchange, MapDiff
 from edge.mapping.occupancy import MapStats, OccupancyMap, ScanBatch
 from edge.mapping.scans import DepthCamera, DepthFrame, Pose, ScanCounters, depth_batch, ray_batch
 
@@ -47,8 +53,13 @@ class MapRunner(Protocol):
 
     dropped: int
     error: Exception | None
+    exchange: DiffExchange | None
 
     def submit(self, t_ns: int, batch: ScanBatch) -> None: ...
+
+    def submit_diff(self, t_ns: int, diff: MapDiff) -> None: ...
+
+    def take_diffs(self, t_ns: int) -> list[MapDiff]: ...
 
     def view(self) -> MapView | None: ...
 
@@ -107,7 +118,9 @@ class Snapshotter:
 
 class SteppedMap:
     """A `MapBuilder` called synchronously: `submit` inserts at once; a view every `view_period_s` of the
-    submitted batches' `t_ns` (the sim clock). Never raises: the first error stops the map (`error`)."""
+    submitted batches' `t_ns` (the sim clock). Never raises: the first error stops the map (`error`).
+    With an `exchange`, a peer's diff is fused at once and `take_diffs(t_ns)` takes the vehicle's own
+    when one is due at `t_ns`."""
 
     def __init__(
         self,
@@ -115,8 +128,10 @@ class SteppedMap:
         *,
         view_period_s: float = 1.0,
         on_publish: Snapshotter | None = None,
+        exchange: DiffExchange | None = None,
     ) -> None:
         self._builder = builder
+        self.exchange = exchange
         self._period_ns = round(view_period_s * NS)
         self._next_view_ns: int | None = None
         self._view: MapView | None = None
@@ -130,13 +145,28 @@ class SteppedMap:
             self.dropped += 1
             return
         try:
-            self._builder.insert(batch)
+            if self._builder.insert(batch) and self.exchange is not None:
+                self.exchange.on_insert(batch)
             self._last_t_ns = t_ns
             if self._next_view_ns is None or t_ns >= self._next_view_ns:
                 self._next_view_ns = t_ns + self._period_ns
                 self._publish(t_ns)
         except Exception as exc:  # the map must never take the core down; the error is reported
             self.error = exc
+
+    def submit_diff(self, t_ns: int, diff: MapDiff) -> None:
+        if self.exchange is None or self.error is not None:
+            return
+        try:
+            self.exchange.fuse(diff, self._builder)
+        except Exception as exc:  # the bindings raised: as for a batch
+            self.error = exc
+
+    def take_diffs(self, t_ns: int) -> list[MapDiff]:
+        ex = self.exchange
+        if ex is None or self.error is not None or not ex.due(t_ns):
+            return []
+        return ex.take(self._builder.map)
 
     def view(self) -> MapView | None:
         return self._view
@@ -298,15 +328,21 @@ class MapFeed:
         return view
 
 
-def start_map_feed(config: MappingConfig, *, threaded: bool) -> MapFeed:
+def start_map_feed(config: MappingConfig, *, threaded: bool, share: bool = False) -> MapFeed:
     """The map of a `[mapping]` section: in a thread (`MapWorker`, the daemon) or stepped on the core's
-    clock (`SteppedMap`, the lockstep bench). A `prior_map_file` is loaded first (MapError if bad)."""
+    clock (`SteppedMap`, the lockstep bench). A `prior_map_file` is loaded first (MapError if bad).
+    `share` (a swarm) with `[mapping] share_diffs`: the runner has a `DiffExchange` (module docstring)."""
     map_config = config.map_config()
     builder = MapBuilder(map_config)
     if config.prior_map_file is not None:
         builder.map = OccupancyMap.read(config.prior_map_file, map_config)
         builder.grid.refresh(builder.map)
     snapshotter = Snapshotter(config.snapshot_period_s)
+    exchange = (
+        DiffExchange(config.box, config.resolution_m, config.diff_period_s)
+        if share and config.share_diffs
+        else None
+    )
     runner: MapRunner
     if threaded:
         runner = MapWorker(
@@ -314,8 +350,11 @@ def start_map_feed(config: MappingConfig, *, threaded: bool) -> MapFeed:
             view_period_s=config.view_period_s,
             queue_size=config.queue_size,
             on_publish=snapshotter.on_publish,
+            exchange=exchange,
         )
     else:
-        runner = SteppedMap(builder, view_period_s=config.view_period_s, on_publish=snapshotter)
+        runner = SteppedMap(
+            builder, view_period_s=config.view_period_s, on_publish=snapshotter, exchange=exchange
+        )
     camera = config.depth.camera() if config.depth is not None else None
     return MapFeed(runner, camera=camera, snapshotter=snapshotter, map_file=config.map_file)

@@ -94,6 +94,7 @@ TOPIC_PEER_TRACKS: Final = "/edge/peers/tracks"
 TOPIC_PEER_POSES: Final = "/edge/peers/poses"
 TOPIC_SEPARATION: Final = "/edge/safety/separation"
 TOPIC_MAP: Final = "/edge/map/octomap"
+TOPIC_MAP_DIFFS: Final = "/edge/map/diffs"
 PEER_DIRECTIONS: Final = ("tx", "rx")
 
 
@@ -137,6 +138,8 @@ TOPIC_TYPES: Final[Mapping[str, str]] = {
     TOPIC_SEPARATION: "edge_msgs/msg/Separation",
     # The occupancy map as .ot bytes with its statistics (edge.mapping), every snapshot_period_s.
     TOPIC_MAP: "edge_msgs/msg/MapSnapshot",
+    # The map sharing's counters and bytes/s (edge.mapping.diffs), once a second with a swarm.
+    TOPIC_MAP_DIFFS: "edge_msgs/msg/MapDiffStats",
     **{peer_wire_topic(d, k): spec.msgtype for d in PEER_DIRECTIONS for k, spec in KINDS.items()},
 }
 
@@ -300,6 +303,36 @@ class MapSnapshotSample:
     depth_pixels_invalid: int
 
 
+#: The counters of `MapDiffStatsSample`, in the order of its fields and of MapDiffStats.msg.
+MAP_DIFF_COUNTERS: Final = (
+    "diffs",
+    "messages_sent",
+    "bytes_sent",
+    "cells_sent",
+    "messages_unsent",
+    "received",
+    "applied",
+    "cells_applied",
+)
+
+
+@dataclass(frozen=True, slots=True)
+class MapDiffStatsSample:
+    """The map sharing's counters at `t_ns` (MapDiffStats.msg says each)."""
+
+    t_ns: int
+    diffs: int
+    messages_sent: int
+    bytes_sent: int
+    cells_sent: int
+    messages_unsent: int
+    received: int
+    applied: int
+    cells_applied: int
+    bytes_per_s: float
+    drops: tuple[tuple[str, int], ...]
+
+
 @dataclass(frozen=True, slots=True)
 class PeerTracksSample:
     """The peer tracks of the tick at `t_ns` (`TickOutput.peers`; each track's own `t_ns` is the
@@ -341,6 +374,7 @@ Record = (
     | PeerTracksSample
     | SeparationReport
     | MapSnapshotSample
+    | MapDiffStatsSample
 )
 INPUT_TYPES: Final = (
     GpsFix,
@@ -546,6 +580,14 @@ def validate(x: Record, where: str) -> None:
         case UwbStatsSample():
             for name in UWB_COUNTERS:
                 _uint(getattr(x, name), 64, f"{where}.{name}")
+        case MapDiffStatsSample():
+            for name in MAP_DIFF_COUNTERS:
+                _uint(getattr(x, name), 64, f"{where}.{name}")
+            if not (isinstance(x.bytes_per_s, float) and math.isfinite(x.bytes_per_s) and x.bytes_per_s >= 0):
+                raise ValueError(f"{where}.bytes_per_s: must be a finite float >= 0, got {x.bytes_per_s!r}")
+            for reason, count in x.drops:
+                _str(reason, f"{where}.drops")
+                _uint(count, 64, f"{where}.drops[{reason}]")
         case MapSnapshotSample():
             if not isinstance(x.ot, bytes):
                 raise TypeError(f"{where}.ot: must be bytes, got {type(x.ot).__name__}")
@@ -912,6 +954,16 @@ class Encoder:
             case UwbStatsSample():
                 counts = (getattr(x, name) for name in UWB_COUNTERS)
                 return [(TOPIC_UWB_STATS, m[TOPIC_UWB_STATS](s(x.t_ns), *counts))]
+            case MapDiffStatsSample():
+                counts = (getattr(x, name) for name in MAP_DIFF_COUNTERS)
+                msg = m[TOPIC_MAP_DIFFS](
+                    s(x.t_ns),
+                    *counts,
+                    float(x.bytes_per_s),
+                    [r for r, _ in x.drops],
+                    np.array([c for _, c in x.drops], dtype=np.uint64),
+                )
+                return [(TOPIC_MAP_DIFFS, msg)]
             case MapSnapshotSample():
                 values = (getattr(x, name) for name in MAP_FIELDS)
                 ot = np.frombuffer(x.ot, dtype=np.uint8)
@@ -1186,6 +1238,16 @@ def _map_snapshot(t_ns: int, m: Any) -> MapSnapshotSample:
     )
 
 
+def _map_diff_stats(t_ns: int, m: Any) -> MapDiffStatsSample:
+    counts: dict[str, Any] = {n: int(getattr(m, n)) for n in MAP_DIFF_COUNTERS}
+    return MapDiffStatsSample(
+        t_ns=t_ns,
+        bytes_per_s=float(m.bytes_per_s),
+        drops=tuple((str(r), int(c)) for r, c in zip(m.drop_reasons, m.drop_counts, strict=True)),
+        **counts,
+    )
+
+
 # Topics that hold a record on their own. /edge/input/range is float32, for viewers: its /ext is exact.
 SINGLES: Final[Mapping[str, Callable[[int, Any], Record]]] = {
     TOPIC_RANGE_EXT: _range,
@@ -1209,4 +1271,5 @@ SINGLES: Final[Mapping[str, Callable[[int, Any], Record]]] = {
     TOPIC_PEER_TRACKS: _peer_tracks,
     TOPIC_SEPARATION: _separation,
     TOPIC_MAP: _map_snapshot,
+    TOPIC_MAP_DIFFS: _map_diff_stats,
 }

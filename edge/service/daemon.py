@@ -41,7 +41,11 @@ It does what the lockstep driver (`hil/bench/lockstep_daemon.py`) does, with rea
 - with a `[mapping]` section, builds the occupancy map in its own thread (`edge.mapping.feed`: the core
   feeds it each scan with the downward range and its pose, and hands the newest map view to the
   mission); `edge.service.mapservice` puts depth frames into it, its snapshots into the flight log, its
-  health into the log, and at the end writes the map file. A map that fails never stops the flight;
+  health into the log, and at the end writes the map file. A map that fails never stops the flight.
+  With a `[swarm]` too (and `[mapping] share_diffs`, on by default) the map thread takes the cells its
+  scans changed every `mapping.diff_period_s` and they go out after the tick as signed `mapdiff` messages;
+  the roster peers' `mapdiff` messages are handed to the map thread, which fuses them into the map (a bad
+  one is dropped and counted there). The bytes/s and the counters go to `/edge/map/diffs`;
 - with a `[live]` section, starts the live view (`edge.live.view`: a Foxglove WebSocket server on
   live.host:live.port; a port already taken exits 2 at start, naming it) and hands it every tick's output:
   its fused pose, its peer tracks and what the separation filter did, published at live.rate_hz without
@@ -82,13 +86,14 @@ from edge.links.mavlink_endpoint import MAV_CMD_FOR, MavlinkEndpoint
 from edge.links.signing import SigningKeyError, load_signing_key, signing_timestamp
 from edge.links.transport import Transport, TransportError, create_transport
 from edge.links.uwb import UwbDriver, UwbFrameDecoder
+from edge.mapping.diffs import MapDiff
 from edge.perception.types import PerceptionConfigError, PerceptionHealth, PerceptionOutput
 from edge.service.bagcodec import PeerLinkStatsSample, UwbStatsSample
 from edge.service.config import HANDOVER_MODES, EdgeConfig
 from edge.service.logsink import FlightLogSink, FlightLogStartError, start_flight_log
 from edge.service.mapservice import DepthSource, MapService
 from edge.service.notify import SystemdNotifier
-from edge.swarm.kinds import STATE, UAV
+from edge.swarm.kinds import MAPDIFF, STATE, UAV
 from edge.swarm.link import PeerLink, core_input, outgoing
 from edge.swarm.messages import Payload, UavSightings, own_state
 
@@ -156,6 +161,8 @@ class DaemonStats:
     peer_mission_sent: int = 0  # the mission's own sent (TickOutput.peer_sends)
     peer_states_sent: int = 0
     peer_link_failures: int = 0
+    peer_map_diffs: int = 0  # peers' map diffs handed to the map thread
+    map_diffs_sent: int = 0  # this vehicle's map diff messages sent
     uwb_ranges: int = 0  # UWB ranges handed to the core
     uwb_queue_dropped: int = 0  # ranges dropped because the core task fell behind the radio
     uwb_failures: int = 0  # the radio driver raised (it is then closed)
@@ -228,7 +235,8 @@ class EdgeDaemon:
 
                 depth = HttpDepthSource(cam.url, clock)
             try:
-                self.map = MapService(start_map_feed(config.mapping, threaded=True), depth)
+                map_feed = start_map_feed(config.mapping, threaded=True, share=config.swarm is not None)
+                self.map = MapService(map_feed, depth)
             except MapError as exc:  # check-config passed: the prior map changed since
                 if depth is not None:
                     depth.close()
@@ -621,6 +629,11 @@ class EdgeDaemon:
         for m in messages:
             if log_ is not None:
                 log_.peer_message(m.received_t_ns, "rx", m.kind, m.wire)
+            if isinstance(m.payload, MapDiff):
+                if self.map is not None:
+                    self.map.on_peer_diff(now, m.payload)
+                    self.stats.peer_map_diffs += 1
+                continue
             x = core_input(m)
             if isinstance(x, PeerState):
                 if m.sender_id not in self._peers_heard:
@@ -648,17 +661,23 @@ class EdgeDaemon:
         if self._peer_send(STATE, state, now):
             self.stats.peer_states_sent += 1
 
-    def _peer_send(self, kind: str, payload: Payload, now: int) -> bool:
+    def _send_map_diff(self, part: MapDiff, now: int) -> bytes | None:
+        wire = self._peer_send(MAPDIFF, part, now)
+        if wire is not None:
+            self.stats.map_diffs_sent += 1
+        return wire
+
+    def _peer_send(self, kind: str, payload: Payload, now: int) -> bytes | None:
         link = self.peer_link
         if link is None:
-            return False
+            return None
         try:
             wire = link.send(kind, payload, now)
         except Exception:
             self._peer_link_failed("send")
-            return False
+            return None
         self._flush_peer_log(now)
-        return wire is not None
+        return wire
 
     def _flush_peer_log(self, now: int) -> None:
         """What the link sent (its own timesync too) into the log; its counters once a second."""
@@ -860,6 +879,8 @@ class EdgeDaemon:
             self.map.poll(now, self.flight_log)
         if not overrun:
             self._publish_state(now, out)
+            if self.map is not None and self.peer_link is not None:  # the diffs wait out an overrun
+                self.map.share(now, lambda part: self._send_map_diff(part, now))
         for x in out.peer_sends:  # target observations and claims: late ones still inform the peers
             kind, payload = outgoing(x)
             if self._peer_send(kind, payload, now):

@@ -46,7 +46,7 @@ from edge.core.types import (
     RangeReading,
     VisionFrame,
 )
-from edge.service.bagcodec import MapSnapshotSample, PeerLinkStatsSample, UwbStatsSample
+from edge.service.bagcodec import MapDiffStatsSample, MapSnapshotSample, PeerLinkStatsSample, UwbStatsSample
 from edge.service.config import EdgeConfig
 from edge.service.recorder import FlightRecorder, RecorderError
 from edge.service.tlog import TlogError, TlogWriter
@@ -113,6 +113,10 @@ class FlightLogSink(Protocol):
         """The occupancy map as .ot bytes with its statistics (`/edge/map/octomap`)."""
         ...
 
+    def map_diffs(self, stats: MapDiffStatsSample) -> None:
+        """The map sharing's counters and bytes/s (`/edge/map/diffs`)."""
+        ...
+
     def close(self) -> None: ...
 
 
@@ -158,6 +162,9 @@ class NullFlightLog:
         pass
 
     def map_snapshot(self, snapshot: MapSnapshotSample) -> None:
+        pass
+
+    def map_diffs(self, stats: MapDiffStatsSample) -> None:
         pass
 
     def close(self) -> None:
@@ -253,6 +260,9 @@ class RecorderFlightLog:
 
     def map_snapshot(self, snapshot: MapSnapshotSample) -> None:
         self._guard("record_map", lambda: self.recorder.record_map(snapshot))
+
+    def map_diffs(self, stats: MapDiffStatsSample) -> None:
+        self._guard("record_map_diffs", lambda: self.recorder.record_map_diffs(stats))
 
     def close(self) -> None:
         # Both are closed even when one fails: each holds what it could write.

@@ -55,6 +55,7 @@ from edge.service.bagcodec import (
     Encoder,
     FirmwareChange,
     InputReading,
+    MapDiffStatsSample,
     MapSnapshotSample,
     MissionStateChange,
     ModeChange,
@@ -204,6 +205,10 @@ class FlightRecorder:
     def record_map(self, snapshot: MapSnapshotSample) -> None:
         """The occupancy map as `.ot` bytes with its statistics (`/edge/map/octomap`)."""
         self._submit(snapshot, "record_map")
+
+    def record_map_diffs(self, stats: MapDiffStatsSample) -> None:
+        """The map sharing's counters and bytes/s (`/edge/map/diffs`)."""
+        self._submit(stats, "record_map_diffs")
 
     def record_peer_tracks(self, t_ns: int, tracks: tuple[PeerTrack, ...]) -> None:
         """The peer tracks of the tick at `t_ns` (`/edge/peers/tracks`; `/edge/peers/poses` for viewers)."""

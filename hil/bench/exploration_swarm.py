@@ -39,7 +39,7 @@ from edge.core.missions.exploration import ExplorationMission
 from edge.core.separation import SeparationParams, filter_velocity
 from edge.core.types import ObstacleScan, RangeReading
 from edge.mapping.builder import MapBuilder, MapView
-from edge.mapping.diffs import DiffCounters, MapDiff, MapDiffer, apply_diff, batch_box, split
+from edge.mapping.diffs import DiffCounters, DiffExchange, MapDiff, batch_box
 from edge.mapping.occupancy import UNKNOWN, MapConfig, ScanBatch
 from edge.mapping.scans import Pose, ScanCounters, depth_batch, ray_batch
 from edge.mapping.sharing import FrontierSplit
@@ -134,7 +134,8 @@ class _Vehicle:
             flight_band_ned_m=(-p.altitude_m, -p.altitude_m),
             viewpoint_camera=b.camera if p.camera_viewpoints else None,
         )
-        self.differ = MapDiffer(b.box, b.resolution_m)
+        # the loop schedules the diffs itself (every `diff_period_s` of its steps): `take`, never `due`
+        self.exchange = DiffExchange(b.box, b.resolution_m, setup.diff_period_s)
         self.split = FrontierSplit(vid)
         self.mission = ExplorationMission(p, name=f"exploration-{vid}")
         if setup.share_frontiers and len(setup.starts_ne_m) > 1:
@@ -151,18 +152,17 @@ class _Vehicle:
         self.view: MapView | None = None
         self.scan: ObstacleScan | None = None
         self.counters = ScanCounters()
-        self.diffs = DiffCounters()
         self.done = False
         self.path_m = 0.0
         self.in_contact = False
-        self.bytes_sent = self.messages_sent = self.cells_sent = 0
+        self.bytes_sent = self.messages_sent = 0
         self.scored_lo: np.ndarray | None = None  # the box its own scans touched since the last sample
         self.scored_hi: np.ndarray | None = None
 
     def insert(self, batch: ScanBatch | None) -> None:
         if batch is not None and self.builder.insert(batch) and batch.size:
+            self.exchange.on_insert(batch)
             lo, hi = batch_box(batch)
-            self.differ.touch(lo, hi)
             self.scored_lo = lo if self.scored_lo is None else np.minimum(self.scored_lo, lo)
             self.scored_hi = hi if self.scored_hi is None else np.maximum(self.scored_hi, hi)
 
@@ -296,8 +296,8 @@ def fly_swarm(setup: SwarmSetup, truth: _Truth | None = None) -> SwarmResult:
     result.path_m = [v.path_m for v in vehicles]
     result.diff_bytes = [v.bytes_sent for v in vehicles]
     result.diff_messages = [v.messages_sent for v in vehicles]
-    result.diff_cells = [v.cells_sent for v in vehicles]
-    result.diff_counters = [v.diffs for v in vehicles]
+    result.diff_cells = [v.exchange.stats().cells_sent for v in vehicles]
+    result.diff_counters = [v.exchange.counters for v in vehicles]
     result.shared_out = [v.split.shared_out for v in vehicles]
     _agreement(result, vehicles, truth)
     return result
@@ -306,11 +306,7 @@ def fly_swarm(setup: SwarmSetup, truth: _Truth | None = None) -> SwarmResult:
 def _exchange_diffs(vehicles: list[_Vehicle], t_ns: int) -> None:
     """Each vehicle's diff, as the wire's bytes, to every other vehicle (decoded and fused there)."""
     for v in vehicles:
-        diff = v.differ.diff(v.builder.map)
-        if diff is None:
-            continue
-        v.cells_sent += diff.cells
-        for part in split(diff):
+        for part in v.exchange.take(v.builder.map):
             v.messages_sent += 1
             data = bytes(encode(MAPDIFF, v.messages_sent, t_ns, v.id, part))
             v.bytes_sent += len(data)
@@ -318,7 +314,7 @@ def _exchange_diffs(vehicles: list[_Vehicle], t_ns: int) -> None:
                 if peer is not v:
                     received = decode(MAPDIFF, data)
                     if isinstance(received, MapDiff):
-                        apply_diff(received, peer.builder, peer.differ, peer.diffs)
+                        peer.exchange.fuse(received, peer.builder)
 
 
 def _sample(
@@ -330,7 +326,7 @@ def _sample(
     for v in vehicles:
         if v.scored_lo is None or v.scored_hi is None:
             continue
-        pad = v.differ.grid.resolution_m  # a voxel the box cuts holds a centre just outside it
+        pad = v.exchange.differ.grid.resolution_m  # a voxel the box cuts holds a centre just outside it
         lo, hi = v.scored_lo - pad, v.scored_hi + pad
         inside = np.all((truth.centres >= lo) & (truth.centres <= hi), axis=1)
         ask = np.flatnonzero(inside & ~known)

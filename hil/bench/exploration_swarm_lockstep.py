@@ -10,10 +10,12 @@ with zenoh:
   daemon hands them over), so its peer tracker tracks them and its safety layer's separation filter
   (`edge.core.separation`, on) filters every setpoint against them; their positions also go to its
   frontier split (`edge.mapping.sharing.FrontierSplit`, the Voronoi split); their map diffs (kind
-  `mapdiff`, `edge.mapping.diffs`) are fused into its map (`apply_diff`);
+  `mapdiff`, `edge.mapping.diffs`) go to its stepped map's `submit_diff` (its `DiffExchange` fuses them),
+  as the daemon hands them to its map thread;
 - after each tick it broadcasts its state at `state_rate_hz` and, every `diff_period_s`, the cells its own
-  scans changed since the last diff (`MapDiffer`, split into messages of the codec's size), signed and
-  encoded by the link. The bytes are counted from the link's own sent messages.
+  scans changed since the last diff (the stepped map's `take_diffs`: `MapDiffer`, split into messages of
+  the codec's size), signed and encoded by the link. The bytes are counted from the link's own sent
+  messages.
 
 Completion C(t) is the union's (a cell is known when any vehicle's map knows it, on the seeded sample of
 `hil.bench.exploration._Truth`, every cell at the end), from the first vehicle's entry into its explore
@@ -35,9 +37,9 @@ from edge.core.missions.exploration import ExplorationMission
 from edge.core.pipeline import Core, TickOutput
 from edge.core.safety import SafetyParams
 from edge.core.types import PeerState
-from edge.mapping.diffs import DiffCounters, MapDiff, MapDiffer, apply_diff, batch_box, split
+from edge.mapping.diffs import DiffExchange, MapDiff
 from edge.mapping.feed import MapFeed, SteppedMap
-from edge.mapping.occupancy import UNKNOWN, ScanBatch
+from edge.mapping.occupancy import UNKNOWN
 from edge.mapping.scans import Pose
 from edge.mapping.sharing import FrontierSplit
 from edge.swarm.kinds import MAPDIFF, STATE
@@ -135,21 +137,6 @@ class LockstepSwarmResult:
         return sum(bool(v.crash) for v in self.per_vehicle)
 
 
-class _TouchingMap(SteppedMap):
-    """The stepped map that also marks where each inserted batch landed, for the next diff."""
-
-    def __init__(self, inner: SteppedMap, differ: MapDiffer) -> None:
-        super().__init__(inner.builder, view_period_s=inner._period_ns / NS, on_publish=inner._snapshotter)
-        self.differ = differ
-
-    def submit(self, t_ns: int, batch: ScanBatch) -> None:
-        before = self.error
-        super().submit(t_ns, batch)
-        if self.error is None and before is None and batch.size:
-            lo, hi = batch_box(batch)
-            self.differ.touch(lo, hi)
-
-
 class _Vehicle:
     def __init__(
         self, setup: LockstepSwarmSetup, sysid: int, bench: LockstepWorld, bus: LockstepBus, key: bytes
@@ -161,10 +148,12 @@ class _Vehicle:
         self.setup = setup
         self.result = SwarmVehicleResult(sysid, setup.starts_ne_m[sysid - 1])
         self.vehicle = bench.vehicle(sysid)
-        self.differ = MapDiffer(b.box, b.resolution_m)
-        feed = map_feed(single, None)
-        assert isinstance(feed.runner, SteppedMap)
-        self.feed = MapFeed(_TouchingMap(feed.runner, self.differ), camera=b.camera, snapshotter=None)
+        diff_ns = round(setup.diff_period_s * NS)
+        self.exchange = DiffExchange(b.box, b.resolution_m, setup.diff_period_s, first_due_ns=diff_ns)
+        runner = map_feed(single, None).runner
+        assert isinstance(runner, SteppedMap)
+        runner.exchange = self.exchange
+        self.feed = MapFeed(runner, camera=b.camera, snapshotter=None)
         self.split = FrontierSplit(sysid)
         self.mission = ExplorationMission(
             replace(b.mission, max_explore_s=b.max_s), name=f"exploration-{sysid}"
@@ -180,7 +169,6 @@ class _Vehicle:
         )
         self.core = Core(config, self.mission, self.feed)
         self.link: LockstepPeerLink = bus.attach(sysid, roster, key, swarm_name=SWARM)
-        self.diff_counters = DiffCounters()
         self.renderer = DepthRenderer(b.world, b.camera, DepthNoise(), b.seed + 1000 * (sysid - 1))
         self.daemon = LockstepDaemon(
             bench,
@@ -190,9 +178,7 @@ class _Vehicle:
             before_tick=self.before_tick,
             on_tick=self.on_tick,
         )
-        self._diff_ns = round(setup.diff_period_s * NS)
         self._state_ns = round(NS / setup.state_rate_hz)
-        self._next_diff_ns = self._diff_ns
         self._next_state_ns = 0
         self._next_depth_ns = 0
         self._depth_ns = round(NS / b.depth_rate_hz)
@@ -203,7 +189,7 @@ class _Vehicle:
         self.split.now_s = t_ns / NS
         for m in self.link.poll(t_ns):
             if m.kind == MAPDIFF and isinstance(m.payload, MapDiff):
-                apply_diff(m.payload, self.feed.runner.builder, self.differ, self.diff_counters)
+                self.feed.runner.submit_diff(t_ns, m.payload)
                 continue
             x = core_input(m)
             if x is None:
@@ -223,13 +209,8 @@ class _Vehicle:
             self._next_state_ns = now + self._state_ns
             state = own_state(out.altitude, out.horizontal, att.euler_rad[2], out.phase, 0.0)
             self.link.send(STATE, state, now)
-        if now >= self._next_diff_ns:
-            self._next_diff_ns = now + self._diff_ns
-            diff = self.differ.diff(self.feed.runner.builder.map)
-            if diff is not None:
-                r.diff_cells += diff.cells
-                for part in split(diff):
-                    self.link.send(MAPDIFF, part, now)
+        for part in self.feed.runner.take_diffs(now):
+            self.link.send(MAPDIFF, part, now)
         for sent in self.link.take_sent():
             r.bytes_sent += len(sent.wire)
             if sent.kind == MAPDIFF:
@@ -266,7 +247,8 @@ class _Vehicle:
         t = v.truth
         r.landed = t.on_ground and not v.autopilot.armed and v.crash is None
         r.own_completion = float(np.mean(builder.map.labels(truth.centres) != UNKNOWN))
-        c = self.diff_counters
+        c = self.exchange.stats()
+        r.diff_cells = c.cells_sent
         r.diffs_received, r.diffs_applied, r.cells_applied = c.received, c.applied, c.cells_applied
         r.diffs_dropped = dict(c.dropped)
         r.link_drops = {k: n for k, n in self.link.stats.drops.items() if n}

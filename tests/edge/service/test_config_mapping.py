@@ -39,6 +39,9 @@ def test_a_mapping_section_parses_into_the_map_and_camera_settings(tmp_path: Pat
     )
     assert m.depth == DepthCameraConfig(hfov_deg=90.0)
     assert m.depth is not None and math.isclose(m.depth.camera().hfov_rad, math.pi / 2)
+    assert m.share_diffs and m.diff_period_s == 1.0  # the map sharing's defaults (used with a [swarm])
+    shared = parse_config(MINIMAL + f"\n[mapping]\n{BOX}share_diffs = false\ndiff_period_s = 0.5\n").mapping
+    assert shared is not None and not shared.share_diffs and shared.diff_period_s == 0.5
     assert parse_config(MINIMAL + f"\n[mapping]\n{BOX}enabled = false\n").mapping is None
     assert main(["check-config", str(write(tmp_path, MINIMAL + f"\n[mapping]\n{BOX}"))]) == EXIT_OK
 
@@ -73,6 +76,11 @@ def _corrupted(tmp_path: Path) -> str:
         ("view_period_s = 0\n" + BOX, "mapping.view_period_s: expected a value in [0.05, 60]"),
         ("snapshot_period_s = -1\n" + BOX, "mapping.snapshot_period_s: expected a value in [0.5, 3600]"),
         ("queue_size = 0\n" + BOX, "mapping.queue_size: expected a value in [1, 10000]"),
+        ("diff_period_s = 0\n" + BOX, "mapping.diff_period_s: expected a value in [0.05, 60]"),
+        ("diff_period_s = -1.0\n" + BOX, "mapping.diff_period_s: expected a value in [0.05, 60]"),
+        ("diff_period_s = nan\n" + BOX, "mapping.diff_period_s: expected a finite number, got nan"),
+        ('diff_period_s = "1 s"\n' + BOX, "mapping.diff_period_s: expected a number"),
+        ('share_diffs = "yes"\n' + BOX, "mapping.share_diffs: expected a boolean"),
         ("enabled = 1\n" + BOX, "mapping.enabled: expected a boolean"),
         (
             "box_min_ned_m = [-10.0, -10.0, -4.0]\nbox_max_ned_m = [10.0, 10.0]",

@@ -15,7 +15,7 @@ from edge.core.pipeline import Core
 from edge.core.types import RangeReading
 from edge.mapping.feed import start_map_feed
 from edge.mapping.occupancy import MapError, OccupancyMap
-from edge.service.bagcodec import TOPIC_MAP, MapSnapshotSample
+from edge.service.bagcodec import TOPIC_MAP, TOPIC_MAP_DIFFS, MapDiffStatsSample, MapSnapshotSample
 from edge.service.config import parse_config
 from edge.service.flightlog import open_flight_log
 from edge.service.logsink import start_flight_log
@@ -116,3 +116,21 @@ def test_a_corrupted_map_snapshot_is_a_clear_error(tmp_path: Path) -> None:
     bad.write_bytes(last.ot[: len(last.ot) // 2])
     with pytest.raises(MapError, match="truncated or corrupted map file"):
         OccupancyMap.read(bad, omap.config)
+
+
+def test_the_map_sharings_counters_round_trip_and_bad_ones_are_refused_naming_them(tmp_path: Path) -> None:
+    good = MapDiffStatsSample(
+        t_ns=5, diffs=2, messages_sent=3, bytes_sent=4000, cells_sent=900, messages_unsent=1, received=4,
+        applied=3, cells_applied=700, bytes_per_s=1234.5, drops=(("grid mismatch", 1),),
+    )  # fmt: skip
+    with FlightRecorder.open(tmp_path / "bag", "") as rec:
+        rec.record_map_diffs(good)
+        with pytest.raises(ValueError, match=r"record_map_diffs\.bytes_per_s: must be a finite float >= 0"):
+            rec.record_map_diffs(dataclasses.replace(good, bytes_per_s=math.nan))
+        with pytest.raises(ValueError, match=r"record_map_diffs\.bytes_sent"):
+            rec.record_map_diffs(dataclasses.replace(good, bytes_sent=-1))
+        with pytest.raises(ValueError, match=r"record_map_diffs\.drops\[x\]"):
+            rec.record_map_diffs(dataclasses.replace(good, drops=(("x", -2),)))
+    with open_flight_log(tmp_path / "bag") as flight:
+        assert [r for r in flight.records() if isinstance(r, MapDiffStatsSample)] == [good]
+        assert TOPIC_MAP_DIFFS in flight.topics
