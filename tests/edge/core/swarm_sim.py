@@ -111,6 +111,11 @@ class FusionResult:
     along_m: list[float] = field(default_factory=list)
     """|error| along the true line of sight (what a range measures), same order."""
     across_m: list[float] = field(default_factory=list)
+    nees: list[float] = field(default_factory=list)
+    """The error's normalised squared size under the track's position covariance (3 degrees of freedom:
+    mean 3 when the covariance is honest), same order."""
+    sigmas_m: list[float] = field(default_factory=list)
+    """The track's pos_sigma_m (what the separation filter inflates its keep-out by), same order."""
     ranges: int = 0
     ranges_used: int = 0
     nlos_ranges: int = 0
@@ -240,6 +245,8 @@ def fly(
                 result.times_s.append(t_s)
                 result.along_m.append(abs(along))
                 result.across_m.append(float(np.linalg.norm(err - along * u)))
+                result.nees.append(float(err @ np.linalg.solve(np.array(tr.pos_cov_m2), err)))
+                result.sigmas_m.append(tr.pos_sigma_m)
     return result
 
 

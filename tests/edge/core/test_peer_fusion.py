@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import functools
 
+import numpy as np
+
 from edge.core.estimation.peers import PeerTrackerParams
+from edge.core.safety import SafetyParams
 from hil.sim.world import builtin_world
 from tests.edge.core.swarm_sim import CROSSING, FusionResult, fly
 
@@ -46,12 +49,28 @@ def test_non_line_of_sight_ranges_are_gated_and_line_of_sight_ones_are_kept() ->
 def test_during_a_link_loss_ranges_and_detections_keep_the_tracks_far_closer_than_coasting() -> None:
     coasting = flight(False, False, gap=True)
     fused = flight(True, True, gap=True)
-    # Measured 0.77 against 0.84 m over the first 5 s, 2.11 against 3.06 m over the 10 s (seed 4; seeds
-    # 1-3, 40 s with the loss at 20-30 s: 0.56-0.72 of coasting over the 10 s). The tracker's process
-    # noise is a continuous white acceleration, the same whatever the step: the former per-step model
-    # held the tracks at 0.57 / 1.15 m here only because its noise shrank with the 100-200 predict steps
-    # a second (see edge.core.estimation.peers).
-    assert fused.mean_between(15.0, 20.0) <= coasting.mean_between(15.0, 20.0)
-    assert fused.mean_between(15.0, 25.0) <= 0.75 * coasting.mean_between(15.0, 25.0)
+    # Measured 0.60 against 0.84 m over the first 5 s, 0.88 against 3.06 m over the 10 s (seed 4; seeds
+    # 1-4, 40 s with the loss at 20-30 s: 1.06-1.23 against 2.85-3.05 m). Before the range update's
+    # second-order term (edge.core.estimation.peers) 0.77 and 2.11 m here: a first-order update trusted
+    # ranges to a track metres unsure across the line and bent it the wrong way.
+    assert fused.mean_between(15.0, 20.0) <= 0.85 * coasting.mean_between(15.0, 20.0)
+    assert fused.mean_between(15.0, 25.0) <= 0.5 * coasting.mean_between(15.0, 25.0)
     # Back to a tenth of a metre within a second of the link's return.
     assert fused.mean_between(26.0, 30.0) <= 0.12
+
+
+def test_during_a_link_loss_the_tracks_error_stays_inside_what_the_separation_filter_allows_for() -> None:
+    """The separation filter keeps out of a peer by the minimum plus k = 2 times the track's sigma
+    (sqrt of its position covariance's trace, `SafetyParams.separation_sigma_k`): a track whose error
+    outgrows that lets the vehicles closer than the minimum. Measured over the 10 s loss (seed 4): the
+    error beyond 2 sigma at 0.27 % of the track-ticks, beyond 3 sigma at none, the mean NEES 14; with the
+    first-order range update 14 % and 4.6 %, NEES 82 (seeds 1-4, 40 s: 13-16 % and 5-8 %)."""
+    fused = flight(True, True, gap=True)
+    t, e, sigma, nees = (np.array(a) for a in (fused.times_s, fused.errors_m, fused.sigmas_m, fused.nees))
+    gap = (t >= 15.0) & (t < 25.0)
+    k = SafetyParams().separation_sigma_k
+    assert float(np.mean(e[gap] > k * sigma[gap])) <= 0.01
+    assert float(np.mean(e[gap] > 1.5 * k * sigma[gap])) <= 0.001
+    assert float(np.mean(nees[gap])) <= 30.0
+    # While linked the covariance is about honest (NEES of 3 degrees of freedom: 3).
+    assert float(np.mean(nees[(t < 15.0) | (t >= 26.0)])) <= 8.0

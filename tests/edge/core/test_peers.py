@@ -169,12 +169,20 @@ def test_a_peer_heard_only_by_range_keeps_its_track_its_distance_and_grows_acros
         tk = t_ns + k * 100 * MS
         assert t.update_range(PeerRange(tk, 2, 10.0), own(tk)) is Verdict.ACCEPTED
         t.predict_to(tk)
+        if k == 20:
+            # Along the line the position is as sure as the pair's bias lets it be (ranges measure their
+            # sum) while it is known across to a fraction of the distance.
+            early = t.track(2)
+            assert early is not None and var_along(early, (1.0, 0.0, 0.0)) < 0.1**2
     tr = t.track(2)
     assert tr is not None  # kept: ranges are inputs
     assert math.dist(tr.pos_ned_m, (0.0, 0.0, -3.0)) + tr.range_bias_m == pytest.approx(10.0, abs=0.05)
-    # Along the line the position is as sure as the pair's bias lets it be (ranges measure their sum).
-    assert var_along(tr, (1.0, 0.0, 0.0)) < 0.1**2
-    assert var_along(tr, (0.0, 1.0, 0.0)) > 100 * var_along(start, (0.0, 1.0, 0.0))
+    across = var_along(tr, (0.0, 1.0, 0.0))
+    assert across > 100 * var_along(start, (0.0, 1.0, 0.0))
+    # Once it is metres across, a range pins it less along: the peer lies on an arc of the range's radius
+    # (the update's second-order term), metres from the straight line a first-order update assumes.
+    # Measured: along 0.007 / 0.28 / 2.55 m^2 at 2 / 6 / 10 s, across 0.68 / 18 / 84 m^2.
+    assert 0.1**2 < var_along(tr, (1.0, 0.0, 0.0)) < across / 20
 
 
 def test_ranges_and_detections_cannot_start_a_track() -> None:
