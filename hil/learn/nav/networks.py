@@ -77,6 +77,15 @@ class RecurrentBody(nn.Module):
         z = torch.zeros(1, batch, self.hidden)
         return z, z.clone()
 
+    def head_on(self, feats: torch.Tensor, rows: torch.Tensor | None) -> torch.Tensor:
+        """The head over feats [B, T, F]; with `rows` ([B, T] bool) only on those steps, zeros elsewhere
+        (the updates read a trained window's steps only: the head's cost is in rows, not in steps)."""
+        if rows is None:
+            out: torch.Tensor = self.head(feats)
+            return out
+        picked: torch.Tensor = self.head(feats[rows])
+        return picked.new_zeros(*rows.shape, picked.shape[-1]).index_put((rows,), picked)
+
 
 class Actor(RecurrentBody):
     """pi_theta(a | h_t): Gaussian over u, a = tanh(u)."""
@@ -89,18 +98,33 @@ class Actor(RecurrentBody):
         )
         self.act_dim = act_dim
 
-    def dist(self, x: torch.Tensor, state: State | None = None) -> tuple[torch.Tensor, torch.Tensor, State]:
-        """Mean and log-std of u over the sequence [B, T, act_dim], and the final state."""
+    def dist(
+        self, x: torch.Tensor, state: State | None = None, rows: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, State]:
+        """Mean and log-std of u over the sequence [B, T, act_dim], and the final state; with `rows`
+        ([B, T] bool) the head runs on those steps only and the others read mean 0, log-std 0."""
         feats, st = self.features(x, state)
-        out = self.head(feats)
+        out = self.head_on(feats, rows)
         mean, log_std = out[..., : self.act_dim], out[..., self.act_dim :]
         return mean, torch.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX), st
 
 
-def squashed_sample(mean: torch.Tensor, log_std: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Reparameterised a = tanh(u), u ~ N(mean, std^2), and log pi(a) with the tanh correction."""
+def squashed_sample(
+    mean: torch.Tensor,
+    log_std: torch.Tensor,
+    rows: torch.Tensor | None = None,
+    noise: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Reparameterised a = tanh(u), u ~ N(mean, std^2), and log pi(a) with the tanh correction. With
+    `rows` (bool over mean's leading axes) only on those rows ([rows, act]): the noise is still drawn
+    for every row, so the random stream and each kept row's sample are the ones without `rows`.
+    `noise`: the standard normal draws of mean's shape, drawn beforehand (None: drawn here)."""
+    if noise is None:
+        noise = torch.randn_like(mean)
+    if rows is not None:
+        mean, log_std, noise = mean[rows], log_std[rows], noise[rows]
     std = log_std.exp()
-    u = mean + std * torch.randn_like(mean)
+    u = mean + std * noise
     return squash_log_prob(u, mean, log_std)
 
 
@@ -136,9 +160,12 @@ class Selector(RecurrentBody):
     ) -> None:
         super().__init__(in_dim, hidden, head, 2, encoder=encoder, raw_tail=raw_tail)
 
-    def logits(self, x: torch.Tensor, state: State | None = None) -> tuple[torch.Tensor, State]:
+    def logits(
+        self, x: torch.Tensor, state: State | None = None, rows: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, State]:
+        """Logits [B, T, 2] and the final state; with `rows` only on those steps (zeros elsewhere)."""
         feats, st = self.features(x, state)
-        return self.head(feats), st
+        return self.head_on(feats, rows), st
 
 
 class ChoiceCritic(RecurrentBody):
@@ -156,13 +183,24 @@ class ChoiceCritic(RecurrentBody):
         """Both Q values over the first `steps` inputs of a replayed batch's x."""
         return self.qs(b["x"][:, :steps])
 
+    def qs_rows(self, b: dict[str, torch.Tensor], steps: int, rows: torch.Tensor) -> torch.Tensor:
+        """qs_seq(b, steps)[rows] ([rows, 2]) with the head run on those steps only."""
+        feats, _ = self.features(b["x"][:, :steps])
+        out: torch.Tensor = self.head(feats[rows])
+        return out
+
 
 class Parametrised(Protocol):
     def parameters(self, recurse: bool = True) -> Iterator[nn.Parameter]: ...
 
 
 def polyak(target: Parametrised, source: Parametrised, tau: float) -> None:
-    """phi' <- (1 - tau) phi' + tau phi: the slowly updated target networks."""
+    """phi' <- (1 - tau) phi' + tau phi: the slowly updated target networks (one multi-tensor call per
+    operation; each tensor's arithmetic is the per-tensor mul_ then add_)."""
+    tps: list[torch.Tensor] = list(target.parameters())
+    sps: list[torch.Tensor] = list(source.parameters())
+    if len(tps) != len(sps):
+        raise ValueError(f"polyak: target has {len(tps)} parameters, source {len(sps)}")
     with torch.no_grad():
-        for tp, sp in zip(target.parameters(), source.parameters(), strict=True):
-            tp.mul_(1.0 - tau).add_(sp, alpha=tau)
+        torch._foreach_mul_(tps, 1.0 - tau)
+        torch._foreach_add_(tps, sps, alpha=tau)

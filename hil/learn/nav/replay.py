@@ -112,39 +112,39 @@ class SequenceReplay:
         self.cur_start = np.where(last, self.written, self.cur_start)
 
     def sample(self, batch: int) -> SequenceBatch:
+        """`batch` windows by the sampling rule (module docstring), gathered for all rows at once."""
         b_in, t_len = self.burn_in, self.train_len
         L = b_in + t_len
         kept = np.minimum(self.written, self.capacity)
         if kept.sum() == 0:
             raise ConfigError("sampling an empty replay buffer")
+        w = self.rng.choice(self.num_envs, size=batch, p=kept / kept.sum())
+        end = self.written[w]
+        oldest = end - kept[w]
+        k = self.rng.integers(oldest, end)  # one draw per row, in row order
+        s = np.maximum(np.maximum(k - b_in, self.ep_start[w, k % self.capacity]), oldest)
+        steps = np.arange(L)
+        idx = s[:, None] + steps  # [batch, L] absolute indices from each window's start
+        slots = idx % self.capacity
+        stored = idx < end[:, None]
+        wc = w[:, None]
+        # Cut at the first episode end at or after k (and never run into the next episode).
+        ends = self.last[wc, slots] & stored
+        n = np.where(ends.any(axis=1), ends.argmax(axis=1) + 1, stored.sum(axis=1))
+        keep = steps < n[:, None]
+        keep3 = keep[..., None]
         x = np.zeros((batch, L + 1, self.obs_dim + self.act_dim), np.float32)
-        act = np.zeros((batch, L, self.act_dim), np.float32)
-        rew = np.zeros((batch, L, self.n_rewards), np.float32)
-        term = np.zeros((batch, L), np.float32)
-        mask = np.zeros((batch, L), np.float32)
-        choice = np.zeros((batch, L), np.int64)
-        workers = self.rng.choice(self.num_envs, size=batch, p=kept / kept.sum())
         o = self.obs_dim
-        for j, w in enumerate(workers):
-            oldest = self.written[w] - kept[w]
-            k = int(self.rng.integers(oldest, self.written[w]))
-            s = max(k - b_in, int(self.ep_start[w, k % self.capacity]), int(oldest))
-            idx = np.arange(s, min(s + L, self.written[w]))
-            slots = idx % self.capacity
-            # Cut at the first episode end at or after k (and never run into the next episode).
-            ends = np.flatnonzero(self.last[w, slots])
-            n = len(idx) if len(ends) == 0 else int(ends[0]) + 1
-            idx, slots = idx[:n], slots[:n]
-            x[j, 0, :o] = self.obs[w, slots[0]]
-            x[j, 0, o:] = self.prev_act[w, slots[0]]
-            x[j, 1 : n + 1, :o] = self.next_obs[w, slots]
-            x[j, 1 : n + 1, o:] = self.act[w, slots]
-            act[j, :n] = self.act[w, slots]
-            rew[j, :n] = self.rew[w, slots]
-            term[j, :n] = self.term[w, slots]
-            choice[j, :n] = self.choice[w, slots]
-            first = k - s
-            mask[j, first : min(n, first + t_len)] = 1.0
+        x[:, 0, :o] = self.obs[w, slots[:, 0]]
+        x[:, 0, o:] = self.prev_act[w, slots[:, 0]]
+        act = np.where(keep3, self.act[wc, slots], np.float32(0.0))
+        x[:, 1:, :o] = np.where(keep3, self.next_obs[wc, slots], np.float32(0.0))
+        x[:, 1:, o:] = act
+        rew = np.where(keep3, self.rew[wc, slots], np.float32(0.0))
+        term = np.where(keep, self.term[wc, slots], False).astype(np.float32)
+        choice = np.where(keep, self.choice[wc, slots], 0).astype(np.int64)
+        first = (k - s)[:, None]
+        mask = ((steps >= first) & (steps < np.minimum(n[:, None], first + t_len))).astype(np.float32)
         return SequenceBatch(x, act, rew, term, mask, choice)
 
     def state_arrays(self) -> dict[str, npt.NDArray[np.generic]]:

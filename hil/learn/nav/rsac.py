@@ -20,6 +20,12 @@ steps:
 The Integrated network is the discrete form: its policy is a softmax over {evade, approach}, its twin
 critics give Q(h, k) for both k, V(h) = sum_k pi(k | h) (min_i Q'_i(h, k) - alpha log pi(k | h)).
 
+Cost (one update at LSTM 128, head [256, 256], 22 windows of 8 + 12 steps, one core): the LSTMs' forward
+and backward passes are about half of it and fixed by the window; the heads run only on the steps a loss
+reads (the trained steps, and their successors for the targets: about half of a window's steps), the
+actor's loss takes no gradient into the critics' weights, Adam is the fused CPU kernel and the target
+update one multi-tensor call. These change float rounding only (the test against the whole-window form).
+
 Both learners take their actor and their critics' maker as arguments (the defaults: the single-agent
 LSTM networks of networks.py); a critic is anything with `seq_features(batch, steps)` and `q(features,
 own action)` (`qs_seq(batch, steps)` for the Integrated network's), so the multi-agent trainer
@@ -29,7 +35,8 @@ own action)` (`qs_seq(batch, steps)` for the Integrated network's), so the multi
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
@@ -95,6 +102,13 @@ def _frozen_copy(net: _P) -> _P:
     return target
 
 
+def adam(params: Iterable[nn.Parameter], lr: float) -> torch.optim.Adam:
+    """The learners' optimiser: Adam with its fused CPU kernel (one pass over each tensor; about 3x less
+    time than foreach, its results within float rounding of it). A resumed run keeps the kernel it was
+    checkpointed with (the saved parameter groups say which)."""
+    return torch.optim.Adam(params, lr=lr, fused=True)
+
+
 def _descend(opt: torch.optim.Optimizer, loss: torch.Tensor) -> None:
     """One gradient step of opt on loss."""
     opt.zero_grad(set_to_none=True)
@@ -104,6 +118,46 @@ def _descend(opt: torch.optim.Optimizer, loss: torch.Tensor) -> None:
 
 def _masked_mean(v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return (v * mask).sum() / mask.sum().clamp(min=1.0)
+
+
+def _trained(mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The trained steps of a window batch ([B, L] bool) and their count (at least 1, as _masked_mean's)."""
+    return mask > 0, mask.sum().clamp(min=1.0)
+
+
+def _successors(rows: torch.Tensor) -> torch.Tensor:
+    """[B, L + 1]: the step after each of rows' steps (where a target's next state is read)."""
+    return torch.cat([torch.zeros_like(rows[:, :1]), rows], dim=1)
+
+
+def _and_successors(rows: torch.Tensor) -> torch.Tensor:
+    """[B, L + 1]: rows' steps and the step after each (where the one actor pass is read)."""
+    return torch.cat([rows, torch.zeros_like(rows[:, :1])], dim=1) | _successors(rows)
+
+
+def _qs_rows(net: ChoiceQNet, b: dict[str, torch.Tensor], steps: int, rows: torch.Tensor) -> torch.Tensor:
+    """net.qs_seq(b, steps)[rows], through the critic's own `qs_rows` when it has one (heads on rows)."""
+    fast = getattr(net, "qs_rows", None)
+    if fast is not None:
+        out: torch.Tensor = fast(b, steps, rows)
+        return out
+    return net.qs_seq(b, steps)[rows]
+
+
+@contextmanager
+def _frozen(*nets: Parametrised, keep: Parametrised) -> Iterator[None]:
+    """Within: these networks' parameters take no gradient (a loss that reaches only their inputs; the
+    gradients it would leave on them are never used), except any they share with `keep`."""
+    own = {id(p) for p in keep.parameters()}
+    params = [p for net in nets for p in net.parameters() if id(p) not in own]
+    flags = [p.requires_grad for p in params]
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p, flag in zip(params, flags, strict=True):
+            p.requires_grad_(flag)
 
 
 class ContinuousSac(nn.Module):
@@ -127,46 +181,59 @@ class ContinuousSac(nn.Module):
         self.q1_t = _frozen_copy(self.q1)
         self.q2_t = _frozen_copy(self.q2)
         self.log_alpha = nn.Parameter(torch.tensor(float(np.log(hp.init_alpha))))
-        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=hp.lr, foreach=True)
-        self.opt_critic = torch.optim.Adam(
-            [*self.q1.parameters(), *self.q2.parameters()], lr=hp.lr, foreach=True
-        )
-        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=hp.lr, foreach=True)
+        self.opt_actor = adam(self.actor.parameters(), hp.lr)
+        self.opt_critic = adam([*self.q1.parameters(), *self.q2.parameters()], hp.lr)
+        self.opt_alpha = adam([self.log_alpha], hp.lr)
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"actor": self.opt_actor, "critic": self.opt_critic, "alpha": self.opt_alpha}
+
+    def draw_noise(self, b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """The standard normal draws `update(b, ...)` makes from torch's global generator, in its order:
+        the targets' next actions', then the actor loss's, each [B, L, act]."""
+        shape = (*b["act"].shape[:2], self.actor.act_dim)
+        return torch.randn(shape), torch.randn(shape)
 
     def update(
         self,
         b: dict[str, torch.Tensor],
         reward: torch.Tensor,
         prior: tuple[torch.Tensor, float] | None = None,
+        noise: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> dict[str, float]:
         """One gradient step of critics, actor and alpha; prior = (mu_p [B, L, act], sigma_p) adds the
-        prior KL term (module docstring)."""
+        prior KL term (module docstring). The heads run on the trained steps only. `noise`: the two
+        standard normal draws of the update (`draw_noise`) made beforehand, so that updates can run
+        side by side on threads; None draws them here, the same values in the same order."""
         hp = self.hp
         x, act, term, mask = b["x"], b["act"], b["term"], b["mask"]
         L = act.shape[1]
+        rows, count = _trained(mask)
         alpha = self.log_alpha.exp().detach()
         # One actor pass over all L + 1 inputs: its steps 1..L give the targets' next actions (detached),
         # its steps 0..L-1 the actor loss (the LSTM is causal: the same values as two passes).
-        mean_all, log_std_all, _ = self.actor.dist(x)
+        mean_all, log_std_all, _ = self.actor.dist(x, rows=_and_successors(rows))
+        eps_next, eps_new = noise if noise is not None else (None, None)
         with torch.no_grad():
-            a_next, logp_next = squashed_sample(mean_all[:, 1:].detach(), log_std_all[:, 1:].detach())
-            f1t = self.q1_t.seq_features(b, L + 1)
-            f2t = self.q2_t.seq_features(b, L + 1)
-            q_next = torch.min(self.q1_t.q(f1t[:, 1:], a_next), self.q2_t.q(f2t[:, 1:], a_next))
-            y = reward + hp.gamma * (1.0 - term) * (q_next - alpha * logp_next)
-        f1 = self.q1.seq_features(b, L)
-        f2 = self.q2.seq_features(b, L)
-        loss_q = 0.5 * _masked_mean((self.q1.q(f1, act) - y) ** 2 + (self.q2.q(f2, act) - y) ** 2, mask)
+            a_next, logp_next = squashed_sample(
+                mean_all[:, 1:].detach(), log_std_all[:, 1:].detach(), rows, eps_next
+            )
+            f1t = self.q1_t.seq_features(b, L + 1)[:, 1:][rows]
+            f2t = self.q2_t.seq_features(b, L + 1)[:, 1:][rows]
+            q_next = torch.min(self.q1_t.q(f1t, a_next), self.q2_t.q(f2t, a_next))
+            y = reward[rows] + hp.gamma * (1.0 - term[rows]) * (q_next - alpha * logp_next)
+        f1 = self.q1.seq_features(b, L)[rows]
+        f2 = self.q2.seq_features(b, L)[rows]
+        act_t = act[rows]
+        loss_q = 0.5 * ((self.q1.q(f1, act_t) - y) ** 2 + (self.q2.q(f2, act_t) - y) ** 2).sum() / count
         _descend(self.opt_critic, loss_q)
 
         mean, log_std = mean_all[:, :L], log_std_all[:, :L]
-        a_new, logp = squashed_sample(mean, log_std)
+        a_new, logp = squashed_sample(mean, log_std, rows, eps_new)
         f1d, f2d = f1.detach(), f2.detach()
-        q_new = torch.min(self.q1.q(f1d, a_new), self.q2.q(f2d, a_new))
-        loss_pi = _masked_mean(alpha * logp - q_new, mask)
+        with _frozen(self.q1, self.q2, keep=self.actor):  # the actor's loss reaches only a_new here
+            q_new = torch.min(self.q1.q(f1d, a_new), self.q2.q(f2d, a_new))
+        loss_pi = (alpha * logp - q_new).sum() / count
         if hp.smooth_weight > 0.0:
             step = torch.tanh(mean[:, 1:]) - torch.tanh(mean[:, :-1])
             both = mask[:, 1:] * mask[:, :-1]
@@ -177,7 +244,8 @@ class ContinuousSac(nn.Module):
             loss_pi = loss_pi + alpha * _masked_mean(cross.sum(-1), mask)
         _descend(self.opt_actor, loss_pi)
 
-        loss_alpha = _masked_mean(-self.log_alpha.exp() * (logp.detach() + hp.target_entropy), mask)
+        logp_d = logp.detach()
+        loss_alpha = (-self.log_alpha.exp() * (logp_d + hp.target_entropy)).sum() / count
         _descend(self.opt_alpha, loss_alpha)
         polyak(self.q1_t, self.q1, hp.tau)
         polyak(self.q2_t, self.q2, hp.tau)
@@ -185,7 +253,7 @@ class ContinuousSac(nn.Module):
             "loss_q": float(loss_q.detach()),
             "loss_pi": float(loss_pi.detach()),
             "alpha": float(alpha),
-            "entropy": float(-_masked_mean(logp.detach(), mask)),
+            "entropy": float(-logp_d.sum() / count),
         }
 
 
@@ -209,42 +277,43 @@ class DiscreteSac(nn.Module):
         self.q1_t = _frozen_copy(self.q1)
         self.q2_t = _frozen_copy(self.q2)
         self.log_alpha = nn.Parameter(torch.tensor(float(np.log(hp.init_alpha))))
-        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=hp.lr, foreach=True)
-        self.opt_critic = torch.optim.Adam(
-            [*self.q1.parameters(), *self.q2.parameters()], lr=hp.lr, foreach=True
-        )
-        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=hp.lr, foreach=True)
+        self.opt_actor = adam(self.actor.parameters(), hp.lr)
+        self.opt_critic = adam([*self.q1.parameters(), *self.q2.parameters()], hp.lr)
+        self.opt_alpha = adam([self.log_alpha], hp.lr)
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"actor": self.opt_actor, "critic": self.opt_critic, "alpha": self.opt_alpha}
 
     def update(self, b: dict[str, torch.Tensor], reward: torch.Tensor) -> dict[str, float]:
+        """One gradient step of critics, actor and alpha on the trained steps (heads on those only)."""
         hp = self.hp
         x, choice, term, mask = b["x"], b["choice"], b["term"], b["mask"]
         L = choice.shape[1]
+        rows, count = _trained(mask)
         alpha = self.log_alpha.exp().detach()
-        logits_all, _ = self.actor.logits(x)  # one pass, as ContinuousSac.update's actor
+        logits_all, _ = self.actor.logits(x, rows=_and_successors(rows))  # one pass, as ContinuousSac's
         with torch.no_grad():
-            nxt = logits_all[:, 1:].detach()
+            nxt = logits_all[:, 1:][rows].detach()
             p_next = torch.softmax(nxt, -1)
             logp_next = torch.log_softmax(nxt, -1)
-            q_next = torch.min(self.q1_t.qs_seq(b, L + 1), self.q2_t.qs_seq(b, L + 1))[:, 1:]
+            succ = _successors(rows)
+            q_next = torch.min(_qs_rows(self.q1_t, b, L + 1, succ), _qs_rows(self.q2_t, b, L + 1, succ))
             v_next = (p_next * (q_next - alpha * logp_next)).sum(-1)
-            y = reward + hp.gamma * (1.0 - term) * v_next
-        q1s, q2s = self.q1.qs_seq(b, L), self.q2.qs_seq(b, L)
-        idx = choice.unsqueeze(-1)
+            y = reward[rows] + hp.gamma * (1.0 - term[rows]) * v_next
+        q1s, q2s = _qs_rows(self.q1, b, L, rows), _qs_rows(self.q2, b, L, rows)
+        idx = choice[rows].unsqueeze(-1)
         q1a, q2a = q1s.gather(-1, idx).squeeze(-1), q2s.gather(-1, idx).squeeze(-1)
-        loss_q = 0.5 * _masked_mean((q1a - y) ** 2 + (q2a - y) ** 2, mask)
+        loss_q = 0.5 * ((q1a - y) ** 2 + (q2a - y) ** 2).sum() / count
         _descend(self.opt_critic, loss_q)
 
-        logits = logits_all[:, :L]
+        logits = logits_all[:, :L][rows]
         p, logp = torch.softmax(logits, -1), torch.log_softmax(logits, -1)
         q_min = torch.min(q1s, q2s).detach()
-        loss_pi = _masked_mean((p * (alpha * logp - q_min)).sum(-1), mask)
+        loss_pi = (p * (alpha * logp - q_min)).sum(-1).sum() / count
         _descend(self.opt_actor, loss_pi)
 
         neg_entropy = (p * logp).sum(-1).detach()
-        loss_alpha = _masked_mean(-self.log_alpha.exp() * (neg_entropy + hp.target_entropy), mask)
+        loss_alpha = (-self.log_alpha.exp() * (neg_entropy + hp.target_entropy)).sum() / count
         _descend(self.opt_alpha, loss_alpha)
         polyak(self.q1_t, self.q1, hp.tau)
         polyak(self.q2_t, self.q2, hp.tau)

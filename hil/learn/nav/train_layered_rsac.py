@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Protocol
@@ -123,6 +124,10 @@ class Args:
     """Appended to the run name (sweeps: e.g. sigma0.45)."""
     threads: int = 1
     """torch threads (1 leaves the other core to the rest of the machine)."""
+    learner_threads: int = 1
+    """Threads that run the three learners' updates of a gradient step side by side (LayeredCore.learn),
+    each torch op on one core (with threads 1): 2 or 3 use the second core when it is free, and the
+    weights are bit-identical to 1's; on a busy machine they gain nothing."""
     progress: bool = True
     """Show a progress bar."""
     reward: tuple[tuple[str, float], ...] = ()
@@ -216,7 +221,10 @@ class LayeredCore:
         nets: dict[str, Any],
         gen: torch.Generator,
         prior_actions: Callable[[F32], F32],
+        learner_threads: int = 1,
     ) -> None:
+        if learner_threads not in (1, 2, 3):
+            raise ConfigError(f"learner_threads {learner_threads}: expected 1, 2 or 3")
         self.args = args
         self.prior_actions = prior_actions
         self.evade: ContinuousSac = nets["evade"]
@@ -225,6 +233,7 @@ class LayeredCore:
         self.gen = gen
         self.sigma_p = prior_std(args.prior_std0, args.prior_rate, 0)
         self.states: tuple[StepState, ...] = ()
+        self.pool = ThreadPoolExecutor(learner_threads) if learner_threads > 1 else None
 
     def start(self, workers: int) -> None:
         self.states = tuple(StepState(self.args.hidden, workers) for _ in range(3))
@@ -266,13 +275,30 @@ class LayeredCore:
         return None
 
     def learn(self, batch: dict[str, torch.Tensor]) -> None:
-        """Layer by layer: the sub-networks on their own rewards, then the Integrated network."""
+        """Layer by layer: the sub-networks on their own rewards, then the Integrated network.
+
+        The three updates share nothing but the batch (each its own networks and optimisers), so with
+        `learner_threads` > 1 they run side by side on threads (torch ops release the GIL), each op on
+        one core: the sub-networks' random draws are made first, in the sequential order, so the
+        weights after an update are bit-identical to the sequential ones (tests)."""
         b = batch
         prior = self.prior_target(b)
-        self.evade.update(b, b["rew"][..., 0], prior)
-        self.approach.update(b, b["rew"][..., 1], prior)
-        if self.args.selector == "learned":
-            self.integrated.update(b, b["rew"][..., 2])
+        learned = self.args.selector == "learned"
+        if self.pool is None:
+            self.evade.update(b, b["rew"][..., 0], prior)
+            self.approach.update(b, b["rew"][..., 1], prior)
+            if learned:
+                self.integrated.update(b, b["rew"][..., 2])
+            return
+        noise_e, noise_a = self.evade.draw_noise(b), self.approach.draw_noise(b)
+        jobs = [
+            self.pool.submit(self.evade.update, b, b["rew"][..., 0], prior, noise_e),
+            self.pool.submit(self.approach.update, b, b["rew"][..., 1], prior, noise_a),
+        ]
+        if learned:
+            jobs.append(self.pool.submit(self.integrated.update, b, b["rew"][..., 2]))
+        for job in jobs:
+            job.result()
 
     def deterministic(self) -> LayeredPolicy:
         selector = self.integrated.actor if self.args.selector == "learned" else None
@@ -290,7 +316,9 @@ class LayeredLearner(LayeredCore):
 
     def __init__(self, args: Args, run: RecurrentRun, nets: dict[str, Any], prior_field: FieldParams) -> None:
         spec = run.preset.obs_spec
-        super().__init__(args, nets, run.gen, lambda obs: field_actions(obs, spec, prior_field))
+        super().__init__(
+            args, nets, run.gen, lambda obs: field_actions(obs, spec, prior_field), args.learner_threads
+        )
         self.nav_args = args
         self.spec = spec
         self.prior_field = prior_field
@@ -314,6 +342,8 @@ class LayeredLearner(LayeredCore):
 
 
 def main(args: Args) -> Path:
+    if args.learner_threads not in (1, 2, 3):
+        raise ConfigError(f"learner_threads {args.learner_threads}: expected 1, 2 or 3")
     if args.reward_from < 0 or (args.reward_from > 0 and not args.reward):
         raise ConfigError(f"reward_from {args.reward_from}: expected 0, or > 0 with --reward changes")
     prior_field = load_field_params(Path(args.prior_gains), args.preset) if args.prior_gains else PRIOR

@@ -92,3 +92,58 @@ def test_state_arrays_round_trip_and_bad_configs_are_refused():
         SequenceReplay(1, 5, 2, 1, 1, burn_in=3, train_len=4, seed=0)
     with pytest.raises(ConfigError, match="empty"):
         SequenceReplay(1, 50, 2, 1, 1, burn_in=3, train_len=4, seed=0).sample(1)
+
+
+def _one_window_at_a_time(r: SequenceReplay, batch: int) -> list[np.ndarray]:
+    """The sampling rule written window by window (the sampler before it gathered all rows at once)."""
+    b_in, t_len = r.burn_in, r.train_len
+    L = b_in + t_len
+    kept = np.minimum(r.written, r.capacity)
+    x = np.zeros((batch, L + 1, r.obs_dim + r.act_dim), np.float32)
+    act = np.zeros((batch, L, r.act_dim), np.float32)
+    rew = np.zeros((batch, L, r.n_rewards), np.float32)
+    term, mask = np.zeros((batch, L), np.float32), np.zeros((batch, L), np.float32)
+    choice = np.zeros((batch, L), np.int64)
+    o = r.obs_dim
+    for j, w in enumerate(r.rng.choice(r.num_envs, size=batch, p=kept / kept.sum())):
+        oldest = r.written[w] - kept[w]
+        k = int(r.rng.integers(oldest, r.written[w]))
+        s = max(k - b_in, int(r.ep_start[w, k % r.capacity]), int(oldest))
+        slots = np.arange(s, min(s + L, r.written[w])) % r.capacity
+        ends = np.flatnonzero(r.last[w, slots])
+        n = len(slots) if len(ends) == 0 else int(ends[0]) + 1
+        slots = slots[:n]
+        x[j, 0, :o], x[j, 0, o:] = r.obs[w, slots[0]], r.prev_act[w, slots[0]]
+        x[j, 1 : n + 1, :o], x[j, 1 : n + 1, o:] = r.next_obs[w, slots], r.act[w, slots]
+        act[j, :n], rew[j, :n] = r.act[w, slots], r.rew[w, slots]
+        term[j, :n], choice[j, :n] = r.term[w, slots], r.choice[w, slots]
+        mask[j, k - s : min(n, k - s + t_len)] = 1.0
+    return [x, act, rew, term, mask, choice]
+
+
+def test_the_batch_gather_equals_the_window_by_window_rule_bit_for_bit_across_workers_and_the_ring():
+    rng = np.random.default_rng(4)
+    r = SequenceReplay(5, 40, 3, 2, 3, burn_in=4, train_len=5, seed=9)
+    for step in range(150):  # episodes of random lengths on every worker; the 40-slot ring wraps
+        last = rng.random(5) < 0.15
+        r.add(
+            rng.standard_normal((5, 3)).astype(np.float32),
+            rng.standard_normal((5, 2)).astype(np.float32),
+            rng.standard_normal((5, 2)).astype(np.float32),
+            rng.standard_normal((5, 3)).astype(np.float32),
+            rng.standard_normal((5, 3)).astype(np.float32),
+            last & (rng.random(5) < 0.5),
+            last,
+            rng.integers(0, 2, 5),
+        )
+        if step in (3, 30, 149):  # a young buffer, one part full, one that has wrapped
+            ref = SequenceReplay(5, 40, 3, 2, 3, burn_in=4, train_len=5, seed=0)
+            ref.load_arrays(r.state_arrays())
+            ref.rng.bit_generator.state = r.rng.bit_generator.state
+            for _ in range(20):
+                b = r.sample(16)
+                want = _one_window_at_a_time(ref, 16)
+                got = [b.x, b.act, b.rew, b.term, b.mask, b.choice]
+                for g, e in zip(got, want, strict=True):
+                    assert g.dtype == e.dtype and g.shape == e.shape and np.array_equal(g, e)
+            assert r.rng.bit_generator.state == ref.rng.bit_generator.state
