@@ -216,9 +216,12 @@ class TargetMap:
                 self._cache = None
 
     def mark_serviced(self, track_id: int) -> bool:
-        """The target was serviced (by this vehicle or, from the claims, a peer); False if unknown here."""
+        """The target was serviced (by this vehicle or, from the claims, a peer); False if unknown here. An id
+        this map has merged or renamed since is its track's now: a peer cut off by a partition serviced a
+        target under the id this map had renamed, and the renamed track was serviced again after the heal
+        (hil.bench.swarm_mission's partition flight)."""
         self._serviced_ids.add(track_id)
-        tr = self._tracks.get(track_id)
+        tr = self._tracks.get(self._current_id(track_id))
         if tr is None:
             return False
         tr.serviced = True

@@ -126,6 +126,20 @@ def test_a_serviced_target_stays_and_absorbs_its_observations() -> None:
     assert m.track(first) is not None and m.track(first).serviced  # type: ignore[union-attr]
 
 
+def test_a_target_serviced_under_an_id_this_map_renamed_is_serviced_here() -> None:
+    """A peer's track takes this daemon's smaller id when this daemon's own observation joins it; the peer,
+    cut off, services it under its old id: marking that id services the renamed track."""
+    m = TargetMap(TargetMapParams(), 1, (1, 2))
+    tight: Cov3 = ((0.04, 0.0, 0.0), (0.0, 0.04, 0.0), (0.0, 0.0, 0.01))
+    for k in range(3):
+        (peer_id,) = m.update([GeoObservation(k * S // 5, 2, k + 1, (5.0, 4.0, -0.5), tight, 0.9)])
+    assert peer_id == observation_id(2, 1)
+    (own_id,) = m.update([GeoObservation(S, 1, 7, (5.0, 4.0, -0.5), tight, 0.9)])
+    assert own_id == observation_id(1, 7) < peer_id and m.track(peer_id) is None
+    assert m.mark_serviced(peer_id)
+    assert m.confirmed() == () and m.track(own_id).serviced  # type: ignore[union-attr]
+
+
 def test_a_long_unseen_track_stops_coasting_and_does_not_swallow_a_far_new_target() -> None:
     """A serviced target at (5, 4), then 25 s later a new one 42 m away: a new track, the old one kept."""
     m = TargetMap(TargetMapParams(), 1, (1, 2))
