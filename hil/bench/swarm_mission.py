@@ -33,13 +33,33 @@ a target already serviced), `false_services` (a service with no true target with
 `separation_m`), `collisions` (vehicles that crashed: ground or obstacle), `landed`, `oracle_cost_s` (the
 Hungarian's total on the true start-to-target flight times: the score of one static assignment).
 `summary` has the means by variant and the aims: the auction's completion within 10 % of the oracle's,
-at least 20 % shorter than the greedy's, no duplicate service, no separation violation.
+at least 20 % shorter than the greedy's, no duplicate service, no separation violation (and with a
+decoy, none serviced; with a partition, the claims agreeing again after every heal).
 
 Faults (`[[faults]]`): `edge_kill` kills vehicle `vehicle`'s daemon `after_s` after it was first given a
 target (its setpoints and broadcasts stop; the autopilot's GUID_TIMEOUT and FS_GCS failsafe land it);
 the others' auctions must give its target to someone else (`reallocation_s`: from the kill to the first
 assignment of that target's true position to another vehicle). `[peers] loss_probability` loses each
-peer message per receiver.
+peer message per receiver. `decoy` (`DecoyFault`): vehicle `vehicle`'s detector reports a target at
+`pos_ne_m` (its centre `height_m` above the ground) on the first `frames` frames from `start_s` in which
+one there would be seen. The boxes are injected, not rendered (nothing is drawn there: the committed
+detector is not known to mistake anything on the bench for a target on a few frames, and such a thing
+could not be put on a chosen number of frames): each is the box a target of the world's size there would
+have, added to the rendered frame's detections and geolocated by the same `observe`. It must stand in the
+search area, clear of the obstacles and 5 m or more from every real target (where it walks too), so a
+service of it is told from theirs. Reported (`decoys[]`): its `frames`, `services` (aim none; a service
+there is a false service too), who was `assigned` it when, `allocatable_max` (daemons allocating it at
+once) and `dead_after_s` (from its last frame until no daemon in play allocates it: None, still at the
+end); `decoy_services` sums them. `partition` (`PartitionFault`): from `start_s` for `duration_s` only
+the vehicles of one of `groups` hear each other (the link twin's `Partition`; vehicles in no group form one
+more). Every 50 ms the auction variant's claims are compared over the vehicles in play (`claims_agree`:
+every daemon's vehicle-to-target claims the same, no two holding one target id or tracks of one true
+target); reported (`partitions[]`): `diverged_s` (time they disagreed during the partition), `reconsistent_s`
+(from the heal until they first agree again; None: never; the row's `reconsistent_s` is the worst) and
+`inconsistent_after_s` (time they disagreed after that, new targets' epochs included), beside the
+duplicate services. Bad faults are refused at load naming the key: a vehicle outside the fleet, groups
+overlapping, empty, naming unknown vehicles or holding the whole fleet, a duration not above 0, a decoy
+outside the area, inside an obstacle or near a target.
 
 Run it with `python -m hil.bench.swarm_mission` (`--help`).
 """
@@ -60,6 +80,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Final
 
+import numpy as np
+
 from edge.core.allocation.cost import CostModel, CostParams
 from edge.core.allocation.oracle import UNASSIGNED, hungarian
 from edge.core.allocation.paths import BoxObstacle, CylinderObstacle, ObstacleShape, PathPlanner
@@ -71,15 +93,17 @@ from edge.core.missions.swarm_assigner import SwarmAssigner
 from edge.core.missions.swarm_targets import Assignment, SwarmTargets, SwarmTargetsParams, TargetAssigner
 from edge.core.pipeline import Core, CoreConfig, TickOutput
 from edge.core.safety import SafetyParams
-from edge.service.validation import Validator, between
+from edge.core.types import Detection, VisionFrame
+from edge.perception.geometry import observe
+from edge.service.validation import Validator, between, open_interval
 from edge.swarm.kinds import STATE
 from edge.swarm.link import core_input, outgoing
-from edge.swarm.lockstep import LockstepBus, LockstepLinkParams, LockstepPeerLink
+from edge.swarm.lockstep import LockstepBus, LockstepLinkParams, LockstepPeerLink, Partition
 from edge.swarm.messages import own_state
 from hil.bench.lockstep_daemon import LockstepDaemon
 from hil.bench.scenario import ScenarioError, _world
 from hil.bench.swarm import SeparationMonitor
-from hil.bench.vision import FORWARD_MOUNT, LockstepVision, target_camera_spec
+from hil.bench.vision import FORWARD_MOUNT, LockstepVision, VisionSpec, target_camera_spec
 from hil.lockstep import LockstepWorld
 from hil.sim.sensors import SENSOR_PROFILES
 from hil.sim.vehicle import VehicleConfig
@@ -88,7 +112,13 @@ from hil.sim.world import Box, Cylinder, World
 NS: Final = 1_000_000_000
 KIND: Final = "swarm_mission"
 VARIANTS: Final = ("auction", "greedy", "oracle")
-FAULT_KINDS: Final = ("edge_kill",)
+FAULT_KINDS: Final = ("edge_kill", "decoy", "partition")
+#: The detector's box for a decoy is put on a frame only where a 1 m target would be found: within this
+#: of the camera (the geolocation's view_range_m; the detector finds a 1 m target out to 14 m).
+DECOY_RANGE_M: Final = 12.0
+DECOY_CONFIDENCE: Final = 0.6
+#: Claims are compared across the daemons this often (sim seconds) for a partition's re-agreement.
+CLAIMS_SAMPLE_S: Final = 0.05
 MAX_VEHICLES: Final = 16
 #: A service counts as one of a true target's when the target was within this of the serviced point.
 SERVICE_MATCH_M: Final = 2.5
@@ -168,11 +198,80 @@ class CameraSpec:
 
 @dataclass(frozen=True, slots=True)
 class FaultSpec:
+    """`edge_kill`: vehicle's daemon killed after_s after its first assignment."""
+
     kind: str
     vehicle: int
     """The sysid (1..N) whose daemon is killed."""
     after_s: float
     """After the vehicle was first given a target (sim seconds)."""
+
+    @property
+    def vehicles(self) -> tuple[int, ...]:
+        return (self.vehicle,)
+
+    def describe(self) -> str:
+        return f"{self.kind} vehicle {self.vehicle} +{self.after_s:g} s"
+
+
+@dataclass(frozen=True, slots=True)
+class DecoyFault:
+    """`decoy`: vehicle's detector takes a patch of ground at pos_ne_m for a target on `frames` frames.
+
+    Injected, not rendered: on the first `frames` frames captured at or after start_s in which a target at
+    the decoy's place would be found (in front of the camera, its box whole in the image, within
+    DECOY_RANGE_M), the frame gets one more `target` detection, the box a target of the world's size there
+    would have (confidence DECOY_CONFIDENCE), geolocated by the same `observe` as the detector's own."""
+
+    kind: str
+    vehicle: int
+    pos_ne_m: tuple[float, float]
+    height_m: float = 0.5
+    """The decoy's centre above the ground (a 1 m ball on the ground: 0.5)."""
+    start_s: float = 0.0
+    """Sim seconds from the run's start."""
+    frames: int = 4
+
+    @property
+    def vehicles(self) -> tuple[int, ...]:
+        return (self.vehicle,)
+
+    def describe(self) -> str:
+        n, e = self.pos_ne_m
+        return (
+            f"decoy at ({n:g}, {e:g}) on {self.frames} frames of vehicle {self.vehicle} "
+            f"from {self.start_s:g} s"
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class PartitionFault:
+    """`partition`: from start_s for duration_s only vehicles of one group hear each other on the peer link
+    (`edge.swarm.lockstep.Partition`; vehicles in no group form one more group)."""
+
+    kind: str
+    groups: tuple[tuple[int, ...], ...]
+    start_s: float
+    """Sim seconds from the run's start."""
+    duration_s: float = 10.0
+
+    @property
+    def vehicles(self) -> tuple[int, ...]:
+        return tuple(v for g in self.groups for v in g)
+
+    @property
+    def end_s(self) -> float:
+        return self.start_s + self.duration_s
+
+    def partition(self) -> Partition:
+        return Partition(self.start_s, self.end_s, tuple(frozenset(g) for g in self.groups))
+
+    def describe(self) -> str:
+        groups = " | ".join(",".join(str(v) for v in g) for g in self.groups)
+        return f"partition {groups} from {self.start_s:g} s for {self.duration_s:g} s"
+
+
+Fault = FaultSpec | DecoyFault | PartitionFault
 
 
 @dataclass(frozen=True, slots=True)
@@ -191,7 +290,7 @@ class SwarmMissionScenario:
     mission: MissionSpec
     peers: PeersSpec
     camera: CameraSpec = field(default_factory=CameraSpec)
-    faults: tuple[FaultSpec, ...] = ()
+    faults: tuple[Fault, ...] = ()
 
     @property
     def targets(self) -> tuple[int, ...]:
@@ -232,12 +331,8 @@ class SwarmMissionScenario:
             out = replace(out, peers=replace(out.peers, loss_probability=loss))
         if not r.errors:
             _check_layout(r, out)
-            for f in out.faults:
-                if not 1 <= f.vehicle <= out.vehicles.count:
-                    r.error(
-                        "faults.vehicle",
-                        f"vehicle {f.vehicle}, but the scenario flies 1..{out.vehicles.count}",
-                    )
+            for i, f in enumerate(out.faults):
+                _check_fault_vehicles(r, f, out.vehicles.count, f"faults[{i}]", " (--count)")
         if r.errors:
             raise ScenarioError("\n".join(r.errors))
         return out
@@ -310,6 +405,94 @@ def _check_layout(r: Validator, sc: SwarmMissionScenario) -> None:
             r.error("area", f"corner ({n:g}, {e:g}) is outside world {w.name!r}'s arena")
 
 
+FAULT_KEYS: Final = {
+    "edge_kill": ("kind", "vehicle", "after_s"),
+    "decoy": ("kind", "vehicle", "pos_ne_m", "height_m", "start_s", "frames"),
+    "partition": ("kind", "groups", "start_s", "duration_s"),
+}
+
+
+def _fault(r: Validator, t: Mapping[str, Any], where: str) -> Fault | None:
+    """One [[faults]] table by its kind (its own keys); None when anything in it was bad (reported)."""
+    kind = r.one_of(t, "kind", FAULT_KINDS, "fault kind", where)
+    if kind is None:
+        return None
+    r.check_keys(t, FAULT_KEYS[kind], where)
+    if kind == "edge_kill":
+        fv = r.get(t, "vehicle", int, where, default=1)
+        fa = r.get(t, "after_s", float, where, default=1.0, rule=between(0.0, 3600.0))
+        return FaultSpec(kind, fv, fa) if fv is not None and fa is not None else None
+    if kind == "decoy":
+        fv = r.get(t, "vehicle", int, where, default=1)
+        start = r.get(t, "start_s", float, where, default=0.0, rule=between(0.0, 3600.0))
+        pos = r.get(t, "pos_ne_m", tuple[float, float], where)
+        height = r.get(t, "height_m", float, where, default=0.5, rule=open_interval(0.0, 100.0))
+        frames = r.get(t, "frames", int, where, default=4, rule=between(1, 100))
+        if None in (fv, pos, height, frames, start):
+            return None
+        return DecoyFault(kind, fv, pos, height, start, frames)
+    groups = r.get(t, "groups", tuple[tuple[int, ...], ...], where)
+    start = r.get(t, "start_s", float, where, rule=between(0.0, 3600.0))
+    duration = r.get(t, "duration_s", float, where, default=10.0)
+    if duration is not None and not 0 < duration <= 3600:
+        r.error(f"{where}.duration_s", f"{duration:g}: expected a duration in (0, 3600] s")
+        duration = None
+    if groups is not None:
+        seen: set[int] = set()
+        for k, g in enumerate(groups):
+            if not g:
+                r.error(f"{where}.groups[{k}]", "an empty group: name one or more vehicles")
+            twice = sorted(seen & set(g)) + sorted({v for v in g if g.count(v) > 1} - seen)
+            if twice:
+                r.error(
+                    f"{where}.groups[{k}]", f"vehicles {twice} are in another group (or twice in this one)"
+                )
+            seen |= set(g)
+        if not groups:
+            r.error(f"{where}.groups", "expected one or more groups of vehicles, e.g. [[1], [2, 3]]")
+    if groups is None or duration is None or start is None or not groups or not all(groups):
+        return None
+    return PartitionFault(kind, groups, start, duration)
+
+
+def _check_fault_vehicles(r: Validator, f: Fault, count: int, where: str, why: str = "") -> None:
+    """Every vehicle a fault names is in the fleet; a partition cuts the fleet in two or more."""
+    key = "groups" if isinstance(f, PartitionFault) else "vehicle"
+    for v in f.vehicles:
+        if not 1 <= v <= count:
+            r.error(f"{where}.{key}", f"{v}: the scenario flies vehicles 1..{count}{why}")
+    if isinstance(f, PartitionFault) and len(f.groups) == 1 and set(f.groups[0]) >= set(range(1, count + 1)):
+        r.error(f"{where}.groups", f"one group of every vehicle 1..{count}: the partition cuts nothing")
+
+
+def _check_decoy(r: Validator, f: DecoyFault, world: World, area: AreaSpec, where: str) -> None:
+    """A decoy inside the search area, clear of the obstacles, and far enough from every real target (where
+    it walks too) that a service of it is told from one of theirs."""
+    n, e = f.pos_ne_m
+    if not (area.n_min_m <= n <= area.n_max_m and area.e_min_m <= e <= area.e_max_m):
+        r.error(
+            f"{where}.pos_ne_m",
+            f"({n:g}, {e:g}) is outside the search area (n {area.n_min_m:g}..{area.n_max_m:g}, "
+            f"e {area.e_min_m:g}..{area.e_max_m:g})",
+        )
+        return
+    sizes = [t.size_m for t in world.targets if t.kind == "target"]
+    hit = world.contact((n, e, -f.height_m), (max(sizes) if sizes else 1.0) / 2)
+    if hit is not None:
+        r.error(f"{where}.pos_ne_m", f"({n:g}, {e:g}) is inside obstacles[{world.obstacles.index(hit)}]")
+    for t in world.targets:
+        if t.kind != "target":
+            continue
+        for _, point in t.footprint_samples():
+            if math.dist((n, e), point[:2]) < 2 * SERVICE_MATCH_M:
+                r.error(
+                    f"{where}.pos_ne_m",
+                    f"({n:g}, {e:g}) is within {2 * SERVICE_MATCH_M:g} m of target {t.name!r}: a service of "
+                    "the decoy would not be told from one of the target",
+                )
+                break
+
+
 def parse_swarm_mission_scenario(data: Mapping[str, Any], path: Path) -> SwarmMissionScenario:
     """Validate a swarm mission scenario; every problem at once in one ScenarioError naming its key."""
     r = Validator(path)
@@ -348,18 +531,12 @@ def parse_swarm_mission_scenario(data: Mapping[str, Any], path: Path) -> SwarmMi
             r.error("camera.rate_hz", f"{camera.rate_hz}: expected 0 < rate <= 30")
         if not 0 <= camera.latency_s < 1:
             r.error("camera.latency_s", f"{camera.latency_s}: expected 0 <= latency < 1 s")
-    faults = []
-    for i, t in enumerate(r.tables(data, "faults")):
-        where = f"faults[{i}]"
-        r.check_keys(t, ("kind", "vehicle", "after_s"), where)
-        fk = r.one_of(t, "kind", FAULT_KINDS, "fault kind", where)
-        fv = r.get(t, "vehicle", int, where, default=1)
-        fa = r.get(t, "after_s", float, where, default=1.0, rule=between(0.0, 3600.0))
-        if fk is not None and fv is not None and fa is not None:
-            faults.append(FaultSpec(fk, fv, fa))
+    faults = [f for i, t in enumerate(r.tables(data, "faults")) if (f := _fault(r, t, f"faults[{i}]"))]
     for i, f in enumerate(faults):
-        if vehicles is not None and not 1 <= f.vehicle <= vehicles.count:
-            r.error(f"faults[{i}].vehicle", f"{f.vehicle}: the scenario flies vehicles 1..{vehicles.count}")
+        if vehicles is not None:
+            _check_fault_vehicles(r, f, vehicles.count, f"faults[{i}]")
+        if isinstance(f, DecoyFault) and world is not None and area is not None:
+            _check_decoy(r, f, world, area, f"faults[{i}]")
     if world is not None and not any(t.kind == "target" for t in world.targets):
         r.error(
             "world",
@@ -538,6 +715,66 @@ class VehicleResult:
     summary: str = ""
 
 
+class DecoyVision(LockstepVision):
+    """The target camera of a vehicle whose detector is fooled by decoys (`DecoyFault`): each captured frame
+    is the rendered one through the committed detector, plus one injected `target` box per decoy due on
+    it (see DecoyFault), geolocated by the same `observe`. `injected`: (capture s, decoy index) of each."""
+
+    def __init__(
+        self,
+        bench: LockstepWorld,
+        sysid: int,
+        spec: VisionSpec,
+        decoys: Sequence[DecoyFault],
+        size_m: float,
+        known_size_m: Mapping[str, float] | None = None,
+    ) -> None:
+        super().__init__(bench, sysid, spec, FORWARD_MOUNT, known_size_m=known_size_m)
+        self.decoys = tuple(decoys)
+        self.size_m = size_m
+        self.left = [d.frames for d in self.decoys]
+        self.injected: list[tuple[float, int]] = []
+
+    def step(self, t_ns: int) -> list[VisionFrame]:
+        captures = t_ns >= self._next_ns
+        out = super().step(t_ns)
+        if not (captures and any(self.left)):
+            return out
+        extra = self._boxes(t_ns)
+        if not extra:
+            return out
+        obs = tuple(observe(d, self.geometry, self.ranges) for d in extra)
+        for frames in (self._pending, out):  # the frame captured now: still pending, or out at latency 0
+            if frames and frames[-1].frame_t_ns == t_ns:
+                f = frames[-1]
+                frames[-1] = replace(f, detections=f.detections + extra, observations=f.observations + obs)
+                break
+        return out
+
+    def _boxes(self, t_ns: int) -> tuple[Detection, ...]:
+        truth = self.bench.vehicle(self.sysid).truth
+        cam = self.camera
+        pose = cam.pose(truth.pos_ned_m, truth.euler_rad)
+        k = cam.intrinsics
+        out: list[Detection] = []
+        for i, d in enumerate(self.decoys):
+            if not self.left[i] or t_ns < round(d.start_s * NS):
+                continue
+            point = np.array([[d.pos_ne_m[0], d.pos_ne_m[1], -d.height_m]])
+            uv, depth = cam.project(pose, point)
+            z = float(depth[0])
+            if z <= 0 or float(np.linalg.norm(point[0] - pose.pos_ned_m)) > DECOY_RANGE_M:
+                continue
+            half = k.fx_px * self.size_m / z / 2
+            u, v = float(uv[0, 0]), float(uv[0, 1])
+            if not (half < u < k.width_px - half and half < v < k.height_px - half):
+                continue
+            out.append(Detection(t_ns, "target", DECOY_CONFIDENCE, (u - half, v - half, u + half, v + half)))
+            self.left[i] -= 1
+            self.injected.append((t_ns / NS, i))
+        return tuple(out)
+
+
 class _Vehicle:
     def __init__(
         self,
@@ -612,8 +849,12 @@ class _Vehicle:
         # [perception] known_size_m says it (bench_targets.toml: 1 m; the library default is 0.5 m).
         sizes = {t.size_m for t in w.targets if t.kind == "target"}
         known = {"target": sizes.pop()} if len(sizes) == 1 else None
-        self.vision = None
-        if variant != "oracle":
+        self.vision: LockstepVision | None = None
+        decoys = [f for f in sc.faults if isinstance(f, DecoyFault) and f.vehicle == sysid]
+        if variant != "oracle" and decoys:
+            size = max(t.size_m for t in w.targets if t.kind == "target")
+            self.vision = DecoyVision(bench, sysid, spec, decoys, size, known_size_m=known)
+        elif variant != "oracle":
             self.vision = LockstepVision(bench, sysid, spec, FORWARD_MOUNT, known_size_m=known)
         self.daemon = LockstepDaemon(
             bench, sysid, self.core, tick_hz=50.0, before_tick=self.before_tick, on_tick=self.on_tick
@@ -680,6 +921,22 @@ class _Vehicle:
         landed = self.mission.phase in ("landing", "done") and truth.on_ground and not v.autopilot.armed
         self.finished = v.crash is not None or bool(self.result.failure) or landed
 
+    def allocatable_ne(self) -> list[NE]:
+        """Where the targets are that this daemon would allocate now (the auction's, or the greedy map's
+        confirmed ones it has not serviced); none for the oracle."""
+        a = self.mission.assigner
+        if isinstance(a, SwarmAssigner):
+            tracks = [a.map.track(t) for t in a.auction.targets]
+            return [(tr.pos_ned_m[0], tr.pos_ned_m[1]) for tr in tracks if tr is not None]
+        if isinstance(a, LocalGreedyAssigner):
+            return [tr.pos_ne_m for tr in a.map.confirmed() if tr.target_id not in a.done]
+        return []
+
+    @property
+    def in_play(self) -> bool:
+        """Alive and still allocating (not landing, landed or failed)."""
+        return not self.dead and self.mission.phase not in ("landing", "done", "failed")
+
     def kill(self, t_s: float) -> None:
         self.dead = True
         self.result.killed_at_s = t_s
@@ -721,6 +978,104 @@ class _Vehicle:
         return r
 
 
+def claims_agree(sc: SwarmMissionScenario, t_s: float, vehicles: Sequence[_Vehicle]) -> tuple[bool, str]:
+    """Whether the auction's allocations are consistent now over the vehicles in play: every daemon's claims
+    (vehicle -> target, its `AuctionVehicle.assignment()` over the vehicles in play) the same, no two
+    vehicles holding one target id, and no two holding tracks of one true target (within SERVICE_MATCH_M
+    of it); and why not."""
+    live = [v for v in vehicles if v.in_play and isinstance(v.mission.assigner, SwarmAssigner)]
+    ids = {v.sysid for v in live}
+    assigners = [v.mission.assigner for v in live]
+    views = [
+        {w: t for w, t in a.auction.assignment().items() if w in ids}
+        for a in assigners
+        if isinstance(a, SwarmAssigner)
+    ]
+    if any(view != views[0] for view in views):
+        return False, "views differ"
+    held: dict[int, int] = {}
+    truth: dict[str, int] = {}
+    for v, a in zip(live, assigners, strict=True):
+        assert isinstance(a, SwarmAssigner)
+        tid = a.auction.assigned_target()
+        if tid is None:
+            continue
+        if tid in held:
+            return False, f"vehicles {held[tid]} and {v.sysid} hold target {tid}"
+        held[tid] = v.sysid
+        tr = a.map.track(tid)
+        if tr is None:
+            continue
+        name, miss = true_target(sc, round(t_s * NS), (tr.pos_ned_m[0], tr.pos_ned_m[1]))
+        if name is not None and miss <= SERVICE_MATCH_M:
+            if name in truth:
+                return False, f"vehicles {truth[name]} and {v.sysid} hold tracks of target {name!r}"
+            truth[name] = v.sysid
+    return True, ""
+
+
+def partition_report(
+    f: PartitionFault, samples: Sequence[tuple[float, bool]], end_s: float
+) -> dict[str, Any]:
+    """From the consistency samples (t_s, agree): how long the claims disagreed during the partition,
+    the time from the heal until they agreed again (None: never), and how long they disagreed after that."""
+    dt = CLAIMS_SAMPLE_S
+    during = sum(dt for t, ok in samples if f.start_s <= t < f.end_s and not ok)
+    after = [(t, ok) for t, ok in samples if t >= f.end_s]
+    first = next((t for t, ok in after if ok), None)
+    later = sum(dt for t, ok in after if first is not None and t > first and not ok)
+    return {
+        "start_s": f.start_s,
+        "end_s": f.end_s,
+        "groups": [list(g) for g in f.groups],
+        "diverged_s": round(during, 3),
+        "reconsistent_s": None if first is None else round(first - f.end_s, 3),
+        "inconsistent_after_s": round(later, 3),
+        "healed_before_end": f.end_s <= end_s,
+    }
+
+
+def decoy_report(
+    f: DecoyFault,
+    index: int,
+    vehicles: Sequence[_Vehicle],
+    results: Sequence[VehicleResult],
+    samples: Sequence[tuple[float, int]],
+) -> dict[str, Any]:
+    """A decoy's frames, services and assignments, and when no daemon would allocate it any more."""
+    injected = [
+        t
+        for v in vehicles
+        if isinstance(v.vision, DecoyVision)
+        for t, i in v.vision.injected
+        if v.vision.decoys[i] is f
+    ]
+    near = SERVICE_MATCH_M
+    services = [s for r in results for s in r.services if math.dist(s["ne_m"], f.pos_ne_m) <= near]
+    assigned = [(r.sysid, t) for r in results for t, _, ne in r.assigned if math.dist(ne, f.pos_ne_m) <= near]
+    last = max(injected) if injected else None
+    alive = [t for t, k in samples if k > 0]
+    dead_s = None
+    if last is not None:
+        tail = [t for t, k in samples if t >= last]
+        still = [t for t, k in samples if t >= last and k > 0]
+        dead_s = 0.0 if not still else round(max(still) + CLAIMS_SAMPLE_S - last, 3)
+        if still and tail and max(still) == max(tail):
+            dead_s = None  # still allocatable at the end
+    return {
+        "index": index,
+        "pos_ne_m": list(f.pos_ne_m),
+        "vehicle": f.vehicle,
+        "frames": len(injected),
+        "frame_times_s": [round(t, 3) for t in injected],
+        "services": len(services),
+        "assigned": [[v, round(t, 3)] for v, t in assigned],
+        "allocatable_max": max((k for _, k in samples), default=0),
+        "allocatable_s": round(len(alive) * CLAIMS_SAMPLE_S, 3),
+        "dead_after_s": dead_s,
+    }
+
+
 def true_target(sc: SwarmMissionScenario, t_ns: int, ne: NE) -> tuple[str | None, float]:
     """The world's target nearest a serviced point at the service time, and how far it was."""
     targets = sc.world.at(t_ns / NS).targets
@@ -755,11 +1110,19 @@ def fly_swarm_mission(sc: SwarmMissionScenario, variant: str, seed: int) -> dict
         ],
     )
     p = sc.peers
-    bus = LockstepBus(LockstepLinkParams(p.latency_s, p.jitter_s, p.loss_probability, ()), seed ^ 0x5EED)
+    partitions = [f for f in sc.faults if isinstance(f, PartitionFault)]
+    decoys = [f for f in sc.faults if isinstance(f, DecoyFault)]
+    link = LockstepLinkParams(
+        p.latency_s, p.jitter_s, p.loss_probability, tuple(f.partition() for f in partitions)
+    )
+    bus = LockstepBus(link, seed ^ 0x5EED)
     oracle = OracleAssigner(sc, bench) if variant == "oracle" else None
     vehicles = [_Vehicle(sc, variant, i + 1, bench, bus, swarm_key(seed), oracle) for i in range(n)]
     monitor = SeparationMonitor([f"uav{i + 1}" for i in range(n)], sc.vehicles.separation_m)
-    kills = {f.vehicle: f for f in sc.faults if f.kind == "edge_kill"}
+    kills = {f.vehicle: f for f in sc.faults if isinstance(f, FaultSpec) and f.kind == "edge_kill"}
+    agree: list[tuple[float, bool]] = []
+    decoy_live: list[list[tuple[float, int]]] = [[] for _ in decoys]
+    next_sample_s = 0.0
     while bench.t_s < sc.max_sim_s:
         bench.step()
         t_ns = round(bench.t_s * NS)
@@ -774,10 +1137,32 @@ def fly_swarm_mission(sc: SwarmMissionScenario, variant: str, seed: int) -> dict
             ):
                 v.kill(bench.t_s)
         monitor.step(bench.t_s, [v.vehicle.truth.pos_ned_m for v in vehicles])
+        if (partitions or decoys) and bench.t_s >= next_sample_s:
+            next_sample_s += CLAIMS_SAMPLE_S
+            if partitions and variant == "auction":
+                agree.append((bench.t_s, claims_agree(sc, bench.t_s, vehicles)[0]))
+            for k, dec in enumerate(decoys):
+                n_live = sum(
+                    any(math.dist(ne, dec.pos_ne_m) <= SERVICE_MATCH_M for ne in v.allocatable_ne())
+                    for v in vehicles
+                    if v.in_play
+                )
+                decoy_live[k].append((bench.t_s, n_live))
         if all(v.finished or (v.dead and v.vehicle.truth.on_ground) for v in vehicles):
             break
     results = [v.finish() for v in vehicles]
-    return score_run(sc, variant, seed, bench.t_s, time.perf_counter() - wall0, results, monitor, oracle)
+    row = score_run(sc, variant, seed, bench.t_s, time.perf_counter() - wall0, results, monitor, oracle)
+    if decoys:
+        reports = [decoy_report(f, k, vehicles, results, decoy_live[k]) for k, f in enumerate(decoys)]
+        row["decoys"] = reports
+        row["decoy_services"] = sum(d["services"] for d in reports)
+    if partitions:
+        row["partitions"] = (
+            [partition_report(f, agree, bench.t_s) for f in partitions] if variant == "auction" else []
+        )
+        rs = [q["reconsistent_s"] for q in row["partitions"]]
+        row["reconsistent_s"] = (None if None in rs else max(rs)) if rs else None
+    return row
 
 
 def score_run(
@@ -937,6 +1322,10 @@ def summarize(sc: SwarmMissionScenario, rows: Sequence[Mapping[str, Any]]) -> di
             "loss_detected_s": [r.get("loss_detected_s") for r in rs if "loss_detected_s" in r],
             "lost_rejoins": sum(r.get("lost_rejoins", 0) for r in rs),
         }
+        if any("decoy_services" in r for r in rs):
+            out[variant]["decoy_services"] = sum(r.get("decoy_services", 0) for r in rs)
+        if any(r.get("partitions") for r in rs):
+            out[variant]["reconsistent_s"] = [r.get("reconsistent_s") for r in rs if r.get("partitions")]
     aims: dict[str, Any] = {}
 
     def paired(a: str, b: str) -> list[tuple[float, float]]:
@@ -959,6 +1348,11 @@ def summarize(sc: SwarmMissionScenario, rows: Sequence[Mapping[str, Any]]) -> di
         a = out["auction"]
         aims["no_duplicates"] = {"value": a["duplicates"], "met": a["duplicates"] == 0}
         aims["no_separation_violation"] = {"value": a["conflicts"], "met": a["conflicts"] == 0}
+        if "decoy_services" in a:
+            aims["decoy_never_serviced"] = {"value": a["decoy_services"], "met": a["decoy_services"] == 0}
+        if "reconsistent_s" in a:
+            rs = a["reconsistent_s"]
+            aims["consistent_after_heal"] = {"value": rs, "met": bool(rs) and None not in rs}
     return {"by_variant": out, "aims": aims}
 
 
@@ -988,7 +1382,7 @@ def run_scenario(
         "seed": sc.seed,
         "runs_per_variant": sc.runs,
         "peers": {"loss_probability": sc.peers.loss_probability, "rate_hz": sc.peers.rate_hz},
-        "faults": [f"{f.kind} vehicle {f.vehicle} +{f.after_s:g} s" for f in sc.faults],
+        "faults": [f.describe() for f in sc.faults],
         "summary": summarize(sc, rows),
         "runs": rows,
     }
@@ -1017,6 +1411,17 @@ def line(row: Mapping[str, Any]) -> str:
             f", loss counted by all in {_f(row['loss_detected_s'], '.2f')} s ({row['lost_rejoins']} rejoins)"
             if "loss_detected_s" in row
             else ""
+        )
+        + "".join(
+            f", decoy {d['frames']} frames, serviced {d['services']}, assigned {len(d['assigned'])}, "
+            f"dead {_f(d['dead_after_s'], '.2f')} s after its last frame"
+            for d in row.get("decoys", ())
+        )
+        + "".join(
+            f", partition {q['start_s']:g}-{q['end_s']:g} s: claims disagreed {q['diverged_s']:.2f} s in it, "
+            f"agreed {_f(q['reconsistent_s'], '.2f')} s after the heal "
+            f"({q['inconsistent_after_s']:.2f} s apart later)"
+            for q in row.get("partitions", ())
         )
     )
 

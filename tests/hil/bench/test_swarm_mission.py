@@ -1,5 +1,6 @@
 """The swarm target mission on the JSBSim lockstep bench (hil.bench.swarm_mission): a short flight of two
-vehicles with the daemon's auction over the peer link, and the scenario's bad input named by key."""
+vehicles with the daemon's auction over the peer link, one with a decoy and a partition, and the scenario's
+bad input named by key."""
 
 from __future__ import annotations
 
@@ -10,10 +11,14 @@ import pytest
 from hil.bench.cli import main as bench_main
 from hil.bench.scenario import ScenarioError
 from hil.bench.swarm_mission import (
+    CLAIMS_SAMPLE_S,
+    DecoyFault,
+    PartitionFault,
     VehicleResult,
     fly_swarm_mission,
     load_swarm_mission_scenario,
     loss_detected_s,
+    partition_report,
     summarize,
     swarm_mission_scenario_names,
 )
@@ -185,7 +190,14 @@ def test_hil_bench_lists_the_mission_scenarios_and_refuses_what_they_cannot_do(
 ) -> None:
     assert bench_main(["bench", "list"]) == 0
     out = capsys.readouterr().out
-    assert "swarm_mission " in out and "swarm_mission_edge_kill" in out and "swarm_mission_peer_loss" in out
+    for name in (
+        "swarm_mission ",
+        "edge_kill",
+        "peer_loss",
+        "swarm_mission_decoy",
+        "swarm_mission_partition",
+    ):
+        assert name in out, name
     path = _write(tmp_path)
     assert bench_main(["bench", "run", str(path), "--workers", "2", "--out", str(tmp_path / "o")]) == 2
     assert "--workers: a swarm mission scenario flies in lockstep" in capsys.readouterr().err
@@ -206,3 +218,130 @@ def test_the_loss_time_is_the_last_survivor_s_and_a_lost_vehicle_counted_alive_a
     flapping = VehicleResult(3, lost_changes=[(11.2, (2,)), (11.22, ()), (11.4, (2,)), (11.42, ())])
     assert loss_detected_s(dead, [a, flapping]) == (1.2, 2)
     assert loss_detected_s(dead, [a, VehicleResult(3)]) == (None, 0)
+
+
+# ----------------------------------------------------------------------------- decoy and partition
+DECOY = """
+[[faults]]
+kind = "decoy"
+vehicle = 1
+pos_ne_m = [10.0, 4.0]
+frames = 4
+"""
+PARTITION = """
+[[faults]]
+kind = "partition"
+groups = [[1], [2]]
+start_s = 6.0
+duration_s = 4.0
+"""
+# The tiny field 12 m long, so that the decoy stands 5 m or more from both targets; flown 25 s (both
+# targets are serviced by 13.5 s and the decoy out of every allocation by 14 s).
+LONGER = SCENARIO.replace("n_max_m = 6.0", "n_max_m = 12.0").replace("max_sim_s = 60.0", "max_sim_s = 25.0")
+
+
+@pytest.mark.slow  # 25 sim s of two JSBSim vehicles with cameras: about 10 s of CPU
+def test_a_decoy_is_never_serviced_and_the_claims_agree_again_after_a_partition(tmp_path: Path) -> None:
+    """Vehicle 1's detector reports a target at (10, 4) on four frames (7.0-8.5 s) while the link is cut
+    between the two vehicles (6-10 s): the decoy's track is confirmed and assigned to vehicle 1, then
+    refuted when its camera looks there and sees nothing (SwarmAssigner's negative evidence), and never
+    serviced; both real targets are serviced once. Cut off, each vehicle counts the other lost and both
+    hold target a (vehicle 1 services it at 8.3 s); after the heal the serviced set and the claims spread
+    and the claims agree within a round. Without the negative evidence (max_misses never reached) the
+    decoy was serviced at 15.6 s, 6.3 m from any target."""
+    sc = load_swarm_mission_scenario(_write(tmp_path, LONGER + DECOY + PARTITION))
+    row = fly_swarm_mission(sc, "auction", sc.seed)
+    (decoy,) = row["decoys"]
+    assert decoy["frames"] == 4 and decoy["assigned"], decoy  # it was seen, confirmed and flown to
+    assert row["decoy_services"] == 0 and decoy["services"] == 0
+    assert decoy["dead_after_s"] is not None and decoy["dead_after_s"] < 10.0, decoy
+    assert row["serviced"] == 2 and row["duplicates"] == 0 and row["false_services"] == 0
+    (cut,) = row["partitions"]
+    assert cut["diverged_s"] > 1.0, cut  # the partition did split the claims
+    assert cut["reconsistent_s"] is not None and cut["reconsistent_s"] <= 1.0, cut
+    assert row["reconsistent_s"] == cut["reconsistent_s"]
+    assert row["conflicts"] == 0 and row["collisions"] == 0
+    s = summarize(sc, [row])
+    assert s["aims"]["decoy_never_serviced"]["met"] and s["aims"]["consistent_after_heal"]["met"]
+
+
+def test_the_shipped_decoy_and_partition_scenarios_load() -> None:
+    dec = load_swarm_mission_scenario("swarm_mission_decoy")
+    (d,) = dec.faults
+    assert isinstance(d, DecoyFault) and d.vehicle == 2 and d.pos_ne_m == (8.0, 20.0) and d.frames == 4
+    par = load_swarm_mission_scenario("swarm_mission_partition")
+    (q,) = par.faults
+    assert isinstance(q, PartitionFault) and q.groups == ((1,), (2, 3)) and (q.start_s, q.end_s) == (12, 22)
+    # Fewer vehicles on the command line than a partition names: refused, naming the key.
+    with pytest.raises(
+        ScenarioError, match=r"faults\[0\]\.groups: 3: the scenario flies vehicles 1\.\.2 \(--count\)"
+    ):
+        par.with_options(count=2)
+
+
+@pytest.mark.parametrize(
+    ("fault", "message"),
+    [
+        (
+            DECOY.replace("vehicle = 1", "vehicle = 3"),
+            r"faults\[0\]\.vehicle: 3: the scenario flies vehicles 1\.\.2",
+        ),
+        (
+            DECOY.replace("[10.0, 4.0]", "[10.0, 9.0]"),
+            r"faults\[0\]\.pos_ne_m: \(10, 9\) is outside the search area \(n 0\.\.12, e 0\.\.8\)",
+        ),
+        (
+            DECOY.replace("[10.0, 4.0]", "[3.0, 4.2]"),
+            r"faults\[0\]\.pos_ne_m: \(3, 4\.2\) is inside obstacles\[0\]",
+        ),
+        (
+            DECOY.replace("[10.0, 4.0]", "[7.0, 3.0]"),
+            r"faults\[0\]\.pos_ne_m: \(7, 3\) is within 5 m of target 'a'",
+        ),
+        (
+            DECOY.replace("[10.0, 4.0]", "[10.0, nan]"),
+            r"faults\[0\]\.pos_ne_m\[1\]: expected a finite number",
+        ),
+        (DECOY.replace("frames = 4", "frames = 0"), r"faults\[0\]\.frames: expected a value in \[1, 100\]"),
+        (DECOY + "height_m = -0.5\n", r"faults\[0\]\.height_m: expected a value in \(0, 100\)"),
+        (DECOY + "start_s = -1.0\n", r"faults\[0\]\.start_s: expected a value in \[0, 3600\]"),
+        (DECOY + "after_s = 1.0\n", r"faults\[0\]\.after_s: unknown key"),
+        (
+            PARTITION.replace("[[1], [2]]", "[[1], [1, 2]]"),
+            r"faults\[0\]\.groups\[1\]: vehicles \[1\] are in another",
+        ),
+        (
+            PARTITION.replace("[[1], [2]]", "[[1], [3]]"),
+            r"faults\[0\]\.groups: 3: the scenario flies vehicles 1\.\.2",
+        ),
+        (
+            PARTITION.replace("[[1], [2]]", "[[1, 2]]"),
+            r"faults\[0\]\.groups: one group of every vehicle 1\.\.2",
+        ),
+        (PARTITION.replace("[[1], [2]]", "[[], [2]]"), r"faults\[0\]\.groups\[0\]: an empty group"),
+        (PARTITION.replace("[[1], [2]]", "[]"), r"faults\[0\]\.groups: expected one or more groups"),
+        (
+            PARTITION.replace("duration_s = 4.0", "duration_s = -4.0"),
+            r"faults\[0\]\.duration_s: -4: expected a",
+        ),
+        (PARTITION.replace("start_s = 6.0\n", ""), r"faults\[0\]\.start_s: missing"),
+        (
+            PARTITION.replace('kind = "partition"', 'kind = "partitoin"'),
+            r"faults\[0\]\.kind: unknown fault kind",
+        ),
+    ],
+)
+def test_a_bad_decoy_or_partition_is_refused_naming_its_key(tmp_path: Path, fault: str, message: str) -> None:
+    with pytest.raises(ScenarioError, match=message):
+        load_swarm_mission_scenario(_write(tmp_path, LONGER + fault))
+    assert load_swarm_mission_scenario(_write(tmp_path, LONGER + DECOY + PARTITION)).faults
+
+
+def test_the_partition_report_counts_the_split_the_heal_and_later_disagreement() -> None:
+    f = PartitionFault("partition", ((1,),), 1.0, 1.0)
+    dt = CLAIMS_SAMPLE_S
+    samples = [(k * dt, not (1.2 <= k * dt < 2.3) and abs(k * dt - 3.0) > 0.01) for k in range(80)]
+    q = partition_report(f, samples, 4.0)
+    assert q["diverged_s"] == pytest.approx(0.8) and q["reconsistent_s"] == pytest.approx(0.3)
+    assert q["inconsistent_after_s"] == pytest.approx(dt)
+    assert partition_report(f, [(t, t < 1.5) for t, _ in samples], 4.0)["reconsistent_s"] is None
