@@ -407,22 +407,30 @@ class VehicleFlight:
         mine = self.vehicle.truth.pos_ned_m
         if shadows is None or own is None or -mine[2] < FLYING_M:
             return
-        fused = {t.peer_id: t.pos_ned_m for t in out.peers}
+        fused = {t.peer_id: t for t in out.peers}
+        own_var = sum(own.pos_cov_m2[k][k] for k in range(3))
         for peer in core.config.peer_ids:
             theirs = self.bench.vehicle(peer).truth.pos_ned_m
             if -theirs[2] < FLYING_M:
                 continue
+            track = fused.get(peer)
             parts = [
                 (math.nan, math.nan) if pos is None else relative_error_m(pos, own.pos_ned_m, theirs, mine)
                 for pos in (
-                    fused.get(peer),
+                    _pos(track),
                     _pos(shadows.broadcast.track(peer)),
                     _pos(shadows.ranging.track(peer)),
                 )
             ]
+            spread = math.nan if track is None else math.sqrt(track.pos_sigma_m**2 + own_var)
+            sigmas = parts[0][0] / spread if spread > 0 else math.nan
+            (fused_m, fused_along), (broadcast_m, broadcast_along), (ranging_m, ranging_along) = parts
             self.trace.peer_errors.append(
-                PeerErrorSample(t_s, peer, *(n for n, _ in parts), *(a for _, a in parts))
-            )
+                PeerErrorSample(
+                    t_s, peer, fused_m, broadcast_m, ranging_m, fused_along, broadcast_along, ranging_along,
+                    sigmas,
+                )
+            )  # fmt: skip
 
     def flush(self) -> None:
         self.log.recorder.flush()

@@ -131,6 +131,21 @@ def _mean(values: Sequence[float]) -> float | None:
     return float(np.mean(finite)) if finite else None
 
 
+def _beyond_sigmas(ratios: Sequence[float]) -> dict[str, float | None]:
+    """How often the fused error was beyond 2 and 3 of the track's sigmas (`PeerErrorSample.fused_sigmas`):
+    the separation filter keeps out of a peer by `separation_sigma_k` (default 2) of them, so an error
+    beyond that is a keep-out too small. With an honest covariance the error passes 2 of these sigmas
+    (sqrt of the trace) 0.7 % of the time when it is round and 4.6 % when one axis holds it all; 3 of them
+    at most 0.3 %."""
+    finite = [v for v in ratios if math.isfinite(v)]
+    if not finite:
+        return {"beyond_2_sigma_fraction": None, "beyond_3_sigma_fraction": None}
+    return {
+        "beyond_2_sigma_fraction": sum(v > 2.0 for v in finite) / len(finite),
+        "beyond_3_sigma_fraction": sum(v > 3.0 for v in finite) / len(finite),
+    }
+
+
 def peer_metrics(results: Sequence[RunResult], seed: int) -> dict[str, Any]:
     """metrics.json's `peer_localization` and `paired_difference_m.peer_fused_minus_broadcast` (empty when
     no run recorded peer errors)."""
@@ -140,6 +155,8 @@ def peer_metrics(results: Sequence[RunResult], seed: int) -> dict[str, Any]:
     along: dict[str, list[float]] = {k: [] for k in TRACKERS}
     pair_rows: list[dict[str, Any]] = []
     outage: dict[str, list[float]] = {k: [] for k in TRACKERS}
+    sigmas: list[float] = []
+    outage_sigmas: list[float] = []
     outage_s = 0.0
     for r in results:
         windows = _outage_windows(r)
@@ -154,6 +171,9 @@ def peer_metrics(results: Sequence[RunResult], seed: int) -> dict[str, Any]:
                     along[k].append(s.of(k, "along"))
                     if cut:
                         outage[k].append(s.of(k))
+                sigmas.append(s.fused_sigmas)
+                if cut:
+                    outage_sigmas.append(s.fused_sigmas)
             for peer, samples in sorted(pairs.items()):
                 row: dict[str, Any] = {"run": r.plan.index + 1, "observer": tr.sysid, "peer": peer}
                 row["samples"] = len(samples)
@@ -171,12 +191,14 @@ def peer_metrics(results: Sequence[RunResult], seed: int) -> dict[str, Any]:
             "p95_3d_m": float(np.percentile(finite, 95)) if finite else None,
             "tracked_fraction": len(finite) / len(per[k]),
         }
+    out["fused"] |= _beyond_sigmas(sigmas)
     f, b = out["fused"]["mean_3d_m"], out["broadcast"]["mean_3d_m"]
     out["broadcast_over_fused"] = b / f if f and b is not None else None
     if outage_s > 0:
         out["link_outage"] = {"seconds": outage_s} | {
             k: {"mean_3d_m": _mean(outage[k]), "samples": len(outage[k])} for k in TRACKERS
         }
+        out["link_outage"]["fused"] |= _beyond_sigmas(outage_sigmas)
     metrics: dict[str, Any] = {"peer_localization": out}
     diffs = [
         row["fused_mean_3d_m"] - row["broadcast_mean_3d_m"]
@@ -218,6 +240,16 @@ def errors_plot(results: Sequence[RunResult], path: Path) -> None:
     plt.close(fig)
 
 
+def _beyond_line(where: str, fused: Mapping[str, Any]) -> str:
+    two, three = fused.get("beyond_2_sigma_fraction"), fused.get("beyond_3_sigma_fraction")
+    if two is None or three is None:
+        return f"Fused error in the tracks' own sigmas over {where}: not recorded."
+    return (
+        f"Fused error beyond 2 / 3 of the tracks' own sigmas (the separation filter keeps out by "
+        f"separation_sigma_k of them, default 2) over {where}: {two:.1%} / {three:.1%} of the samples."
+    )
+
+
 def report_section(metrics: Mapping[str, Any], results: Sequence[RunResult], out_dir: Path) -> list[str]:
     p = metrics["peer_localization"]
 
@@ -242,6 +274,7 @@ def report_section(metrics: Mapping[str, Any], results: Sequence[RunResult], out
             f"| {LABELS[k]} | {m(t['mean_3d_m'])} | {m(t['mean_along_m'])} | {m(t['p95_3d_m'])} | {tracked} |"
         )
     lines += ["", f"Broadcast-only / fused: {m(p['broadcast_over_fused'])}."]
+    lines.append(_beyond_line("the whole run", p["fused"]))
     d = metrics.get("paired_difference_m", {}).get("peer_fused_minus_broadcast")
     if d:
         lines.append(
@@ -255,5 +288,6 @@ def report_section(metrics: Mapping[str, Any], results: Sequence[RunResult], out
             + ", ".join(f"{LABELS[k]} {m(out[k]['mean_3d_m'])} m" for k in TRACKERS)
             + "."
         )
+        lines.append(_beyond_line("the outages' cut pairs", out["fused"]))
     lines += ["", "![peer track error over time](peer_errors.png)", ""]
     return lines

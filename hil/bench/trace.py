@@ -61,6 +61,9 @@ class PeerErrorSample:
     """|error| along the true line of sight (what a range measures), per tracker."""
     broadcast_along_m: float = math.nan
     ranging_along_m: float = math.nan
+    fused_sigmas: float = math.nan
+    """The fused error in the track's own sigmas as the separation filter counts them: |e| / sqrt(the
+    track's pos_sigma_m^2 + the own position's), the filter keeping out by k of them."""
 
     def of(self, tracker: str, part: str = "") -> float:
         """This tracker's error: the 3-D norm, or (part "along") its size along the line of sight."""

@@ -12,9 +12,11 @@ import pytest
 
 from edge.core.types import PeerRange
 from edge.swarm.lockstep import LockstepBus, LockstepLinkParams
+from hil.bench.peer_tracks import _beyond_sigmas
 from hil.bench.ranging import RangeSink, RunRanging, UwbPlan
 from hil.bench.runner import run_scenario
 from hil.bench.scenario import ScenarioError, load_scenario
+from hil.bench.trace import PeerErrorSample
 from hil.sim.uwb import UwbParams
 from hil.sim.world import builtin_world
 
@@ -183,8 +185,20 @@ def test_a_short_crossing_feeds_ranges_to_the_cores_and_reports_the_trackers_thr
     assert 3.9 < outage["seconds"] < 4.1 and outage["fused"]["samples"] > 30
     # Ranges keep the fused track's distance; the broadcast-only track coasts on its last velocity.
     assert outage["fused"]["mean_3d_m"] < outage["broadcast"]["mean_3d_m"], outage
+    # How often the fused error outgrew the separation filter's allowance, for the whole run and the outage.
+    for where in (p["fused"], outage["fused"]):
+        assert 0.0 <= where["beyond_3_sigma_fraction"] <= where["beyond_2_sigma_fraction"] <= 1.0
     assert (tmp_path / "out" / "peer_errors.png").stat().st_size > 1000
-    assert "## Peer localization" in (tmp_path / "out" / "report.md").read_text()
+    report = (tmp_path / "out" / "report.md").read_text()
+    assert "## Peer localization" in report and report.count("Fused error beyond 2 / 3") == 2
+
+
+def test_the_fused_error_in_sigmas_is_counted_beyond_2_and_3_and_missing_samples_are_not() -> None:
+    got = _beyond_sigmas([0.5, 2.5, 3.5, math.nan])
+    assert got == {"beyond_2_sigma_fraction": 2 / 3, "beyond_3_sigma_fraction": 1 / 3}
+    assert _beyond_sigmas([math.nan]) == {"beyond_2_sigma_fraction": None, "beyond_3_sigma_fraction": None}
+    # A sample of a run trace written before the field reads it as not recorded.
+    assert math.isnan(PeerErrorSample(1.0, 2, 0.1, 0.2, 0.3).fused_sigmas)
 
 
 def test_the_ranges_and_vision_tracker_starts_only_from_a_broadcast_of_a_healthy_estimate() -> None:
