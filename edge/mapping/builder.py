@@ -6,8 +6,9 @@ synchronous: the lockstep bench calls it at the map rate on the simulated clock,
 reproducible. `MapWorker` runs one in its own thread for the daemon: `submit` never blocks the control
 loop (a full queue drops its oldest batch, counted), and `view()` returns the newest finished view. With
 a `DiffExchange` (`edge.mapping.diffs`: the swarm's map sharing) the thread also fuses the peers' diffs
-handed to `submit_diff` (through the same queue, so in order with the batches) and takes the vehicle's own
-every `period_s` of the batches' clock, which `take_diffs` hands to the sending thread.
+handed to `submit_diff` (an inbox of their own, `DIFF_INBOX` deep, read before each batch: a map thread
+behind its batches drops its oldest batch, never a peer's diff, whose cells are not sent again) and takes
+the vehicle's own every `period_s` of the batches' clock, which `take_diffs` hands to the sending thread.
 
 The bindings hold the GIL while they insert (a 64 x 48 depth frame takes about 7 ms), so a thread keeps
 the map's work out of the control tick's own time but not out of the interpreter; `MapView.cpu_s` counts
@@ -16,12 +17,14 @@ the builder's thread CPU so the daemon's health and the benchmark report it agai
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Final
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,6 +36,9 @@ from edge.mapping.viewpoints import ViewpointParams
 
 if TYPE_CHECKING:
     from edge.mapping.diffs import DiffExchange, MapDiff
+
+#: Peers' diffs waiting for the map thread; beyond it a new one is dropped (counted: "inbox full").
+DIFF_INBOX: Final = 256
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,6 +92,7 @@ class MapBuilder:
         self._dirty_hi: FloatArray | None = None
         self._flat_lo: FloatArray | None = None
         self._flat_hi: FloatArray | None = None
+        self._peer_points: list[FloatArray] = []
         self._margin = config.resolution_m
         self._cpu_s = 0.0
 
@@ -121,11 +128,12 @@ class MapBuilder:
             self._dirty_hi = hi if self._dirty_hi is None else np.maximum(self._dirty_hi, hi)
 
     def insert_cells(self, points: FloatArray, occupied: NDArray[np.bool_]) -> bool:
-        """Fuse one hit or miss per point (a peer's map diff) and mark where (for the next `view`)."""
+        """Fuse one hit or miss per point (a peer's map diff) and mark where (for the next `view`: the
+        grid cells of the points, not their box)."""
         start = time.thread_time()
         ok = self.map.update_cells(points, occupied)
         if ok and len(points):
-            self._touch(points.min(axis=0), points.max(axis=0))
+            self._peer_points.append(np.asarray(points, dtype=np.float64))
         self._cpu_s += time.thread_time() - start
         return ok
 
@@ -140,6 +148,9 @@ class MapBuilder:
         if self._flat_lo is not None and self._flat_hi is not None:
             self.grid.refresh(self.map, self._flat_lo, self._flat_hi)
             self._flat_lo = self._flat_hi = None
+        if self._peer_points:
+            self.grid.refresh_cells(self.map, np.vstack(self._peer_points))
+            self._peer_points = []
         frontiers = find_frontiers(
             self.grid,
             min_cluster_cells=self._min_cluster,
@@ -181,9 +192,8 @@ class MapWorker:
         self._builder = builder
         self._on_publish = on_publish
         self.exchange = exchange
-        self._queue: queue.Queue[tuple[int, ScanBatch | MapDiff | None] | None] = queue.Queue(
-            maxsize=queue_size
-        )
+        self._queue: queue.Queue[tuple[int, ScanBatch | None] | None] = queue.Queue(maxsize=queue_size)
+        self._inbox: deque[MapDiff] = deque()
         self._period_s = view_period_s
         self._view: MapView | None = None
         self._lock = threading.Lock()
@@ -196,29 +206,32 @@ class MapWorker:
         self._put(t_ns, batch)
 
     def submit_diff(self, t_ns: int, diff: MapDiff) -> None:
-        """A peer's diff, fused in the map's thread (dropped, counted, when there is no exchange)."""
+        """A peer's diff, fused in the map's thread (ignored when there is no exchange)."""
         if self.exchange is None:
             return
-        self._put(t_ns, diff)
+        if len(self._inbox) >= DIFF_INBOX:
+            self.exchange.drop("inbox full")
+            return
+        self._inbox.append(diff)
+        with contextlib.suppress(queue.Full):  # wakes the thread; a full queue: it is awake
+            self._queue.put_nowait((t_ns, None))
 
     def take_diffs(self, t_ns: int) -> list[MapDiff]:
         """The vehicle's own diffs the thread took since the last call, split into messages."""
         return self.exchange.drain() if self.exchange is not None else []
 
-    def _put(self, t_ns: int, item: ScanBatch | MapDiff) -> None:
+    def _put(self, t_ns: int, batch: ScanBatch) -> None:
         try:
-            self._queue.put_nowait((t_ns, item))
+            self._queue.put_nowait((t_ns, batch))
         except queue.Full:
-            # The thread may empty the queue between the two calls: only an item taken out is dropped.
+            # The thread may empty the queue between the two calls: only a batch taken out is dropped.
             try:
                 old = self._queue.get_nowait()
-                if old is not None and not isinstance(old[1], ScanBatch) and self.exchange is not None:
-                    self.exchange.drop("queue full")  # a peer's diff
-                else:
+                if old is not None and old[1] is not None:  # not a wake-up for the inbox
                     self.dropped += 1
             except queue.Empty:
                 pass
-            self._queue.put_nowait((t_ns, item))
+            self._queue.put_nowait((t_ns, batch))
 
     def view(self) -> MapView | None:
         with self._lock:
@@ -255,22 +268,27 @@ class MapWorker:
                     item = (last_t, None)
                 if item is None:
                     break
-                last_t, x = item
+                last_t, batch = item
                 ex = self.exchange
-                if isinstance(x, ScanBatch):
-                    if self._builder.insert(x) and ex is not None:
-                        ex.on_insert(x)
-                elif x is not None and ex is not None:
-                    ex.fuse(x, self._builder)
+                self._fuse_inbox()
+                if batch is not None and self._builder.insert(batch) and ex is not None:
+                    ex.on_insert(batch)
                 if ex is not None and ex.due(last_t):
                     ex.post(ex.take(self._builder.map))
                 if time.monotonic() - last_view >= self._period_s:
                     self._publish(last_t)
                     last_view = time.monotonic()
+            self._fuse_inbox()
             if last_t is not None:
                 self._publish(last_t, full_stats=True)
         except Exception as exc:  # the map must never take the daemon down; the error is reported
             self.error = exc
+
+    def _fuse_inbox(self) -> None:
+        ex = self.exchange
+        if ex is not None:
+            while self._inbox:
+                ex.fuse(self._inbox.popleft(), self._builder)
 
     def _publish(self, t_ns: int, *, full_stats: bool = False) -> None:
         view = self._builder.view(t_ns, full_stats=full_stats)

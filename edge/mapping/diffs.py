@@ -20,9 +20,14 @@ never saw takes the sender's label, and a cell it saw is fused with its own evid
 outweigh one peer miss: a peer cannot clear what this vehicle saw occupied by itself).
 
 The sender's side (`MapDiffer`) keeps a dense int8 copy of the labels it (or a peer, for cells a peer
-told it) last announced, and reads the map only inside the box its own inserts touched since the last
-diff. A cell a peer told it is marked announced (`MapDiffer.mark`), so diffs are not echoed round the
-swarm. A diff is split into messages of at most `max_runs` runs (`split`: the peer-link message cap).
+told it) last announced, and reads the map only where its own inserts touched it since the last diff:
+the cells along a batch's rays (`ray_cells`: the daemon's long, few rangers) or the box of its rays
+(`batch_box`: a depth frame's many short ones), whichever is fewer cells, in chunks of `LABEL_CHUNK`.
+Measured (40 x 40 x 6 m box at 0.2 m, nine 20 m rays and the downward range turning for a second, on
+this loaded 2-core machine): the box of the rays 547 k cells, 0.8-1.8 s of `getLabels` holding the
+interpreter lock; the cells along them 0.06 s, the same changed cells. A cell a peer told it is marked
+announced (`MapDiffer.mark`), so diffs are not echoed round the swarm. A diff is split into messages of
+at most `max_runs` runs (`split`: the peer-link message cap).
 
 What is refused (`check_diff`, `DiffCounters` counts by reason, nothing raises on the receive path): a
 grid that is not the receiver's (resolution, corner or shape: NaN included), runs out of the box, arrays
@@ -60,6 +65,8 @@ from edge.mapping.occupancy import (
 
 #: Runs in one diff message: 7 bytes a run keeps a message near 14.4 kB, under the link's 16 kB cap.
 MAX_RUNS_PER_MESSAGE = 2048
+#: Cells a `MapDiffer` reads from the map in one call (about 4-25 ms of the bindings' `getLabels`).
+LABEL_CHUNK = 8192
 _MAX_RUN = 65535
 
 
@@ -111,6 +118,12 @@ class DiffGrid:
             max(1, math.ceil(box.size_m[2] / resolution_m - 1e-9)),
         )
         self.size = int(np.prod(self.shape))
+
+    def linear_of(self, points: FloatArray) -> NDArray[np.int64]:
+        """The linear index of the cell of each (N, 3) point (clipped into the box)."""
+        idx = self.index_of(points).reshape(-1, 3)
+        out: NDArray[np.int64] = np.ravel_multi_index((idx[:, 0], idx[:, 1], idx[:, 2]), self.shape)
+        return out
 
     def index_of(self, point: FloatArray) -> NDArray[np.int64]:
         idx = np.floor((np.asarray(point, dtype=np.float64) - self.lo) / self.resolution_m).astype(np.int64)
@@ -210,7 +223,13 @@ class MapDiffer:
         self._announced: NDArray[np.int8] = np.full(self.grid.shape, UNKNOWN, dtype=np.int8)
         self._dirty_lo: FloatArray | None = None
         self._dirty_hi: FloatArray | None = None
+        self._cells: list[NDArray[np.int64]] = []
         self._seq = 0
+
+    def touch_cells(self, linear: NDArray[np.int64]) -> None:
+        """Note that the vehicle's own inserts changed the map in these cells (linear indices)."""
+        if linear.size:
+            self._cells.append(linear)
 
     def touch(self, lo_ned_m: FloatArray, hi_ned_m: FloatArray) -> None:
         """Note that the vehicle's own inserts changed the map inside [lo, hi] (NED metres)."""
@@ -219,16 +238,23 @@ class MapDiffer:
         self._dirty_hi = hi if self._dirty_hi is None else np.maximum(self._dirty_hi, hi)
 
     def diff(self, omap: OccupancyMap) -> MapDiff | None:
-        """The cells whose label changed inside the touched box since the last diff; None: none did."""
-        if self._dirty_lo is None or self._dirty_hi is None:
-            return None
-        lo, hi = self.grid.index_of(self._dirty_lo), self.grid.index_of(self._dirty_hi) + 1
+        """The cells whose label changed inside the touched box and cells since the last diff; None:
+        none did. The map is read in chunks of `LABEL_CHUNK` cells: the bindings hold the interpreter
+        lock for a whole call, and the daemon's control loop waits for no more than one chunk."""
+        parts = self._cells
+        self._cells = []
+        if self._dirty_lo is not None and self._dirty_hi is not None:
+            lo, hi = self.grid.index_of(self._dirty_lo), self.grid.index_of(self._dirty_hi) + 1
+            axes = [np.arange(lo[k], hi[k]) for k in range(3)]
+            ii, jj, kk = np.meshgrid(*axes, indexing="ij")
+            parts.append(np.ravel_multi_index((ii.ravel(), jj.ravel(), kk.ravel()), self.grid.shape))
         self._dirty_lo = self._dirty_hi = None
-        axes = [np.arange(lo[k], hi[k]) for k in range(3)]
-        ii, jj, kk = np.meshgrid(*axes, indexing="ij")
-        linear = np.ravel_multi_index((ii.ravel(), jj.ravel(), kk.ravel()), self.grid.shape)
-        linear.sort()
-        labels = omap.labels(self.grid.centres_of(linear)).astype(np.int8)
+        if not parts:
+            return None
+        linear = np.unique(np.concatenate(parts))
+        labels = np.empty(linear.shape, dtype=np.int8)
+        for a in range(0, linear.size, LABEL_CHUNK):
+            labels[a : a + LABEL_CHUNK] = omap.labels(self.grid.centres_of(linear[a : a + LABEL_CHUNK]))
         flat = self._announced.reshape(-1)
         changed = (labels != flat[linear]) & (labels != UNKNOWN)
         if not changed.any():
@@ -338,11 +364,19 @@ class DiffExchange:
         self._diffs = self._parts = self._cells_sent = self._lost = 0
 
     def on_insert(self, batch: ScanBatch) -> None:
-        """After the vehicle's own batch went into the map (refused batches change nothing)."""
-        if batch.size:
-            lo, hi = batch_box(batch)
-            pad = self.differ.grid.resolution_m  # the octree's cells need not line up with the box grid's
+        """After the vehicle's own batch went into the map (refused batches change nothing): where it
+        changed the map, as the box of its rays or the cells along them, whichever is fewer to read."""
+        if not batch.size:
+            return
+        grid = self.differ.grid
+        lo, hi = batch_box(batch)
+        pad = grid.resolution_m  # the octree's cells need not line up with the box grid's
+        box_cells = float(np.prod(np.ceil((hi - lo) / grid.resolution_m) + 3.0))
+        cells = ray_cells(batch, grid, max_points=box_cells)
+        if cells is None:
             self.differ.touch(lo - pad, hi + pad)
+        else:
+            self.differ.touch_cells(cells)
 
     def due(self, t_ns: int) -> bool:
         """Whether a diff is due at `t_ns` (and, if so, the next one `period_s` later; a clock that
@@ -416,3 +450,33 @@ class DiffExchange:
                 c.cells_applied,
                 tuple(sorted(c.dropped.items())),
             )
+
+
+_FACES = np.array([[0, 0, 0], [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]])
+
+
+def ray_cells(batch: ScanBatch, grid: DiffGrid, *, max_points: float = math.inf) -> NDArray[np.int64] | None:
+    """The grid cells along a batch's rays: each ray sampled every half cell (its end point included),
+    with the 6 face neighbours of every sampled cell (OctoMap's ray walk also enters the cells a ray only
+    clips at an edge or corner: on the daemon's rangers sweeping a turn, the samples alone left 10 % of
+    the changed cells out, with the neighbours none). None when that is more than `max_points` cells to
+    read (a depth frame's thousands of short rays: its box is fewer)."""
+    origin = np.asarray(batch.origin_ned_m, dtype=np.float64)
+    ends = np.vstack([batch.hits, origin + np.asarray(batch.misses, dtype=np.float64) * batch.reach_m])
+    if ends.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    step = 0.5 * grid.resolution_m
+    rays = ends - origin
+    counts = np.ceil(np.linalg.norm(rays, axis=1) / step).astype(np.int64) + 1
+    total = int(counts.sum())
+    if total * _FACES.shape[0] > max_points:
+        return None
+    which = np.repeat(np.arange(ends.shape[0]), counts)
+    k = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
+    frac = k / np.maximum(counts - 1, 1)[which]
+    points = origin + rays[which] * frac[:, None]
+    sampled = np.unique(grid.linear_of(points))
+    idx = np.stack(np.unravel_index(sampled, grid.shape), axis=-1)
+    near = np.clip((idx[:, None, :] + _FACES[None]).reshape(-1, 3), 0, np.asarray(grid.shape) - 1)
+    out: NDArray[np.int64] = np.unique(np.ravel_multi_index((near[:, 0], near[:, 1], near[:, 2]), grid.shape))
+    return out

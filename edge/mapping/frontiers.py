@@ -82,6 +82,17 @@ class LabelGrid:
         self.labels[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]] = sub
         return int(pts.shape[0])
 
+    def refresh_cells(self, omap: OccupancyMap, points: FloatArray) -> int:
+        """Re-read the map's labels in the grid cells holding these (N, 3) points (a peer's diff: its
+        cells, not their box, which spans the peer's whole sweep); returns the cells read."""
+        if len(points) == 0:
+            return 0
+        idx = self.index_of(points).reshape(-1, 3)
+        linear = np.unique(np.ravel_multi_index((idx[:, 0], idx[:, 1], idx[:, 2]), self.shape))
+        cells = np.stack(np.unravel_index(linear, self.shape), axis=-1)
+        self.labels.reshape(-1)[linear] = omap.labels(self.point_of(cells)).astype(np.int8)
+        return int(linear.size)
+
     def point_of(self, idx: NDArray[np.int64]) -> FloatArray:
         out: FloatArray = self.lo + (idx.astype(np.float64) + 0.5) * self.grid_m
         return out

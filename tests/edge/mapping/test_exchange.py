@@ -5,14 +5,16 @@ outbox; bad diffs handed to a runner are dropped and counted, never raised."""
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from edge.mapping.builder import MapBuilder, MapWorker
-from edge.mapping.diffs import DiffExchange, MapDiff, split
+from edge.mapping.builder import DIFF_INBOX, MapBuilder, MapWorker
+from edge.mapping.diffs import DiffExchange, MapDiff, batch_box, decode_runs, ray_cells, split
 from edge.mapping.feed import SteppedMap
+from edge.mapping.frontiers import LabelGrid
 from edge.mapping.occupancy import OCCUPIED, UNKNOWN, MapConfig, MapError, MissionBox, ScanBatch
 
 BOX = MissionBox((-6.0, -6.0, -4.0), (6.0, 6.0, 0.0))
@@ -63,6 +65,10 @@ def test_the_map_thread_takes_the_vehicles_diffs_and_fuses_a_peers() -> None:
         b.submit_diff(S, part)
     b.close()
     assert np.all(_wall(b.builder) == OCCUPIED)
+    # the core's view of B's map has the wall: its grid re-read where the peer's cells fell
+    fresh = LabelGrid(BOX, b.builder.grid.grid_m)
+    fresh.refresh(b.builder.map)
+    assert np.array_equal(b.builder.grid.labels, fresh.labels) and np.any(fresh.labels == OCCUPIED)
     st = b_ex.stats()
     assert st.received == len(parts) and st.applied == len(parts) and st.cells_applied > 0
     assert not st.dropped
@@ -133,3 +139,67 @@ def test_the_outbox_keeps_the_newest_and_counts_what_it_lost() -> None:
     ex.post(parts)
     assert ex.drain() == parts[-3:] and ex.drain() == []
     assert ex.stats().outbox_lost == len(parts) - 3
+
+
+class _Held(MapBuilder):
+    """A builder whose inserts wait for `go` (a map thread behind its batches)."""
+
+    def __init__(self) -> None:
+        super().__init__(MapConfig(box=BOX, resolution_m=RES, pool_bytes=4 << 20))
+        self.go = threading.Event()
+        self.held = threading.Event()
+
+    def insert(self, batch: ScanBatch) -> bool:
+        self.held.set()
+        self.go.wait(5.0)
+        return super().insert(batch)
+
+
+def test_a_map_thread_behind_its_batches_drops_batches_never_a_peers_diff_until_its_inbox_is_full() -> None:
+    own = DiffExchange(BOX, RES, 0.5)
+    ref = _builder()
+    ref.insert(_wall_batch())
+    own.on_insert(_wall_batch())
+    parts = split(own.take(ref.map)[0], max_runs=1)
+    builder = _Held()
+    ex = DiffExchange(BOX, RES, 60.0)
+    worker = MapWorker(builder, view_period_s=0.05, queue_size=2, exchange=ex)
+    for k in range(6):  # the first is held in the insert, two wait, three are dropped (oldest first)
+        worker.submit(k, _wall_batch())
+    assert builder.held.wait(5.0)  # the thread is in its first insert: it reads no diff until it returns
+    sent = [parts[k % len(parts)] for k in range(DIFF_INBOX + 3)]
+    for diff in sent:
+        worker.submit_diff(9, diff)
+    builder.go.set()
+    worker.close()
+    st = ex.stats()
+    assert worker.dropped >= 2 and worker.error is None
+    assert dict(st.dropped) == {"inbox full": 3} and st.received == len(sent)
+    assert st.applied == DIFF_INBOX and np.all(_wall(builder) == OCCUPIED)
+
+
+def test_the_cells_along_the_rays_hold_every_cell_the_box_of_the_rays_finds_changed() -> None:
+    """The daemon's rangers sweeping a turn (9 rays of 10 m, the downward range): the exchange reads the
+    cells along the rays, a fraction of their box, and finds every changed cell the box finds."""
+    box = MissionBox((0.0, 0.0, -4.0), (20.0, 20.0, 0.0))
+    builder = MapBuilder(MapConfig(box=box, resolution_m=RES, pool_bytes=8 << 20))
+    along, whole = DiffExchange(box, RES, 1.0), DiffExchange(box, RES, 1.0)
+    origin = np.array([6.0, 10.0, -2.0])
+    for k in range(10):
+        yaw = 0.3 * k
+        angles = yaw + np.radians(np.arange(-40, 41, 10))
+        dirs = np.stack([np.cos(angles), np.sin(angles), np.zeros(9)], axis=-1)
+        hits = np.vstack([origin + 6.0 * dirs[:1], [[origin[0], origin[1], 0.0]]])  # a wall, the ground
+        batch = ScanBatch((float(origin[0]), float(origin[1]), -2.0), hits, dirs[1:], 10.0)
+        assert builder.insert(batch)
+        along.on_insert(batch)
+        whole.differ.touch(*(v + d for v, d in zip(batch_box(batch), (-RES, RES), strict=True)))
+        origin = origin + np.array([0.2, 0.0, 0.0])
+    cells = ray_cells(batch, along.differ.grid)
+    assert cells is not None and cells.size < 0.2 * float(np.prod(along.differ.grid.shape))
+    a = np.concatenate([decode_runs(p)[0] for p in along.take(builder.map)])
+    b = np.concatenate([decode_runs(p)[0] for p in whole.take(builder.map)])
+    assert a.size > 1000 and np.array_equal(a, b)
+    # a depth frame's thousands of short rays: the box is fewer cells to read
+    frame = ScanBatch((6.0, 10.0, -2.0), np.zeros((0, 3)), np.tile([[1.0, 0.0, 0.0]], (3072, 1)), 8.0)
+    assert ray_cells(frame, along.differ.grid, max_points=5e4) is None
