@@ -146,8 +146,6 @@ def test_two_vehicles_share_their_maps_over_zenoh_and_log_the_bytes(tmp_path: Pa
     assert last.bytes_sent == d.map.diff_bytes_sent > 0 and last.cells_sent > 0
     assert last.received == len(rx) and last.applied == sa.applied
     assert max(s.bytes_per_s for s in stats) > 0.0
-    span_s = (stats[-1].t_ns - stats[0].t_ns) / 1e9
-    print(f"A sent {last.bytes_sent} B of map diffs in {span_s:.1f} s ({last.cells_sent} cells)")
 
 
 def _diff(grid: DiffGrid, cells: np.ndarray, label: int, **kw: Any) -> MapDiff:
