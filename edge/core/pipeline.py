@@ -11,9 +11,11 @@ filter and leave in `TickOutput.peers` (with what the filter did in `TickOutput.
 peers without a track of their own broadcasts reach the mission as `MissionView.peers_unheard`: no mission
 launches before every peer is heard (a daemon started late is otherwise flown over while still on the
 ground, where nothing yet knows it is).
-A mission that talks to its peers (`PeerAware`: the swarm target mission) gets the tick's peer tracks and
-the target observations and claims (`PeerTargets`, `PeerClaims`) received since the last tick before it
-steps; what it has for them leaves in `TickOutput.peer_sends`, for the driver to send on the peer link.
+A mission that reads the peer tracks (`PeerTracking`: the exploration mission, for its frontier split)
+gets the tick's tracks before it steps; one that also talks to its peers (`PeerAware`: the swarm target
+mission) gets the target observations and claims (`PeerTargets`, `PeerClaims`) received since the last
+tick too, before it steps; what it has for them leaves in `TickOutput.peer_sends`, for the driver to
+send on the peer link.
 No I/O, no sleeps, no wall clock: the live daemon, the lockstep bench and log replay all drive this same
 object, so a recorded flight replays to the same outputs.
 """
@@ -37,7 +39,7 @@ from edge.core.estimation import (
     fix_to_ne,
 )
 from edge.core.estimation.peers import OwnPose, PeerTrack, PeerTracker, PeerTrackerParams
-from edge.core.missions.base import Mission, MissionView, PeerAware
+from edge.core.missions.base import Mission, MissionView, PeerAware, PeerTracking
 from edge.core.safety import SafetyLayer, SafetyParams, SafetyView
 from edge.core.separation import SeparationReport
 from edge.core.types import (
@@ -171,6 +173,7 @@ class Core:
         self._mission_peer_inputs: deque[PeerTargets | PeerClaims] = deque()
         self.mission_peer_inputs_unused = 0  # arrived for a mission that takes none
         self._talker: PeerAware | None = mission if isinstance(mission, PeerAware) else None
+        self._tracking: PeerTracking | None = mission if isinstance(mission, PeerTracking) else None
         # The occupancy map (edge.mapping.feed): scans in at the tick, the newest view to the mission.
         self.map_feed = map_feed
         self._inputs = self._input_routes()
@@ -302,8 +305,9 @@ class Core:
         )
         mission = self.mission
         talker = self._talker
+        if self._tracking is not None:
+            self._tracking.peer_tracks(t_ns, tracks)
         if talker is not None:
-            talker.peer_tracks(t_ns, tracks)
             while self._mission_peer_inputs:
                 talker.peer_input(self._mission_peer_inputs.popleft())
         out = mission.step(view)

@@ -9,15 +9,28 @@ own cell). The mission (`ExplorationMission.frontier_share`) orders and tries th
 and the others' frontiers only when none of its own is usable (too near, visited, no free viewpoint), so
 no vehicle goes home while another still has frontiers; a vehicle whose cell holds no frontier at all
 gets them all. A peer whose state is older than `stale_after_s` is left out of the split (its cell is
-shared out again).
+shared out again); a position or time that is not finite is ignored (the peer keeps its last good one).
+
+The positions come from the core's peer tracks (`peer_tracks`, which the exploration mission forwards
+from `edge.core.pipeline.Core` each tick: the daemon, the lockstep bench and the kinematic bench alike),
+a track's time being its last accepted input (a broadcast state, a UWB range, a sighting): a track that
+only coasts grows stale. The daemon builds the split from `[swarm]` and `[mission] split_frontiers`
+(`edge.core.missions.exploration.exploration_mission`).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from edge.mapping.frontiers import Frontier
+
+if TYPE_CHECKING:
+    from edge.core.estimation.peers import PeerTrack
+
+NS = 1_000_000_000
 
 
 @dataclass(slots=True)
@@ -35,6 +48,13 @@ class FrontierSplit:
     def update_peer(self, peer_id: int, ne_m: tuple[float, float], t_s: float) -> None:
         if peer_id != self.own_id and all(math.isfinite(v) for v in (*ne_m, t_s)):
             self.peers[peer_id] = (ne_m[0], ne_m[1], t_s)
+
+    def peer_tracks(self, t_ns: int, tracks: Sequence[PeerTrack]) -> None:
+        """The tick's peer tracks (`edge.core.pipeline.Core`): the clock goes to `t_ns`; each track's
+        north-east position, timed by its last accepted input, goes into the split (non-finite: ignored)."""
+        self.now_s = t_ns / NS
+        for tr in tracks:
+            self.update_peer(tr.peer_id, (tr.pos_ned_m[0], tr.pos_ned_m[1]), tr.last_update_t_ns / NS)
 
     def __call__(self, frontiers: list[Frontier], own_ne_m: tuple[float, float]) -> list[Frontier]:
         live = [

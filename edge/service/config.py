@@ -9,7 +9,9 @@ code; `edge check-config` validates a file without flying):
                   "fixed_point_landing" (FixedPointLandingParams), "navigation" (NavigationMissionParams;
                   the policy file is loaded and checked against policy_sha256 at start) or "swarm_targets"
                   (SwarmTargetsParams; with [swarm] its assigner is the swarm's auction, and its search
-                  strips must be the roster's)
+                  strips must be the roster's) or "exploration" (ExplorationMissionParams, needs [mapping];
+                  with [swarm] and split_frontiers, the default, it splits the frontiers with the roster's
+                  peers by their tracks: edge.mapping.sharing.FrontierSplit)
     [safety]      SafetyParams + on_sigterm, handover_timeout_s
     [estimation]  position_source, [estimation.altitude] AltitudeFilterParams,
                   [estimation.horizontal] HorizontalFilterParams (overrides of the defaults)
@@ -50,6 +52,7 @@ from edge.core.allocation.paths import PathPlanner
 from edge.core.estimation import AltitudeFilterParams, GeodeticOrigin, HorizontalFilterParams
 from edge.core.estimation.peers import PeerTrackerParams
 from edge.core.missions.base import Mission
+from edge.core.missions.exploration import ExplorationMissionParams, exploration_mission
 from edge.core.missions.landing import FixedPointLanding, FixedPointLandingParams
 from edge.core.missions.local_targets import LocalGreedyAssigner
 from edge.core.missions.navigation import NavigationMission, NavigationMissionParams
@@ -174,6 +177,14 @@ def _swarm_targets(params: SwarmTargetsParams, swarm: SwarmConfig | None) -> Mis
     return SwarmTargets(params, SwarmAssigner(swarm.vehicle_id, swarm.ids, costs))
 
 
+def _exploration(params: ExplorationMissionParams, swarm: SwarmConfig | None) -> Mission:
+    """The exploration mission; with a [swarm] of more than one vehicle and `split_frontiers`, it takes
+    its share of the frontiers first (`FrontierSplit` by the peer tracks the core hands it)."""
+    if swarm is None:
+        return exploration_mission(params)
+    return exploration_mission(params, swarm.vehicle_id, swarm.ids)
+
+
 def _fixed(build: Callable[[Any], Mission]) -> Callable[[Any, SwarmConfig | None], Mission]:
     """A mission that flies alone whatever the [swarm] section says."""
     return lambda params, swarm: build(params)
@@ -183,6 +194,7 @@ MISSIONS: Final[Mapping[str, MissionKind]] = {
     "fixed_point_landing": MissionKind(FixedPointLandingParams, _fixed(FixedPointLanding)),
     "navigation": MissionKind(NavigationMissionParams, _fixed(_navigation)),
     "swarm_targets": MissionKind(SwarmTargetsParams, _swarm_targets),
+    "exploration": MissionKind(ExplorationMissionParams, _exploration),
 }
 
 
@@ -960,6 +972,13 @@ def parse_config(text: str, path: Path | str = "<config>", *, check_files: bool 
         _cross_checks(p, mission, safety)
     if mission is not None and isinstance(mission.params, SwarmTargetsParams):
         _swarm_targets_checks(p, mission.params, swarm, "swarm" in doc)
+    if mission is not None and isinstance(mission.params, ExplorationMissionParams):
+        table = doc.get("mapping")
+        if not isinstance(table, dict) or table.get("enabled", True) is False:
+            p.error(
+                "mission.kind",
+                "'exploration' needs an enabled [mapping] section: the mission flies on the map",
+            )
     if p.errors:
         raise ConfigError("\n".join(p.errors))
     # No errors means every required part was built.

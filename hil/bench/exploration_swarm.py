@@ -10,7 +10,8 @@ What the swarm adds:
   them and fuses them into its own map (`apply_diff`), so each vehicle plans on what all have seen. The
   link here is lossless and instant (the lockstep and zenoh benches carry loss and delay).
 - The frontier split (`edge.mapping.sharing.FrontierSplit`): the Voronoi split of the vehicles' positions,
-  from the peers' states as the state broadcasts carry them (exact here, at the control rate).
+  built by `edge.core.missions.exploration.exploration_mission` as the daemon's is, and fed as the core
+  feeds it (`ExplorationMission.peer_tracks`) with the peers' tracks (exact here, at the control rate).
 - Separation: every velocity setpoint goes through the core's CBF filter (`edge.core.separation`) with
   the peers as tracks; near misses (a pair closer than `near_miss_m`, counted once a pass) and the closest
   distance are reported.
@@ -29,13 +30,13 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from edge.core.estimation.peers import PeerTrack
 from edge.core.missions.base import MODE_GUIDED, MissionView
-from edge.core.missions.exploration import ExplorationMission
+from edge.core.missions.exploration import exploration_mission
 from edge.core.separation import SeparationParams, filter_velocity
 from edge.core.types import ObstacleScan, RangeReading
 from edge.mapping.builder import MapBuilder, MapView
@@ -136,10 +137,9 @@ class _Vehicle:
         )
         # the loop schedules the diffs itself (every `diff_period_s` of its steps): `take`, never `due`
         self.exchange = DiffExchange(b.box, b.resolution_m, setup.diff_period_s)
-        self.split = FrontierSplit(vid)
-        self.mission = ExplorationMission(p, name=f"exploration-{vid}")
-        if setup.share_frontiers and len(setup.starts_ne_m) > 1:
-            self.mission.frontier_share = self.split
+        roster = range(1, len(setup.starts_ne_m) + 1)
+        split = replace(p, split_frontiers=setup.share_frontiers)
+        self.mission = exploration_mission(split, vid, roster, name=f"exploration-{vid}")
         # vehicle 1 draws exactly as the single loop does (so N = 1 is that flight); others, their own streams
         seed = b.seed + 1000 * (vid - 1)
         self.renderer = DepthRenderer(b.world, b.camera, DepthNoise(), seed)
@@ -261,9 +261,7 @@ def fly_swarm(setup: SwarmSetup, truth: _Truth | None = None) -> SwarmResult:
                 break
         tracks = [v.track(t_ns) for v in vehicles]
         for v in vehicles:
-            v.split.now_s = k * dt
-            for tr in tracks:
-                v.split.update_peer(tr.peer_id, (tr.pos_ned_m[0], tr.pos_ned_m[1]), k * dt)
+            v.mission.peer_tracks(t_ns, [tr for tr in tracks if tr.peer_id != v.id])
             if not v.done:
                 v.plan(t_ns)
         if all(v.done for v in vehicles):
@@ -298,7 +296,10 @@ def fly_swarm(setup: SwarmSetup, truth: _Truth | None = None) -> SwarmResult:
     result.diff_messages = [v.messages_sent for v in vehicles]
     result.diff_cells = [v.exchange.stats().cells_sent for v in vehicles]
     result.diff_counters = [v.exchange.counters for v in vehicles]
-    result.shared_out = [v.split.shared_out for v in vehicles]
+    result.shared_out = [
+        v.mission.frontier_share.shared_out if isinstance(v.mission.frontier_share, FrontierSplit) else 0
+        for v in vehicles
+    ]
     _agreement(result, vehicles, truth)
     return result
 

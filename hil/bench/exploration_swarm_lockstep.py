@@ -8,10 +8,11 @@ with zenoh:
 
 - before each tick a vehicle polls its link: its peers' states go to the core (`core_input`, as the
   daemon hands them over), so its peer tracker tracks them and its safety layer's separation filter
-  (`edge.core.separation`, on) filters every setpoint against them; their positions also go to its
-  frontier split (`edge.mapping.sharing.FrontierSplit`, the Voronoi split); their map diffs (kind
-  `mapdiff`, `edge.mapping.diffs`) go to its stepped map's `submit_diff` (its `DiffExchange` fuses them),
-  as the daemon hands them to its map thread;
+  (`edge.core.separation`, on) filters every setpoint against them; the core hands its tracks to the
+  mission's frontier split (`edge.mapping.sharing.FrontierSplit`, the Voronoi split, built by
+  `edge.core.missions.exploration.exploration_mission` as the daemon's config builds it); their map
+  diffs (kind `mapdiff`, `edge.mapping.diffs`) go to its stepped map's `submit_diff` (its `DiffExchange`
+  fuses them), as the daemon hands them to its map thread;
 - after each tick it broadcasts its state at `state_rate_hz` and, every `diff_period_s`, the cells its own
   scans changed since the last diff (the stepped map's `take_diffs`: `MapDiffer`, split into messages of
   the codec's size), signed and encoded by the link. The bytes are counted from the link's own sent
@@ -33,10 +34,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from edge.core.missions.exploration import ExplorationMission
+from edge.core.missions.exploration import ExplorationMission, exploration_mission
 from edge.core.pipeline import Core, TickOutput
 from edge.core.safety import SafetyParams
-from edge.core.types import PeerState
 from edge.mapping.diffs import DiffExchange, MapDiff
 from edge.mapping.feed import MapFeed, SteppedMap
 from edge.mapping.occupancy import UNKNOWN
@@ -154,11 +154,9 @@ class _Vehicle:
         assert isinstance(runner, SteppedMap)
         runner.exchange = self.exchange
         self.feed = MapFeed(runner, camera=b.camera, snapshotter=None)
-        self.split = FrontierSplit(sysid)
-        self.mission = ExplorationMission(
-            replace(b.mission, max_explore_s=b.max_s), name=f"exploration-{sysid}"
+        self.mission: ExplorationMission = exploration_mission(
+            replace(b.mission, max_explore_s=b.max_s), sysid, roster, name=f"exploration-{sysid}"
         )
-        self.mission.frontier_share = self.split
         config = replace(
             core_config(single),
             vehicle_id=sysid,
@@ -186,17 +184,13 @@ class _Vehicle:
         self.finished = False
 
     def before_tick(self, t_ns: int) -> None:
-        self.split.now_s = t_ns / NS
         for m in self.link.poll(t_ns):
             if m.kind == MAPDIFF and isinstance(m.payload, MapDiff):
                 self.feed.runner.submit_diff(t_ns, m.payload)
                 continue
             x = core_input(m)
-            if x is None:
-                continue
-            self.core.handle(x)
-            if isinstance(x, PeerState):
-                self.split.update_peer(m.sender_id, (x.pos_ned_m[0], x.pos_ned_m[1]), t_ns / NS)
+            if x is not None:
+                self.core.handle(x)
 
     def on_tick(self, out: TickOutput) -> None:
         r, now = self.result, out.t_ns
@@ -252,7 +246,8 @@ class _Vehicle:
         r.diffs_received, r.diffs_applied, r.cells_applied = c.received, c.applied, c.cells_applied
         r.diffs_dropped = dict(c.dropped)
         r.link_drops = {k: n for k, n in self.link.stats.drops.items() if n}
-        r.shared_out = self.split.shared_out
+        split = m.frontier_share
+        r.shared_out = split.shared_out if isinstance(split, FrontierSplit) else 0
         if view is not None:
             r.map_cpu_s = view.cpu_s
             r.pool_full = view.stats.pool_full

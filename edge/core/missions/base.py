@@ -86,7 +86,15 @@ class Mission(Protocol):
 
 
 @runtime_checkable
-class PeerAware(Protocol):
+class PeerTracking(Protocol):
+    """A mission that reads the peer tracks (the exploration mission's frontier split): the core calls
+    `peer_tracks` with the tick's tracks before each `step`."""
+
+    def peer_tracks(self, t_ns: int, tracks: Sequence[PeerTrack]) -> None: ...
+
+
+@runtime_checkable
+class PeerAware(PeerTracking, Protocol):
     """A mission that talks to its peers beyond the states every vehicle broadcasts (the swarm target
     mission: target observations and the allocation's claims). The core calls, in each tick before `step`,
     `peer_tracks` with the tick's peer tracks and `peer_input` with every such message received since the

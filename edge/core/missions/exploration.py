@@ -17,17 +17,21 @@ after `max_explore_s`; the vehicle then flies back over its start and lands ther
 the fixed height, yawed along the flight direction so the forward depth camera looks where it goes,
 slowed near obstacles and goals. With no map view for `max_hold_s`, the mission holds and then fails.
 
-In a swarm, `frontier_share` (set by the swarm's code, `edge.mapping.sharing`) gives this vehicle's share
-of the frontiers: they are ordered and tried first, the others' only when none of its own is usable;
-None (one vehicle) takes them all.
+In a swarm, `frontier_share` (`edge.mapping.sharing.FrontierSplit`, the Voronoi split by the vehicles'
+last known positions) gives this vehicle's share of the frontiers: they are ordered and tried first, the
+others' only when none of its own is usable; None (one vehicle) takes them all. The mission is
+`PeerTracking`: the core hands it the tick's peer tracks before each step and it passes them to the
+split. `exploration_mission` builds it so for the daemon (`[mission] kind = "exploration"` with `[swarm]`
+and `split_frontiers`, the default) and for the benches alike.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -52,6 +56,10 @@ from edge.mapping.planner import (
     path_length_m,
     plan_path,
 )
+from edge.mapping.sharing import FrontierSplit
+
+if TYPE_CHECKING:
+    from edge.core.estimation.peers import PeerTrack
 
 log = logging.getLogger(__name__)
 
@@ -115,6 +123,11 @@ class ExplorationMissionParams:
     max_hold_s: float = 5.0
     plan: PlanParams = field(default_factory=PlanParams)
     command_attempts: int = 3
+    split_frontiers: bool = True
+    """In a swarm (`exploration_mission` with more than one vehicle): split the frontiers with the peers
+    (`edge.mapping.sharing.FrontierSplit`); off, every vehicle takes them all."""
+    split_stale_after_s: float = 5.0
+    """A peer whose track had no input for this long leaves the split (its cell is shared out again)."""
 
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:
@@ -132,9 +145,26 @@ class ExplorationMissionParams:
                 f"exploration mission: goal_speed_floor_mps = {self.goal_speed_floor_mps!r}: expected a "
                 "positive speed (the cruise speed still caps it)"
             )
+        if not (math.isfinite(self.split_stale_after_s) and self.split_stale_after_s > 0):
+            raise MapError(
+                "split_stale_after_s: expected a positive number of seconds, got "
+                f"{self.split_stale_after_s!r}"
+            )
         lo, hi = self.box_min_ne_m, self.box_max_ne_m
         if not (hi[0] - lo[0] > 2 * self.lane_margin_m and hi[1] - lo[1] > 2 * self.lane_margin_m):
             raise MapError(f"exploration mission: box {lo} .. {hi} has no room inside its lane margin")
+
+
+class FrontierShare(Protocol):
+    """A swarm's split of the frontiers (`edge.mapping.sharing.FrontierSplit`)."""
+
+    def __call__(self, frontiers: list[Frontier], own_ne_m: tuple[float, float]) -> list[Frontier]:
+        """(frontiers, own north-east position) -> this vehicle's share."""
+        ...
+
+    def peer_tracks(self, t_ns: int, tracks: Sequence[PeerTrack]) -> None:
+        """The tick's peer tracks: where the peers are."""
+        ...
 
 
 @dataclass
@@ -166,12 +196,17 @@ class ExplorationMission(PhasedMission):
     _heading_rad: float = 0.0
     _visited: list[tuple[float, float]] = field(default_factory=list)
     """Goals reached or dropped: not chosen again (a frontier still there was not seen from there)."""
-    frontier_share: Callable[[list[Frontier], tuple[float, float]], list[Frontier]] | None = None
+    frontier_share: FrontierShare | None = None
     """A swarm's split: (frontiers, own position) -> this vehicle's share (module docstring)."""
 
     @property
     def command_attempts(self) -> int:
         return self.params.command_attempts
+
+    def peer_tracks(self, t_ns: int, tracks: Sequence[PeerTrack]) -> None:
+        """`PeerTracking`: the core's tracks of the peers, before each step, to the frontier split."""
+        if self.frontier_share is not None:
+            self.frontier_share.peer_tracks(t_ns, tracks)
 
     def step(self, view: MissionView) -> MissionOutput:
         if self.phase in LAUNCH_PHASES:
@@ -397,3 +432,19 @@ def ray_speed_limit(
         elif abs(off) < math.pi / 2 and d * abs(math.sin(off)) <= p.brake_half_width_m:
             nearest = min(nearest, d * math.cos(off))
     return min(p.cruise_speed_mps, max(0.0, p.brake_gain_per_s * (nearest - p.stop_distance_m)))
+
+
+def exploration_mission(
+    params: ExplorationMissionParams,
+    vehicle_id: int = 1,
+    roster: Sequence[int] = (),
+    name: str = "exploration",
+) -> ExplorationMission:
+    """The exploration mission for vehicle `vehicle_id` of the swarm `roster` (all its ids; empty or one:
+    flying alone): with peers and `params.split_frontiers`, its `frontier_share` is a `FrontierSplit` for
+    this vehicle, fed by the core's peer tracks (`ExplorationMission.peer_tracks`). The daemon's config
+    (`edge.service.config`) and the benches build it here."""
+    mission = ExplorationMission(params, name=name)
+    if params.split_frontiers and any(i != vehicle_id for i in roster):
+        mission.frontier_share = FrontierSplit(vehicle_id, stale_after_s=params.split_stale_after_s)
+    return mission

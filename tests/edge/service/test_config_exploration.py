@@ -1,0 +1,99 @@
+"""The daemon's config names the exploration mission: with [swarm] it splits the frontiers with the
+roster's peers (`[mission] split_frontiers`, on by default), alone it takes them all; it needs [mapping];
+every bad key is named; the daemon built from such a config flies it on its map."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from edge.core.missions.exploration import ExplorationMission
+from edge.mapping.sharing import FrontierSplit
+from edge.service.config import ConfigError, parse_config
+from tests.edge.service.configs import LINK_ORIGIN, LOG
+
+MISSION = """
+[mission]
+kind = "exploration"
+box_min_ne_m = [-10.0, -10.0]
+box_max_ne_m = [10.0, 10.0]
+altitude_m = 2.0
+"""
+MAPPING = """
+[mapping]
+box_min_ned_m = [-10.0, -10.0, -4.0]
+box_max_ned_m = [10.0, 10.0, 0.0]
+"""
+SWARM = """
+[swarm]
+vehicle_id = 2
+roster = [{id = 1, endpoint = "tcp/127.0.0.1:7447"}, 2, 3]
+key_file = "swarm.key"
+"""
+
+
+def text(tmp_path: Path, mission: str = MISSION, *, swarm: bool = True, mapping: str = MAPPING) -> str:
+    (tmp_path / "swarm.key").write_text("00" * 31 + "01\n")
+    return LINK_ORIGIN + mission + LOG + mapping + (SWARM if swarm else "")
+
+
+def build(tmp_path: Path, config: str) -> ExplorationMission:
+    mission = parse_config(config, tmp_path / "edge.toml", check_files=False).build_mission()
+    assert isinstance(mission, ExplorationMission)
+    return mission
+
+
+def test_with_a_swarm_the_exploration_mission_splits_the_frontiers(tmp_path: Path) -> None:
+    mission = build(tmp_path, text(tmp_path))
+    split = mission.frontier_share
+    assert isinstance(split, FrontierSplit)
+    assert split.own_id == 2 and split.stale_after_s == 5.0 and mission.params.altitude_m == 2.0
+    stale = MISSION + "split_stale_after_s = 2.5\n"
+    split = build(tmp_path, text(tmp_path, stale)).frontier_share
+    assert isinstance(split, FrontierSplit) and split.stale_after_s == 2.5
+
+
+def test_alone_or_switched_off_it_takes_every_frontier(tmp_path: Path) -> None:
+    assert build(tmp_path, text(tmp_path, swarm=False)).frontier_share is None
+    off = MISSION + "split_frontiers = false\n"
+    assert build(tmp_path, text(tmp_path, off)).frontier_share is None
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        ("split_frontiers = 1", r"mission\.split_frontiers: expected a boolean"),
+        ("split_stale_after_s = 0.0", r"mission\.split_stale_after_s: expected a positive number"),
+        ("split_stale_after_s = -1.0", r"mission\.split_stale_after_s: expected a positive number"),
+        ("split_stale_after_s = nan", r"mission\.split_stale_after_s: expected a finite number"),
+        ("split_frontier = true", r"mission\.split_frontier: unknown key.*did you mean 'split_frontiers'"),
+    ],
+)
+def test_a_bad_split_key_is_named(tmp_path: Path, extra: str, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        parse_config(text(tmp_path, MISSION + extra + "\n"), tmp_path / "edge.toml", check_files=False)
+
+
+def test_the_exploration_mission_needs_a_mapping_section(tmp_path: Path) -> None:
+    for mapping in ("", MAPPING + "enabled = false\n"):
+        with pytest.raises(
+            ConfigError, match=re.escape("mission.kind: 'exploration' needs an enabled [mapping]")
+        ):
+            parse_config(text(tmp_path, mapping=mapping), tmp_path / "edge.toml", check_files=False)
+
+
+def test_the_daemon_built_from_it_flies_the_split_on_its_map(tmp_path: Path) -> None:
+    from edge.core.pipeline import Core
+    from edge.service.daemon import EdgeDaemon
+
+    d = EdgeDaemon(parse_config(text(tmp_path), tmp_path / "edge.toml"))
+    try:
+        assert isinstance(d.core, Core) and isinstance(d.core.mission, ExplorationMission)
+        split = d.core.mission.frontier_share
+        assert isinstance(split, FrontierSplit) and split.own_id == 2
+        assert d.core.config.peer_ids == (1, 3) and d.core.map_feed is not None
+    finally:
+        assert d.map is not None
+        d.map.close(None)
