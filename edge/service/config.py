@@ -916,6 +916,54 @@ def _swarm_targets_checks(
         )
 
 
+def _exploration_checks(
+    p: Validator,
+    params: ExplorationMissionParams,
+    doc: Mapping[str, Any],
+    mapping: MappingConfig | None,
+    safety: SafetyConfig | None,
+) -> None:
+    """The exploration mission flies on the map: [mapping] enabled, the mission box inside its box and the
+    flight height inside its height; both inside the [safety] fence."""
+    table = doc.get("mapping")
+    if not isinstance(table, dict) or table.get("enabled", True) is False:
+        p.error(
+            "mission.kind", "'exploration' needs an enabled [mapping] section: the mission flies on the map"
+        )
+        return
+    lo, hi = params.box_min_ne_m, params.box_max_ne_m
+    if mapping is not None:
+        mlo, mhi = mapping.box_min_ned_m, mapping.box_max_ned_m
+        for i, axis in enumerate("NE"):
+            if lo[i] < mlo[i] or hi[i] > mhi[i]:
+                p.error(
+                    f"mission.box_min_ne_m[{i}]" if lo[i] < mlo[i] else f"mission.box_max_ne_m[{i}]",
+                    f"the mission box's {axis} extent [{lo[i]}, {hi[i]}] is outside the [mapping] box's "
+                    f"[{mlo[i]}, {mhi[i]}]: the map would not cover it",
+                )
+        if not mlo[2] < -params.altitude_m < mhi[2]:
+            p.error(
+                "mission.altitude_m",
+                f"{params.altitude_m} m is outside the [mapping] box's heights ({-mhi[2]}, {-mlo[2]}) m",
+            )
+    if safety is not None:
+        fence = safety.params
+        if not (fence.fence_n_min_m <= lo[0] and hi[0] <= fence.fence_n_max_m) or not (
+            fence.fence_e_min_m <= lo[1] and hi[1] <= fence.fence_e_max_m
+        ):
+            p.error(
+                "mission.box_min_ne_m",
+                f"the mission box {lo} .. {hi} is not inside the [safety] fence "
+                f"n [{fence.fence_n_min_m}, {fence.fence_n_max_m}], "
+                f"e [{fence.fence_e_min_m}, {fence.fence_e_max_m}]",
+            )
+        if params.altitude_m >= fence.fence_max_height_m:
+            p.error(
+                "mission.altitude_m",
+                f"{params.altitude_m} is not below safety.fence_max_height_m {fence.fence_max_height_m}",
+            )
+
+
 def _cross_checks(p: Validator, mission: MissionConfig, safety: SafetyConfig) -> None:
     """The mission's point (landing target or navigation goal) inside the fence, its height below it."""
     params, fence = mission.params, safety.params
@@ -973,12 +1021,7 @@ def parse_config(text: str, path: Path | str = "<config>", *, check_files: bool 
     if mission is not None and isinstance(mission.params, SwarmTargetsParams):
         _swarm_targets_checks(p, mission.params, swarm, "swarm" in doc)
     if mission is not None and isinstance(mission.params, ExplorationMissionParams):
-        table = doc.get("mapping")
-        if not isinstance(table, dict) or table.get("enabled", True) is False:
-            p.error(
-                "mission.kind",
-                "'exploration' needs an enabled [mapping] section: the mission flies on the map",
-            )
+        _exploration_checks(p, mission.params, doc, mapping, safety)
     if p.errors:
         raise ConfigError("\n".join(p.errors))
     # No errors means every required part was built.

@@ -97,3 +97,49 @@ def test_the_daemon_built_from_it_flies_the_split_on_its_map(tmp_path: Path) -> 
     finally:
         assert d.map is not None
         d.map.close(None)
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "message"),
+    [
+        (
+            "box_max_ne_m = [10.0, 10.0]",
+            "box_max_ne_m = [12.0, 10.0]",
+            r"mission\.box_max_ne_m\[0\]: the mission box.s N extent \[-10\.0, 12\.0\] is outside",
+        ),
+        (
+            "box_min_ne_m = [-10.0, -10.0]",
+            "box_min_ne_m = [-10.0, -11.0]",
+            r"mission\.box_min_ne_m\[1\]: the mission box's E extent",
+        ),
+        (
+            "altitude_m = 2.0",
+            "altitude_m = 4.5",
+            r"mission\.altitude_m: 4\.5 m is outside the \[mapping\] box",
+        ),
+    ],
+)
+def test_a_mission_box_or_height_off_the_map_is_named(
+    tmp_path: Path, old: str, new: str, message: str
+) -> None:
+    with pytest.raises(ConfigError, match=message):
+        parse_config(text(tmp_path, MISSION.replace(old, new)), tmp_path / "edge.toml", check_files=False)
+
+
+@pytest.mark.parametrize(
+    ("safety", "message"),
+    [
+        (
+            "fence_n_max_m = 5.0",
+            r"mission\.box_min_ne_m: the mission box .* is not inside the \[safety\] fence",
+        ),
+        (
+            "fence_max_height_m = 2.0",
+            r"mission\.altitude_m: 2\.0 is not below safety\.fence_max_height_m 2\.0",
+        ),
+    ],
+)
+def test_a_mission_outside_the_fence_is_named(tmp_path: Path, safety: str, message: str) -> None:
+    config = text(tmp_path) + f"\n[safety]\n{safety}\n"
+    with pytest.raises(ConfigError, match=message):
+        parse_config(config, tmp_path / "edge.toml", check_files=False)
