@@ -2,7 +2,9 @@
 
 Environment steps per second (one Gymnasium env, Gymnasium's SyncVectorEnv, the numpy vector env),
 training throughput (env steps per second of a whole training loop with its gradient updates, against
-collection alone and SB3 SAC on the same budget), and the policy's inference time per control tick
+collection alone and SB3 SAC on the same budget, on one core and on two), the wall time each would take to
+90 % success at those rates (the steps to 90 % from the model card, STEPS_TO_90), and the policy's
+inference time per control tick
 through the edge runtime (ONNX and numpy over safetensors, against torch), p50 and p99.
 """
 
@@ -31,6 +33,10 @@ from hil.learn.nav.presets import PAPER
 from hil.learn.nav.rsac import LayeredPolicy
 
 DEFAULT = train_layered_rsac.Args()
+
+STEPS_TO_90 = {"layered-rsac": 53_340, "sb3-sac": 156_675}
+"""Env steps to 90 % success on `paper` with the excess20 reward, mean of seeds 1-3, at the training
+defaults' update-to-data ratio (models/policy/MODEL_CARD.md, "Every algorithm on the excess20 reward")."""
 
 F32 = npt.NDArray[np.float32]
 
@@ -74,9 +80,14 @@ def numpy_vector_rate(n: int, steps: int) -> float:
     return n * steps / (time.perf_counter() - t0)
 
 
-def training_rate(kind: str, steps: int, widths: tuple[int, tuple[int, ...]] | None = None) -> float:
-    """Env steps per second of a real training run (start and end evaluation on 2 maps included);
-    widths = (LSTM, head) of the Layered-RSAC learners, None: the training default."""
+def training_rate(
+    kind: str, steps: int, widths: tuple[int, tuple[int, ...]] | None = None, cores: int = 1
+) -> tuple[float, float]:
+    """Env steps per second of a real training run (start and end evaluation on 2 maps included), by
+    the wall clock and per CPU second of this process (on a shared machine the second moves less);
+    widths = (LSTM, head) of the Layered-RSAC learners, None: the training default. cores = 2: SB3 SAC
+    with two torch threads, Layered-RSAC with its three learners' updates on two threads (one torch
+    thread each, `learner_threads`)."""
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:
         common = {
@@ -86,9 +97,17 @@ def training_rate(kind: str, steps: int, widths: tuple[int, tuple[int, ...]] | N
             "progress": False,
             "run_root": Path(tmp),
         }
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         if kind == "sb3-sac":
-            train_sb3.main(train_sb3.Args(algo="sac", learning_starts=0, replay_size=steps + 100, **common))  # type: ignore[arg-type]
+            train_sb3.main(
+                train_sb3.Args(
+                    algo="sac",
+                    learning_starts=0,
+                    replay_size=steps + 100,
+                    threads=cores,
+                    **common,  # type: ignore[arg-type]
+                )
+            )
         else:
             updates = 0 if kind == "collect" else 2
             args = train_layered_rsac.Args(
@@ -97,10 +116,17 @@ def training_rate(kind: str, steps: int, widths: tuple[int, tuple[int, ...]] | N
                 updates_per_step=max(updates, 1),
                 hidden=widths[0] if widths else DEFAULT.hidden,
                 head=widths[1] if widths else DEFAULT.head,
+                learner_threads=cores,
                 **common,  # type: ignore[arg-type]
             )
             train_layered_rsac.main(args)
-        return steps / (time.perf_counter() - t0)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        return steps / wall, steps / cpu
+
+
+def to_90_minutes(layered: float, sac: float) -> tuple[float, float]:
+    """Wall minutes to 90 % success at these training rates (env steps/s): Layered-RSAC's and SB3 SAC's."""
+    return STEPS_TO_90["layered-rsac"] / layered / 60.0, STEPS_TO_90["sb3-sac"] / sac / 60.0
 
 
 def _policy_file(tmp: Path, hidden: int, head: tuple[int, ...]) -> tuple[Path, str, LayeredPolicy]:
@@ -163,10 +189,16 @@ def bench_nav(quick: bool) -> list[Row]:
     vec15 = numpy_vector_rate(15, steps // 2)
     vec200 = numpy_vector_rate(200, steps // 10)
     train_steps = 600 if quick else 3000
-    collect = training_rate("collect", train_steps)
-    layered = training_rate("layered", train_steps)
-    narrow = training_rate("layered", train_steps, (64, (64,)))
-    sac = training_rate("sb3-sac", train_steps)
+    collect, _ = training_rate("collect", train_steps)
+    layered, layered_cpu = training_rate("layered", train_steps)
+    narrow, _ = training_rate("layered", train_steps, (64, (64,)))
+    sac, sac_cpu = training_rate("sb3-sac", train_steps)
+    layered2, _ = training_rate("layered", train_steps, cores=2)
+    sac2, _ = training_rate("sb3-sac", train_steps, cores=2)
+    mins, mins_sac = to_90_minutes(layered, sac)
+    mins_cpu, mins_sac_cpu = to_90_minutes(layered_cpu, sac_cpu)
+    mins2, mins_sac2 = to_90_minutes(layered2, sac2)
+    l90, s90 = STEPS_TO_90["layered-rsac"], STEPS_TO_90["sb3-sac"]
     widths = committed_widths() | {(DEFAULT.hidden, DEFAULT.head)}
     inf = {w: inference_times(500 if quick else 5000, *w) for w in sorted(widths)}
     return [
@@ -185,10 +217,26 @@ def bench_nav(quick: bool) -> list[Row]:
         Row(
             f"training throughput, Layered-RSAC (15 workers, 2 updates of 3 learners per vector step, "
             f"LSTM {DEFAULT.hidden}, head {list(DEFAULT.head)})",
-            f"{layered:,.0f} env steps/s",
+            f"{layered:,.0f} env steps/s ({layered_cpu:,.0f} per CPU second)",
             f"LSTM 64, head [64] {narrow:,.0f}; the same loop collecting only {collect:,.0f}; SB3 SAC on "
-            f"the same budget {sac:,.0f} (same run)",
+            f"the same budget {sac:,.0f} ({sac_cpu:,.0f} per CPU second; same run)",
             "250k steps in < 1 h",
+        ),
+        Row(
+            f"wall time to 90 % success, Layered-RSAC against SB3 SAC, one core ({l90:,} and {s90:,} env "
+            "steps to 90 %: paper, excess20, seeds 1-3, models/policy/MODEL_CARD.md; at the rates above)",
+            f"{mins:.1f} min ({mins_cpu:.1f} min of CPU)",
+            f"SB3 SAC {mins_sac:.1f} min ({mins_sac_cpu:.1f} of CPU): {mins / mins_sac:.2f}x its wall time, "
+            f"{mins_cpu / mins_sac_cpu:.2f}x its CPU time (same run)",
+            "<= 0.5x SB3 SAC's",
+        ),
+        Row(
+            "training throughput on two cores, Layered-RSAC (as above, learner_threads=2: the three "
+            "learners' updates side by side)",
+            f"{layered2:,.0f} env steps/s",
+            f"SB3 SAC with 2 torch threads {sac2:,.0f}; to 90 %: {mins2:.1f} min against "
+            f"{mins_sac2:.1f} min, {mins2 / mins_sac2:.2f}x (same run)",
+            "<= 0.5x SB3 SAC's wall time",
         ),
     ] + [
         Row(
