@@ -33,6 +33,9 @@ tracks when an observer's id names the other one and they are close).
 
 Bad input is dropped and counted (`drops`), never raised: a NaN or infinite position or covariance, a
 covariance that is not positive definite, a confidence outside [0, 1], an observer outside the roster.
+An observation is fused at most once (`duplicate`: its `observation_id` was fused before, the last
+100,000 kept), so a peer may send its observations again (edge.core.missions.swarm_assigner re-sends its
+own after a partition heals) without the receiver counting hits twice or shrinking a covariance twice.
 Units: metres, seconds, nanoseconds for times.
 """
 
@@ -240,6 +243,11 @@ class TargetMap:
     def track(self, track_id: int) -> TargetTrack | None:
         tr = self._tracks.get(track_id)
         return self._view(tr) if tr is not None else None
+
+    def current_id(self, track_id: int) -> int | None:
+        """The id the track once named `track_id` has now (after merges and renames); None: not in the map."""
+        tid = self._current_id(track_id)
+        return tid if tid in self._tracks else None
 
     # ------------------------------------------------------------------ internals
     def _invalid(self, o: GeoObservation) -> str | None:

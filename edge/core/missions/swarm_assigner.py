@@ -16,6 +16,16 @@ mission's `TargetAssigner` interface, one per daemon.
                    switching and crowding), one auction round, its `ClaimSet` to the outbox; the target
                    the auction gives this vehicle, where the map has it now
     serviced       the map and the auction mark it; the claims carry it to every peer (a grow-only set)
+    resync         a peer heard again after `resync_after_s` unheard (a partition healed, its daemon came
+                   back), or heard first while this map holds confirmed targets (a late joiner): at the next
+                   round, and once more `resync_repeat_s` later, this daemon re-sends its own last
+                   `resync_per_track` observations of every confirmed track it has not refuted (serviced
+                   ones too), each with the track's id now, in messages of at most
+                   MAX_OBSERVATIONS_PER_MESSAGE. Observations are sent once each on a live link, so a
+                   target one side saw only during a cut stayed unknown to the other side's map until
+                   somebody saw it again. The receiver fuses an observation once (`TargetMap`'s
+                   observation ids: one it had is a `duplicate`, hits and covariance unchanged), and a
+                   re-sent fix older than the frame that refuted a track does not bring it back
 
 The outbox (`take_outbox`, the mission's `peer_outbox`) is what the driver sends on the peer link: the
 core's `PeerTargets` (kind "targets") and `PeerClaims` (kind "claims"). What arrives comes in as the
@@ -32,6 +42,7 @@ the height above the origin's ground), so every daemon's map triangulates the sa
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -48,6 +59,9 @@ if TYPE_CHECKING:
     from edge.core.estimation.peers import PeerTrack
 
 NS = 1_000_000_000
+#: Observations in one re-sent `PeerTargets`: edge.swarm.messages.MAX_TARGET_OBSERVATIONS, a message of
+#: 30 + 56 x 64 = 3,614 bytes in CDR (the codec's limit is 16,384).
+MAX_OBSERVATIONS_PER_MESSAGE = 64
 #: A track is moved on at its velocity for at most this long past its last update (s).
 MAX_PREDICT_S = 5.0
 
@@ -71,7 +85,26 @@ class SwarmAssignerParams:
     baseline's map has too. Without it a decoy seen on four frames was confirmed, allocated and serviced
     (the kinematic swarm of tests.edge.core.swarm_mission_sim: a service 8.9 m from any target)."""
 
+    resync_after_s: float = 1.0
+    """A peer unheard for longer and then heard again (a partition healed) gets this daemon's own
+    observations again (see the module docstring: resync). Ten state broadcasts (10 Hz): at 30 % loss ten
+    in a row are lost about once in 17,000 s (the claims, every round_s, count as heard too); a needless
+    resync costs bytes only (the receiver drops what it had as duplicates)."""
+    resync_per_track: int = 4
+    """Own observations re-sent per confirmed track: its last ones, at least the map's confirm_hits (3), so
+    a receiver that never had the target confirms it from them alone."""
+    resync_repeat_s: float = 1.0
+    """The resync is sent again this long after the first (0: once): a lossy link may lose the first."""
+
     def __post_init__(self) -> None:
+        if self.resync_per_track < 1:
+            raise ValueError(
+                f"SwarmAssignerParams.resync_per_track must be >= 1, got {self.resync_per_track!r}"
+            )
+        for name in ("resync_after_s", "resync_repeat_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"SwarmAssignerParams.{name} must be a finite number >= 0, got {v!r}")
         if self.max_misses < 1:
             raise ValueError(f"SwarmAssignerParams.max_misses must be >= 1, got {self.max_misses!r}")
         if not (math.isfinite(self.round_s) and self.round_s > 0):
@@ -117,6 +150,12 @@ class SwarmAssigner:
         self._misses: dict[int, int] = {}  # track -> frames in a row that looked at it and saw nothing
         self.refuted: set[int] = set()
         """Tracks the camera looked at max_misses frames in a row without a fix: not allocated."""
+        self._miss_ns: dict[int, int] = {}  # track -> the last frame that looked at it and saw nothing
+        self._own: dict[int, deque[GeoObservation]] = {}  # track -> own last observations of it
+        self._last_heard: dict[int, int] = {}  # peer -> the newest time heard of it
+        self._resync_ns: list[int] = []  # when a resync is due
+        self.resync: dict[str, int] = {"resyncs": 0, "messages": 0, "observations": 0}
+        """Resyncs sent (see the module docstring), their messages and observations."""
 
     # ------------------------------------------------------------------ the mission's interface
     def note_frame(
@@ -128,7 +167,7 @@ class SwarmAssigner:
             obs.append(GeoObservation(f.t_ns, self.vehicle_id, self._seq, pos, cov, f.confidence))
             self._seq += 1
         ids = self.map.update(obs) if obs else []
-        self._hit(ids)
+        self._hit(ids, [o.t_ns for o in obs])
         # Negative evidence: a track this frame looked at without a fix of it.
         hit = set(ids)
         for tr in self.map.tracks():
@@ -136,6 +175,7 @@ class SwarmAssigner:
             if tid in hit or tr.serviced or not sees(_now(tr, t_ns)):
                 continue
             self._misses[tid] = k = self._misses.get(tid, 0) + 1
+            self._miss_ns[tid] = t_ns
             if k >= self.params.max_misses:
                 self.refuted.add(tid)
         if not obs:
@@ -147,13 +187,19 @@ class SwarmAssigner:
             for o, tid in zip(obs, ids, strict=True)
         )
         self.outbox.append(PeerTargets(t_ns, self.vehicle_id, sent))
+        keep = self.params.resync_per_track
+        for o in sent:
+            if o.track_id:
+                self._own.setdefault(o.track_id, deque(maxlen=keep)).append(o)
 
-    def _hit(self, ids: Iterable[int | None]) -> None:
-        """Tracks a fix went to (own or a peer's): seen, not refuted."""
-        for tid in ids:
+    def _hit(self, ids: Iterable[int | None], times: Iterable[int]) -> None:
+        """Tracks a fix went to (own or a peer's) at its capture time: seen; not refuted, unless the fix is
+        older than a frame that looked at the track and saw nothing (a peer's re-sent observation)."""
+        for tid, t in zip(ids, times, strict=True):
             if tid is not None:
                 self._misses.pop(tid, None)
-                self.refuted.discard(tid)
+                if t > self._miss_ns.get(tid, -1):
+                    self.refuted.discard(tid)
 
     def assignment(self, t_ns: int, own_ne_m: NE) -> Assignment | None:
         if self._next_round_ns is None or t_ns >= self._next_round_ns or self.auction.loss_due(t_ns):
@@ -196,7 +242,25 @@ class SwarmAssigner:
     # ------------------------------------------------------------------ the peer link
     def heard(self, peer_id: int, t_ns: int) -> None:
         """Any message from a peer (its state broadcast): it is alive."""
+        self._alive(peer_id, t_ns)
         self.auction.heard(peer_id, t_ns)
+
+    def _alive(self, peer_id: int, t_ns: int) -> None:
+        """A peer heard at t_ns: a resync is due when it was unheard for resync_after_s (or is heard first
+        while this map holds confirmed targets)."""
+        if peer_id == self.vehicle_id or peer_id not in self.roster:
+            return
+        prev = self._last_heard.get(peer_id)
+        if prev is not None and t_ns <= prev:
+            return
+        self._last_heard[peer_id] = t_ns
+        if prev is None:
+            due = any(tr.confirmed for tr in self.map.tracks())
+        else:
+            due = t_ns - prev > round(self.params.resync_after_s * NS)
+        if due:
+            repeat = round(self.params.resync_repeat_s * NS)
+            self._resync_ns = sorted({t_ns, *((t_ns + repeat,) if repeat else ())})
 
     def note_peer(self, peer_id: int, pos_ne_m: NE) -> None:
         """Where a peer is now (its track), for its estimated cost row."""
@@ -204,10 +268,11 @@ class SwarmAssigner:
             self.peers_ne_m[peer_id] = pos_ne_m
 
     def receive_observations(self, sender_id: int, observations: Sequence[GeoObservation], t_ns: int) -> None:
-        self.auction.heard(sender_id, t_ns)
-        self._hit(self.map.update(observations))
+        self.heard(sender_id, t_ns)
+        self._hit(self.map.update(observations), [o.t_ns for o in observations])
 
     def receive_claims(self, sender_id: int, claims: ClaimSet, t_ns: int) -> None:
+        self._alive(sender_id, t_ns)
         self.auction.receive(sender_id, claims, t_ns)
 
     def take_outbox(self) -> list[Outgoing]:
@@ -223,7 +288,7 @@ class SwarmAssigner:
                 continue
             self.note_peer(tr.peer_id, (tr.pos_ned_m[0], tr.pos_ned_m[1]))
             if tr.last_broadcast_t_ns is not None:
-                self.auction.heard(tr.peer_id, tr.last_broadcast_t_ns)
+                self.heard(tr.peer_id, tr.last_broadcast_t_ns)
 
     def peer_input(self, x: PeerTargets | PeerClaims) -> None:
         """One message from the peer link; a sender outside the roster (or this vehicle's own id) and
@@ -261,6 +326,11 @@ class SwarmAssigner:
         live = {tr.track_id for tr in m.tracks()}
         self.refuted &= live  # merged away or dropped
         self._misses = {t: k for t, k in self._misses.items() if t in live}
+        self._miss_ns = {t: k for t, k in self._miss_ns.items() if t in live}
+        self._rekey_own()
+        if self._resync_ns and t_ns >= self._resync_ns[0]:
+            self._resync_ns = [t for t in self._resync_ns if t > t_ns]
+            self._send_resync(t_ns)
         targets = {tr.track_id: _now(tr, t_ns) for tr in m.confirmed() if tr.track_id not in self.refuted}
         self.auction.set_targets(targets, t_ns)
         # A lost peer is neither a bidder nor a crowd: its track coasts on for seconds after its daemon
@@ -279,6 +349,47 @@ class SwarmAssigner:
         lost = self.auction.lost
         self._orphans = frozenset(t for t, v in self._holders.items() if v in lost)
         self._holders = {t: v for v, t in self.auction.assignment().items()}
+
+    def _rekey_own(self) -> None:
+        """Own observations under the id their track has now (merged tracks' together, the newest kept);
+        those of tracks gone from the map forgotten."""
+        keep = self.params.resync_per_track
+        out: dict[int, deque[GeoObservation]] = {}
+        for tid, q in self._own.items():
+            cur = self.map.current_id(tid)
+            if cur is None:
+                continue
+            if cur == tid and cur not in out:
+                out[cur] = q
+                continue
+            merged = sorted((*out.get(cur, ()), *q), key=lambda o: (o.t_ns, o.seq))
+            out[cur] = deque(merged, maxlen=keep)
+        self._own = out
+
+    def resync_observations(self) -> list[GeoObservation]:
+        """What a resync sends: own last observations of every confirmed track not refuted here, each with
+        the track's id now, oldest first."""
+        out: list[GeoObservation] = []
+        for track in self.map.tracks():
+            tid = track.track_id
+            if not track.confirmed or tid in self.refuted:
+                continue
+            out.extend(
+                GeoObservation(o.t_ns, o.observer_id, o.seq, o.pos_ned_m, o.cov_m2, o.confidence, tid)
+                for o in self._own.get(tid, ())
+            )
+        return sorted(out, key=lambda o: (o.t_ns, o.seq))
+
+    def _send_resync(self, t_ns: int) -> None:
+        obs = self.resync_observations()
+        if not obs:
+            return
+        n = MAX_OBSERVATIONS_PER_MESSAGE
+        chunks = [tuple(obs[k : k + n]) for k in range(0, len(obs), n)]
+        self.outbox.extend(PeerTargets(t_ns, self.vehicle_id, c) for c in chunks)
+        self.resync["resyncs"] += 1
+        self.resync["messages"] += len(chunks)
+        self.resync["observations"] += len(obs)
 
 
 def _now(tr: TargetTrack, t_ns: int) -> NE:
