@@ -21,11 +21,15 @@ outweigh one peer miss: a peer cannot clear what this vehicle saw occupied by it
 
 The sender's side (`MapDiffer`) keeps a dense int8 copy of the labels it (or a peer, for cells a peer
 told it) last announced, and reads the map only where its own inserts touched it since the last diff:
-the cells along a batch's rays (`ray_cells`: the daemon's long, few rangers) or the box of its rays
-(`batch_box`: a depth frame's many short ones), whichever is fewer cells, in chunks of `LABEL_CHUNK`.
-Measured (40 x 40 x 6 m box at 0.2 m, nine 20 m rays and the downward range turning for a second, on
-this loaded 2-core machine): the box of the rays 547 k cells, 0.8-1.8 s of `getLabels` holding the
-interpreter lock; the cells along them 0.06 s, the same changed cells. A cell a peer told it is marked
+the cells along a batch's rays (`ray_cells`) or the box of its rays (`batch_box`), whichever is fewer
+cells, gathered in a mask over the grid and read in chunks of `LABEL_CHUNK`. Measured (40 x 40 x 6 m box
+at 0.2 m, nine 20 m rays and the downward range turning for a second, on this loaded 2-core machine):
+the box of the rays 547 k cells, 0.8-1.8 s of `getLabels` holding the interpreter lock; the cells along
+them 0.06 s, the same changed cells. A depth frame's rays too (the frustum's cells, counted once however
+many rays share them): with the rangers and a 64 x 48 camera at 5 Hz turning 0.6 rad/s, a diff read
+63-64 k cells in 0.07-0.09 s (the box of the rays: 121-134 k, 0.18-0.38 s), the same changed cells,
+for 12-13 ms more of the map thread a frame to find them: the map sharing's CPU 40-55 % less in all, and
+no read holds the lock longer than 13 ms (the box's: up to 40 ms). A cell a peer told it is marked
 announced (`MapDiffer.mark`), so diffs are not echoed round the swarm. A diff is split into messages of
 at most `max_runs` runs (`split`: the peer-link message cap).
 
@@ -47,6 +51,7 @@ import math
 import threading
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Final
 
 import numpy as np
 from numpy.typing import NDArray
@@ -221,37 +226,37 @@ class MapDiffer:
     def __init__(self, box: MissionBox, resolution_m: float) -> None:
         self.grid = DiffGrid(box, resolution_m)
         self._announced: NDArray[np.int8] = np.full(self.grid.shape, UNKNOWN, dtype=np.int8)
-        self._dirty_lo: FloatArray | None = None
-        self._dirty_hi: FloatArray | None = None
-        self._cells: list[NDArray[np.int64]] = []
+        # the cells to read at the next diff: a mask over the grid (1 byte a cell, as `_announced`), so
+        # the cells of many batches are one set without a sort, and a touched box adds only its own cells
+        self._touched: NDArray[np.bool_] = np.zeros(self.grid.shape, dtype=np.bool_)
+        self._any = False
         self._seq = 0
+        self.cells_read = 0
+        """Cells the diffs read from the map, cumulative (`LABEL_CHUNK` at most a call)."""
 
     def touch_cells(self, linear: NDArray[np.int64]) -> None:
         """Note that the vehicle's own inserts changed the map in these cells (linear indices)."""
         if linear.size:
-            self._cells.append(linear)
+            self._touched.reshape(-1)[linear] = True
+            self._any = True
 
     def touch(self, lo_ned_m: FloatArray, hi_ned_m: FloatArray) -> None:
         """Note that the vehicle's own inserts changed the map inside [lo, hi] (NED metres)."""
-        lo, hi = np.asarray(lo_ned_m, np.float64), np.asarray(hi_ned_m, np.float64)
-        self._dirty_lo = lo if self._dirty_lo is None else np.minimum(self._dirty_lo, lo)
-        self._dirty_hi = hi if self._dirty_hi is None else np.maximum(self._dirty_hi, hi)
+        lo, hi = self.grid.index_of(lo_ned_m), self.grid.index_of(hi_ned_m) + 1
+        self._touched[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]] = True
+        self._any = True
 
     def diff(self, omap: OccupancyMap) -> MapDiff | None:
         """The cells whose label changed inside the touched box and cells since the last diff; None:
         none did. The map is read in chunks of `LABEL_CHUNK` cells: the bindings hold the interpreter
         lock for a whole call, and the daemon's control loop waits for no more than one chunk."""
-        parts = self._cells
-        self._cells = []
-        if self._dirty_lo is not None and self._dirty_hi is not None:
-            lo, hi = self.grid.index_of(self._dirty_lo), self.grid.index_of(self._dirty_hi) + 1
-            axes = [np.arange(lo[k], hi[k]) for k in range(3)]
-            ii, jj, kk = np.meshgrid(*axes, indexing="ij")
-            parts.append(np.ravel_multi_index((ii.ravel(), jj.ravel(), kk.ravel()), self.grid.shape))
-        self._dirty_lo = self._dirty_hi = None
-        if not parts:
+        if not self._any:
             return None
-        linear = np.unique(np.concatenate(parts))
+        touched = self._touched.reshape(-1)
+        linear = np.flatnonzero(touched)
+        touched[linear] = False
+        self._any = False
+        self.cells_read += int(linear.size)
         labels = np.empty(linear.shape, dtype=np.int8)
         for a in range(0, linear.size, LABEL_CHUNK):
             labels[a : a + LABEL_CHUNK] = omap.labels(self.grid.centres_of(linear[a : a + LABEL_CHUNK]))
@@ -452,6 +457,9 @@ class DiffExchange:
             )
 
 
+#: `ray_cells` does not sample a batch whose samples would be more than this many times the cells of the
+#: box of its rays (sampling them would cost more than reading the box).
+SAMPLE_CAP: Final = 8
 _FACES = np.array([[0, 0, 0], [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]])
 
 
@@ -460,23 +468,45 @@ def ray_cells(batch: ScanBatch, grid: DiffGrid, *, max_points: float = math.inf)
     with the 6 face neighbours of every sampled cell (OctoMap's ray walk also enters the cells a ray only
     clips at an edge or corner: on the daemon's rangers sweeping a turn, the samples alone left 10 % of
     the changed cells out, with the neighbours none). None when that is more than `max_points` cells to
-    read (a depth frame's thousands of short rays: its box is fewer)."""
+    read (the box of the rays is then fewer).
+
+    The count is of distinct cells: a depth frame's thousands of short rays share most of their cells
+    near the camera (64 x 48 rays of 4-8 m, 40 % of them without a return: 32 k cells with their
+    neighbours, against 126 k in the box of its rays; 7 ms). It gives up early (None) when the rays times
+    the samples of the longest are more than `SAMPLE_CAP` times `max_points`."""
     origin = np.asarray(batch.origin_ned_m, dtype=np.float64)
     ends = np.vstack([batch.hits, origin + np.asarray(batch.misses, dtype=np.float64) * batch.reach_m])
     if ends.shape[0] == 0:
         return np.zeros(0, dtype=np.int64)
-    step = 0.5 * grid.resolution_m
-    rays = ends - origin
-    counts = np.ceil(np.linalg.norm(rays, axis=1) / step).astype(np.int64) + 1
-    total = int(counts.sum())
-    if total * _FACES.shape[0] > max_points:
+    # in grid units (cells), float32: each ray's samples k = 0 .. m - 1 at its own step, the ones past its
+    # end point clamped onto it (one (rays, m) array: no repeat of the rays, no sort of the samples)
+    rays = (ends - origin) / grid.resolution_m
+    counts = np.ceil(2.0 * np.linalg.norm(rays, axis=1)).astype(np.int64) + 1
+    m = int(counts.max())
+    if ends.shape[0] * m > SAMPLE_CAP * max_points:
         return None
-    which = np.repeat(np.arange(ends.shape[0]), counts)
-    k = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
-    frac = k / np.maximum(counts - 1, 1)[which]
-    points = origin + rays[which] * frac[:, None]
-    sampled = np.unique(grid.linear_of(points))
-    idx = np.stack(np.unravel_index(sampled, grid.shape), axis=-1)
-    near = np.clip((idx[:, None, :] + _FACES[None]).reshape(-1, 3), 0, np.asarray(grid.shape) - 1)
-    out: NDArray[np.int64] = np.unique(np.ravel_multi_index((near[:, 0], near[:, 1], near[:, 2]), grid.shape))
+    steps = (rays / np.maximum(counts - 1, 1)[:, None]).astype(np.float32)
+    k = np.minimum(np.arange(m, dtype=np.float32)[None, :], (counts - 1).astype(np.float32)[:, None])
+    start = ((origin - grid.lo) / grid.resolution_m).astype(np.float32)
+    axes = []
+    for axis in range(3):  # clipped into the box's cells first: truncation is then floor
+        cells = start[axis] + steps[:, axis, None] * k
+        axes.append(np.clip(cells, 0.0, float(grid.shape[axis] - 1), out=cells).astype(np.int32).reshape(-1))
+    # the sampled cells and their face neighbours as a mask over the samples' box (a cell of margin)
+    lo = [max(int(a.min()) - 1, 0) for a in axes]
+    dims = [min(int(a.max()) + 2, n) - low for a, n, low in zip(axes, grid.shape, lo, strict=True)]
+    sampled = np.zeros(dims[0] * dims[1] * dims[2], dtype=np.bool_)
+    sampled[((axes[0] - lo[0]) * dims[1] + (axes[1] - lo[1])) * dims[2] + (axes[2] - lo[2])] = True
+    sampled = sampled.reshape(dims)
+    near = sampled.copy()
+    near[1:] |= sampled[:-1]
+    near[:-1] |= sampled[1:]
+    near[:, 1:] |= sampled[:, :-1]
+    near[:, :-1] |= sampled[:, 1:]
+    near[:, :, 1:] |= sampled[:, :, :-1]
+    near[:, :, :-1] |= sampled[:, :, 1:]
+    i, j, kk = np.nonzero(near)
+    if i.size > max_points:
+        return None
+    out: NDArray[np.int64] = np.ravel_multi_index((i + lo[0], j + lo[1], kk + lo[2]), grid.shape)
     return out

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from edge.mapping.builder import DIFF_INBOX, MapBuilder, MapWorker
-from edge.mapping.diffs import DiffExchange, MapDiff, batch_box, decode_runs, ray_cells, split
+from edge.mapping.diffs import SAMPLE_CAP, DiffExchange, MapDiff, batch_box, decode_runs, ray_cells, split
 from edge.mapping.feed import SteppedMap
 from edge.mapping.frontiers import LabelGrid
 from edge.mapping.occupancy import OCCUPIED, UNKNOWN, MapConfig, MapError, MissionBox, ScanBatch
@@ -200,6 +200,12 @@ def test_the_cells_along_the_rays_hold_every_cell_the_box_of_the_rays_finds_chan
     a = np.concatenate([decode_runs(p)[0] for p in along.take(builder.map)])
     b = np.concatenate([decode_runs(p)[0] for p in whole.take(builder.map)])
     assert a.size > 1000 and np.array_equal(a, b)
-    # a depth frame's thousands of short rays: the box is fewer cells to read
+    # a depth frame's thousands of rays are counted by the cells they share (here all one ray's), and
+    # more cells than the box's: None (the box is read); rays whose samples alone are: not sampled
+    grid = along.differ.grid
     frame = ScanBatch((6.0, 10.0, -2.0), np.zeros((0, 3)), np.tile([[1.0, 0.0, 0.0]], (3072, 1)), 8.0)
-    assert ray_cells(frame, along.differ.grid, max_points=5e4) is None
+    one = ray_cells(replace(frame, misses=frame.misses[:1]), grid)
+    cells = ray_cells(frame, grid, max_points=5e4)
+    assert one is not None and cells is not None and np.array_equal(cells, one) and 100 < one.size < 400
+    assert ray_cells(frame, grid, max_points=one.size - 1) is None
+    assert ray_cells(frame, grid, max_points=3072 * 81 / SAMPLE_CAP - 1) is None
