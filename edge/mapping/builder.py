@@ -64,6 +64,27 @@ class MapView:
         return float(np.mean(self.labels != UNKNOWN))
 
 
+@dataclass(frozen=True, slots=True)
+class FrontierSettings:
+    """How a map places its frontier viewpoints for the mission that flies on it (`MapBuilder`'s
+    `flight_band_ned_m`, `viewpoint_camera`, `viewpoint_params`). The exploration mission's are
+    `edge.core.missions.exploration.exploration_frontiers`: the daemon's map (`edge.mapping.feed.
+    start_map_feed`, from its config) and the benches' maps are all built from them by `builder`."""
+
+    flight_band_ned_m: tuple[float, float] | None = None
+    viewpoint_camera: DepthCamera | None = None
+    viewpoint_params: ViewpointParams | None = None
+
+    def builder(self, config: MapConfig) -> MapBuilder:
+        """A `MapBuilder` of `config` whose frontiers are placed so."""
+        return MapBuilder(
+            config,
+            flight_band_ned_m=self.flight_band_ned_m,
+            viewpoint_camera=self.viewpoint_camera,
+            viewpoint_params=self.viewpoint_params,
+        )
+
+
 class MapBuilder:
     """The synchronous map pipeline; see the module docstring."""
 
@@ -95,6 +116,11 @@ class MapBuilder:
         self._peer_points: list[FloatArray] = []
         self._margin = config.resolution_m
         self._cpu_s = 0.0
+
+    @property
+    def frontier_settings(self) -> FrontierSettings:
+        """How this map places its frontier viewpoints."""
+        return FrontierSettings(self._band, self._vp_camera, self._vp_params)
 
     def insert(self, batch: ScanBatch) -> bool:
         """Fuse one batch and remember where it landed (for the next `view`).

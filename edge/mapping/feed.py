@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Final, Protocol
 
 from edge.core.types import AttitudeReading, ObstacleScan, RangeReading
-from edge.mapping.builder import MapBuilder, MapView, MapWorker
+from edge.mapping.builder import FrontierSettings, MapBuilder, MapView, MapWorker
 from edge.mapping.config import MappingConfig
 from edge.mapping.diffs import DiffExchange, MapDiff
 from edge.mapping.occupancy import MapStats, OccupancyMap, ScanBatch
@@ -328,12 +328,20 @@ class MapFeed:
         return view
 
 
-def start_map_feed(config: MappingConfig, *, threaded: bool, share: bool = False) -> MapFeed:
+def start_map_feed(
+    config: MappingConfig,
+    *,
+    threaded: bool,
+    share: bool = False,
+    frontiers: FrontierSettings | None = None,
+) -> MapFeed:
     """The map of a `[mapping]` section: in a thread (`MapWorker`, the daemon) or stepped on the core's
     clock (`SteppedMap`, the lockstep bench). A `prior_map_file` is loaded first (MapError if bad).
-    `share` (a swarm) with `[mapping] share_diffs`: the runner has a `DiffExchange` (module docstring)."""
+    `share` (a swarm) with `[mapping] share_diffs`: the runner has a `DiffExchange` (module docstring).
+    `frontiers`: where the map's frontier viewpoints go (the mission's: `edge.service.config.EdgeConfig.
+    map_frontiers`, as the benches build theirs); None: anywhere in the box, no yaw."""
     map_config = config.map_config()
-    builder = MapBuilder(map_config)
+    builder = (frontiers or FrontierSettings()).builder(map_config)
     if config.prior_map_file is not None:
         builder.map = OccupancyMap.read(config.prior_map_file, map_config)
         builder.grid.refresh(builder.map)

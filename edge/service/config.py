@@ -11,7 +11,9 @@ code; `edge check-config` validates a file without flying):
                   (SwarmTargetsParams; with [swarm] its assigner is the swarm's auction, and its search
                   strips must be the roster's) or "exploration" (ExplorationMissionParams, needs [mapping];
                   with [swarm] and split_frontiers, the default, it splits the frontiers with the roster's
-                  peers by their tracks: edge.mapping.sharing.FrontierSplit)
+                  peers by their tracks: edge.mapping.sharing.FrontierSplit). The map's frontier
+                  viewpoints are then placed for it as on the benches (EdgeConfig.map_frontiers: its
+                  height's band; camera_viewpoints = true, which needs [mapping.depth]: the camera's, yawed)
     [safety]      SafetyParams + on_sigterm, handover_timeout_s
     [estimation]  position_source, [estimation.altitude] AltitudeFilterParams,
                   [estimation.horizontal] HorizontalFilterParams (overrides of the defaults)
@@ -52,7 +54,11 @@ from edge.core.allocation.paths import PathPlanner
 from edge.core.estimation import AltitudeFilterParams, GeodeticOrigin, HorizontalFilterParams
 from edge.core.estimation.peers import PeerTrackerParams
 from edge.core.missions.base import Mission
-from edge.core.missions.exploration import ExplorationMissionParams, exploration_mission
+from edge.core.missions.exploration import (
+    ExplorationMissionParams,
+    exploration_frontiers,
+    exploration_mission,
+)
 from edge.core.missions.landing import FixedPointLanding, FixedPointLandingParams
 from edge.core.missions.local_targets import LocalGreedyAssigner
 from edge.core.missions.navigation import NavigationMission, NavigationMissionParams
@@ -82,6 +88,9 @@ from edge.service.validation import (
 from edge.swarm.config import EndpointError, RosterEntry, SwarmConfig, parse_endpoint
 
 if TYPE_CHECKING:
+    from edge.mapping.builder import FrontierSettings
+    from edge.mapping.feed import MapFeed
+
     # Imported when a [perception] section is parsed: cv2 and onnxruntime load only for a daemon that sees.
     from edge.perception.runtime import PerceptionConfig
 
@@ -300,6 +309,29 @@ class EdgeConfig:
     def build_mission(self) -> Mission:
         """The mission the daemon flies, with the swarm's roster where it needs it (the target auction)."""
         return self.mission.build(self.swarm)
+
+    def map_frontiers(self) -> FrontierSettings | None:
+        """Where the map's frontier viewpoints go for the mission: the exploration mission's flight band
+        and, with `camera_viewpoints`, the [mapping.depth] camera's viewpoints (yawed), exactly as the
+        benches build their maps (`edge.core.missions.exploration.exploration_frontiers`); None for
+        another mission or without [mapping]."""
+        params, mapping = self.mission.params, self.mapping
+        if not isinstance(params, ExplorationMissionParams) or mapping is None:
+            return None
+        camera = mapping.depth.camera() if mapping.depth is not None else None
+        return exploration_frontiers(params, camera)
+
+    def start_map_feed(self, *, threaded: bool = True) -> MapFeed:
+        """The daemon's map of [mapping] (ConfigError without one): its thread (`threaded`; else stepped),
+        shared with the peers when there is a [swarm], its frontiers the mission's (`map_frontiers`).
+        MapError when the prior map file changed since the config was read."""
+        from edge.mapping.feed import start_map_feed
+
+        if self.mapping is None:
+            raise ConfigError("mapping: no enabled [mapping] section: the daemon builds no map")
+        return start_map_feed(
+            self.mapping, threaded=threaded, share=self.swarm is not None, frontiers=self.map_frontiers()
+        )
 
     def core_config(self) -> CoreConfig:
         """The core's config; with a [swarm] section it knows its own id and its peers' (the roster
@@ -933,6 +965,11 @@ def _exploration_checks(
         return
     lo, hi = params.box_min_ne_m, params.box_max_ne_m
     if mapping is not None:
+        if params.camera_viewpoints and mapping.depth is None:
+            p.error(
+                "mission.camera_viewpoints",
+                "true needs a [mapping.depth] camera: the frontier viewpoints are the depth camera's",
+            )
         mlo, mhi = mapping.box_min_ned_m, mapping.box_max_ned_m
         for i, axis in enumerate("NE"):
             if lo[i] < mlo[i] or hi[i] > mhi[i]:

@@ -226,7 +226,6 @@ class EdgeDaemon:
         # The occupancy map, in its own thread, fed by the core (only for a core built here).
         self.map: MapService | None = None
         if core is None and config.mapping is not None:
-            from edge.mapping.feed import start_map_feed
             from edge.mapping.occupancy import MapError
 
             cam = config.mapping.depth
@@ -235,7 +234,8 @@ class EdgeDaemon:
 
                 depth = HttpDepthSource(cam.url, clock)
             try:
-                map_feed = start_map_feed(config.mapping, threaded=True, share=config.swarm is not None)
+                # the frontiers the mission's (its flight band, its camera's viewpoints), as on the benches
+                map_feed = config.start_map_feed(threaded=True)
                 self.map = MapService(map_feed, depth)
             except MapError as exc:  # check-config passed: the prior map changed since
                 if depth is not None:

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from edge.core.missions.base import MODE_GUIDED, MissionView
-from edge.core.missions.exploration import ExplorationMission, ExplorationMissionParams
+from edge.core.missions.exploration import ExplorationMission, ExplorationMissionParams, exploration_frontiers
 from edge.core.types import AttitudeReading, ObstacleScan, RangeReading
 from edge.mapping.builder import MapBuilder
 from edge.mapping.occupancy import FREE, OCCUPIED, UNKNOWN, MapConfig, MissionBox
@@ -117,10 +117,8 @@ class _Truth:
 def fly_exploration(setup: ExplorationSetup, truth: _Truth | None = None) -> ExplorationResult:
     truth = truth or _Truth(setup)
     p = setup.mission
-    builder = MapBuilder(
-        MapConfig(box=setup.box, resolution_m=setup.resolution_m, pool_bytes=setup.pool_bytes),
-        flight_band_ned_m=(-p.altitude_m, -p.altitude_m),
-        viewpoint_camera=setup.camera if p.camera_viewpoints else None,
+    builder = exploration_frontiers(p, setup.camera).builder(
+        MapConfig(box=setup.box, resolution_m=setup.resolution_m, pool_bytes=setup.pool_bytes)
     )
     mission = ExplorationMission(p)
     renderer = DepthRenderer(setup.world, setup.camera, DepthNoise(), setup.seed)

@@ -27,9 +27,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from edge.core.estimation import GeodeticOrigin, HorizontalFilterParams
-from edge.core.missions.exploration import ExplorationMission
+from edge.core.missions.exploration import ExplorationMission, exploration_frontiers
 from edge.core.pipeline import CoreConfig, TickOutput
-from edge.mapping.builder import MapBuilder
 from edge.mapping.feed import MapFeed, Snapshotter, SteppedMap
 from edge.mapping.occupancy import MapConfig
 from edge.mapping.scans import Pose
@@ -102,11 +101,8 @@ def core_config(setup: LockstepExplorationSetup) -> CoreConfig:
 def map_feed(setup: LockstepExplorationSetup, map_file: Path | None) -> MapFeed:
     """The daemon's map pipeline on the sim clock (frontiers at the flight height, as the kinematic loop)."""
     b = setup.base
-    alt = b.mission.altitude_m
-    builder = MapBuilder(
-        MapConfig(box=b.box, resolution_m=b.resolution_m, pool_bytes=b.pool_bytes),
-        flight_band_ned_m=(-alt, -alt),
-        viewpoint_camera=b.camera if b.mission.camera_viewpoints else None,
+    builder = exploration_frontiers(b.mission, b.camera).builder(
+        MapConfig(box=b.box, resolution_m=b.resolution_m, pool_bytes=b.pool_bytes)
     )
     snapshots = Snapshotter(setup.snapshot_period_s)
     runner = SteppedMap(builder, view_period_s=1.0 / b.view_rate_hz, on_publish=snapshots)

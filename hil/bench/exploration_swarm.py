@@ -36,10 +36,10 @@ import numpy as np
 
 from edge.core.estimation.peers import PeerTrack
 from edge.core.missions.base import MODE_GUIDED, MissionView
-from edge.core.missions.exploration import exploration_mission
+from edge.core.missions.exploration import exploration_frontiers, exploration_mission
 from edge.core.separation import SeparationParams, filter_velocity
 from edge.core.types import ObstacleScan, RangeReading
-from edge.mapping.builder import MapBuilder, MapView
+from edge.mapping.builder import MapView
 from edge.mapping.diffs import DiffCounters, DiffExchange, MapDiff, batch_box
 from edge.mapping.occupancy import UNKNOWN, MapConfig, ScanBatch
 from edge.mapping.scans import Pose, ScanCounters, depth_batch, ray_batch
@@ -130,10 +130,8 @@ class _Vehicle:
         b = setup.base
         p = b.mission
         self.id = vid
-        self.builder = MapBuilder(
-            MapConfig(box=b.box, resolution_m=b.resolution_m, pool_bytes=b.pool_bytes),
-            flight_band_ned_m=(-p.altitude_m, -p.altitude_m),
-            viewpoint_camera=b.camera if p.camera_viewpoints else None,
+        self.builder = exploration_frontiers(p, b.camera).builder(
+            MapConfig(box=b.box, resolution_m=b.resolution_m, pool_bytes=b.pool_bytes)
         )
         # the loop schedules the diffs itself (every `diff_period_s` of its steps): `take`, never `due`
         self.exchange = DiffExchange(b.box, b.resolution_m, setup.diff_period_s)

@@ -45,7 +45,7 @@ from edge.core.missions.base import (
     hold_height_setpoint,
 )
 from edge.core.types import Setpoint
-from edge.mapping.builder import MapView
+from edge.mapping.builder import FrontierSettings, MapView
 from edge.mapping.frontiers import Frontier, order_frontiers
 from edge.mapping.occupancy import MapError
 from edge.mapping.planner import (
@@ -56,6 +56,7 @@ from edge.mapping.planner import (
     path_length_m,
     plan_path,
 )
+from edge.mapping.scans import DepthCamera
 from edge.mapping.sharing import FrontierSplit
 
 if TYPE_CHECKING:
@@ -104,8 +105,10 @@ class ExplorationMissionParams:
     lies outside the cone."""
     camera_viewpoints: bool = False
     """The map's frontier viewpoints are the depth camera's (`edge.mapping.viewpoints`: set back from
-    the cluster, with a yaw); the bench builds the map so when set. The mission turns to a viewpoint's
-    yaw near it (`face_goal_m`) and on arrival, before the goal counts as reached (at most `turn_s`)."""
+    the cluster, with a yaw): the daemon's config and the benches build the map so when set
+    (`exploration_frontiers`; the daemon's needs a [mapping.depth] camera). The mission turns to a
+    viewpoint's yaw near it (`face_goal_m`) and on arrival, before the goal counts as reached (at most
+    `turn_s`)."""
     face_goal_m: float = 2.0
     face_max_off_deg: float = 50.0
     """Turn to the goal's yaw on the way in only while the flight direction stays within this of it
@@ -448,3 +451,17 @@ def exploration_mission(
     if params.split_frontiers and any(i != vehicle_id for i in roster):
         mission.frontier_share = FrontierSplit(vehicle_id, stale_after_s=params.split_stale_after_s)
     return mission
+
+
+def exploration_frontiers(params: ExplorationMissionParams, camera: DepthCamera | None) -> FrontierSettings:
+    """How the map this mission flies on places its frontier viewpoints: in the flight band of its one
+    height (z = -altitude_m), and with `camera_viewpoints` those of the vehicle's depth `camera` (set back
+    from the cluster, with the yaw the mission turns to). The daemon's config (`edge.service.config`) and
+    the benches build their maps with these (`FrontierSettings.builder`). MapError when
+    `camera_viewpoints` is set and there is no camera (the config refuses that at load, naming the key)."""
+    if params.camera_viewpoints and camera is None:
+        raise MapError(
+            "camera_viewpoints: the viewpoints are the depth camera's, and there is no depth camera"
+        )
+    z = -params.altitude_m
+    return FrontierSettings((z, z), camera if params.camera_viewpoints else None)

@@ -1,6 +1,8 @@
 """The daemon's config names the exploration mission: with [swarm] it splits the frontiers with the
 roster's peers (`[mission] split_frontiers`, on by default), alone it takes them all; it needs [mapping];
-every bad key is named; the daemon built from such a config flies it on its map."""
+every bad key is named; the daemon built from such a config flies it on its map, whose frontiers are
+placed as the benches place them (`exploration_frontiers`: the flight band, and with camera_viewpoints the
+depth camera's viewpoints, with a yaw)."""
 
 from __future__ import annotations
 
@@ -10,9 +12,14 @@ from pathlib import Path
 import pytest
 
 from edge.core.missions.exploration import ExplorationMission
+from edge.core.types import AttitudeReading
+from edge.mapping.builder import FrontierSettings, MapView
+from edge.mapping.feed import MapFeed
+from edge.mapping.scans import Pose
 from edge.mapping.sharing import FrontierSplit
 from edge.service.config import ConfigError, parse_config
-from tests.edge.service.configs import LINK_ORIGIN, LOG
+from tests.edge.mapping.test_depth_sharing import depth_frame
+from tests.edge.service.configs import LINK_ORIGIN, LOG, MINIMAL
 
 MISSION = """
 [mission]
@@ -143,3 +150,74 @@ def test_a_mission_outside_the_fence_is_named(tmp_path: Path, safety: str, messa
     config = text(tmp_path) + f"\n[safety]\n{safety}\n"
     with pytest.raises(ConfigError, match=message):
         parse_config(config, tmp_path / "edge.toml", check_files=False)
+
+
+DEPTH = """
+[mapping.depth]
+width_px = 32
+height_px = 24
+max_m = 6.0
+"""
+VIEWPOINTS = MISSION + "camera_viewpoints = true\n"
+
+
+def _fly_frames(feed: MapFeed) -> MapView:
+    """Depth frames of a wall 4 m north and the ground, from 2 m up turning on the spot; the last view."""
+    camera = feed.camera
+    assert camera is not None
+    for k in range(6):
+        t_ns = k * 200_000_000
+        pose = Pose((-1.0, 0.0, -2.0), (0.0, 0.0, 0.3 * k - 0.8))
+        feed.on_depth(depth_frame(t_ns, pose, camera))
+        feed.step(t_ns, pose.pos_ned_m, AttitudeReading(t_ns, pose.euler_rad, (0.0, 0.0, 0.0)))
+    view = feed.close()
+    assert view is not None and feed.runner.error is None and feed.counters.batches == 6
+    return view
+
+
+def test_camera_viewpoints_give_the_daemon_s_frontiers_a_yaw_at_the_mission_s_height(tmp_path: Path) -> None:
+    from edge.core.pipeline import Core
+    from edge.service.daemon import EdgeDaemon
+
+    config = parse_config(text(tmp_path, VIEWPOINTS, mapping=MAPPING + DEPTH), tmp_path / "edge.toml")
+    assert config.mapping is not None and config.mapping.depth is not None
+    camera = config.mapping.depth.camera()
+    assert config.map_frontiers() == FrontierSettings((-2.0, -2.0), camera)
+    d = EdgeDaemon(config)
+    assert isinstance(d.core, Core) and d.map is not None and d.core.map_feed is d.map.feed
+    feed = d.map.feed
+    assert feed.runner.builder.frontier_settings == FrontierSettings((-2.0, -2.0), camera)
+    view = _fly_frames(feed)
+    d.map.close(None)
+    assert view.frontiers and all(f.viewpoint_ned_m[2] == -2.0 for f in view.frontiers)
+    assert all(f.yaw_rad is not None for f in view.frontiers if f.gain_cells > 0)
+    assert sum(f.yaw_rad is not None for f in view.frontiers) >= 2
+
+    # the same flight without camera_viewpoints: the band still, no yaw
+    plain = parse_config(text(tmp_path, mapping=MAPPING + DEPTH), tmp_path / "edge.toml")
+    assert plain.map_frontiers() == FrontierSettings((-2.0, -2.0), None)
+    view = _fly_frames(plain.start_map_feed(threaded=True))
+    assert view.frontiers and all(f.yaw_rad is None and f.viewpoint_ned_m[2] == -2.0 for f in view.frontiers)
+
+
+@pytest.mark.parametrize(
+    ("mission", "mapping", "message"),
+    [
+        (VIEWPOINTS, MAPPING, r"mission\.camera_viewpoints: true needs a \[mapping\.depth\] camera"),
+        (
+            MISSION + "camera_viewpoints = 1\n",
+            MAPPING + DEPTH,
+            r"mission\.camera_viewpoints: expected a boolean",
+        ),
+    ],
+)
+def test_a_bad_camera_viewpoints_is_named(tmp_path: Path, mission: str, mapping: str, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        parse_config(text(tmp_path, mission, mapping=mapping), tmp_path / "edge.toml", check_files=False)
+
+
+def test_a_config_without_mapping_starts_no_map_and_places_no_frontiers(tmp_path: Path) -> None:
+    config = parse_config(MINIMAL, tmp_path / "edge.toml", check_files=False)
+    assert config.map_frontiers() is None
+    with pytest.raises(ConfigError, match=r"^mapping: no enabled \[mapping\] section"):
+        config.start_map_feed()
