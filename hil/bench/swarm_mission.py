@@ -57,9 +57,15 @@ every daemon's vehicle-to-target claims the same, no two holding one target id o
 target); reported (`partitions[]`): `diverged_s` (time they disagreed during the partition), `reconsistent_s`
 (from the heal until they first agree again; None: never; the row's `reconsistent_s` is the worst) and
 `inconsistent_after_s` (time they disagreed after that, new targets' epochs included), beside the
-duplicate services. Bad faults are refused at load naming the key: a vehicle outside the fleet, groups
-overlapping, empty, naming unknown vehicles or holding the whole fleet, a duration not above 0, a decoy
-outside the area, inside an obstacle or near a target.
+duplicate services; the target maps are compared at the same samples (`map_targets`: the true targets
+each daemon's map holds, a confirmed track, serviced or not, within SERVICE_MATCH_M of one):
+`maps_reconsistent_s` (from the heal until every map holds the same ones; None: never; the row's is the
+worst) and `maps_differ_at_heal` (those some held and not all at the heal). What the daemons' map
+resyncs sent (`SwarmAssigner.resync`, edge.core.missions.swarm_assigner) is each vehicle's `resync`
+(resyncs, messages, observations and their CDR `bytes`, 30 + 56 an observation). Bad faults are
+refused at load naming the key: a vehicle outside the fleet, groups overlapping, empty, naming unknown
+vehicles or holding the whole fleet, a duration not above 0, a decoy outside the area, inside an
+obstacle or near a target.
 
 Run it with `python -m hil.bench.swarm_mission` (`--help`).
 """
@@ -712,6 +718,9 @@ class VehicleResult:
     detections: int = 0
     peer_link: dict[str, Any] = field(default_factory=dict)
     assigner_drops: dict[str, int] = field(default_factory=dict)
+    resync: dict[str, int] = field(default_factory=dict)
+    """The daemon's map resyncs (`SwarmAssigner.resync`: resyncs, messages, observations) and their bytes
+    in CDR (30 + 56 an observation, each message)."""
     summary: str = ""
 
 
@@ -973,6 +982,8 @@ class _Vehicle:
         }
         if isinstance(m.assigner, SwarmAssigner):
             r.assigner_drops = {k: n for k, n in m.assigner.all_drops().items() if n}
+            rs = m.assigner.resync
+            r.resync = {**rs, "bytes": 30 * rs["messages"] + 56 * rs["observations"]}
         if not self.dead:
             self.link.close()
         return r
@@ -1014,16 +1025,43 @@ def claims_agree(sc: SwarmMissionScenario, t_s: float, vehicles: Sequence[_Vehic
     return True, ""
 
 
+def map_targets(sc: SwarmMissionScenario, t_s: float, vehicles: Sequence[_Vehicle]) -> list[frozenset[str]]:
+    """Per auction vehicle in play, the true targets its daemon's target map holds: those with a confirmed
+    track (serviced ones included) within SERVICE_MATCH_M of them now."""
+    out = []
+    t_ns = round(t_s * NS)
+    for v in vehicles:
+        a = v.mission.assigner
+        if not (v.in_play and isinstance(a, SwarmAssigner)):
+            continue
+        names = set()
+        for tr in a.map.tracks():
+            if tr.confirmed:
+                name, miss = true_target(sc, t_ns, (tr.pos_ned_m[0], tr.pos_ned_m[1]))
+                if name is not None and miss <= SERVICE_MATCH_M:
+                    names.add(name)
+        out.append(frozenset(names))
+    return out
+
+
 def partition_report(
-    f: PartitionFault, samples: Sequence[tuple[float, bool]], end_s: float
+    f: PartitionFault,
+    samples: Sequence[tuple[float, bool]],
+    end_s: float,
+    maps: Sequence[tuple[float, Sequence[frozenset[str]]]] = (),
 ) -> dict[str, Any]:
     """From the consistency samples (t_s, agree): how long the claims disagreed during the partition,
-    the time from the heal until they agreed again (None: never), and how long they disagreed after that."""
+    the time from the heal until they agreed again (None: never), and how long they disagreed after that;
+    from the map samples (t_s, the true targets each daemon's map holds): the time from the heal until
+    every map holds the same ones (None: never), and which some held but not all at the heal."""
     dt = CLAIMS_SAMPLE_S
     during = sum(dt for t, ok in samples if f.start_s <= t < f.end_s and not ok)
     after = [(t, ok) for t, ok in samples if t >= f.end_s]
     first = next((t for t, ok in after if ok), None)
     later = sum(dt for t, ok in after if first is not None and t > first and not ok)
+    maps_after = [(t, sets) for t, sets in maps if t >= f.end_s]
+    maps_first = next((t for t, sets in maps_after if len(set(sets)) <= 1), None)
+    at_heal = maps_after[0][1] if maps_after else ()
     return {
         "start_s": f.start_s,
         "end_s": f.end_s,
@@ -1031,6 +1069,10 @@ def partition_report(
         "diverged_s": round(during, 3),
         "reconsistent_s": None if first is None else round(first - f.end_s, 3),
         "inconsistent_after_s": round(later, 3),
+        "maps_reconsistent_s": None if maps_first is None else round(maps_first - f.end_s, 3),
+        "maps_differ_at_heal": sorted(frozenset().union(*at_heal) - frozenset.intersection(*at_heal))
+        if at_heal
+        else [],
         "healed_before_end": f.end_s <= end_s,
     }
 
@@ -1121,6 +1163,7 @@ def fly_swarm_mission(sc: SwarmMissionScenario, variant: str, seed: int) -> dict
     monitor = SeparationMonitor([f"uav{i + 1}" for i in range(n)], sc.vehicles.separation_m)
     kills = {f.vehicle: f for f in sc.faults if isinstance(f, FaultSpec) and f.kind == "edge_kill"}
     agree: list[tuple[float, bool]] = []
+    map_sets: list[tuple[float, list[frozenset[str]]]] = []
     decoy_live: list[list[tuple[float, int]]] = [[] for _ in decoys]
     next_sample_s = 0.0
     while bench.t_s < sc.max_sim_s:
@@ -1141,6 +1184,7 @@ def fly_swarm_mission(sc: SwarmMissionScenario, variant: str, seed: int) -> dict
             next_sample_s += CLAIMS_SAMPLE_S
             if partitions and variant == "auction":
                 agree.append((bench.t_s, claims_agree(sc, bench.t_s, vehicles)[0]))
+                map_sets.append((bench.t_s, map_targets(sc, bench.t_s, vehicles)))
             for k, dec in enumerate(decoys):
                 n_live = sum(
                     any(math.dist(ne, dec.pos_ne_m) <= SERVICE_MATCH_M for ne in v.allocatable_ne())
@@ -1158,10 +1202,13 @@ def fly_swarm_mission(sc: SwarmMissionScenario, variant: str, seed: int) -> dict
         row["decoy_services"] = sum(d["services"] for d in reports)
     if partitions:
         row["partitions"] = (
-            [partition_report(f, agree, bench.t_s) for f in partitions] if variant == "auction" else []
+            [partition_report(f, agree, bench.t_s, map_sets) for f in partitions]
+            if variant == "auction"
+            else []
         )
-        rs = [q["reconsistent_s"] for q in row["partitions"]]
-        row["reconsistent_s"] = (None if None in rs else max(rs)) if rs else None
+        for key in ("reconsistent_s", "maps_reconsistent_s"):
+            rs = [q[key] for q in row["partitions"]]
+            row[key] = (None if None in rs else max(rs)) if rs else None
     return row
 
 
@@ -1284,6 +1331,7 @@ def _vehicle_json(v: VehicleResult) -> dict[str, Any]:
         "target_detections": v.detections,
         "peer_link": v.peer_link,
         "assigner_drops": v.assigner_drops,
+        "resync": v.resync,
         "lost_changes": [[round(t, 3), list(lost)] for t, lost in v.lost_changes],
         "epochs_started": v.epochs,
         "summary": v.summary,
@@ -1326,6 +1374,9 @@ def summarize(sc: SwarmMissionScenario, rows: Sequence[Mapping[str, Any]]) -> di
             out[variant]["decoy_services"] = sum(r.get("decoy_services", 0) for r in rs)
         if any(r.get("partitions") for r in rs):
             out[variant]["reconsistent_s"] = [r.get("reconsistent_s") for r in rs if r.get("partitions")]
+            out[variant]["maps_reconsistent_s"] = [
+                r.get("maps_reconsistent_s") for r in rs if r.get("partitions")
+            ]
     aims: dict[str, Any] = {}
 
     def paired(a: str, b: str) -> list[tuple[float, float]]:
@@ -1353,6 +1404,8 @@ def summarize(sc: SwarmMissionScenario, rows: Sequence[Mapping[str, Any]]) -> di
         if "reconsistent_s" in a:
             rs = a["reconsistent_s"]
             aims["consistent_after_heal"] = {"value": rs, "met": bool(rs) and None not in rs}
+            ms = a["maps_reconsistent_s"]
+            aims["maps_consistent_after_heal"] = {"value": ms, "met": bool(ms) and None not in ms}
     return {"by_variant": out, "aims": aims}
 
 
@@ -1420,7 +1473,8 @@ def line(row: Mapping[str, Any]) -> str:
         + "".join(
             f", partition {q['start_s']:g}-{q['end_s']:g} s: claims disagreed {q['diverged_s']:.2f} s in it, "
             f"agreed {_f(q['reconsistent_s'], '.2f')} s after the heal "
-            f"({q['inconsistent_after_s']:.2f} s apart later)"
+            f"({q['inconsistent_after_s']:.2f} s apart later), maps the same "
+            f"{_f(q['maps_reconsistent_s'], '.2f')} s after it"
             for q in row.get("partitions", ())
         )
     )

@@ -18,14 +18,19 @@ mission's `TargetAssigner` interface, one per daemon.
     serviced       the map and the auction mark it; the claims carry it to every peer (a grow-only set)
     resync         a peer heard again after `resync_after_s` unheard (a partition healed, its daemon came
                    back), or heard first while this map holds confirmed targets (a late joiner): at the next
-                   round, and once more `resync_repeat_s` later, this daemon re-sends its own last
-                   `resync_per_track` observations of every confirmed track it has not refuted (serviced
+                   round, and once more `resync_repeat_s` later, this daemon re-sends the observations it
+                   made itself since resync_after_s before that peer went silent (all it kept, for a late
+                   joiner) of every track it believes in (`believed`: confirmed, not refuted, serviced
                    ones too), each with the track's id now, in messages of at most
-                   MAX_OBSERVATIONS_PER_MESSAGE. Observations are sent once each on a live link, so a
-                   target one side saw only during a cut stayed unknown to the other side's map until
-                   somebody saw it again. The receiver fuses an observation once (`TargetMap`'s
-                   observation ids: one it had is a `duplicate`, hits and covariance unchanged), and a
-                   re-sent fix older than the frame that refuted a track does not bring it back
+                   MAX_OBSERVATIONS_PER_MESSAGE; a track this vehicle is flying to, or looked at without
+                   a fix since its last one, is held back until its own camera has serviced it or seen
+                   it again (then sent) or refuted it (never sent). Observations are sent once each on
+                   a live link, so a target one side saw only during a cut stayed unknown to the other
+                   side's map until somebody saw it again. The receiver fuses an observation once
+                   (`TargetMap`'s observation ids: one it had is a `duplicate`, hits and covariance
+                   unchanged), and a re-sent fix older than the frame that refuted a track does not
+                   bring it back. Kept: at most `resync_kept_per_track` own observations a track
+                   (thinned to every other one when full, so they still span its history)
 
 The outbox (`take_outbox`, the mission's `peer_outbox`) is what the driver sends on the peer link: the
 core's `PeerTargets` (kind "targets") and `PeerClaims` (kind "claims"). What arrives comes in as the
@@ -42,7 +47,6 @@ the height above the origin's ground), so every daemon's map triangulates the sa
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -90,16 +94,16 @@ class SwarmAssignerParams:
     observations again (see the module docstring: resync). Ten state broadcasts (10 Hz): at 30 % loss ten
     in a row are lost about once in 17,000 s (the claims, every round_s, count as heard too); a needless
     resync costs bytes only (the receiver drops what it had as duplicates)."""
-    resync_per_track: int = 4
-    """Own observations re-sent per confirmed track: its last ones, at least the map's confirm_hits (3), so
-    a receiver that never had the target confirms it from them alone."""
+    resync_kept_per_track: int = 32
+    """Own observations kept per track for a resync (at least the map's confirm_hits, 3, so a receiver
+    that never had the target confirms it from them alone): 32 x 56 B = 1.8 kB a track at most."""
     resync_repeat_s: float = 1.0
     """The resync is sent again this long after the first (0: once): a lossy link may lose the first."""
 
     def __post_init__(self) -> None:
-        if self.resync_per_track < 1:
+        if self.resync_kept_per_track < 1:
             raise ValueError(
-                f"SwarmAssignerParams.resync_per_track must be >= 1, got {self.resync_per_track!r}"
+                f"SwarmAssignerParams.resync_kept_per_track must be >= 1, got {self.resync_kept_per_track!r}"
             )
         for name in ("resync_after_s", "resync_repeat_s"):
             v = getattr(self, name)
@@ -151,9 +155,11 @@ class SwarmAssigner:
         self.refuted: set[int] = set()
         """Tracks the camera looked at max_misses frames in a row without a fix: not allocated."""
         self._miss_ns: dict[int, int] = {}  # track -> the last frame that looked at it and saw nothing
-        self._own: dict[int, deque[GeoObservation]] = {}  # track -> own last observations of it
+        self._own: dict[int, list[GeoObservation]] = {}  # track -> own observations of it (thinned)
         self._last_heard: dict[int, int] = {}  # peer -> the newest time heard of it
         self._resync_ns: list[int] = []  # when a resync is due
+        self._resync_since_ns: int | None = None  # own observations from then on (None: all kept)
+        self._held_back: dict[int, tuple[int | None, int]] = {}  # track a resync held back -> since, when
         self.resync: dict[str, int] = {"resyncs": 0, "messages": 0, "observations": 0}
         """Resyncs sent (see the module docstring), their messages and observations."""
 
@@ -187,10 +193,9 @@ class SwarmAssigner:
             for o, tid in zip(obs, ids, strict=True)
         )
         self.outbox.append(PeerTargets(t_ns, self.vehicle_id, sent))
-        keep = self.params.resync_per_track
         for o in sent:
             if o.track_id:
-                self._own.setdefault(o.track_id, deque(maxlen=keep)).append(o)
+                self._keep_own(o.track_id, [o])
 
     def _hit(self, ids: Iterable[int | None], times: Iterable[int]) -> None:
         """Tracks a fix went to (own or a peer's) at its capture time: seen; not refuted, unless the fix is
@@ -254,13 +259,24 @@ class SwarmAssigner:
         if prev is not None and t_ns <= prev:
             return
         self._last_heard[peer_id] = t_ns
+        gap = round(self.params.resync_after_s * NS)
         if prev is None:
-            due = any(tr.confirmed for tr in self.map.tracks())
+            if not any(tr.confirmed for tr in self.map.tracks()):
+                return
+            since = None
+        elif t_ns - prev > gap:
+            since = prev - gap
         else:
-            due = t_ns - prev > round(self.params.resync_after_s * NS)
-        if due:
-            repeat = round(self.params.resync_repeat_s * NS)
-            self._resync_ns = sorted({t_ns, *((t_ns + repeat,) if repeat else ())})
+            return
+        old = self._resync_since_ns
+        if since is None or (self._resync_ns and old is None):
+            self._resync_since_ns = None  # everything kept
+        elif self._resync_ns and old is not None:
+            self._resync_since_ns = min(since, old)  # one pending already: the union of the two
+        else:
+            self._resync_since_ns = since
+        repeat = round(self.params.resync_repeat_s * NS)
+        self._resync_ns = sorted({t_ns, *((t_ns + repeat,) if repeat else ())})
 
     def note_peer(self, peer_id: int, pos_ne_m: NE) -> None:
         """Where a peer is now (its track), for its estimated cost row."""
@@ -331,6 +347,8 @@ class SwarmAssigner:
         if self._resync_ns and t_ns >= self._resync_ns[0]:
             self._resync_ns = [t for t in self._resync_ns if t > t_ns]
             self._send_resync(t_ns)
+        elif self._held_back:
+            self._send_held_back(t_ns)
         targets = {tr.track_id: _now(tr, t_ns) for tr in m.confirmed() if tr.track_id not in self.refuted}
         self.auction.set_targets(targets, t_ns)
         # A lost peer is neither a bidder nor a crowd: its track coasts on for seconds after its daemon
@@ -350,38 +368,91 @@ class SwarmAssigner:
         self._orphans = frozenset(t for t, v in self._holders.items() if v in lost)
         self._holders = {t: v for v, t in self.auction.assignment().items()}
 
-    def _rekey_own(self) -> None:
-        """Own observations under the id their track has now (merged tracks' together, the newest kept);
-        those of tracks gone from the map forgotten."""
-        keep = self.params.resync_per_track
-        out: dict[int, deque[GeoObservation]] = {}
-        for tid, q in self._own.items():
-            cur = self.map.current_id(tid)
-            if cur is None:
-                continue
-            if cur == tid and cur not in out:
-                out[cur] = q
-                continue
-            merged = sorted((*out.get(cur, ()), *q), key=lambda o: (o.t_ns, o.seq))
-            out[cur] = deque(merged, maxlen=keep)
-        self._own = out
+    def _keep_own(self, tid: int, obs: Sequence[GeoObservation]) -> None:
+        """Own observations of track tid kept for a resync: at most resync_kept_per_track, thinned to every
+        other one (oldest first) when full."""
+        q = self._own.setdefault(tid, [])
+        q.extend(obs)
+        if len(obs) > 1:
+            q.sort(key=lambda o: (o.t_ns, o.seq))
+        while len(q) > self.params.resync_kept_per_track:
+            q[:] = q[-1::-2][::-1]  # every other one, the newest kept
 
-    def resync_observations(self) -> list[GeoObservation]:
-        """What a resync sends: own last observations of every confirmed track not refuted here, each with
-        the track's id now, oldest first."""
-        out: list[GeoObservation] = []
-        for track in self.map.tracks():
-            tid = track.track_id
-            if not track.confirmed or tid in self.refuted:
-                continue
-            out.extend(
-                GeoObservation(o.t_ns, o.observer_id, o.seq, o.pos_ned_m, o.cov_m2, o.confidence, tid)
-                for o in self._own.get(tid, ())
-            )
+    def _rekey_own(self) -> None:
+        """Own observations under the id their track has now (merged tracks' together); those of tracks gone
+        from the map forgotten."""
+        moved = {tid: self.map.current_id(tid) for tid in self._own}
+        if all(cur == tid for tid, cur in moved.items()):
+            return
+        old, self._own = self._own, {}
+        for tid, q in old.items():
+            cur = moved[tid]
+            if cur is not None:
+                self._keep_own(cur, q)
+
+    def believed(self, track: TargetTrack, after_ns: int) -> bool | None:
+        """Whether a resync due at after_ns sends this track: True; None, not yet (held back: a frame looked
+        at it without a fix since its last one, or this vehicle is flying to it and has not seen it since
+        after_ns: its own camera will see, service or refute it); False, never (tentative, refuted). A
+        decoy this vehicle held at the heal was re-sent, the peer (which had never looked there) took it
+        once this vehicle had refuted it, and serviced it (the decoy and partition flight of
+        tests.hil.bench.test_swarm_mission)."""
+        tid = track.track_id
+        if not track.confirmed or tid in self.refuted:
+            return False
+        if track.serviced:
+            return True
+        if self._misses.get(tid, 0):
+            return None
+        if self.auction.assigned_target() == tid:
+            own = self._own.get(tid)
+            if not own or own[-1].t_ns <= after_ns:
+                return None
+        return True
+
+    def resync_observations(self, since_ns: int | None = None) -> list[GeoObservation]:
+        """What a resync sends now: the own observations (from since_ns on; None: all kept) of every track
+        `believed` (True, any own fix counted as seen since), each with the track's id now, oldest first."""
+        return self._observations_of([t.track_id for t in self.map.tracks() if self.believed(t, 0)], since_ns)
+
+    def _observations_of(self, tids: Iterable[int], since_ns: int | None) -> list[GeoObservation]:
+        out = [
+            GeoObservation(o.t_ns, o.observer_id, o.seq, o.pos_ned_m, o.cov_m2, o.confidence, tid)
+            for tid in tids
+            for o in self._own.get(tid, ())
+            if since_ns is None or o.t_ns >= since_ns
+        ]
         return sorted(out, key=lambda o: (o.t_ns, o.seq))
 
     def _send_resync(self, t_ns: int) -> None:
-        obs = self.resync_observations()
+        """The resync due now, and the tracks it held back that are believed now (those refuted or gone
+        are dropped)."""
+        since = self._resync_since_ns
+        tids: list[int] = []
+        for track in self.map.tracks():
+            b = self.believed(track, t_ns)
+            if b:
+                tids.append(track.track_id)
+            elif b is None:
+                tid = track.track_id
+                old = self._held_back.get(tid, (since, t_ns))[0]
+                self._held_back[tid] = (None if since is None or old is None else min(since, old), t_ns)
+        self._send(t_ns, self._observations_of(tids, since))
+
+    def _send_held_back(self, t_ns: int) -> None:
+        obs: list[GeoObservation] = []
+        for tid, (since, due_ns) in list(self._held_back.items()):
+            cur = self.map.current_id(tid)
+            track = None if cur is None else self.map.track(cur)
+            b = None if track is None else self.believed(track, due_ns)
+            if b is None and track is not None:
+                continue
+            del self._held_back[tid]
+            if b and cur is not None:
+                obs.extend(self._observations_of([cur], since))
+        self._send(t_ns, sorted(obs, key=lambda o: (o.t_ns, o.seq)))
+
+    def _send(self, t_ns: int, obs: Sequence[GeoObservation]) -> None:
         if not obs:
             return
         n = MAX_OBSERVATIONS_PER_MESSAGE

@@ -26,6 +26,7 @@ from tests.edge.swarm.helpers import KEY, MS, S
 
 COV2 = ((0.04, 0.0), (0.0, 0.04))
 TARGET = (10.0, 20.0)  # seen by vehicle 1 only, only during the cut
+A = (5.0, 0.0)  # seen by vehicle 1 before the cut
 CUT = Partition(2.0, 6.0, (frozenset({1}), frozenset({2})))
 
 
@@ -47,16 +48,22 @@ def near(a: SwarmAssigner, ne: tuple[float, float], r_m: float = 0.5) -> list[in
     ]
 
 
-def fly(pair: Sequence[SwarmAssigner], until_s: float, watch_from_s: float) -> float | None:
+def fly(
+    pair: Sequence[SwarmAssigner], until_s: float, held: bool = False, again_s: float | None = None
+) -> float | None:
     """Both assigners on the lockstep bus (the real codec) with CUT, 50 Hz, vehicle 1 seeing TARGET at
-    10 Hz from 3 to 4 s; from watch_from_s, the first time vehicle 2's map holds it confirmed."""
+    10 Hz from 3 to 4 s (and from again_s for 0.3 s) and, unless `held`, target A (5, 0) near it from
+    0.5 to 1 s, before the cut, so that vehicle 1 holds A and TARGET is nobody's; the first time vehicle
+    2's map holds TARGET confirmed."""
     bus = LockstepBus(LockstepLinkParams(latency_s=0.005, partitions=(CUT,)), seed=3)
     links = {a.vehicle_id: bus.attach(a.vehicle_id, (1, 2), KEY) for a in pair}
     first: float | None = None
     for k in range(round(until_s * 50)):
         t = k * 20 * MS
         if k % 5 == 0:
-            fixes = [fix(t)] if 3 * S <= t < 4 * S else []
+            fixes = [fix(t)] if 3 * S <= t < 4 * S or (again_s and 0 <= t - again_s * S < 0.3 * S) else []
+            if not held and S // 2 <= t < S:
+                fixes.append(fix(t, A))
             pair[0].note_frame(t, (0.0, 0.0), fixes, lambda ne: False)
         for a in pair:
             a.assignment(t, (0.0, 0.0) if a.vehicle_id == 1 else (0.0, 40.0))
@@ -69,33 +76,54 @@ def fly(pair: Sequence[SwarmAssigner], until_s: float, watch_from_s: float) -> f
                 got = core_input(m)
                 if isinstance(got, PeerTargets | PeerClaims):
                     a.peer_input(got)
-        if first is None and t >= watch_from_s * S and near(pair[1], TARGET):
+        if first is None and near(pair[1], TARGET):
             first = t / S
     return first
 
 
 def test_a_target_seen_only_during_the_cut_reaches_the_other_map_after_the_heal() -> None:
     pair = assigners()
-    seen_at = fly(pair, until_s=8.0, watch_from_s=0.0)
+    seen_at = fly(pair, until_s=8.0)
     v1, v2 = pair
-    assert near(v1, TARGET)  # vehicle 1 confirmed it during the cut
-    # Vehicle 2 has it within a second of the heal (6 s), under vehicle 1's id, confirmed, and nothing
-    # it received was refused or dropped.
-    assert seen_at is not None and CUT.end_s < seen_at <= CUT.end_s + 1.0
+    assert near(v1, TARGET) and near(v2, A)  # vehicle 1 confirmed it during the cut; A both knew before
+    # Vehicle 2 has it within half a second of the heal (6 s), under vehicle 1's id, confirmed, and
+    # nothing it received was refused or dropped.
+    assert seen_at is not None and CUT.end_s < seen_at <= CUT.end_s + 0.5
     assert near(v2, TARGET) == near(v1, TARGET)
     assert v1.resync["resyncs"] >= 1 and v1.resync["observations"] >= 1
     assert v2.map.drops["bad_value"] == v2.map.drops["unknown_observer"] == 0
     assert v2.map.drops["duplicate"] >= 1  # the repeat, 1 s later: every observation was fused already
+    # Every observation vehicle 1 made during the cut, fused in the same order: the same track.
     (tr,) = [t for t in v2.map.tracks() if t.track_id in near(v2, TARGET)]
-    assert tr.hits == SwarmAssignerParams().resync_per_track and tr.observers == {1}
+    (mine,) = [t for t in v1.map.tracks() if t.track_id == tr.track_id]
+    assert tr.hits == mine.hits == 10 and tr.observers == {1}
+    assert tr.pos_ned_m == pytest.approx(mine.pos_ned_m, abs=1e-9)
+    assert tr.pos_cov_ne_m2[0] == pytest.approx(mine.pos_cov_ne_m2[0], rel=1e-3, abs=1e-9)  # binary16 sent
 
 
 def test_without_the_resync_the_target_stays_unknown_to_the_other_map() -> None:
     """The gap the resync closes: observations made during the cut are sent once, into the cut."""
     pair = assigners(SwarmAssignerParams(resync_after_s=1e6))
-    assert fly(pair, until_s=8.0, watch_from_s=0.0) is None
+    assert fly(pair, until_s=8.0) is None
     assert near(pair[0], TARGET) and not near(pair[1], TARGET)
     assert pair[0].resync["resyncs"] == 0
+
+
+def test_a_target_the_vehicle_flies_to_is_held_back_until_its_camera_sees_it_again() -> None:
+    """TARGET is vehicle 1's own assignment at the heal: held back (its camera will see, service or refute
+    it), then sent, with every observation of the cut, when vehicle 1 sees it again at 7 s."""
+    pair = assigners()
+    seen_at = fly(pair, until_s=8.0, held=True, again_s=7.0)
+    v1, v2 = pair
+    (tid,) = near(v1, TARGET)
+    assert v1.auction.assigned_target() == tid
+    assert seen_at is not None and 7.0 < seen_at <= 7.5
+    (tr,) = [t for t in v2.map.tracks() if t.track_id == tid]
+    assert tr.hits == 13  # the 10 of the cut (re-sent) and the 3 at 7 s (live)
+    # Never seen again: never sent.
+    pair = assigners()
+    assert fly(pair, until_s=8.0, held=True) is None
+    assert pair[0].resync["observations"] == 0
 
 
 def resync_of(v1: SwarmAssigner, frames: int = 5, ne: tuple[float, float] = TARGET) -> PeerTargets:
@@ -112,7 +140,7 @@ def test_a_resent_observation_counts_once_hits_and_covariance_unchanged_on_a_sec
     msg = resync_of(v1)
     v2.peer_input(msg)
     (once,) = v2.map.tracks()
-    assert once.confirmed and once.hits == len(msg.observations) == 4
+    assert once.confirmed and once.hits == len(msg.observations) == 5
     v2.peer_input(msg)
     v2.peer_input(msg)
     (twice,) = v2.map.tracks()
@@ -168,7 +196,7 @@ def test_a_resent_fix_older_than_the_refuting_frame_does_not_bring_a_track_back(
         v2.note_frame(2 * S + k * 100 * MS, (0.0, 0.0), [], lambda ne: True)
     assert tr.track_id in v2.refuted
     v2.peer_input(PeerTargets(3 * S, 1, msg.observations[3:]))
-    assert tr.track_id in v2.refuted and v2.map.tracks()[0].hits == 4
+    assert tr.track_id in v2.refuted and v2.map.tracks()[0].hits == 5
     v2.note_frame(4 * S, (0.0, 0.0), [fix(4 * S)], lambda ne: True)
     assert tr.track_id not in v2.refuted
     # The refuter does not re-send what it refutes.
@@ -178,7 +206,7 @@ def test_a_resent_fix_older_than_the_refuting_frame_does_not_bring_a_track_back(
 
 
 def test_a_large_resync_is_split_within_the_codecs_limit_and_its_bytes_are_30_plus_56_each() -> None:
-    """20 confirmed targets x 4 observations: two messages of at most 64, each encodable."""
+    """20 confirmed targets x 5 observations: two messages of at most 64, each encodable."""
     v1, v2 = assigners()
     for k in range(5):
         t = k * 100 * MS
@@ -188,10 +216,10 @@ def test_a_large_resync_is_split_within_the_codecs_limit_and_its_bytes_are_30_pl
     v1.assignment(S, (0.0, 0.0))
     sent = [x for x in v1.take_outbox() if isinstance(x, PeerTargets)]
     assert MAX_OBSERVATIONS_PER_MESSAGE == MAX_TARGET_OBSERVATIONS
-    assert [len(x.observations) for x in sent] == [64, 16]
-    assert v1.resync == {"resyncs": 1, "messages": 2, "observations": 80}
+    assert [len(x.observations) for x in sent] == [64, 36]
+    assert v1.resync == {"resyncs": 1, "messages": 2, "observations": 100}
     sizes = [len(encode("targets", 1, S, 1, TargetReports(x.observations))) for x in sent]
-    assert sizes == [30 + 56 * 64, 30 + 56 * 16]
+    assert sizes == [30 + 56 * 64, 30 + 56 * 36]
     for x in sent:
         v2.peer_input(x)
     assert len([t for t in v2.map.tracks() if t.confirmed]) == 20
@@ -204,10 +232,14 @@ def test_the_resync_is_due_on_a_peer_heard_again_after_silence_not_on_every_mess
         t = S + k * 200 * MS
         v1.heard(2, t)
         v1.assignment(t, (0.0, 0.0))
-    assert v1.resync["resyncs"] == 1
+    assert v1.resync == {"resyncs": 1, "messages": 1, "observations": 5}  # all it kept
+    v1.note_frame(2900 * MS, (0.0, 0.0), [fix(2900 * MS)], lambda ne: False)  # the peer silent since 2.8 s
+    (tr,) = v1.map.tracks()
+    v1.serviced(2950 * MS, tr.track_id)  # serviced: re-sent (held back while it was flown to)
     v1.heard(2, 5 * S)  # 2.2 s unheard
     v1.assignment(5 * S, (0.0, 0.0))
-    assert v1.resync["resyncs"] == 2
+    # Only what it made since resync_after_s before the silence (1.8 s): the fix at 2.9 s.
+    assert v1.resync == {"resyncs": 2, "messages": 2, "observations": 6}
     v1.heard(2, 5 * S)  # the same time again (a peer track's last broadcast, handed in every tick)
     v1.assignment(6 * S, (0.0, 0.0))
     assert v1.resync["resyncs"] == 2
@@ -220,7 +252,7 @@ def test_the_resync_is_due_on_a_peer_heard_again_after_silence_not_on_every_mess
 
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("resync_per_track", 0), ("resync_after_s", math.nan), ("resync_repeat_s", -1.0)],
+    [("resync_kept_per_track", 0), ("resync_after_s", math.nan), ("resync_repeat_s", -1.0)],
 )
 def test_bad_resync_params_are_refused_naming_the_field(field: str, value: float) -> None:
     with pytest.raises(ValueError, match=f"SwarmAssignerParams.{field}"):

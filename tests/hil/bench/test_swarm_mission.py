@@ -260,6 +260,8 @@ def test_a_decoy_is_never_serviced_and_the_claims_agree_again_after_a_partition(
     assert cut["diverged_s"] > 1.0, cut  # the partition did split the claims
     assert cut["reconsistent_s"] is not None and cut["reconsistent_s"] <= 1.0, cut
     assert row["reconsistent_s"] == cut["reconsistent_s"]
+    # The maps hold the same true targets again after the heal (SwarmAssigner's resync).
+    assert cut["maps_reconsistent_s"] is not None and cut["maps_reconsistent_s"] <= 2.0, cut
     assert row["conflicts"] == 0 and row["collisions"] == 0
     s = summarize(sc, [row])
     assert s["aims"]["decoy_never_serviced"]["met"] and s["aims"]["consistent_after_heal"]["met"]
@@ -345,3 +347,18 @@ def test_the_partition_report_counts_the_split_the_heal_and_later_disagreement()
     assert q["diverged_s"] == pytest.approx(0.8) and q["reconsistent_s"] == pytest.approx(0.3)
     assert q["inconsistent_after_s"] == pytest.approx(dt)
     assert partition_report(f, [(t, t < 1.5) for t, _ in samples], 4.0)["reconsistent_s"] is None
+
+
+def test_the_partition_report_times_the_maps_holding_the_same_true_targets_again() -> None:
+    """Vehicle 1 found target b during the cut (1-2 s); vehicle 2's map has it 0.4 s after the heal."""
+    f = PartitionFault("partition", ((1,),), 1.0, 1.0)
+    dt = CLAIMS_SAMPLE_S
+    a, ab = frozenset({"a"}), frozenset({"a", "b"})
+    maps = [(k * dt, [ab if k * dt >= 1.5 else a, ab if k * dt >= 2.4 - 1e-9 else a]) for k in range(80)]
+    samples = [(t, True) for t, _ in maps]
+    q = partition_report(f, samples, 4.0, maps)
+    assert q["maps_reconsistent_s"] == pytest.approx(0.4) and q["maps_differ_at_heal"] == ["b"]
+    never = [(t, [ab, a]) for t, _ in maps]
+    q = partition_report(f, samples, 4.0, never)
+    assert q["maps_reconsistent_s"] is None and q["maps_differ_at_heal"] == ["b"]
+    assert partition_report(f, samples, 4.0)["maps_reconsistent_s"] is None  # no map samples
