@@ -435,8 +435,8 @@ class SwarmAssigner:
                 tids.append(track.track_id)
             elif b is None:
                 tid = track.track_id
-                old = self._held_back.get(tid, (since, t_ns))[0]
-                self._held_back[tid] = (None if since is None or old is None else min(since, old), t_ns)
+                old, due = self._held_back.get(tid, (since, t_ns))  # the first hold's time stays
+                self._held_back[tid] = (None if since is None or old is None else min(since, old), due)
         self._send(t_ns, self._observations_of(tids, since))
 
     def _send_held_back(self, t_ns: int) -> None:
