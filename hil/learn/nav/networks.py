@@ -66,10 +66,23 @@ class RecurrentBody(nn.Module):
         self.head = mlp([hidden + head_in_extra, *head, out_dim])
         self.head_sizes = list(head)
 
-    def features(self, x: torch.Tensor, state: State | None = None) -> tuple[torch.Tensor, State]:
+    def features(
+        self, x: torch.Tensor, state: State | None = None, rows: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, State]:
+        """LSTM outputs [B, T, hidden] and the final state. With an encoder and `rows` ([B, T] bool, the
+        steps whose outputs are read), the encoder runs only on each sequence's steps up to its last
+        row and the LSTM reads zeros after them: the LSTM is causal, so the outputs at rows (and every
+        step before a row) are the ones without `rows`; later steps and the final state differ."""
         if self.encoder is not None:
             t = self.raw_tail
-            x = torch.cat([self.encoder(x[..., :-t]), x[..., -t:]], dim=-1)
+            obs = x[..., :-t]
+            if rows is None:
+                enc = self.encoder(obs)
+            else:
+                upto = rows.flip(-1).cummax(-1).values.flip(-1)  # at or before each sequence's last row
+                part = self.encoder(obs[upto])
+                enc = part.new_zeros(*upto.shape, part.shape[-1]).index_put((upto,), part)
+            x = torch.cat([enc, x[..., -t:]], dim=-1)
         out, (h, c) = self.lstm(x, state)
         return out, (h, c)
 
@@ -102,8 +115,9 @@ class Actor(RecurrentBody):
         self, x: torch.Tensor, state: State | None = None, rows: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor, State]:
         """Mean and log-std of u over the sequence [B, T, act_dim], and the final state; with `rows`
-        ([B, T] bool) the head runs on those steps only and the others read mean 0, log-std 0."""
-        feats, st = self.features(x, state)
+        ([B, T] bool) the head runs on those steps only and the others read mean 0, log-std 0 (an
+        encoder on the steps up to each sequence's last row: features)."""
+        feats, st = self.features(x, state, rows)
         out = self.head_on(feats, rows)
         mean, log_std = out[..., : self.act_dim], out[..., self.act_dim :]
         return mean, torch.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX), st
@@ -163,8 +177,9 @@ class Selector(RecurrentBody):
     def logits(
         self, x: torch.Tensor, state: State | None = None, rows: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, State]:
-        """Logits [B, T, 2] and the final state; with `rows` only on those steps (zeros elsewhere)."""
-        feats, st = self.features(x, state)
+        """Logits [B, T, 2] and the final state; with `rows` only on those steps (zeros elsewhere; an
+        encoder on the steps up to each sequence's last row: features)."""
+        feats, st = self.features(x, state, rows)
         return self.head_on(feats, rows), st
 
 

@@ -28,7 +28,8 @@ update one multi-tensor call. These change float rounding only (the test against
 
 Both learners take their actor and their critics' maker as arguments (the defaults: the single-agent
 LSTM networks of networks.py); a critic is anything with `seq_features(batch, steps)` and `q(features,
-own action)` (`qs_seq(batch, steps)` for the Integrated network's), so the multi-agent trainer
+own action)` (`qs_seq(batch, steps)` for the Integrated network's; optionally `features_rows` /
+`qs_rows(batch, steps, rows)`, the same on the given steps only), so the multi-agent trainer
 (hil.learn.swarm.layered_rsac) runs these same updates with its centralised team critics.
 """
 
@@ -144,6 +145,16 @@ def _qs_rows(net: ChoiceQNet, b: dict[str, torch.Tensor], steps: int, rows: torc
     return net.qs_seq(b, steps)[rows]
 
 
+def _features_rows(net: QNet, b: dict[str, torch.Tensor], steps: int, rows: torch.Tensor) -> torch.Tensor:
+    """net.seq_features(b, steps)[rows], through the critic's own `features_rows` when it has one (the
+    swarm's team critics: features on rows only)."""
+    fast = getattr(net, "features_rows", None)
+    if fast is not None:
+        out: torch.Tensor = fast(b, steps, rows)
+        return out
+    return net.seq_features(b, steps)[rows]
+
+
 @contextmanager
 def _frozen(*nets: Parametrised, keep: Parametrised) -> Iterator[None]:
     """Within: these networks' parameters take no gradient (a loss that reaches only their inputs; the
@@ -218,12 +229,13 @@ class ContinuousSac(nn.Module):
             a_next, logp_next = squashed_sample(
                 mean_all[:, 1:].detach(), log_std_all[:, 1:].detach(), rows, eps_next
             )
-            f1t = self.q1_t.seq_features(b, L + 1)[:, 1:][rows]
-            f2t = self.q2_t.seq_features(b, L + 1)[:, 1:][rows]
+            succ = _successors(rows)
+            f1t = _features_rows(self.q1_t, b, L + 1, succ)
+            f2t = _features_rows(self.q2_t, b, L + 1, succ)
             q_next = torch.min(self.q1_t.q(f1t, a_next), self.q2_t.q(f2t, a_next))
             y = reward[rows] + hp.gamma * (1.0 - term[rows]) * (q_next - alpha * logp_next)
-        f1 = self.q1.seq_features(b, L)[rows]
-        f2 = self.q2.seq_features(b, L)[rows]
+        f1 = _features_rows(self.q1, b, L, rows)
+        f2 = _features_rows(self.q2, b, L, rows)
         act_t = act[rows]
         loss_q = 0.5 * ((self.q1.q(f1, act_t) - y) ** 2 + (self.q2.q(f2, act_t) - y) ** 2).sum() / count
         _descend(self.opt_critic, loss_q)

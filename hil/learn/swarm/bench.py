@@ -5,7 +5,9 @@ single-threaded; the paper-scaled preset, N = 4, random actions with forward acc
 environments restarting as in training), against the single-agent vector env in the same run; the
 PettingZoo env; the MAPPO trainer's whole loop (collection, critic, PPO updates) in agent-steps per
 second; the multi-agent Layered-RSAC trainer's loop (acting with the prior, env, team replay, one
-update of the three layers per vector step) the same way; and the radio model's cost per link sample.
+update of the three layers per vector step) the same way, on one thread and with its layers' updates
+on two (learner_threads=2, by the wall clock: the "2 cores" of the aim); and the radio model's cost
+per link sample.
 """
 
 from __future__ import annotations
@@ -115,12 +117,13 @@ def trainer_rate(batches: int) -> tuple[Clock, int, float]:
     return total, agent_steps, update.cpu_s / max(total.cpu_s, 1e-9)
 
 
-def layered_rate(vector_steps: int) -> tuple[Clock, int, float]:
+def layered_rate(vector_steps: int, learner_threads: int = 1) -> tuple[Clock, int, float]:
     """Multi-agent Layered-RSAC (its defaults: 32 envs, N = 4; paper scale) over vector steps of acting
     and one update each, after 8 untimed steps of collection: its time, the agent-steps flown, the CPU
-    share of the updates (evaluation and checkpoints left out)."""
+    share of the updates (evaluation and checkpoints left out). learner_threads 2: the three layers'
+    updates side by side on two threads (one torch thread each; the same weights)."""
     with tempfile.TemporaryDirectory() as d:
-        m = MaLayeredRsac(RsacArgs(preset="paper", root=d))
+        m = MaLayeredRsac(RsacArgs(preset="paper", root=d, learner_threads=learner_threads))
         for _ in range(8):
             m.collect_step()
         collect, update = Clock(), Clock()
@@ -156,6 +159,8 @@ def bench_swarm_nav(quick: bool) -> list[Row]:
     train_cpu, train_wall = clock.rates(agent_steps)
     lclock, l_steps, l_share = layered_rate(10 if quick else 60)
     l_cpu, l_wall = lclock.rates(l_steps)
+    l2clock, l2_steps, _ = layered_rate(10 if quick else 60, learner_threads=2)
+    l2_cpu, l2_wall = l2clock.rates(l2_steps)
     radio = radio_rate(4096)
     load1 = os.getloadavg()[0]
     load = f"load average {load0:.1f} at the start, {load1:.1f} at the end on {os.cpu_count()} cores"
@@ -182,6 +187,13 @@ def bench_swarm_nav(quick: bool) -> list[Row]:
             "steps per vector step), one torch thread",
             f"{l_cpu:,.0f} ({100 * l_share:.0f} % in the updates; by the wall clock {l_wall:,.0f})",
             f"MAPPO {train_cpu:,.0f} agent-steps per CPU second (same run)",
+            ">= 1,000 agent-steps/s on 2 cores",
+        ),
+        Row(
+            "multi-agent Layered-RSAC trainer on two cores (as above, learner_threads=2: the three layers' "
+            "updates side by side on two threads), agent-steps per wall second",
+            f"{l2_wall:,.0f} ({l2_cpu:,.0f} per CPU second of both threads)",
+            f"one thread {l_wall:,.0f} by the wall clock (same run; {load})",
             ">= 1,000 agent-steps/s on 2 cores",
         ),
         Row(

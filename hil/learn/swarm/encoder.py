@@ -68,10 +68,18 @@ def _mlp(sizes: list[int]) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
-def pool(elements: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Masked mean and max over the element axis (-2) of [..., E, F]: [..., 2F]; empty sets give 0."""
+def pool(elements: torch.Tensor, mask: torch.Tensor, nonneg: bool = False) -> torch.Tensor:
+    """Masked mean and max over the element axis (-2) of [..., E, F]: [..., 2F]; empty sets give 0.
+
+    nonneg: the elements are >= 0 (a ReLU's outputs), so the masked max is the max of elements * mask
+    (the same values: a masked-out 0 never exceeds a kept element, an empty set's max is 0; the same
+    gradients, as a kept element can tie with a masked-out 0 only where its ReLU passes none) in two
+    ops fewer per pool than the general form."""
     m = mask.unsqueeze(-1).to(elements.dtype)
     count = m.sum(dim=-2).clamp(min=1.0)
+    if nonneg:
+        kept = elements * m
+        return torch.cat([kept.sum(dim=-2) / count, kept.amax(dim=-2)], dim=-1)
     mean = (elements * m).sum(dim=-2) / count
     very_low = torch.finfo(elements.dtype).min
     mx = torch.where(m > 0, elements, torch.full_like(elements, very_low)).amax(dim=-2)
@@ -98,6 +106,7 @@ class DeepSetsEncoder(nn.Module):
         self.phi_peer = _mlp([PEER_DIM - 1 + 1, hidden, hidden])
         self.phi_target = _mlp([TARGET_DIM - 1 + 1, hidden, hidden])
         self.rho = _mlp([layout.local_dim + h * (OWN_AT + OWN_DIM) + 4 * hidden, out_dim, out_dim])
+        self._age_cache: tuple[tuple[int, torch.dtype], torch.Tensor] | None = None
 
     def with_layout(self, layout: SwarmObsLayout) -> DeepSetsEncoder:
         """Read observations of another layout (other slot counts) with these weights."""
@@ -109,15 +118,22 @@ class DeepSetsEncoder(nn.Module):
         self.layout = layout
         return self
 
+    def _ages(self, h: int, dtype: torch.dtype) -> torch.Tensor:
+        """[set_history, 1, 1]: the ages of the newest set_history of h steps (0 newest, 1 oldest)."""
+        key = (h, dtype)
+        if self._age_cache is None or self._age_cache[0] != key:
+            age = torch.linspace(1.0, 0.0, h, dtype=dtype)[h - self.set_history :].reshape(-1, 1, 1)
+            self._age_cache = (key, age)
+        return self._age_cache[1]
+
     def _elements(self, slots: torch.Tensor, phi: nn.Module) -> torch.Tensor:
         h = slots.shape[-3]
-        age = torch.linspace(1.0, 0.0, h, dtype=slots.dtype)[h - self.set_history :].reshape(-1, 1, 1)
         slots = slots[..., h - self.set_history :, :, :]
-        age = age.expand(*slots.shape[:-1], 1)
+        age = self._ages(h, slots.dtype).expand(*slots.shape[:-1], 1)
         feats = torch.cat([slots[..., 1:], age], dim=-1)
         mask = slots[..., 0] > 0.5
-        e = phi(feats)
-        return pool(e.flatten(-3, -2), mask.flatten(-2, -1))
+        e = phi(feats)  # ends in a ReLU: >= 0
+        return pool(e.flatten(-3, -2), mask.flatten(-2, -1), nonneg=True)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         local, own, peers, targets = self.layout.split(obs)

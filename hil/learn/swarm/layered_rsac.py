@@ -166,6 +166,9 @@ class Args:
     root: str = str(ROOT)
     threads: int = 1
     """torch threads."""
+    learner_threads: int = 1
+    """1, 2 or 3: the three layers' updates of a gradient step side by side on threads (LayeredCore;
+    the same weights as one thread's, bit for bit), for a machine with that many free cores."""
 
 
 class TeamReplay:
@@ -351,6 +354,58 @@ def critic_view(sp: SwarmPreset, history: int) -> tuple[SwarmPreset, I64]:
     return replace(sp, joint_history=history), cols
 
 
+TeamRows = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
+_TEAM_KEYS = ("team_obs", "team_act", "team_acting", "agent")
+_Entry = tuple[tuple[torch.Tensor, ...], tuple[int, ...], torch.Tensor | None, TeamRows]
+
+
+class _TeamRowCache:
+    """The team's inputs at a batch's loss steps, gathered once per batch and step set: the three layers'
+    twin critics and targets (twelve calls per update of the three) read the same rows of one batch.
+    An entry holds the batch's own tensors (matched by identity and in-place version, so a later batch
+    never reads an earlier one's entry), the step count and the rows ([B, steps] bool, compared by
+    value); the cache keeps the last few. Entries are replaced whole, so learner threads
+    (LayeredCore's learner_threads) at worst gather a set twice."""
+
+    def __init__(self, size: int = 4) -> None:
+        self.size = size
+        self.entries: list[
+            tuple[tuple[torch.Tensor, ...], tuple[int, ...], torch.Tensor | None, TeamRows]
+        ] = []
+
+    def get(self, b: dict[str, torch.Tensor], steps: int, rows: torch.Tensor | None) -> TeamRows:
+        src = tuple(b[k] for k in _TEAM_KEYS)
+        key = (steps, *(t._version for t in src))
+        for tensors, k, r, got in self.entries:
+            if k == key and all(x is y for x, y in zip(tensors, src, strict=True)) and _same_rows(r, rows):
+                return got
+        got = _gather_team(b, steps, rows)
+        self.entries = [(src, key, rows, got), *self.entries[: self.size - 1]]
+        return got
+
+
+def _same_rows(a: torch.Tensor | None, b: torch.Tensor | None) -> bool:
+    if a is None or b is None:
+        return a is b
+    return a is b or (a.shape == b.shape and bool(torch.equal(a, b)))
+
+
+def _gather_team(b: dict[str, torch.Tensor], steps: int, rows: torch.Tensor | None) -> TeamRows:
+    """(obs [..., N, C], act [..., N, 2], flying [..., N, 1], not_me [..., N] bool, the window's UAV
+    [..., 1, 1]) at the first `steps` input steps, [B, steps] leading, or at `rows` of them ([R])."""
+    obs, act = b["team_obs"][:, :steps], b["team_act"][:, :steps]
+    flying = b["team_acting"][:, :steps].unsqueeze(-1)
+    batch, n = obs.shape[0], obs.shape[2]
+    agent = b["agent"].view(-1, 1).expand(batch, steps)
+    if rows is not None:
+        obs, act, flying, agent = obs[rows], act[rows], flying[rows], agent[rows]
+    not_me = torch.arange(n) != agent.unsqueeze(-1)
+    return obs, act, flying, not_me, agent.reshape(*agent.shape, 1, 1)
+
+
+_TEAM_ROWS = _TeamRowCache()
+
+
 class TeamFeatures(nn.Module):
     """Per replayed step: UAV i's own encoding and the pooled [enc(obs_j), a_j, flying_j] of every j != i
     (team_obs: the columns of each UAV's observation the critics read, critic_view)."""
@@ -366,24 +421,25 @@ class TeamFeatures(nn.Module):
         """Features [B, steps, out_dim] of the first `steps` input steps. Only the steps a loss reads are
         computed (with the batch's mask: the trained steps, or their successors when steps is one more
         than the mask's length); the others are zeros."""
-        obs, act = b["team_obs"][:, :steps], b["team_act"][:, :steps]
-        flying = b["team_acting"][:, :steps]
-        batch, n = obs.shape[0], obs.shape[2]
-        agent = b["agent"].view(-1, 1).expand(batch, steps)
         need = self._needed(b, steps)
-        if need is not None:
-            obs, act, flying, agent = obs[need], act[need], flying[need], agent[need]
-        enc = self.enc(obs)  # [..., N, W]
-        others = self.phi(torch.cat([enc, act, flying.unsqueeze(-1)], dim=-1))
-        not_me = torch.arange(n) != agent.unsqueeze(-1)
-        pooled = pool(others, not_me)
-        own = enc.gather(-2, agent.reshape(*agent.shape, 1, 1).expand(*agent.shape, 1, enc.shape[-1]))
-        feats = torch.cat([own.squeeze(-2), pooled], dim=-1)
         if need is None:
-            return feats
-        out = feats.new_zeros(batch, steps, self.out_dim)
+            return self._features(_TEAM_ROWS.get(b, steps, None))
+        feats = self.rows(b, steps, need)
+        out = feats.new_zeros(b["team_obs"].shape[0], steps, self.out_dim)
         out[need] = feats
         return out
+
+    def rows(self, b: dict[str, torch.Tensor], steps: int, rows: torch.Tensor) -> torch.Tensor:
+        """forward(b, steps)[rows] ([R, out_dim], rows [B, steps] bool) computed on those steps only."""
+        return self._features(_TEAM_ROWS.get(b, steps, rows))
+
+    def _features(self, team: TeamRows) -> torch.Tensor:
+        obs, act, flying, not_me, agent = team
+        enc = self.enc(obs)  # [..., N, W]
+        others = self.phi(torch.cat([enc, act, flying], dim=-1))  # ends in a ReLU: >= 0
+        pooled = pool(others, not_me, nonneg=True)
+        own = enc.gather(-2, agent.expand(*agent.shape[:-1], enc.shape[-1])).squeeze(-2)
+        return torch.cat([own, pooled], dim=-1)
 
     @staticmethod
     def _needed(b: dict[str, torch.Tensor], steps: int) -> torch.Tensor | None:
@@ -415,6 +471,10 @@ class TeamCritic(nn.Module):
         out: torch.Tensor = self.team(b, steps)
         return out
 
+    def features_rows(self, b: dict[str, torch.Tensor], steps: int, rows: torch.Tensor) -> torch.Tensor:
+        """seq_features(b, steps)[rows] ([R, F]), computed on those steps only."""
+        return self.team.rows(b, steps, rows)
+
     def q(self, feats: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         out: torch.Tensor = self.head(torch.cat([feats, action], dim=-1))
         return out.squeeze(-1)
@@ -435,6 +495,11 @@ class TeamChoiceCritic(nn.Module):
 
     def qs_seq(self, b: dict[str, torch.Tensor], steps: int) -> torch.Tensor:
         out: torch.Tensor = self.head(self.team(b, steps))
+        return out
+
+    def qs_rows(self, b: dict[str, torch.Tensor], steps: int, rows: torch.Tensor) -> torch.Tensor:
+        """qs_seq(b, steps)[rows] ([R, 2]) with the features and the head on those steps only."""
+        out: torch.Tensor = self.head(self.team.rows(b, steps, rows))
         return out
 
 
@@ -497,6 +562,8 @@ class MaLayeredRsac:
         for name in ("updates_per_step", "learning_starts"):
             if getattr(a, name) < 0:
                 raise ConfigError(f"--{name.replace('_', '-')} {getattr(a, name)!r}: expected >= 0")
+        if a.learner_threads not in (1, 2, 3):
+            raise ConfigError(f"--learner-threads {a.learner_threads!r}: expected 1, 2 or 3")
         if not (math.isfinite(a.utd) and a.utd >= 0.0):
             raise ConfigError(f"--utd {a.utd!r}: expected a finite number >= 0 (gradient steps per env step)")
         self.a = a
@@ -523,7 +590,7 @@ class MaLayeredRsac:
             lambda: TeamChoiceCritic(critic_enc, a.enc_width, a.head),
         )
         self.env = VecSwarmEnv(sp, a.num_envs, seed=a.seed)
-        self.core = LayeredCore(a, self.nets, self.gen, self._prior_actions)
+        self.core = LayeredCore(a, self.nets, self.gen, self._prior_actions, a.learner_threads)
         capacity = math.ceil(a.replay_size / a.num_envs) + a.burn_in + a.train_len + 2
         self.replay = TeamReplay(
             a.num_envs,

@@ -4,7 +4,9 @@ fail, and a run that trains, evaluates, checkpoints and resumes to the same weig
 from __future__ import annotations
 
 import csv
+from collections.abc import Callable
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -13,13 +15,14 @@ import torch
 
 from edge.policy.observation import ACT_DIM
 from hil.errors import ConfigError
-from hil.learn.nav.networks import Actor
-from hil.learn.nav.rsac import ContinuousSac, SacHyper
-from hil.learn.swarm.encoder import make_encoder
+from hil.learn.nav.networks import Actor, Selector
+from hil.learn.nav.rsac import ContinuousSac, DiscreteSac, SacHyper
+from hil.learn.swarm.encoder import make_encoder, pool
 from hil.learn.swarm.env import VecSwarmEnv, obs_dim
 from hil.learn.swarm.layered_rsac import (
     Args,
     MaLayeredRsac,
+    TeamChoiceCritic,
     TeamCritic,
     TeamReplay,
     evaluate_across_n,
@@ -27,6 +30,7 @@ from hil.learn.swarm.layered_rsac import (
     utd_updates,
 )
 from hil.learn.swarm.presets import SWARM_QUAD
+from tests.hil.learn.nav.test_rsac import _reference_continuous, _reference_discrete
 
 SP2 = SWARM_QUAD.with_agents(2)
 UPDATES = 300
@@ -273,6 +277,9 @@ def test_bad_arguments_are_named(tmp_path: Path) -> None:
         MaLayeredRsac(replace(_args(tmp_path, 60), num_envs=0))
     with pytest.raises(ConfigError, match="--selector 'best'"):
         MaLayeredRsac(replace(_args(tmp_path, 60), selector="best"))
+    for threads in (0, 4):
+        with pytest.raises(ConfigError, match=f"--learner-threads {threads}: expected 1, 2 or 3"):
+            MaLayeredRsac(replace(_args(tmp_path, 60), learner_threads=threads))
     for bad in (-0.5, float("nan"), float("inf")):
         with pytest.raises(ConfigError, match="--utd"):
             MaLayeredRsac(replace(_args(tmp_path, 60), utd=bad))
@@ -292,3 +299,134 @@ def test_team_features_are_computed_only_on_the_steps_a_loss_reads_and_equal_the
         full, part = q.seq_features(everything, steps), q.seq_features(b, steps)
         assert torch.equal(full[need], part[need])
         assert not part[~need].any() and full[~need].any()
+
+
+def _team_maker(encoder: str) -> Callable[[], torch.nn.Module]:
+    return lambda: make_encoder(encoder, SP2, 16, 16)
+
+
+class _WholeWindowCritic(TeamCritic):
+    """TeamCritic with its features over every step of the window (the batch's mask not read) and no
+    row-restricted method: the form rsac.py's updates fall back to."""
+
+    features_rows = None  # type: ignore[assignment]
+
+    def seq_features(self, b: dict[str, torch.Tensor], steps: int) -> torch.Tensor:
+        return super().seq_features({k: v for k, v in b.items() if k != "mask"}, steps)
+
+
+class _WholeWindowChoiceCritic(TeamChoiceCritic):
+    qs_rows = None  # type: ignore[assignment]
+
+    def qs_seq(self, b: dict[str, torch.Tensor], steps: int) -> torch.Tensor:
+        return super().qs_seq({k: v for k, v in b.items() if k != "mask"}, steps)
+
+
+@pytest.mark.parametrize("encoder", ["flat", "deepsets"])
+def test_the_team_critics_row_restricted_updates_equal_the_whole_window_ones(encoder: str) -> None:
+    """Features and heads of the team critics on the steps a loss reads only (features_rows, qs_rows),
+    the DeepSets actors' encoders on each window's steps up to its last read one: the same losses and,
+    after three updates of each learner, the same weights as the masked whole-window form (everything
+    on every step, test_rsac's reference updates), within 1e-6."""
+    torch.set_num_threads(1)
+    rep, _ = _filled_replay()
+    b = rep.sample_tensors(16)
+    in_dim = b["x"].shape[-1]
+    make = _team_maker(encoder)
+    q, qc = torch.rand(16, 8) < 0.5, torch.rand(16, 9) < 0.5
+    critic, whole = TeamCritic(make, 16, (16,)), _WholeWindowCritic(make, 16, (16,))
+    whole.load_state_dict(critic.state_dict())
+    assert torch.allclose(critic.features_rows(b, 8, q), whole.seq_features(b, 8)[q], rtol=0.0, atol=1e-6)
+    choice, whole_c = TeamChoiceCritic(make, 16, (16,)), _WholeWindowChoiceCritic(make, 16, (16,))
+    whole_c.load_state_dict(choice.state_dict())
+    assert torch.allclose(choice.qs_rows(b, 9, qc), whole_c.qs_seq(b, 9)[qc], rtol=0.0, atol=1e-6)
+
+    hp = SacHyper(1e-3, 0.99, 0.05, 16, (16,), -2.0, 0.1, smooth_weight=0.3)
+    learners = []
+    for kind in (TeamCritic, _WholeWindowCritic):
+        torch.manual_seed(4)
+        actor = Actor(in_dim, ACT_DIM, 16, [16], encoder=make_encoder("deepsets", SP2, 16, 16))
+        learners.append(ContinuousSac(in_dim, ACT_DIM, hp, actor, partial(kind, make, 16, (16,))))
+    fast, ref = learners
+    for _ in range(3):
+        noise = fast.draw_noise(b)
+        got = fast.update(b, b["rew"][..., 0], None, noise)
+        want = _reference_continuous(ref, b, b["rew"][..., 0], None, noise)
+        for key, value in want.items():
+            assert abs(got[key] - value) < 1e-6 * max(1.0, abs(value)), key
+    _close(fast, ref)
+    discrete = []
+    for kind_c in (TeamChoiceCritic, _WholeWindowChoiceCritic):
+        torch.manual_seed(5)
+        selector = Selector(in_dim, 16, [16], encoder=make_encoder("deepsets", SP2, 16, 16), raw_tail=ACT_DIM)
+        discrete.append(DiscreteSac(in_dim, hp, selector, partial(kind_c, make, 16, (16,))))
+    fast_d, ref_d = discrete
+    for _ in range(3):
+        got = fast_d.update(b, b["rew"][..., 2])
+        want = _reference_discrete(ref_d, b, b["rew"][..., 2])
+        for key, value in want.items():
+            assert abs(got[key] - value) < 1e-6 * max(1.0, abs(value)), key
+    _close(fast_d, ref_d)
+    # The actor's restricted pass: the same outputs at and before each window's last read step.
+    rows = b["mask"] > 0
+    upto = rows.flip(-1).cummax(-1).values.flip(-1)
+    assert not upto.all()  # some windows end early: their later steps are skipped
+    full, part = fast.actor.dist(b["x"][:, :-1]), fast.actor.dist(b["x"][:, :-1], rows=rows)
+    for f, g in zip(full[:2], part[:2], strict=True):
+        assert torch.allclose(f[rows], g[rows], rtol=0.0, atol=1e-6)
+    f_feat = fast.actor.features(b["x"][:, :-1])[0]
+    assert torch.allclose(f_feat[upto], fast.actor.features(b["x"][:, :-1], rows=rows)[0][upto], atol=1e-6)
+
+
+def _close(a: torch.nn.Module, b: torch.nn.Module) -> None:
+    sa, sb = a.state_dict(), b.state_dict()
+    assert sa.keys() == sb.keys()
+    for k in sa:
+        assert torch.allclose(sa[k], sb[k], rtol=0.0, atol=1e-6), k
+
+
+def test_the_pool_of_relu_outputs_equals_the_general_pool_in_values_and_gradients() -> None:
+    g = torch.Generator().manual_seed(2)
+    pre = torch.randn(6, 5, 4, 8, generator=g, requires_grad=True)
+    mask = torch.rand(6, 5, 4, generator=g) < 0.5
+    mask[0, 0] = False  # an empty set
+    mask[1, 1] = True
+    weights = torch.randn(6, 5, 16, generator=g)
+    grads = []
+    for nonneg in (False, True):
+        out = pool(torch.relu(pre), mask, nonneg=nonneg)
+        grads.append((out, torch.autograd.grad((out * weights).sum(), pre)[0]))
+    (general, g_general), (fast, g_fast) = grads
+    assert torch.equal(general, fast) and not general[0, 0].any()
+    assert torch.equal(g_general, g_fast) and g_general.abs().sum() > 0
+
+
+def test_the_team_row_cache_never_gives_another_batch_or_a_changed_one_its_rows() -> None:
+    rep, _ = _filled_replay()
+    torch.manual_seed(0)
+    q = TeamCritic(_team_maker("flat"), 16, (16,))
+    b1, b2 = rep.sample_tensors(32), rep.sample_tensors(32)
+    rows = torch.ones(32, 8, dtype=torch.bool)
+    f1 = q.features_rows(b1, 8, rows)
+    f2 = q.features_rows(b2, 8, rows)  # another batch of the same shapes and rows
+    assert not torch.equal(f1, f2)
+    assert torch.equal(f2, q.seq_features({k: v for k, v in b2.items() if k != "mask"}, 8)[rows])
+    b1["team_act"].neg_()  # changed in place: its rows are gathered again
+    assert not torch.equal(q.features_rows(b1, 8, rows), f1)
+    assert torch.equal(q.features_rows(b1, 8, ~rows), f1[:0])
+
+
+def test_the_layers_updated_side_by_side_end_bit_identical_to_one_after_another(tmp_path: Path) -> None:
+    weights = []
+    for threads in (1, 3):
+        torch.set_num_threads(1)
+        m = MaLayeredRsac(replace(_args(tmp_path, 200, tag=f"t{threads}"), learner_threads=threads))
+        for _ in range(20):
+            m.collect_step()
+        for _ in range(3):
+            m.learn_step()
+        weights.append({f"{n}.{k}": v for n, net in m.nets.items() for k, v in net.state_dict().items()})
+        weights[-1]["next draw"] = torch.randn(4)
+    assert weights[0].keys() == weights[1].keys()
+    for k in weights[0]:
+        assert torch.equal(weights[0][k], weights[1][k]), k
