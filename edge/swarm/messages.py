@@ -23,8 +23,9 @@ the CDR decoder sees a byte. Sizes: a state message is 96 bytes with a phase nam
 is why its covariances travel as binary16 (float32 would make it 120 bytes): see PeerVehicleState.msg.
 A time-sync message is 42 bytes + 18 a peer (+ alignment), uav detections 58 + 20 a sighting, claims
 (the allocation auction, edge.core.allocation) 54 bytes + about 18 a target (202 with 8) + 8 a serviced
-one, target observations (geolocated detections, edge.core.estimation.targets) 34 + 56 an observation,
-map diffs (edge.mapping.diffs) 70 bytes + 7 a run (+ alignment), at most MAX_RUNS_PER_MESSAGE runs.
+one, target observations (geolocated detections, edge.core.estimation.targets) 30 + 56 an observation (34
+with none), map diffs (edge.mapping.diffs) 70 bytes + 7 a run (+ alignment), at most MAX_RUNS_PER_MESSAGE
+runs.
 
 Decoding validates every field (finite numbers, non-negative variances, lengths, a phase of at most
 PHASE_MAX_BYTES) and raises `MalformedMessageError` or `BadValueError`; the link counts and drops.
