@@ -108,6 +108,14 @@ class DiffCounters:
     def drop(self, reason: str) -> None:
         self.dropped[reason] = self.dropped.get(reason, 0) + 1
 
+    def add(self, other: DiffCounters) -> None:
+        """Another set of counts into these."""
+        self.received += other.received
+        self.applied += other.applied
+        self.cells_applied += other.cells_applied
+        for reason, n in other.dropped.items():
+            self.dropped[reason] = self.dropped.get(reason, 0) + n
+
 
 class DiffGrid:
     """The mission box at the map's resolution: cell indices, linear indices and centres."""
@@ -123,12 +131,6 @@ class DiffGrid:
             max(1, math.ceil(box.size_m[2] / resolution_m - 1e-9)),
         )
         self.size = int(np.prod(self.shape))
-
-    def linear_of(self, points: FloatArray) -> NDArray[np.int64]:
-        """The linear index of the cell of each (N, 3) point (clipped into the box)."""
-        idx = self.index_of(points).reshape(-1, 3)
-        out: NDArray[np.int64] = np.ravel_multi_index((idx[:, 0], idx[:, 1], idx[:, 2]), self.shape)
-        return out
 
     def index_of(self, point: FloatArray) -> NDArray[np.int64]:
         idx = np.floor((np.asarray(point, dtype=np.float64) - self.lo) / self.resolution_m).astype(np.int64)
@@ -412,12 +414,7 @@ class DiffExchange:
         one = DiffCounters()  # the insert runs outside the lock: `stats` never waits for the octree
         cells = apply_diff(diff, builder, self.differ, one)
         with self._lock:
-            c = self.counters
-            c.received += one.received
-            c.applied += one.applied
-            c.cells_applied += one.cells_applied
-            for reason, n in one.dropped.items():
-                c.dropped[reason] = c.dropped.get(reason, 0) + n
+            self.counters.add(one)
         return cells
 
     def drop(self, reason: str) -> None:
@@ -460,7 +457,6 @@ class DiffExchange:
 #: `ray_cells` does not sample a batch whose samples would be more than this many times the cells of the
 #: box of its rays (sampling them would cost more than reading the box).
 SAMPLE_CAP: Final = 8
-_FACES = np.array([[0, 0, 0], [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]])
 
 
 def ray_cells(batch: ScanBatch, grid: DiffGrid, *, max_points: float = math.inf) -> NDArray[np.int64] | None:

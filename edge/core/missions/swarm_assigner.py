@@ -268,13 +268,8 @@ class SwarmAssigner:
             since = prev - gap
         else:
             return
-        old = self._resync_since_ns
-        if since is None or (self._resync_ns and old is None):
-            self._resync_since_ns = None  # everything kept
-        elif self._resync_ns and old is not None:
-            self._resync_since_ns = min(since, old)  # one pending already: the union of the two
-        else:
-            self._resync_since_ns = since
+        # one pending already: it sends what both would
+        self._resync_since_ns = _earliest(since, self._resync_since_ns) if self._resync_ns else since
         repeat = round(self.params.resync_repeat_s * NS)
         self._resync_ns = sorted({t_ns, *((t_ns + repeat,) if repeat else ())})
 
@@ -436,7 +431,7 @@ class SwarmAssigner:
             elif b is None:
                 tid = track.track_id
                 old, due = self._held_back.get(tid, (since, t_ns))  # the first hold's time stays
-                self._held_back[tid] = (None if since is None or old is None else min(since, old), due)
+                self._held_back[tid] = (_earliest(since, old), due)
         self._send(t_ns, self._observations_of(tids, since))
 
     def _send_held_back(self, t_ns: int) -> None:
@@ -468,3 +463,8 @@ def _now(tr: TargetTrack, t_ns: int) -> NE:
     at most MAX_PREDICT_S (a target unseen for a minute is not carried off by its last velocity)."""
     dt = min(max(0.0, (t_ns - tr.t_ns) / NS), MAX_PREDICT_S)
     return (tr.pos_ned_m[0] + tr.vel_ne_mps[0] * dt, tr.pos_ned_m[1] + tr.vel_ne_mps[1] * dt)
+
+
+def _earliest(a: int | None, b: int | None) -> int | None:
+    """The earlier of two "own observations from then on" times, None meaning all of them."""
+    return None if a is None or b is None else min(a, b)
