@@ -22,10 +22,17 @@ the CDR decoder sees a byte. Sizes: a state message is 96 bytes with a phase nam
 (`state_message_size`; 88 + the phase's length), 960 B/s at 10 Hz before the middleware's framing. That
 is why its covariances travel as binary16 (float32 would make it 120 bytes): see PeerVehicleState.msg.
 A time-sync message is 42 bytes + 18 a peer (+ alignment), uav detections 58 + 20 a sighting, claims
-(the allocation auction, edge.core.allocation) 54 bytes + about 18 a target (202 with 8) + 8 a serviced
-one, target observations (geolocated detections, edge.core.estimation.targets) 30 + 56 an observation (34
-with none), map diffs (edge.mapping.diffs) 70 bytes + 7 a run (+ alignment), at most MAX_RUNS_PER_MESSAGE
-runs.
+(the allocation auction, edge.core.allocation) 58 bytes + about 18 a target (206 with 8) + 8 a serviced
+one + 16 a refuted one (+ alignment), target observations (geolocated detections,
+edge.core.estimation.targets) 30 + 56 an observation (34 with none), map diffs (edge.mapping.diffs) 70
+bytes + 7 a run (+ alignment), at most MAX_RUNS_PER_MESSAGE runs.
+
+Refutations travel in the claims (`PeerClaims.msg`'s `refuted`, `PeerRefutation.msg`: uint64 track_id,
+float64 age_s): the targets the sender refutes now, each with the age of the last frame that looked at it
+without a fix, at most MAX_CLAIMS, sent every round while they hold (state, like the serviced set: a lost
+or partitioned message is repaired by the next round, a revived track leaves the set). An age and not a
+time, so the receiver dates the frame on its own clock (arrival less the age: late by the link's
+latency) without the sender's clock. A NaN, infinite or negative age is a BadValueError both ways.
 
 Decoding validates every field (finite numbers, non-negative variances, lengths, a phase of at most
 PHASE_MAX_BYTES) and raises `MalformedMessageError` or `BadValueError`; the link counts and drops.
@@ -43,7 +50,7 @@ from typing import Any, Final, cast
 import numpy as np
 from rosbags.typesys.store import Typestore
 
-from edge.core.allocation.auction import Claim, ClaimSet
+from edge.core.allocation.auction import Claim, ClaimSet, Refutation
 from edge.core.types import (
     AltitudeEstimate,
     Cov3,
@@ -300,6 +307,13 @@ def _claims_msg(msgtype: str, header: Any, p: ClaimSet, tag: Any) -> Any:
     _finite(prices, "claims.prices_s")
     if any(v < 0 for v in prices):
         raise BadValueError(f"claims.prices_s: negative price in {prices!r}")
+    if len(p.refuted) > MAX_CLAIMS:
+        raise BadValueError(f"claims: {len(p.refuted)} refuted targets, at most {MAX_CLAIMS}")
+    ref = _cls("edge_msgs/msg/PeerRefutation")
+    refuted = []
+    for r in p.refuted:
+        _check_refutation(r.track_id, r.age_s)
+        refuted.append(ref(r.track_id, float(r.age_s)))
     return _cls(msgtype)(
         header,
         p.epoch,
@@ -308,8 +322,16 @@ def _claims_msg(msgtype: str, header: Any, p: ClaimSet, tag: Any) -> Any:
         np.array(prices, dtype=np.float64),
         np.array([c.winner_id for c in p.claims], dtype=np.uint16),
         np.array(p.serviced, dtype=np.uint64),
+        refuted,
         tag,
     )
+
+
+def _check_refutation(track_id: int, age_s: float) -> None:
+    if not (isinstance(track_id, int) and 0 <= track_id < 2**64):
+        raise BadValueError(f"claims.refuted: track id {track_id!r} is not a uint64")
+    if not (math.isfinite(age_s) and age_s >= 0):
+        raise BadValueError(f"claims.refuted: track {track_id}'s age {age_s!r} s is not a finite number >= 0")
 
 
 def _targets_msg(msgtype: str, header: Any, sender_id: int, p: TargetReports, tag: Any) -> Any:
@@ -444,7 +466,15 @@ def _claims_payload(msg: Any) -> ClaimSet:
     claims = tuple(
         Claim(int(t), p, int(w)) for t, p, w in zip(msg.target_ids, prices, msg.winners, strict=True)
     )
-    return ClaimSet(int(msg.epoch), int(msg.epoch_origin), claims, tuple(int(t) for t in msg.serviced))
+    if len(msg.refuted) > MAX_CLAIMS:
+        raise BadValueError(f"claims: {len(msg.refuted)} refuted targets, at most {MAX_CLAIMS}")
+    refuted = []
+    for r in msg.refuted:
+        tid, age = int(r.track_id), float(r.age_s)
+        _check_refutation(tid, age)
+        refuted.append(Refutation(tid, age))
+    serviced = tuple(int(t) for t in msg.serviced)
+    return ClaimSet(int(msg.epoch), int(msg.epoch_origin), claims, serviced, tuple(refuted))
 
 
 def _targets_payload(msg: Any, sender_id: int) -> TargetReports:

@@ -8,6 +8,7 @@ from edge.core.allocation.auction import (
     AuctionVehicle,
     Claim,
     ClaimSet,
+    Refutation,
 )
 from edge.core.allocation.cost import CostModel, CostParams
 from edge.core.allocation.oracle import (
@@ -42,6 +43,7 @@ __all__ = [
     "CylinderObstacle",
     "ObstacleShape",
     "PathPlanner",
+    "Refutation",
     "equilibrium_prices",
     "hungarian",
     "sequential_greedy",

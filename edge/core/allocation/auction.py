@@ -40,7 +40,9 @@ current target too). Several vehicles starting one at the same time agree on the
 partition the larger epoch wins; with equal epochs the vectors merge and the auction settles conflicts.
 
 Serviced targets travel in the same message as a grow-only set (the union is kept), so a target
-serviced by one vehicle is never taken again by another.
+serviced by one vehicle is never taken again by another. So do the targets the sender refutes
+(`Refutation`: negative evidence, edge.core.missions.swarm_assigner); the auction itself ignores them, the
+assigner takes them out of the targets it sets.
 
 Bad input is dropped and counted (`drops`), never raised: a sender or a winner outside the roster, a
 NaN or infinite or negative price, a message from this vehicle's own id.
@@ -72,14 +74,26 @@ class Claim:
 
 
 @dataclass(frozen=True, slots=True)
+class Refutation:
+    """A target the sender refutes: its camera (or a peer's, passed on) looked where the track is on
+    several frames in a row and fixed nothing (edge.core.missions.swarm_assigner). `age_s`: how long before
+    the claims were made the last such frame was (an age, not a time: it needs no clock of the sender's);
+    a fix of the track captured after that frame brings it back."""
+
+    track_id: int
+    age_s: float
+
+
+@dataclass(frozen=True, slots=True)
 class ClaimSet:
-    """A vehicle's auction state as broadcast (kind "claims"): its epoch, every target's entry, and the
-    targets it knows to be serviced."""
+    """A vehicle's auction state as broadcast (kind "claims"): its epoch, every target's entry, the targets
+    it knows to be serviced, and those it refutes (state, sent every round while they hold)."""
 
     epoch: int
     epoch_origin: int
     claims: tuple[Claim, ...]
     serviced: tuple[int, ...] = ()
+    refuted: tuple[Refutation, ...] = ()
 
 
 @dataclass(frozen=True, slots=True)

@@ -9,6 +9,22 @@ mission's `TargetAssigner` interface, one per daemon.
                    took for a target on a few frames, a walker its track lost)
     peer messages  receive_observations / receive_claims / heard: a peer's observations into the same map,
                    its `ClaimSet` into the `AuctionVehicle` (edge.core.allocation.auction)
+    refutations    shared: every round's claims carry the tracks this daemon refutes (`Refutation`: the
+                   track id, the age of the last frame that looked at it without a fix; its own and those
+                   it took from peers, so they spread over several hops), and a peer's are taken like its
+                   own (`receive_refutations`): refuted here from that frame on (dated on this clock:
+                   arrival less the age, so late by the link's latency), out of the allocation and the
+                   resync, until a fix captured after it, own or a peer's, brings the track back on every
+                   daemon (the fix travels as any observation). Not taken: a refutation whose frame is
+                   older than a fix of the track this map has (`stale_refutation`: the track came back
+                   since, and the peer, not told yet, repeats it; a replay on the wire is the link's to
+                   drop, by sequence number); a NaN, infinite or negative age (`bad_refutation`); an id
+                   this map does not hold (`unknown_track`: the peer's track not heard of yet, or not yet
+                   merged here with this map's own track of the target; taken from the same peer's next
+                   claims once the map holds it: an id this map merged is taken under its id now). Each
+                   is counted once a sender and episode (when the sender first names the track, or for
+                   another reason), not at every round it repeats it. Before, a refutation stayed local:
+                   on the JSBSim decoy flight three vehicles flew to the decoy in turn
     peer positions note_peer: where each peer is (its track), for the peers' estimated cost rows
     assignment     every `round_s` (and at once when a peer holding a claim is due to be counted lost):
                    the map's confirmed unserviced targets to the auction, own costs and
@@ -51,7 +67,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from edge.core.allocation.auction import AuctionParams, AuctionVehicle, ClaimSet
+from edge.core.allocation.auction import AuctionParams, AuctionVehicle, ClaimSet, Refutation
 from edge.core.allocation.cost import CostModel
 from edge.core.estimation.geolocation import GroundFix
 from edge.core.estimation.targets import TargetMap, TargetMapParams, TargetTrack
@@ -66,6 +82,8 @@ NS = 1_000_000_000
 #: Observations in one re-sent `PeerTargets`: edge.swarm.messages.MAX_TARGET_OBSERVATIONS, a message of
 #: 30 + 56 x 64 = 3,614 bytes in CDR (the codec's limit is 16,384).
 MAX_OBSERVATIONS_PER_MESSAGE = 64
+#: Refuted tracks in one claims message: edge.swarm.messages.MAX_CLAIMS (16 bytes each).
+MAX_REFUTED = 256
 #: A track is moved on at its velocity for at most this long past its last update (s).
 MAX_PREDICT_S = 5.0
 
@@ -141,7 +159,14 @@ class SwarmAssigner:
         self.outbox: list[Outgoing] = []
         self.changes = 0
         """How often the target the auction gives this vehicle changed (the mission counts its own too)."""
-        self.drops: dict[str, int] = {"own_id": 0, "unknown_sender": 0, "observer_mismatch": 0}
+        self.drops: dict[str, int] = {
+            "own_id": 0,
+            "unknown_sender": 0,
+            "observer_mismatch": 0,
+            "bad_refutation": 0,
+            "unknown_track": 0,
+            "stale_refutation": 0,
+        }
         """Peer messages dropped here (the map and the auction count their own)."""
         self._seq = 0
         self._next_round_ns: int | None = None
@@ -155,6 +180,11 @@ class SwarmAssigner:
         self.refuted: set[int] = set()
         """Tracks the camera looked at max_misses frames in a row without a fix: not allocated."""
         self._miss_ns: dict[int, int] = {}  # track -> the last frame that looked at it and saw nothing
+        self._fix_ns: dict[int, int] = {}  # track -> the newest capture time of a fix of it (own or a peer's)
+        # peer -> the track ids its last claims refuted, and why each was not taken (None: taken)
+        self._peer_refuted: dict[int, dict[int, str | None]] = {}
+        self.shared: dict[str, int] = {"refutations_taken": 0}
+        """Peers' refutations taken here (a track this daemon did not refute yet)."""
         self._own: dict[int, list[GeoObservation]] = {}  # track -> own observations of it (thinned)
         self._last_heard: dict[int, int] = {}  # peer -> the newest time heard of it
         self._resync_ns: list[int] = []  # when a resync is due
@@ -203,6 +233,7 @@ class SwarmAssigner:
         for tid, t in zip(ids, times, strict=True):
             if tid is not None:
                 self._misses.pop(tid, None)
+                self._fix_ns[tid] = max(t, self._fix_ns.get(tid, t))
                 if t > self._miss_ns.get(tid, -1):
                     self.refuted.discard(tid)
 
@@ -285,6 +316,53 @@ class SwarmAssigner:
     def receive_claims(self, sender_id: int, claims: ClaimSet, t_ns: int) -> None:
         self._alive(sender_id, t_ns)
         self.auction.receive(sender_id, claims, t_ns)
+        self.receive_refutations(sender_id, claims.refuted, t_ns)
+
+    def receive_refutations(self, sender_id: int, refuted: Sequence[Refutation], t_ns: int) -> None:
+        """A peer's refutations (its claims' `refuted`, received at t_ns on this clock), taken like this
+        daemon's own; see the module docstring. Never raises: what is not taken is counted."""
+        if sender_id == self.vehicle_id or sender_id not in self.roster:
+            self.drops["own_id" if sender_id == self.vehicle_id else "unknown_sender"] += 1
+            return
+        before = self._peer_refuted.get(sender_id, {})
+        named: dict[int, str | None] = {}
+        for r in refuted:
+            why = self._take_refutation(r, t_ns)
+            tid = r.track_id if isinstance(r.track_id, int) else -1
+            if why is not None and before.get(tid, "") != why:
+                self.drops[why] += 1
+            named[tid] = why
+        self._peer_refuted[sender_id] = named
+
+    def _take_refutation(self, r: Refutation, t_ns: int) -> str | None:
+        """One peer refutation taken (None) or why not."""
+        age = r.age_s
+        if not (
+            isinstance(r.track_id, int) and isinstance(age, int | float) and math.isfinite(age) and age >= 0
+        ):
+            return "bad_refutation"
+        tid = self.map.current_id(r.track_id)
+        track = None if tid is None else self.map.track(tid)
+        if tid is None or track is None:
+            return "unknown_track"
+        if track.serviced:
+            return None
+        frame_ns = t_ns - round(age * NS)
+        if self._fix_ns.get(tid, frame_ns - 1) >= frame_ns:
+            return "stale_refutation"
+        if tid not in self.refuted:
+            self.refuted.add(tid)
+            self.shared["refutations_taken"] += 1
+        self._miss_ns[tid] = max(frame_ns, self._miss_ns.get(tid, frame_ns))
+        return None
+
+    def refutations(self, t_ns: int) -> tuple[Refutation, ...]:
+        """What this daemon's claims carry at t_ns: every track it refutes (own or taken), ids ascending."""
+        return tuple(
+            Refutation(tid, max(0.0, (t_ns - self._miss_ns[tid]) / NS))
+            for tid in sorted(self.refuted)
+            if tid in self._miss_ns
+        )[:MAX_REFUTED]
 
     def take_outbox(self) -> list[Outgoing]:
         out, self.outbox = self.outbox, []
@@ -338,6 +416,7 @@ class SwarmAssigner:
         self.refuted &= live  # merged away or dropped
         self._misses = {t: k for t, k in self._misses.items() if t in live}
         self._miss_ns = {t: k for t, k in self._miss_ns.items() if t in live}
+        self._fix_ns = {t: k for t, k in self._fix_ns.items() if t in live}
         self._rekey_own()
         if self._resync_ns and t_ns >= self._resync_ns[0]:
             self._resync_ns = [t for t in self._resync_ns if t > t_ns]
@@ -358,7 +437,11 @@ class SwarmAssigner:
         rows = self.costs.rows(positions, targets, holding) if targets else {}
         own = rows.pop(self.vehicle_id, {})
         self.auction.set_costs(own, rows)
-        self.outbox.append(PeerClaims(t_ns, self.vehicle_id, self.auction.step(t_ns)))
+        claims = self.auction.step(t_ns)
+        refuted = self.refutations(t_ns)
+        if refuted:
+            claims = ClaimSet(claims.epoch, claims.epoch_origin, claims.claims, claims.serviced, refuted)
+        self.outbox.append(PeerClaims(t_ns, self.vehicle_id, claims))
         lost = self.auction.lost
         self._orphans = frozenset(t for t, v in self._holders.items() if v in lost)
         self._holders = {t: v for v, t in self.auction.assignment().items()}

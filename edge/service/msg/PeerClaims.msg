@@ -8,4 +8,5 @@ uint64[] target_ids        # target-map track ids (edge.core.estimation.targets)
 float64[] prices_s         # seconds of value; float64 so every daemon compares the very same number
 uint16[] winners           # vehicle id of the highest bid; 65535: none (a warm-start price)
 uint64[] serviced          # targets known to be serviced (a grow-only set)
+PeerRefutation[] refuted   # targets the sender refutes now (out of its allocation until a newer fix)
 uint8[6] tag

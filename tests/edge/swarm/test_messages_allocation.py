@@ -4,15 +4,17 @@ travel the lockstep link signed and on the receiver's clock, and bad ones are re
 from __future__ import annotations
 
 import math
+import struct
 from importlib import resources
 from typing import Any
 
 import pytest
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from edge.core.allocation import Claim, ClaimSet
+from edge.core.allocation import Claim, ClaimSet, Refutation
 from edge.core.types import Cov3, GeoObservation
 from edge.swarm.kinds import KINDS
+from edge.swarm.lockstep import WALL_EPOCH_NS
 from edge.swarm.messages import BadValueError, TargetReports, decode, encode
 from tests.edge.swarm.helpers import MS, S, bus_of, resigned, set_f32, signed
 
@@ -28,10 +30,56 @@ def test_claims_round_trip_exactly_prices_in_float64() -> None:
     c = ClaimSet(4, 3, (Claim(2**40 + 1, 1234.56789012345, 3), Claim(5, 0.0, 65535)), (9, 2**33))
     data = bytes(encode("claims", 1, 900, 3, c))
     assert decode("claims", data) == c
-    assert len(data) == 114
+    assert len(data) == 118
     eight = ClaimSet(1, 1, tuple(Claim(i, 1.0, 1) for i in range(8)))
-    assert len(encode("claims", 1, 1, 1, eight)) == 202  # 8 targets: 1 kB/s at 5 rounds a second
+    assert len(encode("claims", 1, 1, 1, eight)) == 206  # 8 targets: 1 kB/s at 5 rounds a second
     assert decode("claims", bytes(encode("claims", 1, 900, 3, ClaimSet(0, 0, ())))) == ClaimSet(0, 0, ())
+
+
+def test_refutations_round_trip_in_the_claims_16_bytes_each() -> None:
+    base = ClaimSet(4, 3, (Claim(5, 1.5, 3),), (9,))
+    two = ClaimSet(4, 3, base.claims, base.serviced, (Refutation(2**40 + 1, 0.0), Refutation(7, 12.625)))
+    data = bytes(encode("claims", 1, 900, 3, two))
+    assert decode("claims", data) == two
+    assert len(data) == len(encode("claims", 1, 900, 3, base)) + 4 + 2 * 16  # 4: alignment to 8
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -0.5])
+def test_a_refutation_age_that_is_not_a_finite_non_negative_number_is_refused_both_ways(bad: float) -> None:
+    with pytest.raises(BadValueError, match=r"claims\.refuted: track 7's age"):
+        encode("claims", 1, 1, 1, ClaimSet(1, 1, (), (), (Refutation(7, bad),)))
+    bus, links = bus_of((1, 2))
+    good = signed(
+        "claims", ClaimSet(1, 1, (), (), (Refutation(7, 0.25),)), sender=2, stamp_ns=T0, roster=(1, 2)
+    )
+    bad_wire = bytearray(good)
+    struct.pack_into("<d", bad_wire, len(bad_wire) - 6 - 8, bad)  # the age: the last field before the tag
+    bus.publish(None, "swarm/bench/2/claims", resigned(bad_wire), T0)
+    assert [m.kind for m in links[1].poll(T0 + 10 * MS) if m.kind != "timesync"] == []
+    assert links[1].stats.drops["bad_value"] == 1
+
+
+def test_claims_with_a_refutation_replayed_or_cut_short_are_dropped_and_counted() -> None:
+    bus, links = bus_of((1, 2))
+    wire = signed(
+        "claims", ClaimSet(1, 1, (), (), (Refutation(7, 0.25),)), sender=2, stamp_ns=T0, roster=(1, 2)
+    )
+    bus.publish(None, "swarm/bench/2/claims", wire, T0)
+    bus.publish(None, "swarm/bench/2/claims", wire, T0 + MS)  # the same bytes again
+    later = signed(
+        "claims",
+        ClaimSet(1, 1, (), (), (Refutation(7, 0.5),)),
+        sender=2,
+        stamp_ns=T0 + MS,
+        roster=(1, 2),
+        wall_ns=WALL_EPOCH_NS + MS,
+    )
+    short = resigned(bytes(later[:-14]) + bytes(later[-6:]))  # the age's 8 bytes cut out, signed again
+    bus.publish(None, "swarm/bench/2/claims", short, T0 + 2 * MS)
+    got = [m for m in links[1].poll(T0 + 10 * MS) if m.kind == "claims"]
+    assert [m.payload for m in got] == [ClaimSet(1, 1, (), (), (Refutation(7, 0.25),))]
+    drops = links[1].stats.drops
+    assert (drops["replay"], drops["malformed"]) == (1, 1)
 
 
 def test_target_observations_round_trip_with_the_sender_as_observer() -> None:
