@@ -62,7 +62,8 @@ each daemon's map holds, a confirmed track, serviced or not, within SERVICE_MATC
 `maps_reconsistent_s` (from the heal until every map holds the same ones; None: never; the row's is the
 worst) and `maps_differ_at_heal` (those some held and not all at the heal). What the daemons' map
 resyncs sent (`SwarmAssigner.resync`, edge.core.missions.swarm_assigner) is each vehicle's `resync`
-(resyncs, messages, observations and their CDR `bytes`, 30 + 56 an observation). Bad faults are
+(resyncs, messages, observations and their CDR `bytes`, 30 + 56 an observation), `refresh` the same
+for its low-rate refreshes (`SwarmAssigner.refresh`). Bad faults are
 refused at load naming the key: a vehicle outside the fleet, groups overlapping, empty, naming unknown
 vehicles or holding the whole fleet, a duration not above 0, a decoy outside the area, inside an
 obstacle or near a target.
@@ -721,6 +722,8 @@ class VehicleResult:
     resync: dict[str, int] = field(default_factory=dict)
     """The daemon's map resyncs (`SwarmAssigner.resync`: resyncs, messages, observations) and their bytes
     in CDR (30 + 56 an observation, each message)."""
+    refresh: dict[str, int] = field(default_factory=dict)
+    """The daemon's low-rate map refreshes (`SwarmAssigner.refresh`, the same counts) and their bytes."""
     summary: str = ""
 
 
@@ -984,6 +987,8 @@ class _Vehicle:
             r.assigner_drops = {k: n for k, n in m.assigner.all_drops().items() if n}
             rs = m.assigner.resync
             r.resync = {**rs, "bytes": 30 * rs["messages"] + 56 * rs["observations"]}
+            rf = m.assigner.refresh
+            r.refresh = {**rf, "bytes": 30 * rf["messages"] + 56 * rf["observations"]}
         if not self.dead:
             self.link.close()
         return r
@@ -1332,6 +1337,7 @@ def _vehicle_json(v: VehicleResult) -> dict[str, Any]:
         "peer_link": v.peer_link,
         "assigner_drops": v.assigner_drops,
         "resync": v.resync,
+        "refresh": v.refresh,
         "lost_changes": [[round(t, 3), list(lost)] for t, lost in v.lost_changes],
         "epochs_started": v.epochs,
         "summary": v.summary,

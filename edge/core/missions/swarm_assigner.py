@@ -47,6 +47,13 @@ mission's `TargetAssigner` interface, one per daemon.
                    unchanged), and a re-sent fix older than the frame that refuted a track does not
                    bring it back. Kept: at most `resync_kept_per_track` own observations a track
                    (thinned to every other one when full, so they still span its history)
+    refresh        every `refresh_s` (10 s), on a live link too: of every track believed now and not
+                   serviced, `refresh_per_track` (3) own observations spread over those kept, in the same
+                   messages as a resync (`refresh` counts them). A peer that has the track drops them as
+                   duplicates; one that lacks it (a resync lost twice, a target seen only during a cut
+                   and by nobody since) confirms it from one refresh: before, it stayed unknown there until
+                   somebody saw it again. Bounded: 56 B x refresh_per_track a track, every refresh_s (5
+                   believed unserviced targets: 870 B, 87 B/s a vehicle)
 
 The outbox (`take_outbox`, the mission's `peer_outbox`) is what the driver sends on the peer link: the
 core's `PeerTargets` (kind "targets") and `PeerClaims` (kind "claims"). What arrives comes in as the
@@ -64,7 +71,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 from edge.core.allocation.auction import AuctionParams, AuctionVehicle, ClaimSet, Refutation
@@ -117,13 +124,24 @@ class SwarmAssignerParams:
     that never had the target confirms it from them alone): 32 x 56 B = 1.8 kB a track at most."""
     resync_repeat_s: float = 1.0
     """The resync is sent again this long after the first (0: once): a lossy link may lose the first."""
+    refresh_s: float = 10.0
+    """The low-rate refresh (0: none): this often, `refresh_per_track` own observations of every track
+    believed and not serviced, so a resync lost twice (or a target one side saw only during a cut, when
+    nobody sees it again) is repaired within refresh_s; see the module docstring."""
+    refresh_per_track: int = 3
+    """Own observations a track in each refresh, spread over those kept (oldest and newest among them):
+    the map's confirm_hits (3), so a receiver that never had the target confirms it from one refresh."""
 
     def __post_init__(self) -> None:
+        if self.refresh_per_track < 1:
+            raise ValueError(
+                f"SwarmAssignerParams.refresh_per_track must be >= 1, got {self.refresh_per_track!r}"
+            )
         if self.resync_kept_per_track < 1:
             raise ValueError(
                 f"SwarmAssignerParams.resync_kept_per_track must be >= 1, got {self.resync_kept_per_track!r}"
             )
-        for name in ("resync_after_s", "resync_repeat_s"):
+        for name in ("resync_after_s", "resync_repeat_s", "refresh_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"SwarmAssignerParams.{name} must be a finite number >= 0, got {v!r}")
@@ -192,6 +210,9 @@ class SwarmAssigner:
         self._held_back: dict[int, tuple[int | None, int]] = {}  # track a resync held back -> since, when
         self.resync: dict[str, int] = {"resyncs": 0, "messages": 0, "observations": 0}
         """Resyncs sent (see the module docstring), their messages and observations."""
+        self.refresh: dict[str, int] = {"refreshes": 0, "messages": 0, "observations": 0}
+        """Refreshes sent (refresh_s), their messages and observations."""
+        self._next_refresh_ns: int | None = None
 
     # ------------------------------------------------------------------ the mission's interface
     def note_frame(
@@ -423,6 +444,8 @@ class SwarmAssigner:
             self._send_resync(t_ns)
         elif self._held_back:
             self._send_held_back(t_ns)
+        elif self._refresh_due(t_ns):
+            self._send(t_ns, self.refresh_observations(), self.refresh)
         targets = {tr.track_id: _now(tr, t_ns) for tr in m.confirmed() if tr.track_id not in self.refuted}
         self.auction.set_targets(targets, t_ns)
         # A lost peer is neither a bidder nor a crowd: its track coasts on for seconds after its daemon
@@ -530,15 +553,44 @@ class SwarmAssigner:
                 obs.extend(self._observations_of([cur], since))
         self._send(t_ns, sorted(obs, key=lambda o: (o.t_ns, o.seq)))
 
-    def _send(self, t_ns: int, obs: Sequence[GeoObservation]) -> None:
+    def _refresh_due(self, t_ns: int) -> bool:
+        """Whether the refresh is due at this round (the first refresh_s after the first round)."""
+        period = round(self.params.refresh_s * NS)
+        if not period:
+            return False
+        if self._next_refresh_ns is None:
+            self._next_refresh_ns = t_ns + period
+        if t_ns < self._next_refresh_ns:
+            return False
+        self._next_refresh_ns = t_ns + period
+        return True
+
+    def refresh_observations(self) -> list[GeoObservation]:
+        """What a refresh sends now: of every track `believed` now (True) and not serviced (the claims carry
+        that), refresh_per_track own observations spread over those kept, each with the track's id now."""
+        k = self.params.refresh_per_track
+        out: list[GeoObservation] = []
+        for track in self.map.tracks():
+            if track.serviced or not self.believed(track, 0):
+                continue
+            own = self._own.get(track.track_id, [])
+            if len(own) > k:
+                last = len(own) - 1
+                own = [own[last]] if k == 1 else [own[round(i * last / (k - 1))] for i in range(k)]
+            out.extend(replace(o, track_id=track.track_id) for o in own)
+        return sorted(out, key=lambda o: (o.t_ns, o.seq))
+
+    def _send(self, t_ns: int, obs: Sequence[GeoObservation], counts: dict[str, int] | None = None) -> None:
+        """obs in messages of at most MAX_OBSERVATIONS_PER_MESSAGE, counted in `resync` (or `counts`)."""
         if not obs:
             return
         n = MAX_OBSERVATIONS_PER_MESSAGE
         chunks = [tuple(obs[k : k + n]) for k in range(0, len(obs), n)]
         self.outbox.extend(PeerTargets(t_ns, self.vehicle_id, c) for c in chunks)
-        self.resync["resyncs"] += 1
-        self.resync["messages"] += len(chunks)
-        self.resync["observations"] += len(obs)
+        c = self.resync if counts is None else counts
+        c["resyncs" if counts is None else "refreshes"] += 1
+        c["messages"] += len(chunks)
+        c["observations"] += len(obs)
 
 
 def _now(tr: TargetTrack, t_ns: int) -> NE:

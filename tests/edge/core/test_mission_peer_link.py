@@ -148,7 +148,9 @@ def test_three_vehicles_share_targets_and_claims_over_the_links_twin_and_service
     assert bus.refused == 0
     for link, a in zip(bus.links, swarm, strict=True):
         assert link.stats.dropped == 0
-        assert a.map.drops == {"bad_value": 0, "unknown_observer": 0, "duplicate": 0}
+        # Duplicates: only the peers' low-rate refreshes (SwarmAssigner.refresh_s), all fused already.
+        refreshed = sum(b.refresh["observations"] for b in swarm if b is not a)
+        assert a.map.drops == {"bad_value": 0, "unknown_observer": 0, "duplicate": refreshed}, refreshed
         assert not any(a.auction.stats.drops.values())
         assert bus.received[(a.vehicle_id, "claims")] > 100 and bus.received[(a.vehicle_id, "targets")] > 10
 

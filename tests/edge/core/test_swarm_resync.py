@@ -103,10 +103,48 @@ def test_a_target_seen_only_during_the_cut_reaches_the_other_map_after_the_heal(
 
 def test_without_the_resync_the_target_stays_unknown_to_the_other_map() -> None:
     """The gap the resync closes: observations made during the cut are sent once, into the cut."""
-    pair = assigners(SwarmAssignerParams(resync_after_s=1e6))
-    assert fly(pair, until_s=8.0) is None
+    pair = assigners(SwarmAssignerParams(resync_after_s=1e6, refresh_s=0.0))
+    assert fly(pair, until_s=12.0) is None
     assert near(pair[0], TARGET) and not near(pair[1], TARGET)
-    assert pair[0].resync["resyncs"] == 0
+    assert pair[0].resync["resyncs"] == 0 and pair[0].refresh["refreshes"] == 0
+
+
+def test_a_resync_that_never_arrived_is_repaired_by_the_low_rate_refresh() -> None:
+    """No resync reaches vehicle 2 (here: none sent, as if it and its repeat were both lost): the refresh,
+    10 s after the first round, carries three of vehicle 1's observations of TARGET, and vehicle 2
+    confirms it from them alone. Before, it stayed unknown there (the test above)."""
+    pair = assigners(SwarmAssignerParams(resync_after_s=1e6))
+    seen_at = fly(pair, until_s=11.0)
+    v1, v2 = pair
+    assert seen_at is not None and 10.0 <= seen_at <= 10.5, seen_at
+    assert near(v2, TARGET) == near(v1, TARGET)
+    # One refresh: A (held by vehicle 1, seen since) and TARGET, three observations each; bytes bounded.
+    assert v1.refresh == {"refreshes": 1, "messages": 1, "observations": 6}
+    assert v1.resync["resyncs"] == 0
+
+
+def test_the_refresh_spreads_its_picks_and_leaves_out_serviced_and_refuted_tracks() -> None:
+    v1, _ = assigners(SwarmAssignerParams(refresh_per_track=3))
+    t = 0
+    for ne in ((5.0, 0.0), (10.0, 20.0), (30.0, 30.0)):
+        for _ in range(7):
+            t += S // 10
+            v1.note_frame(t, (0.0, 0.0), [fix(t, ne)], lambda ne: False)
+    a, b, c = (tr.track_id for tr in v1.map.tracks())
+    v1.serviced(t, b)
+    for _ in range(5):  # c looked at without a fix: refuted
+        t += S // 10
+        v1.note_frame(t, (0.0, 0.0), [], lambda ne: math.dist(ne, (30.0, 30.0)) < 1.0)
+    assert c in v1.refuted
+    got = v1.refresh_observations()
+    assert [o.track_id for o in got] == [a, a, a]
+    assert [o.seq for o in got] == [0, 3, 6]  # the first, middle and last of the seven kept
+    one, _ = assigners(SwarmAssignerParams(refresh_per_track=1))
+    for k in range(1, 5):
+        one.note_frame(k * S // 10, (0.0, 0.0), [fix(k * S // 10)], lambda ne: False)
+        if k == 2:
+            assert one.refresh_observations() == []  # tentative: not believed
+    assert [o.seq for o in one.refresh_observations()] == [3]  # the newest
 
 
 def test_a_target_the_vehicle_flies_to_is_held_back_until_its_camera_sees_it_again() -> None:
@@ -252,7 +290,14 @@ def test_the_resync_is_due_on_a_peer_heard_again_after_silence_not_on_every_mess
 
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("resync_kept_per_track", 0), ("resync_after_s", math.nan), ("resync_repeat_s", -1.0)],
+    [
+        ("resync_kept_per_track", 0),
+        ("resync_after_s", math.nan),
+        ("resync_repeat_s", -1.0),
+        ("refresh_s", math.inf),
+        ("refresh_s", -1.0),
+        ("refresh_per_track", 0),
+    ],
 )
 def test_bad_resync_params_are_refused_naming_the_field(field: str, value: float) -> None:
     with pytest.raises(ValueError, match=f"SwarmAssignerParams.{field}"):
