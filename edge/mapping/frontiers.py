@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Final
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,7 +31,13 @@ from scipy import ndimage
 
 from edge.mapping.occupancy import FREE, UNKNOWN, FloatArray, MapError, MissionBox, OccupancyMap
 from edge.mapping.scans import DepthCamera
-from edge.mapping.viewpoints import GridGeometry, ViewpointParams, best_viewpoint
+from edge.mapping.viewpoints import (
+    GridGeometry,
+    ScoredCandidates,
+    ViewpointParams,
+    score_clusters,
+    select_viewpoint,
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -128,7 +135,7 @@ def find_frontiers(
 
     `flight_band_ned_m` = (z_top, z_bottom) clamps viewpoints into the heights the vehicle flies at.
     `camera` (with a band): camera viewpoints (module docstring), the one nearest `vehicle_ned_m` among
-    the best.
+    the best (all clusters scored at once: `edge.mapping.viewpoints.score_clusters`).
     """
     mask = frontier_mask(grid.labels)
     labelled, count = ndimage.label(mask, structure=np.ones((3, 3, 3), dtype=bool))
@@ -144,39 +151,43 @@ def find_frontiers(
     if camera is not None and flight_band_ned_m is not None:
         z = 0.5 * (flight_band_ned_m[0] + flight_band_ned_m[1])
         geom = GridGeometry(grid.labels, grid.lo, grid.grid_m, z, vparams.clearance_m)
-    frontiers: list[Frontier] = []
+    parts: list[NDArray[np.int64]] = []
     for label, slc in enumerate(ndimage.find_objects(labelled), start=1):
         if slc is None:
             continue
         local = np.argwhere(labelled[slc] == label)
         if local.shape[0] < min_cluster_cells:
             continue
-        for cells in _split(local + np.array([s.start for s in slc]), max_cluster_cells):
-            pts = grid.point_of(cells)
-            centroid = pts.mean(axis=0)
-            nearest = cells[int(np.argmin(np.linalg.norm(pts - centroid, axis=1)))]
-            view = grid.point_of(nearest)
-            if flight_band_ned_m is not None:
-                view[2] = float(np.clip(view[2], flight_band_ned_m[0], flight_band_ned_m[1]))
-            gain = round(float(gain_field[tuple(nearest)]))
-            yaw: float | None = None
-            if geom is not None and camera is not None:
-                vp = best_viewpoint(
-                    geom, grid.point_of(_unknown_next_to(grid, cells)), camera, vparams, vehicle_ned_m
-                )
-                if vp is None:
-                    gain = 0
-                else:
-                    view, yaw, gain = np.asarray(vp.pos_ned_m), vp.yaw_rad, vp.gain_cells
-            frontiers.append(
-                Frontier(
-                    cells=int(cells.shape[0]),
-                    centroid_ned_m=_tuple3(centroid),
-                    viewpoint_ned_m=_tuple3(view),
-                    gain_cells=gain,
-                    yaw_rad=yaw,
-                )
+        parts.extend(_split(local + np.array([s.start for s in slc]), max_cluster_cells))
+    scored: list[ScoredCandidates | None] = [None] * len(parts)
+    if geom is not None and camera is not None:
+        nears = _unknown_next_to_each(grid, parts)
+        scored = score_clusters(geom, [grid.point_of(near) for near in nears], camera, vparams)
+    frontiers: list[Frontier] = []
+    for cells, sc in zip(parts, scored, strict=True):
+        pts = grid.point_of(cells)
+        centroid = pts.mean(axis=0)
+        nearest = cells[int(np.argmin(np.linalg.norm(pts - centroid, axis=1)))]
+        view = grid.point_of(nearest)
+        if flight_band_ned_m is not None:
+            view[2] = float(np.clip(view[2], flight_band_ned_m[0], flight_band_ned_m[1]))
+        gain = round(float(gain_field[tuple(nearest)]))
+        yaw: float | None = None
+        if geom is not None:
+            vp = select_viewpoint(sc, vparams, vehicle_ned_m)
+            if vp is None:
+                gain = 0
+            else:
+                view, yaw, gain = np.asarray(vp.pos_ned_m), vp.yaw_rad, vp.gain_cells
+        frontiers.append(
+            Frontier(
+                cells=int(cells.shape[0]),
+                centroid_ned_m=_tuple3(centroid),
+                viewpoint_ned_m=_tuple3(view),
+                gain_cells=gain,
+                yaw_rad=yaw,
             )
+        )
     frontiers.sort(key=lambda f: (-f.cells, f.viewpoint_ned_m))
     return frontiers
 
@@ -184,12 +195,30 @@ def find_frontiers(
 _SIX = np.array([(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)], dtype=np.int64)
 
 
-def _unknown_next_to(grid: LabelGrid, cells: NDArray[np.int64]) -> NDArray[np.int64]:
-    """The unknown 6-neighbours of a cluster's cells (what seeing the frontier reveals), each once."""
+def _unknown_next_to_each(grid: LabelGrid, parts: list[NDArray[np.int64]]) -> list[NDArray[np.int64]]:
+    """The unknown 6-neighbours of each cluster's cells (what seeing the frontier reveals), each once, in
+    row order (np.unique(nb, axis=0)'s, cluster by cluster); a cluster's own cells when it has none. One
+    unique over (cluster, linear index) keys for all clusters at once."""
+    if not parts:
+        return []
+    shape = np.asarray(grid.shape)
+    cells = np.concatenate(parts)
+    owner = np.repeat(np.arange(len(parts)), [c.shape[0] for c in parts])
     nb = (cells[:, None, :] + _SIX[None, :, :]).reshape(-1, 3)
-    nb = nb[np.all(nb >= 0, axis=1) & np.all(nb < np.asarray(grid.shape), axis=1)]
-    nb = nb[grid.labels[nb[:, 0], nb[:, 1], nb[:, 2]] == UNKNOWN]
-    out: NDArray[np.int64] = np.unique(nb, axis=0) if nb.shape[0] else cells
+    who = np.repeat(owner, _SIX.shape[0])
+    ok = np.all(nb >= 0, axis=1) & np.all(nb < shape, axis=1)
+    nb, who = nb[ok], who[ok]
+    unknown = grid.labels[nb[:, 0], nb[:, 1], nb[:, 2]] == UNKNOWN
+    nb, who = nb[unknown], who[unknown]
+    size = int(np.prod(shape))
+    keys = np.unique(who * size + np.ravel_multi_index((nb[:, 0], nb[:, 1], nb[:, 2]), grid.shape))
+    owners, linear = np.divmod(keys, size)
+    found = np.stack(np.unravel_index(linear, grid.shape), axis=-1).astype(np.int64)
+    bounds = np.searchsorted(owners, np.arange(len(parts) + 1))
+    out = []
+    for i, part in enumerate(parts):
+        mine = found[bounds[i] : bounds[i + 1]]
+        out.append(mine if mine.shape[0] else part)
     return out
 
 
@@ -232,15 +261,28 @@ def order_frontiers(
 
 
 def _nearest_neighbour_tour(cost: FloatArray) -> list[int]:
+    """From stop 0, the cheapest stop left next, ties to the lowest index: Python's min over the stops
+    left by (cost, index), as np.argmin's first minimum of the row with the stops taken set to inf
+    (a row all inf: the lowest index left; with a NaN left, Python's min itself)."""
     n = cost.shape[0]
     tour = [0]
-    left = set(range(1, n))
-    while left:
-        last = tour[-1]
-        nxt = min(left, key=lambda j: (cost[last, j], j))
+    left = np.ones(n, dtype=bool)
+    left[0] = False
+    for _ in range(n - 1):
+        row = np.where(left, cost[tour[-1]], np.inf)
+        if np.isnan(row).any():
+            nxt = min((int(j) for j in np.flatnonzero(left)), key=lambda j: (row[j], j))
+        else:
+            nxt = int(np.argmin(row))
+            if not left[nxt]:
+                nxt = int(np.flatnonzero(left)[0])
         tour.append(nxt)
-        left.remove(nxt)
+        left[nxt] = False
     return tour
+
+
+#: `_two_opt` reads the candidates' changes this many rows (segment starts i) at a time.
+TWO_OPT_ROWS: Final = 8
 
 
 def _two_opt(tour: list[int], cost: FloatArray, max_passes: int = 20) -> list[int]:
@@ -249,9 +291,10 @@ def _two_opt(tour: list[int], cost: FloatArray, max_passes: int = 20) -> list[in
     First improvement, in the order i = 1.., k = i + 1.. (the segment tour[i..k] reversed), scanning on
     after each move; passes until one improves nothing. The legs are not symmetric (a leg's cost is divided
     by the gain at its end), so a reversal changes the legs inside the segment too; every candidate's
-    change is read from prefix sums of the forward and the backward legs, all (i, k) of a tour at once, so
-    a move costs O(n^2) numpy work instead of O(n^3) Python (80 frontiers: 434 ms of a control tick
-    before).
+    change is read from prefix sums of the forward and the backward legs, `TWO_OPT_ROWS` rows of (i, k)
+    at a time from where the scan is, so a move costs O(rows x n) numpy work (80 frontiers: 434 ms of a
+    control tick with whole paths summed in Python, 6-19 ms with all n x n candidates read again after
+    each move, this machine under load).
 
     delta(i, k) = c[t(i-1), t(k)] + B(i..k) + c[t(i), t(k+1)] - c[t(i-1), t(i)] - F(i..k) - c[t(k), t(k+1)]
 
@@ -264,31 +307,36 @@ def _two_opt(tour: list[int], cost: FloatArray, max_passes: int = 20) -> list[in
     m = cost.shape[0]
     padded = np.zeros((m + 1, m + 1))  # a leg to "after the last stop" (index m) costs nothing
     padded[:m, :m] = cost
-    i_idx = np.arange(n)[:, None]
     k_idx = np.arange(n)[None, :]
-    candidate = (i_idx >= 1) & (k_idx > i_idx)
     best = np.array(tour, dtype=np.int64)
     for _ in range(max_passes):
         improved = False
         start = 0  # the flat index (i * n + k) the scan has reached in this pass
-        while True:
-            t_next = np.append(best, m)  # t(k + 1), m past the end
-            fwd = np.cumsum(np.concatenate([[0.0], cost[best[:-1], best[1:]]]))
-            bwd = np.cumsum(np.concatenate([[0.0], cost[best[1:], best[:-1]]]))
-            prev = best[np.maximum(i_idx - 1, 0)]
+        stale = True
+        while start < n * n:
+            if stale:
+                t_next = np.append(best, m)  # t(k + 1), m past the end
+                fwd = np.cumsum(np.concatenate([[0.0], cost[best[:-1], best[1:]]]))
+                bwd = np.cumsum(np.concatenate([[0.0], cost[best[1:], best[:-1]]]))
+                stale = False
+            r0 = max(1, start // n)
+            i_idx = np.arange(r0, min(n, r0 + TWO_OPT_ROWS))[:, None]
+            prev = best[i_idx - 1]
             old = (
                 padded[prev, best[i_idx]] + (fwd[k_idx] - fwd[i_idx]) + padded[best[k_idx], t_next[k_idx + 1]]
             )
             new = (
                 padded[prev, best[k_idx]] + (bwd[k_idx] - bwd[i_idx]) + padded[best[i_idx], t_next[k_idx + 1]]
             )
-            better = np.flatnonzero((candidate & (new - old < -1e-9)).ravel()[start:])
+            flat_idx = i_idx * n + k_idx
+            better = np.flatnonzero(((k_idx > i_idx) & (flat_idx >= start) & (new - old < -1e-9)).ravel())
             if better.size == 0:
-                break
-            flat = start + int(better[0])
+                start = (r0 + i_idx.shape[0]) * n
+                continue
+            flat = int(flat_idx.ravel()[better[0]])
             i, k = divmod(flat, n)
             best[i : k + 1] = best[i : k + 1][::-1].copy()
-            improved = True
+            improved, stale = True, True
             start = flat + 1
         if not improved:
             break

@@ -210,6 +210,81 @@ def test_the_tours_2_opt_moves_as_the_whole_path_version_does() -> None:
         assert _two_opt(start, cost) == _two_opt_by_whole_paths(start, cost)
 
 
+def _nearest_neighbour_by_min(cost: np.ndarray) -> list[int]:
+    """The nearest-neighbour tour as first written: Python's min over a set of the stops left."""
+    tour, left = [0], set(range(1, cost.shape[0]))
+    while left:
+        nxt = min(left, key=lambda j: (cost[tour[-1], j], j))
+        tour.append(nxt)
+        left.remove(nxt)
+    return tour
+
+
+def _two_opt_all_rows(tour: list[int], cost: np.ndarray, max_passes: int = 20) -> list[int]:
+    """The prefix-sum 2-opt of 379d07b: all n x n candidates read again after each move."""
+    n, m = len(tour), cost.shape[0]
+    if n < 3:
+        return list(tour)
+    padded = np.zeros((m + 1, m + 1))
+    padded[:m, :m] = cost
+    i_idx, k_idx = np.arange(n)[:, None], np.arange(n)[None, :]
+    candidate = (i_idx >= 1) & (k_idx > i_idx)
+    best = np.array(tour, dtype=np.int64)
+    for _ in range(max_passes):
+        improved, start = False, 0
+        while True:
+            t_next = np.append(best, m)
+            fwd = np.cumsum(np.concatenate([[0.0], cost[best[:-1], best[1:]]]))
+            bwd = np.cumsum(np.concatenate([[0.0], cost[best[1:], best[:-1]]]))
+            prev = best[np.maximum(i_idx - 1, 0)]
+            old = (
+                padded[prev, best[i_idx]] + (fwd[k_idx] - fwd[i_idx]) + padded[best[k_idx], t_next[k_idx + 1]]
+            )
+            new = (
+                padded[prev, best[k_idx]] + (bwd[k_idx] - bwd[i_idx]) + padded[best[i_idx], t_next[k_idx + 1]]
+            )
+            better = np.flatnonzero((candidate & (new - old < -1e-9)).ravel()[start:])
+            if better.size == 0:
+                break
+            flat = start + int(better[0])
+            i, k = divmod(flat, n)
+            best[i : k + 1] = best[i : k + 1][::-1].copy()
+            improved, start = True, flat + 1
+        if not improved:
+            break
+    return [int(v) for v in best]
+
+
+def test_the_tour_is_the_same_as_before_on_fields_of_up_to_90_frontiers() -> None:
+    # The control tick's tour: the nearest-neighbour start by argmin instead of Python's min, and the
+    # 2-opt reading TWO_OPT_ROWS rows of candidates from where its scan is instead of all n x n after
+    # each move: the same tours, move for move, on random fields (ties in the costs included: points
+    # on a 4 m lattice, equal gains) and on costs with inf and NaN in them.
+    rng = np.random.default_rng(11)
+    for trial in range(60):
+        n = int(rng.integers(2, 91))
+        if trial % 4 == 0:
+            points = rng.integers(0, 5, (n + 1, 3)).astype(np.float64) * 4.0
+            gains = np.full(n + 1, 9.0)
+        else:
+            points = rng.uniform(0.0, 40.0, (n + 1, 3))
+            gains = rng.integers(1, 200, n + 1).astype(np.float64)
+        gains[0] = 1.0
+        cost = np.linalg.norm(points[:, None] - points[None], axis=-1) / np.power(gains, trial % 3 / 2)
+        start = _nearest_neighbour_tour(cost)
+        assert start == _nearest_neighbour_by_min(cost)
+        assert _two_opt(start, cost) == _two_opt_all_rows(start, cost)
+    odd = np.array(
+        [
+            [0.0, np.inf, np.inf, 2.0],
+            [1.0, 0.0, np.nan, 1.0],
+            [np.inf, 1.0, 0.0, 3.0],
+            [1.0, np.inf, np.inf, 0.0],
+        ]
+    )
+    assert _nearest_neighbour_tour(odd) == _nearest_neighbour_by_min(odd)
+
+
 def test_the_builder_refreshes_only_where_rays_landed_and_misses_no_change() -> None:
     # The view re-reads the grid in two boxes, the level rays' thin slab and the rest (depth frustum,
     # downward range), not the box of the rays' reach round the origin: the grid must still equal a

@@ -5,7 +5,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
+from scipy import ndimage
 
+from edge.mapping import frontiers as fr
+from edge.mapping import viewpoints as vp
 from edge.mapping.frontiers import Frontier, LabelGrid, find_frontiers, order_frontiers
 from edge.mapping.occupancy import FREE, OCCUPIED, UNKNOWN, MissionBox
 from edge.mapping.scans import DepthCamera
@@ -117,3 +121,66 @@ def test_the_tours_gain_exponent_trades_length_for_gain_and_a_bad_one_falls_back
     assert order_frontiers(fronts, here, "tour", 0.0) == [small_near, big_beyond, small_west]
     for bad in (math.nan, -1.0, math.inf):  # the default's order, no error
         assert order_frontiers(fronts, here, "tour", bad) == [big_beyond, small_near, small_west]
+
+
+def _random_map(seed: int) -> LabelGrid:
+    """A 20 x 20 x 6 m grid: known free, unknown blobs (frontiers round them), occupied pillars and
+    slabs (lines of sight blocked, candidates without room to stand)."""
+    rng = np.random.default_rng(seed)
+    grid = LabelGrid(MissionBox((0.0, 0.0, -6.0), (20.0, 20.0, 0.0)), G)
+    grid.labels[:] = FREE
+    for _ in range(12):
+        lo = rng.integers(0, [45, 45, 12])
+        grid.labels[tuple(slice(a, a + s) for a, s in zip(lo, rng.integers(3, [12, 12, 8]), strict=True))] = (
+            UNKNOWN
+        )
+    for _ in range(10):
+        lo = rng.integers(0, [48, 48, 0], endpoint=True)
+        size = rng.integers(1, [4, 4, 15], endpoint=True)
+        grid.labels[tuple(slice(a, a + s) for a, s in zip(lo, size, strict=True))] = OCCUPIED
+    return grid
+
+
+def test_all_clusters_scored_at_once_equal_one_by_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    """find_frontiers scores every cluster in one batch (score_clusters, fields of view first, box-free
+    lines of sight untraced): the same viewpoints, yaws and gains, bit for bit, as scoring each cluster
+    alone, and the unknown neighbours found at once as cluster by cluster with np.unique(axis=0)."""
+    for seed, group in ((1, vp.PAIRS_PER_GROUP), (2, 500), (3, 1)):  # one group, a few, one a cluster
+        monkeypatch.setattr(vp, "PAIRS_PER_GROUP", group)
+        grid = _random_map(seed)
+        here = np.array([10.0, 10.0, Z])
+        fronts = find_frontiers(grid, flight_band_ned_m=(Z, Z), camera=CAMERA, vehicle_ned_m=here)
+        assert len(fronts) > 10 and sum(f.yaw_rad is not None for f in fronts) > 5
+        geom = GridGeometry(grid.labels, grid.lo, grid.grid_m, Z, vp.ViewpointParams().clearance_m)
+        mask = fr.frontier_mask(grid.labels)
+        labelled, _ = ndimage.label(mask, structure=np.ones((3, 3, 3), dtype=bool))
+        parts = [
+            part
+            for label, slc in enumerate(ndimage.find_objects(labelled), start=1)
+            if slc is not None and np.sum(labelled[slc] == label) >= 8
+            for part in fr._split(np.argwhere(labelled[slc] == label) + np.array([s.start for s in slc]), 200)
+        ]
+        nears = fr._unknown_next_to_each(grid, parts)
+        clusters = [grid.point_of(n) for n in nears]
+        clusters.append(np.full((4, 3), np.nan))  # bad input among them: None, the others unchanged
+        batch = vp.score_clusters(geom, clusters, CAMERA)
+        assert batch[-1] is None
+        for cells, near, got, cl in zip(parts, nears, batch, clusters, strict=False):
+            nb = (cells[:, None, :] + fr._SIX[None, :, :]).reshape(-1, 3)
+            nb = nb[np.all(nb >= 0, axis=1) & np.all(nb < np.asarray(grid.shape), axis=1)]
+            nb = nb[grid.labels[nb[:, 0], nb[:, 1], nb[:, 2]] == UNKNOWN]
+            assert np.array_equal(near, np.unique(nb, axis=0) if nb.shape[0] else cells)
+            alone = vp.score_candidates(geom, cl, CAMERA)
+            assert got is not None and alone is not None
+            for name in ("pos", "gain", "yaw", "centroid_ne"):
+                assert np.array_equal(getattr(got, name), getattr(alone, name)), name
+            assert (got.total, got.sampled) == (alone.total, alone.sampled)
+        expected = [
+            (int(c.shape[0]), best_viewpoint(geom, cl, CAMERA, vehicle_ned_m=here))
+            for c, cl in zip(parts, clusters, strict=False)
+        ]
+        seen = {
+            (f.cells, f.viewpoint_ned_m, f.yaw_rad, f.gain_cells) for f in fronts if f.yaw_rad is not None
+        }
+        want = {(n, v.pos_ned_m, v.yaw_rad, v.gain_cells) for n, v in expected if v is not None}
+        assert seen == want
