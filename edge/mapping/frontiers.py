@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Final
 
 import numpy as np
 from numpy.typing import NDArray
@@ -141,16 +140,18 @@ def find_frontiers(
     labelled, count = ndimage.label(mask, structure=np.ones((3, 3, 3), dtype=bool))
     if count == 0:
         return []
-    unknown = (grid.labels == UNKNOWN).astype(np.float32)
-    r_cells = max(1, round(gain_radius_m / grid.grid_m))
-    gain_field = (
-        ndimage.uniform_filter(unknown, size=2 * r_cells + 1, mode="constant") * (2 * r_cells + 1) ** 3
-    )
     geom: GridGeometry | None = None
     vparams = viewpoint_params or ViewpointParams()
     if camera is not None and flight_band_ned_m is not None:
         z = 0.5 * (flight_band_ned_m[0] + flight_band_ned_m[1])
         geom = GridGeometry(grid.labels, grid.lo, grid.grid_m, z, vparams.clearance_m)
+    gain_field: FloatArray | None = None  # with a camera, the gain is what it sees instead
+    if geom is None:
+        unknown = (grid.labels == UNKNOWN).astype(np.float32)
+        r_cells = max(1, round(gain_radius_m / grid.grid_m))
+        gain_field = (
+            ndimage.uniform_filter(unknown, size=2 * r_cells + 1, mode="constant") * (2 * r_cells + 1) ** 3
+        )
     parts: list[NDArray[np.int64]] = []
     for label, slc in enumerate(ndimage.find_objects(labelled), start=1):
         if slc is None:
@@ -171,7 +172,7 @@ def find_frontiers(
         view = grid.point_of(nearest)
         if flight_band_ned_m is not None:
             view[2] = float(np.clip(view[2], flight_band_ned_m[0], flight_band_ned_m[1]))
-        gain = round(float(gain_field[tuple(nearest)]))
+        gain = 0 if gain_field is None else round(float(gain_field[tuple(nearest)]))
         yaw: float | None = None
         if geom is not None:
             vp = select_viewpoint(sc, vparams, vehicle_ned_m)
@@ -261,28 +262,15 @@ def order_frontiers(
 
 
 def _nearest_neighbour_tour(cost: FloatArray) -> list[int]:
-    """From stop 0, the cheapest stop left next, ties to the lowest index: Python's min over the stops
-    left by (cost, index), as np.argmin's first minimum of the row with the stops taken set to inf
-    (a row all inf: the lowest index left; with a NaN left, Python's min itself)."""
     n = cost.shape[0]
     tour = [0]
-    left = np.ones(n, dtype=bool)
-    left[0] = False
-    for _ in range(n - 1):
-        row = np.where(left, cost[tour[-1]], np.inf)
-        if np.isnan(row).any():
-            nxt = min((int(j) for j in np.flatnonzero(left)), key=lambda j: (row[j], j))
-        else:
-            nxt = int(np.argmin(row))
-            if not left[nxt]:
-                nxt = int(np.flatnonzero(left)[0])
+    left = set(range(1, n))
+    while left:
+        last = tour[-1]
+        nxt = min(left, key=lambda j: (cost[last, j], j))
         tour.append(nxt)
-        left[nxt] = False
+        left.remove(nxt)
     return tour
-
-
-#: `_two_opt` reads the candidates' changes this many rows (segment starts i) at a time.
-TWO_OPT_ROWS: Final = 8
 
 
 def _two_opt(tour: list[int], cost: FloatArray, max_passes: int = 20) -> list[int]:
@@ -291,10 +279,9 @@ def _two_opt(tour: list[int], cost: FloatArray, max_passes: int = 20) -> list[in
     First improvement, in the order i = 1.., k = i + 1.. (the segment tour[i..k] reversed), scanning on
     after each move; passes until one improves nothing. The legs are not symmetric (a leg's cost is divided
     by the gain at its end), so a reversal changes the legs inside the segment too; every candidate's
-    change is read from prefix sums of the forward and the backward legs, `TWO_OPT_ROWS` rows of (i, k)
-    at a time from where the scan is, so a move costs O(rows x n) numpy work (80 frontiers: 434 ms of a
-    control tick with whole paths summed in Python, 6-19 ms with all n x n candidates read again after
-    each move, this machine under load).
+    change is read from prefix sums of the forward and the backward legs, all (i, k) of a tour at once, so
+    a move costs O(n^2) numpy work instead of O(n^3) Python (80 frontiers: 434 ms of a control tick
+    before).
 
     delta(i, k) = c[t(i-1), t(k)] + B(i..k) + c[t(i), t(k+1)] - c[t(i-1), t(i)] - F(i..k) - c[t(k), t(k+1)]
 
@@ -307,36 +294,31 @@ def _two_opt(tour: list[int], cost: FloatArray, max_passes: int = 20) -> list[in
     m = cost.shape[0]
     padded = np.zeros((m + 1, m + 1))  # a leg to "after the last stop" (index m) costs nothing
     padded[:m, :m] = cost
+    i_idx = np.arange(n)[:, None]
     k_idx = np.arange(n)[None, :]
+    candidate = (i_idx >= 1) & (k_idx > i_idx)
     best = np.array(tour, dtype=np.int64)
     for _ in range(max_passes):
         improved = False
         start = 0  # the flat index (i * n + k) the scan has reached in this pass
-        stale = True
-        while start < n * n:
-            if stale:
-                t_next = np.append(best, m)  # t(k + 1), m past the end
-                fwd = np.cumsum(np.concatenate([[0.0], cost[best[:-1], best[1:]]]))
-                bwd = np.cumsum(np.concatenate([[0.0], cost[best[1:], best[:-1]]]))
-                stale = False
-            r0 = max(1, start // n)
-            i_idx = np.arange(r0, min(n, r0 + TWO_OPT_ROWS))[:, None]
-            prev = best[i_idx - 1]
+        while True:
+            t_next = np.append(best, m)  # t(k + 1), m past the end
+            fwd = np.cumsum(np.concatenate([[0.0], cost[best[:-1], best[1:]]]))
+            bwd = np.cumsum(np.concatenate([[0.0], cost[best[1:], best[:-1]]]))
+            prev = best[np.maximum(i_idx - 1, 0)]
             old = (
                 padded[prev, best[i_idx]] + (fwd[k_idx] - fwd[i_idx]) + padded[best[k_idx], t_next[k_idx + 1]]
             )
             new = (
                 padded[prev, best[k_idx]] + (bwd[k_idx] - bwd[i_idx]) + padded[best[i_idx], t_next[k_idx + 1]]
             )
-            flat_idx = i_idx * n + k_idx
-            better = np.flatnonzero(((k_idx > i_idx) & (flat_idx >= start) & (new - old < -1e-9)).ravel())
+            better = np.flatnonzero((candidate & (new - old < -1e-9)).ravel()[start:])
             if better.size == 0:
-                start = (r0 + i_idx.shape[0]) * n
-                continue
-            flat = int(flat_idx.ravel()[better[0]])
+                break
+            flat = start + int(better[0])
             i, k = divmod(flat, n)
             best[i : k + 1] = best[i : k + 1][::-1].copy()
-            improved, stale = True, True
+            improved = True
             start = flat + 1
         if not improved:
             break
