@@ -318,3 +318,53 @@ def test_a_camera_viewpoint_is_reached_facing_its_yaw_or_after_the_turn_time() -
     plain.step(view3(0, (5.0, 5.0)))
     plain.step(at(view3, NS, 0.0))
     assert plain._goal_yaw is None and plain.goals_reached == 1
+
+
+def test_the_tour_ordered_in_the_maps_thread_is_the_one_the_mission_flies() -> None:
+    # tour_in_map: the map's view carries the frontiers in the tour's order from the newest scan's origin
+    # (order_frontiers there, off the control tick) and the mission takes that order as it is; without
+    # it (the default), or with a swarm's split, the mission orders them on its tick.
+    from edge.core.missions.exploration import exploration_frontiers
+    from edge.mapping.frontiers import order_frontiers
+
+    params = ExplorationMissionParams(box_min_ne_m=(0.0, 0.0), box_max_ne_m=(10.0, 10.0), tour_in_map=True)
+    settings = exploration_frontiers(params, None)
+    assert settings.tour_gain_exponent == 0.5
+    assert (
+        exploration_frontiers(dataclasses.replace(params, strategy="nearest"), None).tour_gain_exponent
+        is None
+    )
+    assert (
+        exploration_frontiers(dataclasses.replace(params, tour_in_map=False), None).tour_gain_exponent is None
+    )
+    box = MissionBox((0.0, 0.0, -6.0), (10.0, 10.0, 0.0))
+    builder = settings.builder(MapConfig(box=box, resolution_m=0.2, pool_bytes=8 << 20))
+    assert builder.view(0).tour is None  # no scan yet: no position to order from
+    cam = DepthCamera(width_px=32, height_px=24, max_m=4.0)
+    renderer = DepthRenderer(_room(), cam, DepthNoise(), 1)
+    for yaw_deg in (100.0, 40.0):
+        pose = Pose((2.0, 2.0, -3.0), (0.0, 0.0, math.radians(yaw_deg)))
+        batch = depth_batch(renderer.render(0, pose), cam, pose, ScanCounters())
+        assert batch is not None and builder.insert(batch)
+    view = builder.view(NS)
+    assert view.tour is not None and len(view.frontiers) >= 2 and view.tour_from_ned_m == (2.0, 2.0, -3.0)
+    assert list(view.tour) == order_frontiers(list(view.frontiers), np.array([2.0, 2.0, -3.0]), "tour", 0.5)
+
+    fronts = (_frontier(8.0, 8.0), _frontier(5.0, 2.5), _frontier(2.0, 8.0))
+    backwards = tuple(order_frontiers(list(fronts), np.array([2.0, 2.0, -3.0]), "tour", 0.5))[::-1]
+
+    def goal(tour_in_map: bool, share: bool = False) -> tuple[float, float] | None:
+        mission, mv = _flying((2.0, 2.0), fronts, tour_in_map=tour_in_map)
+        if share:
+            mission.frontier_share = lambda fs, own: list(fs)  # type: ignore[assignment]
+        v = mv(0, (2.0, 2.0))
+        assert v.map_view is not None
+        v = dataclasses.replace(v, map_view=dataclasses.replace(v.map_view, tour=backwards))
+        mission.step(v)
+        return mission._goal
+
+    assert goal(True) == pytest.approx(backwards[0].viewpoint_ned_m[:2])  # the map's order, as it is
+    on_tick = order_frontiers(list(fronts), np.array([2.0, 2.0, -3.0]), "tour", 0.5)[0].viewpoint_ned_m[:2]
+    assert on_tick != backwards[0].viewpoint_ned_m[:2]
+    assert goal(False) == pytest.approx(on_tick)
+    assert goal(True, share=True) == pytest.approx(on_tick)
