@@ -6,7 +6,9 @@ carried (zenoh framing, the timesync messages and keep-alives; `ss -ti` bytes_se
 headers); the latency from `send` to the arrival stamp at each receiver (CLOCK_MONOTONIC is one clock
 for all processes); and the CPU cost of encoding and checking one message.
 Beside them, in the same run: a MAVLink 2 ODOMETRY at 10 Hz (its own position, velocity and covariance
-message), and raw zenoh puts of the same size on the same sessions without signing or CDR.
+message), and raw zenoh puts of the same size on the same sessions without signing or CDR, at 10 Hz
+half a period after the states (all 8 vehicles send their states at the same instant, the worst case;
+the raw puts in that same burst would double what each process handles at once).
 """
 
 from __future__ import annotations
@@ -139,6 +141,9 @@ def _worker(vid: int, ports: list[int], key_file: Path, start_ns: int, seconds: 
     end = window_end + 1_500_000_000  # traffic goes on while the bench reads the sockets' counters
     period = round(1e9 / RATE_HZ)
     next_send, state_bytes, state_count, latency_ms = start_ns, 0, 0, []
+    # The raw puts go half a period after the states: in the same burst they would double the messages
+    # every process handles at once and inflate both latencies.
+    next_raw, raw_size = start_ns + period // 2, 0
     app_bytes0 = app_bytes1 = -1
     while (now := time.monotonic_ns()) < end:
         if now >= measure_from and app_bytes0 < 0:
@@ -152,9 +157,13 @@ def _worker(vid: int, ports: list[int], key_file: Path, start_ns: int, seconds: 
                 if in_window:
                     state_bytes += len(wire)
                     state_count += 1
-                pub.put(struct.pack("<q", time.monotonic_ns()) + bytes(len(wire) - 8))
+                raw_size = len(wire)
             # On schedule; a process held up by the machine does not catch up in a burst.
             next_send = next_send + period if now - next_send < period else now + period
+        if now >= next_raw:
+            if raw_size:
+                pub.put(struct.pack("<q", time.monotonic_ns()) + bytes(raw_size - 8))
+            next_raw = next_raw + period if now - next_raw < period else now + period
         for m in link.poll(time.monotonic_ns()):
             if isinstance(m.payload, PeerState) and measure_from <= m.sent_t_ns < window_end:
                 latency_ms.append((m.received_t_ns - m.sent_t_ns) / 1e6)
@@ -179,6 +188,7 @@ def bench_peer_link(quick: bool) -> list[Row]:
     from hil.benchmarks import Row
 
     seconds = 4.0 if quick else 15.0
+    load_before = os.getloadavg()[0]
     ports = _free_ports(N_VEHICLES)
     with tempfile.TemporaryDirectory() as tmp:
         key_file = Path(tmp) / "swarm.key"
@@ -221,6 +231,8 @@ def bench_peer_link(quick: bool) -> list[Row]:
     app_bps = statistics.mean(r["app_bytes"] for r in results) / seconds
     drops = sum(r["drops"] for r in results)
     links = N_VEHICLES - 1
+    late = sum(r["peers"] < links for r in results)
+    late_text = f"; {late} of {N_VEHICLES} not yet connected to all peers at the start" if late else ""
     # The raw puts (as large as the states) share the connections: half the traffic is theirs.
     both = [k for k in tcp1 or {} if k in (tcp0 or {}) and (tcp1 or {})[k] >= (tcp0 or {})[k]]
     if tcp0 is not None and tcp1 is not None and both:
@@ -263,9 +275,9 @@ def bench_peer_link(quick: bool) -> list[Row]:
             f"peer link latency, send to arrival, loopback, {N_VEHICLES} zenoh peers, a process each: "
             "p50 / p99",
             f"{_pct(latency, 50):.3f} / {_pct(latency, 99):.3f} ms "
-            f"({len(latency)} received of {sent * links} sent, {drops} dropped; "
-            f"load average {load:.1f} on {os.cpu_count()} cores)",
-            f"raw zenoh put of the same size, same sessions, no signing or CDR: "
+            f"({len(latency)} received of {sent * links} sent, {drops} dropped{late_text}; "
+            f"load average {load_before:.1f} before, {load:.1f} after, on {os.cpu_count()} cores)",
+            f"raw zenoh put of the same size, same sessions, no signing or CDR, half a period later: "
             f"{_pct(raw, 50):.3f} / {_pct(raw, 99):.3f} ms",
             "p99 < 5 ms",
         ),

@@ -204,3 +204,49 @@ def test_a_listen_endpoint_already_taken_is_a_clear_error(tmp_path: Path) -> Non
             ZenohPeerLink(swarm_config(tmp_path, 1, {1: s.getsockname()[1], 2: free_ports(1)[0]}))
     finally:
         s.close()
+
+
+def test_the_session_asks_for_zenohs_low_latency_transport_with_qos_off(tmp_path: Path) -> None:
+    conf = zenoh_config(swarm_config(tmp_path, 1, {1: 7001, 2: 7002}))
+    assert json.loads(conf.get_json("transport/unicast/lowlatency")) is True
+    assert json.loads(conf.get_json("transport/unicast/qos/enabled")) is False
+
+
+def test_a_daemon_on_zenohs_default_transport_still_exchanges_with_the_link(tmp_path: Path) -> None:
+    """An older daemon (zenoh's defaults: QoS on, no lowlatency) joins: zenoh negotiates the transport
+    both ends support (the default one), and both directions work."""
+    (p1,) = free_ports(1)
+    link = ZenohPeerLink(swarm_config(tmp_path, 1, {1: p1, 2: free_ports(1)[0]}))
+    conf = zenoh.Config()
+    for k, v in {
+        "mode": "peer",
+        "connect/endpoints": [f"tcp/127.0.0.1:{p1}"],
+        "listen/endpoints": [],
+        "scouting/multicast/enabled": False,
+        "scouting/gossip/enabled": False,
+    }.items():
+        conf.insert_json5(k, json.dumps(v))
+    older = zenoh.open(conf)
+    heard: list[bytes] = []
+    sub = older.declare_subscriber("swarm/t/1/state", lambda s: heard.append(s.payload.to_bytes()))
+    try:
+        assert wait_for(lambda: link.connected_peers() == 1)
+        got: list[PeerMessage] = []
+
+        def both_ways() -> bool:
+            now = time.monotonic_ns()
+            link.send("state", state(1.0), now)
+            older.put(
+                "swarm/t/2/state",
+                signed("state", state(2.0), sender=2, stamp_ns=now, roster=(1, 2), wall_ns=time.time_ns()),
+            )
+            got.extend(m for m in link.poll(time.monotonic_ns()) if m.kind == "state")
+            return bool(heard) and bool(got)
+
+        assert wait_for(both_ways, 10.0)
+        assert {m.sender_id for m in got} == {2} and link.stats.dropped == 0
+        assert len(heard[0]) == state_message_size("navigate")
+    finally:
+        sub.undeclare()  # type: ignore[no-untyped-call]
+        older.close()  # type: ignore[no-untyped-call]
+        link.close()
