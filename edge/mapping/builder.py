@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Final
 import numpy as np
 from numpy.typing import NDArray
 
-from edge.mapping.frontiers import Frontier, LabelGrid, find_frontiers, order_frontiers
+from edge.mapping.frontiers import Frontier, LabelGrid, find_frontiers
 from edge.mapping.occupancy import UNKNOWN, FloatArray, MapConfig, MapStats, OccupancyMap, ScanBatch
 from edge.mapping.scans import DepthCamera
 from edge.mapping.viewpoints import ViewpointParams
@@ -52,11 +52,6 @@ class MapView:
     frontiers: tuple[Frontier, ...]
     stats: MapStats
     cpu_s: float
-    tour: tuple[Frontier, ...] | None = None
-    """The frontiers in the tour's order from `tour_from_ned_m` (the newest scan's origin at the flight
-    height), ordered in the map's thread when the builder was asked to (`tour_gain_exponent`); None:
-    not ordered here."""
-    tour_from_ned_m: tuple[float, float, float] | None = None
 
     def label_at(self, point_ned_m: FloatArray) -> int:
         """-1 unknown, 0 free, 1 occupied at a point (unknown outside the box)."""
@@ -79,8 +74,6 @@ class FrontierSettings:
     flight_band_ned_m: tuple[float, float] | None = None
     viewpoint_camera: DepthCamera | None = None
     viewpoint_params: ViewpointParams | None = None
-    tour_gain_exponent: float | None = None
-    """Not None: every view also carries the frontiers' tour (`MapView.tour`) with this gain exponent."""
 
     def builder(self, config: MapConfig) -> MapBuilder:
         """A `MapBuilder` of `config` whose frontiers are placed so."""
@@ -89,7 +82,6 @@ class FrontierSettings:
             flight_band_ned_m=self.flight_band_ned_m,
             viewpoint_camera=self.viewpoint_camera,
             viewpoint_params=self.viewpoint_params,
-            tour_gain_exponent=self.tour_gain_exponent,
         )
 
 
@@ -106,12 +98,9 @@ class MapBuilder:
         flight_band_ned_m: tuple[float, float] | None = None,
         viewpoint_camera: DepthCamera | None = None,
         viewpoint_params: ViewpointParams | None = None,
-        tour_gain_exponent: float | None = None,
     ) -> None:
         """`viewpoint_camera` (with a flight band): frontier viewpoints from which that camera sees the
-        cluster (`edge.mapping.viewpoints`), the nearest the newest scan's origin among the best.
-        `tour_gain_exponent`: each view also orders its frontiers by the tour (`order_frontiers`) from the
-        newest scan's origin (at the middle of the flight band), so the mission need not on its tick."""
+        cluster (`edge.mapping.viewpoints`), the nearest the newest scan's origin among the best."""
         self.map = OccupancyMap(config)
         self.grid = LabelGrid(config.box, grid_m if grid_m is not None else 2.0 * config.resolution_m)
         self._min_cluster = min_cluster_cells
@@ -119,7 +108,6 @@ class MapBuilder:
         self._band = flight_band_ned_m
         self._vp_camera = viewpoint_camera
         self._vp_params = viewpoint_params
-        self._tour_exponent = tour_gain_exponent
         self._origin: FloatArray | None = None
         self._dirty_lo: FloatArray | None = None
         self._dirty_hi: FloatArray | None = None
@@ -132,7 +120,7 @@ class MapBuilder:
     @property
     def frontier_settings(self) -> FrontierSettings:
         """How this map places its frontier viewpoints."""
-        return FrontierSettings(self._band, self._vp_camera, self._vp_params, self._tour_exponent)
+        return FrontierSettings(self._band, self._vp_camera, self._vp_params)
 
     def insert(self, batch: ScanBatch) -> bool:
         """Fuse one batch and remember where it landed (for the next `view`).
@@ -198,14 +186,6 @@ class MapBuilder:
             viewpoint_params=self._vp_params,
             vehicle_ned_m=self._origin,
         )
-        tour: tuple[Frontier, ...] | None = None
-        tour_from: tuple[float, float, float] | None = None
-        if self._tour_exponent is not None and self._origin is not None:
-            here = self._origin.copy()
-            if self._band is not None:
-                here[2] = 0.5 * (self._band[0] + self._band[1])
-            tour_from = (float(here[0]), float(here[1]), float(here[2]))
-            tour = tuple(order_frontiers(frontiers, here, "tour", self._tour_exponent))
         stats = self.map.refresh_stats() if full_stats else self.map.stats
         labels = self.grid.labels.copy()
         labels.flags.writeable = False
@@ -218,8 +198,6 @@ class MapBuilder:
             frontiers=tuple(frontiers),
             stats=replace(stats, events=list(stats.events)),
             cpu_s=self._cpu_s,
-            tour=tour,
-            tour_from_ned_m=tour_from,
         )
 
 

@@ -119,12 +119,6 @@ class ExplorationMissionParams:
     """The slow-down for a goal ends at this speed (0.8 /s times the distance left, plus this)."""
     tour_gain_exponent: float = 0.5
     """`tour`: a leg costs its length over the gain at its end to this power (0: length only, FUEL's)."""
-    tour_in_map: bool = False
-    """`tour`, flying alone: the map's thread orders the frontiers at each view, from the newest scan's
-    position (`MapView.tour`; `exploration_frontiers` asks the map for it), and the mission takes that
-    order instead of running the tour's 2-opt on its control tick (3-4 ms of CPU a goal at 60-80
-    frontiers here, up to 10). The order is then up to a view period old. With a swarm's split the
-    share is still ordered on the tick."""
     known_fraction_target: float = 1.0
     """Stop exploring once this fraction of the box's grid is known (1.0: only when no frontier is left)."""
     max_explore_s: float = 600.0
@@ -340,7 +334,7 @@ class ExplorationMission(PhasedMission):
             mine = self.frontier_share(groups[0], pos)
             groups = [mine, [f for f in groups[0] if f not in mine]]
         for group in groups:
-            for f in self._ordered(mv, group, here):
+            for f in order_frontiers(group, here, p.strategy, p.tour_gain_exponent):
                 ne = self._plane.nearest_free(self._inside_box(f.viewpoint_ned_m), p.viewpoint_search_m)
                 if ne is None or math.dist(ne, pos) < p.min_goal_distance_m:
                     continue
@@ -350,15 +344,6 @@ class ExplorationMission(PhasedMission):
                 self._goal_yaw = f.yaw_rad if p.camera_viewpoints else None
                 return ""
         return "no reachable frontier left"
-
-    def _ordered(self, mv: MapView, group: list[Frontier], here: np.ndarray) -> list[Frontier]:
-        """The group in the strategy's order: the map thread's tour when it made one for these very
-        frontiers (`tour_in_map`), else ordered here."""
-        p = self.params
-        mine = p.tour_in_map and p.strategy == "tour" and self.frontier_share is None
-        if mine and mv.tour is not None and len(mv.tour) == len(group) == len(mv.frontiers):
-            return list(mv.tour)
-        return order_frontiers(group, here, p.strategy, p.tour_gain_exponent)
 
     def _inside_box(self, ned_m: tuple[float, float, float]) -> tuple[float, float]:
         """The point's (north, east) moved `goal_margin_m` inside the box (its middle if narrower)."""
@@ -479,5 +464,4 @@ def exploration_frontiers(params: ExplorationMissionParams, camera: DepthCamera 
             "camera_viewpoints: the viewpoints are the depth camera's, and there is no depth camera"
         )
     z = -params.altitude_m
-    tour = params.tour_gain_exponent if params.tour_in_map and params.strategy == "tour" else None
-    return FrontierSettings((z, z), camera if params.camera_viewpoints else None, tour_gain_exponent=tour)
+    return FrontierSettings((z, z), camera if params.camera_viewpoints else None)
