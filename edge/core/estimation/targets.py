@@ -83,6 +83,17 @@ class TargetMapParams:
     never serviced again; 0: off). The geolocation's bias turns with the view: on the JSBSim bench two
     views of one target, from two sides, were tracked 0.5 m apart, each track's sigma a few centimetres,
     so the chi-square merge kept them apart and the second was serviced again (hil.bench.swarm_mission)."""
+    serviced_walk_s: float = 5.0
+    """A moving track (both speeds at least walk_min_speed_mps) within serviced_merge_m + speed x t of a
+    serviced moving one, t the time from the serviced track's last fix to the other's (at most this; 0:
+    off), is that walker (merged into it). A serviced walker's track stops coasting after max_coast_s while
+    the walker walks on, and after a turn it coasts the wrong way: on the JSBSim bench's decoy flight (seed
+    2) the serviced walker's track, lost 1.4 s, stood 2.0 m from the walker's next fixes with a 0.39 m
+    sigma, they started a new track and the walker was serviced again under its id. The speed is the
+    larger of the two tracks' (at most max_speed_mps)."""
+    walk_min_speed_mps: float = 0.5
+    """A track this fast is moving (for serviced_walk_s): still targets' tracks show 0.02-0.1 m/s of noise
+    on the bench, its walker's 1.0 m/s."""
     max_speed_mps: float = 3.0  # the velocity's variance is bounded by this squared
     init_speed_sigma_mps: float = 1.0
     min_pos_var_m2: float = 1e-4
@@ -109,11 +120,10 @@ class TargetMapParams:
                 raise ValueError(f"TargetMapParams.{name} must be a finite number > 0, got {v!r}")
         if self.confirm_hits < 1:
             raise ValueError(f"TargetMapParams.confirm_hits must be >= 1, got {self.confirm_hits!r}")
-        if not (math.isfinite(self.serviced_merge_m) and self.serviced_merge_m >= 0):
-            raise ValueError(
-                "TargetMapParams.serviced_merge_m must be a finite number >= 0, "
-                f"got {self.serviced_merge_m!r}"
-            )
+        for name in ("serviced_merge_m", "serviced_walk_s", "walk_min_speed_mps"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"TargetMapParams.{name} must be a finite number >= 0, got {v!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -484,21 +494,37 @@ class TargetMap:
             hits = np.nonzero(y2 <= chi2 * (var + me.P[0, 0] + me.P[1, 1] + me.P[2, 2]))[0].tolist()
             near = [tids[b] for b in hits if tids[b] != tid]
             close = [t for t in near if self._close(me, self._tracks[t], chi2)]
-            r2 = self.params.serviced_merge_m**2
-            if r2 > 0:
+            p = self.params
+            reach = p.serviced_merge_m + p.max_speed_mps * p.serviced_walk_s  # at most, for any pair
+            if reach > 0:
                 h2 = np.sum((me.x[:2] - pos[:, :2]) ** 2, axis=1)  # horizontal
-                for b in np.nonzero(h2 <= r2)[0].tolist():
+                for b in np.nonzero(h2 <= reach * reach)[0].tolist():
                     other_id = tids[b]
                     if (
                         other_id != tid
                         and other_id not in close
-                        and (me.serviced or self._tracks[other_id].serviced)
+                        and self._serviced_pair(me, self._tracks[other_id], math.sqrt(float(h2[b])))
                     ):
                         close.append(other_id)
             if close:
                 other = self._tracks[min(close)]
                 self._merge(me, other)
                 self._touched.add(min(tid, other.track_id))
+
+    def _serviced_pair(self, a: _Track, b: _Track, dist_m: float) -> bool:
+        """One of the two is serviced and the other is that target: within serviced_merge_m, or both
+        moving and within the walk the serviced one's target could have made since its last fix."""
+        if not (a.serviced or b.serviced):
+            return False
+        p = self.params
+        if dist_m <= p.serviced_merge_m:
+            return True
+        speeds = [math.hypot(float(t.x[3]), float(t.x[4])) for t in (a, b)]
+        if p.serviced_walk_s <= 0 or min(speeds) < p.walk_min_speed_mps:
+            return False
+        done, other = (a, b) if a.serviced else (b, a)
+        unseen_s = min(max(0.0, (other.t_ns - done.last_hit_ns) / NS), p.serviced_walk_s)
+        return dist_m <= p.serviced_merge_m + min(max(speeds), p.max_speed_mps) * unseen_s
 
     def _view(self, tr: _Track) -> TargetTrack:
         P = tr.P

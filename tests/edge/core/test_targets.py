@@ -5,6 +5,7 @@ different orders, and bad observations dropped and counted."""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -198,3 +199,75 @@ def test_a_still_target_unseen_for_seconds_is_not_merged_with_one_10_m_away() ->
     assert a.track_id == first and math.dist(a.pos_ned_m[:2], (0.0, 0.0)) < 0.3
     assert math.hypot(*a.vel_ne_mps) < 0.2 and a.hits == 30
     assert math.dist(b.pos_ned_m[:2], (10.0, 0.0)) < 0.5 and b.hits == 5
+
+
+WALK_COV: Cov3 = ((0.09, 0.0, 0.0), (0.0, 0.09, 0.0), (0.0, 0.0, 0.01))
+
+
+def _walk(
+    m: TargetMap,
+    rng: np.random.Generator,
+    seq: dict[int, int],
+    t0: float,
+    t1: float,
+    observers: tuple[int, ...],
+    at: Callable[[float], tuple[float, float]],
+) -> None:
+    """Every observer sees the target at 5 Hz from t0 to t1 with 0.3 m of noise (the bench's fixes)."""
+    for k in range(round((t1 - t0) * 5)):
+        t = t0 + k / 5
+        for v in observers:
+            seq[v] += 1
+            n, e = at(t)
+            pos = (n + rng.normal(0, 0.3), e + rng.normal(0, 0.3), -0.5)
+            m.update([GeoObservation(round(t * S) + v * 1000, v, seq[v], pos, WALK_COV, 0.9)])
+
+
+@pytest.mark.parametrize("speed", [1.0, 1.2, 1.5])
+def test_a_serviced_walker_seen_again_after_it_walked_on_is_no_new_target(speed: float) -> None:
+    """The walker of hil.bench.swarm_mission's decoy flight (seed 2): tracked by two vehicles, serviced,
+    unseen for 4 s in which it turned back (its track coasts on the old velocity for max_coast_s, then
+    stops), then seen again 3.3-5 m from where its track stopped: those fixes start a new track, and it
+    must merge into the serviced one (before: a second confirmed track, serviced again under a new id).
+    On 10 seeds."""
+    for seed in range(10):
+        m = TargetMap(TargetMapParams(), 1, (1, 2))
+        rng = np.random.default_rng(seed)
+        seq = {1: 0, 2: 0}
+
+        def at(t: float) -> tuple[float, float]:  # turns back at 5 s, unseen
+            return (30.0, 4.0 + speed * (t if t < 5.0 else 10.0 - t))
+
+        _walk(m, rng, seq, 0.0, 4.0, (1, 2), at)
+        (first,) = m.confirmed()
+        assert m.mark_serviced(first.track_id)
+        _walk(m, rng, seq, 8.0, 11.0, (2,), at)
+        assert m.confirmed() == (), (speed, seed, m.tracks())
+        kept = m.track(first.track_id)
+        assert kept is not None and kept.serviced and math.dist(kept.pos_ned_m[:2], at(11.0)) < 1.0
+
+
+def test_a_still_target_and_a_walker_beside_serviced_ones_stay_targets() -> None:
+    """Only a moving track joins a serviced moving one: a still target first seen 7 m from where a
+    serviced walker's track stopped, and a walker passing 4 m from that serviced still target, are new
+    targets. (Closer, the still track's gate, grown over max_coast_s, takes the walker.)"""
+    for seed in range(10):
+        m = TargetMap(TargetMapParams(), 1, (1, 2))
+        rng = np.random.default_rng(seed)
+        seq = {1: 0, 2: 0}
+        _walk(m, rng, seq, 0.0, 4.0, (1, 2), lambda t: (30.0, 4.0 + 1.2 * t))
+        (walker,) = m.confirmed()
+        m.mark_serviced(walker.track_id)
+        _walk(m, rng, seq, 6.0, 9.0, (2,), lambda t: (37.0, 11.5))
+        (still,) = m.confirmed()
+        assert math.dist(still.pos_ned_m[:2], (37.0, 11.5)) < 0.5
+        m.mark_serviced(still.track_id)
+        _walk(m, rng, seq, 10.0, 14.0, (1,), lambda t: (41.0, 6.0 + 1.2 * (t - 10.0)))
+        assert len(m.confirmed()) == 1, (seed, m.tracks())
+
+
+@pytest.mark.parametrize("name", ["serviced_merge_m", "serviced_walk_s", "walk_min_speed_mps"])
+@pytest.mark.parametrize("value", [-0.5, math.nan, math.inf])
+def test_bad_serviced_merge_parameters_are_refused_naming_them(name: str, value: float) -> None:
+    with pytest.raises(ValueError, match=f"TargetMapParams.{name} must be a finite number >= 0"):
+        TargetMapParams(**{name: value})  # type: ignore[arg-type]
