@@ -32,6 +32,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final
 
@@ -56,11 +57,15 @@ _TRACKER_LOG: Final = logging.getLogger(peers_module.__name__)
 
 
 class ShadowTrackers:
-    """The broadcast-only and ranges + vision only trackers of one vehicle, fed as its core's own."""
+    """The broadcast-only and ranges + vision only trackers of one vehicle, fed as its core's own. The
+    broadcast-only one takes every broadcast as independent (`broadcast_error_correlation_s` 0), whatever
+    the core's setting: with nothing else to fuse, that follows the broadcasts closest (measured: 0.063 /
+    0.087 m against 0.069 / 0.092 m with 1 s, peer_localization runs 1 and 2), so it is the baseline the
+    fused tracks are compared with."""
 
     def __init__(self, params: PeerTrackerParams, own_id: int, roster: Iterable[int]) -> None:
         ids = tuple(roster)
-        self.broadcast = PeerTracker(params, own_id, ids)
+        self.broadcast = PeerTracker(replace(params, broadcast_error_correlation_s=0.0), own_id, ids)
         self.ranging = PeerTracker(params, own_id, ids)
 
     def step(

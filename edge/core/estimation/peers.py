@@ -29,6 +29,24 @@ longer pinned to the broadcast position, dead-reckons on the broadcast velocity.
 the estimates were stamped with their sample times and their covariance honest (own position NEES 2.2):
 tau 5 s gives fused 0.100 m against 0.069 m white, broadcast-only 0.150 against 0.071 m (4 runs, seed
 19). Hence off by default.
+
+Correlated broadcasts without the offset state (`broadcast_error_correlation_s` c > 0, with tau 0): a
+broadcast's error is its sender's estimate error, which stays the same error for a while, so the
+broadcasts of c seconds carry about one broadcast's information; each broadcast's position covariance is
+multiplied by c / (the time since the previous one), at least 1. Taken as independent (c = 0, the
+default), ten broadcasts a second shrink the track's covariance below the error they share: on the bench
+(hil bench run peer_localization, run 1, link up) the tracks erred 0.046 m while reporting sigma 0.031 m,
+the broadcasts' own 0.047 m (NEES 5.4 in 2-D; the estimates' error autocorrelation 0.42-0.54 at 1 s). With
+c = 1 s the ranges, which measure the relative distance itself, get their weight along the line of
+sight. Measured, the same four runs of that scenario (seed 19) with c = 0 and 1 s, against the same
+broadcast-only tracker (c = 0): fused error 0.0599 / 0.0823 / 0.0640 / 0.0547 m against 0.0588 / 0.0712 /
+0.0602 / 0.0559 m (along the line of sight 0.038 / 0.054 / 0.045 / 0.030 against 0.035 / 0.042 / 0.038 /
+0.028 m); the fused error beyond 2 of its sigmas in 2.2 / 13.6 / 3.9 / 1.0 % of the samples against
+0.2 / 0.7 / 0.1 / 0.0 %. Where the estimate's error
+wanders slowly instead (the kinematic crossing of tests/edge/core/swarm_sim.py: a 10 s Gauss-Markov
+error, seeds 1-4), c = 1 s makes the tracks err more (0.062-0.072 -> 0.076-0.094 m): the broadcasts,
+less believed, no longer pin a manoeuvring peer. Hence a setting for what a deployment's estimates do,
+off by default; the peer_localization scenario sets it.
 Ranges from a radio that reports low quality (`range_min_quality`; its first-path power test) are refused
 before the gate.
 
@@ -195,6 +213,10 @@ class PeerTrackerParams:
     does this vehicle's own): the error is then a state of the track, the broadcast offset, and not
     averaged away as white noise; ranges and detections, which measure the relative position itself,
     correct it. 0: the broadcast's error is taken as white (each broadcast independent)."""
+    broadcast_error_correlation_s: float = 0.0
+    """Without the offset modelled (tau 0): how long a broadcast's position error stays the same error. The
+    broadcasts of that time then count as one: each one's position covariance is multiplied by this over
+    the time since the previous one (at least 1). 0: each broadcast independent."""
     broadcast_white_sigma_m: float = 0.01
     """With the offset modelled: the white part of a broadcast's position error per axis (what is not
     in the offset: rounding, the peer's estimate between its own updates)."""
@@ -262,7 +284,9 @@ class PeerTrackerParams:
             raise EstimationError("PeerTrackerParams.vision_class must be a class name, got ''")
         validate_params(
             self,
-            non_negative=frozenset({"broadcast_error_tau_s", "range_min_quality"}),
+            non_negative=frozenset(
+                {"broadcast_error_tau_s", "broadcast_error_correlation_s", "range_min_quality"}
+            ),
             skip=frozenset({"vision_class"}),
         )
         if not self.vision_min_confidence < 1.0:
@@ -418,6 +442,10 @@ class PeerTracker:
             # the measurement keeps only the white part.
             offset_cov = Pp + (_sym(own.pos_cov_m2) if own is not None and self._own_ok(own) else 0.0)
             Pp = _I3 * p.broadcast_white_sigma_m**2
+        elif p.broadcast_error_correlation_s > 0 and track is not None:
+            last_b = track.last_t_ns.get(src)
+            if last_b is not None and msg.t_ns > last_b:
+                Pp = Pp * max(1.0, p.broadcast_error_correlation_s * NS_PER_S / (msg.t_ns - last_b))
         if not msg.healthy:
             offset_cov = offset_cov * p.unhealthy_sigma_scale**2
         # z = [p + v (T - t), v]: the broadcast predicted to the state time, with what that adds to R.

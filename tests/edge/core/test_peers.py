@@ -95,6 +95,35 @@ def test_a_moving_peer_broadcast_late_is_tracked_where_it_is_now() -> None:
     assert tr.pos_ned_m[0] == pytest.approx(2.0 * now_s, abs=0.02)  # not 0.3 m behind
 
 
+def _nees_of_correlated_broadcasts(correlation_s: float, seed: int) -> float:
+    """Mean NEES (3 dof) of a track of a hovering peer whose broadcasts err by a Gauss-Markov process of
+    1.4 s (what the bench's fused estimates do) and report that error's sigma, 0.05 m, truthfully."""
+    rng = np.random.default_rng(seed)
+    t = tracker(broadcast_error_correlation_s=correlation_s)
+    truth = np.array([10.0, 0.0, -3.0])
+    a = math.exp(-0.1 / 1.4)
+    err = rng.normal(0.0, 0.05, 3)
+    nees = []
+    for k in range(600):
+        t_ns = k * 100 * MS
+        err = a * err + math.sqrt(1 - a * a) * rng.normal(0.0, 0.05, 3)
+        t.update_state(state(t_ns, tuple(truth + err), sigma_m=0.05))
+        t.predict_to(t_ns)
+        track = t.tracks()[0]
+        if k >= 50:
+            e = np.array(track.pos_ned_m) - truth
+            nees.append(float(e @ np.linalg.solve(np.array(track.pos_cov_m2), e)))
+    return float(np.mean(nees))
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_broadcasts_of_one_slowly_wandering_error_are_not_averaged_as_independent(seed: int) -> None:
+    # Taken as independent, ten broadcasts a second shrink the track's covariance far below the error they
+    # share (the bench's peer_localization: NEES 5.4 in 2-D); counted as one a correlation time, honest.
+    assert _nees_of_correlated_broadcasts(0.0, seed) > 6.0
+    assert 1.5 < _nees_of_correlated_broadcasts(1.0, seed) < 4.5
+
+
 def test_a_broadcast_far_off_the_track_is_refused_until_it_lasts() -> None:
     t = tracker()
     t_ns = settled(t)
@@ -508,6 +537,8 @@ def test_the_clock_going_back_is_refused() -> None:
 def test_bad_parameters_are_refused_naming_the_field() -> None:
     with pytest.raises(EstimationError, match="range_sigma_m"):
         PeerTrackerParams(range_sigma_m=-1.0)
+    with pytest.raises(EstimationError, match="broadcast_error_correlation_s"):
+        PeerTrackerParams(broadcast_error_correlation_s=-1.0)
     with pytest.raises(EstimationError, match="vision_class"):
         PeerTrackerParams(vision_class="")
     with pytest.raises(EstimationError, match="vision_min_confidence"):

@@ -10,9 +10,10 @@ from pathlib import Path
 
 import pytest
 
+from edge.core.estimation.peers import PeerTrackerParams
 from edge.core.types import PeerRange
 from edge.swarm.lockstep import LockstepBus, LockstepLinkParams
-from hil.bench.peer_tracks import _beyond_sigmas
+from hil.bench.peer_tracks import ShadowTrackers, _beyond_sigmas
 from hil.bench.ranging import RangeSink, RunRanging, UwbPlan
 from hil.bench.runner import run_scenario
 from hil.bench.scenario import ScenarioError, load_scenario
@@ -199,6 +200,16 @@ def test_the_fused_error_in_sigmas_is_counted_beyond_2_and_3_and_missing_samples
     assert _beyond_sigmas([math.nan]) == {"beyond_2_sigma_fraction": None, "beyond_3_sigma_fraction": None}
     # A sample of a run trace written before the field reads it as not recorded.
     assert math.isnan(PeerErrorSample(1.0, 2, 0.1, 0.2, 0.3).fused_sigmas)
+
+
+def test_the_broadcast_only_baseline_takes_broadcasts_as_independent_whatever_the_core_does() -> None:
+    # The best broadcast-only tracker is the one that follows the broadcasts closest; the core's setting
+    # (which gives ranges their weight) would make the baseline it is compared with worse.
+    params = PeerTrackerParams(broadcast_error_correlation_s=1.0)
+    shadows = ShadowTrackers(params, 1, (1, 2))
+    assert shadows.broadcast.p.broadcast_error_correlation_s == 0.0
+    assert shadows.ranging.p == params
+    assert load_scenario("peer_localization").core.peers.broadcast_error_correlation_s == 1.0
 
 
 def test_the_ranges_and_vision_tracker_starts_only_from_a_broadcast_of_a_healthy_estimate() -> None:
