@@ -140,8 +140,20 @@ def _in_view(
     pos: FloatArray, yaws: FloatArray, cells: FloatArray, camera: DepthCamera, p: ViewpointParams
 ) -> NDArray[np.bool_]:
     """(P, 3) positions with (P,) yaws x (N, 3) cells -> (P, N) in the camera's fields and range."""
-    d = cells[None, :, :] - pos[:, None, :]
-    cy, sy = np.cos(yaws)[:, None], np.sin(yaws)[:, None]
+    return _in_fields(cells[None, :, :] - pos[:, None, :], yaws[:, None], camera, p)
+
+
+def _in_view_pairs(
+    pos: FloatArray, yaws: FloatArray, cells: FloatArray, camera: DepthCamera, p: ViewpointParams
+) -> NDArray[np.bool_]:
+    """`_in_view` pair by pair: (M, 3) positions with (M,) yaws and (M, 3) cells -> (M,)."""
+    return _in_fields(cells - pos, yaws, camera, p)
+
+
+def _in_fields(d: FloatArray, yaws: FloatArray, camera: DepthCamera, p: ViewpointParams) -> NDArray[np.bool_]:
+    """Offsets d (..., 3) from the camera to cells, seen with yaws broadcasting over d's leading axes ->
+    whether each cell is in the camera's fields and range."""
+    cy, sy = np.cos(yaws), np.sin(yaws)
     fwd_h = d[..., 0] * cy + d[..., 1] * sy
     right = -d[..., 0] * sy + d[..., 1] * cy
     down = d[..., 2]
@@ -375,28 +387,6 @@ def _score_group(
         at += pos.shape[0]
         sampled = q.cells.shape[0] if pos.shape[0] else 0
         out[i] = ScoredCandidates(pos, best_gain[k], best_yaw[k], q.centroid[:2], q.total, sampled)
-
-
-def _in_view_pairs(
-    pos: FloatArray, yaws: FloatArray, cells: FloatArray, camera: DepthCamera, p: ViewpointParams
-) -> NDArray[np.bool_]:
-    """`_in_view` pair by pair: (M, 3) positions with (M,) yaws and (M, 3) cells -> (M,)."""
-    d = cells - pos
-    cy, sy = np.cos(yaws), np.sin(yaws)
-    fwd_h = d[:, 0] * cy + d[:, 1] * sy
-    right = -d[:, 0] * sy + d[:, 1] * cy
-    down = d[:, 2]
-    cp, sp = math.cos(camera.pitch_down_rad), math.sin(camera.pitch_down_rad)
-    depth = fwd_h * cp + down * sp
-    down_cam = -fwd_h * sp + down * cp
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ok = depth > 1e-6
-        ok &= depth <= p.range_fraction * camera.max_m
-        ok &= np.abs(right) <= depth * math.tan(camera.hfov_rad / 2.0)
-        ok &= np.abs(down_cam) <= depth * math.tan(camera.vfov_rad / 2.0)
-        ok &= np.all(np.isfinite(d), axis=-1)
-    out: NDArray[np.bool_] = ok
-    return out
 
 
 def select_viewpoint(

@@ -124,21 +124,26 @@ def test_three_daemons_exchange_their_states_over_zenoh(trio: dict[int, ZenohPee
         )
 
 
-def test_forged_replayed_and_outsider_messages_from_a_real_socket_are_dropped_and_counted(
-    tmp_path: Path,
-) -> None:
-    (p1,) = free_ports(1)
-    link = ZenohPeerLink(swarm_config(tmp_path, 1, {1: p1, 2: free_ports(1)[0]}))
+def plain_session(port: int) -> zenoh.Session:
+    """A zenoh peer on zenoh's defaults (no link, no key) connecting to a link listening on `port`."""
     conf = zenoh.Config()
     for k, v in {
         "mode": "peer",
-        "connect/endpoints": [f"tcp/127.0.0.1:{p1}"],
+        "connect/endpoints": [f"tcp/127.0.0.1:{port}"],
         "listen/endpoints": [],
         "scouting/multicast/enabled": False,
         "scouting/gossip/enabled": False,
     }.items():
         conf.insert_json5(k, json.dumps(v))
-    intruder = zenoh.open(conf)
+    return zenoh.open(conf)
+
+
+def test_forged_replayed_and_outsider_messages_from_a_real_socket_are_dropped_and_counted(
+    tmp_path: Path,
+) -> None:
+    (p1,) = free_ports(1)
+    link = ZenohPeerLink(swarm_config(tmp_path, 1, {1: p1, 2: free_ports(1)[0]}))
+    intruder = plain_session(p1)
     try:
         assert wait_for(lambda: link.connected_peers() == 1)
         now = time.monotonic_ns()
@@ -217,16 +222,7 @@ def test_a_daemon_on_zenohs_default_transport_still_exchanges_with_the_link(tmp_
     both ends support (the default one), and both directions work."""
     (p1,) = free_ports(1)
     link = ZenohPeerLink(swarm_config(tmp_path, 1, {1: p1, 2: free_ports(1)[0]}))
-    conf = zenoh.Config()
-    for k, v in {
-        "mode": "peer",
-        "connect/endpoints": [f"tcp/127.0.0.1:{p1}"],
-        "listen/endpoints": [],
-        "scouting/multicast/enabled": False,
-        "scouting/gossip/enabled": False,
-    }.items():
-        conf.insert_json5(k, json.dumps(v))
-    older = zenoh.open(conf)
+    older = plain_session(p1)
     heard: list[bytes] = []
     sub = older.declare_subscriber("swarm/t/1/state", lambda s: heard.append(s.payload.to_bytes()))
     try:
