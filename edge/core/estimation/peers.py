@@ -45,8 +45,9 @@ broadcast-only tracker (c = 0): fused error 0.0599 / 0.0823 / 0.0640 / 0.0547 m 
 0.2 / 0.7 / 0.1 / 0.0 %. Where the estimate's error
 wanders slowly instead (the kinematic crossing of tests/edge/core/swarm_sim.py: a 10 s Gauss-Markov
 error, seeds 1-4), c = 1 s makes the tracks err more (0.062-0.072 -> 0.076-0.094 m): the broadcasts,
-less believed, no longer pin a manoeuvring peer. Hence a setting for what a deployment's estimates do,
-off by default; the peer_localization scenario sets it.
+less believed, no longer pin a manoeuvring peer. Which holds depends on how the vehicles' estimates err,
+so it is off by default (the daemon's config does not set the tracker's parameters); the bench's
+peer_localization scenario sets it ([core.peers]).
 Ranges from a radio that reports low quality (`range_min_quality`; its first-path power test) are refused
 before the gate.
 
