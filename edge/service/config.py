@@ -16,7 +16,8 @@ code; `edge check-config` validates a file without flying):
                   height's band; camera_viewpoints = true, which needs [mapping.depth]: the camera's, yawed)
     [safety]      SafetyParams + on_sigterm, handover_timeout_s
     [estimation]  position_source, [estimation.altitude] AltitudeFilterParams,
-                  [estimation.horizontal] HorizontalFilterParams (overrides of the defaults)
+                  [estimation.horizontal] HorizontalFilterParams, [estimation.peers] PeerTrackerParams
+                  (the peer tracks of a swarm's daemon) (overrides of the defaults)
     [log]         LogConfig                    required
     [can]         CanConfig                    optional: only when a DroneCAN rangefinder is wired
     [service]     ServiceConfig                tick and heartbeat rates, tick budget
@@ -238,6 +239,8 @@ class EstimationConfig:
     """"fused" flies on the Kalman estimates; "raw" on the last positioning fix alone (a baseline)."""
     altitude: AltitudeFilterParams = field(default_factory=AltitudeFilterParams)
     horizontal: HorizontalFilterParams = field(default_factory=HorizontalFilterParams)
+    peers: PeerTrackerParams = field(default_factory=PeerTrackerParams)
+    """The peer tracker's (a swarm's daemon; with [uwb] its max_range_m is the radio's)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -339,7 +342,7 @@ class EdgeConfig:
         swarm = self.swarm
         vehicle_id = swarm.vehicle_id if swarm is not None else 1
         peer_ids = tuple(i for i in swarm.ids if i != vehicle_id) if swarm is not None else ()
-        peers = PeerTrackerParams()
+        peers = self.estimation.peers
         if self.uwb is not None:
             # The tracker refuses what the radio cannot measure, as the driver does.
             peers = replace(peers, max_range_m=self.uwb.max_range_m)
@@ -505,9 +508,13 @@ def _estimation(p: Validator, doc: Mapping[str, Any]) -> EstimationConfig | None
     if table is None:
         return EstimationConfig()
     p.check_keys(table, [f.name for f in fields(EstimationConfig)], "estimation")
-    rest = p.fill(EstimationConfig, table, "estimation", skip=("altitude", "horizontal"))
+    rest = p.fill(EstimationConfig, table, "estimation", skip=("altitude", "horizontal", "peers"))
     parts: dict[str, Any] = {}
-    for name, cls in (("altitude", AltitudeFilterParams), ("horizontal", HorizontalFilterParams)):
+    for name, cls in (
+        ("altitude", AltitudeFilterParams),
+        ("horizontal", HorizontalFilterParams),
+        ("peers", PeerTrackerParams),
+    ):
         sub = p.table(table, name, "estimation")
         if sub is None:
             continue

@@ -46,8 +46,8 @@ broadcast-only tracker (c = 0): fused error 0.0599 / 0.0823 / 0.0640 / 0.0547 m 
 wanders slowly instead (the kinematic crossing of tests/edge/core/swarm_sim.py: a 10 s Gauss-Markov
 error, seeds 1-4), c = 1 s makes the tracks err more (0.062-0.072 -> 0.076-0.094 m): the broadcasts,
 less believed, no longer pin a manoeuvring peer. Which holds depends on how the vehicles' estimates err,
-so it is off by default (the daemon's config does not set the tracker's parameters); the bench's
-peer_localization scenario sets it ([core.peers]).
+so it is off by default; a daemon's config sets it in [estimation.peers], a bench scenario in [core.peers]
+(peer_localization does).
 Ranges from a radio that reports low quality (`range_min_quality`; its first-path power test) are refused
 before the gate.
 

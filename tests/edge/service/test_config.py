@@ -11,6 +11,7 @@ from typing import Any
 import pytest
 
 from edge.core.estimation import AltitudeFilterParams, HorizontalFilterParams
+from edge.core.estimation.peers import PeerTrackerParams
 from edge.core.missions.landing import FixedPointLanding, FixedPointLandingParams
 from edge.core.safety import SafetyParams
 from edge.service.config import (
@@ -100,12 +101,14 @@ def test_every_field_of_the_core_parameter_dataclasses_is_a_config_key(tmp_path:
     text += "[safety]\n" + table(SafetyParams()) + 'on_sigterm = "LAND"\n'
     text += "[estimation.altitude]\n" + table(AltitudeFilterParams())
     text += "[estimation.horizontal]\n" + table(HorizontalFilterParams())
+    text += "[estimation.peers]\n" + table(PeerTrackerParams())
     c = load_config(write(tmp_path, text))
     assert c.mission.params == FixedPointLandingParams()
     assert c.safety.params == SafetyParams()
     assert c.safety.handover_mode == HANDOVER_MODES["LAND"] == 9
     assert c.estimation.altitude == AltitudeFilterParams()
     assert c.estimation.horizontal == HorizontalFilterParams()
+    assert c.estimation.peers == PeerTrackerParams()
 
 
 def test_overrides_reach_the_core_config(tmp_path: Path) -> None:
@@ -122,6 +125,17 @@ def test_overrides_reach_the_core_config(tmp_path: Path) -> None:
     assert core.position_source == "raw"
     assert core.altitude.gps_sigma_m == 0.5
     assert core.safety.max_speed_mps == 2.0
+
+
+def test_the_peer_trackers_parameters_reach_the_core_and_bad_ones_are_named(tmp_path: Path) -> None:
+    text = MINIMAL + "[estimation.peers]\nbroadcast_error_correlation_s = 1\nrange_sigma_m = 0.2\n"
+    core = load_config(write(tmp_path, text)).core_config()
+    assert core.peers.broadcast_error_correlation_s == 1.0 and core.peers.range_sigma_m == 0.2
+    msg = error_of(tmp_path, MINIMAL + "[estimation.peers]\nbroadcast_error_corelation_s = 1\n")
+    assert "estimation.peers.broadcast_error_corelation_s" in msg
+    assert "did you mean 'broadcast_error_correlation_s'?" in msg
+    msg = error_of(tmp_path, MINIMAL + "[estimation.peers]\nbroadcast_error_correlation_s = -1\n")
+    assert "estimation.peers: PeerTrackerParams.broadcast_error_correlation_s must be >= 0, got -1.0" in msg
 
 
 def test_a_file_that_does_not_parse_names_the_line(tmp_path: Path) -> None:
