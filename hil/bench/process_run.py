@@ -98,8 +98,9 @@ def edge_config_text(
     extra: Mapping[str, object] | None = None,
 ) -> str:
     """The `edge run` config of one vehicle: its sysid and ports, the core parameters lockstep flies and,
-    with several vehicles, its `[swarm]` section (the key in `key_file`); `live`: its `[live]` section;
-    `extra`: further sections as they are (the companion benchmark's `[mapping]`)."""
+    with several vehicles, its `[swarm]` section (the key in `key_file`) and its peer tracker's
+    parameters; `live`: its `[live]` section; `extra`: further sections as they are (the companion
+    benchmark's `[mapping]`)."""
     cfg = v.core
     perception = {} if v.camera is None else {"perception": perception_table(v.camera, camera_url(v))}
     swarm = {} if key_file is None else {"swarm": swarm_table(plan, v, key_file)}
@@ -123,6 +124,7 @@ def edge_config_text(
                 "position_source": cfg.position_source,
                 "altitude": encode(cfg.altitude),
                 "horizontal": encode(cfg.horizontal),
+                **({} if key_file is None else {"peers": encode(cfg.peers)}),
             },
             "log": {"directory": str(log_dir), "flush_interval_s": 1.0},
             "service": {"tick_hz": plan.tick_hz},

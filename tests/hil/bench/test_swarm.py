@@ -11,10 +11,12 @@ from pathlib import Path
 import pytest
 
 from edge.core.types import PeerState
+from edge.service.config import parse_config
 from edge.service.flightlog import open_flight_log
 from edge.service.tlog import mavlink_packet_length
 from edge.swarm.lockstep import DriftingClock
 from hil.bench.plan import parse_plan
+from hil.bench.process_run import edge_config_text
 from hil.bench.runconfig import draw_layout, plan_runs
 from hil.bench.runner import run_scenario
 from hil.bench.scenario import ScenarioError, VehiclesSpec, load_scenario
@@ -88,6 +90,20 @@ def test_explicit_starts_and_targets_are_flown_as_given(tmp_path: Path) -> None:
     (plan,) = plan_runs(load_scenario(write(tmp_path, text)), "lockstep", tmp_path / "out")
     assert [v.start_ned_m for v in plan.vehicles] == [(10.0, 10.0, 0.0), (10.0, 14.0, 0.0)]
     assert [v.target_ne_m for v in plan.vehicles] == [(12.0, 10.0), (12.0, 14.0)]
+
+
+def test_a_process_mode_daemon_tracks_its_peers_with_the_parameters_lockstep_flies(tmp_path: Path) -> None:
+    text = (
+        short_toml(2, "circle", 5.0)
+        + "[core.peers]\nrange_sigma_m = 0.2\nbroadcast_error_correlation_s = 1.0\n"
+    )
+    (plan,) = plan_runs(load_scenario(write(tmp_path, text)), "process", tmp_path / "out")
+    key = tmp_path / "swarm.key"
+    key.write_bytes(bytes(range(32)))
+    for v in plan.vehicles:
+        daemon = parse_config(edge_config_text(plan, v, tmp_path / "log", key_file=key), tmp_path / "e.toml")
+        assert daemon.core_config().peers == v.core.peers
+        assert v.core.peers.range_sigma_m == 0.2 and v.core.peers.broadcast_error_correlation_s == 1.0
 
 
 # ----------------------------------------------------------------------------- bad input
