@@ -98,12 +98,12 @@ def _cpu_us_per_message() -> tuple[float, float]:
     a, b = bus.attach(1, (1, 2), bytes(32)), bus.attach(2, (1, 2), bytes(32))
     b.poll(0)
     n = 2000
-    t0 = time.perf_counter()
+    t0 = time.thread_time()
     for k in range(n):
         a.send("state", st, 1_000 + k)
-    t1 = time.perf_counter()
+    t1 = time.thread_time()
     got = [m for m in b.poll(10_000) if isinstance(m.payload, PeerState)]
-    t2 = time.perf_counter()
+    t2 = time.thread_time()
     assert len(got) == n
     return (t1 - t0) / n * 1e6, (t2 - t1) / n * 1e6
 
@@ -282,7 +282,7 @@ def bench_peer_link(quick: bool) -> list[Row]:
             "p99 < 5 ms",
         ),
         Row(
-            "peer link CPU a state message: encode + sign / verify + decode + clock",
+            "peer link CPU a state message (thread CPU clock): encode + sign / verify + decode + clock",
             f"{enc_us:.0f} / {dec_us:.0f} us",
             "the daemon's 50 Hz tick: 20,000 us",
             "",
