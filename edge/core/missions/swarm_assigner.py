@@ -70,7 +70,7 @@ the height above the origin's ground), so every daemon's map triangulates the sa
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
@@ -79,7 +79,7 @@ from edge.core.allocation.cost import CostModel
 from edge.core.estimation.geolocation import GroundFix
 from edge.core.estimation.targets import TargetMap, TargetMapParams, TargetTrack
 from edge.core.missions.search import NE
-from edge.core.missions.swarm_targets import Assignment
+from edge.core.missions.swarm_targets import Assignment, Sees
 from edge.core.types import GeoObservation, PeerClaims, PeerTargets
 
 if TYPE_CHECKING:
@@ -215,9 +215,7 @@ class SwarmAssigner:
         self._next_refresh_ns: int | None = None
 
     # ------------------------------------------------------------------ the mission's interface
-    def note_frame(
-        self, t_ns: int, own_ne_m: NE, fixes: Sequence[GroundFix], sees: Callable[[NE], bool]
-    ) -> None:
+    def note_frame(self, t_ns: int, own_ne_m: NE, fixes: Sequence[GroundFix], sees: Sees) -> None:
         obs = []
         for f in fixes:
             pos, cov = f.ned()
@@ -225,11 +223,15 @@ class SwarmAssigner:
             self._seq += 1
         ids = self.map.update(obs) if obs else []
         self._hit(ids, [o.t_ns for o in obs])
-        # Negative evidence: a track this frame looked at without a fix of it.
+        # Negative evidence: a track this frame looked at without a fix of it, at the track's own height.
+        # Looked for on the ground under a 3-D track, the frame looks at another pixel: on the JSBSim decoy
+        # flight (seed 1) an obstacle's top taken for a target (three fixes at the band's 4 m top, 2-3 m
+        # ahead of the vehicle) made a track moving with it, its ground point 1.4-2.2 m ahead (at the bottom
+        # of the forward camera's view or below it); never refuted, it was serviced 8.4 m from any target.
         hit = set(ids)
         for tr in self.map.tracks():
             tid = tr.track_id
-            if tid in hit or tr.serviced or not sees(_now(tr, t_ns)):
+            if tid in hit or tr.serviced or not sees(_now(tr, t_ns), max(0.0, -tr.pos_ned_m[2])):
                 continue
             self._misses[tid] = k = self._misses.get(tid, 0) + 1
             self._miss_ns[tid] = t_ns

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
@@ -65,14 +65,20 @@ class Assignment:
     """The target's velocity as the map has it: flown as a feed-forward, so a walker is kept up with."""
 
 
+class Sees(Protocol):
+    """What a frame looked at: whether its camera would see a target at `ne` well, the target's centre
+    `height_m` above the ground (None: a target on the ground, GeolocationParams.view_height_m)."""
+
+    def __call__(self, ne: NE, height_m: float | None = None, /) -> bool: ...
+
+
 class TargetAssigner(Protocol):
     """What the mission needs of the swarm's target map and allocation."""
 
-    def note_frame(
-        self, t_ns: int, own_ne_m: NE, fixes: Sequence[GroundFix], sees: Callable[[NE], bool]
-    ) -> None:
+    def note_frame(self, t_ns: int, own_ne_m: NE, fixes: Sequence[GroundFix], sees: Sees) -> None:
         """One new frame of this vehicle's camera, captured at t_ns: its geolocated target detections (none
-        is news too) and what it looked at (`sees(ne)`: whether a target at ne would have been seen well),
+        is news too) and what it looked at (`sees(ne, height_m)`: whether a target there would have been
+        seen well),
         the negative evidence that lets a target that is not there (a decoy, one walked off) die out."""
 
     def assignment(self, t_ns: int, own_ne_m: NE) -> Assignment | None:
@@ -362,8 +368,8 @@ class SwarmTargets(PhasedMission):
             return  # an unhealthy frame, or no pose for it: it says nothing of what is there
         gp = g.params
 
-        def sees(ne: NE) -> bool:
-            return in_view(pose, gp, ne, gp.view_height_m)
+        def sees(ne: NE, height_m: float | None = None, /) -> bool:
+            return in_view(pose, gp, ne, gp.view_height_m if height_m is None else height_m)
 
         self.assigner.note_frame(frame.frame_t_ns, pos, fixes, sees)
 

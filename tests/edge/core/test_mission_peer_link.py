@@ -178,7 +178,7 @@ def test_the_auctions_target_reaches_the_mission_once_it_has_held_settle_s() -> 
     a = SwarmAssigner(1, (1, 2), costs)  # settle_s 0.6, a round every 0.2 s
     cov = ((0.04, 0.0), (0.0, 0.04))
     fixes = [GroundFix(k * MS, "target", 0.9, (10.0, 0.0), cov, 0.5, 8.0) for k in range(3)]
-    a.note_frame(3 * MS, (0.0, 0.0), fixes, lambda ne: True)
+    a.note_frame(3 * MS, (0.0, 0.0), fixes, lambda ne, h=None: True)
     given: list[int | None] = []
     t = 10 * MS
     for _ in range(5):  # 0.8 s: held by the auction from the first round
@@ -226,7 +226,7 @@ def test_a_lost_vehicle_s_target_goes_to_an_idle_survivor_within_2_s_while_its_t
             orphan = swarm[1].auction.assigned_target()
         if t_s < 0.1:  # vehicle 1 sees both targets on five frames; its map shares them
             fixes = [GroundFix(t, "target", 0.9, ne, cov, 0.5, 5.0) for ne in (a_ne, b_ne)]
-            swarm[0].note_frame(t, (0.0, 0.0), fixes, lambda ne: True)
+            swarm[0].note_frame(t, (0.0, 0.0), fixes, lambda ne, h=None: True)
         for k, a in enumerate(swarm):
             if k in bus.dead:
                 continue

@@ -5,10 +5,10 @@ dropped and counted, never raised."""
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 from edge.core.allocation import ClaimSet, Refutation
 from edge.core.estimation.geolocation import GroundFix
+from edge.core.missions.swarm_targets import Sees
 from edge.core.types import GeoObservation, PeerClaims, PeerTargets
 from tests.edge.core.swarm_mission_sim import Kinematic, LinkBus, swarm_assigners
 
@@ -47,8 +47,8 @@ class Swarm:
         self.bus.step(self.t / S, self.where)
 
 
-def _looks(looks: bool) -> Callable[[tuple[float, float]], bool]:
-    return lambda ne: looks
+def _looks(looks: bool) -> Sees:
+    return lambda ne, h=None: looks
 
 
 def _decoy_seen_and_refuted_by_vehicle_1(sw: Swarm) -> int:

@@ -64,7 +64,7 @@ def fly(
             fixes = [fix(t)] if 3 * S <= t < 4 * S or (again_s and 0 <= t - again_s * S < 0.3 * S) else []
             if not held and S // 2 <= t < S:
                 fixes.append(fix(t, A))
-            pair[0].note_frame(t, (0.0, 0.0), fixes, lambda ne: False)
+            pair[0].note_frame(t, (0.0, 0.0), fixes, lambda ne, h=None: False)
         for a in pair:
             a.assignment(t, (0.0, 0.0) if a.vehicle_id == 1 else (0.0, 40.0))
             for x in a.peer_outbox():
@@ -129,19 +129,19 @@ def test_the_refresh_spreads_its_picks_and_leaves_out_serviced_and_refuted_track
     for ne in ((5.0, 0.0), (10.0, 20.0), (30.0, 30.0)):
         for _ in range(7):
             t += S // 10
-            v1.note_frame(t, (0.0, 0.0), [fix(t, ne)], lambda ne: False)
+            v1.note_frame(t, (0.0, 0.0), [fix(t, ne)], lambda ne, h=None: False)
     a, b, c = (tr.track_id for tr in v1.map.tracks())
     v1.serviced(t, b)
     for _ in range(5):  # c looked at without a fix: refuted
         t += S // 10
-        v1.note_frame(t, (0.0, 0.0), [], lambda ne: math.dist(ne, (30.0, 30.0)) < 1.0)
+        v1.note_frame(t, (0.0, 0.0), [], lambda ne, h=None: math.dist(ne, (30.0, 30.0)) < 1.0)
     assert c in v1.refuted
     got = v1.refresh_observations()
     assert [o.track_id for o in got] == [a, a, a]
     assert [o.seq for o in got] == [0, 3, 6]  # the first, middle and last of the seven kept
     one, _ = assigners(SwarmAssignerParams(refresh_per_track=1))
     for k in range(1, 5):
-        one.note_frame(k * S // 10, (0.0, 0.0), [fix(k * S // 10)], lambda ne: False)
+        one.note_frame(k * S // 10, (0.0, 0.0), [fix(k * S // 10)], lambda ne, h=None: False)
         if k == 2:
             assert one.refresh_observations() == []  # tentative: not believed
     assert [o.seq for o in one.refresh_observations()] == [3]  # the newest
@@ -166,7 +166,7 @@ def test_a_target_the_vehicle_flies_to_is_held_back_until_its_camera_sees_it_aga
 
 def resync_of(v1: SwarmAssigner, frames: int = 5, ne: tuple[float, float] = TARGET) -> PeerTargets:
     for k in range(frames):
-        v1.note_frame(k * 100 * MS, (0.0, 0.0), [fix(k * 100 * MS, ne)], lambda ne: False)
+        v1.note_frame(k * 100 * MS, (0.0, 0.0), [fix(k * 100 * MS, ne)], lambda ne, h=None: False)
     v1.take_outbox()  # the live sends lost (the cut)
     obs = v1.resync_observations()
     assert obs
@@ -187,7 +187,7 @@ def test_a_resent_observation_counts_once_hits_and_covariance_unchanged_on_a_sec
     # A peer that had every observation live: a resync changes nothing in its map either.
     v1b, v3 = assigners()
     for k in range(5):
-        v1b.note_frame(k * 100 * MS, (0.0, 0.0), [fix(k * 100 * MS)], lambda ne: False)
+        v1b.note_frame(k * 100 * MS, (0.0, 0.0), [fix(k * 100 * MS)], lambda ne, h=None: False)
         for x in v1b.take_outbox():
             assert isinstance(x, PeerTargets)
             v3.peer_input(x)
@@ -231,15 +231,15 @@ def test_a_resent_fix_older_than_the_refuting_frame_does_not_bring_a_track_back(
     (tr,) = v2.map.tracks()
     misses = SwarmAssignerParams().max_misses
     for k in range(misses):
-        v2.note_frame(2 * S + k * 100 * MS, (0.0, 0.0), [], lambda ne: True)
+        v2.note_frame(2 * S + k * 100 * MS, (0.0, 0.0), [], lambda ne, h=None: True)
     assert tr.track_id in v2.refuted
     v2.peer_input(PeerTargets(3 * S, 1, msg.observations[3:]))
     assert tr.track_id in v2.refuted and v2.map.tracks()[0].hits == 5
-    v2.note_frame(4 * S, (0.0, 0.0), [fix(4 * S)], lambda ne: True)
+    v2.note_frame(4 * S, (0.0, 0.0), [fix(4 * S)], lambda ne, h=None: True)
     assert tr.track_id not in v2.refuted
     # The refuter does not re-send what it refutes.
     for k in range(misses):
-        v1.note_frame(5 * S + k * 100 * MS, (0.0, 0.0), [], lambda ne: True)
+        v1.note_frame(5 * S + k * 100 * MS, (0.0, 0.0), [], lambda ne, h=None: True)
     assert v1.resync_observations() == []
 
 
@@ -248,7 +248,7 @@ def test_a_large_resync_is_split_within_the_codecs_limit_and_its_bytes_are_30_pl
     v1, v2 = assigners()
     for k in range(5):
         t = k * 100 * MS
-        v1.note_frame(t, (0.0, 0.0), [fix(t, (5.0 * i, 0.0)) for i in range(20)], lambda ne: False)
+        v1.note_frame(t, (0.0, 0.0), [fix(t, (5.0 * i, 0.0)) for i in range(20)], lambda ne, h=None: False)
     v1.take_outbox()
     v1._resync_ns = [S]  # due now (a peer heard again)
     v1.assignment(S, (0.0, 0.0))
@@ -271,7 +271,9 @@ def test_the_resync_is_due_on_a_peer_heard_again_after_silence_not_on_every_mess
         v1.heard(2, t)
         v1.assignment(t, (0.0, 0.0))
     assert v1.resync == {"resyncs": 1, "messages": 1, "observations": 5}  # all it kept
-    v1.note_frame(2900 * MS, (0.0, 0.0), [fix(2900 * MS)], lambda ne: False)  # the peer silent since 2.8 s
+    v1.note_frame(
+        2900 * MS, (0.0, 0.0), [fix(2900 * MS)], lambda ne, h=None: False
+    )  # the peer silent since 2.8 s
     (tr,) = v1.map.tracks()
     v1.serviced(2950 * MS, tr.track_id)  # serviced: re-sent (held back while it was flown to)
     v1.heard(2, 5 * S)  # 2.2 s unheard

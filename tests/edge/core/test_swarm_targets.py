@@ -289,10 +289,16 @@ def test_swarm_assigners_share_their_fixes_and_split_the_targets_over_the_peer_l
     for k in range(20):
         t = k * S // 10
         a.note_frame(
-            t, (0.0, 0.0), [GroundFix(t, "target", 0.9, (10.0, 20.0), cov, 0.5, 10.0)], lambda ne: False
+            t,
+            (0.0, 0.0),
+            [GroundFix(t, "target", 0.9, (10.0, 20.0), cov, 0.5, 10.0)],
+            lambda ne, h=None: False,
         )
         b.note_frame(
-            t, (0.0, 20.0), [GroundFix(t, "target", 0.9, (10.0, 0.0), cov, 0.5, 10.0)], lambda ne: False
+            t,
+            (0.0, 20.0),
+            [GroundFix(t, "target", 0.9, (10.0, 0.0), cov, 0.5, 10.0)],
+            lambda ne, h=None: False,
         )
         got = {}
         for x, v in ((a, where[0]), (b, where[1])):
@@ -330,7 +336,7 @@ def test_a_swarm_track_looked_at_without_a_fix_is_refuted_until_a_fix_comes_agai
         nonlocal t
         t += S // 5
         fixes = [GroundFix(t, "target", 0.9, (10.0, 0.0), cov, 0.5, 8.0)] if fixed else []
-        a.note_frame(t, (0.0, 0.0), fixes, lambda ne: looks)
+        a.note_frame(t, (0.0, 0.0), fixes, lambda ne, h=None: looks)
 
     def held() -> int | None:
         nonlocal t
@@ -355,6 +361,52 @@ def test_a_swarm_track_looked_at_without_a_fix_is_refuted_until_a_fix_comes_agai
     assert tid not in a.refuted and held() == tid
     with pytest.raises(ValueError, match="max_misses must be >= 1, got 0"):
         SwarmAssignerParams(max_misses=0)
+
+
+@pytest.mark.parametrize("height_m", [4.0, 2.5])
+def test_a_raised_track_is_looked_for_at_its_own_height(height_m: float) -> None:
+    """The negative evidence looks for a 3-D track where it is, not on the ground below it: the JSBSim
+    decoy flight (seed 1) had an obstacle taken for a target on three frames, fixed at the height band's
+    4 m top 2-3 m ahead of the vehicle; looked for on the ground there (below the forward camera's view)
+    it was never refuted, was flown to and serviced 8.4 m from any target. Here five frames of the bench's
+    camera (45 degrees down, 6 m up) look 1.5 m ahead and fix nothing: the raised track is refuted, a
+    ground track at the same place (out of view) is not. Before, both stayed."""
+    from edge.core.estimation.geolocation import CapturePose, GeolocationParams, GroundFix, in_view
+
+    gp = GeolocationParams(focal_px=160.0)  # 320 px across 90 degrees, as the bench's camera
+    yaw = 0.5
+    pos = (14.6, 11.2)
+    ahead = (pos[0] + 1.5 * math.cos(yaw), pos[1] + 1.5 * math.sin(yaw))
+    cov2 = ((0.04, 0.0), (0.0, 0.04))
+    cov3 = ((0.04, 0.0, 0.0), (0.0, 0.04, 0.0), (0.0, 0.0, 0.04))
+    a, _ = swarm_assigners(2, 2.0)
+    ground, _ = swarm_assigners(2, 2.0)
+    t = 0
+
+    def frame(fixed: bool) -> None:
+        nonlocal t
+        t += S // 5
+        pose = CapturePose(t, pos, 6.0, (0.0, 0.0, yaw))
+
+        def sees(ne: tuple[float, float], h: float | None = None, /) -> bool:
+            return in_view(pose, gp, ne, gp.view_height_m if h is None else h)
+
+        up = (ahead[0], ahead[1], -height_m)
+        fix = GroundFix(t, "target", 0.9, ahead, cov2, height_m, 1.5, up, cov3)
+        low = GroundFix(t, "target", 0.9, ahead, cov2, 0.5, 1.5)
+        a.note_frame(t, pos, [fix] if fixed else [], sees)
+        ground.note_frame(t, pos, [low] if fixed else [], sees)
+
+    for _ in range(3):
+        frame(True)
+    (raised,) = a.map.confirmed()
+    (low,) = ground.map.confirmed()
+    assert raised.pos_ned_m[2] == pytest.approx(-height_m, abs=0.01)
+    for _ in range(5):
+        frame(False)
+    assert raised.track_id in a.refuted
+    assert low.track_id not in ground.refuted  # under the camera: not looked at
+    assert a.assignment(t, pos) is None
 
 
 def test_an_assignment_outside_the_search_area_is_refused_and_counted() -> None:
