@@ -66,6 +66,7 @@ from edge.mapping.occupancy import (
     MissionBox,
     OccupancyMap,
     ScanBatch,
+    with_face_neighbours,
 )
 
 #: Runs in one diff message: 7 bytes a run keeps a message near 14.4 kB, under the link's 16 kB cap.
@@ -493,15 +494,7 @@ def ray_cells(batch: ScanBatch, grid: DiffGrid, *, max_points: float = math.inf)
     dims = [min(int(a.max()) + 2, n) - low for a, n, low in zip(axes, grid.shape, lo, strict=True)]
     sampled = np.zeros(dims[0] * dims[1] * dims[2], dtype=np.bool_)
     sampled[((axes[0] - lo[0]) * dims[1] + (axes[1] - lo[1])) * dims[2] + (axes[2] - lo[2])] = True
-    sampled = sampled.reshape(dims)
-    near = sampled.copy()
-    near[1:] |= sampled[:-1]
-    near[:-1] |= sampled[1:]
-    near[:, 1:] |= sampled[:, :-1]
-    near[:, :-1] |= sampled[:, 1:]
-    near[:, :, 1:] |= sampled[:, :, :-1]
-    near[:, :, :-1] |= sampled[:, :, 1:]
-    i, j, kk = np.nonzero(near)
+    i, j, kk = np.nonzero(with_face_neighbours(sampled.reshape(dims)))
     if i.size > max_points:
         return None
     out: NDArray[np.int64] = np.ravel_multi_index((i + lo[0], j + lo[1], kk + lo[2]), grid.shape)

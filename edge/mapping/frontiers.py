@@ -28,7 +28,15 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-from edge.mapping.occupancy import FREE, UNKNOWN, FloatArray, MapError, MissionBox, OccupancyMap
+from edge.mapping.occupancy import (
+    FREE,
+    UNKNOWN,
+    FloatArray,
+    MapError,
+    MissionBox,
+    OccupancyMap,
+    with_face_neighbours,
+)
 from edge.mapping.scans import DepthCamera
 from edge.mapping.viewpoints import (
     GridGeometry,
@@ -105,17 +113,8 @@ class LabelGrid:
 
 
 def frontier_mask(labels: NDArray[np.int8]) -> NDArray[np.bool_]:
-    """Free cells with an unknown 6-neighbour inside the grid."""
-    unknown = labels == UNKNOWN
-    near_unknown = np.zeros_like(unknown)
-    for axis in range(3):
-        near_unknown[tuple(slice(1, None) if a == axis else slice(None) for a in range(3))] |= unknown[
-            tuple(slice(None, -1) if a == axis else slice(None) for a in range(3))
-        ]
-        near_unknown[tuple(slice(None, -1) if a == axis else slice(None) for a in range(3))] |= unknown[
-            tuple(slice(1, None) if a == axis else slice(None) for a in range(3))
-        ]
-    mask: NDArray[np.bool_] = (labels == FREE) & near_unknown
+    """Free cells with an unknown 6-neighbour inside the grid (a free cell is not unknown itself)."""
+    mask: NDArray[np.bool_] = (labels == FREE) & with_face_neighbours(labels == UNKNOWN)
     return mask
 
 

@@ -210,7 +210,7 @@ def _clear_pairs(geom: GridGeometry, a: FloatArray, b: FloatArray) -> NDArray[np
 @dataclass(frozen=True, slots=True)
 class ScoredCandidates:
     """A cluster's standable candidates (`pos`, (P, 3)) with their best gain and yaw, its centroid, and
-    its cell count before (`total`) and after (`sampled`) the subsample (`score_candidates`)."""
+    its cell count before (`total`) and after (`sampled`) the subsample (`score_clusters`)."""
 
     pos: FloatArray
     gain: NDArray[np.int64]
@@ -220,43 +220,6 @@ class ScoredCandidates:
     sampled: int
 
 
-def score_candidates(
-    geom: GridGeometry,
-    cells_ned_m: FloatArray,
-    camera: DepthCamera,
-    params: ViewpointParams | None = None,
-) -> ScoredCandidates | None:
-    """Every standable candidate's best gain and yaw for the cluster (module docstring; none where no
-    candidate can stand), or None (bad input, no flight layer)."""
-    p = params or ViewpointParams()
-    q = _prepare(geom, cells_ned_m, p)
-    if q is None:
-        return None
-    cells, total, centroid, ne_all = q.cells, q.total, q.centroid, q.ne_all
-    ne = ne_all[geom.can_stand(ne_all)]
-    if ne.shape[0] == 0:  # nowhere to stand: no candidate
-        return ScoredCandidates(np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0), centroid[:2], total, 0)
-    pos = np.column_stack([ne, np.full(ne.shape[0], geom.flight_z)])
-    facing = np.arctan2(centroid[1] - pos[:, 1], centroid[0] - pos[:, 0])
-    offsets = np.asarray(p.yaw_offsets_rad or (0.0,), dtype=np.float64)
-    # range and the vertical field (a necessary condition whatever the yaw), then the line of sight
-    dz = cells[None, :, 2] - pos[:, None, 2]
-    h = np.hypot(cells[None, :, 0] - pos[:, None, 0], cells[None, :, 1] - pos[:, None, 1])
-    half_v = 0.5 * camera.vfov_rad + abs(camera.pitch_down_rad)
-    todo = (h <= p.range_fraction * camera.max_m) & (np.abs(dz) <= h * math.tan(min(half_v, 1.5)))
-    sight = _line_of_sight(geom, pos, cells, todo)  # (P, N), the same for every yaw
-    best_gain = np.zeros(pos.shape[0], dtype=np.int64)
-    best_yaw = facing.copy()
-    for off in offsets:
-        yaws = facing + off
-        seen = _in_view(pos, yaws, cells, camera, p) & sight
-        gain = seen.sum(axis=1)
-        better = gain > best_gain
-        best_gain = np.where(better, gain, best_gain)
-        best_yaw = np.where(better, yaws, best_yaw)
-    return ScoredCandidates(pos, best_gain, best_yaw, centroid[:2], total, cells.shape[0])
-
-
 #: `score_clusters` works through the clusters in groups of at most this many (candidate, cell) pairs
 #: (each pair's line of sight is some 10-20 samples: the temporaries of a group stay a few MB).
 PAIRS_PER_GROUP: Final = 16384
@@ -264,7 +227,7 @@ PAIRS_PER_GROUP: Final = 16384
 
 @dataclass(slots=True)
 class _Prepared:
-    """One cluster's (subsampled) cells, centroid and ring, as `score_candidates` builds them."""
+    """One cluster's (subsampled) cells, centroid and ring of candidate places."""
 
     cells: FloatArray
     total: int
@@ -298,10 +261,11 @@ def score_clusters(
     camera: DepthCamera,
     params: ViewpointParams | None = None,
 ) -> list[ScoredCandidates | None]:
-    """`score_candidates` of every cluster, computed for all of them at once: the rings' standing
-    checks in one call, then, group by group (`PAIRS_PER_GROUP`), the fields of view of every
-    (candidate, cell) pair for every yaw and the lines of sight of the pairs some yaw has in view
-    (a pair no yaw sees adds no gain whatever its line of sight). The same values as one by one."""
+    """Every standable candidate's best gain and yaw for each cluster (module docstring; no candidate
+    where none can stand; None for bad input or no flight layer), all clusters at once: the rings'
+    standing checks in one call, then, group by group (`PAIRS_PER_GROUP`), the fields of view of every
+    (candidate, cell) pair for every yaw and the lines of sight of the pairs some yaw has in view (a
+    pair no yaw sees adds no gain whatever its line of sight). The same values as one by one."""
     p = params or ViewpointParams()
     prepared = [_prepare(geom, c, p) for c in clusters]
     out: list[ScoredCandidates | None] = [None] * len(clusters)
@@ -424,4 +388,4 @@ def best_viewpoint(
 ) -> Viewpoint | None:
     """The candidate with the most of the cluster in view (module docstring), or None (no candidate
     sees any of it, or bad input)."""
-    return select_viewpoint(score_candidates(geom, cells_ned_m, camera, params), params, vehicle_ned_m)
+    return select_viewpoint(score_clusters(geom, [cells_ned_m], camera, params)[0], params, vehicle_ned_m)

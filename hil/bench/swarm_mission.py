@@ -985,13 +985,16 @@ class _Vehicle:
         }
         if isinstance(m.assigner, SwarmAssigner):
             r.assigner_drops = {k: n for k, n in m.assigner.all_drops().items() if n}
-            rs = m.assigner.resync
-            r.resync = {**rs, "bytes": 30 * rs["messages"] + 56 * rs["observations"]}
-            rf = m.assigner.refresh
-            r.refresh = {**rf, "bytes": 30 * rf["messages"] + 56 * rf["observations"]}
+            r.resync, r.refresh = _with_bytes(m.assigner.resync), _with_bytes(m.assigner.refresh)
         if not self.dead:
             self.link.close()
         return r
+
+
+def _with_bytes(counts: Mapping[str, int]) -> dict[str, int]:
+    """Counts of re-sent target observations (`SwarmAssigner.resync` / `refresh`) with their CDR bytes:
+    30 a message and 56 an observation (edge.swarm.messages)."""
+    return {**counts, "bytes": 30 * counts["messages"] + 56 * counts["observations"]}
 
 
 def claims_agree(sc: SwarmMissionScenario, t_s: float, vehicles: Sequence[_Vehicle]) -> tuple[bool, str]:

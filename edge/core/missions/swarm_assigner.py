@@ -447,7 +447,7 @@ class SwarmAssigner:
         elif self._held_back:
             self._send_held_back(t_ns)
         elif self._refresh_due(t_ns):
-            self._send(t_ns, self.refresh_observations(), self.refresh)
+            self._send(t_ns, self.refresh_observations(), self.refresh, "refreshes")
         targets = {tr.track_id: _now(tr, t_ns) for tr in m.confirmed() if tr.track_id not in self.refuted}
         self.auction.set_targets(targets, t_ns)
         # A lost peer is neither a bidder nor a crowd: its track coasts on for seconds after its daemon
@@ -520,7 +520,7 @@ class SwarmAssigner:
 
     def _observations_of(self, tids: Iterable[int], since_ns: int | None) -> list[GeoObservation]:
         out = [
-            GeoObservation(o.t_ns, o.observer_id, o.seq, o.pos_ned_m, o.cov_m2, o.confidence, tid)
+            replace(o, track_id=tid)
             for tid in tids
             for o in self._own.get(tid, ())
             if since_ns is None or o.t_ns >= since_ns
@@ -540,7 +540,7 @@ class SwarmAssigner:
                 tid = track.track_id
                 old, due = self._held_back.get(tid, (since, t_ns))  # the first hold's time stays
                 self._held_back[tid] = (_earliest(since, old), due)
-        self._send(t_ns, self._observations_of(tids, since))
+        self._send(t_ns, self._observations_of(tids, since), self.resync, "resyncs")
 
     def _send_held_back(self, t_ns: int) -> None:
         obs: list[GeoObservation] = []
@@ -553,7 +553,7 @@ class SwarmAssigner:
             del self._held_back[tid]
             if b and cur is not None:
                 obs.extend(self._observations_of([cur], since))
-        self._send(t_ns, sorted(obs, key=lambda o: (o.t_ns, o.seq)))
+        self._send(t_ns, sorted(obs, key=lambda o: (o.t_ns, o.seq)), self.resync, "resyncs")
 
     def _refresh_due(self, t_ns: int) -> bool:
         """Whether the refresh is due at this round (the first refresh_s after the first round)."""
@@ -582,17 +582,17 @@ class SwarmAssigner:
             out.extend(replace(o, track_id=track.track_id) for o in own)
         return sorted(out, key=lambda o: (o.t_ns, o.seq))
 
-    def _send(self, t_ns: int, obs: Sequence[GeoObservation], counts: dict[str, int] | None = None) -> None:
-        """obs in messages of at most MAX_OBSERVATIONS_PER_MESSAGE, counted in `resync` (or `counts`)."""
+    def _send(self, t_ns: int, obs: Sequence[GeoObservation], counts: dict[str, int], sends: str) -> None:
+        """obs in messages of at most MAX_OBSERVATIONS_PER_MESSAGE, counted in `counts` (`resync` or
+        `refresh`: one more of `sends`, and the messages and observations)."""
         if not obs:
             return
         n = MAX_OBSERVATIONS_PER_MESSAGE
         chunks = [tuple(obs[k : k + n]) for k in range(0, len(obs), n)]
         self.outbox.extend(PeerTargets(t_ns, self.vehicle_id, c) for c in chunks)
-        c = self.resync if counts is None else counts
-        c["resyncs" if counts is None else "refreshes"] += 1
-        c["messages"] += len(chunks)
-        c["observations"] += len(obs)
+        counts[sends] += 1
+        counts["messages"] += len(chunks)
+        counts["observations"] += len(obs)
 
 
 def _now(tr: TargetTrack, t_ns: int) -> NE:

@@ -78,8 +78,8 @@ class TargetAssigner(Protocol):
     def note_frame(self, t_ns: int, own_ne_m: NE, fixes: Sequence[GroundFix], sees: Sees) -> None:
         """One new frame of this vehicle's camera, captured at t_ns: its geolocated target detections (none
         is news too) and what it looked at (`sees(ne, height_m)`: whether a target there would have been
-        seen well),
-        the negative evidence that lets a target that is not there (a decoy, one walked off) die out."""
+        seen well), the negative evidence that lets a target that is not there (a decoy, one walked off)
+        die out."""
 
     def assignment(self, t_ns: int, own_ne_m: NE) -> Assignment | None:
         """The target this vehicle is to service now, or None."""

@@ -369,9 +369,7 @@ class _TeamRowCache:
 
     def __init__(self, size: int = 4) -> None:
         self.size = size
-        self.entries: list[
-            tuple[tuple[torch.Tensor, ...], tuple[int, ...], torch.Tensor | None, TeamRows]
-        ] = []
+        self.entries: list[_Entry] = []
 
     def get(self, b: dict[str, torch.Tensor], steps: int, rows: torch.Tensor | None) -> TeamRows:
         src = tuple(b[k] for k in _TEAM_KEYS)

@@ -141,10 +141,45 @@ def _random_map(seed: int) -> LabelGrid:
     return grid
 
 
+def _score_alone(
+    geom: GridGeometry, cells_ned_m: np.ndarray, camera: DepthCamera
+) -> vp.ScoredCandidates | None:
+    """The reference `score_clusters` is held to: one cluster, every candidate against every cell in
+    dense (candidate, cell) arrays, every line of sight in range traced."""
+    p = vp.ViewpointParams()
+    q = vp._prepare(geom, cells_ned_m, p)
+    if q is None:
+        return None
+    cells, total, centroid, ne_all = q.cells, q.total, q.centroid, q.ne_all
+    ne = ne_all[geom.can_stand(ne_all)]
+    if ne.shape[0] == 0:  # nowhere to stand: no candidate
+        return vp.ScoredCandidates(
+            np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0), centroid[:2], total, 0
+        )
+    pos = np.column_stack([ne, np.full(ne.shape[0], geom.flight_z)])
+    facing = np.arctan2(centroid[1] - pos[:, 1], centroid[0] - pos[:, 0])
+    offsets = np.asarray(p.yaw_offsets_rad or (0.0,), dtype=np.float64)
+    dz = cells[None, :, 2] - pos[:, None, 2]
+    h = np.hypot(cells[None, :, 0] - pos[:, None, 0], cells[None, :, 1] - pos[:, None, 1])
+    half_v = 0.5 * camera.vfov_rad + abs(camera.pitch_down_rad)
+    todo = (h <= p.range_fraction * camera.max_m) & (np.abs(dz) <= h * math.tan(min(half_v, 1.5)))
+    sight = vp._line_of_sight(geom, pos, cells, todo)
+    best_gain = np.zeros(pos.shape[0], dtype=np.int64)
+    best_yaw = facing.copy()
+    for off in offsets:
+        yaws = facing + off
+        gain = (vp._in_view(pos, yaws, cells, camera, p) & sight).sum(axis=1)
+        better = gain > best_gain
+        best_gain = np.where(better, gain, best_gain)
+        best_yaw = np.where(better, yaws, best_yaw)
+    return vp.ScoredCandidates(pos, best_gain, best_yaw, centroid[:2], total, cells.shape[0])
+
+
 def test_all_clusters_scored_at_once_equal_one_by_one(monkeypatch: pytest.MonkeyPatch) -> None:
     """find_frontiers scores every cluster in one batch (score_clusters, fields of view first, box-free
     lines of sight untraced): the same viewpoints, yaws and gains, bit for bit, as scoring each cluster
-    alone, and the unknown neighbours found at once as cluster by cluster with np.unique(axis=0)."""
+    alone densely (_score_alone), and the unknown neighbours found at once as cluster by cluster with
+    np.unique(axis=0)."""
     for seed, group in ((1, vp.PAIRS_PER_GROUP), (2, 500), (3, 1)):  # one group, a few, one a cluster
         monkeypatch.setattr(vp, "PAIRS_PER_GROUP", group)
         grid = _random_map(seed)
@@ -170,13 +205,13 @@ def test_all_clusters_scored_at_once_equal_one_by_one(monkeypatch: pytest.Monkey
             nb = nb[np.all(nb >= 0, axis=1) & np.all(nb < np.asarray(grid.shape), axis=1)]
             nb = nb[grid.labels[nb[:, 0], nb[:, 1], nb[:, 2]] == UNKNOWN]
             assert np.array_equal(near, np.unique(nb, axis=0) if nb.shape[0] else cells)
-            alone = vp.score_candidates(geom, cl, CAMERA)
+            alone = _score_alone(geom, cl, CAMERA)
             assert got is not None and alone is not None
             for name in ("pos", "gain", "yaw", "centroid_ne"):
                 assert np.array_equal(getattr(got, name), getattr(alone, name)), name
             assert (got.total, got.sampled) == (alone.total, alone.sampled)
         expected = [
-            (int(c.shape[0]), best_viewpoint(geom, cl, CAMERA, vehicle_ned_m=here))
+            (int(c.shape[0]), vp.select_viewpoint(_score_alone(geom, cl, CAMERA), vehicle_ned_m=here))
             for c, cl in zip(parts, clusters, strict=False)
         ]
         seen = {
