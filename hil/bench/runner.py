@@ -1,10 +1,10 @@
 """Runs a scenario: plans its runs, fans them out, and writes the output directory atomically.
 
-Fan-out (DESIGN.md section 9): in this process for --workers 1, a local process pool for more, a Ray
-cluster when an address is given; no scheduler of our own. Each run is `execute_run(plan)`, a plain
-function of a picklable `RunPlan` resolved once here (`hil.bench.runconfig.plan_runs`), so all three call
-the same code and no worker reads the scenario again. `rerun_plan` flies one run again from the
-`run.toml` it recorded.
+Fan-out (`hil.bench.fanout`): in this process for --workers 1, a local process pool for more, a Ray
+cluster when an address is given. Each run is `execute_run(plan)`, a plain function of a picklable
+`RunPlan` resolved once here (`hil.bench.runconfig.plan_runs`), so all three call the same code and no
+worker reads the scenario again; `--live` flies them one at a time in this process. `rerun_plan` flies
+one run again from the `run.toml` it recorded.
 
 Output: everything is written into a sibling staging directory `.<name>.incomplete-<pid>` (with an
 `INCOMPLETE` marker file) and renamed to the requested name only once metrics.json and report.md are
@@ -14,13 +14,10 @@ staging directory, which says what it is.
 
 from __future__ import annotations
 
-import concurrent.futures
 import json
 import logging
-import multiprocessing
 import os
 import shutil
-import socket
 import time
 import traceback
 import typing
@@ -28,16 +25,15 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final, Literal
-from urllib.parse import urlsplit
 
 from hil.bench.checks import run_checks
+from hil.bench.fanout import BenchError, check_fan_out, fan_out
 from hil.bench.metrics import RunResult, compute_metrics, judged_traces, run_status
 from hil.bench.plan import RunPlan, parse_plan
 from hil.bench.runconfig import plan_runs
 from hil.bench.scenario import MODES, Scenario, ScenarioError
 from hil.bench.swarm import SeparationSummary
 from hil.bench.trace import RunTrace, finite_json
-from hil.errors import ConfigError
 
 if TYPE_CHECKING:
     from hil.bench.live import BenchLive, ProcessLive
@@ -45,11 +41,6 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 INCOMPLETE_MARKER: Final = "INCOMPLETE"
-RAY_PROBE_TIMEOUT_S: Final = 3.0
-
-
-class BenchError(ConfigError):
-    """A bench run cannot start (bad output directory, unreachable Ray address, bad option)."""
 
 
 # ----------------------------------------------------------------------------- one run
@@ -121,58 +112,9 @@ def rerun_plan(plan_path: Path, out_dir: Path, mode: str | None = None) -> RunRe
     return execute_run(plan)
 
 
-# ----------------------------------------------------------------------------- fan-out
-def _serial(plans: Sequence[RunPlan], live: BenchLive | ProcessLive | None = None) -> Iterator[RunResult]:
+def _live(plans: Sequence[RunPlan], live: BenchLive | ProcessLive) -> Iterator[RunResult]:
     for plan in plans:
-        yield execute_run(plan) if live is None else execute_run(plan, live)
-
-
-def _pool(specs: Sequence[RunPlan], workers: int) -> Iterator[RunResult]:
-    # spawn, not fork: a forked child would inherit the parent's threads (progress bar, loggers) mid-state.
-    ctx = multiprocessing.get_context("spawn")
-    with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = [pool.submit(execute_run, s) for s in specs]
-        for fut in concurrent.futures.as_completed(futures):
-            yield fut.result()
-
-
-def parse_ray_address(address: str) -> tuple[str, int]:
-    """host and port of "HOST:PORT" or "ray://HOST:PORT"; BenchError names the bad value."""
-    url = urlsplit(address if "://" in address else f"gcs://{address}")
-    if url.scheme not in ("gcs", "ray") or not url.hostname or url.port is None:
-        raise BenchError(f"--ray {address!r}: expected HOST:PORT (a Ray head's GCS) or ray://HOST:PORT")
-    return url.hostname, url.port
-
-
-def probe_ray(address: str) -> None:
-    """Fail fast and clearly when nothing listens at the address (ray.init would retry for a minute)."""
-    host, port = parse_ray_address(address)
-    try:
-        with socket.create_connection((host, port), timeout=RAY_PROBE_TIMEOUT_S):
-            pass
-    except OSError as exc:
-        raise BenchError(
-            f"--ray {address}: no Ray cluster answers at {host}:{port} "
-            f"({exc.strerror or exc}); start one with `ray start --head` or drop --ray"
-        ) from None
-
-
-def _ray(specs: Sequence[RunPlan], address: str) -> Iterator[RunResult]:
-    import ray
-
-    probe_ray(address)
-    try:
-        ray.init(address=address, logging_level=logging.WARNING, log_to_driver=False)
-    except Exception as exc:
-        raise BenchError(f"--ray {address}: cannot connect: {type(exc).__name__}: {exc}") from None
-    try:
-        remote = ray.remote(num_cpus=1)(execute_run)
-        pending = [remote.remote(s) for s in specs]
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            yield ray.get(done[0])
-    finally:
-        ray.shutdown()
+        yield execute_run(plan, live)
 
 
 @dataclass(frozen=True, slots=True)
@@ -213,10 +155,7 @@ def run_scenario(
         raise BenchError(
             "--live shows the runs flown one at a time from this process: not with --workers or --ray"
         )
-    if workers < 1:
-        raise BenchError(f"--workers {workers}: must be at least 1")
-    if ray_address is not None:
-        probe_ray(ray_address)
+    check_fan_out(workers, ray_address)
     out_dir = out_dir.resolve()
     if out_dir.exists():
         raise BenchError(f"--out {out_dir}: already exists; a report is never overwritten")
@@ -237,12 +176,10 @@ def run_scenario(
     if on_start is not None:
         on_start(len(plans))
     t0 = time.perf_counter()
-    if ray_address is not None:
-        source = _ray(plans, ray_address)
-    elif workers > 1 and len(plans) > 1:
-        source = _pool(plans, min(workers, len(plans)))
+    if live is not None:
+        source = _live(plans, live)
     else:
-        source = _serial(plans, live)
+        source = (r for _, r in fan_out(execute_run, plans, workers=workers, ray_address=ray_address))
     results = []
     for result in source:
         results.append(result)

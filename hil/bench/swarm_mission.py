@@ -68,7 +68,9 @@ refused at load naming the key: a vehicle outside the fleet, groups overlapping,
 vehicles or holding the whole fleet, a duration not above 0, a decoy outside the area, inside an
 obstacle or near a target.
 
-Run it with `python -m hil.bench.swarm_mission` (`--help`).
+Run it with `python -m hil.bench.swarm_mission` (`--help`) or `hil bench run <scenario>`; `--workers N`
+flies the runs in N local processes and `--ray HOST:PORT` on a Ray cluster (`hil.bench.fanout`), with
+the same rows: every run takes its randomness from its seed.
 """
 
 from __future__ import annotations
@@ -107,10 +109,12 @@ from edge.swarm.kinds import STATE
 from edge.swarm.link import core_input, outgoing
 from edge.swarm.lockstep import LockstepBus, LockstepLinkParams, LockstepPeerLink, Partition
 from edge.swarm.messages import own_state
+from hil.bench.fanout import check_fan_out, fan_out, in_order
 from hil.bench.lockstep_daemon import LockstepDaemon
 from hil.bench.scenario import ScenarioError, _world
 from hil.bench.swarm import SeparationMonitor
 from hil.bench.vision import FORWARD_MOUNT, LockstepVision, VisionSpec, target_camera_spec
+from hil.errors import ConfigError
 from hil.lockstep import LockstepWorld
 from hil.sim.sensors import SENSOR_PROFILES
 from hil.sim.vehicle import VehicleConfig
@@ -1418,22 +1422,33 @@ def summarize(sc: SwarmMissionScenario, rows: Sequence[Mapping[str, Any]]) -> di
     return {"by_variant": out, "aims": aims}
 
 
+def _fly_run(job: tuple[SwarmMissionScenario, str, int, int]) -> dict[str, Any]:
+    """One (scenario, variant, seed, run number) of `run_scenario`, as a worker flies it."""
+    sc, variant, seed, run = job
+    row = fly_swarm_mission(sc, variant, seed)
+    row["run"] = run
+    return row
+
+
 def run_scenario(
     sc: SwarmMissionScenario,
     out_dir: Path | None,
     on_row: Callable[[dict[str, Any]], None] | None = None,
     command: str = "",
+    *,
+    workers: int = 1,
+    ray_address: str | None = None,
 ) -> dict[str, Any]:
-    """Every run of every variant, same seeds side by side; metrics.json (and report.md) in out_dir."""
-    rows: list[dict[str, Any]] = []
-    for k in range(sc.runs):
-        seed = sc.seed + k
-        for variant in sc.variants:
-            row = fly_swarm_mission(sc, variant, seed)
-            row["run"] = k + 1
-            rows.append(row)
-            if on_row is not None:
-                on_row(row)
+    """Every run of every variant, same seeds side by side; metrics.json (and report.md) in out_dir.
+    The runs fan out (`hil.bench.fanout`) to `workers` local processes or a Ray cluster; `on_row` sees
+    each as it finishes, the metrics list them in run and variant order whatever the fan-out."""
+    jobs = [(sc, variant, sc.seed + k, k + 1) for k in range(sc.runs) for variant in sc.variants]
+    done: list[tuple[int, dict[str, Any]]] = []
+    for i, row in fan_out(_fly_run, jobs, workers=workers, ray_address=ray_address):
+        done.append((i, row))
+        if on_row is not None:
+            on_row(row)
+    rows = in_order(done)
     metrics = {
         "scenario": sc.name,
         "kind": KIND,
@@ -1523,6 +1538,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--variants", default=None, help="comma-separated: auction,greedy,oracle")
     ap.add_argument("--loss", type=float, default=None, help="peer message loss probability")
     ap.add_argument("--out", type=Path, default=None, help="metrics.json and report.md here")
+    ap.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
+    ap.add_argument("--ray", default=None, metavar="ADDRESS", help="run on this Ray cluster (HOST:PORT)")
     args = ap.parse_args(argv)
     try:
         sc = load_swarm_mission_scenario(args.scenario).with_options(
@@ -1532,11 +1549,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             loss=args.loss,
             variants=args.variants.split(",") if args.variants else None,
         )
-    except ScenarioError as exc:
+        check_fan_out(args.workers, args.ray)
+    except ConfigError as exc:
         print(exc, file=sys.stderr)
         return 2
     command = "python -m hil.bench.swarm_mission " + " ".join(argv if argv is not None else sys.argv[1:])
-    m = run_scenario(sc, args.out, on_row=lambda row: print(line(row), flush=True), command=command)
+    m = run_scenario(
+        sc,
+        args.out,
+        on_row=lambda row: print(line(row), flush=True),
+        command=command,
+        workers=args.workers,
+        ray_address=args.ray,
+    )
     for variant, s in m["summary"]["by_variant"].items():
         print(f"{variant}: {json.dumps(s)}")
     print(f"aims: {json.dumps(m['summary']['aims'])}")

@@ -60,3 +60,29 @@ def test_a_scenario_runs_on_a_ray_cluster_and_writes_the_same_report(
     m = json.loads((out / "metrics.json").read_text())
     assert m["verdict"] == "pass" and m["runs"]["ok"] == 1
     assert (out / "runs" / "001-fused" / "flight" / "metadata.yaml").is_file()
+
+
+@pytest.mark.slow
+def test_a_swarm_mission_runs_on_a_ray_cluster_with_the_rows_it_flies_here(
+    ray_address: str, tmp_path: Path
+) -> None:
+    """The swarm mission's runs go through the same fan-out: on the cluster, the row this process flies."""
+    from hil.bench.swarm_mission import load_swarm_mission_scenario, run_scenario
+    from tests.hil.bench.test_swarm_mission import SCENARIO, _write
+
+    path = _write(tmp_path, SCENARIO.replace("max_sim_s = 60.0", "max_sim_s = 10.0"))
+    out = tmp_path / "out"
+    proc = subprocess.run(
+        [sys.executable, "-m", "hil.bench.swarm_mission", str(path), "--ray", ray_address, "--out", str(out)],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=240,
+        env=dict(os.environ, RAY_ADDRESS=""),
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    there = json.loads((out / "metrics.json").read_text())
+    here = run_scenario(load_swarm_mission_scenario(path), None)
+    assert [{k: v for k, v in r.items() if k != "wall_s"} for r in there["runs"]] == [
+        {k: v for k, v in r.items() if k != "wall_s"} for r in json.loads(json.dumps(here["runs"]))
+    ]

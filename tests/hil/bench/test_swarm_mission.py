@@ -4,7 +4,9 @@ bad input named by key."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -19,6 +21,7 @@ from hil.bench.swarm_mission import (
     load_swarm_mission_scenario,
     loss_detected_s,
     partition_report,
+    run_scenario,
     summarize,
     swarm_mission_scenario_names,
 )
@@ -199,8 +202,16 @@ def test_hil_bench_lists_the_mission_scenarios_and_refuses_what_they_cannot_do(
     ):
         assert name in out, name
     path = _write(tmp_path)
-    assert bench_main(["bench", "run", str(path), "--workers", "2", "--out", str(tmp_path / "o")]) == 2
-    assert "--workers: a swarm mission scenario flies in lockstep" in capsys.readouterr().err
+    assert bench_main(["bench", "run", str(path), "--mode", "process", "--out", str(tmp_path / "o")]) == 2
+    assert "--mode process: a swarm mission scenario flies in lockstep" in capsys.readouterr().err
+    assert bench_main(["bench", "run", str(path), "--workers", "0", "--out", str(tmp_path / "o")]) == 2
+    assert "--workers 0: must be at least 1" in capsys.readouterr().err
+    assert bench_main(["bench", "run", str(path), "--ray", "nohost", "--out", str(tmp_path / "o")]) == 2
+    assert "--ray 'nohost': expected HOST:PORT" in capsys.readouterr().err
+    assert module_main([str(path), "--workers", "0"]) == 2
+    assert "--workers 0: must be at least 1" in capsys.readouterr().err
+    assert module_main([str(path), "--ray", "127.0.0.1:9"]) == 2
+    assert "--ray 127.0.0.1:9: no Ray cluster answers at 127.0.0.1:9" in capsys.readouterr().err
     bad = _write(tmp_path, SCENARIO.replace("count = 2", "count = 1"))
     assert bench_main(["bench", "run", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert "vehicles.count: 1" in capsys.readouterr().err
@@ -208,6 +219,31 @@ def test_hil_bench_lists_the_mission_scenarios_and_refuses_what_they_cannot_do(
     path = _write(tmp_path)
     assert module_main([str(path), "--count", "1"]) == 2
     assert "--count: 1: a swarm mission needs at least 2 vehicles" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_runs_fanned_out_to_worker_processes_give_the_same_rows_in_the_same_order(tmp_path: Path) -> None:
+    """Two variants on two seeds, 12 s of flight each, in this process and in two spawned workers (their
+    own interpreters, their own hash seeds): the same rows but the wall time, listed in run and variant
+    order whatever order the workers finished in."""
+    short = SCENARIO.replace("max_sim_s = 60.0", "max_sim_s = 12.0")
+    short = short.replace('["auction"]', '["auction", "greedy"]')
+    sc = load_swarm_mission_scenario(_write(tmp_path, short)).with_options(runs=2)
+    seen: list[tuple[int, str]] = []
+    serial = run_scenario(sc, tmp_path / "serial")
+    fanned = run_scenario(
+        sc, tmp_path / "fanned", on_row=lambda r: seen.append((r["run"], r["variant"])), workers=2
+    )
+    order = [(1, "auction"), (1, "greedy"), (2, "auction"), (2, "greedy")]
+    assert [(r["run"], r["variant"]) for r in fanned["runs"]] == order and sorted(seen) == order
+
+    def without_wall(m: dict[str, Any]) -> list[dict[str, Any]]:
+        return [{k: v for k, v in r.items() if k != "wall_s"} for r in m["runs"]]
+
+    assert without_wall(fanned) == without_wall(serial)
+    assert fanned["summary"] == serial["summary"]
+    assert [r["seed"] for r in fanned["runs"]] == [3, 3, 4, 4]
+    assert json.loads((tmp_path / "fanned" / "metrics.json").read_text())["runs"][3]["variant"] == "greedy"
 
 
 def test_the_loss_time_is_the_last_survivor_s_and_a_lost_vehicle_counted_alive_again_is_counted() -> None:
