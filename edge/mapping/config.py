@@ -12,6 +12,7 @@
     prior_map_file = "prior.ot"           # optional: a map to start from (checked at load)
     share_diffs = true                    # with a [swarm]: send the map's diffs to the peers, fuse theirs
     diff_period_s = 1.0                   # how often this vehicle's diff goes out on the peer link
+    diff_refresh_bytes_per_s = 2000.0     # the refresh of its announced labels on the wire (0: none), B/s
 
     [mapping.depth]                       # optional: the depth camera's intrinsics and mount
     width_px = 64
@@ -27,7 +28,10 @@ Map sharing (`edge.mapping.diffs`) needs a `[swarm]` section too: without one `s
 Every `diff_period_s` the map thread takes the cells whose label its own scans changed and the daemon sends
 them as signed `mapdiff` messages (at most `MAX_RUNS_PER_MESSAGE` runs each); the roster peers' diffs are
 fused into the map in the map thread. The peers must use the same box and resolution (a diff of another
-grid is dropped and counted as "grid mismatch").
+grid is dropped and counted as "grid mismatch"). A diff lost on the link is made good by the refresh: every
+`diff_period_s` one more message re-sends the next slice of the labels this vehicle announced, within
+`diff_refresh_bytes_per_s` on the wire (`edge.mapping.diffs`, "Lost diffs"); a peer fuses only the cells
+it had not heard of. The budget must buy at least one run a period (72 B a message, 7 B a run).
 
 The map's frame is the core's local NED with z = -height above the take-off ground (what the missions
 fly on), so the box's z is minus the heights it spans.
@@ -42,6 +46,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Final
 
+from edge.mapping.diffs import REFRESH_BYTES_PER_S
 from edge.mapping.occupancy import MapConfig, MissionBox
 from edge.mapping.scans import DepthCamera
 from edge.service.validation import Rule, between, positive
@@ -97,6 +102,8 @@ class MappingConfig:
     """With a `[swarm]`: this map's diffs go to the peers and theirs are fused into it."""
     diff_period_s: float = 1.0
     """How often the map's diff is taken and sent (seconds)."""
+    diff_refresh_bytes_per_s: float = REFRESH_BYTES_PER_S
+    """The refresh's budget on the wire (B/s; 0: no refresh): lost diffs reach the peers again."""
 
     @property
     def pool_bytes(self) -> int:
@@ -130,6 +137,7 @@ MAPPING_RULES: Final[Mapping[str, Rule]] = {
     "snapshot_period_s": between(0.5, 3600.0),
     "queue_size": between(1, 10_000),
     "diff_period_s": between(0.05, 60.0),
+    "diff_refresh_bytes_per_s": between(0.0, 1_000_000.0),
 }
 DEPTH_RULES: Final[Mapping[str, Rule]] = {
     "width_px": between(1, 4096),

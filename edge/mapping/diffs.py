@@ -37,6 +37,30 @@ What is refused (`check_diff`, `DiffCounters` counts by reason, nothing raises o
 grid that is not the receiver's (resolution, corner or shape: NaN included), runs out of the box, arrays
 of different lengths (a truncated diff), a label that is neither free nor occupied, a zero-length run.
 
+Lost diffs: the refresh. A diff goes out once, when a label changes, so on a lossy link (the lockstep
+link twin's seeded loss; a radio) the cells of a lost diff stay unknown at that peer until it scans them
+itself. With a budget (`refresh_bytes_per_s`, the daemon's `[mapping] diff_refresh_bytes_per_s`), every
+`period_s`, after the diff, `DiffExchange.take` adds a refresh: the next slice of the labels this vehicle
+announced itself (`MapDiffer.refresh`; not the cells peers told it), as the same runs, walking the grid's
+linear index on from where the last refresh stopped and wrapping round, at most `refresh_runs` runs
+(`MESSAGE_BYTES` a message and `RUN_BYTES` a run within the budget) and marked by `diff_seq`
+`REFRESH_SEQ` (the wire format is the diff's). A peer fuses a refresh's cell only where it is news there
+(`MapDiffer.news`): not a cell it announced itself and not the label a peer last told it (a cell it never
+heard of, or one whose change it missed). So a refresh of what the receiver holds fuses nothing (its map's
+bytes unchanged: nothing counted twice), and it never fuses against the receiver's own announced evidence
+(a peer's refresh cannot clear what this vehicle saw occupied); a cell two peers label differently and
+this vehicle never saw takes each one's label at most once a walk. A lost cell comes back within one walk
+(the sender's own runs over `refresh_runs`, times `period_s`) unless that refresh is lost too: after k walks
+it is missing with probability loss^(k + 1).
+
+Why a rolling refresh and not sequence numbers with NACKs: a NACK needs a message kind and a return path of
+its own, the sender a history of its diffs and every peer's gaps by sender, and at 30 % loss the NACK and
+the resend are each lost as often as the diff; the refresh needs no state at the receiver beyond the
+announced labels it keeps anyway, its bytes are bounded by configuration, and it repairs a peer that
+joined late or restarted as well. Its cost is that it re-sends what the peers hold. The announced labels
+walked in index order make long runs: on the lockstep swarm bench (`exploration_swarm`'s 3 vehicles,
+seed 1, 20 s of exploring, 30 % loss, 2000 B/s) a refresh carried 4.7-11.6 cells a run, the diffs 2.7.
+
 `DiffExchange` is the whole of one vehicle's side, as every driver runs it where the map is written (the
 daemon's map thread, `edge.mapping.builder.MapWorker`; the stepped map of the lockstep bench,
 `edge.mapping.feed.SteppedMap`; the kinematic swarm bench's loop): `on_insert` after each of the vehicle's
@@ -71,6 +95,16 @@ from edge.mapping.occupancy import (
 
 #: Runs in one diff message: 7 bytes a run keeps a message near 14.4 kB, under the link's 16 kB cap.
 MAX_RUNS_PER_MESSAGE = 2048
+#: A diff message's bytes on the wire: `MESSAGE_BYTES` with no run (header, grid, signature tag), and
+#: `RUN_BYTES` a run (measured with `edge.swarm.messages.encode`: 70 B empty, 79 B one run, 770 B 100).
+MESSAGE_BYTES: Final = 72
+RUN_BYTES: Final = 7
+#: The `diff_seq` of a refresh (module docstring): the diffs number theirs from 1.
+REFRESH_SEQ: Final = 0
+#: The refresh's budget by default (`[mapping] diff_refresh_bytes_per_s`; module docstring, "Lost diffs").
+REFRESH_BYTES_PER_S: Final = 2000.0
+#: Cells a refresh looks at in one step of its walk over the box grid.
+REFRESH_WINDOW: Final = 65536
 #: Cells a `MapDiffer` reads from the map in one call (about 4-25 ms of the bindings' `getLabels`).
 LABEL_CHUNK = 8192
 _MAX_RUN = 65535
@@ -105,6 +139,12 @@ class DiffCounters:
     applied: int = 0
     cells_applied: int = 0
     dropped: dict[str, int] = field(default_factory=dict)
+    refreshes: int = 0
+    """Refresh messages among those applied (`REFRESH_SEQ`)."""
+    refresh_cells_new: int = 0
+    """Cells of those refreshes this vehicle had not heard of (fused, and in `cells_applied`)."""
+    refresh_cells_known: int = 0
+    """Cells of those refreshes it had heard of or announced itself (ignored)."""
 
     def drop(self, reason: str) -> None:
         self.dropped[reason] = self.dropped.get(reason, 0) + 1
@@ -114,6 +154,9 @@ class DiffCounters:
         self.received += other.received
         self.applied += other.applied
         self.cells_applied += other.cells_applied
+        self.refreshes += other.refreshes
+        self.refresh_cells_new += other.refresh_cells_new
+        self.refresh_cells_known += other.refresh_cells_known
         for reason, n in other.dropped.items():
             self.dropped[reason] = self.dropped.get(reason, 0) + n
 
@@ -147,22 +190,24 @@ class DiffGrid:
 def encode_runs(
     linear: NDArray[np.int64], values: NDArray[np.int8]
 ) -> tuple[NDArray[np.uint32], NDArray[np.uint16], NDArray[np.int8]]:
-    """Sorted linear indices and their labels as runs of consecutive indices with the same label."""
+    """Sorted linear indices and their labels as runs of consecutive indices with the same label (a run
+    longer than uint16 is cut)."""
     if linear.size == 0:
         return np.zeros(0, np.uint32), np.zeros(0, np.uint16), np.zeros(0, np.int8)
     brk = np.flatnonzero((np.diff(linear) != 1) | (np.diff(values) != 0)) + 1
     starts = np.concatenate([[0], brk])
-    ends = np.concatenate([brk, [linear.size]])
-    run_start, run_len, run_val = [], [], []
-    for s, e in zip(starts.tolist(), ends.tolist(), strict=True):
-        for a in range(s, e, _MAX_RUN):  # a run longer than uint16 is cut
-            run_start.append(int(linear[a]))
-            run_len.append(min(_MAX_RUN, e - a))
-            run_val.append(int(values[a]))
+    lengths = np.diff(np.concatenate([starts, [linear.size]]))
+    if int(lengths.max()) > _MAX_RUN:  # cut: each run into ceil(length / _MAX_RUN) pieces
+        pieces = (lengths + _MAX_RUN - 1) // _MAX_RUN
+        first = np.repeat(np.cumsum(pieces) - pieces, pieces)
+        k = np.arange(int(pieces.sum())) - first
+        run_of = np.repeat(np.arange(starts.size), pieces)
+        starts = starts[run_of] + k * _MAX_RUN
+        lengths = np.minimum(lengths[run_of] - k * _MAX_RUN, _MAX_RUN)
     return (
-        np.asarray(run_start, dtype=np.uint32),
-        np.asarray(run_len, dtype=np.uint16),
-        np.asarray(run_val, dtype=np.int8),
+        linear[starts].astype(np.uint32),
+        lengths.astype(np.uint16),
+        values[starts].astype(np.int8),
     )
 
 
@@ -229,6 +274,9 @@ class MapDiffer:
     def __init__(self, box: MissionBox, resolution_m: float) -> None:
         self.grid = DiffGrid(box, resolution_m)
         self._announced: NDArray[np.int8] = np.full(self.grid.shape, UNKNOWN, dtype=np.int8)
+        # the cells whose `_announced` label is this vehicle's own announcement (what a refresh re-sends)
+        self._own: NDArray[np.bool_] = np.zeros(self.grid.shape, dtype=np.bool_)
+        self._cursor = 0  # where the next refresh goes on in its walk over the grid's linear index
         # the cells to read at the next diff: a mask over the grid (1 byte a cell, as `_announced`), so
         # the cells of many batches are one set without a sort, and a touched box adds only its own cells
         self._touched: NDArray[np.bool_] = np.zeros(self.grid.shape, dtype=np.bool_)
@@ -269,6 +317,7 @@ class MapDiffer:
             return None
         cells, values = linear[changed], labels[changed]
         flat[cells] = values
+        self._own.reshape(-1)[cells] = True
         self._seq += 1
         starts, lengths, vals = encode_runs(cells, values)
         return MapDiff(
@@ -282,8 +331,58 @@ class MapDiffer:
         )
 
     def mark(self, linear: NDArray[np.int64], values: NDArray[np.int8]) -> None:
-        """Cells a peer announced: not announced again unless this vehicle's own label differs."""
-        self._announced.reshape(-1)[linear] = values
+        """Cells a peer announced: not announced again unless this vehicle's own label differs (a cell
+        this vehicle announced with another label is no longer its own to refresh)."""
+        flat = self._announced.reshape(-1)
+        self._own.reshape(-1)[linear[flat[linear] != values]] = False
+        flat[linear] = values
+
+    def news(self, linear: NDArray[np.int64], values: NDArray[np.int8]) -> NDArray[np.bool_]:
+        """Which of a refresh's cells are news here: not this vehicle's own announcement, and not the
+        label a peer last told it (a cell it never heard of, or one whose change it missed)."""
+        out: NDArray[np.bool_] = (self._announced.reshape(-1)[linear] != values) & ~self._own.reshape(-1)[
+            linear
+        ]
+        return out
+
+    def announced_cells(self) -> tuple[NDArray[np.int64], NDArray[np.int8]]:
+        """The cells this vehicle announced itself (and no peer since told it otherwise), their labels."""
+        linear = np.flatnonzero(self._own.reshape(-1))
+        return linear, self._announced.reshape(-1)[linear]
+
+    def refresh(self, max_runs: int) -> MapDiff | None:
+        """The next slice of this vehicle's own announced labels (module docstring), at most `max_runs`
+        runs: the walk over the grid's linear index goes on from where the last refresh stopped and wraps
+        round; one call looks at the whole grid at most once. None: nothing announced yet."""
+        if max_runs < 1:
+            raise MapError(f"refresh: max_runs = {max_runs}: must be at least 1")
+        own, labels, size = self._own.reshape(-1), self._announced.reshape(-1), self.grid.size
+        parts: list[tuple[NDArray[np.uint32], NDArray[np.uint16], NDArray[np.int8]]] = []
+        runs, looked, at = 0, 0, self._cursor
+        while looked < size and runs < max_runs:
+            end = min(at + REFRESH_WINDOW, size)
+            linear = np.flatnonzero(own[at:end]) + at
+            starts, lengths, vals = encode_runs(linear, labels[linear])
+            take = min(starts.size, max_runs - runs)
+            if take < starts.size:  # the budget ends inside this window: go on after the last run sent
+                end = int(starts[take]) if take else at
+                starts, lengths, vals = starts[:take], lengths[:take], vals[:take]
+            parts.append((starts, lengths, vals))
+            runs += take
+            looked += end - at
+            at = end % size
+        self._cursor = at
+        if runs == 0:
+            return None
+        return MapDiff(
+            REFRESH_SEQ,
+            self.grid.resolution_m,
+            (float(self.grid.lo[0]), float(self.grid.lo[1]), float(self.grid.lo[2])),
+            self.grid.shape,
+            np.concatenate([p[0] for p in parts]),
+            np.concatenate([p[1] for p in parts]),
+            np.concatenate([p[2] for p in parts]),
+        )
 
 
 def apply_diff(diff: MapDiff, builder: MapBuilder, differ: MapDiffer, counters: DiffCounters) -> int:
@@ -295,10 +394,20 @@ def apply_diff(diff: MapDiff, builder: MapBuilder, differ: MapDiffer, counters: 
         counters.drop(why)
         return 0
     linear, values = decode_runs(diff)
-    if linear.size == 0:
-        return 0
-    if not builder.insert_cells(differ.grid.centres_of(linear), values == OCCUPIED):
+    refresh = diff.diff_seq == REFRESH_SEQ
+    known = 0
+    if refresh:  # only what is news here: a refresh re-stating what this vehicle holds fuses nothing
+        new = differ.news(linear, values)
+        known = int(linear.size - np.count_nonzero(new))
+        linear, values = linear[new], values[new]
+    if linear.size and not builder.insert_cells(differ.grid.centres_of(linear), values == OCCUPIED):
         counters.drop("pool full")
+        return 0
+    if refresh:
+        counters.refreshes += 1
+        counters.refresh_cells_known += known
+        counters.refresh_cells_new += int(linear.size)
+    elif linear.size == 0:
         return 0
     differ.mark(linear, values)
     counters.applied += 1
@@ -339,6 +448,13 @@ class ExchangeStats:
     applied: int
     cells_applied: int
     dropped: tuple[tuple[str, int], ...]
+    refreshes_sent: int = 0
+    """Refresh messages taken (also in `parts`)."""
+    refresh_cells_sent: int = 0
+    """Cells they carried (not in `cells_sent`)."""
+    refreshes: int = 0
+    refresh_cells_new: int = 0
+    refresh_cells_known: int = 0
 
 
 class DiffExchange:
@@ -355,12 +471,15 @@ class DiffExchange:
         first_due_ns: int | None = None,
         max_runs: int = MAX_RUNS_PER_MESSAGE,
         outbox_size: int = OUTBOX_SIZE,
+        refresh_bytes_per_s: float = 0.0,
     ) -> None:
-        """`first_due_ns`: when the first diff is due (None: `period_s` after the first `due` call)."""
+        """`first_due_ns`: when the first diff is due (None: `period_s` after the first `due` call).
+        `refresh_bytes_per_s`: the refresh's budget (module docstring; 0: no refresh)."""
         if not (math.isfinite(period_s) and period_s > 0.0):
             raise MapError(f"diff exchange: period_s = {period_s}: must be a positive time")
         if max_runs < 1:
             raise MapError(f"diff exchange: max_runs = {max_runs}: must be at least 1")
+        self.refresh_runs = refresh_runs(refresh_bytes_per_s, period_s)
         self.differ = MapDiffer(box, resolution_m)
         self.counters = DiffCounters()
         self.period_ns = round(period_s * 1e9)
@@ -370,6 +489,7 @@ class DiffExchange:
         self._outbox_size = outbox_size
         self._lock = threading.Lock()
         self._diffs = self._parts = self._cells_sent = self._lost = 0
+        self._refreshes = self._refresh_cells = 0
 
     def on_insert(self, batch: ScanBatch) -> None:
         """After the vehicle's own batch went into the map (refused batches change nothing): where it
@@ -399,16 +519,21 @@ class DiffExchange:
         return False
 
     def take(self, omap: OccupancyMap) -> list[MapDiff]:
-        """What changed in the vehicle's map since the last diff, split into peer-link messages."""
+        """What changed in the vehicle's map since the last diff, split into peer-link messages, and
+        (with a refresh budget) the refresh's next slice after them."""
         diff = self.differ.diff(omap)
-        if diff is None:
-            return []
-        parts = split(diff, self.max_runs)
+        parts = split(diff, self.max_runs) if diff is not None else []
+        refresh = self.differ.refresh(self.refresh_runs) if self.refresh_runs else None
+        extra = split(refresh, self.max_runs) if refresh is not None else []
         with self._lock:
-            self._diffs += 1
-            self._parts += len(parts)
-            self._cells_sent += diff.cells
-        return parts
+            if diff is not None:
+                self._diffs += 1
+                self._cells_sent += diff.cells
+            if refresh is not None:
+                self._refreshes += len(extra)
+                self._refresh_cells += refresh.cells
+            self._parts += len(parts) + len(extra)
+        return parts + extra
 
     def fuse(self, diff: MapDiff, builder: MapBuilder) -> int:
         """A peer's diff into the map (`apply_diff`: a bad one dropped and counted); the cells fused."""
@@ -452,7 +577,29 @@ class DiffExchange:
                 c.applied,
                 c.cells_applied,
                 tuple(sorted(c.dropped.items())),
+                self._refreshes,
+                self._refresh_cells,
+                c.refreshes,
+                c.refresh_cells_new,
+                c.refresh_cells_known,
             )
+
+
+def refresh_runs(bytes_per_s: float, period_s: float) -> int:
+    """The runs a refresh message may carry every `period_s` within `bytes_per_s` on the wire (0: no
+    refresh). MapError when the budget is not a finite number >= 0, or buys no run in a period."""
+    if not (math.isfinite(bytes_per_s) and bytes_per_s >= 0.0):
+        raise MapError(f"refresh_bytes_per_s = {bytes_per_s}: must be 0 (no refresh) or a positive rate")
+    if bytes_per_s == 0.0:
+        return 0
+    runs = math.floor((bytes_per_s * period_s - MESSAGE_BYTES) / RUN_BYTES)
+    if runs < 1:
+        raise MapError(
+            f"refresh_bytes_per_s = {bytes_per_s}: {bytes_per_s * period_s:.0f} B a diff period of "
+            f"{period_s} s buys no run (a message is {MESSAGE_BYTES} B and {RUN_BYTES} B a run): expected "
+            f"0 or at least {(MESSAGE_BYTES + RUN_BYTES) / period_s:.0f}"
+        )
+    return min(runs, MAX_RUNS_PER_MESSAGE * 64)
 
 
 #: `ray_cells` does not sample a batch whose samples would be more than this many times the cells of the

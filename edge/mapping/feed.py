@@ -347,7 +347,12 @@ def start_map_feed(
         builder.grid.refresh(builder.map)
     snapshotter = Snapshotter(config.snapshot_period_s)
     exchange = (
-        DiffExchange(config.box, config.resolution_m, config.diff_period_s)
+        DiffExchange(
+            config.box,
+            config.resolution_m,
+            config.diff_period_s,
+            refresh_bytes_per_s=config.diff_refresh_bytes_per_s,
+        )
         if share and config.share_diffs
         else None
     )

@@ -72,6 +72,7 @@ from edge.links.firmware import FIRMWARE_CHOICES, Firmware
 from edge.links.transport import TransportError, parse_url
 from edge.live.config import LIVE_RULES, LiveConfig
 from edge.mapping.config import DEPTH_RULES, MAPPING_RULES, DepthCameraConfig, MappingConfig
+from edge.mapping.diffs import refresh_runs
 from edge.mapping.occupancy import MapError, OccupancyMap
 from edge.policy.errors import PolicyHashError, PolicyLoadError
 from edge.service.validation import (
@@ -907,6 +908,11 @@ def _mapping(p: Validator, doc: Mapping[str, Any], check_files: bool) -> Mapping
             p.error("mapping.pool_mb", f"{config.pool_mb} MiB is {message}")
         else:
             p.error("mapping", message)
+        return None
+    try:
+        refresh_runs(config.diff_refresh_bytes_per_s, config.diff_period_s)
+    except MapError as exc:
+        p.error("mapping.diff_refresh_bytes_per_s", str(exc).removeprefix("refresh_bytes_per_s = "))
         return None
     if check_files:
         if config.map_file is not None and not config.map_file.parent.is_dir():

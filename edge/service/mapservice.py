@@ -14,7 +14,10 @@ core's tick and never raising:
   the diffs the map thread took to `send` (the daemon's signed peer-link send, kind `mapdiff`) and counts
   their wire bytes; `on_peer_diff` hands a roster peer's diff (authenticated by the link) to the map
   thread, which fuses it or drops and counts it. The counters and the bytes/s sent go to the flight log
-  on `/edge/map/diffs` (MapDiffStats.msg) about once a second and at the end;
+  on `/edge/map/diffs` (MapDiffStats.msg) about once a second and at the end. The refresh of lost diffs
+  (`[mapping] diff_refresh_bytes_per_s`, `edge.mapping.diffs` "Lost diffs") travels as `mapdiff` messages
+  too: its bytes are in those counts, and what it sent and what the peers' refreshes brought is logged
+  at the end;
 - the map's snapshots (`.ot` bytes and statistics, every `[mapping] snapshot_period_s`) go to the flight
   log on `/edge/map/octomap` (MapSnapshot.msg);
 - a change of the map's health (its thread stopped on an error, the pool full) is logged once;
@@ -147,6 +150,7 @@ class MapService:
         if self.sharing:
             self._log_diff_stats(self._last_ns, flight_log)  # the final counters
             log.info("map sharing: %s", self.diff_stats(self._last_ns))
+            self._log_refresh()
         if view is not None and self._started_ns is not None and self._last_ns > self._started_ns:
             flight_s = (self._last_ns - self._started_ns) / NS
             c = self.feed.counters
@@ -183,6 +187,20 @@ class MapService:
             cells_applied=st.cells_applied,
             bytes_per_s=float(max(rate, 0.0)),
             drops=st.dropped,
+        )
+
+    def _log_refresh(self) -> None:
+        ex = self.feed.runner.exchange
+        assert ex is not None
+        st = ex.stats()
+        log.info(
+            "map refresh: %d messages sent (%d cells); the peers' %d refreshes: %d cells news here "
+            "(fused), %d known (ignored)",
+            st.refreshes_sent,
+            st.refresh_cells_sent,
+            st.refreshes,
+            st.refresh_cells_new,
+            st.refresh_cells_known,
         )
 
     def _log_diff_stats(self, now: int, flight_log: FlightLogSink | None) -> None:

@@ -40,8 +40,8 @@ from edge.core.missions.exploration import exploration_frontiers, exploration_mi
 from edge.core.separation import SeparationParams, filter_velocity
 from edge.core.types import ObstacleScan, RangeReading
 from edge.mapping.builder import MapView
-from edge.mapping.diffs import DiffCounters, DiffExchange, MapDiff, batch_box
-from edge.mapping.occupancy import UNKNOWN, MapConfig, ScanBatch
+from edge.mapping.diffs import DiffCounters, DiffExchange, MapDiff, batch_box, refresh_runs
+from edge.mapping.occupancy import UNKNOWN, MapConfig, MapError, ScanBatch
 from edge.mapping.scans import Pose, ScanCounters, depth_batch, ray_batch
 from edge.mapping.sharing import FrontierSplit
 from edge.swarm.kinds import MAPDIFF
@@ -77,6 +77,9 @@ class SwarmSetup:
         )
     )
     near_miss_m: float = 2.0
+    refresh_bytes_per_s: float = 0.0
+    """The map refresh's budget a vehicle (`edge.mapping.diffs`, "Lost diffs"): this loop's link loses
+    nothing, so none by default (the lockstep bench's link has the seeded loss it repairs)."""
     stop_at_completion: float | None = None
     """End the flight at the first sample whose completion reaches this (a measurement of times to a
     level needs no more); None: fly until every vehicle hands over to LAND or the time limit."""
@@ -86,6 +89,10 @@ class SwarmSetup:
             raise ValueError("swarm: starts_ne_m is empty; give one start a vehicle")
         if not (math.isfinite(self.diff_period_s) and self.diff_period_s > 0):
             raise ValueError(f"swarm: diff_period_s = {self.diff_period_s}: must be positive")
+        try:
+            refresh_runs(self.refresh_bytes_per_s, self.diff_period_s)
+        except MapError as exc:
+            raise ValueError(f"swarm: {exc}") from None
 
 
 @dataclass(slots=True)
@@ -134,7 +141,9 @@ class _Vehicle:
             MapConfig(box=b.box, resolution_m=b.resolution_m, pool_bytes=b.pool_bytes)
         )
         # the loop schedules the diffs itself (every `diff_period_s` of its steps): `take`, never `due`
-        self.exchange = DiffExchange(b.box, b.resolution_m, setup.diff_period_s)
+        self.exchange = DiffExchange(
+            b.box, b.resolution_m, setup.diff_period_s, refresh_bytes_per_s=setup.refresh_bytes_per_s
+        )
         roster = range(1, len(setup.starts_ne_m) + 1)
         split = replace(p, split_frontiers=setup.share_frontiers)
         self.mission = exploration_mission(split, vid, roster, name=f"exploration-{vid}")

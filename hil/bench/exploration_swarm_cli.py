@@ -21,6 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from edge.core.missions.exploration import ExplorationMissionParams
+from edge.mapping.diffs import refresh_runs
+from edge.mapping.occupancy import MapError
 from hil.bench.exploration import ExplorationSetup, _Truth
 from hil.bench.exploration_cli import _floats, _fmt, _ints, mission_box
 from hil.bench.exploration_swarm import SwarmResult, SwarmSetup, fly_swarm
@@ -43,6 +45,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument("--speed", type=float, default=2.0, help="cruise speed, m/s (default 2)")
     p.add_argument("--resolution", type=float, default=0.2, help="map resolution, m (default 0.2)")
     p.add_argument("--diff-period", type=float, default=1.0, help="seconds between map diffs (default 1)")
+    p.add_argument(
+        "--refresh-bytes",
+        type=float,
+        default=0.0,
+        help="each vehicle's map refresh budget, B/s (default 0: none; this loop's link loses nothing)",
+    )
     p.add_argument(
         "--keep-right",
         type=float,
@@ -68,6 +76,10 @@ def cmd_explore_swarm(args: argparse.Namespace) -> int:
     seeds = _ints(args.seeds, "--seeds")
     if not (math.isfinite(args.diff_period) and args.diff_period > 0):
         raise ConfigError(f"--diff-period {args.diff_period}: must be a positive number of seconds")
+    try:
+        refresh_runs(args.refresh_bytes, args.diff_period)
+    except MapError as exc:
+        raise ConfigError(f"--refresh-bytes {args.refresh_bytes}: {exc}") from None
     if args.stop_at is not None and not 0.0 < args.stop_at <= 1.0:
         raise ConfigError(f"--stop-at {args.stop_at}: a completion fraction in (0, 1]")
     if args.out.exists():
@@ -95,6 +107,7 @@ def cmd_explore_swarm(args: argparse.Namespace) -> int:
                 base=base,
                 starts_ne_m=tuple((s[0], s[1]) for s in starts[:n]),
                 diff_period_s=args.diff_period,
+                refresh_bytes_per_s=args.refresh_bytes,
                 stop_at_completion=args.stop_at,
             )
             if args.keep_right is not None:

@@ -15,8 +15,14 @@ with zenoh:
   fuses them), as the daemon hands them to its map thread;
 - after each tick it broadcasts its state at `state_rate_hz` and, every `diff_period_s`, the cells its own
   scans changed since the last diff (the stepped map's `take_diffs`: `MapDiffer`, split into messages of
-  the codec's size), signed and encoded by the link. The bytes are counted from the link's own sent
-  messages.
+  the codec's size), signed and encoded by the link, and the refresh's next slice of its announced labels
+  within `refresh_bytes_per_s` (`edge.mapping.diffs`, "Lost diffs"; 0: none). The bytes are counted from
+  the link's own sent messages (the refresh's apart too).
+
+What reached the peers: at the end, of the cells each vehicle announced itself (`MapDiffer.
+announced_cells`), the fraction every other vehicle's map knows (`held`) and holds with the same label
+(`held_same`), by peer: with loss on the link and no refresh a lost diff's cells stay unknown there unless
+that peer scanned them itself.
 
 Completion C(t) is the union's (a cell is known when any vehicle's map knows it, on the seeded sample of
 `hil.bench.exploration._Truth`, every cell at the end), from the first vehicle's entry into its explore
@@ -37,9 +43,9 @@ import numpy as np
 from edge.core.missions.exploration import ExplorationMission, exploration_mission
 from edge.core.pipeline import Core, TickOutput
 from edge.core.safety import SafetyParams
-from edge.mapping.diffs import DiffExchange, MapDiff
+from edge.mapping.diffs import REFRESH_BYTES_PER_S, REFRESH_SEQ, DiffExchange, MapDiff, refresh_runs
 from edge.mapping.feed import MapFeed, SteppedMap
-from edge.mapping.occupancy import UNKNOWN
+from edge.mapping.occupancy import UNKNOWN, MapError
 from edge.mapping.scans import Pose
 from edge.mapping.sharing import FrontierSplit
 from edge.swarm.kinds import MAPDIFF, STATE
@@ -69,6 +75,8 @@ class LockstepSwarmSetup:
     loss_probability: float = 0.0
     min_separation_m: float = 2.0
     near_miss_m: float = 2.0
+    refresh_bytes_per_s: float = REFRESH_BYTES_PER_S
+    """The map refresh's budget a vehicle (`DiffExchange`; 0: none)."""
 
     def __post_init__(self) -> None:
         if len(self.starts_ne_m) < 2:
@@ -78,6 +86,10 @@ class LockstepSwarmSetup:
                 raise ValueError(f"swarm: starts {a} and {b} closer than {self.min_separation_m} m")
         if not (math.isfinite(self.diff_period_s) and self.diff_period_s > 0):
             raise ValueError(f"swarm: diff_period_s = {self.diff_period_s}: must be positive")
+        try:
+            refresh_runs(self.refresh_bytes_per_s, self.diff_period_s)
+        except MapError as exc:
+            raise ValueError(f"swarm: {exc}") from None
 
 
 @dataclass(slots=True)
@@ -100,6 +112,20 @@ class SwarmVehicleResult:
     diffs_applied: int = 0
     cells_applied: int = 0
     diffs_dropped: dict[str, int] = field(default_factory=dict)
+    refresh_messages: int = 0
+    refresh_bytes: int = 0
+    refresh_cells: int = 0
+    """Cells its refreshes carried (not in `diff_cells`)."""
+    refresh_cells_new: int = 0
+    """Cells of its peers' refreshes it had not heard of (fused)."""
+    refresh_cells_known: int = 0
+    """Cells of its peers' refreshes it knew already (ignored)."""
+    announced_cells: int = 0
+    """Cells it announced itself, at the end."""
+    held: dict[int, float] = field(default_factory=dict)
+    """Peer id -> the fraction of its announced cells that peer's map knows at the end."""
+    held_same: dict[int, float] = field(default_factory=dict)
+    """Peer id -> the fraction that peer's map holds with the label it announced."""
     link_drops: dict[str, int] = field(default_factory=dict)
     separation_limited_ticks: int = 0
     shared_out: int = 0
@@ -149,7 +175,13 @@ class _Vehicle:
         self.result = SwarmVehicleResult(sysid, setup.starts_ne_m[sysid - 1])
         self.vehicle = bench.vehicle(sysid)
         diff_ns = round(setup.diff_period_s * NS)
-        self.exchange = DiffExchange(b.box, b.resolution_m, setup.diff_period_s, first_due_ns=diff_ns)
+        self.exchange = DiffExchange(
+            b.box,
+            b.resolution_m,
+            setup.diff_period_s,
+            first_due_ns=diff_ns,
+            refresh_bytes_per_s=setup.refresh_bytes_per_s,
+        )
         runner = map_feed(single, None).runner
         assert isinstance(runner, SteppedMap)
         runner.exchange = self.exchange
@@ -204,7 +236,10 @@ class _Vehicle:
             state = own_state(out.altitude, out.horizontal, att.euler_rad[2], out.phase, 0.0)
             self.link.send(STATE, state, now)
         for part in self.feed.runner.take_diffs(now):
-            self.link.send(MAPDIFF, part, now)
+            wire = self.link.send(MAPDIFF, part, now)
+            if wire is not None and part.diff_seq == REFRESH_SEQ:
+                r.refresh_messages += 1
+                r.refresh_bytes += len(wire)
         for sent in self.link.take_sent():
             r.bytes_sent += len(sent.wire)
             if sent.kind == MAPDIFF:
@@ -245,6 +280,8 @@ class _Vehicle:
         r.diff_cells = c.cells_sent
         r.diffs_received, r.diffs_applied, r.cells_applied = c.received, c.applied, c.cells_applied
         r.diffs_dropped = dict(c.dropped)
+        r.refresh_cells = c.refresh_cells_sent
+        r.refresh_cells_new, r.refresh_cells_known = c.refresh_cells_new, c.refresh_cells_known
         r.link_drops = {k: n for k, n in self.link.stats.drops.items() if n}
         split = m.frontier_share
         r.shared_out = split.shared_out if isinstance(split, FrontierSplit) else 0
@@ -323,12 +360,28 @@ def fly_lockstep_swarm(setup: LockstepSwarmSetup, truth: _Truth | None = None) -
     if result.explore_start_s is not None and not explored:
         result.end_s = round(bench.t_s - result.explore_start_s, 3)
         _union(result, vehicles, truth, known, result.end_s, every_cell=True)
+    _held(vehicles)
     for v in vehicles:
         v.finish(truth)
         result.per_vehicle.append(v.result)
     result.sim_s = bench.t_s
     result.wall_s = time.perf_counter() - wall0
     return result
+
+
+def _held(vehicles: list[_Vehicle]) -> None:
+    """Of each vehicle's own announced cells, the fraction each peer's map knows, and with its label."""
+    for v in vehicles:
+        linear, labels = v.exchange.differ.announced_cells()
+        v.result.announced_cells = int(linear.size)
+        if not linear.size:
+            continue
+        centres = v.exchange.differ.grid.centres_of(linear)
+        for peer in vehicles:
+            if peer is not v:
+                got = peer.feed.runner.builder.map.labels(centres)
+                v.result.held[peer.sysid] = float(np.mean(got != UNKNOWN))
+                v.result.held_same[peer.sysid] = float(np.mean(got == labels))
 
 
 def _union(

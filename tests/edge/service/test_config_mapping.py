@@ -12,6 +12,7 @@ import pytest
 
 from edge.cli import EXIT_OK, EXIT_USAGE, main
 from edge.mapping.config import DepthCameraConfig, MappingConfig
+from edge.mapping.diffs import REFRESH_BYTES_PER_S
 from edge.mapping.occupancy import MapConfig, MissionBox, OccupancyMap, ScanBatch
 from edge.service.config import parse_config
 from tests.edge.service.configs import MINIMAL
@@ -42,6 +43,9 @@ def test_a_mapping_section_parses_into_the_map_and_camera_settings(tmp_path: Pat
     assert m.share_diffs and m.diff_period_s == 1.0  # the map sharing's defaults (used with a [swarm])
     shared = parse_config(MINIMAL + f"\n[mapping]\n{BOX}share_diffs = false\ndiff_period_s = 0.5\n").mapping
     assert shared is not None and not shared.share_diffs and shared.diff_period_s == 0.5
+    assert m.diff_refresh_bytes_per_s == REFRESH_BYTES_PER_S  # the refresh of lost diffs, on by default
+    off = parse_config(MINIMAL + f"\n[mapping]\n{BOX}diff_refresh_bytes_per_s = 0\n").mapping
+    assert off is not None and off.diff_refresh_bytes_per_s == 0.0
     assert parse_config(MINIMAL + f"\n[mapping]\n{BOX}enabled = false\n").mapping is None
     assert main(["check-config", str(write(tmp_path, MINIMAL + f"\n[mapping]\n{BOX}"))]) == EXIT_OK
 
@@ -81,6 +85,24 @@ def _corrupted(tmp_path: Path) -> str:
         ("diff_period_s = nan\n" + BOX, "mapping.diff_period_s: expected a finite number, got nan"),
         ('diff_period_s = "1 s"\n' + BOX, "mapping.diff_period_s: expected a number"),
         ('share_diffs = "yes"\n' + BOX, "mapping.share_diffs: expected a boolean"),
+        (
+            "diff_refresh_bytes_per_s = -1\n" + BOX,
+            "mapping.diff_refresh_bytes_per_s: expected a value in [0, 1e+06], got -1",
+        ),
+        (
+            "diff_refresh_bytes_per_s = 2e6\n" + BOX,
+            "mapping.diff_refresh_bytes_per_s: expected a value in [0, 1e+06]",
+        ),
+        ("diff_refresh_bytes_per_s = nan\n" + BOX, "diff_refresh_bytes_per_s: expected a finite number"),
+        ('diff_refresh_bytes_per_s = "2 kB/s"\n' + BOX, "diff_refresh_bytes_per_s: expected a number"),
+        (
+            "diff_refresh_bytes_per_s = 50\n" + BOX,
+            "mapping.diff_refresh_bytes_per_s: 50.0: 50 B a diff period of 1.0 s buys no run",
+        ),
+        (
+            "diff_period_s = 0.1\ndiff_refresh_bytes_per_s = 500\n" + BOX,
+            "mapping.diff_refresh_bytes_per_s: 500.0: 50 B a diff period of 0.1 s buys no run",
+        ),
         ("enabled = 1\n" + BOX, "mapping.enabled: expected a boolean"),
         (
             "box_min_ned_m = [-10.0, -10.0, -4.0]\nbox_max_ned_m = [10.0, 10.0]",

@@ -261,6 +261,10 @@ def test_two_vehicles_share_their_maps_over_the_peer_link_and_keep_apart(tmp_pat
         # each sent its own cells as signed mapdiff messages and fused the other's
         assert v.diff_messages > 0 and v.diff_bytes > 0 and v.diff_cells > 0
         assert v.diffs_applied > 0 and v.cells_applied > 0 and not v.diffs_dropped
+        # and refreshed them within the scenario's default budget; a lossless link leaves them no news,
+        # and the peer holds what it announced
+        assert 0 < v.refresh_bytes <= 2000.0 * res.sim_s and v.refresh_cells_new == 0
+        assert v.announced_cells > 0 and min(v.held.values()) == 1.0
         assert v.state_messages > 10 and not v.link_drops
         # its own map knows about what the union does (the peer's cells arrived)
         assert v.own_completion >= 0.9 * res.completion[-1]
@@ -279,6 +283,14 @@ def test_two_vehicles_share_their_maps_over_the_peer_link_and_keep_apart(tmp_pat
         (
             "[swarm]\nstarts_ne_m = [[2.0, 2.0], [2.0, 6.0]]\nloss_probability = 1.5\n",
             "swarm.loss_probability",
+        ),
+        (
+            "[swarm]\nstarts_ne_m = [[2.0, 2.0], [2.0, 6.0]]\nrefresh_bytes_per_s = -1.0\n",
+            "swarm.refresh_bytes_per_s: expected a value in [0, 1e+06]",
+        ),
+        (
+            "[swarm]\nstarts_ne_m = [[2.0, 2.0], [2.0, 6.0]]\nrefresh_bytes_per_s = 60.0\n",
+            "swarm.refresh_bytes_per_s: 60.0: 60 B a diff period of 1.0 s buys no run",
         ),
     ],
 )

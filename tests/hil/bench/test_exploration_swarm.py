@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -52,6 +53,10 @@ def test_the_swarm_setup_refuses_no_vehicle_and_a_bad_diff_period() -> None:
         SwarmSetup(base=base, starts_ne_m=())
     with pytest.raises(ValueError, match="diff_period_s = 0"):
         SwarmSetup(base=base, starts_ne_m=STARTS, diff_period_s=0.0)
+    for bad in (-1.0, math.nan, 50.0):  # 50 B/s buys no run a second
+        with pytest.raises(ValueError, match="refresh_bytes_per_s"):
+            SwarmSetup(base=base, starts_ne_m=STARTS, refresh_bytes_per_s=bad)
+    assert SwarmSetup(base=base, starts_ne_m=STARTS, refresh_bytes_per_s=2000.0).refresh_bytes_per_s == 2000.0
 
 
 def test_hil_explore_swarm_writes_the_report_and_refuses_bad_arguments(tmp_path: Path) -> None:
@@ -66,5 +71,7 @@ def test_hil_explore_swarm_writes_the_report_and_refuses_bad_arguments(tmp_path:
     assert (out / "completion.png").is_file() and "time to 85 %" in (out / "report.md").read_text()
     assert main([*args, "--vehicles", "3", "--starts", "2,2;2,5", "--out", str(tmp_path / "a")]) == 2
     assert main([*args, "--stop-at", "1.5", "--out", str(tmp_path / "c")]) == 2
+    assert main([*args, "--refresh-bytes", "-5", "--out", str(tmp_path / "d")]) == 2
+    assert main([*args, "--refresh-bytes", "50", "--out", str(tmp_path / "e")]) == 2
     assert main([*args, "--starts", "2,2;x", "--out", str(tmp_path / "b")]) == 2
     assert main([*args, "--out", str(out)]) == 2  # exists
