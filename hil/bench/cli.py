@@ -193,16 +193,21 @@ def _lockstep_out_and_command(args: argparse.Namespace, name: str) -> tuple[Path
 
 
 def cmd_run_exploration(args: argparse.Namespace) -> int:
-    """An exploration scenario (`hil.bench.exploration_scenario`): lockstep, one process, its own report."""
+    """An exploration scenario (`hil.bench.exploration_scenario`): lockstep, its own report; the flights
+    fan out to --workers or --ray."""
     from hil.bench.exploration_scenario import load_exploration_scenario, run_exploration_scenario
+    from hil.bench.fanout import check_fan_out
     from hil.bench.runner import check_only
 
-    _refuse_outside_lockstep(args, "an exploration scenario")
+    _refuse_outside_lockstep(args, "an exploration scenario", fans_out=True)
     scenario = load_exploration_scenario(args.scenario).with_runs(args.runs, args.seed)
     only = check_only(args.only) if args.only else None
+    check_fan_out(args.workers, args.ray)
     out, command = _lockstep_out_and_command(args, scenario.name)
     say = None if args.no_progress else (lambda line: print(line, file=sys.stderr, flush=True))
-    outcome = run_exploration_scenario(scenario, out, only=only, command=command, on_result=say)
+    outcome = run_exploration_scenario(
+        scenario, out, only=only, command=command, on_result=say, workers=args.workers, ray_address=args.ray
+    )
     m = outcome.metrics
     print(f"{scenario.name}: {m['verdict'].upper()}  ({m['runs']['ok']}/{m['runs']['total']} flights ok)")
     _print_thresholds(m["thresholds"])

@@ -63,6 +63,7 @@ from hil.bench.exploration_lockstep import (
     fly_lockstep_exploration,
 )
 from hil.bench.exploration_swarm_lockstep import LockstepSwarmResult, LockstepSwarmSetup, fly_lockstep_swarm
+from hil.bench.fanout import check_fan_out, fan_out, in_order
 from hil.bench.scenario import ScenarioError, _world
 from hil.sim.depth import explorable, true_occupancy
 from hil.sim.sensors import SENSOR_PROFILES
@@ -450,6 +451,33 @@ class ExplorationOutcome:
         return bool(self.metrics["verdict"] == "pass")
 
 
+@dataclass(frozen=True, slots=True)
+class _Flight:
+    """One flight of `run_exploration_scenario`, as a worker flies it (`hil.bench.fanout`): a strategy's
+    (files into `folder`), or the swarm's when `strategy` is None. The truth it is scored on is the
+    world's (the same for every seed): each flight computes it from the scenario (half a second), as
+    pickling it for a worker would be some 34 MB for the warehouse; its C(t) sample of cells is drawn
+    with `truth_seed`, the first flown seed's, for every flight as before."""
+
+    scenario: ExplorationScenario
+    seed: int
+    strategy: str | None
+    folder: Path
+    truth_seed: int
+
+
+def _fly(f: _Flight) -> LockstepExplorationResult | LockstepSwarmResult | str:
+    """The flight's result, or why it could not be flown (counted and named; the others fly on)."""
+    what = f.strategy or "swarm"
+    try:
+        truth = _Truth(f.scenario.setup(f.scenario.strategies[0], f.truth_seed).base)
+        if f.strategy is None:
+            return fly_lockstep_swarm(f.scenario.swarm_setup(f.seed), truth)
+        return fly_lockstep_exploration(f.scenario.setup(f.strategy, f.seed), f.folder, truth)
+    except Exception as exc:  # a run that cannot be flown is counted and named, the rest fly
+        return f"seed {f.seed} {what}: {type(exc).__name__}: {exc}"
+
+
 def run_exploration_scenario(
     scenario: ExplorationScenario,
     out_dir: Path,
@@ -457,8 +485,14 @@ def run_exploration_scenario(
     only: Sequence[int] | None = None,
     command: str = "",
     on_result: Callable[[str], None] | None = None,
+    workers: int = 1,
+    ray_address: str | None = None,
 ) -> ExplorationOutcome:
-    """Fly every (seed, strategy), score them, write metrics.json, report.md and the figures."""
+    """Fly every (seed, strategy), score them, write metrics.json, report.md and the figures. The flights
+    fan out to `workers` local processes or a Ray cluster (`hil.bench.fanout`, the same results: each
+    flight takes its randomness from its seed); `on_result` sees each as it lands, the metrics list them
+    in the file's seed and strategy order."""
+    check_fan_out(workers, ray_address)
     if out_dir.exists():
         raise ScenarioError(f"--out {out_dir}: exists; give a new directory")
     seeds = scenario.seeds
@@ -468,36 +502,26 @@ def run_exploration_scenario(
             raise ScenarioError(f"--only {bad}: the scenario has runs 1..{len(seeds)}")
         seeds = tuple(seeds[i - 1] for i in only)
     out_dir.mkdir(parents=True)
-    truth = _Truth(scenario.setup(scenario.strategies[0], seeds[0]).base)
+    flights = [
+        _Flight(scenario, seed, strategy, out_dir / f"{seed:03d}-{strategy or 'swarm'}", seeds[0])
+        for seed in seeds
+        for strategy in (*scenario.strategies, *((None,) if scenario.swarm is not None else ()))
+    ]
+    done: list[tuple[int, LockstepExplorationResult | LockstepSwarmResult | str]] = []
+    for i, res in fan_out(_fly, flights, workers=workers, ray_address=ray_address):
+        done.append((i, res))
+        if on_result is not None:
+            on_result(res if isinstance(res, str) else _line(flights[i].seed, flights[i].strategy, res))
     results: dict[str, list[LockstepExplorationResult]] = {s: [] for s in scenario.strategies}
     swarms: list[LockstepSwarmResult] = []
     errors: list[str] = []
-    for seed in seeds:
-        for strategy in scenario.strategies:
-            folder = out_dir / f"{seed:03d}-{strategy}"
-            try:
-                res = fly_lockstep_exploration(scenario.setup(strategy, seed), folder, truth)
-            except Exception as exc:  # a run that cannot be flown is counted and named, the rest fly
-                errors.append(f"seed {seed} {strategy}: {type(exc).__name__}: {exc}")
-                continue
-            results[strategy].append(res)
-            if on_result is not None:
-                on_result(_line(seed, strategy, res))
-        if scenario.swarm is not None:
-            try:
-                sw = fly_lockstep_swarm(scenario.swarm_setup(seed), truth)
-            except Exception as exc:
-                errors.append(f"seed {seed} swarm: {type(exc).__name__}: {exc}")
-                continue
-            swarms.append(sw)
-            if on_result is not None:
-                t85 = sw.time_to(0.85)
-                on_result(
-                    f"seed {seed} swarm of {sw.vehicles}: C {sw.completion[-1] if sw.completion else 0:.3f} "
-                    f"at {sw.end_s:.0f} s, t85 {'-' if t85 is None else f'{t85:.0f} s'}, "
-                    f"{'ok' if sw.ok else 'NOT ok'}, closest {sw.min_separation_m:.2f} m, "
-                    f"{sw.wall_s:.0f} s wall"
-                )
+    for f, res in zip(flights, in_order(done), strict=True):
+        if isinstance(res, str):
+            errors.append(res)
+        elif isinstance(res, LockstepSwarmResult):
+            swarms.append(res)
+        elif f.strategy is not None:
+            results[f.strategy].append(res)
     metrics = exploration_bench_metrics(scenario, results, errors, command, swarms)
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     (out_dir / "report.md").write_text(report(scenario, metrics) + "\n", encoding="utf-8")
@@ -505,7 +529,15 @@ def run_exploration_scenario(
     return ExplorationOutcome(out_dir, metrics)
 
 
-def _line(seed: int, strategy: str, r: LockstepExplorationResult) -> str:
+def _line(seed: int, strategy: str | None, r: LockstepExplorationResult | LockstepSwarmResult) -> str:
+    if isinstance(r, LockstepSwarmResult):
+        t85 = r.time_to(0.85)
+        return (
+            f"seed {seed} swarm of {r.vehicles}: C {r.completion[-1] if r.completion else 0:.3f} "
+            f"at {r.end_s:.0f} s, t85 {'-' if t85 is None else f'{t85:.0f} s'}, "
+            f"{'ok' if r.ok else 'NOT ok'}, closest {r.min_separation_m:.2f} m, "
+            f"{r.wall_s:.0f} s wall"
+        )
     s = r.scores
     t85 = s.time_to(0.85)
     return (

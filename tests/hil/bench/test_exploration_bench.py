@@ -14,6 +14,7 @@ from hil.bench.exploration_scenario import (
     exploration_scenario_names,
     exploration_scenario_path,
     load_exploration_scenario,
+    run_exploration_scenario,
 )
 from hil.bench.scenario import ScenarioError
 
@@ -240,6 +241,43 @@ def test_hil_bench_run_refuses_what_an_exploration_scenario_cannot_do(
     assert "--mode process" in capsys.readouterr().err
     assert main(["bench", "run", str(path), "--only", "2", "--out", str(tmp_path / "o2")]) == 2
     assert "--only [2]" in capsys.readouterr().err
+    assert main(["bench", "run", str(path), "--workers", "0", "--out", str(tmp_path / "o3")]) == 2
+    assert "--workers 0: must be at least 1" in capsys.readouterr().err
+    assert main(["bench", "run", str(path), "--ray", "127.0.0.1:9", "--out", str(tmp_path / "o4")]) == 2
+    assert "--ray 127.0.0.1:9: no Ray cluster answers" in capsys.readouterr().err
+    assert not any((tmp_path / o).exists() for o in ("o", "o2", "o3", "o4"))
+
+
+def _without_costs(x: object) -> object:
+    """A metrics document without its wall-clock and CPU-time figures: the measured costs, which differ
+    from one flight to its repeat, the only figures a fan-out may change."""
+    if isinstance(x, dict):
+        return {k: _without_costs(v) for k, v in x.items() if "wall" not in k and "cpu" not in k}
+    if isinstance(x, list):
+        return [_without_costs(v) for v in x]
+    return x
+
+
+@pytest.mark.slow
+def test_flights_fanned_out_to_workers_score_as_they_do_in_this_process(tmp_path: Path) -> None:
+    """Two strategies on two seeds (10 s of exploring each) in this process and in two spawned workers:
+    the same metrics but the measured costs, in the file's seed and strategy order, and each flight's files
+    where a serial run writes them."""
+    text = SCENARIO.replace('["tour"]', '["tour", "lawnmower"]').replace("seeds = [4]", "seeds = [4, 5]")
+    sc = load_exploration_scenario(_files(tmp_path, text))
+    lines: list[str] = []
+    serial = run_exploration_scenario(sc, tmp_path / "serial")
+    fanned = run_exploration_scenario(sc, tmp_path / "fanned", on_result=lines.append, workers=2)
+    assert _without_costs(fanned.metrics) == _without_costs(serial.metrics)
+    assert [r["seed"] for r in fanned.metrics["strategies"]["lawnmower"]] == [4, 5]
+    assert sorted(line.split(":")[0] for line in lines) == [
+        "seed 4 lawnmower",
+        "seed 4 tour",
+        "seed 5 lawnmower",
+        "seed 5 tour",
+    ]
+    for flight in ("004-tour", "005-lawnmower"):
+        assert (tmp_path / "fanned" / flight / "map.ot").stat().st_size > 0
 
 
 SWARM = """
