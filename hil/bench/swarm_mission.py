@@ -33,8 +33,10 @@ a target already serviced), `false_services` (a service with no true target with
 `separation_m`), `collisions` (vehicles that crashed: ground or obstacle), `landed`, `oracle_cost_s` (the
 Hungarian's total on the true start-to-target flight times: the score of one static assignment).
 `summary` has the means by variant and the aims: the auction's completion within 10 % of the oracle's,
-at least 20 % shorter than the greedy's, no duplicate service, no separation violation (and with a
-decoy, none serviced; with a partition, the claims agreeing again after every heal).
+at least 20 % shorter than the greedy's (each on the per-seed ratios of the seeds both completed: their
+mean, its seeded 95 % paired-bootstrap interval `ci95`, and met only when the bound on the failing side
+clears the aim on at least MIN_PAIRED_SEEDS seeds), no duplicate service, no separation violation (and
+with a decoy, none serviced; with a partition, the claims agreeing again after every heal).
 
 Faults (`[[faults]]`): `edge_kill` kills vehicle `vehicle`'s daemon `after_s` after it was first given a
 target (its setpoints and broadcasts stop; the autopilot's GUID_TIMEOUT and FS_GCS failsafe land it);
@@ -111,6 +113,7 @@ from edge.swarm.lockstep import LockstepBus, LockstepLinkParams, LockstepPeerLin
 from edge.swarm.messages import own_state
 from hil.bench.fanout import check_fan_out, fan_out, in_order
 from hil.bench.lockstep_daemon import LockstepDaemon
+from hil.bench.metrics import paired_difference
 from hil.bench.scenario import ScenarioError, _world
 from hil.bench.swarm import SeparationMonitor
 from hil.bench.vision import FORWARD_MOUNT, LockstepVision, VisionSpec, target_camera_spec
@@ -128,6 +131,9 @@ FAULT_KINDS: Final = ("edge_kill", "decoy", "partition")
 #: of the camera (the geolocation's view_range_m; the detector finds a 1 m target out to 14 m).
 DECOY_RANGE_M: Final = 12.0
 DECOY_CONFIDENCE: Final = 0.6
+#: Completion aims (auction against the oracle and greedy) are judged on the paired seeds' 95 % bootstrap
+#: bound, and not at all on fewer seeds than this (a bound on two or three seeds is no bound).
+MIN_PAIRED_SEEDS: Final = 5
 #: Claims are compared across the daemons this often (sim seconds) for a partition's re-agreement.
 CLAIMS_SAMPLE_S: Final = 0.05
 MAX_VEHICLES: Final = 16
@@ -1401,13 +1407,19 @@ def summarize(sc: SwarmMissionScenario, rows: Sequence[Mapping[str, Any]]) -> di
         for other, key, limit in (("oracle", "over_oracle", 0.10), ("greedy", "under_greedy", 0.20)):
             pairs = paired("auction", other)
             if pairs:
-                ratio = statistics.fmean(a / b for a, b in pairs)
-                value = ratio - 1.0 if other == "oracle" else 1.0 - ratio
+                # per seed: how much longer than the oracle (or shorter than greedy) the auction took
+                sign = 1.0 if other == "oracle" else -1.0
+                d = paired_difference([sign * (a / b - 1.0) for a, b in pairs], sc.seed)
+                # the verdict rests on the 95 % bound on the side that could fail, never on one mean
+                bound = d["ci95_high"] if other == "oracle" else d["ci95_low"]
+                enough = len(pairs) >= MIN_PAIRED_SEEDS
                 aims[key] = {
                     "seeds": len(pairs),
-                    "value": round(value, 4),
-                    "aim": f"{'<=' if other == 'oracle' else '>='} {limit}",
-                    "met": value <= limit if other == "oracle" else value >= limit,
+                    "value": round(float(d["mean"]), 4),
+                    "ci95": [round(float(d["ci95_low"]), 4), round(float(d["ci95_high"]), 4)],
+                    "aim": f"95 % bound {'<=' if other == 'oracle' else '>='} {limit}",
+                    "met": enough and (bound <= limit if other == "oracle" else bound >= limit),
+                    **({} if enough else {"note": f"{len(pairs)} paired seeds: at least {MIN_PAIRED_SEEDS}"}),
                 }
         a = out["auction"]
         aims["no_duplicates"] = {"value": a["duplicates"], "met": a["duplicates"] == 0}

@@ -246,6 +246,56 @@ def test_runs_fanned_out_to_worker_processes_give_the_same_rows_in_the_same_orde
     assert json.loads((tmp_path / "fanned" / "metrics.json").read_text())["runs"][3]["variant"] == "greedy"
 
 
+def _rows(completions: dict[str, list[float]]) -> list[dict[str, Any]]:
+    """Rows as fly_swarm_mission writes them, with only the completion times differing."""
+    base = {
+        "end_s": 60.0,
+        "distance_m": 100.0,
+        "serviced": 2,
+        "targets": 2,
+        "duplicates": 0,
+        "false_services": 0,
+        "allocation_changes": 1,
+        "min_separation_m": 3.0,
+        "conflicts": 0,
+        "collisions": 0,
+    }
+    return [
+        {**base, "variant": v, "seed": seed, "completion_s": t}
+        for v, times in completions.items()
+        for seed, t in enumerate(times, start=1)
+    ]
+
+
+def test_the_completion_aims_rest_on_a_paired_bound_over_enough_seeds(tmp_path: Path) -> None:
+    """The auction's completion against the oracle's and greedy's is judged per seed, on the 95 % bound
+    of the paired ratios, never on their mean alone, and not at all on fewer than five seeds."""
+    sc = load_swarm_mission_scenario(_write(tmp_path))
+    oracle = [40.0, 50.0, 45.0, 42.0, 48.0, 44.0]
+    greedy = [t * 1.6 for t in oracle]
+    # 5 % over the oracle on every seed: the bound is 5 % too, both aims met
+    aims = summarize(sc, _rows({"auction": [t * 1.05 for t in oracle], "oracle": oracle, "greedy": greedy}))[
+        "aims"
+    ]
+    assert aims["over_oracle"]["met"] and aims["under_greedy"]["met"]
+    assert aims["over_oracle"]["value"] == pytest.approx(0.05, abs=1e-4) and aims["over_oracle"]["seeds"] == 6
+    assert aims["over_oracle"]["ci95"] == pytest.approx([0.05, 0.05], abs=1e-4)
+    # a mean of 8 % over it, but 0 % on half the seeds and 16 % on the others: the bound is above 10 %
+    spread = [t * (1.0 if i % 2 else 1.16) for i, t in enumerate(oracle)]
+    aims = summarize(sc, _rows({"auction": spread, "oracle": oracle}))["aims"]
+    assert aims["over_oracle"]["value"] == pytest.approx(0.08, abs=1e-4)
+    assert aims["over_oracle"]["ci95"][1] > 0.10 and not aims["over_oracle"]["met"]
+    # greedy only 15 % slower than the auction on every seed: the auction is 13 % shorter, short of 20 %
+    aims = summarize(sc, _rows({"auction": oracle, "greedy": [t * 1.15 for t in oracle]}))["aims"]
+    assert (
+        aims["under_greedy"]["value"] == pytest.approx(1 - 1 / 1.15, abs=1e-4)
+        and not aims["under_greedy"]["met"]
+    )
+    # three seeds, however good, are no verdict: not met, and the report says why
+    aims = summarize(sc, _rows({"auction": oracle[:3], "oracle": oracle[:3]}))["aims"]
+    assert not aims["over_oracle"]["met"] and aims["over_oracle"]["note"] == "3 paired seeds: at least 5"
+
+
 def test_the_loss_time_is_the_last_survivor_s_and_a_lost_vehicle_counted_alive_again_is_counted() -> None:
     dead = VehicleResult(2, killed_at_s=10.0)
     a = VehicleResult(1, lost_changes=[(11.1, (2,))])
