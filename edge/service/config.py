@@ -430,6 +430,11 @@ FIELD_RULES: Final[Mapping[tuple[type[Any], str], Rule]] = {
     (NavigationMissionParams, "scan_max_age_s"): positive,
     (NavigationMissionParams, "ranger_bridge_s"): non_negative,
     (NavigationMissionParams, "command_attempts"): between(1, 100),
+    (NavigationMissionParams, "max_loop_recoveries"): between(0, 100),
+    (NavigationMissionParams, "loop_turn_rad"): positive,
+    (NavigationMissionParams, "loop_progress_m"): positive,
+    (NavigationMissionParams, "loop_recover_s"): positive,
+    (NavigationMissionParams, "velocity_lead_gain"): non_negative,
 }
 
 

@@ -48,6 +48,7 @@ from hil.sim.world import World
 NAVIGATE: Final = "navigate"
 ARRIVED: Final = ("landing", "stopping", "done")
 HOLD_MARK: Final = "(hold:"
+RECOVER_MARK: Final = "(recover:"
 
 
 # ----------------------------------------------------------------------------- maps
@@ -112,6 +113,8 @@ class NavOutcome:
     crash: str
     holds: int
     hold_reasons: tuple[str, ...]
+    loop_recoveries: int = 0
+    """The mission's loop supervisor's stop-and-restart recoveries (phases "... (recover: ...)")."""
 
     @property
     def reached(self) -> bool:
@@ -187,6 +190,7 @@ def run_outcome(nav: NavigationSpec, trace: RunTrace, map_seed: int) -> NavOutco
         crash=trace.crash,
         holds=len(holds),
         hold_reasons=tuple(reasons),
+        loop_recoveries=sum(RECOVER_MARK in phase for _, phase in trace.phases),
     )
 
 
@@ -299,6 +303,7 @@ def navigation_metrics(scenario: Scenario, rows: Sequence[tuple[Any, RunTrace | 
                     "extra_ratio": o.extra_ratio,
                     "holds": o.holds,
                     "hold_reasons": list(o.hold_reasons),
+                    "loop_recoveries": o.loop_recoveries,
                     "path_ne_m": _rounded(flown_path(trace, t0, t1)) if t0 is not None else [],
                 }
             )
@@ -316,6 +321,7 @@ def navigation_metrics(scenario: Scenario, rows: Sequence[tuple[Any, RunTrace | 
         "navigation_crashes": sum(bool(o.crash) for o in flown),
         "navigation_timeouts": sum(o.timeout for o in flown),
         "navigation_holds": sum(o.holds for o in flown),
+        "navigation_loop_recoveries": sum(o.loop_recoveries for o in flown),
     }
     kinematic = {
         "runs": nk,
@@ -426,13 +432,14 @@ def report_section(scenario: Scenario, metrics: Mapping[str, Any], out_dir: Path
         f"{_f(k['extra_distance_ratio_median'])} | {k['collisions']} | {k['timeouts']} | {k['runs']} |",
         "",
         f"Policy holds on the bench (bad or missing input, the mission's safety response): "
-        f"{metrics['navigation_holds']} over the runs.",
+        f"{metrics['navigation_holds']} over the runs; loop recoveries (the mission's loop supervisor): "
+        f"{metrics.get('navigation_loop_recoveries', 0)}.",
         "",
         "![flown paths](paths.png)",
         "",
-        "| run | map | straight (m) | bench | path (m) | extra ratio | navigate (s) | holds | kinematic | "
-        "kinematic extra ratio |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| run | map | straight (m) | bench | path (m) | extra ratio | navigate (s) | holds "
+        "| loop recoveries | kinematic | kinematic extra ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in metrics["navigation_table"]:
         if "success" not in r:
@@ -453,6 +460,7 @@ def report_section(scenario: Scenario, metrics: Mapping[str, Any], out_dir: Path
             _f(r.get("extra_ratio")),
             _f(r.get("navigate_s"), ".1f"),
             str(r.get("holds", "n/a")),
+            str(r.get("loop_recoveries", "n/a")),
             kin,
             _f(r["kinematic_extra_ratio"]),
         ]

@@ -12,6 +12,13 @@ that ranger's last valid reading while it is at most `ranger_bridge_s` old (0.3 
 dropout of a 10 Hz sensor), and every bridged reading is counted (`bridged_readings`). The navigation
 environment trains the policy on the same model (`hil.learn.nav` presets' ranger_dropout_probability).
 
+Loop supervisor: a policy that winds round a pole (its commanded heading turned through more than
+`loop_turn_rad` in one sense since the last time the vehicle came `loop_progress_m` closer to the goal
+than ever before) is stopped and restarted: the mission holds position with its heading turned to the
+goal for `loop_recover_s`, then resets the policy's state and flies it on from rest facing the goal, as
+a fresh episode starts. At most `max_loop_recoveries` a flight (0: off); each one is logged and counted
+(`loop_recoveries`), its output phase reads "navigate (recover: ...)".
+
 Safety response at run time: a missing position, a missing or stale scan, a ranger with no valid reading
 for longer than `ranger_bridge_s` (or none yet), a non-finite observation or action make the mission
 hold position (zero horizontal velocity, holding the height) and log why; the policy's state is left as
@@ -91,6 +98,19 @@ class NavigationMissionParams:
     """Command LAND at the goal and finish at the disarm; False: stop at the goal (zero velocity until
     slower than STOPPED_MPS) and finish there, the autopilot's guided timeout then holding it."""
     command_attempts: int = 3
+    max_loop_recoveries: int = 3
+    """Loop supervisor: at most this many stop-and-restart recoveries a flight (module docstring); 0: off."""
+    loop_turn_rad: float = 2.0 * math.pi
+    """A loop: the commanded heading wound through more than this (radians, one sense) without progress."""
+    loop_progress_m: float = 0.5
+    """Progress: the vehicle this much closer to the goal than its closest so far (which restarts the
+    winding count)."""
+    loop_recover_s: float = 2.0
+    """A recovery holds position this long, turning to face the goal, before the policy flies again."""
+    velocity_lead_gain: float = 0.0
+    """Lag compensation: the velocity setpoint is the model's velocity plus this gain times the model's
+    velocity minus the vehicle's (a first-order lag tau then follows the model as tau / (1 + gain)); the
+    safety layer's speed limit still clips it. 0: the model's velocity as it is."""
 
 
 @dataclass
@@ -120,6 +140,12 @@ class NavigationMission(PhasedMission):
     _ray_m: list[float | None] = field(default_factory=lambda: [None] * N_RAYS)
     _ray_t_ns: list[int] = field(default_factory=lambda: [0] * N_RAYS)
     _ray_scan_t_ns: int | None = None
+    loop_recoveries: int = 0
+    """Loops stopped and restarted by the loop supervisor so far."""
+    _winding_rad: float = 0.0
+    _closest_m: float = math.inf
+    _recover_until_ns: int | None = None
+    _recover_why: str = ""
 
     def __post_init__(self) -> None:
         if self.runtime is None:
@@ -135,6 +161,18 @@ class NavigationMission(PhasedMission):
         if not (math.isfinite(p.ranger_bridge_s) and p.ranger_bridge_s >= 0):
             raise PolicyError(
                 f"navigation mission: ranger_bridge_s = {p.ranger_bridge_s!r}: expected a number >= 0"
+            )
+        if not (math.isfinite(p.velocity_lead_gain) and p.velocity_lead_gain >= 0):
+            raise PolicyError(
+                f"navigation mission: velocity_lead_gain = {p.velocity_lead_gain!r}: expected a number >= 0"
+            )
+        for name in ("loop_turn_rad", "loop_progress_m", "loop_recover_s"):
+            v = getattr(p, name)
+            if not (math.isfinite(v) and v > 0):
+                raise PolicyError(f"navigation mission: {name} = {v!r}: expected a number > 0")
+        if p.max_loop_recoveries < 0:
+            raise PolicyError(
+                f"navigation mission: max_loop_recoveries = {p.max_loop_recoveries!r}: expected >= 0"
             )
 
     @property
@@ -191,8 +229,14 @@ class NavigationMission(PhasedMission):
         self._heading_rad = (
             math.atan2(self.params.goal_e_m - pos[1], self.params.goal_n_m - pos[0]) if h is None else h
         )
+        self._restart_policy()
+
+    def _restart_policy(self) -> None:
+        """The policy from rest on the current heading with a fresh state, as an episode starts."""
         self._speed_mps = 0.0
         self._velocity_ne = (0.0, 0.0)
+        self._winding_rad = 0.0
+        self._closest_m = math.inf
         self.policy.reset()
 
     def _stop(self, view: MissionView) -> MissionOutput:
@@ -246,14 +290,63 @@ class NavigationMission(PhasedMission):
                 self._go("stopping", t)
                 return self._stop(view)
             return self._start_landing(t)
+        if self._recover_until_ns is not None:
+            if t < self._recover_until_ns:
+                return self._recovering(view)
+            log.info("mission %s: loop recovery over, flying the policy again from rest", self.name)
+            self._recover_until_ns = None
+            self._restart_policy()
+            self._next_policy_ns = t
         if t >= self._next_policy_ns:
             held = self._policy_step(view, pos)
             if held is not None:
                 return held
+            if self._looping(pos, t):
+                self._next_policy_ns = t
+                return self._recovering(view)
             self._next_policy_ns += round(self.policy.spec.obs.step_s * NS)
             if self._next_policy_ns <= t:  # a long gap (a hold): restart the step clock from now
                 self._next_policy_ns = t + round(self.policy.spec.obs.step_s * NS)
-        return MissionOutput(self.phase, setpoint=self._setpoint(view, self._velocity_ne))
+        return MissionOutput(self.phase, setpoint=self._setpoint(view, self._led(view)))
+
+    def _led(self, view: MissionView) -> tuple[float, float]:
+        """The model's velocity, led by velocity_lead_gain times its difference from the vehicle's."""
+        k, (vn, ve) = self.params.velocity_lead_gain, self._velocity_ne
+        meas = view.vel_ne_mps
+        if k == 0 or meas is None or not (math.isfinite(meas[0]) and math.isfinite(meas[1])):
+            return vn, ve
+        return vn + k * (vn - meas[0]), ve + k * (ve - meas[1])
+
+    def _looping(self, pos: tuple[float, float], t_ns: int) -> bool:
+        """After a policy step: has the heading wound through a loop without progress? Starts a recovery."""
+        p = self.params
+        if self.loop_recoveries >= p.max_loop_recoveries:
+            return False
+        d = math.hypot(p.goal_n_m - pos[0], p.goal_e_m - pos[1])
+        if d < self._closest_m - p.loop_progress_m:
+            self._closest_m, self._winding_rad = d, 0.0
+            return False
+        if abs(self._winding_rad) <= p.loop_turn_rad:
+            return False
+        self.loop_recoveries += 1
+        self._recover_why = (
+            f"loop {self.loop_recoveries} of at most {p.max_loop_recoveries}: heading wound "
+            f"{math.degrees(self._winding_rad):.0f} deg, {d:.1f} m from the goal "
+            f"(closest {self._closest_m:.1f} m)"
+        )
+        log.warning(
+            "mission %s: %s; stopping, facing the goal, restarting the policy", self.name, self._recover_why
+        )
+        self._recover_until_ns = t_ns + round(p.loop_recover_s * NS)
+        self._heading_rad = math.atan2(p.goal_e_m - pos[1], p.goal_n_m - pos[0])
+        self._speed_mps = 0.0
+        self._velocity_ne = (0.0, 0.0)
+        return True
+
+    def _recovering(self, view: MissionView) -> MissionOutput:
+        """Loop recovery: zero horizontal velocity at the fixed height, yawed to the goal."""
+        sp = self._setpoint(view, (0.0, 0.0))
+        return MissionOutput(f"{self.phase} (recover: loop)", setpoint=sp)
 
     def _note_rays(self, view: MissionView) -> None:
         """Keep each ranger's last valid reading and its time, from every new scan."""
@@ -323,6 +416,8 @@ class NavigationMission(PhasedMission):
             action[None, :],
             spec,
         )
+        turned = (float(w[0]) - self._heading_rad + math.pi) % (2.0 * math.pi) - math.pi
+        self._winding_rad += turned
         self._heading_rad, self._speed_mps = float(w[0]), float(v[0])
         self._velocity_ne = (
             self._speed_mps * math.cos(self._heading_rad),

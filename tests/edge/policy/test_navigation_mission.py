@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from edge.core.missions.base import MissionView
+from edge.core.missions.base import MissionOutput, MissionView
 from edge.core.missions.navigation import NavigationMission, NavigationMissionParams
 from edge.core.types import CommandKind, ObstacleScan
 from edge.policy.errors import PolicyError, PolicyLoadError
@@ -259,3 +259,151 @@ def test_a_bad_policy_file_fails_at_construction(tmp_path: Path):
     constant_policy(path, (0.0, 0.0))
     with pytest.raises(PolicyLoadError, match="does not match"):
         NavigationMission(NavigationMissionParams(path, "1" * 64, 0.0, 1.0))
+
+
+# ----------------------------------------------------------------------------- the loop supervisor
+def fly(
+    m: NavigationMission, t0_s: float, until_s: float, steps: list[int] | None = None
+) -> list[tuple[float, MissionOutput]]:
+    """Tick the mission every 0.1 s from t0_s, the vehicle following each velocity setpoint at once;
+    `steps` gets the mission's policy step count after each tick."""
+    pos, vel = (0.0, 0.0), (0.0, 0.0)
+    outs: list[tuple[float, MissionOutput]] = []
+    t = t0_s
+    while t < until_s and m.phase in ("navigate", "align"):
+        out = m.step(view(t, pos_ne_m=pos, vel_ne_mps=vel))
+        outs.append((t, out))
+        if steps is not None:
+            steps.append(m.policy_steps)
+        if out.setpoint is not None:
+            vel = (out.setpoint.vel_ned_mps[0], out.setpoint.vel_ned_mps[1])
+        pos = (pos[0] + 0.1 * vel[0], pos[1] + 0.1 * vel[1])
+        t = round(t + 0.1, 6)
+    return outs
+
+
+def circling(tmp_path: Path, **kw: object) -> NavigationMission:
+    """A policy that always turns right at half the limit at full throttle: it circles (radius 3.8 m)."""
+    path = tmp_path / "circle.safetensors"
+    sha = constant_policy(path, (0.5, 0.9))
+    return NavigationMission(NavigationMissionParams(path, sha, 0.0, 30.0, align_s=1.0, **kw))
+
+
+def test_a_policy_that_circles_is_stopped_turned_to_the_goal_and_restarted(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    m = circling(tmp_path)
+    navigating(m)
+    steps: list[int] = []
+    outs = fly(m, 4.1, 60.0, steps)
+    recovering = [(t, o) for t, o in outs if "(recover:" in o.phase]
+    assert recovering, "the supervisor never acted"
+    t_first, first = recovering[0]
+    # One turn and a bit: 9 deg a step, so the 41st step without progress; 2 s of recovery.
+    assert 8.0 < t_first - 4.1 < 12.0
+    assert first.phase == "navigate (recover: loop)" and first.hold == ""
+    sp = first.setpoint
+    assert sp.vel_ned_mps[:2] == (0.0, 0.0)
+    ones = [t for t, o in recovering if t < t_first + 3.0]
+    assert ones[-1] - t_first == pytest.approx(1.9)  # loop_recover_s = 2 s at 0.1 s ticks
+    assert any("loop 1 of at most 3: heading wound" in r.message for r in caplog.records)
+    # The yaw setpoint during the recovery is the goal's bearing from where the loop was detected.
+    yaws = {round(o.setpoint.yaw_rad, 9) for t, o in recovering if t < t_first + 3.0}
+    assert len(yaws) == 1
+    # Then the policy flies again from rest with a fresh state: 0.36 m/s, 9 deg off the goal bearing.
+    after = next(o for t, o in outs if t > ones[-1])
+    assert after.phase == "navigate"
+    vn, ve, _ = after.setpoint.vel_ned_mps
+    assert math.hypot(vn, ve) == pytest.approx(0.36, abs=1e-6)
+    assert math.atan2(ve, vn) == pytest.approx(next(iter(yaws)) + 0.05 * math.pi, abs=1e-6)
+    # No policy step during the recovery.
+    during = [n for (t, _), n in zip(outs, steps, strict=True) if t_first <= t <= ones[-1]]
+    assert len(set(during)) == 1 and during[0] < steps[-1]
+    # Bounded: it kept circling, was recovered three times (max_loop_recoveries) and then left alone.
+    assert m.loop_recoveries == 3
+    starts = [
+        t
+        for (t, o), (_, prev) in zip(outs[1:], outs, strict=False)
+        if "(recover:" in o.phase and "(recover:" not in prev.phase
+    ]
+    assert len(starts) == 3 and outs[-1][0] - starts[-1] > 20.0
+    assert m.phase == "navigate" and "(recover:" not in outs[-1][1].phase
+
+
+def test_with_the_supervisor_off_a_circling_policy_is_left_alone(tmp_path: Path) -> None:
+    m = circling(tmp_path, max_loop_recoveries=0)
+    navigating(m)
+    outs = fly(m, 4.1, 40.0)
+    assert m.loop_recoveries == 0 and not any("(recover:" in o.phase for _, o in outs)
+
+
+def test_a_flight_that_makes_progress_is_untouched_by_the_supervisor(tmp_path: Path) -> None:
+    path = tmp_path / "straight.safetensors"
+    sha = constant_policy(path, (0.0, 0.9))
+    m = NavigationMission(NavigationMissionParams(path, sha, 0.0, 10.0, align_s=1.0))
+    navigating(m)
+    outs = fly(m, 4.1, 30.0)
+    assert m.phase == "landing" and m.loop_recoveries == 0
+    assert not any("(recover:" in o.phase for _, o in outs)
+
+
+def test_turning_most_of_a_turn_onto_the_goal_is_not_a_loop(tmp_path: Path) -> None:
+    # Where the circling policy is after 300 deg of turning (a flight without the supervisor), as the goal:
+    # the way there first leads away from it, then closes on it, and arrives before a full turn.
+    free = circling(tmp_path, max_loop_recoveries=0)
+    navigating(free)
+    outs = fly(free, 4.1, 40.0)
+    vel = [o.setpoint.vel_ned_mps for _, o in outs]
+    turned = np.unwrap([math.atan2(v[1], v[0]) for v in vel]) - math.atan2(vel[0][1], vel[0][0])
+    k = int(np.argmax(turned >= math.radians(300.0)))
+    pos = np.cumsum([(0.1 * v[0], 0.1 * v[1]) for v in vel], axis=0)[k - 1]
+    m = circling(tmp_path)
+    m.params = replace(
+        m.params, goal_n_m=float(pos[0]), goal_e_m=float(pos[1]), initial_heading_rad=0.5 * math.pi
+    )
+    navigating(m)
+    outs = fly(m, 4.1, 30.0)
+    assert m.phase == "landing" and m.loop_recoveries == 0
+    assert not any("(recover:" in o.phase for _, o in outs)
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "expected"),
+    [
+        ("loop_turn_rad", 0.0, r"loop_turn_rad = 0\.0: expected a number > 0"),
+        ("loop_turn_rad", math.nan, r"loop_turn_rad = nan: expected a number > 0"),
+        ("loop_progress_m", -1.0, r"loop_progress_m = -1\.0: expected a number > 0"),
+        ("loop_recover_s", math.inf, r"loop_recover_s = inf: expected a number > 0"),
+        ("max_loop_recoveries", -1, r"max_loop_recoveries = -1: expected >= 0"),
+        ("velocity_lead_gain", -0.5, r"velocity_lead_gain = -0\.5: expected a number >= 0"),
+        ("velocity_lead_gain", math.nan, r"velocity_lead_gain = nan: expected a number >= 0"),
+    ],
+)
+def test_bad_loop_supervisor_values_are_refused(
+    tmp_path: Path, key: str, value: float, expected: str
+) -> None:
+    path = tmp_path / "p.safetensors"
+    sha = constant_policy(path, (0.0, 0.0))
+    with pytest.raises(PolicyError, match=expected):
+        NavigationMission(NavigationMissionParams(path, sha, 0.0, 1.0, **{key: value}))
+
+
+# ----------------------------------------------------------------------------- lag compensation
+def test_the_velocity_lead_adds_the_gain_times_the_vehicles_lag_behind_the_model(tmp_path: Path) -> None:
+    path = tmp_path / "straight.safetensors"
+    sha = constant_policy(path, (0.0, 0.5))
+    led = NavigationMission(
+        NavigationMissionParams(path, sha, 0.0, 10.0, align_s=1.0, velocity_lead_gain=1.5)
+    )
+    plain = NavigationMission(replace(led.params, velocity_lead_gain=0.0))
+    for m in (led, plain):
+        navigating(m)
+        m.step(view(4.2, vel_ne_mps=(0.0, 0.1)))
+    # The model flies 0.4 m/s east after two steps; the vehicle lags at 0.1 m/s east and 0.05 m/s north.
+    lagging = view(4.3, vel_ne_mps=(0.05, 0.1))
+    vn, ve, _ = led.step(lagging).setpoint.vel_ned_mps  # type: ignore[union-attr, misc]
+    assert (vn, ve) == pytest.approx((0.0 + 1.5 * (0.0 - 0.05), 0.4 + 1.5 * (0.4 - 0.1)))
+    assert plain.step(lagging).setpoint.vel_ned_mps[:2] == pytest.approx((0.0, 0.4))  # type: ignore[union-attr, index]
+    # A vehicle on the model's velocity gets the model's velocity; without a velocity, no lead.
+    assert led.step(view(4.35, vel_ne_mps=(0.0, 0.4))).setpoint.vel_ned_mps[:2] == pytest.approx((0.0, 0.4))  # type: ignore[union-attr, index]
+    assert led.step(view(4.38, vel_ne_mps=None)).setpoint.vel_ned_mps[:2] == pytest.approx((0.0, 0.4))  # type: ignore[union-attr, index]

@@ -78,6 +78,29 @@ def test_the_policy_path_is_relative_to_the_config_and_the_defaults_apply(
     assert isinstance(c.mission.build(), NavigationMission)
 
 
+def test_the_loop_supervisor_is_set_from_the_mission_section(
+    tmp_path: Path, policy: tuple[Path, str]
+) -> None:
+    keys = (
+        "max_loop_recoveries = 0\nloop_turn_rad = 4.5\nloop_progress_m = 1.0\nloop_recover_s = 3.0\n"
+        "velocity_lead_gain = 0.5\n"
+    )
+    c = load_config(
+        config(
+            tmp_path,
+            "models/straight.safetensors",
+            policy[1],
+            **{"goal_e_m = 4.0\n": "goal_e_m = 4.0\n" + keys},
+        )
+    )
+    p = c.mission.params
+    assert isinstance(p, NavigationMissionParams)
+    assert (p.max_loop_recoveries, p.loop_turn_rad, p.loop_progress_m, p.loop_recover_s) == (0, 4.5, 1.0, 3.0)
+    assert p.velocity_lead_gain == 0.5
+    mission = c.mission.build()
+    assert isinstance(mission, NavigationMission) and mission.loop_recoveries == 0
+
+
 def test_a_missing_policy_file_names_mission_policy_path(tmp_path: Path, policy: tuple[Path, str]) -> None:
     msg = error_of(config(tmp_path, "models/none.onnx", policy[1]))
     assert "mission.policy_path: policy file" in msg and "none.onnx: no such file" in msg
@@ -129,6 +152,13 @@ def test_an_unknown_mission_key_gets_a_did_you_mean(tmp_path: Path, policy: tupl
         ("scan_max_age_s", "-1.0", "mission.scan_max_age_s: expected a value > 0, got -1.0"),
         ("ranger_bridge_s", "-0.5", "mission.ranger_bridge_s: expected a value >= 0, got -0.5"),
         ("command_attempts", "0", "mission.command_attempts: expected a value in [1, 100], got 0"),
+        ("max_loop_recoveries", "-1", "mission.max_loop_recoveries: expected a value in [0, 100], got -1"),
+        ("max_loop_recoveries", "1.5", "mission.max_loop_recoveries: expected an integer, got a float 1.5"),
+        ("loop_turn_rad", "0.0", "mission.loop_turn_rad: expected a value > 0, got 0.0"),
+        ("loop_turn_rad", "inf", "mission.loop_turn_rad: expected a finite number, got inf"),
+        ("loop_progress_m", "-0.5", "mission.loop_progress_m: expected a value > 0, got -0.5"),
+        ("velocity_lead_gain", "-1.0", "mission.velocity_lead_gain: expected a value >= 0, got -1.0"),
+        ("loop_recover_s", '"2 s"', "mission.loop_recover_s: expected a number, got a string '2 s'"),
     ],
 )
 def test_a_bad_mission_value_is_named(

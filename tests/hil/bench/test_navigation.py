@@ -292,3 +292,25 @@ def test_the_mission_hold_check_says_what_holds_it_saw_when_none_matches() -> No
     )
     ok, detail = CHECKS["mission_hold"].fn(tr, {"contains": "s old"})
     assert ok and "2.00 s after the fault" in detail
+
+
+def test_the_loop_supervisors_recoveries_are_counted_per_run_apart_from_holds(tmp_path: Path) -> None:
+    from hil.bench.navigation import run_outcome
+    from hil.bench.trace import RunTrace
+
+    nav = load_scenario(scenario(tmp_path, QUAD_POLICY, _quad_sha(), first_map=SHORT_MAP)).navigation
+    assert nav is not None
+    tr = RunTrace("001-fused", "fused", 1, "lockstep", (0.0, 0.0, 0.0), (5.0, 0.0), 3.0)
+    tr.phases = [
+        (10.0, "navigate"),
+        (14.0, "navigate (recover: loop)"),
+        (16.0, "navigate"),
+        (17.0, "navigate (hold: OBSTACLE_DISTANCE is 0.80 s old (limit 0.5 s))"),
+        (17.2, "navigate"),
+        (21.0, "navigate (recover: loop)"),
+        (23.0, "navigate"),
+        (25.0, "landing"),
+    ]
+    o = run_outcome(nav, tr, SHORT_MAP)
+    assert (o.loop_recoveries, o.holds) == (2, 1)
+    assert o.navigate_t_s == 10.0 and o.arrive_t_s == 25.0
