@@ -192,6 +192,7 @@ class SwarmAssigner:
         self._candidate: int | None = None  # the auction's target for this vehicle, and since when
         self._candidate_since_ns = 0
         self._stable: int | None = None  # the last one that held for settle_s
+        self._handed: int | None = None  # the id the mission was last given (renames keep it)
         self._holders: dict[int, int] = {}  # target -> the vehicle that held it at the last round
         self._orphans: frozenset[int] = frozenset()  # targets whose holder this round counted lost
         self._misses: dict[int, int] = {}  # track -> frames in a row that looked at it and saw nothing
@@ -266,28 +267,56 @@ class SwarmAssigner:
             self._next_round_ns = t_ns + round(self.params.round_s * NS)
         held = self._settled(t_ns, self.auction.assigned_target())
         if held != self._held:
-            self.changes += self._held is not None
+            self.changes += self._held is not None and not self._renamed(self._held, held)
             self._held = held
         if held is None:
             return None
         tr = self.map.track(held)
         if tr is None or tr.serviced or held in self.refuted:
             return None
+        # A track renamed (a peer's observations with a smaller id reached this map, or two tracks of the
+        # target merged) is the same target: the mission is given the id it knows, so its transit or hold
+        # goes on (a new id was an allocation change to it, and restarted a hold under way).
+        if self._handed is None or not self._renamed(self._handed, held):
+            self._handed = held
         # Past MAX_PREDICT_S the target is no longer moved on: its velocity is not flown either (a walker's
         # lost track kept a vehicle creeping after it at the stopped position's error less the feed-forward).
         moving = (t_ns - tr.t_ns) / NS < MAX_PREDICT_S
-        return Assignment(held, _now(tr, t_ns), tr.vel_ne_mps if moving else (0.0, 0.0))
+        return Assignment(self._handed, _now(tr, t_ns), tr.vel_ne_mps if moving else (0.0, 0.0))
+
+    def target_lost(self, target_id: int) -> bool:
+        """Whether a target this assigner gave (by the id it gave) is lost to the swarm: its track gone from
+        the map or refuted. A target held by a peer now, serviced, or unclaimed for a round is not
+        (the mission's `KnowsTargets`: back to the search, no reacquire)."""
+        tid = self.map.current_id(target_id)
+        if tid is None:
+            return True
+        tr = self.map.track(tid)
+        return tr is None or (not tr.serviced and tid in self.refuted)
+
+    def _renamed(self, old: int | None, new: int | None) -> bool:
+        """Whether track id `old` is `new` now (merged or renamed into it); False for the same id."""
+        return old is not None and new is not None and old != new and self.map.current_id(old) == new
 
     def _settled(self, t_ns: int, target: int | None) -> int | None:
         """The auction's target for this vehicle once it has held for settle_s (until then the last one
-        that did): a bid that a closer peer outbids a round or two later is not flown to."""
-        if target != self._candidate:
-            self._candidate, self._candidate_since_ns = target, t_ns
+        that did): a bid that a closer peer outbids a round or two later is not flown to. A rename of the
+        track (merged, or a peer's smaller id reached this map) is the same target: it neither restarts
+        the wait nor drops the settled one (on the kinematic mission_field swarm, N = 5, the last target's
+        track renamed twice dropped its vehicle's assignment for 1.9 s, 0.9 s of it in the mission's
+        reacquire hold)."""
+        if target != self._candidate and not self._renamed(self._candidate, target):
+            self._candidate_since_ns = t_ns
+        self._candidate = target
         if target is not None and target in self._orphans:
             self._stable = target  # a lost vehicle's target: re-allocated on the loss, flown at once
-        elif t_ns - self._candidate_since_ns >= round(self.params.settle_s * NS):
+        elif t_ns - self._candidate_since_ns >= round(self.params.settle_s * NS) or self._renamed(
+            self._stable, target
+        ):
             self._stable = target
         stable = self._stable
+        if stable is not None and stable not in self.auction.serviced and self.map.track(stable) is None:
+            self._stable = stable = self.map.current_id(stable)  # merged or renamed since
         if stable is not None and (
             stable in self.auction.serviced or self.map.track(stable) is None or stable in self.refuted
         ):
@@ -297,6 +326,9 @@ class SwarmAssigner:
     def serviced(self, t_ns: int, target_id: int) -> None:
         self.map.mark_serviced(target_id)
         self.auction.mark_serviced(target_id)
+        now = self.map.current_id(target_id)  # the mission's id may be an older name of the track
+        if now is not None and now != target_id:
+            self.auction.mark_serviced(now)
 
     # ------------------------------------------------------------------ the peer link
     def heard(self, peer_id: int, t_ns: int) -> None:

@@ -11,8 +11,10 @@ Phases (each entry logged, with what changed in the note: the flight log's phase
     transit     towards the target the assigner gives this vehicle, at the same height; the target's
                 position is re-read every tick (a walking target is followed); another target or none
                 given is an allocation change (counted, logged)
-    reacquire   none given any more (the target's track lost, or it went to another vehicle): hold and
-                turn around for `reacquire_s`, the camera sweeping, then back to the search
+    reacquire   none given any more because the target's track was lost: hold and turn around for
+                `reacquire_s`, the camera sweeping, then back to the search; a target the assigner gave
+                another vehicle (`KnowsTargets`: the swarm's assigner says so) is no reacquire, the
+                vehicle goes straight back to its search
     service     within `service_radius_m` of the target (horizontally): held there for `service_s`
                 without leaving the radius (leaving restarts the hold); then reported serviced
     return      the search is done and nothing is assigned: back to the launch point
@@ -30,7 +32,7 @@ import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 from edge.core.estimation.geolocation import GeolocationParams, GroundFix, TargetGeolocator, in_view
 from edge.core.missions.base import (
@@ -86,6 +88,17 @@ class TargetAssigner(Protocol):
 
     def serviced(self, t_ns: int, target_id: int) -> None:
         """This vehicle has held over the target for the service time."""
+
+
+@runtime_checkable
+class KnowsTargets(Protocol):
+    """An assigner that can tell a target it withdrew because the swarm no longer believes in it from one
+    it gave another vehicle (or a peer serviced): the swarm's assigner. The mission looks around for the
+    first (reacquire) and goes straight back to its search for the second."""
+
+    def target_lost(self, target_id: int) -> bool:
+        """Whether target_id (an id this assigner gave) is lost: its track gone or refuted."""
+        ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -402,6 +415,11 @@ class SwarmTargets(PhasedMission):
         if new is None:
             assert old is not None
             self._hold_since_ns = None
+            if isinstance(self.assigner, KnowsTargets) and not self.assigner.target_lost(old.target_id):
+                # Given to another vehicle (or serviced by one): nothing to look for here. Before, the
+                # vehicle held and turned for reacquire_s each time the auction gave its target away.
+                self._go("search", t)
+                return f"target {old.target_id} given to another vehicle; back to the search"
             self._go("reacquire", t)
             return f"target {old.target_id} no longer assigned; looking around"
         was = f"target {old.target_id} -> " if old is not None else ""

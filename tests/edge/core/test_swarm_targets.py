@@ -418,3 +418,107 @@ def test_an_assignment_outside_the_search_area_is_refused_and_counted() -> None:
     notes = flown_notes(m, v, 5.0)
     assert [p for _, p, _ in notes] == ["search"] and m.current is None
     assert m.refused_assignments > 0
+
+
+@pytest.mark.parametrize("rename_after_s", [0.0, 1.5])
+def test_a_track_renamed_under_way_stays_the_same_target_to_the_mission(rename_after_s: float) -> None:
+    """A daemon's own track of a target is renamed (a peer's observation of it, with the peer's smaller
+    id, reaches the map: the map's id rule) while its vehicle flies to it (rename_after_s 0: the tick
+    it is first given) or holds over it (1.5 s into the hold): the mission keeps flying and holding
+    under the id it was given, no allocation change, the hold ends service_s after it began, and the
+    service marks the track under its new id too, so no vehicle is given it again. Before, the rename
+    dropped the assignment for the settle time (0.6 s), then gave the new id: an allocation change, a
+    new transit and a hold restarted (on the kinematic mission_field swarm, N = 5, the last target's
+    track was renamed twice and its vehicle sat 0.9 s in the mission's reacquire)."""
+    from edge.core.estimation.geolocation import GroundFix
+    from edge.core.types import GeoObservation, PeerTargets
+
+    _, b = swarm_assigners(2, 2.0)  # vehicle 2: its own ids are the larger ones
+    m = SwarmTargets(SwarmTargetsParams(0.0, 60.0, 0.0, 60.0, service_s=3.0), b)
+    v = Kinematic([0.0, 0.0], height=6.0, mode=4, armed=True)
+    m.phase = "takeoff"
+    cov = ((0.04, 0.0), (0.0, 0.04))
+    c3 = ((0.04, 0.0, 0.0), (0.0, 0.04, 0.0), (0.0, 0.0, 0.04))
+    target = (8.0, 4.0)
+    given: int | None = None
+    hold_t: float | None = None
+    renamed_t: float | None = None
+    notes: list[tuple[float, str, str]] = []
+    for k in range(300):
+        t_s = k / 10
+        t = k * S // 10
+        b.heard(1, t)
+        b.note_peer(1, (0.0, 30.0))
+        if k % 2 == 0:  # a 5 Hz camera that sees the target every frame
+            fix = GroundFix(t, "target", 0.9, target, cov, 0.5, 8.0)
+            b.note_frame(t, (v.pos[0], v.pos[1]), [fix], lambda ne, h=None: False)
+        out = m.step(v.view(t_s, None))
+        if out.note:
+            notes.append((round(t_s, 1), out.phase, out.note))
+        v.apply(out, 0.1)
+        if given is None and m.current is not None:
+            given = m.current.target_id
+        if hold_t is None and m.phase == "service":
+            hold_t = t_s
+        due = hold_t if rename_after_s else (t_s if given is not None else None)
+        if renamed_t is None and due is not None and t_s >= due + rename_after_s:
+            peer = GeoObservation(t, 1, 0, (*target, -0.5), c3, 0.9, 0)
+            b.peer_input(PeerTargets(t, 1, (peer,)))
+            renamed_t = t_s
+        if m.services:
+            break
+    assert given is not None and renamed_t is not None and hold_t is not None, notes
+    now = b.map.current_id(given)
+    assert now is not None and now != given, "the peer's observation renamed the track"
+    assert m.allocation_changes == 0, notes
+    assert [tid for _, tid, _ in m.services] == [given], notes
+    assert m.services[0][0] / S - hold_t == pytest.approx(3.0, abs=0.15), notes
+    assert now in b.auction.serviced and b.map.track(now).serviced  # type: ignore[union-attr]
+    for k in range(300, 320):
+        assert b.assignment(k * S // 10, (v.pos[0], v.pos[1])) is None
+
+
+@pytest.mark.parametrize("how", ["given_away", "refuted"])
+def test_a_target_given_to_a_peer_is_no_reacquire_but_a_lost_one_is(how: str) -> None:
+    """Vehicle 2 flies to the target its camera found; then either vehicle 1 comes to hover beside it (the
+    auction gives it to vehicle 1: vehicle 2 goes straight back to its search) or vehicle 2's frames look
+    at it and fix nothing (refuted, the track lost: vehicle 2 holds and looks around, reacquire). Before,
+    both were a reacquire: on the JSBSim mission_field swarm (N = 5, seed 1) a vehicle that lost a
+    contended target held and turned for reacquire_s (5 s) and found nothing of its own."""
+    from edge.core.estimation.geolocation import GroundFix
+
+    a, b = swarm_assigners(2, 2.0)
+    bus = LossyBus([a, b], 0.0, 0)
+    m = SwarmTargets(SwarmTargetsParams(0.0, 60.0, 0.0, 60.0, service_s=3.0), b)
+    va, vb = Kinematic([0.0, 40.0], height=6.0), Kinematic([0.0, 0.0], height=6.0, mode=4, armed=True)
+    m.phase = "takeoff"
+    cov = ((0.04, 0.0), (0.0, 0.04))
+    target = (14.0, 4.0)
+    notes: list[tuple[float, str, str]] = []
+    changed_t: float | None = None
+    for k in range(150):
+        t_s, t = k / 10, k * S // 10
+        if k % 2 == 0:  # b's 5 Hz camera: sees the target until the change; then, refuted, looks and misses
+            looks = how == "refuted" and changed_t is not None
+            fixes = [] if changed_t is not None else [GroundFix(t, "target", 0.9, target, cov, 0.5, 8.0)]
+            b.note_frame(t, (vb.pos[0], vb.pos[1]), fixes, lambda ne, h=None, looks=looks: looks)
+        a.assignment(t, (va.pos[0], va.pos[1]))
+        out = m.step(vb.view(t_s, None))
+        if out.note:
+            notes.append((round(t_s, 1), out.phase, out.note))
+        vb.apply(out, 0.1)
+        if changed_t is None and m.phase == "transit" and t_s > 2.0:
+            changed_t = t_s
+            if how == "given_away":
+                va.pos = [target[0], target[1] + 1.0]  # hovering beside it: the cheaper vehicle
+        bus.step(t_s, [va, vb])
+        if changed_t is not None and m.phase in ("search", "reacquire") and t_s > changed_t:
+            break
+    assert changed_t is not None, notes
+    last = notes[-1]
+    if how == "given_away":
+        assert a.auction.assigned_target() is not None and b.auction.assigned_target() is None
+        assert last[1] == "search" and "given to another vehicle" in last[2], notes
+    else:
+        assert b.refuted and last[1] == "reacquire" and "looking around" in last[2], notes
+    assert m.allocation_changes == 1 and not m.services
