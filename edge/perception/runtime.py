@@ -5,7 +5,10 @@
                                                       control tick: poll() -------------+  (never waits)
 
 The slot holds only the newest frame: a slow detector skips frames rather than queueing them, so its
-results are never older than one inference. A camera that fails to open, drops out, or returns nothing
+results are never older than one inference. The inference is paced when configured: at most
+`max_rate_hz`, and within `cpu_budget` of one core (after an inference of c CPU seconds the next waits
+until c / cpu_budget after it began), so on a board too slow for every frame the detector's rate falls
+and not the control loop's. A camera that fails to open, drops out, or returns nothing
 for read_timeout_s is released and reopened after an exponential back-off; meanwhile health() says why
 vision is unavailable and the control loop goes on without it. Threads are daemons with an explicit
 close(); all times come from an injected monotonic clock in nanoseconds.
@@ -41,6 +44,8 @@ from edge.perception.types import (
 
 log = logging.getLogger(__name__)
 
+#: The highest `max_rate_hz` (a camera faster than this is paced by the camera itself).
+MAX_RATE_HZ: Final = 120.0
 #: The bench detector's classes, in the model's output order.
 DEFAULT_CLASSES: Final = ("uav", "landing_pad", "target", "obstacle", "obstacle_marker")
 #: Sizes the bench renders by default (metres across); obstacles have none: their size varies.
@@ -85,6 +90,13 @@ class PerceptionConfig:
     """...up to this."""
     threads: int = 1
     """onnxruntime intra-op threads."""
+    max_rate_hz: float = 0.0
+    """At most this many inferences a second (the newest frame each time); 0: one on every new frame."""
+    cpu_budget: float = 0.0
+    """At most this fraction of one core for the detector (its thread's CPU time): after an inference
+    of c CPU seconds the next starts no sooner than c / cpu_budget after it began, so on a slower board
+    the detector's rate falls and the control loop keeps its share. 0: no budget. With threads > 1 the
+    intra-op threads' CPU is not counted."""
 
     def __post_init__(self) -> None:
         if not 0.0 < self.conf_threshold < 1.0:
@@ -110,6 +122,14 @@ class PerceptionConfig:
                 )
         if self.threads < 1:
             raise PerceptionConfigError(f"perception.threads {self.threads}: expected >= 1")
+        if not 0.0 <= self.max_rate_hz <= MAX_RATE_HZ:
+            raise PerceptionConfigError(
+                f"perception.max_rate_hz {self.max_rate_hz}: expected 0 (every frame) .. {MAX_RATE_HZ:g}"
+            )
+        if not 0.0 <= self.cpu_budget <= 1.0:
+            raise PerceptionConfigError(
+                f"perception.cpu_budget {self.cpu_budget}: expected 0 (none) .. 1 (a whole core)"
+            )
         Backoff(self.reopen_min_s, self.reopen_max_s)
         RangeModel(self.known_size_m)
         CameraGeometry.from_hfov(640, 480, self.hfov_rad, self.mount_euler_rad)
@@ -153,11 +173,17 @@ class PerceptionRuntime:
         source: FrameSource,
         *,
         clock_ns: Callable[[], int] = time.monotonic_ns,
+        cpu_clock_s: Callable[[], float] = time.thread_time,
+        pause_s: Callable[[float], object] | None = None,
     ) -> None:
+        """`cpu_clock_s`: the inference thread's CPU seconds (the budget's measure); `pause_s`: how the
+        inference thread waits out its pacing (None: a wait that close() cuts short)."""
         self.config = config
         self._detector = detector
         self._source = source
         self._clock = clock_ns
+        self._cpu_clock = cpu_clock_s
+        self._pause = pause_s or self._stop_wait
         self._backoff = Backoff(config.reopen_min_s, config.reopen_max_s)
         self._ranges = RangeModel(config.known_size_m)
         self._slot = _LatestFrame()
@@ -310,27 +336,46 @@ class PerceptionRuntime:
         log.warning("camera %s: %s; reopening in %.1f s", self.config.source, why, delay)
         self._stop.wait(delay)
 
+    def _stop_wait(self, seconds: float) -> None:
+        self._stop.wait(seconds)
+
     def _inference_loop(self) -> None:
         while not self._stop.is_set():
             item = self._slot.take(0.1)
             if item is None:
                 continue
             frame, t_ns = item
-            t0 = time.perf_counter()
-            try:
-                dets = self._detector.detect(frame, t_ns)
-            except Exception as exc:  # reported as health, never raised into the daemon
-                log.exception("detector failed on a frame")
-                with self._lock:
-                    self._detector_error = f"{type(exc).__name__}: {exc}"
-                continue
-            ms = (time.perf_counter() - t0) * 1e3
-            geom = self._geometry_for(frame)
-            obs = tuple(observe(d, geom, self._ranges) for d in dets)
+            started_ns, cpu0 = self._clock(), self._cpu_clock()
+            self._infer(frame, t_ns)
+            self._pace(started_ns, self._cpu_clock() - cpu0)
+
+    def _infer(self, frame: NDArray[np.uint8], t_ns: int) -> None:
+        t0 = time.perf_counter()
+        try:
+            dets = self._detector.detect(frame, t_ns)
+        except Exception as exc:  # reported as health, never raised into the daemon
+            log.exception("detector failed on a frame")
             with self._lock:
-                self._detector_error = None
-                self._inference_ms = ms
-                self._output = (t_ns, tuple(dets), obs)
+                self._detector_error = f"{type(exc).__name__}: {exc}"
+            return
+        ms = (time.perf_counter() - t0) * 1e3
+        geom = self._geometry_for(frame)
+        obs = tuple(observe(d, geom, self._ranges) for d in dets)
+        with self._lock:
+            self._detector_error = None
+            self._inference_ms = ms
+            self._output = (t_ns, tuple(dets), obs)
+
+    def _pace(self, started_ns: int, cpu_s: float) -> None:
+        """Wait until the next inference may start: `max_rate_hz` and `cpu_budget` (PerceptionConfig)."""
+        c = self.config
+        spacing_s = max(
+            1.0 / c.max_rate_hz if c.max_rate_hz > 0 else 0.0,
+            max(cpu_s, 0.0) / c.cpu_budget if c.cpu_budget > 0 else 0.0,
+        )
+        wait_s = spacing_s - (self._clock() - started_ns) / 1e9
+        if wait_s > 0.0:
+            self._pause(wait_s)
 
     def _geometry_for(self, frame: NDArray[np.uint8]) -> CameraGeometry:
         h, w = frame.shape[:2]

@@ -580,6 +580,8 @@ _PERCEPTION_RULES: Final[Mapping[str, Rule]] = {
     "reopen_min_s": positive,
     "reopen_max_s": positive,
     "threads": between(1, 64),
+    "max_rate_hz": between(0.0, 120.0),
+    "cpu_budget": between(0.0, 1.0),
 }
 
 

@@ -192,6 +192,48 @@ def test_a_slow_detector_never_delays_poll_and_old_frames_are_skipped():
     assert calls < frames / 4
 
 
+class ChargedDetector(FakeDetector):
+    """A detector whose every inference costs `cpu_s` of CPU on a clock the test holds."""
+
+    def __init__(self, cpu_s: float) -> None:
+        super().__init__()
+        self.cpu_s = cpu_s
+        self.cpu = 0.0
+
+    def detect(self, frame_bgr: np.ndarray, t_ns: int) -> list[Detection]:
+        self.cpu += self.cpu_s
+        return super().detect(frame_bgr, t_ns)
+
+
+def paced(cfg: PerceptionConfig, cpu_s: float, inferences: int = 6) -> list[float]:
+    """The waits the inference thread asks for between its first `inferences` inferences."""
+    src = FakeSource(lambda n: True, lambda n: FRAME)
+    det = ChargedDetector(cpu_s)
+    waits: list[float] = []
+    with PerceptionRuntime(cfg, det, src, cpu_clock_s=lambda: det.cpu, pause_s=waits.append) as rt:
+        wait_for(lambda: det.calls >= inferences)
+        assert rt.health().status is HealthStatus.OK
+    return waits[: inferences - 1]
+
+
+def test_a_cpu_budget_spaces_the_inferences_by_their_cost_over_the_budget():
+    """10 ms of CPU an inference within 10 % of a core: the next starts 100 ms after one began."""
+    waits = paced(config(cpu_budget=0.1), cpu_s=0.010)
+    assert len(waits) == 5 and all(0.09 < w <= 0.1 for w in waits), waits
+    # a dearer inference (a slower board) waits longer: the detector's rate falls, not the budget
+    assert all(0.36 < w <= 0.4 for w in paced(config(cpu_budget=0.1), cpu_s=0.040)), "40 ms"
+
+
+def test_a_rate_cap_spaces_the_inferences_and_the_stricter_of_cap_and_budget_wins():
+    assert all(0.04 < w <= 0.05 for w in paced(config(max_rate_hz=20.0), cpu_s=0.001))
+    assert all(0.09 < w <= 0.1 for w in paced(config(max_rate_hz=20.0, cpu_budget=0.1), cpu_s=0.010))
+    assert all(0.04 < w <= 0.05 for w in paced(config(max_rate_hz=20.0, cpu_budget=0.5), cpu_s=0.010))
+
+
+def test_without_a_cap_or_budget_every_new_frame_is_inferred_at_once():
+    assert paced(config(), cpu_s=0.010) == []
+
+
 def test_a_detector_that_raises_makes_perception_unhealthy_but_the_runtime_keeps_going():
     src = FakeSource(lambda n: True, lambda n: FRAME)
     det = FakeDetector(fail=True)
@@ -224,6 +266,12 @@ def test_close_stops_the_threads_releases_the_camera_and_reports_stopped():
         ("frame_size", (4, 4), "frame_size"),
         ("class_names", ("a", "a"), "class_names"),
         ("hfov_rad", 4.0, "hfov_rad"),
+        ("max_rate_hz", -1.0, "max_rate_hz"),
+        ("max_rate_hz", 500.0, "max_rate_hz"),
+        ("max_rate_hz", float("nan"), "max_rate_hz"),
+        ("cpu_budget", 1.5, "cpu_budget"),
+        ("cpu_budget", -0.1, "cpu_budget"),
+        ("cpu_budget", float("nan"), "cpu_budget"),
     ],
 )
 def test_configuration_problems_are_errors_at_start_naming_the_field(field: str, value: object, match: str):

@@ -86,6 +86,8 @@ open_timeout_s = 3.0
 reopen_min_s = 0.25
 reopen_max_s = 2.0
 threads = 2
+max_rate_hz = 10
+cpu_budget = 0.15
 """
     p = load_config(write(config_dir, perception(sha=SHA.upper(), extra=extra))).perception
     assert p is not None
@@ -98,6 +100,7 @@ threads = 2
     assert p.known_size_m == {"landing_pad": 1.5, "target": 1.0}
     assert (p.stall_timeout_s, p.read_timeout_s, p.open_timeout_s) == (0.5, 1.0, 3.0)
     assert (p.reopen_min_s, p.reopen_max_s, p.threads) == (0.25, 2.0, 2)
+    assert (p.max_rate_hz, p.cpu_budget) == (10.0, 0.15)
 
 
 @pytest.mark.parametrize(
@@ -220,6 +223,10 @@ def test_an_unreadable_model_path_is_named(config_dir: Path) -> None:
         ),
         ("stall_timeout_s = 0\n", "perception.stall_timeout_s: expected a value > 0, got 0"),
         ("threads = 0\n", "perception.threads: expected a value in [1, 64], got 0"),
+        ("max_rate_hz = -5\n", "perception.max_rate_hz: expected a value in [0, 120], got -5"),
+        ("max_rate_hz = nan\n", "perception.max_rate_hz: expected a finite number, got nan"),
+        ("cpu_budget = 2\n", "perception.cpu_budget: expected a value in [0, 1], got 2"),
+        ('cpu_budget = "half"\n', "perception.cpu_budget: expected a number, got a string"),
     ],
 )
 def test_a_bad_perception_value_is_named_with_its_key(config_dir: Path, extra: str, expected: str) -> None:
