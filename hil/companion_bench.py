@@ -6,11 +6,13 @@ is a process-mode bench run of the landing scenario (`hil.bench.process_run.fly_
 process and the real `edge run`, on real UDP ports, in real time); the vehicle's daemon is moved into
 the quota's group the moment `fly_process` starts it (`cgroup.procs`: all its threads, before it has
 imported its packages, so the whole flight is flown inside the quota), and everything else (the
-vehicle process, the other vehicle's daemon) runs unconstrained. Five configurations:
+vehicle process, the other vehicle's daemon) runs unconstrained. Six configurations:
 
 - alone: the landing mission (the scenario's fused variant);
 - detector: the vision variant (the camera's MJPEG stream decoded and the committed detector run on
   every frame, inside the same quota);
+- detector budget: the same with `[perception] cpu_budget = 0.05` (DETECTOR_CPU_BUDGET): the detector
+  paced to a twentieth of a core, its rate falling instead of the tick's;
 - peer link: the fused variant with a second vehicle, so the daemon holds a `[swarm]` zenoh peer link
   to one peer (the peer's daemon is unconstrained);
 - navigation: run 1 of the navigation scenario instead (the committed `quad` policy stepped every 0.2 s
@@ -256,6 +258,16 @@ MAP_TABLE: Final = {
 }
 """The "map" configuration's `[mapping]` section (edge.mapping.config.MappingConfig)."""
 
+DETECTOR_CPU_BUDGET: Final = 0.05
+"""The "detector budget" configuration's `[perception] cpu_budget`: the detector paced to a twentieth of a
+core (edge.perception.runtime), so it slows down before the control loop does."""
+
+EDGE_EXTRA: Final[dict[str, dict[str, dict[str, object]]]] = {
+    "map": MAP_TABLE,
+    "detector budget": {"perception": {"cpu_budget": DETECTOR_CPU_BUDGET}},
+}
+"""What each configuration adds to the daemon's config (`fly_process`'s edge_extra, merged by section)."""
+
 
 def fly_in_quota(plan: RunPlan, config: str, pct: int) -> CompanionResult:
     """Fly one process-mode run with vehicle 1's daemon in a `pct` % quota; read back what it did."""
@@ -268,7 +280,7 @@ def fly_in_quota(plan: RunPlan, config: str, pct: int) -> CompanionResult:
         attacher = _Attacher(group, edge_toml)
         attacher.start()
         try:
-            flown = fly_process(plan, edge_extra=MAP_TABLE if config == "map" else None)
+            flown = fly_process(plan, edge_extra=EDGE_EXTRA.get(config))
         finally:
             attacher.done.set()
             attacher.join()
@@ -293,7 +305,7 @@ def fly_in_quota(plan: RunPlan, config: str, pct: int) -> CompanionResult:
 
 
 def companion_plans(out_dir: Path) -> dict[str, RunPlan]:
-    """The five configurations: run 1 of the landing scenario, run 1 of the navigation scenario."""
+    """The six configurations: run 1 of the landing scenario, run 1 of the navigation scenario."""
     from hil.bench.runconfig import plan_runs
     from hil.bench.scenario import load_scenario
 
@@ -305,6 +317,7 @@ def companion_plans(out_dir: Path) -> dict[str, RunPlan]:
     return {
         "alone": by_variant["fused"],
         "detector": by_variant["vision"],
+        "detector budget": by_variant["vision"],
         "peer link": peer,
         "navigation": nav,
         "map": nav,
@@ -314,6 +327,8 @@ def companion_plans(out_dir: Path) -> dict[str, RunPlan]:
 _WHAT: Final = {
     "alone": "`edge run` alone (landing mission)",
     "detector": "`edge run` with the detector (landing, vision variant: camera stream + ONNX detector)",
+    "detector budget": "`edge run` with the detector paced to 5 % of a core "
+    "(`[perception] cpu_budget = 0.05`)",
     "peer link": "`edge run` with a zenoh peer link to one other daemon (landing, 2 vehicles)",
     "navigation": "`edge run` flying the navigation policy (navigation run 1: ONNX policy every 0.2 s)",
     "map": "`edge run` flying the navigation policy with the occupancy map thread (rangers into the map, "
@@ -349,7 +364,11 @@ def bench_companion_cpu(quick: bool) -> list[Row]:
         print(f"companion cpu: skipped: {problem}")
         return [Row("`edge run` inside a cpu quota", f"not measured: {problem}", "-", "-")]
     quotas = QUICK_QUOTAS_PCT if quick else QUOTAS_PCT
-    configs = ("alone", "detector") if quick else ("alone", "detector", "peer link", "navigation", "map")
+    configs = (
+        ("alone", "detector")
+        if quick
+        else ("alone", "detector", "detector budget", "peer link", "navigation", "map")
+    )
     results: list[CompanionResult] = []
     with tempfile.TemporaryDirectory(prefix="companion-") as tmp:
         for config in configs:

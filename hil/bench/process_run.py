@@ -95,12 +95,12 @@ def edge_config_text(
     log_dir: Path,
     key_file: Path | None = None,
     live: dict[str, object] | None = None,
-    extra: Mapping[str, object] | None = None,
+    extra: Mapping[str, Mapping[str, object]] | None = None,
 ) -> str:
     """The `edge run` config of one vehicle: its sysid and ports, the core parameters lockstep flies and,
     with several vehicles, its `[swarm]` section (the key in `key_file`) and its peer tracker's
-    parameters; `live`: its `[live]` section; `extra`: further sections as they are (the companion
-    benchmark's `[mapping]`)."""
+    parameters; `live`: its `[live]` section; `extra`: further sections (the companion benchmark's
+    `[mapping]`), or keys added to its `[perception]` (the benchmark's `cpu_budget`)."""
     cfg = v.core
     perception = {} if v.camera is None else {"perception": perception_table(v.camera, camera_url(v))}
     swarm = {} if key_file is None else {"swarm": swarm_table(plan, v, key_file)}
@@ -131,7 +131,7 @@ def edge_config_text(
             **perception,
             **swarm,
             **({} if live is None else {"live": live}),
-            **(extra or {}),
+            **{k: {**perception.get(k, {}), **section} for k, section in (extra or {}).items()},
         }
     )
 
@@ -171,7 +171,9 @@ class _Watcher(threading.Thread):
 
 
 def fly_process(
-    plan: RunPlan, live: ProcessLive | None = None, edge_extra: Mapping[str, object] | None = None
+    plan: RunPlan,
+    live: ProcessLive | None = None,
+    edge_extra: Mapping[str, Mapping[str, object]] | None = None,
 ) -> FlownRun:
     """Fly one run as processes; `live`: each daemon serves its own live view (hil.bench.live);
     `edge_extra`: sections added to every daemon's config (`edge_config_text`'s `extra`)."""

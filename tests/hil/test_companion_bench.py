@@ -4,6 +4,7 @@ writable cgroup and never runs in CI)."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -12,6 +13,8 @@ from edge.service.config import parse_config
 from edge.service.daemon import DaemonStats
 from hil.bench.process_run import edge_config_text
 from hil.companion_bench import (
+    DETECTOR_CPU_BUDGET,
+    EDGE_EXTRA,
     MAP_TABLE,
     CompanionResult,
     DaemonCounters,
@@ -95,7 +98,7 @@ def test_the_map_configuration_is_the_navigation_run_with_a_mapping_section_the_
     tmp_path: Path,
 ) -> None:
     plans = companion_plans(tmp_path)
-    assert set(plans) == {"alone", "detector", "peer link", "navigation", "map"}
+    assert set(plans) == {"alone", "detector", "detector budget", "peer link", "navigation", "map"}
     nav = plans["map"]
     assert nav is plans["navigation"] and nav.kind == "navigation" and nav.mode == "process"
     (v,) = nav.vehicles
@@ -109,3 +112,20 @@ def test_the_map_configuration_is_the_navigation_run_with_a_mapping_section_the_
     lows, highs = box.box_min_ned_m[:2], box.box_max_ned_m[:2]
     assert all(lo <= -half and hi >= half for lo, hi in zip(lows, highs, strict=True))
     assert -box.box_min_ned_m[2] >= nav.navigation.obstacle_height_m
+
+
+def test_the_detector_budget_configuration_is_the_vision_run_with_its_perception_paced(
+    tmp_path: Path,
+) -> None:
+    """The budget's key joins the vision run's own [perception] section: the camera, model and everything
+    else as the detector configuration has them."""
+    plans = companion_plans(tmp_path)
+    vision = plans["detector budget"]
+    assert vision is plans["detector"] and vision.variant == "vision"
+    v = vision.vehicles[0]
+    paced = edge_config_text(vision, v, tmp_path / "edge", extra=EDGE_EXTRA["detector budget"])
+    plain = edge_config_text(vision, v, tmp_path / "edge")
+    p, q = (parse_config(t, tmp_path / "e.toml", check_files=False).perception for t in (paced, plain))
+    assert p is not None and q is not None
+    assert (p.cpu_budget, q.cpu_budget) == (DETECTOR_CPU_BUDGET, 0.0)
+    assert replace(p, cpu_budget=0.0) == q
