@@ -31,25 +31,10 @@ def ray_address() -> Iterator[str]:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-@pytest.mark.slow
-def test_a_scenario_runs_on_a_ray_cluster_and_writes_the_same_report(
-    ray_address: str, tiny_scenario: Path, tmp_path: Path
-) -> None:
-    out = tmp_path / "out"
+def _run_module(module: str, *args: str) -> None:
+    """`python -m module args` as a user runs it (no RAY_ADDRESS of this shell's), which must exit 0."""
     proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "hil.bench.cli",
-            "bench",
-            "run",
-            str(tiny_scenario),
-            "--ray",
-            ray_address,
-            "--out",
-            str(out),
-            "--no-progress",
-        ],
+        [sys.executable, "-m", module, *args],
         check=False,
         capture_output=True,
         text=True,
@@ -57,6 +42,24 @@ def test_a_scenario_runs_on_a_ray_cluster_and_writes_the_same_report(
         env=dict(os.environ, RAY_ADDRESS=""),
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+@pytest.mark.slow
+def test_a_scenario_runs_on_a_ray_cluster_and_writes_the_same_report(
+    ray_address: str, tiny_scenario: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "out"
+    _run_module(
+        "hil.bench.cli",
+        "bench",
+        "run",
+        str(tiny_scenario),
+        "--ray",
+        ray_address,
+        "--out",
+        str(out),
+        "--no-progress",
+    )
     m = json.loads((out / "metrics.json").read_text())
     assert m["verdict"] == "pass" and m["runs"]["ok"] == 1
     assert (out / "runs" / "001-fused" / "flight" / "metadata.yaml").is_file()
@@ -72,15 +75,7 @@ def test_a_swarm_mission_runs_on_a_ray_cluster_with_the_rows_it_flies_here(
 
     path = _write(tmp_path, SCENARIO.replace("max_sim_s = 60.0", "max_sim_s = 10.0"))
     out = tmp_path / "out"
-    proc = subprocess.run(
-        [sys.executable, "-m", "hil.bench.swarm_mission", str(path), "--ray", ray_address, "--out", str(out)],
-        check=False,
-        capture_output=True,
-        text=True,
-        timeout=240,
-        env=dict(os.environ, RAY_ADDRESS=""),
-    )
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+    _run_module("hil.bench.swarm_mission", str(path), "--ray", ray_address, "--out", str(out))
     there = json.loads((out / "metrics.json").read_text())
     here = run_scenario(load_swarm_mission_scenario(path), None)
     assert [{k: v for k, v in r.items() if k != "wall_s"} for r in there["runs"]] == [
