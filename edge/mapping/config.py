@@ -12,7 +12,7 @@
     prior_map_file = "prior.ot"           # optional: a map to start from (checked at load)
     share_diffs = true                    # with a [swarm]: send the map's diffs to the peers, fuse theirs
     diff_period_s = 1.0                   # how often this vehicle's diff goes out on the peer link
-    diff_refresh_bytes_per_s = 2000.0     # the refresh of its announced labels on the wire (0: none), B/s
+    diff_refresh_bytes_per_s = 5000.0     # the refresh of its announced labels on the wire (0: none), B/s
 
     [mapping.depth]                       # optional: the depth camera's intrinsics and mount
     width_px = 64

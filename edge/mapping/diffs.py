@@ -58,8 +58,18 @@ its own, the sender a history of its diffs and every peer's gaps by sender, and 
 the resend are each lost as often as the diff; the refresh needs no state at the receiver beyond the
 announced labels it keeps anyway, its bytes are bounded by configuration, and it repairs a peer that
 joined late or restarted as well. Its cost is that it re-sends what the peers hold. The announced labels
-walked in index order make long runs: on the lockstep swarm bench (`exploration_swarm`'s 3 vehicles,
-seed 1, 20 s of exploring, 30 % loss, 2000 B/s) a refresh carried 4.7-11.6 cells a run, the diffs 2.7.
+walked in index order make long runs, 4-16 cells a run against the diffs' 2.7, and a refresh costs the
+sender 0.5-0.7 ms (a 200 x 200 x 30 grid, half known).
+
+Measured on the lockstep swarm bench (`hil bench run exploration_swarm`'s setup, 3 vehicles, 60 s of
+exploring then return and land, seeds 1 and 2; runs/refresh/measure.py, hil/bench/README.md "Lost map
+diffs"): of each vehicle's announced cells, the mean (worst pair) fraction its peers' maps held at the end
+was 1.000 at 0 % loss with or without the refresh (the flights identical: the refresh was news for
+0-605 cells a vehicle); at 30 % loss 0.891 (0.800) and 0.915 (0.782) without it, 0.947 (0.891) and
+0.901 (0.861) at 2000 B/s, 0.958 (0.920) and 0.961 (0.931) at 5000 B/s, against diffs of 1.3-15.5 kB/s
+a vehicle (each flight is its own: the maps steer the missions). At 2000 B/s a walk of a vehicle's cells
+took 26-169 s by the end of the flight, at 5000 B/s 39-54 s: the default (`REFRESH_BYTES_PER_S`) is
+5000 B/s, a lost cell back within a minute or so with probability 0.7, two walks 0.91.
 
 `DiffExchange` is the whole of one vehicle's side, as every driver runs it where the map is written (the
 daemon's map thread, `edge.mapping.builder.MapWorker`; the stepped map of the lockstep bench,
@@ -102,7 +112,7 @@ RUN_BYTES: Final = 7
 #: The `diff_seq` of a refresh (module docstring): the diffs number theirs from 1.
 REFRESH_SEQ: Final = 0
 #: The refresh's budget by default (`[mapping] diff_refresh_bytes_per_s`; module docstring, "Lost diffs").
-REFRESH_BYTES_PER_S: Final = 2000.0
+REFRESH_BYTES_PER_S: Final = 5000.0
 #: Cells a refresh looks at in one step of its walk over the box grid.
 REFRESH_WINDOW: Final = 65536
 #: Cells a `MapDiffer` reads from the map in one call (about 4-25 ms of the bindings' `getLabels`).

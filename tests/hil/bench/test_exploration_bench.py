@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from edge.mapping.diffs import REFRESH_BYTES_PER_S
 from edge.mapping.occupancy import MapConfig, OccupancyMap
 from edge.service.flightlog import open_flight_log
 from hil.bench.cli import main
@@ -301,7 +302,7 @@ def test_two_vehicles_share_their_maps_over_the_peer_link_and_keep_apart(tmp_pat
         assert v.diffs_applied > 0 and v.cells_applied > 0 and not v.diffs_dropped
         # and refreshed them within the scenario's default budget; a lossless link leaves them no news,
         # and the peer holds what it announced
-        assert 0 < v.refresh_bytes <= 2000.0 * res.sim_s and v.refresh_cells_new == 0
+        assert 0 < v.refresh_bytes <= REFRESH_BYTES_PER_S * res.sim_s and v.refresh_cells_new == 0
         assert v.announced_cells > 0 and min(v.held.values()) == 1.0
         assert v.state_messages > 10 and not v.link_drops
         # its own map knows about what the union does (the peer's cells arrived)
