@@ -434,6 +434,9 @@ FIELD_RULES: Final[Mapping[tuple[type[Any], str], Rule]] = {
     (NavigationMissionParams, "loop_turn_rad"): positive,
     (NavigationMissionParams, "loop_progress_m"): positive,
     (NavigationMissionParams, "loop_recover_s"): positive,
+    (NavigationMissionParams, "loop_approach_m"): non_negative,
+    (NavigationMissionParams, "loop_approach_mps"): positive,
+    (NavigationMissionParams, "loop_approach_clear_m"): positive,
     (NavigationMissionParams, "velocity_lead_gain"): non_negative,
 }
 

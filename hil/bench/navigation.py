@@ -48,7 +48,8 @@ from hil.sim.world import World
 NAVIGATE: Final = "navigate"
 ARRIVED: Final = ("landing", "stopping", "done")
 HOLD_MARK: Final = "(hold:"
-RECOVER_MARK: Final = "(recover:"
+RECOVER_MARK: Final = "(recover: loop"
+APPROACH_MARK: Final = "(recover: approach"
 
 
 # ----------------------------------------------------------------------------- maps
@@ -114,7 +115,9 @@ class NavOutcome:
     holds: int
     hold_reasons: tuple[str, ...]
     loop_recoveries: int = 0
-    """The mission's loop supervisor's stop-and-restart recoveries (phases "... (recover: ...)")."""
+    """The mission's loop supervisor's recoveries (phases "... (recover: loop)")."""
+    loop_approaches: int = 0
+    """Of those, the ones that flew straight to the goal afterwards (phases "... (recover: approach)")."""
 
     @property
     def reached(self) -> bool:
@@ -191,6 +194,7 @@ def run_outcome(nav: NavigationSpec, trace: RunTrace, map_seed: int) -> NavOutco
         holds=len(holds),
         hold_reasons=tuple(reasons),
         loop_recoveries=sum(RECOVER_MARK in phase for _, phase in trace.phases),
+        loop_approaches=sum(APPROACH_MARK in phase for _, phase in trace.phases),
     )
 
 
@@ -304,6 +308,7 @@ def navigation_metrics(scenario: Scenario, rows: Sequence[tuple[Any, RunTrace | 
                     "holds": o.holds,
                     "hold_reasons": list(o.hold_reasons),
                     "loop_recoveries": o.loop_recoveries,
+                    "loop_approaches": o.loop_approaches,
                     "path_ne_m": _rounded(flown_path(trace, t0, t1)) if t0 is not None else [],
                 }
             )
@@ -322,6 +327,7 @@ def navigation_metrics(scenario: Scenario, rows: Sequence[tuple[Any, RunTrace | 
         "navigation_timeouts": sum(o.timeout for o in flown),
         "navigation_holds": sum(o.holds for o in flown),
         "navigation_loop_recoveries": sum(o.loop_recoveries for o in flown),
+        "navigation_loop_approaches": sum(o.loop_approaches for o in flown),
     }
     kinematic = {
         "runs": nk,

@@ -16,8 +16,17 @@ Loop supervisor: a policy that winds round a pole (its commanded heading turned 
 `loop_turn_rad` in one sense since the last time the vehicle came `loop_progress_m` closer to the goal
 than ever before) is stopped and restarted: the mission holds position with its heading turned to the
 goal for `loop_recover_s`, then resets the policy's state and flies it on from rest facing the goal, as
-a fresh episode starts. At most `max_loop_recoveries` a flight (0: off); each one is logged and counted
-(`loop_recoveries`), its output phase reads "navigate (recover: ...)".
+a fresh episode starts. When the recovery ends with the goal at most `loop_approach_m` away and the
+rangers showing the straight way to it clear, the mission flies straight to the goal at `loop_approach_mps`
+instead (re-checked every tick; blocked, the policy is restarted). At most `max_loop_recoveries` a
+flight (0: off); each is logged and counted (`loop_recoveries`, `loop_approaches`), its output phases
+read "navigate (recover: loop)" and "navigate (recover: approach)". The vehicle lags its setpoints where
+the policy's model does not, and a loop round a pole next to the goal is the lag's typical failure:
+passing the goal just outside C at speed, the policy turns round for it at its turn limit and misses
+again.
+
+Lag compensation (`velocity_lead_gain`, off by default): the velocity setpoint leads the model's
+velocity by the gain times the vehicle's lag behind it.
 
 Safety response at run time: a missing position, a missing or stale scan, a ranger with no valid reading
 for longer than `ranger_bridge_s` (or none yet), a non-finite observation or action make the mission
@@ -51,6 +60,8 @@ from edge.core.types import Setpoint
 from edge.policy.errors import PolicyError
 from edge.policy.observation import (
     N_RAYS,
+    RAY_OFFSETS_RAD,
+    RAY_STEP_RAD,
     NavObservation,
     clip_ranges,
     kinematic_step,
@@ -100,13 +111,25 @@ class NavigationMissionParams:
     command_attempts: int = 3
     max_loop_recoveries: int = 3
     """Loop supervisor: at most this many stop-and-restart recoveries a flight (module docstring); 0: off."""
-    loop_turn_rad: float = 2.0 * math.pi
-    """A loop: the commanded heading wound through more than this (radians, one sense) without progress."""
+    loop_turn_rad: float = 1.5 * math.pi
+    """A loop: the commanded heading wound through more than this (radians, one sense) without progress
+    (three quarters of a turn: on the bench's 100 held-out maps it caught the same loops as a whole turn
+    and two more, earlier; hil/bench/README.md)."""
     loop_progress_m: float = 0.5
     """Progress: the vehicle this much closer to the goal than its closest so far (which restarts the
     winding count)."""
     loop_recover_s: float = 2.0
     """A recovery holds position this long, turning to face the goal, before the policy flies again."""
+    loop_approach_m: float = 3.0
+    """At the end of a loop recovery, a goal at most this far with the way to it clear (no ranger within
+    45 deg of its bearing sees an obstacle within loop_approach_clear_m of the straight segment to it) is
+    flown to in a straight line at loop_approach_mps instead of restarting the policy; the way is checked
+    every tick, and a blocked one restarts the policy. 0: always restart the policy."""
+    loop_approach_mps: float = 1.0
+    """Speed of that straight approach."""
+    loop_approach_clear_m: float = 0.6
+    """The clearance that straight approach needs on either side of its segment and past the goal to
+    start; half of it to go on."""
     velocity_lead_gain: float = 0.0
     """Lag compensation: the velocity setpoint is the model's velocity plus this gain times the model's
     velocity minus the vehicle's (a first-order lag tau then follows the model as tau / (1 + gain)); the
@@ -146,6 +169,9 @@ class NavigationMission(PhasedMission):
     _closest_m: float = math.inf
     _recover_until_ns: int | None = None
     _recover_why: str = ""
+    _approaching: bool = False
+    loop_approaches: int = 0
+    """Loop recoveries that ended in the straight approach to the goal (loop_approach_m)."""
 
     def __post_init__(self) -> None:
         if self.runtime is None:
@@ -166,7 +192,17 @@ class NavigationMission(PhasedMission):
             raise PolicyError(
                 f"navigation mission: velocity_lead_gain = {p.velocity_lead_gain!r}: expected a number >= 0"
             )
-        for name in ("loop_turn_rad", "loop_progress_m", "loop_recover_s"):
+        if not (math.isfinite(p.loop_approach_m) and p.loop_approach_m >= 0):
+            raise PolicyError(
+                f"navigation mission: loop_approach_m = {p.loop_approach_m!r}: expected a number >= 0"
+            )
+        for name in (
+            "loop_turn_rad",
+            "loop_progress_m",
+            "loop_recover_s",
+            "loop_approach_mps",
+            "loop_approach_clear_m",
+        ):
             v = getattr(p, name)
             if not (math.isfinite(v) and v > 0):
                 raise PolicyError(f"navigation mission: {name} = {v!r}: expected a number > 0")
@@ -293,8 +329,26 @@ class NavigationMission(PhasedMission):
         if self._recover_until_ns is not None:
             if t < self._recover_until_ns:
                 return self._recovering(view)
-            log.info("mission %s: loop recovery over, flying the policy again from rest", self.name)
             self._recover_until_ns = None
+            if self._way_clear(view, pos):
+                log.info(
+                    "mission %s: loop recovery over, the goal close and clear: flying straight to it",
+                    self.name,
+                )
+                self._approaching = True
+                self.loop_approaches += 1
+            else:
+                log.info("mission %s: loop recovery over, flying the policy again from rest", self.name)
+                self._restart_policy()
+                self._next_policy_ns = t
+        if self._approaching:
+            if self._way_clear(view, pos, started=True):
+                return self._approach(view, pos)
+            log.info(
+                "mission %s: the way to the goal is no longer clear: flying the policy again from rest",
+                self.name,
+            )
+            self._approaching = False
             self._restart_policy()
             self._next_policy_ns = t
         if t >= self._next_policy_ns:
@@ -342,6 +396,44 @@ class NavigationMission(PhasedMission):
         self._speed_mps = 0.0
         self._velocity_ne = (0.0, 0.0)
         return True
+
+    def _way_clear(self, view: MissionView, pos: tuple[float, float], *, started: bool = False) -> bool:
+        """Is the goal within loop_approach_m and the way to it clear? Every ranger within 45 deg of the
+        goal's bearing (from the vehicle's yaw; at least three of them) has a reading no older than
+        scan_max_age_s, and none puts an obstacle within c of the straight segment from the vehicle to c
+        past the goal: c = loop_approach_clear_m to start, half of it to go on (a hysteresis: the yaw
+        turning onto the goal sweeps the rangers over a pole beside the way)."""
+        p = self.params
+        c = p.loop_approach_clear_m * (0.5 if started else 1.0)
+        d = math.hypot(p.goal_n_m - pos[0], p.goal_e_m - pos[1])
+        if d > p.loop_approach_m:
+            return False
+        att = view.attitude
+        yaw = att.euler_rad[2] if att is not None else self._heading_rad
+        bearing = math.atan2(p.goal_e_m - pos[1], p.goal_n_m - pos[0])
+        limit_ns = p.scan_max_age_s * NS
+        seen = 0
+        for i, off in enumerate(RAY_OFFSETS_RAD):
+            off_path = math.remainder(yaw + off - bearing, 2.0 * math.pi)
+            if abs(off_path) > 2.0 * RAY_STEP_RAD + 1e-9:
+                continue
+            r = self._ray_m[i]
+            if r is None or view.t_ns - self._ray_t_ns[i] > limit_ns:
+                return False
+            if r * math.cos(off_path) < d + c and r * abs(math.sin(off_path)) < c:
+                return False
+            seen += 1
+        return seen >= 3
+
+    def _approach(self, view: MissionView, pos: tuple[float, float]) -> MissionOutput:
+        """The straight approach after a loop: toward the goal at loop_approach_mps, yawed on it."""
+        p = self.params
+        dn, de = p.goal_n_m - pos[0], p.goal_e_m - pos[1]
+        d = math.hypot(dn, de)
+        self._heading_rad = math.atan2(de, dn)
+        v = p.loop_approach_mps / d if d > 0 else 0.0
+        sp = self._setpoint(view, (v * dn, v * de))
+        return MissionOutput(f"{self.phase} (recover: approach)", setpoint=sp)
 
     def _recovering(self, view: MissionView) -> MissionOutput:
         """Loop recovery: zero horizontal velocity at the fixed height, yawed to the goal."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -263,7 +264,11 @@ def test_a_bad_policy_file_fails_at_construction(tmp_path: Path):
 
 # ----------------------------------------------------------------------------- the loop supervisor
 def fly(
-    m: NavigationMission, t0_s: float, until_s: float, steps: list[int] | None = None
+    m: NavigationMission,
+    t0_s: float,
+    until_s: float,
+    steps: list[int] | None = None,
+    rays: Callable[[float], tuple[float | None, ...]] = lambda t: (20.0,) * 9,
 ) -> list[tuple[float, MissionOutput]]:
     """Tick the mission every 0.1 s from t0_s, the vehicle following each velocity setpoint at once;
     `steps` gets the mission's policy step count after each tick."""
@@ -271,7 +276,7 @@ def fly(
     outs: list[tuple[float, MissionOutput]] = []
     t = t0_s
     while t < until_s and m.phase in ("navigate", "align"):
-        out = m.step(view(t, pos_ne_m=pos, vel_ne_mps=vel))
+        out = m.step(view(t, pos_ne_m=pos, vel_ne_mps=vel, obstacle_scan=scan(t, rays(t))))
         outs.append((t, out))
         if steps is not None:
             steps.append(m.policy_steps)
@@ -299,8 +304,8 @@ def test_a_policy_that_circles_is_stopped_turned_to_the_goal_and_restarted(
     recovering = [(t, o) for t, o in outs if "(recover:" in o.phase]
     assert recovering, "the supervisor never acted"
     t_first, first = recovering[0]
-    # One turn and a bit: 9 deg a step, so the 41st step without progress; 2 s of recovery.
-    assert 8.0 < t_first - 4.1 < 12.0
+    # Three quarters of a turn and a bit (loop_turn_rad 1.5 pi): 9 deg a step; then 2 s of recovery.
+    assert 6.0 < t_first - 4.1 < 9.0
     assert first.phase == "navigate (recover: loop)" and first.hold == ""
     sp = first.setpoint
     assert sp.vel_ned_mps[:2] == (0.0, 0.0)
@@ -375,6 +380,9 @@ def test_turning_most_of_a_turn_onto_the_goal_is_not_a_loop(tmp_path: Path) -> N
         ("loop_progress_m", -1.0, r"loop_progress_m = -1\.0: expected a number > 0"),
         ("loop_recover_s", math.inf, r"loop_recover_s = inf: expected a number > 0"),
         ("max_loop_recoveries", -1, r"max_loop_recoveries = -1: expected >= 0"),
+        ("loop_approach_m", -1.0, r"loop_approach_m = -1\.0: expected a number >= 0"),
+        ("loop_approach_mps", 0.0, r"loop_approach_mps = 0\.0: expected a number > 0"),
+        ("loop_approach_clear_m", math.nan, r"loop_approach_clear_m = nan: expected a number > 0"),
         ("velocity_lead_gain", -0.5, r"velocity_lead_gain = -0\.5: expected a number >= 0"),
         ("velocity_lead_gain", math.nan, r"velocity_lead_gain = nan: expected a number >= 0"),
     ],
@@ -407,3 +415,57 @@ def test_the_velocity_lead_adds_the_gain_times_the_vehicles_lag_behind_the_model
     # A vehicle on the model's velocity gets the model's velocity; without a velocity, no lead.
     assert led.step(view(4.35, vel_ne_mps=(0.0, 0.4))).setpoint.vel_ned_mps[:2] == pytest.approx((0.0, 0.4))  # type: ignore[union-attr, index]
     assert led.step(view(4.38, vel_ne_mps=None)).setpoint.vel_ned_mps[:2] == pytest.approx((0.0, 0.4))  # type: ignore[union-attr, index]
+
+
+def circling_round_its_goal(tmp_path: Path) -> NavigationMission:
+    """The circling policy with its goal at the centre of the circle it flies (found by flying it without
+    the supervisor), a radius from the goal: never within C, and within loop_approach_m (5 m here)."""
+    free = circling(tmp_path, max_loop_recoveries=0)
+    navigating(free)
+    vel = [o.setpoint.vel_ned_mps for _, o in fly(free, 4.1, 30.0)]  # type: ignore[union-attr]
+    pos = np.cumsum([(0.1 * v[0], 0.1 * v[1]) for v in vel], axis=0)[-100:]  # type: ignore[index]
+    centre = pos.mean(axis=0)
+    radius = np.hypot(*(pos - centre).T)
+    assert radius.min() > 2.0 and radius.max() < 5.0
+    m = circling(tmp_path, loop_approach_m=5.0)
+    m.params = replace(
+        m.params, goal_n_m=float(centre[0]), goal_e_m=float(centre[1]), initial_heading_rad=0.5 * math.pi
+    )
+    navigating(m)
+    return m
+
+
+def test_after_a_loop_near_the_goal_with_the_way_clear_it_flies_straight_to_the_goal(tmp_path: Path) -> None:
+    m = circling_round_its_goal(tmp_path)
+    outs = fly(m, 4.1, 40.0)
+    phases = [o.phase for _, o in outs]
+    first = phases.index("navigate (recover: approach)")
+    assert "navigate (recover: loop)" in phases[:first] and m.phase == "landing"
+    assert (m.loop_recoveries, m.loop_approaches) == (1, 1)
+    # Straight at loop_approach_mps (1 m/s) toward the goal, yawed on it, until it is within C.
+    for _, o in outs[first:-1]:
+        assert o.phase == "navigate (recover: approach)" and o.setpoint is not None
+        vn, ve, _ = o.setpoint.vel_ned_mps  # type: ignore[misc]
+        assert math.hypot(vn, ve) == pytest.approx(1.0) and math.atan2(ve, vn) == pytest.approx(
+            o.setpoint.yaw_rad
+        )
+
+
+def test_after_a_loop_with_the_way_to_the_goal_blocked_the_policy_flies_again(tmp_path: Path) -> None:
+    m = circling_round_its_goal(tmp_path)
+    # A pole 1.5 m ahead, whichever way it faces: the goal is never clear.
+    outs = fly(m, 4.1, 40.0, rays=lambda t: (20.0, 20.0, 20.0, 1.5, 1.5, 1.5, 20.0, 20.0, 20.0))
+    phases = [o.phase for _, o in outs]
+    assert "navigate (recover: loop)" in phases and "navigate (recover: approach)" not in phases
+    assert m.loop_approaches == 0 and m.loop_recoveries >= 1
+
+
+def test_a_way_that_closes_during_the_approach_hands_back_to_the_policy(tmp_path: Path) -> None:
+    m = circling_round_its_goal(tmp_path)
+    opened = fly(m, 4.1, 40.0)
+    t_approach = next(t for t, o in opened if "approach" in o.phase)
+    m2 = circling_round_its_goal(tmp_path)
+    outs = fly(m2, 4.1, 40.0, rays=lambda t: (20.0,) * 9 if t < t_approach + 0.25 else (1.0,) * 9)
+    phases = [o.phase for t, o in outs if t > t_approach]
+    assert phases[:2] == ["navigate (recover: approach)"] * 2 and phases[3] == "navigate"
+    assert m2.loop_approaches == 1 and m2.phase == "navigate"

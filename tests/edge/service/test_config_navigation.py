@@ -83,7 +83,8 @@ def test_the_loop_supervisor_is_set_from_the_mission_section(
 ) -> None:
     keys = (
         "max_loop_recoveries = 0\nloop_turn_rad = 4.5\nloop_progress_m = 1.0\nloop_recover_s = 3.0\n"
-        "velocity_lead_gain = 0.5\n"
+        "velocity_lead_gain = 0.5\nloop_approach_m = 0.0\nloop_approach_mps = 0.8\n"
+        "loop_approach_clear_m = 0.3\n"
     )
     c = load_config(
         config(
@@ -96,7 +97,12 @@ def test_the_loop_supervisor_is_set_from_the_mission_section(
     p = c.mission.params
     assert isinstance(p, NavigationMissionParams)
     assert (p.max_loop_recoveries, p.loop_turn_rad, p.loop_progress_m, p.loop_recover_s) == (0, 4.5, 1.0, 3.0)
-    assert p.velocity_lead_gain == 0.5
+    assert (p.velocity_lead_gain, p.loop_approach_m, p.loop_approach_mps, p.loop_approach_clear_m) == (
+        0.5,
+        0.0,
+        0.8,
+        0.3,
+    )
     mission = c.mission.build()
     assert isinstance(mission, NavigationMission) and mission.loop_recoveries == 0
 
@@ -157,6 +163,9 @@ def test_an_unknown_mission_key_gets_a_did_you_mean(tmp_path: Path, policy: tupl
         ("loop_turn_rad", "0.0", "mission.loop_turn_rad: expected a value > 0, got 0.0"),
         ("loop_turn_rad", "inf", "mission.loop_turn_rad: expected a finite number, got inf"),
         ("loop_progress_m", "-0.5", "mission.loop_progress_m: expected a value > 0, got -0.5"),
+        ("loop_approach_m", "-1.0", "mission.loop_approach_m: expected a value >= 0, got -1.0"),
+        ("loop_approach_mps", "0.0", "mission.loop_approach_mps: expected a value > 0, got 0.0"),
+        ("loop_approach_clear_m", "nan", "mission.loop_approach_clear_m: expected a finite number, got nan"),
         ("velocity_lead_gain", "-1.0", "mission.velocity_lead_gain: expected a value >= 0, got -1.0"),
         ("loop_recover_s", '"2 s"', "mission.loop_recover_s: expected a number, got a string '2 s'"),
     ],
