@@ -797,6 +797,30 @@ class DecoyVision(LockstepVision):
         return tuple(out)
 
 
+def mission_params(sc: SwarmMissionScenario, index: int, variant: str) -> SwarmTargetsParams:
+    """The daemon's mission of vehicle `index` (0-based) of the scenario, for a variant."""
+    a, m = sc.area, sc.mission
+    return SwarmTargetsParams(
+        a.n_min_m,
+        a.n_max_m,
+        a.e_min_m,
+        a.e_max_m,
+        vehicle_index=index,
+        vehicle_count=sc.vehicles.count,
+        lane_spacing_m=m.lane_spacing_m,
+        search_height_m=m.search_height_m,
+        cruise_speed_mps=m.cruise_speed_mps,
+        service_radius_m=m.service_radius_m,
+        service_s=m.service_s,
+        max_mission_s=m.max_mission_s,
+        target_height_m=m.target_height_m,
+        max_target_height_m=m.max_target_height_m,
+        camera_offset_body_m=FORWARD_MOUNT.offset_body_m,
+        camera_pitch_rad=FORWARD_MOUNT.euler_rad[1],
+        assigner="greedy" if variant == "greedy" else "auction",
+    )
+
+
 class _Vehicle:
     def __init__(
         self,
@@ -810,31 +834,13 @@ class _Vehicle:
     ) -> None:
         n = sc.vehicles.count
         roster = list(range(1, n + 1))
-        a, m, w = sc.area, sc.mission, sc.world
+        w = sc.world
         self.sysid = sysid
         self.sc = sc
         self.vehicle = bench.vehicle(sysid)
         self.start = sc.starts_ne_m()[sysid - 1]
         self.result = VehicleResult(sysid)
-        params = SwarmTargetsParams(
-            a.n_min_m,
-            a.n_max_m,
-            a.e_min_m,
-            a.e_max_m,
-            vehicle_index=sysid - 1,
-            vehicle_count=n,
-            lane_spacing_m=m.lane_spacing_m,
-            search_height_m=m.search_height_m,
-            cruise_speed_mps=m.cruise_speed_mps,
-            service_radius_m=m.service_radius_m,
-            service_s=m.service_s,
-            max_mission_s=m.max_mission_s,
-            target_height_m=m.target_height_m,
-            max_target_height_m=m.max_target_height_m,
-            camera_offset_body_m=FORWARD_MOUNT.offset_body_m,
-            camera_pitch_rad=FORWARD_MOUNT.euler_rad[1],
-            assigner="greedy" if variant == "greedy" else "auction",
-        )
+        params = mission_params(sc, sysid - 1, variant)
         assigner: TargetAssigner
         if variant == "auction":
             assigner = SwarmAssigner(sysid, roster, cost_model(sc))

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -20,9 +21,8 @@ import numpy as np
 from edge.core.allocation.oracle import UNASSIGNED, hungarian
 from edge.core.missions.local_targets import LocalGreedyAssigner
 from edge.core.missions.swarm_assigner import SwarmAssigner
-from edge.core.missions.swarm_targets import Assignment, SwarmTargets, SwarmTargetsParams
-from hil.bench.swarm_mission import cost_model, load_swarm_mission_scenario
-from hil.bench.vision import FORWARD_MOUNT
+from edge.core.missions.swarm_targets import Assignment, SwarmTargets
+from hil.bench.swarm_mission import cost_model, load_swarm_mission_scenario, mission_params
 from tests.edge.core.swarm_mission_sim import DT_S, NS, Kinematic, LossyBus, camera_frame
 
 
@@ -77,27 +77,8 @@ class Oracle:
 
 
 def params_for(sc, i, variant, **kw):
-    a, m = sc.area, sc.mission
-    return SwarmTargetsParams(
-        a.n_min_m,
-        a.n_max_m,
-        a.e_min_m,
-        a.e_max_m,
-        vehicle_index=i,
-        vehicle_count=sc.vehicles.count,
-        lane_spacing_m=m.lane_spacing_m,
-        search_height_m=m.search_height_m,
-        cruise_speed_mps=m.cruise_speed_mps,
-        service_radius_m=m.service_radius_m,
-        service_s=m.service_s,
-        max_mission_s=m.max_mission_s,
-        target_height_m=m.target_height_m,
-        max_target_height_m=m.max_target_height_m,
-        camera_offset_body_m=FORWARD_MOUNT.offset_body_m,
-        camera_pitch_rad=FORWARD_MOUNT.euler_rad[1],
-        assigner="greedy" if variant == "greedy" else "auction",
-        **kw,
-    )
+    """The bench's mission of vehicle i (hil.bench.swarm_mission.mission_params), with overrides."""
+    return replace(mission_params(sc, i, variant), **kw)
 
 
 def fly(sc, variant, seed, cam_every=2, max_s=200.0, mkw=None, akw=None, ckw=None):
