@@ -40,7 +40,7 @@ from edge.core.estimation import (
 )
 from edge.core.estimation.peers import OwnPose, PeerTrack, PeerTracker, PeerTrackerParams
 from edge.core.missions.base import Mission, MissionView, PeerAware, PeerTracking
-from edge.core.safety import SafetyLayer, SafetyParams, SafetyView
+from edge.core.safety import SafetyLayer, SafetyParams, SafetyView, scan_obstacles
 from edge.core.separation import SeparationReport
 from edge.core.types import (
     AltitudeEstimate,
@@ -325,6 +325,9 @@ class Core:
                 own.pos_ned_m if own is not None else None,
                 own_sigma,
                 tracks,
+                scan_obstacles(
+                    self.last_scan, self.attitude.euler_rad[2] if self.attitude is not None else None, t_ns
+                ),
             ),
             None if out.done or out.failed else out.setpoint,
             out.hold,

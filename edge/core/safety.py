@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 from edge.core.estimation.peers import PeerTrack
 from edge.core.separation import LostPeers, SeparationParams, SeparationReport, filter_velocity
-from edge.core.types import Command, CommandKind, Setpoint, Vec3
+from edge.core.types import Command, CommandKind, ObstacleScan, Setpoint, Vec3
 
 log = logging.getLogger(__name__)
 
@@ -136,6 +136,24 @@ class SafetyView:
     own_pos_ned_m: Vec3 | None = None
     own_pos_sigma_m: float = 0.0
     peers: tuple[PeerTrack, ...] = ()
+    # The horizontal ranger returns as (north, east) unit direction and distance: the separation filter
+    # never adds motion towards one (edge.core.separation, "The walls"). (): none known.
+    obstacles: tuple[tuple[float, float, float], ...] = ()
+
+
+def scan_obstacles(
+    scan: ObstacleScan | None, yaw_rad: float | None, t_ns: int, max_age_s: float = 0.5
+) -> tuple[tuple[float, float, float], ...]:
+    """An obstacle scan (body angles clockwise from forward) as `SafetyView.obstacles` at heading
+    `yaw_rad`: the returns short of the scan's reach, from a scan no older than `max_age_s`."""
+    if scan is None or yaw_rad is None or not math.isfinite(yaw_rad) or t_ns - scan.t_ns > max_age_s * NS:
+        return ()
+    out = []
+    for angle, d in zip(scan.angles_rad, scan.distances_m, strict=True):
+        if d is None or not (math.isfinite(d) and math.isfinite(angle)) or d >= scan.max_m or d < 0:
+            continue
+        out.append((math.cos(yaw_rad + angle), math.sin(yaw_rad + angle), float(d)))
+    return tuple(out)
 
 
 @dataclass(frozen=True, slots=True)
@@ -211,6 +229,7 @@ class SafetyLayer:
             self._separation,
             self._ghosts,
             own_height_m=view.height_m,
+            obstacles=view.obstacles,
         )
         if report.changed:
             who = f"peer {report.binding_peer}" if report.binding_peer is not None else "keep right"

@@ -66,6 +66,15 @@ margin (it broadcasts no more). A ghost is dropped when the peer's track comes b
 at the velocity it was commanded, not the one it last broadcast (ranges, which go on without its
 companion, are what track it then).
 
+The walls. Nor is the barrier aware of obstacles: a peer on one side makes "away" the cheapest way out
+whatever lies on the other, and on the lockstep swarm exploration bench the filter flew a vehicle at
+1.7 m/s into the warehouse's outer wall (the mission had asked for 1.4 m/s away from it: the mission's
+own ranger brake acts before the filter). So, like the floor, the filter never adds motion towards a
+ranger return: for each fresh horizontal return at distance d in the horizontal direction n (`obstacles`,
+from the core's last obstacle scan and heading), n . u <= max(n . u_des, gamma (d - `obstacle_stop_m`)+),
+a speed limit never softened (boxed in between a peer and a wall, the peer constraint gives; u = 0
+always meets it). Returns beyond `obstacle_within_m` are not constrained.
+
 Deadlock. A pure CBF stops two vehicles flying head-on at each other (each asks the other to give way
 along the line joining them). Within `conflict_horizon_s` of a peer's keep-out the desired velocity is
 turned by adding `keep_right` times its speed to its right of the line to the peer, the rule of the air
@@ -116,6 +125,10 @@ class SeparationParams:
     lost_growth_mps: float = 0.5
     lost_coast_s: float = 3.0
     floor_height_m: float = 1.0
+    obstacle_stop_m: float = 1.0
+    """The walls (module docstring): no added motion towards a ranger return closer than this."""
+    obstacle_within_m: float = 5.0
+    """Ranger returns beyond this do not constrain the filter."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -190,10 +203,12 @@ def filter_velocity(
     lost: Sequence[PeerTrack] = (),
     *,
     own_height_m: float | None,
+    obstacles: Sequence[tuple[float, float, float]] = (),
 ) -> SeparationReport:
-    """The velocity closest to `desired_ned_mps` that keeps the separation barriers and the floor (module
-    docstring) at `own_height_m` above the ground (None: unknown, no floor); `lost` are the lost peers'
-    ghosts (`LostPeers.update`), kept out like tracks."""
+    """The velocity closest to `desired_ned_mps` that keeps the separation barriers, the floor at
+    `own_height_m` above the ground (None: unknown, no floor) and the walls (module docstring): `obstacles`
+    are ranger returns as (north, east) unit direction and distance; `lost` are the lost peers' ghosts
+    (`LostPeers.update`), kept out like tracks."""
     u_des = np.array(desired_ned_mps, dtype=np.float64)
     q = np.array(own_pos_ned_m, dtype=np.float64)
     near = [
@@ -230,12 +245,19 @@ def filter_velocity(
             nudge[0:2] += p.keep_right * speed * np.array([-to_peer[1], to_peer[0]])
     u_want = u_des + nudge
     descent = max_descent_mps(float(u_des[2]), own_height_m, p)
-    if (A @ u_want >= b - 1e-9).all() and _within_limits(u_want, p, descent):
+    W, wall = obstacle_rows(u_des, obstacles, p)
+    if (
+        (A @ u_want >= b - 1e-9).all()
+        and _within_limits(u_want, p, descent)
+        and (W @ u_want >= wall - 1e-9).all()
+    ):
         out = _vec(u_want)
         return SeparationReport(
             t_ns, desired_ned_mps, out, None, closest, closest_margin, True, len(ids), lost_near
         )
     G, g = _limits(p, descent)
+    if wall.size:
+        G, g = np.vstack([G, W]), np.concatenate([g, wall])
     u, w, feasible = _least_distance(u_want, A, b, G, g)
     binding = ids[int(np.argmax(w))] if w.size and float(np.max(w)) > 0 else None
     return SeparationReport(
@@ -316,6 +338,29 @@ def max_descent_mps(desired_down_mps: float, height_m: float | None, p: Separati
         return p.max_descent_mps
     above_floor = p.gamma_per_s * max(height_m - p.floor_height_m, 0.0)
     return min(p.max_descent_mps, max(desired_down_mps, above_floor))
+
+
+def obstacle_rows(
+    desired_ned_mps: FloatArray, obstacles: Sequence[tuple[float, float, float]], p: SeparationParams
+) -> tuple[FloatArray, FloatArray]:
+    """The walls (module docstring) as W u >= w: -n . u >= -max(n . u_des, gamma (d - stop)+) for each
+    return (n_north, n_east, d) within `obstacle_within_m`; non-finite ones are skipped."""
+    rows: list[tuple[float, float, float]] = []
+    rhs: list[float] = []
+    for nn, ne, d in obstacles:
+        if not (math.isfinite(nn) and math.isfinite(ne) and math.isfinite(d)) or d > p.obstacle_within_m:
+            continue
+        norm = math.hypot(nn, ne)
+        if norm < 1e-9:
+            continue
+        n = (nn / norm, ne / norm)
+        allowed = p.gamma_per_s * max(d - p.obstacle_stop_m, 0.0)
+        toward = n[0] * float(desired_ned_mps[0]) + n[1] * float(desired_ned_mps[1])
+        rows.append((-n[0], -n[1], 0.0))
+        rhs.append(-max(toward, allowed))
+    if not rows:
+        return np.zeros((0, 3)), np.zeros(0)
+    return np.array(rows), np.array(rhs)
 
 
 _LIMIT_ROWS = np.array([(-nx, -ny, 0.0) for nx, ny in _OCTAGON_NORMALS] + [(0.0, 0.0, -1.0), (0.0, 0.0, 1.0)])

@@ -75,3 +75,32 @@ def test_hil_explore_swarm_writes_the_report_and_refuses_bad_arguments(tmp_path:
     assert main([*args, "--refresh-bytes", "50", "--out", str(tmp_path / "e")]) == 2
     assert main([*args, "--starts", "2,2;x", "--out", str(tmp_path / "b")]) == 2
     assert main([*args, "--out", str(out)]) == 2  # exists
+
+
+@pytest.mark.slow
+def test_the_shipped_swarm_keeps_every_vehicle_off_the_warehouse_walls() -> None:
+    """The shipped exploration_swarm's seed 1, 15 s of exploring: on this flight the separation filter
+    pushed vehicle 2, a peer inside its keep-out to the north, at 1.7 m/s into the south wall 8.47 s in
+    (the filter knew no obstacle; edge.core.separation, "The walls")."""
+    from hil.bench.exploration_scenario import load_exploration_scenario
+    from hil.bench.exploration_swarm_lockstep import fly_lockstep_swarm
+
+    setup = load_exploration_scenario("exploration_swarm").swarm_setup(1)
+    single = dataclasses.replace(
+        setup.single, base=dataclasses.replace(setup.single.base, max_s=15.0), land_budget_s=30.0
+    )
+    res = fly_lockstep_swarm(dataclasses.replace(setup, single=single))
+    assert res.collisions == 0, [(v.sysid, v.crash) for v in res.per_vehicle]
+    assert res.ok, [(v.sysid, v.crash, v.mission_failure, v.mission_phase) for v in res.per_vehicle]
+
+
+def test_the_shipped_swarm_flies_the_one_vehicle_scenarios_mission_and_camera() -> None:
+    """Its times are set against one vehicle's in the warehouse: the same mission (goal_margin_m among
+    it: the walls lie outside the map's grid) and depth camera as the `exploration` scenario."""
+    from hil.bench.exploration_scenario import load_exploration_scenario
+
+    one, swarm = load_exploration_scenario("exploration"), load_exploration_scenario("exploration_swarm")
+    assert swarm.world.name == one.world.name and swarm.box == one.box
+    assert swarm.mission == one.mission and swarm.mission.goal_margin_m == 1.5
+    assert swarm.map.resolution_m == one.map.resolution_m and swarm.depth == one.depth
+    assert swarm.swarm_setup(1).single.base.mission.goal_margin_m == 1.5
