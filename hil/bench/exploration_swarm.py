@@ -37,6 +37,7 @@ import numpy as np
 from edge.core.estimation.peers import PeerTrack
 from edge.core.missions.base import MODE_GUIDED, MissionView
 from edge.core.missions.exploration import exploration_frontiers, exploration_mission
+from edge.core.safety import scan_obstacles
 from edge.core.separation import SeparationParams, filter_velocity
 from edge.core.types import ObstacleScan, RangeReading
 from edge.mapping.builder import MapView
@@ -279,7 +280,10 @@ def fly_swarm(setup: SwarmSetup, truth: _Truth | None = None) -> SwarmResult:
             if others and not v.done:
                 pos = (float(v.pos[0]), float(v.pos[1]), float(v.pos[2]))
                 want = (float(cmd[0]), float(cmd[1]), float(cmd[2]))
-                rep = filter_velocity(t_ns, want, pos, 0.0, others, setup.separation, own_height_m=-pos[2])
+                walls = scan_obstacles(v.scan, v.yaw, t_ns)  # as the core's safety layer hands them over
+                rep = filter_velocity(
+                    t_ns, want, pos, 0.0, others, setup.separation, own_height_m=-pos[2], obstacles=walls
+                )
                 result.separation_changed += int(rep.changed)
                 cmd = np.asarray(rep.filtered_ned_mps)
             v.move(b, dt, cmd)
