@@ -71,6 +71,10 @@ class SafetyParams:
     # The filter never adds descent towards the ground below this height (a peer above makes "down" its
     # cheapest way out); the mission's own descent, a landing's, passes (edge.core.separation, "The floor").
     separation_floor_m: float = 1.0
+    # Nor does it add motion towards a ranger return closer than obstacle_stop_m, and it slows what it adds
+    # towards one within obstacle_within_m (edge.core.separation, "The walls"); within 0: walls not seen.
+    separation_obstacle_stop_m: float = 1.0
+    separation_obstacle_within_m: float = 5.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -92,6 +96,8 @@ class SafetyParams:
             "separation_lost_growth_mps",
             "separation_lost_coast_s",
             "separation_floor_m",
+            "separation_obstacle_stop_m",
+            "separation_obstacle_within_m",
         ):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
@@ -120,6 +126,8 @@ class SafetyParams:
             lost_growth_mps=self.separation_lost_growth_mps,
             lost_coast_s=self.separation_lost_coast_s,
             floor_height_m=self.separation_floor_m,
+            obstacle_stop_m=self.separation_obstacle_stop_m,
+            obstacle_within_m=self.separation_obstacle_within_m,
         )
 
 

@@ -5,6 +5,7 @@ the warehouse's south wall."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -57,6 +58,28 @@ def test_a_peer_inside_the_keepout_does_not_push_the_vehicle_into_a_wall_behind_
     assert seen.setpoint.vel_ned_mps[0] >= -1e-6  # nothing towards a wall inside the stop distance
     assert seen.separation is not None and seen.separation.changed
     assert "separation" in seen.reason
+
+
+def test_the_safety_params_set_the_walls_and_within_zero_the_filter_does_not_see_them() -> None:
+    """`separation_obstacle_within_m` / `_stop_m` (the daemon's [safety] keys) reach the filter: within 0
+    it is blind to the wall as before the walls were added; a stop distance past the wall holds the
+    vehicle off it even at 2 m."""
+    walls = scan_obstacles(south_wall_scan(0.5), 0.0, T_NS)
+    desired = Setpoint(T_NS, (1.4, -0.4, 0.0))
+    blind = SafetyLayer(replace(PARAMS, separation_obstacle_within_m=0.0)).apply(
+        view(walls, (PEER_NORTH,)), desired
+    )
+    assert blind.setpoint is not None and blind.setpoint.vel_ned_mps is not None
+    assert blind.setpoint.vel_ned_mps[0] < -0.5
+    far = scan_obstacles(south_wall_scan(2.0), 0.0, T_NS)
+    pushed = SafetyLayer(PARAMS).apply(view(far, (PEER_NORTH,)), desired)
+    assert pushed.setpoint is not None and pushed.setpoint.vel_ned_mps is not None
+    assert pushed.setpoint.vel_ned_mps[0] < -0.3  # 2 m off, 1 m beyond the default stop: some room
+    kept = SafetyLayer(replace(PARAMS, separation_obstacle_stop_m=2.5)).apply(
+        view(far, (PEER_NORTH,)), desired
+    )
+    assert kept.setpoint is not None and kept.setpoint.vel_ned_mps is not None
+    assert kept.setpoint.vel_ned_mps[0] >= -1e-6
 
 
 def test_towards_a_wall_beyond_the_stop_distance_at_most_gamma_times_the_room_left() -> None:

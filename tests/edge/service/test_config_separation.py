@@ -15,6 +15,18 @@ def test_separation_keys_reach_the_core() -> None:
     assert parse_config(MINIMAL).core_config().safety.min_separation_m == 2.0
 
 
+def test_the_walls_keys_reach_the_separation_filter() -> None:
+    """`[safety] separation_obstacle_stop_m` / `_within_m` are the filter's wall limits (edge.core.separation,
+    "The walls"); the defaults are the filter's own."""
+    cfg = parse_config(
+        MINIMAL + "\n[safety]\nseparation_obstacle_stop_m = 1.5\nseparation_obstacle_within_m = 0.0\n"
+    )
+    sep = cfg.core_config().safety.separation()
+    assert (sep.obstacle_stop_m, sep.obstacle_within_m) == (1.5, 0.0)
+    default = parse_config(MINIMAL).core_config().safety.separation()
+    assert (default.obstacle_stop_m, default.obstacle_within_m) == (1.0, 5.0)
+
+
 @pytest.mark.parametrize(
     ("line", "key"),
     [
@@ -23,6 +35,9 @@ def test_separation_keys_reach_the_core() -> None:
         ("separation_max_keepout_m = 1.0", "separation_max_keepout_m"),
         ("separation_keep_right = -0.5", "separation_keep_right"),
         ("separation_floor_m = -1.0", "separation_floor_m"),
+        ("separation_obstacle_stop_m = -0.5", "separation_obstacle_stop_m"),
+        ("separation_obstacle_within_m = nan", "separation_obstacle_within_m"),
+        ('separation_obstacle_within_m = "far"', "separation_obstacle_within_m"),
     ],
 )
 def test_a_bad_separation_value_is_an_error_naming_the_key(line: str, key: str) -> None:
