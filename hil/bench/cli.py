@@ -162,26 +162,24 @@ def _print_thresholds(thresholds: list[dict[str, Any]]) -> None:
         print(f"  {mark} {t['metric']} = {t['value']} ({limit}){' ' + t['note'] if t['note'] else ''}")
 
 
-def _refuse_outside_lockstep(
-    args: argparse.Namespace, what: str, *more: tuple[str, bool], fans_out: bool = False
-) -> None:
-    """The flags a scenario kind that flies in lockstep only cannot take, named at once; `fans_out`: its
-    runs may go to --workers or --ray (`hil.bench.fanout`), else they fly in this process only."""
+def _refuse_outside_lockstep(args: argparse.Namespace, what: str, *more: tuple[str, bool]) -> None:
+    """The flags a scenario kind that flies in lockstep only cannot take, named at once, and its fan-out
+    (--workers, --ray: `hil.bench.fanout`) checked."""
+    from hil.bench.fanout import check_fan_out
+
     refused = [
         flag
         for flag, given in (
             ("--mode process", args.mode != "lockstep"),
             ("--firmware", args.firmware is not None),
-            ("--workers", args.workers != 1 and not fans_out),
-            ("--ray", args.ray is not None and not fans_out),
             ("--live", args.live),
             *more,
         )
         if given
     ]
     if refused:
-        where = "lockstep" if fans_out else "lockstep in this process only"
-        raise HilError(f"{', '.join(refused)}: {what} flies in {where}")
+        raise HilError(f"{', '.join(refused)}: {what} flies in lockstep")
+    check_fan_out(args.workers, args.ray)
 
 
 def _lockstep_out_and_command(args: argparse.Namespace, name: str) -> tuple[Path, str]:
@@ -196,13 +194,11 @@ def cmd_run_exploration(args: argparse.Namespace) -> int:
     """An exploration scenario (`hil.bench.exploration_scenario`): lockstep, its own report; the flights
     fan out to --workers or --ray."""
     from hil.bench.exploration_scenario import load_exploration_scenario, run_exploration_scenario
-    from hil.bench.fanout import check_fan_out
     from hil.bench.runner import check_only
 
-    _refuse_outside_lockstep(args, "an exploration scenario", fans_out=True)
+    _refuse_outside_lockstep(args, "an exploration scenario")
     scenario = load_exploration_scenario(args.scenario).with_runs(args.runs, args.seed)
     only = check_only(args.only) if args.only else None
-    check_fan_out(args.workers, args.ray)
     out, command = _lockstep_out_and_command(args, scenario.name)
     say = None if args.no_progress else (lambda line: print(line, file=sys.stderr, flush=True))
     outcome = run_exploration_scenario(
@@ -218,14 +214,13 @@ def cmd_run_exploration(args: argparse.Namespace) -> int:
 
 
 def cmd_run_swarm_mission(args: argparse.Namespace) -> int:
-    """A swarm mission scenario (`hil.bench.swarm_mission`): lockstep, one process, its own metrics.json;
+    """A swarm mission scenario (`hil.bench.swarm_mission`): lockstep, its own metrics.json (the runs fan
+    out to --workers or --ray);
     `python -m hil.bench.swarm_mission --count N` flies it with another number of vehicles."""
-    from hil.bench.fanout import check_fan_out
     from hil.bench.swarm_mission import line, load_swarm_mission_scenario, run_scenario
 
-    _refuse_outside_lockstep(args, "a swarm mission scenario", ("--only", bool(args.only)), fans_out=True)
+    _refuse_outside_lockstep(args, "a swarm mission scenario", ("--only", bool(args.only)))
     scenario = load_swarm_mission_scenario(args.scenario).with_options(runs=args.runs, seed=args.seed)
-    check_fan_out(args.workers, args.ray)
     out, command = _lockstep_out_and_command(args, scenario.name)
     say = None if args.no_progress else (lambda row: print(line(row), file=sys.stderr, flush=True))
     m = run_scenario(scenario, out, on_row=say, command=command, workers=args.workers, ray_address=args.ray)
