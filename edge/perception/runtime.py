@@ -8,7 +8,8 @@ The slot holds only the newest frame: a slow detector skips frames rather than q
 results are never older than one inference. The inference is paced when configured: at most
 `max_rate_hz`, and within `cpu_budget` of one core (after an inference of c CPU seconds the next waits
 until c / cpu_budget after it began), so on a board too slow for every frame the detector's rate falls
-and not the control loop's. A camera that fails to open, drops out, or returns nothing
+and not the control loop's; the frames it would not see are taken off the stream undecoded where the
+stream allows (edge.perception.camera). A camera that fails to open, drops out, or returns nothing
 for read_timeout_s is released and reopened after an exponential back-off; meanwhile health() says why
 vision is unavailable and the control loop goes on without it. Threads are daemons with an explicit
 close(); all times come from an injected monotonic clock in nanoseconds.
@@ -197,6 +198,10 @@ class PerceptionRuntime:
         self._frames = 0
         self._bad_frames = 0
         self._last_frame_ns: int | None = None
+        self._frame_gap_ns = 0
+        self._next_inference_ns = 0
+        """When the paced inference thread takes its next frame (0: unpaced, every frame)."""
+        self._decoded_ok = True
         self._last_bad_ns: int | None = None
         self._last_bad_reason = ""
         self._detector_error: str | None = None
@@ -303,33 +308,58 @@ class PerceptionRuntime:
                     self._ever_opened = True
                     self._started_ns = self._clock()
                 log.info("camera %s: open", self.config.source)
+            decode = self._frame_wanted()
+            frame: NDArray[np.uint8] | None = None
             try:
-                ok, frame = src.read()
+                if decode:
+                    ok, frame = src.read()
+                    if ok and frame is not None:
+                        check_frame(frame, self._frame_wh)
+                else:
+                    ok = src.skip()
+            except FrameError as exc:
+                self._bad_frame(self._clock(), str(exc))
+                continue
             except Exception as exc:
                 log.warning("camera %s: read raised %s", self.config.source, exc)
                 ok, frame = False, None
             now = self._clock()
-            if not ok or frame is None:
+            if not ok or (decode and frame is None):
                 src.release()
                 with self._lock:
                     self._opened = False
                 self._wait_backoff("read failed (disconnected, end of stream or read timeout)")
                 continue
-            try:
-                check_frame(frame, self._frame_wh)
-            except FrameError as exc:
-                with self._lock:
-                    self._bad_frames += 1
-                    self._last_bad_ns = now
-                    self._last_bad_reason = str(exc)
-                continue
             with self._lock:
-                if self._frame_wh is None:
-                    self._frame_wh = (frame.shape[1], frame.shape[0])
+                if self._last_frame_ns is not None:
+                    self._frame_gap_ns = now - self._last_frame_ns
+                if frame is not None:
+                    self._decoded_ok = True
+                    if self._frame_wh is None:
+                        self._frame_wh = (frame.shape[1], frame.shape[0])
+                elif not self._decoded_ok:
+                    # A skipped frame says the stream is alive only while the frames decoded are good:
+                    # a stream of broken frames goes on being reported as bad frames.
+                    continue
                 self._frames += 1
                 self._last_frame_ns = now
             self._backoff.reset()
-            self._slot.put(frame, now)
+            if frame is not None:
+                self._slot.put(frame, now)
+
+    def _frame_wanted(self) -> bool:
+        """Whether to decode the next frame: not when the paced inference thread would only see a newer
+        one (the next frame, due about one frame interval from now, arrives before its next inference)."""
+        with self._lock:
+            due_ns, gap_ns = self._next_inference_ns, self._frame_gap_ns
+        return self._clock() + gap_ns >= due_ns
+
+    def _bad_frame(self, now: int, reason: str) -> None:
+        with self._lock:
+            self._bad_frames += 1
+            self._last_bad_ns = now
+            self._last_bad_reason = reason
+            self._decoded_ok = False
 
     def _wait_backoff(self, why: str) -> None:
         delay = self._backoff.next_delay_s()
@@ -373,6 +403,8 @@ class PerceptionRuntime:
             1.0 / c.max_rate_hz if c.max_rate_hz > 0 else 0.0,
             max(cpu_s, 0.0) / c.cpu_budget if c.cpu_budget > 0 else 0.0,
         )
+        with self._lock:
+            self._next_inference_ns = started_ns + round(spacing_s * 1e9)
         wait_s = spacing_s - (self._clock() - started_ns) / 1e9
         if wait_s > 0.0:
             self._pause(wait_s)

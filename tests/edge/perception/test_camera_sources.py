@@ -13,7 +13,7 @@ import pytest
 
 from edge.perception.camera import Backoff, CvCapture, SourceSpec, parse_source
 from edge.perception.runtime import PerceptionConfig, PerceptionRuntime
-from edge.perception.types import Detection, HealthStatus, PerceptionConfigError
+from edge.perception.types import Detection, FrameError, HealthStatus, PerceptionConfigError
 from hil.bench.mjpeg import MjpegServer
 
 
@@ -75,6 +75,52 @@ def test_a_video_file_opens_and_reads_and_a_missing_device_does_not_open(tmp_pat
     assert CvCapture(SourceSpec("device", 97)).open() is False
 
 
+def _clip(path: Path, fourcc: str, frames: int = 4) -> Path:
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*fourcc), 10.0, (64, 48))
+    assert writer.isOpened(), f"this OpenCV cannot write {fourcc}"
+    for i in range(frames):
+        writer.write(np.full((48, 64, 3), 40 * i, np.uint8))
+    writer.release()
+    return path
+
+
+def test_an_mjpeg_file_is_read_as_jpeg_packets_each_decoded_only_when_read(tmp_path: Path):
+    cap = CvCapture(parse_source(str(_clip(tmp_path / "clip.avi", "MJPG"))))
+    assert cap.open() and cap.raw
+    assert cap.skip()  # frame 0, not decoded
+    ok, frame = cap.read()  # frame 1
+    assert ok and frame is not None and frame.shape == (48, 64, 3) and frame.dtype == np.uint8
+    assert abs(int(frame.mean()) - 40) <= 2
+    assert cap.skip() and cap.skip()
+    assert not cap.skip()  # the end of the file
+    cap.release()
+
+
+def test_a_codec_that_codes_frames_against_earlier_ones_is_decoded_frame_by_frame(tmp_path: Path):
+    cap = CvCapture(parse_source(str(_clip(tmp_path / "clip.mp4", "mp4v"))))
+    assert cap.open() and not cap.raw
+    assert cap.skip()
+    ok, frame = cap.read()
+    assert ok and frame is not None and frame.shape == (48, 64, 3)
+    cap.release()
+
+
+def test_a_jpeg_packet_that_does_not_decode_is_a_frame_error_naming_the_source(tmp_path: Path):
+    path = _clip(tmp_path / "clip.avi", "MJPG", frames=3)
+    data = bytearray(path.read_bytes())
+    second = data.find(b"\xff\xd8\xff", data.find(b"\xff\xd8\xff") + 3)
+    data[second : second + 3] = b"\x00\x00\x00"  # frame 1 loses its start-of-image marker
+    path.write_bytes(bytes(data))
+    cap = CvCapture(parse_source(str(path)))
+    assert cap.open() and cap.raw
+    assert cap.read()[0]
+    with pytest.raises(FrameError, match=r"JPEG packet of \d+ bytes from file .*clip.avi does not decode"):
+        cap.read()
+    ok, frame = cap.read()  # the stream goes on
+    assert ok and frame is not None
+    cap.release()
+
+
 class CountingDetector:
     def __init__(self) -> None:
         self.calls = 0
@@ -121,6 +167,35 @@ def test_the_bench_mjpeg_stream_is_read_by_opencv_s_ffmpeg_backend(
     finally:
         cap.release()
     assert all(ok and f.shape == (240, 320, 3) for ok, f in frames)
+
+
+class DecodeCounter(CvCapture):
+    def __init__(self, *args: object) -> None:
+        super().__init__(*args)  # type: ignore[arg-type]
+        self.decoded = 0
+
+    def read(self) -> tuple[bool, np.ndarray | None]:
+        ok, frame = super().read()
+        self.decoded += ok
+        return ok, frame
+
+
+def test_a_paced_detector_on_the_bench_stream_decodes_only_the_frames_it_infers(
+    stream: tuple[MjpegServer, threading.Event],
+):
+    """The bench's 50 Hz MJPEG stream and a detector paced to 5 Hz: about one frame in ten is decoded."""
+    server, _ = stream
+    cfg = PerceptionConfig(Path("unused.onnx"), "0" * 64, server.url, max_rate_hz=5.0)
+    src = DecodeCounter(parse_source(server.url), cfg.open_timeout_s, cfg.read_timeout_s)
+    det = CountingDetector()
+    with PerceptionRuntime(cfg, det, src) as rt:
+        wait_for(lambda: det.calls >= 6)
+        h = rt.health()
+        decoded, calls = src.decoded, det.calls
+    assert src.raw
+    assert h.status is HealthStatus.OK
+    assert h.frames > 3 * decoded, (h.frames, decoded)
+    assert decoded <= 2 * calls + 2, (decoded, calls)
 
 
 def test_a_stalled_then_dropped_stream_goes_unhealthy_and_is_reopened(

@@ -55,13 +55,15 @@ class FakeDetector:
 
 
 class FakeSource:
-    """A scripted camera: open() results, then frames from a callable (None = read failure)."""
+    """A scripted camera: open() results, then frames from a callable of the frame's number, read
+    (decoded) or skipped (None = read failure)."""
 
     def __init__(self, opens: Callable[[int], bool], frames: Callable[[int], np.ndarray | None]) -> None:
         self._opens = opens
         self._frames = frames
         self.open_times: list[float] = []
         self.reads = 0
+        self.skips = 0
         self.released = 0
         self.block = threading.Event()
 
@@ -71,9 +73,15 @@ class FakeSource:
 
     def read(self) -> tuple[bool, np.ndarray | None]:
         self.reads += 1
-        frame = self._frames(self.reads)
+        frame = self._frames(self.reads + self.skips)
         time.sleep(0.002)  # about a 500 Hz camera: keeps the fake from spinning a core
         return (frame is not None), frame
+
+    def skip(self) -> bool:
+        self.skips += 1
+        frame = self._frames(self.reads + self.skips)
+        time.sleep(0.002)
+        return frame is not None
 
     def release(self) -> None:
         self.released += 1
@@ -232,6 +240,40 @@ def test_a_rate_cap_spaces_the_inferences_and_the_stricter_of_cap_and_budget_win
 
 def test_without_a_cap_or_budget_every_new_frame_is_inferred_at_once():
     assert paced(config(), cpu_s=0.010) == []
+
+
+def test_a_paced_detector_s_frames_are_the_only_ones_decoded():
+    """At 20 inferences a second from a 500 Hz camera, the frames in between are skipped undecoded."""
+    src = FakeSource(lambda n: True, lambda n: FRAME)
+    det = FakeDetector()
+    with PerceptionRuntime(config(max_rate_hz=20.0), det, src) as rt:
+        wait_for(lambda: det.calls >= 8)
+        h = rt.health()
+        calls, reads, skips = det.calls, src.reads, src.skips
+    assert h.status is HealthStatus.OK
+    assert h.frames >= reads + skips - 1  # every frame taken off the stream counts as one received
+    assert skips > 5 * reads, (reads, skips)
+    assert reads <= 2 * calls + 2, (reads, calls)
+
+
+def test_without_pacing_no_frame_is_skipped():
+    src = FakeSource(lambda n: True, lambda n: FRAME)
+    with PerceptionRuntime(config(), FakeDetector(), src) as rt:
+        wait_for(lambda: rt.health().frames > 30)
+    assert src.skips == 0
+
+
+def test_a_paced_camera_s_broken_frames_are_reported_though_skipped_frames_keep_coming():
+    """A camera that breaks after its 60th frame: the few frames decoded fail and the skipped ones,
+    which arrive as before, do not make the stream look healthy."""
+    src = FakeSource(lambda n: True, lambda n: FRAME if n < 60 else np.zeros((10, 10, 3), np.uint8))
+    with PerceptionRuntime(config(max_rate_hz=20.0), FakeDetector(), src) as rt:
+        wait_for(lambda: rt.health().status is HealthStatus.OK)
+        wait_for(lambda: rt.health().status is HealthStatus.BAD_FRAMES)
+        h = rt.health()
+    assert not h.healthy
+    assert "10x10 differs from" in h.detail
+    assert src.skips > 60
 
 
 def test_a_detector_that_raises_makes_perception_unhealthy_but_the_runtime_keeps_going():
