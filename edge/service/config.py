@@ -14,6 +14,9 @@ code; `edge check-config` validates a file without flying):
                   peers by their tracks: edge.mapping.sharing.FrontierSplit). The map's frontier
                   viewpoints are then placed for it as on the benches (EdgeConfig.map_frontiers: its
                   height's band; camera_viewpoints = true, which needs [mapping.depth]: the camera's, yawed)
+                  or "swarm_navigation" (SwarmNavigationParams, needs [swarm]: one goal per roster vehicle,
+                  allocated by a Hungarian on the peer tracks, then flown by the single-agent or swarm
+                  policy file or the tuned planner; edge.core.missions.swarm_navigation)
     [safety]      SafetyParams + on_sigterm, handover_timeout_s
     [estimation]  position_source, [estimation.altitude] AltitudeFilterParams,
                   [estimation.horizontal] HorizontalFilterParams, [estimation.peers] PeerTrackerParams
@@ -64,6 +67,14 @@ from edge.core.missions.landing import FixedPointLanding, FixedPointLandingParam
 from edge.core.missions.local_targets import LocalGreedyAssigner
 from edge.core.missions.navigation import NavigationMission, NavigationMissionParams
 from edge.core.missions.swarm_assigner import SwarmAssigner
+from edge.core.missions.swarm_navigation import (
+    CONTROLLERS,
+    SwarmNavigation,
+    SwarmNavigationError,
+    SwarmNavigationParams,
+    check_goals,
+    load_controller,
+)
 from edge.core.missions.swarm_targets import SwarmTargets, SwarmTargetsParams
 from edge.core.pipeline import CoreConfig
 from edge.core.safety import SafetyParams
@@ -188,6 +199,19 @@ def _swarm_targets(params: SwarmTargetsParams, swarm: SwarmConfig | None) -> Mis
     return SwarmTargets(params, SwarmAssigner(swarm.vehicle_id, swarm.ids, costs))
 
 
+def _swarm_navigation(params: SwarmNavigationParams, swarm: SwarmConfig | None) -> Mission:
+    """The swarm navigation mission of this vehicle of the [swarm] roster (refused without one at parse
+    time); its files were checked at parse time, so a failure now is a changed file."""
+    if swarm is None:  # pragma: no cover - refused at parse time (_swarm_navigation_checks)
+        raise ConfigError("mission.kind: 'swarm_navigation' needs a [swarm] section")
+    try:
+        return SwarmNavigation(params, swarm.vehicle_id, swarm.ids)
+    except SwarmNavigationError as exc:
+        raise ConfigError(
+            f"mission.{exc.field}: {exc} (the file changed after the config was read)"
+        ) from None
+
+
 def _exploration(params: ExplorationMissionParams, swarm: SwarmConfig | None) -> Mission:
     """The exploration mission; with a [swarm] of more than one vehicle and `split_frontiers`, it takes
     its share of the frontiers first (`FrontierSplit` by the peer tracks the core hands it)."""
@@ -206,6 +230,7 @@ MISSIONS: Final[Mapping[str, MissionKind]] = {
     "navigation": MissionKind(NavigationMissionParams, _fixed(_navigation)),
     "swarm_targets": MissionKind(SwarmTargetsParams, _swarm_targets),
     "exploration": MissionKind(ExplorationMissionParams, _exploration),
+    "swarm_navigation": MissionKind(SwarmNavigationParams, _swarm_navigation),
 }
 
 
@@ -422,6 +447,15 @@ FIELD_RULES: Final[Mapping[tuple[type[Any], str], Rule]] = {
     (ServiceConfig, "heartbeat_hz"): between(0.2, 50.0),
     (ServiceConfig, "tick_budget_s"): positive,
     (NavigationMissionParams, "altitude_m"): positive,
+    (SwarmNavigationParams, "controller"): choice(CONTROLLERS),
+    (SwarmNavigationParams, "altitude_m"): positive,
+    (SwarmNavigationParams, "arrive_radius_m"): positive,
+    (SwarmNavigationParams, "align_s"): non_negative,
+    (SwarmNavigationParams, "max_hold_s"): positive,
+    (SwarmNavigationParams, "max_loop_recoveries"): between(0, 100),
+    (SwarmNavigationParams, "max_allocate_s"): positive,
+    (SwarmNavigationParams, "allocate_settle_s"): non_negative,
+    (SwarmNavigationParams, "command_attempts"): between(1, 100),
     (NavigationMissionParams, "height_gain_per_s"): positive,
     (NavigationMissionParams, "align_s"): non_negative,
     (NavigationMissionParams, "initial_heading_rad"): between(-2.0 * math.pi, 2.0 * math.pi),
@@ -480,7 +514,11 @@ def _mission(p: Validator, doc: Mapping[str, Any], check_files: bool = True) -> 
         )
         return None
     p.check_keys(table, ["kind", *(f.name for f in fields(spec.params_type))], "mission")
-    rules = {"policy_sha256": _sha256_hex} if spec.params_type is NavigationMissionParams else None
+    rules: dict[str, Rule] | None = None
+    if spec.params_type is NavigationMissionParams:
+        rules = {"policy_sha256": _sha256_hex}
+    elif spec.params_type is SwarmNavigationParams:
+        rules = {"policy_sha256": _sha256_hex, "swarm_policy_sha256": _sha256_hex}
     values = p.fill(spec.params_type, table, "mission", rules=rules)
     params = p.construct(spec.params_type, values, "mission")
     if params is None:
@@ -971,6 +1009,55 @@ def _swarm_targets_checks(
         )
 
 
+def _swarm_navigation_checks(
+    p: Validator,
+    params: SwarmNavigationParams,
+    swarm: SwarmConfig | None,
+    has_swarm: bool,
+    safety: SafetyConfig | None,
+    check_files: bool,
+) -> None:
+    """One goal a vehicle of the [swarm] roster, finite, apart, inside the fence; the controller's files
+    there and loading (edge.core.missions.swarm_navigation.load_controller), each error on its key."""
+    if not has_swarm:
+        p.error("mission.kind", "'swarm_navigation' needs a [swarm] section: one goal per roster vehicle")
+    if params.controller == "planner" and params.planner_path is None:
+        p.error("mission.planner_path", "controller 'planner' needs the planner file")
+    if params.swarm_policy_path is not None and not params.swarm_policy_sha256:
+        p.error("mission.swarm_policy_sha256", "swarm_policy_path needs its sha256")
+    n = len(swarm.ids) if swarm is not None else len(params.goals_ne_m)
+    loaded = None
+    if check_files and not p.errors:
+        try:
+            loaded = load_controller(params, n)[0]
+        except SwarmNavigationError as exc:
+            p.error(f"mission.{exc.field}", exc.message)
+    if swarm is not None:
+        radius = params.arrive_radius_m or (loaded.spec.obs.success_radius_m if loaded else 1.0)
+        try:
+            check_goals(params, swarm.ids, swarm.vehicle_id, radius)
+        except SwarmNavigationError as exc:
+            p.error(f"mission.{exc.field}", exc.message)
+    if safety is not None:
+        fence = safety.params
+        for i, (gn, ge) in enumerate(params.goals_ne_m):
+            if not (
+                fence.fence_n_min_m <= gn <= fence.fence_n_max_m
+                and fence.fence_e_min_m <= ge <= fence.fence_e_max_m
+            ):
+                p.error(
+                    f"mission.goals_ne_m[{i}]",
+                    f"the goal ({gn}, {ge}) is outside the [safety] fence "
+                    f"n [{fence.fence_n_min_m}, {fence.fence_n_max_m}], "
+                    f"e [{fence.fence_e_min_m}, {fence.fence_e_max_m}]",
+                )
+        if params.altitude_m >= fence.fence_max_height_m:
+            p.error(
+                "mission.altitude_m",
+                f"{params.altitude_m} is not below safety.fence_max_height_m {fence.fence_max_height_m}",
+            )
+
+
 def _exploration_checks(
     p: Validator,
     params: ExplorationMissionParams,
@@ -1082,6 +1169,8 @@ def parse_config(text: str, path: Path | str = "<config>", *, check_files: bool 
         _swarm_targets_checks(p, mission.params, swarm, "swarm" in doc)
     if mission is not None and isinstance(mission.params, ExplorationMissionParams):
         _exploration_checks(p, mission.params, doc, mapping, safety)
+    if mission is not None and isinstance(mission.params, SwarmNavigationParams):
+        _swarm_navigation_checks(p, mission.params, swarm, "swarm" in doc, safety, check_files)
     if p.errors:
         raise ConfigError("\n".join(p.errors))
     # No errors means every required part was built.

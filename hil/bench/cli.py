@@ -104,17 +104,26 @@ def cmd_list(args: argparse.Namespace) -> int:
         sm = load_swarm_mission_scenario(name)
         first = sm.description.strip().split("\n")[0] if sm.description else ""
         print(f"{name:24s} {'swarm_mission':12s} {sm.runs:3d} runs x {len(sm.variants)}  {first}")
+    from hil.bench.swarm_navigation import load_swarm_navigation_scenario, swarm_navigation_scenario_names
+
+    for name in swarm_navigation_scenario_names():
+        sn = load_swarm_navigation_scenario(name)
+        first = sn.description.strip().split("\n")[0] if sn.description else ""
+        print(f"{name:24s} {'swarm_nav':12s} {sn.runs:3d} runs x {len(sn.variants)}  {first}")
     return EXIT_OK
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     from hil.bench.exploration_scenario import exploration_scenario_path
     from hil.bench.swarm_mission import swarm_mission_scenario_path
+    from hil.bench.swarm_navigation import swarm_navigation_scenario_path
 
     if exploration_scenario_path(args.scenario) is not None:
         return cmd_run_exploration(args)
     if swarm_mission_scenario_path(args.scenario) is not None:
         return cmd_run_swarm_mission(args)
+    if swarm_navigation_scenario_path(args.scenario) is not None:
+        return cmd_run_swarm_navigation(args)
     from hil.bench.progress import RunProgress
     from hil.bench.runner import check_only, run_scenario
     from hil.bench.scenario import load_scenario
@@ -229,6 +238,34 @@ def cmd_run_swarm_mission(args: argparse.Namespace) -> int:
             f"{scenario.name} {variant}: {s['complete']}/{s['runs']} complete, completion "
             f"{s['completion_s_mean']} s, duplicates {s['duplicates']}, closest {s['min_separation_m']} m, "
             f"collisions {s['collisions']}"
+        )
+    aims = m["summary"]["aims"]
+    for name, a in aims.items():
+        print(f"  {'ok  ' if a['met'] else 'FAIL'} {name} = {a['value']}")
+    print(f"  report: {out / 'report.md'}")
+    return EXIT_OK if all(a["met"] for a in aims.values()) else EXIT_FAIL
+
+
+def cmd_run_swarm_navigation(args: argparse.Namespace) -> int:
+    """A swarm navigation scenario (`hil.bench.swarm_navigation`): lockstep, its own metrics.json (the
+    runs fan out to --workers or --ray); `python -m hil.bench.swarm_navigation --count N` flies it with
+    another number of vehicles. Exit 0 when its aims are met."""
+    from hil.bench.swarm_navigation import line, load_swarm_navigation_scenario, run_scenario
+
+    _refuse_outside_lockstep(args, "a swarm navigation scenario", ("--only", bool(args.only)))
+    scenario = load_swarm_navigation_scenario(args.scenario).with_options(runs=args.runs, seed=args.seed)
+    out, command = _lockstep_out_and_command(args, scenario.name)
+    say = None if args.no_progress else (lambda row: print(line(row), file=sys.stderr, flush=True))
+    m = run_scenario(scenario, out, on_row=say, command=command, workers=args.workers, ray_address=args.ray)
+    for variant, s in m["summary"]["by_variant"].items():
+        if variant == "paired_path":
+            continue
+        lo, hi = s["team_success_ci95"]
+        print(
+            f"{scenario.name} {variant}: team success {s['team_success']}/{s['runs']} "
+            f"(95 % CI {lo:.3f}-{hi:.3f}), UAV collisions {s['uav_collisions']}, obstacle collisions "
+            f"{s['obstacle_collisions']}, closest {s['min_separation_m']} m, path "
+            f"{s['path_m_mean_successful']} m"
         )
     aims = m["summary"]["aims"]
     for name, a in aims.items():

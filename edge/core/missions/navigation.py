@@ -44,8 +44,10 @@ import logging
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
+import numpy.typing as npt
 
 from edge.core.missions.base import (
     LAUNCH_PHASES,
@@ -63,15 +65,38 @@ from edge.policy.observation import (
     RAY_OFFSETS_RAD,
     RAY_STEP_RAD,
     NavObservation,
+    ObservationSpec,
     clip_ranges,
     kinematic_step,
     missing_rays_error,
     observation_to_array,
     scan_rays,
 )
-from edge.policy.runtime import PolicyRuntime, load_policy
+from edge.policy.runtime import load_policy
 
 log = logging.getLogger(__name__)
+
+
+class _ObsSpecHolder(Protocol):
+    @property
+    def obs(self) -> ObservationSpec: ...
+
+
+class NavigationPolicy(Protocol):
+    """What the mission steps: a policy file's runtime (edge.policy.runtime.PolicyRuntime), the tuned
+    planner (edge.policy.field_planner.FieldPlannerRuntime) or the swarm runtime on the joint state
+    (edge.core.missions.swarm_navigation.JointStatePolicy): one observation array [OBS_DIM] in, one
+    action [2] out, a PolicyError on bad input or output."""
+
+    @property
+    def spec(self) -> _ObsSpecHolder: ...
+
+    @property
+    def source(self) -> str: ...
+
+    def reset(self) -> None: ...
+
+    def step_array(self, obs: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]: ...
 
 #: Without land_at_goal, the mission finishes once the vehicle is this slow (its last setpoint is a stop).
 STOPPED_MPS = 0.2
@@ -141,7 +166,7 @@ class NavigationMission(PhasedMission):
     """Arm, take off to the fixed height, align, fly the policy to the goal, land (or stop) there."""
 
     params: NavigationMissionParams
-    runtime: PolicyRuntime | None = None
+    runtime: NavigationPolicy | None = None
     name: str = "navigation"
     phase: str = "wait_vehicle"
     hold_reason: str = ""
@@ -212,7 +237,7 @@ class NavigationMission(PhasedMission):
             )
 
     @property
-    def policy(self) -> PolicyRuntime:
+    def policy(self) -> NavigationPolicy:
         if self.runtime is None:  # set in __post_init__; kept Optional only so a test can inject one
             raise PolicyError("navigation mission has no policy")
         return self.runtime

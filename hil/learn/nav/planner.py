@@ -1,18 +1,10 @@
 """Goal attraction plus range repulsion with a speed limit: the classical planner and the Prior-Policy.
 
-Both read only the observation array (edge.policy.observation.split_array), as the networks do. In the
-body frame (x forward, y right) the wanted direction is
+The controller (`FieldParams`, `field_actions`) lives in edge.policy.field_planner, where the daemon flies
+it; this module tunes its gains and holds the Prior-Policy's.
 
-    F = attraction * (cos b, sin b) + sum_i repulsion * max(0, d0 / r_i - 1) * -(cos o_i, sin o_i)
-        + escape * blocked * (0, 1)
-
-with b the goal bearing from the heading, r_i the range of ranger i at offset o_i, d0 = influence_frac *
-reach, and `blocked` = max(0, 1 - front range / d0), a push to the right that breaks the symmetric dead
-end straight in front of a cylinder. The heading change is the angle of F, clipped to one step; the
-speed aims at v_max * min(cruise_frac, front range / (front_frac * reach), goal distance / (goal_frac *
-reach)) times
-max(cos(angle of F), 0) (turn before going on), reached with the largest acceleration that does not
-overshoot it.
+Both read only the observation array, as the networks do (the field and its speed limit: that module's
+docstring).
 
 The Prior-Policy is this controller with hand-set, untuned gains (`PRIOR`), weak on purpose (the paper's
 reaches 25-30%); the classical planner is the same controller with gains tuned by random search on the
@@ -22,37 +14,30 @@ planner-tuning maps (maps.TUNE_SEED_BASE), never on the evaluation maps.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 
-from edge.policy.observation import ACT_DIM, RAY_OFFSETS_RAD, ObservationSpec, split_array
+from edge.policy.field_planner import FieldParams, field_actions
+from edge.policy.observation import ObservationSpec
 from hil.errors import ConfigError
 from hil.learn.nav.evaluate import EvalResult, evaluate
 from hil.learn.nav.maps import tune_seeds
 from hil.learn.nav.presets import NavPreset
 
+__all__ = [
+    "PRIOR",
+    "FieldParams",
+    "FieldPolicy",
+    "field_actions",
+    "load_field_params",
+    "save_field_params",
+    "tune_planner",
+]
+
 F32 = npt.NDArray[np.float32]
-_OFF = np.asarray(RAY_OFFSETS_RAD)
-_FRONT = [3, 4, 5]  # rangers at -22.5, 0, +22.5 deg
-
-
-@dataclass(frozen=True, slots=True)
-class FieldParams:
-    """Gains of the potential field (module docstring); all scale-free (fractions of the preset's units)."""
-
-    attraction: float = 1.0
-    repulsion: float = 0.5
-    influence_frac: float = 0.5
-    escape: float = 0.5
-    cruise_frac: float = 0.5
-    front_frac: float = 1.5
-    goal_frac: float = 0.5
-
-    def to_dict(self) -> dict[str, float]:
-        return asdict(self)
 
 
 #: The Prior-Policy: gains set by hand once, fast and short-sighted, not tuned on any map.
@@ -65,24 +50,6 @@ PRIOR = FieldParams(
     front_frac=0.5,
     goal_frac=0.2,
 )
-
-
-def field_actions(obs: F32, spec: ObservationSpec, fp: FieldParams) -> F32:
-    """Deterministic actions [N, 2] in [-1, 1] for observations [N, 13]."""
-    ranges, speed, bearing, goal_d = split_array(obs, spec)
-    d0 = fp.influence_frac * spec.reach_m
-    push = fp.repulsion * np.maximum(d0 / np.maximum(ranges, 1e-3) - 1.0, 0.0)
-    fx = fp.attraction * np.cos(bearing) - (push * np.cos(_OFF)).sum(axis=1)
-    fy = fp.attraction * np.sin(bearing) - (push * np.sin(_OFF)).sum(axis=1)
-    front = ranges[:, _FRONT].min(axis=1)
-    fy = fy + fp.escape * np.maximum(1.0 - front / d0, 0.0)
-    turn = np.arctan2(fy, fx)
-    out = np.empty((obs.shape[0], ACT_DIM), dtype=np.float32)
-    out[:, 0] = np.clip(turn / spec.max_heading_change_rad, -1.0, 1.0)
-    limit = np.minimum(front / (fp.front_frac * spec.reach_m), goal_d / (fp.goal_frac * spec.reach_m))
-    v_want = spec.max_speed_mps * np.minimum(fp.cruise_frac, limit) * np.maximum(np.cos(turn), 0.0)
-    out[:, 1] = np.clip((v_want - speed) / (spec.max_accel_mps2 * spec.step_s), -1.0, 1.0)
-    return out
 
 
 class FieldPolicy:
