@@ -21,15 +21,17 @@ through `LockstepDaemon`, 50 Hz) flying `edge.core.missions.swarm_navigation.Swa
 broadcast to its peers at `[peers] rate_hz` over the peer link's lockstep twin (`edge.swarm.lockstep`,
 the real codec), the peer tracker and the safety layer's separation filter on.
 
-Per run and variant (metrics.json `runs[]`): `team_success` (every vehicle arrived at its own goal, the
-goals they took all distinct, and then landed and disarmed; no crash, no inter-UAV collision), with
-arrival as the `navigation` scenario judges it: the mission began its landing within C (1 m) of the goal
-on its fused position; `at_goal` (the vehicles that did), `touchdown_within_c` (the vehicles whose true
+Per run and variant (metrics.json `runs[]`): `team_success` (every vehicle arrived at its own goal
+within the kinematic environment's step budget, the goals they took all distinct, and then landed and
+disarmed; no crash, no inter-UAV collision), with arrival as the `navigation` scenario judges it: the
+mission began its landing within C (1 m) of the goal on its fused position, at most `budget_s` (the
+preset's max_steps x step_s: 80 s) after its first policy step (`in_budget`, `navigate_s_max`);
+`at_goal` (the vehicles that arrived and landed), `touchdown_within_c` (the vehicles whose true
 landing point is within C of the goal: the mission hands over to the autopilot's LAND about C out, so
-a vehicle may touch down just outside it) and `team_touchdown_within_c` (team success with every touchdown within C),
-`distinct_goals`, `uav_collisions` (pairs whose true
-centres came within `collision_m`, 2 x the swarm preset's 0.35 m UAV radius), `obstacle_collisions`
-(vehicles that touched an obstacle or wall), `min_separation_m` (3-D, truth, every physics step),
+a vehicle may touch down just outside it) and `team_touchdown_within_c` (team success with every
+touchdown within C), `distinct_goals`, `uav_collisions` (pairs whose true centres came within
+`collision_m`, 2 x the swarm preset's 0.35 m UAV radius), `obstacle_collisions` (vehicles that touched
+an obstacle or wall), `min_separation_m` (3-D, truth, every physics step),
 `conflicts` (pairs inside `separation_m`), `path_m` (the sum of the vehicles' true horizontal paths from
 their first policy step to the start of their landing), `straight_m` (the sum of |goal - start| - C over
 the goals they took) and `extra_ratio`, and per vehicle its goal, phases, path and end. `summary` has by
@@ -539,7 +541,21 @@ def score_run(
     )
     arrived = all(v.arrive_t_s is not None for v in vehicles)
     path = sum(v.path_m for v in vehicles)
-    success = distinct and at_goal == len(vehicles) and uav == 0 and not any(v.crash for v in vehicles)
+    p = preset(sc.navigation.preset)
+    budget_s = p.max_steps * p.step_s
+    navigate_s = [
+        v.arrive_t_s - v.navigate_t_s
+        for v in vehicles
+        if v.arrive_t_s is not None and v.navigate_t_s is not None
+    ]
+    in_budget = arrived and all(x <= budget_s + 1e-6 for x in navigate_s)
+    success = (
+        distinct
+        and at_goal == len(vehicles)
+        and in_budget
+        and uav == 0
+        and not any(v.crash for v in vehicles)
+    )
     sep = monitor.summary
     return {
         "run": run + 1,
@@ -550,6 +566,9 @@ def score_run(
         "team_success": success,
         "distinct_goals": distinct,
         "at_goal": at_goal,
+        "in_budget": in_budget,
+        "navigate_s_max": round(max(navigate_s), 3) if navigate_s else None,
+        "budget_s": budget_s,
         "touchdown_within_c": touchdown,
         "team_touchdown_within_c": success and touchdown == len(vehicles),
         "uav_collisions": uav,

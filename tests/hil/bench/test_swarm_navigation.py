@@ -118,6 +118,8 @@ def _vehicle(sysid: int, goal: int | None, **kw: Any) -> VehicleResult:
         ([_vehicle(1, 0), _vehicle(2, 1, crash="obstacle contact at t=9.00 s")], False, True),
         ([_vehicle(1, 0), _vehicle(2, 1, arrive_t_s=None)], False, True),  # never within C
         ([_vehicle(1, 0), _vehicle(2, 1, landed=False)], False, True),  # arrived, did not land
+        ([_vehicle(1, 0), _vehicle(2, 1, arrive_t_s=85.5)], False, True),  # 80.5 s: over the budget
+        ([_vehicle(1, 0), _vehicle(2, 1, arrive_t_s=85.0)], True, True),  # 80 s: the budget
     ],
 )
 def test_a_runs_score_follows_the_truth(vehicles: list[VehicleResult], success: bool, distinct: bool) -> None:
