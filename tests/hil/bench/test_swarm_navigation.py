@@ -204,3 +204,38 @@ def test_hil_bench_run_flies_the_shipped_scenario_fanned_out(tmp_path: Path) -> 
     assert [r["variant"] for r in m["runs"]] == ["policy", "classical"]
     assert all(r["vehicles"] == 4 and r["distinct_goals"] for r in m["runs"])
     assert code == (0 if all(a["met"] for a in m["summary"]["aims"].values()) else 1)
+
+
+def test_a_swarm_policy_file_flies_each_vehicle_on_its_joint_state(tmp_path: Path) -> None:
+    """An untrained DeepSets file (the trainer's export at N = 2): each daemon builds its joint state from
+    its peer tracks every policy step and the policy flies on it; a joint state it could not build would
+    hold the vehicle (`holds`). What it flies is not judged: nothing is trained."""
+    import torch
+
+    from hil.learn.swarm.layered_rsac import Args, MaLayeredRsac
+
+    torch.manual_seed(0)
+    torch.set_num_threads(1)
+    trainer = MaLayeredRsac(
+        Args(
+            preset="quad",
+            n_agents=2,
+            num_envs=1,
+            hidden=8,
+            head=(8,),
+            enc_hidden=8,
+            enc_width=8,
+            root=str(tmp_path / "runs"),
+        )
+    )
+    sha = trainer.export()["policy.onnx"]
+    path = trainer.run.path / "policy.onnx"
+    text = SCENARIO.replace('variants = ["policy", "classical"]', 'variants = ["policy"]')
+    text = text.replace("max_sim_s = 70.0", "max_sim_s = 14.0")
+    text += f'\n[mission]\nswarm_policy_path = "{path}"\nswarm_policy_sha256 = "{sha}"\n'
+    m = run_scenario(load_swarm_navigation_scenario(_write(tmp_path, text)), None)
+    assert m["policy"] == {"file": str(path), "kind": "swarm (joint state)"}
+    (row,) = m["runs"]
+    assert row["distinct_goals"] and row["holds"] == 0
+    for v in row["per_vehicle"]:
+        assert "navigate" in [p for _, p in v["phases"]] and not v["failure"], v
