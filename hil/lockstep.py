@@ -65,8 +65,14 @@ class LockstepWorld:
         for v, channel, end in self._links:
             for datagram in end.drain():
                 v.server.receive(channel, datagram, v.t_s)
-        for v in self.vehicles.values():
-            v.step()
+        vehicles = self.vehicles.values()
+        # VirtualVehicle.step in its three parts, every vehicle's JSBSim step back to back (the same
+        # numbers, see VirtualVehicle.control).
+        for v in vehicles:
+            v.control()
+        truths = [v.physics.step() for v in vehicles]
+        for v, truth in zip(vehicles, truths, strict=True):
+            v.after_physics(truth)
         self._steps += 1
 
     def run_for(self, seconds: float, on_step: Callable[[LockstepWorld], bool | None] | None = None) -> None:

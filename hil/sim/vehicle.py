@@ -150,12 +150,22 @@ class VirtualVehicle:
 
     def step(self) -> VehicleTruth:
         """Advance one physics step: control on the state at t, physics to t + dt, sensors, MAVLink."""
+        self.control()
+        return self.after_physics(self.physics.step())
+
+    # `step` in three parts, for a world of several vehicles (hil.lockstep): each vehicle's control, then
+    # every vehicle's JSBSim step back to back, then each one's sensors and MAVLink. A vehicle's step
+    # reads nothing of another's, so the numbers are those of `step`; JSBSim runs 2-4x faster with its
+    # code and data still in the CPU's caches from the vehicle before than after a vehicle's Python work.
+    def control(self) -> None:
+        """The autopilot's control on the state at t, and the wind to t + dt, into the physics."""
         dt = self.physics.dt_s
-        truth = self.physics.truth
-        motors = self.autopilot.update(truth, dt)
+        motors = self.autopilot.update(self.physics.truth, dt)
         self.physics.set_motors(motors)
         self.physics.set_wind(self.gusts.step(dt))
-        truth = self.physics.step()
+
+    def after_physics(self, truth: VehicleTruth) -> VehicleTruth:
+        """After the physics step to t + dt: crashes, sensors, MAVLink."""
         self._check_crash(truth)
         for sample in self.sensors.step(truth):
             if isinstance(sample, PositionFix):
