@@ -393,6 +393,10 @@ class PeerTracker:
             ** 2
         )
         self._q_pairs = KeptMatrices(self._build_process_noise_pair)
+        # The transitions of a step of dt, kept read-only as Q is (ticks and latencies repeat a few dts):
+        # the state's (DIM_X square, the offset's decay with it) and the broadcast's (6 x 6).
+        self._advance_f = KeptMatrices(self._build_advance_transition)
+        self._broadcast_f = KeptMatrices(self._build_broadcast_transition)
         self._own_checked: tuple[OwnPose, bool] | None = None
 
     # ------------------------------------------------------------------------------------------ inputs
@@ -451,7 +455,7 @@ class PeerTracker:
             offset_cov = offset_cov * p.unhealthy_sigma_scale**2
         # z = [p + v (T - t), v]: the broadcast predicted to the state time, with what that adds to R.
         z = np.concatenate([pos - vel * tau, vel]).reshape(6, 1)
-        F = self._transition(-tau)
+        (F,) = self._broadcast_f(-tau)
         R = F @ _block(Pp, Pv) @ F.T + self._process_noise(-tau)[0:6, 0:6]
         if not msg.healthy:
             R = R * p.unhealthy_sigma_scale**2
@@ -712,11 +716,9 @@ class PeerTracker:
         if t_ns <= self._t_ns:
             return
         dt = (t_ns - self._t_ns) / NS_PER_S
-        F = np.eye(DIM_X)
-        F[0:6, 0:6] = self._transition(dt)
         tau_o = self.p.broadcast_error_tau_s
         a = math.exp(-dt / tau_o) if tau_o > 0 else 0.0
-        F[IO, IO] = _I3 * a
+        (F,) = self._advance_f(dt)
         tracks = list(self._tracks.values())
         if tracks:
             # x = F x ; P = F P F' + Q, Q of a silent peer's larger acceleration; the offset a first-order
@@ -744,6 +746,17 @@ class PeerTracker:
         """Whether the peer has not broadcast for `rejoin_after_s` (a lost link, or its daemon gone)."""
         last = tr.last_t_ns.get(PeerSource.BROADCAST)
         return last is None or t_ns - last > self.p.rejoin_after_s * NS_PER_S
+
+    def _build_advance_transition(self, dt: float) -> tuple[FloatArray]:
+        """F of `_advance`: constant velocity on (pos, vel), the bias kept, the offset decaying by a."""
+        tau_o = self.p.broadcast_error_tau_s
+        F = np.eye(DIM_X)
+        F[0:6, 0:6] = self._transition(dt)
+        F[IO, IO] = _I3 * (math.exp(-dt / tau_o) if tau_o > 0 else 0.0)
+        return (F,)
+
+    def _build_broadcast_transition(self, dt: float) -> tuple[FloatArray]:
+        return (self._transition(dt),)
 
     @staticmethod
     def _transition(dt: float) -> FloatArray:
