@@ -16,9 +16,19 @@ of largest v[j] - p[j]. A received vector is merged target by target: the larger
 wins (max-consensus, so every vehicle ends with the same vector, in at most D rounds after the last
 bid). A vehicle that no longer holds any target (outbid) bids in its next round: on its best j at
 v[j] - p[j] = a, the second best b (0 if none: the value of staying idle), it raises p[j] by
-a - b + eps_s and becomes the winner. It bids nothing when a < 0 (more vehicles than worthwhile
-targets: it stays idle). The result is within N * eps_s of the optimum (Bertsekas); no two vehicles
-hold one target once the vectors agree.
+a - b + eps_s and becomes the winner. Idle is worth 0 and a bid must beat it by more than eps_s: it
+bids nothing when a <= eps_s (more vehicles than worthwhile targets: it stays idle; and the warm start's
+least prices leave the vehicle they left idle exactly indifferent, net 0 on the target whose price its
+value set: bidding on that 0 took the target from its holder at each new epoch). The result is within
+N * eps_s of the optimum (Bertsekas); no two vehicles hold one target once the vectors agree.
+
+Holding. The costs change every round (the vehicles fly) while an epoch's prices stay: a price set by
+one cost would let a peer take the target as its own cost falls, the holder's falling too. So the
+holder of a target raises its price by as much as its own cost to it fell since the price was set (its
+bid, or the warm start's claim; `AuctionStats.raises`); a cost that rises leaves the price. A peer
+flying towards the target no faster than the holder never gains on it (before, two vehicles closing on
+one target at the same speed took it from each other every few rounds, each a re-allocation flown); one
+that really comes closer still outbids it. Prices only rise within an epoch, so the merge is unchanged.
 
 Warm start. At the start of an epoch a vehicle solves its view of the whole problem (its own costs
 exactly, each peer's estimated from the peer tracks, see `CostModel.rows`) with the Hungarian
@@ -126,6 +136,7 @@ class AuctionStats:
         default_factory=lambda: {"unknown_sender": 0, "own_id": 0, "unknown_winner": 0, "bad_value": 0}
     )
     stale_epoch: int = 0  # a message of an older epoch (normal after a re-allocation; not a drop)
+    raises: int = 0  # a holder's price raised as its own cost to the target fell (see "Holding")
 
 
 class AuctionVehicle:
@@ -148,6 +159,8 @@ class AuctionVehicle:
         self.prices: dict[int, float] = {}
         self.winners: dict[int, int] = {}
         self._hints: dict[int, float] = {}  # warm-start prices of targets nobody claimed (never sent)
+        self._bid_cost: dict[int, float] = {}  # own cost of a target held, when its price was last set
+        self._raised: dict[int, float] = {}  # how much this vehicle raised a held target's price (Holding)
         self._first_round = True
         self.serviced: set[int] = set()
         self.targets: frozenset[int] = frozenset()
@@ -206,7 +219,9 @@ class AuctionVehicle:
         if held not in self.costs:  # the held target became unreachable
             self._restart_due = True
             return
-        own = self._net(held)
+        # The held target's own raises left out: its net would stay flat as the vehicle closes on it
+        # while a target beyond it gains, and restarted the allocation every hysteresis_s of flight.
+        own = self._net(held) + self._raised.get(held, 0.0)
         best = max((self._net(j) for j in self._biddable() if j != held), default=-math.inf)
         if best - own > self.params.hysteresis_s:
             self._restart_due = True
@@ -267,8 +282,11 @@ class AuctionVehicle:
             self._reset(self.epoch)
         elif self._restart_due:
             self._reset((self.epoch[0] + 1, self.vehicle_id))
-        if self.assigned_target() is None:
+        held = self.assigned_target()
+        if held is None:
             self._bid()
+        else:
+            self._hold(held)
         self._first_round = False
         held = self.assigned_target()
         if held is not None and held != self.current_target:
@@ -329,19 +347,39 @@ class AuctionVehicle:
             return
         nets = sorted(((self._net(j), -j) for j in options), reverse=True)
         best, neg_j = nets[0]
-        if best < 0 and self._hints and not self._first_round:
+        # Idle is worth 0, and a bid must beat it by more than eps_s: the warm start's least prices leave a
+        # vehicle it left idle exactly indifferent (net 0 on the target whose price its own value set), and
+        # bidding on that 0 took the target from the vehicle the optimum gave it (by eps_s) at every new
+        # epoch, for a round or more (the kinematic mission_field swarm, N = 3: a vehicle 9.7 s from a
+        # target took it from the one hovering over it, 1.7 s, and flew to it when the settle passed).
+        idle = self.params.eps_s
+        if best <= idle and self._hints and not self._first_round:
             # Idle under the hints: a target nobody claimed may be worth its true price; bid on that.
             self._hints.clear()
             nets = sorted(((self._net(j), -j) for j in options), reverse=True)
             best, neg_j = nets[0]
-        if best < 0:
+        if best <= idle:
             return
         second = max(nets[1][0], 0.0) if len(nets) > 1 else 0.0
         j = -neg_j
         base = self.prices[j] if j in self.winners else self._hints.get(j, 0.0)
         self.prices[j] = base + best - second + self.params.eps_s
         self.winners[j] = self.vehicle_id
+        self._bid_cost[j] = self.costs[j]
         self.stats.bids += 1
+
+    def _hold(self, held: int) -> None:
+        """Holding: the price of the held target follows this vehicle's own cost down (see the module
+        docstring)."""
+        cost = self.costs.get(held)
+        if cost is None:
+            return
+        was = self._bid_cost.get(held, cost)
+        if cost < was:
+            self.prices[held] += was - cost
+            self._raised[held] = self._raised.get(held, 0.0) + was - cost
+            self.stats.raises += 1
+        self._bid_cost[held] = cost  # a cost that rose (a detour, a crowd) leaves the price
 
     def _reset(self, epoch: tuple[int, int]) -> None:
         """Enter `epoch`: forget the vector, start from the warm start (or from zero prices)."""
@@ -350,7 +388,7 @@ class AuctionVehicle:
         self.epoch = epoch
         self._started = True
         self._restart_due = False
-        self.prices, self.winners, self._hints = {}, {}, {}
+        self.prices, self.winners, self._hints, self._bid_cost, self._raised = {}, {}, {}, {}, {}
         self._first_round = True
         if self.params.warm_start:
             self._warm_start()
@@ -382,3 +420,4 @@ class AuctionVehicle:
             self._hints.pop(t, None)
             self.prices[t] = float(prices[mine])
             self.winners[t] = self.vehicle_id
+            self._bid_cost[t] = self.costs[t]

@@ -29,7 +29,8 @@ mission's `TargetAssigner` interface, one per daemon.
     assignment     every `round_s` (and at once when a peer holding a claim is due to be counted lost):
                    the map's confirmed unserviced targets to the auction, own costs and
                    the peers' estimated rows from `CostModel` (flight time around the known obstacles,
-                   switching and crowding), one auction round, its `ClaimSet` to the outbox; the target
+                   switching and crowding; the own row's by the target this vehicle flies to, the
+                   peers' by their claims), one auction round, its `ClaimSet` to the outbox; the target
                    the auction gives this vehicle, where the map has it now
     serviced       the map and the auction mark it; the claims carry it to every peer (a grow-only set)
     resync         a peer heard again after `resync_after_s` unheard (a partition healed, its daemon came
@@ -491,6 +492,12 @@ class SwarmAssigner:
             **{p: ne for p, ne in self.peers_ne_m.items() if p not in lost},
         }
         holding = {v: t for v, t in self.auction.assignment().items() if t in targets}
+        # Own switching and crowd terms by the target this vehicle is flying to (the settled one), not by
+        # its vector's claim: outbid for a round, the vehicle over its target found the others 5 s cheaper.
+        flying = None if self._held is None else self.map.current_id(self._held)
+        holding.pop(self.vehicle_id, None)
+        if flying in targets:
+            holding[self.vehicle_id] = flying
         rows = self.costs.rows(positions, targets, holding) if targets else {}
         own = rows.pop(self.vehicle_id, {})
         self.auction.set_costs(own, rows)
