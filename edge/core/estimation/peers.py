@@ -393,10 +393,10 @@ class PeerTracker:
             ** 2
         )
         self._q_pairs = KeptMatrices(self._build_process_noise_pair)
-        # The transitions of a step of dt, kept read-only as Q is (ticks and latencies repeat a few dts):
-        # the state's (DIM_X square, the offset's decay with it) and the broadcast's (6 x 6).
+        # The state's transition of a step of dt (DIM_X square, the offset's decay in it), kept read-only as
+        # its Q is: the ticks repeat a few dts. A broadcast's delay does not repeat (every peer's clock
+        # is put on this one's), so its matrices are built each time, outside these stores.
         self._advance_f = KeptMatrices(self._build_advance_transition)
-        self._broadcast_f = KeptMatrices(self._build_broadcast_transition)
         self._own_checked: tuple[OwnPose, bool] | None = None
 
     # ------------------------------------------------------------------------------------------ inputs
@@ -455,8 +455,8 @@ class PeerTracker:
             offset_cov = offset_cov * p.unhealthy_sigma_scale**2
         # z = [p + v (T - t), v]: the broadcast predicted to the state time, with what that adds to R.
         z = np.concatenate([pos - vel * tau, vel]).reshape(6, 1)
-        (F,) = self._broadcast_f(-tau)
-        R = F @ _block(Pp, Pv) @ F.T + self._process_noise(-tau)[0:6, 0:6]
+        F = self._transition(-tau)
+        R = F @ _block(Pp, Pv) @ F.T + self._cwna(p.accel_sigma_mps2, abs(tau))[0:6, 0:6]
         if not msg.healthy:
             R = R * p.unhealthy_sigma_scale**2
         if track is None:
@@ -755,9 +755,6 @@ class PeerTracker:
         F[IO, IO] = _I3 * (math.exp(-dt / tau_o) if tau_o > 0 else 0.0)
         return (F,)
 
-    def _build_broadcast_transition(self, dt: float) -> tuple[FloatArray]:
-        return (self._transition(dt),)
-
     @staticmethod
     def _transition(dt: float) -> FloatArray:
         F = np.eye(6)
@@ -769,7 +766,8 @@ class PeerTracker:
         bias walk; zero on the offset (its noise is the track's own, added by `_advance`).
 
         A negative dt (a measurement older than the state) has the uncertainty of a positive one of that
-        length. Ticks and latencies repeat a few values, so the matrices are kept by dt.
+        length. Ticks repeat a few values, so the matrices are kept by dt (a broadcast's delay, which does
+        not repeat, takes `_cwna` itself: the same numbers).
         """
         quiet, silent_q = self._process_noise_pair(dt)
         return silent_q if silent else quiet

@@ -1,5 +1,6 @@
-"""The peer tracker keeps each step's transition and process noise by dt (read-only): a tracker whose kept
-matrices are thrown away before every input gives the same tracks, bit for bit."""
+"""The peer tracker keeps each tick's transition and process noise by dt (read-only), and builds a
+broadcast's (its delay does not repeat) each time: a tracker whose kept matrices are thrown away before
+every input gives the same tracks, bit for bit, and a broadcast leaves the store alone."""
 
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ def fly(tracker: PeerTracker, forget: bool) -> list[object]:
         t = k * 20 * MS
         own = OwnPose(t, (0.1 * k / 50, 0.0, -3.0), (0.1, 0.0, 0.0), cov(0.03), (0.0, 0.0, 0.0), t)
         if forget:
-            for kept in (tracker._q_pairs, tracker._advance_f, tracker._broadcast_f):
+            for kept in (tracker._q_pairs, tracker._advance_f):
                 kept.clear()
         tracker.predict_to(t)
         if k % 5 == 0:
@@ -33,7 +34,7 @@ def fly(tracker: PeerTracker, forget: bool) -> list[object]:
                 vel = (0.2, 0.0, 0.0)
                 msg = PeerState(ts, t, ts, p, pos, vel, cov(0.05), cov(0.05), 0.0, "mission", True)
                 if forget:
-                    tracker._broadcast_f.clear()
+                    tracker._q_pairs.clear()
                 tracker.update_state(msg, own)
         out.append(tracker.tracks())
     return out
@@ -60,6 +61,18 @@ def test_kept_transitions_are_read_only() -> None:
     expected[0:3, 3:6] = 0.02 * np.eye(3)
     expected[7:10, 7:10] = 0.0  # no offset state (tau 0): it does not carry over
     assert np.array_equal(F, expected)
-    (G,) = tracker._broadcast_f(-0.005)
-    assert not G.flags.writeable
-    assert np.array_equal(G, np.eye(6) + np.eye(6, k=3) * -0.005)
+
+
+def test_broadcasts_do_not_fill_the_store() -> None:
+    """Delays that never repeat (a peer's clock put on this one's) keep nothing: the store holds the ticks'
+    few steps, not one matrix a broadcast."""
+    tracker = PeerTracker(PeerTrackerParams(), 1, (1, 2))
+    for k in range(100):
+        t = k * 20 * MS
+        tracker.predict_to(t)
+        ts = t - 3 * MS - 137 * k  # a different delay every time
+        tracker.update_state(PeerState(ts, t, ts, 2, (5.0, 0.0, -3.0), (0.0, 0.0, 0.0), cov(0.05),
+                                       cov(0.05), 0.0, "mission", True))  # fmt: skip
+    assert len(tracker._q_pairs) == 1
+    assert len(tracker._advance_f) == 1
+    assert tracker.track(2) is not None
