@@ -133,6 +133,8 @@ class MissionSpec:
     swarm_policy_sha256: str = ""
     altitude_m: float = 3.0
     max_loop_recoveries: int = 3
+    land_within_m: float = 0.0
+    """The mission's land_within_m: > 0 flies the last of the way to the goal before LAND."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -278,6 +280,8 @@ def parse_swarm_navigation_scenario(data: Mapping[str, Any], path: Path) -> Swar
             r.error(f"mission.{key}", f"no such file: {p}")
     if mission.swarm_policy_path is not None and not mission.swarm_policy_sha256:
         r.error("mission.swarm_policy_sha256", "swarm_policy_path needs its sha256")
+    if not (math.isfinite(mission.land_within_m) and 0 <= mission.land_within_m < 1.0):
+        r.error("mission.land_within_m", f"{mission.land_within_m}: expected 0 <= land_within_m < C (1 m)")
     if not 0 < mission.altitude_m < nav.obstacle_height_m:
         r.error("mission.altitude_m", f"{mission.altitude_m}: expected 0 < altitude < the obstacles' height")
     peers = r.overrides(PeersSpec, r.table(data, "peers"), "peers")
@@ -338,6 +342,7 @@ def mission_params(sc: SwarmNavScenario, ep: SwarmEpisode, variant: str) -> Swar
         swarm_policy_sha256=m.swarm_policy_sha256 if variant == "policy" else "",
         altitude_m=m.altitude_m,
         max_loop_recoveries=m.max_loop_recoveries,
+        land_within_m=m.land_within_m,
     )
 
 
@@ -425,7 +430,7 @@ class _Vehicle:
                 r.loop_recoveries += 1
             if out.phase == "navigate" and r.navigate_t_s is None:
                 r.navigate_t_s = now / NS
-            if out.phase in ("landing", "stopping", "done") and r.arrive_t_s is None:
+            if out.phase in ("centre", "landing", "stopping", "done") and r.arrive_t_s is None:
                 r.arrive_t_s = now / NS
         att = self.core.attitude
         if att is not None and now >= self._next_state_ns:

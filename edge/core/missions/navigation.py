@@ -98,6 +98,7 @@ class NavigationPolicy(Protocol):
 
     def step_array(self, obs: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]: ...
 
+
 #: Without land_at_goal, the mission finishes once the vehicle is this slow (its last setpoint is a stop).
 STOPPED_MPS = 0.2
 
@@ -299,6 +300,11 @@ class NavigationMission(PhasedMission):
         self._winding_rad = 0.0
         self._closest_m = math.inf
         self.policy.reset()
+
+    def land_here(self, t_ns: int, note: str = "") -> MissionOutput:
+        """Hand over to LAND now (a caller that flew the last of the way itself: the swarm navigation
+        mission's centring); the "landing" phase then retries LAND until the disarm, as at the goal."""
+        return self._start_landing(t_ns, note)
 
     def _stop(self, view: MissionView) -> MissionOutput:
         """Zero horizontal velocity at the fixed height until the vehicle is slower than STOPPED_MPS."""

@@ -18,7 +18,8 @@ different assignments only where two assignments' total distances lie that close
 vehicles may fly to one goal: the bench's team success (distinct goals) counts that as a failure.
 
 Flight. Once allocated, the mission is a `NavigationMission` to that goal (launch, align, navigate,
-land at the goal; its holds, loop supervisor and safety responses), stepping one of three controllers:
+land at the goal; its holds, loop supervisor and safety responses), stepping one of three controllers
+(with `land_within_m` > 0 it flies the last of the way to the goal, phase "centre", before LAND):
 
 - `controller = "policy"` without a swarm file: the single-agent policy file (`policy_path`, the
   committed quad policy) per vehicle; the peers enter only through the safety layer's separation
@@ -51,7 +52,13 @@ import numpy as np
 import numpy.typing as npt
 
 from edge.core.estimation.peers import PeerTrack
-from edge.core.missions.base import NS, MissionOutput, MissionView
+from edge.core.missions.base import (
+    NS,
+    MissionOutput,
+    MissionView,
+    height_climb_mps,
+    hold_height_setpoint,
+)
 from edge.core.missions.navigation import NavigationMission, NavigationMissionParams, NavigationPolicy
 from edge.policy.errors import ObservationError, PolicyHashError, PolicyLoadError
 from edge.policy.field_planner import load_field_planner
@@ -116,6 +123,14 @@ class SwarmNavigationParams:
     """Waiting longer than this for a track of every roster peer before the allocation fails the
     mission."""
     command_attempts: int = 3
+    land_within_m: float = 0.0
+    """0: LAND as the vehicle comes within C of its goal (the navigation mission's hand-over, so it may
+    touch down about C from the goal). > 0: on arriving within C, fly straight to the goal at
+    `centre_speed_mps` (phase "centre", yawed as it was) until within this and slower than
+    `centre_stopped_mps`, then LAND; after `centre_timeout_s` it lands wherever it is (logged)."""
+    centre_speed_mps: float = 0.5
+    centre_stopped_mps: float = 0.2
+    centre_timeout_s: float = 8.0
 
 
 class JointStatePolicy:
@@ -259,6 +274,11 @@ class SwarmNavigation:
     allocation_rows: tuple[tuple[float, float], ...] = ()
     """The positions the allocation was solved on (roster in sorted id order)."""
     nav: NavigationMission | None = None
+    centring: bool = False
+    """Flying the last of the way to the goal before LAND (land_within_m > 0)."""
+    centre_timeouts: int = 0
+    _centre_t_ns: int = 0
+    _centred: bool = False
     _joint: JointStatePolicy | None = None
     _tracks: dict[int, PeerTrack] = field(default_factory=dict)
     _first_t_ns: int | None = None
@@ -278,6 +298,8 @@ class SwarmNavigation:
     def phase(self) -> str:
         if self._failure:
             return "failed"
+        if self.centring:
+            return "centre"
         return "allocate" if self.nav is None else self.nav.phase
 
     @property
@@ -294,7 +316,52 @@ class SwarmNavigation:
             return self._allocate(view)
         if self._joint is not None:
             self._joint.note(_own_state(view), tuple(self._tracks.values()))
-        return self.nav.step(view)
+        if self.centring:
+            return self._centre(view, self.nav)
+        out = self.nav.step(view)
+        if self.params.land_within_m > 0 and self.nav.phase == "stopping" and not self._centred:
+            # Arrived within C (land_at_goal off: the navigation mission stops there): the last of the
+            # way to the goal before LAND.
+            self.centring, self._centred, self._centre_t_ns = True, True, view.t_ns
+            return self._centre(view, self.nav)
+        return out
+
+    def _centre(self, view: MissionView, nav: NavigationMission) -> MissionOutput:
+        """Straight to the goal at the flight height until within land_within_m and stopped, then LAND
+        (the navigation mission's hand-over); LAND anyway after centre_timeout_s."""
+        p, t = self.params, view.t_ns
+        goal = self.goal_ne_m
+        pos, vel = view.pos_ne_m, view.vel_ne_mps
+        if not view.armed:
+            self.centring = False
+            self._failure = "disarmed in centre"
+            return MissionOutput("failed", failed=self._failure)
+        assert goal is not None
+        if pos is None or not all(math.isfinite(v) for v in pos):
+            return MissionOutput(
+                "centre (hold: no usable position estimate)",
+                setpoint=hold_height_setpoint(t, (0.0, 0.0), self._climb(view)),
+                hold="no usable position estimate",
+            )
+        dn, de = goal[0] - pos[0], goal[1] - pos[1]
+        d = math.hypot(dn, de)
+        speed = math.hypot(*vel) if vel is not None else math.inf
+        timed_out = t - self._centre_t_ns > p.centre_timeout_s * NS
+        if (d <= p.land_within_m and speed < p.centre_stopped_mps) or timed_out:
+            self.centring = False
+            if timed_out:
+                self.centre_timeouts += 1
+                log.warning("mission %s: centre timed out %.2f m from the goal: landing", self.name, d)
+            return nav.land_here(t, note=f"landing {d:.2f} m from the goal")
+        v = min(p.centre_speed_mps, d) / d if d > 0 else 0.0
+        att = view.attitude
+        yaw = att.euler_rad[2] if att is not None else None
+        sp = hold_height_setpoint(t, (v * dn, v * de), self._climb(view), yaw)
+        return MissionOutput("centre", setpoint=sp)
+
+    def _climb(self, view: MissionView) -> float:
+        h = view.height_m if view.height_m is not None else self.params.altitude_m
+        return height_climb_mps(1.0, self.params.altitude_m, h)
 
     def _allocate(self, view: MissionView) -> MissionOutput:
         t = view.t_ns
@@ -343,7 +410,7 @@ class SwarmNavigation:
                 align_s=p.align_s,
                 arrive_radius_m=p.arrive_radius_m,
                 max_hold_s=p.max_hold_s,
-                land_at_goal=p.land_at_goal,
+                land_at_goal=p.land_at_goal and p.land_within_m <= 0,
                 command_attempts=p.command_attempts,
                 max_loop_recoveries=p.max_loop_recoveries,
             ),

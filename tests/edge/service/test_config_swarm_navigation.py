@@ -101,6 +101,8 @@ def test_check_config_accepts_it_and_names_a_bad_key(
         ({"controller": '"planner"', "planner_path": ""}, "mission.planner_path: controller 'planner' needs"),
         ({"controller": '"mpc"'}, "mission.controller: expected 'policy' or 'planner', got 'mpc'"),
         ({"allocate_settle_s": "-1.0"}, "mission.allocate_settle_s: expected"),
+        ({"land_within_m": "-0.1"}, "mission.land_within_m: expected"),
+        ({"centre_speed_mps": "0.0"}, "mission.centre_speed_mps: expected"),
         ({"swarm_policy_path": f'"{POLICY}"'}, "mission.swarm_policy_sha256: swarm_policy_path needs"),
     ],
 )

@@ -67,6 +67,7 @@ def test_the_shipped_scenario_flies_four_vehicles_on_held_out_maps() -> None:
         ("count = 2", 'count = 2\n[navigation]\npreset = "arena2"', "navigation.preset: "),
         ("runs = 1", "runz = 1", "runz: unknown key"),
         ("count = 2", "count = 2\n[peers]\nloss_probability = 1.0", "peers.loss_probability: 1.0"),
+        ("count = 2", "count = 2\n[mission]\nland_within_m = 1.5", "mission.land_within_m: 1.5: expected"),
     ],
 )
 def test_a_bad_scenario_is_refused_naming_its_key(tmp_path: Path, old: str, new: str, message: str) -> None:
@@ -169,7 +170,8 @@ def test_the_team_success_interval_is_clopper_pearsons() -> None:
 def test_two_daemons_fly_to_their_own_goals_in_lockstep_both_variants(tmp_path: Path) -> None:
     """Map 1e9 with two vehicles (about 20 s of wall time): every daemon allocates the same goals from
     its peer tracks, flies and lands; the learned policy and the planner each get the team there."""
-    sc = load_swarm_navigation_scenario(_write(tmp_path))
+    text = SCENARIO + "\n[mission]\nland_within_m = 0.3\n"
+    sc = load_swarm_navigation_scenario(_write(tmp_path, text))
     m = run_scenario(sc, tmp_path / "out")
     rows = m["runs"]
     assert [(r["run"], r["variant"]) for r in rows] == [(1, "policy"), (1, "classical")]
@@ -181,7 +183,10 @@ def test_two_daemons_fly_to_their_own_goals_in_lockstep_both_variants(tmp_path: 
         for v in r["per_vehicle"]:
             phases = [p for _, p in v["phases"]]
             assert phases[0] == "allocate" and "navigate" in phases and phases[-1] in ("landing", "done")
-            assert v["landed"] and v["goal_miss_m"] < 1.6
+            # land_within_m: the last of the way flown before LAND, the touchdown well inside C.
+            assert phases.index("centre") < phases.index("landing")
+            assert v["landed"] and v["goal_miss_m"] < 0.6, v
+        assert r["touchdown_within_c"] == 2 and r["team_touchdown_within_c"]
         assert r["path_m"] > r["straight_m"] > 0
     # The same goals both ways: one allocation on the same starts.
     assert [v["goal_index"] for v in rows[0]["per_vehicle"]] == [
