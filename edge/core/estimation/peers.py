@@ -397,6 +397,10 @@ class PeerTracker:
         # its Q is: the ticks repeat a few dts. A broadcast's delay does not repeat (every peer's clock
         # is put on this one's), so its matrices are built each time, outside these stores.
         self._advance_f = KeptMatrices(self._build_advance_transition)
+        # A broadcast's covariance floors, the same matrices at every broadcast.
+        self._pos_floor = _I3 * params.broadcast_pos_sigma_floor_m**2
+        self._vel_floor = _I3 * params.broadcast_vel_sigma_floor_mps**2
+        self._pos_floor.flags.writeable = self._vel_floor.flags.writeable = False
         self._own_checked: tuple[OwnPose, bool] | None = None
 
     # ------------------------------------------------------------------------------------------ inputs
@@ -439,8 +443,8 @@ class PeerTracker:
         T = self._state_t()
         tau = (msg.t_ns - T) / NS_PER_S  # <= 0
         pos, vel = np.array(msg.pos_ned_m), np.array(msg.vel_ned_mps)
-        Pp = _sym(msg.pos_cov_m2) + _I3 * p.broadcast_pos_sigma_floor_m**2
-        Pv = _sym(msg.vel_cov_m2s2) + _I3 * p.broadcast_vel_sigma_floor_mps**2
+        Pp = _sym(msg.pos_cov_m2) + self._pos_floor
+        Pv = _sym(msg.vel_cov_m2s2) + self._vel_floor
         offset_cov = np.zeros((3, 3))
         if p.broadcast_error_tau_s > 0:
             # The reported error (and the own one, the frame the track is kept in) is the offset state's;
@@ -456,7 +460,7 @@ class PeerTracker:
         # z = [p + v (T - t), v]: the broadcast predicted to the state time, with what that adds to R.
         z = np.concatenate([pos - vel * tau, vel]).reshape(6, 1)
         F = self._transition(-tau)
-        R = F @ _block(Pp, Pv) @ F.T + self._cwna(p.accel_sigma_mps2, abs(tau))[0:6, 0:6]
+        R = F @ _block(Pp, Pv) @ F.T + _cwna6(p.accel_sigma_mps2, abs(tau))
         if not msg.healthy:
             R = R * p.unhealthy_sigma_scale**2
         if track is None:
@@ -767,7 +771,7 @@ class PeerTracker:
 
         A negative dt (a measurement older than the state) has the uncertainty of a positive one of that
         length. Ticks repeat a few values, so the matrices are kept by dt (a broadcast's delay, which does
-        not repeat, takes `_cwna` itself: the same numbers).
+        not repeat, takes `_cwna6`'s block: the same numbers).
         """
         quiet, silent_q = self._process_noise_pair(dt)
         return silent_q if silent else quiet
@@ -882,6 +886,23 @@ class PeerTracker:
             last_vision_t_ns=tr.last_t_ns.get(PeerSource.VISION),
             range_bias_m=x[IB],
         )
+
+
+def _cwna6(sigma: float, dt: float) -> FloatArray:
+    """The (pos, vel) block of `PeerTracker._cwna(sigma, dt)`, the same numbers, built at once (a
+    broadcast's; `_cwna`'s zeros and index assignments cost it 8 us, this 3)."""
+    q = sigma * sigma
+    a3, a2, a1 = dt**3 / 3.0 * q, 0.5 * dt * dt * q, dt * q
+    return np.array(
+        [
+            [a3, 0.0, 0.0, a2, 0.0, 0.0],
+            [0.0, a3, 0.0, 0.0, a2, 0.0],
+            [0.0, 0.0, a3, 0.0, 0.0, a2],
+            [a2, 0.0, 0.0, a1, 0.0, 0.0],
+            [0.0, a2, 0.0, 0.0, a1, 0.0],
+            [0.0, 0.0, a2, 0.0, 0.0, a1],
+        ]
+    )
 
 
 def _sym(c: Cov3) -> FloatArray:

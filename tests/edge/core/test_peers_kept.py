@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from edge.core.estimation.peers import OwnPose, PeerTracker, PeerTrackerParams
+from edge.core.estimation.peers import OwnPose, PeerTracker, PeerTrackerParams, _cwna6
 from edge.core.types import Cov3, PeerState
 
 MS = 1_000_000
@@ -76,3 +76,13 @@ def test_broadcasts_do_not_fill_the_store() -> None:
     assert len(tracker._q_pairs) == 1
     assert len(tracker._advance_f) == 1
     assert tracker.track(2) is not None
+
+
+@pytest.mark.parametrize("dt", [0.0, 1e-6, 0.0071234, 0.02, 0.1, 1.0, 3.7])
+def test_a_broadcasts_process_noise_is_the_trackers_block(dt: float) -> None:
+    """_cwna6, built at once, is _cwna's (pos, vel) block bit for bit."""
+    tracker = PeerTracker(PeerTrackerParams(), 1, (1, 2))
+    for sigma in (0.0, 0.5, 1.3, 4.0):
+        block = _cwna6(sigma, dt)
+        assert block.shape == (6, 6)
+        assert block.tobytes() == np.ascontiguousarray(tracker._cwna(sigma, dt)[0:6, 0:6]).tobytes()
