@@ -4,12 +4,14 @@ vehicles, applied to what the mission wants.
 The safety layer never invents motion of its own accord: it clips a setpoint (speed and climb limits, no
 velocity that leaves the fence), replaces it with a hold (zero velocity) while an estimate is unhealthy,
 or stops streaming and commands the autopilot's LAND (fence breach, or an estimate unhealthy for longer
-than `unhealthy_hold_s`), whose own estimator and land detector then take over. The one exception is
-separation: every velocity setpoint that leaves the layer while flying on a healthy estimate (a mission's,
-or a mission hold's) is filtered against the peer tracks by `edge.core.separation` (a control barrier
-function), which may slow, turn or back the vehicle away from a peer; each decision carries what the
-filter did (`SafetyDecision.separation`) and the reason names the peer that bound it. While the own
-estimate is unhealthy the hold is not filtered: where the vehicle is, is what is not known.
+than `unhealthy_hold_s`), whose own estimator and land detector then take over. Where collision
+prevention is on (`collision_prevention_m`, off by default, as PX4's CP_DIST) it slows a velocity towards
+a ranger return. The one exception is separation: every velocity setpoint that leaves the layer while
+flying on a healthy estimate (a mission's, or a mission hold's) is filtered against the peer tracks by
+`edge.core.separation` (a control barrier function), which may slow, turn or back the vehicle away from
+a peer; each decision carries what the filter did (`SafetyDecision.separation`) and the reason names the
+peer that bound it. While the own estimate is unhealthy the hold is not filtered: where the vehicle is,
+is what is not known.
 """
 
 from __future__ import annotations
@@ -19,7 +21,13 @@ import math
 from dataclasses import dataclass
 
 from edge.core.estimation.peers import PeerTrack
-from edge.core.separation import LostPeers, SeparationParams, SeparationReport, filter_velocity
+from edge.core.separation import (
+    LostPeers,
+    SeparationParams,
+    SeparationReport,
+    brake_for_obstacles,
+    filter_velocity,
+)
 from edge.core.types import Command, CommandKind, ObstacleScan, Setpoint, Vec3
 
 log = logging.getLogger(__name__)
@@ -75,6 +83,12 @@ class SafetyParams:
     # towards one within obstacle_within_m (edge.core.separation, "The walls"); within 0: walls not seen.
     separation_obstacle_stop_m: float = 1.0
     separation_obstacle_within_m: float = 5.0
+    # Collision prevention (PX4's CP_DIST), for every mission: the commanded velocity towards a ranger
+    # return d away is at most collision_prevention_gain_per_s (d - collision_prevention_m), so the
+    # vehicle slows near an obstacle and stops this far from it (edge.core.separation.brake_for_obstacles);
+    # along or away from it is free. 0: off.
+    collision_prevention_m: float = 0.0
+    collision_prevention_gain_per_s: float = 1.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -83,6 +97,7 @@ class SafetyParams:
             "separation_max_keepout_m",
             "separation_consider_within_m",
             "separation_conflict_horizon_s",
+            "collision_prevention_gain_per_s",
         ):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
@@ -98,6 +113,7 @@ class SafetyParams:
             "separation_floor_m",
             "separation_obstacle_stop_m",
             "separation_obstacle_within_m",
+            "collision_prevention_m",
         ):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
@@ -222,7 +238,22 @@ class SafetyLayer:
         self._mission_hold = ""
         if setpoint is None or setpoint.vel_ned_mps is None:
             return SafetyDecision(setpoint, (), "")
-        return self._separate(self._clip(setpoint, view), view, "")
+        return self._separate(*self._prevent_collision(self._clip(setpoint, view), view))
+
+    def _prevent_collision(self, sp: Setpoint, view: SafetyView) -> tuple[Setpoint, SafetyView, str]:
+        """Slow a (clipped) velocity setpoint towards the ranger returns (`collision_prevention_m`)."""
+        if self.p.collision_prevention_m <= 0 or sp.vel_ned_mps is None or not view.obstacles:
+            return sp, view, ""
+        brake = brake_for_obstacles(
+            sp.vel_ned_mps,
+            view.obstacles,
+            self.p.collision_prevention_m,
+            self.p.collision_prevention_gain_per_s,
+        )
+        if not brake.changed:
+            return sp, view, ""
+        why = f"collision prevention: obstacle {brake.binding_m:.1f} m"
+        return Setpoint(sp.t_ns, brake.filtered_ned_mps, sp.pos_ned_m, sp.yaw_rad), view, why
 
     def _separate(self, sp: Setpoint, view: SafetyView, reason: str) -> SafetyDecision:
         """Filter a (clipped) velocity setpoint against the peer tracks; the reason names a binding peer."""

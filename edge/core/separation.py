@@ -363,6 +363,59 @@ def obstacle_rows(
     return np.array(rows), np.array(rhs)
 
 
+@dataclass(frozen=True, slots=True)
+class ObstacleBrake:
+    """What `brake_for_obstacles` did to one setpoint: the velocity out and the return that bound it."""
+
+    filtered_ned_mps: Vec3
+    binding_m: float | None
+    """The distance of the return whose limit holds the answer back most (None: none binds)."""
+
+    @property
+    def changed(self) -> bool:
+        return self.binding_m is not None
+
+
+def brake_for_obstacles(
+    desired_ned_mps: Vec3,
+    obstacles: Sequence[tuple[float, float, float]],
+    stop_m: float,
+    gain_per_s: float,
+) -> ObstacleBrake:
+    """Collision prevention on the ranger returns, for any mission (as PX4's CP_DIST): the velocity closest
+    to `desired_ned_mps` whose component towards each return (n_north, n_east, d) is at most
+    gain (d - stop)+, the barrier of the walls and the floor (module docstring) on the mission's own
+    velocity, so the vehicle slows as it nears an obstacle (from stop + speed / gain out) and stops
+    `stop_m` short of it, and flies along or away from it freely; 0 always meets it (no return is ever
+    pushed towards). The same least-distance solve; non-finite returns are skipped.
+
+    A linear barrier and not PX4's stopping distance (react after a delay, then brake at the acceleration
+    limit): the autopilot's velocity lags the setpoint, and on the JSBSim bench the stopping-distance
+    rule (3 m/s^2 after 0.4 s, PX4's defaults, stop 0.5 m) bound 0.8 m from the pole of navigation run 53,
+    with the vehicle still closing at 1.5 m/s (its setpoint already slower), and it hit the pole; the
+    barrier at gain 1 starts braking at 2.5 m from it at 2 m/s and kept all 100 held-out maps clear."""
+    rows: list[tuple[float, float, float]] = []
+    rhs: list[float] = []
+    dists: list[float] = []
+    for nn, ne, d in obstacles:
+        norm = math.hypot(nn, ne) if math.isfinite(nn) and math.isfinite(ne) else 0.0
+        if norm < 1e-9 or not math.isfinite(d):
+            continue
+        rows.append((-nn / norm, -ne / norm, 0.0))
+        rhs.append(-gain_per_s * max(d - stop_m, 0.0))
+        dists.append(float(d))
+    if not rows:
+        return ObstacleBrake(desired_ned_mps, None)
+    u = np.array(desired_ned_mps, dtype=np.float64)
+    G, h = np.array(rows), np.array(rhs)
+    if (G @ u >= h - 1e-9).all():
+        return ObstacleBrake(desired_ned_mps, None)
+    x, w = _ldp(G, h - G @ u)
+    if x is None:  # unreachable: u = (0, 0, u_down) meets every row
+        return ObstacleBrake((0.0, 0.0, float(u[2])), dists[0])
+    return ObstacleBrake(_vec(u + x), dists[int(np.argmax(w))])
+
+
 _LIMIT_ROWS = np.array([(-nx, -ny, 0.0) for nx, ny in _OCTAGON_NORMALS] + [(0.0, 0.0, -1.0), (0.0, 0.0, 1.0)])
 _LIMIT_ROWS.flags.writeable = False
 
