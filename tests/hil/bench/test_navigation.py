@@ -105,9 +105,14 @@ def test_a_straight_policy_on_a_clear_map_flies_the_straight_line_in_both_worlds
 def test_flying_into_a_pole_is_a_collision_a_failed_run_and_exit_1(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    """Full throttle straight at a pole 3 m ahead, with the safety layer's collision prevention off."""
     path = tmp_path / "fast.safetensors"
     sha = constant_policy(path, (0.0, 0.99), QUAD.obs_spec)
-    p = scenario(tmp_path, path, sha, first_map=POLE_MAP, **{'heading = "map"': 'heading = "goal"'})
+    off = {
+        'heading = "map"': 'heading = "goal"',
+        "collision_prevention_m = 0.5": "collision_prevention_m = 0.0",
+    }
+    p = scenario(tmp_path, path, sha, first_map=POLE_MAP, **off)
     assert main(["bench", "run", str(p), "--out", str(tmp_path / "out"), "--no-progress"]) == 1
     out = capsys.readouterr().out
     assert "FAIL navigation_collisions = 1" in out and "crash: hit obstacle" in out
@@ -115,6 +120,24 @@ def test_flying_into_a_pole_is_a_collision_a_failed_run_and_exit_1(
     (row,) = m["navigation_table"]
     assert row["collision"] and not row["success"] and row["extra_ratio"] is None
     assert m["navigation_success_rate"] == 0.0 and m["kinematic"]["collisions"] == 1
+
+
+def test_collision_prevention_holds_a_policy_flying_at_a_pole_off_it(tmp_path: Path) -> None:
+    """The same policy and pole with the shipped scenario's collision prevention (0.5 m): the safety layer
+    brakes the velocity towards the pole, so the vehicle stops short of it and never touches it (the
+    policy never turns, so the mission does not arrive either), and the flight log says why."""
+    path = tmp_path / "fast.safetensors"
+    sha = constant_policy(path, (0.0, 0.99), QUAD.obs_spec)
+    p = scenario(tmp_path, path, sha, first_map=POLE_MAP, **{'heading = "map"': 'heading = "goal"'})
+    text = p.read_text().replace("max_sim_s = 110.0", "max_sim_s = 30.0")
+    p.write_text(text)
+    outcome = run_scenario(load_scenario(p), out_dir=tmp_path / "out")
+    (row,) = outcome.metrics["navigation_table"]
+    assert not row["collision"] and not row["crash"] and not row["success"]
+    assert outcome.metrics["navigation_collisions"] == 0
+    run = outcome.metrics["per_run"][0]
+    trace = json.loads((tmp_path / "out" / "runs" / run["run_id"] / "trace.json").read_text())
+    assert any(why.startswith("collision prevention: obstacle") for _, why in trace["safety"])
 
 
 def test_ranger_dropouts_make_the_mission_hold_log_why_and_fly_on(tmp_path: Path) -> None:
