@@ -36,12 +36,10 @@ and memory against the pool.
 
 from __future__ import annotations
 
-import importlib.resources
 import itertools
 import json
 import math
 import statistics
-import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -63,8 +61,9 @@ from hil.bench.exploration_lockstep import (
     fly_lockstep_exploration,
 )
 from hil.bench.exploration_swarm_lockstep import LockstepSwarmResult, LockstepSwarmSetup, fly_lockstep_swarm
-from hil.bench.fanout import check_fan_out, fan_out, in_order
+from hil.bench.fanout import check_fan_out, fan_out_in_order
 from hil.bench.scenario import ScenarioError, _world
+from hil.bench.shipped import ScenarioFiles
 from hil.sim.depth import explorable, true_occupancy
 from hil.sim.sensors import SENSOR_PROFILES
 from hil.sim.world import World
@@ -243,41 +242,13 @@ class ExplorationScenario:
 
 
 # ----------------------------------------------------------------------------- files
-def _folder() -> Any:
-    return importlib.resources.files("hil.scenarios").joinpath("exploration")
-
-
-def exploration_scenario_names() -> list[str]:
-    return sorted(p.name.removesuffix(".toml") for p in _folder().iterdir() if p.name.endswith(".toml"))
-
-
-def exploration_scenario_path(ref: str) -> Path | None:
-    """The file of an exploration scenario named on the command line (a shipped name, or a .toml whose
-    `kind` is "exploration"); None: not one (the RunPlan scenarios take it)."""
-    if ref.endswith(".toml") or "/" in ref:
-        path = Path(ref)
-        try:
-            kind = tomllib.loads(path.read_text(encoding="utf-8")).get("kind")
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
-            return None  # the RunPlan loader reports what is wrong with it
-        return path if kind == KIND else None
-    if ref in exploration_scenario_names():
-        return Path(str(_folder().joinpath(f"{ref}.toml")))
-    return None
+FILES = ScenarioFiles("exploration", KIND)
+exploration_scenario_names = FILES.names
+exploration_scenario_path = FILES.path
 
 
 def load_exploration_scenario(ref: str | Path) -> ExplorationScenario:
-    path = exploration_scenario_path(str(ref)) or Path(ref)
-    try:
-        text = path.read_text(encoding="utf-8")
-        data = tomllib.loads(text)
-    except FileNotFoundError:
-        raise ScenarioError(f"{path}: no such scenario file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{path}: cannot read scenario file: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
-    return parse_exploration_scenario(data, path)
+    return parse_exploration_scenario(*FILES.read(ref))
 
 
 def parse_exploration_scenario(data: Mapping[str, Any], path: Path) -> ExplorationScenario:
@@ -507,15 +478,16 @@ def run_exploration_scenario(
         for seed in seeds
         for strategy in (*scenario.strategies, *((None,) if scenario.swarm is not None else ()))
     ]
-    done: list[tuple[int, LockstepExplorationResult | LockstepSwarmResult | str]] = []
-    for i, res in fan_out(_fly, flights, workers=workers, ray_address=ray_address):
-        done.append((i, res))
+
+    def landed(i: int, res: LockstepExplorationResult | LockstepSwarmResult | str) -> None:
         if on_result is not None:
             on_result(res if isinstance(res, str) else _line(flights[i].seed, flights[i].strategy, res))
+
+    flown = fan_out_in_order(_fly, flights, workers=workers, ray_address=ray_address, on_result=landed)
     results: dict[str, list[LockstepExplorationResult]] = {s: [] for s in scenario.strategies}
     swarms: list[LockstepSwarmResult] = []
     errors: list[str] = []
-    for f, res in zip(flights, in_order(done), strict=True):
+    for f, res in zip(flights, flown, strict=True):
         if isinstance(res, str):
             errors.append(res)
         elif isinstance(res, LockstepSwarmResult):

@@ -93,6 +93,24 @@ def in_order(results: Iterable[tuple[int, R]]) -> list[R]:
     return [r for _, r in sorted(results, key=lambda ir: ir[0])]
 
 
+def fan_out_in_order(
+    job: Callable[[T], R],
+    items: Sequence[T],
+    *,
+    workers: int = 1,
+    ray_address: str | None = None,
+    on_result: Callable[[int, R], None] | None = None,
+) -> list[R]:
+    """Every job(item) by `fan_out`, in the order of the items whatever order they finish in;
+    `on_result(index, result)` sees each as it lands (a progress line)."""
+    done: list[tuple[int, R]] = []
+    for i, r in fan_out(job, items, workers=workers, ray_address=ray_address):
+        done.append((i, r))
+        if on_result is not None:
+            on_result(i, r)
+    return in_order(done)
+
+
 def _pool(job: Callable[[T], R], items: Sequence[T], workers: int) -> Iterator[tuple[int, R]]:
     ctx = multiprocessing.get_context("spawn")
     with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:

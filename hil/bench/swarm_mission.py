@@ -79,13 +79,11 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import importlib.resources
 import json
 import math
 import statistics
 import sys
 import time
-import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -111,10 +109,11 @@ from edge.swarm.kinds import STATE
 from edge.swarm.link import core_input, outgoing
 from edge.swarm.lockstep import LockstepBus, LockstepLinkParams, LockstepPeerLink, Partition
 from edge.swarm.messages import own_state
-from hil.bench.fanout import check_fan_out, fan_out, in_order
+from hil.bench.fanout import check_fan_out, fan_out_in_order
 from hil.bench.lockstep_daemon import LockstepDaemon
 from hil.bench.metrics import paired_difference
 from hil.bench.scenario import ScenarioError, _world
+from hil.bench.shipped import ScenarioFiles, check_variants
 from hil.bench.swarm import SeparationMonitor
 from hil.bench.vision import FORWARD_MOUNT, LockstepVision, VisionSpec, target_camera_spec
 from hil.errors import ConfigError
@@ -340,7 +339,7 @@ class SwarmMissionScenario:
         if seed is not None:
             out = replace(out, seed=seed)
         if variants is not None:
-            _check_variants(r, tuple(variants), "--variants")
+            check_variants(r, tuple(variants), VARIANTS, "--variants")
             out = replace(out, variants=tuple(variants))
         if loss is not None:
             if not 0 <= loss < 1:
@@ -356,40 +355,13 @@ class SwarmMissionScenario:
 
 
 # ----------------------------------------------------------------------------- loading
-def _folder() -> Any:
-    return importlib.resources.files("hil.scenarios").joinpath("missions")
-
-
-def swarm_mission_scenario_names() -> list[str]:
-    return sorted(p.name.removesuffix(".toml") for p in _folder().iterdir() if p.name.endswith(".toml"))
-
-
-def swarm_mission_scenario_path(ref: str) -> Path | None:
-    """The file of a swarm mission scenario named on the command line (a shipped name, or a .toml whose
-    `kind` is "swarm_mission"); None: not one."""
-    if ref.endswith(".toml") or "/" in ref:
-        path = Path(ref)
-        try:
-            kind = tomllib.loads(path.read_text(encoding="utf-8")).get("kind")
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
-            return None
-        return path if kind == KIND else None
-    if ref in swarm_mission_scenario_names():
-        return Path(str(_folder().joinpath(f"{ref}.toml")))
-    return None
+FILES = ScenarioFiles("missions", KIND)
+swarm_mission_scenario_names = FILES.names
+swarm_mission_scenario_path = FILES.path
 
 
 def load_swarm_mission_scenario(ref: str | Path) -> SwarmMissionScenario:
-    path = swarm_mission_scenario_path(str(ref)) or Path(ref)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ScenarioError(f"{path}: no such scenario file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{path}: cannot read scenario file: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
-    return parse_swarm_mission_scenario(data, path)
+    return parse_swarm_mission_scenario(*FILES.read(ref))
 
 
 def _check_count(r: Validator, count: int, where: str) -> None:
@@ -397,16 +369,6 @@ def _check_count(r: Validator, count: int, where: str) -> None:
         r.error(where, f"{count}: a swarm mission needs at least 2 vehicles (one flies the single mission)")
     elif count > MAX_VEHICLES:
         r.error(where, f"{count}: at most {MAX_VEHICLES} vehicles")
-
-
-def _check_variants(r: Validator, variants: tuple[str, ...], where: str) -> None:
-    if not variants:
-        r.error(where, f"expected one or more of {', '.join(VARIANTS)}")
-    for v in variants:
-        if v not in VARIANTS:
-            r.error(where, f"unknown variant {v!r}; known: {', '.join(VARIANTS)}")
-    if len(set(variants)) != len(variants):
-        r.error(where, f"a variant twice: {list(variants)}")
 
 
 def _check_layout(r: Validator, sc: SwarmMissionScenario) -> None:
@@ -525,7 +487,7 @@ def parse_swarm_mission_scenario(data: Mapping[str, Any], path: Path) -> SwarmMi
     seed = r.get(data, "seed", int, default=1)
     variants = r.get(data, "variants", tuple[str, ...], default=VARIANTS)
     if variants is not None:
-        _check_variants(r, variants, "variants")
+        check_variants(r, variants, VARIANTS, "variants")
     max_sim_s = r.get(data, "max_sim_s", float, default=600.0, rule=between(10.0, 7200.0))
     vehicles = r.overrides(VehiclesSpec, r.table(data, "vehicles"), "vehicles")
     if vehicles is not None:
@@ -1461,12 +1423,13 @@ def run_scenario(
     The runs fan out (`hil.bench.fanout`) to `workers` local processes or a Ray cluster; `on_row` sees
     each as it finishes, the metrics list them in run and variant order whatever the fan-out."""
     jobs = [(sc, variant, sc.seed + k, k + 1) for k in range(sc.runs) for variant in sc.variants]
-    done: list[tuple[int, dict[str, Any]]] = []
-    for i, row in fan_out(_fly_run, jobs, workers=workers, ray_address=ray_address):
-        done.append((i, row))
-        if on_row is not None:
-            on_row(row)
-    rows = in_order(done)
+    rows = fan_out_in_order(
+        _fly_run,
+        jobs,
+        workers=workers,
+        ray_address=ray_address,
+        on_result=None if on_row is None else lambda _, row: on_row(row),
+    )
     metrics = {
         "scenario": sc.name,
         "kind": KIND,

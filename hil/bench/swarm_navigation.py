@@ -45,12 +45,10 @@ hil.bench.swarm_navigation`; the runs fan out (`hil.bench.fanout`) with the same
 from __future__ import annotations
 
 import argparse
-import importlib.resources
 import json
 import math
 import sys
 import time
-import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -68,9 +66,10 @@ from edge.swarm.kinds import STATE
 from edge.swarm.link import core_input
 from edge.swarm.lockstep import LockstepBus, LockstepLinkParams, LockstepPeerLink
 from edge.swarm.messages import own_state
-from hil.bench.fanout import check_fan_out, fan_out, in_order
+from hil.bench.fanout import check_fan_out, fan_out_in_order
 from hil.bench.lockstep_daemon import LockstepDaemon
 from hil.bench.scenario import ScenarioError, _world
+from hil.bench.shipped import ScenarioFiles, check_variants
 from hil.bench.swarm import SeparationMonitor
 from hil.bench.swarm_mission import swarm_key
 from hil.errors import ConfigError
@@ -186,7 +185,7 @@ class SwarmNavScenario:
         if seed is not None:
             out = replace(out, seed=seed)
         if variants is not None:
-            _check_variants(r, tuple(variants), "--variants")
+            check_variants(r, tuple(variants), VARIANTS, "--variants")
             out = replace(out, variants=tuple(variants))
         if r.errors:
             raise ScenarioError("\n".join(r.errors))
@@ -194,55 +193,18 @@ class SwarmNavScenario:
 
 
 # ----------------------------------------------------------------------------- loading
-def _folder() -> Any:
-    return importlib.resources.files("hil.scenarios").joinpath("swarm_navigation")
-
-
-def swarm_navigation_scenario_names() -> list[str]:
-    return sorted(p.name.removesuffix(".toml") for p in _folder().iterdir() if p.name.endswith(".toml"))
-
-
-def swarm_navigation_scenario_path(ref: str) -> Path | None:
-    """The file of a swarm navigation scenario named on the command line (a shipped name, or a .toml
-    whose `kind` is "swarm_navigation"); None: not one."""
-    if ref.endswith(".toml") or "/" in ref:
-        path = Path(ref)
-        try:
-            kind = tomllib.loads(path.read_text(encoding="utf-8")).get("kind")
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
-            return None
-        return path if kind == KIND else None
-    if ref in swarm_navigation_scenario_names():
-        return Path(str(_folder().joinpath(f"{ref}.toml")))
-    return None
+FILES = ScenarioFiles("swarm_navigation", KIND)
+swarm_navigation_scenario_names = FILES.names
+swarm_navigation_scenario_path = FILES.path
 
 
 def load_swarm_navigation_scenario(ref: str | Path) -> SwarmNavScenario:
-    path = swarm_navigation_scenario_path(str(ref)) or Path(ref)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ScenarioError(f"{path}: no such scenario file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{path}: cannot read scenario file: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
-    return parse_swarm_navigation_scenario(data, path)
+    return parse_swarm_navigation_scenario(*FILES.read(ref))
 
 
 def _check_count(r: Validator, count: int, where: str) -> None:
     if not 2 <= count <= MAX_VEHICLES:
         r.error(where, f"{count}: expected 2..{MAX_VEHICLES} vehicles")
-
-
-def _check_variants(r: Validator, variants: tuple[str, ...], where: str) -> None:
-    if not variants:
-        r.error(where, f"expected one or more of {', '.join(VARIANTS)}")
-    for v in variants:
-        if v not in VARIANTS:
-            r.error(where, f"unknown variant {v!r}; known: {', '.join(VARIANTS)}")
-    if len(set(variants)) != len(variants):
-        r.error(where, f"a variant twice: {list(variants)}")
 
 
 def parse_swarm_navigation_scenario(data: Mapping[str, Any], path: Path) -> SwarmNavScenario:
@@ -260,7 +222,7 @@ def parse_swarm_navigation_scenario(data: Mapping[str, Any], path: Path) -> Swar
     seed = r.get(data, "seed", int, default=1)
     variants = r.get(data, "variants", tuple[str, ...], default=VARIANTS)
     if variants is not None:
-        _check_variants(r, variants, "variants")
+        check_variants(r, variants, VARIANTS, "variants")
     max_sim_s = r.get(data, "max_sim_s", float, default=150.0, rule=between(10.0, 3600.0))
     vehicles = r.overrides(VehiclesSpec, r.table(data, "vehicles"), "vehicles")
     _check_count(r, vehicles.count, "vehicles.count")
@@ -699,12 +661,13 @@ def run_scenario(
     """Every run of every variant, same maps and seeds side by side; metrics.json (and report.md) in
     out_dir. The runs fan out to `workers` local processes or a Ray cluster (`hil.bench.fanout`)."""
     jobs = [(sc, variant, k) for k in range(sc.runs) for variant in sc.variants]
-    done: list[tuple[int, dict[str, Any]]] = []
-    for i, row in fan_out(_fly_run, jobs, workers=workers, ray_address=ray_address):
-        done.append((i, row))
-        if on_row is not None:
-            on_row(row)
-    rows = in_order(done)
+    rows = fan_out_in_order(
+        _fly_run,
+        jobs,
+        workers=workers,
+        ray_address=ray_address,
+        on_result=None if on_row is None else lambda _, row: on_row(row),
+    )
     m = sc.mission
     metrics = {
         "scenario": sc.name,
