@@ -1546,7 +1546,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     for variant, s in m["summary"]["by_variant"].items():
         print(f"{variant}: {json.dumps(s)}")
     print(f"aims: {json.dumps(m['summary']['aims'])}")
-    return 0
+    # As `hil bench run` and the other scenario modules: 1 when an aim is not met.
+    return 0 if all(a["met"] for a in m["summary"]["aims"].values()) else 1
 
 
 if __name__ == "__main__":

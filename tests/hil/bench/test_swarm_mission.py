@@ -222,6 +222,21 @@ def test_hil_bench_lists_the_mission_scenarios_and_refuses_what_they_cannot_do(
 
 
 @pytest.mark.slow
+def test_the_module_s_exit_status_is_its_aims(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`python -m hil.bench.swarm_mission` exits as `hil bench run` does: 1 when an aim is not met (one
+    run is fewer seeds than the paired aims need), with every aim printed."""
+    short = SCENARIO.replace("max_sim_s = 60.0", "max_sim_s = 12.0")
+    path = _write(tmp_path, short.replace('["auction"]', '["auction", "oracle"]'))
+    assert module_main([str(path), "--runs", "1", "--out", str(tmp_path / "out")]) == 1
+    aims = json.loads((tmp_path / "out" / "metrics.json").read_text())["summary"]["aims"]
+    assert not aims["over_oracle"]["met"] and "1 paired seeds: at least 5" in aims["over_oracle"]["note"]
+    assert aims["no_duplicates"]["met"]
+    assert '"over_oracle"' in capsys.readouterr().out
+    path = _write(tmp_path, short)  # the auction alone: its aims are met
+    assert module_main([str(path), "--runs", "1", "--out", str(tmp_path / "out2")]) == 0
+
+
+@pytest.mark.slow
 def test_runs_fanned_out_to_worker_processes_give_the_same_rows_in_the_same_order(tmp_path: Path) -> None:
     """Two variants on two seeds, 12 s of flight each, in this process and in two spawned workers (their
     own interpreters, their own hash seeds): the same rows but the wall time, listed in run and variant
