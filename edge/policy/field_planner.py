@@ -32,8 +32,14 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from edge.policy.errors import ObservationError, PolicyLoadError
-from edge.policy.observation import ACT_DIM, OBS_DIM, RAY_OFFSETS_RAD, ObservationSpec, split_array
+from edge.policy.errors import PolicyLoadError
+from edge.policy.observation import (
+    ACT_DIM,
+    RAY_OFFSETS_RAD,
+    ObservationSpec,
+    checked_array,
+    split_array,
+)
 
 F32 = npt.NDArray[np.float32]
 _OFF = np.asarray(RAY_OFFSETS_RAD)
@@ -95,12 +101,7 @@ class FieldPlannerRuntime:
 
     def step_array(self, obs: F32) -> F32:
         """The action [2] for one observation array [OBS_DIM]; bad input raises ObservationError."""
-        o = np.asarray(obs, dtype=np.float32)
-        if o.shape != (OBS_DIM,):
-            raise ObservationError(f"{self.source}: observation of shape {o.shape}, expected ({OBS_DIM},)")
-        if not np.all(np.isfinite(o)):
-            bad = [i for i in range(OBS_DIM) if not math.isfinite(float(o[i]))]
-            raise ObservationError(f"{self.source}: observation elements {bad} are not finite: {o.tolist()}")
+        o = checked_array(obs, self.source)
         self.steps += 1
         return np.asarray(field_actions(o[None, :], self.spec.obs, self.params)[0], dtype=np.float32)
 

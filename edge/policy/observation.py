@@ -160,6 +160,18 @@ def _finite(name: str, value: float, where: str) -> None:
         raise ObservationError(f"{where}: {name} = {value!r}: expected a finite number")
 
 
+def checked_array(obs: F32, where: str) -> F32:
+    """One observation array as float32 [OBS_DIM]; ObservationError naming `where` for another shape or a
+    non-finite element (what every controller that takes an array refuses)."""
+    o = np.asarray(obs, dtype=np.float32)
+    if o.shape != (OBS_DIM,):
+        raise ObservationError(f"{where}: observation of shape {o.shape}, expected ({OBS_DIM},)")
+    if not np.all(np.isfinite(o)):
+        bad = [i for i in range(OBS_DIM) if not math.isfinite(float(o[i]))]
+        raise ObservationError(f"{where}: observation elements {bad} are not finite: {o.tolist()}")
+    return o
+
+
 def observation_to_array(obs: NavObservation, spec: ObservationSpec, where: str = "observation") -> F32:
     """One validated observation as the policy's array [OBS_DIM]; NaN, inf or a wrong ray count raise."""
     if len(obs.ranges_m) != N_RAYS:

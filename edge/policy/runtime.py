@@ -25,7 +25,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import math
 import struct
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,6 +42,7 @@ from edge.policy.observation import (
     NavObservation,
     ObservationSpec,
     array_to_action,
+    checked_array,
     observation_to_array,
 )
 
@@ -376,12 +376,7 @@ class PolicyRuntime(RecurrentRuntime):
 
     def step_array(self, obs: F32) -> F32:
         """The action array for one observation array; bad input raises and changes nothing."""
-        o = np.asarray(obs, dtype=np.float32)
-        if o.shape != (OBS_DIM,):
-            raise ObservationError(f"{self.source}: observation of shape {o.shape}, expected ({OBS_DIM},)")
-        if not np.all(np.isfinite(o)):
-            bad = [i for i in range(OBS_DIM) if not math.isfinite(float(o[i]))]
-            raise ObservationError(f"{self.source}: observation elements {bad} are not finite: {o.tolist()}")
+        o = checked_array(obs, self.source)
         return self._advance(o)
 
     def act(self, obs: NavObservation) -> NavAction:
