@@ -77,12 +77,10 @@ the same rows: every run takes its randomness from its seed.
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import math
 import statistics
-import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -109,14 +107,13 @@ from edge.swarm.kinds import STATE
 from edge.swarm.link import core_input, outgoing
 from edge.swarm.lockstep import LockstepBus, LockstepLinkParams, LockstepPeerLink, Partition
 from edge.swarm.messages import own_state
-from hil.bench.fanout import check_fan_out, fan_out_in_order
+from hil.bench.fanout import fan_out_in_order
 from hil.bench.lockstep_daemon import LockstepDaemon
 from hil.bench.metrics import paired_difference
 from hil.bench.scenario import ScenarioError, _world
-from hil.bench.shipped import ScenarioFiles, check_variants
+from hil.bench.shipped import ScenarioFiles, check_variants, variant_scenario_main
 from hil.bench.swarm import SeparationMonitor
 from hil.bench.vision import FORWARD_MOUNT, LockstepVision, VisionSpec, target_camera_spec
-from hil.errors import ConfigError
 from hil.lockstep import LockstepWorld
 from hil.sim.sensors import SENSOR_PROFILES
 from hil.sim.vehicle import VehicleConfig
@@ -1508,46 +1505,21 @@ def report(m: Mapping[str, Any]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
+    return variant_scenario_main(
+        argv,
         prog="python -m hil.bench.swarm_mission",
         description="The swarm target mission on the JSBSim lockstep bench (auction, greedy, oracle).",
+        default="swarm_mission",
+        load=load_swarm_mission_scenario,
+        run=run_scenario,
+        line=line,
+        help={
+            "count": "N vehicles (the scenario's: 3; 5 and 8 too)",
+            "runs": "runs per variant (seeds seed..seed+runs-1)",
+            "variants": "comma-separated: auction,greedy,oracle",
+        },
+        options={"loss": (float, "peer message loss probability")},
     )
-    ap.add_argument("scenario", nargs="?", default="swarm_mission", help="a shipped name or a .toml path")
-    ap.add_argument("--count", type=int, default=None, help="N vehicles (the scenario's: 3; 5 and 8 too)")
-    ap.add_argument("--runs", type=int, default=None, help="runs per variant (seeds seed..seed+runs-1)")
-    ap.add_argument("--seed", type=int, default=None)
-    ap.add_argument("--variants", default=None, help="comma-separated: auction,greedy,oracle")
-    ap.add_argument("--loss", type=float, default=None, help="peer message loss probability")
-    ap.add_argument("--out", type=Path, default=None, help="metrics.json and report.md here")
-    ap.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
-    ap.add_argument("--ray", default=None, metavar="ADDRESS", help="run on this Ray cluster (HOST:PORT)")
-    args = ap.parse_args(argv)
-    try:
-        sc = load_swarm_mission_scenario(args.scenario).with_options(
-            count=args.count,
-            runs=args.runs,
-            seed=args.seed,
-            loss=args.loss,
-            variants=args.variants.split(",") if args.variants else None,
-        )
-        check_fan_out(args.workers, args.ray)
-    except ConfigError as exc:
-        print(exc, file=sys.stderr)
-        return 2
-    command = "python -m hil.bench.swarm_mission " + " ".join(argv if argv is not None else sys.argv[1:])
-    m = run_scenario(
-        sc,
-        args.out,
-        on_row=lambda row: print(line(row), flush=True),
-        command=command,
-        workers=args.workers,
-        ray_address=args.ray,
-    )
-    for variant, s in m["summary"]["by_variant"].items():
-        print(f"{variant}: {json.dumps(s)}")
-    print(f"aims: {json.dumps(m['summary']['aims'])}")
-    # As `hil bench run` and the other scenario modules: 1 when an aim is not met.
-    return 0 if all(a["met"] for a in m["summary"]["aims"].values()) else 1
 
 
 if __name__ == "__main__":

@@ -44,10 +44,8 @@ hil.bench.swarm_navigation`; the runs fan out (`hil.bench.fanout`) with the same
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -66,10 +64,10 @@ from edge.swarm.kinds import STATE
 from edge.swarm.link import core_input
 from edge.swarm.lockstep import LockstepBus, LockstepLinkParams, LockstepPeerLink
 from edge.swarm.messages import own_state
-from hil.bench.fanout import check_fan_out, fan_out_in_order
+from hil.bench.fanout import fan_out_in_order
 from hil.bench.lockstep_daemon import LockstepDaemon
 from hil.bench.scenario import ScenarioError, _world
-from hil.bench.shipped import ScenarioFiles, check_variants
+from hil.bench.shipped import ScenarioFiles, check_variants, variant_scenario_main
 from hil.bench.swarm import SeparationMonitor
 from hil.bench.swarm_mission import swarm_key
 from hil.errors import ConfigError
@@ -736,43 +734,20 @@ def report(m: Mapping[str, Any]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
+    return variant_scenario_main(
+        argv,
         prog="python -m hil.bench.swarm_navigation",
         description="N vehicles to N goals through held-out obstacle maps on the JSBSim lockstep bench.",
+        default="swarm_navigation",
+        load=load_swarm_navigation_scenario,
+        run=run_scenario,
+        line=line,
+        help={
+            "count": "N vehicles (the scenario's: 4)",
+            "runs": "runs per variant (maps first..first+runs-1)",
+            "variants": "comma-separated: policy,classical",
+        },
     )
-    ap.add_argument("scenario", nargs="?", default="swarm_navigation", help="a shipped name or a .toml path")
-    ap.add_argument("--count", type=int, default=None, help="N vehicles (the scenario's: 4)")
-    ap.add_argument("--runs", type=int, default=None, help="runs per variant (maps first..first+runs-1)")
-    ap.add_argument("--seed", type=int, default=None)
-    ap.add_argument("--variants", default=None, help="comma-separated: policy,classical")
-    ap.add_argument("--out", type=Path, default=None, help="metrics.json and report.md here")
-    ap.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
-    ap.add_argument("--ray", default=None, metavar="ADDRESS", help="run on this Ray cluster (HOST:PORT)")
-    args = ap.parse_args(argv)
-    try:
-        sc = load_swarm_navigation_scenario(args.scenario).with_options(
-            count=args.count,
-            runs=args.runs,
-            seed=args.seed,
-            variants=args.variants.split(",") if args.variants else None,
-        )
-        check_fan_out(args.workers, args.ray)
-    except ConfigError as exc:
-        print(exc, file=sys.stderr)
-        return 2
-    command = "python -m hil.bench.swarm_navigation " + " ".join(argv if argv is not None else sys.argv[1:])
-    m = run_scenario(
-        sc,
-        args.out,
-        on_row=lambda row: print(line(row), flush=True),
-        command=command,
-        workers=args.workers,
-        ray_address=args.ray,
-    )
-    for variant, s in m["summary"]["by_variant"].items():
-        print(f"{variant}: {json.dumps(s)}")
-    print(f"aims: {json.dumps(m['summary']['aims'])}")
-    return 0 if all(a["met"] for a in m["summary"]["aims"].values()) else 1
 
 
 if __name__ == "__main__":

@@ -219,6 +219,8 @@ def test_hil_bench_lists_the_mission_scenarios_and_refuses_what_they_cannot_do(
     path = _write(tmp_path)
     assert module_main([str(path), "--count", "1"]) == 2
     assert "--count: 1: a swarm mission needs at least 2 vehicles" in capsys.readouterr().err
+    assert module_main([str(path), "--loss", "2"]) == 2
+    assert "--loss: expected a probability in [0, 1), got 2.0" in capsys.readouterr().err
 
 
 @pytest.mark.slow
