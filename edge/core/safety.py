@@ -238,12 +238,13 @@ class SafetyLayer:
         self._mission_hold = ""
         if setpoint is None or setpoint.vel_ned_mps is None:
             return SafetyDecision(setpoint, (), "")
-        return self._separate(*self._prevent_collision(self._clip(setpoint, view), view))
+        sp, why = self._prevent_collision(self._clip(setpoint, view), view)
+        return self._separate(sp, view, why)
 
-    def _prevent_collision(self, sp: Setpoint, view: SafetyView) -> tuple[Setpoint, SafetyView, str]:
+    def _prevent_collision(self, sp: Setpoint, view: SafetyView) -> tuple[Setpoint, str]:
         """Slow a (clipped) velocity setpoint towards the ranger returns (`collision_prevention_m`)."""
         if self.p.collision_prevention_m <= 0 or sp.vel_ned_mps is None or not view.obstacles:
-            return sp, view, ""
+            return sp, ""
         brake = brake_for_obstacles(
             sp.vel_ned_mps,
             view.obstacles,
@@ -251,9 +252,9 @@ class SafetyLayer:
             self.p.collision_prevention_gain_per_s,
         )
         if not brake.changed:
-            return sp, view, ""
+            return sp, ""
         why = f"collision prevention: obstacle {brake.binding_m:.1f} m"
-        return Setpoint(sp.t_ns, brake.filtered_ned_mps, sp.pos_ned_m, sp.yaw_rad), view, why
+        return Setpoint(sp.t_ns, brake.filtered_ned_mps, sp.pos_ned_m, sp.yaw_rad), why
 
     def _separate(self, sp: Setpoint, view: SafetyView, reason: str) -> SafetyDecision:
         """Filter a (clipped) velocity setpoint against the peer tracks; the reason names a binding peer."""
