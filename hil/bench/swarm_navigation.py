@@ -101,6 +101,7 @@ TOP_KEYS: Final = (
     "navigation",
     "mission",
     "peers",
+    "safety",
 )
 
 
@@ -143,6 +144,15 @@ class PeersSpec:
 
 
 @dataclass(frozen=True, slots=True)
+class SafetySpec:
+    """The safety layer's collision prevention on every vehicle (the daemon's `[safety]` keys of the same
+    names, edge.core.safety.SafetyParams); the separation filter and the fence are the bench's."""
+
+    collision_prevention_m: float = 0.0
+    collision_prevention_gain_per_s: float = 1.0
+
+
+@dataclass(frozen=True, slots=True)
 class SwarmNavScenario:
     name: str
     path: Path
@@ -157,6 +167,7 @@ class SwarmNavScenario:
     navigation: NavSpec
     mission: MissionSpec
     peers: PeersSpec
+    safety: SafetySpec = SafetySpec()
 
     def map_seed(self, run: int) -> int:
         """The map run `run` (0-based) flies."""
@@ -251,6 +262,12 @@ def parse_swarm_navigation_scenario(data: Mapping[str, Any], path: Path) -> Swar
         r.error("peers.loss_probability", f"{peers.loss_probability}: expected a probability in [0, 1)")
     if not (peers.latency_s >= 0 and peers.jitter_s >= 0):
         r.error("peers.latency_s", "latency_s and jitter_s: expected numbers >= 0")
+    safety = r.overrides(SafetySpec, r.table(data, "safety"), "safety")
+    for key in ("collision_prevention_m", "collision_prevention_gain_per_s"):
+        try:
+            SafetyParams(**{key: getattr(safety, key)})
+        except ValueError as exc:
+            r.error(f"safety.{key}", str(exc))
     if r.errors or site is None:
         raise ScenarioError("\n".join(r.errors))
     return SwarmNavScenario(
@@ -267,6 +284,7 @@ def parse_swarm_navigation_scenario(data: Mapping[str, Any], path: Path) -> Swar
         navigation=nav,
         mission=mission,
         peers=peers,
+        safety=safety,
     )
 
 
@@ -307,6 +325,29 @@ def mission_params(sc: SwarmNavScenario, ep: SwarmEpisode, variant: str) -> Swar
 
 
 # ----------------------------------------------------------------------------- the flight
+def core_config(sc: SwarmNavScenario, world: World, sysid: int) -> CoreConfig:
+    """Vehicle `sysid`'s edge core: the bench's origin and velocity noise, the separation filter at
+    `vehicles.separation_m`, the fence at the arena, the scenario's collision prevention, its roster."""
+    a = world.arena
+    return CoreConfig(
+        origin=GeodeticOrigin(world.origin_lat_deg, world.origin_lon_deg, world.origin_alt_msl_m),
+        ground_alt_msl_m=world.origin_alt_msl_m,
+        horizontal=HorizontalFilterParams(vel_sigma_mps=0.2, accel_sigma_mps2=0.5),
+        safety=SafetyParams(
+            separation_enabled=True,
+            min_separation_m=sc.vehicles.separation_m,
+            fence_n_min_m=a.n_min_m,
+            fence_n_max_m=a.n_max_m,
+            fence_e_min_m=a.e_min_m,
+            fence_e_max_m=a.e_max_m,
+            collision_prevention_m=sc.safety.collision_prevention_m,
+            collision_prevention_gain_per_s=sc.safety.collision_prevention_gain_per_s,
+        ),
+        vehicle_id=sysid,
+        peer_ids=tuple(i for i in range(1, sc.vehicles.count + 1) if i != sysid),
+    )
+
+
 @dataclass
 class VehicleResult:
     sysid: int
@@ -344,23 +385,7 @@ class _Vehicle:
         self.vehicle = bench.vehicle(sysid)
         self.result = VehicleResult(sysid, start)
         self.mission = SwarmNavigation(params, sysid, roster, name=f"swarm_navigation-{sysid}")
-        a = world.arena
-        config = CoreConfig(
-            origin=GeodeticOrigin(world.origin_lat_deg, world.origin_lon_deg, world.origin_alt_msl_m),
-            ground_alt_msl_m=world.origin_alt_msl_m,
-            horizontal=HorizontalFilterParams(vel_sigma_mps=0.2, accel_sigma_mps2=0.5),
-            safety=SafetyParams(
-                separation_enabled=True,
-                min_separation_m=sc.vehicles.separation_m,
-                fence_n_min_m=a.n_min_m,
-                fence_n_max_m=a.n_max_m,
-                fence_e_min_m=a.e_min_m,
-                fence_e_max_m=a.e_max_m,
-            ),
-            vehicle_id=sysid,
-            peer_ids=tuple(i for i in roster if i != sysid),
-        )
-        self.core = Core(config, self.mission)
+        self.core = Core(core_config(sc, world, sysid), self.mission)
         self.link: LockstepPeerLink = bus.attach(sysid, roster, key, swarm_name="navigation")
         self.daemon = LockstepDaemon(
             bench, sysid, self.core, tick_hz=50.0, before_tick=self.before_tick, on_tick=self.on_tick

@@ -16,8 +16,10 @@ from hil.bench.swarm import SeparationMonitor
 from hil.bench.swarm_navigation import (
     VehicleResult,
     clopper_pearson,
+    core_config,
     load_swarm_navigation_scenario,
     run_scenario,
+    run_world,
     score_run,
     summarize,
     swarm_episode,
@@ -68,6 +70,17 @@ def test_the_shipped_scenario_flies_four_vehicles_on_held_out_maps() -> None:
         ("runs = 1", "runz = 1", "runz: unknown key"),
         ("count = 2", "count = 2\n[peers]\nloss_probability = 1.0", "peers.loss_probability: 1.0"),
         ("count = 2", "count = 2\n[mission]\nland_within_m = 1.5", "mission.land_within_m: 1.5: expected"),
+        (
+            "count = 2",
+            "count = 2\n[safety]\ncollision_prevention_m = -0.5",
+            "safety.collision_prevention_m: SafetyParams.collision_prevention_m must be a number >= 0",
+        ),
+        (
+            "count = 2",
+            "count = 2\n[safety]\ncollision_prevention_gain_per_s = 0",
+            "safety.collision_prevention_gain_per_s: SafetyParams.collision_prevention_gain_per_s must be",
+        ),
+        ("count = 2", "count = 2\n[safety]\nmin_separation_m = 3.0", "safety.min_separation_m: unknown key"),
     ],
 )
 def test_a_bad_scenario_is_refused_naming_its_key(tmp_path: Path, old: str, new: str, message: str) -> None:
@@ -90,6 +103,21 @@ def test_hil_bench_lists_it_and_refuses_what_it_cannot_do(
     assert module_main([str(path), "--count", "9"]) == 2
     assert "--count: 9: expected 2..8 vehicles" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_collision_prevention_reaches_every_vehicles_core(tmp_path: Path) -> None:
+    """`[safety]` sets the safety layer's collision prevention on each vehicle's core (off when absent),
+    beside the bench's separation filter, fence and roster."""
+    sc = load_swarm_navigation_scenario(_write(tmp_path))
+    world = run_world(sc, sc.map_seed(0))
+    assert core_config(sc, world, 1).safety.collision_prevention_m == 0.0
+    text = SCENARIO + "\n[safety]\ncollision_prevention_m = 0.5\ncollision_prevention_gain_per_s = 2.0\n"
+    sc = load_swarm_navigation_scenario(_write(tmp_path, text))
+    for sysid, peers in ((1, (2,)), (2, (1,))):
+        cfg = core_config(sc, world, sysid)
+        assert cfg.safety.collision_prevention_m == 0.5 and cfg.safety.collision_prevention_gain_per_s == 2.0
+        assert cfg.safety.separation_enabled and cfg.safety.min_separation_m == sc.vehicles.separation_m
+        assert cfg.vehicle_id == sysid and cfg.peer_ids == peers
 
 
 def _vehicle(sysid: int, goal: int | None, **kw: Any) -> VehicleResult:
