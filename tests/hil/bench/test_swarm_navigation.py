@@ -51,6 +51,8 @@ def test_the_shipped_scenario_flies_four_vehicles_on_held_out_maps() -> None:
     assert sc.navigation.first_map_seed == 1_000_000_000 and sc.map_seed(19) == 1_000_000_019
     assert sc.mission.policy_path.name == "layered-rsac_quad.onnx" and sc.mission.policy_path.is_file()
     assert sc.mission.planner_path.name == "planner_quad.json" and sc.mission.planner_path.is_file()
+    # The safety layer's collision prevention, as the single-vehicle navigation scenario flies it.
+    assert core_config(sc, run_world(sc, sc.map_seed(0)), 1).safety.collision_prevention_m == 0.5
     ep = swarm_episode(sc, sc.map_seed(0))
     assert ep.starts_ne_m.shape == (4, 2) and ep.targets_ne_m.shape == (4, 2)
 
