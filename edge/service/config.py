@@ -477,6 +477,7 @@ FIELD_RULES: Final[Mapping[tuple[type[Any], str], Rule]] = {
     (NavigationMissionParams, "loop_approach_mps"): positive,
     (NavigationMissionParams, "loop_approach_clear_m"): positive,
     (NavigationMissionParams, "velocity_lead_gain"): non_negative,
+    (NavigationMissionParams, "time_scale"): between(1e-3, 1.0),
 }
 
 

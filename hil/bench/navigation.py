@@ -14,8 +14,9 @@ the policy on the autopilot's OBSTACLE_DISTANCE, land at the goal. Each run is j
 - navigate: the first policy step (phase "navigate"); arrival: the mission's "landing" phase (or
   "stopping" when it does not land), entered when the fused position is within C of the goal;
 - success: arrival within the kinematic environment's step budget (preset max_steps x step_s of
-  navigation) and no crash in the whole run; collision: the vehicle touched an obstacle (the simulator's
-  contact test on the truth; the kinematic environment counts a pass within collision_margin_m);
+  navigation, over the mission's time_scale) and no crash in the whole run; collision: the vehicle
+  touched an obstacle (the simulator's contact test on the truth; the kinematic environment counts a
+  pass within collision_margin_m);
   timeout: no arrival within the budget and no crash;
 - path: the true horizontal path from the first policy step to the arrival (trace samples, linearly
   interpolated at both ends); extra distance ratio = (path - straight) / straight with straight =
@@ -187,7 +188,7 @@ def run_outcome(nav: NavigationSpec, trace: RunTrace, map_seed: int) -> NavOutco
         navigate_t_s=t_nav,
         arrive_t_s=t_arr,
         navigate_s=(t_arr - t_nav) if t_nav is not None and t_arr is not None else None,
-        budget_s=p.max_steps * p.step_s,
+        budget_s=p.max_steps * p.step_s / nav.mission.time_scale,
         path_m=path,
         straight_m=straight_m(nav, map_seed),
         crash=trace.crash,

@@ -28,6 +28,13 @@ again.
 Lag compensation (`velocity_lead_gain`, off by default): the velocity setpoint leads the model's
 velocity by the gain times the vehicle's lag behind it.
 
+Time scale (`time_scale`, 1 by default): the policy's model flown slower in time, the same in space. The
+paper's model changes heading and speed per step, so a model whose steps are step_s / time_scale apart
+and whose velocity is time_scale times the model's speed along its heading flies the same path as the
+policy's own model, over 1 / time_scale the time; the policy sees the model's own speed, as in training.
+What changes is the vehicle: its lags and its acceleration limit bite less when turns and speed changes
+come time_scale times as fast.
+
 Safety response at run time: a missing position, a missing or stale scan, a ranger with no valid reading
 for longer than `ranger_bridge_s` (or none yet), a non-finite observation or action make the mission
 hold position (zero horizontal velocity, holding the height) and log why; the policy's state is left as
@@ -160,6 +167,9 @@ class NavigationMissionParams:
     """Lag compensation: the velocity setpoint is the model's velocity plus this gain times the model's
     velocity minus the vehicle's (a first-order lag tau then follows the model as tau / (1 + gain)); the
     safety layer's speed limit still clips it. 0: the model's velocity as it is."""
+    time_scale: float = 1.0
+    """The policy's model slowed in time (module docstring): velocity setpoints time_scale times the
+    model's, policy steps step_s / time_scale apart; in (0, 1], 1: the policy's own clock."""
 
 
 @dataclass
@@ -222,6 +232,10 @@ class NavigationMission(PhasedMission):
             raise PolicyError(
                 f"navigation mission: loop_approach_m = {p.loop_approach_m!r}: expected a number >= 0"
             )
+        if not (math.isfinite(p.time_scale) and 0.0 < p.time_scale <= 1.0):
+            raise PolicyError(
+                f"navigation mission: time_scale = {p.time_scale!r}: expected a number in (0, 1]"
+            )
         for name in (
             "loop_turn_rad",
             "loop_progress_m",
@@ -252,6 +266,11 @@ class NavigationMission(PhasedMission):
     def start_ne_m(self) -> tuple[float, float] | None:
         """Where the policy took over (for the extra distance ratio)."""
         return self._start_ne_m
+
+    @property
+    def step_ns(self) -> int:
+        """Time between policy steps: the policy's step_s, over time_scale."""
+        return round(self.policy.spec.obs.step_s / self.params.time_scale * NS)
 
     @property
     def command_attempts(self) -> int:
@@ -389,9 +408,9 @@ class NavigationMission(PhasedMission):
             if self._looping(pos, t):
                 self._next_policy_ns = t
                 return self._recovering(view)
-            self._next_policy_ns += round(self.policy.spec.obs.step_s * NS)
+            self._next_policy_ns += self.step_ns
             if self._next_policy_ns <= t:  # a long gap (a hold): restart the step clock from now
-                self._next_policy_ns = t + round(self.policy.spec.obs.step_s * NS)
+                self._next_policy_ns = t + self.step_ns
         return MissionOutput(self.phase, setpoint=self._setpoint(view, self._led(view)))
 
     def _led(self, view: MissionView) -> tuple[float, float]:
@@ -542,9 +561,7 @@ class NavigationMission(PhasedMission):
         turned = (float(w[0]) - self._heading_rad + math.pi) % (2.0 * math.pi) - math.pi
         self._winding_rad += turned
         self._heading_rad, self._speed_mps = float(w[0]), float(v[0])
-        self._velocity_ne = (
-            self._speed_mps * math.cos(self._heading_rad),
-            self._speed_mps * math.sin(self._heading_rad),
-        )
+        flown = self._speed_mps * self.params.time_scale
+        self._velocity_ne = (flown * math.cos(self._heading_rad), flown * math.sin(self._heading_rad))
         self.policy_steps += 1
         return None

@@ -385,6 +385,10 @@ def test_turning_most_of_a_turn_onto_the_goal_is_not_a_loop(tmp_path: Path) -> N
         ("loop_approach_clear_m", math.nan, r"loop_approach_clear_m = nan: expected a number > 0"),
         ("velocity_lead_gain", -0.5, r"velocity_lead_gain = -0\.5: expected a number >= 0"),
         ("velocity_lead_gain", math.nan, r"velocity_lead_gain = nan: expected a number >= 0"),
+        ("time_scale", 0.0, r"time_scale = 0\.0: expected a number in \(0, 1\]"),
+        ("time_scale", -0.5, r"time_scale = -0\.5: expected a number in \(0, 1\]"),
+        ("time_scale", 1.5, r"time_scale = 1\.5: expected a number in \(0, 1\]"),
+        ("time_scale", math.nan, r"time_scale = nan: expected a number in \(0, 1\]"),
     ],
 )
 def test_bad_loop_supervisor_values_are_refused(
@@ -415,6 +419,30 @@ def test_the_velocity_lead_adds_the_gain_times_the_vehicles_lag_behind_the_model
     # A vehicle on the model's velocity gets the model's velocity; without a velocity, no lead.
     assert led.step(view(4.35, vel_ne_mps=(0.0, 0.4))).setpoint.vel_ned_mps[:2] == pytest.approx((0.0, 0.4))  # type: ignore[union-attr, index]
     assert led.step(view(4.38, vel_ne_mps=None)).setpoint.vel_ned_mps[:2] == pytest.approx((0.0, 0.4))  # type: ignore[union-attr, index]
+
+
+# ----------------------------------------------------------------------------- time scale
+def test_a_time_scale_flies_the_models_path_slower_each_step_as_far(tmp_path: Path) -> None:
+    path = tmp_path / "straight.safetensors"
+    sha = constant_policy(path, (0.0, 0.5))
+    plain = NavigationMission(NavigationMissionParams(path, sha, 0.0, 10.0, align_s=1.0))
+    slow = NavigationMission(replace(plain.params, time_scale=0.5))
+    for m in (plain, slow):
+        navigating(m)
+    # The model's first step from rest is 0.2 m/s along the heading (east); the slow mission flies half.
+    v_plain = plain.step(view(4.1)).setpoint.vel_ned_mps  # type: ignore[union-attr]
+    v_slow = slow.step(view(4.1)).setpoint.vel_ned_mps  # type: ignore[union-attr]
+    assert v_plain[:2] == pytest.approx((0.0, 0.2), abs=1e-6)  # type: ignore[index]
+    assert v_slow[:2] == pytest.approx((0.0, 0.1), abs=1e-6)  # type: ignore[index]
+    assert (plain.step_ns, slow.step_ns) == (int(0.2 * S), int(0.4 * S))
+    # Each step as far as the policy's own: half the speed for twice the time.
+    assert v_slow[1] * slow.step_ns == pytest.approx(v_plain[1] * plain.step_ns)  # type: ignore[index]
+    # The next policy step comes 0.4 s later, with the model's second step (0.4 m/s) flown at half.
+    slow.step(view(4.31))
+    assert slow.policy_steps == 1
+    out = slow.step(view(4.51))
+    assert slow.policy_steps == 2
+    assert out.setpoint.vel_ned_mps[:2] == pytest.approx((0.0, 0.2), abs=1e-6)  # type: ignore[union-attr, index]
 
 
 def circling_round_its_goal(tmp_path: Path) -> NavigationMission:

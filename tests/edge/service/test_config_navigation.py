@@ -63,9 +63,10 @@ def test_the_example_config_loads_the_committed_quad_policy_and_builds_the_missi
     assert p.policy_path == (ROOT / "models" / "policy" / "layered-rsac_quad.onnx").resolve()
     sums = (ROOT / "models" / "policy" / "SHA256SUMS").read_text()
     assert f"{p.policy_sha256}  layered-rsac_quad.onnx" in sums
-    assert (p.goal_n_m, p.goal_e_m, p.altitude_m) == (12.0, 4.0, 3.0)
+    assert (p.goal_n_m, p.goal_e_m, p.altitude_m, p.time_scale) == (12.0, 4.0, 3.0, 0.75)
     mission = c.mission.build()
     assert isinstance(mission, NavigationMission) and mission.policy.spec.obs.step_s == pytest.approx(0.2)
+    assert mission.step_ns == round(0.2 / 0.75 * 1e9)  # the policy's step over the time scale
 
 
 def test_the_policy_path_is_relative_to_the_config_and_the_defaults_apply(
@@ -84,7 +85,7 @@ def test_the_loop_supervisor_is_set_from_the_mission_section(
     keys = (
         "max_loop_recoveries = 0\nloop_turn_rad = 4.5\nloop_progress_m = 1.0\nloop_recover_s = 3.0\n"
         "velocity_lead_gain = 0.5\nloop_approach_m = 0.0\nloop_approach_mps = 0.8\n"
-        "loop_approach_clear_m = 0.3\n"
+        "loop_approach_clear_m = 0.3\ntime_scale = 0.75\n"
     )
     c = load_config(
         config(
@@ -103,6 +104,7 @@ def test_the_loop_supervisor_is_set_from_the_mission_section(
         0.8,
         0.3,
     )
+    assert p.time_scale == 0.75
     mission = c.mission.build()
     assert isinstance(mission, NavigationMission) and mission.loop_recoveries == 0
 
@@ -167,6 +169,9 @@ def test_an_unknown_mission_key_gets_a_did_you_mean(tmp_path: Path, policy: tupl
         ("loop_approach_mps", "0.0", "mission.loop_approach_mps: expected a value > 0, got 0.0"),
         ("loop_approach_clear_m", "nan", "mission.loop_approach_clear_m: expected a finite number, got nan"),
         ("velocity_lead_gain", "-1.0", "mission.velocity_lead_gain: expected a value >= 0, got -1.0"),
+        ("time_scale", "0.0", "mission.time_scale: expected a value in [0.001, 1], got 0.0"),
+        ("time_scale", "1.5", "mission.time_scale: expected a value in [0.001, 1], got 1.5"),
+        ("time_scale", "nan", "mission.time_scale: expected a finite number, got nan"),
         ("loop_recover_s", '"2 s"', "mission.loop_recover_s: expected a number, got a string '2 s'"),
     ],
 )

@@ -75,3 +75,4 @@ def test_a_navigation_run_gives_the_same_verdict_and_a_like_path_in_both_modes(t
     assert a["crash"] == b["crash"] == "" and proc.metrics["per_run"][0]["mission_phase"] == "done"
     edge_toml = (tmp_path / "process" / "runs" / "020-fused" / "edge.toml").read_text()
     assert 'kind = "navigation"' in edge_toml and "layered-rsac_quad.onnx" in edge_toml
+    assert "time_scale = 0.75" in edge_toml  # the scenario's mission keys reach the daemon's config

@@ -102,6 +102,49 @@ def test_a_straight_policy_on_a_clear_map_flies_the_straight_line_in_both_worlds
     assert 0.0 < row["extra_ratio"] < 0.1
 
 
+def test_a_time_scale_flies_the_same_line_in_twice_the_time_within_a_budget_twice_as_long(
+    tmp_path: Path, straight: tuple[Path, str]
+) -> None:
+    rows = []
+    for scale in (1.0, 0.5):
+        p = scenario(
+            tmp_path,
+            *straight,
+            first_map=CLEAR_MAP,
+            **{
+                'heading = "map"': 'heading = "goal"',
+                "time_scale = 0.75": f"time_scale = {scale}",
+            },
+        )
+        outcome = run_scenario(load_scenario(p), out_dir=tmp_path / f"out{scale}")
+        assert outcome.passed
+        (row,) = outcome.metrics["navigation_table"]
+        rows.append(row)
+    plain, slow = rows
+    assert slow["success"] and slow["kinematic_extra_ratio"] == plain["kinematic_extra_ratio"]
+    # The model's path in space, flown at half the speed: as straight, about twice the time.
+    assert slow["extra_ratio"] < 0.1 and slow["path_m"] == pytest.approx(plain["path_m"], rel=0.05)
+    assert slow["navigate_s"] == pytest.approx(2.0 * plain["navigate_s"], rel=0.15)
+
+
+def test_the_step_budget_is_counted_in_policy_steps_whatever_the_time_scale(tmp_path: Path) -> None:
+    from hil.bench.navigation import run_outcome
+    from hil.bench.trace import RunTrace
+
+    tr = RunTrace("001-fused", "fused", 1, "lockstep", (0.0, 0.0, 0.0), (5.0, 0.0), 3.0)
+    tr.phases = [(10.0, "navigate"), (10.0 + 120.0, "landing")]  # 120 s: over 400 x 0.2 s, under 400 x 0.4
+    budgets = {}
+    for scale in (1.0, 0.5):
+        sub = {"time_scale = 0.75": f"time_scale = {scale}"}
+        nav = load_scenario(
+            scenario(tmp_path, QUAD_POLICY, _quad_sha(), first_map=SHORT_MAP, **sub)
+        ).navigation
+        assert nav is not None
+        o = run_outcome(nav, tr, SHORT_MAP)
+        budgets[scale] = (o.budget_s, o.in_budget)
+    assert budgets == {1.0: (pytest.approx(80.0), False), 0.5: (pytest.approx(160.0), True)}
+
+
 def test_flying_into_a_pole_is_a_collision_a_failed_run_and_exit_1(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -129,7 +172,8 @@ def test_collision_prevention_holds_a_policy_flying_at_a_pole_off_it(tmp_path: P
     path = tmp_path / "fast.safetensors"
     sha = constant_policy(path, (0.0, 0.99), QUAD.obs_spec)
     p = scenario(tmp_path, path, sha, first_map=POLE_MAP, **{'heading = "map"': 'heading = "goal"'})
-    text = p.read_text().replace("max_sim_s = 110.0", "max_sim_s = 30.0")
+    assert "max_sim_s = 125.0" in p.read_text()
+    text = p.read_text().replace("max_sim_s = 125.0", "max_sim_s = 30.0")
     p.write_text(text)
     outcome = run_scenario(load_scenario(p), out_dir=tmp_path / "out")
     (row,) = outcome.metrics["navigation_table"]
@@ -215,7 +259,7 @@ def test_a_non_finite_or_missing_ray_through_the_core_holds_position_says_why_an
             angles[2] = float(bad["angle"])  # type: ignore[arg-type]
         else:
             dists[int(bad["ray"])] = bad["value"]  # type: ignore[call-overload]
-        t += round(0.2e9)  # a policy step is due at every tick here
+        t += mission.step_ns  # a policy step is due at every tick here (0.2 s over the time scale)
         core.handle(ObstacleScan(t, tuple(angles), tuple(dists), good.max_m))
         steps, state = mission.policy_steps, mission.policy.state.copy()
         out = core.tick(t)
@@ -224,7 +268,7 @@ def test_a_non_finite_or_missing_ray_through_the_core_holds_position_says_why_an
         assert re.search(why, out.phase), out.phase
         assert mission.policy_steps == steps and (mission.policy.state == state).all()
         assert any("holding position" in r.message and re.search(why, r.message) for r in caplog.records)
-        t += round(0.2e9)
+        t += mission.step_ns
         core.handle(ObstacleScan(t, good.angles_rad, good.distances_m, good.max_m))
         out = core.tick(t)
         assert out.phase == "navigate" and mission.policy_steps == steps + 1
@@ -261,6 +305,11 @@ def test_a_non_finite_or_missing_ray_through_the_core_holds_position_says_why_an
             r"mission\.altitude_m: expected a value > 0, got -3\.0",
         ),
         ({"altitude_m = 3.0": "goal_n_m = 3.0"}, "", r"mission\.goal_n_m: set by each run's map"),
+        (
+            {"time_scale = 0.75": "time_scale = 0.0"},
+            "",
+            r"mission\.time_scale: expected a value in \[0\.001, 1\], got 0\.0",
+        ),
         ({'world = "empty"': 'world = "arena"'}, "", r"world: a navigation scenario's world is the site"),
         (
             {'variants = ["fused"]': 'variants = ["fused", "raw"]'},
