@@ -127,22 +127,11 @@ def search_delay_m(
 ) -> float:
     """How much longer a vehicle's search gets if it flies from pos_ne_m to target_ne_m and then on with
     its search, waypoint k next (metres, >= 0): out to the target, from there along what is left of the
-    search, less what was left from where it is. The waypoints its straight way out passes within
-    leave_radius_m of are passed (`SwarmTargets` passes them so in transit, and does not fly back to a
-    corner it turned off from nearby). 0 when no search is left (a vehicle done with its strip takes a
-    target for its flight time alone)."""
+    search, less what was left from where it is. Leaving, the waypoints within leave_radius_m of it are
+    passed (`SwarmTargets` does not fly back to a corner it turned off from nearby). 0 when no search is
+    left (a vehicle done with its strip takes a target for its flight time alone)."""
     if k >= len(waypoints):
         return 0.0
-    left = k
-    while left < len(waypoints) and _to_segment_m(waypoints[left], pos_ne_m, target_ne_m) <= leave_radius_m:
-        left += 1
+    left = passed_waypoints(pos_ne_m, waypoints, k, leave_radius_m)
     after = math.dist(pos_ne_m, target_ne_m) + remaining_m(target_ne_m, waypoints, left)
     return max(0.0, after - remaining_m(pos_ne_m, waypoints, k))
-
-
-def _to_segment_m(p: NE, a: NE, b: NE) -> float:
-    """The distance from p to the segment a-b."""
-    dn, de = b[0] - a[0], b[1] - a[1]
-    span = dn * dn + de * de
-    u = 0.0 if span <= 0 else max(0.0, min(1.0, ((p[0] - a[0]) * dn + (p[1] - a[1]) * de) / span))
-    return math.dist(p, (a[0] + u * dn, a[1] + u * de))

@@ -45,20 +45,6 @@ def test_the_search_delay_of_a_target_is_the_detour_it_adds_to_what_is_left_of_t
     )
 
 
-def test_a_lane_start_passed_on_the_way_out_is_not_flown_back_to() -> None:
-    """On the start line, 5.7 m from its lane's start (0, 28), a vehicle prices the raised target of
-    mission_field (15, 24): its way out passes 4 m from that start, within the leave radius, so the mission
-    passes it in transit and goes on up the lane after the service; the delay is the detour from there, not
-    a flight back to the start. Before, the start counted as passed only within the leave radius of where
-    the vehicle was: its neighbour, whose start lay straight ahead, was 14 s cheaper (JSBSim N = 5, seed 1,
-    5.7 s) and took the target from its lane in the middle of the field."""
-    lane = [(0.0, 28.0), (40.0, 28.0)]
-    here, raised = (-4.0, 24.0), (15.0, 24.0)
-    delay = search_delay_m(here, raised, lane, 0, 5.0)
-    assert delay == pytest.approx(max(0.0, 19.0 + math.hypot(25, 4) - math.hypot(4, 4) - 40.0))
-    assert delay < 1.0
-
-
 def _flown(search: SwarmSearch | None) -> dict[int, int | None]:
     """Vehicles 1 (lane e = 10) and 2 (lane e = 30) of a 40 x 40 m area, each up its lane; vehicle 1 is at
     (18, 10), vehicle 2 at (4, 30), when vehicle 1's camera fixes a target at (24, 25): 16.2 m from vehicle
