@@ -66,7 +66,7 @@ from edge.core.missions.exploration import (
 from edge.core.missions.landing import FixedPointLanding, FixedPointLandingParams
 from edge.core.missions.local_targets import LocalGreedyAssigner
 from edge.core.missions.navigation import NavigationMission, NavigationMissionParams
-from edge.core.missions.swarm_assigner import SwarmAssigner, SwarmSearch
+from edge.core.missions.swarm_assigner import SwarmAssigner
 from edge.core.missions.swarm_navigation import (
     CONTROLLERS,
     SwarmNavigation,
@@ -196,8 +196,7 @@ def _swarm_targets(params: SwarmTargetsParams, swarm: SwarmConfig | None) -> Mis
     if swarm is None:  # pragma: no cover - refused at parse time (_swarm_targets_checks)
         raise ConfigError("mission.assigner: 'auction' needs a [swarm] section")
     costs = CostModel(PathPlanner(()), CostParams(cruise_speed_mps=params.cruise_speed_mps))
-    search = SwarmSearch.of(params)
-    return SwarmTargets(params, SwarmAssigner(swarm.vehicle_id, swarm.ids, costs, search=search))
+    return SwarmTargets(params, SwarmAssigner(swarm.vehicle_id, swarm.ids, costs))
 
 
 def _swarm_navigation(params: SwarmNavigationParams, swarm: SwarmConfig | None) -> Mission:

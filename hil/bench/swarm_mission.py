@@ -96,7 +96,7 @@ from edge.core.estimation import GeodeticOrigin, HorizontalFilterParams
 from edge.core.estimation.geolocation import GroundFix
 from edge.core.missions.local_targets import LocalGreedyAssigner
 from edge.core.missions.search import NE, SearchPatternError
-from edge.core.missions.swarm_assigner import SwarmAssigner, SwarmSearch
+from edge.core.missions.swarm_assigner import SwarmAssigner
 from edge.core.missions.swarm_targets import Assignment, SwarmTargets, SwarmTargetsParams, TargetAssigner
 from edge.core.pipeline import Core, CoreConfig, TickOutput
 from edge.core.safety import SafetyParams
@@ -802,7 +802,7 @@ class _Vehicle:
         params = mission_params(sc, sysid - 1, variant)
         assigner: TargetAssigner
         if variant == "auction":
-            assigner = SwarmAssigner(sysid, roster, cost_model(sc), search=SwarmSearch.of(params))
+            assigner = SwarmAssigner(sysid, roster, cost_model(sc))
         elif variant == "greedy":
             assigner = LocalGreedyAssigner()
         else:

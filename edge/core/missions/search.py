@@ -103,35 +103,3 @@ def roster_index(vehicle_id: int, roster: Sequence[int]) -> int:
     if vehicle_id not in ids:
         raise SearchPatternError(f"vehicle {vehicle_id} is not in the roster {ids}")
     return ids.index(vehicle_id)
-
-
-def passed_waypoints(pos_ne_m: NE, waypoints: Sequence[NE], k: int, radius_m: float) -> int:
-    """The index of the first waypoint from k on that is further than radius_m from pos_ne_m: those before
-    it are passed (the lawnmower's waypoints are flown in order)."""
-    while k < len(waypoints) and math.dist(pos_ne_m, waypoints[k]) <= radius_m:
-        k += 1
-    return k
-
-
-def remaining_m(pos_ne_m: NE, waypoints: Sequence[NE], k: int) -> float:
-    """The length of the search left from pos_ne_m with waypoint k next: straight to it, then along the rest
-    of the lawnmower (0 when none is left)."""
-    if k >= len(waypoints):
-        return 0.0
-    rest = sum(math.dist(waypoints[i], waypoints[i + 1]) for i in range(k, len(waypoints) - 1))
-    return math.dist(pos_ne_m, waypoints[k]) + rest
-
-
-def search_delay_m(
-    pos_ne_m: NE, target_ne_m: NE, waypoints: Sequence[NE], k: int, leave_radius_m: float
-) -> float:
-    """How much longer a vehicle's search gets if it flies from pos_ne_m to target_ne_m and then on with
-    its search, waypoint k next (metres, >= 0): out to the target, from there along what is left of the
-    search, less what was left from where it is. Leaving, the waypoints within leave_radius_m of it are
-    passed (`SwarmTargets` does not fly back to a corner it turned off from nearby). 0 when no search is
-    left (a vehicle done with its strip takes a target for its flight time alone)."""
-    if k >= len(waypoints):
-        return 0.0
-    left = passed_waypoints(pos_ne_m, waypoints, k, leave_radius_m)
-    after = math.dist(pos_ne_m, target_ne_m) + remaining_m(target_ne_m, waypoints, left)
-    return max(0.0, after - remaining_m(pos_ne_m, waypoints, k))

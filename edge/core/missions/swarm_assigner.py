@@ -32,16 +32,6 @@ mission's `TargetAssigner` interface, one per daemon.
                    switching and crowding; the own row's by the target this vehicle flies to, the
                    peers' by their claims), one auction round, its `ClaimSet` to the outbox; the target
                    the auction gives this vehicle, where the map has it now
-    search delay   with `search` given (`SwarmSearch`, the mission's partitioned search), every vehicle with
-                   search left pays on each target, beside its flight time, the time its search is delayed:
-                   out to the target, then from there along what is left of its lawnmower, less what was
-                   left from where it is (`search.search_delay_m`, at the cruise speed), plus the service
-                   time; a vehicle done with its strip pays its flight alone. Each vehicle's lawnmower is
-                   made from the first position known of it (own, or its peer track) and followed from its
-                   positions with the mission's rules (waypoints passed within the waypoint radius, or the
-                   leave radius while it holds a target), so every daemon prices every row alike. Before,
-                   by flight time alone, the vehicles left their lanes for whatever target was nearest and
-                   the ground they left was searched late
     serviced       the map and the auction mark it; the claims carry it to every peer (a grow-only set)
     resync         a peer heard again after `resync_after_s` unheard (a partition healed, its daemon came
                    back), or heard first while this map holds confirmed targets (a late joiner): at the next
@@ -89,15 +79,8 @@ from edge.core.allocation.auction import AuctionParams, AuctionVehicle, ClaimSet
 from edge.core.allocation.cost import CostModel
 from edge.core.estimation.geolocation import GroundFix
 from edge.core.estimation.targets import TargetMap, TargetMapParams, TargetTrack
-from edge.core.missions.search import (
-    NE,
-    SearchArea,
-    passed_waypoints,
-    roster_index,
-    search_delay_m,
-    search_waypoints,
-)
-from edge.core.missions.swarm_targets import Assignment, Sees, SwarmTargetsParams
+from edge.core.missions.search import NE
+from edge.core.missions.swarm_targets import Assignment, Sees
 from edge.core.types import GeoObservation, PeerClaims, PeerTargets
 
 if TYPE_CHECKING:
@@ -173,41 +156,6 @@ class SwarmAssignerParams:
             )
 
 
-@dataclass(frozen=True, slots=True)
-class SwarmSearch:
-    """The swarm's partitioned search as every vehicle's `SwarmTargets` flies it, for the search term of
-    the cost (see the module docstring: search delay): the area, cut into one strip per roster vehicle, its
-    lane spacing, the waypoint radius, the service time and the cruise speed."""
-
-    area: SearchArea
-    lane_spacing_m: float
-    waypoint_radius_m: float
-    leave_radius_m: float
-    service_s: float
-    cruise_speed_mps: float
-
-    @classmethod
-    def of(cls, p: SwarmTargetsParams) -> SwarmSearch:
-        """The search the mission of these parameters flies."""
-        return cls(
-            p.area(),
-            p.lane_spacing_m,
-            p.waypoint_radius_m,
-            p.leave_radius_m(),
-            p.service_s,
-            p.cruise_speed_mps,
-        )
-
-
-@dataclass
-class _SearchProgress:
-    """One vehicle's lawnmower (from where it was first known) and its next waypoint, as this daemon
-    follows it from the vehicle's positions."""
-
-    waypoints: list[NE]
-    next_waypoint: int = 0
-
-
 class SwarmAssigner:
     """The target map and auction of one daemon behind the mission's assigner interface."""
 
@@ -219,13 +167,9 @@ class SwarmAssigner:
         params: SwarmAssignerParams | None = None,
         map_params: TargetMapParams | None = None,
         auction_params: AuctionParams | None = None,
-        search: SwarmSearch | None = None,
     ) -> None:
         self.vehicle_id = vehicle_id
         self.roster = frozenset(roster) | {vehicle_id}
-        self.search = search
-        """The swarm's search (None: no search term in the costs, each target priced by flight alone)."""
-        self._search: dict[int, _SearchProgress] = {}  # vehicle -> its lawnmower and progress
         self.params = params or SwarmAssignerParams()
         self.costs = costs
         self.map = TargetMap(map_params or TargetMapParams(), vehicle_id, self.roster)
@@ -420,8 +364,6 @@ class SwarmAssigner:
         """Where a peer is now (its track), for its estimated cost row."""
         if peer_id in self.roster and peer_id != self.vehicle_id and all(math.isfinite(x) for x in pos_ne_m):
             self.peers_ne_m[peer_id] = pos_ne_m
-            if peer_id not in self._search:
-                self._follow_search(peer_id, pos_ne_m, False)  # its lawnmower from where it starts
 
     def receive_observations(self, sender_id: int, observations: Sequence[GeoObservation], t_ns: int) -> None:
         self.heard(sender_id, t_ns)
@@ -556,10 +498,7 @@ class SwarmAssigner:
         holding.pop(self.vehicle_id, None)
         if flying in targets:
             holding[self.vehicle_id] = flying
-        for vid, pos in positions.items():
-            self._follow_search(vid, pos, vid in holding)
         rows = self.costs.rows(positions, targets, holding) if targets else {}
-        self._add_search_delays(rows, positions, targets)
         own = rows.pop(self.vehicle_id, {})
         self.auction.set_costs(own, rows)
         claims = self.auction.step(t_ns)
@@ -570,51 +509,6 @@ class SwarmAssigner:
         lost = self.auction.lost
         self._orphans = frozenset(t for t, v in self._holders.items() if v in lost)
         self._holders = {t: v for v, t in self.auction.assignment().items()}
-
-    def search_progress(self, vehicle_id: int) -> tuple[list[NE], int] | None:
-        """A vehicle's lawnmower as this daemon follows it and the index of its next waypoint (None: not
-        followed: no search given, or the vehicle's position never known)."""
-        sp = self._search.get(vehicle_id)
-        return None if sp is None else (sp.waypoints, sp.next_waypoint)
-
-    def _follow_search(self, vehicle_id: int, pos: NE, off_search: bool) -> _SearchProgress | None:
-        """Vehicle vehicle_id's search progress at pos: its lawnmower made from the first position known of
-        it (the mission's is from where its search starts, over the same strip: the same waypoints once the
-        vehicles start outside the area, as on the bench), the waypoints it has passed since (within the
-        waypoint radius, or the leave radius while it flies to a target: the mission's rules)."""
-        s = self.search
-        if s is None or vehicle_id not in self.roster:
-            return None
-        sp = self._search.get(vehicle_id)
-        if sp is None:
-            ids = sorted(self.roster)
-            wps = search_waypoints(s.area, roster_index(vehicle_id, ids), len(ids), s.lane_spacing_m, pos)
-            sp = self._search[vehicle_id] = _SearchProgress(wps)
-        radius = s.leave_radius_m if off_search else s.waypoint_radius_m
-        sp.next_waypoint = passed_waypoints(pos, sp.waypoints, sp.next_waypoint, radius)
-        return sp
-
-    def _add_search_delays(
-        self,
-        rows: dict[int, dict[int, float]],
-        positions: dict[int, NE],
-        targets: dict[int, NE],
-    ) -> None:
-        """The search term (module docstring): each vehicle with search left pays, on every target, the
-        time its search is delayed by flying there and servicing it."""
-        s = self.search
-        if s is None:
-            return
-        for vid, pos in positions.items():
-            sp = self._search.get(vid)
-            row = rows.get(vid)
-            if sp is None or row is None or sp.next_waypoint >= len(sp.waypoints):
-                continue
-            wps, k = sp.waypoints, sp.next_waypoint
-            for tid in row:
-                if tid in targets:
-                    delay = search_delay_m(pos, targets[tid], wps, k, s.leave_radius_m)
-                    row[tid] += delay / s.cruise_speed_mps + s.service_s
 
     def _keep_own(self, tid: int, obs: Sequence[GeoObservation]) -> None:
         """Own observations of track tid kept for a resync: at most resync_kept_per_track, thinned to every

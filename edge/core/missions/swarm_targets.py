@@ -7,9 +7,7 @@ Phases (each entry logged, with what changed in the note: the flight log's phase
     search      the vehicle's lawnmower over its strip of the area (`edge.core.missions.search`), yawed
                 along its track so the forward camera looks ahead; every new vision frame's target
                 detections are geolocated (`edge.core.estimation.geolocation`: 3-D points along their
-                rays, or cut with the plane of a known `target_height_m`) and handed to the assigner;
-                back from a target, it goes on from its next waypoint (those within half a lane spacing
-                of it while it was off its search are passed: `leave_radius_m`)
+                rays, or cut with the plane of a known `target_height_m`) and handed to the assigner
     transit     towards the target the assigner gives this vehicle, at the same height; the target's
                 position is re-read every tick (a walking target is followed); another target or none
                 given is an allocation change (counted, logged)
@@ -47,13 +45,7 @@ from edge.core.missions.base import (
     height_climb_mps,
     hold_height_setpoint,
 )
-from edge.core.missions.search import (
-    NE,
-    SearchArea,
-    SearchPatternError,
-    passed_waypoints,
-    search_waypoints,
-)
+from edge.core.missions.search import NE, SearchArea, SearchPatternError, search_waypoints
 from edge.core.types import PeerClaims, PeerTargets, Setpoint
 
 if TYPE_CHECKING:
@@ -231,14 +223,6 @@ class SwarmTargetsParams:
             self.area(), self.vehicle_index, self.vehicle_count, self.lane_spacing_m, start_ne_m
         )
 
-    def leave_radius_m(self) -> float:
-        """Off its search (flying to a target, holding over it, looking around), the vehicle passes the
-        search waypoints within this distance: half the lane spacing. Its forward camera (3-14 m ahead)
-        has seen that corner's ground as it came up to it, and the search goes on from the next one: before,
-        a vehicle that turned off to a target 1-3 m before its lane's start flew back there after the service
-        (9-10 m back down its lane on the kinematic mission_field swarm, N = 3 and 5)."""
-        return self.lane_spacing_m / 2
-
     def geolocation(self) -> GeolocationParams:
         return GeolocationParams(
             focal_px=self.focal_px,
@@ -336,8 +320,6 @@ class SwarmTargets(PhasedMission):
         self._last_pos = pos
         self._perceive(view, pos)
         p = self.params
-        if self.phase in ("transit", "service", "reacquire"):
-            self.next_waypoint = passed_waypoints(pos, self.waypoints, self.next_waypoint, p.leave_radius_m())
         note = ""
         if (
             not self._time_up
@@ -450,7 +432,11 @@ class SwarmTargets(PhasedMission):
 
     def _search_goal(self, pos: NE) -> NE | None:
         wps = self.waypoints
-        self.next_waypoint = passed_waypoints(pos, wps, self.next_waypoint, self.params.waypoint_radius_m)
+        while (
+            self.next_waypoint < len(wps)
+            and math.dist(pos, wps[self.next_waypoint]) <= self.params.waypoint_radius_m
+        ):
+            self.next_waypoint += 1
         return wps[self.next_waypoint] if self.next_waypoint < len(wps) else None
 
     def _service(self, t: int, pos: NE) -> str:

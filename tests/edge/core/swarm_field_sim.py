@@ -20,7 +20,7 @@ import numpy as np
 
 from edge.core.allocation.oracle import UNASSIGNED, hungarian
 from edge.core.missions.local_targets import LocalGreedyAssigner
-from edge.core.missions.swarm_assigner import SwarmAssigner, SwarmSearch
+from edge.core.missions.swarm_assigner import SwarmAssigner
 from edge.core.missions.swarm_targets import Assignment, SwarmTargets
 from hil.bench.swarm_mission import cost_model, load_swarm_mission_scenario, mission_params
 from tests.edge.core.swarm_mission_sim import DT_S, NS, Kinematic, LossyBus, camera_frame
@@ -88,16 +88,7 @@ def fly(sc, variant, seed, cam_every=2, max_s=200.0, mkw=None, akw=None, ckw=Non
     vs = [Kinematic([a, b]) for a, b in starts]
     if variant == "auction":
         ids = list(range(1, n + 1))
-        assigners = [
-            SwarmAssigner(
-                i,
-                ids,
-                cost_model(sc, **(ckw or {})),
-                search=SwarmSearch.of(params_for(sc, i - 1, variant, **(mkw or {}))),
-                **(akw or {}),
-            )
-            for i in ids
-        ]
+        assigners = [SwarmAssigner(i, ids, cost_model(sc, **(ckw or {})), **(akw or {})) for i in ids]
         bus = LossyBus(assigners, 0.0, seed + 1)
     elif variant == "greedy":
         assigners, bus = [LocalGreedyAssigner() for _ in starts], None
