@@ -20,9 +20,12 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from edge.core.safety import SafetyParams
+
 if TYPE_CHECKING:
     from hil.bench.metrics import RunResult
     from hil.bench.trace import RunTrace
+    from hil.sim.world import Arena
 
 Vec3 = tuple[float, float, float]
 
@@ -200,3 +203,16 @@ def report_section(metrics: dict[str, Any]) -> list[str]:
         )
     lines.append("")
     return lines
+
+
+def swarm_safety(arena: Arena, separation_m: float) -> SafetyParams:
+    """A swarm bench vehicle's safety layer: the separation filter at `separation_m` and the fence at the
+    world's arena, the rest at SafetyParams' defaults."""
+    return SafetyParams(
+        separation_enabled=True,
+        min_separation_m=separation_m,
+        fence_n_min_m=arena.n_min_m,
+        fence_n_max_m=arena.n_max_m,
+        fence_e_min_m=arena.e_min_m,
+        fence_e_max_m=arena.e_max_m,
+    )

@@ -99,7 +99,6 @@ from edge.core.missions.search import NE, SearchPatternError
 from edge.core.missions.swarm_assigner import SwarmAssigner
 from edge.core.missions.swarm_targets import Assignment, SwarmTargets, SwarmTargetsParams, TargetAssigner
 from edge.core.pipeline import Core, CoreConfig, TickOutput
-from edge.core.safety import SafetyParams
 from edge.core.types import Detection, VisionFrame
 from edge.perception.geometry import observe
 from edge.service.validation import Validator, between, open_interval
@@ -112,7 +111,7 @@ from hil.bench.lockstep_daemon import LockstepDaemon
 from hil.bench.metrics import paired_difference
 from hil.bench.scenario import ScenarioError, _world
 from hil.bench.shipped import ScenarioFiles, check_variants, variant_scenario_main
-from hil.bench.swarm import SeparationMonitor
+from hil.bench.swarm import SeparationMonitor, swarm_safety
 from hil.bench.vision import FORWARD_MOUNT, LockstepVision, VisionSpec, target_camera_spec
 from hil.lockstep import LockstepWorld
 from hil.sim.sensors import SENSOR_PROFILES
@@ -813,14 +812,7 @@ class _Vehicle:
             origin=GeodeticOrigin(w.origin_lat_deg, w.origin_lon_deg, w.origin_alt_msl_m),
             ground_alt_msl_m=w.origin_alt_msl_m,
             horizontal=HorizontalFilterParams(vel_sigma_mps=0.2, accel_sigma_mps2=2.0),
-            safety=SafetyParams(
-                separation_enabled=True,
-                min_separation_m=sc.vehicles.separation_m,
-                fence_n_min_m=w.arena.n_min_m,
-                fence_n_max_m=w.arena.n_max_m,
-                fence_e_min_m=w.arena.e_min_m,
-                fence_e_max_m=w.arena.e_max_m,
-            ),
+            safety=swarm_safety(w.arena, sc.vehicles.separation_m),
             vehicle_id=sysid,
             peer_ids=tuple(i for i in roster if i != sysid),
         )

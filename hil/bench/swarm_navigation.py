@@ -68,7 +68,7 @@ from hil.bench.fanout import fan_out_in_order
 from hil.bench.lockstep_daemon import LockstepDaemon
 from hil.bench.scenario import ScenarioError, _world
 from hil.bench.shipped import ScenarioFiles, check_variants, variant_scenario_main
-from hil.bench.swarm import SeparationMonitor
+from hil.bench.swarm import SeparationMonitor, swarm_safety
 from hil.bench.swarm_mission import swarm_key
 from hil.errors import ConfigError
 from hil.learn.nav.maps import episode_world, generate_episode
@@ -328,18 +328,12 @@ def mission_params(sc: SwarmNavScenario, ep: SwarmEpisode, variant: str) -> Swar
 def core_config(sc: SwarmNavScenario, world: World, sysid: int) -> CoreConfig:
     """Vehicle `sysid`'s edge core: the bench's origin and velocity noise, the separation filter at
     `vehicles.separation_m`, the fence at the arena, the scenario's collision prevention, its roster."""
-    a = world.arena
     return CoreConfig(
         origin=GeodeticOrigin(world.origin_lat_deg, world.origin_lon_deg, world.origin_alt_msl_m),
         ground_alt_msl_m=world.origin_alt_msl_m,
         horizontal=HorizontalFilterParams(vel_sigma_mps=0.2, accel_sigma_mps2=0.5),
-        safety=SafetyParams(
-            separation_enabled=True,
-            min_separation_m=sc.vehicles.separation_m,
-            fence_n_min_m=a.n_min_m,
-            fence_n_max_m=a.n_max_m,
-            fence_e_min_m=a.e_min_m,
-            fence_e_max_m=a.e_max_m,
+        safety=replace(
+            swarm_safety(world.arena, sc.vehicles.separation_m),
             collision_prevention_m=sc.safety.collision_prevention_m,
             collision_prevention_gain_per_s=sc.safety.collision_prevention_gain_per_s,
         ),
